@@ -1,0 +1,72 @@
+# Shearwater MPI back end: serial shear-warp library, partition geometry, rank pool.
+cmake_minimum_required(VERSION 3.20)
+project(shearwater CXX)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release)
+endif()
+# -march=native: the hot loops are built for the machine that runs them
+# (AVX2/AVX-512 here); SW_PORTABLE=ON drops it for redistributable binaries.
+option(SW_PORTABLE "Build without -march=native" OFF)
+set(CMAKE_CXX_FLAGS_RELEASE "-O3 -DNDEBUG")
+if(NOT SW_PORTABLE)
+  add_compile_options(-march=native)
+endif()
+# Every binary lands in <build>/bin (documented in README.md).
+set(CMAKE_RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
+add_compile_options(-Wall -Wextra -Wno-unused-parameter)
+
+find_package(PkgConfig REQUIRED)
+find_package(ZLIB REQUIRED)
+find_package(nlohmann_json 3.2 REQUIRED)
+find_package(CLI11 CONFIG REQUIRED)
+pkg_check_modules(OIIO REQUIRED IMPORTED_TARGET OpenImageIO)
+find_package(GTest REQUIRED)
+
+# One library per layer; the layers below pool/ never include MPI or ZeroMQ.
+# Sources are picked up by directory; *_test.cpp files are the unit tests beside them.
+function(sw_sources out)
+  set(files)
+  foreach(dir ${ARGN})
+    file(GLOB found CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/${dir}/*.cpp)
+    list(FILTER found EXCLUDE REGEX "_test\\.cpp$")
+    list(APPEND files ${found})
+  endforeach()
+  set(${out} ${files} PARENT_SCOPE)
+endfunction()
+
+sw_sources(CORE_SOURCES view render partition composite comm)
+add_library(swcore STATIC ${CORE_SOURCES})
+target_include_directories(swcore PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src)
+target_link_libraries(swcore PUBLIC nlohmann_json::nlohmann_json ZLIB::ZLIB PkgConfig::OIIO)
+
+add_executable(swrender src/cmd/swrender.cpp)
+target_link_libraries(swrender PRIVATE swcore CLI11::CLI11)
+
+if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/src/cmd/swpartition.cpp)
+  add_executable(swpartition src/cmd/swpartition.cpp)
+  target_link_libraries(swpartition PRIVATE swcore CLI11::CLI11)
+endif()
+
+# Unit tests: every *_test.cpp under src/ in one GoogleTest binary.
+file(GLOB_RECURSE TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/*_test.cpp)
+enable_testing()
+add_executable(swcore_tests ${TEST_SOURCES} tests/test_main.cpp)
+target_link_libraries(swcore_tests PRIVATE swcore GTest::gtest)
+target_include_directories(swcore_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/tests)
+target_compile_definitions(swcore_tests PRIVATE
+  SW_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}/.."
+  SW_SHARED_DATA="${CMAKE_CURRENT_SOURCE_DIR}/../../shared/data")
+include(GoogleTest)
+gtest_discover_tests(swcore_tests DISCOVERY_TIMEOUT 60)
+
+# Benchmarks (not tests): ours against Lacroute's VolPack, when it is installed.
+find_library(VOLPACK_LIB volpack)
+if(VOLPACK_LIB AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/bench/bench_volpack.cpp)
+  file(GLOB BENCH_VOLPACK_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/bench/volpack_*.cpp)
+  add_executable(bench_volpack bench/bench_volpack.cpp ${BENCH_VOLPACK_SOURCES})
+  target_link_libraries(bench_volpack PRIVATE swcore CLI11::CLI11 ${VOLPACK_LIB})
+endif()

@@ -1,0 +1,41 @@
+// composite.h: front-to-back compositing of sheared, bilinearly resampled slices.
+//
+// For slice k with offsets (o_u, o_v) = (offset_u(k), offset_v(k)), io =
+// floor(o_u), fu = o_u - io (likewise jo, fv), intermediate pixel (u, v)
+// samples the four voxels
+//     (u-io-1, v-jo-1) w = fu*fv        (u-io, v-jo-1) w = (1-fu)*fv
+//     (u-io-1, v-jo)   w = fu*(1-fv)    (u-io, v-jo)   w = (1-fu)*(1-fv)
+// of premultiplied, opacity-corrected voxel colours, and composites the
+// sample S under the pixel I with the over operator, front to back:
+//     I <- I + (1 - I_alpha) * S.
+// Transparent voxel runs are never visited (the RLE skips them) and pixels
+// whose alpha reached the early-termination threshold are jumped over.
+#pragma once
+
+#include <cstdint>
+
+#include "render/classification.h"
+#include "render/intermediate_image.h"
+#include "render/rle.h"
+#include "view/factorization.h"
+
+namespace sw {
+
+struct CompositeStats {
+  uint64_t voxels_composited = 0;   // samples with non-zero alpha blended
+  uint64_t opaque_skipped = 0;      // pixel visits saved by opaque-pixel links
+};
+
+// Composites the slices k in [k_begin, k_end) of `rle` (in front-to-back
+// order) into `image`, writing only inside the image's window. `image`
+// must be reset with channels 2 for grey or 4 for colour.
+template <class Voxel>
+void composite_slices(const RleVolume<Voxel>& rle, const ViewFactorization& f, const FrameTables& tables,
+                      float ert_threshold, int k_begin, int k_end, IntermediateImage& image, CompositeStats* stats);
+
+extern template void composite_slices(const RleVolume<VoxelUnshaded>&, const ViewFactorization&, const FrameTables&,
+                                      float, int, int, IntermediateImage&, CompositeStats*);
+extern template void composite_slices(const RleVolume<VoxelShaded>&, const ViewFactorization&, const FrameTables&,
+                                      float, int, int, IntermediateImage&, CompositeStats*);
+
+}  // namespace sw

@@ -1,0 +1,29 @@
+// image.h: the final image (float RGBA, premultiplied alpha) and 8-bit conversion.
+#pragma once
+
+#include <cstdint>
+#include <vector>
+
+#include "geom/vec.h"
+
+namespace sw {
+
+// Image Definition: row 0 at the top, 4 floats per pixel (r*a, g*a, b*a, a).
+struct Image {
+  int width = 0, height = 0;   // pixels
+  std::vector<float> rgba;     // width*height*4, premultiplied, each in [0, 1]
+
+  Image() = default;
+  Image(int w, int h) : width(w), height(h), rgba(size_t(w) * h * 4, 0.0f) {}
+  float* pixel(int c, int r) { return &rgba[(size_t(r) * width + c) * 4]; }
+  const float* pixel(int c, int r) const { return &rgba[(size_t(r) * width + c) * 4]; }
+};
+
+// Composites `img` over an opaque background colour: result alpha is 1.
+void composite_over_background(Image& img, Vec3 background);
+
+// 8-bit straight-alpha RGBA (what PNG and the wire's raw format carry).
+// Rounds to nearest; premultiplied colour is divided by alpha first.
+std::vector<uint8_t> to_rgba8(const Image& img);
+
+}  // namespace sw

@@ -1,0 +1,26 @@
+// image_io.h: encoding final images as PNG / JPEG (8-bit) or TIFF (float) via OpenImageIO.
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "render/image.h"
+
+namespace sw {
+
+enum class ImageFormat { png, jpeg, tiff_float, raw_rgba8 };
+
+// Format from a file name's extension (.png, .jpg/.jpeg, .tif/.tiff); throws
+// std::invalid_argument naming the extension otherwise.
+ImageFormat format_from_path(const std::string& path);
+const char* mime_type(ImageFormat f);
+
+// Encodes to memory. PNG keeps straight alpha (bit-exact round trip), JPEG
+// drops alpha (quality 1..100), TIFF stores premultiplied-free float RGBA.
+std::vector<unsigned char> encode_image(const Image& img, ImageFormat format, int jpeg_quality = 90);
+
+// Writes a file; the format comes from the extension.
+void write_image(const Image& img, const std::string& path, int jpeg_quality = 90);
+
+}  // namespace sw

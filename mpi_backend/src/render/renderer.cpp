@@ -1,0 +1,134 @@
+// renderer.cpp: the serial shear-warp pipeline with its caches.
+#include "render/renderer.h"
+
+#include <chrono>
+#include <variant>
+
+#include "render/composite.h"
+#include "render/rle.h"
+#include "render/warp.h"
+
+namespace sw {
+
+namespace {
+double ms_since(std::chrono::steady_clock::time_point t0) {
+  return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+}
+}  // namespace
+
+class RendererImpl {
+ public:
+  explicit RendererImpl(std::shared_ptr<const Volume> v) : volume(std::move(v)) {
+    tf = preset("linear-grey");
+  }
+
+  std::shared_ptr<const Volume> volume;   // resident volume
+  TransferFunction tf;                     // current transfer function
+  bool tf_dirty = true;                    // table must be rebuilt
+  ClassQuantizer quantizer;                // scalar -> class
+  std::vector<uint16_t> classes;           // class per voxel (built once)
+  std::vector<uint16_t> normals;           // normal code per voxel (built when shading is first used)
+  ClassificationTable table;               // classes -> opacity, colour
+  bool table_shaded = false;               // table built with shading on
+  uint64_t table_version = 0;              // bumped whenever the table changes
+
+  // One cached encoding per principal axis.
+  struct CachedRle {
+    uint64_t version = ~0ull;              // table_version it was built for
+    float min_opacity = -1;                // transparency threshold it was built with
+    std::variant<std::monostate, RleVolume<VoxelUnshaded>, RleVolume<VoxelShaded>> rle;
+  };
+  CachedRle rle_cache[3];
+  FrameTables frame;                       // per-view tables (buffers reused)
+  IntermediateImage inter;                 // intermediate image (buffers reused)
+
+  void ensure_classified(bool shaded, RenderStats* st) {
+    auto t0 = std::chrono::steady_clock::now();
+    if (classes.empty()) {
+      quantizer = make_quantizer(*volume);
+      classes = quantize_volume(*volume, quantizer);
+    }
+    if (shaded && normals.empty()) normals = compute_normals(*volume);
+    if (tf_dirty || table_shaded != shaded) {
+      table = build_classification_table(tf, *volume, quantizer, shaded);
+      table_shaded = shaded;
+      tf_dirty = false;
+      ++table_version;
+      st->classify_ms = ms_since(t0);
+    }
+  }
+
+  template <class Voxel>
+  const RleVolume<Voxel>& ensure_encoded(int axis, float min_opacity, RenderStats* st) {
+    CachedRle& c = rle_cache[axis];
+    if (c.version != table_version || c.min_opacity != min_opacity || !std::holds_alternative<RleVolume<Voxel>>(c.rle)) {
+      auto t0 = std::chrono::steady_clock::now();
+      EncodeInput in;
+      in.classes = classes.data();
+      in.normals = normals.empty() ? nullptr : normals.data();
+      in.dims = volume->dims;
+      in.alpha = &table.alpha;
+      in.min_opacity = min_opacity;
+      in.axis_k = axis;
+      c.rle = encode_rle<Voxel>(in);
+      c.version = table_version;
+      c.min_opacity = min_opacity;
+      st->encode_ms = ms_since(t0);
+    }
+    return std::get<RleVolume<Voxel>>(c.rle);
+  }
+
+  Image render(const View& view, const RenderOptions& opt, RenderStats* st) {
+    validate_view(view);
+    const Volume& vol = *volume;
+    const bool shaded = opt.shading.value_or(tf.shading.enabled);
+    ensure_classified(shaded, st);
+    const ViewFactorization f = factorize(image_from_voxel(view, vol.dims, vol.spacing), vol.dims, vol.spacing);
+    st->principal_axis = f.axis_k;
+    st->inter_width = f.inter_width;
+    st->inter_height = f.inter_height;
+
+    auto t0 = std::chrono::steady_clock::now();
+    build_frame_tables(table, f.sample_length, view.world_from_volume_rotation(), &frame);
+    inter.reset(0, 0, f.inter_width, f.inter_height, table.grey ? 2 : 4);
+    CompositeStats cs;
+    if (shaded)
+      composite_slices(ensure_encoded<VoxelShaded>(f.axis_k, opt.min_opacity, st), f, frame, opt.ert_threshold, 0,
+                       f.nk, inter, &cs);
+    else
+      composite_slices(ensure_encoded<VoxelUnshaded>(f.axis_k, opt.min_opacity, st), f, frame, opt.ert_threshold, 0,
+                       f.nk, inter, &cs);
+    st->composite_ms = ms_since(t0) - st->encode_ms;
+    st->voxels_composited = cs.voxels_composited;
+    st->pixels_skipped_opaque = cs.opaque_skipped;
+
+    t0 = std::chrono::steady_clock::now();
+    Image out(view.width, view.height);
+    warp_intermediate(inter, f, WarpOwnership{}, out);
+    if (opt.background) composite_over_background(out, *opt.background);
+    st->warp_ms = ms_since(t0);
+    return out;
+  }
+};
+
+Renderer::Renderer(std::shared_ptr<const Volume> volume) : impl_(std::make_unique<RendererImpl>(std::move(volume))) {}
+Renderer::~Renderer() = default;
+Renderer::Renderer(Renderer&&) noexcept = default;
+Renderer& Renderer::operator=(Renderer&&) noexcept = default;
+
+void Renderer::set_transfer_function(const TransferFunction& tf) {
+  if (transfer_function_to_json(tf) == transfer_function_to_json(impl_->tf)) return;
+  impl_->tf = tf;
+  impl_->tf_dirty = true;
+}
+const TransferFunction& Renderer::transfer_function() const { return impl_->tf; }
+const Volume& Renderer::volume() const { return *impl_->volume; }
+
+Image Renderer::render(const View& view, const RenderOptions& options, RenderStats* stats) {
+  RenderStats local;
+  Image img = impl_->render(view, options, &local);
+  if (stats) *stats = local;
+  return img;
+}
+
+}  // namespace sw

@@ -1,0 +1,82 @@
+// rle.cpp: building the run-length encoding of a classified volume for one principal axis.
+#include "render/rle.h"
+
+#include <algorithm>
+
+namespace sw {
+
+namespace {
+
+template <class Voxel>
+Voxel make_voxel(const EncodeInput& in, size_t n);
+
+template <>
+VoxelUnshaded make_voxel<VoxelUnshaded>(const EncodeInput& in, size_t n) {
+  return {in.classes[n]};
+}
+template <>
+VoxelShaded make_voxel<VoxelShaded>(const EncodeInput& in, size_t n) {
+  return {in.classes[n], in.normals ? in.normals[n] : kNoNormal};
+}
+
+}  // namespace
+
+template <class Voxel>
+RleVolume<Voxel> encode_rle(const EncodeInput& in) {
+  RleVolume<Voxel> r;
+  r.axis_k = in.axis_k;
+  r.axis_i = (in.axis_k + 1) % 3;
+  r.axis_j = (in.axis_k + 2) % 3;
+  r.ni = in.dims[r.axis_i];
+  r.nj = in.dims[r.axis_j];
+  r.nk = in.dims[r.axis_k];
+  r.j_begin = std::clamp(in.j_begin, 0, r.nj);
+  r.j_end = in.j_end < 0 ? r.nj : std::clamp(in.j_end, r.j_begin, r.nj);
+  r.k_begin = std::clamp(in.k_begin, 0, r.nk);
+  r.k_end = in.k_end < 0 ? r.nk : std::clamp(in.k_end, r.k_begin, r.nk);
+
+  // Voxel-array strides of the permuted axes.
+  size_t stride[3] = {1, size_t(in.dims[0]), size_t(in.dims[0]) * in.dims[1]};
+  const size_t si = stride[r.axis_i], sj = stride[r.axis_j], sk = stride[r.axis_k];
+  const std::vector<float>& alpha = *in.alpha;
+  const float min_opacity = in.min_opacity;
+
+  size_t lines = size_t(r.k_end - r.k_begin) * (r.j_end - r.j_begin);
+  r.line_runs.reserve(lines + 1);
+  for (int k = r.k_begin; k < r.k_end; ++k) {
+    for (int j = r.j_begin; j < r.j_end; ++j) {
+      r.line_runs.push_back(static_cast<uint32_t>(r.runs.size()));
+      int i0 = 0, i1 = r.ni;
+      if (in.line_range) {
+        in.line_range(j, k, &i0, &i1);
+        i0 = std::max(i0, 0);
+        i1 = std::min(i1, r.ni);
+      }
+      if (i0 >= i1) continue;
+      r.stored_voxels += i1 - i0;
+      size_t base = j * sj + k * sk;  // voxel (0, j, k)
+      int i = i0;
+      while (i < i1) {
+        // Skip a transparent run.
+        while (i < i1 && alpha[in.classes[base + i * si]] <= min_opacity) ++i;
+        if (i >= i1) break;
+        Run run{i, i, static_cast<uint32_t>(r.voxels.size())};
+        while (i < i1) {
+          size_t n = base + i * si;
+          if (alpha[in.classes[n]] <= min_opacity) break;
+          r.voxels.push_back(make_voxel<Voxel>(in, n));
+          ++i;
+        }
+        run.end = i;
+        r.runs.push_back(run);
+      }
+    }
+  }
+  r.line_runs.push_back(static_cast<uint32_t>(r.runs.size()));
+  return r;
+}
+
+template RleVolume<VoxelUnshaded> encode_rle(const EncodeInput&);
+template RleVolume<VoxelShaded> encode_rle(const EncodeInput&);
+
+}  // namespace sw

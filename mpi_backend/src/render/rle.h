@@ -1,0 +1,79 @@
+// rle.h: run-length encoded classified volume for one principal axis (Lacroute & Levoy, sec. 4).
+//
+// The volume is stored as slices along k, each slice as voxel lines along i
+// (one line per j). A line keeps only its runs of non-transparent voxels;
+// transparent voxels cost nothing to store or to composite. The encoding can
+// cover a sub-block of the volume (a rank's module): lines and runs carry
+// global (i, j, k) coordinates, and voxels outside it read as transparent.
+#pragma once
+
+#include <cstdint>
+#include <functional>
+#include <vector>
+
+#include "render/classification.h"
+#include "view/factorization.h"
+
+namespace sw {
+
+// Stored per non-transparent voxel.
+struct VoxelUnshaded {
+  uint16_t cls;     // class index
+};
+struct VoxelShaded {
+  uint16_t cls;     // class index
+  uint16_t normal;  // quantised normal code (kNoNormal for zero gradient)
+};
+
+// Run Definition: voxels [begin, end) of a line are non-transparent.
+struct Run {
+  int32_t begin;    // first voxel index along i (global)
+  int32_t end;      // one past the last
+  uint32_t data;    // index of voxel `begin` in RleVolume::voxels
+};
+
+// Which voxels of line (j, k) an encoding keeps: [i_begin, i_end) along i.
+// Returning an empty range drops the line. Used to encode a rank's module.
+using LineRange = std::function<void(int j, int k, int* i_begin, int* i_end)>;
+
+// RleVolume Definition
+template <class Voxel>
+struct RleVolume {
+  int axis_k = 2, axis_i = 0, axis_j = 1;  // object axes of k, i, j
+  int ni = 0, nj = 0, nk = 0;              // full volume size along i, j, k
+  int j_begin = 0, j_end = 0;              // lines stored: j in [j_begin, j_end)
+  int k_begin = 0, k_end = 0;              // slices stored: k in [k_begin, k_end)
+  std::vector<uint32_t> line_runs;         // per stored line: first run; size lines+1
+  std::vector<Run> runs;                   // all runs, line by line
+  std::vector<Voxel> voxels;               // non-transparent voxels, run by run
+  uint64_t stored_voxels = 0;              // voxels inside the stored range (transparent or not)
+
+  bool has_line(int j, int k) const { return j >= j_begin && j < j_end && k >= k_begin && k < k_end; }
+  size_t line_index(int j, int k) const { return size_t(k - k_begin) * (j_end - j_begin) + (j - j_begin); }
+  size_t bytes() const {
+    return line_runs.size() * sizeof(uint32_t) + runs.size() * sizeof(Run) + voxels.size() * sizeof(Voxel);
+  }
+};
+
+// Input of an encoding: per-voxel class indices (x fastest), optional
+// normals (needed for VoxelShaded), the classification (a voxel is
+// transparent when alpha[cls] <= min_opacity), and the axis permutation.
+struct EncodeInput {
+  const uint16_t* classes = nullptr;       // class index per voxel, x fastest
+  const uint16_t* normals = nullptr;       // normal code per voxel, or null
+  std::array<int, 3> dims{0, 0, 0};        // volume dims x, y, z
+  const std::vector<float>* alpha = nullptr;  // class -> opacity
+  float min_opacity = 0;                   // opacity at or below this is transparent
+  int axis_k = 2;                          // principal axis
+  int j_begin = 0, j_end = -1;             // line range to encode (-1: all)
+  int k_begin = 0, k_end = -1;             // slice range to encode (-1: all)
+  LineRange line_range;                    // optional per-line i range
+};
+
+template <class Voxel>
+RleVolume<Voxel> encode_rle(const EncodeInput& in);
+
+extern template RleVolume<VoxelUnshaded> encode_rle(const EncodeInput&);
+extern template RleVolume<VoxelShaded> encode_rle(const EncodeInput&);
+
+}  // namespace sw

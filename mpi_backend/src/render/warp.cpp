@@ -1,0 +1,82 @@
+// warp.cpp: bilinear affine warp from the intermediate image to the final image.
+#include "render/warp.h"
+
+#include <algorithm>
+#include <cmath>
+
+namespace sw {
+
+namespace {
+
+// Columns c of row r whose intermediate coordinate along one axis, x(c) = slope*c + at0,
+// can fall in (lo - 1, hi): a conservative range, refined by the per-pixel test.
+void column_range(double slope, double at0, double lo, double hi, int width, int* c0, int* c1) {
+  if (std::fabs(slope) < 1e-300) {
+    if (at0 > lo - 1 && at0 < hi) return;  // every column
+    *c0 = 0;
+    *c1 = 0;
+    return;
+  }
+  double a = (lo - 1 - at0) / slope, b = (hi - at0) / slope;
+  if (a > b) std::swap(a, b);
+  double lo_c = std::max<double>(*c0, std::floor(a) - 1), hi_c = std::min<double>(*c1, std::ceil(b) + 1);
+  *c0 = static_cast<int>(std::max<double>(lo_c, 0));
+  *c1 = static_cast<int>(std::min<double>(hi_c, width));
+  if (*c1 < *c0) *c1 = *c0;
+}
+
+template <int C>
+void warp_impl(const IntermediateImage& inter, const ViewFactorization& f, const WarpOwnership& own, Image& out,
+               int row_begin, int row_end) {
+  const Affine2 ifi = f.image_from_intermediate.inverse();  // intermediate_from_image
+  const int w = inter.width, h = inter.height;
+  const double u_lo = inter.u0, u_hi = inter.u0 + w, v_lo = inter.v0, v_hi = inter.v0 + h;
+  row_end = std::min(row_end, out.height);
+  for (int r = std::max(row_begin, 0); r < row_end; ++r) {
+    // u(c) = a*(c+0.5) + b*(r+0.5) + e: restrict to columns that can see the window.
+    int c0 = 0, c1 = out.width;
+    column_range(ifi.a, ifi.a * 0.5 + ifi.b * (r + 0.5) + ifi.e, u_lo, u_hi, out.width, &c0, &c1);
+    column_range(ifi.c, ifi.c * 0.5 + ifi.d * (r + 0.5) + ifi.f, v_lo, v_hi, out.width, &c0, &c1);
+    for (int c = c0; c < c1; ++c) {
+      double u, v;
+      intermediate_coords(ifi, c, r, &u, &v);
+      const double fu_floor = std::floor(u), fv_floor = std::floor(v);
+      const double owned_at = own.axis == 0 ? fu_floor : fv_floor;
+      if (owned_at < own.begin || owned_at >= own.end) continue;
+      // Local pixel indices and weights.
+      const int x0 = static_cast<int>(fu_floor) - inter.u0, y0 = static_cast<int>(fv_floor) - inter.v0;
+      if (x0 < -1 || x0 >= w || y0 < -1 || y0 >= h) continue;
+      const float tx = static_cast<float>(u - fu_floor), ty = static_cast<float>(v - fv_floor);
+      float acc[C] = {};
+      const float wts[4] = {(1 - tx) * (1 - ty), tx * (1 - ty), (1 - tx) * ty, tx * ty};
+      const int xs[4] = {x0, x0 + 1, x0, x0 + 1}, ys[4] = {y0, y0, y0 + 1, y0 + 1};
+      for (int q = 0; q < 4; ++q) {
+        if (xs[q] < 0 || xs[q] >= w || ys[q] < 0 || ys[q] >= h) continue;
+        const float* p = inter.row(ys[q]) + size_t(xs[q]) * C;
+        for (int ch = 0; ch < C; ++ch) acc[ch] += wts[q] * p[ch];
+      }
+      float* o = out.pixel(c, r);
+      const float a = std::clamp(acc[C - 1], 0.0f, 1.0f);
+      // Shaded colour can exceed alpha (specular): clamp to a valid premultiplied value.
+      if (C == 2) {
+        const float l = std::clamp(acc[0], 0.0f, a);
+        o[0] = o[1] = o[2] = l;
+      } else {
+        for (int ch = 0; ch < 3; ++ch) o[ch] = std::clamp(acc[ch], 0.0f, a);
+      }
+      o[3] = a;
+    }
+  }
+}
+
+}  // namespace
+
+void warp_intermediate(const IntermediateImage& inter, const ViewFactorization& f, const WarpOwnership& own,
+                       Image& out, int row_begin, int row_end) {
+  if (inter.channels == 2)
+    warp_impl<2>(inter, f, own, out, row_begin, row_end);
+  else
+    warp_impl<4>(inter, f, own, out, row_begin, row_end);
+}
+
+}  // namespace sw

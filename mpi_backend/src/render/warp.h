@@ -1,0 +1,39 @@
+// warp.h: the final 2D affine warp of the intermediate image (Lacroute & Levoy, sec. 3).
+//
+// Final pixel (c, r) takes the intermediate image bilinearly at
+//     (u, v) = intermediate_from_image(c + 0.5, r + 0.5)
+// reading pixels floor(u), floor(u)+1 and floor(v), floor(v)+1; pixels
+// outside the intermediate window read as transparent.
+#pragma once
+
+#include <climits>
+
+#include "render/image.h"
+#include "render/intermediate_image.h"
+#include "view/factorization.h"
+
+namespace sw {
+
+// Which final pixels a call writes. A rank that owns intermediate columns (or
+// rows) [begin, end) writes the final pixels whose floor(u) (or floor(v)) lies
+// there; the defaults own the whole plane. Ownership uses exactly the u, v the
+// warp computes, so the strips of all ranks tile the image with no pixel lost
+// or written twice.
+struct WarpOwnership {
+  int axis = 0;            // 0: strips along u, 1: along v
+  int begin = INT_MIN;     // first owned intermediate column/row
+  int end = INT_MAX;       // one past the last
+};
+
+// Intermediate coordinates of the centre of final pixel (c, r); the one
+// formula every renderer and rank uses.
+inline void intermediate_coords(const Affine2& intermediate_from_image, int c, int r, double* u, double* v) {
+  intermediate_from_image.apply(c + 0.5, r + 0.5, u, v);
+}
+
+// Warps `inter` into `out` (premultiplied RGBA; grey is replicated to RGB).
+// Only owned pixels are written; pixel-row range [row_begin, row_end).
+void warp_intermediate(const IntermediateImage& inter, const ViewFactorization& f, const WarpOwnership& own,
+                       Image& out, int row_begin = 0, int row_end = INT_MAX);
+
+}  // namespace sw
