@@ -147,12 +147,30 @@ void build_frame_tables(const ClassificationTable& t, double d, const Mat3& worl
     lights.push_back({l, normalize(l + Vec3{0, 0, 1}), li.intensity});
   }
   out->shade.resize(2 * (kNormalCount + 1));
+  // Decoded directions are a constant of the encoding: computed once.
+  static const std::vector<Vec3> directions = [] {
+    std::vector<Vec3> d(kNormalCount);
+    for (int code = 0; code < kNormalCount; ++code) d[code] = decode_normal(static_cast<uint16_t>(code));
+    return d;
+  }();
+  const double e = s.shininess;
+  const bool integer_power = e == std::floor(e) && e >= 0 && e <= 1024;
+  const unsigned ei = integer_power ? static_cast<unsigned>(e) : 0;
+  // x^e by repeated squaring for whole exponents (the common case): 16384
+  // calls of pow per frame would cost more than compositing a small image.
+  auto power = [&](double x) {
+    if (!integer_power) return std::pow(x, e);
+    double r = 1, b = x;
+    for (unsigned n = ei; n; n >>= 1, b *= b)
+      if (n & 1) r *= b;
+    return r;
+  };
   for (int code = 0; code < kNormalCount; ++code) {
-    Vec3 nrm = world_from_physical * decode_normal(static_cast<uint16_t>(code));
+    Vec3 nrm = world_from_physical * directions[code];
     double diff = s.ambient, spec = 0;
     for (const EyeLight& el : lights) {
       diff += s.diffuse * el.intensity * std::fabs(dot(nrm, el.l));
-      spec += s.specular * el.intensity * std::pow(std::fabs(dot(nrm, el.h)), s.shininess);
+      spec += s.specular * el.intensity * power(std::fabs(dot(nrm, el.h)));
     }
     out->shade[2 * code + 0] = static_cast<float>(diff);
     out->shade[2 * code + 1] = static_cast<float>(spec);

@@ -185,10 +185,10 @@ static Light light_from_json(const nlohmann::json& j, const std::string& where) 
   return light;
 }
 
-static Shading shading_from_json(const nlohmann::json& j) {
+// Overwrites the fields of s that j names; the others keep their defaults.
+static void read_shading(const nlohmann::json& j, Shading& s) {
   if (!j.is_object()) fail("shading must be an object");
   check_keys(j, "shading", {"enabled", "ambient", "diffuse", "specular", "shininess", "lights"});
-  Shading s;
   if (j.contains("enabled")) {
     if (!j["enabled"].is_boolean()) fail("shading.enabled must be true or false (got " + j["enabled"].dump() + ")");
     s.enabled = j["enabled"].get<bool>();
@@ -207,7 +207,6 @@ static Shading shading_from_json(const nlohmann::json& j) {
     for (size_t i = 0; i < lights.size(); ++i)
       s.lights.push_back(light_from_json(lights[i], "shading.lights[" + std::to_string(i) + "]"));
   }
-  return s;
 }
 
 TransferFunction transfer_function_from_json(const nlohmann::json& j) {
@@ -235,7 +234,7 @@ TransferFunction transfer_function_from_json(const nlohmann::json& j) {
     for (size_t i = 0; i < list.size(); ++i)
       tf.color.push_back(color_point(list[i], "color[" + std::to_string(i) + "]"));
   }
-  if (j.contains("shading")) tf.shading = shading_from_json(j["shading"]);
+  if (j.contains("shading")) read_shading(j["shading"], tf.shading);
   validate_transfer_function(tf);
   // Light directions are stored unit length (left alone when already unit, so a round trip is exact).
   for (Light& light : tf.shading.lights)

@@ -1,0 +1,219 @@
+// cut_frame.cpp: cut-axis view of a factorization, equal-weight cuts and the strip module footprint.
+#include "partition/cut_frame.h"
+
+#include <algorithm>
+#include <cmath>
+#include <stdexcept>
+
+namespace sw {
+
+CutFrame make_cut_frame(const ViewFactorization& f, CutAxis axis) {
+  CutFrame fr;
+  fr.axis = axis;
+  const bool u = axis == CutAxis::u;
+  fr.n_cut = u ? f.ni : f.nj;
+  fr.n_other = u ? f.nj : f.ni;
+  fr.nk = f.nk;
+  fr.extent = u ? f.inter_width : f.inter_height;
+  fr.other_extent = u ? f.inter_height : f.inter_width;
+  fr.shear = u ? f.shear_i : f.shear_j;
+  fr.front_is_high_k = f.front_is_high_k;
+  fr.io.resize(f.nk);
+  fr.jo.resize(f.nk);
+  for (int k = 0; k < f.nk; ++k) {
+    // The renderer's integer slice offsets (composite.cpp): io = floor(offset_u(k)).
+    double oc = u ? f.offset_u(k) : f.offset_v(k), oo = u ? f.offset_v(k) : f.offset_u(k);
+    fr.io[k] = static_cast<int>(std::floor(oc));
+    fr.jo[k] = static_cast<int>(std::floor(oo));
+  }
+  return fr;
+}
+
+Range CutFrame::owned_lines(int k, Range strip) const {
+  if (strip.empty()) return Range{};
+  Range r = intersect(Range{strip.lo - io[k], strip.hi - io[k]}, Range{0, n_cut});
+  return r.empty() ? Range{} : r;
+}
+
+Range CutFrame::needed_lines(int k, Range strip) const {
+  if (strip.empty()) return Range{};
+  // Pixels [U0, U1] read taps u-io-1 and u-io: lines [U0-io-1, U1-io] inclusive.
+  Range r = intersect(Range{strip.lo - io[k] - 1, strip.hi + 1 - io[k]}, Range{0, n_cut});
+  return r.empty() ? Range{} : r;
+}
+
+Range CutFrame::footprint(int k) const {
+  Range r = intersect(Range{io[k], io[k] + n_cut + 1}, Range{0, extent});
+  return r.empty() ? Range{} : r;
+}
+
+Range CutFrame::other_footprint(int k) const {
+  Range r = intersect(Range{jo[k], jo[k] + n_other + 1}, Range{0, other_extent});
+  return r.empty() ? Range{} : r;
+}
+
+std::vector<int64_t> column_voxels(const CutFrame& fr, Range slices) {
+  // Difference array: slice k adds n_other to columns [io(k), io(k) + n_cut).
+  std::vector<int64_t> d(fr.extent + 1, 0);
+  for (int k = slices.lo; k < slices.hi; ++k) {
+    Range cols = intersect(Range{fr.io[k], fr.io[k] + fr.n_cut}, Range{0, fr.extent});
+    if (cols.empty()) continue;
+    d[cols.lo] += fr.n_other;
+    d[cols.hi] -= fr.n_other;
+  }
+  std::vector<int64_t> c(fr.extent, 0);
+  int64_t run = 0;  // running sum of the difference array
+  for (int u = 0; u < fr.extent; ++u) c[u] = run += d[u];
+  return c;
+}
+
+std::vector<int64_t> column_costs(const CutFrame& fr, const ColumnCost& cost, Range slices) {
+  std::vector<int64_t> c(fr.extent, 0);
+  for (int k = slices.lo; k < slices.hi; ++k)
+    for (int l = 0; l < fr.n_cut; ++l) {
+      int u = l + fr.io[k];  // ownership rule: line l of slice k lives in column l + io(k)
+      if (u >= 0 && u < fr.extent) c[u] += cost.at(k, l);
+    }
+  return c;
+}
+
+namespace {
+
+// Prefix sums W[0..n] of w.
+std::vector<int64_t> prefix_sums(const std::vector<int64_t>& w) {
+  std::vector<int64_t> s(w.size() + 1, 0);
+  for (size_t i = 0; i < w.size(); ++i) s[i + 1] = s[i] + w[i];
+  return s;
+}
+
+// Boundary b in [lo, hi] whose W(b) * parts is nearest target (= p * total), ties to the lower b.
+int nearest_boundary(const std::vector<int64_t>& W, int lo, int hi, int64_t parts, int64_t target) {
+  // First b in [lo, hi] with W(b) * parts >= target.
+  int a = lo, b = hi + 1;
+  while (a < b) {
+    int m = a + (b - a) / 2;
+    if (W[m] * parts >= target)
+      b = m;
+    else
+      a = m + 1;
+  }
+  if (a > hi) return hi;
+  if (a == lo) return lo;
+  int64_t above = W[a] * parts - target, below = target - W[a - 1] * parts;  // both >= 0
+  return below <= above ? a - 1 : a;
+}
+
+}  // namespace
+
+std::vector<int> equal_cuts(const std::vector<int64_t>& w, int parts, const std::vector<int64_t>* secondary) {
+  if (parts < 1) throw std::invalid_argument("equal_cuts: parts must be >= 1");
+  const int n = static_cast<int>(w.size());
+  if (secondary && secondary->size() != w.size()) throw std::invalid_argument("equal_cuts: secondary size mismatch");
+  std::vector<int64_t> W = prefix_sums(w), S;
+  if (secondary) S = prefix_sums(*secondary);
+  std::vector<int> b(parts + 1, 0);
+  b[parts] = n;
+  for (int p = 1; p < parts; ++p) {
+    int at = nearest_boundary(W, 0, n, parts, int64_t(p) * W[n]);
+    // The run of boundaries with the same prefix sum (items of zero weight around `at`).
+    int lo = at, hi = at;
+    while (lo > 0 && W[lo - 1] == W[at]) --lo;
+    while (hi < n && W[hi + 1] == W[at]) ++hi;
+    at = secondary ? nearest_boundary(S, lo, hi, parts, int64_t(p) * S[n]) : lo;
+    b[p] = std::max(at, b[p - 1]);
+  }
+  return b;
+}
+
+Module strip_module(const CutFrame& fr, const ColumnCost& cost, Range strip, Range slices) {
+  Module m;
+  m.slices = slices;
+  m.strip = strip;
+  m.needed.resize(slices.size());
+  m.owned.resize(slices.size());
+  Range cut_span{INT_MAX, INT_MIN}, other_span{INT_MAX, INT_MIN};  // union of touched footprints
+  bool any = false;                                                // some slice reads a voxel
+  for (int k = slices.lo; k < slices.hi; ++k) {
+    Range need = fr.needed_lines(k, strip), own = fr.owned_lines(k, strip);
+    m.needed[k - slices.lo] = need;
+    m.owned[k - slices.lo] = own;
+    m.voxel_count += int64_t(own.size()) * fr.n_other;
+    m.nontransparent_count += cost.sum(k, own);
+    if (need.empty()) continue;
+    any = true;
+    Range fc = fr.footprint(k), fo = fr.other_footprint(k);
+    cut_span = Range{std::min(cut_span.lo, fc.lo), std::max(cut_span.hi, fc.hi)};
+    other_span = Range{std::min(other_span.lo, fo.lo), std::max(other_span.hi, fo.hi)};
+  }
+  m.empty = !any;
+  if (any) {
+    // The strip computes its columns plus the one above that the warp reads.
+    Range cols = intersect(intersect(Range{strip.lo, strip.hi + 1}, Range{0, fr.extent}), cut_span);
+    Range& ru = fr.axis == CutAxis::u ? m.region_u : m.region_v;
+    Range& rv = fr.axis == CutAxis::u ? m.region_v : m.region_u;
+    ru = cols;
+    rv = other_span;
+  }
+  return m;
+}
+
+std::vector<Range> final_ranges(const std::vector<Range>& strips, const std::vector<bool>& active) {
+  const int n = static_cast<int>(strips.size());
+  std::vector<Range> r(n, Range{});
+  std::vector<int> act;  // indices of active strips
+  for (int s = 0; s < n; ++s)
+    if (active[s] && !strips[s].empty()) act.push_back(s);
+  if (act.empty()) {
+    // Nothing to draw: the first non-empty strip owns the (transparent) plane.
+    for (int s = 0; s < n; ++s)
+      if (!strips[s].empty()) {
+        r[s] = Range{INT_MIN, INT_MAX};
+        return r;
+      }
+    if (n > 0) r[0] = Range{INT_MIN, INT_MAX};
+    return r;
+  }
+  for (size_t a = 0; a < act.size(); ++a) {
+    int s = act[a];
+    r[s].lo = a == 0 ? INT_MIN : strips[s].lo;
+    r[s].hi = a + 1 == act.size() ? INT_MAX : strips[act[a + 1]].lo;
+  }
+  return r;
+}
+
+std::vector<int> equal_width_cuts(int extent, int parts) {
+  std::vector<int> b(parts + 1);
+  for (int p = 0; p <= parts; ++p) b[p] = static_cast<int>(int64_t(p) * extent / parts);
+  return b;
+}
+
+Partition partition_header(const std::string& method, const CutFrame& fr, Compositing c, Grid grid) {
+  Partition p;
+  p.method = method;
+  p.tan_theta = std::fabs(fr.shear);
+  p.cut_axis = fr.axis;
+  p.grid = grid;
+  p.compositing = c;
+  p.n_cut = fr.n_cut;
+  p.n_other = fr.n_other;
+  p.nk = fr.nk;
+  p.extent = fr.extent;
+  p.other_extent = fr.other_extent;
+  return p;
+}
+
+PartitionCase classify_case(double t, int parts) {
+  double m = 2.0 / parts;  // the paper's M = 2/P (algorithm step 2)
+  if (std::fabs(t - m) <= 1e-9 * m) return PartitionCase::exact;
+  return t > m ? PartitionCase::steep : PartitionCase::shallow;
+}
+
+CutAxis default_cut_axis(const ViewFactorization& f) {
+  return std::fabs(f.shear_i) > std::fabs(f.shear_j) ? CutAxis::u : CutAxis::v;
+}
+
+CutAxis resolve_cut_axis(const ViewFactorization& f, const PartitionOptions& o) {
+  return o.cut_axis ? *o.cut_axis : default_cut_axis(f);
+}
+
+}  // namespace sw

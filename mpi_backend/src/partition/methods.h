@@ -1,0 +1,46 @@
+// methods.h: the partition methods, one per file, all with the PartitionFn signature (chosen in select.cpp).
+#pragma once
+
+#include <vector>
+
+#include "partition/column_cost.h"
+#include "partition/cut_frame.h"
+#include "partition/partition.h"
+
+namespace sw {
+
+Partition partition_slice(const ViewFactorization& f, const PartitionOptions& o);        // slice.cpp
+Partition partition_volume(const ViewFactorization& f, const PartitionOptions& o);       // volume.cpp
+Partition partition_sheared(const ViewFactorization& f, const PartitionOptions& o);      // sheared.cpp
+Partition partition_1d(const ViewFactorization& f, const PartitionOptions& o);           // partition_1d.cpp
+Partition partition_2d(const ViewFactorization& f, const PartitionOptions& o);           // partition_2d.cpp
+Partition partition_1d_balanced(const ViewFactorization& f, const PartitionOptions& o);  // balanced.cpp
+Partition partition_2d_balanced(const ViewFactorization& f, const PartitionOptions& o);  // balanced.cpp
+
+// What the 1d/2d cuts equalize.
+enum class CutWeight {
+  voxels,          // raw voxel count (the paper)
+  nontransparent,  // non-transparent voxels (balanced.cpp), raw voxels breaking ties
+};
+
+// Strip boundaries b_0 = 0 .. b_parts = extent along the cut axis.
+std::vector<int> strip_cuts(const CutFrame& fr, const ColumnCost& cost, int parts, CutWeight w);  // partition_1d.cpp
+// Slab boundaries k_0 = 0 .. k_parts = nk inside strip `strip`.
+std::vector<int> slab_cuts(const CutFrame& fr, const ColumnCost& cost, Range strip, int parts,
+                           CutWeight w);  // partition_2d.cpp
+// The balanced weights (balanced.cpp).
+std::vector<int> balanced_strip_cuts(const CutFrame& fr, const ColumnCost& cost, int parts);
+std::vector<int> balanced_slab_cuts(const CutFrame& fr, const ColumnCost& cost, Range strip, int parts);
+
+// The 1d and 2d builders behind both weightings.
+Partition build_1d(const ViewFactorization& f, const PartitionOptions& o, const char* name, CutWeight w);
+Partition build_2d(const ViewFactorization& f, const PartitionOptions& o, const char* name, CutWeight w);
+
+// Sets final_lo/final_hi/owns_final of merge strips given in strip order.
+void assign_strip_ownership(const std::vector<Module*>& strips);
+
+// Gives the non-empty modules (in rank order) equal-width final tiles of the
+// intermediate image (over / binary_swap methods); empty modules own nothing.
+void assign_tiles(Partition& p);
+
+}  // namespace sw

@@ -1,0 +1,29 @@
+// sheared.cpp: sheared volume data partitioning (Amin et al.): equal-width strips of the intermediate image.
+//
+// Strip p owns columns [floor(p W / P), floor((p+1) W / P)) of the W-wide
+// intermediate image (along the cut axis) with every slice; strips are disjoint,
+// their voxel counts are not equal (the end strips cut the sheared volume's
+// triangles). Merge compositing.
+#include "partition/methods.h"
+
+namespace sw {
+
+Partition partition_sheared(const ViewFactorization& f, const PartitionOptions& o) {
+  CutFrame fr = make_cut_frame(f, resolve_cut_axis(f, o));
+  ColumnCost cost = column_cost_for(f, fr.axis, o.cost);
+  const int P = o.ranks;
+  Partition part = partition_header("sheared", fr, Compositing::merge, Grid{1, P});
+  std::vector<int> b = equal_width_cuts(fr.extent, P);
+  for (int p = 0; p < P; ++p) {
+    Module m = strip_module(fr, cost, Range{b[p], b[p + 1]}, Range{0, fr.nk});
+    m.rank = p;
+    m.col = p;
+    part.modules.push_back(std::move(m));
+  }
+  std::vector<Module*> strips;
+  for (Module& m : part.modules) strips.push_back(&m);
+  assign_strip_ownership(strips);
+  return part;
+}
+
+}  // namespace sw
