@@ -119,8 +119,10 @@ std::vector<uint16_t> compute_normals(const Volume& v) {
 
 void build_frame_tables(const ClassificationTable& t, double d, const Mat3& world_from_physical, FrameTables* out) {
   const size_t n = t.alpha.size();
-  out->grey.resize(2 * n);
-  out->rgba.resize(4 * n);
+  // One extra all-zero entry: the compositor reads transparent voxels as it.
+  out->transparent_class = static_cast<uint16_t>(n);
+  out->grey.assign(2 * (n + 1), 0.0f);
+  out->rgba.assign(4 * (n + 1), 0.0f);
   for (size_t c = 0; c < n; ++c) {
     float a = corrected_alpha(t.alpha[c], d);  // Lacroute's opacity correction, safe form
     const auto& rgb = t.rgb[c];

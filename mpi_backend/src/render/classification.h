@@ -21,7 +21,7 @@
 
 namespace sw {
 
-constexpr int kMaxClasses = 4096;          // class table entries at most (12 bits)
+constexpr int kMaxClasses = 4096;          // class table entries at most (12 bits); one more is the transparent class
 constexpr int kNormalBits = 7;             // octahedral normal: 7 bits per coordinate
 constexpr int kNormalCount = 1 << (2 * kNormalBits);  // 16384 quantised directions
 constexpr uint16_t kNoNormal = kNormalCount;          // zero gradient: lit as unshaded
@@ -64,6 +64,7 @@ std::vector<uint16_t> compute_normals(const Volume& v);
 
 // Per-view tables. Entries are premultiplied and corrected for sample_length.
 struct FrameTables {
+  uint16_t transparent_class = 0;          // extra last class whose entries are all zero
   std::vector<float> grey;                 // per class: {L*alpha_d, alpha_d}
   std::vector<float> rgba;                 // per class: {r*alpha_d, g*alpha_d, b*alpha_d, alpha_d}
   std::vector<float> shade;                // per normal code (kNormalCount+1): {diffuse factor, specular term}

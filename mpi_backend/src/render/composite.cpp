@@ -7,12 +7,29 @@
 #include <algorithm>
 #include <climits>
 #include <cmath>
+#include <cstring>
 
 namespace sw {
 
 namespace {
 
-// Premultiplied, corrected sample of one voxel record: C floats, alpha last.
+// Samples are held in a 4-float SIMD vector (GCC/Clang vector extension; one
+// SSE register), C lanes used, alpha in lane C-1: the blend and the over
+// operator are then one vector instruction each instead of C scalar ones.
+typedef float v4 __attribute__((vector_size(16)));
+
+template <int C>
+inline v4 load_sample(const float* p) {
+  v4 r = {0, 0, 0, 0};
+  std::memcpy(&r, p, C * sizeof(float));
+  return r;
+}
+template <int C>
+inline void store_sample(float* p, v4 x) {
+  std::memcpy(p, &x, C * sizeof(float));
+}
+
+// Premultiplied, corrected sample of one voxel record.
 template <class Voxel, int C>
 struct VoxelFetch;
 
@@ -20,10 +37,7 @@ template <int C>
 struct VoxelFetch<VoxelUnshaded, C> {
   const float* table;  // per class: C floats
   explicit VoxelFetch(const FrameTables& t) : table(C == 2 ? t.grey.data() : t.rgba.data()) {}
-  inline void operator()(const VoxelUnshaded& v, float* out) const {
-    const float* e = table + size_t(v.cls) * C;
-    for (int c = 0; c < C; ++c) out[c] = e[c];
-  }
+  inline v4 operator()(const VoxelUnshaded& v) const { return load_sample<C>(table + size_t(v.cls) * C); }
 };
 
 template <int C>
@@ -31,45 +45,63 @@ struct VoxelFetch<VoxelShaded, C> {
   const float* table;  // per class: C floats
   const float* shade;  // per normal: {diffuse factor, specular term}
   explicit VoxelFetch(const FrameTables& t) : table(C == 2 ? t.grey.data() : t.rgba.data()), shade(t.shade.data()) {}
-  inline void operator()(const VoxelShaded& v, float* out) const {
-    const float* e = table + size_t(v.cls) * C;
+  inline v4 operator()(const VoxelShaded& v) const {
+    const v4 e = load_sample<C>(table + size_t(v.cls) * C);
     const float* s = shade + size_t(v.normal) * 2;
+    // shaded colour = colour * alpha * diffuse + alpha * specular (premultiplied); alpha unchanged
     const float a = e[C - 1];
-    // shaded colour = colour * alpha * diffuse + alpha * specular (premultiplied)
-    for (int c = 0; c < C - 1; ++c) out[c] = e[c] * s[0] + a * s[1];
-    out[C - 1] = a;
+    v4 mul, add;
+    if constexpr (C == 4) {
+      mul = v4{s[0], s[0], s[0], 1.0f};
+      add = v4{s[1], s[1], s[1], 0.0f} * a;
+    } else {
+      mul = v4{s[0], 1.0f, 0.0f, 0.0f};
+      add = v4{s[1] * a, 0.0f, 0.0f, 0.0f};
+    }
+    return e * mul + add;
   }
 };
 
-// Reads voxels of one RLE line at non-decreasing i; transparent reads as 0.
-template <class Voxel, int C>
+// Reads one RLE line at non-decreasing i. Transparent voxels read as the
+// table's transparent class, so the pixel loop needs no branch per voxel:
+// between two run boundaries the voxel pointer advances by a fixed stride
+// (1 inside a run, 0 on the transparent record outside).
+template <class Voxel>
 struct LineReader {
-  const Run* run = nullptr;     // current run
+  const Run* run = nullptr;     // first run whose end is beyond the last position asked
   const Run* end = nullptr;     // one past the line's last run
   const Voxel* voxels = nullptr;
-  int last_i = INT_MIN;         // index of the last read
-  float last[C] = {};           // its value
+  const Voxel* transparent = nullptr;  // record that fetches as all zeros
 
-  inline void read(const VoxelFetch<Voxel, C>& fetch, int i, float* out) {
+  // Pointer, stride and the first i where they stop being valid, for voxel i.
+  inline const Voxel* at(int i, int* stride, int* valid_until) {
     while (run < end && run->end <= i) ++run;
-    if (run == end || i < run->begin) {
-      for (int c = 0; c < C; ++c) out[c] = 0.0f;
-    } else {
-      fetch(voxels[run->data + (i - run->begin)], out);
+    if (run == end) {
+      *stride = 0;
+      *valid_until = INT_MAX / 4;  // no more runs (headroom for the + io below)
+      return transparent;
     }
-  }
-  // Values at i-1 (left) and i (right); reuses the previous read when i advanced by one.
-  inline void pair(const VoxelFetch<Voxel, C>& fetch, int i, float* left, float* right) {
-    if (last_i == i - 1) {
-      for (int c = 0; c < C; ++c) left[c] = last[c];
-    } else {
-      read(fetch, i - 1, left);
+    if (i < run->begin) {
+      *stride = 0;
+      *valid_until = run->begin;
+      return transparent;
     }
-    read(fetch, i, right);
-    for (int c = 0; c < C; ++c) last[c] = right[c];
-    last_i = i;
+    *stride = 1;
+    *valid_until = run->end;
+    return voxels + run->data + (i - run->begin);
   }
 };
+
+template <class Voxel>
+Voxel transparent_voxel(const FrameTables& t);
+template <>
+VoxelUnshaded transparent_voxel<VoxelUnshaded>(const FrameTables& t) {
+  return {t.transparent_class};
+}
+template <>
+VoxelShaded transparent_voxel<VoxelShaded>(const FrameTables& t) {
+  return {t.transparent_class, kNoNormal};
+}
 
 // A span [begin, end) of intermediate pixels that some run touches.
 struct Span {
@@ -89,15 +121,13 @@ template <class Voxel, int C>
 void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, const FrameTables& tables, float ert,
                     int k_begin, int k_end, IntermediateImage& img, CompositeStats* stats) {
   const VoxelFetch<Voxel, C> fetch(tables);
+  const Voxel transparent = transparent_voxel<Voxel>(tables);  // fetches as zeros
   const int u_lo = img.u0, u_hi = img.u0 + img.width;  // window, global u
   const int v_lo = img.v0, v_hi = img.v0 + img.height;
   uint64_t composited = 0, skipped = 0;
   // Scratch for the merged spans of two lines; sized once per call.
-  std::vector<Span> spans;
-  size_t max_runs_per_line = 0;
-  for (size_t l = 0; l + 1 < rle.line_runs.size(); ++l)
-    max_runs_per_line = std::max<size_t>(max_runs_per_line, rle.line_runs[l + 1] - rle.line_runs[l]);
-  spans.resize(2 * max_runs_per_line + 2);
+  thread_local std::vector<Span> spans;
+  spans.resize(2 * size_t(rle.max_line_runs) + 2);  // grows once, then reused
 
   k_begin = std::max(k_begin, rle.k_begin);
   k_end = std::min(k_end, rle.k_end);
@@ -117,56 +147,101 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
       const int ja = v - jo - 1, jb = v - jo;
       const bool has_a = fv > 0 && rle.has_line(ja, k);
       const bool has_b = rle.has_line(jb, k);
-      LineReader<Voxel, C> ra, rb;
+      if (!has_a && !has_b) continue;
+      float* row = img.row(v - v_lo);
+      int32_t* links = img.links(v - v_lo);
+      if (find_open(links, 0) >= img.width) {  // the whole row is opaque already
+        skipped += img.width;
+        continue;
+      }
+      LineReader<Voxel> ra, rb;
       int na = 0, nb = 0;
       if (has_a) {
         size_t li = rle.line_index(ja, k);
         ra.run = rle.runs.data() + rle.line_runs[li];
         ra.end = rle.runs.data() + rle.line_runs[li + 1];
-        ra.voxels = rle.voxels.data();
         line_spans(ra.run, ra.end, io, reach, u_lo, u_hi, spans.data(), &na);
       }
       if (has_b) {
         size_t li = rle.line_index(jb, k);
         rb.run = rle.runs.data() + rle.line_runs[li];
         rb.end = rle.runs.data() + rle.line_runs[li + 1];
-        rb.voxels = rle.voxels.data();
         line_spans(rb.run, rb.end, io, reach, u_lo, u_hi, spans.data() + na, &nb);
       }
       if (na + nb == 0) continue;
-      // Merge the two sorted span lists in place into their union.
-      if (na && nb) std::inplace_merge(spans.begin(), spans.begin() + na, spans.begin() + na + nb,
-                                       [](const Span& x, const Span& y) { return x.begin < y.begin; });
-      float* row = img.row(v - v_lo);
-      int32_t* links = img.links(v - v_lo);
-      int s = 0;
-      const int total = na + nb;
-      while (s < total) {
-        int b = spans[s].begin, e = spans[s].end;
-        while (++s < total && spans[s].begin <= e) e = std::max(e, spans[s].end);
-        // Composite pixels [b, e), skipping opaque ones.
+      ra.voxels = rb.voxels = rle.voxels.data();
+      ra.transparent = rb.transparent = &transparent;
+      // Union of the two sorted span lists (A at [0, na), B at [na, na+nb)),
+      // merged by begin and coalesced as it goes: no allocation, one pass.
+      const Span* sa = spans.data();
+      const Span* sb = spans.data() + na;
+      const Span* const ea = sa + na;
+      const Span* const eb = sb + nb;
+      while (sa < ea || sb < eb) {
+        const Span* take = (sb == eb || (sa < ea && sa->begin <= sb->begin)) ? sa++ : sb++;
+        int b = take->begin, e = take->end;
+        while (true) {  // absorb every span that starts inside [b, e)
+          if (sa < ea && sa->begin <= e) e = std::max(e, (sa++)->end);
+          else if (sb < eb && sb->begin <= e) e = std::max(e, (sb++)->end);
+          else break;
+        }
+        // Composite pixels [b, e), skipping opaque ones. Each step reads the
+        // voxels i = u - io of both lines; the i-1 values are carried over
+        // from the previous step, so every voxel is fetched once per row.
         int u = b;
         while (true) {
           int open = find_open(links, u - u_lo) + u_lo;
           skipped += open - u;
           u = open;
           if (u >= e) break;
-          const int i = u - io;  // voxel i feeds u with weight (1-fu), voxel i-1 with fu
-          float al[C], ar[C], bl[C], br[C];
-          if (has_a) ra.pair(fetch, i, al, ar);
-          else for (int c = 0; c < C; ++c) al[c] = ar[c] = 0.0f;
-          if (has_b) rb.pair(fetch, i, bl, br);
-          else for (int c = 0; c < C; ++c) bl[c] = br[c] = 0.0f;
-          float sample[C];
-          for (int c = 0; c < C; ++c) sample[c] = w_al * al[c] + w_ar * ar[c] + w_bl * bl[c] + w_br * br[c];
-          if (sample[C - 1] > 0.0f) {
-            float* px = row + size_t(u - u_lo) * C;
-            const float t = 1.0f - px[C - 1];  // transmittance so far
-            for (int c = 0; c < C; ++c) px[c] += t * sample[c];
-            ++composited;
-            if (px[C - 1] >= ert) links[u - u_lo] = u - u_lo + 1;  // now opaque: link past it
+          int i = u - io;  // voxel i feeds u with weight (1-fu), voxel i-1 with fu
+          int stride_a, stride_b, until_a, until_b, dummy_stride, dummy_until;
+          v4 al = fetch(*ra.at(i - 1, &dummy_stride, &dummy_until));
+          v4 bl = fetch(*rb.at(i - 1, &dummy_stride, &dummy_until));
+          const Voxel* pa = ra.at(i, &stride_a, &until_a);
+          const Voxel* pb = rb.at(i, &stride_b, &until_b);
+          bool restart = false;
+          while (true) {
+            // Segment [u, seg_end): both line pointers advance by fixed strides.
+            const int seg_end = std::min(e, std::min(until_a, until_b) + io);
+            for (; u < seg_end; ++u, ++i, pa += stride_a, pb += stride_b) {
+              if (links[u - u_lo] != u - u_lo) {
+                // Opaque: jump to the next open pixel. Inside the segment the
+                // pointers move by stride; the carried i-1 values are re-read
+                // (u2-1 >= u lies in the same run or gap, so pa - stride is valid).
+                const int u2 = find_open(links, u - u_lo) + u_lo;
+                skipped += u2 - u;
+                if (u2 >= seg_end) {  // past this segment: set the lines up afresh
+                  u = u2;
+                  restart = true;
+                  break;
+                }
+                const int d = u2 - u;
+                u = u2;
+                i += d;
+                pa += d * stride_a;
+                pb += d * stride_b;
+                al = fetch(*(pa - stride_a));
+                bl = fetch(*(pb - stride_b));
+              }
+              const v4 ar = fetch(*pa), br = fetch(*pb);
+              const v4 sample = w_al * al + w_ar * ar + w_bl * bl + w_br * br;
+              al = ar;
+              bl = br;
+              if (sample[C - 1] > 0.0f) {
+                float* px = row + size_t(u - u_lo) * C;
+                v4 acc = load_sample<C>(px);
+                acc += (1.0f - acc[C - 1]) * sample;  // over: I += (1 - I_alpha) S
+                store_sample<C>(px, acc);
+                ++composited;
+                if (acc[C - 1] >= ert) links[u - u_lo] = u - u_lo + 1;  // now opaque: link past it
+              }
+            }
+            if (restart || u >= e) break;
+            // A run boundary: refresh the pointer of the line(s) that crossed it.
+            if (i >= until_a) pa = ra.at(i, &stride_a, &until_a);
+            if (i >= until_b) pb = rb.at(i, &stride_b, &until_b);
           }
-          ++u;
         }
       }
     }

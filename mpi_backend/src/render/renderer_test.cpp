@@ -77,8 +77,9 @@ double max_abs_diff(const Image& a, const Image& b) {
 
 TEST(Renderer, MatchesDenseReferenceGreyAndColour) {
   Volume vol = test::make_blobs(23, 19, 17, {1, 1.5, 0.8});
-  for (bool colour : {false, true}) {
-    TransferFunction tf = test::ramp_tf(colour, false);
+  for (int variant : {0, 1, 2}) {  // grey ramp, colour ramp, opaque step (exercises opaque-pixel skipping)
+    bool colour = variant == 1;
+    TransferFunction tf = variant == 2 ? step_tf(60, 1.0) : test::ramp_tf(colour, false);
     Renderer r(share(vol));
     r.set_transfer_function(tf);
     for (double az : {0.0, 17.0, 45.0, 100.0, 200.0, 300.0})

@@ -73,6 +73,8 @@ RleVolume<Voxel> encode_rle(const EncodeInput& in) {
     }
   }
   r.line_runs.push_back(static_cast<uint32_t>(r.runs.size()));
+  for (size_t l = 0; l + 1 < r.line_runs.size(); ++l)
+    r.max_line_runs = std::max(r.max_line_runs, r.line_runs[l + 1] - r.line_runs[l]);
   return r;
 }
 

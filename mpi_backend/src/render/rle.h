@@ -47,6 +47,7 @@ struct RleVolume {
   std::vector<Run> runs;                   // all runs, line by line
   std::vector<Voxel> voxels;               // non-transparent voxels, run by run
   uint64_t stored_voxels = 0;              // voxels inside the stored range (transparent or not)
+  uint32_t max_line_runs = 0;              // most runs in one line (sizes the compositor's scratch)
 
   bool has_line(int j, int k) const { return j >= j_begin && j < j_end && k >= k_begin && k < k_end; }
   size_t line_index(int j, int k) const { return size_t(k - k_begin) * (j_end - j_begin) + (j - j_begin); }

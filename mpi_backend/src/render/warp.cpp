@@ -3,6 +3,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 
 namespace sw {
 
@@ -25,40 +26,62 @@ void column_range(double slope, double at0, double lo, double hi, int width, int
   if (*c1 < *c0) *c1 = *c0;
 }
 
+typedef float v4 __attribute__((vector_size(16)));  // C lanes used, alpha in lane C-1
+
+template <int C>
+inline v4 load_px(const float* p) {
+  v4 r = {0, 0, 0, 0};
+  std::memcpy(&r, p, C * sizeof(float));
+  return r;
+}
+
 template <int C>
 void warp_impl(const IntermediateImage& inter, const ViewFactorization& f, const WarpOwnership& own, Image& out,
                int row_begin, int row_end) {
   const Affine2 ifi = f.image_from_intermediate.inverse();  // intermediate_from_image
   const int w = inter.width, h = inter.height;
   const double u_lo = inter.u0, u_hi = inter.u0 + w, v_lo = inter.v0, v_hi = inter.v0 + h;
+  const bool owns_all = own.begin == INT_MIN && own.end == INT_MAX;
+  const v4 zero = {0, 0, 0, 0};
   row_end = std::min(row_end, out.height);
   for (int r = std::max(row_begin, 0); r < row_end; ++r) {
-    // u(c) = a*(c+0.5) + b*(r+0.5) + e: restrict to columns that can see the window.
+    // u(c) = a*(c+0.5) + [b*(r+0.5) + e], the bracket once per row: every
+    // renderer and rank evaluates exactly this expression for pixel (c, r).
+    const double u_row = ifi.b * (r + 0.5) + ifi.e, v_row = ifi.d * (r + 0.5) + ifi.f;
     int c0 = 0, c1 = out.width;
-    column_range(ifi.a, ifi.a * 0.5 + ifi.b * (r + 0.5) + ifi.e, u_lo, u_hi, out.width, &c0, &c1);
-    column_range(ifi.c, ifi.c * 0.5 + ifi.d * (r + 0.5) + ifi.f, v_lo, v_hi, out.width, &c0, &c1);
+    column_range(ifi.a, ifi.a * 0.5 + u_row, u_lo, u_hi, out.width, &c0, &c1);
+    column_range(ifi.c, ifi.c * 0.5 + v_row, v_lo, v_hi, out.width, &c0, &c1);
     for (int c = c0; c < c1; ++c) {
-      double u, v;
-      intermediate_coords(ifi, c, r, &u, &v);
+      const double u = ifi.a * (c + 0.5) + u_row, v = ifi.c * (c + 0.5) + v_row;
       const double fu_floor = std::floor(u), fv_floor = std::floor(v);
-      const double owned_at = own.axis == 0 ? fu_floor : fv_floor;
-      if (owned_at < own.begin || owned_at >= own.end) continue;
+      if (!owns_all) {
+        const double owned_at = own.axis == 0 ? fu_floor : fv_floor;
+        if (owned_at < own.begin || owned_at >= own.end) continue;
+      }
       // Local pixel indices and weights.
       const int x0 = static_cast<int>(fu_floor) - inter.u0, y0 = static_cast<int>(fv_floor) - inter.v0;
       if (x0 < -1 || x0 >= w || y0 < -1 || y0 >= h) continue;
       const float tx = static_cast<float>(u - fu_floor), ty = static_cast<float>(v - fv_floor);
-      float acc[C] = {};
-      const float wts[4] = {(1 - tx) * (1 - ty), tx * (1 - ty), (1 - tx) * ty, tx * ty};
-      const int xs[4] = {x0, x0 + 1, x0, x0 + 1}, ys[4] = {y0, y0, y0 + 1, y0 + 1};
-      for (int q = 0; q < 4; ++q) {
-        if (xs[q] < 0 || xs[q] >= w || ys[q] < 0 || ys[q] >= h) continue;
-        const float* p = inter.row(ys[q]) + size_t(xs[q]) * C;
-        for (int ch = 0; ch < C; ++ch) acc[ch] += wts[q] * p[ch];
+      v4 p00, p10, p01, p11;
+      if (x0 >= 0 && y0 >= 0 && x0 + 1 < w && y0 + 1 < h) {  // interior: no per-tap test
+        const float* q0 = inter.row(y0) + size_t(x0) * C;
+        const float* q1 = q0 + size_t(w) * C;
+        p00 = load_px<C>(q0);
+        p10 = load_px<C>(q0 + C);
+        p01 = load_px<C>(q1);
+        p11 = load_px<C>(q1 + C);
+      } else {
+        auto tap = [&](int x, int y) { return (x < 0 || x >= w || y < 0 || y >= h) ? zero : load_px<C>(inter.row(y) + size_t(x) * C); };
+        p00 = tap(x0, y0);
+        p10 = tap(x0 + 1, y0);
+        p01 = tap(x0, y0 + 1);
+        p11 = tap(x0 + 1, y0 + 1);
       }
+      const v4 acc = (1 - ty) * ((1 - tx) * p00 + tx * p10) + ty * ((1 - tx) * p01 + tx * p11);
       float* o = out.pixel(c, r);
       const float a = std::clamp(acc[C - 1], 0.0f, 1.0f);
       // Shaded colour can exceed alpha (specular): clamp to a valid premultiplied value.
-      if (C == 2) {
+      if constexpr (C == 2) {
         const float l = std::clamp(acc[0], 0.0f, a);
         o[0] = o[1] = o[2] = l;
       } else {
