@@ -8,15 +8,15 @@ namespace sw {
 namespace {
 
 template <class Voxel>
-Voxel make_voxel(const EncodeInput& in, size_t n);
+Voxel make_voxel(uint16_t cls, uint16_t normal);
 
 template <>
-VoxelUnshaded make_voxel<VoxelUnshaded>(const EncodeInput& in, size_t n) {
-  return {in.classes[n]};
+VoxelUnshaded make_voxel<VoxelUnshaded>(uint16_t cls, uint16_t) {
+  return {cls};
 }
 template <>
-VoxelShaded make_voxel<VoxelShaded>(const EncodeInput& in, size_t n) {
-  return {in.classes[n], in.normals ? in.normals[n] : kNoNormal};
+VoxelShaded make_voxel<VoxelShaded>(uint16_t cls, uint16_t normal) {
+  return {cls, normal};
 }
 
 }  // namespace
@@ -46,25 +46,38 @@ RleVolume<Voxel> encode_rle(const EncodeInput& in) {
   for (int k = r.k_begin; k < r.k_end; ++k) {
     for (int j = r.j_begin; j < r.j_end; ++j) {
       r.line_runs.push_back(static_cast<uint32_t>(r.runs.size()));
-      int i0 = 0, i1 = r.ni;
+      // The line's voxels: from the dense array, or from a module's storage.
+      LineData line;
+      if (in.line_source) {
+        line = in.line_source(j, k);
+      } else {
+        size_t base = j * sj + k * sk;  // voxel (0, j, k)
+        line.cls = in.classes + base;
+        line.nrm = in.normals ? in.normals + base : nullptr;
+        line.stride = static_cast<ptrdiff_t>(si);
+        line.i_begin = 0;
+        line.i_end = r.ni;
+      }
+      int i0 = std::max(line.i_begin, 0), i1 = std::min(line.i_end, r.ni);
       if (in.line_range) {
-        in.line_range(j, k, &i0, &i1);
-        i0 = std::max(i0, 0);
-        i1 = std::min(i1, r.ni);
+        int a = 0, b = r.ni;
+        in.line_range(j, k, &a, &b);
+        i0 = std::max(i0, a);
+        i1 = std::min(i1, b);
       }
       if (i0 >= i1) continue;
       r.stored_voxels += i1 - i0;
-      size_t base = j * sj + k * sk;  // voxel (0, j, k)
+      const ptrdiff_t st = line.stride;
       int i = i0;
       while (i < i1) {
         // Skip a transparent run.
-        while (i < i1 && alpha[in.classes[base + i * si]] <= min_opacity) ++i;
+        while (i < i1 && alpha[line.cls[i * st]] <= min_opacity) ++i;
         if (i >= i1) break;
         Run run{i, i, static_cast<uint32_t>(r.voxels.size())};
         while (i < i1) {
-          size_t n = base + i * si;
-          if (alpha[in.classes[n]] <= min_opacity) break;
-          r.voxels.push_back(make_voxel<Voxel>(in, n));
+          const uint16_t c = line.cls[i * st];
+          if (alpha[c] <= min_opacity) break;
+          r.voxels.push_back(make_voxel<Voxel>(c, line.nrm ? line.nrm[i * st] : kNoNormal));
           ++i;
         }
         run.end = i;

@@ -56,6 +56,17 @@ struct RleVolume {
   }
 };
 
+// Where the classified voxels of line (j, k) live when they are not one dense
+// x-fastest array (a rank's module storage): class of voxel i is cls[i * stride],
+// its normal nrm[i * stride] (nrm may be null), valid for i in [i_begin, i_end).
+struct LineData {
+  const uint16_t* cls = nullptr;           // class of voxel i = 0 (virtual origin; only [i_begin, i_end) is read)
+  const uint16_t* nrm = nullptr;           // normal code of voxel i = 0, or null
+  ptrdiff_t stride = 1;                    // elements between voxels i and i+1
+  int i_begin = 0, i_end = 0;              // stored voxels of the line
+};
+using LineSource = std::function<LineData(int j, int k)>;
+
 // Input of an encoding: per-voxel class indices (x fastest), optional
 // normals (needed for VoxelShaded), the classification (a voxel is
 // transparent when alpha[cls] <= min_opacity), and the axis permutation.
@@ -69,6 +80,7 @@ struct EncodeInput {
   int j_begin = 0, j_end = -1;             // line range to encode (-1: all)
   int k_begin = 0, k_end = -1;             // slice range to encode (-1: all)
   LineRange line_range;                    // optional per-line i range
+  LineSource line_source;                  // optional: voxels come from here instead of classes/normals
 };
 
 template <class Voxel>
