@@ -38,7 +38,7 @@ function(sw_sources out)
   set(${out} ${files} PARENT_SCOPE)
 endfunction()
 
-set(SW_CORE_DIRS "view;render;partition;composite;comm" CACHE STRING "source folders of swcore (developer builds may narrow it)")
+set(SW_CORE_DIRS "view;render;partition;composite;comm;protocol;distribution" CACHE STRING "source folders of swcore (developer builds may narrow it)")
 sw_sources(CORE_SOURCES ${SW_CORE_DIRS})
 add_library(swcore STATIC ${CORE_SOURCES})
 target_include_directories(swcore PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src)

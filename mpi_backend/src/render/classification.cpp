@@ -93,11 +93,15 @@ Vec3 decode_normal(uint16_t code) {
   return normalize({px, py, pz});
 }
 
-std::vector<uint16_t> compute_normals(const Volume& v) {
-  const int nx = v.dims[0], ny = v.dims[1], nz = v.dims[2];
-  std::vector<uint16_t> out(v.voxel_count());
-  // d/dx by central differences, one-sided at the borders; divided by the
-  // spacing so the gradient is in physical units.
+std::vector<uint16_t> compute_normals(const Volume& v) { return compute_normals_slab(v, 0, v.dims[2], 0, v.dims[2]); }
+
+std::vector<uint16_t> compute_normals_slab(const Volume& slab, int slab_z0, int nz, int z_begin, int z_end) {
+  const int nx = slab.dims[0], ny = slab.dims[1];
+  std::vector<uint16_t> out(size_t(nx) * ny * std::max(0, z_end - z_begin));
+  // d/dx by central differences, one-sided at the volume's borders; divided
+  // by the spacing so the gradient is in physical units. Positions are
+  // global, so a rank's slab (with one halo slice each side) gets exactly
+  // the normals the whole volume would.
   auto diff = [](const float* p, int pos, int n, size_t stride, double h) -> double {
     if (n == 1) return 0.0;
     if (pos == 0) return (p[stride] - p[0]) / h;
@@ -105,14 +109,15 @@ std::vector<uint16_t> compute_normals(const Volume& v) {
     return (p[stride] - p[-static_cast<ptrdiff_t>(stride)]) / (2 * h);
   };
   const size_t sy = nx, sz = size_t(nx) * ny;
-  for (int z = 0; z < nz; ++z)
+  size_t o = 0;
+  for (int z = z_begin; z < z_end; ++z)
     for (int y = 0; y < ny; ++y)
-      for (int x = 0; x < nx; ++x) {
-        size_t n = v.index(x, y, z);
-        const float* p = &v.data[n];
-        Vec3 g{diff(p, x, nx, 1, v.spacing.x), diff(p, y, ny, sy, v.spacing.y), diff(p, z, nz, sz, v.spacing.z)};
+      for (int x = 0; x < nx; ++x, ++o) {
+        const float* p = &slab.data[slab.index(x, y, z - slab_z0)];
+        Vec3 g{diff(p, x, nx, 1, slab.spacing.x), diff(p, y, ny, sy, slab.spacing.y),
+               diff(p, z, nz, sz, slab.spacing.z)};
         // The surface normal points down the gradient (from dense to empty).
-        out[n] = encode_normal(-1.0 * g);
+        out[o] = encode_normal(-1.0 * g);
       }
   return out;
 }

@@ -61,6 +61,10 @@ Vec3 decode_normal(uint16_t code);
 // differences (one-sided at the borders) in physical units, i.e. divided by
 // the spacing, so anisotropic voxels get correct normals.
 std::vector<uint16_t> compute_normals(const Volume& v);
+// The same for slices z in [z_begin, z_end) of a volume nz slices deep, from
+// `slab`, which holds slices [slab_z0, slab_z0 + slab.dims[2]) including one
+// halo slice on each side where the volume has one.
+std::vector<uint16_t> compute_normals_slab(const Volume& slab, int slab_z0, int nz, int z_begin, int z_end);
 
 // Per-view tables. Entries are premultiplied and corrected for sample_length.
 struct FrameTables {

@@ -28,6 +28,7 @@ const char* mime_type(ImageFormat f) {
     case ImageFormat::jpeg: return "image/jpeg";
     case ImageFormat::tiff_float: return "image/tiff";
     case ImageFormat::raw_rgba8: return "application/octet-stream";
+    case ImageFormat::raw_float: return "application/octet-stream";
   }
   return "application/octet-stream";
 }
@@ -36,6 +37,16 @@ std::vector<unsigned char> encode_image(const Image& img, ImageFormat format, in
   if (format == ImageFormat::raw_rgba8) {
     std::vector<uint8_t> px = to_rgba8(img);
     return std::vector<unsigned char>(px.begin(), px.end());
+  }
+  if (format == ImageFormat::raw_float) {
+    std::vector<unsigned char> out(img.rgba.size() * sizeof(float));
+    float* f = reinterpret_cast<float*>(out.data());
+    for (size_t p = 0; p < img.rgba.size(); p += 4) {
+      float a = img.rgba[p + 3], inv = a > 0 ? 1.0f / a : 0.0f;
+      for (int c = 0; c < 3; ++c) f[p + c] = img.rgba[p + c] * inv;
+      f[p + 3] = a;
+    }
+    return out;
   }
   std::vector<unsigned char> bytes;
   OIIO::Filesystem::IOVecOutput sink(bytes);  // encode into memory

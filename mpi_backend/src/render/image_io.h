@@ -9,7 +9,8 @@
 
 namespace sw {
 
-enum class ImageFormat { png, jpeg, tiff_float, raw_rgba8 };
+// raw_rgba8: straight-alpha RGBA bytes; raw_float: straight-alpha RGBA float32 (little-endian), row 0 on top.
+enum class ImageFormat { png, jpeg, tiff_float, raw_rgba8, raw_float };
 
 // Format from a file name's extension (.png, .jpg/.jpeg, .tif/.tiff); throws
 // std::invalid_argument naming the extension otherwise.

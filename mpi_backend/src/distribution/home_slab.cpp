@@ -1,0 +1,101 @@
+// home_slab.cpp: partial reads of volume files and classification of one slab.
+#include "distribution/home_slab.h"
+
+#include <zlib.h>
+
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+
+namespace sw {
+
+namespace fs = std::filesystem;
+
+SlabRange home_slab(int nz, int ranks, int rank) {
+  SlabRange r;
+  r.z_begin = static_cast<int>(int64_t(rank) * nz / ranks);
+  r.z_end = static_cast<int>(int64_t(rank + 1) * nz / ranks);
+  return r;
+}
+
+int home_owner(int nz, int ranks, int z) {
+  // Inverse of home_slab: the largest r with floor(r*nz/P) <= z.
+  int r = static_cast<int>((int64_t(z) * ranks + ranks - 1) / nz);
+  while (r > 0 && home_slab(nz, ranks, r).z_begin > z) --r;
+  while (r + 1 < ranks && home_slab(nz, ranks, r + 1).z_begin <= z) ++r;
+  return r;
+}
+
+std::string raw_payload_path(const VolumeFileInfo& info, const std::string& cache_dir, size_t* offset) {
+  if (!info.gzip) {
+    *offset = info.header_bytes;
+    return info.path;
+  }
+  *offset = 0;
+  std::error_code ec;
+  auto size = fs::file_size(info.path, ec);
+  auto mtime = fs::last_write_time(info.path, ec).time_since_epoch().count();
+  fs::create_directories(cache_dir, ec);
+  fs::path cached = fs::path(cache_dir) / (info.name + "-" + std::to_string(size) + "-" + std::to_string(mtime) + ".raw");
+  const size_t expected = size_t(info.dims[0]) * info.dims[1] * info.dims[2] * scalar_size(info.dtype);
+  if (fs::is_regular_file(cached, ec) && fs::file_size(cached, ec) == expected) return cached.string();
+  // Decompress once, streaming (never the whole payload in memory).
+  gzFile in = gzopen(info.path.c_str(), "rb");
+  if (!in) throw VolumeError(info.path + ": cannot open gzip payload");
+  if (info.header_bytes) gzseek(in, static_cast<z_off_t>(info.header_bytes), SEEK_SET);
+  fs::path tmp = cached;
+  tmp += ".tmp" + std::to_string(::getpid());
+  std::ofstream out(tmp, std::ios::binary);
+  std::vector<char> buf(1 << 20);
+  size_t total = 0;
+  int n;
+  while (total < expected && (n = gzread(in, buf.data(), static_cast<unsigned>(std::min(buf.size(), expected - total)))) > 0) {
+    out.write(buf.data(), n);
+    total += n;
+  }
+  gzclose(in);
+  out.close();
+  if (total != expected) {
+    fs::remove(tmp, ec);
+    throw VolumeError(info.path + ": gzip payload is truncated: " + std::to_string(total) + " of " +
+                      std::to_string(expected) + " bytes");
+  }
+  fs::rename(tmp, cached);
+  return cached.string();
+}
+
+Volume read_slab(const VolumeFileInfo& info, const std::string& raw_path, size_t offset, int z_begin, int z_end) {
+  const size_t slice_bytes = size_t(info.dims[0]) * info.dims[1] * scalar_size(info.dtype);
+  const int depth = std::max(0, z_end - z_begin);
+  std::vector<unsigned char> bytes(slice_bytes * depth);
+  std::ifstream f(raw_path, std::ios::binary);
+  if (!f) throw VolumeError(raw_path + ": cannot open for reading");
+  f.seekg(static_cast<std::streamoff>(offset + slice_bytes * z_begin));
+  f.read(reinterpret_cast<char*>(bytes.data()), static_cast<std::streamsize>(bytes.size()));
+  if (static_cast<size_t>(f.gcount()) != bytes.size())
+    throw VolumeError(raw_path + ": payload is truncated: slices " + std::to_string(z_begin) + ".." +
+                      std::to_string(z_end) + " need bytes up to " + std::to_string(offset + slice_bytes * z_end));
+  VolumeFileInfo part = info;  // the same layout, `depth` slices deep
+  part.dims[2] = depth;
+  try {
+    return volume_from_bytes(part, bytes);
+  } catch (const VolumeError& e) {
+    // volume_from_bytes names slab-local z; say where the slab starts.
+    throw VolumeError(std::string(e.what()) + " (slab starting at z=" + std::to_string(z_begin) + ")");
+  }
+}
+
+HomeSlab classify_slab(const Volume& values, int values_z0, std::array<int, 3> dims, SlabRange range,
+                       const ClassQuantizer& q) {
+  HomeSlab h;
+  h.range = range;
+  h.dims = dims;
+  const size_t slice = size_t(dims[0]) * dims[1];
+  h.classes.resize(slice * range.size());
+  const float* src = values.data.data() + slice * (range.z_begin - values_z0);
+  for (size_t n = 0; n < h.classes.size(); ++n) h.classes[n] = q.index_of(src[n]);
+  h.normals = compute_normals_slab(values, values_z0, dims[2], range.z_begin, range.z_end);
+  return h;
+}
+
+}  // namespace sw

@@ -1,0 +1,71 @@
+// module_store.h: the classified voxels a rank keeps resident for its current module,
+// and the exchange that rebuilds them when the partition changes.
+//
+// A module needs, per slice k of its slab, a range of voxel lines along the
+// partition's cut axis (partition.h Module::needed, halo included); across
+// the cut axis it needs whole lines. So the store is one rectangle
+// [i0, i1) x [j0, j1) per slice, i fastest, one uint32 per voxel
+// (class | normal << 16).
+//
+// Repartitioning moves only voxels whose holder changed: a voxel the rank
+// needs comes from its own home slab, else from its previous module store,
+// else from the home slab's owner. Every rank can derive every other rank's
+// old and new layout (partitions are deterministic), so sender and receiver
+// agree on the voxel order without sending coordinates: both walk the
+// receiver's new layout slice by slice, line by line, voxel by voxel.
+#pragma once
+
+#include <array>
+#include <cstdint>
+#include <vector>
+
+#include "distribution/home_slab.h"
+#include "partition/partition.h"
+#include "render/rle.h"
+
+namespace sw {
+
+struct SliceRect {
+  int i0 = 0, i1 = 0, j0 = 0, j1 = 0;  // voxels [i0, i1) x [j0, j1) of one slice
+  size_t voxels() const { return (i1 > i0 && j1 > j0) ? size_t(i1 - i0) * (j1 - j0) : 0; }
+};
+
+// StoreLayout Definition: which voxels a rank stores for one partition.
+struct StoreLayout {
+  int axis_k = 2, axis_i = 0, axis_j = 1;  // object axes of k, i, j
+  int k_begin = 0, k_end = 0;              // slices stored
+  std::vector<SliceRect> rects;            // per slice k in [k_begin, k_end)
+
+  size_t voxels() const;
+  // True when voxel (x, y, z) is stored.
+  bool contains(int x, int y, int z) const;
+  bool operator==(const StoreLayout& o) const;
+  bool operator!=(const StoreLayout& o) const { return !(*this == o); }
+};
+
+// The layout a module needs (empty modules store nothing).
+StoreLayout layout_of(const Module& m, const Partition& p, const ViewFactorization& f);
+
+// ModuleStore Definition
+struct ModuleStore {
+  StoreLayout layout;                 // what is stored
+  std::vector<size_t> slice_offset;   // index of each slice's first voxel in `voxels`
+  std::vector<uint32_t> voxels;       // class | normal << 16, slice by slice, j rows, i fastest
+
+  size_t bytes() const { return voxels.size() * sizeof(uint32_t); }
+  // RLE line source over this store (render/rle.h).
+  LineSource line_source() const;
+};
+
+inline uint32_t pack_voxel(uint16_t cls, uint16_t normal) { return uint32_t(cls) | (uint32_t(normal) << 16); }
+
+// Sender side: the voxels of `home` that rank d needs under `new_d` and did
+// not already hold under `old_d`, in new_d's walk order.
+void pack_for_rank(const HomeSlab& home, const StoreLayout& new_d, const StoreLayout& old_d, std::vector<uint32_t>* out);
+
+// Receiver side: builds the new store from the home slab, the previous store
+// and the streams received from each rank (indexed by sender).
+ModuleStore assemble_store(const StoreLayout& layout, const HomeSlab& home, const ModuleStore& previous, int ranks,
+                           const std::vector<std::vector<uint32_t>>& received);
+
+}  // namespace sw

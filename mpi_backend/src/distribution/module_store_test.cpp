@@ -1,0 +1,132 @@
+// module_store_test.cpp: the exchange rebuilds every rank's module exactly and moves only what changed.
+#include "distribution/module_store.h"
+
+#include <gtest/gtest.h>
+
+#include "phantoms.h"
+#include "view/view.h"
+
+namespace sw {
+namespace {
+
+struct Truth {
+  Volume vol;
+  std::vector<uint16_t> classes, normals;
+};
+
+Truth make_truth(std::array<int, 3> dims) {
+  Truth t{test::make_blobs(dims[0], dims[1], dims[2], {1, 1.3, 0.9}), {}, {}};
+  ClassQuantizer q = make_quantizer(t.vol);
+  t.classes = quantize_volume(t.vol, q);
+  t.normals = compute_normals(t.vol);
+  return t;
+}
+
+// Home slabs built the way the pool does: each from its own slices plus a halo.
+std::vector<HomeSlab> make_homes(const Truth& t, int P) {
+  std::vector<HomeSlab> homes;
+  ClassQuantizer q = make_quantizer(t.vol);
+  const int nz = t.vol.dims[2];
+  for (int r = 0; r < P; ++r) {
+    SlabRange range = home_slab(nz, P, r);
+    int za = std::max(0, range.z_begin - 1), zb = std::min(nz, range.z_end + 1);
+    Volume part = t.vol;
+    part.dims[2] = std::max(0, zb - za);
+    part.data.assign(t.vol.data.begin() + t.vol.index(0, 0, za), t.vol.data.begin() + t.vol.index(0, 0, za) + part.voxel_count());
+    homes.push_back(classify_slab(part, za, t.vol.dims, range, q));
+  }
+  return homes;
+}
+
+// Runs one exchange among P simulated ranks; returns the voxels moved.
+size_t exchange(const std::vector<HomeSlab>& homes, std::vector<ModuleStore>& stores,
+                const std::vector<StoreLayout>& next) {
+  const int P = static_cast<int>(homes.size());
+  std::vector<std::vector<std::vector<uint32_t>>> inbox(P, std::vector<std::vector<uint32_t>>(P));
+  size_t moved = 0;
+  for (int s = 0; s < P; ++s)
+    for (int d = 0; d < P; ++d) {
+      if (d == s) continue;
+      pack_for_rank(homes[s], next[d], stores[d].layout, &inbox[d][s]);
+      moved += inbox[d][s].size();
+    }
+  for (int d = 0; d < P; ++d) stores[d] = assemble_store(next[d], homes[d], stores[d], P, inbox[d]);
+  return moved;
+}
+
+void expect_stores_match(const Truth& t, const std::vector<ModuleStore>& stores) {
+  for (const ModuleStore& s : stores) {
+    size_t o = 0;
+    const StoreLayout& l = s.layout;
+    int p[3];
+    for (int k = l.k_begin; k < l.k_end; ++k) {
+      const SliceRect& r = l.rects[k - l.k_begin];
+      p[l.axis_k] = k;
+      for (int j = r.j0; j < r.j1; ++j)
+        for (int i = r.i0; i < r.i1; ++i, ++o) {
+          p[l.axis_j] = j;
+          p[l.axis_i] = i;
+          size_t n = t.vol.index(p[0], p[1], p[2]);
+          ASSERT_EQ(s.voxels[o], pack_voxel(t.classes[n], t.normals[n])) << "voxel " << p[0] << "," << p[1] << "," << p[2];
+        }
+    }
+  }
+}
+
+std::vector<StoreLayout> layouts(const std::string& method, const View& v, const Volume& vol, int P) {
+  ViewFactorization f = factorize(image_from_voxel(v, vol.dims, vol.spacing), vol.dims, vol.spacing);
+  PartitionOptions o;
+  o.ranks = P;
+  Partition part = make_partition(method, f, o);
+  std::vector<StoreLayout> out;
+  for (const Module& m : part.modules) out.push_back(layout_of(m, part, f));
+  return out;
+}
+
+TEST(ModuleStore, HomeSlabsReproduceSerialNormalsAndClasses) {
+  Truth t = make_truth({17, 13, 11});
+  for (int P : {1, 2, 3, 5, 8, 13}) {
+    std::vector<HomeSlab> homes = make_homes(t, P);
+    for (int z = 0; z < t.vol.dims[2]; ++z) {
+      const HomeSlab& h = homes[home_owner(t.vol.dims[2], P, z)];
+      ASSERT_TRUE(h.range.contains(z));
+      for (int y = 0; y < t.vol.dims[1]; ++y)
+        for (int x = 0; x < t.vol.dims[0]; ++x) {
+          ASSERT_EQ(h.classes[h.index(x, y, z)], t.classes[t.vol.index(x, y, z)]);
+          ASSERT_EQ(h.normals[h.index(x, y, z)], t.normals[t.vol.index(x, y, z)]);
+        }
+    }
+  }
+}
+
+TEST(ModuleStore, ExchangeBuildsExactModulesAndMovesOnlyChanges) {
+  Truth t = make_truth({23, 19, 17});
+  for (int P : {1, 2, 3, 4, 7}) {
+    std::vector<HomeSlab> homes = make_homes(t, P);
+    std::vector<ModuleStore> stores(P);
+    for (auto& s : stores) s.layout.axis_k = 2;
+    // An orbit that crosses principal axes and methods.
+    struct Step {
+      double az, el;
+      const char* method;
+    } steps[] = {{10, 5, "1d"}, {10, 5, "1d"}, {12, 5, "1d"}, {80, 5, "1d"}, {80, 5, "2d"}, {80, 60, "sheared"},
+                 {200, -30, "volume"}, {200, -30, "slice"}};
+    for (const Step& st : steps) {
+      View v;
+      v.azimuth = st.az;
+      v.elevation = st.el;
+      std::vector<StoreLayout> next = layouts(st.method, v, t.vol, P);
+      bool same = true;
+      for (int r = 0; r < P; ++r) same = same && next[r] == stores[r].layout;
+      size_t moved = exchange(homes, stores, next);
+      expect_stores_match(t, stores);
+      if (same) EXPECT_EQ(moved, 0u) << "an unchanged partition moved voxels";
+      size_t needed_elsewhere = 0;  // upper bound: every needed voxel not at home
+      for (int r = 0; r < P; ++r) needed_elsewhere += next[r].voxels();
+      EXPECT_LE(moved, needed_elsewhere);
+    }
+  }
+}
+
+}  // namespace
+}  // namespace sw

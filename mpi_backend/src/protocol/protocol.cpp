@@ -1,0 +1,260 @@
+// protocol.cpp: request validation (every error names its field and limit) and reply headers.
+#include "protocol/protocol.h"
+
+#include <cmath>
+#include <regex>
+#include <set>
+
+namespace sw {
+
+namespace {
+
+using nlohmann::json;
+
+[[noreturn]] void invalid(const std::string& field, const std::string& message) {
+  throw ProtocolError("invalid_request", field, field + ": " + message);
+}
+
+// Rejects keys of `obj` outside `allowed`, naming the first one.
+void only_keys(const json& obj, const std::set<std::string>& allowed, const std::string& prefix) {
+  for (auto it = obj.begin(); it != obj.end(); ++it)
+    if (!allowed.count(it.key())) {
+      std::string field = prefix.empty() ? it.key() : prefix + "." + it.key();
+      std::string list;
+      for (const auto& a : allowed) list += (list.empty() ? "" : ", ") + a;
+      invalid(field, "unknown field (allowed: " + list + ")");
+    }
+}
+
+// A finite number in [lo, hi] (or (lo, hi] when lo_open).
+double number(const json& obj, const char* key, const std::string& field, double fallback, double lo, double hi,
+              bool lo_open = false, bool hi_open = false) {
+  if (!obj.contains(key) || obj[key].is_null()) return fallback;
+  const json& x = obj[key];
+  if (!x.is_number()) invalid(field, "must be a finite number (got " + x.dump() + ")");
+  double v = x.get<double>();
+  if (!std::isfinite(v)) invalid(field, "must be a finite number");
+  bool below = lo_open ? v <= lo : v < lo, above = hi_open ? v >= hi : v > hi;
+  if (below || above) {
+    std::ostringstream s;
+    s << "must be in " << (lo_open ? "(" : "[") << lo << ", " << hi << (hi_open ? ")" : "]") << " (got " << v << ")";
+    invalid(field, s.str());
+  }
+  return v;
+}
+
+int integer(const json& obj, const char* key, const std::string& field, int fallback, int lo, int hi) {
+  if (!obj.contains(key) || obj[key].is_null()) return fallback;
+  const json& x = obj[key];
+  if (!x.is_number_integer()) invalid(field, "must be an integer in [" + std::to_string(lo) + ", " + std::to_string(hi) + "]");
+  long long v = x.get<long long>();
+  if (v < lo || v > hi)
+    invalid(field, "must be in [" + std::to_string(lo) + ", " + std::to_string(hi) + "] (got " + std::to_string(v) + ")");
+  return static_cast<int>(v);
+}
+
+std::string string_field(const json& obj, const char* key, const std::string& field) {
+  if (!obj.contains(key)) invalid(field, "is required");
+  if (!obj[key].is_string()) invalid(field, "must be a string");
+  return obj[key].get<std::string>();
+}
+
+const json& object_field(const json& obj, const char* key, const std::string& field) {
+  static const json empty = json::object();
+  if (!obj.contains(key) || obj[key].is_null()) return empty;
+  if (!obj[key].is_object()) invalid(field, "must be an object");
+  return obj[key];
+}
+
+void parse_view(const json& j, Request& r) {
+  const json& v = object_field(j, "view", "view");
+  only_keys(v, {"azimuth", "elevation", "roll", "rotation", "zoom"}, "view");
+  r.view.azimuth = number(v, "azimuth", "view.azimuth", 0, -1e6, 1e6);
+  r.view.elevation = number(v, "elevation", "view.elevation", 0, -1e6, 1e6);
+  r.view.roll = number(v, "roll", "view.roll", 0, -1e6, 1e6);
+  r.view.zoom = number(v, "zoom", "view.zoom", 1, 0, 1000, /*lo_open=*/true);
+  if (v.contains("rotation") && !v["rotation"].is_null()) {
+    const json& m = v["rotation"];
+    if (!m.is_array() || m.size() != 3) invalid("view.rotation", "must be a 3x3 array of numbers (row-major)");
+    Mat3 rot;
+    for (int i = 0; i < 3; ++i) {
+      if (!m[i].is_array() || m[i].size() != 3) invalid("view.rotation", "must be a 3x3 array of numbers (row-major)");
+      for (int c = 0; c < 3; ++c) {
+        if (!m[i][c].is_number() || !std::isfinite(m[i][c].get<double>()))
+          invalid("view.rotation", "entries must be finite numbers");
+        rot.m[i][c] = m[i][c].get<double>();
+      }
+    }
+    r.view.rotation = rot;
+  }
+  r.view.width = integer(j, "width", "width", 256, 1, 8192);
+  r.view.height = integer(j, "height", "height", 256, 1, 8192);
+  try {
+    validate_view(r.view);
+  } catch (const std::invalid_argument& e) {
+    std::string msg = e.what();
+    invalid(msg.rfind("rotation", 0) == 0 ? "view.rotation" : "view", msg);
+  }
+}
+
+void parse_render(const json& j, Request& r, int ranks) {
+  only_keys(j, {"v", "id", "type", "dataset", "view", "width", "height", "transfer_function", "shading", "method",
+                "grid", "quality", "background", "format", "jpeg_quality"},
+            "");
+  r.dataset = string_field(j, "dataset", "dataset");
+  static const std::regex name_re("^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$");
+  if (!std::regex_match(r.dataset, name_re) || r.dataset.find("..") != std::string::npos)
+    invalid("dataset", "must be a data set name (letters, digits, '_', '-', '.'; no path), got '" + r.dataset + "'");
+  if (r.type == RequestType::load) return;
+  parse_view(j, r);
+
+  // Transfer function: a preset name or an inline object.
+  if (!j.contains("transfer_function") || j["transfer_function"].is_null()) {
+    r.tf = preset("linear-grey");
+    r.tf_label = "linear-grey";
+  } else if (j["transfer_function"].is_string()) {
+    r.tf_label = j["transfer_function"].get<std::string>();
+    try {
+      r.tf = preset(r.tf_label);
+    } catch (const TransferFunctionError& e) {
+      throw ProtocolError("not_found", "transfer_function", std::string("transfer_function: ") + e.what());
+    }
+  } else if (j["transfer_function"].is_object()) {
+    r.tf_label = "inline";
+    try {
+      r.tf = transfer_function_from_json(j["transfer_function"]);
+    } catch (const std::exception& e) {
+      invalid("transfer_function", e.what());
+    }
+  } else {
+    invalid("transfer_function", "must be a preset name or a transfer function object");
+  }
+  if (j.contains("shading") && !j["shading"].is_null()) {
+    if (!j["shading"].is_boolean()) invalid("shading", "must be true, false or null");
+    r.shading = j["shading"].get<bool>();
+  }
+
+  // Method and grid.
+  if (j.contains("method") && !j["method"].is_null()) {
+    if (!j["method"].is_string()) invalid("method", "must be a string");
+    r.method = j["method"].get<std::string>();
+  }
+  std::vector<std::string> methods = partition_method_names();
+  methods.push_back("auto");
+  if (std::find(methods.begin(), methods.end(), r.method) == methods.end()) {
+    std::string list;
+    for (const auto& m : methods) list += (list.empty() ? "" : ", ") + m;
+    invalid("method", "unknown method '" + r.method + "' (one of: " + list + ")");
+  }
+  if (j.contains("grid") && !j["grid"].is_null()) {
+    const json& g = j["grid"];
+    if (!g.is_array() || g.size() != 2 || !g[0].is_number_integer() || !g[1].is_number_integer() ||
+        g[0].get<long long>() < 1 || g[1].get<long long>() < 1)
+      invalid("grid", "must be [Pv, Ph] with positive integers");
+    long long pv = g[0].get<long long>(), ph = g[1].get<long long>();
+    if (pv * ph != ranks)
+      invalid("grid", "Pv x Ph = " + std::to_string(pv * ph) + " must equal the pool's " + std::to_string(ranks) +
+                          " ranks");
+    r.grid = Grid{static_cast<int>(pv), static_cast<int>(ph)};
+  }
+
+  // Quality.
+  const json& q = object_field(j, "quality", "quality");
+  only_keys(q, {"ert", "min_opacity", "mode"}, "quality");
+  r.ert = static_cast<float>(number(q, "ert", "quality.ert", 1.0, 0, 1, /*lo_open=*/true));
+  r.min_opacity = static_cast<float>(number(q, "min_opacity", "quality.min_opacity", 0.0, 0, 1, false, /*hi_open=*/true));
+  if (q.contains("mode") && !q["mode"].is_null()) {
+    std::string mode = q["mode"].is_string() ? q["mode"].get<std::string>() : "";
+    if (mode != "still" && mode != "interactive") invalid("quality.mode", "must be 'still' or 'interactive'");
+    r.interactive = mode == "interactive";
+  }
+
+  if (j.contains("background") && !j["background"].is_null()) {
+    const json& b = j["background"];
+    if (!b.is_array() || b.size() != 3) invalid("background", "must be [r, g, b] with each in [0, 1], or null");
+    double c[3];
+    for (int n = 0; n < 3; ++n) {
+      if (!b[n].is_number() || !std::isfinite(b[n].get<double>()) || b[n].get<double>() < 0 || b[n].get<double>() > 1)
+        invalid("background", "must be [r, g, b] with each in [0, 1], or null");
+      c[n] = b[n].get<double>();
+    }
+    r.background = Vec3{c[0], c[1], c[2]};
+  }
+
+  std::string fmt = "png";
+  if (j.contains("format") && !j["format"].is_null()) {
+    if (!j["format"].is_string()) invalid("format", "must be one of png, jpeg, raw, float");
+    fmt = j["format"].get<std::string>();
+  }
+  if (fmt == "png") r.format = ImageFormat::png;
+  else if (fmt == "jpeg") r.format = ImageFormat::jpeg;
+  else if (fmt == "raw") r.format = ImageFormat::raw_rgba8;
+  else if (fmt == "float") r.format = ImageFormat::raw_float;
+  else invalid("format", "unknown format '" + fmt + "' (one of png, jpeg, raw, float)");
+  r.jpeg_quality = integer(j, "jpeg_quality", "jpeg_quality", 90, 1, 100);
+}
+
+}  // namespace
+
+const char* request_type_name(RequestType t) {
+  switch (t) {
+    case RequestType::render: return "render";
+    case RequestType::ping: return "ping";
+    case RequestType::status: return "status";
+    case RequestType::load: return "load";
+    case RequestType::shutdown: return "shutdown";
+  }
+  return "render";
+}
+
+const char* format_wire_name(ImageFormat f) {
+  switch (f) {
+    case ImageFormat::png: return "png";
+    case ImageFormat::jpeg: return "jpeg";
+    case ImageFormat::raw_rgba8: return "raw";
+    case ImageFormat::raw_float: return "float";
+    case ImageFormat::tiff_float: return "tiff";
+  }
+  return "png";
+}
+
+Request parse_request(const json& j, int ranks) {
+  if (!j.is_object()) invalid("", "the request header must be a JSON object");
+  Request r;
+  if (j.contains("id")) r.id = j["id"];
+  if (!j.contains("v") || !j["v"].is_number_integer() || j["v"].get<long long>() != 1)
+    invalid("v", "protocol version must be 1");
+  if (!j.contains("type") || !j["type"].is_string()) invalid("type", "is required: one of render, ping, status, load, shutdown");
+  std::string type = j["type"].get<std::string>();
+  if (type == "render") r.type = RequestType::render;
+  else if (type == "ping") r.type = RequestType::ping;
+  else if (type == "status") r.type = RequestType::status;
+  else if (type == "load") r.type = RequestType::load;
+  else if (type == "shutdown") r.type = RequestType::shutdown;
+  else invalid("type", "unknown type '" + type + "' (one of render, ping, status, load, shutdown)");
+  if (r.type == RequestType::render || r.type == RequestType::load) parse_render(j, r, ranks);
+  return r;
+}
+
+Request parse_request(const std::string& header, int ranks) {
+  json j = json::parse(header, nullptr, /*allow_exceptions=*/false);
+  if (j.is_discarded()) invalid("", "the request header is not valid JSON");
+  return parse_request(j, ranks);
+}
+
+json request_id_of(const std::string& header) {
+  json j = json::parse(header, nullptr, false);
+  if (j.is_object() && j.contains("id")) return j["id"];
+  return nullptr;
+}
+
+json error_reply(const json& id, const ProtocolError& e) {
+  return {{"v", 1}, {"id", id}, {"ok", false},
+          {"error", {{"code", e.code}, {"field", e.field.empty() ? json(nullptr) : json(e.field)}, {"message", e.what()}}}};
+}
+
+json ok_reply(const json& id, RequestType type) {
+  return {{"v", 1}, {"id", id}, {"ok", true}, {"type", request_type_name(type)}};
+}
+
+}  // namespace sw

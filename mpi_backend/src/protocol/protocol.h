@@ -1,0 +1,64 @@
+// protocol.h: the server <-> pool wire protocol v1 (proto/README.md): request parsing with
+// field-naming validation, and reply headers. Pure: no MPI, no ZeroMQ.
+#pragma once
+
+#include <functional>
+#include <optional>
+#include <stdexcept>
+#include <string>
+
+#include <nlohmann/json.hpp>
+
+#include "partition/partition.h"
+#include "render/image_io.h"
+#include "render/transfer_function.h"
+#include "view/view.h"
+
+namespace sw {
+
+// A request the pool refuses. `field` is the dotted path of the offending
+// field (empty when none), `code` one of the protocol's error codes.
+struct ProtocolError : std::runtime_error {
+  std::string code;   // invalid_request | not_found | bad_dataset | internal
+  std::string field;  // e.g. "view.azimuth"
+  ProtocolError(std::string c, std::string f, const std::string& message)
+      : std::runtime_error(message), code(std::move(c)), field(std::move(f)) {}
+};
+
+enum class RequestType { render, ping, status, load, shutdown };
+
+// Request Definition: a validated request header.
+struct Request {
+  nlohmann::json id;                       // client's id, echoed (null if absent)
+  RequestType type = RequestType::render;  // what to do
+  std::string dataset;                     // data set name (render, load)
+  View view;                               // camera and output size
+  TransferFunction tf;                     // classification
+  std::string tf_label;                    // preset name or "inline"
+  std::optional<bool> shading;             // override of the TF's shading switch
+  std::string method = "auto";             // partition method or "auto"
+  std::optional<Grid> grid;                // Pv x Ph for 2d methods
+  float ert = 1.0f;                        // early ray termination threshold, (0, 1]
+  float min_opacity = 0.0f;                // transparency threshold, [0, 1)
+  bool interactive = false;                // quality mode: interactive (vs still)
+  std::optional<Vec3> background;          // opaque background, or transparent
+  ImageFormat format = ImageFormat::png;   // reply image encoding
+  int jpeg_quality = 90;                   // 1..100
+};
+
+// Parses and validates a request header. `ranks` is the pool's size (a grid
+// must multiply to it). Dataset existence is the pool's check, not this one's.
+// Throws ProtocolError naming the field and the limit.
+Request parse_request(const std::string& header, int ranks);
+Request parse_request(const nlohmann::json& header, int ranks);
+
+// Request type and id of a header that may be malformed (for the error reply).
+nlohmann::json request_id_of(const std::string& header);
+
+nlohmann::json error_reply(const nlohmann::json& id, const ProtocolError& e);
+nlohmann::json ok_reply(const nlohmann::json& id, RequestType type);
+const char* request_type_name(RequestType t);
+// Wire name of an image format: png | jpeg | raw | float.
+const char* format_wire_name(ImageFormat f);
+
+}  // namespace sw
