@@ -29,9 +29,15 @@ CutFrame make_cut_frame(const ViewFactorization& f, CutAxis axis) {
   return fr;
 }
 
+int CutFrame::column_of(int k, int l) const { return std::clamp(l + io[k], 0, std::max(extent - 1, 0)); }
+
 Range CutFrame::owned_lines(int k, Range strip) const {
   if (strip.empty()) return Range{};
-  Range r = intersect(Range{strip.lo - io[k], strip.hi - io[k]}, Range{0, n_cut});
+  // Lines l with column_of(k, l) in the strip: the first strip also takes columns below 0
+  // and the last those above (only reachable through round-off in floor(offset)).
+  int lo = strip.lo <= 0 ? 0 : strip.lo - io[k];
+  int hi = strip.hi >= extent ? n_cut : strip.hi - io[k];
+  Range r = intersect(Range{lo, hi}, Range{0, n_cut});
   return r.empty() ? Range{} : r;
 }
 
@@ -56,10 +62,17 @@ std::vector<int64_t> column_voxels(const CutFrame& fr, Range slices) {
   // Difference array: slice k adds n_other to columns [io(k), io(k) + n_cut).
   std::vector<int64_t> d(fr.extent + 1, 0);
   for (int k = slices.lo; k < slices.hi; ++k) {
-    Range cols = intersect(Range{fr.io[k], fr.io[k] + fr.n_cut}, Range{0, fr.extent});
-    if (cols.empty()) continue;
-    d[cols.lo] += fr.n_other;
-    d[cols.hi] -= fr.n_other;
+    // Lines land on columns [io, io + n_cut); lines clamped by column_of pile onto the end columns.
+    int lo = fr.io[k], hi = fr.io[k] + fr.n_cut;
+    int below = lo < 0 ? -lo : 0, above = hi > fr.extent ? hi - fr.extent : 0;  // clamped lines
+    lo = std::max(lo, 0);
+    hi = std::min(hi, fr.extent);
+    d[lo] += fr.n_other;
+    d[hi] -= fr.n_other;
+    d[0] += int64_t(below) * fr.n_other;
+    d[1] -= int64_t(below) * fr.n_other;
+    d[fr.extent - 1] += int64_t(above) * fr.n_other;
+    d[fr.extent] -= int64_t(above) * fr.n_other;
   }
   std::vector<int64_t> c(fr.extent, 0);
   int64_t run = 0;  // running sum of the difference array
@@ -71,8 +84,7 @@ std::vector<int64_t> column_costs(const CutFrame& fr, const ColumnCost& cost, Ra
   std::vector<int64_t> c(fr.extent, 0);
   for (int k = slices.lo; k < slices.hi; ++k)
     for (int l = 0; l < fr.n_cut; ++l) {
-      int u = l + fr.io[k];  // ownership rule: line l of slice k lives in column l + io(k)
-      if (u >= 0 && u < fr.extent) c[u] += cost.at(k, l);
+      c[fr.column_of(k, l)] += cost.at(k, l);  // ownership rule: line l of slice k lives in column l + io(k)
     }
   return c;
 }
@@ -119,7 +131,18 @@ std::vector<int> equal_cuts(const std::vector<int64_t>& w, int parts, const std:
     int lo = at, hi = at;
     while (lo > 0 && W[lo - 1] == W[at]) --lo;
     while (hi < n && W[hi + 1] == W[at]) ++hi;
-    at = secondary ? nearest_boundary(S, lo, hi, parts, int64_t(p) * S[n]) : lo;
+    if (secondary) {
+      // Inside the run the secondary weights decide, and then their own zero run.
+      int s = nearest_boundary(S, lo, hi, parts, int64_t(p) * S[n]);
+      int slo = s, shi = s;
+      while (slo > lo && S[slo - 1] == S[s]) --slo;
+      while (shi < hi && S[shi + 1] == S[s]) ++shi;
+      lo = slo;
+      hi = shi;
+    }
+    // Zero-weight items at either end join the neighbouring part, so no part is
+    // made of them alone; inside, the lower boundary.
+    at = hi == n ? n : lo;
     b[p] = std::max(at, b[p - 1]);
   }
   return b;

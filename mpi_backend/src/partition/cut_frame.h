@@ -28,7 +28,11 @@ struct CutFrame {
   std::vector<int> io;             // floor(offset along the cut axis) of slice k
   std::vector<int> jo;             // floor(offset across the cut axis) of slice k
 
-  // Lines of slice k owned by strip [U0, U1): [U0 - io, U1 - io) clipped to [0, n_cut).
+  // Column that owns line l of slice k: l + io(k), clamped into [0, extent) (floor(offset)
+  // can be -1 by round-off at the slice whose offset is 0 in exact arithmetic).
+  int column_of(int k, int l) const;
+  // Lines of slice k owned by strip [U0, U1): [U0 - io, U1 - io) clipped to [0, n_cut)
+  // (the first strip from line 0, the last to line n_cut, by the clamp).
   Range owned_lines(int k, Range strip) const;
   // Lines of slice k a strip reads: [U0 - io - 1, U1 + 1 - io) clipped; empty for an empty strip.
   Range needed_lines(int k, Range strip) const;
@@ -50,7 +54,9 @@ std::vector<int64_t> column_costs(const CutFrame& fr, const ColumnCost& c, Range
 // [0, n) with weights w, each b_p the integer boundary whose prefix sum W(b) is
 // nearest p/parts of the total (ties to the lower b). Inside a run of equal
 // W(b) (zero weights) the boundary is chosen by the secondary weights the same
-// way, when given. So every part weighs within one item of total/parts.
+// way, when given; a run touching either end goes to that end, so zero-weight
+// items at the ends join the neighbouring part. Every part weighs within one
+// item of total/parts.
 std::vector<int> equal_cuts(const std::vector<int64_t>& w, int parts, const std::vector<int64_t>* secondary = nullptr);
 
 // The module of strip `strip` (cut-axis columns) restricted to the slab `slices`.

@@ -12,7 +12,8 @@
 //
 // Ranks are row major: rank = i * Ph + j. A slab's front_to_back_order is its
 // position inside its column, front first; the column's final pixels are held
-// by row Pv - 1 (the paper's P_{Pv-1, j}).
+// by row Pv - 1 (the paper's P_{Pv-1, j}), or by the last row with work when
+// that slab is empty (empty modules cost nothing).
 //
 // The paper warps each slab and composites the warped images; warping does not
 // commute with `over` (bilinear weights inside a non-linear blend), so to match
@@ -68,10 +69,13 @@ Partition build_2d(const ViewFactorization& f, const PartitionOptions& o, const 
     }
   }
   std::vector<Range> fin = final_ranges(strips, active);
+  std::vector<int> root(g.cols, g.rows - 1);  // row holding the column's final pixels
+  for (int j = 0; j < g.cols; ++j)
+    while (root[j] > 0 && part.modules[root[j] * g.cols + j].empty) --root[j];
   for (Module& m : part.modules) {
     m.final_lo = fin[m.col].lo;
     m.final_hi = fin[m.col].hi;
-    m.owns_final = m.row == g.rows - 1 && fin[m.col].hi > fin[m.col].lo;
+    m.owns_final = m.row == root[m.col] && fin[m.col].hi > fin[m.col].lo;
   }
   return part;
 }

@@ -1,0 +1,62 @@
+// column_cost_test.cpp: mask projections and the per-view nk x n_cut cost table against brute force.
+#include "partition/column_cost.h"
+
+#include <gtest/gtest.h>
+
+#include <random>
+
+#include "partition/testing.h"
+
+namespace sw {
+namespace {
+
+TEST(ColumnCost, ProjectionsMatchBruteForce) {
+  std::array<int, 3> d{7, 5, 4};
+  std::mt19937 rng(3);
+  std::vector<uint8_t> mask(size_t(d[0]) * d[1] * d[2]);
+  for (auto& m : mask) m = rng() % 3 == 0;
+  CostProjections p = cost_projections(mask, d);
+  int64_t total = 0;
+  for (uint8_t m : mask) total += m;
+  EXPECT_EQ(p.total, total);
+  auto at = [&](int x, int y, int z) { return mask[(size_t(z) * d[1] + y) * d[0] + x]; };
+  for (int ka = 0; ka < 3; ++ka)
+    for (int la = 0; la < 3; ++la) {
+      if (ka == la) continue;
+      ColumnCost c = column_cost(p, ka, la);
+      ASSERT_EQ(c.nk, d[ka]);
+      ASSERT_EQ(c.n_cut, d[la]);
+      int sa = 3 - ka - la;  // the axis each line runs along
+      for (int k = 0; k < d[ka]; ++k)
+        for (int l = 0; l < d[la]; ++l) {
+          int64_t want = 0;
+          for (int s = 0; s < d[sa]; ++s) {
+            int q[3];
+            q[ka] = k;
+            q[la] = l;
+            q[sa] = s;
+            want += at(q[0], q[1], q[2]);
+          }
+          EXPECT_EQ(c.at(k, l), want) << "k axis " << ka << " line axis " << la;
+        }
+      for (int k = 0; k < c.nk; ++k) {
+        int64_t s = 0;
+        for (int l = 1; l < c.n_cut; ++l) s += c.at(k, l);
+        EXPECT_EQ(c.sum(k, Range{1, c.n_cut + 5}), s) << "sum clips to the slice";
+      }
+    }
+}
+
+TEST(ColumnCost, UniformAndMismatch) {
+  ColumnCost u = uniform_column_cost(3, 4, 9);
+  EXPECT_EQ(u.sum(2, Range{0, 4}), 36);
+  EXPECT_EQ(u.sum(1, Range{3, 2}), 0);
+  ViewFactorization f = test::sheared_factorization(4, 5, 6, 0.1, 0.1);
+  std::vector<uint8_t> mask(7 * 5 * 4, 1);
+  CostProjections p = cost_projections(mask, {7, 5, 4});
+  EXPECT_THROW(column_cost_for(f, CutAxis::u, &p), std::invalid_argument);
+  EXPECT_THROW(cost_projections(mask, {7, 5, 5}), std::invalid_argument);
+}
+
+}  // namespace
+}  // namespace sw
