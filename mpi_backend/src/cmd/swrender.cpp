@@ -12,6 +12,13 @@
 #include <vector>
 
 #include "render/image_io.h"
+#ifdef SW_HAVE_MPI
+#include <filesystem>
+#include <fstream>
+
+#include "comm/mpi_comm.h"
+#include "engine/engine.h"
+#endif
 #include "render/renderer.h"
 
 namespace {
@@ -57,6 +64,99 @@ double median(std::vector<double> v) {
   return n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
 }
 
+#ifdef SW_HAVE_MPI
+// The same views through the distributed engine: every rank runs this; rank 0
+// writes the images and prints. The request is the wire protocol's, so this
+// exercises exactly what swpool serves.
+int run_parallel(const std::string& dataset, const std::string& out, const std::string& tf_name,
+                 const std::string& size, const std::string& shading, const std::string& background, int orbit,
+                 const std::string& orbit_axis, int jpeg_quality, const sw::View& view, const sw::RenderOptions& opt,
+                 const std::string& method, const std::string& grid, bool json) {
+  sw::MpiSession mpi(nullptr, nullptr);
+  auto comm = sw::MpiComm::world();
+  const bool root = comm->rank() == 0;
+  try {
+    namespace fs = std::filesystem;
+    sw::EngineSettings settings;
+    settings.catalog.dirs = {fs::path(dataset).parent_path().empty() ? "." : fs::path(dataset).parent_path().string()};
+    sw::Engine engine(*comm, settings);
+    int w = 0, h = 0;
+    parse_size(size, &w, &h);
+    nlohmann::json req = {{"v", 1}, {"type", "render"}, {"dataset", fs::path(dataset).stem().string()},
+                          {"width", w}, {"height", h}, {"method", method},
+                          {"quality", {{"ert", opt.ert_threshold}, {"min_opacity", opt.min_opacity}}},
+                          {"jpeg_quality", jpeg_quality}};
+    if (fs::exists(tf_name)) {
+      req["transfer_function"] = sw::transfer_function_to_json(sw::load_transfer_function(tf_name));
+    } else {
+      req["transfer_function"] = tf_name;
+    }
+    if (shading != "auto") req["shading"] = shading == "on";
+    auto bg = parse_background(background);
+    if (bg) req["background"] = {bg->x, bg->y, bg->z};
+    if (!grid.empty()) {
+      int pv = 0, ph = 0;
+      parse_size(grid, &pv, &ph);
+      req["grid"] = {pv, ph};
+    }
+    const sw::ImageFormat fmt = sw::format_from_path(out);
+    req["format"] = fmt == sw::ImageFormat::tiff_float ? "float" : sw::format_wire_name(fmt);
+    nlohmann::json report = {{"dataset", dataset}, {"ranks", comm->size()}, {"method", method},
+                             {"views", nlohmann::json::array()}};
+    std::vector<double> frame_ms;
+    for (int n = 0; n < orbit; ++n) {
+      double step = 360.0 * n / orbit;
+      req["view"] = {{"azimuth", view.azimuth + (orbit_axis == "y" ? step : 0)},
+                     {"elevation", view.elevation + (orbit_axis == "x" ? step : 0)},
+                     {"roll", view.roll},
+                     {"zoom", view.zoom}};
+      sw::Request r = sw::parse_request(req, comm->size());
+      sw::Reply reply = engine.handle(r);
+      if (!root) continue;
+      if (!reply.header.value("ok", false)) {
+        std::fprintf(stderr, "swrender: error: %s\n", reply.header["error"]["message"].get<std::string>().c_str());
+        return 2;
+      }
+      std::string path = orbit_path(out, n, orbit);
+      if (fmt == sw::ImageFormat::tiff_float) {
+        // The float reply is raw straight-alpha RGBA: wrap it in a TIFF.
+        sw::Image img(w, h);
+        const float* px = reinterpret_cast<const float*>(reply.payload.data());
+        for (size_t p = 0; p < img.rgba.size(); p += 4) {
+          for (int c = 0; c < 3; ++c) img.rgba[p + c] = px[p + c] * px[p + 3];
+          img.rgba[p + 3] = px[p + 3];
+        }
+        sw::write_image(img, path);
+      } else {
+        std::ofstream f(path, std::ios::binary);
+        f.write(reinterpret_cast<const char*>(reply.payload.data()), static_cast<std::streamsize>(reply.payload.size()));
+      }
+      nlohmann::json jv = reply.header;
+      jv["out"] = path;
+      report["views"].push_back(jv);
+      const auto& t = reply.header["timings_ms"];
+      frame_ms.push_back(t["total"].get<double>());
+      if (!json)
+        std::printf("view %d %s ranks=%d repartition %.2f ms (%s, %lld bytes), render %.2f ms, composite %.2f ms, "
+                    "warp %.2f ms, encode %.2f ms, total %.2f ms, voxels composited %lld -> %s\n",
+                    n, method.c_str(), comm->size(), t["repartition"].get<double>(),
+                    reply.header["repartitioned"].get<bool>() ? "moved" : "kept",
+                    reply.header["bytes_moved"].get<long long>(), t["render"].get<double>(),
+                    t["composite"].get<double>(), t["warp"].get<double>(), t["encode"].get<double>(),
+                    t["total"].get<double>(), reply.header["voxels_composited"].get<long long>(), path.c_str());
+    }
+    if (root) {
+      report["median_total_ms"] = median(frame_ms);
+      if (json) std::cout << report.dump(2) << "\n";
+    }
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "swrender: error (rank %d): %s\n", comm->rank(), e.what());
+    return 2;
+  }
+  return 0;
+}
+#endif
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -99,7 +199,22 @@ int main(int argc, char** argv) {
   app.add_option("--out", out, "output file: .png/.jpg (8-bit) or .tif (float RGBA); format from the extension")
       ->required();
   app.add_flag("--json", json, "print timings and counters as one JSON object");
+  std::string method, grid;
+  app.add_option("--method", method,
+                 "render through the MPI rank engine (run under mpirun -np P): slice, volume, sheared, 1d, 2d, "
+                 "1d-balanced, 2d-balanced, auto");
+  app.add_option("--grid", grid, "Pv x Ph processor grid for 2d methods, e.g. 2x4 (product = ranks)");
   CLI11_PARSE(app, argc, argv);
+#ifdef SW_HAVE_MPI
+  if (!method.empty())
+    return run_parallel(dataset, out, tf_name, size, shading, background, orbit, orbit_axis, jpeg_quality, view, opt,
+                        method, grid, json);
+#else
+  if (!method.empty()) {
+    std::fprintf(stderr, "swrender: built without MPI; --method is not available\n");
+    return 2;
+  }
+#endif
 
   try {
     parse_size(size, &view.width, &view.height);

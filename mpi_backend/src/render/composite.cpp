@@ -4,30 +4,17 @@
 // 4) are one template, instantiated four times; nothing is copy-pasted.
 #include "render/composite.h"
 
+#include "render/simd.h"
+
 #include <algorithm>
 #include <climits>
 #include <cmath>
 #include <cstring>
+#include <type_traits>
 
 namespace sw {
 
 namespace {
-
-// Samples are held in a 4-float SIMD vector (GCC/Clang vector extension; one
-// SSE register), C lanes used, alpha in lane C-1: the blend and the over
-// operator are then one vector instruction each instead of C scalar ones.
-typedef float v4 __attribute__((vector_size(16)));
-
-template <int C>
-inline v4 load_sample(const float* p) {
-  v4 r = {0, 0, 0, 0};
-  std::memcpy(&r, p, C * sizeof(float));
-  return r;
-}
-template <int C>
-inline void store_sample(float* p, v4 x) {
-  std::memcpy(p, &x, C * sizeof(float));
-}
 
 // Premultiplied, corrected sample of one voxel record.
 template <class Voxel, int C>
@@ -37,7 +24,7 @@ template <int C>
 struct VoxelFetch<VoxelUnshaded, C> {
   const float* table;  // per class: C floats
   explicit VoxelFetch(const FrameTables& t) : table(C == 2 ? t.grey.data() : t.rgba.data()) {}
-  inline v4 operator()(const VoxelUnshaded& v) const { return load_sample<C>(table + size_t(v.cls) * C); }
+  inline sample_t<C> operator()(const VoxelUnshaded& v) const { return load_sample<C>(table + size_t(v.cls) * C); }
 };
 
 template <int C>
@@ -45,20 +32,16 @@ struct VoxelFetch<VoxelShaded, C> {
   const float* table;  // per class: C floats
   const float* shade;  // per normal: {diffuse factor, specular term}
   explicit VoxelFetch(const FrameTables& t) : table(C == 2 ? t.grey.data() : t.rgba.data()), shade(t.shade.data()) {}
-  inline v4 operator()(const VoxelShaded& v) const {
-    const v4 e = load_sample<C>(table + size_t(v.cls) * C);
+  inline sample_t<C> operator()(const VoxelShaded& v) const {
+    const sample_t<C> e = load_sample<C>(table + size_t(v.cls) * C);
     const float* s = shade + size_t(v.normal) * 2;
     // shaded colour = colour * alpha * diffuse + alpha * specular (premultiplied); alpha unchanged
     const float a = e[C - 1];
-    v4 mul, add;
     if constexpr (C == 4) {
-      mul = v4{s[0], s[0], s[0], 1.0f};
-      add = v4{s[1], s[1], s[1], 0.0f} * a;
+      return e * v4{s[0], s[0], s[0], 1.0f} + v4{s[1], s[1], s[1], 0.0f} * a;
     } else {
-      mul = v4{s[0], 1.0f, 0.0f, 0.0f};
-      add = v4{s[1] * a, 0.0f, 0.0f, 0.0f};
+      return e * v2{s[0], 1.0f} + v2{s[1] * a, 0.0f};
     }
-    return e * mul + add;
   }
 };
 
@@ -196,8 +179,8 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
           if (u >= e) break;
           int i = u - io;  // voxel i feeds u with weight (1-fu), voxel i-1 with fu
           int stride_a, stride_b, until_a, until_b, dummy_stride, dummy_until;
-          v4 al = fetch(*ra.at(i - 1, &dummy_stride, &dummy_until));
-          v4 bl = fetch(*rb.at(i - 1, &dummy_stride, &dummy_until));
+          sample_t<C> al = fetch(*ra.at(i - 1, &dummy_stride, &dummy_until));
+          sample_t<C> bl = fetch(*rb.at(i - 1, &dummy_stride, &dummy_until));
           const Voxel* pa = ra.at(i, &stride_a, &until_a);
           const Voxel* pb = rb.at(i, &stride_b, &until_b);
           bool restart = false;
@@ -224,13 +207,13 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
                 al = fetch(*(pa - stride_a));
                 bl = fetch(*(pb - stride_b));
               }
-              const v4 ar = fetch(*pa), br = fetch(*pb);
-              const v4 sample = w_al * al + w_ar * ar + w_bl * bl + w_br * br;
+              const sample_t<C> ar = fetch(*pa), br = fetch(*pb);
+              const sample_t<C> sample = w_al * al + w_ar * ar + w_bl * bl + w_br * br;
               al = ar;
               bl = br;
               if (sample[C - 1] > 0.0f) {
                 float* px = row + size_t(u - u_lo) * C;
-                v4 acc = load_sample<C>(px);
+                sample_t<C> acc = load_sample<C>(px);
                 acc += (1.0f - acc[C - 1]) * sample;  // over: I += (1 - I_alpha) S
                 store_sample<C>(px, acc);
                 ++composited;

@@ -40,6 +40,7 @@ RleVolume<Voxel> encode_rle(const EncodeInput& in) {
   const size_t si = stride[r.axis_i], sj = stride[r.axis_j], sk = stride[r.axis_k];
   const std::vector<float>& alpha = *in.alpha;
   const float min_opacity = in.min_opacity;
+  const uint16_t transparent_cls = static_cast<uint16_t>(alpha.size());  // FrameTables' all-zero class
 
   size_t lines = size_t(r.k_end - r.k_begin) * (r.j_end - r.j_begin);
   r.line_runs.reserve(lines + 1);
@@ -76,7 +77,16 @@ RleVolume<Voxel> encode_rle(const EncodeInput& in) {
         Run run{i, i, static_cast<uint32_t>(r.voxels.size())};
         while (i < i1) {
           const uint16_t c = line.cls[i * st];
-          if (alpha[c] <= min_opacity) break;
+          if (alpha[c] <= min_opacity) {
+            // A short transparent gap stays inside the run as the table's
+            // transparent class (it fetches as zero and blends nothing): a
+            // run boundary costs the compositor more than a few zero samples.
+            int gap_end = i;
+            while (gap_end < i1 && gap_end - i < kRunGapMerge && alpha[line.cls[gap_end * st]] <= min_opacity) ++gap_end;
+            if (gap_end >= i1 || gap_end - i >= kRunGapMerge) break;
+            for (; i < gap_end; ++i) r.voxels.push_back(make_voxel<Voxel>(transparent_cls, kNoNormal));
+            continue;
+          }
           r.voxels.push_back(make_voxel<Voxel>(c, line.nrm ? line.nrm[i * st] : kNoNormal));
           ++i;
         }

@@ -16,6 +16,10 @@
 
 namespace sw {
 
+// Transparent gaps shorter than this inside a line are stored (as the
+// transparent class, see FrameTables) instead of splitting the run.
+constexpr int kRunGapMerge = 8;
+
 // Stored per non-transparent voxel.
 struct VoxelUnshaded {
   uint16_t cls;     // class index

@@ -1,6 +1,8 @@
 // warp.cpp: bilinear affine warp from the intermediate image to the final image.
 #include "render/warp.h"
 
+#include "render/simd.h"
+
 #include <algorithm>
 #include <cmath>
 #include <cstring>
@@ -26,15 +28,6 @@ void column_range(double slope, double at0, double lo, double hi, int width, int
   if (*c1 < *c0) *c1 = *c0;
 }
 
-typedef float v4 __attribute__((vector_size(16)));  // C lanes used, alpha in lane C-1
-
-template <int C>
-inline v4 load_px(const float* p) {
-  v4 r = {0, 0, 0, 0};
-  std::memcpy(&r, p, C * sizeof(float));
-  return r;
-}
-
 template <int C>
 void warp_impl(const IntermediateImage& inter, const ViewFactorization& f, const WarpOwnership& own, Image& out,
                int row_begin, int row_end) {
@@ -42,7 +35,7 @@ void warp_impl(const IntermediateImage& inter, const ViewFactorization& f, const
   const int w = inter.width, h = inter.height;
   const double u_lo = inter.u0, u_hi = inter.u0 + w, v_lo = inter.v0, v_hi = inter.v0 + h;
   const bool owns_all = own.begin == INT_MIN && own.end == INT_MAX;
-  const v4 zero = {0, 0, 0, 0};
+  const sample_t<C> zero = {};
   row_end = std::min(row_end, out.height);
   for (int r = std::max(row_begin, 0); r < row_end; ++r) {
     // u(c) = a*(c+0.5) + [b*(r+0.5) + e], the bracket once per row: every
@@ -62,22 +55,22 @@ void warp_impl(const IntermediateImage& inter, const ViewFactorization& f, const
       const int x0 = static_cast<int>(fu_floor) - inter.u0, y0 = static_cast<int>(fv_floor) - inter.v0;
       if (x0 < -1 || x0 >= w || y0 < -1 || y0 >= h) continue;
       const float tx = static_cast<float>(u - fu_floor), ty = static_cast<float>(v - fv_floor);
-      v4 p00, p10, p01, p11;
+      sample_t<C> p00, p10, p01, p11;
       if (x0 >= 0 && y0 >= 0 && x0 + 1 < w && y0 + 1 < h) {  // interior: no per-tap test
         const float* q0 = inter.row(y0) + size_t(x0) * C;
         const float* q1 = q0 + size_t(w) * C;
-        p00 = load_px<C>(q0);
-        p10 = load_px<C>(q0 + C);
-        p01 = load_px<C>(q1);
-        p11 = load_px<C>(q1 + C);
+        p00 = load_sample<C>(q0);
+        p10 = load_sample<C>(q0 + C);
+        p01 = load_sample<C>(q1);
+        p11 = load_sample<C>(q1 + C);
       } else {
-        auto tap = [&](int x, int y) { return (x < 0 || x >= w || y < 0 || y >= h) ? zero : load_px<C>(inter.row(y) + size_t(x) * C); };
+        auto tap = [&](int x, int y) { return (x < 0 || x >= w || y < 0 || y >= h) ? zero : load_sample<C>(inter.row(y) + size_t(x) * C); };
         p00 = tap(x0, y0);
         p10 = tap(x0 + 1, y0);
         p01 = tap(x0, y0 + 1);
         p11 = tap(x0 + 1, y0 + 1);
       }
-      const v4 acc = (1 - ty) * ((1 - tx) * p00 + tx * p10) + ty * ((1 - tx) * p01 + tx * p11);
+      const sample_t<C> acc = (1 - ty) * ((1 - tx) * p00 + tx * p10) + ty * ((1 - tx) * p01 + tx * p11);
       float* o = out.pixel(c, r);
       const float a = std::clamp(acc[C - 1], 0.0f, 1.0f);
       // Shaded colour can exceed alpha (specular): clamp to a valid premultiplied value.

@@ -1,0 +1,66 @@
+// engine.h: the distributed render engine every rank runs: resident data sets, partitions,
+// repartitioning, module rendering and compositing. Collective: every rank calls handle()
+// with the same request, in the same order; rank 0 gets the reply.
+//
+// It knows nothing of ZeroMQ (swpool's edge) and talks to other ranks only
+// through a Communicator, so it runs under MPI and on loopback_comm alike.
+#pragma once
+
+#include <cstdint>
+#include <map>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "comm/communicator.h"
+#include "distribution/module_store.h"
+#include "protocol/dataset_catalog.h"
+#include "protocol/protocol.h"
+
+namespace sw {
+
+struct EngineSettings {
+  DatasetCatalog catalog;                  // data set names -> files
+  std::string cache_dir = "/tmp/shearwater-cache";  // decompressed gzip payloads
+  size_t memory_limit_bytes = size_t(8) << 30;      // resident data per rank before LRU eviction
+};
+
+// Reply Definition: header (rank 0 only) and the image bytes.
+struct Reply {
+  nlohmann::json header;                   // protocol reply header
+  std::vector<unsigned char> payload;      // encoded image, empty for non-render replies
+};
+
+class Engine {
+ public:
+  Engine(Communicator& comm, EngineSettings settings);
+  ~Engine();
+
+  // Collective. Errors become error replies (the engine stays usable).
+  Reply handle(const Request& request);
+
+  int rank() const;
+  int ranks() const;
+
+ private:
+  struct Dataset;
+  Dataset& resident(const std::string& name);  // loads if needed; may evict others
+  Reply render(const Request& r);
+  Reply status(const Request& r);
+  void evict_over_limit(const std::string& keep);
+
+  Communicator& comm_;
+  EngineSettings settings_;
+  std::map<std::string, std::unique_ptr<Dataset>> datasets_;
+  uint64_t clock_ = 0;                     // LRU clock (requests served)
+  double started_at_ = 0;                  // for uptime
+};
+
+// The method `auto` resolves to: the paper's bound (Eq. 13) says 1-D
+// partitioning stops scaling beyond P ~ sqrt(n); beyond it 2-D. Both in their
+// work-balanced form, since medical volumes are mostly empty.
+std::string auto_method(int ranks, int n_cut);
+
+}  // namespace sw

@@ -1,0 +1,129 @@
+// engine_test.cpp: the distributed engine (home slabs, exchange, module render, compositing)
+// reproduces the serial renderer, on loopback ranks, over an orbit that crosses principal axes.
+#include "engine/engine.h"
+
+#include <gtest/gtest.h>
+
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <mutex>
+
+#include "comm/loopback_comm.h"
+#include "phantoms.h"
+#include "render/image_io.h"
+#include "render/renderer.h"
+
+namespace sw {
+namespace {
+
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+// Writes a u8 phantom as raw + JSON sidecar; returns its folder.
+std::string write_phantom(const Volume& v, const std::string& name) {
+  fs::path dir = fs::temp_directory_path() / ("sw-engine-test-" + std::to_string(::getpid()));
+  fs::create_directories(dir);
+  std::vector<uint8_t> bytes(v.data.begin(), v.data.end());
+  std::ofstream(dir / (name + ".u8.raw"), std::ios::binary).write(reinterpret_cast<const char*>(bytes.data()), bytes.size());
+  json meta = {{"file", name + ".u8.raw"}, {"dims", v.dims}, {"dtype", "uint8"}, {"endianness", "little"},
+               {"spacing", {v.spacing.x, v.spacing.y, v.spacing.z}}};
+  std::ofstream(dir / (name + ".json")) << meta.dump();
+  return dir.string();
+}
+
+struct Frame {
+  json header;
+  std::vector<unsigned char> payload;
+};
+
+// Runs the requests on P loopback ranks; returns rank 0's replies.
+std::vector<Frame> run_engine(int P, const std::string& dir, const std::vector<json>& requests) {
+  std::vector<Frame> frames(requests.size());
+  run_loopback(P, [&](Communicator& comm) {
+    EngineSettings s;
+    s.catalog.dirs = {dir};
+    Engine engine(comm, s);
+    for (size_t n = 0; n < requests.size(); ++n) {
+      Reply r = engine.handle(parse_request(requests[n], P));
+      if (comm.rank() == 0) frames[n] = {r.header, r.payload};
+    }
+  });
+  return frames;
+}
+
+double max_diff(const std::vector<unsigned char>& a, const std::vector<unsigned char>& b) {
+  EXPECT_EQ(a.size(), b.size());
+  const float* x = reinterpret_cast<const float*>(a.data());
+  const float* y = reinterpret_cast<const float*>(b.data());
+  double m = 0;
+  for (size_t n = 0; n < std::min(a.size(), b.size()) / 4; ++n) m = std::max(m, double(std::fabs(x[n] - y[n])));
+  return m;
+}
+
+json tf_json(const TransferFunction& tf) { return transfer_function_to_json(tf); }
+
+TEST(Engine, ParallelEqualsSerialOverAnOrbitForEveryMethod) {
+  Volume vol = test::make_blobs(29, 23, 19, {1, 1.2, 1.5});
+  vol.value_range = {0, 255};
+  const std::string dir = write_phantom(vol, "blobs");
+  Volume loaded = load_volume(dir + "/blobs.json");  // the serial reference sees what the ranks read
+  TransferFunction tf = test::ramp_tf(true, true);
+  Renderer serial(std::make_shared<Volume>(loaded));
+  serial.set_transfer_function(tf);
+  // Views on all three principal axes, 45-degree ties, an axis change mid-orbit.
+  const double views[][2] = {{0, 0}, {20, 10}, {44, 10}, {45, 0}, {60, 15}, {90, 0}, {135, 45}, {170, 80}, {250, -30}};
+  for (const std::string method : {"1d", "sheared", "2d", "1d-balanced", "2d-balanced", "volume", "slice"}) {
+    for (int P : {1, 2, 3, 5}) {
+      std::vector<json> reqs;
+      for (const auto& v : views)
+        reqs.push_back({{"v", 1}, {"type", "render"}, {"id", reqs.size()}, {"dataset", "blobs"},
+                        {"view", {{"azimuth", v[0]}, {"elevation", v[1]}}}, {"width", 40}, {"height", 36},
+                        {"transfer_function", tf_json(tf)}, {"method", method}, {"format", "float"}});
+      std::vector<Frame> frames = run_engine(P, dir, reqs);
+      const bool merge = method == "1d" || method == "sheared" || method == "1d-balanced";
+      for (size_t n = 0; n < reqs.size(); ++n) {
+        SCOPED_TRACE(method + " P=" + std::to_string(P) + " az=" + std::to_string(views[n][0]) +
+                     " el=" + std::to_string(views[n][1]));
+        ASSERT_TRUE(frames[n].header["ok"].get<bool>()) << frames[n].header.dump();
+        View v;
+        v.azimuth = views[n][0];
+        v.elevation = views[n][1];
+        v.width = 40;
+        v.height = 36;
+        std::vector<unsigned char> want = encode_image(serial.render(v, RenderOptions{}), ImageFormat::raw_float);
+        double d = max_diff(frames[n].payload, want);
+        if (merge) EXPECT_EQ(d, 0.0) << "merge methods must be bitwise equal";
+        else EXPECT_LE(d, 1e-5);
+      }
+    }
+  }
+}
+
+TEST(Engine, SameCaseMovesNothingAndErrorsKeepServing) {
+  Volume vol = test::make_blobs(24, 20, 16);
+  const std::string dir = write_phantom(vol, "small");
+  json base = {{"v", 1}, {"type", "render"}, {"dataset", "small"}, {"view", {{"azimuth", 10}}}, {"width", 32},
+               {"height", 32}, {"transfer_function", "linear-grey"}, {"method", "1d"}, {"format", "raw"}};
+  json again = base;
+  json turned = base;
+  turned["view"]["azimuth"] = 100;  // principal axis x: repartition
+  json bad = base;
+  bad["dataset"] = "missing";
+  std::vector<Frame> f = run_engine(3, dir, {base, again, bad, turned, base});
+  EXPECT_TRUE(f[0].header["repartitioned"].get<bool>());
+  EXPECT_GT(f[0].header["bytes_moved"].get<int64_t>(), 0);
+  EXPECT_FALSE(f[1].header["repartitioned"].get<bool>()) << "same view, same case: nothing may move";
+  EXPECT_EQ(f[1].header["bytes_moved"].get<int64_t>(), 0);
+  EXPECT_EQ(f[0].payload, f[1].payload);
+  EXPECT_FALSE(f[2].header["ok"].get<bool>());
+  EXPECT_EQ(f[2].header["error"]["code"], "not_found");
+  EXPECT_EQ(f[2].header["error"]["field"], "dataset");
+  EXPECT_TRUE(f[3].header["ok"].get<bool>());
+  EXPECT_TRUE(f[3].header["repartitioned"].get<bool>());
+  EXPECT_EQ(f[3].header["partition"]["principal_axis"], "x");
+  EXPECT_EQ(f[4].payload, f[0].payload) << "back to the first view after an axis change";
+}
+
+}  // namespace
+}  // namespace sw

@@ -1,0 +1,212 @@
+// module_render.cpp: encoding a rank's module (cached) and compositing its slices into its partial image.
+#include "render/module_render.h"
+
+#include <algorithm>
+#include <chrono>
+#include <climits>
+#include <cmath>
+#include <stdexcept>
+#include <string>
+
+#include "render/composite.h"
+
+namespace sw {
+
+namespace {
+
+double ms_since(std::chrono::steady_clock::time_point t0) {
+  return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+}
+
+bool contains_range(Range outer, Range inner) { return inner.empty() || (outer.lo <= inner.lo && inner.hi <= outer.hi); }
+
+// Puts one slice's samples S (scratch window s, inside `out`) under the module's image:
+//     I <- I + (1 - I_alpha) S      (front to back, as in composite.h)
+template <int C>
+void put_under(const IntermediateImage& s, float ert, IntermediateImage& out) {
+  for (int y = 0; y < s.height; ++y) {
+    const float* t = s.row(y);
+    const int ov = s.v0 + y - out.v0;  // row in out
+    float* o = out.row(ov) + size_t(s.u0 - out.u0) * C;
+    int32_t* links = out.links(ov);
+    for (int x = 0; x < s.width; ++x, t += C, o += C) {
+      if (!(t[C - 1] > 0.0f)) continue;  // no sample: the serial loop skips it too
+      const float tr = 1.0f - o[C - 1];  // transparency left
+      for (int c = 0; c < C; ++c) o[c] += tr * t[c];
+      if (o[C - 1] >= ert) links[s.u0 + x - out.u0] = s.u0 + x - out.u0 + 1;
+    }
+  }
+}
+
+// Marks in the scratch window the pixels the module's image already made opaque,
+// so composite_slices skips them exactly as the serial renderer does.
+void copy_opaque_links(const IntermediateImage& out, float ert, IntermediateImage& s) {
+  const int C = out.channels;
+  for (int y = 0; y < s.height; ++y) {
+    const float* o = out.row(s.v0 + y - out.v0) + size_t(s.u0 - out.u0) * C;
+    int32_t* links = s.links(y);
+    for (int x = 0; x < s.width; ++x)
+      if (o[size_t(x) * C + C - 1] >= ert) links[x] = x + 1;
+  }
+}
+
+}  // namespace
+
+void ModuleRenderer::invalidate() {
+  key_ = Key{};
+  rle_ = std::monostate{};
+}
+
+size_t ModuleRenderer::rle_bytes() const {
+  if (auto* a = std::get_if<RleVolume<VoxelUnshaded>>(&rle_)) return a->bytes();
+  if (auto* b = std::get_if<RleVolume<VoxelShaded>>(&rle_)) return b->bytes();
+  return 0;
+}
+
+bool ModuleRenderer::covers(const ViewFactorization& f, const Partition& part, const Module& m,
+                            uint64_t table_version, const ModuleRenderOptions& o) const {
+  if (key_.axis_k != f.axis_k || key_.cut != part.cut_axis || key_.table_version != table_version ||
+      key_.min_opacity != o.min_opacity || key_.shaded != o.shading)
+    return false;
+  if (!contains_range(key_.slices, m.slices)) return false;
+  for (int k = m.slices.lo; k < m.slices.hi; ++k)
+    if (!contains_range(key_.lines[k - key_.slices.lo], m.needed_at(k))) return false;
+  return true;
+}
+
+void ModuleRenderer::encode(const ViewFactorization& f, const Partition& part, const Module& m,
+                            const ModuleVoxels& voxels, const ClassificationTable& table, uint64_t table_version,
+                            const ModuleRenderOptions& o) {
+  const bool cut_u = part.cut_axis == CutAxis::u;
+  const int n_cut = cut_u ? f.ni : f.nj;  // voxel lines per slice along the cut axis
+  Key key;
+  key.axis_k = f.axis_k;
+  key.cut = part.cut_axis;
+  key.slices = m.slices;
+  key.table_version = table_version;
+  key.min_opacity = o.min_opacity;
+  key.shaded = o.shading;
+  key.lines.resize(m.slices.size());
+  Range j_span{INT_MAX, INT_MIN};  // lines j stored (cut v)
+  for (int k = m.slices.lo; k < m.slices.hi; ++k) {
+    Range need = m.needed_at(k);
+    Range r = need.empty() ? Range{} : intersect(Range{need.lo - o.halo_margin, need.hi + o.halo_margin}, Range{0, n_cut});
+    key.lines[k - m.slices.lo] = r;
+    if (!r.empty()) j_span = Range{std::min(j_span.lo, r.lo), std::max(j_span.hi, r.hi)};
+  }
+
+  EncodeInput in;
+  in.classes = voxels.classes;
+  in.normals = voxels.normals;
+  in.dims = voxels.dims;
+  in.alpha = &table.alpha;
+  in.min_opacity = o.min_opacity;
+  in.axis_k = f.axis_k;
+  in.k_begin = m.slices.lo;
+  in.k_end = m.slices.hi;
+  in.line_source = voxels.line_source;
+  const std::vector<Range>& lines = key.lines;  // captured by the line filter below
+  const int k0 = m.slices.lo;
+  if (cut_u) {
+    // Lines are i: keep [lo, hi) of every line j of slice k.
+    in.j_begin = 0;
+    in.j_end = f.nj;
+    in.line_range = [&lines, k0](int, int k, int* a, int* b) {
+      const Range r = lines[k - k0];
+      *a = r.empty() ? 0 : r.lo;
+      *b = r.empty() ? 0 : r.hi;
+    };
+  } else {
+    // Lines are j: keep whole lines j in [lo, hi) of slice k.
+    in.j_begin = j_span.empty() ? 0 : j_span.lo;
+    in.j_end = j_span.empty() ? 0 : j_span.hi;
+    in.line_range = [&lines, k0](int j, int k, int* a, int* b) {
+      if (!lines[k - k0].contains(j)) *a = *b = 0;
+    };
+  }
+  if (o.shading)
+    rle_ = encode_rle<VoxelShaded>(in);
+  else
+    rle_ = encode_rle<VoxelUnshaded>(in);
+  key_ = std::move(key);
+}
+
+template <class Voxel>
+void ModuleRenderer::composite(const RleVolume<Voxel>& rle, const ViewFactorization& f, const Partition& part,
+                               const Module& m, const FrameTables& frame, const ModuleRenderOptions& o,
+                               IntermediateImage& out, ModuleRenderStats* st) {
+  CompositeStats cs;
+  if (part.compositing != Compositing::over) {
+    // Strips and slabs: every window pixel takes every slice of the module.
+    composite_slices(rle, f, frame, o.ert_threshold, m.slices.lo, m.slices.hi, out, &cs);
+  } else {
+    // Volume blocks: slice k's pixels whose lower tap l = p - o(k) - 1 lies in the
+    // owned lines (the first block also l = -1), p the pixel index along the cut axis.
+    const bool cut_u = part.cut_axis == CutAxis::u;
+    const int n_other = cut_u ? f.nj : f.ni;  // voxels per line
+    const Range win_cut = cut_u ? Range{out.u0, out.u0 + out.width} : Range{out.v0, out.v0 + out.height};
+    const Range win_other = cut_u ? Range{out.v0, out.v0 + out.height} : Range{out.u0, out.u0 + out.width};
+    IntermediateImage& s = slice_scratch_;
+    for (int n = 0; n < f.nk; ++n) {
+      const int k = f.slice_at(n);  // front to back
+      const Range own = m.owned_at(k);
+      if (own.empty()) continue;
+      // The renderer's integer offsets (composite.cpp): floor(offset(k)).
+      const int oc = static_cast<int>(std::floor(cut_u ? f.offset_u(k) : f.offset_v(k)));
+      const int oo = static_cast<int>(std::floor(cut_u ? f.offset_v(k) : f.offset_u(k)));
+      const int tap_lo = own.lo == 0 ? -1 : own.lo;
+      const Range pc = intersect(Range{tap_lo + oc + 1, own.hi + oc + 1}, win_cut);
+      const Range po = intersect(Range{oo, oo + n_other + 1}, win_other);
+      if (pc.empty() || po.empty()) continue;
+      const Range pu = cut_u ? pc : po, pv = cut_u ? po : pc;
+      s.reset(pu.lo, pv.lo, pu.size(), pv.size(), out.channels);
+      if (o.ert_threshold < 1.0f) copy_opaque_links(out, o.ert_threshold, s);
+      composite_slices(rle, f, frame, o.ert_threshold, k, k + 1, s, &cs);
+      if (out.channels == 2)
+        put_under<2>(s, o.ert_threshold, out);
+      else
+        put_under<4>(s, o.ert_threshold, out);
+    }
+  }
+  st->voxels_composited = cs.voxels_composited;
+  st->pixels_skipped_opaque = cs.opaque_skipped;
+}
+
+void ModuleRenderer::render(const ViewFactorization& f, const Partition& part, int rank, const ModuleVoxels& voxels,
+                            const ClassificationTable& table, uint64_t table_version, const FrameTables& frame,
+                            const ModuleRenderOptions& options, IntermediateImage& out, ModuleRenderStats* stats) {
+  if (rank < 0 || rank >= part.ranks())
+    throw std::invalid_argument("render_module: rank " + std::to_string(rank) + " outside the partition's " +
+                                std::to_string(part.ranks()) + " modules");
+  if (voxels.dims[f.axis_i] != f.ni || voxels.dims[f.axis_j] != f.nj || voxels.dims[f.axis_k] != f.nk)
+    throw std::invalid_argument("render_module: voxel dims do not match the view factorization");
+  if (!voxels.line_source && !voxels.classes) throw std::invalid_argument("render_module: no voxels given");
+  if (options.shading && !voxels.line_source && !voxels.normals)
+    throw std::invalid_argument("render_module: shading needs normals");
+  const Module& m = part.modules[rank];
+  const int C = table.grey ? 2 : 4;  // channels
+  ModuleRenderStats local;
+  if (m.empty || m.region_u.empty() || m.region_v.empty()) {
+    out.reset(0, 0, 0, 0, C);  // no voxels, no pixels: no work
+  } else {
+    out.reset(m.region_u.lo, m.region_v.lo, m.region_u.size(), m.region_v.size(), C);
+    if (!covers(f, part, m, table_version, options)) {
+      auto t0 = std::chrono::steady_clock::now();
+      encode(f, part, m, voxels, table, table_version, options);
+      local.encode_ms = ms_since(t0);
+      local.encoded = true;
+    }
+    auto t0 = std::chrono::steady_clock::now();
+    if (options.shading)
+      composite(std::get<RleVolume<VoxelShaded>>(rle_), f, part, m, frame, options, out, &local);
+    else
+      composite(std::get<RleVolume<VoxelUnshaded>>(rle_), f, part, m, frame, options, out, &local);
+    local.composite_ms = ms_since(t0);
+  }
+  local.rle_bytes = rle_bytes();
+  if (auto* a = std::get_if<RleVolume<VoxelUnshaded>>(&rle_)) local.stored_voxels = a->stored_voxels;
+  if (auto* b = std::get_if<RleVolume<VoxelShaded>>(&rle_)) local.stored_voxels = b->stored_voxels;
+  if (stats) *stats = local;
+}
+
+}  // namespace sw

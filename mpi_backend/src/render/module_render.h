@@ -1,0 +1,109 @@
+// module_render.h: one rank's share of a view: encode its module's voxels, composite its slices.
+//
+// A rank renders the Module the partition gave it (partition/partition.h):
+//   - encode: the run-length encoding keeps only the module's slices and, in
+//     each, its `needed` voxel lines (halo included); lines along the cut
+//     axis are i (cut u) or j (cut v);
+//   - composite: the module's slices, front to back, into an IntermediateImage
+//     whose window is the module's region (region_u x region_v); an empty
+//     module gets an empty window and does no work.
+// Sample ownership follows the partition:
+//   - strip and slab modules (slice, sheared, 1d, 2d, balanced): every pixel of
+//     the window takes every slice of the module; the halo makes the window's
+//     pixels bit-identical to the serial renderer's;
+//   - volume blocks (Compositing::over): each (pixel, slice) sample belongs to
+//     the one block whose owned lines hold its lower tap l = u - io(k) - 1 along
+//     the cut axis (the first block also takes l = -1), so the blocks' partial
+//     images can be combined with `over` without counting a sample twice. Each
+//     slice is composited alone into a scratch window of its owned pixels and
+//     put under the module's image: I <- I + (1 - I_alpha) S.
+//
+// The encoding is cached in the ModuleRenderer: a frame whose module needs no
+// line beyond the cached ones (same partition, or a view change that stays
+// inside the cached lines) does not re-encode. halo_margin widens the encoded
+// lines so that small view changes keep hitting the cache.
+#pragma once
+
+#include <array>
+#include <cstdint>
+#include <variant>
+#include <vector>
+
+#include "partition/partition.h"
+#include "render/classification.h"
+#include "render/intermediate_image.h"
+#include "render/rle.h"
+#include "view/factorization.h"
+
+namespace sw {
+
+// Where a rank's classified voxels come from: dense arrays, or its own storage.
+struct ModuleVoxels {
+  const uint16_t* classes = nullptr;   // class per voxel of the whole volume, x fastest (null with line_source)
+  const uint16_t* normals = nullptr;   // normal code per voxel, x fastest, or null (needed for shading)
+  std::array<int, 3> dims{0, 0, 0};    // volume size x, y, z (voxels); always required
+  LineSource line_source;              // optional: line (j, k) of the module (rle.h); lines the rank does not
+                                       // store must come back empty (i_begin == i_end)
+};
+
+struct ModuleRenderOptions {
+  float ert_threshold = 1.0f;          // early ray termination at alpha >= this; 1 = exact
+  float min_opacity = 0.0f;            // opacity at or below this is transparent; 0 = exact
+  bool shading = false;                // gradient shading (the classification table must be built shaded)
+  int halo_margin = 0;                 // extra voxel lines encoded on each side of `needed` (cache reuse)
+};
+
+// Per-frame work and time of one module.
+struct ModuleRenderStats {
+  double encode_ms = 0;                // run-length encoding (0 when the cache served)
+  double composite_ms = 0;             // slices -> partial intermediate image
+  bool encoded = false;                // this frame (re-)encoded
+  uint64_t voxels_composited = 0;      // samples blended
+  uint64_t pixels_skipped_opaque = 0;  // pixel visits saved by early termination
+  size_t rle_bytes = 0;                // size of the cached encoding
+  uint64_t stored_voxels = 0;          // voxels covered by the encoding (transparent or not)
+};
+
+// ModuleRenderer Definition: one rank's encoding cache and scratch, kept across frames.
+class ModuleRenderer {
+ public:
+  // Renders module `rank` of `part` for view factorization f into `out`
+  // (reset to the module's window, 2 channels for a grey table, else 4).
+  // `table_version` identifies the classification table: change it whenever
+  // the table (transfer function, shading) changes so the cache re-encodes.
+  void render(const ViewFactorization& f, const Partition& part, int rank, const ModuleVoxels& voxels,
+              const ClassificationTable& table, uint64_t table_version, const FrameTables& frame,
+              const ModuleRenderOptions& options, IntermediateImage& out, ModuleRenderStats* stats = nullptr);
+
+  // Drops the cached encoding (e.g. when the voxels themselves changed).
+  void invalidate();
+
+  // The cached encoding's size in bytes (0 when none).
+  size_t rle_bytes() const;
+
+ private:
+  // What the cached encoding covers.
+  struct Key {
+    int axis_k = -1;                   // principal axis it was encoded for (-1: nothing cached)
+    CutAxis cut = CutAxis::v;          // which index the line ranges restrict (i for u, j for v)
+    Range slices;                      // slices stored
+    std::vector<Range> lines;          // per slice (k - slices.lo): lines stored
+    uint64_t table_version = 0;        // classification it was built with
+    float min_opacity = -1;            // transparency threshold it was built with
+    bool shaded = false;               // VoxelShaded records
+  };
+  bool covers(const ViewFactorization& f, const Partition& part, const Module& m, uint64_t table_version,
+              const ModuleRenderOptions& o) const;
+  void encode(const ViewFactorization& f, const Partition& part, const Module& m, const ModuleVoxels& voxels,
+              const ClassificationTable& table, uint64_t table_version, const ModuleRenderOptions& o);
+  template <class Voxel>
+  void composite(const RleVolume<Voxel>& rle, const ViewFactorization& f, const Partition& part, const Module& m,
+                 const FrameTables& frame, const ModuleRenderOptions& o, IntermediateImage& out,
+                 ModuleRenderStats* st);
+
+  Key key_;                                                                    // coverage of rle_
+  std::variant<std::monostate, RleVolume<VoxelUnshaded>, RleVolume<VoxelShaded>> rle_;  // the cached encoding
+  IntermediateImage slice_scratch_;                                            // one slice's owned pixels (volume blocks)
+};
+
+}  // namespace sw

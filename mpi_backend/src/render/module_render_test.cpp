@@ -1,0 +1,212 @@
+// module_render_test.cpp: a rank's module: window, empty modules, the encoding cache, module-local voxels.
+#include "render/module_render.h"
+
+#include <gtest/gtest.h>
+
+#include <cstring>
+
+#include "mpi/parallel_scene.h"
+#include "phantoms.h"
+
+namespace sw {
+namespace {
+
+using test::Frame;
+using test::Scene;
+
+View oblique(double azimuth = 35, double elevation = 25) {
+  View v;
+  v.azimuth = azimuth;
+  v.elevation = elevation;
+  v.roll = 10;
+  v.width = 64;
+  v.height = 56;
+  v.zoom = 1.2;
+  return v;
+}
+
+bool same_partial(const IntermediateImage& a, const IntermediateImage& b) {
+  return a.u0 == b.u0 && a.v0 == b.v0 && a.width == b.width && a.height == b.height && a.channels == b.channels &&
+         std::memcmp(a.pixels.data(), b.pixels.data(), a.pixels.size() * sizeof(float)) == 0;
+}
+
+Scene& blobs_scene() {
+  static Scene s(std::make_shared<const Volume>(test::make_blobs(37, 29, 23, Vec3{1.0, 1.3, 0.8})),
+                 test::ramp_tf(true, true));
+  return s;
+}
+
+TEST(ModuleRender, WindowIsTheModuleRegionAndEmptyModulesDoNothing) {
+  Volume v = test::make_volume(3, 3, 3, 200);
+  Scene scene(std::make_shared<const Volume>(std::move(v)), test::ramp_tf(false, false));
+  int empty = 0;  // empty modules checked
+  for (const std::string& method : partition_method_names()) {
+    Frame fr = test::make_frame(scene, oblique(), method, 8);
+    for (int r = 0; r < 8; ++r) {
+      const Module& m = fr.partition.modules[r];
+      ModuleRenderer mr;
+      IntermediateImage out;
+      ModuleRenderStats st;
+      ModuleRenderOptions o;
+      mr.render(fr.f, fr.partition, r, scene.voxels(), scene.table, 1, fr.tables, o, out, &st);
+      EXPECT_EQ(out.channels, 2);
+      if (m.empty) {
+        ++empty;
+        EXPECT_EQ(out.width * out.height, 0) << method << " rank " << r;
+        EXPECT_FALSE(st.encoded);
+        EXPECT_EQ(st.rle_bytes, 0u);
+        EXPECT_EQ(st.voxels_composited, 0u);
+      } else {
+        EXPECT_EQ(out.u0, m.region_u.lo);
+        EXPECT_EQ(out.v0, m.region_v.lo);
+        EXPECT_EQ(out.width, m.region_u.size());
+        EXPECT_EQ(out.height, m.region_v.size());
+        EXPECT_TRUE(st.encoded);
+      }
+    }
+  }
+  EXPECT_GT(empty, 0);
+}
+
+TEST(ModuleRender, EncodesOnlyTheNeededLines) {
+  Scene& scene = blobs_scene();
+  for (const std::string& method : {"sheared", "1d", "volume", "2d"}) {
+    Frame fr = test::make_frame(scene, oblique(), method, 4);
+    for (int r = 0; r < 4; ++r) {
+      const Module& m = fr.partition.modules[r];
+      ModuleRenderer mr;
+      IntermediateImage out;
+      ModuleRenderStats st;
+      ModuleRenderOptions o;
+      o.shading = true;
+      mr.render(fr.f, fr.partition, r, scene.voxels(), scene.table, 1, fr.tables, o, out, &st);
+      uint64_t needed = 0;  // voxels in the needed lines
+      for (int k = m.slices.lo; k < m.slices.hi; ++k) needed += uint64_t(m.needed_at(k).size()) * fr.partition.n_other;
+      EXPECT_EQ(st.stored_voxels, needed) << method << " rank " << r;
+    }
+  }
+}
+
+TEST(ModuleRender, CacheReusesTheEncodingUntilSomethingChanges) {
+  Scene& scene = blobs_scene();
+  Frame fr = test::make_frame(scene, oblique(), "1d", 3);
+  ModuleRenderer mr;
+  IntermediateImage out, again;
+  ModuleRenderStats st;
+  ModuleRenderOptions o;
+  o.shading = true;
+  mr.render(fr.f, fr.partition, 1, scene.voxels(), scene.table, 7, fr.tables, o, out, &st);
+  EXPECT_TRUE(st.encoded);
+  mr.render(fr.f, fr.partition, 1, scene.voxels(), scene.table, 7, fr.tables, o, again, &st);
+  EXPECT_FALSE(st.encoded);  // same partition: no re-encode
+  EXPECT_TRUE(same_partial(out, again));
+  mr.render(fr.f, fr.partition, 1, scene.voxels(), scene.table, 8, fr.tables, o, again, &st);
+  EXPECT_TRUE(st.encoded);  // new classification
+  o.min_opacity = 0.01f;
+  mr.render(fr.f, fr.partition, 1, scene.voxels(), scene.table, 8, fr.tables, o, again, &st);
+  EXPECT_TRUE(st.encoded);  // new transparency threshold
+  Frame other_axis = test::make_frame(scene, oblique(100, 5), "1d", 3);
+  mr.render(other_axis.f, other_axis.partition, 1, scene.voxels(), scene.table, 8, other_axis.tables, o, again, &st);
+  EXPECT_TRUE(st.encoded);  // another principal axis
+}
+
+// A nearby view inside the cached lines (halo_margin) keeps the encoding, and
+// the extra lines change no pixel.
+TEST(ModuleRender, MarginLetsNearbyViewsReuseTheEncoding) {
+  Scene& scene = blobs_scene();
+  for (const std::string& method : {"sheared", "volume", "2d", "slice"}) {
+    Frame a = test::make_frame(scene, oblique(35, 25), method, 3);
+    Frame b = test::make_frame(scene, oblique(35.4, 25.3), method, 3);
+    ASSERT_EQ(a.f.axis_k, b.f.axis_k);
+    for (int r = 0; r < 3; ++r) {
+      ModuleRenderer cached, fresh;
+      IntermediateImage out, ref;
+      ModuleRenderStats st;
+      ModuleRenderOptions o;
+      o.shading = true;
+      o.halo_margin = 4;
+      cached.render(a.f, a.partition, r, scene.voxels(), scene.table, 1, a.tables, o, out, &st);
+      cached.render(b.f, b.partition, r, scene.voxels(), scene.table, 1, b.tables, o, out, &st);
+      if (!b.partition.modules[r].empty && a.partition.modules[r].slices == b.partition.modules[r].slices)
+        EXPECT_FALSE(st.encoded) << method << " rank " << r;
+      o.halo_margin = 0;
+      fresh.render(b.f, b.partition, r, scene.voxels(), scene.table, 1, b.tables, o, ref, &st);
+      EXPECT_TRUE(same_partial(out, ref)) << method << " rank " << r;
+    }
+  }
+}
+
+// A rank that stores only its module's lines (LineSource) renders the same partial image.
+TEST(ModuleRender, ModuleLocalVoxelsMatchTheDenseArrays) {
+  Scene& scene = blobs_scene();
+  const std::array<int, 3> dims = scene.volume->dims;
+  for (const std::string& method : {"1d", "volume", "2d-balanced"}) {
+    Frame fr = test::make_frame(scene, oblique(), method, 3);
+    const ViewFactorization& f = fr.f;
+    const bool cut_u = fr.partition.cut_axis == CutAxis::u;
+    for (int r = 0; r < 3; ++r) {
+      const Module& m = fr.partition.modules[r];
+      // The rank's storage: for every (j, k) of its slices, voxels [i0, i1) of the lines it needs.
+      struct Line {
+        size_t at;   // offset of voxel i0 in the storage
+        int i0, i1;  // voxels stored
+      };
+      std::vector<uint16_t> cls, nrm;
+      std::vector<Line> lines(size_t(f.nj) * f.nk, Line{0, 0, 0});
+      for (int k = m.slices.lo; k < m.slices.hi; ++k)
+        for (int j = 0; j < f.nj; ++j) {
+          Range need = m.needed_at(k);
+          Range ir = cut_u ? need : (need.contains(j) ? Range{0, f.ni} : Range{});
+          Line& l = lines[size_t(k) * f.nj + j];
+          l = Line{cls.size(), ir.lo, ir.empty() ? ir.lo : ir.hi};
+          for (int i = ir.lo; i < ir.hi; ++i) {
+            int p[3];
+            p[f.axis_i] = i;
+            p[f.axis_j] = j;
+            p[f.axis_k] = k;
+            size_t n = (size_t(p[2]) * dims[1] + p[1]) * dims[0] + p[0];
+            cls.push_back(scene.classes[n]);
+            nrm.push_back(scene.normals[n]);
+          }
+        }
+      ModuleVoxels local;
+      local.dims = dims;
+      local.line_source = [&](int j, int k) {
+        const Line& l = lines[size_t(k) * f.nj + j];
+        LineData d;
+        d.cls = cls.data() + l.at - l.i0;  // virtual origin: voxel i = 0
+        d.nrm = nrm.data() + l.at - l.i0;
+        d.i_begin = l.i0;
+        d.i_end = l.i1;
+        return d;
+      };
+      ModuleRenderer a, b;
+      IntermediateImage dense_out, local_out;
+      ModuleRenderOptions o;
+      o.shading = true;
+      a.render(f, fr.partition, r, scene.voxels(), scene.table, 1, fr.tables, o, dense_out);
+      b.render(f, fr.partition, r, local, scene.table, 1, fr.tables, o, local_out);
+      EXPECT_TRUE(same_partial(dense_out, local_out)) << method << " rank " << r;
+    }
+  }
+}
+
+TEST(ModuleRender, RejectsBadInputs) {
+  Scene& scene = blobs_scene();
+  Frame fr = test::make_frame(scene, oblique(), "1d", 2);
+  ModuleRenderer mr;
+  IntermediateImage out;
+  ModuleRenderOptions o;
+  EXPECT_THROW(mr.render(fr.f, fr.partition, 2, scene.voxels(), scene.table, 1, fr.tables, o, out),
+               std::invalid_argument);
+  ModuleVoxels no_normals = scene.voxels();
+  no_normals.normals = nullptr;
+  o.shading = true;
+  EXPECT_THROW(mr.render(fr.f, fr.partition, 0, no_normals, scene.table, 1, fr.tables, o, out), std::invalid_argument);
+  ModuleVoxels wrong = scene.voxels();
+  wrong.dims = {5, 5, 5};
+  EXPECT_THROW(mr.render(fr.f, fr.partition, 0, wrong, scene.table, 1, fr.tables, o, out), std::invalid_argument);
+}
+
+}  // namespace
+}  // namespace sw
