@@ -211,14 +211,15 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
               const sample_t<C> sample = w_al * al + w_ar * ar + w_bl * bl + w_br * br;
               al = ar;
               bl = br;
-              if (sample[C - 1] > 0.0f) {
-                float* px = row + size_t(u - u_lo) * C;
-                sample_t<C> acc = load_sample<C>(px);
-                acc += (1.0f - acc[C - 1]) * sample;  // over: I += (1 - I_alpha) S
-                store_sample<C>(px, acc);
-                ++composited;
-                if (acc[C - 1] >= ert) links[u - u_lo] = u - u_lo + 1;  // now opaque: link past it
-              }
+              // Branch-free over: a zero sample leaves the pixel bit-identical
+              // (x + 0 = x), and a data-dependent branch here mispredicts on
+              // noisy semi-transparent data.
+              float* px = row + size_t(u - u_lo) * C;
+              sample_t<C> acc = load_sample<C>(px);
+              acc += (1.0f - acc[C - 1]) * sample;  // over: I += (1 - I_alpha) S
+              store_sample<C>(px, acc);
+              composited += sample[C - 1] > 0.0f;
+              if (acc[C - 1] >= ert) links[u - u_lo] = u - u_lo + 1;  // now opaque: link past it
             }
             if (restart || u >= e) break;
             // A run boundary: refresh the pointer of the line(s) that crossed it.
