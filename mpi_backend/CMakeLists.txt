@@ -38,8 +38,9 @@ function(sw_sources out)
   set(${out} ${files} PARENT_SCOPE)
 endfunction()
 
-set(SW_CORE_DIRS "view;render;partition;composite;comm;protocol;distribution" CACHE STRING "source folders of swcore (developer builds may narrow it)")
+set(SW_CORE_DIRS "view;render;partition;composite;comm;protocol;distribution;engine" CACHE STRING "source folders of swcore (developer builds may narrow it)")
 sw_sources(CORE_SOURCES ${SW_CORE_DIRS})
+list(FILTER CORE_SOURCES EXCLUDE REGEX "/comm/mpi_comm\\.cpp$")  # MPI code lives in swmpi only
 add_library(swcore STATIC ${CORE_SOURCES})
 target_include_directories(swcore PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src)
 target_link_libraries(swcore PUBLIC nlohmann_json::nlohmann_json ZLIB::ZLIB PkgConfig::OIIO)
@@ -68,10 +69,31 @@ target_compile_definitions(swcore_tests PRIVATE
 include(GoogleTest)
 gtest_discover_tests(swcore_tests DISCOVERY_TIMEOUT 60)
 
+# MPI at the edge: comm/mpi_comm.cpp is the only MPI code, in its own library; swcore has no MPI.
+option(SW_WITH_MPI "Build swmpi (the MPI communicator) and its mpirun tests" ON)
+if(SW_WITH_MPI)
+  find_package(MPI REQUIRED COMPONENTS CXX)
+  add_library(swmpi STATIC src/comm/mpi_comm.cpp)
+  target_link_libraries(swmpi PUBLIC swcore MPI::MPI_CXX)
+  add_subdirectory(tests/mpi)
+endif()
+
 # Benchmarks (not tests): ours against Lacroute's VolPack, when it is installed.
 find_library(VOLPACK_LIB volpack)
 if(VOLPACK_LIB AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/bench/bench_volpack.cpp)
   file(GLOB BENCH_VOLPACK_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/bench/volpack_*.cpp)
   add_executable(bench_volpack bench/bench_volpack.cpp ${BENCH_VOLPACK_SOURCES})
   target_link_libraries(bench_volpack PRIVATE swcore CLI11::CLI11 ${VOLPACK_LIB})
+endif()
+
+# The rank pool: the engine (in swcore, Communicator only) behind the MPI + ZeroMQ edge.
+find_package(cppzmq QUIET)
+if(TARGET swmpi AND cppzmq_FOUND)
+  add_executable(swpool src/cmd/swpool.cpp src/pool/pool_loop.cpp)
+  target_link_libraries(swpool PRIVATE swcore swmpi cppzmq CLI11::CLI11)
+endif()
+# swrender --method renders through the engine under mpirun.
+if(TARGET swmpi)
+  target_link_libraries(swrender PRIVATE swmpi)
+  target_compile_definitions(swrender PRIVATE SW_HAVE_MPI)
 endif()

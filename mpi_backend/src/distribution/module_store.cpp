@@ -1,6 +1,7 @@
 // module_store.cpp: module layouts, the exchange's packing and assembly.
 #include "distribution/module_store.h"
 
+#include <algorithm>
 #include <stdexcept>
 
 namespace sw {
@@ -31,7 +32,20 @@ bool StoreLayout::operator==(const StoreLayout& o) const {
   return true;
 }
 
-StoreLayout layout_of(const Module& m, const Partition& p, const ViewFactorization& f) {
+bool covers(const StoreLayout& stored, const StoreLayout& needed) {
+  if (needed.voxels() == 0) return true;
+  if (stored.axis_k != needed.axis_k) return false;
+  for (int k = needed.k_begin; k < needed.k_end; ++k) {
+    const SliceRect& n = needed.rects[k - needed.k_begin];
+    if (n.voxels() == 0) continue;
+    if (k < stored.k_begin || k >= stored.k_end) return false;
+    const SliceRect& s = stored.rects[k - stored.k_begin];
+    if (n.i0 < s.i0 || n.i1 > s.i1 || n.j0 < s.j0 || n.j1 > s.j1) return false;
+  }
+  return true;
+}
+
+StoreLayout layout_of(const Module& m, const Partition& p, const ViewFactorization& f, int margin) {
   StoreLayout l;
   l.axis_k = f.axis_k;
   l.axis_i = f.axis_i;
@@ -46,8 +60,8 @@ StoreLayout layout_of(const Module& m, const Partition& p, const ViewFactorizati
       l.rects.push_back(r);
       continue;
     }
-    if (p.cut_axis == CutAxis::v) r = {0, f.ni, need.lo, need.hi};  // whole lines j
-    else r = {need.lo, need.hi, 0, f.nj};                            // part of every line: i range
+    if (p.cut_axis == CutAxis::v) r = {0, f.ni, std::max(0, need.lo - margin), std::min(f.nj, need.hi + margin)};
+    else r = {std::max(0, need.lo - margin), std::min(f.ni, need.hi + margin), 0, f.nj};
     l.rects.push_back(r);
   }
   return l;
@@ -73,34 +87,101 @@ LineSource ModuleStore::line_source() const {
 
 namespace {
 
-// Calls visit(x, y, z) for every voxel of `layout` in walk order: slice k
-// ascending, then j, then i.
-template <class Visit>
-void walk(const StoreLayout& layout, Visit visit) {
+// Where a piece of a receiver's line comes from.
+enum class Source { home, previous, remote };
+
+// Splits every line of `layout` (walk order: slice k ascending, then j, then
+// i) into pieces [i_begin, i_end) of one source: the receiver's home slab,
+// its previous store, or the home slab of rank `owner`. Pieces are found by
+// range arithmetic, so an exchange costs a few operations per line plus a
+// copy per voxel; only when the principal axis changed is the previous store
+// tested voxel by voxel.
+template <class Piece>
+void for_each_piece(const StoreLayout& layout, const StoreLayout& previous, SlabRange home, int nz, int ranks,
+                    Piece piece) {
+  const bool z_along_line = layout.axis_i == 2;  // z varies along each line
+  const bool same_axes = previous.axis_k == layout.axis_k;
   int p[3];
   for (int k = layout.k_begin; k < layout.k_end; ++k) {
     const SliceRect& r = layout.rects[k - layout.k_begin];
     p[layout.axis_k] = k;
+    const bool prev_slice = same_axes && k >= previous.k_begin && k < previous.k_end;
+    const SliceRect* pr = prev_slice ? &previous.rects[k - previous.k_begin] : nullptr;
     for (int j = r.j0; j < r.j1; ++j) {
       p[layout.axis_j] = j;
-      for (int i = r.i0; i < r.i1; ++i) {
+      // The previous store's part of this line, when the axes agree.
+      int prev_lo = 0, prev_hi = 0;
+      if (pr && j >= pr->j0 && j < pr->j1) {
+        prev_lo = pr->i0;
+        prev_hi = pr->i1;
+      }
+      int i = r.i0;
+      while (i < r.i1) {
         p[layout.axis_i] = i;
-        visit(p[0], p[1], p[2]);
+        const int z = p[2];
+        int end = r.i1;  // end of the piece starting at i
+        Source src;
+        int owner = -1;
+        // Home slab first (never sent), then the previous store, then the owner's slab.
+        if (home.contains(z)) {
+          src = Source::home;
+          if (z_along_line) end = std::min(end, home.z_end);
+        } else if (same_axes ? (i >= prev_lo && i < prev_hi) : previous.contains(p[0], p[1], p[2])) {
+          src = Source::previous;
+          if (same_axes) end = std::min(end, prev_hi);
+          else end = i + 1;
+          if (z_along_line && z < home.z_begin) end = std::min(end, home.z_begin);
+        } else {
+          src = Source::remote;
+          owner = home_owner(nz, ranks, z);
+          if (z_along_line) {
+            end = std::min(end, home_slab(nz, ranks, owner).z_end);
+            if (z < home.z_begin) end = std::min(end, home.z_begin);
+          }
+          if (same_axes) {
+            if (i < prev_lo) end = std::min(end, prev_lo);
+          } else {
+            end = i + 1;
+          }
+        }
+        piece(p, j, k, i, end, src, owner);
+        i = end;
       }
     }
   }
 }
+
+// Stride of axis `a` in a home slab's x-fastest arrays.
+size_t home_stride(const HomeSlab& h, int a) { return a == 0 ? 1 : a == 1 ? size_t(h.dims[0]) : size_t(h.dims[0]) * h.dims[1]; }
 
 }  // namespace
 
 void pack_for_rank(const HomeSlab& home, const StoreLayout& new_d, const StoreLayout& old_d, std::vector<uint32_t>* out) {
   out->clear();
   if (home.range.size() == 0) return;
-  walk(new_d, [&](int x, int y, int z) {
-    if (!home.range.contains(z) || old_d.contains(x, y, z)) return;
-    size_t n = home.index(x, y, z);
-    out->push_back(pack_voxel(home.classes[n], home.normals[n]));
-  });
+  // The receiver takes, in walk order, every voxel that is neither in its own
+  // slab nor in its previous store from the slab's owner. Voxels of the
+  // receiver's own slab are never in ours, so walking new_d with no home
+  // (one rank, so no owner splits) and keeping the non-previous voxels of our
+  // slab yields exactly the stream it expects from us.
+  const size_t si = home_stride(home, new_d.axis_i);
+  const bool z_along_line = new_d.axis_i == 2;
+  for_each_piece(new_d, old_d, SlabRange{0, 0}, home.dims[2], 1,
+                 [&](const int* p, int, int, int i0, int i1, Source src, int) {
+                   if (src == Source::previous) return;
+                   if (z_along_line) {
+                     i0 = std::max(i0, home.range.z_begin);
+                     i1 = std::min(i1, home.range.z_end);
+                   } else if (!home.range.contains(p[2])) {
+                     return;
+                   }
+                   if (i0 >= i1) return;
+                   int q[3] = {p[0], p[1], p[2]};
+                   q[new_d.axis_i] = i0;
+                   const size_t h0 = home.index(q[0], q[1], q[2]);
+                   for (int t = 0; t < i1 - i0; ++t)
+                     out->push_back(pack_voxel(home.classes[h0 + t * si], home.normals[h0 + t * si]));
+                 });
 }
 
 ModuleStore assemble_store(const StoreLayout& layout, const HomeSlab& home, const ModuleStore& previous, int ranks,
@@ -115,31 +196,33 @@ ModuleStore assemble_store(const StoreLayout& layout, const HomeSlab& home, cons
   s.voxels.resize(total);
   std::vector<size_t> cursor(ranks, 0);  // next unread voxel of each sender's stream
   const int nz = home.dims[2];
-  // Index of voxel (x, y, z) in the previous store (it must contain it).
-  auto previous_at = [&](int x, int y, int z) {
-    const StoreLayout& pl = previous.layout;
-    const int p[3] = {x, y, z};
-    const int k = p[pl.axis_k];
-    const SliceRect& r = pl.rects[k - pl.k_begin];
-    return previous.voxels[previous.slice_offset[k - pl.k_begin] + size_t(p[pl.axis_j] - r.j0) * (r.i1 - r.i0) +
-                           (p[pl.axis_i] - r.i0)];
-  };
+  const StoreLayout& pl = previous.layout;
+  const size_t si = home_stride(home, layout.axis_i);
   size_t o = 0;
-  walk(layout, [&](int x, int y, int z) {
-    uint32_t v;
-    if (home.range.contains(z)) {
-      size_t n = home.index(x, y, z);
-      v = pack_voxel(home.classes[n], home.normals[n]);
-    } else if (previous.layout.contains(x, y, z)) {
-      v = previous_at(x, y, z);
+  for_each_piece(layout, pl, home.range, nz, ranks, [&](const int* p, int, int, int i0, int i1, Source src, int owner) {
+    const int n = i1 - i0;
+    if (src == Source::home) {
+      const size_t h0 = home.index(p[0], p[1], p[2]);
+      for (int t = 0; t < n; ++t) s.voxels[o + t] = pack_voxel(home.classes[h0 + t * si], home.normals[h0 + t * si]);
+    } else if (src == Source::previous) {
+      const int k = p[pl.axis_k];
+      const SliceRect& r = pl.rects[k - pl.k_begin];
+      if (pl.axis_k == layout.axis_k) {
+        const size_t base = previous.slice_offset[k - pl.k_begin] + size_t(p[pl.axis_j] - r.j0) * (r.i1 - r.i0) +
+                            (p[pl.axis_i] - r.i0);
+        std::copy_n(previous.voxels.begin() + base, n, s.voxels.begin() + o);
+      } else {  // one voxel (axes changed)
+        s.voxels[o] = previous.voxels[previous.slice_offset[k - pl.k_begin] +
+                                      size_t(p[pl.axis_j] - r.j0) * (r.i1 - r.i0) + (p[pl.axis_i] - r.i0)];
+      }
     } else {
-      int from = home_owner(nz, ranks, z);
-      const std::vector<uint32_t>& stream = received[from];
-      if (cursor[from] >= stream.size())
-        throw std::runtime_error("module exchange: rank " + std::to_string(from) + " sent too few voxels");
-      v = stream[cursor[from]++];
+      const std::vector<uint32_t>& stream = received[owner];
+      if (cursor[owner] + n > stream.size())
+        throw std::runtime_error("module exchange: rank " + std::to_string(owner) + " sent too few voxels");
+      std::copy_n(stream.begin() + cursor[owner], n, s.voxels.begin() + o);
+      cursor[owner] += n;
     }
-    s.voxels[o++] = v;
+    o += n;
   });
   for (int r = 0; r < ranks; ++r)
     if (cursor[r] != received[r].size())

@@ -43,8 +43,12 @@ struct StoreLayout {
   bool operator!=(const StoreLayout& o) const { return !(*this == o); }
 };
 
-// The layout a module needs (empty modules store nothing).
-StoreLayout layout_of(const Module& m, const Partition& p, const ViewFactorization& f);
+// The layout a module needs (empty modules store nothing), widened by
+// `margin` voxel lines on both sides along the cut axis so that small view
+// changes stay inside what is stored and move nothing.
+StoreLayout layout_of(const Module& m, const Partition& p, const ViewFactorization& f, int margin = 0);
+// True when `stored` holds every voxel of `needed`.
+bool covers(const StoreLayout& stored, const StoreLayout& needed);
 
 // ModuleStore Definition
 struct ModuleStore {

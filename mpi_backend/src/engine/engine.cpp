@@ -48,6 +48,9 @@ void collectively(Communicator& comm, const char* code, Fn fn) {
 
 }  // namespace
 
+// Voxel lines stored beyond a module's needs on each side (see render()).
+constexpr int kStoreMargin = 6;
+
 std::string auto_method(int ranks, int n_cut) {
   // Eq. (13) Lin-Yang-Chung: P > (-1 + sqrt(1 + 4n)) / 2 ~ sqrt(n) stops 1-D scaling.
   double bound = (-1 + std::sqrt(1.0 + 4.0 * n_cut)) / 2;
@@ -255,13 +258,17 @@ Reply Engine::render(const Request& r) {
     throw ProtocolError("invalid_request", r.grid ? "grid" : "method", e.what());
   }
 
-  // Repartition when any rank's module changed: move only what changed.
+  // Repartition only when some rank's module needs a voxel it does not
+  // store; then store the new modules widened by a margin (hysteresis: an
+  // orbit's small steps then move nothing) and move only what changed.
   auto t_rep = Clock::now();
-  std::vector<StoreLayout> next;
-  next.reserve(P);
-  for (const Module& m : part.modules) next.push_back(layout_of(m, part, f));
   bool changed = false;
-  for (int q = 0; q < P; ++q) changed = changed || next[q] != d.layouts[q];
+  for (int q = 0; q < P && !changed; ++q) changed = !covers(d.layouts[q], layout_of(part.modules[q], part, f));
+  std::vector<StoreLayout> next;
+  if (changed) {
+    next.reserve(P);
+    for (const Module& m : part.modules) next.push_back(layout_of(m, part, f, kStoreMargin));
+  }
   uint64_t moved_local = 0;
   if (changed) {
     std::vector<std::vector<uint32_t>> out(P);
@@ -300,6 +307,7 @@ Reply Engine::render(const Request& r) {
   mopt.ert_threshold = r.ert;
   mopt.min_opacity = r.min_opacity;
   mopt.shading = shaded;
+  mopt.halo_margin = kStoreMargin;  // encode what is stored, so the encoding survives the same small steps
   auto t_render = Clock::now();
   build_frame_tables(d.table, f.sample_length, r.view.world_from_volume_rotation(), &d.frame);
   ModuleRenderStats mst;

@@ -20,34 +20,24 @@ double ms_since(std::chrono::steady_clock::time_point t0) {
 
 bool contains_range(Range outer, Range inner) { return inner.empty() || (outer.lo <= inner.lo && inner.hi <= outer.hi); }
 
-// Puts one slice's samples S (scratch window s, inside `out`) under the module's image:
-//     I <- I + (1 - I_alpha) S      (front to back, as in composite.h)
-template <int C>
-void put_under(const IntermediateImage& s, float ert, IntermediateImage& out) {
-  for (int y = 0; y < s.height; ++y) {
-    const float* t = s.row(y);
-    const int ov = s.v0 + y - out.v0;  // row in out
-    float* o = out.row(ov) + size_t(s.u0 - out.u0) * C;
-    int32_t* links = out.links(ov);
-    for (int x = 0; x < s.width; ++x, t += C, o += C) {
-      if (!(t[C - 1] > 0.0f)) continue;  // no sample: the serial loop skips it too
-      const float tr = 1.0f - o[C - 1];  // transparency left
-      for (int c = 0; c < C; ++c) o[c] += tr * t[c];
-      if (o[C - 1] >= ert) links[s.u0 + x - out.u0] = s.u0 + x - out.u0 + 1;
-    }
-  }
+// Linked as opaque: what the serial loop's links encode (composite.cpp).
+inline bool opaque(float alpha, float ert) { return alpha > 0.0f && alpha >= ert; }
+
+// Rebuilds the opaque-pixel links of one row from its alphas.
+void rebuild_links(IntermediateImage& img, int v_local, float ert) {
+  const int C = img.channels;
+  const float* px = img.row(v_local);
+  int32_t* links = img.links(v_local);
+  for (int x = 0; x < img.width; ++x) links[x] = opaque(px[size_t(x) * C + C - 1], ert) ? x + 1 : x;
+  links[img.width] = img.width;
 }
 
-// Marks in the scratch window the pixels the module's image already made opaque,
-// so composite_slices skips them exactly as the serial renderer does.
-void copy_opaque_links(const IntermediateImage& out, float ert, IntermediateImage& s) {
-  const int C = out.channels;
-  for (int y = 0; y < s.height; ++y) {
-    const float* o = out.row(s.v0 + y - out.v0) + size_t(s.u0 - out.u0) * C;
-    int32_t* links = s.links(y);
-    for (int x = 0; x < s.width; ++x)
-      if (o[size_t(x) * C + C - 1] >= ert) links[x] = x + 1;
-  }
+// Visits the pixels (local x, local y) of `cut` x `other` (global ranges along the
+// cut axis and across it) in a fixed order.
+template <class Fn>
+void for_pixels(const IntermediateImage& img, bool cut_u, Range cut, Range other, Fn&& fn) {
+  for (int c = cut.lo; c < cut.hi; ++c)
+    for (int o = other.lo; o < other.hi; ++o) fn(cut_u ? c - img.u0 : o - img.u0, cut_u ? o - img.v0 : c - img.v0);
 }
 
 }  // namespace
@@ -140,32 +130,45 @@ void ModuleRenderer::composite(const RleVolume<Voxel>& rle, const ViewFactorizat
     // Strips and slabs: every window pixel takes every slice of the module.
     composite_slices(rle, f, frame, o.ert_threshold, m.slices.lo, m.slices.hi, out, &cs);
   } else {
-    // Volume blocks: slice k's pixels whose lower tap l = p - o(k) - 1 lies in the
-    // owned lines (the first block also l = -1), p the pixel index along the cut axis.
+    // Volume blocks: slice k's sample at pixel p (along the cut axis) is this
+    // block's when its lower tap l = p - o(k) - 1 lies in the owned lines (the
+    // first block also l = -1). The stored lines [s.lo, s.hi) touch lower taps
+    // [s.lo - 1, s.hi - 1]; the others' pixels among them are put back.
     const bool cut_u = part.cut_axis == CutAxis::u;
     const int n_other = cut_u ? f.nj : f.ni;  // voxels per line
+    const int C = out.channels;
     const Range win_cut = cut_u ? Range{out.u0, out.u0 + out.width} : Range{out.v0, out.v0 + out.height};
     const Range win_other = cut_u ? Range{out.v0, out.v0 + out.height} : Range{out.u0, out.u0 + out.width};
-    IntermediateImage& s = slice_scratch_;
+    const float ert = o.ert_threshold;
     for (int n = 0; n < f.nk; ++n) {
       const int k = f.slice_at(n);  // front to back
       const Range own = m.owned_at(k);
-      if (own.empty()) continue;
+      if (own.empty() || !key_.slices.contains(k)) continue;
+      const Range stored = key_.lines[k - key_.slices.lo];
+      if (stored.empty()) continue;
       // The renderer's integer offsets (composite.cpp): floor(offset(k)).
       const int oc = static_cast<int>(std::floor(cut_u ? f.offset_u(k) : f.offset_v(k)));
       const int oo = static_cast<int>(std::floor(cut_u ? f.offset_v(k) : f.offset_u(k)));
-      const int tap_lo = own.lo == 0 ? -1 : own.lo;
-      const Range pc = intersect(Range{tap_lo + oc + 1, own.hi + oc + 1}, win_cut);
-      const Range po = intersect(Range{oo, oo + n_other + 1}, win_other);
-      if (pc.empty() || po.empty()) continue;
-      const Range pu = cut_u ? pc : po, pv = cut_u ? po : pc;
-      s.reset(pu.lo, pv.lo, pu.size(), pv.size(), out.channels);
-      if (o.ert_threshold < 1.0f) copy_opaque_links(out, o.ert_threshold, s);
-      composite_slices(rle, f, frame, o.ert_threshold, k, k + 1, s, &cs);
-      if (out.channels == 2)
-        put_under<2>(s, o.ert_threshold, out);
-      else
-        put_under<4>(s, o.ert_threshold, out);
+      const int tap_lo = own.lo == 0 ? -1 : own.lo;  // first owned lower tap
+      const Range left = intersect(Range{stored.lo + oc, tap_lo + oc + 1}, win_cut);       // taps [s.lo-1, tap_lo)
+      const Range right = intersect(Range{own.hi + oc + 1, stored.hi + oc + 1}, win_cut);  // taps [own.hi, s.hi-1]
+      const Range across = intersect(Range{oo, oo + n_other + 1}, win_other);
+      saved_.clear();
+      for (Range side : {left, right})
+        for_pixels(out, cut_u, side, across, [&](int x, int y) {
+          const float* p = out.row(y) + size_t(x) * C;
+          saved_.insert(saved_.end(), p, p + C);
+        });
+      composite_slices(rle, f, frame, ert, k, k + 1, out, &cs);
+      size_t at = 0;  // read position in saved_
+      for (Range side : {left, right})
+        for_pixels(out, cut_u, side, across, [&](int x, int y) {
+          float* p = out.row(y) + size_t(x) * C;
+          const bool was = opaque(saved_[at + C - 1], ert), now = opaque(p[C - 1], ert);
+          std::copy(saved_.begin() + at, saved_.begin() + at + C, p);
+          at += C;
+          if (now && !was) rebuild_links(out, y, ert);  // another block's sample made it opaque
+        });
     }
   }
   st->voxels_composited = cs.voxels_composited;

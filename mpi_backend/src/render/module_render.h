@@ -14,9 +14,13 @@
 //   - volume blocks (Compositing::over): each (pixel, slice) sample belongs to
 //     the one block whose owned lines hold its lower tap l = u - io(k) - 1 along
 //     the cut axis (the first block also takes l = -1), so the blocks' partial
-//     images can be combined with `over` without counting a sample twice. Each
-//     slice is composited alone into a scratch window of its owned pixels and
-//     put under the module's image: I <- I + (1 - I_alpha) S.
+//     images can be combined with `over` without counting a sample twice. The
+//     halo line makes the block also touch the one pixel column (row) on each
+//     side whose sample is another block's: slice by slice, those pixels are
+//     saved, the slice is composited by the serial loop, and they are put back
+//     (with the opaque-pixel links of their rows rebuilt if one had turned
+//     opaque), so the owned samples are blended exactly as the serial renderer
+//     blends them, at the cost of two pixel columns per slice.
 //
 // The encoding is cached in the ModuleRenderer: a frame whose module needs no
 // line beyond the cached ones (same partition, or a view change that stays
@@ -103,7 +107,7 @@ class ModuleRenderer {
 
   Key key_;                                                                    // coverage of rle_
   std::variant<std::monostate, RleVolume<VoxelUnshaded>, RleVolume<VoxelShaded>> rle_;  // the cached encoding
-  IntermediateImage slice_scratch_;                                            // one slice's owned pixels (volume blocks)
+  std::vector<float> saved_;                                                   // volume blocks: pixels put back after a slice
 };
 
 }  // namespace sw

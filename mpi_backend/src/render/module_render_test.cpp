@@ -70,7 +70,7 @@ TEST(ModuleRender, WindowIsTheModuleRegionAndEmptyModulesDoNothing) {
 
 TEST(ModuleRender, EncodesOnlyTheNeededLines) {
   Scene& scene = blobs_scene();
-  for (const std::string& method : {"sheared", "1d", "volume", "2d"}) {
+  for (const char* method : {"sheared", "1d", "volume", "2d"}) {
     Frame fr = test::make_frame(scene, oblique(), method, 4);
     for (int r = 0; r < 4; ++r) {
       const Module& m = fr.partition.modules[r];
@@ -114,7 +114,7 @@ TEST(ModuleRender, CacheReusesTheEncodingUntilSomethingChanges) {
 // the extra lines change no pixel.
 TEST(ModuleRender, MarginLetsNearbyViewsReuseTheEncoding) {
   Scene& scene = blobs_scene();
-  for (const std::string& method : {"sheared", "volume", "2d", "slice"}) {
+  for (const char* method : {"sheared", "volume", "2d", "slice"}) {
     Frame a = test::make_frame(scene, oblique(35, 25), method, 3);
     Frame b = test::make_frame(scene, oblique(35.4, 25.3), method, 3);
     ASSERT_EQ(a.f.axis_k, b.f.axis_k);
@@ -127,8 +127,9 @@ TEST(ModuleRender, MarginLetsNearbyViewsReuseTheEncoding) {
       o.halo_margin = 4;
       cached.render(a.f, a.partition, r, scene.voxels(), scene.table, 1, a.tables, o, out, &st);
       cached.render(b.f, b.partition, r, scene.voxels(), scene.table, 1, b.tables, o, out, &st);
-      if (!b.partition.modules[r].empty && a.partition.modules[r].slices == b.partition.modules[r].slices)
+      if (!b.partition.modules[r].empty && a.partition.modules[r].slices == b.partition.modules[r].slices) {
         EXPECT_FALSE(st.encoded) << method << " rank " << r;
+      }
       o.halo_margin = 0;
       fresh.render(b.f, b.partition, r, scene.voxels(), scene.table, 1, b.tables, o, ref, &st);
       EXPECT_TRUE(same_partial(out, ref)) << method << " rank " << r;
@@ -140,7 +141,7 @@ TEST(ModuleRender, MarginLetsNearbyViewsReuseTheEncoding) {
 TEST(ModuleRender, ModuleLocalVoxelsMatchTheDenseArrays) {
   Scene& scene = blobs_scene();
   const std::array<int, 3> dims = scene.volume->dims;
-  for (const std::string& method : {"1d", "volume", "2d-balanced"}) {
+  for (const char* method : {"1d", "volume", "2d-balanced"}) {
     Frame fr = test::make_frame(scene, oblique(), method, 3);
     const ViewFactorization& f = fr.f;
     const bool cut_u = fr.partition.cut_axis == CutAxis::u;

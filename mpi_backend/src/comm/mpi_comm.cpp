@@ -1,0 +1,318 @@
+// mpi_comm.cpp: the Communicator over MPI; the only file of the project that calls MPI.
+#include "comm/mpi_comm.h"
+
+#include <mpi.h>
+
+#include <algorithm>
+#include <climits>
+#include <cstring>
+#include <stdexcept>
+#include <string>
+
+namespace sw {
+
+namespace {
+
+// Throws with MPI's own message when a call fails (the communicators use MPI_ERRORS_RETURN).
+void check(int err, const char* what) {
+  if (err == MPI_SUCCESS) return;
+  char msg[MPI_MAX_ERROR_STRING];
+  int len = 0;
+  MPI_Error_string(err, msg, &len);
+  throw std::runtime_error(std::string("MPI ") + what + " failed: " + std::string(msg, len));
+}
+
+MPI_Op mpi_op(ReduceOp op) {
+  switch (op) {
+    case ReduceOp::min: return MPI_MIN;
+    case ReduceOp::max: return MPI_MAX;
+    case ReduceOp::sum: return MPI_SUM;
+  }
+  return MPI_SUM;
+}
+
+constexpr int kTagLarge = 1;  // chunked collective fallbacks, on the internal communicator
+
+}  // namespace
+
+// MpiComm::Impl Definition
+struct MpiComm::Impl {
+  MPI_Comm comm = MPI_COMM_NULL;      // user traffic and collectives
+  MPI_Comm internal = MPI_COMM_NULL;  // point-to-point fallbacks of the collectives (never meets user tags)
+  int rank = 0, size = 1;             // this rank, ranks
+  std::vector<uint64_t> u64;          // exchanged counts, reused
+  std::vector<uint64_t> u64_send;     // alltoallv's send counts, reused
+  std::vector<size_t> s_off, r_off;   // alltoallv fallback block offsets, reused
+  std::vector<int> icount, idispl;    // MPI int counts and displacements, reused
+  std::vector<int> icount2, idispl2;  // the receive side of alltoallv
+  std::vector<MPI_Request> requests;  // outstanding chunk sends
+  std::vector<uint8_t> scratch;       // staging of the fallbacks
+  size_t chunk = kMpiChunkBytes;      // largest single message (bytes)
+
+  // Largest collective count before the point-to-point fallback.
+  uint64_t collective_limit() const { return std::min<uint64_t>(chunk, uint64_t(INT_MAX)); }
+
+  // Takes ownership of `c` (already a private duplicate).
+  explicit Impl(MPI_Comm c) : comm(c) {
+    check(MPI_Comm_set_errhandler(comm, MPI_ERRORS_RETURN), "Comm_set_errhandler");
+    check(MPI_Comm_dup(comm, &internal), "Comm_dup");
+    check(MPI_Comm_rank(comm, &rank), "Comm_rank");
+    check(MPI_Comm_size(comm, &size), "Comm_size");
+  }
+  ~Impl() {
+    int finalized = 0;
+    MPI_Finalized(&finalized);
+    if (finalized) return;  // too late to free: MPI_Finalize released them
+    if (internal != MPI_COMM_NULL) MPI_Comm_free(&internal);
+    if (comm != MPI_COMM_NULL) MPI_Comm_free(&comm);
+  }
+
+  // Sends n bytes as chunks of at most `chunk` bytes; the last chunk is shorter (possibly empty).
+  void send_chunks(const void* data, size_t n, int dst, int tag, MPI_Comm c) {
+    const uint8_t* p = static_cast<const uint8_t*>(data);
+    size_t off = 0;  // bytes sent so far
+    while (true) {
+      const size_t len = std::min(n - off, chunk);
+      check(MPI_Send(p + off, static_cast<int>(len), MPI_BYTE, dst, tag, c), "Send");
+      off += len;
+      if (len < chunk) break;
+    }
+  }
+  // Nonblocking variant: requests are appended to `requests`.
+  void isend_chunks(const void* data, size_t n, int dst, int tag, MPI_Comm c) {
+    const uint8_t* p = static_cast<const uint8_t*>(data);
+    size_t off = 0;  // bytes posted so far
+    while (true) {
+      const size_t len = std::min(n - off, chunk);
+      requests.emplace_back();
+      check(MPI_Isend(p + off, static_cast<int>(len), MPI_BYTE, dst, tag, c, &requests.back()), "Isend");
+      off += len;
+      if (len < chunk) break;
+    }
+  }
+  void wait_all() {
+    if (requests.empty()) return;
+    check(MPI_Waitall(static_cast<int>(requests.size()), requests.data(), MPI_STATUSES_IGNORE), "Waitall");
+    requests.clear();
+  }
+  // Receives one chunked message into `out` (resized), probing each chunk's size.
+  void recv_chunks(std::vector<uint8_t>& out, int src, int tag, MPI_Comm c) {
+    out.clear();
+    while (true) {
+      MPI_Message msg;
+      MPI_Status st;
+      check(MPI_Mprobe(src, tag, c, &msg, &st), "Mprobe");
+      int len = 0;
+      check(MPI_Get_count(&st, MPI_BYTE, &len), "Get_count");
+      const size_t at = out.size();
+      out.resize(at + size_t(len));
+      check(MPI_Mrecv(out.data() + at, len, MPI_BYTE, &msg, MPI_STATUS_IGNORE), "Mrecv");
+      if (size_t(len) < chunk) break;
+    }
+  }
+};
+
+MpiSession::MpiSession(int* argc, char*** argv) {
+  int initialized = 0;
+  MPI_Initialized(&initialized);
+  if (initialized) return;
+  int provided = 0;
+  check(MPI_Init_thread(argc, argv, MPI_THREAD_FUNNELED, &provided), "Init_thread");
+}
+
+MpiSession::~MpiSession() {
+  int finalized = 0;
+  MPI_Finalized(&finalized);
+  if (!finalized) MPI_Finalize();
+}
+
+MpiComm::MpiComm(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
+MpiComm::~MpiComm() = default;
+
+std::unique_ptr<MpiComm> MpiComm::world() {
+  MPI_Comm c;
+  check(MPI_Comm_dup(MPI_COMM_WORLD, &c), "Comm_dup");
+  return std::unique_ptr<MpiComm>(new MpiComm(std::make_unique<Impl>(c)));
+}
+
+std::unique_ptr<MpiComm> MpiComm::duplicate(const void* mpi_comm) {
+  MPI_Comm c;
+  check(MPI_Comm_dup(*static_cast<const MPI_Comm*>(mpi_comm), &c), "Comm_dup");
+  return std::unique_ptr<MpiComm>(new MpiComm(std::make_unique<Impl>(c)));
+}
+
+void MpiComm::set_message_limit(size_t bytes) { impl_->chunk = std::max<size_t>(bytes, 1); }
+
+int MpiComm::rank() const { return impl_->rank; }
+int MpiComm::size() const { return impl_->size; }
+
+void MpiComm::barrier() { check(MPI_Barrier(impl_->comm), "Barrier"); }
+
+void MpiComm::broadcast(std::vector<uint8_t>& bytes, int root) {
+  Impl& m = *impl_;
+  if (m.size == 1) return;
+  uint64_t n = bytes.size();  // the root's size
+  check(MPI_Bcast(&n, 1, MPI_UINT64_T, root, m.comm), "Bcast");
+  if (m.rank != root) bytes.resize(n);
+  for (size_t off = 0; off < n; off += m.chunk) {
+    const size_t len = std::min(size_t(n) - off, m.chunk);
+    check(MPI_Bcast(bytes.data() + off, static_cast<int>(len), MPI_BYTE, root, m.comm), "Bcast");
+  }
+  if (m.rank == root) bytes_sent_ += n * uint64_t(m.size - 1);
+}
+
+void MpiComm::gatherv(const void* data, size_t n, int root, std::vector<uint8_t>& recv, std::vector<size_t>& counts) {
+  Impl& m = *impl_;
+  recv.clear();
+  counts.clear();
+  // Every rank learns every count, so all agree on the path below.
+  uint64_t mine = n;
+  m.u64.resize(m.size);
+  check(MPI_Allgather(&mine, 1, MPI_UINT64_T, m.u64.data(), 1, MPI_UINT64_T, m.comm), "Allgather");
+  uint64_t total = 0;  // bytes arriving at the root
+  for (uint64_t c : m.u64) total += c;
+  if (m.rank == root) {
+    counts.assign(m.u64.begin(), m.u64.end());
+    recv.resize(total);
+  } else {
+    bytes_sent_ += n;
+  }
+  if (total <= m.collective_limit()) {
+    if (m.rank == root) {
+      m.icount.resize(m.size);
+      m.idispl.resize(m.size);
+      int at = 0;  // displacement of rank r's block
+      for (int r = 0; r < m.size; ++r) {
+        m.icount[r] = static_cast<int>(m.u64[r]);
+        m.idispl[r] = at;
+        at += m.icount[r];
+      }
+    }
+    check(MPI_Gatherv(data, static_cast<int>(n), MPI_BYTE, recv.data(), m.icount.data(), m.idispl.data(), MPI_BYTE,
+                      root, m.comm),
+          "Gatherv");
+    return;
+  }
+  // Beyond the limit (2 GiB): every rank sends its block in chunks, the root receives them in rank order.
+  if (m.rank != root) {
+    m.send_chunks(data, n, root, kTagLarge, m.internal);
+    return;
+  }
+  size_t at = 0;  // write position in recv
+  for (int r = 0; r < m.size; ++r) {
+    if (r == root) {
+      if (n) std::memcpy(recv.data() + at, data, n);
+    } else {
+      m.recv_chunks(m.scratch, r, kTagLarge, m.internal);
+      if (!m.scratch.empty()) std::memcpy(recv.data() + at, m.scratch.data(), m.scratch.size());
+    }
+    at += m.u64[r];
+  }
+}
+
+void MpiComm::alltoallv(const void* send, const std::vector<size_t>& send_counts, std::vector<uint8_t>& recv,
+                        std::vector<size_t>& recv_counts) {
+  Impl& m = *impl_;
+  if (int(send_counts.size()) != m.size) throw std::invalid_argument("MpiComm::alltoallv: one count per rank");
+  std::vector<uint64_t>& sc = m.u64_send;  // send counts as uint64
+  sc.assign(send_counts.begin(), send_counts.end());
+  m.u64.resize(m.size);
+  check(MPI_Alltoall(sc.data(), 1, MPI_UINT64_T, m.u64.data(), 1, MPI_UINT64_T, m.comm), "Alltoall");
+  recv_counts.assign(m.u64.begin(), m.u64.end());
+  uint64_t send_total = 0, recv_total = 0;
+  for (int r = 0; r < m.size; ++r) {
+    send_total += sc[r];
+    recv_total += m.u64[r];
+    if (r != m.rank) bytes_sent_ += sc[r];
+  }
+  recv.resize(recv_total);
+  // All ranks must take the same path: any rank beyond int counts sends everyone to the fallback.
+  int large = send_total > m.collective_limit() || recv_total > m.collective_limit();
+  check(MPI_Allreduce(MPI_IN_PLACE, &large, 1, MPI_INT, MPI_MAX, m.comm), "Allreduce");
+  const uint8_t* sp = static_cast<const uint8_t*>(send);
+  if (!large) {
+    m.icount.resize(m.size);
+    m.idispl.resize(m.size);
+    m.icount2.resize(m.size);
+    m.idispl2.resize(m.size);
+    int s_at = 0, r_at = 0;  // displacements
+    for (int r = 0; r < m.size; ++r) {
+      m.icount[r] = static_cast<int>(sc[r]);
+      m.idispl[r] = s_at;
+      s_at += m.icount[r];
+      m.icount2[r] = static_cast<int>(m.u64[r]);
+      m.idispl2[r] = r_at;
+      r_at += m.icount2[r];
+    }
+    check(MPI_Alltoallv(sp, m.icount.data(), m.idispl.data(), MPI_BYTE, recv.data(), m.icount2.data(),
+                        m.idispl2.data(), MPI_BYTE, m.comm),
+          "Alltoallv");
+    return;
+  }
+  // Beyond the limit (2 GiB): pairwise exchanges (step s: send to rank+s, receive from rank-s), chunked.
+  std::vector<size_t>& s_off = m.s_off;  // block offsets
+  std::vector<size_t>& r_off = m.r_off;
+  s_off.assign(m.size + 1, 0);
+  r_off.assign(m.size + 1, 0);
+  for (int r = 0; r < m.size; ++r) {
+    s_off[r + 1] = s_off[r] + sc[r];
+    r_off[r + 1] = r_off[r] + m.u64[r];
+  }
+  for (int s = 0; s < m.size; ++s) {
+    const int dst = (m.rank + s) % m.size, src = (m.rank - s + m.size) % m.size;
+    if (s == 0) {
+      if (sc[m.rank]) std::memcpy(recv.data() + r_off[m.rank], sp + s_off[m.rank], sc[m.rank]);
+      continue;
+    }
+    m.isend_chunks(sp + s_off[dst], sc[dst], dst, kTagLarge, m.internal);
+    m.recv_chunks(m.scratch, src, kTagLarge, m.internal);
+    m.wait_all();
+    if (!m.scratch.empty()) std::memcpy(recv.data() + r_off[src], m.scratch.data(), m.scratch.size());
+  }
+}
+
+void MpiComm::send(const void* data, size_t n, int dst, int tag) {
+  if (tag < 0 || tag > kMaxUserTag) throw std::invalid_argument("MpiComm::send: tag out of range");
+  impl_->send_chunks(data, n, dst, tag, impl_->comm);
+  if (dst != impl_->rank) bytes_sent_ += n;
+}
+
+void MpiComm::recv(std::vector<uint8_t>& out, int src, int tag) {
+  if (tag < 0 || tag > kMaxUserTag) throw std::invalid_argument("MpiComm::recv: tag out of range");
+  impl_->recv_chunks(out, src, tag, impl_->comm);
+}
+
+void MpiComm::sendrecv(const void* data, size_t n, int dst, int send_tag, std::vector<uint8_t>& out, int src,
+                       int recv_tag) {
+  Impl& m = *impl_;
+  if (send_tag < 0 || send_tag > kMaxUserTag || recv_tag < 0 || recv_tag > kMaxUserTag)
+    throw std::invalid_argument("MpiComm::sendrecv: tag out of range");
+  // The receive size is not known in advance: post the send, probe-receive, then complete the send.
+  m.isend_chunks(data, n, dst, send_tag, m.comm);
+  m.recv_chunks(out, src, recv_tag, m.comm);
+  m.wait_all();
+  if (dst != m.rank) bytes_sent_ += n;
+}
+
+void MpiComm::allreduce(double* values, int n, ReduceOp op) {
+  if (impl_->size == 1 || n <= 0) return;
+  check(MPI_Allreduce(MPI_IN_PLACE, values, n, MPI_DOUBLE, mpi_op(op), impl_->comm), "Allreduce");
+  bytes_sent_ += sizeof(double) * uint64_t(n);
+}
+
+void MpiComm::allreduce(int64_t* values, int n, ReduceOp op) {
+  if (impl_->size == 1 || n <= 0) return;
+  check(MPI_Allreduce(MPI_IN_PLACE, values, n, MPI_INT64_T, mpi_op(op), impl_->comm), "Allreduce");
+  bytes_sent_ += sizeof(int64_t) * uint64_t(n);
+}
+
+std::unique_ptr<Communicator> MpiComm::split(int color, int key) {
+  MPI_Comm c = MPI_COMM_NULL;
+  check(MPI_Comm_split(impl_->comm, color < 0 ? MPI_UNDEFINED : color, key, &c), "Comm_split");
+  if (c == MPI_COMM_NULL) return nullptr;
+  auto impl = std::make_unique<Impl>(c);
+  impl->chunk = impl_->chunk;  // the sub-communicator keeps the message limit
+  return std::unique_ptr<Communicator>(new MpiComm(std::move(impl)));
+}
+
+}  // namespace sw

@@ -1,0 +1,84 @@
+// compositor.h: the compositing interface: every strategy has the one signature CompositeFn (IceT style).
+//
+// After each rank has rendered its module's partial intermediate image
+// (render/module_render.h), a strategy combines them into the final image on
+// rank 0. Strategies, one file each, chosen by name in select.cpp (the only
+// place that switches on them):
+//   merge_gatherv      merge partitions (sheared, 1d, 1d-balanced): each rank warps the final
+//                      pixels it owns, rank 0 gathers the boxes; bit-identical to the serial renderer
+//   over_gather        over partitions (volume; also slice): rank 0 gathers the partial intermediate
+//                      images and composites them in front-to-back order, then warps
+//   binary_swap        binary-swap partitions (slice; also volume): binary swap (Ma et al.) on the
+//                      full-size intermediate images in depth order, any P (extra ranks folded
+//                      first), then a gather of the pieces at rank 0, which warps
+//   column_over_merge  over_then_merge partitions (2d, 2d-balanced; also merge): `over` down each
+//                      grid column at its owner, which warps its strip; the strips merge at rank 0
+//   automatic          picks by the partition's compositing kind
+// Ranks whose partial image is empty send nothing; P = 1 communicates nothing.
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "comm/communicator.h"
+#include "partition/partition.h"
+#include "render/image.h"
+#include "render/intermediate_image.h"
+#include "view/factorization.h"
+
+namespace sw {
+
+// Buffers a strategy reuses from frame to frame (sized on the first frame).
+struct CompositeBuffers {
+  std::vector<uint8_t> send;           // packed pieces this rank sends
+  std::vector<uint8_t> recv;           // packed pieces received
+  std::vector<size_t> counts;          // bytes per rank of a gatherv
+  std::vector<float> row;              // one unpacked row
+  std::vector<int> ranks;              // ranks in depth order
+  std::vector<size_t> offsets;         // start of each rank's block in recv
+  IntermediateImage inter;             // a full-size or column intermediate image
+  Image partial_final;                 // this rank's warped pixels before cropping (all zero between frames)
+};
+
+// CompositeContext Definition: inputs, outputs and scratch of one frame's compositing.
+struct CompositeContext {
+  // Inputs, set by the caller every frame.
+  Communicator* comm = nullptr;                 // the ranks; rank r rendered module r
+  const Partition* partition = nullptr;         // the partition the partial images follow
+  const ViewFactorization* f = nullptr;         // the view
+  const IntermediateImage* partial = nullptr;   // this rank's partial intermediate image (module window)
+  int width = 0, height = 0;                    // final image size (pixels)
+  // Outputs.
+  Image image;                                  // final image on rank 0 (premultiplied RGBA); others untouched
+  uint64_t bytes_sent = 0;                      // payload bytes this rank sent in this frame
+  double warp_ms = 0;                           // intermediate -> final image (this rank)
+  double composite_ms = 0;                      // `over` and placement of received pixels (this rank)
+  // Scratch.
+  CompositeBuffers buffers;                     // reused across frames
+};
+
+// The one signature every strategy implements (one per file).
+using CompositeFn = void (*)(CompositeContext& ctx);
+
+// CompositeStrategy Definition: a strategy chosen by name (select.cpp).
+struct CompositeStrategy {
+  std::string name;          // "merge_gatherv", "over_gather", "binary_swap", "column_over_merge", "automatic"
+  CompositeFn run = nullptr; // the strategy
+
+  // Throws std::invalid_argument listing the valid names for an unknown name.
+  static CompositeStrategy create(const std::string& name);
+  // True when the strategy reproduces partitions combined this way.
+  bool supports(Compositing c) const;
+  // Checks the context and support (std::invalid_argument), clears the outputs,
+  // runs the strategy and fills bytes_sent.
+  void operator()(CompositeContext& ctx) const;
+};
+
+std::vector<std::string> composite_strategy_names();
+// The strategy automatic runs for partitions combined this way.
+CompositeFn composite_strategy_for(Compositing c);
+// CompositeStrategy::create(name)(ctx).
+void composite(const std::string& name, CompositeContext& ctx);
+
+}  // namespace sw

@@ -1,0 +1,259 @@
+// pieces.cpp: packing, `over` and the merge of owned final pixels.
+#include "composite/pieces.h"
+
+#include <algorithm>
+#include <chrono>
+#include <climits>
+#include <cmath>
+#include <cstring>
+#include <stdexcept>
+
+namespace sw {
+
+namespace {
+
+double ms_since(std::chrono::steady_clock::time_point t0) {
+  return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+}
+
+// Bounding box of non-zero pixels in rows [r.y0, r.y1), columns [r.x0, r.x1) of a
+// row-major float image; pixel (x, y) at base + (y - oy) * stride + (x - ox) * C.
+Rect nonzero_in(const float* base, int ox, int oy, size_t stride, int C, Rect r) {
+  Rect box{INT_MAX, INT_MAX, INT_MIN, INT_MIN};
+  for (int y = r.y0; y < r.y1; ++y) {
+    const float* row = base + size_t(y - oy) * stride;
+    int first = -1, last = -1;  // first and last non-zero pixel of the row
+    for (int x = r.x0; x < r.x1; ++x) {
+      const float* p = row + size_t(x - ox) * C;
+      bool nz = false;
+      for (int c = 0; c < C; ++c) nz = nz || p[c] != 0.0f;
+      if (nz) {
+        if (first < 0) first = x;
+        last = x;
+      }
+    }
+    if (first < 0) continue;
+    box.x0 = std::min(box.x0, first);
+    box.x1 = std::max(box.x1, last + 1);
+    box.y0 = std::min(box.y0, y);
+    box.y1 = std::max(box.y1, y + 1);
+  }
+  return box.empty() ? Rect{} : box;
+}
+
+void append_rows(std::vector<uint8_t>& out, const float* base, int ox, int oy, size_t stride, int C, Rect r) {
+  PieceHeader h{r.x0, r.y0, r.width(), r.height(), C, 0};
+  const size_t row_bytes = size_t(r.width()) * C * sizeof(float);
+  const size_t at = out.size();
+  out.resize(at + sizeof(h) + row_bytes * r.height());
+  std::memcpy(out.data() + at, &h, sizeof(h));
+  uint8_t* dst = out.data() + at + sizeof(h);
+  for (int y = r.y0; y < r.y1; ++y, dst += row_bytes)
+    std::memcpy(dst, base + size_t(y - oy) * stride + size_t(r.x0 - ox) * C, row_bytes);
+}
+
+// Row y of a piece as floats (copied: packed bytes carry no float objects).
+const float* piece_row(const PieceView& p, int y, std::vector<float>& row) {
+  const size_t n = size_t(p.rect.width()) * p.channels;
+  if (row.size() < n) row.resize(n);
+  std::memcpy(row.data(), p.bytes + size_t(y - p.rect.y0) * p.row_stride, n * sizeof(float));
+  return row.data();
+}
+
+template <int C>
+void blend_rows(IntermediateImage& acc, const PieceView& p, Blend mode, std::vector<float>& scratch) {
+  for (int y = p.rect.y0; y < p.rect.y1; ++y) {
+    const float* s = piece_row(p, y, scratch);
+    float* d = acc.row(y - acc.v0) + size_t(p.rect.x0 - acc.u0) * C;
+    const int w = p.rect.width();
+    if (mode == Blend::copy) {
+      std::memcpy(d, s, size_t(w) * C * sizeof(float));
+      continue;
+    }
+    for (int x = 0; x < w; ++x, s += C, d += C) {
+      if (mode == Blend::under) {
+        const float t = 1.0f - d[C - 1];  // transparency of what is in front
+        for (int c = 0; c < C; ++c) d[c] += t * s[c];
+      } else {
+        const float t = 1.0f - s[C - 1];
+        for (int c = 0; c < C; ++c) d[c] = s[c] + t * d[c];
+      }
+    }
+  }
+}
+
+}  // namespace
+
+Rect intersect(Rect a, Rect b) {
+  Rect r{std::max(a.x0, b.x0), std::max(a.y0, b.y0), std::min(a.x1, b.x1), std::min(a.y1, b.y1)};
+  return r.empty() ? Rect{} : r;
+}
+
+Rect unite(Rect a, Rect b) {
+  if (a.empty()) return b;
+  if (b.empty()) return a;
+  return Rect{std::min(a.x0, b.x0), std::min(a.y0, b.y0), std::max(a.x1, b.x1), std::max(a.y1, b.y1)};
+}
+
+Rect window_rect(const IntermediateImage& img) {
+  Rect r{img.u0, img.v0, img.u0 + img.width, img.v0 + img.height};
+  return r.empty() ? Rect{} : r;
+}
+
+Rect nonzero_rect(const IntermediateImage& img, Rect within) {
+  Rect r = intersect(within, window_rect(img));
+  if (r.empty()) return Rect{};
+  return nonzero_in(img.pixels.data(), img.u0, img.v0, size_t(img.width) * img.channels, img.channels, r);
+}
+
+Rect nonzero_rect(const Image& img, Rect within) {
+  Rect r = intersect(within, Rect{0, 0, img.width, img.height});
+  if (r.empty()) return Rect{};
+  return nonzero_in(img.rgba.data(), 0, 0, size_t(img.width) * 4, 4, r);
+}
+
+void append_piece(std::vector<uint8_t>& out, const IntermediateImage& img, Rect r) {
+  append_rows(out, img.pixels.data(), img.u0, img.v0, size_t(img.width) * img.channels, img.channels, r);
+}
+
+void append_piece(std::vector<uint8_t>& out, const Image& img, Rect r) {
+  append_rows(out, img.rgba.data(), 0, 0, size_t(img.width) * 4, 4, r);
+}
+
+size_t read_piece(const uint8_t* p, size_t n, PieceView* v) {
+  PieceHeader h;
+  if (n < sizeof(h)) throw std::runtime_error("composite: truncated piece header");
+  std::memcpy(&h, p, sizeof(h));
+  if (h.width < 0 || h.height < 0 || (h.channels != 2 && h.channels != 4))
+    throw std::runtime_error("composite: malformed piece header");
+  const size_t row_bytes = size_t(h.width) * h.channels * sizeof(float);
+  const size_t total = sizeof(h) + row_bytes * size_t(h.height);
+  if (n < total) throw std::runtime_error("composite: truncated piece");
+  v->rect = Rect{h.x0, h.y0, h.x0 + h.width, h.y0 + h.height};
+  v->channels = h.channels;
+  v->bytes = p + sizeof(h);
+  v->row_stride = row_bytes;
+  return total;
+}
+
+PieceView view_of(const IntermediateImage& img, Rect r) {
+  PieceView v;
+  v.rect = intersect(r, window_rect(img));
+  v.channels = img.channels;
+  v.row_stride = size_t(img.width) * img.channels * sizeof(float);
+  if (!v.rect.empty())
+    v.bytes = reinterpret_cast<const uint8_t*>(img.pixels.data() +
+                                               (size_t(v.rect.y0 - img.v0) * img.width + (v.rect.x0 - img.u0)) *
+                                                   img.channels);
+  return v;
+}
+
+void blend_piece(IntermediateImage& acc, const PieceView& p, Blend mode, std::vector<float>& row) {
+  if (p.rect.empty()) return;
+  if (p.channels != acc.channels) throw std::runtime_error("composite: piece channels differ from the image's");
+  Rect inside = intersect(p.rect, window_rect(acc));
+  if (inside.x0 != p.rect.x0 || inside.y0 != p.rect.y0 || inside.x1 != p.rect.x1 || inside.y1 != p.rect.y1)
+    throw std::runtime_error("composite: piece outside the image window");
+  if (acc.channels == 2)
+    blend_rows<2>(acc, p, mode, row);
+  else
+    blend_rows<4>(acc, p, mode, row);
+}
+
+void add_piece(Image& out, const PieceView& p, std::vector<float>& row) {
+  if (p.rect.empty()) return;
+  if (p.channels != 4) throw std::runtime_error("composite: final pieces are RGBA");
+  Rect inside = intersect(p.rect, Rect{0, 0, out.width, out.height});
+  if (inside.x0 != p.rect.x0 || inside.y0 != p.rect.y0 || inside.x1 != p.rect.x1 || inside.y1 != p.rect.y1)
+    throw std::runtime_error("composite: final piece outside the image");
+  const int n = p.rect.width() * 4;  // floats per row
+  for (int y = p.rect.y0; y < p.rect.y1; ++y) {
+    const float* s = piece_row(p, y, row);
+    float* d = out.pixel(p.rect.x0, y);
+    for (int e = 0; e < n; ++e) d[e] += s[e];  // the owner's value lands on a zero: exact
+  }
+}
+
+void clear_window(IntermediateImage& img, Rect r, int channels) {
+  img.u0 = r.x0;
+  img.v0 = r.y0;
+  img.width = r.width();
+  img.height = r.height();
+  img.channels = channels;
+  img.pixels.assign(size_t(img.width) * img.height * channels, 0.0f);
+}
+
+void clear_final(Image& img, int W, int H) {
+  img.width = W;
+  img.height = H;
+  img.rgba.assign(size_t(W) * H * 4, 0.0f);
+}
+
+Rect final_rect(const ViewFactorization& f, const IntermediateImage& inter, int W, int H) {
+  if (inter.width <= 0 || inter.height <= 0) return Rect{};
+  // The warp writes (c, r) when floor(u) in [u0-1, u0+w-1] and floor(v) in [v0-1, v0+h-1]
+  // for (u, v) = intermediate_from_image(c+0.5, r+0.5): (c+0.5, r+0.5) lies in the image
+  // of [u0-1, u0+w] x [v0-1, v0+h]; one pixel of margin absorbs round-off of the inverse.
+  const Affine2& a = f.image_from_intermediate;
+  const double us[2] = {double(inter.u0) - 1, double(inter.u0) + inter.width};
+  const double vs[2] = {double(inter.v0) - 1, double(inter.v0) + inter.height};
+  double xmin = INFINITY, xmax = -INFINITY, ymin = INFINITY, ymax = -INFINITY;
+  for (double u : us)
+    for (double v : vs) {
+      double x, y;
+      a.apply(u, v, &x, &y);
+      xmin = std::min(xmin, x);
+      xmax = std::max(xmax, x);
+      ymin = std::min(ymin, y);
+      ymax = std::max(ymax, y);
+    }
+  auto clampi = [](double x, int lo, int hi) { return static_cast<int>(std::clamp(x, double(lo), double(hi))); };
+  Rect r{clampi(std::floor(xmin - 0.5) - 1, 0, W), clampi(std::floor(ymin - 0.5) - 1, 0, H),
+         clampi(std::floor(xmax - 0.5) + 2, 0, W), clampi(std::floor(ymax - 0.5) + 2, 0, H)};
+  return r.empty() ? Rect{} : r;
+}
+
+WarpOwnership module_ownership(const Partition& p, const Module& m) {
+  return WarpOwnership{p.cut_axis == CutAxis::u ? 0 : 1, m.final_lo, m.final_hi};
+}
+
+void merge_final_pixels(CompositeContext& ctx, const IntermediateImage* src, const WarpOwnership& own) {
+  Communicator& comm = *ctx.comm;
+  const int me = comm.rank();
+  CompositeBuffers& b = ctx.buffers;
+  if (me == 0) clear_final(ctx.image, ctx.width, ctx.height);
+  b.send.clear();
+  if (src && src->width > 0 && src->height > 0) {
+    const Rect box = final_rect(*ctx.f, *src, ctx.width, ctx.height);
+    if (!box.empty()) {
+      auto t0 = std::chrono::steady_clock::now();
+      if (me == 0) {
+        // Rank 0's own pixels go straight into the (zero) final image.
+        warp_intermediate(*src, *ctx.f, own, ctx.image, box.y0, box.y1);
+      } else {
+        // partial_final is all zero between frames: warp, crop, pack, zero the box again.
+        Image& pf = b.partial_final;
+        if (pf.width != ctx.width || pf.height != ctx.height) pf = Image(ctx.width, ctx.height);
+        warp_intermediate(*src, *ctx.f, own, pf, box.y0, box.y1);
+        const Rect nz = nonzero_rect(pf, box);
+        if (!nz.empty()) append_piece(b.send, pf, nz);
+        for (int y = box.y0; y < box.y1; ++y)
+          std::memset(pf.pixel(box.x0, y), 0, size_t(box.width()) * 4 * sizeof(float));
+      }
+      ctx.warp_ms += ms_since(t0);
+    }
+  }
+  if (comm.size() == 1) return;
+  comm.gatherv(b.send.data(), b.send.size(), 0, b.recv, b.counts);
+  if (me != 0) return;
+  auto t0 = std::chrono::steady_clock::now();
+  size_t at = 0;  // read position in recv
+  while (at < b.recv.size()) {
+    PieceView v;
+    at += read_piece(b.recv.data() + at, b.recv.size() - at, &v);
+    add_piece(ctx.image, v, b.row);
+  }
+  ctx.composite_ms += ms_since(t0);
+}
+
+}  // namespace sw

@@ -1,0 +1,214 @@
+// mpi_comm_check.cpp: run under mpirun -np P. MpiComm must give what LoopbackComm gives, and the
+// compositors must reproduce the serial renderer across real processes.
+//
+// 1. A battery of collectives and point-to-point calls (broadcast, gatherv,
+//    alltoallv, sendrecv, send/recv, allreduce, split, bytes_sent) records a
+//    transcript of everything each rank received. Every MPI rank also runs the
+//    battery on P loopback threads and compares its own rank's transcripts.
+//    The battery runs twice: with the default message limit and with a
+//    1000-byte limit, which forces the chunked point-to-point paths and the
+//    collectives' fallbacks (the paths beyond 2 GiB).
+// 2. Every partition method with every strategy that supports it renders a
+//    phantom at P = size; rank 0 compares with the serial renderer (bit for bit
+//    for the merge methods, 1e-6 otherwise).
+// Exit status 0 on every rank when everything matched.
+#include <cstdio>
+#include <string>
+#include <vector>
+
+#include "comm/loopback_comm.h"
+#include "comm/mpi_comm.h"
+#include "mpi/parallel_scene.h"
+#include "phantoms.h"
+
+namespace sw {
+namespace {
+
+std::vector<uint8_t> pattern(int a, int b, size_t n) {
+  std::vector<uint8_t> v(n);
+  for (size_t i = 0; i < n; ++i) v[i] = uint8_t(a * 29 + b * 13 + i * 7);
+  return v;
+}
+
+// Transcript Definition: everything a rank received, length-prefixed.
+struct Transcript {
+  std::vector<uint8_t> bytes;  // records back to back
+  void add(const void* p, size_t n) {
+    uint64_t len = n;
+    const uint8_t* l = reinterpret_cast<const uint8_t*>(&len);
+    bytes.insert(bytes.end(), l, l + sizeof(len));
+    const uint8_t* q = static_cast<const uint8_t*>(p);
+    bytes.insert(bytes.end(), q, q + n);
+  }
+  void add(const std::vector<uint8_t>& v) { add(v.data(), v.size()); }
+  template <class T>
+  void value(T x) {
+    add(&x, sizeof(x));
+  }
+};
+
+std::vector<uint8_t> battery(Communicator& c) {
+  Transcript t;
+  const int me = c.rank(), P = c.size();
+  t.value(me);
+  t.value(P);
+  // broadcast from every root, sizes around the 1000-byte test limit
+  for (int root = 0; root < P; ++root) {
+    std::vector<uint8_t> b = me == root ? pattern(root, 1, 50 + 700 * root) : pattern(0, 0, 3);
+    c.broadcast(b, root);
+    t.add(b);
+  }
+  // gatherv to every root; some ranks contribute nothing
+  for (int root = 0; root < P; ++root) {
+    std::vector<uint8_t> mine = pattern(me, root, (me * 370 + root * 110) % 1300), all;
+    std::vector<size_t> counts;
+    c.gatherv(mine.data(), mine.size(), root, all, counts);
+    t.add(all);
+    for (size_t n : counts) t.value(uint64_t(n));
+  }
+  // alltoallv with empty and multi-chunk blocks
+  {
+    std::vector<size_t> sc(P);
+    std::vector<uint8_t> send, recv;
+    for (int d = 0; d < P; ++d) {
+      sc[d] = ((me + 1) * (d + 2) * 211) % 1500;
+      if ((me + d) % 3 == 0) sc[d] = 0;
+      auto p = pattern(me, d, sc[d]);
+      send.insert(send.end(), p.begin(), p.end());
+    }
+    std::vector<size_t> rc;
+    c.alltoallv(send.data(), sc, recv, rc);
+    t.add(recv);
+    for (size_t n : rc) t.value(uint64_t(n));
+  }
+  // sendrecv around the ring, sizes at the chunk edges (1000 = exactly one chunk)
+  for (size_t n : {size_t(0), size_t(1), size_t(999), size_t(1000), size_t(1001), size_t(2000), size_t(3500)}) {
+    std::vector<uint8_t> out = pattern(me, int(n), n), in;
+    c.sendrecv(out.data(), out.size(), (me + 1) % P, 11, in, (me + P - 1) % P, 11);
+    t.add(in);
+  }
+  // send / recv: two small messages received in the other tag order
+  {
+    std::vector<uint8_t> a = pattern(me, 7, 40), b = pattern(me, 8, 60), in;
+    c.send(a.data(), a.size(), (me + 2) % P, 7);
+    c.send(b.data(), b.size(), (me + 2) % P, 8);
+    c.recv(in, (me + P - 2) % P, 8);
+    t.add(in);
+    c.recv(in, (me + P - 2) % P, 7);
+    t.add(in);
+  }
+  // reductions
+  {
+    double d[3] = {me * 1.5, -me * 0.25, 1.0 / (me + 1)};
+    for (ReduceOp op : {ReduceOp::min, ReduceOp::max, ReduceOp::sum}) {
+      double x[3] = {d[0], d[1], d[2]};
+      c.allreduce(x, 3, op);
+      t.add(x, sizeof(x));
+      int64_t y[2] = {int64_t(me) * 1000000007LL, -int64_t(me)};
+      c.allreduce(y, 2, op);
+      t.add(y, sizeof(y));
+    }
+  }
+  // split into two colors, keys reversing the order
+  {
+    auto sub = c.split(me % 2, -me);
+    t.value(sub->rank());
+    t.value(sub->size());
+    std::vector<uint8_t> mine = pattern(me, 3, 10 * (me + 1)), all;
+    std::vector<size_t> counts;
+    sub->gatherv(mine.data(), mine.size(), 0, all, counts);
+    t.add(all);
+    t.value(sub->allreduce(int64_t(me), ReduceOp::sum));
+    t.value(sub->bytes_sent());
+  }
+  c.barrier();
+  t.value(c.bytes_sent());
+  return t.bytes;
+}
+
+// Every method x every supported strategy at P = size, compared with the serial renderer on rank 0.
+int composite_check(Communicator& comm) {
+  const int P = comm.size();
+  int failures = 0;
+  auto vol = std::make_shared<const Volume>(test::make_blobs(29, 23, 17, Vec3{1.0, 1.2, 1.7}));
+  for (bool shaded : {false, true}) {
+    test::Scene scene(vol, test::ramp_tf(true, shaded));
+    for (double az : {35.0, 200.0}) {
+      View view;
+      view.azimuth = az;
+      view.elevation = az > 100 ? -40 : 25;
+      view.roll = 10;
+      view.width = 64;
+      view.height = 56;
+      view.zoom = 1.2;
+      Image serial = comm.rank() == 0 ? test::serial_image(scene, view) : Image{};
+      for (const std::string& method : partition_method_names()) {
+        test::Frame fr = test::make_frame(scene, view, method, P);
+        test::RankState st;
+        test::render_module_of(comm, scene, fr, st);
+        for (const std::string& name : composite_strategy_names()) {
+          CompositeStrategy s = CompositeStrategy::create(name);
+          if (!s.supports(fr.partition.compositing)) continue;
+          test::composite_with(comm, fr, s, st);
+          if (comm.rank() != 0) continue;
+          const double d = test::max_abs_diff(st.ctx.image, serial);
+          const bool exact = test::merges_exactly(fr.partition);
+          const bool ok = exact ? test::bit_equal(st.ctx.image, serial) : d <= 1e-6;
+          if (!ok) {
+            ++failures;
+            std::fprintf(stderr, "mpi_comm_check P=%d: %s / %s (az %.0f%s): max diff %.3g%s\n", P, method.c_str(),
+                         name.c_str(), az, shaded ? ", shaded" : "", d, exact ? " (must be 0)" : "");
+          }
+        }
+      }
+    }
+  }
+  return failures;
+}
+
+}  // namespace
+}  // namespace sw
+
+int main(int argc, char** argv) {
+  using namespace sw;
+  MpiSession session(&argc, &argv);
+  int failures = 0;
+  int P = 1, me = 0;
+  {
+    auto world = MpiComm::world();
+    P = world->size();
+    me = world->rank();
+    try {
+      std::vector<uint8_t> mpi_default = battery(*world);
+      world->set_message_limit(1000);
+      std::vector<uint8_t> mpi_small = battery(*world);
+      world->set_message_limit(kMpiChunkBytes);
+      std::vector<uint8_t> loop_default, loop_small;
+      run_loopback(P, [&](Communicator& c) {
+        std::vector<uint8_t> a = battery(c);
+        std::vector<uint8_t> b = battery(c);
+        if (c.rank() == me) {
+          loop_default = std::move(a);
+          loop_small = std::move(b);
+        }
+      });
+      if (mpi_default != loop_default) {
+        ++failures;
+        std::fprintf(stderr, "mpi_comm_check rank %d/%d: collectives differ from loopback\n", me, P);
+      }
+      if (mpi_small != loop_small) {
+        ++failures;
+        std::fprintf(stderr, "mpi_comm_check rank %d/%d: chunked paths (1000-byte limit) differ from loopback\n", me,
+                     P);
+      }
+      failures += composite_check(*world);
+    } catch (const std::exception& e) {
+      ++failures;
+      std::fprintf(stderr, "mpi_comm_check rank %d/%d: %s\n", me, P, e.what());
+    }
+    int64_t all = world->allreduce(int64_t(failures), ReduceOp::sum);
+    if (me == 0) std::printf("mpi_comm_check P=%d: %s (%lld failures)\n", P, all ? "FAILED" : "ok", (long long)all);
+    failures = int(all);
+  }
+  return failures ? 1 : 0;
+}
