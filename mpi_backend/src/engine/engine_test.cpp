@@ -38,11 +38,13 @@ struct Frame {
 };
 
 // Runs the requests on P loopback ranks; returns rank 0's replies.
-std::vector<Frame> run_engine(int P, const std::string& dir, const std::vector<json>& requests) {
+std::vector<Frame> run_engine(int P, const std::string& dir, const std::vector<json>& requests,
+                              size_t memory_limit = size_t(1) << 33) {
   std::vector<Frame> frames(requests.size());
   run_loopback(P, [&](Communicator& comm) {
     EngineSettings s;
     s.catalog.dirs = {dir};
+    s.memory_limit_bytes = memory_limit;
     Engine engine(comm, s);
     for (size_t n = 0; n < requests.size(); ++n) {
       Reply r = engine.handle(parse_request(requests[n], P));
@@ -71,10 +73,13 @@ TEST(Engine, ParallelEqualsSerialOverAnOrbitForEveryMethod) {
   TransferFunction tf = test::ramp_tf(true, true);
   Renderer serial(std::make_shared<Volume>(loaded));
   serial.set_transfer_function(tf);
-  // Views on all three principal axes, 45-degree ties, an axis change mid-orbit.
-  const double views[][2] = {{0, 0}, {20, 10}, {44, 10}, {45, 0}, {60, 15}, {90, 0}, {135, 45}, {170, 80}, {250, -30}};
+  // Views on all three principal axes, 45-degree ties, an axis change mid-orbit,
+  // and (per P) the 1-D case boundary tan(theta) = 2/P (shear along u = tan(azimuth)).
   for (const std::string method : {"1d", "sheared", "2d", "1d-balanced", "2d-balanced", "volume", "slice"}) {
-    for (int P : {1, 2, 3, 5}) {
+    for (int P : {1, 2, 3, 4, 7, 8}) {
+      std::vector<std::array<double, 2>> views = {{0, 0},   {20, 10}, {44, 10},   {45, 0},   {60, 15},
+                                                  {90, 0},  {135, 45}, {170, 80}, {250, -30}};
+      if (P >= 2) views.push_back({std::atan(2.0 / P) * 180 / M_PI, 0});
       std::vector<json> reqs;
       for (const auto& v : views)
         reqs.push_back({{"v", 1}, {"type", "render"}, {"id", reqs.size()}, {"dataset", "blobs"},
@@ -123,6 +128,27 @@ TEST(Engine, SameCaseMovesNothingAndErrorsKeepServing) {
   EXPECT_TRUE(f[3].header["repartitioned"].get<bool>());
   EXPECT_EQ(f[3].header["partition"]["principal_axis"], "x");
   EXPECT_EQ(f[4].payload, f[0].payload) << "back to the first view after an axis change";
+}
+
+TEST(Engine, LeastRecentlyUsedDatasetIsEvictedOverTheMemoryLimit) {
+  const std::string dir = write_phantom(test::make_blobs(20, 18, 16), "first");
+  write_phantom(test::make_blobs(22, 18, 14), "second");
+  auto render = [](const char* name) {
+    return json{{"v", 1}, {"type", "render"}, {"dataset", name}, {"width", 16}, {"height", 16}, {"format", "raw"}};
+  };
+  json status = {{"v", 1}, {"type", "status"}};
+  // A limit below one data set's size: only the one in use stays resident.
+  std::vector<Frame> f = run_engine(2, dir, {render("first"), status, render("second"), status, render("first")}, 1);
+  ASSERT_TRUE(f[0].header["ok"].get<bool>());
+  ASSERT_EQ(f[1].header["datasets"].size(), 1u);
+  EXPECT_EQ(f[1].header["datasets"][0]["name"], "first");
+  ASSERT_EQ(f[3].header["datasets"].size(), 1u);
+  EXPECT_EQ(f[3].header["datasets"][0]["name"], "second");
+  EXPECT_TRUE(f[4].header["ok"].get<bool>()) << "an evicted data set loads again on demand";
+  EXPECT_EQ(f[4].payload, f[0].payload);
+  // A generous limit keeps both.
+  f = run_engine(2, dir, {render("first"), render("second"), status});
+  EXPECT_EQ(f[2].header["datasets"].size(), 2u);
 }
 
 }  // namespace
