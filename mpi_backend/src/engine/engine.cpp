@@ -322,7 +322,11 @@ Reply Engine::render(const Request& r) {
   ctx.partial = &d.partial;
   ctx.width = r.view.width;
   ctx.height = r.view.height;
-  composite("automatic", ctx);
+  try {
+    composite(r.compositing, ctx);
+  } catch (const std::invalid_argument& e) {  // a strategy that cannot combine this partition
+    throw ProtocolError("invalid_request", "compositing", std::string("compositing: ") + e.what());
+  }
 
   // Per-rank figures to rank 0.
   const uint64_t sent = comm_.bytes_sent() - bytes_before;
@@ -368,6 +372,7 @@ Reply Engine::render(const Request& r) {
                              {"grid", {part.grid.rows, part.grid.cols}},
                              {"cut_axis", cut_axis_name(part.cut_axis)},
                              {"principal_axis", std::string(1, "xyz"[f.axis_k])}};
+  out.header["compositing"] = r.compositing;
   out.header["repartitioned"] = changed;
   out.header["bytes_moved"] = moved_total;
   out.header["voxels_composited"] = composited;

@@ -1,6 +1,8 @@
 // protocol.cpp: request validation (every error names its field and limit) and reply headers.
 #include "protocol/protocol.h"
 
+#include "composite/compositor.h"
+
 #include <cmath>
 #include <regex>
 #include <set>
@@ -99,7 +101,7 @@ void parse_view(const json& j, Request& r) {
 
 void parse_render(const json& j, Request& r, int ranks) {
   only_keys(j, {"v", "id", "type", "dataset", "view", "width", "height", "transfer_function", "shading", "method",
-                "grid", "quality", "background", "format", "jpeg_quality"},
+                "grid", "compositing", "quality", "background", "format", "jpeg_quality"},
             "");
   r.dataset = string_field(j, "dataset", "dataset");
   static const std::regex name_re("^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$");
@@ -156,6 +158,17 @@ void parse_render(const json& j, Request& r, int ranks) {
       invalid("grid", "Pv x Ph = " + std::to_string(pv * ph) + " must equal the pool's " + std::to_string(ranks) +
                           " ranks");
     r.grid = Grid{static_cast<int>(pv), static_cast<int>(ph)};
+  }
+
+  if (j.contains("compositing") && !j["compositing"].is_null()) {
+    if (!j["compositing"].is_string()) invalid("compositing", "must be a string");
+    r.compositing = j["compositing"].get<std::string>();
+    std::vector<std::string> names = composite_strategy_names();
+    if (std::find(names.begin(), names.end(), r.compositing) == names.end()) {
+      std::string list;
+      for (const auto& n : names) list += (list.empty() ? "" : ", ") + n;
+      invalid("compositing", "unknown strategy '" + r.compositing + "' (one of: " + list + ")");
+    }
   }
 
   // Quality.

@@ -38,6 +38,7 @@ struct Request {
   std::optional<bool> shading;             // override of the TF's shading switch
   std::string method = "auto";             // partition method or "auto"
   std::optional<Grid> grid;                // Pv x Ph for 2d methods
+  std::string compositing = "automatic";   // compositing strategy (composite/compositor.h)
   float ert = 1.0f;                        // early ray termination threshold, (0, 1]
   float min_opacity = 0.0f;                // transparency threshold, [0, 1)
   bool interactive = false;                // quality mode: interactive (vs still)
