@@ -94,8 +94,9 @@ enum class Source { home, previous, remote };
 // i) into pieces [i_begin, i_end) of one source: the receiver's home slab,
 // its previous store, or the home slab of rank `owner`. Pieces are found by
 // range arithmetic, so an exchange costs a few operations per line plus a
-// copy per voxel; only when the principal axis changed is the previous store
-// tested voxel by voxel.
+// copy per voxel. A previous store sliced along another principal axis is
+// not reused: after an axis change nearly every voxel changes hands anyway,
+// and testing it voxel by voxel cost more than fetching from the slabs.
 template <class Piece>
 void for_each_piece(const StoreLayout& layout, const StoreLayout& previous, SlabRange home, int nz, int ranks,
                     Piece piece) {
@@ -126,10 +127,9 @@ void for_each_piece(const StoreLayout& layout, const StoreLayout& previous, Slab
         if (home.contains(z)) {
           src = Source::home;
           if (z_along_line) end = std::min(end, home.z_end);
-        } else if (same_axes ? (i >= prev_lo && i < prev_hi) : previous.contains(p[0], p[1], p[2])) {
+        } else if (i >= prev_lo && i < prev_hi) {  // empty range unless the axes agree
           src = Source::previous;
-          if (same_axes) end = std::min(end, prev_hi);
-          else end = i + 1;
+          end = std::min(end, prev_hi);
           if (z_along_line && z < home.z_begin) end = std::min(end, home.z_begin);
         } else {
           src = Source::remote;
@@ -138,11 +138,7 @@ void for_each_piece(const StoreLayout& layout, const StoreLayout& previous, Slab
             end = std::min(end, home_slab(nz, ranks, owner).z_end);
             if (z < home.z_begin) end = std::min(end, home.z_begin);
           }
-          if (same_axes) {
-            if (i < prev_lo) end = std::min(end, prev_lo);
-          } else {
-            end = i + 1;
-          }
+          if (i < prev_lo) end = std::min(end, prev_lo);
         }
         piece(p, j, k, i, end, src, owner);
         i = end;
@@ -207,14 +203,9 @@ ModuleStore assemble_store(const StoreLayout& layout, const HomeSlab& home, cons
     } else if (src == Source::previous) {
       const int k = p[pl.axis_k];
       const SliceRect& r = pl.rects[k - pl.k_begin];
-      if (pl.axis_k == layout.axis_k) {
-        const size_t base = previous.slice_offset[k - pl.k_begin] + size_t(p[pl.axis_j] - r.j0) * (r.i1 - r.i0) +
-                            (p[pl.axis_i] - r.i0);
-        std::copy_n(previous.voxels.begin() + base, n, s.voxels.begin() + o);
-      } else {  // one voxel (axes changed)
-        s.voxels[o] = previous.voxels[previous.slice_offset[k - pl.k_begin] +
-                                      size_t(p[pl.axis_j] - r.j0) * (r.i1 - r.i0) + (p[pl.axis_i] - r.i0)];
-      }
+      const size_t base = previous.slice_offset[k - pl.k_begin] + size_t(p[pl.axis_j] - r.j0) * (r.i1 - r.i0) +
+                          (p[pl.axis_i] - r.i0);  // same axes: the piece is contiguous there too
+      std::copy_n(previous.voxels.begin() + base, n, s.voxels.begin() + o);
     } else {
       const std::vector<uint32_t>& stream = received[owner];
       if (cursor[owner] + n > stream.size())
