@@ -3,8 +3,11 @@
 #
 #   bash scripts/run.sh
 #
-# Until the FastAPI server exists, the main job renders a 36-view orbit of the bundled
-# default dataset data/cthead.json to results/orbit/ and prints where the images are.
+# The main job is the render service: the FastAPI server (server/, `python -m app`) starts the
+# MPI rank pool on the bundled data/ (cthead) and prints the URL of the viewer to open. Settings
+# (host, port, ranks, folders, limits) come from SHEARWATER_* variables or a config file (README,
+# "Service"). render_orbit (a 36-view orbit of data/cthead.json to results/orbit/) is kept for
+# a quick offline check.
 set -euo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -26,9 +29,12 @@ render_orbit() {
   echo "run: $n PNG images in $ROOT/$ORBIT_DIR/"
 }
 
-# The main job. When the server lands, this becomes the one line that starts it and
-# prints its URL.
-start_service() { render_orbit; }
+# The main job: uvicorn with the pool on data/; prints "Shearwater: open http://127.0.0.1:8000/".
+start_service() {
+  [[ -x build/bin/swpool ]] || { echo "run: build/bin/swpool was not built" >&2; exit 1; }
+  [[ -f $DATASET ]] || { echo "run: dataset $DATASET is missing" >&2; exit 1; }
+  PYTHONPATH="$ROOT/server" exec .venv/bin/python -m app
+}
 
 bash scripts/setup.sh
 start_service

@@ -72,6 +72,9 @@ std::vector<unsigned char> encode_image(const Image& img, ImageFormat format, in
     rgba8 = to_rgba8(img);
     OIIO::ImageSpec spec(img.width, img.height, 4, OIIO::TypeDesc::UINT8);
     spec.attribute("oiio:UnassociatedAlpha", 1);  // our bytes are straight alpha already
+    // zlib level 6 (libpng's default) took ~100 ms for 512x512; level 2 is
+    // several times faster for a few percent more bytes, right for frames.
+    spec.attribute("png:compressionLevel", 2);
     ok = out->open(ext, spec) && out->write_image(OIIO::TypeDesc::UINT8, rgba8.data());
   } else {
     // JPEG has no alpha: the colour is composited over black (premultiplied colour as is).

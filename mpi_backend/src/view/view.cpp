@@ -34,8 +34,8 @@ void validate_view(const View& v) {
     Mat3 rtr = transpose(r) * r;
     for (int i = 0; i < 3; ++i)
       for (int j = 0; j < 3; ++j)
-        if (std::fabs(rtr.m[i][j] - (i == j ? 1.0 : 0.0)) > 1e-6)
-          throw std::invalid_argument("rotation must be orthonormal (R^T R = I within 1e-6)");
+        if (std::fabs(rtr.m[i][j] - (i == j ? 1.0 : 0.0)) > 1e-3)
+          throw std::invalid_argument("rotation must be orthonormal (R^T R = I within 1e-3)");
     if (determinant(r) < 0) throw std::invalid_argument("rotation must have determinant +1 (no mirroring)");
   }
 }

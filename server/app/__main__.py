@@ -1,0 +1,25 @@
+# __main__.py: `python -m app` (with server/ on the path): start the service and print the URL to open.
+from __future__ import annotations
+
+import logging
+import sys
+
+import uvicorn
+
+from app.core.settings import Settings
+
+
+def main() -> int:
+    settings = Settings()
+    logging.basicConfig(level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    host = "127.0.0.1" if settings.host in ("0.0.0.0", "::") else settings.host
+    url = f"http://{host}:{settings.port}/"
+    print(f"Shearwater: open {url}  (API docs {url}docs; pool: {settings.ranks} ranks on "
+          f"{', '.join(str(d) for d in settings.pool_data_dirs)})", flush=True)
+    uvicorn.run("app.main:app", host=settings.host, port=settings.port, log_level=settings.log_level,
+                ws_max_size=settings.ws_max_message_bytes)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

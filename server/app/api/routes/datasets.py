@@ -1,0 +1,128 @@
+# datasets.py: GET /datasets, POST /datasets (upload), POST /datasets/{name}/load.
+from __future__ import annotations
+
+import asyncio
+import os
+import re
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, File, Form, Request, UploadFile
+
+from app.api.deps import CatalogDep, LoaderDep, MetricsDep, PoolDep, ProgressDep, SettingsDep
+from app.core.limits import SCOPE_PROGRESS
+from app.errors import ApiError, unavailable
+from app.models import DATASET_NAME_PATTERN, DatasetList, ErrorResponse, LoadResponse, UploadResponse
+from app.uploads import UploadError, base_name, detect_format, store_nifti, store_nrrd, store_raw, unique_name
+
+router = APIRouter(tags=["datasets"])
+
+COPY_CHUNK = 1 << 20
+_reserved: set[str] = set()  # names of uploads being stored right now
+
+
+@router.get("/datasets", response_model=DatasetList, summary="Data sets the pool can render")
+async def list_datasets(catalog: CatalogDep, loader: LoaderDep, pool: PoolDep) -> DatasetList:
+    found = await catalog.all(fresh=True)
+    await loader.refresh_status(pool)
+    out = []
+    for info in found.values():
+        out.append(info.model_copy(update={"resident": info.name in loader.resident}))
+    return DatasetList(datasets=out)
+
+
+def _save(upload: UploadFile, folder: Path) -> Path:
+    """Copies the spooled upload into a private file in the upload folder (blocking)."""
+    fd, tmp = tempfile.mkstemp(prefix=".incoming-", dir=folder)
+    with os.fdopen(fd, "wb") as out:
+        upload.file.seek(0)
+        shutil.copyfileobj(upload.file, out, COPY_CHUNK)
+    return Path(tmp)
+
+
+@router.post(
+    "/datasets", response_model=UploadResponse, status_code=201,
+    responses={400: {"model": ErrorResponse}, 413: {"model": ErrorResponse}, 422: {"model": ErrorResponse}},
+    summary="Upload a data set (raw + JSON sidecar, NRRD, or NIfTI)",
+)
+async def upload_dataset(
+    request: Request, settings: SettingsDep, catalog: CatalogDep, loader: LoaderDep, pool: PoolDep,
+    progress: ProgressDep, metrics: MetricsDep,
+    file: Annotated[UploadFile, File(description="the volume: raw voxels (with `sidecar`), .nrrd, .nii or .nii.gz")],
+    sidecar: Annotated[UploadFile | None, File(description="JSON sidecar for raw voxels (dims, dtype, spacing, ...)")] = None,
+    name: Annotated[str | None, Form(description="data set name wanted; the server may add -2, -3, ...")] = None,
+    format: Annotated[Literal["raw", "nrrd", "nifti"] | None, Form(description="default: detected")] = None,
+) -> UploadResponse:
+    """Stores the volume as NAME.json + NAME.<dtype>.raw in the server's upload folder (a data folder
+    of the pool): NIfTI is converted with nibabel, NRRD checked and converted with pynrrd, raw data
+    checked against its sidecar. The name is the server's: never a client path. Progress: GET
+    /progress/{progress_id} (send `X-Progress-Id` to choose the id and watch the body arrive)."""
+    task = request.scope.get(SCOPE_PROGRESS) or progress.start("upload", "upload", "received", 0.5)
+    folder = settings.upload_dir
+    incoming: Path | None = None
+    stored: str | None = None
+    try:
+        base = base_name(name, file.filename)
+        head = await file.read(4096)
+        kind = format or detect_format(head) or "raw"
+        if kind == "raw" and sidecar is None:
+            raise UploadError("sidecar", "raw voxels need a JSON sidecar (form field sidecar); "
+                                         "or upload an .nrrd or .nii / .nii.gz file")
+        task.update("storing", 0.55, f"{kind} upload")
+        await asyncio.to_thread(folder.mkdir, parents=True, exist_ok=True)
+        taken = set(await catalog.all(fresh=True)) | _reserved
+        stored = unique_name(base, taken)
+        _reserved.add(stored)
+        task.info.label = f"upload of {stored}"
+        incoming = await asyncio.to_thread(_save, file, folder)
+        task.update("checking and converting", 0.7)
+        if kind == "raw":
+            assert sidecar is not None
+            sidecar_bytes = await sidecar.read((1 << 20) + 1)
+            def work():
+                with open(incoming, "rb") as data:
+                    return store_raw(sidecar_bytes, data, folder, stored, settings.max_voxels)
+        elif kind == "nrrd":
+            def work():
+                return store_nrrd(incoming, folder, stored, settings.max_voxels)
+        else:
+            def work():
+                return store_nifti(incoming, folder, stored, settings.max_voxels)
+        await asyncio.to_thread(work)
+    except UploadError as e:
+        task.fail(e.message)
+        metrics.uploads.labels("rejected").inc()
+        raise ApiError(e.status, "too_large" if e.status == 413 else "invalid_request", e.message, field=e.field) from None
+    finally:
+        if incoming is not None:
+            await asyncio.to_thread(incoming.unlink, missing_ok=True)
+        if stored is not None:
+            _reserved.discard(stored)
+    catalog.invalidate()
+    info = await catalog.find(stored)
+    if info is None:  # a folder earlier in the list holds the same name: cannot happen with unique_name
+        raise ApiError(500, "internal", f"stored {stored} but cannot find it again")
+    metrics.uploads.labels("stored").inc()
+    task.done(f"stored as {stored}")
+    load_id = None
+    if pool.state == "up":
+        load_id = loader.start_load(pool, stored).id
+    return UploadResponse(dataset=info, progress_id=task.id, converted_from=kind, load_progress_id=load_id)
+
+
+@router.post("/datasets/{name}/load", response_model=LoadResponse, status_code=202,
+             responses={404: {"model": ErrorResponse}, 503: {"model": ErrorResponse}},
+             summary="Load (read and classify) a data set in the pool; progress at /progress/{progress_id}")
+async def load_dataset(name: str, catalog: CatalogDep, loader: LoaderDep, pool: PoolDep) -> LoadResponse:
+    if not re.match(DATASET_NAME_PATTERN, name) or await catalog.find(name) is None:
+        raise ApiError(404, "not_found", f'unknown data set "{name}" (GET /datasets lists them)', field="name")
+    if pool.state != "up":
+        raise unavailable(f"the pool is {pool.state}; retry shortly", pool.retry_after())
+    if name in loader.resident:
+        task = loader.progress.start("load", f"{name} is resident", "done", 1.0)
+        task.done(f"{name} is already loaded")
+        return LoadResponse(dataset=name, load_ms=0.0, progress_id=task.id)
+    task = loader.start_load(pool, name)
+    return LoadResponse(dataset=name, progress_id=task.id)

@@ -1,0 +1,44 @@
+# render.py: POST /render, one frame as an image (or as JSON with the full reply metadata).
+from __future__ import annotations
+
+import base64
+from typing import Annotated
+
+from fastapi import APIRouter, Query, Request
+from fastapi.responses import JSONResponse, Response
+
+from app.api.deps import CatalogDep, MetricsDep, PoolDep, SettingsDep
+from app.models import ErrorResponse, RenderJsonResponse, RenderRequest
+from app.render_service import render
+
+router = APIRouter(tags=["render"])
+
+ERRORS = {status: {"model": ErrorResponse} for status in (400, 404, 413, 422, 500, 503, 504)}
+
+
+@router.post(
+    "/render",
+    response_class=Response,
+    responses={200: {"model": RenderJsonResponse,
+                     "content": {"image/png": {}, "image/jpeg": {}, "application/octet-stream": {}},
+                     "description": "the image; per-stage timings in Server-Timing (JSON with ?metadata=true)"},
+               **ERRORS},
+    summary="Render one frame",
+)
+async def render_frame(
+    body: RenderRequest, request: Request, pool: PoolDep, catalog: CatalogDep, settings: SettingsDep,
+    metrics: MetricsDep,
+    metadata: Annotated[bool, Query(description="answer JSON: the reply metadata and the image in base64")] = False,
+) -> Response:
+    """Renders `body` on the pool. The image comes with its Content-Type and a `Server-Timing`
+    header (pool stages: repartition, render, warp, composite, encode, total; server: queue,
+    pool round trip, server). `?metadata=true` (or `Accept: application/json`) returns the
+    whole reply header as JSON instead, the image base64-encoded."""
+    result = await render(body, pool=pool, catalog=catalog, settings=settings, metrics=metrics)
+    headers = {"Server-Timing": result.server_timing, "Cache-Control": "no-store",
+               "X-Image-Width": str(result.metadata.get("width", body.width)),
+               "X-Image-Height": str(result.metadata.get("height", body.height))}
+    if metadata or request.headers.get("accept", "").startswith("application/json"):
+        payload = RenderJsonResponse(metadata=result.metadata, image_base64=base64.b64encode(result.image).decode())
+        return JSONResponse(payload.model_dump(mode="json"), headers=headers)
+    return Response(result.image, media_type=result.content_type, headers=headers)

@@ -1,0 +1,25 @@
+# ws.py: WebSocket /ws, the viewer's stream (protocol in app/stream.py).
+from __future__ import annotations
+
+from fastapi import APIRouter, WebSocket
+
+from app.api.deps import PoolDep, ServicesDep
+from app.stream import StreamSession
+
+router = APIRouter(tags=["render"])
+
+
+@router.websocket("/ws")
+async def stream(ws: WebSocket, services: ServicesDep, pool: PoolDep) -> None:
+    if len(services.streams) >= services.settings.ws_max_clients:
+        await ws.close(code=1013, reason="too many viewers; try again later")
+        return
+    await ws.accept()
+    session = StreamSession(ws, services, pool)
+    services.streams.add(session)
+    services.metrics.ws_clients.set(len(services.streams))
+    try:
+        await session.run()
+    finally:
+        services.streams.discard(session)
+        services.metrics.ws_clients.set(len(services.streams))

@@ -1,0 +1,137 @@
+# settings.py: the one Settings class of the Shearwater server (environment SHEARWATER_*, optional config file).
+#
+# Precedence, highest first: keyword arguments (tests), environment variables
+# (SHEARWATER_PORT=8001; lists as JSON: SHEARWATER_DATA_DIRS='["data", "/srv/volumes"]'),
+# the config file named by SHEARWATER_CONFIG (TOML or JSON, same keys without the
+# prefix), then the defaults below. Relative paths are relative to the repository root.
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+from pydantic import Field, field_validator, model_validator
+from pydantic_settings import (
+    BaseSettings,
+    JsonConfigSettingsSource,
+    PydanticBaseSettingsSource,
+    SettingsConfigDict,
+    TomlConfigSettingsSource,
+)
+
+REPO_ROOT = Path(__file__).resolve().parents[3]  # server/app/core/settings.py -> repository root
+PROTOCOL_MAX_SIDE = 8192                           # proto/schema/request.json: width, height <= 8192
+
+
+def _config_file() -> Path | None:
+    """The config file named by SHEARWATER_CONFIG, or None."""
+    name = os.environ.get("SHEARWATER_CONFIG")
+    return Path(name) if name else None
+
+
+class Settings(BaseSettings):
+    """Everything the server and its pool supervisor can be told; see README "Service"."""
+
+    model_config = SettingsConfigDict(env_prefix="SHEARWATER_", extra="forbid", validate_default=True)
+
+    # --- HTTP
+    host: str = "127.0.0.1"                 # interface uvicorn binds (never public unless asked)
+    port: int = Field(8000, ge=1, le=65535)  # TCP port uvicorn binds
+    log_level: str = "info"                  # uvicorn log level
+
+    # --- data
+    data_dirs: list[Path] = [Path("data")]          # folders of NAME.json / NAME.nrrd data sets, searched in order
+    upload_dir: Path = Path("var/datasets")          # server-owned folder for uploads (also a --data-dir of the pool)
+    default_dataset: str = "cthead"                  # preloaded at pool start and shown first by the viewer
+    web_dir: Path = Path("web")                      # the viewer's static files
+    results_dir: Path = Path("results")              # measurements served at /results (error_vs_time.png)
+
+    # --- pool (swpool under mpirun)
+    pool_autostart: bool = True                      # start (or connect to) the pool at start-up; False in route tests
+    pool_manage: bool = True                         # True: spawn and restart mpirun; False: connect to an external pool
+    ranks: int = Field(default_factory=lambda: os.cpu_count() or 1, ge=1, le=256)  # MPI ranks (-np)
+    max_ranks: int = Field(16, ge=1, le=256)         # largest rank count the API may ask for (POST /pool)
+    pool_endpoint: str = "ipc:///tmp/shearwater-pool.sock"  # where the server's DEALER connects
+    pool_bind_endpoint: str | None = None            # swpool --endpoint (what rank 0 binds); None = pool_endpoint
+    mpirun: str = "mpirun"                           # mpirun executable
+    mpirun_args: list[str] = ["--mca", "pml", "ob1", "--mca", "btl", "self,vader"]  # extra mpirun options
+    swpool: Path = Path("build/bin/swpool")          # the pool binary
+    memory_limit_mb: int | None = Field(None, ge=1)  # swpool --memory-limit-mb (resident data per rank), None = pool default
+    pool_cache_dir: Path | None = None               # swpool --cache-dir (decompressed gzip payloads), None = pool default
+
+    # --- supervision (seconds)
+    startup_timeout_s: float = Field(30.0, gt=0)      # pool start until its first ping reply
+    heartbeat_interval_s: float = Field(1.0, gt=0)    # ping period while the pool is idle
+    heartbeat_timeout_s: float = Field(3.0, gt=0)     # a ping unanswered this long (once served) is a miss
+    heartbeat_misses: int = Field(2, ge=1)            # consecutive misses that mean the pool is dead
+    render_timeout_s: float = Field(30.0, gt=0)       # a render the pool is serving may take this long, then it is stuck
+    load_timeout_s: float = Field(120.0, gt=0)        # a load (read + classify) may take this long
+    request_timeout_s: float = Field(150.0, gt=0)     # hard cap on any wait for the pool, queueing included
+    stop_timeout_s: float = Field(3.0, gt=0)          # clean shutdown grace before SIGKILL
+    restart_backoff_max_s: float = Field(10.0, gt=0)  # restart delay doubles after each failed start, up to this
+    retry_after_s: int = Field(2, ge=1)               # Retry-After sent with 503 while the pool (re)starts
+    max_queue_depth: int = Field(32, ge=1)            # requests outstanding at the pool; beyond: 503
+
+    # --- limits
+    max_upload_bytes: int = Field(512 * 1024 * 1024, ge=1)  # POST /datasets body, multipart overhead included
+    max_body_bytes: int = Field(1024 * 1024, ge=1)           # any other request body (JSON)
+    max_pixels: int = Field(8192 * 8192, ge=1)               # width * height of one render
+    max_voxels: int = Field(1 << 31, ge=1)                   # voxels of an uploaded volume
+    max_datasets_listed: int = Field(1000, ge=1)             # GET /datasets entries
+
+    # --- WebSocket streaming
+    ws_rest_ms: float = Field(200.0, ge=0)             # no view update for this long = the view rests: still frame
+    ws_interactive_scale: float = Field(0.5, gt=0, le=1)  # interactive frames at this fraction of the size
+    ws_interactive_jpeg_quality: int = Field(70, ge=1, le=100)
+    ws_interactive_ert: float = Field(0.95, gt=0, le=1)   # early ray termination while the view moves
+    ws_max_message_bytes: int = Field(64 * 1024, ge=1)    # largest client message
+    ws_max_clients: int = Field(64, ge=1)
+
+    @classmethod
+    def settings_customise_sources(
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        sources: list[PydanticBaseSettingsSource] = [init_settings, env_settings]
+        path = _config_file()
+        if path is not None:
+            if path.suffix.lower() == ".json":
+                sources.append(JsonConfigSettingsSource(settings_cls, json_file=path))
+            else:
+                sources.append(TomlConfigSettingsSource(settings_cls, toml_file=path))
+        return tuple(sources)
+
+    @field_validator("data_dirs", "upload_dir", "web_dir", "results_dir", "swpool", "pool_cache_dir", mode="after")
+    @classmethod
+    def _absolute(cls, value: Any) -> Any:
+        """Relative paths are taken from the repository root, so the cwd does not matter."""
+        if value is None:
+            return value
+        if isinstance(value, list):
+            return [p if p.is_absolute() else (REPO_ROOT / p) for p in value]
+        return value if value.is_absolute() else (REPO_ROOT / value)
+
+    @model_validator(mode="after")
+    def _check(self) -> "Settings":
+        if self.ranks > self.max_ranks:
+            self.max_ranks = self.ranks
+        if not self.data_dirs:
+            raise ValueError("data_dirs must name at least one folder")
+        return self
+
+    @property
+    def bind_endpoint(self) -> str:
+        """The endpoint swpool binds (--endpoint)."""
+        return self.pool_bind_endpoint or self.pool_endpoint
+
+    @property
+    def pool_data_dirs(self) -> list[Path]:
+        """Every --data-dir of the pool: the data folders, then the upload folder."""
+        dirs = list(self.data_dirs)
+        if self.upload_dir not in dirs:
+            dirs.append(self.upload_dir)
+        return dirs

@@ -1,0 +1,290 @@
+# models.py: typed request and response bodies of the HTTP and WebSocket API.
+#
+# RenderRequest mirrors the render fields of the pool protocol (proto/schema/request.json)
+# one to one, so a client may send the same object the pool would take minus v/type/id;
+# the server fills every default before it forwards a request. Numbers are strict
+# (no "30" strings) and finite; messages name the field and its limit (app/errors.py).
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, PlainValidator, StrictBool, field_validator
+
+from app.transfer_function import InlineTransferFunction, TransferFunctionError, check_inline_tf
+
+METHODS = ("slice", "volume", "sheared", "1d", "2d", "1d-balanced", "2d-balanced", "auto")  # partition methods
+FORMATS = ("png", "jpeg", "raw", "float")          # image encodings of the pool
+COMPOSITORS = ("automatic", "merge_gatherv", "over_gather", "binary_swap", "column_over_merge", "column_warp_over")
+DATASET_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$"  # proto: a name, never a path
+MAX_SIDE = 8192                                    # proto: width and height limit
+ROTATION_TOLERANCE = 1e-3                          # |R R^T - I| and |det R - 1| allowed
+
+Method = Literal["slice", "volume", "sheared", "1d", "2d", "1d-balanced", "2d-balanced", "auto"]
+ImageFormat = Literal["png", "jpeg", "raw", "float"]
+Compositing = Literal["automatic", "merge_gatherv", "over_gather", "binary_swap", "column_over_merge", "column_warp_over"]
+
+Angle = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=-1e6, le=1e6, description="degrees")]
+Unit = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0, le=1)]
+
+
+class StrictModel(BaseModel):
+    """Unknown keys are errors, as on the wire."""
+
+    model_config = ConfigDict(extra="forbid")
+
+
+def _transfer_function(value: Any) -> str | dict:
+    """Preset name (checked against the catalogue by the route) or an inline TF (checked here)."""
+    if isinstance(value, str):
+        if not 1 <= len(value) <= 128:
+            raise ValueError("transfer_function must be a preset name of 1..128 characters")
+        return value
+    if isinstance(value, dict):
+        try:
+            return check_inline_tf(value)
+        except TransferFunctionError as e:
+            raise ValueError(str(e)) from None
+    raise ValueError("transfer_function must be a preset name or an inline transfer function object")
+
+
+TransferFunctionField = Annotated[
+    str | dict, PlainValidator(_transfer_function, json_schema_input_type=str | InlineTransferFunction)
+]
+
+
+# --- Render
+class ViewModel(StrictModel):
+    """Camera: angles (R = Rz(roll) Rx(elevation) Ry(azimuth)) or an explicit rotation, and zoom."""
+
+    model_config = ConfigDict(extra="forbid", title="View")
+    azimuth: Angle = 0.0    # degrees, right-hand about world +y (applied first)
+    elevation: Angle = 0.0  # degrees, right-hand about world +x
+    roll: Angle = 0.0       # degrees, right-hand about world +z (applied last)
+    rotation: list[list[Annotated[float, Field(strict=True, allow_inf_nan=False)]]] | None = Field(
+        None, description="world_from_volume rotation, 3x3 row-major, orthonormal with det +1; overrides the angles")
+    zoom: float = Field(1.0, strict=True, allow_inf_nan=False, gt=0, le=1000, description="magnification")
+
+    @field_validator("rotation")
+    @classmethod
+    def _rotation(cls, r: list[list[float]] | None) -> list[list[float]] | None:
+        if r is None:
+            return r
+        if len(r) != 3 or any(len(row) != 3 for row in r):
+            raise ValueError("rotation must be a 3x3 matrix (three rows of three numbers)")
+        for i in range(3):
+            for j in range(3):
+                dot = sum(r[i][k] * r[j][k] for k in range(3))
+                if abs(dot - (1.0 if i == j else 0.0)) > ROTATION_TOLERANCE:
+                    raise ValueError(f"rotation must be orthonormal (row {i} . row {j} = {dot:.6g})")
+        det = (r[0][0] * (r[1][1] * r[2][2] - r[1][2] * r[2][1]) - r[0][1] * (r[1][0] * r[2][2] - r[1][2] * r[2][0])
+               + r[0][2] * (r[1][0] * r[2][1] - r[1][1] * r[2][0]))
+        if abs(det - 1.0) > ROTATION_TOLERANCE:
+            raise ValueError(f"rotation must have determinant +1 (got {det:.6g}); a reflection is not a rotation")
+        return r
+
+
+class QualityModel(StrictModel):
+    """Speed/exactness trade-offs; ert 1 and min_opacity 0 are exact."""
+
+    model_config = ConfigDict(extra="forbid", title="Quality")
+    ert: float = Field(1.0, strict=True, allow_inf_nan=False, gt=0, le=1, description="early ray termination opacity")
+    min_opacity: float = Field(0.0, strict=True, allow_inf_nan=False, ge=0, lt=1, description="skip voxels at or below")
+    mode: Literal["still", "interactive"] = "still"
+
+
+class RenderRequest(StrictModel):
+    """POST /render body (and the render part of a WebSocket view update)."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={"examples": [{
+            "dataset": "cthead", "view": {"azimuth": 30, "elevation": 20}, "width": 256, "height": 256,
+            "transfer_function": "ct-bone", "method": "auto", "format": "png"}]},
+    )
+    dataset: str = Field(..., pattern=DATASET_NAME_PATTERN, description="data set name (GET /datasets)")
+    view: ViewModel = Field(default_factory=ViewModel)
+    width: int = Field(512, strict=True, ge=1, le=MAX_SIDE, description="pixels")
+    height: int = Field(512, strict=True, ge=1, le=MAX_SIDE, description="pixels")
+    transfer_function: TransferFunctionField = Field("linear-grey", description="preset name (GET /presets) or inline")
+    shading: StrictBool | None = Field(None, description="null = as the transfer function says")
+    method: Method = "auto"
+    grid: list[Annotated[int, Field(strict=True, ge=1)]] | None = Field(
+        None, min_length=2, max_length=2, description="[Pv, Ph] for 2d methods; Pv*Ph = the pool's ranks")
+    compositing: Compositing = Field("automatic", description="compositing strategy; automatic = the exact one "
+                                     "for the partition; column_warp_over is the paper's order (not exact)")
+    quality: QualityModel = Field(default_factory=QualityModel)
+    background: list[Unit] | None = Field(
+        [0.0, 0.0, 0.0], min_length=3, max_length=3, description="[r, g, b] in [0, 1]; null = transparent")
+    format: ImageFormat = "png"
+    jpeg_quality: int = Field(90, strict=True, ge=1, le=100)
+
+    def to_wire(self, request_id: str) -> dict[str, Any]:
+        """The pool request header (proto/schema/request.json), every field explicit."""
+        header: dict[str, Any] = {"v": 1, "type": "render", "id": request_id}
+        header.update(self.model_dump(mode="json"))
+        if header["view"].get("rotation") is None:
+            header["view"].pop("rotation", None)
+        if header["compositing"] == "automatic":  # the pool's default; left out for pools older than the field
+            header.pop("compositing")
+        return header
+
+
+# --- WebSocket
+class StreamUpdate(StrictModel):
+    """A client -> server WebSocket message {"type": "view", ...}: any render fields, merged into the client's state."""
+
+    model_config = ConfigDict(extra="forbid", title="StreamUpdate")
+    type: Literal["view"] = "view"
+    moving: StrictBool = Field(False, description="true while the user drags: interactive frames until it rests")
+    client_seq: int | None = Field(None, strict=True, ge=0, description="echoed in the frame that shows this update")
+    dataset: str | None = Field(None, pattern=DATASET_NAME_PATTERN)
+    view: ViewModel | None = None
+    width: int | None = Field(None, strict=True, ge=1, le=MAX_SIDE)
+    height: int | None = Field(None, strict=True, ge=1, le=MAX_SIDE)
+    transfer_function: TransferFunctionField | None = None
+    shading: StrictBool | None = None
+    method: Method | None = None
+    grid: list[Annotated[int, Field(strict=True, ge=1)]] | None = Field(None, min_length=2, max_length=2)
+    compositing: Compositing | None = None
+    quality: QualityModel | None = None
+    background: list[Unit] | None = Field(None, min_length=3, max_length=3)
+    format: Literal["png", "jpeg"] | None = Field(None, description="still-frame encoding (interactive frames are JPEG)")
+    jpeg_quality: int | None = Field(None, strict=True, ge=1, le=100)
+
+
+# --- Responses
+class ErrorDetail(BaseModel):
+    code: str = Field(..., description="invalid_request | not_found | bad_dataset | too_large | unavailable | timeout | internal")
+    field: str | None = Field(None, description="dotted path of the offending field")
+    message: str
+
+
+class ErrorResponse(BaseModel):
+    error: ErrorDetail
+    errors: list[ErrorDetail] = Field(default_factory=list, description="every problem found, the first is `error`")
+
+
+class Timings(BaseModel):
+    model_config = ConfigDict(extra="allow")
+    repartition: float | None = None
+    render: float | None = None
+    warp: float | None = None
+    composite: float | None = None
+    encode: float | None = None
+    total: float | None = None
+
+
+class RenderMetadata(BaseModel):
+    """The pool's reply header for a render, plus the server's own timings."""
+
+    model_config = ConfigDict(extra="allow")
+    width: int
+    height: int
+    format: str
+    content_type: str
+    partition: dict[str, Any] | None = None
+    repartitioned: bool | None = None
+    bytes_moved: int | None = None
+    voxels_composited: int | None = None
+    timings_ms: Timings = Field(default_factory=Timings)
+    ranks: list[dict[str, Any]] | int | None = None
+    server_ms: dict[str, float] = Field(default_factory=dict, description="queue (wait for the pool) and total, server side")
+
+
+class RenderJsonResponse(BaseModel):
+    """POST /render?metadata=true: the image base64-encoded with the full reply metadata."""
+
+    metadata: RenderMetadata
+    image_base64: str
+
+
+class DatasetInfo(BaseModel):
+    name: str
+    format: Literal["raw", "nrrd"]
+    origin: Literal["bundled", "uploaded"]
+    dims: list[int] | None = None
+    dtype: str | None = None
+    spacing: list[float] | None = None
+    value_range: list[float] | None = None
+    bytes: int | None = Field(None, description="size of the voxel file on disk")
+    description: str | None = None
+    resident: bool = Field(False, description="loaded in the pool's memory")
+
+
+class DatasetList(BaseModel):
+    datasets: list[DatasetInfo]
+
+
+class UploadResponse(BaseModel):
+    dataset: DatasetInfo
+    progress_id: str = Field(..., description="the upload's progress (GET /progress/{id})")
+    converted_from: Literal["raw", "nrrd", "nifti"]
+    load_progress_id: str | None = Field(None, description="the pool's load of the new data set, if the pool is up")
+
+
+class PresetInfo(BaseModel):
+    name: str
+    tuned_for: str
+    description: str
+
+
+class PresetList(BaseModel):
+    presets: list[PresetInfo]
+    methods: list[str] = Field(default_factory=lambda: list(METHODS))
+    compositors: list[str] = Field(default_factory=lambda: list(COMPOSITORS))
+
+
+class PoolInfo(BaseModel):
+    state: Literal["stopped", "starting", "up", "restarting", "down"]
+    managed: bool = Field(..., description="the server spawns and restarts the pool itself")
+    endpoint: str
+    ranks: int | None = Field(None, description="rank count of the running pool")
+    ranks_wanted: int
+    pid: int | None = Field(None, description="mpirun's process id")
+    generation: int = Field(0, description="starts so far")
+    restarts: int = 0
+    uptime_s: float | None = None
+    last_heartbeat_s: float | None = Field(None, description="seconds since the last reply from the pool")
+    queue_depth: int = 0
+    last_error: str | None = None
+    retry_after_s: int | None = None
+
+
+class HealthResponse(BaseModel):
+    status: Literal["ok", "starting", "unavailable"]
+    pool: PoolInfo
+    datasets: list[Any] = Field(default_factory=list, description="resident data sets as the pool reports them")
+    requests_served: int | None = None
+    memory_limit_bytes: int | None = None
+
+
+class ProgressInfo(BaseModel):
+    id: str
+    kind: Literal["upload", "load", "pool_start"]
+    label: str
+    state: Literal["running", "done", "failed"]
+    stage: str
+    fraction: float | None = Field(None, description="0..1, null while a stage cannot tell")
+    message: str | None = None
+    started_at: float
+    updated_at: float
+
+
+class ProgressList(BaseModel):
+    tasks: list[ProgressInfo]
+
+
+class PoolRestartRequest(StrictModel):
+    ranks: int | None = Field(None, strict=True, ge=1, le=256, description="new rank count; null = keep")
+
+
+class PoolRestartResponse(BaseModel):
+    progress_id: str
+    ranks: int
+
+
+class LoadResponse(BaseModel):
+    dataset: str
+    load_ms: float | None = None
+    progress_id: str
+

@@ -1,0 +1,215 @@
+# pool_client.py: the server's ZeroMQ DEALER to one running pool (proto/README.md framing).
+#
+# One socket carries every outstanding request; a reader task matches replies to
+# waiters by "id". The pool serves requests in arrival order, one at a time, so the
+# oldest outstanding request is the one being served, and it started when the
+# previous reply came back (or when it was sent, if later): that is what `stuck`
+# measures. A request whose waiter gave up stays outstanding until the pool answers
+# it (the late reply is dropped), so the accounting never drifts.
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import zmq
+import zmq.asyncio
+
+log = logging.getLogger("shearwater.pool")
+
+PROTOCOL_VERSION = 1  # proto/README.md
+
+
+def header(kind: str, **fields: Any) -> dict[str, Any]:
+    """A request header of protocol v1: {"v": 1, "type": kind, ...fields}."""
+    return {"v": PROTOCOL_VERSION, "type": kind, **fields}
+
+
+class PoolError(Exception):
+    """Base of every pool-side failure the routes turn into an HTTP status."""
+
+
+class PoolUnavailable(PoolError):
+    """The pool is starting, restarting, dead or stuck: 503 with Retry-After."""
+
+    def __init__(self, message: str, retry_after: int = 2):
+        super().__init__(message)
+        self.retry_after = retry_after
+
+
+class PoolBusy(PoolUnavailable):
+    """Too many requests are outstanding (settings.max_queue_depth): 503, retry soon."""
+
+
+class PoolTimeout(PoolError):
+    """No reply within the caller's time limit: 504."""
+
+
+class PoolReplyError(PoolError):
+    """The pool answered ok: false; `error` is its {code, field, message}."""
+
+    def __init__(self, error: dict[str, Any], header: dict[str, Any]):
+        super().__init__(error.get("message", "pool error"))
+        self.error = error
+        self.header = header
+
+
+@dataclass
+class PoolReply:
+    """One reply: its header, the image (frame 2) if any, and how long the round trip took."""
+
+    header: dict[str, Any]
+    payload: bytes | None
+    round_trip_ms: float       # send to reply, server side
+    queue_ms: float            # of which waiting behind earlier requests
+
+
+@dataclass
+class _Outstanding:
+    sent_at: float                       # monotonic time of the send
+    budget_s: float                      # how long the pool may take serving it before it counts as stuck
+    kind: str                            # request type, for messages
+    future: asyncio.Future | None = None  # None once the waiter gave up
+    served_from: float | None = None     # when the pool (probably) started on it
+    extra: dict = field(default_factory=dict)
+
+
+class PoolClient:
+    """A DEALER connected to one pool generation. Not reused across restarts."""
+
+    def __init__(self, context: zmq.asyncio.Context, endpoint: str, generation: int):
+        self.endpoint = endpoint
+        self.generation = generation
+        self._context = context
+        self._socket: zmq.asyncio.Socket | None = None
+        self._reader: asyncio.Task | None = None
+        self._pending: dict[str, _Outstanding] = {}  # id -> request, in send order
+        self._counter = 0
+        self._closed: PoolUnavailable | None = None
+        self.last_reply_at: float | None = None    # monotonic time of the latest reply
+        self.replies = 0
+
+    # --- PoolClient Public Methods
+    def open(self) -> None:
+        sock = self._context.socket(zmq.DEALER)
+        sock.setsockopt(zmq.LINGER, 0)
+        sock.connect(self.endpoint)
+        self._socket = sock
+        self._reader = asyncio.create_task(self._read_loop(), name=f"pool-reader-{self.generation}")
+
+    @property
+    def outstanding(self) -> int:
+        return len(self._pending)
+
+    def next_id(self) -> str:
+        self._counter += 1
+        return f"g{self.generation}-{self._counter}"
+
+    async def request(self, header: dict[str, Any], timeout_s: float, budget_s: float) -> PoolReply:
+        """Sends `header` (an id is added if missing) and waits for its reply at most timeout_s.
+        Raises PoolReplyError for ok: false, PoolTimeout, or PoolUnavailable if the client closes."""
+        if self._closed is not None:
+            raise self._closed
+        if self._socket is None:
+            raise PoolUnavailable("the pool connection is not open")
+        header = dict(header)
+        request_id = header.setdefault("id", self.next_id())
+        request_id = str(request_id)
+        loop = asyncio.get_running_loop()
+        entry = _Outstanding(sent_at=time.monotonic(), budget_s=budget_s, kind=str(header.get("type")),
+                             future=loop.create_future())
+        self._pending[request_id] = entry
+        try:
+            await self._socket.send_multipart([b"", json.dumps(header, allow_nan=False).encode()])
+        except Exception as e:  # socket closed under us
+            self._pending.pop(request_id, None)
+            raise PoolUnavailable(f"cannot send to the pool: {e}") from e
+        try:
+            reply = await asyncio.wait_for(asyncio.shield(entry.future), timeout_s)
+        except asyncio.TimeoutError:
+            entry.future = None  # the reply, when it comes, is dropped
+            raise PoolTimeout(f"the pool did not answer the {entry.kind} request within {timeout_s:g} s") from None
+        except asyncio.CancelledError:
+            entry.future = None
+            raise
+        return reply
+
+    def stuck(self, now: float | None = None) -> str | None:
+        """Why the pool looks stuck, or None: the request it is serving has run over its budget."""
+        if not self._pending:
+            return None
+        now = time.monotonic() if now is None else now
+        oldest = next(iter(self._pending.values()))
+        started = max(oldest.sent_at, self.last_reply_at or 0.0)
+        if now - started > oldest.budget_s:
+            return (f"the pool has been serving a {oldest.kind} request for {now - started:.1f} s "
+                    f"(limit {oldest.budget_s:g} s) without replying")
+        return None
+
+    def close(self, reason: PoolUnavailable) -> None:
+        """Fails every waiter with `reason` and closes the socket."""
+        if self._closed is None:
+            self._closed = reason
+        for entry in self._pending.values():
+            if entry.future is not None and not entry.future.done():
+                entry.future.set_exception(reason)
+                entry.future.exception()  # mark retrieved: a waiter that left must not log "never retrieved"
+        self._pending.clear()
+        if self._reader is not None:
+            self._reader.cancel()
+        if self._socket is not None:
+            self._socket.close(linger=0)
+            self._socket = None
+
+    # --- Reading
+    async def _read_loop(self) -> None:
+        assert self._socket is not None
+        try:
+            while True:
+                frames = await self._socket.recv_multipart()
+                self._dispatch(frames)
+        except asyncio.CancelledError:
+            pass
+        except zmq.ZMQError as e:
+            if self._closed is None:
+                log.warning("pool reader stopped: %s", e)
+
+    def _dispatch(self, frames: list[bytes]) -> None:
+        now = time.monotonic()
+        if frames and frames[0] == b"":
+            frames = frames[1:]
+        if not frames:
+            log.warning("pool sent an empty message")
+            return
+        try:
+            header = json.loads(frames[0])
+            if not isinstance(header, dict):
+                raise ValueError("header is not an object")
+        except ValueError as e:
+            log.warning("pool sent a malformed reply header (%s): %.200r", e, frames[0])
+            return
+        payload = frames[1] if len(frames) > 1 else None
+        self.last_reply_at = now
+        self.replies += 1
+        request_id = header.get("id")
+        key = str(request_id) if request_id is not None else next(iter(self._pending), None)  # no id: in order
+        entry = self._pending.pop(key, None) if key is not None else None
+        if entry is None:
+            log.info("dropping a reply for unknown request id %r", request_id)
+            return
+        if entry.future is None or entry.future.done():
+            return  # the waiter gave up
+        round_trip = (now - entry.sent_at) * 1000.0
+        served_from = max(entry.sent_at, entry.served_from or 0.0)  # it waited behind the replies before it
+        queue_ms = (served_from - entry.sent_at) * 1000.0
+        if header.get("ok") is False:
+            entry.future.set_exception(PoolReplyError(header.get("error") or {}, header))
+        else:
+            entry.future.set_result(PoolReply(header=header, payload=payload, round_trip_ms=round_trip, queue_ms=queue_ms))
+        # The next request in line starts now.
+        nxt = next(iter(self._pending.values()), None)
+        if nxt is not None:
+            nxt.served_from = now

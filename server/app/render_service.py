@@ -1,0 +1,92 @@
+# render_service.py: one render, from a checked RenderRequest to the image and its timings.
+#
+# Shared by POST /render and the WebSocket stream. The server checks what it can
+# know without the pool (data set and preset names, grid against the rank count,
+# pixel budget) and maps every pool outcome to one HTTP status.
+from __future__ import annotations
+
+import asyncio
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from app.catalog import DatasetCatalog
+from app.core.metrics import STAGES, Metrics
+from app.core.settings import Settings
+from app.errors import ApiError, from_pool_error, unavailable
+from app.models import RenderRequest
+from app.pool_client import PoolReplyError, PoolTimeout, PoolUnavailable
+from app.pool_service import PoolService
+from app.presets import PRESET_NAMES, unknown_preset_message
+
+TWO_D = ("2d", "2d-balanced")  # methods that take a grid
+
+
+@dataclass
+class RenderResult:
+    image: bytes
+    content_type: str
+    metadata: dict[str, Any]   # the pool's reply header plus server_ms
+    server_timing: str         # Server-Timing header value
+
+
+def server_timing(timings: dict[str, Any], server_ms: dict[str, float]) -> str:
+    """`render;dur=1.2, warp;dur=0.3, ...`: the pool's stages, then the server's queue / pool / server."""
+    parts = []
+    for stage in STAGES:
+        value = timings.get(stage)
+        if isinstance(value, (int, float)):
+            parts.append(f'{stage};dur={value:.3f}')
+    for name, desc in (("queue", "waiting behind other requests"), ("pool", "round trip to the pool"),
+                       ("server", "whole request in the server")):
+        if name in server_ms:
+            parts.append(f'{name};dur={server_ms[name]:.3f};desc="{desc}"')
+    return ", ".join(parts)
+
+
+async def check_request(req: RenderRequest, pool: PoolService, catalog: DatasetCatalog, settings: Settings) -> None:
+    """What the server can tell without the pool; raises ApiError naming the field."""
+    if req.width * req.height > settings.max_pixels:
+        raise ApiError(422, "invalid_request", f"width * height must be <= {settings.max_pixels} pixels "
+                       f"(settings.max_pixels), got {req.width} * {req.height} = {req.width * req.height}", field="width")
+    if await catalog.find(req.dataset) is None:
+        raise ApiError(404, "not_found", f'unknown data set "{req.dataset}" (GET /datasets lists them)', field="dataset")
+    if isinstance(req.transfer_function, str) and req.transfer_function not in PRESET_NAMES:
+        raise ApiError(404, "not_found", unknown_preset_message(req.transfer_function), field="transfer_function")
+    ranks = pool.ranks
+    if req.grid is not None and ranks:
+        if req.grid[0] * req.grid[1] != ranks:
+            raise ApiError(422, "invalid_request", f"grid {req.grid} has {req.grid[0] * req.grid[1]} cells but the "
+                           f"pool has {ranks} ranks; Pv * Ph must equal the rank count", field="grid")
+
+
+async def render(req: RenderRequest, *, pool: PoolService, catalog: DatasetCatalog, settings: Settings,
+                 metrics: Metrics, source: str = "http") -> RenderResult:
+    """Renders one frame; raises ApiError (4xx, 5xx, 503 with Retry-After) on every failure."""
+    t0 = time.perf_counter()
+    await check_request(req, pool, catalog, settings)
+    header = req.to_wire(request_id="")
+    header.pop("id")  # the pool client numbers its requests
+    try:
+        async with asyncio.timeout(settings.request_timeout_s + 0.5):  # last resort: never hang
+            reply = await pool.request(header, timeout_s=settings.request_timeout_s)
+    except PoolReplyError as e:
+        raise from_pool_error(e.error) from None
+    except PoolUnavailable as e:
+        raise unavailable(str(e), e.retry_after) from None
+    except (PoolTimeout, TimeoutError) as e:
+        raise ApiError(504, "timeout", str(e) or f"the pool did not answer within {settings.request_timeout_s:g} s") from None
+    if reply.payload is None:
+        raise ApiError(500, "internal", "the pool's render reply carried no image")
+    total_ms = (time.perf_counter() - t0) * 1000.0
+    server_ms = {"queue": round(reply.queue_ms, 3), "pool": round(reply.round_trip_ms, 3), "server": round(total_ms, 3)}
+    metadata = dict(reply.header)
+    metadata["server_ms"] = server_ms
+    metrics.observe_render(source, req.quality.mode, reply.header, reply.queue_ms, reply.round_trip_ms)
+    content_type = str(reply.header.get("content_type") or _content_type(req.format))
+    return RenderResult(image=reply.payload, content_type=content_type, metadata=metadata,
+                        server_timing=server_timing(reply.header.get("timings_ms") or {}, server_ms))
+
+
+def _content_type(fmt: str) -> str:
+    return {"png": "image/png", "jpeg": "image/jpeg"}.get(fmt, "application/octet-stream")

@@ -1,0 +1,54 @@
+# services.py: the long-lived objects of one app instance, reached by routes through app/api/deps.py.
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from app.catalog import DatasetCatalog
+from app.core.metrics import Metrics
+from app.core.settings import Settings
+from app.loader import DatasetLoader
+from app.models import PoolInfo
+from app.pool_client import PoolReply, PoolUnavailable
+from app.progress import ProgressTracker
+
+
+class NoPool:
+    """The pool of an app started with pool_autostart = False and nothing injected: always stopped."""
+
+    def __init__(self, settings: Settings):
+        self.settings = settings
+
+    state = "stopped"
+    ranks = None
+
+    def info(self) -> PoolInfo:
+        return PoolInfo(state="stopped", managed=False, endpoint=self.settings.pool_endpoint,
+                        ranks_wanted=self.settings.ranks, retry_after_s=self.retry_after())
+
+    def retry_after(self) -> int:
+        return self.settings.retry_after_s
+
+    async def request(self, header: dict[str, Any], *, timeout_s: float | None = None,
+                      budget_s: float | None = None) -> PoolReply:
+        raise PoolUnavailable("the pool is not running (pool_autostart is false)", self.retry_after())
+
+    async def restart(self, ranks: int | None = None) -> str:
+        raise PoolUnavailable("the pool is not managed by this server", self.retry_after())
+
+
+@dataclass
+class Services:
+    settings: Settings
+    metrics: Metrics
+    progress: ProgressTracker
+    catalog: DatasetCatalog
+    loader: DatasetLoader
+    pool: Any = None                              # a PoolService: the Supervisor, NoPool, or a test's fake
+    streams: set = field(default_factory=set)     # open WebSocket sessions
+
+    @classmethod
+    def create(cls, settings: Settings) -> "Services":
+        progress = ProgressTracker()
+        return cls(settings=settings, metrics=Metrics(), progress=progress, catalog=DatasetCatalog(settings),
+                   loader=DatasetLoader(progress, settings.load_timeout_s), pool=NoPool(settings))

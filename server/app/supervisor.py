@@ -1,0 +1,438 @@
+# supervisor.py: starts the MPI rank pool, watches it, and restarts it when it dies or sticks.
+#
+# One task runs the cycle  start -> watch -> tear down -> (back off) -> start ...
+#   start:    spawn `mpirun -np N ... swpool --endpoint E --data-dir D...` in its own
+#             session (managed mode), connect a fresh DEALER, ping until a reply.
+#   watch:    until mpirun exits, the pool sticks (the request it serves ran over its
+#             budget), pings go unanswered, or a restart is asked for.
+#   teardown: fail every waiter with PoolUnavailable (503 + Retry-After), kill the
+#             process group and any rank left over, reap.
+# In connect-only mode (settings.pool_manage = False: Docker, the pool in another
+# container) nothing is spawned; the cycle reconnects instead of restarting.
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import os
+import signal
+import time
+from collections import deque
+from pathlib import Path
+from typing import Any, Awaitable, Callable
+
+import zmq.asyncio
+
+from app.core.metrics import Metrics
+from app.core.settings import REPO_ROOT, Settings
+from app.models import PoolInfo
+from app.pool_client import PoolBusy, PoolClient, PoolError, PoolReply, PoolTimeout, PoolUnavailable, header
+from app.progress import ProgressTask, ProgressTracker
+
+log = logging.getLogger("shearwater.supervisor")
+
+STARTUP_PING_S = 0.25   # ping period while waiting for a new pool
+WATCH_TICK_S = 0.1      # how often the watch loop checks for a stuck pool
+OUTPUT_LINES = 40       # lines of mpirun output kept for /health and error messages
+
+
+def pool_command(settings: Settings, ranks: int) -> list[str]:
+    """The mpirun command line that starts the pool with `ranks` ranks."""
+    cmd = [settings.mpirun, "-np", str(ranks)]
+    if ranks > (os.cpu_count() or 1):
+        cmd.append("--oversubscribe")
+    if hasattr(os, "geteuid") and os.geteuid() == 0:
+        cmd.append("--allow-run-as-root")
+    cmd += list(settings.mpirun_args)
+    cmd += [str(settings.swpool), "--endpoint", settings.bind_endpoint]
+    for d in settings.pool_data_dirs:
+        cmd += ["--data-dir", str(d)]
+    if settings.memory_limit_mb is not None:
+        cmd += ["--memory-limit-mb", str(settings.memory_limit_mb)]
+    if settings.pool_cache_dir is not None:
+        cmd += ["--cache-dir", str(settings.pool_cache_dir)]
+    return cmd
+
+
+def prepare_upload_dir(settings: Settings) -> None:
+    """Creates the upload folder; inside the repository it gets a `*` .gitignore (uploads are never committed)."""
+    folder = settings.upload_dir
+    folder.mkdir(parents=True, exist_ok=True)
+    ignore = folder / ".gitignore"
+    if not ignore.exists():
+        try:
+            folder.relative_to(REPO_ROOT)
+        except ValueError:
+            return
+        ignore.write_text("# server-owned uploads (settings.upload_dir): never committed\n*\n")
+
+
+def _proc_stat(pid: int) -> tuple[str, int] | None:
+    """(state letter, parent pid) of a live process from /proc, None if gone."""
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    rest = text[text.rfind(")") + 2:].split()
+    return rest[0], int(rest[1])
+
+
+def descendants(pid: int) -> list[int]:
+    """Every live (not zombie) descendant of `pid`, found through /proc."""
+    children: dict[int, list[int]] = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            stat = _proc_stat(int(entry))
+            if stat and stat[0] != "Z":
+                children.setdefault(stat[1], []).append(int(entry))
+    found, todo = [], [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            found.append(child)
+            todo.append(child)
+    return found
+
+
+def alive(pid: int) -> bool:
+    stat = _proc_stat(pid)
+    return stat is not None and stat[0] != "Z"
+
+
+def swpool_descendants(pid: int) -> list[int]:
+    return [p for p in descendants(pid) if is_swpool(p)]
+
+
+def is_swpool(pid: int) -> bool:
+    """True if `pid` runs the swpool binary (guards against a recycled pid before a kill)."""
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")[0].endswith(b"swpool")
+    except OSError:
+        return False
+
+
+class Supervisor:
+    """The real PoolService: owns the mpirun process and the DEALER to it."""
+
+    def __init__(self, settings: Settings, metrics: Metrics, progress: ProgressTracker):
+        self.settings = settings
+        self.metrics = metrics
+        self.progress = progress
+        self.managed = settings.pool_manage
+        self.ranks_wanted = settings.ranks
+        self.on_up: list[Callable[[], Awaitable[None]]] = []  # run (in the background) after every start
+        self._state = "stopped"
+        self._ranks: int | None = None
+        self._context = zmq.asyncio.Context()
+        self._client: PoolClient | None = None
+        self._proc: asyncio.subprocess.Process | None = None
+        self._rank_pids: list[int] = []
+        self._task: asyncio.Task | None = None
+        self._wake = asyncio.Event()
+        self._restart_reason: str | None = None
+        self._stopping = False
+        self._generation = 0
+        self._restarts = 0
+        self._up_since: float | None = None
+        self._last_error: str | None = None
+        self._backoff = 0.0
+        self._output: deque[str] = deque(maxlen=OUTPUT_LINES)
+        self._start_progress: ProgressTask | None = None  # progress of the current or next start
+        self._background: set[asyncio.Task] = set()
+        metrics.queue_depth.set_function(lambda: self._client.outstanding if self._client else 0)
+
+    # --- PoolService
+    @property
+    def state(self) -> str:
+        return self._state
+
+    @property
+    def ranks(self) -> int | None:
+        return self._ranks if self._state == "up" else None
+
+    def info(self) -> PoolInfo:
+        client = self._client
+        last = client.last_reply_at if client else None
+        return PoolInfo(
+            state=self._state, managed=self.managed, endpoint=self.settings.pool_endpoint,
+            ranks=self._ranks, ranks_wanted=self.ranks_wanted,
+            pid=self._proc.pid if self._proc and self._proc.returncode is None else None,
+            generation=self._generation, restarts=self._restarts,
+            uptime_s=(time.monotonic() - self._up_since) if self._up_since and self._state == "up" else None,
+            last_heartbeat_s=(time.monotonic() - last) if last else None,
+            queue_depth=client.outstanding if client else 0, last_error=self._last_error,
+            retry_after_s=None if self._state == "up" else self.retry_after())
+
+    def retry_after(self) -> int:
+        return max(self.settings.retry_after_s, int(math.ceil(self._backoff)))
+
+    async def request(self, request: dict[str, Any], *, timeout_s: float | None = None,
+                      budget_s: float | None = None) -> PoolReply:
+        client = self._client
+        if self._state != "up" or client is None:
+            raise PoolUnavailable(f"the pool is {self._state}; retry shortly", self.retry_after())
+        if client.outstanding >= self.settings.max_queue_depth:
+            raise PoolBusy(f"{client.outstanding} requests are already waiting for the pool "
+                           f"(limit {self.settings.max_queue_depth})", 1)
+        kind = request.get("type")
+        if budget_s is None:
+            budget_s = self.settings.load_timeout_s if kind == "load" else self.settings.render_timeout_s
+        timeout_s = min(timeout_s or self.settings.request_timeout_s, self.settings.request_timeout_s)
+        try:
+            return await client.request(request, timeout_s=timeout_s, budget_s=budget_s)
+        except PoolUnavailable as e:
+            raise PoolUnavailable(str(e), self.retry_after()) from None
+
+    async def restart(self, ranks: int | None = None) -> str:
+        if not self.managed:
+            raise PoolError("the pool is not managed by this server (settings.pool_manage is false)")
+        if ranks is not None:
+            self.ranks_wanted = ranks
+        task = self._new_progress(f"restarting the pool with {self.ranks_wanted} ranks", "stopping")
+        self._restart_reason = f"restart requested ({self.ranks_wanted} ranks)"
+        self._wake.set()
+        return task.id
+
+    # --- Life cycle
+    def start(self) -> str:
+        """Starts the supervision task; returns the progress id of the first start."""
+        task = self._new_progress(f"starting the pool ({self.ranks_wanted} ranks)", "spawning")
+        self._task = asyncio.create_task(self._run(), name="pool-supervisor")
+        return task.id
+
+    async def stop(self) -> None:
+        """Stops the pool cleanly (shutdown request, then signals) and the supervision task."""
+        self._stopping = True
+        self._wake.set()
+        if self._task is not None:
+            try:
+                await asyncio.wait_for(self._task, self.settings.stop_timeout_s + 5)
+            except (asyncio.TimeoutError, asyncio.CancelledError):
+                self._task.cancel()
+        for t in list(self._background):
+            t.cancel()
+        await self._teardown("server stopping", clean=True)
+        self._state = "stopped"
+        self._context.term()
+
+    def _new_progress(self, label: str, stage: str) -> ProgressTask:
+        if self._start_progress is not None:
+            self._start_progress.fail("superseded by a newer start")
+        self._start_progress = self.progress.start("pool_start", label, stage)
+        return self._start_progress
+
+    def _end_progress(self, ok: bool, message: str) -> None:
+        if self._start_progress is not None:
+            (self._start_progress.done if ok else self._start_progress.fail)(message)
+            self._start_progress = None
+
+    async def _run(self) -> None:
+        while not self._stopping:
+            if self._start_progress is None:
+                self._new_progress(f"starting the pool ({self.ranks_wanted} ranks)", "spawning")
+            ok = await self._start_once(self._start_progress)
+            if ok:
+                self._backoff = 0.0
+                reason = await self._watch()
+            else:
+                reason = self._restart_reason or self._last_error or "start failed"
+                if self._restart_reason is None:
+                    self._backoff = min(max(0.5, self._backoff * 2), self.settings.restart_backoff_max_s)
+            await self._teardown(reason, clean=self._stopping or reason.startswith("restart requested"))
+            if self._stopping:
+                break
+            self._restarts += 1
+            self._state = "restarting"
+            label = ("requested" if reason.startswith("restart requested") else
+                     "exited" if "exited" in reason else "stuck" if "stuck" in reason else
+                     "heartbeat" if "ping" in reason else "start_failed")
+            self.metrics.pool_restarts.labels(label).inc()
+            if label != "requested":
+                self._last_error = reason
+                log.warning("pool %s: %s; restarting in %.1f s", "down" if ok else "failed to start", reason, self._backoff)
+            if self._backoff and self._restart_reason is None:
+                self._wake.clear()
+                try:
+                    await asyncio.wait_for(self._wake.wait(), self._backoff)
+                except asyncio.TimeoutError:
+                    pass
+
+    async def _start_once(self, progress: ProgressTask) -> bool:
+        self._generation += 1
+        self._state = "starting" if self._generation == 1 else "restarting"
+        self._restart_reason = None
+        self._wake.clear()
+        ranks = self.ranks_wanted
+        self._output.clear()
+        if self.managed:
+            if not Path(self.settings.swpool).exists():
+                self._last_error = f"{self.settings.swpool} does not exist (build mpi_backend first: bash scripts/setup.sh)"
+                self._end_progress(False, self._last_error)
+                return False
+            cmd = pool_command(self.settings, ranks)
+            progress.update("spawning mpirun", 0.1, " ".join(cmd))
+            log.info("starting the pool: %s", " ".join(cmd))
+            prepare_upload_dir(self.settings)
+            try:
+                self._proc = await asyncio.create_subprocess_exec(
+                    *cmd, stdin=asyncio.subprocess.DEVNULL, stdout=asyncio.subprocess.PIPE,
+                    stderr=asyncio.subprocess.STDOUT, start_new_session=True)
+            except OSError as e:
+                self._last_error = f"cannot run {cmd[0]}: {e}"
+                self._end_progress(False, self._last_error)
+                return False
+            self._spawn(self._pipe_output(self._proc), "pool-output")
+        client = PoolClient(self._context, self.settings.pool_endpoint, self._generation)
+        client.open()
+        self._client = client
+        progress.update("waiting for the ranks", 0.3)
+        deadline = time.monotonic() + self.settings.startup_timeout_s
+        while time.monotonic() < deadline and not self._stopping and self._restart_reason is None:
+            if self._proc is not None and self._proc.returncode is not None:
+                tail = " | ".join(list(self._output)[-5:])
+                self._last_error = f"the pool exited with code {self._proc.returncode} while starting: {tail}"
+                break
+            try:
+                reply = await client.request(header("ping"), timeout_s=STARTUP_PING_S * 4, budget_s=1e9)
+            except PoolTimeout:
+                continue
+            except PoolError as e:
+                self._last_error = f"the pool refused a ping while starting: {e}"
+                await asyncio.sleep(STARTUP_PING_S)
+                continue
+            ranks_seen = reply.header.get("ranks")
+            self._ranks = ranks_seen if isinstance(ranks_seen, int) else ranks
+            if self._proc is not None:  # remembered so that ranks orphaned by a dead mpirun can be killed
+                self._rank_pids = await asyncio.to_thread(swpool_descendants, self._proc.pid)
+            self._state = "up"
+            self._up_since = time.monotonic()
+            self.metrics.pool_up.set(1)
+            self.metrics.pool_ranks.set(self._ranks)
+            log.info("pool up: generation %d, %d ranks, endpoint %s", self._generation, self._ranks, client.endpoint)
+            self._end_progress(True, f"the pool is up with {self._ranks} ranks")
+            for hook in self.on_up:
+                self._spawn(hook(), "pool-on-up")
+            return True
+        else:
+            if not self._stopping and self._restart_reason is None:
+                self._last_error = f"the pool did not answer a ping within {self.settings.startup_timeout_s:g} s"
+        if self._restart_reason is not None:
+            return False
+        self._end_progress(False, self._last_error or "start failed")
+        return False
+
+    async def _watch(self) -> str:
+        """Returns why the pool must be torn down."""
+        assert self._client is not None
+        client = self._client
+        exit_wait = asyncio.create_task(self._proc.wait()) if self._proc is not None else None
+        misses = 0
+        ping: asyncio.Task | None = None
+        last_ping = time.monotonic()
+        try:
+            while True:
+                waiters = [asyncio.create_task(self._wake.wait())]
+                if exit_wait is not None:
+                    waiters.append(exit_wait)
+                done, _ = await asyncio.wait(waiters, timeout=WATCH_TICK_S, return_when=asyncio.FIRST_COMPLETED)
+                waiters[0].cancel()
+                if exit_wait is not None and exit_wait.done():
+                    tail = " | ".join(list(self._output)[-3:])
+                    return f"the pool exited with code {exit_wait.result()}" + (f": {tail}" if tail else "")
+                if self._stopping:
+                    return "server stopping"
+                if self._restart_reason is not None:
+                    return self._restart_reason
+                self._wake.clear()
+                stuck = client.stuck()
+                if stuck:
+                    return f"pool stuck: {stuck}"
+                if ping is not None and ping.done():
+                    ok = not ping.cancelled() and ping.exception() is None
+                    misses = 0 if ok else misses + 1
+                    ping = None
+                    if misses >= self.settings.heartbeat_misses:
+                        return f"the pool did not answer {misses} pings in a row"
+                now = time.monotonic()
+                if ping is None and client.outstanding == 0 and now - last_ping >= self.settings.heartbeat_interval_s:
+                    last_ping = now
+                    ping = asyncio.create_task(self._ping(client))
+        finally:
+            if ping is not None:
+                ping.cancel()
+            if exit_wait is not None and not exit_wait.done():
+                exit_wait.cancel()
+
+    async def _ping(self, client: PoolClient) -> None:
+        t0 = time.monotonic()
+        timeout = self.settings.heartbeat_timeout_s
+        await client.request(header("ping"), timeout_s=timeout, budget_s=timeout)
+        self.metrics.heartbeat_latency.observe(time.monotonic() - t0)
+
+    async def _teardown(self, reason: str, clean: bool) -> None:
+        self.metrics.pool_up.set(0)
+        if self._state == "up":
+            self._state = "restarting" if not self._stopping else "stopped"
+        self._up_since = None
+        client, self._client = self._client, None
+        proc, self._proc = self._proc, None
+        if client is not None:
+            if clean and proc is not None and proc.returncode is None:
+                try:  # a clean stop first: swpool finalizes MPI
+                    await client.request(header("shutdown"), timeout_s=1.0, budget_s=1.0)
+                except PoolError:
+                    pass
+            client.close(PoolUnavailable(f"the pool went down ({reason}); retry shortly", self.retry_after()))
+        if proc is None:
+            return
+        ranks = await asyncio.to_thread(descendants, proc.pid) if proc.returncode is None else []  # while linked
+        if clean and proc.returncode is None:
+            try:
+                await asyncio.wait_for(proc.wait(), self.settings.stop_timeout_s)
+            except asyncio.TimeoutError:
+                pass
+        if proc.returncode is None:
+            ranks = ranks or await asyncio.to_thread(descendants, proc.pid)
+            self._signal_group(proc.pid, signal.SIGTERM)
+            try:
+                await asyncio.wait_for(proc.wait(), 1.0)
+            except asyncio.TimeoutError:
+                pass
+        if proc.returncode is None:
+            self._signal_group(proc.pid, signal.SIGKILL)
+        ranks = sorted(set(ranks) | set(self._rank_pids))
+        self._rank_pids = []
+        for pid in ranks:  # ranks outside mpirun's group, or orphaned by a killed mpirun (few: cheap /proc reads)
+            if alive(pid) and is_swpool(pid):
+                try:
+                    os.kill(pid, signal.SIGKILL)
+                except OSError:
+                    pass
+        try:
+            await asyncio.wait_for(proc.wait(), 5.0)
+        except asyncio.TimeoutError:
+            log.error("mpirun (pid %d) did not exit after SIGKILL", proc.pid)
+
+    @staticmethod
+    def _signal_group(pgid: int, sig: int) -> None:
+        try:
+            os.killpg(pgid, sig)
+        except OSError:
+            pass
+
+    async def _pipe_output(self, proc: asyncio.subprocess.Process) -> None:
+        assert proc.stdout is not None
+        while True:
+            line = await proc.stdout.readline()
+            if not line:
+                return
+            text = line.decode(errors="replace").rstrip()
+            log.info("pool: %s", text)
+            if text.strip("- "):  # mpirun frames its messages with rules of dashes
+                self._output.append(text)
+
+    def _spawn(self, coro, name: str) -> None:
+        t = asyncio.create_task(coro, name=name)
+        self._background.add(t)
+        t.add_done_callback(self._background.discard)
+        t.add_done_callback(lambda t: t.cancelled() or t.exception() is None or
+                            log.warning("%s failed: %s", t.get_name(), t.exception()))

@@ -1,0 +1,336 @@
+# uploads.py: turns an uploaded volume (raw + JSON sidecar, NRRD, NIfTI) into a raw + JSON
+# sidecar data set in the server's upload folder, under a name the server chooses.
+#
+# Everything here is blocking file and numpy work: callers run it in a worker thread.
+# Nothing from the client becomes a path: the stored files are NAME.json and
+# NAME.<dtype>.raw[.gz] in settings.upload_dir, NAME checked against the protocol's
+# data set name pattern and made unique over every data folder.
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import shutil
+import tempfile
+import time
+import zlib
+from pathlib import Path
+from typing import Any, BinaryIO, Literal
+
+import numpy as np
+
+from app.models import DATASET_NAME_PATTERN
+
+UploadFormat = Literal["raw", "nrrd", "nifti"]
+NAME_RE = re.compile(DATASET_NAME_PATTERN)
+MAX_AXIS = 8192                  # voxels per axis (the pool's max_volume_axis)
+CHUNK = 1 << 20                  # bytes per read while validating
+MAX_SIDECAR_BYTES = 1 << 20      # a JSON sidecar larger than this is refused
+DTYPES = {"uint8": "uint8", "u8": "uint8", "uint16": "uint16", "u16": "uint16", "int16": "int16", "i16": "int16",
+          "float32": "float32", "f32": "float32"}  # accepted sidecar names -> numpy name
+SHORT = {"uint8": "u8", "uint16": "u16", "int16": "i16", "float32": "f32"}  # file name part
+SIDECAR_KEYS_KEPT = ("description", "license", "orientation", "axis_order")  # free text kept from a client sidecar
+
+
+class UploadError(Exception):
+    """A bad upload; `field` names the form field (name, file, sidecar, format)."""
+
+    def __init__(self, field: str, message: str, status: int = 422):
+        super().__init__(message)
+        self.field = field
+        self.message = message
+        self.status = status
+
+
+# --- Names
+def has_path(name: str) -> bool:
+    return "/" in name or "\\" in name or name in (".", "..") or "\x00" in name
+
+
+def base_name(name: str | None, filename: str | None) -> str:
+    """The data set name asked for: `name` if given (checked), else derived from the file's name."""
+    if name:
+        if has_path(name):
+            raise UploadError("name", f"name must be a plain data set name, not a path: got {name!r}")
+        if not NAME_RE.match(name):
+            raise UploadError("name", "name must start with a letter or digit and use only letters, digits, "
+                                      f"'_', '.', '-' (at most 128 characters): got {name!r}")
+        return name
+    if filename and has_path(filename):
+        raise UploadError("file", f"the file name must not contain a path: got {filename!r}")
+    stem = (filename or "upload").lower()
+    for ext in (".gz", ".nii", ".nrrd", ".nhdr", ".raw", ".json", ".bin", ".u8", ".u16", ".i16", ".f32"):
+        stem = stem.removesuffix(ext)
+    stem = re.sub(r"[^a-z0-9_.-]+", "-", stem).strip("-._") or "upload"
+    return stem[:100]
+
+
+def unique_name(base: str, taken: set[str]) -> str:
+    if base not in taken:
+        return base
+    for n in range(2, 10000):
+        candidate = f"{base[:120]}-{n}"
+        if candidate not in taken:
+            return candidate
+    raise UploadError("name", f"too many data sets named {base!r}", status=409)
+
+
+# --- Formats
+def detect_format(head: bytes) -> UploadFormat | None:
+    """NRRD and NIfTI-1/2 by their magic, also gzip-compressed; None for anything else (raw data)."""
+    if head[:2] == b"\x1f\x8b":
+        try:
+            head = zlib.decompressobj(16 + zlib.MAX_WBITS).decompress(head, 1024)
+        except zlib.error:
+            return None
+    if head.startswith(b"NRRD"):
+        return "nrrd"
+    if len(head) >= 348 and head[344:348] in (b"n+1\x00", b"ni1\x00"):
+        return "nifti"
+    if len(head) >= 8 and head[4:8] in (b"n+2\x00", b"ni2\x00"):
+        return "nifti"
+    return None
+
+
+def _check_dims(dims: Any, field: str, max_voxels: int) -> list[int]:
+    if (not isinstance(dims, (list, tuple)) or len(dims) != 3
+            or any(isinstance(d, bool) or not isinstance(d, (int, np.integer)) for d in dims)):
+        raise UploadError(field, f"dims must be 3 integers [x, y, z], got {dims!r}")
+    dims = [int(d) for d in dims]
+    for axis, d in zip("xyz", dims):
+        if not 1 <= d <= MAX_AXIS:
+            raise UploadError(field, f"dims: axis {axis} has {d} voxels; each axis must be in [1, {MAX_AXIS}]")
+    voxels = dims[0] * dims[1] * dims[2]
+    if voxels > max_voxels:
+        raise UploadError(field, f"dims {dims[0]}x{dims[1]}x{dims[2]} give {voxels} voxels, over the limit of "
+                                 f"{max_voxels} (settings.max_voxels)", status=413)
+    return dims
+
+
+def _check_spacing(spacing: Any, field: str) -> list[float]:
+    if spacing is None:
+        return [1.0, 1.0, 1.0]
+    if (not isinstance(spacing, (list, tuple)) or len(spacing) != 3
+            or any(isinstance(s, bool) or not isinstance(s, (int, float, np.floating, np.integer)) for s in spacing)):
+        raise UploadError(field, f"spacing must be 3 numbers [sx, sy, sz], got {spacing!r}")
+    out = [float(s) for s in spacing]
+    if any(not math.isfinite(s) or s <= 0 for s in out):
+        raise UploadError(field, f"spacing must be finite and > 0, got {out}")
+    return out
+
+
+def parse_sidecar(raw: bytes, max_voxels: int) -> dict[str, Any]:
+    """A client's JSON sidecar, checked; returns the normalized fields (without `file`)."""
+    if len(raw) > MAX_SIDECAR_BYTES:
+        raise UploadError("sidecar", f"the sidecar must be at most {MAX_SIDECAR_BYTES} bytes")
+    try:
+        meta = json.loads(raw)
+    except ValueError as e:
+        raise UploadError("sidecar", f"the sidecar is not valid JSON: {e}") from None
+    if not isinstance(meta, dict):
+        raise UploadError("sidecar", "the sidecar must be a JSON object")
+    if "dims" not in meta:
+        raise UploadError("sidecar.dims", "sidecar.dims is required")
+    dims = _check_dims(meta["dims"], "sidecar.dims", max_voxels)
+    dtype = DTYPES.get(str(meta.get("dtype")))
+    if dtype is None:
+        raise UploadError("sidecar.dtype", f"sidecar.dtype must be one of uint8, uint16, int16, float32, got {meta.get('dtype')!r}")
+    endianness = meta.get("endianness", "little")
+    if endianness not in ("little", "big"):
+        raise UploadError("sidecar.endianness", f'sidecar.endianness must be "little" or "big", got {endianness!r}')
+    compression = str(meta.get("compression") or "none").lower()
+    if compression in ("gz",):
+        compression = "gzip"
+    if compression in ("raw", ""):
+        compression = "none"
+    if compression not in ("gzip", "none"):
+        raise UploadError("sidecar.compression", f'sidecar.compression must be "gzip" or "none", got {compression!r}')
+    out = {"dims": dims, "dtype": dtype, "endianness": endianness,
+           "spacing": _check_spacing(meta.get("spacing"), "sidecar.spacing"), "compression": compression}
+    for key in SIDECAR_KEYS_KEPT:
+        if isinstance(meta.get(key), str):
+            out[key] = meta[key][:2000]
+    return out
+
+
+def _scan_payload(src: BinaryIO, gz: bool, expected: int, dtype: np.dtype) -> tuple[float, float]:
+    """Reads the (maybe gzip) payload, checks it has exactly `expected` bytes, returns its value range."""
+    inflater = zlib.decompressobj(16 + zlib.MAX_WBITS) if gz else None
+    total = 0
+    carry = b""
+    lo, hi = math.inf, -math.inf
+    item = dtype.itemsize
+
+    def feed(data: bytes) -> None:
+        nonlocal total, carry, lo, hi
+        total += len(data)
+        if total > expected:
+            raise UploadError("file", f"payload larger than expected: the dims and dtype call for {expected} bytes, "
+                                      f"the file has more; the dims do not match the data")
+        data = carry + data
+        cut = len(data) - len(data) % item
+        carry = data[cut:]
+        if cut:
+            values = np.frombuffer(data[:cut], dtype)
+            if values.dtype.kind == "f":
+                values = values[np.isfinite(values)]
+            if values.size:
+                lo, hi = min(lo, float(values.min())), max(hi, float(values.max()))
+
+    while True:
+        block = src.read(CHUNK)
+        if not block:
+            break
+        if inflater is None:
+            feed(block)
+            continue
+        try:
+            data = inflater.decompress(block, CHUNK)
+            feed(data)
+            while inflater.unconsumed_tail:
+                feed(inflater.decompress(inflater.unconsumed_tail, CHUNK))
+            if inflater.eof and inflater.unused_data:
+                raise UploadError("file", "the gzip stream has trailing data (a multi-member gzip is not supported)")
+        except zlib.error as e:
+            raise UploadError("file", f"the file is not valid gzip data: {e}") from None
+    if inflater is not None and not inflater.eof:
+        raise UploadError("file", "the gzip stream is truncated")
+    if total < expected:
+        raise UploadError("file", f"truncated payload: the dims and dtype call for {expected} bytes, got {total}")
+    if lo > hi:
+        lo = hi = 0.0
+    return lo, hi
+
+
+def _write_atomic(path: Path, data_writer) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            data_writer(f)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def _write_sidecar(dest: Path, name: str, meta: dict[str, Any]) -> dict[str, Any]:
+    text = json.dumps(meta, indent=2).encode()
+    _write_atomic(dest / f"{name}.json", lambda f: f.write(text))
+    return meta
+
+
+def store_raw(sidecar: bytes, data: BinaryIO, dest: Path, name: str, max_voxels: int) -> dict[str, Any]:
+    """Raw voxels + a client sidecar -> NAME.<dtype>.raw[.gz] + NAME.json (the file name is the server's)."""
+    meta = parse_sidecar(sidecar, max_voxels)
+    dims, dtype = meta["dims"], np.dtype(meta["dtype"]).newbyteorder("<" if meta["endianness"] == "little" else ">")
+    expected = dims[0] * dims[1] * dims[2] * dtype.itemsize
+    gz = meta["compression"] == "gzip"
+    lo, hi = _scan_payload(data, gz, expected, dtype)
+    data.seek(0)
+    file_name = f"{name}.{SHORT[meta['dtype']]}.raw" + (".gz" if gz else "")
+    _write_atomic(dest / file_name, lambda f: shutil.copyfileobj(data, f, CHUNK))
+    out = {"file": file_name, "dims": dims, "dtype": meta["dtype"], "endianness": meta["endianness"],
+           "spacing": meta["spacing"], "compression": meta["compression"], "uncompressed_bytes": expected,
+           "value_range": [lo, hi], "source": f"uploaded to the Shearwater server {time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())} (raw + JSON)"}
+    for key in SIDECAR_KEYS_KEPT:
+        if key in meta:
+            out[key] = meta[key]
+    return _write_sidecar(dest, name, out)
+
+
+def _normalize(array: np.ndarray, field: str) -> tuple[np.ndarray, str | None]:
+    """A dtype the pool reads (uint8, uint16, int16, float32), and a note if it had to convert."""
+    kind, size = array.dtype.kind, array.dtype.itemsize
+    if array.dtype == np.bool_:
+        return array.astype(np.uint8), "converted from bool to uint8"
+    if (kind, size) in (("u", 1), ("u", 2), ("i", 2)) or (kind == "f" and size == 4):
+        return array.astype(array.dtype.newbyteorder("<"), copy=False), None
+    if kind == "i" and size == 1:
+        return array.astype(np.int16), "converted from int8 to int16"
+    if kind in "uif":
+        return array.astype(np.float32), f"converted from {array.dtype.name} to float32"
+    raise UploadError(field, f"voxel type {array.dtype} is not supported (use an integer or floating-point volume)")
+
+
+def write_volume(array_xyz: np.ndarray, spacing: list[float], dest: Path, name: str, origin: str,
+                 derived: list[str]) -> dict[str, Any]:
+    """`array_xyz` indexed [x, y, z] -> NAME.<dtype>.raw (x fastest) + NAME.json."""
+    array, note = _normalize(array_xyz, "file")
+    if note:
+        derived.append(note)
+    finite = array[np.isfinite(array)] if array.dtype.kind == "f" else array
+    lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 0.0)
+    dtype_name = array.dtype.newbyteorder("=").name
+    file_name = f"{name}.{SHORT[dtype_name]}.raw"
+    raw = np.asfortranarray(array).tobytes(order="F")  # x fastest, then y, then z
+    _write_atomic(dest / file_name, lambda f: f.write(raw))
+    meta = {"file": file_name, "dims": [int(d) for d in array.shape], "dtype": dtype_name, "endianness": "little",
+            "spacing": spacing, "compression": "none", "uncompressed_bytes": len(raw), "value_range": [lo, hi],
+            "source": f"uploaded to the Shearwater server {time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())} ({origin})"}
+    if derived:
+        meta["derived"] = "; ".join(derived)
+    return _write_sidecar(dest, name, meta)
+
+
+def store_nrrd(src: Path, dest: Path, name: str, max_voxels: int) -> dict[str, Any]:
+    """An NRRD file, validated with pynrrd, stored as raw + JSON."""
+    import nrrd
+
+    try:
+        header = nrrd.read_header(str(src))
+    except Exception as e:  # noqa: BLE001 - pynrrd raises several types
+        raise UploadError("file", f"not a valid NRRD header: {e}") from None
+    if int(header.get("dimension", 0)) != 3:
+        raise UploadError("file", f"the NRRD must be 3-dimensional, got dimension {header.get('dimension')}")
+    _check_dims(list(header.get("sizes", [])), "file", max_voxels)
+    if "data file" in header or "datafile" in header:
+        raise UploadError("file", "a detached NRRD (data file: ...) cannot be uploaded; attach the data")
+    try:
+        data, header = nrrd.read(str(src), index_order="F")  # data[x, y, z]
+    except Exception as e:  # noqa: BLE001
+        raise UploadError("file", f"cannot read the NRRD data: {e}") from None
+    if "spacings" in header:
+        spacing = [float(s) for s in header["spacings"]]
+    elif "space directions" in header:
+        spacing = [float(np.linalg.norm(v)) for v in np.asarray(header["space directions"], dtype=float)]
+    else:
+        spacing = [1.0, 1.0, 1.0]
+    return write_volume(data, _check_spacing(spacing, "file"), dest, name, "NRRD", [])
+
+
+def store_nifti(src: Path, dest: Path, name: str, max_voxels: int) -> dict[str, Any]:
+    """A NIfTI-1/2 file (.nii or .nii.gz), read with nibabel, stored as raw + JSON."""
+    import nibabel as nib
+
+    with open(src, "rb") as f:
+        gz = f.read(2) == b"\x1f\x8b"
+    with tempfile.TemporaryDirectory(dir=dest) as tmp:
+        link = Path(tmp) / ("volume.nii.gz" if gz else "volume.nii")  # nibabel picks the reader by extension
+        os.link(src, link) if src.stat().st_dev == Path(tmp).stat().st_dev else shutil.copyfile(src, link)
+        try:
+            img = nib.load(str(link))
+        except Exception as e:  # noqa: BLE001
+            raise UploadError("file", f"not a valid NIfTI file: {e}") from None
+        shape = tuple(int(s) for s in img.shape)
+        if len(shape) == 4 and shape[3] == 1:
+            shape = shape[:3]
+        if len(shape) != 3:
+            raise UploadError("file", f"the NIfTI image must be a 3-D volume, got shape {tuple(img.shape)}")
+        _check_dims(list(shape), "file", max_voxels)
+        slope, inter = img.dataobj.slope, img.dataobj.inter
+        try:
+            if (slope not in (None, 1) and not (isinstance(slope, float) and math.isnan(slope))) or inter not in (None, 0):
+                data = np.asarray(img.get_fdata(dtype=np.float32))
+                derived = [f"NIfTI scaling applied (slope {slope}, intercept {inter})"]
+            else:
+                data = np.asarray(img.dataobj)
+                derived = []
+        except Exception as e:  # noqa: BLE001 - truncated data and the like
+            raise UploadError("file", f"cannot read the NIfTI data: {e}") from None
+        data = data.reshape(shape, order="F") if data.ndim != 3 else data
+        spacing = [abs(float(z)) or 1.0 for z in img.header.get_zooms()[:3]]
+        return write_volume(data, _check_spacing(spacing, "file"), dest, name, "NIfTI", derived)
