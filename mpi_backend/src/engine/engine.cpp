@@ -49,7 +49,7 @@ void collectively(Communicator& comm, const char* code, Fn fn) {
 }  // namespace
 
 // Voxel lines stored beyond a module's needs on each side (see render()).
-constexpr int kStoreMargin = 6;
+constexpr int kStoreMargin = 12;
 
 std::string auto_method(int ranks, int n_cut) {
   // Eq. (13) Lin-Yang-Chung: P > (-1 + sqrt(1 + 4n)) / 2 ~ sqrt(n) stops 1-D scaling.
@@ -295,7 +295,9 @@ Reply Engine::render(const Request& r) {
     for (size_t c : send_counts) moved_local += c;
     d.store = assemble_store(next[me], d.home, d.store, P, received);
     d.layouts = std::move(next);
-    d.renderer.invalidate();
+    // The module renderer's encoding stays valid: a voxel's class and normal do not
+    // depend on which store holds it, and it re-encodes by itself when the module
+    // needs lines its encoding lacks.
   }
   const double repartition_ms = ms_since(t_rep);
 
