@@ -1,16 +1,21 @@
 // pool_loop.cpp: swpool's edge: ZeroMQ on rank 0, the idle-friendly request broadcast, the serve loop.
 //
 // Idle cost: Open MPI's blocking collectives busy-poll (STACK-NOTES: three
-// idle ranks in MPI_Bcast used both cores). Ranks other than 0 therefore wait
-// for the next request in MPI_Ibcast + MPI_Test with a short sleep between
-// tests; rank 0 blocks in zmq_poll (no CPU) and joins the broadcast only when
-// a request has arrived, so an idle pool costs a few percent of one core and
-// the first request after idling pays at most one sleep period.
+// idle ranks in MPI_Bcast used both cores). So no rank waits for the next
+// request inside MPI. Rank 0 blocks in zmq_poll on the client socket (no CPU);
+// the other ranks block in a ZeroMQ SUB socket connected to rank 0's PUB
+// (no CPU either). When a request arrives, rank 0 publishes one wake-up byte
+// and then broadcasts the header over MPI, which every rank has just joined,
+// so the busy-poll lasts microseconds. When the ranks do not share one host
+// (ipc needs a shared file system namespace), the fallback is MPI_Ibcast +
+// MPI_Test with a short sleep between tests (a few percent of a core).
 #include "pool/pool_loop.h"
 
 #include <mpi.h>
 
 #include <chrono>
+#include <cstring>
+#include <unistd.h>
 #include <cstdio>
 #include <thread>
 #include <zmq.hpp>
@@ -22,18 +27,66 @@ namespace sw {
 
 namespace {
 
+// The wake-up channel from rank 0 to the other ranks (see the top of the file).
+class WakeChannel {
+ public:
+  WakeChannel(zmq::context_t& ctx, int rank, const std::string& endpoint) : rank_(rank) {
+    if (endpoint.empty()) return;  // fallback: MPI polling
+    if (rank_ == 0) {
+      sock_ = std::make_unique<zmq::socket_t>(ctx, zmq::socket_type::pub);
+      sock_->set(zmq::sockopt::linger, 0);
+      sock_->bind(endpoint);
+    } else {
+      sock_ = std::make_unique<zmq::socket_t>(ctx, zmq::socket_type::sub);
+      sock_->set(zmq::sockopt::subscribe, "");
+      sock_->connect(endpoint);
+    }
+  }
+  bool active() const { return sock_ != nullptr; }
+  // Rank 0: wake everybody. Others: block until woken.
+  void wake() { sock_->send(zmq::str_buffer("w"), zmq::send_flags::none); }
+  void wait() {
+    zmq::message_t m;
+    while (!sock_->recv(m, zmq::recv_flags::none)) {
+    }
+  }
+
+ private:
+  int rank_;
+  std::unique_ptr<zmq::socket_t> sock_;
+};
+
+// True when every rank runs on the host rank 0 runs on.
+bool single_host() {
+  char name[MPI_MAX_PROCESSOR_NAME] = {};
+  int len = 0;
+  MPI_Get_processor_name(name, &len);
+  char root[MPI_MAX_PROCESSOR_NAME] = {};
+  std::memcpy(root, name, sizeof root);
+  MPI_Bcast(root, MPI_MAX_PROCESSOR_NAME, MPI_CHAR, 0, MPI_COMM_WORLD);
+  int same = std::strcmp(root, name) == 0, all = 0;
+  MPI_Allreduce(&same, &all, 1, MPI_INT, MPI_MIN, MPI_COMM_WORLD);
+  return all != 0;
+}
+
 // Broadcast of one request header from rank 0; waits without spinning.
-std::string broadcast_header(const std::string& header, int idle_sleep_us) {
+std::string broadcast_header(const std::string& header, WakeChannel& wake, int idle_sleep_us) {
   int rank = 0;
   MPI_Comm_rank(MPI_COMM_WORLD, &rank);
   uint64_t length = header.size();
-  MPI_Request req;
-  MPI_Ibcast(&length, 1, MPI_UINT64_T, 0, MPI_COMM_WORLD, &req);
-  int done = 0;
-  while (true) {
-    MPI_Test(&req, &done, MPI_STATUS_IGNORE);
-    if (done) break;
-    std::this_thread::sleep_for(std::chrono::microseconds(idle_sleep_us));
+  if (wake.active()) {
+    if (rank == 0) wake.wake();
+    else wake.wait();
+    MPI_Bcast(&length, 1, MPI_UINT64_T, 0, MPI_COMM_WORLD);
+  } else {
+    MPI_Request req;
+    MPI_Ibcast(&length, 1, MPI_UINT64_T, 0, MPI_COMM_WORLD, &req);
+    int done = 0;
+    while (true) {
+      MPI_Test(&req, &done, MPI_STATUS_IGNORE);
+      if (done) break;
+      std::this_thread::sleep_for(std::chrono::microseconds(idle_sleep_us));
+    }
   }
   std::string out = rank == 0 ? header : std::string(length, '\0');
   if (length) MPI_Bcast(out.data(), static_cast<int>(length), MPI_CHAR, 0, MPI_COMM_WORLD);
@@ -59,6 +112,24 @@ int run_pool(Engine& engine, const PoolOptions& opt) {
   int rank = 0, size = 1;
   MPI_Comm_rank(MPI_COMM_WORLD, &rank);
   MPI_Comm_size(MPI_COMM_WORLD, &size);
+  zmq::context_t wake_ctx(1);
+  // Wake-up endpoint: rank 0's, unique per pool, shared with the others.
+  std::string wake_endpoint;
+  if (size > 1 && single_host()) {
+    char ep[256] = {};
+    if (rank == 0) std::snprintf(ep, sizeof ep, "ipc:///tmp/shearwater-wake-%d.sock", static_cast<int>(::getpid()));
+    MPI_Bcast(ep, sizeof ep, MPI_CHAR, 0, MPI_COMM_WORLD);
+    wake_endpoint = ep;
+  }
+  // Rank 0 binds the PUB first; the others connect their SUBs after the barrier.
+  std::unique_ptr<WakeChannel> wake;
+  if (rank == 0) wake = std::make_unique<WakeChannel>(wake_ctx, rank, wake_endpoint);
+  MPI_Barrier(MPI_COMM_WORLD);
+  if (rank != 0) wake = std::make_unique<WakeChannel>(wake_ctx, rank, wake_endpoint);
+  // A PUB drops messages to subscribers still joining: give the subscriptions
+  // time to reach rank 0 before the first request (start-up only).
+  if (!wake_endpoint.empty()) std::this_thread::sleep_for(std::chrono::milliseconds(200));
+  MPI_Barrier(MPI_COMM_WORLD);
   std::unique_ptr<zmq::context_t> ctx;
   std::unique_ptr<zmq::socket_t> sock;
   if (rank == 0) {
@@ -95,12 +166,13 @@ int run_pool(Engine& engine, const PoolOptions& opt) {
         continue;
       }
     }
-    header = broadcast_header(header, opt.idle_sleep_us);
+    header = broadcast_header(header, *wake, opt.idle_sleep_us);
     Request r = parse_request(header, size);  // valid: rank 0 checked it
     Reply reply = engine.handle(r);
     if (rank == 0) send_reply(*sock, env, reply.header, &reply.payload);
     if (r.type == RequestType::shutdown) break;
   }
+  if (rank == 0 && !wake_endpoint.empty()) ::unlink(wake_endpoint.c_str() + std::strlen("ipc://"));
   return 0;
 }
 
