@@ -38,7 +38,8 @@ function(sw_sources out)
   set(${out} ${files} PARENT_SCOPE)
 endfunction()
 
-set(SW_CORE_DIRS "view;render;partition;composite;comm;protocol;distribution;engine" CACHE STRING "source folders of swcore (developer builds may narrow it)")
+# Source folders of swcore (a plain variable: every build compiles all of them).
+set(SW_CORE_DIRS view render partition composite comm protocol distribution engine)
 sw_sources(CORE_SOURCES ${SW_CORE_DIRS})
 list(FILTER CORE_SOURCES EXCLUDE REGEX "/comm/mpi_comm\\.cpp$")  # MPI code lives in swmpi only
 add_library(swcore STATIC ${CORE_SOURCES})
@@ -97,3 +98,8 @@ if(TARGET swmpi)
   target_link_libraries(swrender PRIVATE swmpi)
   target_compile_definitions(swrender PRIVATE SW_HAVE_MPI)
 endif()
+
+# Image error against the reference ray caster versus frame time, per method and quality setting
+# (docs/quality.md); writes results/error_vs_time.json.
+add_executable(bench_error_vs_time bench/bench_error_vs_time.cpp)
+target_link_libraries(bench_error_vs_time PRIVATE swcore CLI11::CLI11)

@@ -13,6 +13,10 @@
 //                      first), then a gather of the pieces at rank 0, which warps
 //   column_over_merge  over_then_merge partitions (2d, 2d-balanced; also merge): `over` down each
 //                      grid column at its owner, which warps its strip; the strips merge at rank 0
+//   column_warp_over   over_then_merge partitions, in the paper's order (sec. 4.2): every rank warps
+//                      its own partial image for its column's strip, the owner composites the warped
+//                      pieces with `over`, the strips merge at rank 0; NOT exact (the bilinear warp does
+//                      not commute with `over`): offered to measure the paper's error (Pv = 1: exact)
 //   automatic          picks by the partition's compositing kind
 // Ranks whose partial image is empty send nothing; P = 1 communicates nothing.
 #pragma once
@@ -63,7 +67,8 @@ using CompositeFn = void (*)(CompositeContext& ctx);
 
 // CompositeStrategy Definition: a strategy chosen by name (select.cpp).
 struct CompositeStrategy {
-  std::string name;          // "merge_gatherv", "over_gather", "binary_swap", "column_over_merge", "automatic"
+  std::string name;          // "merge_gatherv", "over_gather", "binary_swap", "column_over_merge", "column_warp_over",
+                             // "automatic"
   CompositeFn run = nullptr; // the strategy
 
   // Throws std::invalid_argument listing the valid names for an unknown name.
@@ -76,6 +81,9 @@ struct CompositeStrategy {
 };
 
 std::vector<std::string> composite_strategy_names();
+// False for strategies that trade exactness for speed (column_warp_over): the
+// exactness tests skip them, their error is measured instead.
+bool composite_strategy_exact(const std::string& name);
 // The strategy automatic runs for partitions combined this way.
 CompositeFn composite_strategy_for(Compositing c);
 // CompositeStrategy::create(name)(ctx).

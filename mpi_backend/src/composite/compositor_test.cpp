@@ -51,6 +51,7 @@ DiffTable& diff_table() {
 std::vector<CompositeStrategy> strategies_for(const Partition& p) {
   std::vector<CompositeStrategy> s;
   for (const std::string& name : composite_strategy_names()) {
+    if (!composite_strategy_exact(name)) continue;  // measured in column_warp_over_test.cpp
     CompositeStrategy c = CompositeStrategy::create(name);
     if (c.supports(p.compositing)) s.push_back(c);
   }
@@ -334,7 +335,7 @@ TEST(Compositor, SelectRejectsUnknownAndUnsupported) {
                             }),
                std::invalid_argument);
   std::vector<std::string> names = composite_strategy_names();
-  EXPECT_EQ(names.size(), 5u);
+  EXPECT_EQ(names.size(), 6u);
 }
 
 // The automatic policy: each compositing kind maps to its own strategy.

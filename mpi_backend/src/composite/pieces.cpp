@@ -148,6 +148,16 @@ PieceView view_of(const IntermediateImage& img, Rect r) {
   return v;
 }
 
+PieceView view_of(const Image& img, Rect r) {
+  PieceView v;
+  v.rect = intersect(r, Rect{0, 0, img.width, img.height});
+  v.channels = 4;
+  v.row_stride = size_t(img.width) * 4 * sizeof(float);
+  if (!v.rect.empty())
+    v.bytes = reinterpret_cast<const uint8_t*>(img.rgba.data() + (size_t(v.rect.y0) * img.width + v.rect.x0) * 4);
+  return v;
+}
+
 void blend_piece(IntermediateImage& acc, const PieceView& p, Blend mode, std::vector<float>& row) {
   if (p.rect.empty()) return;
   if (p.channels != acc.channels) throw std::runtime_error("composite: piece channels differ from the image's");
@@ -190,13 +200,17 @@ void clear_final(Image& img, int W, int H) {
 }
 
 Rect final_rect(const ViewFactorization& f, const IntermediateImage& inter, int W, int H) {
-  if (inter.width <= 0 || inter.height <= 0) return Rect{};
+  return final_rect(f, window_rect(inter), W, H);
+}
+
+Rect final_rect(const ViewFactorization& f, Rect window, int W, int H) {
+  if (window.empty()) return Rect{};
   // The warp writes (c, r) when floor(u) in [u0-1, u0+w-1] and floor(v) in [v0-1, v0+h-1]
   // for (u, v) = intermediate_from_image(c+0.5, r+0.5): (c+0.5, r+0.5) lies in the image
   // of [u0-1, u0+w] x [v0-1, v0+h]; one pixel of margin absorbs round-off of the inverse.
   const Affine2& a = f.image_from_intermediate;
-  const double us[2] = {double(inter.u0) - 1, double(inter.u0) + inter.width};
-  const double vs[2] = {double(inter.v0) - 1, double(inter.v0) + inter.height};
+  const double us[2] = {double(window.x0) - 1, double(window.x1)};
+  const double vs[2] = {double(window.y0) - 1, double(window.y1)};
   double xmin = INFINITY, xmax = -INFINITY, ymin = INFINITY, ymax = -INFINITY;
   for (double u : us)
     for (double v : vs) {
@@ -217,35 +231,27 @@ WarpOwnership module_ownership(const Partition& p, const Module& m) {
   return WarpOwnership{p.cut_axis == CutAxis::u ? 0 : 1, m.final_lo, m.final_hi};
 }
 
-void merge_final_pixels(CompositeContext& ctx, const IntermediateImage* src, const WarpOwnership& own) {
+void warp_owned_pixels(CompositeContext& ctx, const IntermediateImage& src, const WarpOwnership& own,
+                       const std::function<void(const Image& warped, Rect nonzero)>& use) {
+  if (src.width <= 0 || src.height <= 0) return;
+  const Rect box = final_rect(*ctx.f, src, ctx.width, ctx.height);
+  if (box.empty()) return;
+  auto t0 = std::chrono::steady_clock::now();
+  Image& pf = ctx.buffers.partial_final;
+  if (pf.width != ctx.width || pf.height != ctx.height) pf = Image(ctx.width, ctx.height);
+  warp_intermediate(src, *ctx.f, own, pf, box.y0, box.y1);
+  const Rect nz = nonzero_rect(pf, box);
+  if (!nz.empty()) use(pf, nz);
+  for (int y = box.y0; y < box.y1; ++y) std::memset(pf.pixel(box.x0, y), 0, size_t(box.width()) * 4 * sizeof(float));
+  ctx.warp_ms += ms_since(t0);
+}
+
+void gather_final_pieces(CompositeContext& ctx) {
   Communicator& comm = *ctx.comm;
-  const int me = comm.rank();
   CompositeBuffers& b = ctx.buffers;
-  if (me == 0) clear_final(ctx.image, ctx.width, ctx.height);
-  b.send.clear();
-  if (src && src->width > 0 && src->height > 0) {
-    const Rect box = final_rect(*ctx.f, *src, ctx.width, ctx.height);
-    if (!box.empty()) {
-      auto t0 = std::chrono::steady_clock::now();
-      if (me == 0) {
-        // Rank 0's own pixels go straight into the (zero) final image.
-        warp_intermediate(*src, *ctx.f, own, ctx.image, box.y0, box.y1);
-      } else {
-        // partial_final is all zero between frames: warp, crop, pack, zero the box again.
-        Image& pf = b.partial_final;
-        if (pf.width != ctx.width || pf.height != ctx.height) pf = Image(ctx.width, ctx.height);
-        warp_intermediate(*src, *ctx.f, own, pf, box.y0, box.y1);
-        const Rect nz = nonzero_rect(pf, box);
-        if (!nz.empty()) append_piece(b.send, pf, nz);
-        for (int y = box.y0; y < box.y1; ++y)
-          std::memset(pf.pixel(box.x0, y), 0, size_t(box.width()) * 4 * sizeof(float));
-      }
-      ctx.warp_ms += ms_since(t0);
-    }
-  }
   if (comm.size() == 1) return;
   comm.gatherv(b.send.data(), b.send.size(), 0, b.recv, b.counts);
-  if (me != 0) return;
+  if (comm.rank() != 0) return;
   auto t0 = std::chrono::steady_clock::now();
   size_t at = 0;  // read position in recv
   while (at < b.recv.size()) {
@@ -254,6 +260,27 @@ void merge_final_pixels(CompositeContext& ctx, const IntermediateImage* src, con
     add_piece(ctx.image, v, b.row);
   }
   ctx.composite_ms += ms_since(t0);
+}
+
+void merge_final_pixels(CompositeContext& ctx, const IntermediateImage* src, const WarpOwnership& own) {
+  const int me = ctx.comm->rank();
+  CompositeBuffers& b = ctx.buffers;
+  if (me == 0) clear_final(ctx.image, ctx.width, ctx.height);
+  b.send.clear();
+  if (src && src->width > 0 && src->height > 0) {
+    if (me == 0) {
+      // Rank 0's own pixels go straight into the (zero) final image.
+      const Rect box = final_rect(*ctx.f, *src, ctx.width, ctx.height);
+      if (!box.empty()) {
+        auto t0 = std::chrono::steady_clock::now();
+        warp_intermediate(*src, *ctx.f, own, ctx.image, box.y0, box.y1);
+        ctx.warp_ms += ms_since(t0);
+      }
+    } else {
+      warp_owned_pixels(ctx, *src, own, [&](const Image& pf, Rect nz) { append_piece(b.send, pf, nz); });
+    }
+  }
+  gather_final_pieces(ctx);
 }
 
 }  // namespace sw

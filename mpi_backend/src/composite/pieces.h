@@ -8,6 +8,7 @@
 #pragma once
 
 #include <cstdint>
+#include <functional>
 #include <vector>
 
 #include "composite/compositor.h"
@@ -52,6 +53,7 @@ void append_piece(std::vector<uint8_t>& out, const Image& img, Rect r);
 // Reads the piece at p (n bytes available); returns the bytes it takes. Throws on a malformed piece.
 size_t read_piece(const uint8_t* p, size_t n, PieceView* v);
 PieceView view_of(const IntermediateImage& img, Rect r);
+PieceView view_of(const Image& img, Rect r);
 
 // How a piece combines with the image it lands in (premultiplied colours).
 enum class Blend {
@@ -71,9 +73,23 @@ void clear_final(Image& img, int W, int H);
 
 // Final pixels the warp of `inter` can write (a conservative bounding box, clipped to W x H).
 Rect final_rect(const ViewFactorization& f, const IntermediateImage& inter, int W, int H);
+// The same for any intermediate window (e.g. a module's region).
+Rect final_rect(const ViewFactorization& f, Rect window, int W, int H);
 
 // The final pixels module m owns: floor(u or v) in [final_lo, final_hi) along the cut axis.
 WarpOwnership module_ownership(const Partition& p, const Module& m);
+
+// Warps `src` with `own` into ctx.buffers.partial_final (all zero between calls),
+// hands the bounding box of the non-zero warped pixels to `use` (not called when
+// there is none), then zeroes the written box again. Adds the time to ctx.warp_ms.
+void warp_owned_pixels(CompositeContext& ctx, const IntermediateImage& src, const WarpOwnership& own,
+                       const std::function<void(const Image& warped, Rect nonzero)>& use);
+
+// The gather of the merge step: ctx.buffers.send holds this rank's packed RGBA
+// final pieces (rank 0's own pixels are already in ctx.image, which it has
+// cleared); one gatherv brings them to rank 0, which adds them into ctx.image.
+// The pieces of different ranks must not overlap (each final pixel has one owner).
+void gather_final_pieces(CompositeContext& ctx);
 
 // The merge step shared by the merge strategies: `src` (this rank's image
 // holding its owned pixels, or null) is warped with `own`, cropped and gathered

@@ -17,6 +17,7 @@ const StrategyEntry kStrategies[] = {
     {"over_gather", composite_over_gather},
     {"binary_swap", composite_binary_swap},
     {"column_over_merge", composite_column_over_merge},
+    {"column_warp_over", composite_column_warp_over},
     {"automatic", composite_automatic},
 };
 
@@ -27,6 +28,8 @@ std::string strategy_list() {
 }
 
 }  // namespace
+
+bool composite_strategy_exact(const std::string& name) { return name != "column_warp_over"; }
 
 std::vector<std::string> composite_strategy_names() {
   std::vector<std::string> names;
@@ -46,6 +49,7 @@ CompositeStrategy CompositeStrategy::create(const std::string& name) {
 //   over_gather        any partition whose front_to_back_order is one order along every ray (over, binary_swap);
 //   binary_swap        the same;
 //   column_over_merge  grid columns (over_then_merge) and merge strips (columns of one slab);
+//   column_warp_over   grid columns (over_then_merge) in the paper's order; not exact (its error is measured);
 //   automatic          every kind.
 bool CompositeStrategy::supports(Compositing c) const {
   if (run == composite_automatic) return true;
@@ -53,7 +57,7 @@ bool CompositeStrategy::supports(Compositing c) const {
     case Compositing::merge: return run == composite_merge_gatherv || run == composite_column_over_merge;
     case Compositing::over:
     case Compositing::binary_swap: return run == composite_over_gather || run == composite_binary_swap;
-    case Compositing::over_then_merge: return run == composite_column_over_merge;
+    case Compositing::over_then_merge: return run == composite_column_over_merge || run == composite_column_warp_over;
   }
   return false;
 }

@@ -147,6 +147,7 @@ int composite_check(Communicator& comm) {
         test::RankState st;
         test::render_module_of(comm, scene, fr, st);
         for (const std::string& name : composite_strategy_names()) {
+          if (!composite_strategy_exact(name)) continue;  // not exact by design; measured elsewhere
           CompositeStrategy s = CompositeStrategy::create(name);
           if (!s.supports(fr.partition.compositing)) continue;
           test::composite_with(comm, fr, s, st);

@@ -1,0 +1,534 @@
+// bench_error_vs_time.cpp: image error against a high-quality reference versus frame time, for every
+// rendering method and quality setting (serial shear-warp, its fast settings, the interactive mode, and
+// the parallel engine on loopback ranks).
+//
+// Per data set and view, the reference (render/reference_raycast.h: post-classified trilinear ray
+// casting at a fine step, exact shading normals, no early termination) is computed once; each
+// configuration is then rendered, timed (median of --repeats) and compared with it:
+//   RMSE and max abs error of the premultiplied RGB (the image over black), on the 0..255 scale,
+//   unrounded (floats clamped to [0, 1] times 255), pooled over every pixel of every view.
+// Time: serial = composite + warp of Renderer::render (per-view tables included, cached
+// classification and run-length encodings: a warm-up render per view builds them);
+// interactive = half-size composite + warp + the bilinear upsampling; engine = the reply's
+// timings_ms.total (rank 0's wall time of the request, encoding of the float image included);
+// raycast = the reference ray caster itself at coarser steps, on one thread.
+// Writes --json (results/error_vs_time.json); scripts/error_vs_time.py plots it.
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <memory>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include <CLI/CLI.hpp>
+#include <nlohmann/json.hpp>
+
+#include "comm/loopback_comm.h"
+#include "engine/engine.h"
+#include "render/image_io.h"
+#include "render/reference_raycast.h"
+#include "render/renderer.h"
+#include "render/volume.h"
+
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+double ms_since(Clock::time_point t0) { return std::chrono::duration<double, std::milli>(Clock::now() - t0).count(); }
+
+double median(std::vector<double> v) {
+  if (v.empty()) return 0;
+  std::sort(v.begin(), v.end());
+  const size_t n = v.size();
+  return n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
+}
+
+// The repository root: the first directory, walking up from the executable and then from the
+// working directory, that holds mpi_backend/CMakeLists.txt.
+fs::path repo_root() {
+  std::vector<fs::path> starts;
+  std::error_code ec;
+  fs::path exe = fs::read_symlink("/proc/self/exe", ec);
+  if (!ec) starts.push_back(exe.parent_path());
+  starts.push_back(fs::current_path());
+  for (fs::path p : starts)
+    for (; !p.empty(); p = p.parent_path()) {
+      if (fs::exists(p / "mpi_backend" / "CMakeLists.txt")) return p;
+      if (p == p.root_path()) break;
+    }
+  return fs::current_path();
+}
+
+std::vector<std::string> split_list(const std::string& s) {
+  std::vector<std::string> out;
+  size_t at = 0;
+  while (at <= s.size()) {
+    size_t comma = s.find(',', at);
+    if (comma == std::string::npos) comma = s.size();
+    if (comma > at) out.push_back(s.substr(at, comma - at));
+    at = comma + 1;
+  }
+  return out;
+}
+
+std::string preset_for(const std::string& dataset) {
+  static const std::map<std::string, std::string> presets = {
+      {"mrbrain", "mr-brain"}, {"engine", "engine"}, {"cthead", "ct-bone"}, {"aneurism", "aneurism-vessels"}};
+  auto it = presets.find(dataset);
+  return it == presets.end() ? "linear-grey" : it->second;
+}
+
+// Squared-error sums of the premultiplied RGB against the reference, 0..255 scale.
+struct ErrorSum {
+  double se = 0;      // sum of squared differences
+  double n = 0;       // values compared
+  double max_abs = 0; // largest |difference|
+  double signed_sum = 0;  // sum of (image - reference): the bias
+  void add(const sw::Image& img, const sw::Image& ref) {
+    for (size_t p = 0; p < ref.rgba.size(); p += 4)
+      for (int c = 0; c < 3; ++c) {
+        const double a = std::clamp(img.rgba[p + c], 0.0f, 1.0f) * 255.0;
+        const double b = std::clamp(ref.rgba[p + c], 0.0f, 1.0f) * 255.0;
+        se += (a - b) * (a - b);
+        signed_sum += a - b;
+        max_abs = std::max(max_abs, std::fabs(a - b));
+      }
+    n += 3.0 * (ref.rgba.size() / 4);
+  }
+  double rmse() const { return n > 0 ? std::sqrt(se / n) : 0; }
+  double bias() const { return n > 0 ? signed_sum / n : 0; }
+};
+
+// Bilinear upsampling of a (w/2 x h/2)-style image to w x h, pixel centres aligned, clamped at the edges.
+sw::Image upsample_bilinear(const sw::Image& src, int w, int h) {
+  sw::Image out(w, h);
+  const double sx = double(src.width) / w, sy = double(src.height) / h;
+  for (int r = 0; r < h; ++r) {
+    const double y = std::clamp((r + 0.5) * sy - 0.5, 0.0, double(src.height - 1));
+    const int y0 = std::min(static_cast<int>(y), src.height - 1), y1 = std::min(y0 + 1, src.height - 1);
+    const float fy = static_cast<float>(y - y0);
+    for (int c = 0; c < w; ++c) {
+      const double x = std::clamp((c + 0.5) * sx - 0.5, 0.0, double(src.width - 1));
+      const int x0 = std::min(static_cast<int>(x), src.width - 1), x1 = std::min(x0 + 1, src.width - 1);
+      const float fx = static_cast<float>(x - x0);
+      const float *a = src.pixel(x0, y0), *b = src.pixel(x1, y0), *cc = src.pixel(x0, y1), *d = src.pixel(x1, y1);
+      float* o = out.pixel(c, r);
+      for (int ch = 0; ch < 4; ++ch)
+        o[ch] = (1 - fy) * ((1 - fx) * a[ch] + fx * b[ch]) + fy * ((1 - fx) * cc[ch] + fx * d[ch]);
+    }
+  }
+  return out;
+}
+
+// The engine's "float" payload (straight alpha) back to a premultiplied Image.
+sw::Image from_float_payload(const std::vector<unsigned char>& bytes, int w, int h) {
+  sw::Image img(w, h);
+  const float* f = reinterpret_cast<const float*>(bytes.data());
+  const size_t n = std::min(img.rgba.size(), bytes.size() / sizeof(float));
+  for (size_t p = 0; p + 3 < n; p += 4) {
+    const float a = f[p + 3];
+    for (int c = 0; c < 3; ++c) img.rgba[p + c] = f[p + c] * a;
+    img.rgba[p + 3] = a;
+  }
+  return img;
+}
+
+double max_abs_diff_255(const sw::Image& a, const sw::Image& b) {
+  double m = 0;
+  for (size_t p = 0; p < a.rgba.size(); p += 4)
+    for (int c = 0; c < 3; ++c)
+      m = std::max(m, std::fabs(double(std::clamp(a.rgba[p + c], 0.0f, 1.0f)) - std::clamp(b.rgba[p + c], 0.0f, 1.0f)) *
+                          255.0);
+  return m;
+}
+
+struct Settings {
+  std::string data_dir;
+  std::vector<std::string> datasets{"mrbrain", "engine", "cthead"};
+  int size = 256;
+  int repeats = 9;          // serial renders per view and configuration (median)
+  int engine_repeats = 5;   // engine renders per view and configuration (median)
+  int ranks = 4;            // loopback ranks of the engine
+  double step = 0.25;       // reference step, smallest spacings
+  int threads = 0;          // reference threads (0 = all)
+  bool engine = true;       // run the engine configurations
+  bool verbose = false;     // per-view engine times
+  std::string dump_dir;     // when set: PNGs of the reference and the exact serial image per view (over black)
+  std::string json_path;
+};
+
+struct ViewSpec {
+  double azimuth, elevation;
+};
+
+// Six views over both sides and several principal axes.
+const std::vector<ViewSpec> kViews = {{15, 20}, {75, 20}, {135, 50}, {195, 20}, {255, -30}, {315, 60}};
+
+struct ConfigResult {
+  std::string name;          // label in the table and the plot
+  std::string family;        // serial | interactive | engine | reference
+  json params;               // what was set
+  std::vector<double> ms;    // median time per view
+  ErrorSum error;            // pooled over views
+  std::vector<double> rmse_view;
+  double voxels = 0;         // voxels composited (ray caster: samples classified), summed over views
+  double vs_serial_max = -1; // engine: max |difference| to serial exact, 0..255 (-1 = not compared)
+  bool skipped = false;
+  std::string skip_reason;
+
+  json to_json() const {
+    json j = {{"name", name}, {"family", family}, {"params", params}, {"skipped", skipped}};
+    if (skipped) {
+      j["skip_reason"] = skip_reason;
+      return j;
+    }
+    j["ms_median"] = median(ms);
+    j["ms_per_view"] = ms;
+    j["rmse"] = error.rmse();
+    j["max_abs"] = error.max_abs;
+    j["mean_signed"] = error.bias();
+    j["rmse_per_view"] = rmse_view;
+    j["voxels_composited"] = voxels;
+    if (vs_serial_max >= 0) j["vs_serial_exact_max_abs"] = vs_serial_max;
+    return j;
+  }
+};
+
+sw::View make_view(const ViewSpec& s, int size) {
+  sw::View v;
+  v.azimuth = s.azimuth;
+  v.elevation = s.elevation;
+  v.width = v.height = size;
+  return v;
+}
+
+void print_row(const ConfigResult& c) {
+  if (c.skipped) {
+    std::printf("  %-40s  skipped: %s\n", c.name.c_str(), c.skip_reason.c_str());
+    return;
+  }
+  std::printf("  %-40s %9.2f %9.3f %9.2f %9.3g", c.name.c_str(), median(c.ms), c.error.rmse(), c.error.max_abs,
+              c.voxels);
+  if (c.vs_serial_max >= 0) std::printf("   %.2g", c.vs_serial_max);
+  std::printf("\n");
+  std::fflush(stdout);
+}
+
+json run_dataset(const Settings& s, const std::string& name) {
+  const std::string path = (fs::path(s.data_dir) / (name + ".json")).string();
+  auto t_load = Clock::now();
+  auto vol = std::make_shared<sw::Volume>(sw::load_volume(path));
+  const double load_ms = ms_since(t_load);
+  const std::string preset_name = preset_for(name);
+  const sw::TransferFunction tf = sw::preset(preset_name);
+  std::printf("\n== %s (%dx%dx%d, spacing %g,%g,%g), preset %s, %dx%d, %zu views (load %.0f ms)\n", name.c_str(),
+              vol->dims[0], vol->dims[1], vol->dims[2], vol->spacing.x, vol->spacing.y, vol->spacing.z,
+              preset_name.c_str(), s.size, s.size, kViews.size(), load_ms);
+
+  // Reference, once per view.
+  sw::ReferenceRaycaster rc(vol, tf);
+  sw::ReferenceOptions ro;
+  ro.step = s.step;
+  ro.threads = s.threads;
+  std::vector<sw::Image> refs;
+  std::vector<double> ref_ms;
+  uint64_t ref_samples = 0;
+  for (const ViewSpec& vs : kViews) {
+    sw::ReferenceStats st;
+    refs.push_back(rc.render(make_view(vs, s.size), ro, &st));
+    ref_ms.push_back(st.ms);
+    ref_samples += st.samples;
+    std::printf("  reference az %g el %g: %.0f ms, %.3g rays, %.3g steps, %.3g classified\n", vs.azimuth,
+                vs.elevation, st.ms, double(st.rays), double(st.steps), double(st.samples));
+  }
+  // How converged is the reference? The first view again at half the step.
+  sw::ReferenceOptions fine = ro;
+  fine.step = s.step / 2;
+  ErrorSum ref_self;
+  ref_self.add(refs[0], rc.render(make_view(kViews[0], s.size), fine));
+  std::printf("  reference: step %.3g, median %.0f ms/view (%d threads), %.3g samples/view; vs step %.3g: RMSE %.3f, "
+              "max %.2f\n",
+              s.step, median(ref_ms), s.threads, double(ref_samples) / kViews.size(), fine.step, ref_self.rmse(),
+              ref_self.max_abs);
+  std::printf("  %-40s %9s %9s %9s %9s   %s\n", "config", "ms", "RMSE", "max", "voxels", "vs serial exact (max)");
+
+  // Serial shear-warp over the quality grid, and the interactive mode. The configurations are
+  // interleaved (every repeat round renders each once), so a burst of load from elsewhere on the
+  // machine hits them all alike; one Renderer per min_opacity keeps each one's cached encodings.
+  struct SerialConfig {
+    ConfigResult result;
+    sw::RenderOptions opt;
+    int renderer = 0;    // index into renderers (by min_opacity)
+    bool half = false;   // interactive: half size, upsampled
+    std::vector<double> t;
+    sw::Image img;
+  };
+  const std::vector<double> min_ops = {0.0, 0.01, 0.05};
+  std::vector<std::unique_ptr<sw::Renderer>> renderers;
+  for (size_t k = 0; k < min_ops.size(); ++k) {
+    renderers.push_back(std::make_unique<sw::Renderer>(vol));
+    renderers.back()->set_transfer_function(tf);
+  }
+  std::vector<SerialConfig> serial;
+  for (size_t k = 0; k < min_ops.size(); ++k)
+    for (double ert : {1.0, 0.99, 0.95, 0.9, 0.8}) {
+      SerialConfig sc;
+      char label[96];
+      std::snprintf(label, sizeof label, "serial ert=%g minop=%g", ert, min_ops[k]);
+      sc.result.name = label;
+      sc.result.family = "serial";
+      sc.result.params = {{"ert", ert}, {"min_opacity", min_ops[k]}};
+      sc.opt.ert_threshold = static_cast<float>(ert);
+      sc.opt.min_opacity = static_cast<float>(min_ops[k]);
+      sc.renderer = static_cast<int>(k);
+      serial.push_back(std::move(sc));
+    }
+  // Interactive: half size (same zoom, so the same field of view), upsampled bilinearly; exact,
+  // and with the web server's relaxed ERT (0.95).
+  for (double ert : {1.0, 0.95}) {
+    SerialConfig sc;
+    sc.result.name = ert == 1.0 ? "interactive 1/2 size" : "interactive 1/2 size ert=0.95";
+    sc.result.family = "interactive";
+    sc.result.params = {{"scale", 0.5}, {"ert", ert}, {"min_opacity", 0.0}, {"upsample", "bilinear"}};
+    sc.opt.ert_threshold = static_cast<float>(ert);
+    sc.half = true;
+    serial.push_back(std::move(sc));
+  }
+  std::vector<sw::Image> serial_exact(kViews.size());
+  for (size_t v = 0; v < kViews.size(); ++v) {
+    const sw::View full = make_view(kViews[v], s.size), half = make_view(kViews[v], s.size / 2);
+    for (SerialConfig& sc : serial) {  // warm-up: encodings for this axis and threshold
+      renderers[sc.renderer]->render(sc.half ? half : full, sc.opt);
+      sc.t.clear();
+    }
+    for (int q = 0; q < s.repeats; ++q)
+      for (SerialConfig& sc : serial) {
+        sw::RenderStats st;
+        sc.img = renderers[sc.renderer]->render(sc.half ? half : full, sc.opt, &st);
+        double ms = st.composite_ms + st.warp_ms;
+        if (sc.half) {
+          auto t0 = Clock::now();
+          sc.img = upsample_bilinear(sc.img, s.size, s.size);
+          ms += ms_since(t0);
+        }
+        sc.t.push_back(ms);
+        if (q == 0) sc.result.voxels += double(st.voxels_composited);
+      }
+    for (SerialConfig& sc : serial) {
+      ConfigResult& c = sc.result;
+      c.ms.push_back(median(sc.t));
+      ErrorSum e;
+      e.add(sc.img, refs[v]);
+      c.rmse_view.push_back(e.rmse());
+      c.error.add(sc.img, refs[v]);
+      if (!sc.half && sc.opt.ert_threshold == 1.0f && sc.opt.min_opacity == 0.0f) serial_exact[v] = sc.img;
+    }
+  }
+  if (!s.dump_dir.empty()) {
+    fs::create_directories(s.dump_dir);
+    for (size_t v = 0; v < kViews.size(); ++v) {
+      sw::Image a = refs[v], b = serial_exact[v];
+      sw::composite_over_background(a, {0, 0, 0});
+      sw::composite_over_background(b, {0, 0, 0});
+      const std::string stem = s.dump_dir + "/" + name + "_view" + std::to_string(v);
+      sw::write_image(a, stem + "_reference.png");
+      sw::write_image(b, stem + "_serial.png");
+    }
+  }
+  std::vector<ConfigResult> results;
+  for (SerialConfig& sc : serial) {
+    print_row(sc.result);
+    results.push_back(std::move(sc.result));
+  }
+
+  // The ray caster itself at coarser steps, on one thread like the serial renderer: another
+  // method on the trade-off (one render per view: it is slow enough not to need a median).
+  for (double step : {1.0, 0.5}) {
+    ConfigResult c;
+    char label[96];
+    std::snprintf(label, sizeof label, "raycast step=%g (1 thread)", step);
+    c.name = label;
+    c.family = "raycast";
+    c.params = {{"step", step}, {"threads", 1}};
+    sw::ReferenceOptions o = ro;
+    o.step = step;
+    o.threads = 1;
+    for (size_t v = 0; v < kViews.size(); ++v) {
+      sw::ReferenceStats st;
+      sw::Image img = rc.render(make_view(kViews[v], s.size), o, &st);
+      c.ms.push_back(st.ms);
+      c.voxels += double(st.samples);
+      ErrorSum e;
+      e.add(img, refs[v]);
+      c.rmse_view.push_back(e.rmse());
+      c.error.add(img, refs[v]);
+    }
+    print_row(c);
+    results.push_back(std::move(c));
+  }
+
+  // The parallel engine on loopback ranks.
+  if (s.engine) {
+    struct EngineConfig {
+      std::string method, compositing;
+      std::vector<int> grid;  // [Pv, Ph]; empty = the paper's choice
+    };
+    // column_warp_over only differs from the exact order where a grid column has more than one
+    // slab (Pv > 1), so it also runs on a forced 2 x Ph grid.
+    const int ph = s.ranks / 2;
+    std::vector<EngineConfig> configs = {{"1d", "automatic", {}},    {"2d", "automatic", {}},
+                                         {"slice", "automatic", {}}, {"volume", "automatic", {}},
+                                         {"2d", "column_warp_over", {}}};
+    if (s.ranks >= 4 && s.ranks % 2 == 0) {
+      configs.push_back({"2d", "automatic", {2, ph}});
+      configs.push_back({"2d", "column_warp_over", {2, ph}});
+    }
+    std::vector<ConfigResult> eng(configs.size());
+    sw::run_loopback(s.ranks, [&](sw::Communicator& comm) {
+      sw::EngineSettings es;
+      es.catalog.dirs = {s.data_dir};
+      sw::Engine engine(comm, es);
+      for (size_t k = 0; k < configs.size(); ++k) {
+        ConfigResult& c = eng[k];  // written by rank 0 only
+        if (comm.rank() == 0) {
+          const EngineConfig& ec = configs[k];
+          c.name = "engine P=" + std::to_string(s.ranks) + " " + ec.method +
+                   (ec.grid.empty() ? "" : " " + std::to_string(ec.grid[0]) + "x" + std::to_string(ec.grid[1])) +
+                   (ec.compositing == "automatic" ? "" : " " + ec.compositing);
+          c.family = "engine";
+          c.params = {{"ranks", s.ranks}, {"method", ec.method}, {"compositing", ec.compositing},
+                      {"grid", ec.grid.empty() ? json(nullptr) : json(ec.grid)}};
+          c.vs_serial_max = 0;
+        }
+        for (size_t v = 0; v < kViews.size(); ++v) {
+          json req = {{"v", 1},
+                      {"type", "render"},
+                      {"id", int(k * 100 + v)},
+                      {"dataset", name},
+                      {"view", {{"azimuth", kViews[v].azimuth}, {"elevation", kViews[v].elevation}}},
+                      {"width", s.size},
+                      {"height", s.size},
+                      {"transfer_function", preset_name},
+                      {"method", configs[k].method},
+                      {"compositing", configs[k].compositing},
+                      {"format", "float"}};
+          if (!configs[k].grid.empty()) req["grid"] = configs[k].grid;
+          sw::Request r = sw::parse_request(req, comm.size());  // every rank: the same request
+          std::vector<double> t;
+          sw::Reply last;
+          for (int q = 0; q <= s.engine_repeats; ++q) {  // q = 0: warm-up (repartition, encodings)
+            sw::Reply rep = engine.handle(r);
+            if (comm.rank() != 0) continue;
+            if (!rep.header.value("ok", false)) {
+              c.skipped = true;
+              c.skip_reason = rep.header.contains("error") ? rep.header["error"].value("message", "error") : "error";
+              continue;
+            }
+            if (q > 0) t.push_back(rep.header["timings_ms"]["total"].get<double>());
+            if (q == 1) c.voxels += rep.header["voxels_composited"].get<double>();
+            last = std::move(rep);
+          }
+          if (comm.rank() != 0 || c.skipped) continue;
+          sw::Image img = from_float_payload(last.payload, s.size, s.size);
+          if (v == 0) c.params["partition_first_view"] = last.header["partition"];
+          c.ms.push_back(median(t));
+          if (s.verbose) std::printf("    %s view %zu: %.1f ms\n", c.name.c_str(), v, c.ms.back());
+          ErrorSum e;
+          e.add(img, refs[v]);
+          c.rmse_view.push_back(e.rmse());
+          c.error.add(img, refs[v]);
+          c.vs_serial_max = std::max(c.vs_serial_max, max_abs_diff_255(img, serial_exact[v]));
+        }
+      }
+    });
+    for (ConfigResult& c : eng) {
+      print_row(c);
+      results.push_back(std::move(c));
+    }
+  }
+
+  json out = {{"name", name},
+              {"preset", preset_name},
+              {"dims", vol->dims},
+              {"spacing", {vol->spacing.x, vol->spacing.y, vol->spacing.z}},
+              {"reference",
+               {{"step", s.step},
+                {"ms_median", median(ref_ms)},
+                {"ms_per_view", ref_ms},
+                {"threads", s.threads},
+                {"samples_per_view", double(ref_samples) / kViews.size()},
+                {"half_step_rmse", ref_self.rmse()},
+                {"half_step_max_abs", ref_self.max_abs}}}};
+  out["configs"] = json::array();
+  for (const ConfigResult& c : results) out["configs"].push_back(c.to_json());
+  return out;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  Settings s;
+  const fs::path root = repo_root();
+  s.data_dir = (root / ".." / "shared" / "data").lexically_normal().string();
+  s.json_path = (root / "results" / "error_vs_time.json").string();
+  std::string datasets = "mrbrain,engine,cthead";
+  CLI::App app{"bench_error_vs_time: image error against a reference ray caster versus frame time, per method and "
+               "quality setting"};
+  app.add_option("--data", s.data_dir, "directory with the volume JSON sidecars")->capture_default_str();
+  app.add_option("--datasets", datasets, "comma-separated data set names (<data>/<name>.json)")->capture_default_str();
+  app.add_option("--size", s.size, "square image size")->capture_default_str()->check(CLI::Range(8, 4096));
+  app.add_option("--repeats", s.repeats, "serial renders per view and config (median)")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 100));
+  app.add_option("--engine-repeats", s.engine_repeats, "engine renders per view and config (median)")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 100));
+  app.add_option("--ranks", s.ranks, "loopback ranks of the engine")->capture_default_str()->check(CLI::Range(1, 64));
+  app.add_option("--step", s.step, "reference sample step in smallest spacings")
+      ->capture_default_str()
+      ->check(CLI::Range(1e-3, 4.0));
+  app.add_option("--threads", s.threads, "reference threads (0 = hardware concurrency)")->capture_default_str();
+  app.add_flag("--no-engine", [&s](int64_t) { s.engine = false; }, "skip the parallel engine configurations");
+  app.add_flag("--verbose", s.verbose, "print every engine frame's time");
+  app.add_option("--dump-dir", s.dump_dir, "write reference and exact serial PNGs per view here (for inspection)");
+  app.add_option("--json", s.json_path, "results file")->capture_default_str();
+  CLI11_PARSE(app, argc, argv);
+  std::setvbuf(stdout, nullptr, _IOLBF, 0);  // progress lines as they come, also into a file
+  s.datasets = split_list(datasets);
+  if (s.threads <= 0) s.threads = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
+
+  auto t0 = Clock::now();
+  json doc = {{"tool", "bench_error_vs_time"},
+              {"size", s.size},
+              {"views", json::array()},
+              {"repeats", s.repeats},
+              {"engine_repeats", s.engine_repeats},
+              {"ranks", s.ranks},
+              {"metric",
+               "RMSE and max abs difference of premultiplied RGB (image over black), 0..255 scale, unrounded, pooled "
+               "over all pixels of all views, against the reference ray caster"},
+              {"time",
+               "serial: median composite+warp ms per frame; interactive: half-size composite+warp+upsample; engine: "
+               "median reply timings_ms.total (loopback ranks as threads)"},
+              {"hardware_threads", std::thread::hardware_concurrency()}};
+  for (const ViewSpec& v : kViews) doc["views"].push_back({{"azimuth", v.azimuth}, {"elevation", v.elevation}});
+  doc["datasets"] = json::array();
+  try {
+    for (const std::string& name : s.datasets) doc["datasets"].push_back(run_dataset(s, name));
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "bench_error_vs_time: %s\n", e.what());
+    return 1;
+  }
+  doc["total_s"] = ms_since(t0) / 1000;
+  fs::create_directories(fs::path(s.json_path).parent_path());
+  std::ofstream(s.json_path) << doc.dump(1) << "\n";
+  std::printf("\nwrote %s (%.0f s)\n", s.json_path.c_str(), ms_since(t0) / 1000);
+  return 0;
+}
