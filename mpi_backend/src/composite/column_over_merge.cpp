@@ -32,13 +32,8 @@ void composite_column_over_merge(CompositeContext& ctx) {
   const int me = comm.rank();
   const Module& m = part.modules[me];
 
-  // The column's non-empty slabs in depth order, and its owner.
-  int owner = -1;   // rank holding the column's final pixels
-  int others = 0;   // non-empty slabs of the column besides the owner
-  for (const Module& x : part.modules)
-    if (x.col == m.col && x.owns_final) owner = x.rank;
-  for (const Module& x : part.modules)
-    if (x.col == m.col && !x.empty && x.rank != owner) ++others;
+  // The column's owner and its other non-empty slabs.
+  const auto [owner, others] = column_roles(part, m);
 
   const IntermediateImage* src = nullptr;  // what this rank warps (the owner only)
   if (owner >= 0 && me != owner && !m.empty) {

@@ -36,13 +36,8 @@ void composite_column_warp_over(CompositeContext& ctx) {
   const int me = comm.rank();
   const Module& m = part.modules[me];
 
-  // The column's owner and its non-empty slabs besides the owner.
-  int owner = -1;  // rank holding the column's final pixels
-  int others = 0;  // non-empty slabs of the column besides the owner
-  for (const Module& x : part.modules)
-    if (x.col == m.col && x.owns_final) owner = x.rank;
-  for (const Module& x : part.modules)
-    if (x.col == m.col && !x.empty && x.rank != owner) ++others;
+  // The column's owner and its other non-empty slabs.
+  const auto [owner, others] = column_roles(part, m);
   if (owner >= 0 && me == owner && others == 0) {
     merge_final_pixels(ctx, &mine, module_ownership(part, m));  // one slab: no `over`, exact
     return;

@@ -283,4 +283,13 @@ void merge_final_pixels(CompositeContext& ctx, const IntermediateImage* src, con
   gather_final_pieces(ctx);
 }
 
+ColumnRoles column_roles(const Partition& p, const Module& m) {
+  ColumnRoles c;
+  for (const Module& x : p.modules)
+    if (x.col == m.col && x.owns_final) c.owner = x.rank;
+  for (const Module& x : p.modules)
+    if (x.col == m.col && !x.empty && x.rank != c.owner) ++c.others;
+  return c;
+}
+
 }  // namespace sw

@@ -79,6 +79,14 @@ Rect final_rect(const ViewFactorization& f, Rect window, int W, int H);
 // The final pixels module m owns: floor(u or v) in [final_lo, final_hi) along the cut axis.
 WarpOwnership module_ownership(const Partition& p, const Module& m);
 
+// The grid column of module m: the rank holding its final pixels (-1: none)
+// and how many other non-empty slabs it has.
+struct ColumnRoles {
+  int owner = -1;   // rank holding the column's final pixels
+  int others = 0;   // non-empty slabs of the column besides the owner
+};
+ColumnRoles column_roles(const Partition& p, const Module& m);
+
 // Warps `src` with `own` into ctx.buffers.partial_final (all zero between calls),
 // hands the bounding box of the non-zero warped pixels to `use` (not called when
 // there is none), then zeroes the written box again. Adds the time to ctx.warp_ms.

@@ -102,12 +102,7 @@ std::vector<uint16_t> compute_normals_slab(const Volume& slab, int slab_z0, int 
   // by the spacing so the gradient is in physical units. Positions are
   // global, so a rank's slab (with one halo slice each side) gets exactly
   // the normals the whole volume would.
-  auto diff = [](const float* p, int pos, int n, size_t stride, double h) -> double {
-    if (n == 1) return 0.0;
-    if (pos == 0) return (p[stride] - p[0]) / h;
-    if (pos == n - 1) return (p[0] - p[-static_cast<ptrdiff_t>(stride)]) / h;
-    return (p[stride] - p[-static_cast<ptrdiff_t>(stride)]) / (2 * h);
-  };
+  const auto diff = central_difference;
   const size_t sy = nx, sz = size_t(nx) * ny;
   size_t o = 0;
   for (int z = z_begin; z < z_end; ++z)

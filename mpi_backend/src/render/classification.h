@@ -60,6 +60,17 @@ Vec3 decode_normal(uint16_t code);
 // Quantised gradient direction of every voxel (x fastest): central
 // differences (one-sided at the borders) in physical units, i.e. divided by
 // the spacing, so anisotropic voxels get correct normals.
+// d/dx of samples p[-stride], p[0], p[stride] at position pos of n, spacing h:
+// central differences, one-sided at the borders (0 for a single sample). The
+// one formula every gradient in the project uses, so normals computed from a
+// rank's slab and from the whole volume are bit-identical.
+inline double central_difference(const float* p, int pos, int n, size_t stride, double h) {
+  if (n == 1) return 0.0;
+  if (pos == 0) return (p[stride] - p[0]) / h;
+  if (pos == n - 1) return (p[0] - p[-static_cast<ptrdiff_t>(stride)]) / h;
+  return (p[stride] - p[-static_cast<ptrdiff_t>(stride)]) / (2 * h);
+}
+
 std::vector<uint16_t> compute_normals(const Volume& v);
 // The same for slices z in [z_begin, z_end) of a volume nz slices deep, from
 // `slab`, which holds slices [slab_z0, slab_z0 + slab.dims[2]) including one

@@ -1,6 +1,8 @@
 // reference_raycast.cpp: the post-classified, trilinear, fine-step ray caster (see reference_raycast.h).
 #include "render/reference_raycast.h"
 
+#include "render/classification.h"
+
 #include <algorithm>
 #include <atomic>
 #include <chrono>
@@ -81,12 +83,7 @@ void ReferenceRaycaster::ensure_gradients() {
   const int nx = v.dims[0], ny = v.dims[1], nz = v.dims[2];
   gradient_.resize(v.voxel_count() * 3);
   // Central differences in physical units, one-sided at the borders (as compute_normals).
-  auto diff = [](const float* p, int pos, int n, size_t stride, double h) -> double {
-    if (n == 1) return 0.0;
-    if (pos == 0) return (p[stride] - p[0]) / h;
-    if (pos == n - 1) return (p[0] - p[-static_cast<ptrdiff_t>(stride)]) / h;
-    return (p[stride] - p[-static_cast<ptrdiff_t>(stride)]) / (2 * h);
-  };
+  const auto diff = central_difference;
   const size_t sy = nx, sz = size_t(nx) * ny;
   size_t o = 0;
   for (int z = 0; z < nz; ++z)
