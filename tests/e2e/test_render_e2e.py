@@ -183,7 +183,7 @@ def test_pool_answers_every_vector(service):
         try:
             for vector in load_vectors():
                 request = dict(vector["request"])
-                request["id"] = f"vec-{vector['name']}"
+                request.setdefault("id", f"vec-{vector['name']}")  # a vector's own id is part of what it checks
                 await sock.send_multipart([b"", json.dumps(request).encode()])
                 frames = await asyncio.wait_for(sock.recv_multipart(), 30)
                 assert frames[0] == b""
