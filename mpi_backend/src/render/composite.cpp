@@ -1,5 +1,16 @@
 // composite.cpp: the slice-compositing loop (the renderer's hot loop).
 //
+// Per slice, every voxel line is fetched once (class -> premultiplied,
+// corrected, shaded sample) into a dense scratch row laid out by the pixel it
+// feeds; a line serves two intermediate rows (as B of row v and as A of row
+// v+1), so fetching per line halves the table lookups of a per-row walk. Each
+// row then blends its two fetched lines over the union of their runs' pixel
+// spans, a block of pixels (16 floats) at a time, and composites with the
+// over operator; opaque pixels are jumped with the links and masked inside a
+// block. Every pixel goes through the same vector expression whatever block,
+// span or window it falls in, so a rank's strip computes each pixel exactly as
+// the whole image does.
+//
 // Variants by voxel record (shaded or not) and channel count (grey 2, colour
 // 4) are one template, instantiated four times; nothing is copy-pasted.
 #include "render/composite.h"
@@ -10,21 +21,83 @@
 #include <climits>
 #include <cmath>
 #include <cstring>
+#include <cstdlib>
 #include <type_traits>
+#include <vector>
+
+#if defined(__SSE__)
+#include <xmmintrin.h>
+#endif
 
 namespace sw {
 
 namespace {
 
-// Premultiplied, corrected sample of one voxel record.
+// Subnormal floats (specular terms far from a highlight, their products with
+// small alphas) cost a microcode assist per operation on x86, several times
+// the whole sample. While compositing they are flushed to zero (MXCSR FTZ and
+// DAZ, restored on return). Only values below FLT_MIN (1.2e-38) change, and
+// every renderer and rank composites through this same call, so results stay
+// identical between them.
+class FlushSubnormals {
+ public:
+#if defined(__SSE__)
+  FlushSubnormals() : saved_(_mm_getcsr()) { _mm_setcsr(saved_ | 0x8040u); }  // FTZ | DAZ
+  ~FlushSubnormals() { _mm_setcsr(saved_); }
+
+ private:
+  unsigned saved_;  // caller's MXCSR
+#endif
+};
+
+// Premultiplied, corrected sample of one voxel record: operator() for one,
+// stretch() for n consecutive records into n consecutive slots. With AVX-512
+// a stretch is fetched 64 bytes of output at a time by gathers, the last
+// block masked, so every voxel goes through the same instructions wherever
+// its stretch starts or ends; elsewhere a stretch is a loop over operator().
 template <class Voxel, int C>
 struct VoxelFetch;
+
+#if defined(__AVX512F__) && defined(__AVX512VL__) && defined(__AVX512BW__)
+#define SW_GATHER_FETCH 1
+// Mask of the first min(n, lanes) lanes.
+inline unsigned first_lanes(int n, int lanes) { return n >= lanes ? (1u << lanes) - 1 : (1u << n) - 1; }
+// Class indices of 4 voxels as 8 qword indices {2c, 2c + 1}: the two halves of a 16-byte entry.
+inline __m256i entry_halves(__m128i cls) {
+  const __m256i c = _mm256_permutevar8x32_epi32(_mm256_castsi128_si256(cls), _mm256_setr_epi32(0, 0, 1, 1, 2, 2, 3, 3));
+  return _mm256_add_epi32(_mm256_slli_epi32(c, 1), _mm256_setr_epi32(0, 1, 0, 1, 0, 1, 0, 1));
+}
+#endif
 
 template <int C>
 struct VoxelFetch<VoxelUnshaded, C> {
   const float* table;  // per class: C floats
   explicit VoxelFetch(const FrameTables& t) : table(C == 2 ? t.grey.data() : t.rgba.data()) {}
   inline sample_t<C> operator()(const VoxelUnshaded& v) const { return load_sample<C>(table + size_t(v.cls) * C); }
+
+  inline void stretch(const VoxelUnshaded* v, float* dst, int n) const {
+#ifdef SW_GATHER_FETCH
+    constexpr int V = 16 / C;  // voxels per 64 bytes of output
+    for (; n > 0; n -= V, v += V, dst += 16) {
+      const __mmask8 m = __mmask8(first_lanes(n, V));
+      const __m128i cls = _mm_cvtepu16_epi32(_mm_maskz_loadu_epi16(m, v));  // 4 or 8 indices
+      __m512i e;
+      __mmask8 mq;  // qwords of output
+      if constexpr (C == 2) {
+        mq = m;
+        e = _mm512_mask_i32gather_epi64(_mm512_setzero_si512(), mq, _mm256_cvtepu16_epi32(_mm_maskz_loadu_epi16(m, v)),
+                                        table, 8);
+        (void)cls;
+      } else {
+        mq = __mmask8(first_lanes(2 * std::min(n, V), 8));
+        e = _mm512_mask_i32gather_epi64(_mm512_setzero_si512(), mq, entry_halves(cls), table, 8);
+      }
+      _mm512_mask_storeu_epi64(dst, mq, e);
+    }
+#else
+    for (; n > 0; --n, ++v, dst += C) store_sample<C>(dst, (*this)(*v));
+#endif
+  }
 };
 
 template <int C>
@@ -32,86 +105,261 @@ struct VoxelFetch<VoxelShaded, C> {
   const float* table;  // per class: C floats
   const float* shade;  // per normal: {diffuse factor, specular term}
   explicit VoxelFetch(const FrameTables& t) : table(C == 2 ? t.grey.data() : t.rgba.data()), shade(t.shade.data()) {}
+  // shaded colour = colour * alpha * diffuse + alpha * specular (premultiplied); alpha unchanged
   inline sample_t<C> operator()(const VoxelShaded& v) const {
     const sample_t<C> e = load_sample<C>(table + size_t(v.cls) * C);
-    const float* s = shade + size_t(v.normal) * 2;
-    // shaded colour = colour * alpha * diffuse + alpha * specular (premultiplied); alpha unchanged
+    const v2 s = load_sample<2>(shade + size_t(v.normal) * 2);
     const float a = e[C - 1];
-    if constexpr (C == 4) {
-      return e * v4{s[0], s[0], s[0], 1.0f} + v4{s[1], s[1], s[1], 0.0f} * a;
-    } else {
-      return e * v2{s[0], 1.0f} + v2{s[1] * a, 0.0f};
+    const sample_t<C> lit = e * s[0] + s[1] * a;
+    if constexpr (C == 4) return __builtin_shufflevector(lit, e, 0, 1, 2, 7);
+    else return __builtin_shufflevector(lit, e, 0, 3);
+  }
+
+  inline void stretch(const VoxelShaded* v, float* dst, int n) const {
+#ifdef SW_GATHER_FETCH
+    static_assert(sizeof(VoxelShaded) == 4, "a shaded voxel is {class, normal} in 32 bits");
+    constexpr int V = 16 / C;  // voxels per 64 bytes of output
+    for (; n > 0; n -= V, v += V, dst += 16) {
+      const __mmask8 m = __mmask8(first_lanes(n, V));
+      __m512 e, s0, s1;  // entries; diffuse and specular terms, each spread over its voxel's channels
+      __mmask16 alpha_lanes;
+      if constexpr (C == 2) {
+        const __m256i rec = _mm256_maskz_loadu_epi32(m, v);
+        const __m256i cls = _mm256_and_si256(rec, _mm256_set1_epi32(0xffff)), nrm = _mm256_srli_epi32(rec, 16);
+        e = _mm512_castsi512_ps(_mm512_mask_i32gather_epi64(_mm512_setzero_si512(), m, cls, table, 8));
+        const __m512 sh = _mm512_castsi512_ps(_mm512_mask_i32gather_epi64(_mm512_setzero_si512(), m, nrm, shade, 8));
+        s0 = _mm512_moveldup_ps(sh);
+        s1 = _mm512_movehdup_ps(sh);
+        alpha_lanes = 0xaaaa;
+      } else {
+        const __m128i rec = _mm_maskz_loadu_epi32(m, v);
+        const __m128i cls = _mm_and_si128(rec, _mm_set1_epi32(0xffff)), nrm = _mm_srli_epi32(rec, 16);
+        const __mmask8 mq = __mmask8(first_lanes(2 * std::min(n, V), 8));
+        e = _mm512_castsi512_ps(_mm512_mask_i32gather_epi64(_mm512_setzero_si512(), mq, entry_halves(cls), table, 8));
+        const __m512 sh = _mm512_castps256_ps512(
+            _mm256_castsi256_ps(_mm256_mmask_i32gather_epi64(_mm256_setzero_si256(), m, nrm, shade, 8)));
+        s0 = _mm512_permutexvar_ps(_mm512_setr_epi32(0, 0, 0, 0, 2, 2, 2, 2, 4, 4, 4, 4, 6, 6, 6, 6), sh);
+        s1 = _mm512_permutexvar_ps(_mm512_setr_epi32(1, 1, 1, 1, 3, 3, 3, 3, 5, 5, 5, 5, 7, 7, 7, 7), sh);
+        alpha_lanes = 0x8888;
+      }
+      const __m512 a = C == 2 ? _mm512_movehdup_ps(e) : _mm512_permute_ps(e, 0xff);
+      const __m512 lit = _mm512_fmadd_ps(e, s0, _mm512_mul_ps(s1, a));
+      _mm512_mask_storeu_ps(dst, __mmask16(first_lanes(C * std::min(n, V), 16)), _mm512_mask_blend_ps(alpha_lanes, lit, e));
     }
+#else
+    for (; n > 0; --n, ++v, dst += C) store_sample<C>(dst, (*this)(*v));
+#endif
   }
 };
 
-// Reads one RLE line at non-decreasing i. Transparent voxels read as the
-// table's transparent class, so the pixel loop needs no branch per voxel:
-// between two run boundaries the voxel pointer advances by a fixed stride
-// (1 inside a run, 0 on the transparent record outside).
-template <class Voxel>
-struct LineReader {
-  const Run* run = nullptr;     // first run whose end is beyond the last position asked
-  const Run* end = nullptr;     // one past the line's last run
-  const Voxel* voxels = nullptr;
-  const Voxel* transparent = nullptr;  // record that fetches as all zeros
-
-  // Pointer, stride and the first i where they stop being valid, for voxel i.
-  inline const Voxel* at(int i, int* stride, int* valid_until) {
-    while (run < end && run->end <= i) ++run;
-    if (run == end) {
-      *stride = 0;
-      *valid_until = INT_MAX / 4;  // no more runs (headroom for the + io below)
-      return transparent;
-    }
-    if (i < run->begin) {
-      *stride = 0;
-      *valid_until = run->begin;
-      return transparent;
-    }
-    *stride = 1;
-    *valid_until = run->end;
-    return voxels + run->data + (i - run->begin);
-  }
-};
-
-template <class Voxel>
-Voxel transparent_voxel(const FrameTables& t);
-template <>
-VoxelUnshaded transparent_voxel<VoxelUnshaded>(const FrameTables& t) {
-  return {t.transparent_class};
-}
-template <>
-VoxelShaded transparent_voxel<VoxelShaded>(const FrameTables& t) {
-  return {t.transparent_class, kNoNormal};
-}
-
-// A span [begin, end) of intermediate pixels that some run touches.
+// A span [begin, end) of local pixels or scratch slots.
 struct Span {
   int begin, end;
 };
 
-// Appends the u-spans touched by a line's runs: run [b, e) reaches u in
-// [b + io, e + io + reach) where reach = 1 when fu > 0 (voxel i also feeds u = i+io+1).
-inline void line_spans(const Run* r, const Run* end, int io, int reach, int lo, int hi, Span* out, int* n) {
+// FetchedLine Definition: one voxel line of the current slice, fetched.
+// Slot s holds voxel i = s - 1 + u_lo - io, the voxel that feeds local pixel
+// x = s - 1 with weight (1-fu) and pixel x + 1 with weight fu; so pixel x
+// reads slots x (left tap, i-1) and x + 1 (right tap, i). Slots outside
+// `written` are zero (a transparent voxel fetches as zero), and are zeroed
+// again when the line is dropped, so no row is ever cleared whole.
+struct FetchedLine {
+  float* slots = nullptr;        // (width + 1 + block) * C floats
+  std::vector<Span> written;     // slot ranges holding fetched voxels (capacity: a line's runs)
+  std::vector<Span> pixels;      // local pixel spans the line's runs reach (sorted, disjoint)
+  int n_written = 0, n_pixels = 0;  // entries in use
+};
+
+// 64 bits of a row's bit array from bit p on (p >= 0; the array has a word past p's).
+inline uint64_t bits_at(const uint64_t* w, int p) {
+  const int i = p >> 6, s = p & 63;
+  return (w[i] >> s) | ((w[i + 1] << 1) << (63 - s));
+}
+
+// Fetches line (j, k) of `rle` into `out` (which is clear): the voxels that
+// feed open window pixels, and the pixel spans [b + io, e + io + reach) of
+// its runs. The line's consumers are the rows with open bits `o0` and `o1`
+// (the same row twice when there is one). Slot s feeds pixels s - 1 and s, so
+// it is needed when one of them is open in either row; the needed stretches
+// of each run are found 64 slots at a time from the bits. An opaque pixel may
+// read an unfetched (zero) slot, but its result is discarded. A run with no
+// needed slot has only opaque pixels in both rows: it adds no span either.
+template <class Voxel, int C>
+void fetch_line(const RleVolume<Voxel>& rle, int j, int k, const VoxelFetch<Voxel, C> fetch, int io, int reach,
+                int u_lo, int width, const uint64_t* o0, const uint64_t* o1, FetchedLine* out) {
+  if (!rle.has_line(j, k)) return;
+  const size_t li = rle.line_index(j, k);
+  const Run* r = rle.runs.data() + rle.line_runs[li];
+  const Run* const end = rle.runs.data() + rle.line_runs[li + 1];
+  const int slot_of_i = io - u_lo + 1;  // slot = i + slot_of_i
+  // Needed slots p .. p+63: pixel s-1 or s open in either row.
+  auto need_bits = [&](int p) {
+    const uint64_t open = bits_at(o0, p) | bits_at(o1, p);  // pixels p .. p+63
+    return open | (p > 0 ? bits_at(o0, p - 1) | bits_at(o1, p - 1) : open << 1);
+  };
   for (; r < end; ++r) {
-    int b = std::max(r->begin + io, lo), e = std::min(r->end + io + reach, hi);
-    if (b < e) out[(*n)++] = {b, e};
+    const int i0 = std::max(r->begin, -slot_of_i), i1 = std::min(r->end, width + 1 - slot_of_i);
+    if (i0 >= i1) continue;
+    const int t1 = i1 + slot_of_i;  // slots [i0 + slot_of_i, t1), within [0, width]
+    const Voxel* const vx = rle.voxels.data() + r->data - r->begin - slot_of_i;  // voxel of slot t: vx[t]
+    const int fetched_before = out->n_written;
+    int t = i0 + slot_of_i;
+    while (t < t1) {
+      // The next needed slot...
+      uint64_t need = need_bits(t);
+      if (need == 0) {
+        t += 64;
+        continue;
+      }
+      const int z = __builtin_ctzll(need);
+      t += z;
+      if (t >= t1) break;
+      // ... and the first one after it that is not needed.
+      const uint64_t gap = ~(need >> z);  // bit 0 clear; ones past the window's end
+      int stop = t + (gap ? __builtin_ctzll(gap) : 64);
+      if (stop - t >= 64 - z) {  // the stretch reaches the window's end: scan on
+        while (stop < t1) {
+          const uint64_t g = ~need_bits(stop);
+          if (g) {
+            stop += __builtin_ctzll(g);
+            break;
+          }
+          stop += 64;
+        }
+      }
+      stop = std::min(stop, t1);
+      if (out->n_written > 0 && out->written[out->n_written - 1].end == t) {
+        out->written[out->n_written - 1].end = stop;
+      } else {
+        if (size_t(out->n_written) == out->written.size()) out->written.resize(2 * out->written.size() + 8);
+        out->written[out->n_written++] = {t, stop};
+      }
+      fetch.stretch(vx + t, out->slots + size_t(t) * C, stop - t);
+      t = stop;
+    }
+    if (out->n_written == fetched_before) continue;  // hidden behind opaque pixels
+    const int b = std::max(r->begin + io - u_lo, 0), e = std::min(r->end + io + reach - u_lo, width);
+    if (b < e) out->pixels[out->n_pixels++] = {b, e};
   }
+}
+
+template <int C>
+void clear_line(FetchedLine* line) {
+  for (int n = 0; n < line->n_written; ++n) {
+    const Span s = line->written[n];
+    std::memset(line->slots + size_t(s.begin) * C, 0, size_t(s.end - s.begin) * C * sizeof(float));
+  }
+  line->n_written = line->n_pixels = 0;
+}
+
+// Blends and composites one block of pixels [x, x + P) of a row, of which the
+// first n are open pixels to composite. Sample (see composite.h):
+//     S = fu*fv*A[i-1] + (1-fu)*fv*A[i] + fu*(1-fv)*B[i-1] + (1-fu)*(1-fv)*B[i],
+// and over, I <- I + (1 - I_alpha) S, on those n pixels only. Returns the
+// pixels (bit l: pixel x + l) whose alpha reached the threshold: now opaque.
+template <int C>
+struct BlockCompositor {
+  using PB = PixelBlock<C>;
+  using pi = typename PB::pi;
+  float w_al, w_ar, w_bl, w_br;  // bilinear weights of A[i-1], A[i], B[i-1], B[i]
+  float ert;                     // a pixel whose alpha reaches this turns opaque
+  pi composited{};               // per lane: minus the samples with non-zero alpha blended
+
+  inline uint64_t operator()(float* px, const float* a, const float* b, int n) {
+    const v16f al = load_vec<v16f>(a), ar = load_vec<v16f>(a + C);
+    const v16f bl = load_vec<v16f>(b), br = load_vec<v16f>(b + C);
+    const v16f sample = w_al * al + w_ar * ar + w_bl * bl + w_br * br;
+    const v16f acc = load_vec<v16f>(px);
+    const v16f over = acc + (1.0f - PB::splat_alpha(acc)) * sample;  // over: I += (1 - I_alpha) S
+    const v16f result = (PB::pixel_of_lane() < n) ? over : acc;
+    store_vec(px, result);
+    const pi in = PB::iota() < n;
+    composited += in & (PB::alphas(sample) > 0.0f);
+    return lane_bits(in & (PB::alphas(result) >= ert));
+  }
+};
+
+// Composites local pixels [x0, e) of a row from fetched lines A and B: each
+// stretch of open pixels, a block at a time. The pixels turning opaque are
+// gathered in registers (a word and the next) and cleared from the row's open
+// bits as the stretch moves on: no store-to-load chain from block to block.
+template <int C>
+void composite_span(float* row, uint64_t* open, int width, const float* a, const float* b, int x0, int e,
+                    BlockCompositor<C>& blk_out, uint64_t* skipped) {
+  constexpr int P = PixelBlock<C>::P;
+  BlockCompositor<C> blk = blk_out;  // weights and counters in registers
+  int visited = 0;                   // open pixels composited
+  int x = x0;
+  while (true) {
+    x = next_set_bit(open, x);  // the sentinel at `width` is set
+    if (x >= e) break;
+    const int stretch_end = std::min(e, next_clear_bit(open, x));
+    visited += stretch_end - x;
+    int word = x >> 6;                    // opaque bits pending for open[word] and open[word + 1]
+    uint64_t lo = 0, hi = 0;
+    for (;; x += P) {
+      const int n = stretch_end - x;
+      uint64_t opaque;
+      if (x + P <= width) {
+        opaque = blk(row + size_t(x) * C, a + size_t(x) * C, b + size_t(x) * C, n);
+      } else {
+        // The window's last pixels: the same block through a copy, so no load or
+        // store leaves the row (the scratch slots are padded for the block).
+        const int m = width - x;
+        alignas(64) float px[16] = {};
+        std::memcpy(px, row + size_t(x) * C, size_t(m) * C * sizeof(float));
+        opaque = blk(px, a + size_t(x) * C, b + size_t(x) * C, n);
+        std::memcpy(row + size_t(x) * C, px, size_t(m) * C * sizeof(float));
+      }
+      if ((x >> 6) != word) {  // moved on by one word (P < 64)
+        open[word] &= ~lo;
+        lo = hi;
+        hi = 0;
+        ++word;
+      }
+      const int s = x & 63;
+      lo |= opaque << s;
+      hi |= (opaque >> 1) >> (63 - s);
+      if (n <= P) break;
+    }
+    open[word] &= ~lo;
+    open[word + 1] &= ~hi;
+    x = stretch_end;
+  }
+  *skipped += (e - x0) - visited;
+  blk_out = blk;
 }
 
 template <class Voxel, int C>
 void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, const FrameTables& tables, float ert,
                     int k_begin, int k_end, IntermediateImage& img, CompositeStats* stats) {
+  constexpr int P = PixelBlock<C>::P;
+  const FlushSubnormals flush;
   const VoxelFetch<Voxel, C> fetch(tables);
-  const Voxel transparent = transparent_voxel<Voxel>(tables);  // fetches as zeros
-  const int u_lo = img.u0, u_hi = img.u0 + img.width;  // window, global u
+  const int width = img.width;
+  const int u_lo = img.u0;                             // window, global u
   const int v_lo = img.v0, v_hi = img.v0 + img.height;
-  uint64_t composited = 0, skipped = 0;
-  // Scratch for the merged spans of two lines; sized once per call.
-  thread_local std::vector<Span> spans;
-  spans.resize(2 * size_t(rle.max_line_runs) + 2);  // grows once, then reused
+  uint64_t skipped = 0;
+  if (width <= 0) return;
 
+  // Scratch: three fetched lines (zero outside what they hold) and their
+  // span lists; sized per call, reused across calls (buffers only grow).
+  thread_local std::vector<float> slot_store;
+  thread_local FetchedLine lines[3];
+  const size_t line_floats = (size_t(width) + 1 + P + 15) / 16 * 16 * C;  // multiple of 16 floats
+  if (slot_store.size() < 3 * line_floats + 16) slot_store.resize(3 * line_floats + 16, 0.0f);
+  float* base = slot_store.data();
+  base += (16 - (reinterpret_cast<uintptr_t>(base) / sizeof(float)) % 16) % 16;  // 64-byte aligned
+  lines[0].slots = base;
+  lines[1].slots = base + line_floats;
+  lines[2].slots = base + 2 * line_floats;
+  for (FetchedLine& l : lines) {
+    if (l.written.size() < rle.max_line_runs) l.written.resize(rle.max_line_runs);
+    if (l.pixels.size() < rle.max_line_runs) l.pixels.resize(rle.max_line_runs);
+  }
+
+  BlockCompositor<C> blk{};
+  blk.ert = ert;
   k_begin = std::max(k_begin, rle.k_begin);
   k_end = std::min(k_end, rle.k_end);
   for (int n = 0; n < f.nk; ++n) {
@@ -121,116 +369,70 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
     const int io = static_cast<int>(std::floor(ou)), jo = static_cast<int>(std::floor(ov));
     const float fu = static_cast<float>(ou - io), fv = static_cast<float>(ov - jo);
     const int reach = fu > 0 ? 1 : 0;
-    // Bilinear weights: A = line v-jo-1 (weight fv), B = line v-jo (1-fv); l = i-1, r = i.
-    const float w_al = fv * fu, w_ar = fv * (1 - fu), w_bl = (1 - fv) * fu, w_br = (1 - fv) * (1 - fu);
     // Rows this slice reaches: line j feeds v = j + jo (and j + jo + 1 when fv > 0).
     const int row_lo = std::max(v_lo, rle.j_begin + jo);
     const int row_hi = std::min(v_hi, rle.j_end + jo + (fv > 0 ? 1 : 0));
+    if (row_lo >= row_hi) continue;
+    // Bilinear weights: A = line v-jo-1 (weight fv), B = line v-jo (1-fv); l = i-1, r = i.
+    blk.w_al = fv * fu;
+    blk.w_ar = fv * (1 - fu);
+    blk.w_bl = (1 - fv) * fu;
+    blk.w_br = (1 - fv) * (1 - fu);
+    // Row w is composited by this slice and still has an open pixel.
+    auto row_open = [&](int w) { return w >= row_lo && w < row_hi && first_open(img, w - v_lo, 0) < width; };
+    // Fetches line w - jo (B of row w, A of row w + 1) where those rows need it.
+    auto fetch_for = [&](int w, FetchedLine* into) {
+      const bool as_b = row_open(w), as_a = fv > 0 && row_open(w + 1);
+      if (!as_b && !as_a) return;
+      const uint64_t* o0 = img.open_row((as_b ? w : w + 1) - v_lo);
+      const uint64_t* o1 = img.open_row((as_a ? w + 1 : w) - v_lo);
+      fetch_line(rle, w - jo, k, fetch, io, reach, u_lo, width, o0, o1, into);
+    };
+    // Three lines in flight: A and B of row v, and B of row v + 1, fetched
+    // one row ahead so its stores have drained before the blend reads them.
+    FetchedLine* a = &lines[0];  // line v-jo-1
+    FetchedLine* b = &lines[1];  // line v-jo
+    FetchedLine* c = &lines[2];  // line v-jo+1
+    fetch_for(row_lo - 1, a);
+    fetch_for(row_lo, b);
     for (int v = row_lo; v < row_hi; ++v) {
-      const int ja = v - jo - 1, jb = v - jo;
-      const bool has_a = fv > 0 && rle.has_line(ja, k);
-      const bool has_b = rle.has_line(jb, k);
-      if (!has_a && !has_b) continue;
-      float* row = img.row(v - v_lo);
-      int32_t* links = img.links(v - v_lo);
-      if (find_open(links, 0) >= img.width) {  // the whole row is opaque already
-        skipped += img.width;
-        continue;
-      }
-      LineReader<Voxel> ra, rb;
-      int na = 0, nb = 0;
-      if (has_a) {
-        size_t li = rle.line_index(ja, k);
-        ra.run = rle.runs.data() + rle.line_runs[li];
-        ra.end = rle.runs.data() + rle.line_runs[li + 1];
-        line_spans(ra.run, ra.end, io, reach, u_lo, u_hi, spans.data(), &na);
-      }
-      if (has_b) {
-        size_t li = rle.line_index(jb, k);
-        rb.run = rle.runs.data() + rle.line_runs[li];
-        rb.end = rle.runs.data() + rle.line_runs[li + 1];
-        line_spans(rb.run, rb.end, io, reach, u_lo, u_hi, spans.data() + na, &nb);
-      }
-      if (na + nb == 0) continue;
-      ra.voxels = rb.voxels = rle.voxels.data();
-      ra.transparent = rb.transparent = &transparent;
-      // Union of the two sorted span lists (A at [0, na), B at [na, na+nb)),
-      // merged by begin and coalesced as it goes: no allocation, one pass.
-      const Span* sa = spans.data();
-      const Span* sb = spans.data() + na;
-      const Span* const ea = sa + na;
-      const Span* const eb = sb + nb;
-      while (sa < ea || sb < eb) {
-        const Span* take = (sb == eb || (sa < ea && sa->begin <= sb->begin)) ? sa++ : sb++;
-        int b = take->begin, e = take->end;
-        while (true) {  // absorb every span that starts inside [b, e)
-          if (sa < ea && sa->begin <= e) e = std::max(e, (sa++)->end);
-          else if (sb < eb && sb->begin <= e) e = std::max(e, (sb++)->end);
-          else break;
-        }
-        // Composite pixels [b, e), skipping opaque ones. Each step reads the
-        // voxels i = u - io of both lines; the i-1 values are carried over
-        // from the previous step, so every voxel is fetched once per row.
-        int u = b;
-        while (true) {
-          int open = find_open(links, u - u_lo) + u_lo;
-          skipped += open - u;
-          u = open;
-          if (u >= e) break;
-          int i = u - io;  // voxel i feeds u with weight (1-fu), voxel i-1 with fu
-          int stride_a, stride_b, until_a, until_b, dummy_stride, dummy_until;
-          sample_t<C> al = fetch(*ra.at(i - 1, &dummy_stride, &dummy_until));
-          sample_t<C> bl = fetch(*rb.at(i - 1, &dummy_stride, &dummy_until));
-          const Voxel* pa = ra.at(i, &stride_a, &until_a);
-          const Voxel* pb = rb.at(i, &stride_b, &until_b);
-          bool restart = false;
-          while (true) {
-            // Segment [u, seg_end): both line pointers advance by fixed strides.
-            const int seg_end = std::min(e, std::min(until_a, until_b) + io);
-            for (; u < seg_end; ++u, ++i, pa += stride_a, pb += stride_b) {
-              if (links[u - u_lo] != u - u_lo) {
-                // Opaque: jump to the next open pixel. Inside the segment the
-                // pointers move by stride; the carried i-1 values are re-read
-                // (u2-1 >= u lies in the same run or gap, so pa - stride is valid).
-                const int u2 = find_open(links, u - u_lo) + u_lo;
-                skipped += u2 - u;
-                if (u2 >= seg_end) {  // past this segment: set the lines up afresh
-                  u = u2;
-                  restart = true;
-                  break;
-                }
-                const int d = u2 - u;
-                u = u2;
-                i += d;
-                pa += d * stride_a;
-                pb += d * stride_b;
-                al = fetch(*(pa - stride_a));
-                bl = fetch(*(pb - stride_b));
-              }
-              const sample_t<C> ar = fetch(*pa), br = fetch(*pb);
-              const sample_t<C> sample = w_al * al + w_ar * ar + w_bl * bl + w_br * br;
-              al = ar;
-              bl = br;
-              // Branch-free over: a zero sample leaves the pixel bit-identical
-              // (x + 0 = x), and a data-dependent branch here mispredicts on
-              // noisy semi-transparent data.
-              float* px = row + size_t(u - u_lo) * C;
-              sample_t<C> acc = load_sample<C>(px);
-              acc += (1.0f - acc[C - 1]) * sample;  // over: I += (1 - I_alpha) S
-              store_sample<C>(px, acc);
-              composited += sample[C - 1] > 0.0f;
-              if (acc[C - 1] >= ert) links[u - u_lo] = u - u_lo + 1;  // now opaque: link past it
+      if (v + 1 < row_hi) fetch_for(v + 1, c);
+      const int na = fv > 0 ? a->n_pixels : 0, nb = b->n_pixels;
+      if (na + nb > 0) {
+        if (!row_open(v)) {
+          skipped += width;  // the whole row is opaque already
+        } else {
+          float* row = img.row(v - v_lo);
+          uint64_t* open = img.open_row(v - v_lo);
+          // Union of the two sorted span lists, merged by begin and coalesced.
+          const Span* sa = a->pixels.data();
+          const Span* sb = b->pixels.data();
+          const Span* const ea = sa + na;
+          const Span* const eb = sb + nb;
+          while (sa < ea || sb < eb) {
+            const Span* take = (sb == eb || (sa < ea && sa->begin <= sb->begin)) ? sa++ : sb++;
+            int s0 = take->begin, s1 = take->end;
+            while (true) {  // absorb every span that starts inside [s0, s1)
+              if (sa < ea && sa->begin <= s1) s1 = std::max(s1, (sa++)->end);
+              else if (sb < eb && sb->begin <= s1) s1 = std::max(s1, (sb++)->end);
+              else break;
             }
-            if (restart || u >= e) break;
-            // A run boundary: refresh the pointer of the line(s) that crossed it.
-            if (i >= until_a) pa = ra.at(i, &stride_a, &until_a);
-            if (i >= until_b) pb = rb.at(i, &stride_b, &until_b);
+            composite_span<C>(row, open, width, a->slots, b->slots, s0, s1, blk, &skipped);
           }
         }
       }
+      clear_line<C>(a);
+      FetchedLine* done = a;
+      a = b;
+      b = c;
+      c = done;
     }
+    clear_line<C>(a);
+    clear_line<C>(b);
   }
   if (stats) {
+    uint64_t composited = 0;
+    for (int l = 0; l < P; ++l) composited += uint64_t(-int64_t(blk.composited[l]));
     stats->voxels_composited += composited;
     stats->opaque_skipped += skipped;
   }

@@ -4,10 +4,11 @@
 // last. It may be a window [u0, u0+width) x [v0, v0+height) of the full
 // intermediate image (a rank's part); coordinates passed in are global.
 //
-// Opaque-pixel skipping (Lacroute & Levoy sec. 4.2): each row keeps links
-// next_open[u] to the next pixel at or after u that is not yet opaque; a pixel
-// that turns opaque links to u+1, and lookups compress the path, so runs of
-// opaque pixels are jumped in near-constant time.
+// Opaque-pixel skipping (Lacroute & Levoy sec. 4.2): each row keeps one bit
+// per pixel, set while the pixel is open (not yet opaque). The next open
+// pixel, the end of an open stretch or whether a range holds any open pixel
+// are a few word scans (64 pixels a word) with no pointer chasing, and a
+// block of pixels reads its open mask with one shift.
 #pragma once
 
 #include <cstdint>
@@ -21,7 +22,12 @@ struct IntermediateImage {
   int width = 0, height = 0;           // window size in pixels
   int channels = 4;                    // 2 (grey) or 4 (rgb), alpha last
   std::vector<float> pixels;           // width*height*channels, premultiplied
-  std::vector<int32_t> next_open;      // per row width+1 links (local u), last is the sentinel
+  std::vector<uint64_t> open_bits;     // per row open_words(): bit x set = local pixel x open; bit `width` is
+                                       // always set (a sentinel: scans stop there), bits past it clear
+
+  // Words per row: pixels [0, width] and one more word, so any pixel's word
+  // and the one after it can be read together.
+  int open_words() const { return (width + 64) / 64 + 1; }
 
   void reset(int u0_, int v0_, int w, int h, int ch) {
     u0 = u0_;
@@ -30,24 +36,49 @@ struct IntermediateImage {
     height = h;
     channels = ch;
     pixels.assign(size_t(w) * h * ch, 0.0f);  // reuses capacity: no allocation per frame once sized
-    next_open.resize(size_t(w + 1) * h);
+    const int nw = open_words();
+    open_bits.assign(size_t(nw) * h, 0);
     for (int r = 0; r < h; ++r) {
-      int32_t* row = &next_open[size_t(r) * (w + 1)];
-      for (int u = 0; u <= w; ++u) row[u] = u;
+      uint64_t* bits = open_row(r);
+      for (int i = 0; i < (w + 1) / 64; ++i) bits[i] = ~uint64_t(0);
+      bits[(w + 1) / 64] = (uint64_t(1) << ((w + 1) % 64)) - 1;  // pixels up to the sentinel
     }
   }
   float* row(int v_local) { return &pixels[size_t(v_local) * width * channels]; }
   const float* row(int v_local) const { return &pixels[size_t(v_local) * width * channels]; }
-  int32_t* links(int v_local) { return &next_open[size_t(v_local) * (width + 1)]; }
+  uint64_t* open_row(int v_local) { return &open_bits[size_t(v_local) * open_words()]; }
+  const uint64_t* open_row(int v_local) const { return &open_bits[size_t(v_local) * open_words()]; }
+
+  bool is_open(int v_local, int x) const { return (open_row(v_local)[x >> 6] >> (x & 63)) & 1; }
+  // Marks pixel x (0 <= x < width) open or opaque.
+  void set_open(int v_local, int x, bool open) {
+    uint64_t& word = open_row(v_local)[x >> 6];
+    const uint64_t bit = uint64_t(1) << (x & 63);
+    word = open ? (word | bit) : (word & ~bit);
+  }
 };
 
-// First non-opaque pixel at or after u in a row's links, with path halving.
-inline int32_t find_open(int32_t* links, int32_t u) {
-  while (links[u] != u) {
-    links[u] = links[links[u]];
-    u = links[u];
-  }
-  return u;
+// First set bit at or after position p (bits of `w`, 64 a word); the caller
+// guarantees one exists (for open rows: the sentinel at `width`).
+inline int next_set_bit(const uint64_t* w, int p) {
+  int i = p >> 6;
+  uint64_t word = w[i] & (~uint64_t(0) << (p & 63));
+  while (word == 0) word = w[++i];
+  return i * 64 + __builtin_ctzll(word);
+}
+
+// First clear bit at or after position p; the caller guarantees one exists
+// (for open rows: every bit past the sentinel).
+inline int next_clear_bit(const uint64_t* w, int p) {
+  int i = p >> 6;
+  uint64_t word = ~w[i] & (~uint64_t(0) << (p & 63));
+  while (word == 0) word = ~w[++i];
+  return i * 64 + __builtin_ctzll(word);
+}
+
+// First open pixel at or after x in a row (width when none).
+inline int first_open(const IntermediateImage& img, int v_local, int x) {
+  return next_set_bit(img.open_row(v_local), x);
 }
 
 }  // namespace sw

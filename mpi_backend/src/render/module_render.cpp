@@ -20,16 +20,14 @@ double ms_since(std::chrono::steady_clock::time_point t0) {
 
 bool contains_range(Range outer, Range inner) { return inner.empty() || (outer.lo <= inner.lo && inner.hi <= outer.hi); }
 
-// Linked as opaque: what the serial loop's links encode (composite.cpp).
+// Marked opaque: what the serial loop's open bits encode (composite.cpp).
 inline bool opaque(float alpha, float ert) { return alpha > 0.0f && alpha >= ert; }
 
-// Rebuilds the opaque-pixel links of one row from its alphas.
+// Rebuilds the opaque-pixel marks of one row from its alphas.
 void rebuild_links(IntermediateImage& img, int v_local, float ert) {
   const int C = img.channels;
   const float* px = img.row(v_local);
-  int32_t* links = img.links(v_local);
-  for (int x = 0; x < img.width; ++x) links[x] = opaque(px[size_t(x) * C + C - 1], ert) ? x + 1 : x;
-  links[img.width] = img.width;
+  for (int x = 0; x < img.width; ++x) img.set_open(v_local, x, !opaque(px[size_t(x) * C + C - 1], ert));
 }
 
 // Visits the pixels (local x, local y) of `cut` x `other` (global ranges along the
