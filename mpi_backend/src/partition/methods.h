@@ -39,6 +39,10 @@ Partition build_2d(const ViewFactorization& f, const PartitionOptions& o, const 
 // Sets final_lo/final_hi/owns_final of merge strips given in strip order.
 void assign_strip_ownership(const std::vector<Module*>& strips);
 
+// Appends one full-depth merge strip per interval [cuts[p], cuts[p+1]) as rank p
+// and assigns their final pixels (sheared and 1d differ only in the cuts).
+void add_merge_strips(Partition& part, const CutFrame& fr, const ColumnCost& cost, const std::vector<int>& cuts);
+
 // Gives the non-empty modules (in rank order) equal-width final tiles of the
 // intermediate image (over / binary_swap methods); empty modules own nothing.
 void assign_tiles(Partition& p);

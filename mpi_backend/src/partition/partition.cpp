@@ -27,6 +27,18 @@ const char* partition_case_name(PartitionCase c) {
   return "?";
 }
 
+void add_merge_strips(Partition& part, const CutFrame& fr, const ColumnCost& cost, const std::vector<int>& cuts) {
+  for (size_t p = 0; p + 1 < cuts.size(); ++p) {
+    Module m = strip_module(fr, cost, Range{cuts[p], cuts[p + 1]}, Range{0, fr.nk});
+    m.rank = static_cast<int>(p);
+    m.col = static_cast<int>(p);
+    part.modules.push_back(std::move(m));
+  }
+  std::vector<Module*> strips;
+  for (Module& m : part.modules) strips.push_back(&m);
+  assign_strip_ownership(strips);
+}
+
 void assign_strip_ownership(const std::vector<Module*>& strips) {
   std::vector<Range> r;
   std::vector<bool> active;

@@ -30,15 +30,7 @@ Partition build_1d(const ViewFactorization& f, const PartitionOptions& o, const 
   // Algorithm 1D-partition step 2: M = 2/P against tan(theta).
   part.pcase = classify_case(part.tan_theta, P);
   std::vector<int> b = strip_cuts(fr, cost, P, w);
-  for (int p = 0; p < P; ++p) {
-    Module m = strip_module(fr, cost, Range{b[p], b[p + 1]}, Range{0, fr.nk});
-    m.rank = p;
-    m.col = p;
-    part.modules.push_back(std::move(m));
-  }
-  std::vector<Module*> strips;
-  for (Module& m : part.modules) strips.push_back(&m);
-  assign_strip_ownership(strips);
+  add_merge_strips(part, fr, cost, b);
   return part;
 }
 

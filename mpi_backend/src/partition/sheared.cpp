@@ -14,15 +14,7 @@ Partition partition_sheared(const ViewFactorization& f, const PartitionOptions& 
   const int P = o.ranks;
   Partition part = partition_header("sheared", fr, Compositing::merge, Grid{1, P});
   std::vector<int> b = equal_width_cuts(fr.extent, P);
-  for (int p = 0; p < P; ++p) {
-    Module m = strip_module(fr, cost, Range{b[p], b[p + 1]}, Range{0, fr.nk});
-    m.rank = p;
-    m.col = p;
-    part.modules.push_back(std::move(m));
-  }
-  std::vector<Module*> strips;
-  for (Module& m : part.modules) strips.push_back(&m);
-  assign_strip_ownership(strips);
+  add_merge_strips(part, fr, cost, b);
   return part;
 }
 
