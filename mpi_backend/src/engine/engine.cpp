@@ -8,7 +8,11 @@
 
 #include "composite/compositor.h"
 #include "distribution/home_slab.h"
+#include "distribution/module_exchange.h"
+#include "distribution/replica.h"
+#include "engine/cost_projection.h"
 #include "partition/column_cost.h"
+#include "protocol/render_reply.h"
 #include "render/classification.h"
 #include "render/image_io.h"
 #include "render/module_render.h"
@@ -48,8 +52,23 @@ void collectively(Communicator& comm, const char* code, Fn fn) {
 
 }  // namespace
 
-// Voxel lines stored beyond a module's needs on each side (see render()).
+// Voxel lines stored beyond a module's needs on each side (distributed residency, see place_modules()).
 constexpr int kStoreMargin = 12;
+
+const char* residency_name(Residency r) {
+  switch (r) {
+    case Residency::automatic: return "auto";
+    case Residency::replicated: return "replicated";
+    case Residency::distributed: return "distributed";
+  }
+  return "auto";
+}
+
+Residency residency_from_name(const std::string& s) {
+  for (Residency r : {Residency::automatic, Residency::replicated, Residency::distributed})
+    if (s == residency_name(r)) return r;
+  throw std::invalid_argument("residency '" + s + "' is not one of auto, replicated, distributed");
+}
 
 std::string auto_method(int ranks, int n_cut) {
   // Eq. (13) Lin-Yang-Chung: P > (-1 + sqrt(1 + 4n)) / 2 ~ sqrt(n) stops 1-D scaling.
@@ -64,22 +83,68 @@ struct Engine::Dataset {
   Volume header;                          // dims, spacing, dtype, value_range (no voxels)
   ClassQuantizer quantizer;               // scalar -> class (global value range)
   HomeSlab home;                          // this rank's z-slab: classes + normals
-  ModuleStore store;                      // this rank's current module voxels
-  std::vector<StoreLayout> layouts;       // every rank's current module layout
+  std::unique_ptr<VolumeReplica> replica; // replicated residency: the whole volume and its encodings
+  ModuleStore store;                      // distributed residency: this rank's current module voxels
+  std::vector<StoreLayout> layouts;       // distributed residency: every rank's current module layout
+  ExchangeBuffers exchange;               // distributed residency: exchange scratch
   // Classification state.
   std::string classification_key;         // TF + shading + min opacity it was built for
   ClassificationTable table;              // classes -> opacity, colour
+  EncodingKey encoding_key;               // the same, as the replica's encodings are keyed
   CostProjections cost;                   // non-transparent projections (for balanced cuts)
   bool cost_valid = false;                // cost matches classification_key
-  ModuleRenderer renderer;                // this rank's module RLE, reused while nothing changed
+  ModuleRenderer renderer;                // module encoding: distributed residency, volume blocks, or
+                                          // while the replica's encoding of a new axis is not ready
   uint64_t table_version = 0;             // bumped with every classification change
   FrameTables frame;                      // per-view tables (buffers reused)
   IntermediateImage partial;              // this rank's partial intermediate image (buffers reused)
   CompositeContext compositing;           // compositor inputs, outputs and scratch (buffers reused)
+  Image final_image;                      // rank 0: the final image with its background (buffers reused)
+  std::vector<RankFrameStats> all_stats;  // rank 0: every rank's figures (buffers reused)
   uint64_t last_used = 0;                 // LRU clock
   double load_ms = 0;                     // time the load took
-  size_t bytes() const { return home.bytes() + store.bytes() + renderer.rle_bytes(); }
+  bool replicated() const { return replica != nullptr; }
+  size_t bytes() const {
+    return home.bytes() + store.bytes() + renderer.rle_bytes() + (replica ? replica->bytes() : 0);
+  }
 };
+
+// Frame Definition: what one render's stages hand each other on this rank.
+struct Engine::Frame {
+  Clock::time_point started;              // request start
+  bool shaded = false;                    // gradient shading on
+  RankFrameStats stats;                   // this rank's figures
+  std::string method;                     // the partition method that ran (auto resolved)
+  double encode_ms = 0;                   // rank 0: image encoding
+};
+
+namespace {
+
+// Decides where the data set's voxels live and builds the replica when it is
+// replicated. The decision depends only on the dims and the settings, so every
+// rank takes the same one.
+template <class DatasetT>
+void place_dataset(Communicator& comm, const EngineSettings& s, DatasetT& d) {
+  const size_t limit = s.memory_limit_bytes;
+  const size_t slab_max = size_t(home_slab(d.header.dims[2], comm.size(), 0).size() + 1) * d.header.dims[0] *
+                          d.header.dims[1] * 2 * sizeof(uint16_t);  // the largest home slab
+  // A replica holds three axis orders and, at worst, three encodings as large.
+  const size_t replica = 2 * VolumeReplica::bytes_for(d.header.dims);
+  const bool replicate = s.residency == Residency::replicated ||
+                         (s.residency == Residency::automatic && replica + slab_max <= limit);
+  if (replicate) {
+    d.replica = std::make_unique<VolumeReplica>(comm, d.home);
+    return;
+  }
+  if (slab_max > limit)
+    throw ProtocolError("bad_dataset", "dataset",
+                        "data set '" + d.name + "' needs " + std::to_string(slab_max >> 20) +
+                            " MiB per rank even distributed over " + std::to_string(comm.size()) +
+                            " ranks, above the memory limit of " + std::to_string(limit >> 20) +
+                            " MiB per rank (swpool --memory-limit-mb); add ranks or raise the limit");
+}
+
+}  // namespace
 
 Engine::Engine(Communicator& comm, EngineSettings settings)
     : comm_(comm), settings_(std::move(settings)), started_at_(now_s()) {}
@@ -137,6 +202,7 @@ Engine::Dataset& Engine::resident(const std::string& name) {
     ds->home.dims = ds->info.dims;
   }
   ds->layouts.assign(P, StoreLayout{});
+  place_dataset(comm_, settings_, *ds);
   ds->load_ms = ms_since(t0);
   ds->last_used = ++clock_;
   Dataset& ref = *ds;
@@ -194,7 +260,8 @@ Reply Engine::status(const Request& r) {
   nlohmann::json list = nlohmann::json::array();
   for (const auto& [name, d] : datasets_) {
     int64_t bytes = comm_.allreduce(static_cast<int64_t>(d->bytes()), ReduceOp::sum);
-    list.push_back({{"name", name}, {"dims", d->header.dims}, {"bytes", bytes}, {"load_ms", d->load_ms}});
+    list.push_back({{"name", name}, {"dims", d->header.dims}, {"bytes", bytes}, {"load_ms", d->load_ms},
+                    {"residency", d->replicated() ? "replicated" : "distributed"}});
   }
   out.header["datasets"] = list;
   out.header["requests_served"] = clock_;
@@ -203,120 +270,120 @@ Reply Engine::status(const Request& r) {
   return out;
 }
 
+void Engine::wait_background() {
+  for (auto& [name, d] : datasets_)
+    if (d->replica) d->replica->wait_background();
+}
+
+// A render is six stages; each is collective and reads what the previous ones left in `fr`.
 Reply Engine::render(const Request& r) {
-  auto t_start = Clock::now();
+  Frame fr;
+  fr.started = Clock::now();
   Dataset& d = resident(r.dataset);
-  const int P = comm_.size(), me = comm_.rank();
   const uint64_t bytes_before = comm_.bytes_sent();
-
-  // Classification: re-built only when the TF, shading or threshold changed.
-  const bool shaded = r.shading.value_or(r.tf.shading.enabled);
-  std::string key = transfer_function_to_json(r.tf).dump() + (shaded ? "|s" : "|u") + std::to_string(r.min_opacity);
-  if (key != d.classification_key) {
-    d.table = build_classification_table(r.tf, d.header, d.quantizer, shaded);
-    d.classification_key = key;
-    d.cost_valid = false;
-    ++d.table_version;
-  }
-
+  update_classification(d, r);
   const ViewFactorization f = factorize(image_from_voxel(r.view, d.header.dims, d.header.spacing), d.header.dims,
                                         d.header.spacing);
+  fr.shaded = r.shading.value_or(r.tf.shading.enabled);
+  std::string method;
+  const Partition part = plan_partition(d, r, f, &method);
+  place_modules(d, part, f, fr);
+  render_module(d, r, part, f, fr);
+  composite_frame(d, r, part, f, fr);
+  fr.stats.bytes_sent = static_cast<int64_t>(comm_.bytes_sent() - bytes_before);
+  fr.method = std::move(method);
+  return reply(d, r, part, f, fr);
+}
+
+// Stage 1: classification, re-built only when the TF, shading or threshold changed.
+void Engine::update_classification(Dataset& d, const Request& r) {
+  const bool shaded = r.shading.value_or(r.tf.shading.enabled);
+  std::string key = transfer_function_to_json(r.tf).dump() + (shaded ? "|s" : "|u") + std::to_string(r.min_opacity);
+  if (key == d.classification_key) return;
+  d.table = build_classification_table(r.tf, d.header, d.quantizer, shaded);
+  d.classification_key = std::move(key);
+  d.cost_valid = false;
+  ++d.table_version;
+  d.encoding_key = EncodingKey{d.table_version, d.table.alpha, r.min_opacity, shaded};
+}
+
+// Stage 2: the partition (with the cost projection for the work-balanced methods).
+Partition Engine::plan_partition(Dataset& d, const Request& r, const ViewFactorization& f, std::string* method) {
   PartitionOptions popt;
-  popt.ranks = P;
+  popt.ranks = comm_.size();
   popt.grid = r.grid;
-  std::string method = r.method;
-  if (method == "auto") method = auto_method(P, f.nj);
-  if (method.find("balanced") != std::string::npos) {
+  *method = r.method == "auto" ? auto_method(comm_.size(), f.nj) : r.method;
+  if (method->find("balanced") != std::string::npos) {
     if (!d.cost_valid) {
-      // Projections of the non-transparent mask: each rank sums its own slab, then all add up.
-      std::vector<uint8_t> mask(d.home.classes.size());
-      for (size_t n = 0; n < mask.size(); ++n) mask[n] = d.table.alpha[d.home.classes[n]] > r.min_opacity;
-      std::array<int, 3> slab_dims{d.header.dims[0], d.header.dims[1], d.home.range.size()};
-      CostProjections local = cost_projections(mask, slab_dims);
-      d.cost = CostProjections{};
-      d.cost.dims = d.header.dims;
-      const int nx = d.header.dims[0], ny = d.header.dims[1], nz = d.header.dims[2];
-      d.cost.along[0].assign(size_t(nz) * ny, 0);
-      d.cost.along[1].assign(size_t(nz) * nx, 0);
-      d.cost.along[2] = local.along[2];
-      d.cost.along[2].resize(size_t(ny) * nx, 0);
-      const int z0 = d.home.range.z_begin;
-      for (int z = 0; z < d.home.range.size(); ++z) {
-        std::copy_n(local.along[0].begin() + size_t(z) * ny, ny, d.cost.along[0].begin() + size_t(z + z0) * ny);
-        std::copy_n(local.along[1].begin() + size_t(z) * nx, nx, d.cost.along[1].begin() + size_t(z + z0) * nx);
-      }
-      for (auto& a : d.cost.along) comm_.allreduce(a.data(), static_cast<int>(a.size()), ReduceOp::sum);
-      d.cost.total = comm_.allreduce(local.total, ReduceOp::sum);
+      d.cost = gather_cost_projections(comm_, d.home, d.table.alpha, r.min_opacity);
       d.cost_valid = true;
     }
     popt.cost = &d.cost;
   }
-  Partition part;
   try {
-    part = make_partition(method, f, popt);
+    return make_partition(*method, f, popt);
   } catch (const std::invalid_argument& e) {
     throw ProtocolError("invalid_request", r.grid ? "grid" : "method", e.what());
   }
+}
 
-  // Repartition only when some rank's module needs a voxel it does not
-  // store; then store the new modules widened by a margin (hysteresis: an
-  // orbit's small steps then move nothing) and move only what changed.
-  auto t_rep = Clock::now();
-  bool changed = false;
-  for (int q = 0; q < P && !changed; ++q) changed = !covers(d.layouts[q], layout_of(part.modules[q], part, f));
-  std::vector<StoreLayout> next;
-  if (changed) {
-    next.reserve(P);
-    for (const Module& m : part.modules) next.push_back(layout_of(m, part, f, kStoreMargin));
-  }
-  uint64_t moved_local = 0;
-  if (changed) {
-    std::vector<std::vector<uint32_t>> out(P);
-    std::vector<size_t> send_counts(P, 0);
-    for (int q = 0; q < P; ++q) {
-      if (q == me) continue;
-      pack_for_rank(d.home, next[q], d.layouts[q], &out[q]);
-      send_counts[q] = out[q].size() * sizeof(uint32_t);
-    }
-    std::vector<uint8_t> send_buf;
-    for (int q = 0; q < P; ++q)
-      send_buf.insert(send_buf.end(), reinterpret_cast<const uint8_t*>(out[q].data()),
-                      reinterpret_cast<const uint8_t*>(out[q].data()) + send_counts[q]);
-    std::vector<uint8_t> recv_buf;
-    std::vector<size_t> recv_counts;
-    comm_.alltoallv(send_buf.data(), send_counts, recv_buf, recv_counts);
-    std::vector<std::vector<uint32_t>> received(P);
-    size_t at = 0;
-    for (int q = 0; q < P; ++q) {
-      received[q].resize(recv_counts[q] / sizeof(uint32_t));
-      if (recv_counts[q]) std::memcpy(received[q].data(), recv_buf.data() + at, recv_counts[q]);
-      at += recv_counts[q];
-    }
-    for (size_t c : send_counts) moved_local += c;
-    d.store = assemble_store(next[me], d.home, d.store, P, received);
-    d.layouts = std::move(next);
-    // The module renderer's encoding stays valid: a voxel's class and normal do not
-    // depend on which store holds it, and it re-encodes by itself when the module
-    // needs lines its encoding lacks.
-  }
-  const double repartition_ms = ms_since(t_rep);
+// Stage 3: each rank gets the voxels of its module. A replica holds them all
+// already; the distributed residency exchanges what changed.
+void Engine::place_modules(Dataset& d, const Partition& part, const ViewFactorization& f, Frame& fr) {
+  if (d.replicated()) return;
+  auto t0 = Clock::now();
+  const ExchangeResult x = exchange_modules(comm_, d.home, part, f, kStoreMargin, d.layouts, d.store, d.exchange);
+  // The module renderer's encoding stays valid: a voxel's class and normal do not
+  // depend on which store holds it, and it re-encodes by itself when the module
+  // needs lines its encoding lacks.
+  fr.stats.repartitioned = x.repartitioned;
+  fr.stats.bytes_moved = static_cast<int64_t>(x.bytes_sent);
+  fr.stats.repartition_ms = ms_since(t0);
+}
 
-  // Render this rank's module, then composite.
-  ModuleVoxels voxels;
-  voxels.dims = d.header.dims;
-  voxels.line_source = d.store.line_source();
+// Stage 4: this rank's module into its partial intermediate image.
+void Engine::render_module(Dataset& d, const Request& r, const Partition& part, const ViewFactorization& f,
+                           Frame& fr) {
   ModuleRenderOptions mopt;
   mopt.ert_threshold = r.ert;
   mopt.min_opacity = r.min_opacity;
-  mopt.shading = shaded;
+  mopt.shading = fr.shaded;
   mopt.halo_margin = kStoreMargin;  // encode what is stored, so the encoding survives the same small steps
-  auto t_render = Clock::now();
+  auto t0 = Clock::now();
   build_frame_tables(d.table, f.sample_length, r.view.world_from_volume_rotation(), &d.frame);
   ModuleRenderStats mst;
-  d.renderer.render(f, part, me, voxels, d.table, d.table_version, d.frame, mopt, d.partial, &mst);
-  const double render_ms = ms_since(t_render);
-  const uint64_t composited_local = mst.voxels_composited;
+  const AnyRle* whole = nullptr;
+  if (d.replicated() && renders_from_whole_encoding(part)) {
+    whole = d.replica->encoding(f.axis_k, d.table_version);
+    // One rank renders the whole volume: encoding this axis whole is what it needs
+    // anyway. Several ranks each encode their module's lines (a 1/P share) and
+    // leave the whole axis to the background.
+    if (!whole && comm_.size() == 1) {
+      auto te = Clock::now();
+      whole = &d.replica->encode_now(f.axis_k, d.encoding_key);
+      fr.stats.encode_rle_ms = ms_since(te);
+      fr.stats.reencoded = 1;
+    }
+    d.replica->schedule_background(d.encoding_key);  // the other axes, on idle CPU time
+  }
+  if (whole) {
+    render_module_from(*whole, f, part, comm_.rank(), d.table, d.frame, mopt, d.partial, &mst);
+  } else {
+    ModuleVoxels voxels;
+    voxels.dims = d.header.dims;
+    voxels.line_source = d.replicated() ? d.replica->line_source(f.axis_k) : d.store.line_source();
+    d.renderer.render(f, part, comm_.rank(), voxels, d.table, d.table_version, d.frame, mopt, d.partial, &mst);
+    fr.stats.encode_rle_ms += mst.encode_ms;
+    fr.stats.reencoded = fr.stats.reencoded || mst.encoded;
+  }
+  fr.stats.render_ms = ms_since(t0);
+  fr.stats.voxels = part.modules[comm_.rank()].voxel_count;
+  fr.stats.voxels_composited = static_cast<int64_t>(mst.voxels_composited);
+}
 
+// Stage 5: the partial images into the final image on rank 0.
+void Engine::composite_frame(Dataset& d, const Request& r, const Partition& part, const ViewFactorization& f,
+                             Frame& fr) {
   CompositeContext& ctx = d.compositing;
   ctx.comm = &comm_;
   ctx.partition = &part;
@@ -329,58 +396,34 @@ Reply Engine::render(const Request& r) {
   } catch (const std::invalid_argument& e) {  // a strategy that cannot combine this partition
     throw ProtocolError("invalid_request", "compositing", std::string("compositing: ") + e.what());
   }
+  fr.stats.warp_ms = ctx.warp_ms;
+  fr.stats.composite_ms = ctx.composite_ms;
+}
 
-  // Per-rank figures to rank 0.
-  const uint64_t sent = comm_.bytes_sent() - bytes_before;
-  double mine[8] = {render_ms, ctx.warp_ms, ctx.composite_ms, repartition_ms,
-                    double(part.modules[me].voxel_count), double(composited_local), double(sent),
-                    double(moved_local)};
+// Stage 6: every rank's figures to rank 0, which encodes the image and builds the header.
+Reply Engine::reply(Dataset& d, const Request& r, const Partition& part, const ViewFactorization& f, Frame& fr) {
+  fr.stats.resident_bytes = static_cast<int64_t>(d.bytes());
   std::vector<uint8_t> all;
   std::vector<size_t> counts;
-  comm_.gatherv(mine, sizeof mine, 0, all, counts);
-  int64_t moved_total = comm_.allreduce(static_cast<int64_t>(moved_local), ReduceOp::sum);
-
+  comm_.gatherv(&fr.stats, sizeof fr.stats, 0, all, counts);
   Reply out;
-  if (me != 0) return out;
-  Image img = ctx.image;  // copy: ctx keeps its buffers for the next frame
-  if (r.background) composite_over_background(img, *r.background);
-  auto t_enc = Clock::now();
-  out.payload = encode_image(img, r.format, r.jpeg_quality);
-  const double encode_ms = ms_since(t_enc);
-
-  nlohmann::json ranks = nlohmann::json::array();
-  double max_render = 0, max_warp = 0, max_comp = 0, max_rep = 0;
-  uint64_t composited = 0;
-  for (int q = 0; q < P; ++q) {
-    const double* v = reinterpret_cast<const double*>(all.data()) + 8 * q;
-    ranks.push_back({{"rank", q}, {"render_ms", v[0]}, {"warp_ms", v[1]}, {"composite_ms", v[2]},
-                     {"repartition_ms", v[3]}, {"voxels", int64_t(v[4])}, {"voxels_composited", int64_t(v[5])},
-                     {"bytes_sent", int64_t(v[6])}});
-    max_render = std::max(max_render, v[0]);
-    max_warp = std::max(max_warp, v[1]);
-    max_comp = std::max(max_comp, v[2]);
-    max_rep = std::max(max_rep, v[3]);
-    composited += uint64_t(v[5]);
+  if (comm_.rank() != 0) return out;
+  d.all_stats.resize(comm_.size());
+  std::memcpy(d.all_stats.data(), all.data(), all.size());
+  const Image* img = &d.compositing.image;
+  if (r.background) {  // on a copy: the compositor keeps its image's buffers for the next frame
+    d.final_image = d.compositing.image;
+    composite_over_background(d.final_image, *r.background);
+    img = &d.final_image;
   }
-  out.header = ok_reply(r.id, r.type);
-  out.header["width"] = r.view.width;
-  out.header["height"] = r.view.height;
-  out.header["format"] = format_wire_name(r.format);
-  out.header["content_type"] = mime_type(r.format);
-  out.header["partition"] = {{"method", method},
-                             {"case", part.pcase == PartitionCase::none ? nlohmann::json(nullptr)
-                                                                        : nlohmann::json(int(part.pcase))},
-                             {"tan_theta", part.tan_theta},
-                             {"grid", {part.grid.rows, part.grid.cols}},
-                             {"cut_axis", cut_axis_name(part.cut_axis)},
-                             {"principal_axis", std::string(1, "xyz"[f.axis_k])}};
-  out.header["compositing"] = r.compositing;
-  out.header["repartitioned"] = changed;
-  out.header["bytes_moved"] = moved_total;
-  out.header["voxels_composited"] = composited;
-  out.header["timings_ms"] = {{"repartition", max_rep}, {"render", max_render}, {"warp", max_warp},
-                              {"composite", max_comp}, {"encode", encode_ms}, {"total", ms_since(t_start)}};
-  out.header["ranks"] = ranks;
+  auto t_enc = Clock::now();
+  out.payload = encode_image(*img, r.format, r.jpeg_quality);
+  FrameSummary s;
+  s.method = fr.method;
+  s.encode_ms = ms_since(t_enc);
+  s.residency = d.replicated() ? "replicated" : "distributed";
+  s.total_ms = ms_since(fr.started);
+  out.header = render_reply(r, part, f, d.all_stats, s);
   return out;
 }
 

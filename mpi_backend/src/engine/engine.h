@@ -21,10 +21,21 @@
 
 namespace sw {
 
+// Where a data set's classified voxels live (distribution/replica.h, module_store.h).
+enum class Residency {
+  automatic,    // replicated when the memory limit holds a replica (and its encodings), else distributed
+  replicated,   // every rank holds the whole classified volume in three axis orders: no repartition traffic
+  distributed,  // every rank holds its home slab plus its current module (widened by a margin)
+};
+const char* residency_name(Residency r);             // "auto" | "replicated" | "distributed"
+Residency residency_from_name(const std::string& s); // throws std::invalid_argument listing the names
+
 struct EngineSettings {
   DatasetCatalog catalog;                  // data set names -> files
   std::string cache_dir = "/tmp/shearwater-cache";  // decompressed gzip payloads
-  size_t memory_limit_bytes = size_t(8) << 30;      // resident data per rank before LRU eviction
+  size_t memory_limit_bytes = size_t(8) << 30;      // resident data per rank before LRU eviction; the
+                                                    // budget that decides the residency under `automatic`
+  Residency residency = Residency::automatic;       // request-independent: fixed when a data set loads
 };
 
 // Reply Definition: header (rank 0 only) and the image bytes.
@@ -44,10 +55,22 @@ class Engine {
   int rank() const;
   int ranks() const;
 
+  // Blocks until background work (encodings of the other principal axes) is
+  // done on this rank: for tests and benchmarks that want steady-state frames.
+  void wait_background();
+
  private:
   struct Dataset;
+  struct Frame;
   Dataset& resident(const std::string& name);  // loads if needed; may evict others
   Reply render(const Request& r);
+  // The stages of a render, in order (each collective).
+  void update_classification(Dataset& d, const Request& r);
+  Partition plan_partition(Dataset& d, const Request& r, const ViewFactorization& f, std::string* method);
+  void place_modules(Dataset& d, const Partition& part, const ViewFactorization& f, Frame& fr);
+  void render_module(Dataset& d, const Request& r, const Partition& part, const ViewFactorization& f, Frame& fr);
+  void composite_frame(Dataset& d, const Request& r, const Partition& part, const ViewFactorization& f, Frame& fr);
+  Reply reply(Dataset& d, const Request& r, const Partition& part, const ViewFactorization& f, Frame& fr);
   Reply status(const Request& r);
   void evict_over_limit(const std::string& keep);
 

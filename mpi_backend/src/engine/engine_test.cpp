@@ -37,21 +37,35 @@ struct Frame {
   std::vector<unsigned char> payload;
 };
 
+struct RunOptions {
+  Residency residency = Residency::automatic;  // where the voxels live
+  size_t memory_limit = size_t(1) << 33;       // per rank
+  bool settle = false;                         // wait for the background encodings after each request
+};
+
 // Runs the requests on P loopback ranks; returns rank 0's replies.
-std::vector<Frame> run_engine(int P, const std::string& dir, const std::vector<json>& requests,
-                              size_t memory_limit = size_t(1) << 33) {
+std::vector<Frame> run_engine(int P, const std::string& dir, const std::vector<json>& requests, RunOptions o = {}) {
   std::vector<Frame> frames(requests.size());
   run_loopback(P, [&](Communicator& comm) {
     EngineSettings s;
     s.catalog.dirs = {dir};
-    s.memory_limit_bytes = memory_limit;
+    s.memory_limit_bytes = o.memory_limit;
+    s.residency = o.residency;
     Engine engine(comm, s);
     for (size_t n = 0; n < requests.size(); ++n) {
       Reply r = engine.handle(parse_request(requests[n], P));
+      if (o.settle) engine.wait_background();
       if (comm.rank() == 0) frames[n] = {r.header, r.payload};
     }
   });
   return frames;
+}
+
+// Both residencies; the replicated one with its encodings settled (the whole-volume path) and not.
+const RunOptions kResidencies[] = {{Residency::distributed}, {Residency::replicated, size_t(1) << 33, true},
+                                   {Residency::replicated, size_t(1) << 33, false}};
+std::string label(const RunOptions& o) {
+  return std::string(residency_name(o.residency)) + (o.settle ? " settled" : "");
 }
 
 double max_diff(const std::vector<unsigned char>& a, const std::vector<unsigned char>& b) {
@@ -77,6 +91,7 @@ TEST(Engine, ParallelEqualsSerialOverAnOrbitForEveryMethod) {
   // and (per P) the 1-D case boundary tan(theta) = 2/P (shear along u = tan(azimuth)).
   for (const std::string method : {"1d", "sheared", "2d", "1d-balanced", "2d-balanced", "volume", "slice"}) {
     for (int P : {1, 2, 3, 4, 7, 8}) {
+     for (const RunOptions& mode : kResidencies) {
       std::vector<std::array<double, 2>> views = {{0, 0},   {20, 10}, {44, 10},   {45, 0},   {60, 15},
                                                   {90, 0},  {135, 45}, {170, 80}, {250, -30}};
       if (P >= 2) views.push_back({std::atan(2.0 / P) * 180 / M_PI, 0});
@@ -85,10 +100,10 @@ TEST(Engine, ParallelEqualsSerialOverAnOrbitForEveryMethod) {
         reqs.push_back({{"v", 1}, {"type", "render"}, {"id", reqs.size()}, {"dataset", "blobs"},
                         {"view", {{"azimuth", v[0]}, {"elevation", v[1]}}}, {"width", 40}, {"height", 36},
                         {"transfer_function", tf_json(tf)}, {"method", method}, {"format", "float"}});
-      std::vector<Frame> frames = run_engine(P, dir, reqs);
+      std::vector<Frame> frames = run_engine(P, dir, reqs, mode);
       const bool merge = method == "1d" || method == "sheared" || method == "1d-balanced";
       for (size_t n = 0; n < reqs.size(); ++n) {
-        SCOPED_TRACE(method + " P=" + std::to_string(P) + " az=" + std::to_string(views[n][0]) +
+        SCOPED_TRACE(method + " P=" + std::to_string(P) + " " + label(mode) + " az=" + std::to_string(views[n][0]) +
                      " el=" + std::to_string(views[n][1]));
         ASSERT_TRUE(frames[n].header["ok"].get<bool>()) << frames[n].header.dump();
         View v;
@@ -101,8 +116,86 @@ TEST(Engine, ParallelEqualsSerialOverAnOrbitForEveryMethod) {
         if (merge) EXPECT_EQ(d, 0.0) << "merge methods must be bitwise equal";
         else EXPECT_LE(d, 1e-5);
       }
+     }
     }
   }
+}
+
+// A user dragging: 1-degree steps across the 45-degree principal-axis switch,
+// then transfer-function edits on the way, in both residencies. Every frame
+// equals the serial renderer's bit for bit (merge method).
+TEST(Engine, OneDegreeOrbitAcrossAnAxisSwitchAndTransferFunctionEditsEqualSerial) {
+  Volume vol = test::make_blobs(31, 27, 17, {1, 1, 2});
+  vol.value_range = {0, 255};
+  const std::string dir = write_phantom(vol, "drag");
+  Volume loaded = load_volume(dir + "/drag.json");
+  Renderer serial(std::make_shared<Volume>(loaded));
+  std::vector<TransferFunction> tfs = {test::ramp_tf(true, true), test::ramp_tf(false, false),
+                                       test::ramp_tf(true, false)};
+  std::vector<json> reqs;
+  std::vector<std::pair<double, size_t>> views;  // azimuth, transfer function
+  // The spacing makes the z-to-x switch fall at atan(1/2) = 26.6 degrees.
+  for (int a = 20; a <= 34; ++a) views.push_back({double(a), size_t((a - 20) / 5)});
+  for (const auto& [az, t] : views)
+    reqs.push_back({{"v", 1}, {"type", "render"}, {"dataset", "drag"}, {"view", {{"azimuth", az}, {"elevation", 12}}},
+                    {"width", 48}, {"height", 40}, {"transfer_function", tf_json(tfs[t])}, {"method", "1d-balanced"},
+                    {"quality", {{"ert", 0.95}}}, {"format", "float"}});
+  for (int P : {1, 2, 3, 4, 7, 8}) {
+    for (const RunOptions& mode : kResidencies) {
+      std::vector<Frame> frames = run_engine(P, dir, reqs, mode);
+      for (size_t n = 0; n < reqs.size(); ++n) {
+        SCOPED_TRACE("P=" + std::to_string(P) + " " + label(mode) + " az=" + std::to_string(views[n].first));
+        ASSERT_TRUE(frames[n].header["ok"].get<bool>()) << frames[n].header.dump();
+        EXPECT_EQ(frames[n].header["residency"], residency_name(mode.residency));
+        serial.set_transfer_function(tfs[views[n].second]);
+        View v;
+        v.azimuth = views[n].first;
+        v.elevation = 12;
+        v.width = 48;
+        v.height = 40;
+        RenderOptions ro;
+        ro.ert_threshold = 0.95f;
+        EXPECT_EQ(max_diff(frames[n].payload, encode_image(serial.render(v, ro), ImageFormat::raw_float)), 0.0);
+        if (mode.residency == Residency::replicated) EXPECT_EQ(frames[n].header["bytes_moved"].get<int64_t>(), 0);
+      }
+      EXPECT_NE(frames.front().header["partition"]["principal_axis"], frames.back().header["partition"]["principal_axis"])
+          << "the orbit must cross a principal-axis switch";
+    }
+  }
+}
+
+TEST(Engine, ReplicatedResidencyMovesNoVoxelsAndReportsResidentBytes) {
+  Volume vol = test::make_blobs(24, 20, 16);
+  const std::string dir = write_phantom(vol, "rep");
+  json base = {{"v", 1}, {"type", "render"}, {"dataset", "rep"}, {"view", {{"azimuth", 10}}}, {"width", 32},
+               {"height", 32}, {"transfer_function", "linear-grey"}, {"method", "1d"}, {"format", "raw"}};
+  json turned = base;
+  turned["view"]["azimuth"] = 100;  // principal axis x
+  std::vector<Frame> f = run_engine(3, dir, {base, turned, base}, {Residency::automatic});
+  for (const Frame& x : f) {
+    ASSERT_TRUE(x.header["ok"].get<bool>()) << x.header.dump();
+    EXPECT_EQ(x.header["residency"], "replicated") << "a small data set under a large limit is replicated";
+    EXPECT_FALSE(x.header["repartitioned"].get<bool>());
+    EXPECT_EQ(x.header["bytes_moved"].get<int64_t>(), 0);
+    for (const json& r : x.header["ranks"]) EXPECT_GE(r["resident_bytes"].get<int64_t>(), int64_t(3 * 24 * 20 * 16 * 4));
+  }
+  EXPECT_EQ(f[2].payload, f[0].payload);
+}
+
+TEST(Engine, ResidencyFollowsTheMemoryLimitAndTooLargeIsAClearError) {
+  const std::string dir = write_phantom(test::make_blobs(20, 18, 16), "budget");
+  json render = {{"v", 1}, {"type", "render"}, {"dataset", "budget"}, {"width", 16}, {"height", 16}, {"format", "raw"}};
+  // A replica takes 3 orders x 4 bytes x 5760 voxels (plus as much for encodings); a slab 2 x 8 x 360 x 2 bytes.
+  std::vector<Frame> f = run_engine(2, dir, {render}, {Residency::automatic, 40000});
+  ASSERT_TRUE(f[0].header["ok"].get<bool>()) << f[0].header.dump();
+  EXPECT_EQ(f[0].header["residency"], "distributed") << "a budget below a replica keeps each rank to its share";
+  f = run_engine(2, dir, {render, render}, {Residency::automatic, 1000});
+  ASSERT_FALSE(f[0].header["ok"].get<bool>());
+  EXPECT_EQ(f[0].header["error"]["code"], "bad_dataset");
+  EXPECT_EQ(f[0].header["error"]["field"], "dataset");
+  EXPECT_NE(f[0].header["error"]["message"].get<std::string>().find("memory limit"), std::string::npos)
+      << f[0].header["error"]["message"];
+  EXPECT_FALSE(f[1].header["ok"].get<bool>()) << "the engine keeps serving, and refuses again";
 }
 
 TEST(Engine, SameCaseMovesNothingAndErrorsKeepServing) {
@@ -115,7 +208,7 @@ TEST(Engine, SameCaseMovesNothingAndErrorsKeepServing) {
   turned["view"]["azimuth"] = 100;  // principal axis x: repartition
   json bad = base;
   bad["dataset"] = "missing";
-  std::vector<Frame> f = run_engine(3, dir, {base, again, bad, turned, base});
+  std::vector<Frame> f = run_engine(3, dir, {base, again, bad, turned, base}, {Residency::distributed});
   EXPECT_TRUE(f[0].header["repartitioned"].get<bool>());
   EXPECT_GT(f[0].header["bytes_moved"].get<int64_t>(), 0);
   EXPECT_FALSE(f[1].header["repartitioned"].get<bool>()) << "same view, same case: nothing may move";
@@ -137,8 +230,9 @@ TEST(Engine, LeastRecentlyUsedDatasetIsEvictedOverTheMemoryLimit) {
     return json{{"v", 1}, {"type", "render"}, {"dataset", name}, {"width", 16}, {"height", 16}, {"format", "raw"}};
   };
   json status = {{"v", 1}, {"type", "status"}};
-  // A limit below one data set's size: only the one in use stays resident.
-  std::vector<Frame> f = run_engine(2, dir, {render("first"), status, render("second"), status, render("first")}, 1);
+  // A limit that holds one distributed data set but not two: only the one in use stays resident.
+  std::vector<Frame> f = run_engine(2, dir, {render("first"), status, render("second"), status, render("first")},
+                                    {Residency::distributed, 30000});
   ASSERT_TRUE(f[0].header["ok"].get<bool>());
   ASSERT_EQ(f[1].header["datasets"].size(), 1u);
   EXPECT_EQ(f[1].header["datasets"][0]["name"], "first");

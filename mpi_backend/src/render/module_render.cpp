@@ -7,6 +7,7 @@
 #include <cmath>
 #include <stdexcept>
 #include <string>
+#include <type_traits>
 
 #include "render/composite.h"
 
@@ -171,6 +172,39 @@ void ModuleRenderer::composite(const RleVolume<Voxel>& rle, const ViewFactorizat
   }
   st->voxels_composited = cs.voxels_composited;
   st->pixels_skipped_opaque = cs.opaque_skipped;
+}
+
+bool renders_from_whole_encoding(const Partition& part) { return part.compositing != Compositing::over; }
+
+void render_module_from(const AnyRle& whole, const ViewFactorization& f, const Partition& part, int rank,
+                        const ClassificationTable& table, const FrameTables& frame,
+                        const ModuleRenderOptions& options, IntermediateImage& out, ModuleRenderStats* stats) {
+  if (!renders_from_whole_encoding(part))
+    throw std::invalid_argument("render_module_from: volume blocks need their own encoding");
+  const Module& m = part.modules.at(rank);
+  ModuleRenderStats local;
+  if (m.empty || m.region_u.empty() || m.region_v.empty()) {
+    out.reset(0, 0, 0, 0, table.grey ? 2 : 4);  // no voxels, no pixels: no work
+  } else {
+    out.reset(m.region_u.lo, m.region_v.lo, m.region_u.size(), m.region_v.size(), table.grey ? 2 : 4);
+    auto t0 = std::chrono::steady_clock::now();
+    CompositeStats cs;
+    std::visit([&](const auto& rle) {
+      using R = std::decay_t<decltype(rle)>;
+      if constexpr (std::is_same_v<R, std::monostate>) {
+        throw std::invalid_argument("render_module_from: no encoding");
+      } else {
+        if (rle.axis_k != f.axis_k) throw std::invalid_argument("render_module_from: encoding of another axis");
+        composite_slices(rle, f, frame, options.ert_threshold, m.slices.lo, m.slices.hi, out, &cs);
+        local.rle_bytes = rle.bytes();
+        local.stored_voxels = rle.stored_voxels;
+      }
+    }, whole);
+    local.composite_ms = ms_since(t0);
+    local.voxels_composited = cs.voxels_composited;
+    local.pixels_skipped_opaque = cs.opaque_skipped;
+  }
+  if (stats) *stats = local;
 }
 
 void ModuleRenderer::render(const ViewFactorization& f, const Partition& part, int rank, const ModuleVoxels& voxels,

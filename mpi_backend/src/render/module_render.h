@@ -68,6 +68,17 @@ struct ModuleRenderStats {
   uint64_t stored_voxels = 0;          // voxels covered by the encoding (transparent or not)
 };
 
+// Replicated residency: module `rank` rendered straight from an encoding of the
+// whole volume along the view's principal axis. The window's pixels take the
+// module's slices exactly as from the module's own encoding (the halo lines it
+// would hold are simply there), so the result is the same bit for bit. Volume
+// blocks (Compositing::over) own their samples line by line and need their own
+// encoding (ModuleRenderer): renders_from_whole_encoding is false for them.
+bool renders_from_whole_encoding(const Partition& part);
+void render_module_from(const AnyRle& whole, const ViewFactorization& f, const Partition& part, int rank,
+                        const ClassificationTable& table, const FrameTables& frame,
+                        const ModuleRenderOptions& options, IntermediateImage& out, ModuleRenderStats* stats);
+
 // ModuleRenderer Definition: one rank's encoding cache and scratch, kept across frames.
 class ModuleRenderer {
  public:

@@ -9,6 +9,7 @@
 
 #include <cstdint>
 #include <functional>
+#include <variant>
 #include <vector>
 
 #include "render/classification.h"
@@ -59,6 +60,9 @@ struct RleVolume {
     return line_runs.size() * sizeof(uint32_t) + runs.size() * sizeof(Run) + voxels.size() * sizeof(Voxel);
   }
 };
+
+// An encoding of either record kind (none yet: monostate).
+using AnyRle = std::variant<std::monostate, RleVolume<VoxelUnshaded>, RleVolume<VoxelShaded>>;
 
 // Where the classified voxels of line (j, k) live when they are not one dense
 // x-fastest array (a rank's module storage): class of voxel i is cls[i * stride],

@@ -1,0 +1,40 @@
+// module_exchange.h: the distributed residency's repartition: rebuild every rank's module store
+// when the partition needs voxels a rank does not hold, moving only what changed.
+//
+// Repartition only when some rank's module needs a voxel it does not store;
+// then store the new modules widened by a margin (hysteresis: an orbit's small
+// steps then move nothing) and move only the voxels whose holder changed
+// (module_store.h: sender and receiver walk the receiver's new layout).
+#pragma once
+
+#include <cstdint>
+#include <vector>
+
+#include "comm/communicator.h"
+#include "distribution/module_store.h"
+
+namespace sw {
+
+// Scratch the exchange reuses from one repartition to the next.
+struct ExchangeBuffers {
+  std::vector<std::vector<uint32_t>> out;       // per destination rank: voxels to send
+  std::vector<size_t> send_counts;              // bytes per destination
+  std::vector<uint8_t> send;                    // the blocks back to back
+  std::vector<uint8_t> recv;                    // received blocks
+  std::vector<size_t> recv_counts;              // bytes per source
+  std::vector<std::vector<uint32_t>> received;  // per source rank: voxels received
+};
+
+// What one exchange did on this rank.
+struct ExchangeResult {
+  bool repartitioned = false;  // the stores were rebuilt (collective: the same on every rank)
+  uint64_t bytes_sent = 0;     // voxel bytes this rank sent
+};
+
+// Collective. `layouts` holds every rank's current store layout (updated);
+// `store` is this rank's store (rebuilt when a module needs unstored voxels).
+ExchangeResult exchange_modules(Communicator& comm, const HomeSlab& home, const Partition& part,
+                                const ViewFactorization& f, int margin, std::vector<StoreLayout>& layouts,
+                                ModuleStore& store, ExchangeBuffers& scratch);
+
+}  // namespace sw

@@ -1,0 +1,98 @@
+// replica.h: replicated residency: the whole classified volume on every rank, in the three
+// principal-axis orders, with their run-length encodings kept for the current classification.
+//
+// Why: a view that moves changes every rank's module a little, and an axis
+// switch changes it completely. In the distributed residency (module_store.h)
+// each change moves voxels between ranks and re-encodes the module (40-300 ms
+// measured). When the memory budget holds the whole volume on each rank, a
+// module is just a window on encodings the rank already has: repartitioning
+// costs nothing and the P ranks only split the compositing.
+//
+// Layout: for principal axis k (permutation i, j as in view/factorization.h),
+// voxel (i, j, k) is word (k * nj + j) * ni + i of `order[k]`, each word the
+// module store's record (class | normal << 16). Lines along i are contiguous
+// in every order, so encoding any axis is a linear scan (the x-fastest volume
+// walked along y or z strides through memory: 60 ms instead of 9 ms measured
+// on CThead).
+//
+// Encodings: the axis a frame needs is encoded at once by the caller
+// (encode_now), the other two by a background thread at SCHED_IDLE priority,
+// which runs only on otherwise idle CPU time (between frames, while the
+// server and client work), so that an axis switch finds its encoding ready
+// and costs no more than any other frame. A classification change makes the
+// old encodings stale; a background job for a stale classification is
+// dropped when it finishes.
+#pragma once
+
+#include <array>
+#include <condition_variable>
+#include <cstdint>
+#include <memory>
+#include <mutex>
+#include <thread>
+#include <vector>
+
+#include "comm/communicator.h"
+#include "distribution/home_slab.h"
+#include "render/rle.h"
+
+namespace sw {
+
+// The classification an encoding is built for (rle.h EncodeInput's inputs).
+struct EncodingKey {
+  uint64_t version = 0;           // classification version (bumped on every change)
+  std::vector<float> alpha;       // class -> opacity (a copy: the job outlives the caller's table)
+  float min_opacity = 0;          // opacity at or below this is transparent
+  bool shaded = false;            // VoxelShaded records (normals kept)
+};
+
+// VolumeReplica Definition
+class VolumeReplica {
+ public:
+  // Collective: every rank's home slab to every rank, then the three orders.
+  VolumeReplica(Communicator& comm, const HomeSlab& home);
+  ~VolumeReplica();
+  VolumeReplica(const VolumeReplica&) = delete;
+  VolumeReplica& operator=(const VolumeReplica&) = delete;
+
+  // Bytes a replica of a volume of `dims` takes before any encoding.
+  static size_t bytes_for(std::array<int, 3> dims);
+  size_t bytes() const;             // the orders plus the encodings held
+
+  std::array<int, 3> dims() const { return dims_; }
+  // Lines of the axis-k order (rle.h LineSource), for encoding a module's lines.
+  LineSource line_source(int axis_k) const;
+
+  // The encoding of axis k for classification `version`, or null while there
+  // is none (the pointer stays valid until the next encode_now or schedule call).
+  const AnyRle* encoding(int axis_k, uint64_t version) const;
+  // Encodes axis k now, on the calling thread, unless it is ready; waits for the
+  // background thread instead when that is encoding it for this classification.
+  const AnyRle& encode_now(int axis_k, const EncodingKey& key);
+  // Hands the axes not yet encoded for key.version to the background thread.
+  void schedule_background(const EncodingKey& key);
+  // Blocks until the background thread has nothing left (tests, benchmarks).
+  void wait_background() const;
+
+ private:
+  struct Slot {
+    uint64_t version = 0;           // classification the encoding is for (0: none)
+    bool busy = false;              // the background thread is encoding it
+    AnyRle rle;                     // the encoding
+  };
+  AnyRle encode_axis(int axis_k, const EncodingKey& key) const;
+  void background_loop();
+
+  std::array<int, 3> dims_{0, 0, 0};           // volume size x, y, z
+  std::array<std::vector<uint32_t>, 3> order_; // per principal axis: records in (k, j, i) order
+  mutable std::mutex mutex_;                   // guards slots_, job_, stop_
+  mutable std::condition_variable changed_;    // a slot or the job changed
+  std::array<Slot, 3> slots_;                  // per principal axis
+  std::unique_ptr<EncodingKey> job_;           // the classification the background thread should encode
+  bool working_ = false;                       // the background thread holds a job
+  uint64_t latest_ = 0;                        // newest classification version asked for
+  bool stop_ = false;                          // the destructor asks the thread to end
+  std::thread worker_;                         // background encoder
+};
+
+}  // namespace sw
