@@ -1,5 +1,9 @@
 # deps.py: what a route needs, as Annotated dependencies. A test overrides get_pool (or any
 # other) through app.dependency_overrides to inject a fake, slow or failing pool.
+#
+# The dependencies are `async def` on purpose: FastAPI runs a plain `def` dependency in the
+# thread pool, and a render needs four of them, so each POST /render paid four thread hops
+# (about 0.3 ms of its latency on 2 cores) to read attributes.
 from __future__ import annotations
 
 from typing import Annotated
@@ -16,32 +20,36 @@ from app.progress import ProgressTracker
 from app.services import Services
 
 
-def get_services(conn: HTTPConnection) -> Services:
+def _services(conn: HTTPConnection) -> Services:
     return conn.app.state.services
 
 
-def get_settings(conn: HTTPConnection) -> Settings:
-    return get_services(conn).settings
+async def get_services(conn: HTTPConnection) -> Services:
+    return _services(conn)
 
 
-def get_pool(conn: HTTPConnection) -> PoolService:
-    return get_services(conn).pool
+async def get_settings(conn: HTTPConnection) -> Settings:
+    return _services(conn).settings
 
 
-def get_catalog(conn: HTTPConnection) -> DatasetCatalog:
-    return get_services(conn).catalog
+async def get_pool(conn: HTTPConnection) -> PoolService:
+    return _services(conn).pool
 
 
-def get_loader(conn: HTTPConnection) -> DatasetLoader:
-    return get_services(conn).loader
+async def get_catalog(conn: HTTPConnection) -> DatasetCatalog:
+    return _services(conn).catalog
 
 
-def get_progress(conn: HTTPConnection) -> ProgressTracker:
-    return get_services(conn).progress
+async def get_loader(conn: HTTPConnection) -> DatasetLoader:
+    return _services(conn).loader
 
 
-def get_metrics(conn: HTTPConnection) -> Metrics:
-    return get_services(conn).metrics
+async def get_progress(conn: HTTPConnection) -> ProgressTracker:
+    return _services(conn).progress
+
+
+async def get_metrics(conn: HTTPConnection) -> Metrics:
+    return _services(conn).metrics
 
 
 ServicesDep = Annotated[Services, Depends(get_services)]

@@ -7,7 +7,7 @@ from typing import Annotated
 from fastapi import APIRouter, Query, Request
 from fastapi.responses import JSONResponse, Response
 
-from app.api.deps import CatalogDep, MetricsDep, PoolDep, SettingsDep
+from app.api.deps import PoolDep, ServicesDep
 from app.models import ErrorResponse, RenderJsonResponse, RenderRequest
 from app.render_service import render
 
@@ -26,15 +26,15 @@ ERRORS = {status: {"model": ErrorResponse} for status in (400, 404, 413, 422, 50
     summary="Render one frame",
 )
 async def render_frame(
-    body: RenderRequest, request: Request, pool: PoolDep, catalog: CatalogDep, settings: SettingsDep,
-    metrics: MetricsDep,
+    body: RenderRequest, request: Request, pool: PoolDep, services: ServicesDep,
     metadata: Annotated[bool, Query(description="answer JSON: the reply metadata and the image in base64")] = False,
 ) -> Response:
     """Renders `body` on the pool. The image comes with its Content-Type and a `Server-Timing`
     header (pool stages: repartition, render, warp, composite, encode, total; server: queue,
     pool round trip, server). `?metadata=true` (or `Accept: application/json`) returns the
     whole reply header as JSON instead, the image base64-encoded."""
-    result = await render(body, pool=pool, catalog=catalog, settings=settings, metrics=metrics)
+    # FastAPI solves each dependency at ~10 us a request; the pool stays one of its own (tests override it).
+    result = await render(body, pool=pool, catalog=services.catalog, settings=services.settings, metrics=services.metrics)
     headers = {"Server-Timing": result.server_timing, "Cache-Control": "no-store",
                "X-Image-Width": str(result.metadata.get("width", body.width)),
                "X-Image-Height": str(result.metadata.get("height", body.height))}
