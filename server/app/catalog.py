@@ -1,7 +1,9 @@
 # catalog.py: the data sets the pool can load: NAME.json sidecars (raw data) and NAME.nrrd files in the data folders.
 #
 # Scans are plain file-system work, so they run in a worker thread; the result is
-# cached for a moment because every render checks its data set name against it.
+# cached for a moment. Every render checks its data set name: `exists` answers that from
+# the last scan plus one stat of the file, so a render never waits for a rescan (which
+# reads every sidecar) unless the name is new.
 from __future__ import annotations
 
 import asyncio
@@ -47,10 +49,12 @@ class DatasetCatalog:
     def __init__(self, settings: Settings):
         self.settings = settings
         self._cache: tuple[float, dict[str, DatasetInfo]] | None = None
+        self._files: dict[str, Path] = {}  # name -> the sidecar or .nrrd file the last scan found
 
     def scan(self) -> dict[str, DatasetInfo]:
         """name -> info over every data folder; the first folder that has a name wins (as for the pool)."""
         found: dict[str, DatasetInfo] = {}
+        files: dict[str, Path] = {}
         for folder in self.settings.pool_data_dirs:
             origin = "uploaded" if folder == self.settings.upload_dir else "bundled"
             try:
@@ -77,7 +81,11 @@ class DatasetCatalog:
                     extra = _nrrd_info(path)
                     found[name] = DatasetInfo(name=name, format="nrrd", origin=origin, dims=extra.get("dims"),
                                               dtype=extra.get("dtype"), bytes=path.stat().st_size)
+                else:
+                    continue
+                files[name] = path
         self._cache = (time.monotonic(), found)
+        self._files = files
         return found
 
     async def all(self, fresh: bool = False) -> dict[str, DatasetInfo]:
@@ -90,6 +98,14 @@ class DatasetCatalog:
         if name not in found:  # maybe uploaded a moment ago
             found = await self.all(fresh=True)
         return found.get(name)
+
+    async def exists(self, name: str) -> bool:
+        """Whether `name` is a data set, for the per-render check: a name the last scan found whose file
+        is still there, without a rescan; anything else goes through find()."""
+        path = self._files.get(name)
+        if path is not None and path.is_file():
+            return True
+        return await self.find(name) is not None
 
     def invalidate(self) -> None:
         self._cache = None

@@ -49,7 +49,7 @@ async def check_request(req: RenderRequest, pool: PoolService, catalog: DatasetC
     if req.width * req.height > settings.max_pixels:
         raise ApiError(422, "invalid_request", f"width * height must be <= {settings.max_pixels} pixels "
                        f"(settings.max_pixels), got {req.width} * {req.height} = {req.width * req.height}", field="width")
-    if await catalog.find(req.dataset) is None:
+    if not await catalog.exists(req.dataset):
         raise ApiError(404, "not_found", f'unknown data set "{req.dataset}" (GET /datasets lists them)', field="dataset")
     if isinstance(req.transfer_function, str) and req.transfer_function not in PRESET_NAMES:
         raise ApiError(404, "not_found", unknown_preset_message(req.transfer_function), field="transfer_function")
