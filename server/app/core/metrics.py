@@ -1,6 +1,8 @@
 # metrics.py: the Prometheus metrics of one app instance (its own registry, so tests can build many apps).
 from __future__ import annotations
 
+from typing import Any
+
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
 
 STAGES = ("repartition", "render", "warp", "composite", "encode", "total")  # pool timings_ms keys
@@ -31,17 +33,27 @@ class Metrics:
         self.ws_clients = Gauge("shearwater_ws_clients", "open WebSocket viewers", registry=r)
         self.ws_coalesced = Counter("shearwater_ws_coalesced_updates", "view updates replaced by a newer one before rendering", registry=r)
         self.uploads = Counter("shearwater_uploads", "data set uploads by result", ["result"], registry=r)
+        self._children: dict[tuple, Any] = {}
+
+    def child(self, metric: Any, *labels: str) -> Any:
+        """metric.labels(*labels), remembered: labels() validates and locks on every call, and a render
+        records ten labelled values. A child is made on first use, as before, so /metrics lists the same."""
+        key = (id(metric), labels)
+        found = self._children.get(key)
+        if found is None:
+            found = self._children[key] = metric.labels(*labels)
+        return found
 
     def observe_render(self, source: str, quality: str, header: dict, queue_ms: float, round_trip_ms: float) -> None:
         """Records one successful render reply."""
-        self.renders.labels(source, quality).inc()
+        self.child(self.renders, source, quality).inc()
         timings = header.get("timings_ms") or {}
         for stage in STAGES:
             value = timings.get(stage)
             if isinstance(value, (int, float)) and value >= 0:
-                self.stage_latency.labels(stage).observe(value / 1000.0)
-        self.stage_latency.labels("queue").observe(queue_ms / 1000.0)
-        self.stage_latency.labels("round_trip").observe(round_trip_ms / 1000.0)
+                self.child(self.stage_latency, stage).observe(value / 1000.0)
+        self.child(self.stage_latency, "queue").observe(queue_ms / 1000.0)
+        self.child(self.stage_latency, "round_trip").observe(round_trip_ms / 1000.0)
         if header.get("repartitioned"):
             self.repartitions.inc()
         moved = header.get("bytes_moved")

@@ -31,5 +31,5 @@ class RequestMetricsMiddleware:
         finally:
             route = scope.get("route")
             path = getattr(route, "path", None) or ("static" if status < 400 else "unmatched")
-            self.metrics.requests.labels(path, scope["method"], str(status)).inc()
-            self.metrics.request_latency.labels(path).observe(time.perf_counter() - t0)
+            self.metrics.child(self.metrics.requests, path, scope["method"], str(status)).inc()
+            self.metrics.child(self.metrics.request_latency, path).observe(time.perf_counter() - t0)
