@@ -16,8 +16,9 @@ def main() -> int:
     url = f"http://{host}:{settings.port}/"
     print(f"Shearwater: open {url}  (API docs {url}docs; pool: {settings.ranks} ranks on "
           f"{', '.join(str(d) for d in settings.pool_data_dirs)})", flush=True)
+    # loop and http stay "auto": uvicorn[standard] brings uvloop and httptools, and "auto" picks them.
     uvicorn.run("app.main:app", host=settings.host, port=settings.port, log_level=settings.log_level,
-                ws_max_size=settings.ws_max_message_bytes)
+                access_log=settings.access_log, ws_max_size=settings.ws_max_message_bytes)
     return 0
 
 

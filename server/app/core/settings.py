@@ -38,6 +38,7 @@ class Settings(BaseSettings):
     host: str = "127.0.0.1"                 # interface uvicorn binds (never public unless asked)
     port: int = Field(8000, ge=1, le=65535)  # TCP port uvicorn binds
     log_level: str = "info"                  # uvicorn log level
+    access_log: bool = False                 # uvicorn's line per request: off, it cost ~0.1 ms of every render
 
     # --- data
     data_dirs: list[Path] = [Path("data")]          # folders of NAME.json / NAME.nrrd data sets, searched in order
