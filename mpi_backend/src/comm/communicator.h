@@ -14,14 +14,17 @@
 //   - bytes_sent() counts the payload bytes this rank handed over for delivery
 //     to other ranks (its own contribution to itself never counts): send and
 //     sendrecv n; gatherv n on a non-root; alltoallv the blocks for other ranks;
-//     broadcast n * (P - 1) on the root; allreduce 8 n when P > 1. Counts
+//     the broadcasts n * (P - 1) on the root; allreduce 8 n when P > 1. Counts
 //     exchanged internally (sizes before a gatherv) are not payload.
 #pragma once
 
 #include <cstddef>
 #include <cstdint>
 #include <memory>
+#include <string>
 #include <vector>
+
+#include "comm/idle_wait.h"
 
 namespace sw {
 
@@ -40,6 +43,10 @@ class Communicator {
   virtual void barrier() = 0;
   // The root's `bytes` replace every other rank's (resized to the root's size).
   virtual void broadcast(std::vector<uint8_t>& bytes, int root) = 0;
+  // broadcast whose other ranks wait for the root without spinning (see
+  // broadcast_idle): MPI tests a nonblocking broadcast every poll_us
+  // microseconds; loopback sleeps on its condition variable.
+  virtual void broadcast_without_spinning(std::vector<uint8_t>& bytes, int root, int poll_us) = 0;
   // Every rank contributes [data, data + n). On the root, `recv` receives the
   // contributions back to back in rank order and `counts[r]` their sizes;
   // elsewhere both are cleared.
@@ -64,6 +71,8 @@ class Communicator {
   // Sub-communicator of the ranks with the same color, ordered by (key, rank).
   // Collective over this communicator.
   virtual std::unique_ptr<Communicator> split(int color, int key) = 0;
+  // Name of the host this rank runs on (not collective).
+  virtual std::string host_name() const = 0;
 
   // Communicator Public Methods
   uint64_t bytes_sent() const { return bytes_sent_; }  // payload bytes sent so far (see above)
@@ -74,6 +83,26 @@ class Communicator {
   int64_t allreduce(int64_t v, ReduceOp op) {
     allreduce(&v, 1, op);
     return v;
+  }
+  // broadcast for a root that may be idle for a long time first (the pool
+  // waiting for its next request): the other ranks wait without burning CPU
+  // (comm/idle_wait.h). With a wake signal they block on it, and the plain
+  // broadcast that follows finds every rank already in it, so MPI's busy-poll
+  // lasts microseconds; without one, broadcast_without_spinning.
+  void broadcast_idle(std::vector<uint8_t>& bytes, int root, const IdleWait& idle) {
+    if (!idle.wake) return broadcast_without_spinning(bytes, root, idle.poll_us);
+    if (rank() == root) idle.wake->wake();
+    else idle.wake->wait();
+    broadcast(bytes, root);
+  }
+  // Collective: true on every rank when every rank runs on rank 0's host
+  // (what a node-local channel such as a Unix socket needs).
+  bool same_host() {
+    const std::string mine = host_name();
+    std::vector<uint8_t> root(mine.begin(), mine.end());  // rank 0's name, after the broadcast
+    broadcast(root, 0);
+    const int64_t same = std::string(root.begin(), root.end()) == mine;
+    return allreduce(same, ReduceOp::min) != 0;
   }
 
  protected:

@@ -12,6 +12,7 @@
 #include <stdexcept>
 #include <string>
 #include <thread>
+#include <unistd.h>
 
 namespace sw {
 
@@ -103,6 +104,12 @@ void LoopbackComm::broadcast(std::vector<uint8_t>& bytes, int root) {
   } else {
     take(bytes, root, kTagBroadcast);
   }
+}
+
+void LoopbackComm::broadcast_without_spinning(std::vector<uint8_t>& bytes, int root, int poll_us) {
+  // A loopback receive already sleeps on the mailbox's condition variable
+  // until the message is posted: nothing to poll.
+  broadcast(bytes, root);
 }
 
 void LoopbackComm::gatherv(const void* data, size_t n, int root, std::vector<uint8_t>& recv,
@@ -240,6 +247,12 @@ std::unique_ptr<Communicator> LoopbackComm::split(int color, int key) {
   }
   if (answer[0] < 0) return nullptr;  // negative color: not in any group
   return std::make_unique<LoopbackComm>(box_, answer[0], answer[1], answer[2]);
+}
+
+std::string LoopbackComm::host_name() const {
+  char name[256] = {};  // HOST_NAME_MAX is 64 on Linux
+  if (::gethostname(name, sizeof name - 1) != 0) return "localhost";
+  return name;
 }
 
 void run_loopback(int P, const std::function<void(Communicator&)>& body) {

@@ -28,6 +28,7 @@ class LoopbackComm final : public Communicator {
   int size() const override { return size_; }
   void barrier() override;
   void broadcast(std::vector<uint8_t>& bytes, int root) override;
+  void broadcast_without_spinning(std::vector<uint8_t>& bytes, int root, int poll_us) override;
   void gatherv(const void* data, size_t n, int root, std::vector<uint8_t>& recv, std::vector<size_t>& counts) override;
   void alltoallv(const void* send, const std::vector<size_t>& send_counts, std::vector<uint8_t>& recv,
                  std::vector<size_t>& recv_counts) override;
@@ -39,6 +40,7 @@ class LoopbackComm final : public Communicator {
   void allreduce(int64_t* values, int n, ReduceOp op) override;
   using Communicator::allreduce;  // the single-value forms
   std::unique_ptr<Communicator> split(int color, int key) override;
+  std::string host_name() const override;  // this machine's: every rank is a thread of this process
 
  private:
   void post(const void* data, size_t n, int dst, int tag);  // enqueue without counting bytes

@@ -92,6 +92,23 @@ TEST(Loopback, BytesSentCountsPayloadToOthers) {
   });
 }
 
+// The idle-friendly broadcast gives what broadcast gives, and counts the same bytes.
+TEST(Loopback, IdleBroadcastEqualsBroadcastAndRanksShareTheHost) {
+  for (int P : {1, 2, 3, 5}) {
+    run_loopback(P, [P](Communicator& c) {
+      for (int root = 0; root < P; ++root) {
+        const uint64_t before = c.bytes_sent();
+        std::vector<uint8_t> b = c.rank() == root ? pattern(root, 4, 40 + root) : std::vector<uint8_t>{7};
+        c.broadcast_idle(b, root, IdleWait{});
+        EXPECT_EQ(b, pattern(root, 4, 40 + root));
+        EXPECT_EQ(c.bytes_sent() - before, c.rank() == root ? uint64_t(40 + root) * (P - 1) : 0u);
+      }
+      EXPECT_FALSE(c.host_name().empty());
+      EXPECT_TRUE(c.same_host());
+    });
+  }
+}
+
 TEST(Loopback, SplitMakesIndependentSubCommunicators) {
   run_loopback(5, [](Communicator& c) {
     auto sub = c.split(c.rank() % 2, -c.rank());  // key reverses the order

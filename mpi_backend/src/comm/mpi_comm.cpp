@@ -4,10 +4,12 @@
 #include <mpi.h>
 
 #include <algorithm>
+#include <chrono>
 #include <climits>
 #include <cstring>
 #include <stdexcept>
 #include <string>
+#include <thread>
 
 namespace sw {
 
@@ -95,6 +97,14 @@ struct MpiComm::Impl {
     check(MPI_Waitall(static_cast<int>(requests.size()), requests.data(), MPI_STATUSES_IGNORE), "Waitall");
     requests.clear();
   }
+  // The root's n bytes (its size already broadcast) into every rank's `bytes`, in chunks.
+  void broadcast_payload(std::vector<uint8_t>& bytes, uint64_t n, int root) {
+    if (rank != root) bytes.resize(n);
+    for (size_t off = 0; off < n; off += chunk) {
+      const size_t len = std::min(size_t(n) - off, chunk);
+      check(MPI_Bcast(bytes.data() + off, static_cast<int>(len), MPI_BYTE, root, comm), "Bcast");
+    }
+  }
   // Receives one chunked message into `out` (resized), probing each chunk's size.
   void recv_chunks(std::vector<uint8_t>& out, int src, int tag, MPI_Comm c) {
     out.clear();
@@ -153,11 +163,25 @@ void MpiComm::broadcast(std::vector<uint8_t>& bytes, int root) {
   if (m.size == 1) return;
   uint64_t n = bytes.size();  // the root's size
   check(MPI_Bcast(&n, 1, MPI_UINT64_T, root, m.comm), "Bcast");
-  if (m.rank != root) bytes.resize(n);
-  for (size_t off = 0; off < n; off += m.chunk) {
-    const size_t len = std::min(size_t(n) - off, m.chunk);
-    check(MPI_Bcast(bytes.data() + off, static_cast<int>(len), MPI_BYTE, root, m.comm), "Bcast");
+  m.broadcast_payload(bytes, n, root);
+  if (m.rank == root) bytes_sent_ += n * uint64_t(m.size - 1);
+}
+
+void MpiComm::broadcast_without_spinning(std::vector<uint8_t>& bytes, int root, int poll_us) {
+  Impl& m = *impl_;
+  if (m.size == 1) return;
+  // Only the size waits (the root may be idle for long); a short sleep between
+  // tests keeps an idle rank at a few percent of a core. The payload follows
+  // at once, so its blocking broadcast spins for microseconds only.
+  uint64_t n = bytes.size();  // the root's size
+  MPI_Request size_sent;
+  check(MPI_Ibcast(&n, 1, MPI_UINT64_T, root, m.comm, &size_sent), "Ibcast");
+  for (int done = 0;;) {
+    check(MPI_Test(&size_sent, &done, MPI_STATUS_IGNORE), "Test");
+    if (done) break;
+    std::this_thread::sleep_for(std::chrono::microseconds(poll_us));
   }
+  m.broadcast_payload(bytes, n, root);
   if (m.rank == root) bytes_sent_ += n * uint64_t(m.size - 1);
 }
 
@@ -313,6 +337,13 @@ std::unique_ptr<Communicator> MpiComm::split(int color, int key) {
   auto impl = std::make_unique<Impl>(c);
   impl->chunk = impl_->chunk;  // the sub-communicator keeps the message limit
   return std::unique_ptr<Communicator>(new MpiComm(std::move(impl)));
+}
+
+std::string MpiComm::host_name() const {
+  char name[MPI_MAX_PROCESSOR_NAME] = {};
+  int len = 0;
+  check(MPI_Get_processor_name(name, &len), "Get_processor_name");
+  return std::string(name, len);
 }
 
 }  // namespace sw

@@ -43,6 +43,7 @@ class MpiComm final : public Communicator {
   int size() const override;
   void barrier() override;
   void broadcast(std::vector<uint8_t>& bytes, int root) override;
+  void broadcast_without_spinning(std::vector<uint8_t>& bytes, int root, int poll_us) override;
   void gatherv(const void* data, size_t n, int root, std::vector<uint8_t>& recv, std::vector<size_t>& counts) override;
   void alltoallv(const void* send, const std::vector<size_t>& send_counts, std::vector<uint8_t>& recv,
                  std::vector<size_t>& recv_counts) override;
@@ -54,6 +55,7 @@ class MpiComm final : public Communicator {
   void allreduce(int64_t* values, int n, ReduceOp op) override;
   using Communicator::allreduce;  // the single-value forms
   std::unique_ptr<Communicator> split(int color, int key) override;
+  std::string host_name() const override;  // MPI's processor name
 
   // Largest single MPI message (default kMpiChunkBytes; collectives switch to
   // their point-to-point fallback above min(this, INT_MAX) bytes). Every rank

@@ -1,9 +1,10 @@
 // mpi_comm_check.cpp: run under mpirun -np P. MpiComm must give what LoopbackComm gives, and the
 // compositors must reproduce the serial renderer across real processes.
 //
-// 1. A battery of collectives and point-to-point calls (broadcast, gatherv,
-//    alltoallv, sendrecv, send/recv, allreduce, split, bytes_sent) records a
-//    transcript of everything each rank received. Every MPI rank also runs the
+// 1. A battery of collectives and point-to-point calls (broadcast,
+//    broadcast_idle, same_host, gatherv, alltoallv, sendrecv, send/recv,
+//    allreduce, split, bytes_sent) records a transcript of everything each
+//    rank received. Every MPI rank also runs the
 //    battery on P loopback threads and compares its own rank's transcripts.
 //    The battery runs twice: with the default message limit and with a
 //    1000-byte limit, which forces the chunked point-to-point paths and the
@@ -58,6 +59,15 @@ std::vector<uint8_t> battery(Communicator& c) {
     c.broadcast(b, root);
     t.add(b);
   }
+  // the idle-friendly broadcast without a wake signal (MPI: the size by a
+  // polled nonblocking broadcast), from every root, sizes around the test limit
+  for (int root = 0; root < P; ++root) {
+    std::vector<uint8_t> b = me == root ? pattern(root, 2, 30 + 900 * root) : pattern(0, 0, 5);
+    c.broadcast_idle(b, root, IdleWait{nullptr, 50});
+    t.add(b);
+  }
+  // true under loopback; under mpirun too, since the tests run on one host
+  t.value(c.same_host());
   // gatherv to every root; some ranks contribute nothing
   for (int root = 0; root < P; ++root) {
     std::vector<uint8_t> mine = pattern(me, root, (me * 370 + root * 110) % 1300), all;
