@@ -25,5 +25,7 @@ void composite_over_background(Image& img, Vec3 background);
 // 8-bit straight-alpha RGBA (what PNG and the wire's raw format carry).
 // Rounds to nearest; premultiplied colour is divided by alpha first.
 std::vector<uint8_t> to_rgba8(const Image& img);
+// The same into out[0 .. 4 * pixels) (no allocation).
+void to_rgba8(const Image& img, uint8_t* out);
 
 }  // namespace sw

@@ -35,8 +35,9 @@ const char* mime_type(ImageFormat f) {
 
 std::vector<unsigned char> encode_image(const Image& img, ImageFormat format, int jpeg_quality) {
   if (format == ImageFormat::raw_rgba8) {
-    std::vector<uint8_t> px = to_rgba8(img);
-    return std::vector<unsigned char>(px.begin(), px.end());
+    std::vector<unsigned char> out(img.rgba.size());
+    to_rgba8(img, out.data());
+    return out;
   }
   if (format == ImageFormat::raw_float) {
     std::vector<unsigned char> out(img.rgba.size() * sizeof(float));
