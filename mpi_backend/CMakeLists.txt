@@ -26,7 +26,7 @@ find_package(CLI11 CONFIG REQUIRED)
 pkg_check_modules(OIIO REQUIRED IMPORTED_TARGET OpenImageIO)
 find_package(GTest REQUIRED)
 
-# One library per layer; the layers below pool/ never include MPI or ZeroMQ.
+# One library per layer; swcore never includes MPI or ZeroMQ (comm/mpi_comm.cpp and pool/zmq_*.cpp are the edge).
 # Sources are picked up by directory; *_test.cpp files are the unit tests beside them.
 function(sw_sources out)
   set(files)
@@ -39,9 +39,10 @@ function(sw_sources out)
 endfunction()
 
 # Source folders of swcore (a plain variable: every build compiles all of them).
-set(SW_CORE_DIRS view render partition composite comm protocol distribution engine)
+set(SW_CORE_DIRS view render partition composite comm protocol distribution engine pool)
 sw_sources(CORE_SOURCES ${SW_CORE_DIRS})
 list(FILTER CORE_SOURCES EXCLUDE REGEX "/comm/mpi_comm\\.cpp$")  # MPI code lives in swmpi only
+list(FILTER CORE_SOURCES EXCLUDE REGEX "/pool/zmq_[^/]*\\.cpp$")  # ZeroMQ code lives in swpool only
 add_library(swcore STATIC ${CORE_SOURCES})
 target_include_directories(swcore PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src)
 target_link_libraries(swcore PUBLIC nlohmann_json::nlohmann_json ZLIB::ZLIB PkgConfig::OIIO)
@@ -87,10 +88,12 @@ if(VOLPACK_LIB AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/bench/bench_volpack.cpp)
   target_link_libraries(bench_volpack PRIVATE swcore CLI11::CLI11 ${VOLPACK_LIB})
 endif()
 
-# The rank pool: the engine (in swcore, Communicator only) behind the MPI + ZeroMQ edge.
+# The rank pool: the engine and the serve loop (in swcore, Communicator only) behind the
+# MPI + ZeroMQ edge (pool/zmq_*.cpp: the client socket and the idle ranks' wake-up signal).
 find_package(cppzmq QUIET)
 if(TARGET swmpi AND cppzmq_FOUND)
-  add_executable(swpool src/cmd/swpool.cpp src/pool/pool_loop.cpp)
+  file(GLOB POOL_ZMQ_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/pool/zmq_*.cpp)
+  add_executable(swpool src/cmd/swpool.cpp ${POOL_ZMQ_SOURCES})
   target_link_libraries(swpool PRIVATE swcore swmpi cppzmq CLI11::CLI11)
 endif()
 # swrender --method renders through the engine under mpirun.

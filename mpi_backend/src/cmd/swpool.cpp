@@ -6,32 +6,52 @@
 #include "comm/mpi_comm.h"
 #include "engine/engine.h"
 #include "pool/pool_loop.h"
+#include "pool/zmq_request_source.h"
+#include "pool/zmq_wake_signal.h"
 
 int main(int argc, char** argv) {
   sw::MpiSession mpi(&argc, &argv);
   CLI::App app{"swpool: persistent shear-warp rank pool; rank 0 serves the wire protocol (proto/README.md) over ZeroMQ"};
   sw::PoolOptions opt;
+  std::string endpoint = "ipc:///tmp/shearwater-pool.sock";  // ZeroMQ endpoint rank 0 binds
   sw::EngineSettings settings;
   std::vector<std::string> dirs;
   double memory_limit_mb = 8192;
-  app.add_option("--endpoint", opt.endpoint, "ZeroMQ endpoint rank 0 binds (ipc://... or tcp://127.0.0.1:PORT)")
+  app.add_option("--endpoint", endpoint, "ZeroMQ endpoint rank 0 binds (ipc://... or tcp://127.0.0.1:PORT)")
       ->capture_default_str();
   app.add_option("--data-dir", dirs, "folder of data sets (NAME.json + raw, or NAME.nrrd); repeatable")->required();
   app.add_option("--cache-dir", settings.cache_dir, "folder for decompressed gzip payloads")->capture_default_str();
   app.add_option("--memory-limit-mb", memory_limit_mb, "resident data per rank before least-recently-used eviction")
       ->check(CLI::Range(1.0, 1e7))
       ->capture_default_str();
-  app.add_option("--idle-sleep-us", opt.idle_sleep_us, "sleep between MPI tests while idle (latency vs idle CPU)")
+  std::string residency = "auto";
+  app.add_option("--residency", residency,
+                 "where voxels live: replicated (every rank holds the whole classified volume; no repartition "
+                 "traffic), distributed (each rank its slab plus its module), auto (replicated when the memory "
+                 "limit holds it)")
+      ->check(CLI::IsMember({"auto", "replicated", "distributed"}))
+      ->capture_default_str();
+  app.add_option("--idle-sleep-us", opt.idle.poll_us, "sleep between MPI tests while idle (latency vs idle CPU)")
       ->check(CLI::Range(10, 100000))
       ->capture_default_str();
   CLI11_PARSE(app, argc, argv);
   settings.catalog.dirs = dirs;
+  settings.residency = sw::residency_from_name(residency);
   settings.memory_limit_bytes = static_cast<size_t>(memory_limit_mb * 1024 * 1024);
   opt.catalog = &settings.catalog;
   try {
     auto comm = sw::MpiComm::world();
     sw::Engine engine(*comm, settings);
-    return sw::run_pool(engine, opt);
+    zmq::context_t zmq_context(1);
+    std::unique_ptr<sw::WakeSignal> wake = sw::make_zmq_wake_signal(*comm, zmq_context);
+    opt.idle.wake = wake.get();
+    std::unique_ptr<sw::ZmqRequestSource> clients;  // rank 0's client socket
+    if (comm->rank() == 0) {
+      clients = std::make_unique<sw::ZmqRequestSource>(zmq_context, endpoint);
+      std::fprintf(stderr, "swpool: %d ranks serving on %s\n", comm->size(), endpoint.c_str());
+    }
+    sw::serve_requests(*comm, [&engine](const sw::Request& r) { return engine.handle(r); }, clients.get(), opt);
+    return 0;
   } catch (const std::exception& e) {
     std::fprintf(stderr, "swpool: fatal: %s\n", e.what());
     return 1;

@@ -1,21 +1,32 @@
-// pool_loop.h: the serve loop of swpool (ZeroMQ ROUTER on rank 0, MPI broadcast of requests).
+// pool_loop.h: the rank pool's serve loop: rank 0 receives, every rank handles, rank 0 replies.
+//
+// Written against Communicator and RequestSource only (no MPI, no ZeroMQ), so
+// it runs on loopback threads in its tests; swpool plugs in MpiComm, a ZeroMQ
+// ROUTER source and a ZeroMQ wake-up signal (cmd/swpool.cpp).
 #pragma once
 
-#include <string>
+#include <functional>
 
+#include "comm/communicator.h"
+#include "engine/engine.h"
+#include "pool/request_source.h"
 #include "protocol/dataset_catalog.h"
 
 namespace sw {
 
-class Engine;
+// Collective: every rank handles every broadcast request, in the same order; rank 0's reply is sent.
+using RequestHandler = std::function<Reply(const Request&)>;
 
 struct PoolOptions {
-  std::string endpoint = "ipc:///tmp/shearwater-pool.sock";  // ZeroMQ endpoint rank 0 binds
-  const DatasetCatalog* catalog = nullptr;                    // for rank 0's early not_found replies
-  int idle_sleep_us = 500;                                     // sleep between MPI_Test calls while idle
+  const DatasetCatalog* catalog = nullptr;  // rank 0 answers unknown data sets itself (null: no check)
+  IdleWait idle;                            // how ranks wait for the next request (comm/idle_wait.h)
 };
 
-// Serves requests until a shutdown request. Every rank calls it.
-int run_pool(Engine& engine, const PoolOptions& options);
+// Serves requests until a shutdown request, which is handled, answered and
+// ends the loop on every rank. Every rank calls it; `source` is used on rank 0
+// only (the others may pass null). Pings and requests rank 0 refuses (bad
+// header, unknown data set) are answered by rank 0 alone: the other ranks
+// stay asleep.
+void serve_requests(Communicator& comm, const RequestHandler& handle, RequestSource* source, const PoolOptions& options);
 
 }  // namespace sw
