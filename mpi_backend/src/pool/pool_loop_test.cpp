@@ -1,0 +1,349 @@
+// pool_loop_test.cpp: the serve loop on loopback ranks: order, pings, refused requests, shutdown, idle wake-up.
+//
+// Rank 0 reads from an in-memory request source; the handler stands in for
+// the engine and logs which rank handled which request. Every test runs at
+// P = 1..4, both with a wake-up signal (the stand-in for swpool's ZeroMQ
+// PUB/SUB, which counts how often rank 0 woke the others) and with the
+// communicator's own idle wait.
+#include "pool/pool_loop.h"
+
+#include <gtest/gtest.h>
+
+#include <chrono>
+#include <condition_variable>
+#include <ctime>
+#include <deque>
+#include <exception>
+#include <mutex>
+#include <stdexcept>
+#include <thread>
+
+#include "comm/loopback_comm.h"
+#include "test_paths.h"
+
+namespace sw {
+namespace {
+
+using namespace std::chrono_literals;
+
+constexpr auto kPatience = 10s;  // longest wait for anything before a test fails instead of hanging
+
+// MemoryClients Definition: requests queued by the test, replies recorded in the order they were sent.
+class MemoryClients final : public RequestSource {
+ public:
+  struct Answer {
+    std::string client;                 // who the reply went to
+    nlohmann::json header;              // reply header
+    std::vector<unsigned char> payload; // reply payload
+  };
+
+  void send(const std::string& client, const nlohmann::json& header) { send(client, header.dump()); }
+  void send(const std::string& client, const std::string& header) {
+    std::lock_guard<std::mutex> lock(mu_);
+    requests_.push_back({client, header});
+    cv_.notify_all();
+  }
+  void receive(std::string& header, Envelope& from) override {
+    std::unique_lock<std::mutex> lock(mu_);
+    if (!cv_.wait_for(lock, kPatience, [&] { return !requests_.empty(); }))
+      throw std::runtime_error("MemoryClients: no request arrived");
+    from.routing = {requests_.front().first};
+    header = requests_.front().second;
+    requests_.pop_front();
+  }
+  void reply(const Envelope& to, const nlohmann::json& header, const std::vector<unsigned char>& payload) override {
+    std::lock_guard<std::mutex> lock(mu_);
+    answers_.push_back({to.routing.at(0), header, payload});
+    cv_.notify_all();
+  }
+  // The replies so far, once there are n of them (or kPatience has passed).
+  std::vector<Answer> wait_for_answers(size_t n) {
+    std::unique_lock<std::mutex> lock(mu_);
+    cv_.wait_for(lock, kPatience, [&] { return answers_.size() >= n; });
+    return answers_;
+  }
+  std::vector<Answer> answers() { return wait_for_answers(0); }
+  size_t unread() {
+    std::lock_guard<std::mutex> lock(mu_);
+    return requests_.size();
+  }
+
+ private:
+  std::mutex mu_;                                           // guards both queues
+  std::condition_variable cv_;                              // a request or a reply arrived
+  std::deque<std::pair<std::string, std::string>> requests_;  // (client, header) not yet received
+  std::vector<Answer> answers_;                             // replies sent
+};
+
+// WakeBoard Definition: the wake-ups rank 0 raised; each rank's BoardWake waits for the next one it has not seen
+// (what a ZeroMQ SUB socket does with the PUB's messages).
+struct WakeBoard {
+  std::mutex mu;                // guards raised
+  std::condition_variable cv;   // signalled on every wake-up
+  int raised = 0;               // wake-ups so far
+};
+
+class BoardWake final : public WakeSignal {
+ public:
+  explicit BoardWake(WakeBoard& board) : board_(board) {}
+  void wake() override {
+    std::lock_guard<std::mutex> lock(board_.mu);
+    ++board_.raised;
+    board_.cv.notify_all();
+  }
+  void wait() override {
+    std::unique_lock<std::mutex> lock(board_.mu);
+    if (!board_.cv.wait_for(lock, kPatience, [&] { return board_.raised > seen_; }))
+      throw std::runtime_error("BoardWake: never woken");
+    ++seen_;
+  }
+
+ private:
+  WakeBoard& board_;
+  int seen_ = 0;  // wake-ups this rank has consumed
+};
+
+// HandlerLog Definition: per rank, the request ids its handler saw, in call order.
+struct HandlerLog {
+  std::mutex mu;                              // guards everything below
+  std::condition_variable cv;                 // signalled on every call
+  std::vector<std::vector<std::string>> ids;  // per rank: ids handled, in order
+  explicit HandlerLog(int P) : ids(P) {}
+  void add(int rank, const std::string& id) {
+    std::lock_guard<std::mutex> lock(mu);
+    ids[rank].push_back(id);
+    cv.notify_all();
+  }
+  std::vector<std::string> of(int rank) {
+    std::lock_guard<std::mutex> lock(mu);
+    return ids[rank];
+  }
+  // Waits (at most kPatience) until every rank has handled n requests: rank 0
+  // replies as soon as it is done, the others may still be handling.
+  void wait_until_each_handled(size_t n) {
+    std::unique_lock<std::mutex> lock(mu);
+    cv.wait_for(lock, kPatience, [&] {
+      for (const auto& v : ids)
+        if (v.size() < n) return false;
+      return true;
+    });
+  }
+};
+
+// A request id as the handler log keeps it: strings as they are, anything else as JSON.
+std::string id_text(const nlohmann::json& id) { return id.is_string() ? id.get<std::string>() : id.dump(); }
+
+double thread_cpu_seconds() {
+  timespec t{};
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &t);
+  return double(t.tv_sec) + 1e-9 * double(t.tv_nsec);
+}
+
+// PoolRun Definition: P loopback ranks serving `clients` on a thread of their own, until shutdown.
+struct PoolRun {
+  int P;                                      // ranks
+  bool with_wake;                             // a wake-up signal (else the communicator's own idle wait)
+  MemoryClients clients;                      // rank 0's request source
+  WakeBoard board;                            // wake-ups raised (with_wake only)
+  HandlerLog log{P};                          // handler calls
+  DatasetCatalog catalog{{test::source_dir() + "/data"}};  // knows "cthead"
+  std::vector<double> idle_cpu = std::vector<double>(P, -1);  // per rank: CPU seconds until its first handler call
+  std::thread thread;                         // runs the ranks
+  std::exception_ptr failure;                 // what run_loopback threw
+
+  PoolRun(int ranks, bool wake) : P(ranks), with_wake(wake) {}
+  ~PoolRun() {
+    if (thread.joinable()) thread.join();
+  }
+
+  void start() {
+    thread = std::thread([this] {
+      try {
+        run_loopback(P, [this](Communicator& comm) { serve(comm); });
+      } catch (...) {
+        failure = std::current_exception();
+      }
+    });
+  }
+  // Waits for every rank to return; rethrows a rank's failure.
+  void join() {
+    thread.join();
+    if (failure) std::rethrow_exception(failure);
+  }
+
+ private:
+  void serve(Communicator& comm) {
+    const int rank = comm.rank();
+    const double cpu_at_start = thread_cpu_seconds();
+    BoardWake wake(board);  // this rank's end of the wake-up channel
+    PoolOptions opt;
+    opt.catalog = &catalog;
+    if (with_wake) opt.idle.wake = &wake;
+    // Stands in for Engine::handle: every rank answers, only rank 0's reply is sent.
+    auto handle = [&](const Request& r) {
+      if (idle_cpu[rank] < 0) idle_cpu[rank] = thread_cpu_seconds() - cpu_at_start;  // read after log.add
+      const std::string id = id_text(r.id);
+      log.add(rank, id);
+      Reply reply;
+      reply.header = ok_reply(r.id, r.type);
+      reply.header["answered_by"] = rank;
+      reply.payload.assign(id.begin(), id.end());
+      return reply;
+    };
+    serve_requests(comm, handle, rank == 0 ? &clients : nullptr, opt);
+  }
+};
+
+nlohmann::json request(const std::string& type, const nlohmann::json& id) { return {{"v", 1}, {"type", type}, {"id", id}}; }
+nlohmann::json load(const std::string& id, const std::string& dataset) {
+  nlohmann::json r = request("load", id);
+  r["dataset"] = dataset;
+  return r;
+}
+
+// Runs `body` for every P and both idle waits, with a label for failures.
+template <class Body>
+void for_every_pool(Body body) {
+  for (bool with_wake : {true, false})
+    for (int P : {1, 2, 3, 4}) {
+      SCOPED_TRACE("P=" + std::to_string(P) + (with_wake ? " wake signal" : " communicator wait"));
+      body(P, with_wake);
+    }
+}
+
+TEST(PoolLoop, ServesRequestsInArrivalOrder) {
+  for_every_pool([](int P, bool with_wake) {
+    PoolRun pool(P, with_wake);
+    const std::vector<std::string> ids = {"a", "b", "c", "d", "e"};
+    pool.clients.send("client-1", request("status", "a"));
+    pool.clients.send("client-2", load("b", "cthead"));
+    pool.clients.send("client-1", request("status", "c"));
+    pool.clients.send("client-3", load("d", "cthead"));
+    pool.clients.send("client-2", request("shutdown", "e"));
+    pool.start();
+    pool.join();
+    for (int r = 0; r < P; ++r) EXPECT_EQ(pool.log.of(r), ids) << "rank " << r;
+    const auto answers = pool.clients.answers();
+    ASSERT_EQ(answers.size(), ids.size());
+    const std::vector<std::string> to = {"client-1", "client-2", "client-1", "client-3", "client-2"};
+    for (size_t n = 0; n < ids.size(); ++n) {
+      EXPECT_EQ(answers[n].header["id"], ids[n]);
+      EXPECT_EQ(answers[n].header["ok"], true);
+      EXPECT_EQ(answers[n].header["answered_by"], 0);  // rank 0's reply, not another rank's
+      EXPECT_EQ(answers[n].client, to[n]);
+      EXPECT_EQ(std::string(answers[n].payload.begin(), answers[n].payload.end()), ids[n]);
+    }
+    if (with_wake) {
+      EXPECT_EQ(pool.board.raised, int(ids.size()));
+    }
+  });
+}
+
+TEST(PoolLoop, PingIsAnsweredByRankZeroAlone) {
+  for_every_pool([](int P, bool with_wake) {
+    PoolRun pool(P, with_wake);
+    pool.clients.send("c", request("ping", 7));
+    pool.clients.send("c", request("status", "s"));
+    pool.clients.send("c", request("ping", "p"));
+    pool.clients.send("c", request("shutdown", "z"));
+    pool.start();
+    pool.join();
+    for (int r = 0; r < P; ++r) EXPECT_EQ(pool.log.of(r), (std::vector<std::string>{"s", "z"})) << "rank " << r;
+    const auto answers = pool.clients.answers();
+    ASSERT_EQ(answers.size(), 4u);
+    for (int n : {0, 2}) {
+      EXPECT_EQ(answers[n].header["ok"], true);
+      EXPECT_EQ(answers[n].header["type"], "ping");
+      EXPECT_EQ(answers[n].header["ranks"], P);
+      EXPECT_FALSE(answers[n].header.contains("answered_by"));  // the handler never saw it
+      EXPECT_TRUE(answers[n].payload.empty());
+    }
+    EXPECT_EQ(answers[0].header["id"], 7);
+    EXPECT_EQ(answers[1].header["id"], "s");
+    EXPECT_EQ(answers[2].header["id"], "p");
+    EXPECT_EQ(answers[3].header["id"], "z");
+    if (with_wake) {
+      EXPECT_EQ(pool.board.raised, 2);  // the pings woke nobody
+    }
+  });
+}
+
+TEST(PoolLoop, RefusedRequestsGetErrorRepliesAndServingGoesOn) {
+  for_every_pool([](int P, bool with_wake) {
+    PoolRun pool(P, with_wake);
+    pool.clients.send("c", std::string("{not json"));
+    pool.clients.send("c", load("u", "no_such_volume"));
+    pool.clients.send("c", request("status", "s"));
+    pool.clients.send("c", request("teleport", "t"));
+    pool.clients.send("c", load("w", "../cthead"));
+    pool.clients.send("c", request("shutdown", "z"));
+    pool.start();
+    pool.join();
+    for (int r = 0; r < P; ++r) EXPECT_EQ(pool.log.of(r), (std::vector<std::string>{"s", "z"})) << "rank " << r;
+    const auto answers = pool.clients.answers();
+    ASSERT_EQ(answers.size(), 6u);
+    struct Refusal {
+      size_t answer;             // index in the replies
+      nlohmann::json id;         // echoed id (null when the header does not parse)
+      const char* code;          // error code
+      nlohmann::json field;      // offending field (null: the header as a whole)
+    };
+    for (const Refusal& e : {Refusal{0, nullptr, "invalid_request", nullptr}, Refusal{1, "u", "not_found", "dataset"},
+                             Refusal{3, "t", "invalid_request", "type"}, Refusal{4, "w", "invalid_request", "dataset"}}) {
+      const nlohmann::json& h = answers[e.answer].header;
+      SCOPED_TRACE(h.dump());
+      EXPECT_EQ(h["ok"], false);
+      EXPECT_EQ(h["id"], e.id);
+      EXPECT_EQ(h["error"]["code"], e.code);
+      EXPECT_EQ(h["error"]["field"], e.field);
+    }
+    EXPECT_EQ(answers[2].header["id"], "s");
+    EXPECT_EQ(answers[2].header["ok"], true);
+    EXPECT_EQ(answers[5].header["id"], "z");
+    if (with_wake) {
+      EXPECT_EQ(pool.board.raised, 2);  // refusals woke nobody
+    }
+  });
+}
+
+TEST(PoolLoop, ShutdownStopsEveryRank) {
+  for_every_pool([](int P, bool with_wake) {
+    PoolRun pool(P, with_wake);
+    pool.clients.send("c", request("shutdown", "z"));
+    pool.clients.send("c", request("status", "after"));
+    pool.start();
+    pool.join();  // returns only when every rank has left the loop
+    for (int r = 0; r < P; ++r) EXPECT_EQ(pool.log.of(r), (std::vector<std::string>{"z"})) << "rank " << r;
+    const auto answers = pool.clients.answers();
+    ASSERT_EQ(answers.size(), 1u);
+    EXPECT_EQ(answers[0].header["type"], "shutdown");
+    EXPECT_EQ(pool.clients.unread(), 1u);  // the request after shutdown was never read
+  });
+}
+
+TEST(PoolLoop, IdleRanksSleepUntilARequestArrives) {
+  constexpr auto kIdle = 300ms;         // how long the pool sits without requests
+  constexpr double kIdleCpuLimit = 0.05;  // CPU seconds a rank may use meanwhile (spinning would use ~0.3)
+  for_every_pool([&](int P, bool with_wake) {
+    PoolRun pool(P, with_wake);
+    pool.start();
+    std::this_thread::sleep_for(kIdle);
+    for (int r = 0; r < P; ++r) EXPECT_TRUE(pool.log.of(r).empty()) << "rank " << r << " ran before any request";
+    pool.clients.send("c", request("status", "first"));
+    const auto answers = pool.clients.wait_for_answers(1);
+    ASSERT_EQ(answers.size(), 1u);
+    EXPECT_EQ(answers[0].header["id"], "first");
+    pool.log.wait_until_each_handled(1);
+    for (int r = 0; r < P; ++r) {
+      EXPECT_EQ(pool.log.of(r), (std::vector<std::string>{"first"})) << "rank " << r;
+      EXPECT_GE(pool.idle_cpu[r], 0.0) << "rank " << r;
+      EXPECT_LT(pool.idle_cpu[r], kIdleCpuLimit) << "rank " << r << " used CPU while idle";
+    }
+    pool.clients.send("c", request("shutdown", "z"));
+    pool.join();
+    EXPECT_EQ(pool.clients.answers().size(), 2u);
+  });
+}
+
+}  // namespace
+}  // namespace sw
