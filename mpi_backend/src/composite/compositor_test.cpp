@@ -234,9 +234,16 @@ TEST_P(EveryMethod, MrBrainMatchesSerial) {
   }
 }
 
+// The methods whose images are the serial renderer's bit for bit: disjoint
+// full-depth strips, and the 2d ones on the one-row grids the paper's Ph gives
+// at P = 2 and 5 here. slice and volume composite with `over` (within 1e-6).
+const std::vector<std::string> kExactMergeMethods = {"sheared", "1d", "1d-balanced", "2d", "2d-balanced"};
+
+class MergeMethod : public ::testing::TestWithParam<std::string> {};
+
 // Early termination and an opacity threshold change nothing per pixel for the
 // merge methods: each strip composites exactly the serial pixels' slices.
-TEST_P(EveryMethod, MergeMethodsStayExactWithEarlyTermination) {
+TEST_P(MergeMethod, MergeMethodsStayExactWithEarlyTermination) {
   const std::string method = GetParam();
   const Scene& scene = *phantom_scenes()[1];
   RenderOptions ro;
@@ -249,8 +256,10 @@ TEST_P(EveryMethod, MergeMethodsStayExactWithEarlyTermination) {
     Image serial = test::serial_image(scene, v, ro);
     for (int P : {2, 5}) {
       Frame fr = test::make_frame(scene, v, method, P);
-      if (!test::merges_exactly(fr.partition)) continue;
+      ASSERT_TRUE(test::merges_exactly(fr.partition)) << method << " P=" << P << " grid " << fr.partition.grid.rows
+                                                      << "x" << fr.partition.grid.cols;
       FrameResult res = run_frame(scene, fr, P, mo);
+      ASSERT_FALSE(res.names.empty()) << method << " P=" << P << ": no strategy ran";
       for (size_t i = 0; i < res.names.size(); ++i)
         EXPECT_TRUE(test::bit_equal(res.images[i], serial)) << method << " P=" << P << " " << res.names[i];
     }
@@ -258,6 +267,8 @@ TEST_P(EveryMethod, MergeMethodsStayExactWithEarlyTermination) {
 }
 
 INSTANTIATE_TEST_SUITE_P(Compositor, EveryMethod, ::testing::ValuesIn(partition_method_names()),
+                         [](const ::testing::TestParamInfo<std::string>& i) { return sanitize(i.param); });
+INSTANTIATE_TEST_SUITE_P(Compositor, MergeMethod, ::testing::ValuesIn(kExactMergeMethods),
                          [](const ::testing::TestParamInfo<std::string>& i) { return sanitize(i.param); });
 
 // A 3 x 3 x 3 volume at P = 8: most modules are empty; they render nothing, send nothing.
