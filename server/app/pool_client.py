@@ -127,15 +127,18 @@ class PoolClient:
         except Exception as e:  # socket closed under us
             self._pending.pop(request_id, None)
             raise PoolUnavailable(f"cannot send to the pool: {e}") from e
+        # asyncio.timeout around the future itself, not wait_for(shield(...)): one timer instead of a timer,
+        # a waiter and a shield future per request. A future cancelled by the timeout counts as given up
+        # (done), so its late reply is dropped as before.
         try:
-            reply = await asyncio.wait_for(asyncio.shield(entry.future), timeout_s)
-        except asyncio.TimeoutError:
+            async with asyncio.timeout(timeout_s):
+                return await entry.future
+        except TimeoutError:
             entry.future = None  # the reply, when it comes, is dropped
             raise PoolTimeout(f"the pool did not answer the {entry.kind} request within {timeout_s:g} s") from None
         except asyncio.CancelledError:
             entry.future = None
             raise
-        return reply
 
     def stuck(self, now: float | None = None) -> str | None:
         """Why the pool looks stuck, or None: the request it is serving has run over its budget."""
