@@ -61,9 +61,11 @@ async def check_request(req: RenderRequest, pool: PoolService, catalog: DatasetC
 
 
 async def render(req: RenderRequest, *, pool: PoolService, catalog: DatasetCatalog, settings: Settings,
-                 metrics: Metrics, source: str = "http") -> RenderResult:
-    """Renders one frame; raises ApiError (4xx, 5xx, 503 with Retry-After) on every failure."""
-    t0 = time.perf_counter()
+                 metrics: Metrics, source: str = "http", started: float | None = None) -> RenderResult:
+    """Renders one frame; raises ApiError (4xx, 5xx, 503 with Retry-After) on every failure.
+    `started` (perf_counter) is when the request reached the server, so that `server` in Server-Timing
+    covers body parsing and validation too; by default, now."""
+    t0 = time.perf_counter() if started is None else started
     await check_request(req, pool, catalog, settings)
     header = req.to_wire(request_id="")
     header.pop("id")  # the pool client numbers its requests

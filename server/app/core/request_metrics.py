@@ -7,6 +7,8 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app.core.metrics import Metrics
 
+SCOPE_T0 = "shearwater.t0"  # perf_counter() when the request reached the app: Server-Timing `server` starts here
+
 
 class RequestMetricsMiddleware:
     def __init__(self, app: ASGIApp, metrics: Metrics) -> None:
@@ -17,7 +19,7 @@ class RequestMetricsMiddleware:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
-        t0 = time.perf_counter()
+        t0 = scope[SCOPE_T0] = time.perf_counter()
         status = 500
 
         async def send_status(message: Message) -> None:

@@ -8,6 +8,7 @@ from fastapi import APIRouter, Query, Request
 from fastapi.responses import JSONResponse, Response
 
 from app.api.deps import PoolDep, ServicesDep
+from app.core.request_metrics import SCOPE_T0
 from app.models import ErrorResponse, RenderJsonResponse, RenderRequest
 from app.render_service import render
 
@@ -34,7 +35,8 @@ async def render_frame(
     pool round trip, server). `?metadata=true` (or `Accept: application/json`) returns the
     whole reply header as JSON instead, the image base64-encoded."""
     # FastAPI solves each dependency at ~10 us a request; the pool stays one of its own (tests override it).
-    result = await render(body, pool=pool, catalog=services.catalog, settings=services.settings, metrics=services.metrics)
+    result = await render(body, pool=pool, catalog=services.catalog, settings=services.settings, metrics=services.metrics,
+                          started=request.scope.get(SCOPE_T0))
     headers = {"Server-Timing": result.server_timing, "Cache-Control": "no-store",
                "X-Image-Width": str(result.metadata.get("width", body.width)),
                "X-Image-Height": str(result.metadata.get("height", body.height))}
