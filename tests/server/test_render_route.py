@@ -14,6 +14,8 @@ from PIL import Image
 
 from app.api.deps import get_pool
 from app.main import create_app
+from app.models import RenderRequest
+from app.render_service import render
 from tests.conftest import PROTO, FakePool, test_settings
 
 GOOD = {"dataset": "cthead", "view": {"azimuth": 30, "elevation": 20}, "width": 64, "height": 48,
@@ -226,3 +228,36 @@ async def test_slow_renders_do_not_block_the_server(tmp_path):
     assert all(r.status_code == 200 for r in results)
     assert health.status_code == 200 and health_s < 0.6
     assert total < 1.2  # 5 x 0.3 s in sequence would be 1.5 s
+
+
+def test_the_dataset_check_does_not_rescan_and_sees_a_removed_file(client, tmp_path, monkeypatch):
+    """A render of a known name costs one stat, not a scan of the data folders; a sidecar removed
+    since the last scan is a 404 at once."""
+    vol = bytes(8 * 6 * 4)
+    sidecar = {"file": "x.raw", "dims": [8, 6, 4], "dtype": "uint8", "endianness": "little", "spacing": [1, 1, 1]}
+    r = client.post("/datasets", data={"name": "tiny"}, files={"file": ("tiny.raw", vol, "application/octet-stream"),
+                                                                "sidecar": ("tiny.json", json.dumps(sidecar).encode())})
+    assert r.status_code == 201, r.text
+    catalog = client.app.state.services.catalog
+    assert client.post("/render", json=with_(dataset="tiny")).status_code == 200
+    scans = []
+    real_scan = catalog.scan
+    monkeypatch.setattr(catalog, "scan", lambda: scans.append(1) or real_scan())
+    monkeypatch.setattr("app.catalog.CACHE_S", 0.0)  # any find() would rescan now
+    for _ in range(3):
+        assert client.post("/render", json=with_(dataset="tiny")).status_code == 200
+    assert scans == []
+    (tmp_path / "uploads" / "tiny.json").unlink()
+    r = client.post("/render", json=with_(dataset="tiny"))
+    assert r.status_code == 404 and r.json()["error"]["field"] == "dataset"
+
+
+async def test_server_timing_server_starts_when_the_request_arrives(tmp_path, fake_pool):
+    """render(started=...) counts from the request's arrival in the app (the route passes the time the
+    metrics middleware took), so `server` includes body parsing and validation, not only render()."""
+    services = create_app(test_settings(tmp_path)).state.services
+    req = RenderRequest.model_validate(GOOD)
+    result = await render(req, pool=fake_pool, catalog=services.catalog, settings=services.settings,
+                          metrics=services.metrics, started=time.perf_counter() - 0.5)
+    assert result.metadata["server_ms"]["server"] >= 500.0
+    assert "server;dur=5" in result.server_timing

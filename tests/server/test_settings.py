@@ -17,6 +17,7 @@ def test_defaults():
     assert s.ranks == (os.cpu_count() or 1)
     assert s.data_dirs == [REPO_ROOT / "data"] and s.upload_dir == REPO_ROOT / "var/datasets"
     assert s.pool_endpoint == "ipc:///tmp/shearwater-pool.sock" and s.bind_endpoint == s.pool_endpoint
+    assert s.access_log is False  # a line per request cost ~0.1 ms of every render
 
 
 def test_environment(monkeypatch):
