@@ -291,19 +291,39 @@ def parse_server_timing(value: str | None) -> dict[str, float]:
 
 
 class Client:
-    """One keep-alive HTTP/1.1 connection; a frame is one POST /render."""
+    """One keep-alive HTTP/1.1 connection per sequence; a frame is one POST /render."""
 
     def __init__(self, port: int):
-        self.conn = http.client.HTTPConnection("127.0.0.1", port, timeout=120)
+        self.port = port
+        self.conn: http.client.HTTPConnection | None = None
+        self.reconnects = 0
+
+    def connect(self) -> None:
+        """A fresh connection before a sequence, outside its clock: uvicorn closes a connection idle for 5 s,
+        which it is while the other P run the same row."""
+        self.close()
+        self.conn = http.client.HTTPConnection("127.0.0.1", self.port, timeout=120)
         self.conn.connect()
         self.conn.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
+    def _post(self, path: str, body: bytes) -> tuple[http.client.HTTPResponse, bytes]:
+        for attempt in (0, 1):
+            if self.conn is None:
+                self.connect()
+            try:
+                self.conn.request("POST", path, body, {"Content-Type": "application/json"})
+                r = self.conn.getresponse()
+                return r, r.read()
+            except (http.client.RemoteDisconnected, BrokenPipeError, ConnectionResetError):
+                if attempt:
+                    raise
+                self.reconnects += 1  # the server closed the connection: once more on a new one
+                self.connect()
+        raise AssertionError("unreachable")
+
     def render(self, body: bytes, metadata: bool) -> dict:
         t0 = time.perf_counter()
-        self.conn.request("POST", "/render?metadata=true" if metadata else "/render", body,
-                          {"Content-Type": "application/json"})
-        r = self.conn.getresponse()
-        data = r.read()
+        r, data = self._post("/render?metadata=true" if metadata else "/render", body)
         wall = (time.perf_counter() - t0) * 1e3
         if r.status != 200:
             raise RuntimeError(f"POST /render {r.status}: {data[:300]!r}")
@@ -322,16 +342,20 @@ class Client:
         total = frame["pool"]["total"]
         frame["overhead_ms"] = wall - total if total is not None else None           # client + HTTP + server + zmq
         s, p = frame["server"]["server"], frame["server"]["pool"]
-        frame["server_overhead_ms"] = s - p if s is not None and p is not None else None  # inside render()
-        frame["outside_render_ms"] = wall - s if s is not None else None             # client, HTTP, ASGI, pydantic
+        frame["server_overhead_ms"] = s - p if s is not None and p is not None else None  # the server's own work
+        frame["outside_render_ms"] = wall - s if s is not None else None             # client, HTTP, response
+        frame["non_pool_ms"] = wall - p if p is not None else None                   # all but the pool round trip
         frame["transport_ms"] = p - total if p is not None and total is not None else None  # zmq + pool loop
         return frame
 
     def close(self) -> None:
-        self.conn.close()
+        if self.conn is not None:
+            self.conn.close()
+            self.conn = None
 
 
 def run_sequence(client: Client, row: Row, bodies: list[bytes], metadata: bool) -> dict:
+    client.connect()
     t0 = time.perf_counter()
     frames = []
     for (az, el), body in zip(row.views, bodies):
@@ -370,6 +394,7 @@ def summarize_runs(runs: list[dict]) -> dict:
         "server_median_ms": {s: median([f["server"][s] for r in runs for f in r["frames"]]) for s in SERVER_STAGES},
         "overhead_median_ms": med_of("overhead_ms"), "server_overhead_median_ms": med_of("server_overhead_ms"),
         "outside_render_median_ms": med_of("outside_render_ms"), "transport_median_ms": med_of("transport_ms"),
+        "non_pool_median_ms": med_of("non_pool_ms"),
     }
 
 
@@ -564,7 +589,7 @@ def write_report(res: dict, out: Path) -> None:
          f"{st['rounds']} timed rounds ({st['order']}). fps = frames / sum of client wall times over the whole "
          "sequence (first frame and repartitions included; median over rounds). Frame times pool every timed "
          "round. overhead = client wall - pool total (client, HTTP, server, zmq); server = Server-Timing "
-         "`server` - `pool` (inside the render handler). "
+         "`server` - `pool` (the server's own work). "
          + (f"**P = {', '.join(map(str, over_p))} oversubscribed** ({m['cores']} cores): in its own table. " if over_p else "")
          + "The machine is shared (load average above): treat figures as indicative.\n"]
 
@@ -623,15 +648,16 @@ def write_report(res: dict, out: Path) -> None:
         L.append("")
 
     L.append("## Per-request overhead outside the pool (medians, ms)\n")
-    L.append("overhead = client wall - pool total; outside = client wall - Server-Timing `server` (client, HTTP, "
-             "ASGI, request parsing, response); server = `server` - `pool` (checks, headers, metrics); transport = "
-             "`pool` - pool total (zmq, pool loop).\n")
-    L.append("| row | " + " | ".join(f"P={P} overhead / outside / server / transport" for P in ranks) + " |")
+    L.append("overhead = client wall - pool total; non-pool = client wall - Server-Timing `pool` (client, HTTP and "
+             "the whole server); server = `server` - `pool` (the server from the request's arrival in the app to the "
+             "reply headers: parsing, validation, checks, metrics); transport = `pool` - pool total (zmq and the "
+             "pool's own request handling).\n")
+    L.append("| row | " + " | ".join(f"P={P} overhead / non-pool / server / transport" for P in ranks) + " |")
     L.append("|---|" + "---|" * len(ranks))
     for e in summary:
         pp = _int_keys(e["per_p"])
         L.append(f"| {e['key']} | " + " | ".join(
-            f"{f1(pp[P]['overhead_median_ms'], 2)} / {f1(pp[P]['outside_render_median_ms'], 2)} / "
+            f"{f1(pp[P]['overhead_median_ms'], 2)} / {f1(pp[P].get('non_pool_median_ms'), 2)} / "
             f"{f1(pp[P]['server_overhead_median_ms'], 2)} / {f1(pp[P]['transport_median_ms'], 2)}" if P in pp else "-"
             for P in ranks) + " |")
     L.append("")
