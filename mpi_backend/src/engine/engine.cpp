@@ -313,7 +313,8 @@ Partition Engine::plan_partition(Dataset& d, const Request& r, const ViewFactori
   popt.ranks = comm_.size();
   popt.grid = r.grid;
   *method = r.method == "auto" ? auto_method(comm_.size(), f.nj) : r.method;
-  if (method->find("balanced") != std::string::npos) {
+  // One rank has one module whatever the cuts: the cost projection would buy nothing.
+  if (method->find("balanced") != std::string::npos && comm_.size() > 1) {
     if (!d.cost_valid) {
       d.cost = gather_cost_projections(comm_, d.home, d.table.alpha, r.min_opacity);
       d.cost_valid = true;
