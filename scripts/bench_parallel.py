@@ -382,6 +382,9 @@ def summarize_runs(runs: list[dict]) -> dict:
                      "wall_ms": f["wall_ms"], "orbit_median_ms": med, "ratio_to_median": f["wall_ms"] / med,
                      "pool": f["pool"], "server": f["server"]}
     first = [r["frames"][0]["wall_ms"] for r in runs]
+    cold = runs[0]["frames"]  # the first pass after the load: where a per-axis build on demand would show
+    cold_i = max(range(len(cold)), key=lambda i: cold[i]["wall_ms"])
+    cold_med = median([f["wall_ms"] for f in cold])
 
     def med_of(key: str) -> float | None:
         return median([f[key] for r in runs for f in r["frames"]])
@@ -390,6 +393,8 @@ def summarize_runs(runs: list[dict]) -> dict:
         "fps": median(fps), "fps_rounds": fps, "frames": len(walls),
         "median_ms": median(walls), "p95_ms": pct(walls, 95), "max_ms": max(walls),
         "first_ms": first, "worst_after_first": worst,
+        "first_pass": {"max_ms": cold[cold_i]["wall_ms"], "max_index": cold_i, "median_ms": cold_med,
+                       "ratio_to_median": cold[cold_i]["wall_ms"] / cold_med, "pool": cold[cold_i]["pool"]},
         "stage_median_ms": {s: median([f["pool"][s] for r in runs for f in r["frames"]]) for s in POOL_STAGES},
         "server_median_ms": {s: median([f["server"][s] for r in runs for f in r["frames"]]) for s in SERVER_STAGES},
         "overhead_median_ms": med_of("overhead_ms"), "server_overhead_median_ms": med_of("server_overhead_ms"),
@@ -546,6 +551,10 @@ def checks(entry: dict) -> dict[str, dict]:
     if entry["kind"] == "orbit" and entry["name"] == "drag1" and p2 and p2["worst_after_first"]:
         w = p2["worst_after_first"]["ratio_to_median"]
         c["hitch P2"] = {"target": f"<= {TARGET_HITCH}x median", "value": w, "ok": w <= TARGET_HITCH}
+    if entry["kind"] == "orbit" and entry["name"] == "drag1" and p1:
+        w = p1["first_pass"]["ratio_to_median"]  # frames include the first: a stall on it counts too
+        c["axis stall P1"] = {"target": f"first pass: no frame above {TARGET_HITCH}x median", "value": w,
+                              "ok": w <= TARGET_HITCH}
     if entry["kind"] == "static" and entry["size"] == 512 and r2 is not None:
         c["static P2/P1"] = {"target": f">= {TARGET_STATIC_512}", "value": r2, "ok": r2 >= TARGET_STATIC_512}
     if entry["kind"] == "tf-edit" and p1:
@@ -598,7 +607,9 @@ def write_report(res: dict, out: Path) -> None:
              f">= {TARGET_RATIO[256]} at 256x256, every orbit row")
     L.append(f"- no hitch: 1-degree orbit at P = 2, no frame after the first above {TARGET_HITCH}x the orbit's median")
     L.append(f"- static 512x512 frame: P = 2 / P = 1 >= {TARGET_STATIC_512}")
-    L.append(f"- transfer-function edit at 256x256: P = 1 median <= {TARGET_TF_MS} ms, P = 2 faster than P = 1\n")
+    L.append(f"- transfer-function edit at 256x256: P = 1 median <= {TARGET_TF_MS} ms, P = 2 faster than P = 1")
+    L.append(f"- P = 1 has no first-frame-per-axis stall after a load: in the first pass of the 1-degree orbit (first "
+             f"frame included) no frame above {TARGET_HITCH}x its median (this benchmark's reading of the target)\n")
     summary = res["summary"]
     failed = [(e, name, c) for e in summary for name, c in e["checks"].items() if not c["ok"]]
     met = sum(1 for e in summary for c in e["checks"].values() if c["ok"])
@@ -646,6 +657,19 @@ def write_report(res: dict, out: Path) -> None:
                 L.append(f"| {e['key']} | #{w['index']} ({w['azimuth']:g}, {w['elevation']:g}) | {w['wall_ms']:.1f} | "
                          f"{w['ratio_to_median']:.2f} | {stages(w['pool'], POOL_STAGES)} | {stages(w['server'], SERVER_STAGES)} |")
         L.append("")
+
+    L.append("## First pass after the load (round 0, first frame included): slowest frame\n")
+    L.append("| row | " + " | ".join(f"P={P} frame: ms (x median)" for P in ranks) + " | P=1 slowest frame's stages ms |")
+    L.append("|---|" + "---|" * (len(ranks) + 1))
+    for e in summary:
+        if e["kind"] != "orbit":
+            continue
+        pp = _int_keys(e["per_p"])
+        cells = [f"#{pp[P]['first_pass']['max_index']}: {pp[P]['first_pass']['max_ms']:.1f} "
+                 f"({pp[P]['first_pass']['ratio_to_median']:.1f}x)" if P in pp else "-" for P in ranks]
+        L.append(f"| {e['key']} | " + " | ".join(cells) + " | "
+                 + (stages(pp[1]["first_pass"]["pool"], POOL_STAGES) if 1 in pp else "-") + " |")
+    L.append("")
 
     L.append("## Per-request overhead outside the pool (medians, ms)\n")
     L.append("overhead = client wall - pool total; non-pool = client wall - Server-Timing `pool` (client, HTTP and "
