@@ -51,6 +51,7 @@ def pool_command(settings: Settings, ranks: int) -> list[str]:
         cmd += ["--memory-limit-mb", str(settings.memory_limit_mb)]
     if settings.pool_cache_dir is not None:
         cmd += ["--cache-dir", str(settings.pool_cache_dir)]
+    cmd += ["--residency", settings.residency]
     return cmd
 
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import (
@@ -59,6 +59,10 @@ class Settings(BaseSettings):
     swpool: Path = Path("build/bin/swpool")          # the pool binary
     memory_limit_mb: int | None = Field(None, ge=1)  # swpool --memory-limit-mb (resident data per rank), None = pool default
     pool_cache_dir: Path | None = None               # swpool --cache-dir (decompressed gzip payloads), None = pool default
+    # swpool --residency: "replicated" (every rank holds the whole classified volume: a moving view
+    # moves no data), "distributed" (each rank its share plus its module), "auto" (replicated when
+    # memory_limit_mb holds a replica and its encodings, about 24 bytes per voxel; else distributed).
+    residency: Literal["auto", "replicated", "distributed"] = "auto"
 
     # --- supervision (seconds)
     startup_timeout_s: float = Field(30.0, gt=0)      # pool start until its first ping reply
