@@ -14,8 +14,9 @@ from PIL import Image
 
 from app.api.deps import get_pool
 from app.main import create_app
-from app.models import RenderRequest
-from app.render_service import render
+from app.api.routes.render import metadata_json
+from app.models import RenderJsonResponse, RenderRequest
+from app.render_service import RenderResult, render
 from tests.conftest import PROTO, FakePool, test_settings
 
 GOOD = {"dataset": "cthead", "view": {"azimuth": 30, "elevation": 20}, "width": 64, "height": 48,
@@ -261,3 +262,13 @@ async def test_server_timing_server_starts_when_the_request_arrives(tmp_path, fa
                           metrics=services.metrics, started=time.perf_counter() - 0.5)
     assert result.metadata["server_ms"]["server"] >= 500.0
     assert "server;dur=5" in result.server_timing
+
+
+def test_metadata_body_equals_the_model_dump():
+    """The hand-spliced ?metadata=true body is what RenderJsonResponse would serialise."""
+    meta = {"width": 2, "height": 1, "format": "raw", "content_type": "application/octet-stream", "ranks": 2,
+            "timings_ms": {"render": 1.5, "extra_stage": 0.25}, "server_ms": {"server": 2.0}, "note": "é"}
+    result = RenderResult(image=bytes(range(8)), content_type="application/octet-stream", metadata=meta,
+                          server_timing="")
+    expected = RenderJsonResponse(metadata=meta, image_base64=base64.b64encode(result.image).decode())
+    assert json.loads(metadata_json(result)) == expected.model_dump(mode="json")

@@ -2,15 +2,16 @@
 from __future__ import annotations
 
 import base64
+import json
 from typing import Annotated
 
 from fastapi import APIRouter, Query, Request
-from fastapi.responses import JSONResponse, Response
+from fastapi.responses import Response
 
 from app.api.deps import PoolDep, ServicesDep
 from app.core.request_metrics import SCOPE_T0
-from app.models import ErrorResponse, RenderJsonResponse, RenderRequest
-from app.render_service import render
+from app.models import ErrorResponse, RenderJsonResponse, RenderMetadata, RenderRequest
+from app.render_service import RenderResult, render
 
 router = APIRouter(tags=["render"])
 
@@ -41,6 +42,14 @@ async def render_frame(
                "X-Image-Width": str(result.metadata.get("width", body.width)),
                "X-Image-Height": str(result.metadata.get("height", body.height))}
     if metadata or request.headers.get("accept", "").startswith("application/json"):
-        payload = RenderJsonResponse(metadata=result.metadata, image_base64=base64.b64encode(result.image).decode())
-        return JSONResponse(payload.model_dump(mode="json"), headers=headers)
+        return Response(metadata_json(result), media_type="application/json", headers=headers)
     return Response(result.image, media_type=result.content_type, headers=headers)
+
+
+def metadata_json(result: RenderResult) -> bytes:
+    """The RenderJsonResponse body, with the base64 image spliced in as bytes: base64 is plain ASCII, so it
+    needs no escaping, and json-encoding it as a string cost ~1 ms per 256x256 frame (4 ms at 512x512)."""
+    meta = RenderMetadata.model_validate(result.metadata).model_dump(mode="json")
+    head = json.dumps({"metadata": meta}, ensure_ascii=False, allow_nan=False, separators=(",", ":")).encode()
+    return head[:-1] + b',"image_base64":"' + base64.b64encode(result.image) + b'"}'
+
