@@ -73,14 +73,16 @@ void warp_impl(const IntermediateImage& inter, const ViewFactorization& f, const
       const sample_t<C> acc = (1 - ty) * ((1 - tx) * p00 + tx * p10) + ty * ((1 - tx) * p01 + tx * p11);
       float* o = out.pixel(c, r);
       const float a = std::clamp(acc[C - 1], 0.0f, 1.0f);
-      // Shaded colour can exceed alpha (specular): clamp to a valid premultiplied value.
-      if constexpr (C == 2) {
-        const float l = std::clamp(acc[0], 0.0f, a);
-        o[0] = o[1] = o[2] = l;
-      } else {
-        for (int ch = 0; ch < 3; ++ch) o[ch] = std::clamp(acc[ch], 0.0f, a);
-      }
-      o[3] = a;
+      // Shaded colour can exceed alpha (specular): clamp to a valid premultiplied value,
+      // clamp(x, 0, a) = x < 0 ? 0 : (a < x ? a : x) lane by lane (std::clamp's order, so
+      // NaN stays NaN), all four channels in one vector instead of a scalar chain each.
+      const v4 zero = {}, alpha = zero + a;
+      v4 colour;
+      if constexpr (C == 2) colour = zero + acc[0];
+      else colour = acc;
+      v4 px = colour < zero ? zero : (alpha < colour ? alpha : colour);
+      px[3] = a;
+      std::memcpy(o, &px, sizeof px);
     }
   }
 }
