@@ -10,7 +10,7 @@
 // back in front_to_back_order,
 //     I <- I + (1 - I_alpha) W(P_i),
 // over the union of their final boxes, and the columns merge by one gatherv at
-// rank 0 (gather_final_pieces). The bilinear warp W does not commute with
+// rank 0 (gather_final_spans). The bilinear warp W does not commute with
 // `over` (W(A over B) != W(A) over W(B) where the alphas vary between the four
 // samples), so this order is NOT exact: column_over_merge is the exact
 // strategy; this one is offered so the paper's error can be measured. A column
@@ -96,10 +96,10 @@ void composite_column_warp_over(CompositeContext& ctx) {
     if (me == 0)
       add_piece(ctx.image, view_of(b.inter, nz), b.row);  // lands on zeros: exact
     else if (!nz.empty())
-      append_piece(b.send, b.inter, nz);
+      append_spans(b.send, b.inter, nz);
     ctx.composite_ms += std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
   }
-  gather_final_pieces(ctx);
+  gather_final_spans(ctx);
 }
 
 }  // namespace sw

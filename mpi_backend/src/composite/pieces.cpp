@@ -246,20 +246,15 @@ void warp_owned_pixels(CompositeContext& ctx, const IntermediateImage& src, cons
   ctx.warp_ms += ms_since(t0);
 }
 
-void gather_final_pieces(CompositeContext& ctx) {
-  Communicator& comm = *ctx.comm;
-  CompositeBuffers& b = ctx.buffers;
-  if (comm.size() == 1) return;
-  comm.gatherv(b.send.data(), b.send.size(), 0, b.recv, b.counts);
-  if (comm.rank() != 0) return;
-  auto t0 = std::chrono::steady_clock::now();
-  size_t at = 0;  // read position in recv
-  while (at < b.recv.size()) {
-    PieceView v;
-    at += read_piece(b.recv.data() + at, b.recv.size() - at, &v);
-    add_piece(ctx.image, v, b.row);
+void append_spans(std::vector<uint8_t>& out, const IntermediateImage& img, Rect r) {
+  r = intersect(r, window_rect(img));
+  for (int y = r.y0; y < r.y1; ++y) {
+    const WarpSpan s{y, r.x0, r.x1};
+    const size_t at = out.size(), bytes = size_t(r.width()) * 4 * sizeof(float);
+    out.resize(at + sizeof s + bytes);
+    std::memcpy(out.data() + at, &s, sizeof s);
+    std::memcpy(out.data() + at + sizeof s, img.row(y - img.v0) + size_t(r.x0 - img.u0) * 4, bytes);
   }
-  ctx.composite_ms += ms_since(t0);
 }
 
 void merge_final_pixels(CompositeContext& ctx, const IntermediateImage* src, const WarpOwnership& own) {
@@ -277,10 +272,43 @@ void merge_final_pixels(CompositeContext& ctx, const IntermediateImage* src, con
         ctx.warp_ms += ms_since(t0);
       }
     } else {
-      warp_owned_pixels(ctx, *src, own, [&](const Image& pf, Rect nz) { append_piece(b.send, pf, nz); });
+      // Straight into the send buffer, row span by row span: no full-size image
+      // to scan for its non-zero box and to clear again.
+      const Rect box = final_rect(*ctx.f, *src, ctx.width, ctx.height);
+      if (!box.empty()) {
+        auto t0 = std::chrono::steady_clock::now();
+        warp_owned_spans(*src, *ctx.f, own, ctx.width, ctx.height, box.y0, box.y1, &b.send);
+        ctx.warp_ms += ms_since(t0);
+      }
     }
   }
-  gather_final_pieces(ctx);
+  gather_final_spans(ctx);
+}
+
+void gather_final_spans(CompositeContext& ctx) {
+  Communicator& comm = *ctx.comm;
+  CompositeBuffers& b = ctx.buffers;
+  if (comm.size() == 1) return;
+  comm.gatherv(b.send.data(), b.send.size(), 0, b.recv, b.counts);
+  if (comm.rank() != 0) return;
+  auto t0 = std::chrono::steady_clock::now();
+  size_t at = 0;  // read position in recv
+  while (at < b.recv.size()) {
+    WarpSpan s;
+    if (b.recv.size() - at < sizeof s) throw std::runtime_error("composite: truncated span header");
+    std::memcpy(&s, b.recv.data() + at, sizeof s);
+    at += sizeof s;
+    const size_t bytes = size_t(s.c1 - s.c0) * 4 * sizeof(float);
+    if (s.row < 0 || s.row >= ctx.height || s.c0 < 0 || s.c1 > ctx.width || s.c1 < s.c0 || b.recv.size() - at < bytes)
+      throw std::runtime_error("composite: malformed span");
+    // Each final pixel has one owner, so one of the two terms is zero: the sum is exact.
+    // (A span may carry zeros over pixels another rank owns: a copy would erase those.)
+    float* dst = ctx.image.pixel(s.c0, s.row);
+    const float* src = reinterpret_cast<const float*>(b.recv.data() + at);
+    for (size_t n = 0; n < size_t(s.c1 - s.c0) * 4; ++n) dst[n] += src[n];
+    at += bytes;
+  }
+  ctx.composite_ms += ms_since(t0);
 }
 
 ColumnRoles column_roles(const Partition& p, const Module& m) {

@@ -93,11 +93,15 @@ ColumnRoles column_roles(const Partition& p, const Module& m);
 void warp_owned_pixels(CompositeContext& ctx, const IntermediateImage& src, const WarpOwnership& own,
                        const std::function<void(const Image& warped, Rect nonzero)>& use);
 
-// The gather of the merge step: ctx.buffers.send holds this rank's packed RGBA
-// final pieces (rank 0's own pixels are already in ctx.image, which it has
-// cleared); one gatherv brings them to rank 0, which adds them into ctx.image.
-// The pieces of different ranks must not overlap (each final pixel has one owner).
-void gather_final_pieces(CompositeContext& ctx);
+// Appends the rows of rectangle r of an RGBA image laid out in final pixels
+// (u0, v0 = column, row) as spans (render/warp.h WarpSpan) to `out`.
+void append_spans(std::vector<uint8_t>& out, const IntermediateImage& img, Rect r);
+
+// The gather of the merge step: ctx.buffers.send holds this rank's spans
+// (rank 0's own pixels are already in ctx.image, which it has cleared); one
+// gatherv brings them to rank 0, which copies them into ctx.image.
+// The spans of different ranks must not overlap (each final pixel has one owner).
+void gather_final_spans(CompositeContext& ctx);
 
 // The merge step shared by the merge strategies: `src` (this rank's image
 // holding its owned pixels, or null) is warped with `own`, cropped and gathered

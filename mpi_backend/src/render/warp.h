@@ -7,6 +7,8 @@
 #pragma once
 
 #include <climits>
+#include <cstdint>
+#include <vector>
 
 #include "render/image.h"
 #include "render/intermediate_image.h"
@@ -31,9 +33,20 @@ inline void intermediate_coords(const Affine2& intermediate_from_image, int c, i
   intermediate_from_image.apply(c + 0.5, r + 0.5, u, v);
 }
 
+// A row's owned pixels in a packed span stream: this header, then c1 - c0 RGBA pixels.
+struct WarpSpan {
+  int32_t row;     // final image row
+  int32_t c0, c1;  // columns [c0, c1)
+};
+
 // Warps `inter` into `out` (premultiplied RGBA; grey is replicated to RGB).
 // Only owned pixels are written; pixel-row range [row_begin, row_end).
 void warp_intermediate(const IntermediateImage& inter, const ViewFactorization& f, const WarpOwnership& own,
                        Image& out, int row_begin = 0, int row_end = INT_MAX);
+// The same pixels, appended to `out` as spans (WarpSpan + pixels) of a width x height
+// final image: what a rank sends of its share, without a full-size image to clear.
+// The owned pixels of a row are one interval of columns (floor(u) is monotone along a row).
+void warp_owned_spans(const IntermediateImage& inter, const ViewFactorization& f, const WarpOwnership& own, int width,
+                      int height, int row_begin, int row_end, std::vector<uint8_t>* out);
 
 }  // namespace sw
