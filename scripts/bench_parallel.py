@@ -176,6 +176,8 @@ class Service:
                    OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
         if args.log_level:
             env["SHEARWATER_LOG_LEVEL"] = args.log_level
+        if args.residency:
+            env["SHEARWATER_RESIDENCY"] = args.residency
         self.mpirun_pid: int | None = None
         self.rank_pids: list[int] = []
         with open(self.log_path, "wb") as out:
@@ -457,7 +459,7 @@ def run(args: argparse.Namespace) -> dict:
         **build_info(str(args.swpool)), "swpool": str(args.swpool),
         "settings": {"ranks": args.ranks, "rounds": args.rounds, "metadata_rounds": args.metadata_rounds,
                      "datasets": {d: PRESETS[d] for d in args.datasets}, "sizes": args.sizes, "format": args.format,
-                     "ert": args.ert, "method": args.method, "quick": args.quick,
+                     "ert": args.ert, "method": args.method, "quick": args.quick, "residency": args.residency,
                      "data_dirs": [str(d) for d in args.data_dirs], "server_dir": str(args.server_dir),
                      "static_view": STATIC_VIEW, "client": "http.client, one keep-alive connection, TCP_NODELAY",
                      "order": "per round, each row at every P in turn; P order alternates between rounds; "
@@ -594,7 +596,8 @@ def write_report(res: dict, out: Path) -> None:
          f"load average {m['loadavg_start'][0]:.2f} at start, {m['loadavg_end'][0]:.2f} at end; "
          f"{res['elapsed_s']:.0f} s.\n",
          f"Each P is its own service (`python -m app`, SHEARWATER_RANKS=P) running at the same time; "
-         f"POST /render, format {st['format']}, ERT {st['ert']}, method {st['method']}, one keep-alive connection, "
+         f"POST /render, format {st['format']}, ERT {st['ert']}, method {st['method']}, residency "
+         f"{st.get('residency') or 'the server default'}, one keep-alive connection per sequence, "
          f"{st['rounds']} timed rounds ({st['order']}). fps = frames / sum of client wall times over the whole "
          "sequence (first frame and repartitions included; median over rounds). Frame times pool every timed "
          "round. overhead = client wall - pool total (client, HTTP, server, zmq); server = Server-Timing "
@@ -785,6 +788,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--data-dirs", default=None, help='JSON list or comma list (default: ["data", "../shared/data"])')
     ap.add_argument("--server-dir", type=Path, default=ROOT / "server", help="PYTHONPATH of the server (A/B runs)")
     ap.add_argument("--log-level", default=None, help="SHEARWATER_LOG_LEVEL of the servers (default: theirs)")
+    ap.add_argument("--residency", default=None, choices=["auto", "replicated", "distributed"],
+                    help="SHEARWATER_RESIDENCY of the pools (default: the server's)")
     ap.add_argument("--out-dir", type=Path, default=ROOT / "results/bench")
     ap.add_argument("--report-only", action="store_true", help="rewrite parallel.md / .png from parallel.json")
     args = ap.parse_args(argv)
