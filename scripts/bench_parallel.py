@@ -278,6 +278,7 @@ class Service:
                     os.kill(pid, signal.SIGKILL)
                 except OSError:
                     pass
+        Path(self.endpoint.removeprefix("ipc://")).unlink(missing_ok=True)  # harmless when left, but litter
 
 
 # ---------------------------------------------------------------- the client
