@@ -7,7 +7,7 @@
 #include "engine/engine.h"
 #include "pool/pool_loop.h"
 #include "pool/zmq_request_source.h"
-#include "pool/zmq_wake_signal.h"
+#include "pool/futex_wake_signal.h"
 
 int main(int argc, char** argv) {
   sw::MpiSession mpi(&argc, &argv);
@@ -34,6 +34,12 @@ int main(int argc, char** argv) {
   app.add_option("--idle-sleep-us", opt.idle.poll_us, "sleep between MPI tests while idle (latency vs idle CPU)")
       ->check(CLI::Range(10, 100000))
       ->capture_default_str();
+  int wake_spin_us = 0;
+  app.add_option("--wake-spin-us", wake_spin_us,
+                 "after a request, ranks other than 0 spin this long for the next one before sleeping "
+                 "(lower latency in an orbit, CPU the server and client may need)")
+      ->check(CLI::Range(0, 100000))
+      ->capture_default_str();
   CLI11_PARSE(app, argc, argv);
   settings.catalog.dirs = dirs;
   settings.residency = sw::residency_from_name(residency);
@@ -43,7 +49,7 @@ int main(int argc, char** argv) {
     auto comm = sw::MpiComm::world();
     sw::Engine engine(*comm, settings);
     zmq::context_t zmq_context(1);
-    std::unique_ptr<sw::WakeSignal> wake = sw::make_zmq_wake_signal(*comm, zmq_context);
+    std::unique_ptr<sw::WakeSignal> wake = sw::make_futex_wake_signal(*comm, wake_spin_us);
     opt.idle.wake = wake.get();
     std::unique_ptr<sw::ZmqRequestSource> clients;  // rank 0's client socket
     if (comm->rank() == 0) {

@@ -279,14 +279,19 @@ void Engine::wait_background() {
 Reply Engine::render(const Request& r) {
   Frame fr;
   fr.started = Clock::now();
+  fr.stats.started_ms = std::chrono::duration<double, std::milli>(fr.started.time_since_epoch()).count();
   Dataset& d = resident(r.dataset);
   const uint64_t bytes_before = comm_.bytes_sent();
+  auto t0 = Clock::now();
   update_classification(d, r);
+  fr.stats.classify_ms = ms_since(t0);
+  t0 = Clock::now();
   const ViewFactorization f = factorize(image_from_voxel(r.view, d.header.dims, d.header.spacing), d.header.dims,
                                         d.header.spacing);
   fr.shaded = r.shading.value_or(r.tf.shading.enabled);
   std::string method;
   const Partition part = plan_partition(d, r, f, &method);
+  fr.stats.plan_ms = ms_since(t0);
   place_modules(d, part, f, fr);
   render_module(d, r, part, f, fr);
   composite_frame(d, r, part, f, fr);

@@ -13,11 +13,17 @@ nlohmann::json render_reply(const Request& r, const Partition& part, const ViewF
   bool repartitioned = false;
   for (size_t q = 0; q < ranks.size(); ++q) {
     const RankFrameStats& s = ranks[q];
-    per_rank.push_back({{"rank", q}, {"render_ms", s.render_ms}, {"encode_rle_ms", s.encode_rle_ms},
+    // How long after rank 0 this rank joined (woken, scheduled): rank 0 waits for it in the
+    // first collective. Meaningful when the ranks share a host (one steady clock).
+    const double lag = s.started_ms - ranks[0].started_ms;
+    worst.started_ms = std::max(worst.started_ms, lag);
+    per_rank.push_back({{"rank", q}, {"start_lag_ms", lag}, {"classify_ms", s.classify_ms}, {"plan_ms", s.plan_ms}, {"render_ms", s.render_ms}, {"encode_rle_ms", s.encode_rle_ms},
                         {"warp_ms", s.warp_ms}, {"composite_ms", s.composite_ms},
                         {"repartition_ms", s.repartition_ms}, {"voxels", s.voxels},
                         {"voxels_composited", s.voxels_composited}, {"bytes_sent", s.bytes_sent},
                         {"bytes_moved", s.bytes_moved}, {"resident_bytes", s.resident_bytes}});
+    worst.classify_ms = std::max(worst.classify_ms, s.classify_ms);
+    worst.plan_ms = std::max(worst.plan_ms, s.plan_ms);
     worst.render_ms = std::max(worst.render_ms, s.render_ms);
     worst.warp_ms = std::max(worst.warp_ms, s.warp_ms);
     worst.composite_ms = std::max(worst.composite_ms, s.composite_ms);
@@ -42,7 +48,7 @@ nlohmann::json render_reply(const Request& r, const Partition& part, const ViewF
   h["repartitioned"] = repartitioned;
   h["bytes_moved"] = moved;
   h["voxels_composited"] = composited;
-  h["timings_ms"] = {{"repartition", worst.repartition_ms}, {"render", worst.render_ms}, {"warp", worst.warp_ms},
+  h["timings_ms"] = {{"start_lag", worst.started_ms}, {"classify", worst.classify_ms}, {"plan", worst.plan_ms}, {"repartition", worst.repartition_ms}, {"render", worst.render_ms}, {"warp", worst.warp_ms},
                      {"composite", worst.composite_ms}, {"encode", frame.encode_ms}, {"total", frame.total_ms}};
   h["ranks"] = per_rank;
   return h;

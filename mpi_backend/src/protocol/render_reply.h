@@ -16,6 +16,9 @@ namespace sw {
 
 // RankFrameStats Definition: one rank's figures for one frame, gathered at rank 0 as bytes.
 struct RankFrameStats {
+  double started_ms = 0;          // steady-clock time this rank started the request (ms; one host's clock)
+  double classify_ms = 0;         // classification table (0 unless the TF, shading or threshold changed)
+  double plan_ms = 0;             // view factorization and partition, cost projection included
   double repartition_ms = 0;      // module placement: exchange (distributed) or bookkeeping (replicated)
   double render_ms = 0;           // module render: encoding when needed plus compositing its slices
   double encode_rle_ms = 0;       // of which run-length encoding on this frame's path

@@ -1,0 +1,100 @@
+// futex_wake_signal.cpp: the shared counter's set-up, wake and wait.
+#include "pool/futex_wake_signal.h"
+
+#include <fcntl.h>
+#include <linux/futex.h>
+#include <sys/mman.h>
+#include <sys/syscall.h>
+#include <unistd.h>
+
+#include <cerrno>
+#include <chrono>
+#include <climits>
+#include <cstring>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+#if defined(__x86_64__)
+#include <immintrin.h>
+#endif
+
+namespace sw {
+
+namespace {
+
+// Shared (not process-private) futex operations: the word lives in a page several processes map.
+long futex(uint32_t* word, int op, uint32_t value) {
+  return ::syscall(SYS_futex, word, op, value, nullptr, nullptr, 0);
+}
+
+inline void cpu_relax() {
+#if defined(__x86_64__)
+  _mm_pause();
+#endif
+}
+
+}  // namespace
+
+FutexWakeSignal::FutexWakeSignal(uint32_t* counter, void* mapping, int spin_us)
+    : counter_(counter), mapping_(mapping), seen_(__atomic_load_n(counter, __ATOMIC_ACQUIRE)), spin_us_(spin_us) {}
+
+FutexWakeSignal::~FutexWakeSignal() { ::munmap(mapping_, sizeof(uint32_t)); }
+
+void FutexWakeSignal::wake() {
+  __atomic_fetch_add(counter_, 1, __ATOMIC_RELEASE);
+  futex(counter_, FUTEX_WAKE, INT_MAX);
+}
+
+void FutexWakeSignal::wait() {
+  // One wake-up per request: consume the next one (the counter may already be past it).
+  const uint32_t want = seen_ + 1;
+  auto arrived = [&] { return int32_t(__atomic_load_n(counter_, __ATOMIC_ACQUIRE) - want) >= 0; };
+  if (spin_us_ > 0) {
+    const auto until = std::chrono::steady_clock::now() + std::chrono::microseconds(spin_us_);
+    while (!arrived() && std::chrono::steady_clock::now() < until)
+      for (int n = 0; n < 64 && !arrived(); ++n) cpu_relax();
+  }
+  while (!arrived()) {
+    const uint32_t now = __atomic_load_n(counter_, __ATOMIC_ACQUIRE);
+    if (int32_t(now - want) >= 0) break;
+    futex(counter_, FUTEX_WAIT, now);  // returns at once when the counter moved meanwhile (EAGAIN)
+  }
+  seen_ = want;
+}
+
+std::unique_ptr<WakeSignal> make_futex_wake_signal(Communicator& comm, int spin_us) {
+  if (comm.size() == 1 || !comm.same_host()) return nullptr;
+  const bool root = comm.rank() == 0;
+  std::string name;  // rank 0's, unique per pool
+  if (root) name = "/shearwater-wake-" + std::to_string(::getpid());
+  std::vector<uint8_t> wire(name.begin(), name.end());
+  comm.broadcast(wire, 0);
+  name.assign(wire.begin(), wire.end());
+  int fd = -1;
+  if (root) {
+    fd = ::shm_open(name.c_str(), O_CREAT | O_EXCL | O_RDWR, 0600);
+    if (fd >= 0 && ::ftruncate(fd, sizeof(uint32_t)) != 0) {
+      ::close(fd);
+      fd = -1;
+    }
+  }
+  comm.barrier();  // the object exists before the others open it
+  if (!root) fd = ::shm_open(name.c_str(), O_RDWR, 0600);
+  const int error = fd < 0 ? errno : 0;
+  void* page = fd >= 0 ? ::mmap(nullptr, sizeof(uint32_t), PROT_READ | PROT_WRITE, MAP_SHARED, fd, 0) : MAP_FAILED;
+  if (fd >= 0) ::close(fd);
+  int64_t failed = page == MAP_FAILED ? 1 : 0;
+  failed = comm.allreduce(failed, ReduceOp::max);
+  comm.barrier();  // every rank has mapped it (or failed): the name is no longer needed
+  if (root) ::shm_unlink(name.c_str());
+  comm.barrier();  // and it is gone when any rank returns
+  if (failed) {
+    if (page != MAP_FAILED) ::munmap(page, sizeof(uint32_t));
+    throw std::runtime_error("wake signal: shared memory " + name + " could not be mapped on some rank" +
+                             (error ? std::string(": ") + std::strerror(error) : std::string()));
+  }
+  return std::make_unique<FutexWakeSignal>(static_cast<uint32_t*>(page), page, spin_us);
+}
+
+}  // namespace sw

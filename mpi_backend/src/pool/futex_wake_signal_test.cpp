@@ -1,0 +1,70 @@
+// futex_wake_signal_test.cpp: the shared-memory wake-up on loopback ranks: every wake reaches
+// every waiter once, in order; a waiting rank sleeps; nothing is left in /dev/shm.
+#include "pool/futex_wake_signal.h"
+
+#include <gtest/gtest.h>
+
+#include <chrono>
+#include <ctime>
+#include <filesystem>
+#include <thread>
+
+#include "comm/loopback_comm.h"
+
+namespace sw {
+namespace {
+
+double thread_cpu_s() {
+  timespec t{};
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &t);
+  return t.tv_sec + 1e-9 * t.tv_nsec;
+}
+
+int wake_files() {
+  int n = 0;
+  for (const auto& e : std::filesystem::directory_iterator("/dev/shm"))
+    n += e.path().filename().string().rfind("shearwater-wake-", 0) == 0;
+  return n;
+}
+
+TEST(FutexWakeSignal, EveryWakeReachesEveryRankOnceInOrderAndLeavesNoFile) {
+  for (int P : {2, 3, 4}) {
+    for (int spin_us : {0, 200}) {
+      SCOPED_TRACE("P=" + std::to_string(P) + " spin_us=" + std::to_string(spin_us));
+      const int before = wake_files();
+      run_loopback(P, [&](Communicator& comm) {
+        std::unique_ptr<WakeSignal> wake = make_futex_wake_signal(comm, spin_us);
+        ASSERT_NE(wake, nullptr) << "loopback ranks share a host";
+        EXPECT_EQ(wake_files(), before) << "the shared object's name is removed once every rank mapped it";
+        for (uint8_t n = 0; n < 40; ++n) {
+          if (comm.rank() == 0 && n % 8 == 0) std::this_thread::sleep_for(std::chrono::milliseconds(3));
+          std::vector<uint8_t> bytes;
+          if (comm.rank() == 0) bytes = {n, uint8_t(n * 3)};
+          comm.broadcast_idle(bytes, 0, IdleWait{wake.get()});
+          ASSERT_EQ(bytes, (std::vector<uint8_t>{n, uint8_t(n * 3)})) << "request " << int(n);
+        }
+      });
+      EXPECT_EQ(wake_files(), before);
+    }
+  }
+}
+
+TEST(FutexWakeSignal, AnIdleRankSleeps) {
+  run_loopback(3, [&](Communicator& comm) {
+    std::unique_ptr<WakeSignal> wake = make_futex_wake_signal(comm, 100);
+    std::vector<uint8_t> bytes = {7};
+    const double cpu0 = thread_cpu_s();
+    const auto t0 = std::chrono::steady_clock::now();
+    if (comm.rank() == 0) std::this_thread::sleep_for(std::chrono::milliseconds(300));  // the pool is idle
+    comm.broadcast_idle(bytes, 0, IdleWait{wake.get()});
+    const double waited = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    if (comm.rank() != 0) {
+      EXPECT_GE(waited, 0.25) << "a waiter returned before rank 0 woke it";
+      EXPECT_LT(thread_cpu_s() - cpu0, 0.05) << "a waiting rank burned CPU for " << waited << " s";
+    }
+    EXPECT_EQ(bytes, std::vector<uint8_t>{7});
+  });
+}
+
+}  // namespace
+}  // namespace sw
