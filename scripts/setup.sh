@@ -30,6 +30,7 @@ die() { printf '\nsetup: FAILED: %s\n' "$*" >&2; exit 1; }
 APT_PACKAGES=(
   libopenmpi-dev openmpi-bin cppzmq-dev libzmq3-dev libopenimageio-dev nlohmann-json3-dev
   libgtest-dev pkg-config libcli11-dev zlib1g-dev libvolpack1-dev libbenchmark-dev
+  libdeflate-dev libspng-dev libturbojpeg0-dev libwebp-dev
 )
 if [[ $WITH_BROWSER == 1 ]]; then APT_PACKAGES+=(chromium); fi
 
