@@ -24,6 +24,12 @@ find_package(ZLIB REQUIRED)
 find_package(nlohmann_json 3.2 REQUIRED)
 find_package(CLI11 CONFIG REQUIRED)
 pkg_check_modules(OIIO REQUIRED IMPORTED_TARGET OpenImageIO)
+# Frame encoders (render/image_encoders.h): PNG IDAT deflate, libspng (the PNG comparison and the
+# tests' decoder), TurboJPEG, WebP.
+pkg_check_modules(DEFLATE REQUIRED IMPORTED_TARGET libdeflate)
+pkg_check_modules(SPNG REQUIRED IMPORTED_TARGET spng)
+pkg_check_modules(TURBOJPEG REQUIRED IMPORTED_TARGET libturbojpeg)
+pkg_check_modules(WEBP REQUIRED IMPORTED_TARGET libwebp)
 find_package(GTest REQUIRED)
 
 # One library per layer; swcore never includes MPI or ZeroMQ (comm/mpi_comm.cpp and pool/zmq_*.cpp are the edge).
@@ -45,7 +51,8 @@ list(FILTER CORE_SOURCES EXCLUDE REGEX "/comm/mpi_comm\\.cpp$")  # MPI code live
 list(FILTER CORE_SOURCES EXCLUDE REGEX "/pool/zmq_[^/]*\\.cpp$")  # ZeroMQ code lives in swpool only
 add_library(swcore STATIC ${CORE_SOURCES})
 target_include_directories(swcore PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src)
-target_link_libraries(swcore PUBLIC nlohmann_json::nlohmann_json ZLIB::ZLIB PkgConfig::OIIO)
+target_link_libraries(swcore PUBLIC nlohmann_json::nlohmann_json ZLIB::ZLIB PkgConfig::OIIO
+  PkgConfig::DEFLATE PkgConfig::SPNG PkgConfig::TURBOJPEG PkgConfig::WEBP)
 
 add_executable(swrender src/cmd/swrender.cpp)
 target_link_libraries(swrender PRIVATE swcore CLI11::CLI11)
@@ -106,3 +113,8 @@ endif()
 # (docs/quality.md); writes results/error_vs_time.json.
 add_executable(bench_error_vs_time bench/bench_error_vs_time.cpp)
 target_link_libraries(bench_error_vs_time PRIVATE swcore CLI11::CLI11)
+
+# Frame encoders side by side (today's OpenImageIO PNG / JPEG, libdeflate PNG, libspng, TurboJPEG,
+# WebP) on rendered frames; writes results/bench/encode.{json,md}.
+add_executable(bench_encode bench/bench_encode.cpp)
+target_link_libraries(bench_encode PRIVATE swcore CLI11::CLI11)

@@ -196,14 +196,15 @@ void parse_render(const json& j, Request& r, int ranks) {
 
   std::string fmt = "png";
   if (j.contains("format") && !j["format"].is_null()) {
-    if (!j["format"].is_string()) invalid("format", "must be one of png, jpeg, raw, float");
+    if (!j["format"].is_string()) invalid("format", "must be one of png, jpeg, webp, raw, float");
     fmt = j["format"].get<std::string>();
   }
   if (fmt == "png") r.format = ImageFormat::png;
   else if (fmt == "jpeg") r.format = ImageFormat::jpeg;
+  else if (fmt == "webp") r.format = ImageFormat::webp;
   else if (fmt == "raw") r.format = ImageFormat::raw_rgba8;
   else if (fmt == "float") r.format = ImageFormat::raw_float;
-  else invalid("format", "unknown format '" + fmt + "' (one of png, jpeg, raw, float)");
+  else invalid("format", "unknown format '" + fmt + "' (one of png, jpeg, webp, raw, float)");
   r.jpeg_quality = integer(j, "jpeg_quality", "jpeg_quality", 90, 1, 100);
 }
 
@@ -224,6 +225,7 @@ const char* format_wire_name(ImageFormat f) {
   switch (f) {
     case ImageFormat::png: return "png";
     case ImageFormat::jpeg: return "jpeg";
+    case ImageFormat::webp: return "webp";
     case ImageFormat::raw_rgba8: return "raw";
     case ImageFormat::raw_float: return "float";
     case ImageFormat::tiff_float: return "tiff";

@@ -1,4 +1,5 @@
-// image_io.h: encoding final images as PNG / JPEG (8-bit) or TIFF (float) via OpenImageIO.
+// image_io.h: encoding final images as PNG / JPEG / WebP (8-bit) or TIFF (float); the encoders
+// themselves are in render/image_encoders.h.
 #pragma once
 
 #include <cstdint>
@@ -10,15 +11,16 @@
 namespace sw {
 
 // raw_rgba8: straight-alpha RGBA bytes; raw_float: straight-alpha RGBA float32 (little-endian), row 0 on top.
-enum class ImageFormat { png, jpeg, tiff_float, raw_rgba8, raw_float };
+enum class ImageFormat { png, jpeg, webp, tiff_float, raw_rgba8, raw_float };
 
-// Format from a file name's extension (.png, .jpg/.jpeg, .tif/.tiff); throws
+// Format from a file name's extension (.png, .jpg/.jpeg, .webp, .tif/.tiff, .rgba); throws
 // std::invalid_argument naming the extension otherwise.
 ImageFormat format_from_path(const std::string& path);
 const char* mime_type(ImageFormat f);
 
-// Encodes to memory. PNG keeps straight alpha (bit-exact round trip), JPEG
-// drops alpha (quality 1..100), TIFF stores premultiplied-free float RGBA.
+// Encodes to memory. PNG keeps straight alpha (bit-exact round trip: decode == to_rgba8), JPEG
+// drops alpha (the image over black, quality 1..100), WebP is lossy colour at jpeg_quality with
+// lossless alpha, TIFF stores straight float RGBA.
 std::vector<unsigned char> encode_image(const Image& img, ImageFormat format, int jpeg_quality = 90);
 
 // Writes a file; the format comes from the extension.
