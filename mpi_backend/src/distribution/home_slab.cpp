@@ -3,6 +3,8 @@
 
 #include <zlib.h>
 
+#include <algorithm>
+
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -96,6 +98,27 @@ HomeSlab classify_slab(const Volume& values, int values_z0, std::array<int, 3> d
   for (size_t n = 0; n < h.classes.size(); ++n) h.classes[n] = q.index_of(src[n]);
   h.normals = compute_normals_slab(values, values_z0, dims[2], range.z_begin, range.z_end);
   return h;
+}
+
+void build_axis_orders(HomeSlab& h) {
+  const int nx = h.dims[0], ny = h.dims[1], nzs = h.range.size();
+  const size_t n = size_t(nx) * ny * nzs;
+  h.order[0].resize(n);
+  h.order[1].resize(n);
+  uint32_t* ox = h.order[0].data();
+  uint32_t* oy = h.order[1].data();
+  constexpr int T = 32;  // tiles of the (x, y) plane keep reads and writes within a few cache lines
+  for (int z = 0; z < nzs; ++z)
+    for (int y0 = 0; y0 < ny; y0 += T)
+      for (int x0 = 0; x0 < nx; x0 += T)
+        for (int y = y0; y < std::min(ny, y0 + T); ++y) {
+          const size_t row = (size_t(z) * ny + y) * nx;
+          for (int x = x0; x < std::min(nx, x0 + T); ++x) {
+            const uint32_t rec = uint32_t(h.classes[row + x]) | (uint32_t(h.normals[row + x]) << 16);
+            ox[(size_t(x) * nzs + z) * ny + y] = rec;
+            oy[(size_t(y) * nx + x) * nzs + z] = rec;
+          }
+        }
 }
 
 }  // namespace sw

@@ -46,11 +46,30 @@ struct HomeSlab {
   std::array<int, 3> dims{0, 0, 0};// global volume dims
   std::vector<uint16_t> classes;   // class index per voxel of the slab
   std::vector<uint16_t> normals;   // normal code per voxel of the slab
+  // Distributed residency: the slab's records (class | normal << 16) in the x and y
+  // principal-axis orders (replica.h's layout restricted to the slab's z range), so
+  // that a module's lines along i are contiguous whatever the view: packing lines
+  // along y or z out of the x-fastest arrays strode through memory voxel by voxel.
+  std::array<std::vector<uint32_t>, 2> order;  // [0]: (x, z, y), y fastest; [1]: (y, x, z), z fastest
+
   size_t index(int x, int y, int z) const {
     return (size_t(z - range.z_begin) * dims[1] + y) * dims[0] + x;
   }
-  size_t bytes() const { return (classes.size() + normals.size()) * sizeof(uint16_t); }
+  // Record of voxel (x, y, z) in the order of principal axis k (0 or 1); the next
+  // voxels along that order's i axis follow it.
+  const uint32_t* record(int axis_k, int x, int y, int z) const {
+    const size_t nzs = range.size(), zl = z - range.z_begin;
+    if (axis_k == 0) return order[0].data() + (size_t(x) * nzs + zl) * dims[1] + y;
+    return order[1].data() + (size_t(y) * dims[0] + x) * nzs + zl;
+  }
+  bool has_orders() const { return !order[0].empty() || range.size() == 0; }
+  size_t bytes() const {
+    return (classes.size() + normals.size()) * sizeof(uint16_t) + (order[0].size() + order[1].size()) * sizeof(uint32_t);
+  }
 };
+
+// Builds home.order (distributed residency).
+void build_axis_orders(HomeSlab& home);
 
 // Classes and normals of `range` from `values`, which holds slices
 // [values_z0, values_z0 + values.dims[2]) (the range plus its halo).

@@ -150,6 +150,25 @@ void for_each_piece(const StoreLayout& layout, const StoreLayout& previous, Slab
 // Stride of axis `a` in a home slab's x-fastest arrays.
 size_t home_stride(const HomeSlab& h, int a) { return a == 0 ? 1 : a == 1 ? size_t(h.dims[0]) : size_t(h.dims[0]) * h.dims[1]; }
 
+// n records of the home slab from voxel p on along the i axis of principal axis k:
+// contiguous in the slab's axis order when it has them, else strided (stride si)
+// through the x-fastest arrays (k = z is contiguous there anyway).
+void copy_home_line(const HomeSlab& home, int axis_k, const int* p, int n, size_t si, uint32_t* dst) {
+  if (axis_k != 2 && home.has_orders()) {
+    const uint32_t* src = home.record(axis_k, p[0], p[1], p[2]);
+    std::copy_n(src, n, dst);
+    return;
+  }
+  const size_t h0 = home.index(p[0], p[1], p[2]);
+  for (int t = 0; t < n; ++t) dst[t] = pack_voxel(home.classes[h0 + t * si], home.normals[h0 + t * si]);
+}
+
+void append_home_line(const HomeSlab& home, int axis_k, const int* p, int n, size_t si, std::vector<uint32_t>* out) {
+  const size_t at = out->size();
+  out->resize(at + n);
+  copy_home_line(home, axis_k, p, n, si, out->data() + at);
+}
+
 }  // namespace
 
 void pack_for_rank(const HomeSlab& home, const StoreLayout& new_d, const StoreLayout& old_d, std::vector<uint32_t>* out) {
@@ -174,9 +193,7 @@ void pack_for_rank(const HomeSlab& home, const StoreLayout& new_d, const StoreLa
                    if (i0 >= i1) return;
                    int q[3] = {p[0], p[1], p[2]};
                    q[new_d.axis_i] = i0;
-                   const size_t h0 = home.index(q[0], q[1], q[2]);
-                   for (int t = 0; t < i1 - i0; ++t)
-                     out->push_back(pack_voxel(home.classes[h0 + t * si], home.normals[h0 + t * si]));
+                   append_home_line(home, new_d.axis_k, q, i1 - i0, si, out);
                  });
 }
 
@@ -198,8 +215,7 @@ ModuleStore assemble_store(const StoreLayout& layout, const HomeSlab& home, cons
   for_each_piece(layout, pl, home.range, nz, ranks, [&](const int* p, int, int, int i0, int i1, Source src, int owner) {
     const int n = i1 - i0;
     if (src == Source::home) {
-      const size_t h0 = home.index(p[0], p[1], p[2]);
-      for (int t = 0; t < n; ++t) s.voxels[o + t] = pack_voxel(home.classes[h0 + t * si], home.normals[h0 + t * si]);
+      copy_home_line(home, layout.axis_k, p, n, si, s.voxels.data() + o);
     } else if (src == Source::previous) {
       const int k = p[pl.axis_k];
       const SliceRect& r = pl.rects[k - pl.k_begin];

@@ -102,7 +102,11 @@ TEST(ModuleStore, HomeSlabsReproduceSerialNormalsAndClasses) {
 TEST(ModuleStore, ExchangeBuildsExactModulesAndMovesOnlyChanges) {
   Truth t = make_truth({23, 19, 17});
   for (int P : {1, 2, 3, 4, 7}) {
+   for (bool orders : {false, true}) {  // lines read strided from the x-fastest slab, or from its axis orders
+    SCOPED_TRACE("P=" + std::to_string(P) + (orders ? " with axis orders" : " x-fastest only"));
     std::vector<HomeSlab> homes = make_homes(t, P);
+    if (orders)
+      for (HomeSlab& h : homes) build_axis_orders(h);
     std::vector<ModuleStore> stores(P);
     for (auto& s : stores) s.layout.axis_k = 2;
     // An orbit that crosses principal axes and methods.
@@ -125,6 +129,7 @@ TEST(ModuleStore, ExchangeBuildsExactModulesAndMovesOnlyChanges) {
       for (int r = 0; r < P; ++r) needed_elsewhere += next[r].voxels();
       EXPECT_LE(moved, needed_elsewhere);
     }
+   }
   }
 }
 

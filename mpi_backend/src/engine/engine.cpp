@@ -126,8 +126,10 @@ namespace {
 template <class DatasetT>
 void place_dataset(Communicator& comm, const EngineSettings& s, DatasetT& d) {
   const size_t limit = s.memory_limit_bytes;
-  const size_t slab_max = size_t(home_slab(d.header.dims[2], comm.size(), 0).size() + 1) * d.header.dims[0] *
-                          d.header.dims[1] * 2 * sizeof(uint16_t);  // the largest home slab
+  // The largest home slab: classes and normals, plus its two other axis orders when distributed.
+  const size_t slab_voxels = size_t(home_slab(d.header.dims[2], comm.size(), 0).size() + 1) * d.header.dims[0] *
+                             d.header.dims[1];
+  const size_t slab_max = slab_voxels * (2 * sizeof(uint16_t) + 2 * sizeof(uint32_t));
   // A replica holds three axis orders and, at worst, three encodings as large.
   const size_t replica = 2 * VolumeReplica::bytes_for(d.header.dims);
   const bool replicate = s.residency == Residency::replicated ||
@@ -136,6 +138,7 @@ void place_dataset(Communicator& comm, const EngineSettings& s, DatasetT& d) {
     d.replica = std::make_unique<VolumeReplica>(comm, d.home);
     return;
   }
+  build_axis_orders(d.home);  // contiguous lines for the exchange, whatever the principal axis
   if (slab_max > limit)
     throw ProtocolError("bad_dataset", "dataset",
                         "data set '" + d.name + "' needs " + std::to_string(slab_max >> 20) +

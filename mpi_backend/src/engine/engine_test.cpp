@@ -185,8 +185,9 @@ TEST(Engine, ReplicatedResidencyMovesNoVoxelsAndReportsResidentBytes) {
 TEST(Engine, ResidencyFollowsTheMemoryLimitAndTooLargeIsAClearError) {
   const std::string dir = write_phantom(test::make_blobs(20, 18, 16), "budget");
   json render = {{"v", 1}, {"type", "render"}, {"dataset", "budget"}, {"width", 16}, {"height", 16}, {"format", "raw"}};
-  // A replica takes 3 orders x 4 bytes x 5760 voxels (plus as much for encodings); a slab 2 x 8 x 360 x 2 bytes.
-  std::vector<Frame> f = run_engine(2, dir, {render}, {Residency::automatic, 40000});
+  // A replica takes 3 orders x 4 bytes x 5760 voxels (plus as much for encodings); the largest slab
+  // 9 x 360 voxels x 12 bytes (classes, normals and two axis orders).
+  std::vector<Frame> f = run_engine(2, dir, {render}, {Residency::automatic, 50000});
   ASSERT_TRUE(f[0].header["ok"].get<bool>()) << f[0].header.dump();
   EXPECT_EQ(f[0].header["residency"], "distributed") << "a budget below a replica keeps each rank to its share";
   f = run_engine(2, dir, {render, render}, {Residency::automatic, 1000});
@@ -232,7 +233,7 @@ TEST(Engine, LeastRecentlyUsedDatasetIsEvictedOverTheMemoryLimit) {
   json status = {{"v", 1}, {"type", "status"}};
   // A limit that holds one distributed data set but not two: only the one in use stays resident.
   std::vector<Frame> f = run_engine(2, dir, {render("first"), status, render("second"), status, render("first")},
-                                    {Residency::distributed, 30000});
+                                    {Residency::distributed, 60000});
   ASSERT_TRUE(f[0].header["ok"].get<bool>());
   ASSERT_EQ(f[1].header["datasets"].size(), 1u);
   EXPECT_EQ(f[1].header["datasets"][0]["name"], "first");
