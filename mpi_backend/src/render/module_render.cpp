@@ -113,10 +113,32 @@ void ModuleRenderer::encode(const ViewFactorization& f, const Partition& part, c
       if (!lines[k - k0].contains(j)) *a = *b = 0;
     };
   }
-  if (o.shading)
-    rle_ = encode_rle<VoxelShaded>(in);
-  else
-    rle_ = encode_rle<VoxelUnshaded>(in);
+  // Lines the cached encoding holds identically (same axis, cut, classification and
+  // line range) are copied from it: after a repartition only the lines that entered
+  // the module are read and encoded.
+  const bool comparable = key_.axis_k == key.axis_k && key_.cut == key.cut && key_.table_version == table_version &&
+                          key_.min_opacity == o.min_opacity && key_.shaded == o.shading;
+  const Key& old = key_;
+  auto same = [&old, &key, cut_u](int j, int k) {
+    if (!old.slices.contains(k)) return false;
+    const Range was = old.lines[k - old.slices.lo], now = key.lines[k - key.slices.lo];
+    return cut_u ? was == now : (was.contains(j) && now.contains(j));  // cut u: the slice's i range
+  };
+  auto encode_with = [&](auto* previous) {
+    using V = typename std::remove_pointer_t<decltype(previous)>::Voxel;
+    ReuseLines<V> reuse;
+    if (comparable && previous) reuse = {previous, same};
+    rle_ = encode_rle<V>(in, reuse);
+  };
+  if (o.shading) {
+    auto* prev = std::get_if<RleVolume<VoxelShaded>>(&rle_);
+    RleVolume<VoxelShaded> kept = prev ? std::move(*prev) : RleVolume<VoxelShaded>{};
+    encode_with(prev ? &kept : static_cast<RleVolume<VoxelShaded>*>(nullptr));
+  } else {
+    auto* prev = std::get_if<RleVolume<VoxelUnshaded>>(&rle_);
+    RleVolume<VoxelUnshaded> kept = prev ? std::move(*prev) : RleVolume<VoxelUnshaded>{};
+    encode_with(prev ? &kept : static_cast<RleVolume<VoxelUnshaded>*>(nullptr));
+  }
   key_ = std::move(key);
 }
 

@@ -22,7 +22,7 @@ VoxelShaded make_voxel<VoxelShaded>(uint16_t cls, uint16_t normal) {
 }  // namespace
 
 template <class Voxel>
-RleVolume<Voxel> encode_rle(const EncodeInput& in) {
+RleVolume<Voxel> encode_rle(const EncodeInput& in, const ReuseLines<Voxel>& reuse) {
   RleVolume<Voxel> r;
   r.axis_k = in.axis_k;
   r.axis_i = (in.axis_k + 1) % 3;
@@ -68,6 +68,18 @@ RleVolume<Voxel> encode_rle(const EncodeInput& in) {
       }
       if (i0 >= i1) continue;
       r.stored_voxels += i1 - i0;
+      if (reuse.previous && reuse.previous->has_line(j, k) && reuse.same(j, k)) {
+        const RleVolume<Voxel>& p = *reuse.previous;
+        const size_t li = p.line_index(j, k);
+        for (uint32_t n = p.line_runs[li]; n < p.line_runs[li + 1]; ++n) {
+          Run run = p.runs[n];
+          const auto first = p.voxels.begin() + run.data;
+          run.data = static_cast<uint32_t>(r.voxels.size());
+          r.voxels.insert(r.voxels.end(), first, first + (run.end - run.begin));
+          r.runs.push_back(run);
+        }
+        continue;
+      }
       const ptrdiff_t st = line.stride;
       int i = i0;
       while (i < i1) {
@@ -101,7 +113,7 @@ RleVolume<Voxel> encode_rle(const EncodeInput& in) {
   return r;
 }
 
-template RleVolume<VoxelUnshaded> encode_rle(const EncodeInput&);
-template RleVolume<VoxelShaded> encode_rle(const EncodeInput&);
+template RleVolume<VoxelUnshaded> encode_rle(const EncodeInput&, const ReuseLines<VoxelUnshaded>&);
+template RleVolume<VoxelShaded> encode_rle(const EncodeInput&, const ReuseLines<VoxelShaded>&);
 
 }  // namespace sw

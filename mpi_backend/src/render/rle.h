@@ -42,8 +42,9 @@ struct Run {
 using LineRange = std::function<void(int j, int k, int* i_begin, int* i_end)>;
 
 // RleVolume Definition
-template <class Voxel>
+template <class VoxelT>
 struct RleVolume {
+  using Voxel = VoxelT;                    // record kind
   int axis_k = 2, axis_i = 0, axis_j = 1;  // object axes of k, i, j
   int ni = 0, nj = 0, nk = 0;              // full volume size along i, j, k
   int j_begin = 0, j_end = 0;              // lines stored: j in [j_begin, j_end)
@@ -91,10 +92,20 @@ struct EncodeInput {
   LineSource line_source;                  // optional: voxels come from here instead of classes/normals
 };
 
+// Lines the caller knows to be encoded already, identically, in a previous
+// encoding (same voxels, classification and i range): they are copied from
+// it instead of read and encoded again. A line's runs depend only on its own
+// voxels and range, so a copy equals a fresh encoding.
 template <class Voxel>
-RleVolume<Voxel> encode_rle(const EncodeInput& in);
+struct ReuseLines {
+  const RleVolume<Voxel>* previous = nullptr;  // the earlier encoding
+  std::function<bool(int j, int k)> same;      // line (j, k) is encoded there identically
+};
 
-extern template RleVolume<VoxelUnshaded> encode_rle(const EncodeInput&);
-extern template RleVolume<VoxelShaded> encode_rle(const EncodeInput&);
+template <class Voxel>
+RleVolume<Voxel> encode_rle(const EncodeInput& in, const ReuseLines<Voxel>& reuse = {});
+
+extern template RleVolume<VoxelUnshaded> encode_rle(const EncodeInput&, const ReuseLines<VoxelUnshaded>&);
+extern template RleVolume<VoxelShaded> encode_rle(const EncodeInput&, const ReuseLines<VoxelShaded>&);
 
 }  // namespace sw
