@@ -13,14 +13,14 @@ from pydantic import BaseModel, ConfigDict, Field, PlainValidator, StrictBool, f
 from app.transfer_function import InlineTransferFunction, TransferFunctionError, check_inline_tf
 
 METHODS = ("slice", "volume", "sheared", "1d", "2d", "1d-balanced", "2d-balanced", "auto")  # partition methods
-FORMATS = ("png", "jpeg", "raw", "float")          # image encodings of the pool
+FORMATS = ("png", "jpeg", "webp", "raw", "float")  # image encodings of the pool
 COMPOSITORS = ("automatic", "merge_gatherv", "over_gather", "binary_swap", "column_over_merge", "column_warp_over")
 DATASET_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$"  # proto: a name, never a path
 MAX_SIDE = 8192                                    # proto: width and height limit
 ROTATION_TOLERANCE = 1e-3                          # |R R^T - I| and |det R - 1| allowed
 
 Method = Literal["slice", "volume", "sheared", "1d", "2d", "1d-balanced", "2d-balanced", "auto"]
-ImageFormat = Literal["png", "jpeg", "raw", "float"]
+ImageFormat = Literal["png", "jpeg", "webp", "raw", "float"]
 Compositing = Literal["automatic", "merge_gatherv", "over_gather", "binary_swap", "column_over_merge", "column_warp_over"]
 
 Angle = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=-1e6, le=1e6, description="degrees")]
@@ -148,7 +148,7 @@ class StreamUpdate(StrictModel):
     compositing: Compositing | None = None
     quality: QualityModel | None = None
     background: list[Unit] | None = Field(None, min_length=3, max_length=3)
-    format: Literal["png", "jpeg"] | None = Field(None, description="still-frame encoding (interactive frames are JPEG)")
+    format: Literal["png", "jpeg", "webp"] | None = Field(None, description="still-frame encoding (interactive frames are JPEG)")
     jpeg_quality: int | None = Field(None, strict=True, ge=1, le=100)
 
 
