@@ -214,6 +214,8 @@ int main(int argc, char** argv) {
   app.add_option("--out", out_dir, "where encode.json and encode.md go")->capture_default_str();
   app.add_option("--repeats", repeats, "timed encodes per frame and variant")->capture_default_str()->check(CLI::Range(1, 1000));
   app.add_option("--sizes", sizes, "square frame sides")->capture_default_str();
+  std::string only;
+  app.add_option("--only", only, "run only the variants whose name contains this (profiling)");
   CLI11_PARSE(app, argc, argv);
 
   // Render the frames.
@@ -243,7 +245,10 @@ int main(int argc, char** argv) {
   std::printf("%zu frames (%zu data sets x %zu sizes x %zu views), %d repeats\n", frames.size(), sources.size(),
               sizes.size(), views.size(), repeats);
 
-  const std::vector<Variant> vs = variants();
+  std::vector<Variant> vs = variants();
+  if (!only.empty())
+    vs.erase(std::remove_if(vs.begin(), vs.end(), [&](const Variant& v) { return v.name.find(only) == std::string::npos; }),
+             vs.end());
   // results[variant][size]
   std::vector<std::map<int, Result>> results(vs.size());
   // Checks, bytes and quality once per frame (also the warm-up: compressor handles, tables, caches).

@@ -246,6 +246,22 @@ TEST(ImageIo, JpegAsFaithfulAsThePreviousEncoder) {
     }
 }
 
+// JPEG's input bytes are lround(clamp(premultiplied, 0, 1) * 255), vector body and scalar tail alike
+// (a width whose float count is not a multiple of 16), on and next to every .5 boundary.
+TEST(ImageIo, RgbxOverBlackRoundsLikeLround) {
+  std::vector<float> values = {0.0f, 1.0f, -0.5f, 1.5f, 1e-30f};
+  for (int k = 0; k < 256; ++k) {
+    const float y = (k + 0.5f) / 255.0f;
+    values.insert(values.end(), {y, std::nextafter(y, 0.0f), std::nextafter(y, 1.0f)});
+  }
+  Image img(static_cast<int>(values.size() / 4) + 1, 1);  // the last pixel partly zero
+  std::copy(values.begin(), values.end(), img.rgba.begin());
+  std::vector<uint8_t> got(img.rgba.size());
+  to_rgbx8_over_black(img, got.data());
+  for (size_t i = 0; i < got.size(); ++i)
+    ASSERT_EQ(got[i], static_cast<uint8_t>(std::lround(std::clamp(img.rgba[i], 0.0f, 1.0f) * 255.0f))) << i;
+}
+
 // Alpha does not leak into JPEG: the same colour with a different (ignored) alpha encodes the same.
 TEST(ImageIo, JpegIgnoresAlpha) {
   Image a = gradient(40, 24), b = a;
