@@ -12,7 +12,7 @@
 namespace sw {
 
 // Encoder Defaults (results/bench/encode.md has the figures behind them)
-constexpr PngOptions kPng{1, PngFilter::up};  // libdeflate level, row filter
+constexpr PngOptions kPng{2, PngFilter::up};  // libdeflate level, row filter
 constexpr int kWebpMethod = 0;                // libwebp effort, 0 = fastest
 
 ImageFormat format_from_path(const std::string& path) {
