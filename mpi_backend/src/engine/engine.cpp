@@ -101,6 +101,7 @@ struct Engine::Dataset {
   CompositeContext compositing;           // compositor inputs, outputs and scratch (buffers reused)
   Image final_image;                      // rank 0: the final image with its background (buffers reused)
   std::vector<RankFrameStats> all_stats;  // rank 0: every rank's figures (buffers reused)
+  std::vector<double> strip_shares;       // 1d-balanced: cost share per strip from the ranks' measured speeds
   uint64_t last_used = 0;                 // LRU clock
   double load_ms = 0;                     // time the load took
   bool replicated() const { return replica != nullptr; }
@@ -320,6 +321,7 @@ Partition Engine::plan_partition(Dataset& d, const Request& r, const ViewFactori
   PartitionOptions popt;
   popt.ranks = comm_.size();
   popt.grid = r.grid;
+  popt.strip_shares = d.strip_shares;
   *method = r.method == "auto" ? auto_method(comm_.size(), f.nj) : r.method;
   // One rank has one module whatever the cuts: the cost projection would buy nothing.
   if (method->find("balanced") != std::string::npos && comm_.size() > 1) {
@@ -409,6 +411,41 @@ void Engine::composite_frame(Dataset& d, const Request& r, const Partition& part
   fr.stats.composite_ms = ctx.composite_ms;
 }
 
+// After a 1d-balanced frame: the next frame's strip shares. Equal non-transparent
+// voxel counts are not equal times (early termination and the opaque-pixel skip
+// make a strip's cost depend on what is in front; measured on CThead at P = 2:
+// 1.35 ms against 0.68 ms). Each rank's speed is its module's cost over its
+// compositing time; the shares move halfway towards the speed shares each
+// frame. Rank 0 decides and broadcasts, so every rank cuts the same strips.
+void Engine::rebalance_strips(Dataset& d, const Partition& part) {
+  const int P = comm_.size();
+  if (P == 1 || part.method != "1d-balanced") return;
+  std::vector<uint8_t> wire;
+  if (comm_.rank() == 0) {
+    std::vector<double> shares = d.strip_shares.size() == size_t(P) ? d.strip_shares : std::vector<double>(P, 1.0 / P);
+    std::vector<double> speed(P, 0);
+    bool measured = true;
+    for (int q = 0; q < P; ++q) {
+      const RankFrameStats& s = d.all_stats[q];
+      const double ms = s.render_ms - s.encode_rle_ms;
+      const int64_t cost = part.modules[q].nontransparent_count;
+      measured = measured && !s.reencoded && ms > 0.05 && cost > 0;
+      speed[q] = measured ? double(cost) / ms : 0;
+    }
+    if (measured) {
+      double total = 0, sum = 0;
+      for (double v : speed) total += v;
+      for (int q = 0; q < P; ++q) sum += (shares[q] = std::clamp(0.5 * shares[q] + 0.5 * speed[q] / total, 0.05 / P, 1.0));
+      for (double& s : shares) s /= sum;
+    }
+    wire.resize(P * sizeof(double));
+    std::memcpy(wire.data(), shares.data(), wire.size());
+  }
+  comm_.broadcast(wire, 0);
+  d.strip_shares.resize(P);
+  std::memcpy(d.strip_shares.data(), wire.data(), wire.size());
+}
+
 // Stage 6: every rank's figures to rank 0, which encodes the image and builds the header.
 Reply Engine::reply(Dataset& d, const Request& r, const Partition& part, const ViewFactorization& f, Frame& fr) {
   fr.stats.resident_bytes = static_cast<int64_t>(d.bytes());
@@ -416,9 +453,12 @@ Reply Engine::reply(Dataset& d, const Request& r, const Partition& part, const V
   std::vector<size_t> counts;
   comm_.gatherv(&fr.stats, sizeof fr.stats, 0, all, counts);
   Reply out;
+  if (comm_.rank() == 0) {
+    d.all_stats.resize(comm_.size());
+    std::memcpy(d.all_stats.data(), all.data(), all.size());
+  }
+  rebalance_strips(d, part);
   if (comm_.rank() != 0) return out;
-  d.all_stats.resize(comm_.size());
-  std::memcpy(d.all_stats.data(), all.data(), all.size());
   const Image* img = &d.compositing.image;
   if (r.background) {  // on a copy: the compositor keeps its image's buffers for the next frame
     d.final_image = d.compositing.image;

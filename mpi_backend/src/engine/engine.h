@@ -71,6 +71,7 @@ class Engine {
   void render_module(Dataset& d, const Request& r, const Partition& part, const ViewFactorization& f, Frame& fr);
   void composite_frame(Dataset& d, const Request& r, const Partition& part, const ViewFactorization& f, Frame& fr);
   Reply reply(Dataset& d, const Request& r, const Partition& part, const ViewFactorization& f, Frame& fr);
+  void rebalance_strips(Dataset& d, const Partition& part);  // within reply: the next frame's 1d-balanced cuts
   Reply status(const Request& r);
   void evict_over_limit(const std::string& keep);
 

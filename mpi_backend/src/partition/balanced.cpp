@@ -12,8 +12,10 @@
 
 namespace sw {
 
-std::vector<int> balanced_strip_cuts(const CutFrame& fr, const ColumnCost& cost, int parts) {
+std::vector<int> balanced_strip_cuts(const CutFrame& fr, const ColumnCost& cost, int parts,
+                                     const std::vector<double>& shares) {
   std::vector<int64_t> raw = column_voxels(fr, Range{0, fr.nk});
+  if (int(shares.size()) == parts) return share_cuts(column_costs(fr, cost, Range{0, fr.nk}), shares, &raw);
   return equal_cuts(column_costs(fr, cost, Range{0, fr.nk}), parts, &raw);
 }
 

@@ -91,3 +91,32 @@ TEST(Balanced, TransparentVolumeFallsBackToVoxelCounts) {
 
 }  // namespace
 }  // namespace sw
+
+namespace sw {
+namespace {
+
+TEST(Balanced, ShareCutsGiveEachPartItsShareAndEqualSharesAreEqualCuts) {
+  std::vector<int64_t> w(97);
+  for (size_t n = 0; n < w.size(); ++n) w[n] = (n * 37) % 11 + (n > 60 ? 20 : 0);  // uneven weights
+  int64_t total = 0;
+  for (int64_t x : w) total += x;
+  for (int parts : {2, 3, 5}) {
+    std::vector<double> equal(parts, 1.0 / parts);
+    EXPECT_EQ(share_cuts(w, equal), equal_cuts(w, parts)) << parts << " equal shares";
+  }
+  const std::vector<double> shares = {0.2, 0.5, 0.3};
+  std::vector<int> b = share_cuts(w, shares);
+  ASSERT_EQ(b.size(), 4u);
+  EXPECT_EQ(b.front(), 0);
+  EXPECT_EQ(b.back(), 97);
+  int64_t max_item = *std::max_element(w.begin(), w.end());
+  for (int p = 0; p < 3; ++p) {
+    int64_t part = 0;
+    for (int n = b[p]; n < b[p + 1]; ++n) part += w[n];
+    EXPECT_NEAR(double(part), shares[p] * total, double(max_item)) << "part " << p;
+  }
+  EXPECT_THROW(share_cuts(w, {0.5, 0.0, 0.5}), std::invalid_argument);
+}
+
+}  // namespace
+}  // namespace sw

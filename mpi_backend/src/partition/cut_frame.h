@@ -58,6 +58,10 @@ std::vector<int64_t> column_costs(const CutFrame& fr, const ColumnCost& c, Range
 // items at the ends join the neighbouring part. Every part weighs within one
 // item of total/parts.
 std::vector<int> equal_cuts(const std::vector<int64_t>& w, int parts, const std::vector<int64_t>* secondary = nullptr);
+// The same with part p taking the fraction shares[p] of the total instead of 1/parts
+// (shares: `parts` values > 0 summing to 1; nearest boundary in double arithmetic).
+std::vector<int> share_cuts(const std::vector<int64_t>& w, const std::vector<double>& shares,
+                            const std::vector<int64_t>* secondary = nullptr);
 
 // The module of strip `strip` (cut-axis columns) restricted to the slab `slices`.
 // Fills needed/owned per slice, the region it computes, counts and `empty`;

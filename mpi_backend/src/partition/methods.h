@@ -24,12 +24,15 @@ enum class CutWeight {
 };
 
 // Strip boundaries b_0 = 0 .. b_parts = extent along the cut axis.
-std::vector<int> strip_cuts(const CutFrame& fr, const ColumnCost& cost, int parts, CutWeight w);  // partition_1d.cpp
+// shares: PartitionOptions::strip_shares (balanced weighting only).
+std::vector<int> strip_cuts(const CutFrame& fr, const ColumnCost& cost, int parts, CutWeight w,
+                            const std::vector<double>& shares = {});  // partition_1d.cpp
 // Slab boundaries k_0 = 0 .. k_parts = nk inside strip `strip`.
 std::vector<int> slab_cuts(const CutFrame& fr, const ColumnCost& cost, Range strip, int parts,
                            CutWeight w);  // partition_2d.cpp
 // The balanced weights (balanced.cpp).
-std::vector<int> balanced_strip_cuts(const CutFrame& fr, const ColumnCost& cost, int parts);
+std::vector<int> balanced_strip_cuts(const CutFrame& fr, const ColumnCost& cost, int parts,
+                                     const std::vector<double>& shares = {});
 std::vector<int> balanced_slab_cuts(const CutFrame& fr, const ColumnCost& cost, Range strip, int parts);
 
 // The 1d and 2d builders behind both weightings.

@@ -127,6 +127,8 @@ struct PartitionOptions {
   std::optional<Grid> grid;                // Pv x Ph for 2d methods (Pv * Ph == P); default: paper step 2
   std::optional<CutAxis> cut_axis;         // default: the axis with the larger |shear| (tie -> v)
   const CostProjections* cost = nullptr;   // non-transparent voxel counts; null = every voxel counts
+  std::vector<double> strip_shares;        // 1d-balanced: fraction of the cost strip p should take (P values
+                                           // summing to 1), e.g. from measured rank speeds; empty = equal
 };
 
 // The one signature every method implements (one per file).

@@ -1,6 +1,7 @@
 // pool_loop.cpp: the serve loop: rank 0 screens each request, the pool handles it together.
 #include "pool/pool_loop.h"
 
+#include <chrono>
 #include <stdexcept>
 
 namespace sw {
@@ -37,14 +38,23 @@ void serve_requests(Communicator& comm, const RequestHandler& handle, RequestSou
   std::vector<uint8_t> wire;  // the screened header, broadcast from rank 0
   while (true) {
     Envelope from;  // rank 0: who asked
+    std::chrono::steady_clock::time_point received;
     if (root) {
       const std::string header = next_pool_request(comm, *source, opt, from);
+      received = std::chrono::steady_clock::now();
       wire.assign(header.begin(), header.end());
     }
     comm.broadcast_idle(wire, 0, opt.idle);
     const Request r = parse_request(std::string(wire.begin(), wire.end()), comm.size());  // valid: rank 0 checked it
     Reply reply = handle(r);
-    if (root) source->reply(from, reply.header, reply.payload);
+    if (root) {
+      // The whole request in the pool as rank 0 saw it, screening, broadcast and parsing
+      // included: what the server's round trip adds on top of it is the transport.
+      if (reply.header.contains("timings_ms"))
+        reply.header["timings_ms"]["pool"] =
+            std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - received).count();
+      source->reply(from, reply.header, reply.payload);
+    }
     if (r.type == RequestType::shutdown) return;
   }
 }
