@@ -1,12 +1,14 @@
 // replica.cpp: gathering the home slabs into three axis orders; encodings now and in the background.
 #include "distribution/replica.h"
 
-#include <pthread.h>
-#include <sched.h>
+#include <sys/resource.h>
+#include <sys/syscall.h>
+#include <unistd.h>
 
 #include <algorithm>
 #include <cstring>
 #include <stdexcept>
+#include <type_traits>
 
 #include "distribution/module_store.h"
 
@@ -41,11 +43,10 @@ void permute(const std::vector<uint32_t>& src, std::array<int, 3> d, int k_axis,
       }
 }
 
-// The background thread yields to every other runnable thread on its core.
-void lower_to_idle_priority() {
-  sched_param p{};
-  p.sched_priority = 0;
-  pthread_setschedparam(pthread_self(), SCHED_IDLE, &p);  // best effort: stays normal if refused
+// The background thread runs between requests, when the server and the client
+// work too: at nice 10 it yields most of a shared core to them.
+void lower_priority() {
+  ::setpriority(PRIO_PROCESS, static_cast<id_t>(::syscall(SYS_gettid)), 10);  // best effort
 }
 
 }  // namespace
@@ -108,6 +109,24 @@ LineSource VolumeReplica::line_source(int k) const {
   };
 }
 
+void VolumeReplica::encode_slab(int k, const EncodingKey& key, int k_begin, int k_end, AnyRle& into) const {
+  EncodeInput in;
+  in.dims = dims_;
+  in.alpha = &key.alpha;
+  in.min_opacity = key.min_opacity;
+  in.axis_k = k;
+  in.k_begin = k_begin;
+  in.k_end = k_end;
+  in.line_source = line_source(k);
+  auto add = [&](auto voxel_tag) {
+    using V = decltype(voxel_tag);
+    if (!std::holds_alternative<RleVolume<V>>(into)) into = RleVolume<V>{};
+    append_slices(std::get<RleVolume<V>>(into), encode_rle<V>(in));
+  };
+  if (key.shaded) add(VoxelShaded{});
+  else add(VoxelUnshaded{});
+}
+
 AnyRle VolumeReplica::encode_axis(int k, const EncodingKey& key) const {
   EncodeInput in;
   in.dims = dims_;
@@ -129,8 +148,11 @@ const AnyRle& VolumeReplica::encode_now(int k, const EncodingKey& key) {
   std::unique_lock<std::mutex> lock(mutex_);
   latest_ = std::max(latest_, key.version);
   Slot& s = slots_[k];
-  // The background thread may be on this very axis: its result is what we need.
-  changed_.wait(lock, [&] { return !s.busy; });
+  if (s.busy) {  // the background thread is on it, but only between requests: take it over
+    abandon_[k] = true;
+    changed_.notify_all();
+    changed_.wait(lock, [&] { return !s.busy; });
+  }
   if (s.version == key.version) return s.rle;
   s.busy = true;
   lock.unlock();
@@ -143,16 +165,114 @@ const AnyRle& VolumeReplica::encode_now(int k, const EncodingKey& key) {
   return s.rle;
 }
 
-void VolumeReplica::schedule_background(const EncodingKey& key) {
+namespace {
+
+// An encoding as bytes: its header fields, then line_runs, runs, voxels.
+template <class Voxel>
+void serialize(const RleVolume<Voxel>& r, std::vector<uint8_t>* out) {
+  const int64_t head[] = {r.axis_k, r.ni, r.nj, r.nk, r.j_begin, r.j_end, r.k_begin, r.k_end,
+                          int64_t(r.stored_voxels), r.max_line_runs, int64_t(r.line_runs.size()),
+                          int64_t(r.runs.size()), int64_t(r.voxels.size())};
+  auto put = [&](const void* p, size_t n) {
+    const auto* b = static_cast<const uint8_t*>(p);
+    out->insert(out->end(), b, b + n);
+  };
+  out->clear();
+  put(head, sizeof head);
+  put(r.line_runs.data(), r.line_runs.size() * sizeof(uint32_t));
+  put(r.runs.data(), r.runs.size() * sizeof(Run));
+  put(r.voxels.data(), r.voxels.size() * sizeof(Voxel));
+}
+
+template <class Voxel>
+RleVolume<Voxel> deserialize(const std::vector<uint8_t>& in) {
+  int64_t head[13];
+  if (in.size() < sizeof head) throw std::runtime_error("replica: truncated encoding");
+  std::memcpy(head, in.data(), sizeof head);
+  RleVolume<Voxel> r;
+  r.axis_k = int(head[0]), r.axis_i = (r.axis_k + 1) % 3, r.axis_j = (r.axis_k + 2) % 3;
+  r.ni = int(head[1]), r.nj = int(head[2]), r.nk = int(head[3]);
+  r.j_begin = int(head[4]), r.j_end = int(head[5]), r.k_begin = int(head[6]), r.k_end = int(head[7]);
+  r.stored_voxels = uint64_t(head[8]);
+  r.max_line_runs = uint32_t(head[9]);
+  const size_t nl = size_t(head[10]), nr = size_t(head[11]), nv = size_t(head[12]);
+  if (in.size() != sizeof head + nl * sizeof(uint32_t) + nr * sizeof(Run) + nv * sizeof(Voxel))
+    throw std::runtime_error("replica: malformed encoding");
+  const uint8_t* p = in.data() + sizeof head;
+  r.line_runs.resize(nl);
+  std::memcpy(r.line_runs.data(), p, nl * sizeof(uint32_t));
+  p += nl * sizeof(uint32_t);
+  r.runs.resize(nr);
+  std::memcpy(r.runs.data(), p, nr * sizeof(Run));
+  p += nr * sizeof(Run);
+  r.voxels.resize(nv);
+  std::memcpy(r.voxels.data(), p, nv * sizeof(Voxel));
+  return r;
+}
+
+}  // namespace
+
+const AnyRle& VolumeReplica::encode_together(Communicator& comm, int k, const EncodingKey& key) {
+  const int P = comm.size();
+  if (P == 1) return encode_now(k, key);
+  {
+    std::unique_lock<std::mutex> lock(mutex_);
+    latest_ = std::max(latest_, key.version);
+    Slot& s = slots_[k];
+    if (s.busy) {  // take the axis over from the background thread
+      abandon_[k] = true;
+      changed_.notify_all();
+      changed_.wait(lock, [&] { return !s.busy; });
+    }
+    s.busy = true;  // ready or not, every rank takes part in the exchange below
+  }
+  const int nk = dims_[k], me = comm.rank();
+  AnyRle mine;
+  encode_slab(k, key, int(int64_t(nk) * me / P), int(int64_t(nk) * (me + 1) / P), mine);
+  AnyRle whole;
+  std::vector<uint8_t> bytes;
+  std::visit([&](auto& own) {
+    using R = std::decay_t<decltype(own)>;
+    if constexpr (!std::is_same_v<R, std::monostate>) {
+      R built;
+      for (int q = 0; q < P; ++q) {  // an allgather, rank by rank: the slabs in slice order
+        if (q == me) serialize(own, &bytes);
+        comm.broadcast(bytes, q);
+        if (q == me) append_slices(built, own);
+        else append_slices(built, deserialize<typename R::Voxel>(bytes));
+      }
+      whole = std::move(built);
+    }
+  }, mine);
+  std::lock_guard<std::mutex> lock(mutex_);
+  Slot& s = slots_[k];
+  s.rle = std::move(whole);
+  s.version = key.version;
+  s.busy = false;
+  changed_.notify_all();
+  return s.rle;
+}
+
+void VolumeReplica::schedule_background(const EncodingKey& key, int first) {
   std::lock_guard<std::mutex> lock(mutex_);
   latest_ = std::max(latest_, key.version);
   bool missing = false;
   for (const Slot& s : slots_) missing = missing || s.version != key.version;
   if (!missing) return;
   if (job_ && job_->version == key.version) return;
+  if (working_ && working_version_ == key.version) return;
   job_ = std::make_unique<EncodingKey>(key);
+  job_axes_ = {first, (first + 1) % 3, (first + 2) % 3};
   if (!worker_.joinable()) worker_ = std::thread([this] { background_loop(); });
   changed_.notify_all();
+}
+
+void VolumeReplica::set_idle(bool idle) {
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    idle_ = idle;
+  }
+  if (idle) changed_.notify_all();
 }
 
 void VolumeReplica::wait_background() const {
@@ -161,28 +281,42 @@ void VolumeReplica::wait_background() const {
 }
 
 void VolumeReplica::background_loop() {
-  lower_to_idle_priority();
+  lower_priority();
   std::unique_lock<std::mutex> lock(mutex_);
   while (true) {
     changed_.wait(lock, [&] { return stop_ || job_ != nullptr; });
     if (stop_) return;
     const EncodingKey key = std::move(*job_);
+    const std::array<int, 3> axes = job_axes_;
     job_.reset();
     working_ = true;
-    // A newer classification (a new job, or one the caller encodes itself) supersedes this one.
-    for (int k = 0; k < 3 && !stop_ && !job_ && key.version == latest_; ++k) {
+    working_version_ = key.version;
+    auto superseded = [&] { return stop_ || job_ != nullptr || key.version != latest_; };
+    for (int k : axes) {
+      if (superseded()) break;
       Slot& s = slots_[k];
       if (s.busy || s.version == key.version) continue;
       s.busy = true;
-      lock.unlock();
-      AnyRle r = encode_axis(k, key);
-      lock.lock();
+      abandon_[k] = false;
+      // Slabs of about 2^18 voxels: a few tenths of a millisecond each.
+      const int ni = dims_[(k + 1) % 3], nj = dims_[(k + 2) % 3], nk = dims_[k];
+      const int slab = std::max(1, int((size_t(1) << 18) / std::max<size_t>(1, size_t(ni) * nj)));
+      AnyRle built;
+      bool done = false;
+      for (int k0 = 0;; k0 += slab) {
+        changed_.wait(lock, [&] { return idle_ || abandon_[k] || superseded(); });
+        if (abandon_[k] || superseded()) break;
+        if (k0 >= nk) {
+          done = true;
+          break;
+        }
+        lock.unlock();
+        encode_slab(k, key, k0, std::min(nk, k0 + slab), built);
+        lock.lock();
+      }
       s.busy = false;
-      // Kept unless a newer classification has been asked for meanwhile: the
-      // caller only ever reads slots of the newest one, so this never replaces
-      // an encoding in use.
-      if (key.version == latest_) {
-        s.rle = std::move(r);
+      if (done && key.version == latest_) {
+        s.rle = std::move(built);
         s.version = key.version;
       }
       changed_.notify_all();

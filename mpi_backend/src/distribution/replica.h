@@ -15,13 +15,15 @@
 // walked along y or z strides through memory: 60 ms instead of 9 ms measured
 // on CThead).
 //
-// Encodings: the axis a frame needs is encoded at once by the caller
-// (encode_now), the other two by a background thread at SCHED_IDLE priority,
-// which runs only on otherwise idle CPU time (between frames, while the
-// server and client work), so that an axis switch finds its encoding ready
-// and costs no more than any other frame. A classification change makes the
-// old encodings stale; a background job for a stale classification is
-// dropped when it finishes.
+// Encodings: the axis a frame needs may be encoded at once by the caller
+// (encode_now); the rest by a background thread that works only while the
+// rank is between requests (set_idle), a slab of slices at a time (about
+// 0.3 ms each), so it fills the time the server and the client spend on each
+// frame and never holds a request up by more than one slab. An axis switch
+// then finds its encoding ready and costs no more than any other frame. (A
+// thread at SCHED_IDLE priority instead got almost no time on a 2-core host
+// in an orbit: the axes were still missing 30 frames later.) A classification
+// change makes the old encodings stale and stops work for the old one.
 #pragma once
 
 #include <array>
@@ -69,8 +71,16 @@ class VolumeReplica {
   // Encodes axis k now, on the calling thread, unless it is ready; waits for the
   // background thread instead when that is encoding it for this classification.
   const AnyRle& encode_now(int axis_k, const EncodingKey& key);
-  // Hands the axes not yet encoded for key.version to the background thread.
-  void schedule_background(const EncodingKey& key);
+  // Collective: the same, with the work split: each rank encodes its share of the
+  // slices and the ranks exchange their run-length encoded slabs (far fewer bytes
+  // than the voxels they describe), then append them in slice order.
+  const AnyRle& encode_together(Communicator& comm, int axis_k, const EncodingKey& key);
+  // Hands the axes not yet encoded for key.version to the background thread,
+  // `first` (the axis in use) before the others.
+  void schedule_background(const EncodingKey& key, int first = 0);
+  // The rank is between requests (true) or serving one (false): the background
+  // thread works only in the first state.
+  void set_idle(bool idle);
   // Blocks until the background thread has nothing left (tests, benchmarks).
   void wait_background() const;
 
@@ -81,6 +91,8 @@ class VolumeReplica {
     AnyRle rle;                     // the encoding
   };
   AnyRle encode_axis(int axis_k, const EncodingKey& key) const;
+  // Appends slices [k_begin, k_end) of axis k to `into` (rle.h append_slices).
+  void encode_slab(int axis_k, const EncodingKey& key, int k_begin, int k_end, AnyRle& into) const;
   void background_loop();
 
   std::array<int, 3> dims_{0, 0, 0};           // volume size x, y, z
@@ -89,7 +101,11 @@ class VolumeReplica {
   mutable std::condition_variable changed_;    // a slot or the job changed
   std::array<Slot, 3> slots_;                  // per principal axis
   std::unique_ptr<EncodingKey> job_;           // the classification the background thread should encode
+  std::array<int, 3> job_axes_{0, 1, 2};       // in this order
+  std::array<bool, 3> abandon_{};              // encode_now took this axis over from the background
+  bool idle_ = false;                          // the rank is between requests (a replica is made inside one)
   bool working_ = false;                       // the background thread holds a job
+  uint64_t working_version_ = 0;               // the classification of that job
   uint64_t latest_ = 0;                        // newest classification version asked for
   bool stop_ = false;                          // the destructor asks the thread to end
   std::thread worker_;                         // background encoder

@@ -7,25 +7,38 @@ namespace sw {
 
 CostProjections gather_cost_projections(Communicator& comm, const HomeSlab& home, const std::vector<float>& alpha,
                                         float min_opacity) {
-  std::vector<uint8_t> mask(home.classes.size());
-  for (size_t n = 0; n < mask.size(); ++n) mask[n] = alpha[home.classes[n]] > min_opacity;
+  // Per class: transparent or not, as 0/1 bytes (one lookup per voxel, no float compare).
+  std::vector<uint8_t> counts(alpha.size());
+  for (size_t n = 0; n < alpha.size(); ++n) counts[n] = alpha[n] > min_opacity;
   const std::array<int, 3> dims = home.dims;
-  CostProjections local = cost_projections(mask, {dims[0], dims[1], home.range.size()});
   const int nx = dims[0], ny = dims[1], nz = dims[2], z0 = home.range.z_begin;
   CostProjections c;
   c.dims = dims;
-  // Along x and y the slab's rows are its slices of the global [z][.] tables;
-  // along z the slab's sum is already a partial of the global [y][x] table.
-  c.along[0].assign(size_t(nz) * ny, 0);
-  c.along[1].assign(size_t(nz) * nx, 0);
-  c.along[2] = local.along[2];
-  c.along[2].resize(size_t(ny) * nx, 0);
+  c.along[0].assign(size_t(nz) * ny, 0);  // [z][y]: the slab's rows are its slices of the global table
+  c.along[1].assign(size_t(nz) * nx, 0);  // [z][x]
+  c.along[2].assign(size_t(ny) * nx, 0);  // [y][x]: the slab's sum is a partial of the global table
+  std::vector<int32_t> row(nx);           // one x line's 0/1 costs
+  int64_t total = 0;
+  // One pass over the slab, the three projections together (the mask pass and the
+  // projection pass it replaces took 5 ms for half of CThead at P = 2).
   for (int z = 0; z < home.range.size(); ++z) {
-    std::copy_n(local.along[0].begin() + size_t(z) * ny, ny, c.along[0].begin() + size_t(z + z0) * ny);
-    std::copy_n(local.along[1].begin() + size_t(z) * nx, nx, c.along[1].begin() + size_t(z + z0) * nx);
+    int64_t* __restrict zx = c.along[1].data() + size_t(z + z0) * nx;
+    for (int y = 0; y < ny; ++y) {
+      const uint16_t* cls = home.classes.data() + (size_t(z) * ny + y) * nx;
+      int64_t* __restrict yx = c.along[2].data() + size_t(y) * nx;
+      int32_t* __restrict m = row.data();
+      int32_t line = 0;
+      for (int x = 0; x < nx; ++x) line += (m[x] = counts[cls[x]]);
+      for (int x = 0; x < nx; ++x) {
+        zx[x] += m[x];
+        yx[x] += m[x];
+      }
+      c.along[0][size_t(z + z0) * ny + y] = line;
+      total += line;
+    }
   }
   for (auto& a : c.along) comm.allreduce(a.data(), static_cast<int>(a.size()), ReduceOp::sum);
-  c.total = comm.allreduce(local.total, ReduceOp::sum);
+  c.total = comm.allreduce(total, ReduceOp::sum);
   return c;
 }
 

@@ -230,6 +230,16 @@ void Engine::evict_over_limit(const std::string& keep) {
 }
 
 Reply Engine::handle(const Request& r) {
+  // The replicas' background encoders work only between requests.
+  struct Busy {
+    std::map<std::string, std::unique_ptr<Dataset>>& sets;
+    void idle(bool b) {
+      for (auto& [name, d] : sets)
+        if (d->replica) d->replica->set_idle(b);
+    }
+    explicit Busy(std::map<std::string, std::unique_ptr<Dataset>>& s) : sets(s) { idle(false); }
+    ~Busy() { idle(true); }
+  } busy(datasets_);
   Reply out;
   try {
     switch (r.type) {
@@ -365,17 +375,22 @@ void Engine::render_module(Dataset& d, const Request& r, const Partition& part, 
   ModuleRenderStats mst;
   const AnyRle* whole = nullptr;
   if (d.replicated() && renders_from_whole_encoding(part)) {
-    whole = d.replica->encoding(f.axis_k, d.table_version);
-    // One rank renders the whole volume: encoding this axis whole is what it needs
-    // anyway. Several ranks each encode their module's lines (a 1/P share) and
-    // leave the whole axis to the background.
-    if (!whole && comm_.size() == 1) {
+    // Collective decision: every rank asks the same question of its own replica,
+    // and the answers agree unless a background encoding finished on some ranks only.
+    int64_t missing = d.replica->encoding(f.axis_k, d.table_version) ? 0 : 1;
+    missing = comm_.allreduce(missing, ReduceOp::max);
+    if (missing) {
+      // The ranks encode the axis together, each 1/P of its slices, and swap the
+      // encoded slabs: a new transfer function costs 1/P of an encoding plus the
+      // exchange, and the module can move anywhere afterwards for free.
       auto te = Clock::now();
-      whole = &d.replica->encode_now(f.axis_k, d.encoding_key);
+      whole = &d.replica->encode_together(comm_, f.axis_k, d.encoding_key);
       fr.stats.encode_rle_ms = ms_since(te);
       fr.stats.reencoded = 1;
+    } else {
+      whole = d.replica->encoding(f.axis_k, d.table_version);
     }
-    d.replica->schedule_background(d.encoding_key);  // the other axes, on idle CPU time
+    d.replica->schedule_background(d.encoding_key, f.axis_k);  // the rest, between requests
   }
   if (whole) {
     render_module_from(*whole, f, part, comm_.rank(), d.table, d.frame, mopt, d.partial, &mst);

@@ -2,6 +2,7 @@
 #include "render/rle.h"
 
 #include <algorithm>
+#include <stdexcept>
 
 namespace sw {
 
@@ -113,6 +114,30 @@ RleVolume<Voxel> encode_rle(const EncodeInput& in, const ReuseLines<Voxel>& reus
   return r;
 }
 
+template <class Voxel>
+void append_slices(RleVolume<Voxel>& into, const RleVolume<Voxel>& next) {
+  if (into.line_runs.empty()) {  // nothing yet: `next` is the start
+    into = next;
+    return;
+  }
+  if (next.axis_k != into.axis_k || next.j_begin != into.j_begin || next.j_end != into.j_end ||
+      next.k_begin != into.k_end)
+    throw std::invalid_argument("append_slices: the slices do not follow on the same lines and axis");
+  const uint32_t run0 = static_cast<uint32_t>(into.runs.size()), voxel0 = static_cast<uint32_t>(into.voxels.size());
+  into.line_runs.pop_back();  // the closing entry becomes next's first line
+  for (uint32_t l : next.line_runs) into.line_runs.push_back(l + run0);
+  for (Run r : next.runs) {
+    r.data += voxel0;
+    into.runs.push_back(r);
+  }
+  into.voxels.insert(into.voxels.end(), next.voxels.begin(), next.voxels.end());
+  into.k_end = next.k_end;
+  into.stored_voxels += next.stored_voxels;
+  into.max_line_runs = std::max(into.max_line_runs, next.max_line_runs);
+}
+
+template void append_slices(RleVolume<VoxelUnshaded>&, const RleVolume<VoxelUnshaded>&);
+template void append_slices(RleVolume<VoxelShaded>&, const RleVolume<VoxelShaded>&);
 template RleVolume<VoxelUnshaded> encode_rle(const EncodeInput&, const ReuseLines<VoxelUnshaded>&);
 template RleVolume<VoxelShaded> encode_rle(const EncodeInput&, const ReuseLines<VoxelShaded>&);
 

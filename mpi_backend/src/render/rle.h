@@ -105,7 +105,15 @@ struct ReuseLines {
 template <class Voxel>
 RleVolume<Voxel> encode_rle(const EncodeInput& in, const ReuseLines<Voxel>& reuse = {});
 
+// Appends `next`, an encoding of the slices that follow `into`'s (same axis,
+// same lines), to `into`: encoding a volume slab by slab and appending gives
+// the encoding of the whole, so the work can be spread over idle moments.
+template <class Voxel>
+void append_slices(RleVolume<Voxel>& into, const RleVolume<Voxel>& next);
+
 extern template RleVolume<VoxelUnshaded> encode_rle(const EncodeInput&, const ReuseLines<VoxelUnshaded>&);
 extern template RleVolume<VoxelShaded> encode_rle(const EncodeInput&, const ReuseLines<VoxelShaded>&);
+extern template void append_slices(RleVolume<VoxelUnshaded>&, const RleVolume<VoxelUnshaded>&);
+extern template void append_slices(RleVolume<VoxelShaded>&, const RleVolume<VoxelShaded>&);
 
 }  // namespace sw

@@ -56,5 +56,33 @@ TEST(Rle, LinesCopiedFromAPreviousEncodingEqualAFreshEncoding) {
   }
 }
 
+TEST(Rle, SlabsEncodedApartAndAppendedEqualTheWholeEncoding) {
+  Volume v = test::make_blobs(25, 19, 23);
+  const ClassQuantizer q = make_quantizer(v);
+  const ClassificationTable table = build_classification_table(test::ramp_tf(false, false), v, q, false);
+  const std::vector<uint16_t> cls = quantize_volume(v, q);
+  for (int axis = 0; axis < 3; ++axis) {
+    SCOPED_TRACE("axis " + std::to_string(axis));
+    EncodeInput in;
+    in.classes = cls.data();
+    in.dims = v.dims;
+    in.alpha = &table.alpha;
+    in.axis_k = axis;
+    const RleVolume<VoxelUnshaded> whole = encode_rle<VoxelUnshaded>(in);
+    RleVolume<VoxelUnshaded> built;
+    for (int k0 = 0; k0 < whole.nk; k0 += 4) {  // slabs of 4 slices, the last one shorter
+      EncodeInput slab = in;
+      slab.k_begin = k0;
+      slab.k_end = std::min(whole.nk, k0 + 4);
+      append_slices(built, encode_rle<VoxelUnshaded>(slab));
+    }
+    expect_same(built, whole);
+    EncodeInput gap = in;
+    gap.k_begin = 2;
+    gap.k_end = 3;
+    EXPECT_THROW(append_slices(built, encode_rle<VoxelUnshaded>(gap)), std::invalid_argument);
+  }
+}
+
 }  // namespace
 }  // namespace sw

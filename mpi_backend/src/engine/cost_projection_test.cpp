@@ -1,0 +1,44 @@
+// cost_projection_test.cpp: the projections summed over the ranks' slabs equal the whole volume's.
+#include "engine/cost_projection.h"
+
+#include <gtest/gtest.h>
+
+#include <mutex>
+
+#include "comm/loopback_comm.h"
+#include "phantoms.h"
+#include "render/transfer_function.h"
+
+namespace sw {
+namespace {
+
+TEST(CostProjection, SlabsSummedOverRanksEqualTheWholeVolume) {
+  Volume v = test::make_blobs(23, 17, 19);
+  const ClassQuantizer q = make_quantizer(v);
+  const ClassificationTable table = build_classification_table(test::ramp_tf(false, false), v, q, false);
+  const std::vector<uint16_t> cls = quantize_volume(v, q);
+  const float min_opacity = 0.02f;
+  std::vector<uint8_t> mask(cls.size());
+  for (size_t n = 0; n < cls.size(); ++n) mask[n] = table.alpha[cls[n]] > min_opacity;
+  const CostProjections want = cost_projections(mask, v.dims);
+  ASSERT_GT(want.total, 0);
+  for (int P : {1, 2, 3, 5}) {
+    std::mutex m;
+    run_loopback(P, [&](Communicator& comm) {
+      const SlabRange range = home_slab(v.dims[2], P, comm.rank());
+      const int za = std::max(0, range.z_begin - 1), zb = std::min(v.dims[2], range.z_end + 1);
+      Volume slab = v;  // slices [za, zb) of v
+      slab.dims[2] = zb - za;
+      const size_t plane = size_t(v.dims[0]) * v.dims[1];
+      slab.data.assign(v.data.begin() + plane * za, v.data.begin() + plane * zb);
+      const HomeSlab home = classify_slab(slab, za, v.dims, range, q);
+      const CostProjections got = gather_cost_projections(comm, home, table.alpha, min_opacity);
+      std::lock_guard<std::mutex> lock(m);
+      EXPECT_EQ(got.total, want.total) << "P=" << P;
+      for (int a = 0; a < 3; ++a) EXPECT_EQ(got.along[a], want.along[a]) << "P=" << P << " axis " << a;
+    });
+  }
+}
+
+}  // namespace
+}  // namespace sw
