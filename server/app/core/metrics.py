@@ -5,7 +5,9 @@ from typing import Any
 
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
 
-STAGES = ("repartition", "render", "warp", "composite", "encode", "total")  # pool timings_ms keys
+# Pool timings_ms keys (proto/schema/reply.json): rank 1..P-1 joining late, classification,
+# view factorization and partition, then the render stages and the pool's total.
+STAGES = ("start_lag", "classify", "plan", "repartition", "render", "warp", "composite", "encode", "total")
 STAGE_BUCKETS = (0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 30.0)  # seconds
 
 
