@@ -1,4 +1,13 @@
 // replica.cpp: gathering the home slabs into three axis orders; encodings now and in the background.
+//
+// Locking: the background thread runs at nice 19. Had it shared a mutex with the
+// frame path, a preemption while holding it would stall a frame until the
+// scheduler got back to it: measured, a 100 ms frame on an idle orbit. So the
+// frame path takes no lock: the idle flag is an atomic store, a slot is claimed by
+// compare-and-swap (the background thread checks `abandon` between slabs, and the
+// frame path sleeps meanwhile, which frees the core for it), and an encoding is
+// published by storing its version last. Only a new classification's job goes
+// through job_mutex_.
 #include "distribution/replica.h"
 
 #include <sys/resource.h>
@@ -7,6 +16,7 @@
 
 #include <algorithm>
 #include <cstring>
+#include <chrono>
 #include <stdexcept>
 #include <type_traits>
 
@@ -44,9 +54,9 @@ void permute(const std::vector<uint32_t>& src, std::array<int, 3> d, int k_axis,
 }
 
 // The background thread runs between requests, when the server and the client
-// work too: at nice 10 it yields most of a shared core to them.
+// work too: at nice 19 it yields a shared core to them almost entirely.
 void lower_priority() {
-  ::setpriority(PRIO_PROCESS, static_cast<id_t>(::syscall(SYS_gettid)), 10);  // best effort
+  ::setpriority(PRIO_PROCESS, static_cast<id_t>(::syscall(SYS_gettid)), 19);  // best effort
 }
 
 }  // namespace
@@ -72,33 +82,50 @@ VolumeReplica::VolumeReplica(Communicator& comm, const HomeSlab& home) : dims_(h
   std::vector<uint8_t>().swap(all);
   permute(order_[2], dims_, 0, &order_[0]);
   permute(order_[2], dims_, 1, &order_[1]);
+  for (int k = 0; k < 3; ++k) {
+    const int ni = dims_[axis_i_of(k)];
+    const size_t lines = order_[k].size() / ni, per_line = (ni + kSegment - 1) / kSegment;
+    segments_[k].resize(lines * per_line);
+    for (size_t l = 0; l < lines; ++l) {
+      const uint32_t* rec = order_[k].data() + l * ni;
+      for (size_t s = 0; s < per_line; ++s) {
+        uint32_t lo = 0xffff, hi = 0;
+        for (int i = int(s) * kSegment; i < std::min(ni, int(s + 1) * kSegment); ++i) {
+          const uint32_t c = rec[i] & 0xffff;
+          lo = std::min(lo, c);
+          hi = std::max(hi, c);
+        }
+        segments_[k][l * per_line + s] = lo | (hi << 16);
+      }
+    }
+  }
 }
 
 VolumeReplica::~VolumeReplica() {
   {
-    std::lock_guard<std::mutex> lock(mutex_);
-    stop_ = true;
+    std::lock_guard<std::mutex> lock(job_mutex_);
+    stop_.store(true);
   }
-  changed_.notify_all();
+  job_cv_.notify_all();
   if (worker_.joinable()) worker_.join();
 }
 
 size_t VolumeReplica::bytes() const {
   size_t n = 0;
   for (const auto& o : order_) n += o.size() * sizeof(uint32_t);
-  std::lock_guard<std::mutex> lock(mutex_);
-  for (const Slot& s : slots_)
-    std::visit([&](const auto& r) {
-      if constexpr (!std::is_same_v<std::decay_t<decltype(r)>, std::monostate>) n += r.bytes();
-    }, s.rle);
+  for (const auto& s : segments_) n += s.size() * sizeof(uint32_t);
+  for (const Slot& s : slots_) n += s.bytes.load(std::memory_order_relaxed);
   return n;
 }
 
 LineSource VolumeReplica::line_source(int k) const {
   const int ni = dims_[axis_i_of(k)], nj = dims_[axis_j_of(k)];
   const uint32_t* base = order_[k].data();
-  return [base, ni, nj](int j, int kk) {
+  const uint32_t* segs = segments_[k].data();
+  const size_t per_line = (ni + kSegment - 1) / kSegment;
+  return [base, segs, per_line, ni, nj](int j, int kk) {
     LineData d;
+    d.segments = segs + (size_t(kk) * nj + j) * per_line;
     // uint32 record = two uint16 (class, normal) on a little-endian host: stride 2.
     d.cls = reinterpret_cast<const uint16_t*>(base + (size_t(kk) * nj + j) * ni);
     d.nrm = d.cls + 1;
@@ -139,29 +166,37 @@ AnyRle VolumeReplica::encode_axis(int k, const EncodingKey& key) const {
 }
 
 const AnyRle* VolumeReplica::encoding(int k, uint64_t version) const {
-  std::lock_guard<std::mutex> lock(mutex_);
   const Slot& s = slots_[k];
-  return s.version == version && !s.busy ? &s.rle : nullptr;
+  return s.ready.load(std::memory_order_acquire) == version ? &s.rle : nullptr;
+}
+
+void VolumeReplica::claim_for_frame(Slot& s) {
+  s.abandon.store(true);
+  int expected = 0;
+  while (!s.owner.compare_exchange_weak(expected, 2)) {
+    expected = 0;
+    std::this_thread::sleep_for(std::chrono::microseconds(50));  // the background thread finishes its slab
+  }
+  s.abandon.store(false);
+}
+
+void VolumeReplica::publish(Slot& s, AnyRle&& rle, uint64_t version) {
+  s.ready.store(0, std::memory_order_release);  // readers of the old encoding are gone: only newest is read
+  s.rle = std::move(rle);
+  s.bytes.store(std::visit([](const auto& r) -> size_t {
+    if constexpr (std::is_same_v<std::decay_t<decltype(r)>, std::monostate>) return 0;
+    else return r.bytes();
+  }, s.rle));
+  s.ready.store(version, std::memory_order_release);
 }
 
 const AnyRle& VolumeReplica::encode_now(int k, const EncodingKey& key) {
-  std::unique_lock<std::mutex> lock(mutex_);
-  latest_ = std::max(latest_, key.version);
+  latest_.store(std::max(latest_.load(), key.version));
   Slot& s = slots_[k];
-  if (s.busy) {  // the background thread is on it, but only between requests: take it over
-    abandon_[k] = true;
-    changed_.notify_all();
-    changed_.wait(lock, [&] { return !s.busy; });
-  }
-  if (s.version == key.version) return s.rle;
-  s.busy = true;
-  lock.unlock();
-  AnyRle r = encode_axis(k, key);
-  lock.lock();
-  s.rle = std::move(r);
-  s.version = key.version;
-  s.busy = false;
-  changed_.notify_all();
+  if (s.ready.load(std::memory_order_acquire) == key.version) return s.rle;
+  claim_for_frame(s);
+  if (s.ready.load(std::memory_order_acquire) != key.version) publish(s, encode_axis(k, key), key.version);
+  s.owner.store(0);
   return s.rle;
 }
 
@@ -215,17 +250,9 @@ RleVolume<Voxel> deserialize(const std::vector<uint8_t>& in) {
 const AnyRle& VolumeReplica::encode_together(Communicator& comm, int k, const EncodingKey& key) {
   const int P = comm.size();
   if (P == 1) return encode_now(k, key);
-  {
-    std::unique_lock<std::mutex> lock(mutex_);
-    latest_ = std::max(latest_, key.version);
-    Slot& s = slots_[k];
-    if (s.busy) {  // take the axis over from the background thread
-      abandon_[k] = true;
-      changed_.notify_all();
-      changed_.wait(lock, [&] { return !s.busy; });
-    }
-    s.busy = true;  // ready or not, every rank takes part in the exchange below
-  }
+  latest_.store(std::max(latest_.load(), key.version));
+  Slot& s = slots_[k];
+  claim_for_frame(s);  // ready or not on this rank, every rank takes part in the exchange below
   const int nk = dims_[k], me = comm.rank();
   AnyRle mine;
   encode_slab(k, key, int(int64_t(nk) * me / P), int(int64_t(nk) * (me + 1) / P), mine);
@@ -244,86 +271,82 @@ const AnyRle& VolumeReplica::encode_together(Communicator& comm, int k, const En
       whole = std::move(built);
     }
   }, mine);
-  std::lock_guard<std::mutex> lock(mutex_);
-  Slot& s = slots_[k];
-  s.rle = std::move(whole);
-  s.version = key.version;
-  s.busy = false;
-  changed_.notify_all();
+  publish(s, std::move(whole), key.version);
+  s.owner.store(0);
   return s.rle;
 }
 
-void VolumeReplica::schedule_background(const EncodingKey& key, int first) {
-  std::lock_guard<std::mutex> lock(mutex_);
-  latest_ = std::max(latest_, key.version);
+void VolumeReplica::schedule_background(const EncodingKey& key, std::array<int, 3> order) {
+  latest_.store(std::max(latest_.load(), key.version));
   bool missing = false;
-  for (const Slot& s : slots_) missing = missing || s.version != key.version;
+  for (const Slot& s : slots_) missing = missing || s.ready.load() != key.version;
   if (!missing) return;
+  std::lock_guard<std::mutex> lock(job_mutex_);
   if (job_ && job_->version == key.version) return;
-  if (working_ && working_version_ == key.version) return;
+  if (!job_ && working_.load() && working_version_ == key.version) return;
   job_ = std::make_unique<EncodingKey>(key);
-  job_axes_ = {first, (first + 1) % 3, (first + 2) % 3};
+  job_axes_ = order;
+  job_pending_.store(true);
   if (!worker_.joinable()) worker_ = std::thread([this] { background_loop(); });
-  changed_.notify_all();
+  job_cv_.notify_all();
 }
 
-void VolumeReplica::set_idle(bool idle) {
-  {
-    std::lock_guard<std::mutex> lock(mutex_);
-    idle_ = idle;
-  }
-  if (idle) changed_.notify_all();
-}
+void VolumeReplica::set_idle(bool idle) { idle_.store(idle, std::memory_order_release); }
 
 void VolumeReplica::wait_background() const {
-  std::unique_lock<std::mutex> lock(mutex_);
-  changed_.wait(lock, [&] { return !job_ && !working_; });
+  std::unique_lock<std::mutex> lock(job_mutex_);
+  job_cv_.wait(lock, [&] { return !job_ && !working_.load(); });
 }
 
 void VolumeReplica::background_loop() {
   lower_priority();
-  std::unique_lock<std::mutex> lock(mutex_);
   while (true) {
-    changed_.wait(lock, [&] { return stop_ || job_ != nullptr; });
-    if (stop_) return;
-    const EncodingKey key = std::move(*job_);
-    const std::array<int, 3> axes = job_axes_;
-    job_.reset();
-    working_ = true;
-    working_version_ = key.version;
-    auto superseded = [&] { return stop_ || job_ != nullptr || key.version != latest_; };
+    EncodingKey key;
+    std::array<int, 3> axes;
+    {
+      std::unique_lock<std::mutex> lock(job_mutex_);
+      job_cv_.wait(lock, [&] { return stop_ || job_ != nullptr; });
+      if (stop_) return;
+      key = std::move(*job_);
+      axes = job_axes_;
+      job_.reset();
+      job_pending_.store(false);
+      working_version_ = key.version;
+      working_.store(true);
+    }
+    auto superseded = [&] { return job_pending_.load() || key.version != latest_.load() || stopping(); };
     for (int k : axes) {
       if (superseded()) break;
       Slot& s = slots_[k];
-      if (s.busy || s.version == key.version) continue;
-      s.busy = true;
-      abandon_[k] = false;
+      if (s.ready.load(std::memory_order_acquire) == key.version) continue;
+      int expected = 0;
+      if (!s.owner.compare_exchange_strong(expected, 1)) continue;  // the frame path has it
       // Slabs of about 2^18 voxels: a few tenths of a millisecond each.
       const int ni = dims_[(k + 1) % 3], nj = dims_[(k + 2) % 3], nk = dims_[k];
       const int slab = std::max(1, int((size_t(1) << 18) / std::max<size_t>(1, size_t(ni) * nj)));
       AnyRle built;
-      bool done = false;
-      for (int k0 = 0;; k0 += slab) {
-        changed_.wait(lock, [&] { return idle_ || abandon_[k] || superseded(); });
-        if (abandon_[k] || superseded()) break;
-        if (k0 >= nk) {
-          done = true;
+      bool done = true;
+      for (int k0 = 0; k0 < nk; k0 += slab) {
+        // Only between requests; polled, so that the frame path never has to wake this thread.
+        while (!idle_.load(std::memory_order_acquire) && !s.abandon.load() && !superseded())
+          std::this_thread::sleep_for(std::chrono::microseconds(200));
+        if (s.abandon.load() || superseded()) {
+          done = false;
           break;
         }
-        lock.unlock();
         encode_slab(k, key, k0, std::min(nk, k0 + slab), built);
-        lock.lock();
       }
-      s.busy = false;
-      if (done && key.version == latest_) {
-        s.rle = std::move(built);
-        s.version = key.version;
-      }
-      changed_.notify_all();
+      if (done && !s.abandon.load() && key.version == latest_.load()) publish(s, std::move(built), key.version);
+      s.owner.store(0);
     }
-    working_ = false;
-    changed_.notify_all();
+    {
+      std::lock_guard<std::mutex> lock(job_mutex_);
+      working_.store(false);
+    }
+    job_cv_.notify_all();
   }
 }
+
+bool VolumeReplica::stopping() const { return stop_.load(); }
 
 }  // namespace sw

@@ -27,6 +27,7 @@
 #pragma once
 
 #include <array>
+#include <atomic>
 #include <condition_variable>
 #include <cstdint>
 #include <memory>
@@ -66,48 +67,58 @@ class VolumeReplica {
   LineSource line_source(int axis_k) const;
 
   // The encoding of axis k for classification `version`, or null while there
-  // is none (the pointer stays valid until the next encode_now or schedule call).
+  // is none (valid until a later classification is encoded; never waits).
   const AnyRle* encoding(int axis_k, uint64_t version) const;
-  // Encodes axis k now, on the calling thread, unless it is ready; waits for the
-  // background thread instead when that is encoding it for this classification.
+  // Encodes axis k now, on the calling thread, unless it is ready (taking it
+  // over from the background thread, which lets go within one slab).
   const AnyRle& encode_now(int axis_k, const EncodingKey& key);
   // Collective: the same, with the work split: each rank encodes its share of the
   // slices and the ranks exchange their run-length encoded slabs (far fewer bytes
   // than the voxels they describe), then append them in slice order.
   const AnyRle& encode_together(Communicator& comm, int axis_k, const EncodingKey& key);
-  // Hands the axes not yet encoded for key.version to the background thread,
-  // `first` (the axis in use) before the others.
-  void schedule_background(const EncodingKey& key, int first = 0);
+  // Hands the axes not yet encoded for key.version to the background thread in
+  // the order given (the axis in use, then the one the view is nearest to).
+  void schedule_background(const EncodingKey& key, std::array<int, 3> order = {0, 1, 2});
   // The rank is between requests (true) or serving one (false): the background
-  // thread works only in the first state.
+  // thread works only in the first state. A store, no lock.
   void set_idle(bool idle);
   // Blocks until the background thread has nothing left (tests, benchmarks).
   void wait_background() const;
 
  private:
+  // Slot Definition: one axis's encoding. The frame path reads it without a lock
+  // (see the top of replica.cpp): ownership is claimed by compare-and-swap, and an
+  // encoding is published by storing its version after it is complete.
   struct Slot {
-    uint64_t version = 0;           // classification the encoding is for (0: none)
-    bool busy = false;              // the background thread is encoding it
-    AnyRle rle;                     // the encoding
+    std::atomic<uint64_t> ready{0};   // classification version of `rle` once complete (0: none)
+    std::atomic<int> owner{0};        // 0 free, 1 the background thread, 2 the frame path
+    std::atomic<bool> abandon{false}; // the frame path wants it: the background thread lets go
+    std::atomic<size_t> bytes{0};     // size of `rle`
+    AnyRle rle;                       // the encoding (written only by its owner)
   };
   AnyRle encode_axis(int axis_k, const EncodingKey& key) const;
   // Appends slices [k_begin, k_end) of axis k to `into` (rle.h append_slices).
   void encode_slab(int axis_k, const EncodingKey& key, int k_begin, int k_end, AnyRle& into) const;
+  void claim_for_frame(Slot& s);    // takes the slot over from the background thread (waits a slab at most)
+  void publish(Slot& s, AnyRle&& rle, uint64_t version);
   void background_loop();
+  bool stopping() const;            // the destructor has asked the thread to end
 
   std::array<int, 3> dims_{0, 0, 0};           // volume size x, y, z
   std::array<std::vector<uint32_t>, 3> order_; // per principal axis: records in (k, j, i) order
-  mutable std::mutex mutex_;                   // guards slots_, job_, stop_
-  mutable std::condition_variable changed_;    // a slot or the job changed
+  std::array<std::vector<uint32_t>, 3> segments_;  // per axis and line: class min | max << 16 of each
+                                                   // kSegment voxels (rle.h LineData::segments)
   std::array<Slot, 3> slots_;                  // per principal axis
+  std::atomic<bool> idle_{false};              // the rank is between requests (a replica is made inside one)
+  std::atomic<uint64_t> latest_{0};            // newest classification version asked for (frame path writes)
+  mutable std::mutex job_mutex_;               // guards job_, job_axes_, stop_ (touched once per classification)
+  mutable std::condition_variable job_cv_;     // a job arrived, or the thread finished one
   std::unique_ptr<EncodingKey> job_;           // the classification the background thread should encode
   std::array<int, 3> job_axes_{0, 1, 2};       // in this order
-  std::array<bool, 3> abandon_{};              // encode_now took this axis over from the background
-  bool idle_ = false;                          // the rank is between requests (a replica is made inside one)
-  bool working_ = false;                       // the background thread holds a job
-  uint64_t working_version_ = 0;               // the classification of that job
-  uint64_t latest_ = 0;                        // newest classification version asked for
-  bool stop_ = false;                          // the destructor asks the thread to end
+  std::atomic<bool> job_pending_{false};       // job_ is set (read without the lock between slabs)
+  std::atomic<bool> working_{false};           // the background thread holds a job
+  std::atomic<bool> stop_{false};              // the destructor asks the thread to end
+  uint64_t working_version_ = 0;               // the classification of the job in hand (under job_mutex_)
   std::thread worker_;                         // background encoder
 };
 

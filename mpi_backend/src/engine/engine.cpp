@@ -390,7 +390,13 @@ void Engine::render_module(Dataset& d, const Request& r, const Partition& part, 
     } else {
       whole = d.replica->encoding(f.axis_k, d.table_version);
     }
-    d.replica->schedule_background(d.encoding_key, f.axis_k);  // the rest, between requests
+    // The rest between requests: first the axis the view is nearest to turning to
+    // (the larger of the other two view-direction components, in voxel units).
+    const Vec3& dir = f.view_dir_voxel;
+    const double comp[3] = {std::fabs(dir.x), std::fabs(dir.y), std::fabs(dir.z)};
+    const int a = (f.axis_k + 1) % 3, b = (f.axis_k + 2) % 3;
+    const int next = comp[a] >= comp[b] ? a : b;
+    d.replica->schedule_background(d.encoding_key, {f.axis_k, next, 3 - f.axis_k - next});
   }
   if (whole) {
     render_module_from(*whole, f, part, comm_.rank(), d.table, d.frame, mopt, d.partial, &mst);

@@ -42,6 +42,14 @@ RleVolume<Voxel> encode_rle(const EncodeInput& in, const ReuseLines<Voxel>& reus
   const std::vector<float>& alpha = *in.alpha;
   const float min_opacity = in.min_opacity;
   const uint16_t transparent_cls = static_cast<uint16_t>(alpha.size());  // FrameTables' all-zero class
+  // visible_before[c]: classes below c that are not transparent, so that class
+  // range [lo, hi] holds a visible class iff visible_before[hi + 1] > visible_before[lo].
+  std::vector<uint32_t> visible_before(alpha.size() + 1, 0);
+  for (size_t n = 0; n < alpha.size(); ++n) visible_before[n + 1] = visible_before[n] + (alpha[n] > min_opacity);
+  auto segment_visible = [&](uint32_t minmax) {
+    const uint32_t lo = minmax & 0xffff, hi = std::min<uint32_t>(minmax >> 16, uint32_t(alpha.size()) - 1);
+    return lo > hi || visible_before[hi + 1] > visible_before[lo];
+  };
 
   size_t lines = size_t(r.k_end - r.k_begin) * (r.j_end - r.j_begin);
   r.line_runs.reserve(lines + 1);
@@ -84,8 +92,16 @@ RleVolume<Voxel> encode_rle(const EncodeInput& in, const ReuseLines<Voxel>& reus
       const ptrdiff_t st = line.stride;
       int i = i0;
       while (i < i1) {
-        // Skip a transparent run.
-        while (i < i1 && alpha[line.cls[i * st]] <= min_opacity) ++i;
+        // Skip a transparent run: whole segments by their class range, then voxel by voxel.
+        while (i < i1) {
+          if (line.segments && !segment_visible(line.segments[i >> kSegmentShift])) {
+            i = std::min(i1, ((i >> kSegmentShift) + 1) << kSegmentShift);
+            continue;
+          }
+          const int stop = line.segments ? std::min(i1, ((i >> kSegmentShift) + 1) << kSegmentShift) : i1;
+          while (i < stop && alpha[line.cls[i * st]] <= min_opacity) ++i;
+          if (i < stop) break;
+        }
         if (i >= i1) break;
         Run run{i, i, static_cast<uint32_t>(r.voxels.size())};
         while (i < i1) {

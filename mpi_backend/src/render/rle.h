@@ -73,7 +73,13 @@ struct LineData {
   const uint16_t* nrm = nullptr;           // normal code of voxel i = 0, or null
   ptrdiff_t stride = 1;                    // elements between voxels i and i+1
   int i_begin = 0, i_end = 0;              // stored voxels of the line
+  // Optional min-max summary (Lacroute's min-max octree, one level): for each
+  // kSegment voxels from i = 0, the smallest class | the largest << 16. A segment
+  // whose class range holds no visible class is skipped without reading it.
+  const uint32_t* segments = nullptr;
 };
+constexpr int kSegmentShift = 5;           // segments of 32 voxels
+constexpr int kSegment = 1 << kSegmentShift;
 using LineSource = std::function<LineData(int j, int k)>;
 
 // Input of an encoding: per-voxel class indices (x fastest), optional
