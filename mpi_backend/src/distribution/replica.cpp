@@ -1,22 +1,8 @@
-// replica.cpp: gathering the home slabs into three axis orders; encodings now and in the background.
-//
-// Locking: the background thread runs at nice 19. Had it shared a mutex with the
-// frame path, a preemption while holding it would stall a frame until the
-// scheduler got back to it: measured, a 100 ms frame on an idle orbit. So the
-// frame path takes no lock: the idle flag is an atomic store, a slot is claimed by
-// compare-and-swap (the background thread checks `abandon` between slabs, and the
-// frame path sleeps meanwhile, which frees the core for it), and an encoding is
-// published by storing its version last. Only a new classification's job goes
-// through job_mutex_.
+// replica.cpp: gathering the home slabs into three axis orders; encoding them whole or together.
 #include "distribution/replica.h"
-
-#include <sys/resource.h>
-#include <sys/syscall.h>
-#include <unistd.h>
 
 #include <algorithm>
 #include <cstring>
-#include <chrono>
 #include <stdexcept>
 #include <type_traits>
 
@@ -53,11 +39,6 @@ void permute(const std::vector<uint32_t>& src, std::array<int, 3> d, int k_axis,
       }
 }
 
-// The background thread runs between requests, when the server and the client
-// work too: at nice 19 it yields a shared core to them almost entirely.
-void lower_priority() {
-  ::setpriority(PRIO_PROCESS, static_cast<id_t>(::syscall(SYS_gettid)), 19);  // best effort
-}
 
 }  // namespace
 
@@ -101,20 +82,20 @@ VolumeReplica::VolumeReplica(Communicator& comm, const HomeSlab& home) : dims_(h
   }
 }
 
-VolumeReplica::~VolumeReplica() {
-  {
-    std::lock_guard<std::mutex> lock(job_mutex_);
-    stop_.store(true);
-  }
-  job_cv_.notify_all();
-  if (worker_.joinable()) worker_.join();
+namespace {
+size_t rle_bytes(const AnyRle& a) {
+  return std::visit([](const auto& r) -> size_t {
+    if constexpr (std::is_same_v<std::decay_t<decltype(r)>, std::monostate>) return 0;
+    else return r.bytes();
+  }, a);
 }
+}  // namespace
 
 size_t VolumeReplica::bytes() const {
   size_t n = 0;
   for (const auto& o : order_) n += o.size() * sizeof(uint32_t);
   for (const auto& s : segments_) n += s.size() * sizeof(uint32_t);
-  for (const Slot& s : slots_) n += s.bytes.load(std::memory_order_relaxed);
+  for (const Slot& s : slots_) n += rle_bytes(s.rle);
   return n;
 }
 
@@ -166,37 +147,15 @@ AnyRle VolumeReplica::encode_axis(int k, const EncodingKey& key) const {
 }
 
 const AnyRle* VolumeReplica::encoding(int k, uint64_t version) const {
-  const Slot& s = slots_[k];
-  return s.ready.load(std::memory_order_acquire) == version ? &s.rle : nullptr;
-}
-
-void VolumeReplica::claim_for_frame(Slot& s) {
-  s.abandon.store(true);
-  int expected = 0;
-  while (!s.owner.compare_exchange_weak(expected, 2)) {
-    expected = 0;
-    std::this_thread::sleep_for(std::chrono::microseconds(50));  // the background thread finishes its slab
-  }
-  s.abandon.store(false);
-}
-
-void VolumeReplica::publish(Slot& s, AnyRle&& rle, uint64_t version) {
-  s.ready.store(0, std::memory_order_release);  // readers of the old encoding are gone: only newest is read
-  s.rle = std::move(rle);
-  s.bytes.store(std::visit([](const auto& r) -> size_t {
-    if constexpr (std::is_same_v<std::decay_t<decltype(r)>, std::monostate>) return 0;
-    else return r.bytes();
-  }, s.rle));
-  s.ready.store(version, std::memory_order_release);
+  return slots_[k].ready == version ? &slots_[k].rle : nullptr;
 }
 
 const AnyRle& VolumeReplica::encode_now(int k, const EncodingKey& key) {
-  latest_.store(std::max(latest_.load(), key.version));
   Slot& s = slots_[k];
-  if (s.ready.load(std::memory_order_acquire) == key.version) return s.rle;
-  claim_for_frame(s);
-  if (s.ready.load(std::memory_order_acquire) != key.version) publish(s, encode_axis(k, key), key.version);
-  s.owner.store(0);
+  if (s.ready != key.version) {
+    s.rle = encode_axis(k, key);
+    s.ready = key.version;
+  }
   return s.rle;
 }
 
@@ -219,29 +178,52 @@ void serialize(const RleVolume<Voxel>& r, std::vector<uint8_t>* out) {
   put(r.voxels.data(), r.voxels.size() * sizeof(Voxel));
 }
 
+// Appends a serialized encoding of the slices that follow `into`'s straight from
+// the received bytes (rle.h append_slices without an intermediate copy).
 template <class Voxel>
-RleVolume<Voxel> deserialize(const std::vector<uint8_t>& in) {
+void append_serialized(RleVolume<Voxel>& into, const std::vector<uint8_t>& in) {
+  int64_t head[13];
+  if (in.size() < sizeof head) throw std::runtime_error("replica: truncated encoding");
+  std::memcpy(head, in.data(), sizeof head);
+  const size_t nl = size_t(head[10]), nr = size_t(head[11]), nv = size_t(head[12]);
+  if (in.size() != sizeof head + nl * sizeof(uint32_t) + nr * sizeof(Run) + nv * sizeof(Voxel) || nl == 0)
+    throw std::runtime_error("replica: malformed encoding");
+  if (int(head[0]) != into.axis_k || int(head[4]) != into.j_begin || int(head[5]) != into.j_end ||
+      int(head[6]) != into.k_end)
+    throw std::runtime_error("replica: encoded slab does not follow on the same lines and axis");
+  const uint8_t* p = in.data() + sizeof head;
+  const uint32_t run0 = static_cast<uint32_t>(into.runs.size()), voxel0 = static_cast<uint32_t>(into.voxels.size());
+  into.line_runs.pop_back();  // the closing entry becomes the slab's first line
+  const size_t l0 = into.line_runs.size();
+  into.line_runs.resize(l0 + nl);
+  std::memcpy(into.line_runs.data() + l0, p, nl * sizeof(uint32_t));
+  for (size_t n = l0; n < l0 + nl; ++n) into.line_runs[n] += run0;
+  p += nl * sizeof(uint32_t);
+  const size_t r0 = into.runs.size();
+  into.runs.resize(r0 + nr);
+  std::memcpy(into.runs.data() + r0, p, nr * sizeof(Run));
+  for (size_t n = r0; n < r0 + nr; ++n) into.runs[n].data += voxel0;
+  p += nr * sizeof(Run);
+  const size_t v0 = into.voxels.size();
+  into.voxels.resize(v0 + nv);
+  std::memcpy(into.voxels.data() + v0, p, nv * sizeof(Voxel));
+  into.k_end = int(head[7]);
+  into.stored_voxels += uint64_t(head[8]);
+  into.max_line_runs = std::max(into.max_line_runs, uint32_t(head[9]));
+}
+
+// The first slab, received: an empty encoding on its lines, then the bytes appended.
+template <class Voxel>
+RleVolume<Voxel> deserialized_start(const std::vector<uint8_t>& in, const RleVolume<Voxel>& like) {
   int64_t head[13];
   if (in.size() < sizeof head) throw std::runtime_error("replica: truncated encoding");
   std::memcpy(head, in.data(), sizeof head);
   RleVolume<Voxel> r;
-  r.axis_k = int(head[0]), r.axis_i = (r.axis_k + 1) % 3, r.axis_j = (r.axis_k + 2) % 3;
-  r.ni = int(head[1]), r.nj = int(head[2]), r.nk = int(head[3]);
-  r.j_begin = int(head[4]), r.j_end = int(head[5]), r.k_begin = int(head[6]), r.k_end = int(head[7]);
-  r.stored_voxels = uint64_t(head[8]);
-  r.max_line_runs = uint32_t(head[9]);
-  const size_t nl = size_t(head[10]), nr = size_t(head[11]), nv = size_t(head[12]);
-  if (in.size() != sizeof head + nl * sizeof(uint32_t) + nr * sizeof(Run) + nv * sizeof(Voxel))
-    throw std::runtime_error("replica: malformed encoding");
-  const uint8_t* p = in.data() + sizeof head;
-  r.line_runs.resize(nl);
-  std::memcpy(r.line_runs.data(), p, nl * sizeof(uint32_t));
-  p += nl * sizeof(uint32_t);
-  r.runs.resize(nr);
-  std::memcpy(r.runs.data(), p, nr * sizeof(Run));
-  p += nr * sizeof(Run);
-  r.voxels.resize(nv);
-  std::memcpy(r.voxels.data(), p, nv * sizeof(Voxel));
+  r.axis_k = like.axis_k, r.axis_i = like.axis_i, r.axis_j = like.axis_j;
+  r.ni = like.ni, r.nj = like.nj, r.nk = like.nk;
+  r.j_begin = int(head[4]), r.j_end = int(head[5]), r.k_begin = r.k_end = int(head[6]);
+  r.line_runs = {0};
+  append_serialized(r, in);
   return r;
 }
 
@@ -250,9 +232,7 @@ RleVolume<Voxel> deserialize(const std::vector<uint8_t>& in) {
 const AnyRle& VolumeReplica::encode_together(Communicator& comm, int k, const EncodingKey& key) {
   const int P = comm.size();
   if (P == 1) return encode_now(k, key);
-  latest_.store(std::max(latest_.load(), key.version));
-  Slot& s = slots_[k];
-  claim_for_frame(s);  // ready or not on this rank, every rank takes part in the exchange below
+  Slot& s = slots_[k];  // ready or not on this rank, every rank takes part in the exchange below
   const int nk = dims_[k], me = comm.rank();
   AnyRle mine;
   encode_slab(k, key, int(int64_t(nk) * me / P), int(int64_t(nk) * (me + 1) / P), mine);
@@ -265,88 +245,17 @@ const AnyRle& VolumeReplica::encode_together(Communicator& comm, int k, const En
       for (int q = 0; q < P; ++q) {  // an allgather, rank by rank: the slabs in slice order
         if (q == me) serialize(own, &bytes);
         comm.broadcast(bytes, q);
-        if (q == me) append_slices(built, own);
-        else append_slices(built, deserialize<typename R::Voxel>(bytes));
+        if (q == me && q == 0) built = std::move(own);
+        else if (q == me) append_slices(built, own);
+        else if (q == 0) built = deserialized_start<typename R::Voxel>(bytes, own);
+        else append_serialized(built, bytes);
       }
       whole = std::move(built);
     }
   }, mine);
-  publish(s, std::move(whole), key.version);
-  s.owner.store(0);
+  s.rle = std::move(whole);
+  s.ready = key.version;
   return s.rle;
 }
-
-void VolumeReplica::schedule_background(const EncodingKey& key, std::array<int, 3> order) {
-  latest_.store(std::max(latest_.load(), key.version));
-  bool missing = false;
-  for (const Slot& s : slots_) missing = missing || s.ready.load() != key.version;
-  if (!missing) return;
-  std::lock_guard<std::mutex> lock(job_mutex_);
-  if (job_ && job_->version == key.version) return;
-  if (!job_ && working_.load() && working_version_ == key.version) return;
-  job_ = std::make_unique<EncodingKey>(key);
-  job_axes_ = order;
-  job_pending_.store(true);
-  if (!worker_.joinable()) worker_ = std::thread([this] { background_loop(); });
-  job_cv_.notify_all();
-}
-
-void VolumeReplica::set_idle(bool idle) { idle_.store(idle, std::memory_order_release); }
-
-void VolumeReplica::wait_background() const {
-  std::unique_lock<std::mutex> lock(job_mutex_);
-  job_cv_.wait(lock, [&] { return !job_ && !working_.load(); });
-}
-
-void VolumeReplica::background_loop() {
-  lower_priority();
-  while (true) {
-    EncodingKey key;
-    std::array<int, 3> axes;
-    {
-      std::unique_lock<std::mutex> lock(job_mutex_);
-      job_cv_.wait(lock, [&] { return stop_ || job_ != nullptr; });
-      if (stop_) return;
-      key = std::move(*job_);
-      axes = job_axes_;
-      job_.reset();
-      job_pending_.store(false);
-      working_version_ = key.version;
-      working_.store(true);
-    }
-    auto superseded = [&] { return job_pending_.load() || key.version != latest_.load() || stopping(); };
-    for (int k : axes) {
-      if (superseded()) break;
-      Slot& s = slots_[k];
-      if (s.ready.load(std::memory_order_acquire) == key.version) continue;
-      int expected = 0;
-      if (!s.owner.compare_exchange_strong(expected, 1)) continue;  // the frame path has it
-      // Slabs of about 2^18 voxels: a few tenths of a millisecond each.
-      const int ni = dims_[(k + 1) % 3], nj = dims_[(k + 2) % 3], nk = dims_[k];
-      const int slab = std::max(1, int((size_t(1) << 18) / std::max<size_t>(1, size_t(ni) * nj)));
-      AnyRle built;
-      bool done = true;
-      for (int k0 = 0; k0 < nk; k0 += slab) {
-        // Only between requests; polled, so that the frame path never has to wake this thread.
-        while (!idle_.load(std::memory_order_acquire) && !s.abandon.load() && !superseded())
-          std::this_thread::sleep_for(std::chrono::microseconds(200));
-        if (s.abandon.load() || superseded()) {
-          done = false;
-          break;
-        }
-        encode_slab(k, key, k0, std::min(nk, k0 + slab), built);
-      }
-      if (done && !s.abandon.load() && key.version == latest_.load()) publish(s, std::move(built), key.version);
-      s.owner.store(0);
-    }
-    {
-      std::lock_guard<std::mutex> lock(job_mutex_);
-      working_.store(false);
-    }
-    job_cv_.notify_all();
-  }
-}
-
-bool VolumeReplica::stopping() const { return stop_.load(); }
 
 }  // namespace sw

@@ -230,16 +230,6 @@ void Engine::evict_over_limit(const std::string& keep) {
 }
 
 Reply Engine::handle(const Request& r) {
-  // The replicas' background encoders work only between requests.
-  struct Busy {
-    std::map<std::string, std::unique_ptr<Dataset>>& sets;
-    void idle(bool b) {
-      for (auto& [name, d] : sets)
-        if (d->replica) d->replica->set_idle(b);
-    }
-    explicit Busy(std::map<std::string, std::unique_ptr<Dataset>>& s) : sets(s) { idle(false); }
-    ~Busy() { idle(true); }
-  } busy(datasets_);
   Reply out;
   try {
     switch (r.type) {
@@ -282,11 +272,6 @@ Reply Engine::status(const Request& r) {
   out.header["uptime_s"] = now_s() - started_at_;
   out.header["memory_limit_bytes"] = settings_.memory_limit_bytes;
   return out;
-}
-
-void Engine::wait_background() {
-  for (auto& [name, d] : datasets_)
-    if (d->replica) d->replica->wait_background();
 }
 
 // A render is six stages; each is collective and reads what the previous ones left in `fr`.
@@ -375,28 +360,22 @@ void Engine::render_module(Dataset& d, const Request& r, const Partition& part, 
   ModuleRenderStats mst;
   const AnyRle* whole = nullptr;
   if (d.replicated() && renders_from_whole_encoding(part)) {
-    // Collective decision: every rank asks the same question of its own replica,
-    // and the answers agree unless a background encoding finished on some ranks only.
-    int64_t missing = d.replica->encoding(f.axis_k, d.table_version) ? 0 : 1;
-    missing = comm_.allreduce(missing, ReduceOp::max);
-    if (missing) {
-      // The ranks encode the axis together, each 1/P of its slices, and swap the
-      // encoded slabs: a new transfer function costs 1/P of an encoding plus the
-      // exchange, and the module can move anywhere afterwards for free.
+    // A new classification: the ranks encode the three principal axes together,
+    // each rank 1/P of every axis's slices, swapping the encoded slabs. Afterwards
+    // the view can turn anywhere without a frame waiting for an encoding. (Left to
+    // a background thread, an axis was still missing 45 frames into an orbit on a
+    // busy host: a 16 ms frame at the switch; at a priority that got it done in
+    // time, it slowed the first frames by up to 3x.) The axis in use goes first.
+    // Collective decisions: an encoding from before may exist on some ranks only.
+    for (int axis : {f.axis_k, (f.axis_k + 1) % 3, (f.axis_k + 2) % 3}) {
+      int64_t missing = d.replica->encoding(axis, d.table_version) ? 0 : 1;
+      if (comm_.allreduce(missing, ReduceOp::max) == 0) continue;
       auto te = Clock::now();
-      whole = &d.replica->encode_together(comm_, f.axis_k, d.encoding_key);
-      fr.stats.encode_rle_ms = ms_since(te);
+      d.replica->encode_together(comm_, axis, d.encoding_key);
+      fr.stats.encode_rle_ms += ms_since(te);
       fr.stats.reencoded = 1;
-    } else {
-      whole = d.replica->encoding(f.axis_k, d.table_version);
     }
-    // The rest between requests: first the axis the view is nearest to turning to
-    // (the larger of the other two view-direction components, in voxel units).
-    const Vec3& dir = f.view_dir_voxel;
-    const double comp[3] = {std::fabs(dir.x), std::fabs(dir.y), std::fabs(dir.z)};
-    const int a = (f.axis_k + 1) % 3, b = (f.axis_k + 2) % 3;
-    const int next = comp[a] >= comp[b] ? a : b;
-    d.replica->schedule_background(d.encoding_key, {f.axis_k, next, 3 - f.axis_k - next});
+    whole = d.replica->encoding(f.axis_k, d.table_version);
   }
   if (whole) {
     render_module_from(*whole, f, part, comm_.rank(), d.table, d.frame, mopt, d.partial, &mst);
@@ -470,6 +449,8 @@ void Engine::rebalance_strips(Dataset& d, const Partition& part) {
 // Stage 6: every rank's figures to rank 0, which encodes the image and builds the header.
 Reply Engine::reply(Dataset& d, const Request& r, const Partition& part, const ViewFactorization& f, Frame& fr) {
   fr.stats.resident_bytes = static_cast<int64_t>(d.bytes());
+  if (d.replica)
+    for (int a = 0; a < 3; ++a) fr.stats.axes_ready |= d.replica->encoding(a, d.table_version) ? 1 << a : 0;
   std::vector<uint8_t> all;
   std::vector<size_t> counts;
   comm_.gatherv(&fr.stats, sizeof fr.stats, 0, all, counts);

@@ -55,10 +55,6 @@ class Engine {
   int rank() const;
   int ranks() const;
 
-  // Blocks until background work (encodings of the other principal axes) is
-  // done on this rank: for tests and benchmarks that want steady-state frames.
-  void wait_background();
-
  private:
   struct Dataset;
   struct Frame;

@@ -40,7 +40,6 @@ struct Frame {
 struct RunOptions {
   Residency residency = Residency::automatic;  // where the voxels live
   size_t memory_limit = size_t(1) << 33;       // per rank
-  bool settle = false;                         // wait for the background encodings after each request
 };
 
 // Runs the requests on P loopback ranks; returns rank 0's replies.
@@ -54,19 +53,15 @@ std::vector<Frame> run_engine(int P, const std::string& dir, const std::vector<j
     Engine engine(comm, s);
     for (size_t n = 0; n < requests.size(); ++n) {
       Reply r = engine.handle(parse_request(requests[n], P));
-      if (o.settle) engine.wait_background();
       if (comm.rank() == 0) frames[n] = {r.header, r.payload};
     }
   });
   return frames;
 }
 
-// Both residencies; the replicated one with its encodings settled (the whole-volume path) and not.
-const RunOptions kResidencies[] = {{Residency::distributed}, {Residency::replicated, size_t(1) << 33, true},
-                                   {Residency::replicated, size_t(1) << 33, false}};
-std::string label(const RunOptions& o) {
-  return std::string(residency_name(o.residency)) + (o.settle ? " settled" : "");
-}
+// Both residencies.
+const RunOptions kResidencies[] = {{Residency::distributed}, {Residency::replicated}};
+std::string label(const RunOptions& o) { return residency_name(o.residency); }
 
 double max_diff(const std::vector<unsigned char>& a, const std::vector<unsigned char>& b) {
   EXPECT_EQ(a.size(), b.size());

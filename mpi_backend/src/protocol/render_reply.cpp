@@ -21,7 +21,9 @@ nlohmann::json render_reply(const Request& r, const Partition& part, const ViewF
                         {"warp_ms", s.warp_ms}, {"composite_ms", s.composite_ms},
                         {"repartition_ms", s.repartition_ms}, {"voxels", s.voxels},
                         {"voxels_composited", s.voxels_composited}, {"bytes_sent", s.bytes_sent},
-                        {"bytes_moved", s.bytes_moved}, {"resident_bytes", s.resident_bytes}});
+                        {"bytes_moved", s.bytes_moved}, {"resident_bytes", s.resident_bytes},
+                        {"axes_ready", std::string(s.axes_ready & 1 ? "x" : "") + (s.axes_ready & 2 ? "y" : "") +
+                                           (s.axes_ready & 4 ? "z" : "")}});
     worst.classify_ms = std::max(worst.classify_ms, s.classify_ms);
     worst.plan_ms = std::max(worst.plan_ms, s.plan_ms);
     worst.render_ms = std::max(worst.render_ms, s.render_ms);

@@ -31,6 +31,8 @@ struct RankFrameStats {
   int64_t resident_bytes = 0;     // everything this rank keeps for the data set
   int32_t repartitioned = 0;      // 1: the module stores were rebuilt (distributed)
   int32_t reencoded = 0;          // 1: the frame waited for a run-length encoding
+  int32_t axes_ready = 0;         // replicated: bit a set when principal axis a's encoding is ready (this rank)
+  int32_t reserved = 0;           // zero (keeps the struct free of padding)
 };
 static_assert(std::is_trivially_copyable_v<RankFrameStats>, "gathered as raw bytes");
 
