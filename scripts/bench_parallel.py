@@ -740,6 +740,22 @@ def write_report(res: dict, out: Path) -> None:
     (out / "parallel.md").write_text("\n".join(L) + "\n")
 
 
+def _rounded(o: Any) -> Any:
+    """Floats to 4 significant digits (times are noisy far above that): the per-frame JSON of a
+    full run shrinks by half; the report is written from the rounded figures."""
+    if isinstance(o, float):
+        return float(f"{o:.4g}")
+    if isinstance(o, dict):
+        return {k: _rounded(v) for k, v in o.items()}
+    if isinstance(o, list):
+        return [_rounded(v) for v in o]
+    return o
+
+
+def compact_json(res: dict) -> str:
+    return json.dumps(_rounded(res), separators=(",", ":"))
+
+
 def _int_keys(d: dict) -> dict:
     """JSON turns int keys into strings; the report reads both."""
     return {int(k): v for k, v in d.items()}
@@ -837,8 +853,8 @@ def main(argv: list[str] | None = None) -> int:
         if not args.swpool.exists():
             log(f"{args.swpool} does not exist (build it: bash scripts/setup.sh, or pass --swpool)")
             return 2
-        res = run(args)
-        jpath.write_text(json.dumps(res, indent=1))
+        res = _rounded(run(args))  # the report and the JSON show the same figures
+        jpath.write_text(compact_json(res))
     write_report(res, args.out_dir)
     plot(res, args.out_dir / "parallel.png")
     log(f"wrote {jpath}, parallel.md, parallel.png in {args.out_dir}")
