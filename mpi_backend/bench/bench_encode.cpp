@@ -11,6 +11,7 @@
 // frame over black against the frame over black (0..255).
 // Every lossless variant is decoded once per frame and checked equal to to_rgba8.
 // Run pinned: taskset -c 1 build/bin/bench_encode. Writes results/bench/encode.{json,md}.
+#include "bench_paths.h"
 #include <spng.h>
 #include <turbojpeg.h>
 #include <webp/decode.h>
@@ -53,20 +54,7 @@ double quantile(std::vector<double> v, double q) {
   return v[lo] + (at - lo) * (v[hi] - v[lo]);
 }
 
-// The repository root: walking up from the executable, then from the working directory.
-fs::path repo_root() {
-  std::vector<fs::path> starts;
-  std::error_code ec;
-  fs::path exe = fs::read_symlink("/proc/self/exe", ec);
-  if (!ec) starts.push_back(exe.parent_path());
-  starts.push_back(fs::current_path());
-  for (fs::path p : starts)
-    for (; !p.empty(); p = p.parent_path()) {
-      if (fs::exists(p / "mpi_backend" / "CMakeLists.txt")) return p;
-      if (p == p.root_path()) break;
-    }
-  return fs::current_path();
-}
+using sw::bench::repo_root;
 
 // Frames
 struct Frame {

@@ -13,6 +13,7 @@
 // timings_ms.total (rank 0's wall time of the request, encoding of the float image included);
 // raycast = the reference ray caster itself at coarser steps, on one thread.
 // Writes --json (results/error_vs_time.json); scripts/error_vs_time.py plots it.
+#include "bench_paths.h"
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -50,21 +51,7 @@ double median(std::vector<double> v) {
   return n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
 }
 
-// The repository root: the first directory, walking up from the executable and then from the
-// working directory, that holds mpi_backend/CMakeLists.txt.
-fs::path repo_root() {
-  std::vector<fs::path> starts;
-  std::error_code ec;
-  fs::path exe = fs::read_symlink("/proc/self/exe", ec);
-  if (!ec) starts.push_back(exe.parent_path());
-  starts.push_back(fs::current_path());
-  for (fs::path p : starts)
-    for (; !p.empty(); p = p.parent_path()) {
-      if (fs::exists(p / "mpi_backend" / "CMakeLists.txt")) return p;
-      if (p == p.root_path()) break;
-    }
-  return fs::current_path();
-}
+using sw::bench::repo_root;
 
 std::vector<std::string> split_list(const std::string& s) {
   std::vector<std::string> out;

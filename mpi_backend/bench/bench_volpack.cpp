@@ -17,6 +17,7 @@
 // once before); vpShadeTable, which shaded presets need per view, is timed
 // apart and reported as "shade" (ratio_with_shade includes it).
 // Run on one core: taskset -c 1 build/bin/bench_volpack.
+#include "bench_paths.h"
 #include <sched.h>
 #include <unistd.h>
 
@@ -51,21 +52,7 @@ double ms_since(std::chrono::steady_clock::time_point t0) {
   return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
 }
 
-// The repository root: the first directory, walking up from the executable
-// and then from the working directory, that holds mpi_backend/CMakeLists.txt.
-fs::path repo_root() {
-  std::vector<fs::path> starts;
-  std::error_code ec;
-  fs::path exe = fs::read_symlink("/proc/self/exe", ec);
-  if (!ec) starts.push_back(exe.parent_path());
-  starts.push_back(fs::current_path());
-  for (fs::path p : starts)
-    for (; !p.empty(); p = p.parent_path()) {
-      if (fs::exists(p / "mpi_backend" / "CMakeLists.txt")) return p;
-      if (p == p.root_path()) break;
-    }
-  return fs::current_path();
-}
+using sw::bench::repo_root;
 
 std::vector<std::string> split_list(const std::string& s) {
   std::vector<std::string> out;

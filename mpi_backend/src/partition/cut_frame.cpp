@@ -98,6 +98,21 @@ std::vector<int64_t> prefix_sums(const std::vector<int64_t>& w) {
   return s;
 }
 
+// Boundary b in [lo, hi] whose W(b) is nearest `target`, ties to the lower b.
+int nearest_boundary_to(const std::vector<int64_t>& W, int lo, int hi, double target) {
+  int a = lo, b = hi + 1;
+  while (a < b) {
+    int m = a + (b - a) / 2;
+    if (double(W[m]) >= target)
+      b = m;
+    else
+      a = m + 1;
+  }
+  if (a > hi) return hi;
+  if (a == lo) return lo;
+  return target - double(W[a - 1]) <= double(W[a]) - target ? a - 1 : a;
+}
+
 // Boundary b in [lo, hi] whose W(b) * parts is nearest target (= p * total), ties to the lower b.
 int nearest_boundary(const std::vector<int64_t>& W, int lo, int hi, int64_t parts, int64_t target) {
   // First b in [lo, hi] with W(b) * parts >= target.
@@ -115,25 +130,26 @@ int nearest_boundary(const std::vector<int64_t>& W, int lo, int hi, int64_t part
   return below <= above ? a - 1 : a;
 }
 
-}  // namespace
-
-std::vector<int> equal_cuts(const std::vector<int64_t>& w, int parts, const std::vector<int64_t>* secondary) {
-  if (parts < 1) throw std::invalid_argument("equal_cuts: parts must be >= 1");
+// The cut loop shared by equal_cuts and share_cuts. nearest(W, lo, hi, p) is the
+// boundary in [lo, hi] whose prefix sum W(b) is nearest part p's target in W.
+template <class Nearest>
+std::vector<int> place_cuts(const std::vector<int64_t>& w, int parts, const std::vector<int64_t>* secondary,
+                            Nearest nearest) {
   const int n = static_cast<int>(w.size());
-  if (secondary && secondary->size() != w.size()) throw std::invalid_argument("equal_cuts: secondary size mismatch");
+  if (secondary && secondary->size() != w.size()) throw std::invalid_argument("cuts: secondary size mismatch");
   std::vector<int64_t> W = prefix_sums(w), S;
   if (secondary) S = prefix_sums(*secondary);
   std::vector<int> b(parts + 1, 0);
   b[parts] = n;
   for (int p = 1; p < parts; ++p) {
-    int at = nearest_boundary(W, 0, n, parts, int64_t(p) * W[n]);
+    int at = nearest(W, 0, n, p);
     // The run of boundaries with the same prefix sum (items of zero weight around `at`).
     int lo = at, hi = at;
     while (lo > 0 && W[lo - 1] == W[at]) --lo;
     while (hi < n && W[hi + 1] == W[at]) ++hi;
     if (secondary) {
       // Inside the run the secondary weights decide, and then their own zero run.
-      int s = nearest_boundary(S, lo, hi, parts, int64_t(p) * S[n]);
+      int s = nearest(S, lo, hi, p);
       int slo = s, shi = s;
       while (slo > lo && S[slo - 1] == S[s]) --slo;
       while (shi < hi && S[shi + 1] == S[s]) ++shi;
@@ -148,58 +164,30 @@ std::vector<int> equal_cuts(const std::vector<int64_t>& w, int parts, const std:
   return b;
 }
 
-namespace {
-
-// Boundary b in [lo, hi] whose W(b) is nearest `target`, ties to the lower b.
-int nearest_boundary_to(const std::vector<int64_t>& W, int lo, int hi, double target) {
-  int a = lo, b = hi + 1;
-  while (a < b) {
-    int m = a + (b - a) / 2;
-    if (double(W[m]) >= target)
-      b = m;
-    else
-      a = m + 1;
-  }
-  if (a > hi) return hi;
-  if (a == lo) return lo;
-  return target - double(W[a - 1]) <= double(W[a]) - target ? a - 1 : a;
-}
-
 }  // namespace
+
+std::vector<int> equal_cuts(const std::vector<int64_t>& w, int parts, const std::vector<int64_t>* secondary) {
+  if (parts < 1) throw std::invalid_argument("equal_cuts: parts must be >= 1");
+  // Integer targets p * total against W(b) * parts: exact, as the paper's formulas are checked against.
+  return place_cuts(w, parts, secondary, [parts](const std::vector<int64_t>& W, int lo, int hi, int p) {
+    return nearest_boundary(W, lo, hi, parts, int64_t(p) * W.back());
+  });
+}
 
 std::vector<int> share_cuts(const std::vector<int64_t>& w, const std::vector<double>& shares,
                             const std::vector<int64_t>* secondary) {
   const int parts = static_cast<int>(shares.size());
   if (parts < 1) throw std::invalid_argument("share_cuts: no shares");
-  for (double s : shares)
-    if (!(s > 0)) throw std::invalid_argument("share_cuts: shares must be > 0");
-  const int n = static_cast<int>(w.size());
-  if (secondary && secondary->size() != w.size()) throw std::invalid_argument("share_cuts: secondary size mismatch");
-  std::vector<int64_t> W = prefix_sums(w), S;
-  if (secondary) S = prefix_sums(*secondary);
   double sum = 0;
-  for (double s : shares) sum += s;
-  std::vector<int> b(parts + 1, 0);
-  b[parts] = n;
-  double cum = 0;  // shares of the parts before boundary p
-  for (int p = 1; p < parts; ++p) {
-    cum += shares[p - 1] / sum;
-    int at = nearest_boundary_to(W, 0, n, cum * double(W[n]));
-    int lo = at, hi = at;  // the run of boundaries with the same prefix sum, as in equal_cuts
-    while (lo > 0 && W[lo - 1] == W[at]) --lo;
-    while (hi < n && W[hi + 1] == W[at]) ++hi;
-    if (secondary) {
-      int s = nearest_boundary_to(S, lo, hi, cum * double(S[n]));
-      int slo = s, shi = s;
-      while (slo > lo && S[slo - 1] == S[s]) --slo;
-      while (shi < hi && S[shi + 1] == S[s]) ++shi;
-      lo = slo;
-      hi = shi;
-    }
-    at = hi == n ? n : lo;
-    b[p] = std::max(at, b[p - 1]);
+  for (double s : shares) {
+    if (!(s > 0)) throw std::invalid_argument("share_cuts: shares must be > 0");
+    sum += s;
   }
-  return b;
+  std::vector<double> before(parts, 0);  // fraction of the total before boundary p
+  for (int p = 1; p < parts; ++p) before[p] = before[p - 1] + shares[p - 1] / sum;
+  return place_cuts(w, parts, secondary, [&before](const std::vector<int64_t>& W, int lo, int hi, int p) {
+    return nearest_boundary_to(W, lo, hi, before[p] * double(W.back()));
+  });
 }
 
 Module strip_module(const CutFrame& fr, const ColumnCost& cost, Range strip, Range slices) {
