@@ -51,10 +51,21 @@ StoreLayout layout_of(const Module& m, const Partition& p, const ViewFactorizati
   l.axis_i = f.axis_i;
   l.axis_j = f.axis_j;
   if (m.empty) return l;
-  l.k_begin = m.slices.lo;
-  l.k_end = m.slices.hi;
+  // With a margin, slice k also stores what its neighbours within `reach` slices need:
+  // as the view turns, a strip's band slides across the slices, so a slice that needs
+  // nothing now (or a slice just outside the module) needs its neighbour's lines next.
+  // Measured without it: a 1-degree orbit about an x-principal view repartitioned on
+  // every frame.
+  const int reach = margin > 0 ? std::max(1, margin / 4) : 0;  // slices
+  l.k_begin = std::max(0, m.slices.lo - reach);
+  l.k_end = std::min(f.nk, m.slices.hi + reach);
   for (int k = l.k_begin; k < l.k_end; ++k) {
-    Range need = m.needed_at(k);  // voxel lines along the cut axis
+    Range need;  // voxel lines along the cut axis, over the neighbourhood
+    for (int q = std::max(l.k_begin, k - reach); q < std::min(l.k_end, k + reach + 1); ++q) {
+      const Range n = m.needed_at(q);
+      if (n.empty()) continue;
+      need = need.empty() ? n : Range{std::min(need.lo, n.lo), std::max(need.hi, n.hi)};
+    }
     SliceRect r;
     if (need.empty()) {
       l.rects.push_back(r);

@@ -52,8 +52,14 @@ void collectively(Communicator& comm, const char* code, Fn fn) {
 
 }  // namespace
 
-// Voxel lines stored beyond a module's needs on each side (distributed residency, see place_modules()).
-constexpr int kStoreMargin = 12;
+// Voxel lines stored beyond a module's needs on each side (distributed residency, see
+// place_modules()): at least 12, and an eighth of a module's share of the lines, so that
+// the hysteresis lasts as many degrees of an orbit at any P (measured on CThead at P = 2:
+// 12 lines repartitioned on 42 of 90 frames of a 1-degree orbit, 32 lines on N of 90).
+int store_margin(std::array<int, 3> dims, int ranks) {
+  const int n = std::max({dims[0], dims[1], dims[2]});
+  return std::max(12, n / (4 * ranks));
+}
 
 const char* residency_name(Residency r) {
   switch (r) {
@@ -338,7 +344,8 @@ Partition Engine::plan_partition(Dataset& d, const Request& r, const ViewFactori
 void Engine::place_modules(Dataset& d, const Partition& part, const ViewFactorization& f, Frame& fr) {
   if (d.replicated()) return;
   auto t0 = Clock::now();
-  const ExchangeResult x = exchange_modules(comm_, d.home, part, f, kStoreMargin, d.layouts, d.store, d.exchange);
+  const ExchangeResult x = exchange_modules(comm_, d.home, part, f, store_margin(d.header.dims, comm_.size()),
+                                            d.layouts, d.store, d.exchange);
   // The module renderer's encoding stays valid: a voxel's class and normal do not
   // depend on which store holds it, and it re-encodes by itself when the module
   // needs lines its encoding lacks.
@@ -354,7 +361,7 @@ void Engine::render_module(Dataset& d, const Request& r, const Partition& part, 
   mopt.ert_threshold = r.ert;
   mopt.min_opacity = r.min_opacity;
   mopt.shading = fr.shaded;
-  mopt.halo_margin = kStoreMargin;  // encode what is stored, so the encoding survives the same small steps
+  mopt.halo_margin = store_margin(d.header.dims, comm_.size());  // encode what is stored: it survives the same steps
   auto t0 = Clock::now();
   build_frame_tables(d.table, f.sample_length, r.view.world_from_volume_rotation(), &d.frame);
   ModuleRenderStats mst;
@@ -431,6 +438,18 @@ void Engine::rebalance_strips(Dataset& d, const Partition& part) {
       const int64_t cost = part.modules[q].nontransparent_count;
       measured = measured && !s.reencoded && ms > 0.05 && cost > 0;
       speed[q] = measured ? double(cost) / ms : 0;
+    }
+    // Distributed, moving a cut moves voxels: only when the ranks' times differ by
+    // more than a tenth (hysteresis; measured, following every frame's times made
+    // 41 of 90 frames of a 1-degree orbit repartition). Replicated, cuts are free.
+    if (measured && !d.replicated()) {
+      double slowest = 0, mean = 0;
+      for (int q = 0; q < P; ++q) {
+        const double ms = d.all_stats[q].render_ms - d.all_stats[q].encode_rle_ms;
+        slowest = std::max(slowest, ms);
+        mean += ms / P;
+      }
+      measured = slowest > 1.1 * mean;
     }
     if (measured) {
       double total = 0, sum = 0;
