@@ -55,7 +55,8 @@ void collectively(Communicator& comm, const char* code, Fn fn) {
 // Voxel lines stored beyond a module's needs on each side (distributed residency, see
 // place_modules()): at least 12, and an eighth of a module's share of the lines, so that
 // the hysteresis lasts as many degrees of an orbit at any P (measured on CThead at P = 2:
-// 12 lines repartitioned on 42 of 90 frames of a 1-degree orbit, 32 lines on N of 90).
+// 12 lines repartitioned on 42 of 90 frames of a 1-degree orbit, 32 lines on 36; with the
+// neighbouring slices stored too (layout_of) 15 of 90).
 int store_margin(std::array<int, 3> dims, int ranks) {
   const int n = std::max({dims[0], dims[1], dims[2]});
   return std::max(12, n / (4 * ranks));
