@@ -54,6 +54,8 @@ services:
     environment:
       <<: *settings
       SHEARWATER_HOST: 0.0.0.0                                # inside the container; published on loopback below
+      SHEARWATER_ALLOW_OPEN: "true"                           # 0.0.0.0 without a token is safe here: loopback-only port
+      SHEARWATER_API_TOKEN: "${SHEARWATER_API_TOKEN:-}"       # optional: set it in the environment to require a token
       SHEARWATER_PORT: "8000"
       SHEARWATER_POOL_MANAGE: "false"
       SHEARWATER_POOL_ENDPOINT: tcp://backend:5555

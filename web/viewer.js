@@ -32,6 +32,18 @@ const pointers = new Map();        // pointerId -> {x, y}
 let pinchDistance = null;          // distance between two touch points at the last move
 let framesDrawn = 0;
 
+// --- API token (server setting api_token) ------------------------------------------------------
+// Open the viewer once as http://host:port/#token=TOKEN (a fragment never reaches the server or its logs),
+// or answer the prompt: the token is kept in the cookie shearwater_token, which every fetch and the
+// WebSocket handshake send.
+function adoptToken(token) {
+  document.cookie = `shearwater_token=${encodeURIComponent(token)}; path=/; SameSite=Strict; max-age=31536000`;
+}
+{
+  const m = location.hash.match(/(?:^#|&)token=([^&]+)/);
+  if (m) { adoptToken(decodeURIComponent(m[1])); history.replaceState(null, "", location.pathname + location.search); }
+}
+
 // --- WebSocket ---------------------------------------------------------------------------------
 function wsUrl() {
   const url = new URL("ws", location.href);
@@ -215,7 +227,13 @@ function syncRanks(ranks) {
 }
 
 async function init() {
-  const pr = await (await fetch("presets")).json();
+  const presetsReply = await fetch("presets");
+  if (presetsReply.status === 401) {  // the server has an API token and we have none (or a stale one)
+    const token = prompt("This Shearwater server needs its API token:");
+    if (token) { adoptToken(token); location.reload(); }
+    return;
+  }
+  const pr = await presetsReply.json();
   presets = pr.presets;
   fill($("method"), pr.methods.map((m) => ({ value: m, label: m })), state.method);
   fill($("compositing"), pr.compositors.map((m) => ({ value: m, label: m })), state.compositing);

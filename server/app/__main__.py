@@ -6,11 +6,16 @@ import sys
 
 import uvicorn
 
+from app.core.guard import exposure_error
 from app.core.settings import Settings
 
 
 def main() -> int:
     settings = Settings()
+    refusal = exposure_error(settings)
+    if refusal is not None:  # before uvicorn imports app.main, whose create_app refuses too
+        print(f"Shearwater: {refusal}", file=sys.stderr, flush=True)
+        return 2
     logging.basicConfig(level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     host = "127.0.0.1" if settings.host in ("0.0.0.0", "::") else settings.host
     url = f"http://{host}:{settings.port}/"

@@ -10,6 +10,7 @@ from fastapi import FastAPI
 from fastapi.staticfiles import StaticFiles
 
 from app.api.main import api_router
+from app.core.guard import GuardMiddleware, exposure_error
 from app.core.limits import BodyLimitMiddleware
 from app.core.request_metrics import RequestMetricsMiddleware
 from app.core.settings import Settings
@@ -23,6 +24,9 @@ log = logging.getLogger("shearwater")
 
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or Settings()
+    refusal = exposure_error(settings)
+    if refusal is not None:
+        raise SystemExit(f"Shearwater: {refusal}")
     services = Services.create(settings)
 
     @asynccontextmanager
@@ -46,6 +50,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.services = services
     install_handlers(app)
     app.add_middleware(BodyLimitMiddleware, services=services)
+    app.add_middleware(GuardMiddleware, settings=settings)  # inside the metrics: refusals are counted too
     app.add_middleware(RequestMetricsMiddleware, metrics=services.metrics)
     app.include_router(api_router)
     app.mount("/results", StaticFiles(directory=settings.results_dir, check_dir=False), name="results")

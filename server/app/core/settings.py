@@ -40,6 +40,13 @@ class Settings(BaseSettings):
     log_level: str = "info"                  # uvicorn log level
     access_log: bool = False                 # uvicorn's line per request: off, it cost ~0.1 ms of every render
 
+    # --- access (app/core/guard.py)
+    api_token: str | None = Field(None, repr=False)  # when set: every route but /health and the viewer's files needs it
+    allow_open: bool = False                 # True: a non-loopback host may be bound without an api_token
+    allowed_hosts: list[str] = []            # Host names served besides the loopback names and `host`; "*": any
+    allowed_origins: list[str] = []          # Origins (scheme://host[:port]) allowed besides the same origin; "*": any
+    pool_restart_interval_s: float = Field(10.0, ge=0)  # POST /pool: at most one restart per this many seconds
+
     # --- data
     data_dirs: list[Path] = [Path("data")]          # folders of NAME.json / NAME.nrrd data sets, searched in order
     upload_dir: Path = Path("var/datasets")          # server-owned folder for uploads (also a --data-dir of the pool)
@@ -119,6 +126,12 @@ class Settings(BaseSettings):
         if isinstance(value, list):
             return [p if p.is_absolute() else (REPO_ROOT / p) for p in value]
         return value if value.is_absolute() else (REPO_ROOT / value)
+
+    @field_validator("api_token", mode="after")
+    @classmethod
+    def _no_empty_token(cls, value: str | None) -> str | None:
+        """An empty token (SHEARWATER_API_TOKEN= from an unset compose variable) means no token."""
+        return value or None
 
     @model_validator(mode="after")
     def _check(self) -> "Settings":

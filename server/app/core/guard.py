@@ -1,0 +1,89 @@
+# guard.py: who may talk to the server (ASGI middleware), and whether it may listen where it is told to.
+#
+# Per request, before routing:
+#   token   when settings.api_token is set, every path but /health and the viewer's static files needs
+#           `Authorization: Bearer TOKEN` or the cookie `shearwater_token` (the viewer's, also sent with
+#           the WebSocket handshake, so the token is never in a URL or a log line): 401.
+# The cost is one pass over the header list and a compare: the render path stays fast.
+from __future__ import annotations
+
+import hmac
+import ipaddress
+import logging
+from urllib.parse import unquote_to_bytes
+
+from starlette.types import ASGIApp, Receive, Scope, Send
+
+from app.core.settings import Settings
+from app.errors import ApiError
+
+log = logging.getLogger("shearwater.guard")
+
+TOKEN_COOKIE = "shearwater_token"                         # the viewer's cookie (web/viewer.js)
+OPEN_PATHS = ("/health",)                                 # answered without the token (health checks)
+
+
+def is_loopback(host: str) -> bool:
+    if host.strip("[]").lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False  # a name other than localhost may resolve anywhere
+
+
+def exposure_error(settings: Settings) -> str | None:
+    """Why the server must not start on settings.host, or None: a non-loopback address needs a token or an opt-in."""
+    if is_loopback(settings.host) or settings.api_token or settings.allow_open:
+        return None
+    return (f"refusing to listen on {settings.host!r} (not a loopback address) without an API token: anyone who "
+            f"can reach it could upload data sets and restart the pool. Set SHEARWATER_API_TOKEN (clients send "
+            f"'Authorization: Bearer <token>'; the viewer asks for it once), or SHEARWATER_ALLOW_OPEN=true if "
+            f"the network in front of it is trusted (a container published on loopback), or bind 127.0.0.1.")
+
+
+def cookie_value(cookie: bytes, name: bytes) -> bytes | None:
+    for part in cookie.split(b";"):
+        key, _, value = part.strip().partition(b"=")
+        if key == name:
+            return unquote_to_bytes(value)  # the viewer writes it with encodeURIComponent
+    return None
+
+
+class GuardMiddleware:
+    def __init__(self, app: ASGIApp, settings: Settings) -> None:
+        self.app = app
+        self.token = settings.api_token.encode() if settings.api_token else None
+        public = set(OPEN_PATHS) | {"/"}
+        web = settings.web_dir
+        if web.is_dir():  # the viewer's static files, fixed at start-up
+            public |= {"/" + p.relative_to(web).as_posix() for p in web.rglob("*") if p.is_file()}
+        self.public = frozenset(public)
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        kind = scope["type"]
+        if kind == "lifespan":
+            await self.app(scope, receive, send)
+            return
+        auth = cookie = None
+        for key, value in scope.get("headers", ()):
+            if key == b"authorization":
+                auth = value
+            elif key == b"cookie":
+                cookie = value
+        error = None
+        if self.token is not None and scope["path"] not in self.public:
+            presented = auth[7:] if auth is not None and auth[:7].lower() == b"bearer " else \
+                cookie_value(cookie, TOKEN_COOKIE.encode()) if cookie is not None else None
+            if presented is None or not hmac.compare_digest(presented, self.token):
+                error = ApiError(401, "unauthorized", "this server needs its API token: send 'Authorization: Bearer "
+                                 f"<token>' or the cookie {TOKEN_COOKIE} (settings.api_token)",
+                                 field="Authorization", headers={"WWW-Authenticate": "Bearer"})
+        if error is None:
+            await self.app(scope, receive, send)
+            return
+        log.info("refused %s %s: %s", scope.get("method", "WS"), scope["path"], error.field)
+        if kind == "websocket" and "websocket.http.response" not in scope.get("extensions", {}):
+            await send({"type": "websocket.close", "code": 1008, "reason": error.message[:120]})
+            return
+        await error.response()(scope, receive, send)
