@@ -118,7 +118,7 @@ class FakePool:
 
 def test_settings(tmp_path: Path, **overrides) -> Settings:
     values = dict(pool_autostart=False, data_dirs=[DATA], upload_dir=tmp_path / "uploads", ranks=2,
-                  request_timeout_s=5.0, ws_rest_ms=100.0)
+                  request_timeout_s=5.0, ws_rest_ms=100.0, allowed_hosts=["testserver"])  # TestClient's Host
     values.update(overrides)
     return Settings(**values)
 

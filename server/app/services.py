@@ -46,6 +46,7 @@ class Services:
     loader: DatasetLoader
     pool: Any = None                              # a PoolService: the Supervisor, NoPool, or a test's fake
     streams: set = field(default_factory=set)     # open WebSocket sessions
+    pool_restarted_at: float | None = None        # monotonic time of the last POST /pool restart (rate limit)
 
     @classmethod
     def create(cls, settings: Settings) -> "Services":

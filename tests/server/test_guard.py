@@ -104,3 +104,80 @@ def test_docker_compose_frontend_starts(monkeypatch):
             monkeypatch.setenv(key, value)
     s = Settings(_env_file=None)
     assert s.host == "0.0.0.0" and exposure_error(s) is None
+
+
+# --- Host and Origin
+def test_foreign_host_is_refused(make_client, fake_pool):
+    client = make_client(fake_pool, allowed_hosts=[])  # the defaults: loopback names and settings.host
+    for host in ("evil.example", "evil.example:8000", "127.0.0.1.evil.example"):
+        r = client.get("/presets", headers={"Host": host})
+        assert r.status_code == 400, host
+        assert r.json()["error"]["field"] == "Host" and "Host" in r.json()["error"]["message"]
+    for host in ("127.0.0.1:8000", "localhost", "LOCALHOST:1", "[::1]:8000"):
+        assert client.get("/presets", headers={"Host": host}).status_code == 200, host
+    assert client.get("/health", headers={"Host": "evil.example"}).status_code == 400  # rebinding reads nothing
+
+
+def test_allowed_hosts_setting(make_client, fake_pool, tmp_path):
+    client = make_client(fake_pool, allowed_hosts=["render.lab.example"])
+    assert client.get("/presets", headers={"Host": "render.lab.example:8000"}).status_code == 200
+    assert client.get("/presets", headers={"Host": "other.example"}).status_code == 400
+    assert make_client(fake_pool, allowed_hosts=["*"]).get("/presets", headers={"Host": "x.example"}).status_code == 200
+    bound = make_client(fake_pool, host="10.1.2.3", allow_open=True, allowed_hosts=[])
+    assert bound.get("/presets", headers={"Host": "10.1.2.3:8000"}).status_code == 200
+
+
+def test_foreign_origin_cannot_change_state(client, fake_pool):
+    evil = {"Origin": "https://evil.example"}
+    for method, path, kwargs in [("POST", "/render", {"json": {"dataset": "cthead", "width": 8, "height": 8}}),
+                                 ("POST", "/pool", {"json": {"ranks": 3}}),
+                                 ("POST", "/datasets", {"files": {"file": ("x.nrrd", b"NRRD0004\n", "text/plain")}}),
+                                 ("POST", "/datasets/cthead/load", {}), ("DELETE", "/datasets/cthead", {})]:
+        r = client.request(method, path, headers=evil, **kwargs)
+        assert r.status_code == 403, (method, path)
+        assert r.json()["error"] == {"code": "forbidden", "field": "Origin", "message": r.json()["error"]["message"]}
+        assert "Origin" in r.json()["error"]["message"]
+    assert fake_pool.restarted_with == [] and not any(q["type"] == "render" for q in fake_pool.requests)
+    assert client.get("/presets", headers=evil).status_code == 200  # reads are not state-changing
+    for origin in ("http://testserver", None):  # same origin, or not from a browser page
+        headers = {"Origin": origin} if origin else {}
+        r = client.post("/render", json={"dataset": "cthead", "width": 8, "height": 8}, headers=headers)
+        assert r.status_code == 200, origin
+    r = client.post("/render", json={"dataset": "cthead", "width": 8, "height": 8}, headers={"Origin": "null"})
+    assert r.status_code == 403
+
+
+def test_websocket_refuses_a_foreign_origin(client):
+    with pytest.raises(WebSocketDenialResponse) as denied:
+        with client.websocket_connect("/ws", headers={"Origin": "https://evil.example"}):
+            pass
+    assert denied.value.status_code == 403 and denied.value.json()["error"]["field"] == "Origin"
+    with client.websocket_connect("/ws", headers={"Origin": "http://testserver"}) as ws:
+        ws.send_text(view(10))
+        assert next_frame(ws)[0]["type"] == "frame"
+
+
+def test_allowed_origins_setting(make_client, fake_pool):
+    client = make_client(fake_pool, allowed_origins=["https://viewer.lab.example"])
+    body = {"dataset": "cthead", "width": 8, "height": 8}
+    assert client.post("/render", json=body, headers={"Origin": "https://viewer.lab.example"}).status_code == 200
+    assert client.post("/render", json=body, headers={"Origin": "https://evil.example"}).status_code == 403
+
+
+# --- POST /pool: administrative
+def test_pool_restart_is_rate_limited(make_client, fake_pool):
+    client = make_client(fake_pool, pool_restart_interval_s=30)
+    assert client.post("/pool", json={"ranks": 3}).status_code == 202
+    r = client.post("/pool", json={"ranks": 2})
+    assert r.status_code == 429 and 1 <= int(r.headers["retry-after"]) <= 30
+    assert r.json()["error"]["code"] == "rate_limited" and "pool_restart_interval_s" in r.json()["error"]["message"]
+    assert fake_pool.restarted_with == [3]
+    again = make_client(fake_pool, pool_restart_interval_s=0)
+    assert again.post("/pool", json={"ranks": 2}).status_code == 202
+    assert again.post("/pool", json={"ranks": 3}).status_code == 202
+
+
+def test_pool_restart_needs_the_token(token_client, fake_pool):
+    assert token_client.post("/pool", json={"ranks": 3}).status_code == 401
+    r = token_client.post("/pool", json={"ranks": 3}, headers={"Authorization": f"Bearer {TOKEN}"})
+    assert r.status_code == 202 and fake_pool.restarted_with == [3]

@@ -218,7 +218,7 @@ async def test_slow_renders_do_not_block_the_server(tmp_path):
     pool = FakePool(delay=0.3)
     app = create_app(test_settings(tmp_path))
     app.dependency_overrides[get_pool] = lambda: pool
-    async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://t") as c:
+    async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://testserver") as c:
         t0 = time.monotonic()
         renders = [asyncio.create_task(c.post("/render", json=GOOD)) for _ in range(5)]
         await asyncio.sleep(0.05)

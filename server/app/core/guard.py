@@ -1,10 +1,14 @@
 # guard.py: who may talk to the server (ASGI middleware), and whether it may listen where it is told to.
 #
 # Per request, before routing:
+#   Host    must be a loopback name, settings.host, or in settings.allowed_hosts (DNS rebinding): 400.
 #   token   when settings.api_token is set, every path but /health and the viewer's static files needs
 #           `Authorization: Bearer TOKEN` or the cookie `shearwater_token` (the viewer's, also sent with
 #           the WebSocket handshake, so the token is never in a URL or a log line): 401.
-# The cost is one pass over the header list and a compare: the render path stays fast.
+#   Origin  state-changing requests (POST, PUT, PATCH, DELETE) and /ws coming from a browser page must be
+#           same-origin (Origin's host equals Host) or in settings.allowed_origins: 403. A request without
+#           Origin is not from a browser page of another site (browsers always send it on those).
+# The cost is one pass over the header list, a set lookup and a compare: the render path stays fast.
 from __future__ import annotations
 
 import hmac
@@ -20,6 +24,9 @@ from app.errors import ApiError
 log = logging.getLogger("shearwater.guard")
 
 TOKEN_COOKIE = "shearwater_token"                         # the viewer's cookie (web/viewer.js)
+LOOPBACK_HOSTS = ("localhost", "127.0.0.1", "::1", "[::1]")
+ANY_ADDRESS = ("0.0.0.0", "::", "")                       # binds every interface
+STATE_CHANGING = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 OPEN_PATHS = ("/health",)                                 # answered without the token (health checks)
 
 
@@ -42,6 +49,25 @@ def exposure_error(settings: Settings) -> str | None:
             f"the network in front of it is trusted (a container published on loopback), or bind 127.0.0.1.")
 
 
+def allowed_host_names(settings: Settings) -> frozenset[bytes] | None:
+    """Host names (without port, lower case) the server answers to; None = any."""
+    names = set(LOOPBACK_HOSTS)
+    if settings.host not in ANY_ADDRESS:
+        names.add(settings.host.lower())
+    for h in settings.allowed_hosts:
+        if h == "*":
+            return None
+        names.add(h.lower())
+    return frozenset(n.encode("latin-1") for n in names)
+
+
+def host_name(host: bytes) -> bytes:
+    """b"Example.org:8000" -> b"example.org"; b"[::1]:8000" -> b"[::1]"."""
+    if host.startswith(b"["):
+        return host[:host.find(b"]") + 1].lower()
+    return host.partition(b":")[0].lower()
+
+
 def cookie_value(cookie: bytes, name: bytes) -> bytes | None:
     for part in cookie.split(b";"):
         key, _, value = part.strip().partition(b"=")
@@ -53,6 +79,9 @@ def cookie_value(cookie: bytes, name: bytes) -> bytes | None:
 class GuardMiddleware:
     def __init__(self, app: ASGIApp, settings: Settings) -> None:
         self.app = app
+        self.hosts = allowed_host_names(settings)
+        self.any_origin = "*" in settings.allowed_origins
+        self.origins = frozenset(o.rstrip("/").lower().encode("latin-1") for o in settings.allowed_origins)
         self.token = settings.api_token.encode() if settings.api_token else None
         public = set(OPEN_PATHS) | {"/"}
         web = settings.web_dir
@@ -65,20 +94,31 @@ class GuardMiddleware:
         if kind == "lifespan":
             await self.app(scope, receive, send)
             return
-        auth = cookie = None
+        host = origin = auth = cookie = None
         for key, value in scope.get("headers", ()):
-            if key == b"authorization":
+            if key == b"host":
+                host = value
+            elif key == b"origin":
+                origin = value
+            elif key == b"authorization":
                 auth = value
             elif key == b"cookie":
                 cookie = value
         error = None
-        if self.token is not None and scope["path"] not in self.public:
+        if self.hosts is not None and (host is None or host_name(host) not in self.hosts):
+            error = ApiError(400, "invalid_request", "the Host header names a host this server does not serve "
+                             "(settings.allowed_hosts)", field="Host")
+        elif self.token is not None and scope["path"] not in self.public:
             presented = auth[7:] if auth is not None and auth[:7].lower() == b"bearer " else \
                 cookie_value(cookie, TOKEN_COOKIE.encode()) if cookie is not None else None
             if presented is None or not hmac.compare_digest(presented, self.token):
                 error = ApiError(401, "unauthorized", "this server needs its API token: send 'Authorization: Bearer "
                                  f"<token>' or the cookie {TOKEN_COOKIE} (settings.api_token)",
                                  field="Authorization", headers={"WWW-Authenticate": "Bearer"})
+        if error is None and origin is not None and (kind == "websocket" or scope["method"] in STATE_CHANGING):
+            if origin.partition(b"://")[2] != host and not self.any_origin and origin.lower() not in self.origins:
+                error = ApiError(403, "forbidden", "the Origin header names another site; only same-origin pages "
+                                 "(or settings.allowed_origins) may change state or open /ws", field="Origin")
         if error is None:
             await self.app(scope, receive, send)
             return
