@@ -108,6 +108,49 @@ def _check_dims(dims: Any, field: str, max_voxels: int) -> list[int]:
     return dims
 
 
+def _check_bytes(declared: int, field: str, what: str, max_bytes: int | None) -> None:
+    """The volume's declared (uncompressed) size against the limit, before anything is allocated or inflated."""
+    if max_bytes is not None and declared > max_bytes:
+        raise UploadError(field, f"{what} declares {declared} bytes of voxels, over the limit of {max_bytes} bytes "
+                                 f"(settings.max_upload_bytes)", status=413)
+
+
+def inflate_bounded(src: BinaryIO, out: BinaryIO, limit: int, field: str = "file", what: str = "the gzip stream",
+                    gz: bool = True) -> int:
+    """Streams `src` (gzip, or bzip2 with gz False) into `out`, never more than `limit` bytes: a stream that
+    inflates further is refused as soon as it passes the limit (a decompression bomb costs one chunk)."""
+    import bz2
+
+    inflater = zlib.decompressobj(16 + zlib.MAX_WBITS) if gz else bz2.BZ2Decompressor()
+    total = 0
+    try:
+        while True:
+            block = src.read(CHUNK)
+            if not block:
+                break
+            while block:
+                data = inflater.decompress(block, CHUNK)
+                block = inflater.unconsumed_tail if gz else b""
+                total += len(data)
+                if total > limit:
+                    raise UploadError(field, f"{what} inflates to more than the {limit} bytes its header declares")
+                out.write(data)
+                if not gz:  # BZ2Decompressor keeps its own buffer: drain it
+                    while not inflater.eof and inflater.needs_input is False:
+                        data = inflater.decompress(b"", CHUNK)
+                        total += len(data)
+                        if total > limit:
+                            raise UploadError(field, f"{what} inflates to more than the {limit} bytes its header declares")
+                        out.write(data)
+            if inflater.eof:
+                break
+    except (zlib.error, OSError, EOFError) as e:
+        raise UploadError(field, f"{what} is not valid compressed data ({type(e).__name__})") from None
+    if not inflater.eof:
+        raise UploadError(field, f"{what} is truncated")
+    return total
+
+
 def _check_spacing(spacing: Any, field: str) -> list[float]:
     if spacing is None:
         return [1.0, 1.0, 1.0]
@@ -120,7 +163,7 @@ def _check_spacing(spacing: Any, field: str) -> list[float]:
     return out
 
 
-def parse_sidecar(raw: bytes, max_voxels: int) -> dict[str, Any]:
+def parse_sidecar(raw: bytes, max_voxels: int, max_bytes: int | None = None) -> dict[str, Any]:
     """A client's JSON sidecar, checked; returns the normalized fields (without `file`)."""
     if len(raw) > MAX_SIDECAR_BYTES:
         raise UploadError("sidecar", f"the sidecar must be at most {MAX_SIDECAR_BYTES} bytes")
@@ -146,6 +189,7 @@ def parse_sidecar(raw: bytes, max_voxels: int) -> dict[str, Any]:
         compression = "none"
     if compression not in ("gzip", "none"):
         raise UploadError("sidecar.compression", f'sidecar.compression must be "gzip" or "none", got {compression!r}')
+    _check_bytes(dims[0] * dims[1] * dims[2] * np.dtype(dtype).itemsize, "sidecar.dims", "the sidecar", max_bytes)
     out = {"dims": dims, "dtype": dtype, "endianness": endianness,
            "spacing": _check_spacing(meta.get("spacing"), "sidecar.spacing"), "compression": compression}
     for key in SIDECAR_KEYS_KEPT:
@@ -223,9 +267,10 @@ def _write_sidecar(dest: Path, name: str, meta: dict[str, Any]) -> dict[str, Any
     return meta
 
 
-def store_raw(sidecar: bytes, data: BinaryIO, dest: Path, name: str, max_voxels: int) -> dict[str, Any]:
+def store_raw(sidecar: bytes, data: BinaryIO, dest: Path, name: str, max_voxels: int,
+              max_bytes: int | None = None) -> dict[str, Any]:
     """Raw voxels + a client sidecar -> NAME.<dtype>.raw[.gz] + NAME.json (the file name is the server's)."""
-    meta = parse_sidecar(sidecar, max_voxels)
+    meta = parse_sidecar(sidecar, max_voxels, max_bytes)
     dims, dtype = meta["dims"], np.dtype(meta["dtype"]).newbyteorder("<" if meta["endianness"] == "little" else ">")
     expected = dims[0] * dims[1] * dims[2] * dtype.itemsize
     gz = meta["compression"] == "gzip"
@@ -276,23 +321,64 @@ def write_volume(array_xyz: np.ndarray, spacing: list[float], dest: Path, name: 
     return _write_sidecar(dest, name, meta)
 
 
-def store_nrrd(src: Path, dest: Path, name: str, max_voxels: int) -> dict[str, Any]:
-    """An NRRD file, validated with pynrrd, stored as raw + JSON."""
+NRRD_HEADER_MAX = 1 << 20  # bytes of NRRD header text at most
+
+
+def _nrrd_data_offset(src: Path) -> int:
+    """Where an attached NRRD's data starts: after the first empty line of its header."""
+    with open(src, "rb") as f:
+        head = f.read(NRRD_HEADER_MAX)
+    ends = [i + n for i, n in ((head.find(b"\n\n"), 2), (head.find(b"\n\r\n"), 3)) if i >= 0]
+    if not ends:
+        raise UploadError("file", f"the NRRD header has no end (an empty line) within {NRRD_HEADER_MAX} bytes")
+    return min(ends)
+
+
+def store_nrrd(src: Path, dest: Path, name: str, max_voxels: int, max_bytes: int | None = None) -> dict[str, Any]:
+    """An NRRD file, validated with pynrrd, stored as raw + JSON. The header's sizes and type are checked
+    against the bytes received and the limits first; compressed data is inflated into a raw NRRD with
+    a byte limit (the declared size) before pynrrd reads it."""
     import nrrd
+    from nrrd.reader import _determine_datatype
 
     try:
         header = nrrd.read_header(str(src))
     except Exception as e:  # noqa: BLE001 - pynrrd raises several types
-        raise UploadError("file", f"not a valid NRRD header: {e}") from None
+        raise UploadError("file", f"not a valid NRRD header ({type(e).__name__})") from None
     if int(header.get("dimension", 0)) != 3:
         raise UploadError("file", f"the NRRD must be 3-dimensional, got dimension {header.get('dimension')}")
-    _check_dims(list(header.get("sizes", [])), "file", max_voxels)
+    dims = _check_dims(list(header.get("sizes", [])), "file", max_voxels)
     if "data file" in header or "datafile" in header:
         raise UploadError("file", "a detached NRRD (data file: ...) cannot be uploaded; attach the data")
     try:
-        data, header = nrrd.read(str(src), index_order="F")  # data[x, y, z]
+        itemsize = _determine_datatype(header).itemsize
     except Exception as e:  # noqa: BLE001
-        raise UploadError("file", f"cannot read the NRRD data: {e}") from None
+        raise UploadError("file", f"the NRRD type is not supported ({type(e).__name__})") from None
+    declared = dims[0] * dims[1] * dims[2] * itemsize
+    _check_bytes(declared, "file", "the NRRD header", max_bytes)
+    offset = _nrrd_data_offset(src)
+    encoding = str(header.get("encoding", "raw")).lower()
+    skip = max(int(header.get("byte skip", 0) or 0), 0)
+    with tempfile.TemporaryDirectory(dir=dest) as tmp:
+        readable = src
+        if encoding == "raw":
+            have = src.stat().st_size - offset - skip
+            if have < declared:
+                raise UploadError("file", f"truncated NRRD data: the header declares {declared} bytes, the file has {have}")
+        elif encoding in ("gzip", "gz", "bzip2", "bz2"):
+            readable = Path(tmp) / "volume.nrrd"
+            with open(src, "rb") as f, open(readable, "wb") as out:
+                text = f.read(offset).decode("latin-1")
+                text = re.sub(r"(?im)^encoding:.*$", "encoding: raw", text, count=1)
+                out.write(text.encode("latin-1"))
+                f.seek(offset)
+                got = inflate_bounded(f, out, declared + skip, "file", "the NRRD data", gz=encoding.startswith("g"))
+            if got < declared + skip:
+                raise UploadError("file", f"truncated NRRD data: the header declares {declared} bytes, it inflates to {got - skip}")
+        try:
+            data, header = nrrd.read(str(readable), index_order="F")  # data[x, y, z]
+        except Exception as e:  # noqa: BLE001
+            raise UploadError("file", f"cannot read the NRRD data ({type(e).__name__})") from None
     if "spacings" in header:
         spacing = [float(s) for s in header["spacings"]]
     elif "space directions" in header:
@@ -302,25 +388,69 @@ def store_nrrd(src: Path, dest: Path, name: str, max_voxels: int) -> dict[str, A
     return write_volume(data, _check_spacing(spacing, "file"), dest, name, "NRRD", [])
 
 
-def store_nifti(src: Path, dest: Path, name: str, max_voxels: int) -> dict[str, Any]:
-    """A NIfTI-1/2 file (.nii or .nii.gz), read with nibabel, stored as raw + JSON."""
+NIFTI1_HEADER, NIFTI2_HEADER = 348, 540  # header sizes (sizeof_hdr)
+
+
+def nifti_header(head: bytes):
+    """The NIfTI-1 or -2 header at the start of `head` (uncompressed), parsed by nibabel without reading data."""
+    import io
+
+    import nibabel as nib
+
+    for cls, size in ((nib.Nifti1Header, NIFTI1_HEADER), (nib.Nifti2Header, NIFTI2_HEADER)):
+        if len(head) < size:
+            continue
+        for order in ("<", ">"):
+            if int.from_bytes(head[:4], "little" if order == "<" else "big") == size:
+                try:
+                    return cls.from_fileobj(io.BytesIO(head[:size]))
+                except Exception:  # noqa: BLE001 - nibabel raises several types
+                    break
+    raise UploadError("file", "not a valid NIfTI file: its header cannot be read")
+
+
+def store_nifti(src: Path, dest: Path, name: str, max_voxels: int, max_bytes: int | None = None) -> dict[str, Any]:
+    """A NIfTI-1/2 file (.nii or .nii.gz), read with nibabel, stored as raw + JSON. The header's shape and
+    type are checked against the limits and the bytes received before nibabel reads a voxel; a .nii.gz
+    is inflated first, never beyond the size its header declares."""
     import nibabel as nib
 
     with open(src, "rb") as f:
-        gz = f.read(2) == b"\x1f\x8b"
+        head = f.read(4096)
+    gz = head[:2] == b"\x1f\x8b"
+    try:
+        head = zlib.decompressobj(16 + zlib.MAX_WBITS).decompress(head, NIFTI2_HEADER) if gz else head[:NIFTI2_HEADER]
+    except zlib.error:
+        raise UploadError("file", "not a valid NIfTI file: the gzip stream cannot be read") from None
+    hdr = nifti_header(head)
+    shape = tuple(int(s) for s in hdr.get_data_shape())
+    if len(shape) == 4 and shape[3] == 1:
+        shape = shape[:3]
+    if len(shape) != 3:
+        raise UploadError("file", f"the NIfTI image must be a 3-D volume, got shape {shape}")
+    dims = _check_dims(list(shape), "file", max_voxels)
+    try:
+        itemsize = hdr.get_data_dtype().itemsize
+    except Exception:  # noqa: BLE001
+        raise UploadError("file", "the NIfTI voxel type is not supported") from None
+    declared = dims[0] * dims[1] * dims[2] * itemsize
+    _check_bytes(declared, "file", "the NIfTI header", max_bytes)
+    offset = int(hdr.get_data_offset())
     with tempfile.TemporaryDirectory(dir=dest) as tmp:
-        link = Path(tmp) / ("volume.nii.gz" if gz else "volume.nii")  # nibabel picks the reader by extension
-        os.link(src, link) if src.stat().st_dev == Path(tmp).stat().st_dev else shutil.copyfile(src, link)
+        link = Path(tmp) / "volume.nii"  # nibabel picks the reader by extension
+        if gz:
+            with open(src, "rb") as f, open(link, "wb") as out:
+                got = inflate_bounded(f, out, offset + declared, "file", "the NIfTI file")
+        else:
+            got = src.stat().st_size
+            os.link(src, link) if src.stat().st_dev == Path(tmp).stat().st_dev else shutil.copyfile(src, link)
+        if got < offset + declared:
+            raise UploadError("file", f"truncated NIfTI data: the header declares {declared} bytes of voxels after "
+                                      f"byte {offset}, the file has {max(got - offset, 0)}")
         try:
             img = nib.load(str(link))
         except Exception as e:  # noqa: BLE001
-            raise UploadError("file", f"not a valid NIfTI file: {e}") from None
-        shape = tuple(int(s) for s in img.shape)
-        if len(shape) == 4 and shape[3] == 1:
-            shape = shape[:3]
-        if len(shape) != 3:
-            raise UploadError("file", f"the NIfTI image must be a 3-D volume, got shape {tuple(img.shape)}")
-        _check_dims(list(shape), "file", max_voxels)
+            raise UploadError("file", f"not a valid NIfTI file ({type(e).__name__})") from None
         slope, inter = img.dataobj.slope, img.dataobj.inter
         try:
             if (slope not in (None, 1) and not (isinstance(slope, float) and math.isnan(slope))) or inter not in (None, 0):
@@ -330,7 +460,7 @@ def store_nifti(src: Path, dest: Path, name: str, max_voxels: int) -> dict[str, 
                 data = np.asarray(img.dataobj)
                 derived = []
         except Exception as e:  # noqa: BLE001 - truncated data and the like
-            raise UploadError("file", f"cannot read the NIfTI data: {e}") from None
+            raise UploadError("file", f"cannot read the NIfTI data ({type(e).__name__})") from None
         data = data.reshape(shape, order="F") if data.ndim != 3 else data
         spacing = [abs(float(z)) or 1.0 for z in img.header.get_zooms()[:3]]
         return write_volume(data, _check_spacing(spacing, "file"), dest, name, "NIfTI", derived)

@@ -83,13 +83,13 @@ async def upload_dataset(
             sidecar_bytes = await sidecar.read((1 << 20) + 1)
             def work():
                 with open(incoming, "rb") as data:
-                    return store_raw(sidecar_bytes, data, folder, stored, settings.max_voxels)
+                    return store_raw(sidecar_bytes, data, folder, stored, settings.max_voxels, settings.max_upload_bytes)
         elif kind == "nrrd":
             def work():
-                return store_nrrd(incoming, folder, stored, settings.max_voxels)
+                return store_nrrd(incoming, folder, stored, settings.max_voxels, settings.max_upload_bytes)
         else:
             def work():
-                return store_nifti(incoming, folder, stored, settings.max_voxels)
+                return store_nifti(incoming, folder, stored, settings.max_voxels, settings.max_upload_bytes)
         await asyncio.to_thread(work)
     except UploadError as e:
         task.fail(e.message)
