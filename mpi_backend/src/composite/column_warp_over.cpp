@@ -29,6 +29,9 @@ constexpr int kTagColumnFinal = 4;  // slab's warped pixels -> column owner
 }  // namespace
 
 void composite_column_warp_over(CompositeContext& ctx) {
+  // The columns' merge mixes ranks that warp their own pixels with owners that send a
+  // column composited in float: one gather, one format, so the 8-bit finish is off here.
+  ctx.want_rgba8 = false;
   Communicator& comm = *ctx.comm;
   const Partition& part = *ctx.partition;
   const IntermediateImage& mine = *ctx.partial;

@@ -42,6 +42,7 @@ struct CompositeBuffers {
   std::vector<int> ranks;              // ranks in depth order
   std::vector<size_t> offsets;         // start of each rank's block in recv
   IntermediateImage inter;             // a full-size or column intermediate image
+  std::vector<uint8_t> spans;          // this rank's warped float spans before their 8-bit conversion
   Image partial_final;                 // this rank's warped pixels before cropping (all zero between frames)
 };
 
@@ -53,8 +54,13 @@ struct CompositeContext {
   const ViewFactorization* f = nullptr;         // the view
   const IntermediateImage* partial = nullptr;   // this rank's partial intermediate image (module window)
   int width = 0, height = 0;                    // final image size (pixels)
+  bool want_rgba8 = false;                      // the reply is 8-bit (image_io encodes_from_rgba8): merge
+                                                // strategies may assemble `rgba8` instead of `image`
+  const Vec3* background = nullptr;             // with want_rgba8: composited under each pixel first
   // Outputs.
   Image image;                                  // final image on rank 0 (premultiplied RGBA); others untouched
+  std::vector<uint8_t> rgba8;                   // or, when rgba8_ready, the final image on rank 0 as straight
+  bool rgba8_ready = false;                     // RGBA8, background included (each rank converted its pixels)
   uint64_t bytes_sent = 0;                      // payload bytes this rank sent in this frame
   double warp_ms = 0;                           // intermediate -> final image (this rank)
   double composite_ms = 0;                      // `over` and placement of received pixels (this rank)

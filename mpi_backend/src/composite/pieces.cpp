@@ -257,11 +257,83 @@ void append_spans(std::vector<uint8_t>& out, const IntermediateImage& img, Rect 
   }
 }
 
+namespace {
+
+// Converts a stream of float spans (WarpSpan + RGBA floats) into 8-bit spans
+// (WarpSpan + straight RGBA8), compositing over the background on the way.
+void spans_to_rgba8(const std::vector<uint8_t>& in, const Vec3* background, std::vector<uint8_t>* out) {
+  out->clear();
+  size_t at = 0;
+  while (at < in.size()) {
+    WarpSpan s;
+    std::memcpy(&s, in.data() + at, sizeof s);
+    at += sizeof s;
+    const size_t n = size_t(s.c1 - s.c0);
+    const size_t o = out->size();
+    out->resize(o + sizeof s + 4 * n);
+    std::memcpy(out->data() + o, &s, sizeof s);
+    rgba8_from_pixels(reinterpret_cast<const float*>(in.data() + at), n, background, out->data() + o + sizeof s);
+    at += n * 4 * sizeof(float);
+  }
+}
+
+// Rank 0, 8-bit merge: every final pixel its background value, then each rank's spans
+// (its own included) copied in: each pixel has one owner, and a pixel no span covers
+// is transparent, which converts to exactly that background value.
+void merge_rgba8_spans(CompositeContext& ctx) {
+  CompositeBuffers& b = ctx.buffers;
+  uint8_t fill[4];
+  const float zero[4] = {0, 0, 0, 0};
+  rgba8_from_pixels(zero, 1, ctx.background, fill);
+  ctx.rgba8.resize(size_t(ctx.width) * ctx.height * 4);
+  for (size_t p = 0; p < ctx.rgba8.size(); p += 4) std::memcpy(ctx.rgba8.data() + p, fill, 4);
+  auto copy_in = [&](const std::vector<uint8_t>& stream) {
+    size_t at = 0;
+    while (at < stream.size()) {
+      WarpSpan s;
+      if (stream.size() - at < sizeof s) throw std::runtime_error("composite: truncated span header");
+      std::memcpy(&s, stream.data() + at, sizeof s);
+      at += sizeof s;
+      const size_t bytes = size_t(s.c1 - s.c0) * 4;
+      if (s.row < 0 || s.row >= ctx.height || s.c0 < 0 || s.c1 > ctx.width || s.c1 < s.c0 || stream.size() - at < bytes)
+        throw std::runtime_error("composite: malformed span");
+      std::memcpy(ctx.rgba8.data() + (size_t(s.row) * ctx.width + s.c0) * 4, stream.data() + at, bytes);
+      at += bytes;
+    }
+  };
+  copy_in(b.send);  // rank 0's own
+  copy_in(b.recv);  // the others', back to back
+  ctx.rgba8_ready = true;
+}
+
+}  // namespace
+
 void merge_final_pixels(CompositeContext& ctx, const IntermediateImage* src, const WarpOwnership& own) {
   const int me = ctx.comm->rank();
   CompositeBuffers& b = ctx.buffers;
-  if (me == 0) clear_final(ctx.image, ctx.width, ctx.height);
   b.send.clear();
+  if (ctx.want_rgba8) {
+    // Every rank warps its pixels into spans and converts them to 8 bits itself:
+    // rank 0 neither clears a float image nor converts the whole frame, and a quarter
+    // of the bytes travel.
+    b.spans.clear();
+    if (src && src->width > 0 && src->height > 0) {
+      const Rect box = final_rect(*ctx.f, *src, ctx.width, ctx.height);
+      if (!box.empty()) {
+        auto t0 = std::chrono::steady_clock::now();
+        warp_owned_spans(*src, *ctx.f, own, ctx.width, ctx.height, box.y0, box.y1, &b.spans);
+        spans_to_rgba8(b.spans, ctx.background, &b.send);
+        ctx.warp_ms += ms_since(t0);
+      }
+    }
+    auto t0 = std::chrono::steady_clock::now();
+    if (ctx.comm->size() > 1) ctx.comm->gatherv(b.send.data(), me == 0 ? 0 : b.send.size(), 0, b.recv, b.counts);
+    else b.recv.clear();
+    if (me == 0) merge_rgba8_spans(ctx);
+    ctx.composite_ms += ms_since(t0);
+    return;
+  }
+  if (me == 0) clear_final(ctx.image, ctx.width, ctx.height);
   if (src && src->width > 0 && src->height > 0) {
     if (me == 0) {
       // Rank 0's own pixels go straight into the (zero) final image.

@@ -86,6 +86,7 @@ void CompositeStrategy::operator()(CompositeContext& ctx) const {
   ctx.bytes_sent = 0;
   ctx.warp_ms = 0;
   ctx.composite_ms = 0;
+  ctx.rgba8_ready = false;
   const uint64_t before = ctx.comm->bytes_sent();
   run(ctx);
   ctx.bytes_sent = ctx.comm->bytes_sent() - before;

@@ -410,6 +410,8 @@ void Engine::composite_frame(Dataset& d, const Request& r, const Partition& part
   ctx.partial = &d.partial;
   ctx.width = r.view.width;
   ctx.height = r.view.height;
+  ctx.want_rgba8 = encodes_from_rgba8(r.format);
+  ctx.background = r.background ? &*r.background : nullptr;
   try {
     composite(r.compositing, ctx);
   } catch (const std::invalid_argument& e) {  // a strategy that cannot combine this partition
@@ -481,14 +483,19 @@ Reply Engine::reply(Dataset& d, const Request& r, const Partition& part, const V
   }
   rebalance_strips(d, part);
   if (comm_.rank() != 0) return out;
-  const Image* img = &d.compositing.image;
-  if (r.background) {  // on a copy: the compositor keeps its image's buffers for the next frame
-    d.final_image = d.compositing.image;
-    composite_over_background(d.final_image, *r.background);
-    img = &d.final_image;
-  }
+  CompositeContext& ctx = d.compositing;
   auto t_enc = Clock::now();
-  out.payload = encode_image(*img, r.format, r.jpeg_quality);
+  if (ctx.rgba8_ready) {  // the ranks converted their own pixels (background included)
+    out.payload = encode_rgba8(std::move(ctx.rgba8), r.view.width, r.view.height, r.format, r.jpeg_quality);
+  } else {
+    const Image* img = &ctx.image;
+    if (r.background) {  // on a copy: the compositor keeps its image's buffers for the next frame
+      d.final_image = ctx.image;
+      composite_over_background(d.final_image, *r.background);
+      img = &d.final_image;
+    }
+    out.payload = encode_image(*img, r.format, r.jpeg_quality);
+  }
   FrameSummary s;
   s.method = fr.method;
   s.encode_ms = ms_since(t_enc);

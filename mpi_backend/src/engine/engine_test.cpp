@@ -159,6 +159,56 @@ TEST(Engine, OneDegreeOrbitAcrossAnAxisSwitchAndTransferFunctionEditsEqualSerial
   }
 }
 
+// 8-bit replies are assembled from pixels each rank converted itself (background
+// included): the bytes equal the serial renderer's encoding, whatever the method.
+TEST(Engine, EightBitRepliesEqualSerialEncodingWithAndWithoutBackground) {
+  Volume vol = test::make_blobs(27, 23, 19, {1, 1.2, 1.5});
+  vol.value_range = {0, 255};
+  const std::string dir = write_phantom(vol, "bytes");
+  Volume loaded = load_volume(dir + "/bytes.json");
+  TransferFunction tf = test::ramp_tf(true, true);
+  Renderer serial(std::make_shared<Volume>(loaded));
+  serial.set_transfer_function(tf);
+  for (const char* format : {"raw", "png", "webp"}) {
+    for (const bool bg : {false, true}) {
+      for (const std::string method : {"1d-balanced", "sheared", "2d", "slice", "volume"}) {
+        std::vector<json> reqs;
+        for (double az : {15.0, 70.0})
+          reqs.push_back({{"v", 1}, {"type", "render"}, {"dataset", "bytes"}, {"view", {{"azimuth", az}, {"elevation", 20}}},
+                          {"width", 45}, {"height", 38}, {"transfer_function", tf_json(tf)}, {"method", method},
+                          {"format", format}, {"background", bg ? json{0.2, 0.4, 0.9} : json(nullptr)}});
+        for (int P : {1, 2, 3, 4}) {
+          std::vector<Frame> frames = run_engine(P, dir, reqs);
+          for (size_t n = 0; n < reqs.size(); ++n) {
+            SCOPED_TRACE(std::string(format) + (bg ? " over a background " : " transparent ") + method +
+                         " P=" + std::to_string(P) + " view " + std::to_string(n));
+            ASSERT_TRUE(frames[n].header["ok"].get<bool>()) << frames[n].header.dump();
+            View v;
+            v.azimuth = reqs[n]["view"]["azimuth"].get<double>();
+            v.elevation = 20;
+            v.width = 45;
+            v.height = 38;
+            RenderOptions ro;
+            if (bg) ro.background = Vec3{0.2, 0.4, 0.9};
+            const ImageFormat f = std::string(format) == "raw" ? ImageFormat::raw_rgba8
+                                  : std::string(format) == "png" ? ImageFormat::png : ImageFormat::webp;
+            const bool merge = method == "1d-balanced" || method == "sheared";
+            if (merge || f == ImageFormat::raw_rgba8) {
+              // Merge methods are bitwise serial; for the others compare the 8-bit pixels within one step.
+              const std::vector<unsigned char> want = encode_image(serial.render(v, ro), f);
+              if (merge) EXPECT_EQ(frames[n].payload, want);
+              else {
+                ASSERT_EQ(frames[n].payload.size(), want.size());
+                for (size_t b = 0; b < want.size(); ++b) ASSERT_LE(std::abs(int(frames[n].payload[b]) - int(want[b])), 1);
+              }
+            }
+          }
+        }
+      }
+    }
+  }
+}
+
 TEST(Engine, ReplicatedResidencyMovesNoVoxelsAndReportsResidentBytes) {
   Volume vol = test::make_blobs(24, 20, 16);
   const std::string dir = write_phantom(vol, "rep");

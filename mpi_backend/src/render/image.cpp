@@ -7,14 +7,20 @@
 
 namespace sw {
 
-void composite_over_background(Image& img, Vec3 bg) {
-  const float b[3] = {static_cast<float>(bg.x), static_cast<float>(bg.y), static_cast<float>(bg.z)};
-  for (size_t p = 0; p < img.rgba.size(); p += 4) {
-    float* px = &img.rgba[p];
+// px <- px + (1 - alpha) * background, alpha <- 1, for n pixels. std::fma pins the
+// rounding (one rounding, whatever the compiler would contract), so every caller
+// (the whole image, a rank's pixels) gets the same bits.
+static void over_background_pixels(float* px, size_t n, const float b[3]) {
+  for (size_t p = 0; p < n; ++p, px += 4) {
     const float t = 1.0f - px[3];  // what shows through
-    for (int c = 0; c < 3; ++c) px[c] = std::min(1.0f, px[c] + t * b[c]);
+    for (int c = 0; c < 3; ++c) px[c] = std::min(1.0f, std::fma(t, b[c], px[c]));
     px[3] = 1.0f;
   }
+}
+
+void composite_over_background(Image& img, Vec3 bg) {
+  const float b[3] = {static_cast<float>(bg.x), static_cast<float>(bg.y), static_cast<float>(bg.z)};
+  over_background_pixels(img.rgba.data(), img.rgba.size() / 4, b);
 }
 
 namespace {
@@ -33,12 +39,10 @@ inline uint8_t quantize(float y) {
 // operations as the scalar form below, lane by lane (IEEE division and
 // multiplication round identically in vector and scalar form), so the bytes
 // do not depend on where a pixel falls. It runs on every frame at rank 0.
-void to_rgba8(const Image& img, uint8_t* out) {
+static void rgba8_core(const float* px, size_t n, uint8_t* out) {
   typedef float v16f __attribute__((vector_size(64)));
   typedef int32_t v16i __attribute__((vector_size(64)));
   typedef uint8_t v16b __attribute__((vector_size(16)));
-  const size_t n = img.rgba.size() / 4;
-  const float* px = img.rgba.data();
   size_t p = 0;
   const v16i alpha_lane = {0, 0, 0, -1, 0, 0, 0, -1, 0, 0, 0, -1, 0, 0, 0, -1};
   for (; p + 4 <= n; p += 4) {
@@ -63,6 +67,25 @@ void to_rgba8(const Image& img, uint8_t* out) {
     const float inv = px[4 * p + 3] > 0 ? 1.0f / px[4 * p + 3] : 0.0f;  // straight alpha = premultiplied / alpha
     for (int c = 0; c < 3; ++c) out[4 * p + c] = quantize(std::clamp(px[4 * p + c] * inv, 0.0f, 1.0f) * 255.0f);
     out[4 * p + 3] = quantize(a * 255.0f);
+  }
+}
+
+void to_rgba8(const Image& img, uint8_t* out) { rgba8_core(img.rgba.data(), img.rgba.size() / 4, out); }
+
+void rgba8_from_pixels(const float* px, size_t n, const Vec3* background, uint8_t* out) {
+  if (!background) {
+    rgba8_core(px, n, out);
+    return;
+  }
+  const float b[3] = {static_cast<float>(background->x), static_cast<float>(background->y),
+                      static_cast<float>(background->z)};
+  constexpr size_t kChunk = 64;  // pixels composited over the background on the stack, then converted
+  float tmp[4 * kChunk];
+  for (size_t at = 0; at < n; at += kChunk) {
+    const size_t m = std::min(kChunk, n - at);
+    std::memcpy(tmp, px + 4 * at, m * 4 * sizeof(float));
+    over_background_pixels(tmp, m, b);
+    rgba8_core(tmp, m, out + 4 * at);
   }
 }
 

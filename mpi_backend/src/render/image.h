@@ -27,5 +27,9 @@ void composite_over_background(Image& img, Vec3 background);
 std::vector<uint8_t> to_rgba8(const Image& img);
 // The same into out[0 .. 4 * pixels) (no allocation).
 void to_rgba8(const Image& img, uint8_t* out);
+// The same for n pixels at px (premultiplied RGBA floats), composited over an opaque
+// background first when one is given (composite_over_background's formula): the one
+// conversion every path uses, so a rank's pixels convert exactly as the whole image does.
+void rgba8_from_pixels(const float* px, size_t n, const Vec3* background, uint8_t* out);
 
 }  // namespace sw

@@ -40,6 +40,26 @@ const char* mime_type(ImageFormat f) {
   return "application/octet-stream";
 }
 
+bool encodes_from_rgba8(ImageFormat f) {
+  return f == ImageFormat::raw_rgba8 || f == ImageFormat::png || f == ImageFormat::webp;
+}
+
+std::vector<unsigned char> encode_rgba8(std::vector<uint8_t>&& rgba, int width, int height, ImageFormat format,
+                                        int jpeg_quality) {
+  if (rgba.size() != size_t(width) * height * 4) throw std::invalid_argument("encode_rgba8: size mismatch");
+  switch (format) {
+    case ImageFormat::raw_rgba8: return std::move(rgba);
+    case ImageFormat::png: return png_encode_deflate(rgba.data(), width, height, kPng);
+    case ImageFormat::webp: {
+      WebpOptions o;
+      o.quality = static_cast<float>(std::clamp(jpeg_quality, 1, 100));
+      o.method = kWebpMethod;
+      return webp_encode(rgba.data(), width, height, o);
+    }
+    default: throw std::invalid_argument("encode_rgba8: the format does not start from RGBA8");
+  }
+}
+
 std::vector<unsigned char> encode_image(const Image& img, ImageFormat format, int jpeg_quality) {
   switch (format) {
     case ImageFormat::raw_rgba8: {

@@ -23,6 +23,14 @@ const char* mime_type(ImageFormat f);
 // lossless alpha, TIFF stores straight float RGBA.
 std::vector<unsigned char> encode_image(const Image& img, ImageFormat format, int jpeg_quality = 90);
 
+// Formats that start from straight-alpha RGBA8 (raw_rgba8, png, webp): ranks can
+// convert their own pixels and the image is assembled in 8 bits.
+bool encodes_from_rgba8(ImageFormat format);
+// Encodes straight-alpha RGBA8 (to_rgba8's bytes) in one of those formats; the
+// same bytes as encode_image of the image they were converted from.
+std::vector<unsigned char> encode_rgba8(std::vector<uint8_t>&& rgba, int width, int height, ImageFormat format,
+                                        int jpeg_quality = 90);
+
 // Writes a file; the format comes from the extension.
 void write_image(const Image& img, const std::string& path, int jpeg_quality = 90);
 
