@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import logging
+import re
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -13,6 +15,7 @@ from starlette.exceptions import HTTPException
 
 from app.models import DATASET_NAME_PATTERN, ErrorDetail
 
+log = logging.getLogger("shearwater.errors")
 POOL_CODE_STATUS = {"invalid_request": 422, "not_found": 404, "bad_dataset": 422, "internal": 500}  # pool code -> HTTP
 
 
@@ -46,12 +49,31 @@ def unavailable(message: str, retry_after: int) -> ApiError:
     return ApiError(503, "unavailable", message, field=None, headers={"Retry-After": str(retry_after)})
 
 
-def from_pool_error(error: dict[str, Any]) -> ApiError:
-    """An `ok: false` pool reply as an HTTP error (proto/README.md error codes)."""
+# An absolute path in a message: "/a/b/c.raw" (the last part is kept, the folders are not).
+_ABSOLUTE_PATH = re.compile(r"(?<![\w.:/])(?:/[^\s\"'`:;,()\[\]{}<>/]+)+/?")
+
+
+def scrub(message: str) -> str:
+    """A message for an HTTP body: absolute file-system paths cut to their last part (the log keeps them whole)."""
+    return _ABSOLUTE_PATH.sub(lambda m: m.group(0).rstrip("/").rsplit("/", 1)[-1] or "/", message)
+
+
+def from_pool_error(error: dict[str, Any], dataset: str | None = None) -> ApiError:
+    """An `ok: false` pool reply as an HTTP error (proto/README.md error codes). The pool's message goes to
+    the log as it is; the body gets it without paths, and a not_found never lists the other data sets."""
     code = str(error.get("code", "internal"))
     status = POOL_CODE_STATUS.get(code, 500)
-    return ApiError(status, code if code in POOL_CODE_STATUS else "internal",
-                    str(error.get("message", "the pool reported an error")), field=error.get("field"))
+    field = error.get("field")
+    message = str(error.get("message", "the pool reported an error"))
+    log.info("pool error %s (field %s): %s", code, field, message)
+    if code == "not_found":
+        if field in (None, "dataset") and dataset:
+            message = f'unknown data set "{dataset}" (GET /datasets lists them)'
+        else:
+            message = f"{field or 'the requested item'} not found (GET /datasets and GET /presets list what exists)"
+    else:
+        message = scrub(message)
+    return ApiError(status, code if code in POOL_CODE_STATUS else "internal", message, field=field)
 
 
 # --- Pydantic errors -> messages

@@ -11,6 +11,7 @@ import logging
 import time
 from typing import Any
 
+from app.errors import from_pool_error, scrub
 from app.pool_client import PoolError, PoolReplyError, PoolUnavailable, header
 from app.pool_service import PoolService
 from app.progress import ProgressTask, ProgressTracker
@@ -74,10 +75,10 @@ class DatasetLoader:
             reply = await pool.request(header("load", dataset=name), timeout_s=self.load_timeout_s,
                                        budget_s=self.load_timeout_s)
         except PoolReplyError as e:
-            task.fail(f"{e.error.get('code')}: {e.error.get('message')}")
+            task.fail(f"{e.error.get('code')}: {from_pool_error(e.error, name).message}")
             raise
         except PoolError as e:
-            task.fail(str(e))
+            task.fail(scrub(str(e)))
             raise
         self.loaded.add(name)
         load_ms = reply.header.get("load_ms")

@@ -73,7 +73,7 @@ async def render(req: RenderRequest, *, pool: PoolService, catalog: DatasetCatal
         async with asyncio.timeout(settings.request_timeout_s + 0.5):  # last resort: never hang
             reply = await pool.request(header, timeout_s=settings.request_timeout_s)
     except PoolReplyError as e:
-        raise from_pool_error(e.error) from None
+        raise from_pool_error(e.error, req.dataset) from None
     except PoolUnavailable as e:
         raise unavailable(str(e), e.retry_after) from None
     except (PoolTimeout, TimeoutError) as e:

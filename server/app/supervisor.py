@@ -25,6 +25,7 @@ import zmq.asyncio
 
 from app.core.metrics import Metrics
 from app.core.settings import REPO_ROOT, Settings
+from app.errors import scrub
 from app.models import PoolInfo
 from app.pool_client import PoolBusy, PoolClient, PoolError, PoolReply, PoolTimeout, PoolUnavailable, header
 from app.progress import ProgressTask, ProgressTracker
@@ -33,7 +34,7 @@ log = logging.getLogger("shearwater.supervisor")
 
 STARTUP_PING_S = 0.25   # ping period while waiting for a new pool
 WATCH_TICK_S = 0.1      # how often the watch loop checks for a stuck pool
-OUTPUT_LINES = 40       # lines of mpirun output kept for /health and error messages
+OUTPUT_LINES = 40       # lines of mpirun output kept for the log (never in a body)
 
 
 def pool_command(settings: Settings, ranks: int) -> list[str]:
@@ -53,6 +54,12 @@ def pool_command(settings: Settings, ranks: int) -> list[str]:
         cmd += ["--cache-dir", str(settings.pool_cache_dir)]
     cmd += ["--residency", settings.residency]
     return cmd
+
+
+def public_endpoint(endpoint: str) -> str:
+    """The endpoint as /health shows it: an ipc:// socket by its file name only (no folders in a body)."""
+    scheme, sep, rest = endpoint.partition("://")
+    return f"{scheme}://{rest.rsplit('/', 1)[-1]}" if scheme == "ipc" and sep else endpoint
 
 
 def prepare_upload_dir(settings: Settings) -> None:
@@ -154,7 +161,7 @@ class Supervisor:
         client = self._client
         last = client.last_reply_at if client else None
         return PoolInfo(
-            state=self._state, managed=self.managed, endpoint=self.settings.pool_endpoint,
+            state=self._state, managed=self.managed, endpoint=public_endpoint(self.settings.pool_endpoint),
             ranks=self._ranks, ranks_wanted=self.ranks_wanted,
             pid=self._proc.pid if self._proc and self._proc.returncode is None else None,
             generation=self._generation, restarts=self._restarts,
@@ -266,11 +273,13 @@ class Supervisor:
         self._output.clear()
         if self.managed:
             if not Path(self.settings.swpool).exists():
-                self._last_error = f"{self.settings.swpool} does not exist (build mpi_backend first: bash scripts/setup.sh)"
+                log.error("the pool binary %s does not exist", self.settings.swpool)
+                self._last_error = (f"the pool binary {Path(self.settings.swpool).name} (settings.swpool) does not "
+                                    f"exist; build mpi_backend first: bash scripts/setup.sh")
                 self._end_progress(False, self._last_error)
                 return False
             cmd = pool_command(self.settings, ranks)
-            progress.update("spawning mpirun", 0.1, " ".join(cmd))
+            progress.update("spawning mpirun", 0.1)  # the command line goes to the log only
             log.info("starting the pool: %s", " ".join(cmd))
             prepare_upload_dir(self.settings)
             try:
@@ -278,7 +287,8 @@ class Supervisor:
                     *cmd, stdin=asyncio.subprocess.DEVNULL, stdout=asyncio.subprocess.PIPE,
                     stderr=asyncio.subprocess.STDOUT, start_new_session=True)
             except OSError as e:
-                self._last_error = f"cannot run {cmd[0]}: {e}"
+                log.error("cannot run %s: %s", cmd[0], e)
+                self._last_error = f"cannot run mpirun (settings.mpirun): {e.strerror or type(e).__name__}"
                 self._end_progress(False, self._last_error)
                 return False
             self._spawn(self._pipe_output(self._proc), "pool-output")
@@ -289,15 +299,16 @@ class Supervisor:
         deadline = time.monotonic() + self.settings.startup_timeout_s
         while time.monotonic() < deadline and not self._stopping and self._restart_reason is None:
             if self._proc is not None and self._proc.returncode is not None:
-                tail = " | ".join(list(self._output)[-5:])
-                self._last_error = f"the pool exited with code {self._proc.returncode} while starting: {tail}"
+                log.warning("the pool exited with code %s while starting; its last output: %s",
+                            self._proc.returncode, " | ".join(list(self._output)[-5:]))
+                self._last_error = f"the pool exited with code {self._proc.returncode} while starting (see the server log)"
                 break
             try:
                 reply = await client.request(header("ping"), timeout_s=STARTUP_PING_S * 4, budget_s=1e9)
             except PoolTimeout:
                 continue
             except PoolError as e:
-                self._last_error = f"the pool refused a ping while starting: {e}"
+                self._last_error = f"the pool refused a ping while starting: {scrub(str(e))}"
                 await asyncio.sleep(STARTUP_PING_S)
                 continue
             ranks_seen = reply.header.get("ranks")
@@ -337,8 +348,9 @@ class Supervisor:
                 done, _ = await asyncio.wait(waiters, timeout=WATCH_TICK_S, return_when=asyncio.FIRST_COMPLETED)
                 waiters[0].cancel()
                 if exit_wait is not None and exit_wait.done():
-                    tail = " | ".join(list(self._output)[-3:])
-                    return f"the pool exited with code {exit_wait.result()}" + (f": {tail}" if tail else "")
+                    log.warning("the pool exited with code %s; its last output: %s", exit_wait.result(),
+                                " | ".join(list(self._output)[-3:]))
+                    return f"the pool exited with code {exit_wait.result()}"
                 if self._stopping:
                     return "server stopping"
                 if self._restart_reason is not None:

@@ -180,7 +180,8 @@ def test_pool_errors_map_to_http(client, fake_pool, code, status):
     r = client.post("/render", json=GOOD)
     assert r.status_code == status
     assert r.json()["error"]["field"] == "dataset"
-    assert r.json()["error"]["message"] == f"pool says {code}"
+    expected = f'unknown data set "{GOOD["dataset"]}"' if code == "not_found" else f"pool says {code}"  # test_errors
+    assert r.json()["error"]["message"].startswith(expected)
     assert client.post("/render", json=GOOD).status_code == 200
 
 
