@@ -44,6 +44,7 @@ class FakePool:
         self.render_times: list[float] = []
         self.resident: list[str] = []
         self.restarted_with: list[int | None] = []
+        self.heartbeat_age: float | None = 0.1       # seconds since the pool last answered (PoolInfo.last_heartbeat_s)
 
     @property
     def state(self) -> str:
@@ -55,7 +56,8 @@ class FakePool:
 
     def info(self) -> PoolInfo:
         return PoolInfo(state=self.state_, managed=True, endpoint="fake://", ranks=self.ranks,
-                        ranks_wanted=self.ranks_, retry_after_s=None if self.state_ == "up" else 3)
+                        ranks_wanted=self.ranks_, retry_after_s=None if self.state_ == "up" else 3,
+                        last_heartbeat_s=self.heartbeat_age)
 
     def retry_after(self) -> int:
         return 3

@@ -31,6 +31,7 @@ class DatasetLoader:
         self._status_at = 0.0
         self._status_generation: int | None = None
         self._loads: dict[str, tuple[ProgressTask, asyncio.Task]] = {}
+        self._refresh: asyncio.Task | None = None  # the background status refresh of /health
 
     @property
     def resident(self) -> set[str]:
@@ -84,6 +85,14 @@ class DatasetLoader:
         load_ms = reply.header.get("load_ms")
         task.done(f"{name} loaded in {load_ms if load_ms is not None else (time.monotonic() - t0) * 1000:.0f} ms")
         return {"dataset": name, "load_ms": load_ms}
+
+    def refresh_in_background(self, pool: PoolService) -> None:
+        """Starts a status refresh if the cached reply is old and none is in flight; never waits for it."""
+        if self._refresh is not None and not self._refresh.done():
+            return
+        if self.status is not None and time.monotonic() - self._status_at < STATUS_CACHE_S:
+            return
+        self._refresh = asyncio.create_task(self.refresh_status(pool), name="status-refresh")
 
     async def refresh_status(self, pool: PoolService, max_age_s: float = STATUS_CACHE_S) -> dict[str, Any] | None:
         """The pool's status reply (cached briefly), or None when it cannot be had quickly."""

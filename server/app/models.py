@@ -251,7 +251,7 @@ class PoolInfo(BaseModel):
 
 
 class HealthResponse(BaseModel):
-    status: Literal["ok", "starting", "unavailable"]
+    status: Literal["ok", "starting", "unresponsive", "unavailable"]  # unresponsive: no reply within heartbeat_timeout_s
     pool: PoolInfo
     datasets: list[Any] = Field(default_factory=list, description="resident data sets as the pool reports them")
     requests_served: int | None = None

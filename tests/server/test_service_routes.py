@@ -8,6 +8,7 @@ from tests.conftest import REPO
 
 def test_health_up(client, fake_pool):
     fake_pool.resident = ["cthead"]
+    client.get("/datasets")  # refreshes the status reply that /health shows (it sends none itself)
     r = client.get("/health")
     assert r.status_code == 200
     body = r.json()
@@ -73,3 +74,34 @@ def test_viewer_is_served(client):
     assert client.get("/viewer.js").status_code == 200
     assert client.get("/results.html").status_code == 200
     assert client.get("/results/../server/app/main.py").status_code == 404
+
+
+def test_health_does_not_wait_behind_the_render_queue(client, fake_pool):
+    """Every pool request hangs (a queue of long renders): /health answers at once from the supervisor's state."""
+    import time
+
+    fake_pool.hang = True
+    sent = len(fake_pool.requests)
+    t0 = time.monotonic()
+    r = client.get("/health")
+    assert time.monotonic() - t0 < 0.5 and r.status_code == 200 and r.json()["status"] == "ok"
+    assert len(fake_pool.requests) <= sent + 1  # at most one background status request, not awaited
+    fake_pool.hang = False
+    services = client.app.state.services
+    if services.loader._refresh is not None:
+        client.portal.call(lambda: _cancel(services.loader._refresh))
+
+
+async def _cancel(task):
+    task.cancel()
+
+
+def test_health_not_ok_without_a_heartbeat_within_the_timeout(make_client, fake_pool):
+    client = make_client(fake_pool, heartbeat_timeout_s=3.0)
+    fake_pool.heartbeat_age = 2.5
+    assert client.get("/health").status_code == 200
+    fake_pool.heartbeat_age = 3.5  # SIGSTOPped ranks: pings go unanswered
+    r = client.get("/health")
+    assert r.status_code == 503 and r.headers["retry-after"] == "3"
+    body = r.json()
+    assert body["status"] == "unresponsive" and "heartbeat_timeout_s" in body["pool"]["last_error"]
