@@ -384,15 +384,21 @@ async def run_load(args: argparse.Namespace) -> dict[str, Any]:
 
     rest = [Stats("rest", i, (i * 360.0 / args.rest) if args.rest else 0.0) for i in range(args.rest)]
     wss = [Stats("ws", i, (i * 360.0 / args.ws + 180.0 / max(1, args.ws)) if args.ws else 0.0) for i in range(args.ws)]
+    cpu0 = time.process_time()
     t0 = time.perf_counter()
     deadline = t0 + args.seconds
     tasks = [rest_client(s, args, t0, deadline) for s in rest] + [ws_client(s, args, t0, deadline) for s in wss]
     await asyncio.gather(*tasks)
     wall_s = time.perf_counter() - t0
+    client_cpu_s = time.process_time() - cpu0
 
     h1 = await health(args.url)
     mem_after = memory_snapshot(server_pid, ((h1 or {}).get("pool") or {}).get("pid") or mpirun_hint)
-    return summarize(args, rest, wss, wall_s, h0, h1, mem_before, mem_after, server_pid, load_before)
+    res = summarize(args, rest, wss, wall_s, h0, h1, mem_before, mem_after, server_pid, load_before)
+    # the load generator shares the machine with the service: what it took itself
+    res["machine"]["loadtest_cpu_s"] = client_cpu_s
+    res["machine"]["loadtest_cpu_fraction"] = client_cpu_s / wall_s if wall_s else None
+    return res
 
 
 def client_summary(st: Stats, seconds: float) -> dict[str, Any]:
@@ -542,6 +548,10 @@ def print_table(res: dict[str, Any], out=sys.stdout) -> None:
     e = res["errors"]
     p("errors: " + (", ".join(f"{x['status']} {x['code']} x{x['count']}" for x in e["by_status_code"]) or "none")
       + f" (retries {e['retries']}, cut at end {e['cut_at_end']})")
+    mc = res["machine"]
+    if mc.get("loadtest_cpu_s") is not None:
+        p(f"the load test itself: {mc['loadtest_cpu_s']:.1f} s CPU ({100 * mc['loadtest_cpu_fraction']:.0f}% of a core); "
+          f"load average {mc['loadavg_before'][0]:.2f} -> {mc['loadavg_after'][0]:.2f}")
     m = res["memory"]
     if m["before"] and m["after"]:
         b, af = m["before"], m["after"]

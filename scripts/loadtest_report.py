@@ -1,0 +1,218 @@
+#!/usr/bin/env python3
+"""loadtest_report.py: the table and the summary plot of a set of scripts/loadtest.py runs.
+
+Reads every DIR/*.json written by `loadtest.py --json` (default results/loadtest), writes
+DIR/README.md (one row per run, the commands, the best and worst rows, issue 9's targets against
+the figures) and DIR/loadtest.png (latency over time, one panel per run). Nothing is typed by hand:
+rerun the runs, then this.
+
+Usage: .venv/bin/python scripts/loadtest_report.py [--dir results/loadtest]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "scripts"))
+from loadtest import draw, f1, mib  # noqa: E402
+
+
+def load(d: Path) -> list[tuple[str, dict]]:
+    runs = []
+    for p in sorted(d.glob("*.json")):
+        r = json.loads(p.read_text())
+        if r.get("tool") == "scripts/loadtest.py":
+            runs.append((p.stem, r))
+    # REST runs first, then WS, then mixed; by client count
+    runs.sort(key=lambda x: (bool(x[1]["args"]["ws"]) + 2 * bool(x[1]["args"]["rest"] and x[1]["args"]["ws"]),
+                             x[1]["args"]["rest"] + x[1]["args"]["ws"]))
+    return runs
+
+
+def kind_of(r: dict) -> str:
+    a = r["args"]
+    return "mixed" if a["rest"] and a["ws"] else ("rest" if a["rest"] else "ws")
+
+
+def row(name: str, r: dict) -> str:
+    a = r["args"]
+    k = kind_of(r)
+    b = r[k] if k != "mixed" else None
+    lat = r["total"]["latency_ms"]
+    st = (b or r.get("rest") or {}).get("stages_ms") or {}
+    fpc = (b or {}).get("fps_per_client") or {}
+    mem = r["memory"]
+    srv = pool = "-"
+    if mem.get("before") and mem.get("after"):
+        srv = f"{mib(mem['before']['server']['rss_bytes'])} → {mib(mem['after']['server']['rss_bytes'])}"
+        pool = f"{mib(mem['before']['pool_rss_bytes'])} → {mib(mem['after']['pool_rss_bytes'])}"
+    w = r.get("ws")
+    ws_cols = ["-"] * 5
+    if w:
+        ws_cols = [f"{w['frames_received']} / {w['updates_sent']}", str(w["frames_coalesced"]),
+                   f"{f1(w['behind_updates']['p95'])} / {f1(w['behind_ms']['p95'])}",
+                   f"{f1(w['rest_to_still_ms']['p50'])} / {f1(w['rest_to_still_ms']['max'])}",
+                   f"{w['frames_per_client']['min']} / {f1(w['frames_per_client']['median'], 0)}"]
+    cpu = r["machine"].get("loadtest_cpu_fraction")
+    cells = [f"`{name}`", f"{a['rest']} + {a['ws']}", f"{r['total']['fps']:.1f}",
+             f"{f1(fpc.get('min'))} / {f1(fpc.get('median'))} / {f1(fpc.get('max'))}",
+             f"{f1(lat['p50'])} / {f1(lat['p95'])} / {f1(lat['p99'])}",
+             f"{f1(st.get('queue'), 2)}", f"{f1(st.get('render'), 2)}", f"{f1(st.get('encode'), 2)}",
+             f"{f1(st.get('overhead'), 2)}", *ws_cols, str(r["errors"]["total"]), srv, pool,
+             "-" if cpu is None else f"{100 * cpu:.0f}%"]
+    return "| " + " | ".join(cells) + " |"
+
+
+HEADER = ("| run | REST + WS clients | frames/s total | frames/s per client min / median / max | latency p50 / p95 / p99 ms "
+          "| queue ms | render ms | encode ms | server overhead ms | WS frames / updates | WS coalesced "
+          "| WS behind p95 updates / ms | WS rest → still p50 / max ms | WS frames per client min / median "
+          "| errors | server RSS MiB before → after | pool RSS MiB before → after | load test CPU |")
+
+
+def extremes(runs: list[tuple[str, dict]], kind: str) -> list[str]:
+    mine = [(n, r) for n, r in runs if kind_of(r) == kind]
+    if not mine:
+        return []
+    # REST: total frames/s (throughput); WebSocket: the median client's frames/s (a WS client's frames are
+    # capped by its update rate, so the total grows with clients while each client gets fewer)
+    def key(x):
+        return x[1]["total"]["fps"] if kind != "ws" else x[1]["ws"]["fps_per_client"]["median"]
+    best, worst = max(mine, key=key), min(mine, key=key)
+    measure = "total frames/s" if kind != "ws" else "median client's frames/s"
+    label = {"rest": "REST", "ws": "WebSocket", "mixed": "mixed"}[kind]
+    out = []
+    for tag, (n, r) in (("best", best), ("worst", worst)):
+        lat = r["total"]["latency_ms"]
+        n_clients = r["args"]["rest"] + r["args"]["ws"]
+        extra = ""
+        if r.get("ws"):
+            w = r["ws"]
+            extra = (f"; {w['frames_coalesced']} of {w['updates_sent']} updates coalesced, frames up to "
+                     f"{f1(w['behind_updates']['p95'])} updates ({f1(w['behind_ms']['p95'])} ms) behind at p95, "
+                     f"still frame {f1(w['rest_to_still_ms']['max'])} ms after the rest at worst")
+        per = r[kind]["fps_per_client"]["median"] if kind != "mixed" else None
+        out.append(f"- {label} {tag} ({measure}): `{n}`, {n_clients} client{'s' if n_clients != 1 else ''}, "
+                   f"{r['total']['fps']:.1f} frames/s in total ({f1(per)} per client, median), p50 {f1(lat['p50'])} ms, p95 {f1(lat['p95'])} ms, "
+                   f"p99 {f1(lat['p99'])} ms, {r['errors']['total']} errors{extra}.")
+    return out
+
+
+def targets(runs: list[tuple[str, dict]]) -> list[str]:
+    """Issue 9's load-test targets, where these runs measure them (REST 1 vs 8, WS 16)."""
+    by = {(r["args"]["rest"], r["args"]["ws"]): r for _, r in runs}
+    out = []
+    one, eight = by.get((1, 0)), by.get((8, 0))
+    if one and eight:
+        ratio = eight["total"]["fps"] / one["total"]["fps"]
+        p95_8 = eight["total"]["latency_ms"]["p95"]
+        p50_1 = one["total"]["latency_ms"]["p50"]
+        out.append(f"- 8 REST clients against 1: {ratio:.2f}x the total frames/s (target at least 1.5x: "
+                   f"{'met' if ratio >= 1.5 else 'not met'}); p95 at 8 clients {f1(p95_8)} ms = "
+                   f"{p95_8 / p50_1:.1f}x the one-client p50 {f1(p50_1)} ms (target within 8x: "
+                   f"{'met' if p95_8 <= 8 * p50_1 else 'not met'}); errors {eight['errors']['total']}.")
+    ws16 = by.get((0, 16))
+    if ws16:
+        per = [c["frames_received"] for c in ws16["clients"] if c["kind"] == "ws"]
+        med = sorted(per)[len(per) // 2] if per else 0
+        rts = [c["rest_to_still_ms"] for c in ws16["clients"] if c["kind"] == "ws"]
+        late = [x for x in rts if x is None or x > 1000]
+        out.append(f"- 16 WebSocket clients dragging: fewest frames {min(per)} against the median client's {med} "
+                   f"(target at least half: {'met' if min(per) >= med / 2 else 'not met'}); still frame after the "
+                   f"rest at most {f1(max((x for x in rts if x is not None), default=None))} ms, "
+                   f"{len(late)} client(s) over 1 s or without one (target: every client within 1 s: "
+                   f"{'met' if not late else 'not met'}).")
+    return out
+
+
+def strip_url(argv: list[str]) -> list[str]:
+    out, skip = [], False
+    for x in argv:
+        if skip:
+            skip = False
+        elif x == "--url":
+            skip = True
+        elif not x.startswith("--url="):
+            out.append(x)
+    return out
+
+
+def write_readme(d: Path, runs: list[tuple[str, dict]]) -> None:
+    first = runs[0][1]
+    a = first["args"]
+    lines = [
+        "# Load test (issue 9)",
+        "",
+        f"Generated by `scripts/loadtest_report.py` from the `*.json` beside it (do not edit by hand). Every run:",
+        f"{a['dataset']} {a['width']}x{a['height']} {a['format']}, orbit step {a['orbit_step']:g} degrees, WebSocket "
+        f"updates at {a['ws_hz']:g} Hz, Retry-After {a['retry_after']}, {first['seconds']:g} s, against one service "
+        f"at P = {(first['service'].get('pool_before') or {}).get('ranks', '?')} "
+        f"on a {first['machine']['cpus']}-core machine shared with the load generator (its CPU is the last column).",
+        "",
+        "Commands (one service, `SHEARWATER_RANKS=2 PYTHONPATH=server .venv/bin/python -m app`, then these, each "
+        "with `--url` of the service: they ran on a free port):",
+        "",
+        "```sh",
+    ]
+    for n, r in runs:
+        lines.append(f".venv/bin/python scripts/loadtest.py {' '.join(strip_url(r['argv']))}")
+    lines += ["```", "", "Best and worst:", "", *sum((extremes(runs, k) for k in ("rest", "ws", "mixed")), []), "",
+              "Against issue 9's targets:", "", *targets(runs), "",
+              "Columns: latency is end to end at the client (REST: request to body; WebSocket: the update a frame "
+              "shows, by its client_seq, sent to the frame received). queue / render / encode / server overhead "
+              "(server minus the pool round trip) are medians of the frames' own timings (Server-Timing, or the "
+              "frame header's timings_ms and server_ms). WS behind: how many updates newer than the one shown had "
+              "been sent when a frame arrived, and the time between the two updates. Coalesced: updates never shown "
+              "by any frame.", "", HEADER, "|" + "---|" * HEADER.count(" | ") + "---|"]
+    lines += [row(n, r) for n, r in runs]
+    lines += ["", "![latency over time per run](loadtest.png)", ""]
+    lines += ["Per run: `NAME.json` (every figure, every frame's time and latency), `NAME.png` (its latency over time).", ""]
+    (d / "README.md").write_text("\n".join(lines))
+
+
+def write_plot(d: Path, runs: list[tuple[str, dict]]) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    panels = [(n, r, k) for n, r in runs for k in ("rest", "ws") if r.get(k)]
+    cols = 3
+    rows = math.ceil(len(panels) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 2.8 * rows), squeeze=False, sharey=True)
+    for i, (n, r, k) in enumerate(panels):
+        ax = axes[i // cols][i % cols]
+        b = r[k]
+        lat = b["latency_ms"]
+        label = "REST" if k == "rest" else "WS"
+        draw({k: ax}, r, title=f"{n}: {b['clients']} {label}, {b['fps']:.0f} fr/s, p50 {f1(lat['p50'])} / "
+                               f"p95 {f1(lat['p95'])} ms")
+        if i % cols:
+            ax.set_ylabel("")
+    for j in range(len(panels), rows * cols):
+        axes[j // cols][j % cols].axis("off")
+    a = runs[0][1]["args"]
+    ranks = (runs[0][1]["service"].get("pool_before") or {}).get("ranks", "?")
+    fig.suptitle(f"scripts/loadtest.py: end-to-end latency over time per client ({a['dataset']} {a['width']}x"
+                 f"{a['height']} {a['format']}, P = {ranks}; WS: dots interactive, x still frame after the rest)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(d / "loadtest.png", dpi=100)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--dir", type=Path, default=ROOT / "results/loadtest")
+    args = ap.parse_args(argv)
+    runs = load(args.dir)
+    if not runs:
+        raise SystemExit(f"no loadtest.py JSON in {args.dir}")
+    write_readme(args.dir, runs)
+    write_plot(args.dir, runs)
+    print(f"wrote {args.dir / 'README.md'} and {args.dir / 'loadtest.png'} from {len(runs)} runs")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,86 @@
+# test_loadtest.py: scripts/loadtest.py for a short bounded run (2 REST + 2 WebSocket clients, about 5 s)
+# against the real service and pool (tests/e2e/conftest.py's `service`).
+#
+# A test of the script's plumbing and of what it reports (frames, zero errors, every field issue 9
+# names), not of the figures: those are measured (results/loadtest/), not asserted.
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+
+import pytest
+
+from tests.conftest import REPO
+
+pytestmark = pytest.mark.e2e
+
+SECONDS = 5
+POOL_STAGES = ("start_lag", "classify", "plan", "repartition", "render", "warp", "composite", "encode", "total")
+SERVER_STAGES = ("queue", "pool", "server")
+
+
+def test_short_run_reports_frames_no_errors_and_every_field(service, tmp_path):
+    out, png = tmp_path / "load.json", tmp_path / "load.png"
+    cmd = [sys.executable, str(REPO / "scripts/loadtest.py"), "--url", service.url, "--rest", "2", "--ws", "2",
+           "--seconds", str(SECONDS), "--dataset", "cthead", "--size", "128x128", "--format", "png",
+           "--orbit-step", "2", "--ws-hz", "30", "--json", str(out), "--plot", str(png)]
+    t0 = time.monotonic()
+    run = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=120)
+    took = time.monotonic() - t0
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert took < SECONDS + 30, took                      # bounded: it stops by itself
+    assert "total" in run.stdout and "rest0" in run.stdout and "ws1" in run.stdout  # the table
+
+    res = json.loads(out.read_text())
+    assert res["seconds"] == SECONDS and res["args"]["rest"] == 2 and res["args"]["ws"] == 2
+    # frames, and zero errors
+    assert res["total"]["frames"] > 0 and res["total"]["fps"] > 0
+    assert res["errors"]["total"] == 0 and res["errors"]["by_status_code"] == [], res["errors"]
+    for key in ("p50", "p95", "p99"):
+        assert res["total"]["latency_ms"][key] > 0
+    # per client: frames/s and latency percentiles
+    clients = res["clients"]
+    assert sorted((c["kind"], c["id"]) for c in clients) == [("rest", 0), ("rest", 1), ("ws", 0), ("ws", 1)]
+    starts = {c["start_azimuth"] for c in clients if c["kind"] == "rest"}
+    assert len(starts) == 2                               # each from its own starting angle
+    for c in clients:
+        assert c["frames"] > 0 and c["fps"] > 0 and c["errors"] == 0, c
+        assert all(c["latency_ms"][k] > 0 for k in ("p50", "p95", "p99")), c
+    # per kind: frames/s and per-stage medians from the frames' own timings
+    for kind in ("rest", "ws"):
+        block = res[kind]
+        assert block["frames"] > 0 and block["fps"] > 0 and block["fps_per_client"]["min"] > 0
+        assert all(block["latency_ms"][k] > 0 for k in ("p50", "p95", "p99"))
+        stages = block["stages_ms"]
+        for s in POOL_STAGES + SERVER_STAGES + ("overhead",):
+            assert s in stages, (kind, s)
+        for s in ("render", "warp", "encode", "total", "pool", "server"):
+            assert stages[s] is not None and stages[s] > 0, (kind, s, stages)
+        for s in ("queue", "repartition", "composite", "overhead"):
+            assert stages[s] is not None and stages[s] >= 0, (kind, s, stages)
+    # WebSocket: received, coalesced, how far behind, rest -> still
+    ws = res["ws"]
+    assert ws["updates_sent"] > 0 and ws["frames_received"] == res["ws"]["frames"] > 0
+    assert ws["frames_interactive"] > 0 and ws["frames_still"] >= 2
+    assert ws["frames_coalesced"] >= 0
+    for key in ("behind_updates", "behind_ms"):
+        assert ws[key]["p50"] is not None and ws[key]["p50"] >= 0 and ws[key]["p95"] >= 0
+    assert ws["still_missing"] == 0 and ws["rest_to_still_ms"]["max"] > 0
+    for c in (c for c in clients if c["kind"] == "ws"):
+        assert c["connected"] and c["still_received"] and c["rest_to_still_ms"] > 0
+        assert c["frames_received"] > 0 and c["updates_sent"] > 0 and c["frames_coalesced"] >= 0
+        assert c["behind_updates"]["p95"] is not None and c["behind_ms"]["p95"] is not None
+    # memory before and after: the server (the listener on the port) and the pool's ranks
+    assert res["service"]["server_pid"] == service.proc.pid
+    ranks = set(service.rank_pids())
+    for when in ("before", "after"):
+        m = res["memory"][when]
+        assert m is not None, res["memory"]
+        assert m["server"]["pid"] == service.proc.pid and m["server"]["rss_bytes"] > 0
+        assert {r["pid"] for r in m["ranks"]} == ranks and len(ranks) == 2
+        assert all(r["rss_bytes"] > 0 for r in m["ranks"]) and m["pool_rss_bytes"] > 0
+    # latency over time, for the plot
+    assert len(res["series"]) == res["total"]["frames"]
+    assert png.stat().st_size > 10_000
