@@ -150,7 +150,9 @@ def write_readme(d: Path, runs: list[tuple[str, dict]]) -> None:
         f"{a['dataset']} {a['width']}x{a['height']} {a['format']}, orbit step {a['orbit_step']:g} degrees, WebSocket "
         f"updates at {a['ws_hz']:g} Hz, Retry-After {a['retry_after']}, {first['seconds']:g} s, against one service "
         f"at P = {(first['service'].get('pool_before') or {}).get('ranks', '?')} "
-        f"on a {first['machine']['cpus']}-core machine shared with the load generator (its CPU is the last column).",
+        f"on a {first['machine']['cpus']}-core machine shared with the load generator (its CPU is the last column). "
+        "One round per row on a shared machine: rows move between reruns (the one-client REST row most), so "
+        "treat the ratios between rows as indicative.",
         "",
         "Commands (one service, `SHEARWATER_RANKS=2 PYTHONPATH=server .venv/bin/python -m app`, then these, each "
         "with `--url` of the service: they ran on a free port):",
