@@ -625,6 +625,14 @@ def compact(o: Any) -> Any:
     return o
 
 
+def dump_json(res: dict[str, Any]) -> str:
+    """Indented, but one line per frame in `series` (thousands of rows)."""
+    res = compact(res)
+    head = json.dumps({k: v for k, v in res.items() if k != "series"}, indent=1)
+    rows = ",\n  ".join(json.dumps(r) for r in res.get("series", []))
+    return head[:-2] + f',\n "series": [\n  {rows}\n ]\n}}\n'
+
+
 # ---------------------------------------------------------------- command line
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
@@ -676,7 +684,7 @@ def main(argv: list[str] | None = None) -> int:
     print_table(res)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(compact(res), indent=1) + "\n")
+        args.json.write_text(dump_json(res))
     if args.plot:
         plot(res, args.plot)
     return 0
