@@ -374,10 +374,10 @@ void Engine::render_module(Dataset& d, const Request& r, const Partition& part, 
     // a background thread, an axis was still missing 45 frames into an orbit on a
     // busy host: a 16 ms frame at the switch; at a priority that got it done in
     // time, it slowed the first frames by up to 3x.) The axis in use goes first.
-    // Collective decisions: an encoding from before may exist on some ranks only.
+    // Every rank makes the same encodings in the same frames, so each can tell from
+    // its own replica whether this one is collective work (no message to agree on it).
     for (int axis : {f.axis_k, (f.axis_k + 1) % 3, (f.axis_k + 2) % 3}) {
-      int64_t missing = d.replica->encoding(axis, d.table_version) ? 0 : 1;
-      if (comm_.allreduce(missing, ReduceOp::max) == 0) continue;
+      if (d.replica->encoding(axis, d.table_version)) continue;
       auto te = Clock::now();
       d.replica->encode_together(comm_, axis, d.encoding_key);
       fr.stats.encode_rle_ms += ms_since(te);
