@@ -20,7 +20,7 @@ ROWS = {"cthead/256/drag1", "cthead/256/step10", "cthead/256/twoaxis", "cthead/2
 
 def test_quick_run_writes_every_row_at_every_p(tmp_path):
     if not SWPOOL.exists():
-        pytest.skip(f"{SWPOOL} is missing (bash scripts/setup.sh builds it)")
+        pytest.fail(f"{SWPOOL} is missing: scripts/test.sh builds it (bash scripts/setup.sh)")
     cmd = [sys.executable, str(REPO / "scripts/bench_parallel.py"), "--quick", "--ranks", "1,2",
            "--data-dirs", str(DATA), "--swpool", str(SWPOOL), "--out-dir", str(tmp_path)]
     run = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=90)
