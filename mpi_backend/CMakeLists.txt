@@ -96,7 +96,7 @@ if(VOLPACK_LIB AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/bench/bench_volpack.cpp)
 endif()
 
 # The rank pool: the engine and the serve loop (in swcore, Communicator only) behind the
-# MPI + ZeroMQ edge (pool/zmq_*.cpp: the client socket and the idle ranks' wake-up signal).
+# MPI + ZeroMQ edge (pool/zmq_*.cpp: the client socket; the idle ranks sleep on pool/futex_wake_signal).
 find_package(cppzmq QUIET)
 if(TARGET swmpi AND cppzmq_FOUND)
   file(GLOB POOL_ZMQ_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/pool/zmq_*.cpp)

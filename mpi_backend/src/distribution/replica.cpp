@@ -117,7 +117,7 @@ LineSource VolumeReplica::line_source(int k) const {
   };
 }
 
-void VolumeReplica::encode_slab(int k, const EncodingKey& key, int k_begin, int k_end, AnyRle& into) const {
+AnyRle VolumeReplica::encode_slices(int k, const EncodingKey& key, int k_begin, int k_end) const {
   EncodeInput in;
   in.dims = dims_;
   in.alpha = &key.alpha;
@@ -125,22 +125,6 @@ void VolumeReplica::encode_slab(int k, const EncodingKey& key, int k_begin, int 
   in.axis_k = k;
   in.k_begin = k_begin;
   in.k_end = k_end;
-  in.line_source = line_source(k);
-  auto add = [&](auto voxel_tag) {
-    using V = decltype(voxel_tag);
-    if (!std::holds_alternative<RleVolume<V>>(into)) into = RleVolume<V>{};
-    append_slices(std::get<RleVolume<V>>(into), encode_rle<V>(in));
-  };
-  if (key.shaded) add(VoxelShaded{});
-  else add(VoxelUnshaded{});
-}
-
-AnyRle VolumeReplica::encode_axis(int k, const EncodingKey& key) const {
-  EncodeInput in;
-  in.dims = dims_;
-  in.alpha = &key.alpha;
-  in.min_opacity = key.min_opacity;
-  in.axis_k = k;
   in.line_source = line_source(k);
   if (key.shaded) return encode_rle<VoxelShaded>(in);
   return encode_rle<VoxelUnshaded>(in);
@@ -153,7 +137,7 @@ const AnyRle* VolumeReplica::encoding(int k, uint64_t version) const {
 const AnyRle& VolumeReplica::encode_now(int k, const EncodingKey& key) {
   Slot& s = slots_[k];
   if (s.ready != key.version) {
-    s.rle = encode_axis(k, key);
+    s.rle = encode_slices(k, key, 0, dims_[k]);
     s.ready = key.version;
   }
   return s.rle;
@@ -178,53 +162,28 @@ void serialize(const RleVolume<Voxel>& r, std::vector<uint8_t>* out) {
   put(r.voxels.data(), r.voxels.size() * sizeof(Voxel));
 }
 
-// Appends a serialized encoding of the slices that follow `into`'s straight from
-// the received bytes (rle.h append_slices without an intermediate copy).
+// A view of the slices serialized in `in` (RleSlices over the received bytes).
 template <class Voxel>
-void append_serialized(RleVolume<Voxel>& into, const std::vector<uint8_t>& in) {
+RleSlices<Voxel> received_slices(const std::vector<uint8_t>& in) {
   int64_t head[13];
   if (in.size() < sizeof head) throw std::runtime_error("replica: truncated encoding");
   std::memcpy(head, in.data(), sizeof head);
+  RleSlices<Voxel> s;
+  s.axis_k = int(head[0]), s.ni = int(head[1]), s.nj = int(head[2]), s.nk = int(head[3]);
+  s.j_begin = int(head[4]), s.j_end = int(head[5]), s.k_begin = int(head[6]), s.k_end = int(head[7]);
+  s.stored_voxels = uint64_t(head[8]);
+  s.max_line_runs = uint32_t(head[9]);
   const size_t nl = size_t(head[10]), nr = size_t(head[11]), nv = size_t(head[12]);
-  if (in.size() != sizeof head + nl * sizeof(uint32_t) + nr * sizeof(Run) + nv * sizeof(Voxel) || nl == 0)
+  if (nl == 0 || in.size() != sizeof head + nl * sizeof(uint32_t) + nr * sizeof(Run) + nv * sizeof(Voxel))
     throw std::runtime_error("replica: malformed encoding");
-  if (int(head[0]) != into.axis_k || int(head[4]) != into.j_begin || int(head[5]) != into.j_end ||
-      int(head[6]) != into.k_end)
-    throw std::runtime_error("replica: encoded slab does not follow on the same lines and axis");
-  const uint8_t* p = in.data() + sizeof head;
-  const uint32_t run0 = static_cast<uint32_t>(into.runs.size()), voxel0 = static_cast<uint32_t>(into.voxels.size());
-  into.line_runs.pop_back();  // the closing entry becomes the slab's first line
-  const size_t l0 = into.line_runs.size();
-  into.line_runs.resize(l0 + nl);
-  std::memcpy(into.line_runs.data() + l0, p, nl * sizeof(uint32_t));
-  for (size_t n = l0; n < l0 + nl; ++n) into.line_runs[n] += run0;
-  p += nl * sizeof(uint32_t);
-  const size_t r0 = into.runs.size();
-  into.runs.resize(r0 + nr);
-  std::memcpy(into.runs.data() + r0, p, nr * sizeof(Run));
-  for (size_t n = r0; n < r0 + nr; ++n) into.runs[n].data += voxel0;
-  p += nr * sizeof(Run);
-  const size_t v0 = into.voxels.size();
-  into.voxels.resize(v0 + nv);
-  std::memcpy(into.voxels.data() + v0, p, nv * sizeof(Voxel));
-  into.k_end = int(head[7]);
-  into.stored_voxels += uint64_t(head[8]);
-  into.max_line_runs = std::max(into.max_line_runs, uint32_t(head[9]));
-}
-
-// The first slab, received: an empty encoding on its lines, then the bytes appended.
-template <class Voxel>
-RleVolume<Voxel> deserialized_start(const std::vector<uint8_t>& in, const RleVolume<Voxel>& like) {
-  int64_t head[13];
-  if (in.size() < sizeof head) throw std::runtime_error("replica: truncated encoding");
-  std::memcpy(head, in.data(), sizeof head);
-  RleVolume<Voxel> r;
-  r.axis_k = like.axis_k, r.axis_i = like.axis_i, r.axis_j = like.axis_j;
-  r.ni = like.ni, r.nj = like.nj, r.nk = like.nk;
-  r.j_begin = int(head[4]), r.j_end = int(head[5]), r.k_begin = r.k_end = int(head[6]);
-  r.line_runs = {0};
-  append_serialized(r, in);
-  return r;
+  const uint8_t* p = in.data() + sizeof head;  // every part 4-byte aligned: the header is 104 bytes
+  s.line_runs = reinterpret_cast<const uint32_t*>(p);
+  s.n_lines = nl - 1;
+  s.runs = reinterpret_cast<const Run*>(p + nl * sizeof(uint32_t));
+  s.n_runs = nr;
+  s.voxels = reinterpret_cast<const Voxel*>(p + nl * sizeof(uint32_t) + nr * sizeof(Run));
+  s.n_voxels = nv;
+  return s;
 }
 
 }  // namespace
@@ -234,8 +193,7 @@ const AnyRle& VolumeReplica::encode_together(Communicator& comm, int k, const En
   if (P == 1) return encode_now(k, key);
   Slot& s = slots_[k];  // ready or not on this rank, every rank takes part in the exchange below
   const int nk = dims_[k], me = comm.rank();
-  AnyRle mine;
-  encode_slab(k, key, int(int64_t(nk) * me / P), int(int64_t(nk) * (me + 1) / P), mine);
+  AnyRle mine = encode_slices(k, key, int(int64_t(nk) * me / P), int(int64_t(nk) * (me + 1) / P));
   AnyRle whole;
   std::vector<uint8_t> bytes;
   std::visit([&](auto& own) {
@@ -247,8 +205,7 @@ const AnyRle& VolumeReplica::encode_together(Communicator& comm, int k, const En
         comm.broadcast(bytes, q);
         if (q == me && q == 0) built = std::move(own);
         else if (q == me) append_slices(built, own);
-        else if (q == 0) built = deserialized_start<typename R::Voxel>(bytes, own);
-        else append_serialized(built, bytes);
+        else append_slices(built, received_slices<typename R::Voxel>(bytes));
       }
       whole = std::move(built);
     }

@@ -39,7 +39,7 @@ namespace sw {
 // The classification an encoding is built for (rle.h EncodeInput's inputs).
 struct EncodingKey {
   uint64_t version = 0;           // classification version (bumped on every change)
-  std::vector<float> alpha;       // class -> opacity (a copy: the job outlives the caller's table)
+  std::vector<float> alpha;       // class -> opacity (copied once per classification)
   float min_opacity = 0;          // opacity at or below this is transparent
   bool shaded = false;            // VoxelShaded records (normals kept)
 };
@@ -75,9 +75,8 @@ class VolumeReplica {
     uint64_t ready = 0;               // classification version of `rle` (0: none)
     AnyRle rle;                       // the encoding
   };
-  AnyRle encode_axis(int axis_k, const EncodingKey& key) const;
-  // Appends slices [k_begin, k_end) of axis k to `into` (rle.h append_slices).
-  void encode_slab(int axis_k, const EncodingKey& key, int k_begin, int k_end, AnyRle& into) const;
+  // The encoding of slices [k_begin, k_end) of axis k.
+  AnyRle encode_slices(int axis_k, const EncodingKey& key, int k_begin, int k_end) const;
 
   std::array<int, 3> dims_{0, 0, 0};           // volume size x, y, z
   std::array<std::vector<uint32_t>, 3> order_; // per principal axis: records in (k, j, i) order

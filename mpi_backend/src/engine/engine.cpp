@@ -435,25 +435,20 @@ void Engine::rebalance_strips(Dataset& d, const Partition& part) {
     std::vector<double> shares = d.strip_shares.size() == size_t(P) ? d.strip_shares : std::vector<double>(P, 1.0 / P);
     std::vector<double> speed(P, 0);
     bool measured = true;
+    double slowest = 0, mean = 0;  // compositing times
     for (int q = 0; q < P; ++q) {
       const RankFrameStats& s = d.all_stats[q];
       const double ms = s.render_ms - s.encode_rle_ms;
       const int64_t cost = part.modules[q].nontransparent_count;
       measured = measured && !s.reencoded && ms > 0.05 && cost > 0;
       speed[q] = measured ? double(cost) / ms : 0;
+      slowest = std::max(slowest, ms);
+      mean += ms / P;
     }
     // Distributed, moving a cut moves voxels: only when the ranks' times differ by
     // more than a tenth (hysteresis; measured, following every frame's times made
     // 41 of 90 frames of a 1-degree orbit repartition). Replicated, cuts are free.
-    if (measured && !d.replicated()) {
-      double slowest = 0, mean = 0;
-      for (int q = 0; q < P; ++q) {
-        const double ms = d.all_stats[q].render_ms - d.all_stats[q].encode_rle_ms;
-        slowest = std::max(slowest, ms);
-        mean += ms / P;
-      }
-      measured = slowest > 1.1 * mean;
-    }
+    if (!d.replicated()) measured = measured && slowest > 1.1 * mean;
     if (measured) {
       double total = 0, sum = 0;
       for (double v : speed) total += v;

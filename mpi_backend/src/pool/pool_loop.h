@@ -2,7 +2,7 @@
 //
 // Written against Communicator and RequestSource only (no MPI, no ZeroMQ), so
 // it runs on loopback threads in its tests; swpool plugs in MpiComm, a ZeroMQ
-// ROUTER source and a ZeroMQ wake-up signal (cmd/swpool.cpp).
+// ROUTER source and the futex wake-up signal (pool/futex_wake_signal, cmd/swpool.cpp).
 #pragma once
 
 #include <functional>

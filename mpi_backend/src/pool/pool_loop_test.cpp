@@ -2,8 +2,8 @@
 //
 // Rank 0 reads from an in-memory request source; the handler stands in for
 // the engine and logs which rank handled which request. Every test runs at
-// P = 1..4, both with a wake-up signal (the stand-in for swpool's ZeroMQ
-// PUB/SUB, which counts how often rank 0 woke the others) and with the
+// P = 1..4, both with a wake-up signal (a stand-in for swpool's futex signal,
+// which counts how often rank 0 woke the others) and with the
 // communicator's own idle wait.
 #include "pool/pool_loop.h"
 

@@ -2,6 +2,7 @@
 #include "render/rle.h"
 
 #include <algorithm>
+#include <cstring>
 #include <stdexcept>
 
 namespace sw {
@@ -131,29 +132,36 @@ RleVolume<Voxel> encode_rle(const EncodeInput& in, const ReuseLines<Voxel>& reus
 }
 
 template <class Voxel>
-void append_slices(RleVolume<Voxel>& into, const RleVolume<Voxel>& next) {
+void append_slices(RleVolume<Voxel>& into, const RleSlices<Voxel>& next) {
   if (into.line_runs.empty()) {  // nothing yet: `next` is the start
-    into = next;
-    return;
+    into = RleVolume<Voxel>{};
+    into.axis_k = next.axis_k, into.axis_i = (next.axis_k + 1) % 3, into.axis_j = (next.axis_k + 2) % 3;
+    into.ni = next.ni, into.nj = next.nj, into.nk = next.nk;
+    into.j_begin = next.j_begin, into.j_end = next.j_end, into.k_begin = into.k_end = next.k_begin;
+    into.line_runs = {0};
   }
   if (next.axis_k != into.axis_k || next.j_begin != into.j_begin || next.j_end != into.j_end ||
       next.k_begin != into.k_end)
     throw std::invalid_argument("append_slices: the slices do not follow on the same lines and axis");
   const uint32_t run0 = static_cast<uint32_t>(into.runs.size()), voxel0 = static_cast<uint32_t>(into.voxels.size());
   into.line_runs.pop_back();  // the closing entry becomes next's first line
-  for (uint32_t l : next.line_runs) into.line_runs.push_back(l + run0);
-  for (Run r : next.runs) {
-    r.data += voxel0;
-    into.runs.push_back(r);
-  }
-  into.voxels.insert(into.voxels.end(), next.voxels.begin(), next.voxels.end());
+  const size_t l0 = into.line_runs.size(), r0 = into.runs.size(), v0 = into.voxels.size();
+  // Copied as bytes (the view may lie in a received buffer), then rebased.
+  into.line_runs.resize(l0 + next.n_lines + 1);
+  std::memcpy(into.line_runs.data() + l0, next.line_runs, (next.n_lines + 1) * sizeof(uint32_t));
+  for (size_t n = l0; n < into.line_runs.size(); ++n) into.line_runs[n] += run0;
+  into.runs.resize(r0 + next.n_runs);
+  std::memcpy(into.runs.data() + r0, next.runs, next.n_runs * sizeof(Run));
+  for (size_t n = r0; n < into.runs.size(); ++n) into.runs[n].data += voxel0;
+  into.voxels.resize(v0 + next.n_voxels);
+  std::memcpy(into.voxels.data() + v0, next.voxels, next.n_voxels * sizeof(Voxel));
   into.k_end = next.k_end;
   into.stored_voxels += next.stored_voxels;
   into.max_line_runs = std::max(into.max_line_runs, next.max_line_runs);
 }
 
-template void append_slices(RleVolume<VoxelUnshaded>&, const RleVolume<VoxelUnshaded>&);
-template void append_slices(RleVolume<VoxelShaded>&, const RleVolume<VoxelShaded>&);
+template void append_slices(RleVolume<VoxelUnshaded>&, const RleSlices<VoxelUnshaded>&);
+template void append_slices(RleVolume<VoxelShaded>&, const RleSlices<VoxelShaded>&);
 template RleVolume<VoxelUnshaded> encode_rle(const EncodeInput&, const ReuseLines<VoxelUnshaded>&);
 template RleVolume<VoxelShaded> encode_rle(const EncodeInput&, const ReuseLines<VoxelShaded>&);
 

@@ -111,15 +111,43 @@ struct ReuseLines {
 template <class Voxel>
 RleVolume<Voxel> encode_rle(const EncodeInput& in, const ReuseLines<Voxel>& reuse = {});
 
-// Appends `next`, an encoding of the slices that follow `into`'s (same axis,
-// same lines), to `into`: encoding a volume slab by slab and appending gives
-// the encoding of the whole, so the work can be spread over idle moments.
+// RleSlices Definition: a read-only view of an encoding's slices, over an
+// RleVolume or over bytes received from another rank (no copy either way).
 template <class Voxel>
-void append_slices(RleVolume<Voxel>& into, const RleVolume<Voxel>& next);
+struct RleSlices {
+  int axis_k = 2, ni = 0, nj = 0, nk = 0;  // as RleVolume
+  int j_begin = 0, j_end = 0;              // lines
+  int k_begin = 0, k_end = 0;              // slices
+  uint64_t stored_voxels = 0;              // as RleVolume
+  uint32_t max_line_runs = 0;              // as RleVolume
+  const uint32_t* line_runs = nullptr;     // n_lines + 1 entries
+  size_t n_lines = 0;
+  const Run* runs = nullptr;               // n_runs entries
+  size_t n_runs = 0;
+  const Voxel* voxels = nullptr;           // n_voxels entries
+  size_t n_voxels = 0;
+};
+template <class Voxel>
+RleSlices<Voxel> slices_of(const RleVolume<Voxel>& r) {
+  return {r.axis_k, r.ni, r.nj, r.nk, r.j_begin, r.j_end, r.k_begin, r.k_end, r.stored_voxels, r.max_line_runs,
+          r.line_runs.data(), r.line_runs.empty() ? 0 : r.line_runs.size() - 1, r.runs.data(), r.runs.size(),
+          r.voxels.data(), r.voxels.size()};
+}
+
+// Appends `next`, an encoding of the slices that follow `into`'s (same axis,
+// same lines), to `into` (empty: `into` becomes `next`): encoding a volume
+// slab by slab and appending gives the encoding of the whole, so the work can
+// be split between ranks.
+template <class Voxel>
+void append_slices(RleVolume<Voxel>& into, const RleSlices<Voxel>& next);
+template <class Voxel>
+void append_slices(RleVolume<Voxel>& into, const RleVolume<Voxel>& next) {
+  append_slices(into, slices_of(next));
+}
 
 extern template RleVolume<VoxelUnshaded> encode_rle(const EncodeInput&, const ReuseLines<VoxelUnshaded>&);
 extern template RleVolume<VoxelShaded> encode_rle(const EncodeInput&, const ReuseLines<VoxelShaded>&);
-extern template void append_slices(RleVolume<VoxelUnshaded>&, const RleVolume<VoxelUnshaded>&);
-extern template void append_slices(RleVolume<VoxelShaded>&, const RleVolume<VoxelShaded>&);
+extern template void append_slices(RleVolume<VoxelUnshaded>&, const RleSlices<VoxelUnshaded>&);
+extern template void append_slices(RleVolume<VoxelShaded>&, const RleSlices<VoxelShaded>&);
 
 }  // namespace sw
