@@ -215,6 +215,21 @@ class DatasetList(BaseModel):
     datasets: list[DatasetInfo]
 
 
+class HistogramResponse(BaseModel):
+    """GET /datasets/{name}/histogram: voxel counts in equal bins over the value range (bin i covers
+    normalized transfer-function values [i/bins, (i+1)/bins]; the last bin includes the maximum)."""
+
+    dataset: str
+    dtype: str
+    voxels: int = Field(..., description="voxels in the data set")
+    nonfinite: int = Field(0, description="NaN or infinite voxels (float data), counted in no bin")
+    value_range: list[float] = Field(..., min_length=2, max_length=2, description="[min, max] of the voxels")
+    bins: int
+    bin_width: float = Field(..., description="in voxel value units")
+    counts: list[int] = Field(..., description="voxels per bin")
+    log_counts: list[float] | None = Field(None, description="log10(1 + count) per bin, with ?log=true")
+
+
 class UploadResponse(BaseModel):
     dataset: DatasetInfo
     progress_id: str = Field(..., description="the upload's progress (GET /progress/{id})")

@@ -1,4 +1,4 @@
-# datasets.py: GET /datasets, POST /datasets (upload), POST /datasets/{name}/load.
+# datasets.py: GET /datasets, POST /datasets (upload), POST /datasets/{name}/load, GET /datasets/{name}/histogram.
 from __future__ import annotations
 
 import asyncio
@@ -9,12 +9,14 @@ import tempfile
 from pathlib import Path
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, File, Form, Request, UploadFile
+from fastapi import APIRouter, File, Form, Query, Request, UploadFile
 
 from app.api.deps import CatalogDep, LoaderDep, MetricsDep, PoolDep, ProgressDep, SettingsDep
 from app.core.limits import SCOPE_PROGRESS
 from app.errors import ApiError, unavailable
-from app.models import DATASET_NAME_PATTERN, DatasetList, ErrorResponse, LoadResponse, UploadResponse
+from app.histogram import DEFAULT_BINS, MAX_BINS, histograms
+from app.models import (DATASET_NAME_PATTERN, DatasetList, ErrorResponse, HistogramResponse, LoadResponse,
+                        UploadResponse)
 from app.uploads import UploadError, base_name, detect_format, store_nifti, store_nrrd, store_raw, unique_name
 
 router = APIRouter(tags=["datasets"])
@@ -112,12 +114,17 @@ async def upload_dataset(
     return UploadResponse(dataset=info, progress_id=task.id, converted_from=kind, load_progress_id=load_id)
 
 
+async def _known(name: str, catalog: CatalogDep) -> None:
+    """404 naming `name` unless it is a data set of the catalog."""
+    if not re.match(DATASET_NAME_PATTERN, name) or await catalog.find(name) is None:
+        raise ApiError(404, "not_found", f'unknown data set "{name}" (GET /datasets lists them)', field="name")
+
+
 @router.post("/datasets/{name}/load", response_model=LoadResponse, status_code=202,
              responses={404: {"model": ErrorResponse}, 503: {"model": ErrorResponse}},
              summary="Load (read and classify) a data set in the pool; progress at /progress/{progress_id}")
 async def load_dataset(name: str, catalog: CatalogDep, loader: LoaderDep, pool: PoolDep) -> LoadResponse:
-    if not re.match(DATASET_NAME_PATTERN, name) or await catalog.find(name) is None:
-        raise ApiError(404, "not_found", f'unknown data set "{name}" (GET /datasets lists them)', field="name")
+    await _known(name, catalog)
     if pool.state != "up":
         raise unavailable(f"the pool is {pool.state}; retry shortly", pool.retry_after())
     if name in loader.resident:
@@ -126,3 +133,16 @@ async def load_dataset(name: str, catalog: CatalogDep, loader: LoaderDep, pool: 
         return LoadResponse(dataset=name, load_ms=0.0, progress_id=task.id)
     task = loader.start_load(pool, name)
     return LoadResponse(dataset=name, progress_id=task.id)
+
+
+@router.get("/datasets/{name}/histogram", response_model=HistogramResponse,
+            responses={404: {"model": ErrorResponse}, 422: {"model": ErrorResponse}},
+            summary="Voxel counts over the data set's value range (for the transfer-function editor)")
+async def dataset_histogram(
+    name: str, catalog: CatalogDep,
+    bins: Annotated[int, Query(ge=1, le=MAX_BINS, description=f"bins, 1..{MAX_BINS}")] = DEFAULT_BINS,
+    log: Annotated[bool, Query(description="also return log10(1 + count) per bin")] = False,
+) -> HistogramResponse:
+    """Computed from the stored voxels (memory-mapped, or inflated in bounded chunks), cached per data set."""
+    await _known(name, catalog)
+    return await histograms.histogram(catalog, name, bins, log)
