@@ -1,10 +1,12 @@
 // viewer.js: the orbit viewer. Streams view updates over the WebSocket /ws and draws the frames it gets back.
 //
 // Messages (server/app/stream.py): we send {"type": "view", moving, client_seq, dataset, view, ...} at most
-// once per animation frame while dragging; the server coalesces them, answers with interactive frames while
-// `moving` is true and one full-quality frame once the view rests. A frame is binary: a 4-byte big-endian
-// header length, the JSON header (timings_ms, server_ms, client_seq, ...), then the image.
-"use strict";
+// once per animation frame while dragging (the view, the transfer-function editor, the crop and clip sliders);
+// the server coalesces them, answers with interactive frames while `moving` is true and one full-quality frame
+// once the view rests. A frame is binary: a 4-byte big-endian header length, the JSON header (timings_ms,
+// server_ms, client_seq, ...), then the image. The whole state is mirrored in the URL (view_state.js).
+import { TfEditor } from "./tf_editor.js";
+import { decodeState, encodeState } from "./view_state.js";
 
 const $ = (id) => document.getElementById(id);
 const canvas = $("view");
@@ -12,14 +14,28 @@ const ctx = canvas.getContext("2d");
 
 const DEFAULT_VIEW = { azimuth: 30, elevation: 20, roll: 0, zoom: 1 };
 const DRAG_DEG_PER_PX = 0.4;       // rotation per dragged pixel
+const KEY_DEG = 5;                 // rotation per arrow key press
+const KEY_ZOOM = 1.1;              // zoom factor per + or - press
+const REST_MS = 200;               // a wheel or key gesture rests this long after its last event
+const URL_SYNC_MS = 250;           // the URL follows the state this long after its last change
+const HISTOGRAM_BINS = 256;
 const ZOOM_MIN = 0.05, ZOOM_MAX = 50;
 const STAGES = ["repartition", "render", "warp", "composite", "encode", "total"];
+const FULL_CROP = { min: [0, 0, 0], max: [1, 1, 1] };
 
 const state = {
-  dataset: null, preset: null, method: "auto", compositing: "automatic", size: 512,
+  dataset: null, tf: null, method: "auto", compositing: "automatic", size: 512, blend: "composite",
   view: { ...DEFAULT_VIEW },
+  crop: structuredClone(FULL_CROP),
+  clip: { enabled: false, azimuth: 90, elevation: 0, offset: 0 },  // normal angles (degrees), offset (physical)
+  ranks: null,
 };
+const linked = decodeState(location.search);  // what a copied link asks for
+const touched = new Set();         // optional request fields sent once (from then on always sent)
 let presets = [];                  // [{name, tuned_for, description}]
+let presetTfs = {};                // name -> inline TF (web/presets.json)
+let datasets = [];                 // GET /datasets entries
+let editor = null;                 // the TfEditor
 let ws = null;                     // the WebSocket
 let reconnectDelay = 250;          // ms, doubles up to 4 s
 let clientSeq = 0;                 // number of our latest update
@@ -27,7 +43,8 @@ const sentAt = new Map();          // client_seq -> performance.now() when sent
 const frameTimes = [];             // arrival times of the frames of the last second
 let sendScheduled = false;         // an update is queued for the next animation frame
 let sendMoving = false;            // `moving` flag of the queued update
-let restTimer = null;              // sends moving: false after a wheel gesture
+let restTimer = null;              // sends moving: false after a wheel or key gesture
+let urlTimer = null;               // the pending URL update
 const pointers = new Map();        // pointerId -> {x, y}
 let pinchDistance = null;          // distance between two touch points at the last move
 let framesDrawn = 0;
@@ -63,12 +80,36 @@ function connect() {
   };
 }
 
-function update(moving) {
-  return {
-    type: "view", moving, client_seq: ++clientSeq,
-    dataset: state.dataset, transfer_function: state.preset, method: state.method, compositing: state.compositing,
-    width: state.size, height: state.size, view: { ...state.view },
+const isFullCrop = (c) => [0, 1, 2].every((k) => c.min[k] <= 0 && c.max[k] >= 1);
+
+function clipPlane() {
+  const az = state.clip.azimuth * Math.PI / 180, el = state.clip.elevation * Math.PI / 180;
+  const n = [Math.cos(el) * Math.sin(az), Math.sin(el), Math.cos(el) * Math.cos(az)].map((x) => Number(x.toFixed(6)));
+  return { normal: n, offset: state.clip.offset };
+}
+
+// The render fields of the state (a WebSocket update and POST /render take the same). blend, crop and
+// clip_planes are left out while they have their defaults and were never sent, so the request stays the
+// one older servers take.
+function renderFields() {
+  const f = {
+    dataset: state.dataset, transfer_function: state.tf, method: state.method, compositing: state.compositing,
+    view: { ...state.view },
   };
+  const optional = {
+    blend: [state.blend !== "composite", state.blend],
+    crop: [!isFullCrop(state.crop), structuredClone(state.crop)],
+    clip_planes: [state.clip.enabled, state.clip.enabled ? [clipPlane()] : []],
+  };
+  for (const [key, [set, value]] of Object.entries(optional)) {
+    if (set) touched.add(key);
+    if (touched.has(key)) f[key] = value;
+  }
+  return f;
+}
+
+function update(moving) {
+  return { type: "view", moving, client_seq: ++clientSeq, ...renderFields(), width: state.size, height: state.size };
 }
 
 function sendNow(moving) {
@@ -77,6 +118,13 @@ function sendNow(moving) {
   sentAt.set(msg.client_seq, performance.now());
   if (sentAt.size > 200) sentAt.delete(sentAt.keys().next().value);
   ws.send(JSON.stringify(msg));
+  canvas.dataset.sent = String(msg.client_seq);
+  scheduleUrlSync();
+}
+
+function scheduleUrlSync() {
+  clearTimeout(urlTimer);
+  urlTimer = setTimeout(() => history.replaceState(null, "", "?" + encodeState(state) + location.hash), URL_SYNC_MS);
 }
 
 // At most one update per animation frame; the latest state wins.
@@ -85,6 +133,13 @@ function queueUpdate(moving) {
   if (sendScheduled) return;
   sendScheduled = true;
   requestAnimationFrame(() => { sendScheduled = false; sendNow(sendMoving); });
+}
+
+// A wheel or key gesture: interactive frames while it lasts, a still frame once it rests.
+function gesture() {
+  queueUpdate(true);
+  clearTimeout(restTimer);
+  restTimer = setTimeout(() => queueUpdate(false), REST_MS);
 }
 
 function onText(msg) {
@@ -108,6 +163,7 @@ function onFrame(buffer) {
     framesDrawn++;
     canvas.dataset.frames = String(framesDrawn);
     canvas.dataset.quality = header.quality;
+    canvas.dataset.shown = String(header.client_seq);
   }).catch((err) => showMessage(`cannot decode a frame: ${err}`, true));
   const now = performance.now();
   frameTimes.push(now);
@@ -209,7 +265,7 @@ function presetFor(dataset) {
 }
 
 async function loadDatasets(select) {
-  const { datasets } = await (await fetch("datasets")).json();
+  ({ datasets } = await (await fetch("datasets")).json());
   const names = datasets.map((d) => d.name);
   if (select && names.includes(select)) state.dataset = select;
   if (!state.dataset || !names.includes(state.dataset)) state.dataset = names.includes("cthead") ? "cthead" : names[0] || null;
@@ -222,8 +278,146 @@ let ranksShown = null;
 function syncRanks(ranks) {
   if (!ranks || ranks === ranksShown) return;
   ranksShown = ranks;
+  state.ranks = ranks;
   const options = [...new Set([1, 2, 3, 4, 5, 6, 8, ranks])].sort((a, b) => a - b);
   fill($("ranks"), options.map((n) => ({ value: String(n), label: `${n}` })), String(ranks));
+  if (linked.ranks && linked.ranks !== ranks) {  // a link made with another rank count: ask for it once
+    const wanted = linked.ranks;
+    delete linked.ranks;
+    restartPool(wanted);
+  }
+}
+
+async function restartPool(ranks) {
+  const r = await fetch("pool", { method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify({ ranks }) });
+  const body = await r.json();
+  if (!r.ok) showMessage(`ranks: ${body.error.message}`, true);
+  else { ranksShown = ranks; state.ranks = ranks; showMessage(`restarting the pool with ${ranks} ranks`); scheduleUrlSync(); }
+}
+
+// --- Transfer function: a preset by name until the editor changes it, then inline ------------------
+function usePreset(name) {
+  state.tf = name;
+  $("preset").value = name;
+  $("tf-name").textContent = "";
+  if (presetTfs[name]) editor.load(presetTfs[name], name);
+}
+
+function useInline(tf) {
+  state.tf = tf;
+  const base = String(tf.name || "custom").replace(/ \(edited\)$/, "");
+  if (presetTfs[base]) $("preset").value = base;
+  $("tf-name").textContent = "(edited)";
+  editor.load(tf, tf.name);
+}
+
+async function loadHistogram() {
+  const name = state.dataset;
+  editor.setHistogram(null);
+  try {
+    const r = await fetch(`datasets/${encodeURIComponent(name)}/histogram?bins=${HISTOGRAM_BINS}&log=true`);
+    const body = await r.json();
+    if (!r.ok) throw new Error(body.error ? body.error.message : r.statusText);
+    if (name === state.dataset) editor.setHistogram(body.log_counts);
+  } catch (e) {
+    showMessage(`histogram: ${e.message || e}`, true);
+  }
+}
+
+// --- Crop box and clip plane ------------------------------------------------------------------------
+const cropInput = (end, k) => $(`crop-${end}-${k}`);
+
+function showCropClip() {
+  for (const k of [0, 1, 2]) { cropInput("min", k).value = state.crop.min[k]; cropInput("max", k).value = state.crop.max[k]; }
+  $("clip-on").checked = state.clip.enabled;
+  for (const key of ["azimuth", "elevation", "offset"]) $(`clip-${key}`).value = state.clip[key];
+  if (!isFullCrop(state.crop) || state.clip.enabled) $("crop-box").open = true;
+}
+
+// The offset slider spans the volume's half diagonal in physical units (clip offsets are about its centre).
+function fitClipRange() {
+  const d = datasets.find((q) => q.name === state.dataset);
+  const dims = (d && d.dims) || [256, 256, 256], spacing = (d && d.spacing) || [1, 1, 1];
+  const half = Math.ceil(0.5 * Math.hypot(...dims.map((n, k) => n * spacing[k])));
+  const slider = $("clip-offset");
+  slider.min = String(-half); slider.max = String(half); slider.step = String(Math.max(half / 200, 0.01));
+  slider.value = state.clip.offset;
+}
+
+function wireCropClip() {
+  for (const k of [0, 1, 2]) {
+    for (const end of ["min", "max"]) {
+      const input = cropInput(end, k);
+      const read = (moving) => {
+        let x = Number(input.value);
+        // min never passes max (and the other way round)
+        x = end === "min" ? Math.min(x, state.crop.max[k]) : Math.max(x, state.crop.min[k]);
+        input.value = x;
+        state.crop[end][k] = x;
+        moving ? queueUpdate(true) : sendNow(false);
+      };
+      input.oninput = () => read(true);
+      input.onchange = () => read(false);
+    }
+  }
+  $("clip-on").onchange = (e) => { state.clip.enabled = e.target.checked; sendNow(false); };
+  for (const key of ["azimuth", "elevation", "offset"]) {
+    const input = $(`clip-${key}`);
+    const read = (moving) => {
+      state.clip[key] = Number(input.value);
+      if (!state.clip.enabled) return;
+      moving ? queueUpdate(true) : sendNow(false);
+    };
+    input.oninput = () => read(true);
+    input.onchange = () => read(false);
+  }
+}
+
+// --- Screenshot: the same render fields at full size, as PNG, from POST /render --------------------
+async function screenshot() {
+  const choice = $("shot-size").value;
+  const side = choice === "view" ? state.size : Number(choice);
+  const button = $("screenshot");
+  button.disabled = true;
+  try {
+    const r = await fetch("render", {
+      method: "POST", headers: { "Content-Type": "application/json" },
+      body: JSON.stringify({ ...renderFields(), width: side, height: side, format: "png" }),
+    });
+    if (!r.ok) {
+      const body = await r.json().catch(() => ({}));
+      const e = body.error || { message: r.statusText };
+      throw new Error(`${r.status} ${e.field ? e.field + ": " : ""}${e.message}`);
+    }
+    const url = URL.createObjectURL(await r.blob());
+    const a = document.createElement("a");
+    const v = state.view;
+    a.href = url;
+    a.download = `shearwater-${state.dataset}-az${Math.round(v.azimuth)}-el${Math.round(v.elevation)}-${side}x${side}.png`;
+    document.body.appendChild(a);
+    a.click();
+    a.remove();
+    setTimeout(() => URL.revokeObjectURL(url), 10000);
+  } catch (e) {
+    showMessage(`screenshot: ${e.message || e}`, true);
+  } finally {
+    button.disabled = false;
+  }
+}
+
+// --- Start-up ------------------------------------------------------------------------------------
+// A link's state over the defaults; anything the page cannot offer (an unknown data set or method) falls back.
+function applyLinked() {
+  if (linked.view) state.view = { ...DEFAULT_VIEW, ...linked.view };
+  for (const key of ["method", "compositing", "blend"]) {
+    const select = $(key);
+    if (linked[key] && [...select.options].some((o) => o.value === linked[key])) state[key] = linked[key];
+    select.value = state[key];
+  }
+  if (linked.size && [...$("size").options].some((o) => Number(o.value) === linked.size)) state.size = linked.size;
+  $("size").value = String(state.size);
+  if (linked.crop) state.crop = linked.crop;
+  if (linked.clip) state.clip = linked.clip;
 }
 
 async function init() {
@@ -235,36 +429,63 @@ async function init() {
   }
   const pr = await presetsReply.json();
   presets = pr.presets;
+  presetTfs = await (await fetch("presets.json")).json();
+  editor = new TfEditor($("tf-canvas"), $("tf-color"), $("tf-remove"), (moving) => {
+    useInlineFromEditor();
+    moving ? queueUpdate(true) : sendNow(false);
+  });
   fill($("method"), pr.methods.map((m) => ({ value: m, label: m })), state.method);
   fill($("compositing"), pr.compositors.map((m) => ({ value: m, label: m })), state.compositing);
-  await loadDatasets();
-  state.preset = presetFor(state.dataset);
-  fill($("preset"), presets.map((p) => ({ value: p.name, label: `${p.name} (${p.tuned_for})` })), state.preset);
-  state.size = Number($("size").value);
+  await loadDatasets(linked.dataset);
+  fill($("preset"), presets.map((p) => ({ value: p.name, label: `${p.name} (${p.tuned_for})` })), presetFor(state.dataset));
+  applyLinked();
+  if (linked.tf && typeof linked.tf === "object") useInline(linked.tf);
+  else usePreset(linked.tf && presets.some((p) => p.name === linked.tf) ? linked.tf : presetFor(state.dataset));
   canvas.width = canvas.height = state.size;
+  fitClipRange();
+  showCropClip();
+  loadHistogram();
 
   $("dataset").onchange = (e) => {
     state.dataset = e.target.value;
-    state.preset = presetFor(state.dataset);
-    $("preset").value = state.preset;
+    usePreset(presetFor(state.dataset));
+    fitClipRange();
+    loadHistogram();
     sendNow(false);
   };
-  $("preset").onchange = (e) => { state.preset = e.target.value; sendNow(false); };
+  $("preset").onchange = (e) => { usePreset(e.target.value); sendNow(false); };
+  $("blend").onchange = (e) => { state.blend = e.target.value; sendNow(false); };
   $("method").onchange = (e) => { state.method = e.target.value; sendNow(false); };
   $("compositing").onchange = (e) => { state.compositing = e.target.value; sendNow(false); };
   $("size").onchange = (e) => { state.size = Number(e.target.value); canvas.width = canvas.height = state.size; sendNow(false); };
-  $("ranks").onchange = async (e) => {
-    const ranks = Number(e.target.value);
-    const r = await fetch("pool", { method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify({ ranks }) });
-    const body = await r.json();
-    if (!r.ok) showMessage(`ranks: ${body.error.message}`, true);
-    else { ranksShown = ranks; showMessage(`restarting the pool with ${ranks} ranks`); }
+  $("ranks").onchange = (e) => restartPool(Number(e.target.value));
+  $("reset").onclick = resetView;
+  $("screenshot").onclick = screenshot;
+  $("copy-link").onclick = async () => {
+    const link = location.origin + location.pathname + "?" + encodeState(state);
+    try { await navigator.clipboard.writeText(link); showMessage("link copied"); } catch (e) { showMessage(link); }
   };
-  $("reset").onclick = () => { state.view = { ...DEFAULT_VIEW }; sendNow(false); };
+  $("overlay-toggle").onclick = toggleOverlay;
+  wireCropClip();
   $("upload").onsubmit = onUpload;
   connect();
   pollHealth();
   pollProgress();
+}
+
+function useInlineFromEditor() {
+  state.tf = editor.transferFunction();
+  $("tf-name").textContent = "(edited)";
+}
+
+function resetView() { state.view = { ...DEFAULT_VIEW }; sendNow(false); }
+
+function toggleOverlay() {
+  const overlay = $("overlay");
+  const collapsed = overlay.classList.toggle("collapsed");
+  const button = $("overlay-toggle");
+  button.textContent = collapsed ? "+" : "\u2212";
+  button.setAttribute("aria-expanded", String(!collapsed));
 }
 
 // --- Upload ------------------------------------------------------------------------------------
@@ -291,8 +512,9 @@ function onUpload(ev) {
       showProgress({ label: `upload of ${file.name}`, stage: "stored", state: "done", fraction: 1,
         message: body.dataset.name });
       await loadDatasets(body.dataset.name);
-      state.preset = presetFor(state.dataset);
-      $("preset").value = state.preset;
+      usePreset(presetFor(state.dataset));
+      fitClipRange();
+      loadHistogram();
       sendNow(false);
     } else {
       const e = body.error || { message: xhr.statusText };
@@ -345,9 +567,28 @@ function setZoom(z) { state.view.zoom = Math.min(ZOOM_MAX, Math.max(ZOOM_MIN, z)
 canvas.addEventListener("wheel", (e) => {
   e.preventDefault();
   setZoom(state.view.zoom * Math.exp(-e.deltaY * 0.0015));
-  queueUpdate(true);
-  clearTimeout(restTimer);
-  restTimer = setTimeout(() => queueUpdate(false), 200);
+  gesture();
 }, { passive: false });
+
+// --- Keyboard: arrows rotate, + and - zoom, r resets, o folds the overlay (not while typing in a field) ---
+const KEYS = {
+  ArrowLeft: () => { state.view.azimuth -= KEY_DEG; }, ArrowRight: () => { state.view.azimuth += KEY_DEG; },
+  ArrowUp: () => { state.view.elevation -= KEY_DEG; }, ArrowDown: () => { state.view.elevation += KEY_DEG; },
+  "+": () => setZoom(state.view.zoom * KEY_ZOOM), "=": () => setZoom(state.view.zoom * KEY_ZOOM),
+  "-": () => setZoom(state.view.zoom / KEY_ZOOM), _: () => setZoom(state.view.zoom / KEY_ZOOM),
+};
+
+document.addEventListener("keydown", (e) => {
+  if (e.ctrlKey || e.metaKey || e.altKey || e.target.closest("input, select, textarea, [contenteditable]")) return;
+  if (KEYS[e.key]) {
+    e.preventDefault();
+    KEYS[e.key]();
+    gesture();
+  } else if (e.key === "r" || e.key === "R") {
+    resetView();
+  } else if (e.key === "o") {
+    toggleOverlay();
+  }
+});
 
 init().catch((err) => showMessage(`cannot start the viewer: ${err}`, true));
