@@ -46,8 +46,9 @@ export function lookup(points, v, width) {
 }
 
 export class TfEditor {
-  constructor(canvas, colorInput, removeButton, onChange) {
+  constructor(canvas, colorInput, removeButton, readout, onChange) {
     this.canvas = canvas;
+    this.readout = readout;        // shows the point under the pointer: value (and the data value), alpha
     this.ctx = canvas.getContext("2d");
     this.colorInput = colorInput;
     this.removeButton = removeButton;
@@ -57,6 +58,7 @@ export class TfEditor {
     this.shading = { enabled: false };
     this.base = "custom";          // the preset this TF started from
     this.histogram = null;         // heights in [0, 1] per bin (log counts over their maximum)
+    this.valueRange = null;        // the data set's [min, max]: normalized 0 and 1
     this.drag = null;              // {kind: "opacity" | "color", index}
     this.selected = null;          // index of the selected colour stop
     this.drawQueued = false;
@@ -97,10 +99,12 @@ export class TfEditor {
     };
   }
 
-  /** Histogram heights: log10(1 + count) per bin. */
-  setHistogram(logCounts) {
+  /** Histogram heights: log10(1 + count) per bin, over the data set's value range [min, max]. */
+  setHistogram(logCounts, valueRange) {
+    this.valueRange = valueRange || null;
     const top = logCounts ? Math.max(...logCounts, 1e-9) : 1;
     this.histogram = logCounts ? logCounts.map((c) => c / top) : null;
+    this.canvas.dataset.bins = String(logCounts ? logCounts.length : 0);
     this.queueDraw();
   }
 
@@ -162,8 +166,9 @@ export class TfEditor {
   }
 
   move(e) {
-    if (!this.drag) return;
     const p = this.local(e);
+    this.showReadout(p);
+    if (!this.drag) return;
     const list = this.drag.kind === "opacity" ? this.opacity : this.color;
     const i = this.drag.index;
     const lo = i > 0 ? list[i - 1][0] : 0, hi = i < list.length - 1 ? list[i + 1][0] : 1;  // stay sorted
@@ -177,6 +182,14 @@ export class TfEditor {
     if (!this.drag) return;
     this.drag = null;
     this.changed(false);
+  }
+
+  showReadout(p) {
+    const i = this.drag && this.drag.kind === "opacity" ? this.drag.index : this.nearestOpacity(p);
+    const [v, a] = i >= 0 ? this.opacity[i] : [this.vOf(p.x), this.alphaOf(p.y)];
+    const r = this.valueRange;
+    const data = r ? ` (${Number((r[0] + v * (r[1] - r[0])).toPrecision(5))})` : "";
+    this.readout.textContent = `value ${v.toFixed(3)}${data} · alpha ${a.toPrecision(3)}${i >= 0 ? "" : " (click adds)"}`;
   }
 
   remove(e) {

@@ -313,12 +313,12 @@ function useInline(tf) {
 
 async function loadHistogram() {
   const name = state.dataset;
-  editor.setHistogram(null);
+  editor.setHistogram(null, null);
   try {
     const r = await fetch(`datasets/${encodeURIComponent(name)}/histogram?bins=${HISTOGRAM_BINS}&log=true`);
     const body = await r.json();
     if (!r.ok) throw new Error(body.error ? body.error.message : r.statusText);
-    if (name === state.dataset) editor.setHistogram(body.log_counts);
+    if (name === state.dataset) editor.setHistogram(body.log_counts, body.value_range);
   } catch (e) {
     showMessage(`histogram: ${e.message || e}`, true);
   }
@@ -330,7 +330,10 @@ const cropInput = (end, k) => $(`crop-${end}-${k}`);
 function showCropClip() {
   for (const k of [0, 1, 2]) { cropInput("min", k).value = state.crop.min[k]; cropInput("max", k).value = state.crop.max[k]; }
   $("clip-on").checked = state.clip.enabled;
-  for (const key of ["azimuth", "elevation", "offset"]) $(`clip-${key}`).value = state.clip[key];
+  for (const key of ["azimuth", "elevation", "offset"]) {
+    $(`clip-${key}`).value = state.clip[key];
+    $(`clip-${key}-value`).textContent = String(state.clip[key]);
+  }
   if (!isFullCrop(state.crop) || state.clip.enabled) $("crop-box").open = true;
 }
 
@@ -365,6 +368,7 @@ function wireCropClip() {
     const input = $(`clip-${key}`);
     const read = (moving) => {
       state.clip[key] = Number(input.value);
+      $(`clip-${key}-value`).textContent = input.value;
       if (!state.clip.enabled) return;
       moving ? queueUpdate(true) : sendNow(false);
     };
@@ -430,7 +434,7 @@ async function init() {
   const pr = await presetsReply.json();
   presets = pr.presets;
   presetTfs = await (await fetch("presets.json")).json();
-  editor = new TfEditor($("tf-canvas"), $("tf-color"), $("tf-remove"), (moving) => {
+  editor = new TfEditor($("tf-canvas"), $("tf-color"), $("tf-remove"), $("tf-readout"), (moving) => {
     useInlineFromEditor();
     moving ? queueUpdate(true) : sendNow(false);
   });
