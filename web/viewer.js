@@ -458,6 +458,7 @@ async function init() {
     sendNow(false);
   };
   $("preset").onchange = (e) => { usePreset(e.target.value); sendNow(false); };
+  $("tf-revert").onclick = () => { usePreset($("preset").value); sendNow(false); };
   $("blend").onchange = (e) => { state.blend = e.target.value; sendNow(false); };
   $("method").onchange = (e) => { state.method = e.target.value; sendNow(false); };
   $("compositing").onchange = (e) => { state.compositing = e.target.value; sendNow(false); };
