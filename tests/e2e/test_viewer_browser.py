@@ -1,14 +1,19 @@
 # test_viewer_browser.py: the orbit viewer in headless Chromium (Playwright driving /usr/bin/chromium; never
-# `playwright install`) against the real service: drag on the canvas, the image changes, the overlay shows fps.
+# `playwright install`) against the real service: drag on the canvas, the image changes, the overlay shows fps;
+# the transfer-function editor, the blend selector, the screenshot, the URL state and the keyboard.
 # Saves results/viewer.png.
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
 
+import httpx
 import pytest
+from PIL import Image
 
 from tests.conftest import REPO
+from tests.e2e.conftest import start_service, stop_service
 
 pytestmark = [pytest.mark.e2e, pytest.mark.browser]
 
@@ -28,8 +33,79 @@ def browser():
         b.close()
 
 
+TOKEN = "viewer-test-token-1234"
+
+
+@pytest.fixture(scope="module")
+def token_service(tmp_path_factory):
+    svc = start_service(tmp_path_factory.mktemp("e2e-token"), SHEARWATER_API_TOKEN=TOKEN)
+    yield svc
+    stop_service(svc)
+
+
 def canvas_pixels(page) -> str:
     return page.evaluate("document.getElementById('view').toDataURL('image/png')")
+
+
+def wait_still(page, timeout: float = 30000) -> None:
+    """Until the canvas shows the still frame of the latest update the page sent; an error the viewer shows
+    instead fails at once, with its message."""
+    page.wait_for_function("(() => { const d = document.getElementById('view').dataset;"
+                           " return document.getElementById('message').classList.contains('error')"
+                           " || (d.quality === 'still' && d.sent !== undefined && d.shown === d.sent); })()",
+                           timeout=timeout)
+    message = page.locator("#message")
+    assert "error" not in (message.get_attribute("class") or ""), f"the viewer shows: {message.inner_text()}"
+
+
+def open_viewer(browser, url: str):
+    """A page on `url` that has shown its first still frame; page.sent collects the view updates it sends."""
+    page = browser.new_page(viewport={"width": 1100, "height": 900})
+    page.errors = []
+    page.sent = []
+    page.on("pageerror", lambda e: page.errors.append(str(e)))
+    page.on("websocket", lambda ws: ws.on("framesent", lambda f: page.sent.append(json.loads(f))))
+    page.goto(url)
+    wait_still(page)
+    return page
+
+
+def updates(page, since: int = 0) -> list[dict]:
+    return [m for m in page.sent[since:] if m.get("type") == "view"]
+
+
+def changes_the_image(page, action, what: str) -> list[dict]:
+    """Runs `action`, waits for its still frame and checks the image changed; the view updates it sent."""
+    before, mark = canvas_pixels(page), len(page.sent)
+    action()
+    wait_still(page)
+    assert canvas_pixels(page) != before, f"the image did not change: {what}"
+    return updates(page, mark)
+
+
+def screenshot(page) -> tuple[str, Image.Image]:
+    """Clicks the screenshot button: the downloaded file's suggested name and its image."""
+    with page.expect_download(timeout=30000) as download:
+        page.click("#screenshot")
+    return download.value.suggested_filename, Image.open(download.value.path())
+
+
+def drag(page, selector: str, start: tuple[float, float], end: tuple[float, float], steps: int = 12) -> None:
+    """Drags with the mouse from `start` to `end`, in CSS pixels inside the element."""
+    box = page.locator(selector).bounding_box()
+    page.mouse.move(box["x"] + start[0], box["y"] + start[1])
+    page.mouse.down()
+    for i in range(1, steps + 1):
+        t = i / steps
+        page.mouse.move(box["x"] + start[0] + t * (end[0] - start[0]), box["y"] + start[1] + t * (end[1] - start[1]))
+        page.wait_for_timeout(25)
+    page.mouse.up()
+
+
+def set_range(page, selector: str, value: float) -> None:
+    """Moves a range slider as a user would end a drag on it: input, then change."""
+    page.eval_on_selector(selector, "(el, v) => { el.value = v; el.dispatchEvent(new Event('input'));"
+                                    " el.dispatchEvent(new Event('change')); }", value)
 
 
 def test_drag_rotates_the_view_and_the_overlay_shows_fps(service, browser):
@@ -84,4 +160,85 @@ def test_selectors_are_filled_and_the_results_page_loads(service, browser):
         assert page.is_visible("#plot")
     else:
         page.wait_for_selector("#missing", state="visible", timeout=5000)
+    page.close()
+
+
+def test_dragging_an_opacity_point_sends_inline_tfs_and_changes_the_image(service, browser):
+    page = open_viewer(browser, service.url)
+    preset_image = canvas_pixels(page)
+    points = json.loads(page.get_attribute("#tf-canvas", "data-points"))
+    assert len(points) == 3, points  # ct-bone: (0.40, 0) (0.50, 0.6) (0.62, 1)
+    x, y = points[1]
+    sent = changes_the_image(page, lambda: drag(page, "#tf-canvas", (x, y), (x + 20, y + 45)),  # later, see-through
+                             "an opacity point moved")
+    moving = [m for m in sent if m["moving"]]
+    assert moving and all(isinstance(m["transfer_function"], dict) for m in moving), sent
+    last = sent[-1]
+    assert last["moving"] is False
+    tf = last["transfer_function"]
+    assert tf["domain"] == "normalized" and len(tf["opacity"]) == 3
+    assert tf["opacity"][1][0] > 0.5 and tf["opacity"][1][1] < 0.3, tf["opacity"]
+    assert tf["opacity"][0] == [0.4, 0.0] and tf["opacity"][2] == [0.62, 1.0]  # the others did not move
+    assert page.inner_text("#tf-name") == "(edited)"
+    page.click("#tf-revert")
+    wait_still(page)
+    assert updates(page)[-1]["transfer_function"] == "ct-bone"
+    assert canvas_pixels(page) == preset_image, "Revert does not give the preset's image back"
+    assert not page.errors, page.errors
+    page.close()
+
+
+def test_screenshot_downloads_a_png_of_the_requested_size(service, browser):
+    page = open_viewer(browser, service.url)
+    page.select_option("#shot-size", "1024")
+    name, img = screenshot(page)
+    assert name.endswith("1024x1024.png"), name
+    assert img.format == "PNG" and img.size == (1024, 1024)
+    assert img.convert("L").getextrema()[1] > 0, "the screenshot is black"
+    assert not page.errors, page.errors
+    page.close()
+
+
+def test_keyboard_arrows_rotate_and_r_resets(service, browser):
+    page = open_viewer(browser, service.url)
+    before = canvas_pixels(page)
+    sent = changes_the_image(page, lambda: (page.keyboard.press("ArrowRight"), page.keyboard.press("ArrowDown")),
+                             "arrow keys")
+    view = sent[-1]["view"]
+    assert (view["azimuth"], view["elevation"]) == (35, 25), view
+    page.keyboard.press("+")
+    wait_still(page)
+    assert updates(page)[-1]["view"]["zoom"] == pytest.approx(1.1)
+    page.keyboard.press("r")
+    wait_still(page)
+    assert updates(page)[-1]["view"] == {"azimuth": 30, "elevation": 20, "roll": 0, "zoom": 1}
+    assert canvas_pixels(page) == before, "r did not restore the default view"
+    page.click("#overlay-toggle")
+    assert not page.is_visible("#stages") and page.get_attribute("#overlay-toggle", "aria-expanded") == "false"
+    page.close()
+
+
+def test_the_editors_preset_copies_render_as_the_pools_presets(service):
+    """web/presets.json mirrors the pool's presets: each renders the same pixels by name and inline."""
+    tfs = {k: v for k, v in json.loads((REPO / "web" / "presets.json").read_text()).items() if not k.startswith("_")}
+    names = httpx.get(service.url + "presets", timeout=10).json()["presets"]
+    assert sorted(tfs) == sorted(p["name"] for p in names)
+    with service.http() as http:
+        for name, tf in tfs.items():
+            body = {"dataset": "cthead", "width": 96, "height": 96, "format": "raw", "view": {"azimuth": 40, "elevation": 15}}
+            by_name = http.post("render", json={**body, "transfer_function": name})
+            inline = http.post("render", json={**body, "transfer_function": tf})
+            assert by_name.status_code == inline.status_code == 200, (by_name.text, inline.text)
+            assert by_name.content == inline.content, f"web/presets.json differs from the pool's {name}"
+
+
+def test_the_viewer_works_with_the_api_token(token_service, browser):
+    assert httpx.get(token_service.url + "datasets/cthead/histogram", timeout=10).status_code == 401
+    page = open_viewer(browser, token_service.url + "#token=" + TOKEN)
+    assert "token" not in page.url  # the fragment is dropped once the cookie holds the token
+    page.wait_for_function("document.getElementById('tf-canvas').dataset.bins === '256'", timeout=10000)
+    assert screenshot(page)[1].size == (512, 512)
+    x, y = json.loads(page.get_attribute("#tf-canvas", "data-points"))[1]
+    changes_the_image(page, lambda: drag(page, "#tf-canvas", (x, y), (x, y + 40)), "an opacity point moved")
+    assert not page.errors, page.errors
     page.close()
