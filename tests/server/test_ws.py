@@ -6,6 +6,8 @@ import json
 import struct
 import time
 
+import pytest
+
 from PIL import Image
 
 from tests.conftest import FakePool
@@ -44,7 +46,9 @@ def test_first_frame_is_still_with_timings(client):
         assert Image.open(io.BytesIO(image)).size == (64, 64)
 
 
-def test_moving_gives_interactive_jpeg_then_a_still_frame_at_rest(client):
+@pytest.mark.parametrize("scale, interactive_size", [(None, (64, 64)), (0.5, (32, 32))])
+def test_moving_gives_interactive_jpeg_then_a_still_frame_at_rest(make_client, fake_pool, scale, interactive_size):
+    client = make_client(fake_pool, **({} if scale is None else {"ws_interactive_scale": scale}))
     with client.websocket_connect("/ws") as ws:
         ws.send_text(view(0))
         h, _ = next_frame(ws)
@@ -53,7 +57,7 @@ def test_moving_gives_interactive_jpeg_then_a_still_frame_at_rest(client):
         while h["view"]["azimuth"] != 50:
             h, img = next_frame(ws)
         assert h["quality"] == "interactive" and h["content_type"] == "image/jpeg"
-        assert Image.open(io.BytesIO(img)).size == (32, 32)       # ws_interactive_scale 0.5
+        assert Image.open(io.BytesIO(img)).size == interactive_size  # ws_interactive_scale: default 1 (full size)
         t0 = time.monotonic()
         h, img = next_frame(ws)                                    # no message from us: the view rests
         assert h["quality"] == "still" and h["view"]["azimuth"] == 50

@@ -93,7 +93,7 @@ class Settings(BaseSettings):
 
     # --- WebSocket streaming
     ws_rest_ms: float = Field(200.0, ge=0)             # no view update for this long = the view rests: still frame
-    ws_interactive_scale: float = Field(0.5, gt=0, le=1)  # interactive frames at this fraction of the size
+    ws_interactive_scale: float = Field(1.0, gt=0, le=1)  # interactive frames at this fraction of the size (1: full size)
     ws_interactive_jpeg_quality: int = Field(70, ge=1, le=100)
     ws_interactive_ert: float = Field(0.95, gt=0, le=1)   # early ray termination while the view moves
     ws_max_message_bytes: int = Field(64 * 1024, ge=1)    # largest client message
