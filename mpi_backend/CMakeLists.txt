@@ -53,6 +53,14 @@ add_library(swcore STATIC ${CORE_SOURCES})
 target_include_directories(swcore PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src)
 target_link_libraries(swcore PUBLIC nlohmann_json::nlohmann_json ZLIB::ZLIB PkgConfig::OIIO
   PkgConfig::DEFLATE PkgConfig::SPNG PkgConfig::TURBOJPEG PkgConfig::WEBP)
+# proto/schema/request.json states the request limits once: it is embedded in swcore (protocol/request_schema.cpp
+# reads it) and the server reads the same file. Editing the schema re-runs this configure step.
+set(SW_REQUEST_SCHEMA ${CMAKE_CURRENT_SOURCE_DIR}/../proto/schema/request.json)
+set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS ${SW_REQUEST_SCHEMA})
+file(READ ${SW_REQUEST_SCHEMA} SW_REQUEST_SCHEMA_TEXT)
+configure_file(src/protocol/request_schema_text.h.in ${CMAKE_CURRENT_BINARY_DIR}/generated/protocol/request_schema_text.h
+  @ONLY)
+target_include_directories(swcore PUBLIC ${CMAKE_CURRENT_BINARY_DIR}/generated)
 
 add_executable(swrender src/cmd/swrender.cpp)
 target_link_libraries(swrender PRIVATE swcore CLI11::CLI11)

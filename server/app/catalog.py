@@ -7,17 +7,16 @@
 from __future__ import annotations
 
 import asyncio
-import json
-import re
 import time
 from pathlib import Path
 
+from app import json_depth
 from app.core.settings import Settings
-from app.models import DATASET_NAME_PATTERN, DatasetInfo
+from app.models import DatasetInfo
+from app.request_schema import dataset_name_error
 
 CACHE_S = 1.0                    # a scan is reused this long
 MAX_SIDECAR_BYTES = 1 << 20      # larger .json files are not sidecars
-NAME_RE = re.compile(DATASET_NAME_PATTERN)
 
 
 def read_sidecar(path: Path) -> dict | None:
@@ -25,7 +24,7 @@ def read_sidecar(path: Path) -> dict | None:
     try:
         if path.stat().st_size > MAX_SIDECAR_BYTES:
             return None
-        meta = json.loads(path.read_text())
+        meta = json_depth.loads(path.read_bytes())  # nested too deep is not a sidecar either
     except (OSError, ValueError):
         return None
     if not isinstance(meta, dict) or not {"file", "dims", "dtype"} <= meta.keys():
@@ -65,7 +64,7 @@ class DatasetCatalog:
                 if len(found) >= self.settings.max_datasets_listed:
                     break
                 name = path.stem
-                if name in found or not NAME_RE.match(name) or not path.is_file():
+                if name in found or dataset_name_error(name) is not None or not path.is_file():
                     continue
                 if path.suffix == ".json":
                     meta = read_sidecar(path)

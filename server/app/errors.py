@@ -13,7 +13,8 @@ from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ValidationError
 from starlette.exceptions import HTTPException
 
-from app.models import DATASET_NAME_PATTERN, ErrorDetail
+from app.models import ErrorDetail
+from app.request_schema import DATASET_NAME_PATTERN, dataset_name_error
 
 log = logging.getLogger("shearwater.errors")
 POOL_CODE_STATUS = {"invalid_request": 422, "not_found": 404, "bad_dataset": 422, "internal": 500}  # pool code -> HTTP
@@ -66,7 +67,9 @@ def from_pool_error(error: dict[str, Any], dataset: str | None = None) -> ApiErr
     field = error.get("field")
     message = str(error.get("message", "the pool reported an error"))
     log.info("pool error %s (field %s): %s", code, field, message)
-    if code == "not_found":
+    if code not in POOL_CODE_STATUS or code == "internal":  # an exception's text from inside the pool: log only
+        message = "the pool failed on this request (an internal error; the server log has the details)"
+    elif code == "not_found":
         if field in (None, "dataset") and dataset:
             message = f'unknown data set "{dataset}" (GET /datasets lists them)'
         else:
@@ -169,12 +172,14 @@ def describe(error: dict[str, Any], model: type[BaseModel] | None = None) -> Err
         message = f"{name} must be an integer (got {_show(value)})"
     elif kind in ("bool_type", "bool_parsing"):
         message = f"{name} must be true or false (got {_show(value)})"
+    elif kind in ("string_too_long", "string_too_short"):
+        bound = f"at most {ctx.get('max_length')}" if kind == "string_too_long" else f"at least {ctx.get('min_length')}"
+        message = f"{name} must have {bound} characters (got {len(value) if isinstance(value, str) else _show(value)})"
     elif kind in ("string_type",):
         message = f"{name} must be a string (got {_show(value)})"
     elif kind == "string_pattern_mismatch":
         if ctx.get("pattern") == DATASET_NAME_PATTERN:
-            message = (f"{name} must be a data set name (a letter or digit, then letters, digits, '_', '.', '-'; "
-                       f"at most 128 characters), never a path: got {_show(value)}")
+            message = f"{name} {dataset_name_error(str(value))}"
         else:
             message = f"{name} must match {ctx.get('pattern')} (got {_show(value)})"
     elif kind == "literal_error":

@@ -15,6 +15,7 @@ from app.core.limits import BodyLimitMiddleware
 from app.core.request_metrics import RequestMetricsMiddleware
 from app.core.settings import Settings
 from app.errors import install_handlers
+from app.json_depth import JsonDepthMiddleware
 from app.services import Services
 from app.supervisor import Supervisor, prepare_upload_dir
 
@@ -49,6 +50,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                               "for the viewer at /, data set uploads, health and Prometheus metrics.")
     app.state.services = services
     install_handlers(app)
+    app.add_middleware(JsonDepthMiddleware, services=services)  # inside the body limit: reads bounded bodies only
     app.add_middleware(BodyLimitMiddleware, services=services)
     app.add_middleware(GuardMiddleware, settings=settings)  # inside the metrics: refusals are counted too
     app.add_middleware(RequestMetricsMiddleware, metrics=services.metrics)

@@ -10,21 +10,24 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, PlainValidator, StrictBool, field_validator
 
+from app.request_schema import DATASET_NAME_MAX, DATASET_NAME_PATTERN, PRESET_NAME_MAX, bounds
 from app.transfer_function import InlineTransferFunction, TransferFunctionError, check_inline_tf
 
 METHODS = ("slice", "volume", "sheared", "1d", "2d", "1d-balanced", "2d-balanced", "auto")  # partition methods
 FORMATS = ("png", "jpeg", "webp", "raw", "float")  # image encodings of the pool
 COMPOSITORS = ("automatic", "merge_gatherv", "over_gather", "binary_swap", "column_over_merge", "column_warp_over")
-DATASET_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$"  # proto: a name, never a path
-MAX_SIDE = 8192                                    # proto: width and height limit
+MAX_SIDE = int(bounds("width")["le"])               # proto: width and height limit (the schema's)
 ROTATION_TOLERANCE = 1e-3                          # |R R^T - I| and |det R - 1| allowed
 
 Method = Literal["slice", "volume", "sheared", "1d", "2d", "1d-balanced", "2d-balanced", "auto"]
 ImageFormat = Literal["png", "jpeg", "webp", "raw", "float"]
 Compositing = Literal["automatic", "merge_gatherv", "over_gather", "binary_swap", "column_over_merge", "column_warp_over"]
 
-Angle = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=-1e6, le=1e6, description="degrees")]
-Unit = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0, le=1)]
+# Every range and pattern below is the schema's (app/request_schema.py reads proto/schema/request.json).
+Angle = Annotated[float, Field(strict=True, allow_inf_nan=False, **bounds("view.azimuth"), description="degrees")]
+Unit = Annotated[float, Field(strict=True, allow_inf_nan=False, **bounds("background[]"))]
+GridSide = Annotated[int, Field(strict=True, **bounds("grid[]"))]
+DatasetName = Annotated[str, Field(pattern=DATASET_NAME_PATTERN, max_length=DATASET_NAME_MAX)]
 
 
 class StrictModel(BaseModel):
@@ -36,8 +39,8 @@ class StrictModel(BaseModel):
 def _transfer_function(value: Any) -> str | dict:
     """Preset name (checked against the catalogue by the route) or an inline TF (checked here)."""
     if isinstance(value, str):
-        if not 1 <= len(value) <= 128:
-            raise ValueError("transfer_function must be a preset name of 1..128 characters")
+        if not 1 <= len(value) <= PRESET_NAME_MAX:
+            raise ValueError(f"transfer_function must be a preset name of 1..{PRESET_NAME_MAX} characters")
         return value
     if isinstance(value, dict):
         try:
@@ -62,7 +65,7 @@ class ViewModel(StrictModel):
     roll: Angle = 0.0       # degrees, right-hand about world +z (applied last)
     rotation: list[list[Annotated[float, Field(strict=True, allow_inf_nan=False)]]] | None = Field(
         None, description="world_from_volume rotation, 3x3 row-major, orthonormal with det +1; overrides the angles")
-    zoom: float = Field(1.0, strict=True, allow_inf_nan=False, gt=0, le=1000, description="magnification")
+    zoom: float = Field(1.0, strict=True, allow_inf_nan=False, **bounds("view.zoom"), description="magnification")
 
     @field_validator("rotation")
     @classmethod
@@ -87,8 +90,10 @@ class QualityModel(StrictModel):
     """Speed/exactness trade-offs; ert 1 and min_opacity 0 are exact."""
 
     model_config = ConfigDict(extra="forbid", title="Quality")
-    ert: float = Field(1.0, strict=True, allow_inf_nan=False, gt=0, le=1, description="early ray termination opacity")
-    min_opacity: float = Field(0.0, strict=True, allow_inf_nan=False, ge=0, lt=1, description="skip voxels at or below")
+    ert: float = Field(1.0, strict=True, allow_inf_nan=False, **bounds("quality.ert"),
+                       description="early ray termination opacity")
+    min_opacity: float = Field(0.0, strict=True, allow_inf_nan=False, **bounds("quality.min_opacity"),
+                               description="skip voxels at or below")
     mode: Literal["still", "interactive"] = "still"
 
 
@@ -101,14 +106,14 @@ class RenderRequest(StrictModel):
             "dataset": "cthead", "view": {"azimuth": 30, "elevation": 20}, "width": 256, "height": 256,
             "transfer_function": "ct-bone", "method": "auto", "format": "png"}]},
     )
-    dataset: str = Field(..., pattern=DATASET_NAME_PATTERN, description="data set name (GET /datasets)")
+    dataset: DatasetName = Field(..., description="data set name (GET /datasets)")
     view: ViewModel = Field(default_factory=ViewModel)
-    width: int = Field(512, strict=True, ge=1, le=MAX_SIDE, description="pixels")
-    height: int = Field(512, strict=True, ge=1, le=MAX_SIDE, description="pixels")
+    width: int = Field(512, strict=True, **bounds("width"), description="pixels")
+    height: int = Field(512, strict=True, **bounds("height"), description="pixels")
     transfer_function: TransferFunctionField = Field("linear-grey", description="preset name (GET /presets) or inline")
     shading: StrictBool | None = Field(None, description="null = as the transfer function says")
     method: Method = "auto"
-    grid: list[Annotated[int, Field(strict=True, ge=1)]] | None = Field(
+    grid: list[GridSide] | None = Field(
         None, min_length=2, max_length=2, description="[Pv, Ph] for 2d methods; Pv*Ph = the pool's ranks")
     compositing: Compositing = Field("automatic", description="compositing strategy; automatic = the exact one "
                                      "for the partition; column_warp_over is the paper's order (not exact)")
@@ -116,7 +121,7 @@ class RenderRequest(StrictModel):
     background: list[Unit] | None = Field(
         [0.0, 0.0, 0.0], min_length=3, max_length=3, description="[r, g, b] in [0, 1]; null = transparent")
     format: ImageFormat = "png"
-    jpeg_quality: int = Field(90, strict=True, ge=1, le=100)
+    jpeg_quality: int = Field(90, strict=True, **bounds("jpeg_quality"))
 
     def to_wire(self, request_id: str) -> dict[str, Any]:
         """The pool request header (proto/schema/request.json), every field explicit."""
@@ -137,19 +142,19 @@ class StreamUpdate(StrictModel):
     type: Literal["view"] = "view"
     moving: StrictBool = Field(False, description="true while the user drags: interactive frames until it rests")
     client_seq: int | None = Field(None, strict=True, ge=0, description="echoed in the frame that shows this update")
-    dataset: str | None = Field(None, pattern=DATASET_NAME_PATTERN)
+    dataset: DatasetName | None = None
     view: ViewModel | None = None
-    width: int | None = Field(None, strict=True, ge=1, le=MAX_SIDE)
-    height: int | None = Field(None, strict=True, ge=1, le=MAX_SIDE)
+    width: int | None = Field(None, strict=True, **bounds("width"))
+    height: int | None = Field(None, strict=True, **bounds("height"))
     transfer_function: TransferFunctionField | None = None
     shading: StrictBool | None = None
     method: Method | None = None
-    grid: list[Annotated[int, Field(strict=True, ge=1)]] | None = Field(None, min_length=2, max_length=2)
+    grid: list[GridSide] | None = Field(None, min_length=2, max_length=2)
     compositing: Compositing | None = None
     quality: QualityModel | None = None
     background: list[Unit] | None = Field(None, min_length=3, max_length=3)
     format: Literal["png", "jpeg", "webp"] | None = Field(None, description="still-frame encoding (interactive frames are JPEG)")
-    jpeg_quality: int | None = Field(None, strict=True, ge=1, le=100)
+    jpeg_quality: int | None = Field(None, strict=True, **bounds("jpeg_quality"))
 
 
 # --- Responses

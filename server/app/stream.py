@@ -23,6 +23,7 @@ from typing import Any
 from fastapi import WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
 
+from app import json_depth
 from app.errors import ApiError, validation_error
 from app.models import RenderRequest, StreamUpdate
 from app.presets import preset_for
@@ -84,7 +85,10 @@ class StreamSession:
                                   f"message of {len(text)} bytes is over the limit of {self.settings.ws_max_message_bytes}")
                 continue
             try:
-                data = json.loads(text)
+                data = json_depth.loads(text)  # the nesting limit first: json.loads recurses
+            except json_depth.JsonTooDeep as e:
+                await self._error(422, "invalid_request", e.field, e.message)
+                continue
             except ValueError as e:
                 await self._error(400, "invalid_request", "body", f"message is not valid JSON ({e})")
                 continue

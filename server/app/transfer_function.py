@@ -10,8 +10,9 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-MAX_POINTS = 1024      # opacity and colour points, each
-MAX_LIGHTS = 8         # shading.lights
+from app.request_schema import TF_MAX_LIGHTS as MAX_LIGHTS  # shading.lights (proto/schema/request.json)
+from app.request_schema import TF_MAX_POINTS as MAX_POINTS  # opacity and colour points, each
+from app.request_schema import TF_NAME_MAX
 TOP_KEYS = ("name", "domain", "opacity", "color", "shading")
 SHADING_KEYS = ("enabled", "ambient", "diffuse", "specular", "shininess", "lights")
 LIGHT_KEYS = ("direction", "intensity")
@@ -42,7 +43,7 @@ class InlineTransferFunction(BaseModel):
     """Inline transfer function, as in docs/transfer_functions.md."""
 
     model_config = ConfigDict(extra="forbid", title="InlineTransferFunction")
-    name: str = "custom"
+    name: str = Field("custom", max_length=TF_NAME_MAX)
     domain: Literal["normalized", "absolute"] = "normalized"
     opacity: list[list[float] | dict[str, float]] = Field(
         default_factory=list, max_length=MAX_POINTS, description="[value, alpha] or {value, alpha}")
@@ -166,6 +167,8 @@ def check_inline_tf(tf: Any) -> dict:
     _only_keys(tf, TOP_KEYS, "transfer function")
     if "name" in tf and not isinstance(tf["name"], str):
         raise TransferFunctionError("name must be a string")
+    if len(tf.get("name", "")) > TF_NAME_MAX:
+        raise TransferFunctionError(f"name must have at most {TF_NAME_MAX} characters (got {len(tf['name'])})")
     domain = tf.get("domain", "normalized")
     if domain not in ("normalized", "absolute"):
         raise TransferFunctionError(f'domain must be "normalized" or "absolute", got {domain!r}')

@@ -20,10 +20,10 @@ from typing import Any, BinaryIO, Literal
 
 import numpy as np
 
-from app.models import DATASET_NAME_PATTERN
+from app import json_depth
+from app.request_schema import dataset_name_error
 
 UploadFormat = Literal["raw", "nrrd", "nifti"]
-NAME_RE = re.compile(DATASET_NAME_PATTERN)
 MAX_AXIS = 8192                  # voxels per axis (the pool's max_volume_axis)
 CHUNK = 1 << 20                  # bytes per read while validating
 MAX_SIDECAR_BYTES = 1 << 20      # a JSON sidecar larger than this is refused
@@ -31,6 +31,10 @@ DTYPES = {"uint8": "uint8", "u8": "uint8", "uint16": "uint16", "u16": "uint16", 
           "float32": "float32", "f32": "float32"}  # accepted sidecar names -> numpy name
 SHORT = {"uint8": "u8", "uint16": "u16", "int16": "i16", "float32": "f32"}  # file name part
 SIDECAR_KEYS_KEPT = ("description", "license", "orientation", "axis_order")  # free text kept from a client sidecar
+
+
+NO_FINITE_VALUE = ("the volume has no finite value (every voxel is NaN or infinite): its value range, which the "
+                   "transfer functions are defined over, does not exist")
 
 
 class UploadError(Exception):
@@ -53,17 +57,18 @@ def base_name(name: str | None, filename: str | None) -> str:
     if name:
         if has_path(name):
             raise UploadError("name", f"name must be a plain data set name, not a path: got {name!r}")
-        if not NAME_RE.match(name):
-            raise UploadError("name", "name must start with a letter or digit and use only letters, digits, "
-                                      f"'_', '.', '-' (at most 128 characters): got {name!r}")
+        refusal = dataset_name_error(name)  # the pool's rule, from proto/schema/request.json
+        if refusal is not None:
+            raise UploadError("name", f"name {refusal}")
         return name
     if filename and has_path(filename):
         raise UploadError("file", f"the file name must not contain a path: got {filename!r}")
     stem = (filename or "upload").lower()
     for ext in (".gz", ".nii", ".nrrd", ".nhdr", ".raw", ".json", ".bin", ".u8", ".u16", ".i16", ".f32"):
         stem = stem.removesuffix(ext)
-    stem = re.sub(r"[^a-z0-9_.-]+", "-", stem).strip("-._") or "upload"
-    return stem[:100]
+    stem = re.sub(r"[^a-z0-9_.-]+", "-", stem)
+    stem = re.sub(r"\.{2,}", ".", stem)[:100].strip("-._") or "upload"  # single dots between parts, as names need
+    return stem if dataset_name_error(stem) is None else "upload"
 
 
 def unique_name(base: str, taken: set[str]) -> str:
@@ -168,7 +173,9 @@ def parse_sidecar(raw: bytes, max_voxels: int, max_bytes: int | None = None) -> 
     if len(raw) > MAX_SIDECAR_BYTES:
         raise UploadError("sidecar", f"the sidecar must be at most {MAX_SIDECAR_BYTES} bytes")
     try:
-        meta = json.loads(raw)
+        meta = json_depth.loads(raw)
+    except json_depth.JsonTooDeep as e:
+        raise UploadError("sidecar" + (f".{e.field}" if e.field else ""), f"the sidecar: {e.message}") from None
     except ValueError as e:
         raise UploadError("sidecar", f"the sidecar is not valid JSON: {e}") from None
     if not isinstance(meta, dict):
@@ -242,8 +249,8 @@ def _scan_payload(src: BinaryIO, gz: bool, expected: int, dtype: np.dtype) -> tu
         raise UploadError("file", "the gzip stream is truncated")
     if total < expected:
         raise UploadError("file", f"truncated payload: the dims and dtype call for {expected} bytes, got {total}")
-    if lo > hi:
-        lo = hi = 0.0
+    if lo > hi:  # every value was NaN or infinite (integers always have a range)
+        raise UploadError("file", NO_FINITE_VALUE)
     return lo, hi
 
 
@@ -308,7 +315,9 @@ def write_volume(array_xyz: np.ndarray, spacing: list[float], dest: Path, name: 
     if note:
         derived.append(note)
     finite = array[np.isfinite(array)] if array.dtype.kind == "f" else array
-    lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 0.0)
+    if not finite.size:
+        raise UploadError("file", NO_FINITE_VALUE)
+    lo, hi = float(finite.min()), float(finite.max())
     dtype_name = array.dtype.newbyteorder("=").name
     file_name = f"{name}.{SHORT[dtype_name]}.raw"
     raw = np.asfortranarray(array).tobytes(order="F")  # x fastest, then y, then z

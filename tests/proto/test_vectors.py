@@ -9,16 +9,45 @@ import re
 
 import jsonschema
 import pytest
-from jsonschema import Draft202012Validator
+from jsonschema import Draft202012Validator, validators
 from pydantic import ValidationError
 
+from app import json_depth
 from app.errors import validation_error
 from app.models import RenderRequest
 from app.pool_client import header
+from app.request_schema import SCHEMA
 from tests.conftest import PROTO, FakePool, load_vectors
 
 REQUEST = json.loads((PROTO / "schema" / "request.json").read_text())
 REPLY = json.loads((PROTO / "schema" / "reply.json").read_text())
+
+
+def _depth(value) -> int:
+    if isinstance(value, dict):
+        return 1 + max(map(_depth, value.values()), default=0)
+    if isinstance(value, list):
+        return 1 + max(map(_depth, value), default=0)
+    return 0
+
+
+def _max_depth(validator, limit, instance, schema):
+    """x-max-depth, reported at the top-level field the deep value is under (as both parsers name it)."""
+    if _depth(instance) > limit:
+        deep = [k for k, v in instance.items() if 1 + _depth(v) > limit] if isinstance(instance, dict) else []
+        yield jsonschema.ValidationError(f"nested deeper than {limit} levels", path=deep[:1])
+
+
+def _pattern(validator, pattern, instance, schema):
+    # JSON Schema patterns are ECMAScript's, whose `$` is the end of the string; Python's `$` also matches before
+    # a final newline (jsonschema uses re.search), which would let "cthead\n" through.
+    if isinstance(instance, str) and not re.search(pattern.removesuffix("$") + r"\Z" if pattern.endswith("$") else pattern,
+                                                   instance):
+        yield jsonschema.ValidationError(f"{instance!r} does not match {pattern!r}")
+
+
+# The schema as the pool and the server read it: its own keyword x-max-depth, and ECMAScript's `$`.
+RequestValidator = validators.extend(Draft202012Validator, {"x-max-depth": _max_depth, "pattern": _pattern})
 VECTORS = load_vectors()
 IDS = [v["name"] for v in VECTORS]
 
@@ -33,18 +62,21 @@ SEMANTIC = {
     # passes it; the model requires `dataset` (test_render_model_agrees) and the pool does too.
     "error_missing_dataset": "a render needs a data set: model (required) -> 422, pool -> invalid_request",
 }
-# Error vectors about the header itself: clients of the HTTP API never send v or type; the server writes them.
-HEADER_ONLY = {"error_bad_version": "v", "error_unknown_type": "type"}
+# Error vectors about the header itself: clients of the HTTP API never send v, type or id; the server writes them.
+HEADER_ONLY = {"error_bad_version": "v", "error_unknown_type": "type", "error_long_id": "id"}
 
 
 def schema_field(error: jsonschema.ValidationError) -> str:
     """The dotted field a jsonschema error is about, in the protocol's `field` form."""
-    path = [str(p) for p in error.absolute_path]
+    path = list(error.absolute_path)
     if error.validator == "required":
         path.append(re.match(r"'([^']+)'", error.message).group(1))
     elif error.validator == "additionalProperties":
         path.append(re.search(r"'([^']+)' was unexpected", error.message).group(1))
-    return ".".join(path)
+    text = ""
+    for part in path:  # list items as [i], the way both parsers name them: grid[0]
+        text += f"[{part}]" if isinstance(part, int) else ("." if text else "") + part
+    return text
 
 
 def test_every_vector_is_well_formed():
@@ -54,11 +86,12 @@ def test_every_vector_is_well_formed():
         assert (PROTO / "vectors" / f"{v['name']}.json").exists()
     Draft202012Validator.check_schema(REQUEST)
     Draft202012Validator.check_schema(REPLY)
+    assert SCHEMA == REQUEST  # the server reads the file the tests read
 
 
 @pytest.mark.parametrize("vector", VECTORS, ids=IDS)
 def test_request_against_schema(vector):
-    errors = list(Draft202012Validator(REQUEST).iter_errors(vector["request"]))
+    errors = list(RequestValidator(REQUEST).iter_errors(vector["request"]))
     expect = vector["expect"]
     if expect["ok"]:
         assert errors == [], [e.message for e in errors]
@@ -80,7 +113,7 @@ def test_expectation_against_reply_schema(vector):
 
 def test_schema_valid_error_vectors_are_the_listed_semantic_ones():
     valid_errors = {v["name"] for v in VECTORS
-                    if not v["expect"]["ok"] and Draft202012Validator(REQUEST).is_valid(v["request"])}
+                    if not v["expect"]["ok"] and RequestValidator(REQUEST).is_valid(v["request"])}
     assert valid_errors == set(SEMANTIC)
 
 
@@ -95,6 +128,15 @@ RENDER_VECTORS = [v for v in VECTORS if v["request"].get("type") == "render"]
 def test_render_model_agrees(vector):
     expect = vector["expect"]
     body = render_fields(vector["request"])
+    if vector["name"] in HEADER_ONLY:
+        return  # test_header_fields_are_the_servers
+    try:  # as the server takes a body: the nesting limit on the text (app/json_depth.py), then the model
+        json_depth.check_depth(json.dumps(body))
+    except json_depth.JsonTooDeep as e:
+        assert not expect["ok"], f"a valid vector was refused: {e}"
+        assert e.field == expect["error"]["field"], e.message
+        assert expect["error"]["message_contains"] in e.message, e.message
+        return
     try:
         parsed = RenderRequest.model_validate(body)
     except ValidationError as e:

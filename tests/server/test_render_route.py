@@ -102,7 +102,7 @@ BAD = [  # body, status, field, words in the message
     (with_(width=100000, height=100000), 422, "width", "8192"),
     (with_(width=64.5), 422, "width", "integer"),
     (with_(width=True), 422, "width", "integer"),
-    (with_(view__zoom=0), 422, "view.zoom", "(0, 1000]"),
+    (with_(view__zoom=0), 422, "view.zoom", "[0.001, 1000]"),
     (with_(method="magic"), 422, "method", "slice"),
     (with_(format="gif"), 422, "format", "png"),
     (with_(transfer_function="no-such-preset"), 404, "transfer_function", "ct-bone"),
@@ -181,6 +181,9 @@ def test_pool_errors_map_to_http(client, fake_pool, code, status):
     assert r.status_code == status
     assert r.json()["error"]["field"] == "dataset"
     expected = f'unknown data set "{GOOD["dataset"]}"' if code == "not_found" else f"pool says {code}"  # test_errors
+    if status == 500:  # an internal error's text (a C++ exception's) stays in the log
+        expected = "the pool failed on this request (an internal error"
+        assert "pool says" not in r.text
     assert r.json()["error"]["message"].startswith(expected)
     assert client.post("/render", json=GOOD).status_code == 200
 

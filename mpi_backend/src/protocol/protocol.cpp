@@ -2,9 +2,9 @@
 #include "protocol/protocol.h"
 
 #include "composite/compositor.h"
+#include "protocol/request_schema.h"
 
 #include <cmath>
-#include <regex>
 #include <set>
 
 namespace sw {
@@ -14,7 +14,7 @@ namespace {
 using nlohmann::json;
 
 [[noreturn]] void invalid(const std::string& field, const std::string& message) {
-  throw ProtocolError("invalid_request", field, field + ": " + message);
+  throw ProtocolError("invalid_request", field, field.empty() ? message : field + ": " + message);
 }
 
 // Rejects keys of `obj` outside `allowed`, naming the first one.
@@ -28,30 +28,35 @@ void only_keys(const json& obj, const std::set<std::string>& allowed, const std:
     }
 }
 
-// A finite number in [lo, hi] (or (lo, hi] when lo_open).
-double number(const json& obj, const char* key, const std::string& field, double fallback, double lo, double hi,
-              bool lo_open = false, bool hi_open = false) {
+// An integer JSON number as a double: a uint64 beyond the long long range stays large (never wraps into a range).
+double integer_value(const json& x) {
+  return x.is_number_unsigned() ? static_cast<double>(x.get<unsigned long long>()) : static_cast<double>(x.get<long long>());
+}
+
+// A finite number in the schema's range for `field` (its dotted path, which is also its schema path).
+double number(const json& obj, const char* key, const std::string& field, double fallback) {
   if (!obj.contains(key) || obj[key].is_null()) return fallback;
   const json& x = obj[key];
   if (!x.is_number()) invalid(field, "must be a finite number (got " + x.dump() + ")");
   double v = x.get<double>();
   if (!std::isfinite(v)) invalid(field, "must be a finite number");
-  bool below = lo_open ? v <= lo : v < lo, above = hi_open ? v >= hi : v > hi;
-  if (below || above) {
+  const SchemaRange range = schema_range(field);
+  if (!range.contains(v)) {
     std::ostringstream s;
-    s << "must be in " << (lo_open ? "(" : "[") << lo << ", " << hi << (hi_open ? ")" : "]") << " (got " << v << ")";
+    s << "must be in " << range.text() << " (got " << v << ")";
     invalid(field, s.str());
   }
   return v;
 }
 
-int integer(const json& obj, const char* key, const std::string& field, int fallback, int lo, int hi) {
+// An integer in the schema's range for `field`.
+int integer(const json& obj, const char* key, const std::string& field, int fallback) {
   if (!obj.contains(key) || obj[key].is_null()) return fallback;
   const json& x = obj[key];
-  if (!x.is_number_integer()) invalid(field, "must be an integer in [" + std::to_string(lo) + ", " + std::to_string(hi) + "]");
-  long long v = x.get<long long>();
-  if (v < lo || v > hi)
-    invalid(field, "must be in [" + std::to_string(lo) + ", " + std::to_string(hi) + "] (got " + std::to_string(v) + ")");
+  const SchemaRange range = schema_range(field);
+  if (!x.is_number_integer()) invalid(field, "must be an integer in " + range.text());
+  double v = integer_value(x);
+  if (!range.contains(v)) invalid(field, "must be in " + range.text() + " (got " + x.dump() + ")");
   return static_cast<int>(v);
 }
 
@@ -71,10 +76,10 @@ const json& object_field(const json& obj, const char* key, const std::string& fi
 void parse_view(const json& j, Request& r) {
   const json& v = object_field(j, "view", "view");
   only_keys(v, {"azimuth", "elevation", "roll", "rotation", "zoom"}, "view");
-  r.view.azimuth = number(v, "azimuth", "view.azimuth", 0, -1e6, 1e6);
-  r.view.elevation = number(v, "elevation", "view.elevation", 0, -1e6, 1e6);
-  r.view.roll = number(v, "roll", "view.roll", 0, -1e6, 1e6);
-  r.view.zoom = number(v, "zoom", "view.zoom", 1, 0, 1000, /*lo_open=*/true);
+  r.view.azimuth = number(v, "azimuth", "view.azimuth", 0);
+  r.view.elevation = number(v, "elevation", "view.elevation", 0);
+  r.view.roll = number(v, "roll", "view.roll", 0);
+  r.view.zoom = number(v, "zoom", "view.zoom", 1);
   if (v.contains("rotation") && !v["rotation"].is_null()) {
     const json& m = v["rotation"];
     if (!m.is_array() || m.size() != 3) invalid("view.rotation", "must be a 3x3 array of numbers (row-major)");
@@ -89,8 +94,8 @@ void parse_view(const json& j, Request& r) {
     }
     r.view.rotation = rot;
   }
-  r.view.width = integer(j, "width", "width", 256, 1, 8192);
-  r.view.height = integer(j, "height", "height", 256, 1, 8192);
+  r.view.width = integer(j, "width", "width", 256);
+  r.view.height = integer(j, "height", "height", 256);
   try {
     validate_view(r.view);
   } catch (const std::invalid_argument& e) {
@@ -104,9 +109,7 @@ void parse_render(const json& j, Request& r, int ranks) {
                 "grid", "compositing", "quality", "background", "format", "jpeg_quality"},
             "");
   r.dataset = string_field(j, "dataset", "dataset");
-  static const std::regex name_re("^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$");
-  if (!std::regex_match(r.dataset, name_re) || r.dataset.find("..") != std::string::npos)
-    invalid("dataset", "must be a data set name (letters, digits, '_', '-', '.'; no path), got '" + r.dataset + "'");
+  if (std::string refusal = dataset_name_error(r.dataset); !refusal.empty()) invalid("dataset", refusal);
   if (r.type == RequestType::load) return;
   parse_view(j, r);
 
@@ -116,6 +119,9 @@ void parse_render(const json& j, Request& r, int ranks) {
     r.tf_label = "linear-grey";
   } else if (j["transfer_function"].is_string()) {
     r.tf_label = j["transfer_function"].get<std::string>();
+    const std::size_t max = request_limits().preset_name_max;
+    if (r.tf_label.empty() || r.tf_label.size() > max)
+      invalid("transfer_function", "must be a preset name of 1.." + std::to_string(max) + " characters");
     try {
       r.tf = preset(r.tf_label);
     } catch (const TransferFunctionError& e) {
@@ -123,6 +129,11 @@ void parse_render(const json& j, Request& r, int ranks) {
     }
   } else if (j["transfer_function"].is_object()) {
     r.tf_label = "inline";
+    const json& tf = j["transfer_function"];
+    const std::size_t name_max = schema_max_size("transfer_function.name");
+    if (tf.contains("name") && tf["name"].is_string() && tf["name"].get_ref<const std::string&>().size() > name_max)
+      invalid("transfer_function", "name must have at most " + std::to_string(name_max) + " characters (got " +
+                                       std::to_string(tf["name"].get_ref<const std::string&>().size()) + ")");
     try {
       r.tf = transfer_function_from_json(j["transfer_function"]);
     } catch (const std::exception& e) {
@@ -150,9 +161,11 @@ void parse_render(const json& j, Request& r, int ranks) {
   }
   if (j.contains("grid") && !j["grid"].is_null()) {
     const json& g = j["grid"];
-    if (!g.is_array() || g.size() != 2 || !g[0].is_number_integer() || !g[1].is_number_integer() ||
-        g[0].get<long long>() < 1 || g[1].get<long long>() < 1)
-      invalid("grid", "must be [Pv, Ph] with positive integers");
+    const SchemaRange side = schema_range("grid[]");
+    if (!g.is_array() || g.size() != 2) invalid("grid", "must be [Pv, Ph] with integers in " + side.text());
+    for (int i = 0; i < 2; ++i)  // an element is named as the server names it: grid[0]
+      if (!g[i].is_number_integer() || !side.contains(integer_value(g[i])))
+        invalid("grid[" + std::to_string(i) + "]", "must be an integer in " + side.text() + " (got " + g[i].dump() + ")");
     long long pv = g[0].get<long long>(), ph = g[1].get<long long>();
     if (pv * ph != ranks)
       invalid("grid", "Pv x Ph = " + std::to_string(pv * ph) + " must equal the pool's " + std::to_string(ranks) +
@@ -174,8 +187,8 @@ void parse_render(const json& j, Request& r, int ranks) {
   // Quality.
   const json& q = object_field(j, "quality", "quality");
   only_keys(q, {"ert", "min_opacity", "mode"}, "quality");
-  r.ert = static_cast<float>(number(q, "ert", "quality.ert", 1.0, 0, 1, /*lo_open=*/true));
-  r.min_opacity = static_cast<float>(number(q, "min_opacity", "quality.min_opacity", 0.0, 0, 1, false, /*hi_open=*/true));
+  r.ert = static_cast<float>(number(q, "ert", "quality.ert", 1.0));
+  r.min_opacity = static_cast<float>(number(q, "min_opacity", "quality.min_opacity", 0.0));
   if (q.contains("mode") && !q["mode"].is_null()) {
     std::string mode = q["mode"].is_string() ? q["mode"].get<std::string>() : "";
     if (mode != "still" && mode != "interactive") invalid("quality.mode", "must be 'still' or 'interactive'");
@@ -184,11 +197,12 @@ void parse_render(const json& j, Request& r, int ranks) {
 
   if (j.contains("background") && !j["background"].is_null()) {
     const json& b = j["background"];
-    if (!b.is_array() || b.size() != 3) invalid("background", "must be [r, g, b] with each in [0, 1], or null");
+    const SchemaRange channel = schema_range("background[]");
+    if (!b.is_array() || b.size() != 3) invalid("background", "must be [r, g, b] with each in " + channel.text() + ", or null");
     double c[3];
     for (int n = 0; n < 3; ++n) {
-      if (!b[n].is_number() || !std::isfinite(b[n].get<double>()) || b[n].get<double>() < 0 || b[n].get<double>() > 1)
-        invalid("background", "must be [r, g, b] with each in [0, 1], or null");
+      if (!b[n].is_number() || !std::isfinite(b[n].get<double>()) || !channel.contains(b[n].get<double>()))
+        invalid("background", "must be [r, g, b] with each in " + channel.text() + ", or null");
       c[n] = b[n].get<double>();
     }
     r.background = Vec3{c[0], c[1], c[2]};
@@ -205,7 +219,25 @@ void parse_render(const json& j, Request& r, int ranks) {
   else if (fmt == "raw") r.format = ImageFormat::raw_rgba8;
   else if (fmt == "float") r.format = ImageFormat::raw_float;
   else invalid("format", "unknown format '" + fmt + "' (one of png, jpeg, webp, raw, float)");
-  r.jpeg_quality = integer(j, "jpeg_quality", "jpeg_quality", 90, 1, 100);
+  r.jpeg_quality = integer(j, "jpeg_quality", "jpeg_quality", 90);
+}
+
+json parse_header_json(const std::string& header) {
+  // The nesting limit is checked while parsing, before a deep value is built (or torn down recursively). The
+  // error names the top-level field the deep value is under, as the server's check does.
+  const int max_depth = request_limits().max_depth;
+  std::string top_key;  // the top-level key being parsed
+  json::parser_callback_t limit = [&](int depth, json::parse_event_t event, json& parsed) {
+    if (event == json::parse_event_t::key && depth == 1) top_key = parsed.get<std::string>();
+    if ((event == json::parse_event_t::object_start || event == json::parse_event_t::array_start) &&
+        depth + 1 > max_depth)  // `depth` counts the containers around the one that starts
+      invalid(top_key, "nested deeper than " + std::to_string(max_depth) +
+                           " levels (the protocol's limit on JSON nesting)");
+    return true;
+  };
+  json j = json::parse(header, limit, /*allow_exceptions=*/false);
+  if (j.is_discarded()) invalid("", "the request header is not valid JSON");
+  return j;
 }
 
 }  // namespace
@@ -236,7 +268,11 @@ const char* format_wire_name(ImageFormat f) {
 Request parse_request(const json& j, int ranks) {
   if (!j.is_object()) invalid("", "the request header must be a JSON object");
   Request r;
-  if (j.contains("id")) r.id = j["id"];
+  if (j.contains("id")) {
+    if (j["id"].is_string() && j["id"].get_ref<const std::string&>().size() > request_limits().id_max)
+      invalid("id", "must be at most " + std::to_string(request_limits().id_max) + " characters");
+    r.id = j["id"];
+  }
   if (!j.contains("v") || !j["v"].is_number_integer() || j["v"].get<long long>() != 1)
     invalid("v", "protocol version must be 1");
   if (!j.contains("type") || !j["type"].is_string()) invalid("type", "is required: one of render, ping, status, load, shutdown");
@@ -252,14 +288,19 @@ Request parse_request(const json& j, int ranks) {
 }
 
 Request parse_request(const std::string& header, int ranks) {
-  json j = json::parse(header, nullptr, /*allow_exceptions=*/false);
-  if (j.is_discarded()) invalid("", "the request header is not valid JSON");
-  return parse_request(j, ranks);
+  return parse_request(parse_header_json(header), ranks);
 }
 
 json request_id_of(const std::string& header) {
-  json j = json::parse(header, nullptr, false);
-  if (j.is_object() && j.contains("id")) return j["id"];
+  json j;
+  try {
+    j = parse_header_json(header);
+  } catch (const ProtocolError&) {  // too deep: no id is echoed
+    return nullptr;
+  }
+  if (j.is_object() && j.contains("id") &&
+      !(j["id"].is_string() && j["id"].get_ref<const std::string&>().size() > request_limits().id_max))
+    return j["id"];
   return nullptr;
 }
 

@@ -7,6 +7,7 @@
 #include <fstream>
 
 #include "protocol/dataset_catalog.h"
+#include "protocol/request_schema.h"
 #include "test_paths.h"
 
 namespace sw {
@@ -64,6 +65,48 @@ TEST(Protocol, MalformedJsonIsAnInvalidRequest) {
   } catch (const ProtocolError& e) {
     EXPECT_EQ(e.code, "invalid_request");
     EXPECT_NE(std::string(e.what()).find("JSON"), std::string::npos);
+  }
+}
+
+TEST(Protocol, NestingDeeperThanTheLimitIsRefusedWhileParsing) {
+  // 100000 levels: refused by the parse callback before a deep value exists (no recursion, no crash).
+  const int limit = request_limits().max_depth;
+  for (int depth : {limit + 1, 100000}) {
+    std::string header = "{\"v\": 1, \"type\": \"render\", \"dataset\": \"cthead\", \"transfer_function\": " +
+                         std::string(depth - 1, '[') + std::string(depth - 1, ']') + "}";
+    try {
+      parse_request(header, kRanks);
+      FAIL() << "accepted nesting " << depth;
+    } catch (const ProtocolError& e) {
+      EXPECT_EQ(e.code, "invalid_request");
+      EXPECT_EQ(e.field, "transfer_function");
+      EXPECT_NE(std::string(e.what()).find("deeper than " + std::to_string(limit)), std::string::npos) << e.what();
+    }
+    EXPECT_EQ(request_id_of(header), json(nullptr));
+  }
+  // At the limit the nesting itself is fine (the value is then refused for what it is, not for its depth).
+  std::string at_limit = "{\"v\": 1, \"type\": \"ping\", \"id\": " + std::string(limit - 1, '[') +
+                         std::string(limit - 1, ']') + "}";
+  EXPECT_NO_THROW(parse_request(at_limit, kRanks));
+}
+
+TEST(Protocol, HugeIntegersNeverWrapIntoARange) {
+  for (const char* width : {"18446744073709551615", "9223372036854775808", "-9223372036854775808"}) {
+    std::string header = std::string("{\"v\": 1, \"type\": \"render\", \"dataset\": \"cthead\", \"width\": ") + width + "}";
+    try {
+      parse_request(header, kRanks);
+      FAIL() << "accepted width " << width;
+    } catch (const ProtocolError& e) {
+      EXPECT_EQ(e.field, "width") << e.what();
+    }
+  }
+  std::string grid = "{\"v\": 1, \"type\": \"render\", \"dataset\": \"cthead\", \"method\": \"2d\", "
+                     "\"grid\": [4294967296, 4294967296]}";  // the product would overflow 64 bits
+  try {
+    parse_request(grid, kRanks);
+    FAIL() << "accepted the grid";
+  } catch (const ProtocolError& e) {
+    EXPECT_EQ(e.field, "grid[0]") << e.what();
   }
 }
 

@@ -15,8 +15,8 @@ from app.api.deps import CatalogDep, LoaderDep, MetricsDep, PoolDep, ProgressDep
 from app.core.limits import SCOPE_PROGRESS
 from app.errors import ApiError, unavailable
 from app.histogram import DEFAULT_BINS, MAX_BINS, histograms
-from app.models import (DATASET_NAME_PATTERN, DatasetList, ErrorResponse, HistogramResponse, LoadResponse,
-                        UploadResponse)
+from app.models import DatasetList, ErrorResponse, HistogramResponse, LoadResponse, UploadResponse
+from app.request_schema import dataset_name_error
 from app.uploads import UploadError, base_name, detect_format, store_nifti, store_nrrd, store_raw, unique_name
 
 router = APIRouter(tags=["datasets"])
@@ -116,7 +116,7 @@ async def upload_dataset(
 
 async def _known(name: str, catalog: CatalogDep) -> None:
     """404 naming `name` unless it is a data set of the catalog."""
-    if not re.match(DATASET_NAME_PATTERN, name) or await catalog.find(name) is None:
+    if dataset_name_error(name) is not None or await catalog.find(name) is None:
         raise ApiError(404, "not_found", f'unknown data set "{name}" (GET /datasets lists them)', field="name")
 
 
