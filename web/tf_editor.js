@@ -56,6 +56,7 @@ export class TfEditor {
     this.opacity = [];             // [[v, alpha]] sorted by v
     this.color = [];               // [[v, r, g, b]] sorted by v
     this.shading = { enabled: false };
+    this.gradientOpacity = null;   // [[g, factor]] (issue 12's gradient opacity), not edited here
     this.base = "custom";          // the preset this TF started from
     this.histogram = null;         // heights in [0, 1] per bin (log counts over their maximum)
     this.valueRange = null;        // the data set's [min, max]: normalized 0 and 1
@@ -82,7 +83,8 @@ export class TfEditor {
     this.opacity = (tf.opacity || []).map((p) => (Array.isArray(p) ? [p[0], p[1]] : [p.value, p.alpha]));
     this.color = (tf.color || []).map((p) => rgbPoint(Array.isArray(p) ? p
       : [p.value, ...(p.rgb || [p.grey, p.grey, p.grey])]));
-    this.shading = tf.shading ? JSON.parse(JSON.stringify(tf.shading)) : { enabled: false };
+    this.shading = tf.shading ? structuredClone(tf.shading) : { enabled: false };
+    this.gradientOpacity = tf.gradient_opacity ? structuredClone(tf.gradient_opacity) : null;  // kept as it came
     this.base = base || tf.name || "custom";
     this.selected = null;
     this.syncStopControls();
@@ -96,6 +98,7 @@ export class TfEditor {
       opacity: this.opacity.map(([v, a]) => [round(v), round(a)]),
       color: this.color.map((p) => p.map(round)),
       shading: this.shading,
+      ...(this.gradientOpacity ? { gradient_opacity: this.gradientOpacity } : {}),
     };
   }
 
