@@ -97,7 +97,7 @@ void composite_binary_swap(CompositeContext& ctx) {
       active = false;
     } else {
       comm.recv(b.recv, order[d + 1], kTagFold);
-      box = unite(box, blend_all(img, b.recv, Blend::under, b.row));
+      box = unite(box, blend_all(img, b.recv, depth_blend(ctx, Blend::under), b.row));
     }
   }
   int r0 = 0, r1 = full.y1;  // rows this rank is responsible for
@@ -116,7 +116,7 @@ void composite_binary_swap(CompositeContext& ctx) {
       comm.sendrecv(b.send.data(), b.send.size(), survivor(partner), kTagSwap + round, b.recv, survivor(partner),
                     kTagSwap + round);
       box = intersect(box, keep);
-      box = unite(box, blend_all(img, b.recv, partner < q ? Blend::over : Blend::under, b.row));
+      box = unite(box, blend_all(img, b.recv, depth_blend(ctx, partner < q ? Blend::over : Blend::under), b.row));
       r0 = keep.y0;
       r1 = keep.y1;
     }
@@ -141,7 +141,7 @@ void composite_binary_swap(CompositeContext& ctx) {
   auto t1 = std::chrono::steady_clock::now();
   ctx.composite_ms += std::chrono::duration<double, std::milli>(t1 - t0).count();
   clear_final(ctx.image, ctx.width, ctx.height);
-  warp_intermediate(img, *ctx.f, WarpOwnership{}, ctx.image);
+  warp_intermediate(warp_source(ctx, img), *ctx.f, WarpOwnership{}, ctx.image);
   ctx.warp_ms += ms_since(t1);
 }
 

@@ -62,7 +62,7 @@ void composite_column_over_merge(CompositeContext& ctx) {
     clear_window(b.inter, all, mine.channels);
     for (int x : slabs) {
       if (x == me) {
-        blend_piece(b.inter, view_of(mine, nonzero_rect(mine, window_rect(mine))), Blend::under, b.row);
+        blend_piece(b.inter, view_of(mine, nonzero_rect(mine, window_rect(mine))), depth_blend(ctx, Blend::under), b.row);
         continue;
       }
       comm.recv(b.recv, x, kTagColumn);
@@ -70,7 +70,7 @@ void composite_column_over_merge(CompositeContext& ctx) {
       while (at < b.recv.size()) {
         PieceView v;
         at += read_piece(b.recv.data() + at, b.recv.size() - at, &v);
-        blend_piece(b.inter, v, Blend::under, b.row);
+        blend_piece(b.inter, v, depth_blend(ctx, Blend::under), b.row);
       }
     }
     src = &b.inter;

@@ -19,6 +19,10 @@
 //                      not commute with `over`): offered to measure the paper's error (Pv = 1: exact)
 //   automatic          picks by the partition's compositing kind
 // Ranks whose partial image is empty send nothing; P = 1 communicates nothing.
+// Projection blend modes (ctx.projection) merge the partial images by max
+// (mip, minip: exact) or by sum (average: exact up to float regrouping) wherever
+// `composite` uses `over`, and classify the merged image before its warp; every
+// strategy but column_warp_over (which warps before it merges) supports them.
 #pragma once
 
 #include <cstdint>
@@ -27,6 +31,7 @@
 
 #include "comm/communicator.h"
 #include "partition/partition.h"
+#include "render/blend.h"
 #include "render/image.h"
 #include "render/intermediate_image.h"
 #include "view/factorization.h"
@@ -42,6 +47,7 @@ struct CompositeBuffers {
   std::vector<int> ranks;              // ranks in depth order
   std::vector<size_t> offsets;         // start of each rank's block in recv
   IntermediateImage inter;             // a full-size or column intermediate image
+  IntermediateImage classified;        // projection modes: the colours of the image about to be warped
   std::vector<uint8_t> spans;          // this rank's warped float spans before their 8-bit conversion
   Image partial_final;                 // this rank's warped pixels before cropping (all zero between frames)
 };
@@ -57,6 +63,8 @@ struct CompositeContext {
   bool want_rgba8 = false;                      // the reply is 8-bit (image_io encodes_from_rgba8): merge
                                                 // strategies may assemble `rgba8` instead of `image`
   const Vec3* background = nullptr;             // with want_rgba8: composited under each pixel first
+  Projection projection;                        // a projection blend mode (render/blend.h): the partial images
+                                                // merge by max or sum and are classified before the warp
   // Outputs.
   Image image;                                  // final image on rank 0 (premultiplied RGBA); others untouched
   std::vector<uint8_t> rgba8;                   // or, when rgba8_ready, the final image on rank 0 as straight

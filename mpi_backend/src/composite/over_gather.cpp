@@ -57,12 +57,13 @@ void composite_over_gather(CompositeContext& ctx) {
   Rect all;  // union of the pieces
   for (int r = 0; r < P; ++r) each_piece(r, [&](const PieceView& v) { all = unite(all, v.rect); });
   clear_window(b.inter, all, mine.channels);
-  for (int r : order) each_piece(r, [&](const PieceView& v) { blend_piece(b.inter, v, Blend::under, b.row); });
+  const Blend behind = depth_blend(ctx, Blend::under);
+  for (int r : order) each_piece(r, [&](const PieceView& v) { blend_piece(b.inter, v, behind, b.row); });
   auto t1 = std::chrono::steady_clock::now();
   ctx.composite_ms += std::chrono::duration<double, std::milli>(t1 - t0).count();
 
   clear_final(ctx.image, ctx.width, ctx.height);
-  if (!all.empty()) warp_intermediate(b.inter, *ctx.f, WarpOwnership{}, ctx.image);
+  if (!all.empty()) warp_intermediate(warp_source(ctx, b.inter), *ctx.f, WarpOwnership{}, ctx.image);
   ctx.warp_ms += std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t1).count();
 }
 

@@ -70,6 +70,10 @@ void blend_rows(IntermediateImage& acc, const PieceView& p, Blend mode, std::vec
       std::memcpy(d, s, size_t(w) * C * sizeof(float));
       continue;
     }
+    if (mode == Blend::max || mode == Blend::add) {
+      for (int e = 0; e < w * C; ++e) d[e] = mode == Blend::add ? d[e] + s[e] : std::max(d[e], s[e]);
+      continue;
+    }
     for (int x = 0; x < w; ++x, s += C, d += C) {
       if (mode == Blend::under) {
         const float t = 1.0f - d[C - 1];  // transparency of what is in front
@@ -227,6 +231,20 @@ Rect final_rect(const ViewFactorization& f, Rect window, int W, int H) {
   return r.empty() ? Rect{} : r;
 }
 
+Blend depth_blend(const CompositeContext& ctx, Blend mode) {
+  switch (ctx.projection.mode) {
+    case BlendMode::composite: return mode;
+    case BlendMode::average: return mode == Blend::copy ? mode : Blend::add;
+    default: return mode == Blend::copy ? mode : Blend::max;
+  }
+}
+
+const IntermediateImage& warp_source(CompositeContext& ctx, const IntermediateImage& src) {
+  if (!is_projection(ctx.projection.mode)) return src;
+  classify_projection(ctx.projection, src, &ctx.buffers.classified);
+  return ctx.buffers.classified;
+}
+
 WarpOwnership module_ownership(const Partition& p, const Module& m) {
   return WarpOwnership{p.cut_axis == CutAxis::u ? 0 : 1, m.final_lo, m.final_hi};
 }
@@ -311,6 +329,7 @@ void merge_rgba8_spans(CompositeContext& ctx) {
 void merge_final_pixels(CompositeContext& ctx, const IntermediateImage* src, const WarpOwnership& own) {
   const int me = ctx.comm->rank();
   CompositeBuffers& b = ctx.buffers;
+  if (src && src->width > 0 && src->height > 0) src = &warp_source(ctx, *src);
   b.send.clear();
   if (ctx.want_rgba8) {
     // Every rank warps its pixels into spans and converts them to 8 bits itself:

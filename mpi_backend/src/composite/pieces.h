@@ -60,7 +60,15 @@ enum class Blend {
   under,  // I <- I + (1 - I_alpha) P   (the piece lies behind)
   over,   // I <- P + (1 - P_alpha) I   (the piece lies in front)
   copy,   // I <- P
+  max,    // I <- max(I, P) channel by channel (mip, minip: render/blend.h)
+  add,    // I <- I + P                       (average: sums and weights)
 };
+// How a piece in front (over) or behind (under) joins the image under ctx's blend
+// mode: `mode` itself for composite, the projection's merge (order-free) otherwise.
+Blend depth_blend(const CompositeContext& ctx, Blend mode);
+// The image the warp takes for `src`: src itself for composite, else its colours
+// (classify_projection into ctx.buffers.classified).
+const IntermediateImage& warp_source(CompositeContext& ctx, const IntermediateImage& src);
 // Combines p into acc (p's rectangle must lie inside acc's window); `row` is scratch.
 void blend_piece(IntermediateImage& acc, const PieceView& p, Blend mode, std::vector<float>& row);
 // Adds an RGBA piece into the final image (exact for pixels that were zero).

@@ -83,6 +83,11 @@ void CompositeStrategy::operator()(CompositeContext& ctx) const {
   if (!supports(ctx.partition->compositing))
     throw std::invalid_argument("composite: strategy " + name + " cannot combine a " + ctx.partition->method +
                                 " partition (" + compositing_name(ctx.partition->compositing) + ")");
+  // A projection classifies its merged value before the warp; column_warp_over warps first.
+  if (is_projection(ctx.projection.mode) && run == composite_column_warp_over)
+    throw std::invalid_argument("composite: strategy " + name + " warps each slab before the merge, which only blend "
+                                "composite allows (blend " + blend_mode_name(ctx.projection.mode) +
+                                ": use column_over_merge)");
   ctx.bytes_sent = 0;
   ctx.warp_ms = 0;
   ctx.composite_ms = 0;

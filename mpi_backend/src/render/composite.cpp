@@ -22,6 +22,8 @@
 #include <cmath>
 #include <cstring>
 #include <cstdlib>
+#include <stdexcept>
+#include <string>
 #include <type_traits>
 #include <vector>
 
@@ -152,6 +154,9 @@ struct VoxelFetch<VoxelShaded, C> {
   }
 };
 
+// How a sample joins its pixel: the over operator (composite) or a projection's merge (blend.h).
+enum class SampleOp { over, max, add };
+
 // A span [begin, end) of local pixels or scratch slots.
 struct Span {
   int begin, end;
@@ -257,7 +262,7 @@ void clear_line(FetchedLine* line) {
 //     S = fu*fv*A[i-1] + (1-fu)*fv*A[i] + fu*(1-fv)*B[i-1] + (1-fu)*(1-fv)*B[i],
 // and over, I <- I + (1 - I_alpha) S, on those n pixels only. Returns the
 // pixels (bit l: pixel x + l) whose alpha reached the threshold: now opaque.
-template <int C>
+template <int C, SampleOp Op>
 struct BlockCompositor {
   using PB = PixelBlock<C>;
   using pi = typename PB::pi;
@@ -270,8 +275,11 @@ struct BlockCompositor {
     const v16f bl = load_vec<v16f>(b), br = load_vec<v16f>(b + C);
     const v16f sample = w_al * al + w_ar * ar + w_bl * bl + w_br * br;
     const v16f acc = load_vec<v16f>(px);
-    const v16f over = acc + (1.0f - PB::splat_alpha(acc)) * sample;  // over: I += (1 - I_alpha) S
-    const v16f result = (PB::pixel_of_lane() < n) ? over : acc;
+    v16f blended;
+    if constexpr (Op == SampleOp::over) blended = acc + (1.0f - PB::splat_alpha(acc)) * sample;  // I += (1 - I_alpha) S
+    else if constexpr (Op == SampleOp::max) blended = acc < sample ? sample : acc;               // I = max(I, S)
+    else blended = acc + sample;                                                                  // I += S
+    const v16f result = (PB::pixel_of_lane() < n) ? blended : acc;
     store_vec(px, result);
     const pi in = PB::iota() < n;
     composited += in & (PB::alphas(sample) > 0.0f);
@@ -283,11 +291,11 @@ struct BlockCompositor {
 // stretch of open pixels, a block at a time. The pixels turning opaque are
 // gathered in registers (a word and the next) and cleared from the row's open
 // bits as the stretch moves on: no store-to-load chain from block to block.
-template <int C>
+template <int C, SampleOp Op>
 void composite_span(float* row, uint64_t* open, int width, const float* a, const float* b, int x0, int e,
-                    BlockCompositor<C>& blk_out, uint64_t* skipped) {
+                    BlockCompositor<C, Op>& blk_out, uint64_t* skipped) {
   constexpr int P = PixelBlock<C>::P;
-  BlockCompositor<C> blk = blk_out;  // weights and counters in registers
+  BlockCompositor<C, Op> blk = blk_out;  // weights and counters in registers
   int visited = 0;                   // open pixels composited
   int x = x0;
   while (true) {
@@ -330,7 +338,7 @@ void composite_span(float* row, uint64_t* open, int width, const float* a, const
   blk_out = blk;
 }
 
-template <class Voxel, int C>
+template <class Voxel, int C, SampleOp Op>
 void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, const FrameTables& tables, float ert,
                     int k_begin, int k_end, IntermediateImage& img, CompositeStats* stats) {
   constexpr int P = PixelBlock<C>::P;
@@ -358,7 +366,7 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
     if (l.pixels.size() < rle.max_line_runs) l.pixels.resize(rle.max_line_runs);
   }
 
-  BlockCompositor<C> blk{};
+  BlockCompositor<C, Op> blk{};
   blk.ert = ert;
   k_begin = std::max(k_begin, rle.k_begin);
   k_end = std::min(k_end, rle.k_end);
@@ -417,7 +425,7 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
               else if (sb < eb && sb->begin <= s1) s1 = std::max(s1, (sb++)->end);
               else break;
             }
-            composite_span<C>(row, open, width, a->slots, b->slots, s0, s1, blk, &skipped);
+            composite_span<C, Op>(row, open, width, a->slots, b->slots, s0, s1, blk, &skipped);
           }
         }
       }
@@ -442,16 +450,31 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
 
 template <class Voxel>
 void composite_slices(const RleVolume<Voxel>& rle, const ViewFactorization& f, const FrameTables& tables,
-                      float ert_threshold, int k_begin, int k_end, IntermediateImage& image, CompositeStats* stats) {
-  if (image.channels == 2)
-    composite_impl<Voxel, 2>(rle, f, tables, ert_threshold, k_begin, k_end, image, stats);
-  else
-    composite_impl<Voxel, 4>(rle, f, tables, ert_threshold, k_begin, k_end, image, stats);
+                      float ert_threshold, int k_begin, int k_end, IntermediateImage& image, CompositeStats* stats,
+                      BlendMode mode) {
+  if (mode == BlendMode::composite) {
+    if (image.channels == 2)
+      composite_impl<Voxel, 2, SampleOp::over>(rle, f, tables, ert_threshold, k_begin, k_end, image, stats);
+    else
+      composite_impl<Voxel, 4, SampleOp::over>(rle, f, tables, ert_threshold, k_begin, k_end, image, stats);
+    return;
+  }
+  // Projections: unshaded class records, two floats per pixel (blend.h).
+  if constexpr (std::is_same_v<Voxel, VoxelUnshaded>) {
+    if (image.channels != 2) throw std::invalid_argument("composite_slices: a projection image has 2 channels");
+    if (mode == BlendMode::average)
+      composite_impl<Voxel, 2, SampleOp::add>(rle, f, tables, ert_threshold, k_begin, k_end, image, stats);
+    else
+      composite_impl<Voxel, 2, SampleOp::max>(rle, f, tables, ert_threshold, k_begin, k_end, image, stats);
+  } else {
+    throw std::invalid_argument(std::string("composite_slices: blend ") + blend_mode_name(mode) +
+                                " projects unshaded class records");
+  }
 }
 
 template void composite_slices(const RleVolume<VoxelUnshaded>&, const ViewFactorization&, const FrameTables&, float,
-                               int, int, IntermediateImage&, CompositeStats*);
+                               int, int, IntermediateImage&, CompositeStats*, BlendMode);
 template void composite_slices(const RleVolume<VoxelShaded>&, const ViewFactorization&, const FrameTables&, float,
-                               int, int, IntermediateImage&, CompositeStats*);
+                               int, int, IntermediateImage&, CompositeStats*, BlendMode);
 
 }  // namespace sw

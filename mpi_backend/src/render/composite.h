@@ -14,6 +14,7 @@
 
 #include <cstdint>
 
+#include "render/blend.h"
 #include "render/classification.h"
 #include "render/intermediate_image.h"
 #include "render/rle.h"
@@ -28,14 +29,19 @@ struct CompositeStats {
 
 // Composites the slices k in [k_begin, k_end) of `rle` (in front-to-back
 // order) into `image`, writing only inside the image's window. `image`
-// must be reset with channels 2 for grey or 4 for colour.
+// must be reset with channels 2 for grey or 4 for colour. A projection mode
+// (blend.h) takes unshaded records, projection tables and 2 channels, and
+// merges each sample S into its pixel I by I = max(I, S) (mip, minip) or
+// I += S (average) instead of `over`; a pixel is skipped once its second
+// float reaches ert_threshold (blend_ert()).
 template <class Voxel>
 void composite_slices(const RleVolume<Voxel>& rle, const ViewFactorization& f, const FrameTables& tables,
-                      float ert_threshold, int k_begin, int k_end, IntermediateImage& image, CompositeStats* stats);
+                      float ert_threshold, int k_begin, int k_end, IntermediateImage& image, CompositeStats* stats,
+                      BlendMode mode = BlendMode::composite);
 
 extern template void composite_slices(const RleVolume<VoxelUnshaded>&, const ViewFactorization&, const FrameTables&,
-                                      float, int, int, IntermediateImage&, CompositeStats*);
+                                      float, int, int, IntermediateImage&, CompositeStats*, BlendMode);
 extern template void composite_slices(const RleVolume<VoxelShaded>&, const ViewFactorization&, const FrameTables&,
-                                      float, int, int, IntermediateImage&, CompositeStats*);
+                                      float, int, int, IntermediateImage&, CompositeStats*, BlendMode);
 
 }  // namespace sw

@@ -21,6 +21,11 @@ double ms_since(std::chrono::steady_clock::time_point t0) {
 
 bool contains_range(Range outer, Range inner) { return inner.empty() || (outer.lo <= inner.lo && inner.hi <= outer.hi); }
 
+// Channels of a partial image: a projection's two floats, else grey or colour.
+int module_channels(const ClassificationTable& table, const ModuleRenderOptions& o) {
+  return is_projection(o.blend) || table.grey ? 2 : 4;
+}
+
 // Marked opaque: what the serial loop's open bits encode (composite.cpp).
 inline bool opaque(float alpha, float ert) { return alpha > 0.0f && alpha >= ert; }
 
@@ -55,7 +60,7 @@ size_t ModuleRenderer::rle_bytes() const {
 bool ModuleRenderer::covers(const ViewFactorization& f, const Partition& part, const Module& m,
                             uint64_t table_version, const ModuleRenderOptions& o) const {
   if (key_.axis_k != f.axis_k || key_.cut != part.cut_axis || key_.table_version != table_version ||
-      key_.min_opacity != o.min_opacity || key_.shaded != o.shading)
+      key_.min_opacity != o.min_opacity || key_.shaded != o.shading || key_.blend != o.blend)
     return false;
   if (!contains_range(key_.slices, m.slices)) return false;
   for (int k = m.slices.lo; k < m.slices.hi; ++k)
@@ -75,6 +80,7 @@ void ModuleRenderer::encode(const ViewFactorization& f, const Partition& part, c
   key.table_version = table_version;
   key.min_opacity = o.min_opacity;
   key.shaded = o.shading;
+  key.blend = o.blend;
   key.lines.resize(m.slices.size());
   Range j_span{INT_MAX, INT_MIN};  // lines j stored (cut v)
   for (int k = m.slices.lo; k < m.slices.hi; ++k) {
@@ -84,12 +90,14 @@ void ModuleRenderer::encode(const ViewFactorization& f, const Partition& part, c
     if (!r.empty()) j_span = Range{std::min(j_span.lo, r.lo), std::max(j_span.hi, r.hi)};
   }
 
+  const VoxelVisibility visible = blend_visibility(o.blend, table.alpha, o.min_opacity);
   EncodeInput in;
   in.classes = voxels.classes;
   in.normals = voxels.normals;
   in.dims = voxels.dims;
-  in.alpha = &table.alpha;
-  in.min_opacity = o.min_opacity;
+  in.alpha = &visible.alpha;
+  in.min_opacity = visible.min_opacity;
+  in.keep_footprint = visible.keep_footprint;
   in.axis_k = f.axis_k;
   in.k_begin = m.slices.lo;
   in.k_end = m.slices.hi;
@@ -115,9 +123,11 @@ void ModuleRenderer::encode(const ViewFactorization& f, const Partition& part, c
   }
   // Lines the cached encoding holds identically (same axis, cut, classification and
   // line range) are copied from it: after a repartition only the lines that entered
-  // the module are read and encoded.
+  // the module are read and encoded. Not with keep_footprint: a line's runs then
+  // depend on its neighbour lines, which a module's storage may have gained since.
   const bool comparable = key_.axis_k == key.axis_k && key_.cut == key.cut && key_.table_version == table_version &&
-                          key_.min_opacity == o.min_opacity && key_.shaded == o.shading;
+                          key_.min_opacity == o.min_opacity && key_.shaded == o.shading && key_.blend == o.blend &&
+                          !visible.keep_footprint;
   const Key& old = key_;
   auto same = [&old, &key, cut_u](int j, int k) {
     if (!old.slices.contains(k)) return false;
@@ -147,9 +157,10 @@ void ModuleRenderer::composite(const RleVolume<Voxel>& rle, const ViewFactorizat
                                const Module& m, const FrameTables& frame, const ModuleRenderOptions& o,
                                IntermediateImage& out, ModuleRenderStats* st) {
   CompositeStats cs;
+  const float ert = blend_ert(o.blend, o.ert_threshold, frame.transparent_class);
   if (part.compositing != Compositing::over) {
     // Strips and slabs: every window pixel takes every slice of the module.
-    composite_slices(rle, f, frame, o.ert_threshold, m.slices.lo, m.slices.hi, out, &cs);
+    composite_slices(rle, f, frame, ert, m.slices.lo, m.slices.hi, out, &cs, o.blend);
   } else {
     // Volume blocks: slice k's sample at pixel p (along the cut axis) is this
     // block's when its lower tap l = p - o(k) - 1 lies in the owned lines (the
@@ -160,7 +171,6 @@ void ModuleRenderer::composite(const RleVolume<Voxel>& rle, const ViewFactorizat
     const int C = out.channels;
     const Range win_cut = cut_u ? Range{out.u0, out.u0 + out.width} : Range{out.v0, out.v0 + out.height};
     const Range win_other = cut_u ? Range{out.v0, out.v0 + out.height} : Range{out.u0, out.u0 + out.width};
-    const float ert = o.ert_threshold;
     for (int n = 0; n < f.nk; ++n) {
       const int k = f.slice_at(n);  // front to back
       const Range own = m.owned_at(k);
@@ -180,7 +190,7 @@ void ModuleRenderer::composite(const RleVolume<Voxel>& rle, const ViewFactorizat
           const float* p = out.row(y) + size_t(x) * C;
           saved_.insert(saved_.end(), p, p + C);
         });
-      composite_slices(rle, f, frame, ert, k, k + 1, out, &cs);
+      composite_slices(rle, f, frame, ert, k, k + 1, out, &cs, o.blend);
       size_t at = 0;  // read position in saved_
       for (Range side : {left, right})
         for_pixels(out, cut_u, side, across, [&](int x, int y) {
@@ -206,9 +216,9 @@ void render_module_from(const AnyRle& whole, const ViewFactorization& f, const P
   const Module& m = part.modules.at(rank);
   ModuleRenderStats local;
   if (m.empty || m.region_u.empty() || m.region_v.empty()) {
-    out.reset(0, 0, 0, 0, table.grey ? 2 : 4);  // no voxels, no pixels: no work
+    out.reset(0, 0, 0, 0, module_channels(table, options));  // no voxels, no pixels: no work
   } else {
-    out.reset(m.region_u.lo, m.region_v.lo, m.region_u.size(), m.region_v.size(), table.grey ? 2 : 4);
+    out.reset(m.region_u.lo, m.region_v.lo, m.region_u.size(), m.region_v.size(), module_channels(table, options));
     auto t0 = std::chrono::steady_clock::now();
     CompositeStats cs;
     std::visit([&](const auto& rle) {
@@ -217,7 +227,8 @@ void render_module_from(const AnyRle& whole, const ViewFactorization& f, const P
         throw std::invalid_argument("render_module_from: no encoding");
       } else {
         if (rle.axis_k != f.axis_k) throw std::invalid_argument("render_module_from: encoding of another axis");
-        composite_slices(rle, f, frame, options.ert_threshold, m.slices.lo, m.slices.hi, out, &cs);
+        composite_slices(rle, f, frame, blend_ert(options.blend, options.ert_threshold, frame.transparent_class),
+                         m.slices.lo, m.slices.hi, out, &cs, options.blend);
         local.rle_bytes = rle.bytes();
         local.stored_voxels = rle.stored_voxels;
       }
@@ -241,7 +252,7 @@ void ModuleRenderer::render(const ViewFactorization& f, const Partition& part, i
   if (options.shading && !voxels.line_source && !voxels.normals)
     throw std::invalid_argument("render_module: shading needs normals");
   const Module& m = part.modules[rank];
-  const int C = table.grey ? 2 : 4;  // channels
+  const int C = module_channels(table, options);
   ModuleRenderStats local;
   if (m.empty || m.region_u.empty() || m.region_v.empty()) {
     out.reset(0, 0, 0, 0, C);  // no voxels, no pixels: no work

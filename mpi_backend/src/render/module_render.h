@@ -34,6 +34,7 @@
 #include <vector>
 
 #include "partition/partition.h"
+#include "render/blend.h"
 #include "render/classification.h"
 #include "render/intermediate_image.h"
 #include "render/rle.h"
@@ -55,6 +56,8 @@ struct ModuleRenderOptions {
   float min_opacity = 0.0f;            // opacity at or below this is transparent; 0 = exact
   bool shading = false;                // gradient shading (the classification table must be built shaded)
   int halo_margin = 0;                 // extra voxel lines encoded on each side of `needed` (cache reuse)
+  BlendMode blend = BlendMode::composite;  // projection modes (blend.h): unshaded, 2 channels, their own
+                                           // encoding, projection FrameTables; blend_ert() replaces ert_threshold
 };
 
 // Per-frame work and time of one module.
@@ -83,7 +86,7 @@ void render_module_from(const AnyRle& whole, const ViewFactorization& f, const P
 class ModuleRenderer {
  public:
   // Renders module `rank` of `part` for view factorization f into `out`
-  // (reset to the module's window, 2 channels for a grey table, else 4).
+  // (reset to the module's window, 2 channels for a grey table or a projection, else 4).
   // `table_version` identifies the classification table: change it whenever
   // the table (transfer function, shading) changes so the cache re-encodes.
   void render(const ViewFactorization& f, const Partition& part, int rank, const ModuleVoxels& voxels,
@@ -106,6 +109,7 @@ class ModuleRenderer {
     uint64_t table_version = 0;        // classification it was built with
     float min_opacity = -1;            // transparency threshold it was built with
     bool shaded = false;               // VoxelShaded records
+    BlendMode blend = BlendMode::composite;  // which voxels it keeps (blend_visibility)
   };
   bool covers(const ViewFactorization& f, const Partition& part, const Module& m, uint64_t table_version,
               const ModuleRenderOptions& o) const;

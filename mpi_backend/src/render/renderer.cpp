@@ -36,11 +36,13 @@ class RendererImpl {
   struct CachedRle {
     uint64_t version = ~0ull;              // table_version it was built for
     float min_opacity = -1;                // transparency threshold it was built with
+    BlendMode blend = BlendMode::composite;  // which voxels it keeps (blend_visibility)
     std::variant<std::monostate, RleVolume<VoxelUnshaded>, RleVolume<VoxelShaded>> rle;
   };
   CachedRle rle_cache[3];
   FrameTables frame;                       // per-view tables (buffers reused)
   IntermediateImage inter;                 // intermediate image (buffers reused)
+  IntermediateImage classified;            // projection modes: the intermediate image's colours
 
   void ensure_classified(bool shaded, RenderStats* st) {
     auto t0 = std::chrono::steady_clock::now();
@@ -59,20 +61,24 @@ class RendererImpl {
   }
 
   template <class Voxel>
-  const RleVolume<Voxel>& ensure_encoded(int axis, float min_opacity, RenderStats* st) {
+  const RleVolume<Voxel>& ensure_encoded(int axis, float min_opacity, BlendMode blend, RenderStats* st) {
     CachedRle& c = rle_cache[axis];
-    if (c.version != table_version || c.min_opacity != min_opacity || !std::holds_alternative<RleVolume<Voxel>>(c.rle)) {
+    if (c.version != table_version || c.min_opacity != min_opacity || c.blend != blend ||
+        !std::holds_alternative<RleVolume<Voxel>>(c.rle)) {
       auto t0 = std::chrono::steady_clock::now();
+      const VoxelVisibility visible = blend_visibility(blend, table.alpha, min_opacity);
       EncodeInput in;
       in.classes = classes.data();
       in.normals = normals.empty() ? nullptr : normals.data();
       in.dims = volume->dims;
-      in.alpha = &table.alpha;
-      in.min_opacity = min_opacity;
+      in.alpha = &visible.alpha;
+      in.min_opacity = visible.min_opacity;
+      in.keep_footprint = visible.keep_footprint;
       in.axis_k = axis;
       c.rle = encode_rle<Voxel>(in);
       c.version = table_version;
       c.min_opacity = min_opacity;
+      c.blend = blend;
       st->encode_ms = ms_since(t0);
     }
     return std::get<RleVolume<Voxel>>(c.rle);
@@ -81,7 +87,7 @@ class RendererImpl {
   Image render(const View& view, const RenderOptions& opt, RenderStats* st) {
     validate_view(view);
     const Volume& vol = *volume;
-    const bool shaded = opt.shading.value_or(tf.shading.enabled);
+    const bool shaded = !is_projection(opt.blend) && opt.shading.value_or(tf.shading.enabled);
     ensure_classified(shaded, st);
     const ViewFactorization f = factorize(image_from_voxel(view, vol.dims, vol.spacing), vol.dims, vol.spacing);
     st->principal_axis = f.axis_k;
@@ -89,22 +95,26 @@ class RendererImpl {
     st->inter_height = f.inter_height;
 
     auto t0 = std::chrono::steady_clock::now();
-    build_frame_tables(table, f.sample_length, view.world_from_volume_rotation(), &frame);
-    inter.reset(0, 0, f.inter_width, f.inter_height, table.grey ? 2 : 4);
+    const bool projection = is_projection(opt.blend);
+    if (projection) build_projection_tables(opt.blend, int(table.alpha.size()), &frame);
+    else build_frame_tables(table, f.sample_length, view.world_from_volume_rotation(), &frame);
+    inter.reset(0, 0, f.inter_width, f.inter_height, projection || table.grey ? 2 : 4);
+    const float ert = blend_ert(opt.blend, opt.ert_threshold, int(table.alpha.size()));
     CompositeStats cs;
     if (shaded)
-      composite_slices(ensure_encoded<VoxelShaded>(f.axis_k, opt.min_opacity, st), f, frame, opt.ert_threshold, 0,
-                       f.nk, inter, &cs);
+      composite_slices(ensure_encoded<VoxelShaded>(f.axis_k, opt.min_opacity, opt.blend, st), f, frame, ert, 0, f.nk,
+                       inter, &cs);
     else
-      composite_slices(ensure_encoded<VoxelUnshaded>(f.axis_k, opt.min_opacity, st), f, frame, opt.ert_threshold, 0,
-                       f.nk, inter, &cs);
+      composite_slices(ensure_encoded<VoxelUnshaded>(f.axis_k, opt.min_opacity, opt.blend, st), f, frame, ert, 0,
+                       f.nk, inter, &cs, opt.blend);
+    if (projection) classify_projection(Projection{opt.blend, &table, opt.min_opacity}, inter, &classified);
     st->composite_ms = ms_since(t0) - st->encode_ms;
     st->voxels_composited = cs.voxels_composited;
     st->pixels_skipped_opaque = cs.opaque_skipped;
 
     t0 = std::chrono::steady_clock::now();
     Image out(view.width, view.height);
-    warp_intermediate(inter, f, WarpOwnership{}, out);
+    warp_intermediate(projection ? classified : inter, f, WarpOwnership{}, out);
     if (opt.background) composite_over_background(out, *opt.background);
     st->warp_ms = ms_since(t0);
     return out;

@@ -11,6 +11,7 @@
 #include <memory>
 #include <optional>
 
+#include "render/blend.h"
 #include "render/image.h"
 #include "render/transfer_function.h"
 #include "render/volume.h"
@@ -24,6 +25,7 @@ struct RenderOptions {
   float min_opacity = 0.0f;              // voxels below this (uncorrected) opacity count as transparent; 0 = exact
   std::optional<bool> shading;           // override the transfer function's shading switch
   std::optional<Vec3> background;        // composite over this colour (opaque result); none = transparent
+  BlendMode blend = BlendMode::composite; // how samples along a ray combine (blend.h); projections are unshaded
 };
 
 // Per-stage wall times in milliseconds and work counters of one render.

@@ -52,23 +52,38 @@ RleVolume<Voxel> encode_rle(const EncodeInput& in, const ReuseLines<Voxel>& reus
     return lo > hi || visible_before[hi + 1] > visible_before[lo];
   };
 
+  // The voxels of line (j, k): from the dense array, or from a module's storage.
+  auto line_at = [&](int j, int k) {
+    if (in.line_source) return in.line_source(j, k);
+    LineData line;
+    size_t base = j * sj + k * sk;  // voxel (0, j, k)
+    line.cls = in.classes + base;
+    line.nrm = in.normals ? in.normals + base : nullptr;
+    line.stride = static_cast<ptrdiff_t>(si);
+    line.i_begin = 0;
+    line.i_end = r.ni;
+    return line;
+  };
+  // keep_footprint: keep[i - i0] marks the voxels of the line within one of a visible
+  // voxel of lines j-1, j, j+1 (those the source holds).
+  std::vector<uint8_t> keep;
+  auto mark_footprints = [&](const LineData& line, int j, int k, int i0, int i1) {
+    keep.assign(size_t(i1 - i0), 0);
+    for (int jj = std::max(j - 1, 0); jj <= std::min(j + 1, r.nj - 1); ++jj) {
+      const LineData l = jj == j ? line : line_at(jj, k);
+      const int a = std::max({i0 - 1, l.i_begin, 0}), b = std::min({i1 + 1, l.i_end, r.ni});
+      for (int i = a; i < b; ++i)
+        if (alpha[l.cls[i * l.stride]] > min_opacity)
+          for (int t = std::max(i - 1, i0); t <= std::min(i + 1, i1 - 1); ++t) keep[t - i0] = 1;
+    }
+  };
+
   size_t lines = size_t(r.k_end - r.k_begin) * (r.j_end - r.j_begin);
   r.line_runs.reserve(lines + 1);
   for (int k = r.k_begin; k < r.k_end; ++k) {
     for (int j = r.j_begin; j < r.j_end; ++j) {
       r.line_runs.push_back(static_cast<uint32_t>(r.runs.size()));
-      // The line's voxels: from the dense array, or from a module's storage.
-      LineData line;
-      if (in.line_source) {
-        line = in.line_source(j, k);
-      } else {
-        size_t base = j * sj + k * sk;  // voxel (0, j, k)
-        line.cls = in.classes + base;
-        line.nrm = in.normals ? in.normals + base : nullptr;
-        line.stride = static_cast<ptrdiff_t>(si);
-        line.i_begin = 0;
-        line.i_end = r.ni;
-      }
+      LineData line = line_at(j, k);
       int i0 = std::max(line.i_begin, 0), i1 = std::min(line.i_end, r.ni);
       if (in.line_range) {
         int a = 0, b = r.ni;
@@ -91,6 +106,14 @@ RleVolume<Voxel> encode_rle(const EncodeInput& in, const ReuseLines<Voxel>& reus
         continue;
       }
       const ptrdiff_t st = line.stride;
+      if (in.keep_footprint) {
+        mark_footprints(line, j, k, i0, i1);
+        line.segments = nullptr;  // a segment's class range says nothing of its neighbours
+      }
+      // Transparent voxel i: by its class, or outside every visible footprint.
+      auto hidden = [&](int i) {
+        return in.keep_footprint ? keep[i - i0] == 0 : alpha[line.cls[i * st]] <= min_opacity;
+      };
       int i = i0;
       while (i < i1) {
         // Skip a transparent run: whole segments by their class range, then voxel by voxel.
@@ -100,19 +123,19 @@ RleVolume<Voxel> encode_rle(const EncodeInput& in, const ReuseLines<Voxel>& reus
             continue;
           }
           const int stop = line.segments ? std::min(i1, ((i >> kSegmentShift) + 1) << kSegmentShift) : i1;
-          while (i < stop && alpha[line.cls[i * st]] <= min_opacity) ++i;
+          while (i < stop && hidden(i)) ++i;
           if (i < stop) break;
         }
         if (i >= i1) break;
         Run run{i, i, static_cast<uint32_t>(r.voxels.size())};
         while (i < i1) {
           const uint16_t c = line.cls[i * st];
-          if (alpha[c] <= min_opacity) {
+          if (hidden(i)) {
             // A short transparent gap stays inside the run as the table's
             // transparent class (it fetches as zero and blends nothing): a
             // run boundary costs the compositor more than a few zero samples.
             int gap_end = i;
-            while (gap_end < i1 && gap_end - i < kRunGapMerge && alpha[line.cls[gap_end * st]] <= min_opacity) ++gap_end;
+            while (gap_end < i1 && gap_end - i < kRunGapMerge && hidden(gap_end)) ++gap_end;
             if (gap_end >= i1 || gap_end - i >= kRunGapMerge) break;
             for (; i < gap_end; ++i) r.voxels.push_back(make_voxel<Voxel>(transparent_cls, kNoNormal));
             continue;

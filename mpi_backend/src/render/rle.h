@@ -96,6 +96,8 @@ struct EncodeInput {
   int k_begin = 0, k_end = -1;             // slice range to encode (-1: all)
   LineRange line_range;                    // optional per-line i range
   LineSource line_source;                  // optional: voxels come from here instead of classes/normals
+  bool keep_footprint = false;             // also keep a transparent voxel when one of its 3x3 in-slice
+                                           // neighbours (a bilinear footprint) is visible (blend.h: mip, minip)
 };
 
 // Lines the caller knows to be encoded already, identically, in a previous
