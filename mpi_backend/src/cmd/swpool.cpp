@@ -2,12 +2,30 @@
 #include <CLI/CLI.hpp>
 
 #include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <optional>
+#include <stdexcept>
 
 #include "comm/mpi_comm.h"
 #include "engine/engine.h"
 #include "pool/pool_loop.h"
 #include "pool/zmq_request_source.h"
 #include "pool/futex_wake_signal.h"
+
+namespace {
+
+// The keys of --curve, from the environment mpirun forwarded (-x); a missing or malformed key is fatal.
+sw::CurveKeys curve_keys_from_environment() {
+  auto key = [](const char* name) {
+    const char* v = std::getenv(name);
+    if (!v || std::strlen(v) != 40) throw std::runtime_error(std::string("--curve needs ") + name + " (a 40-character Z85 key)");
+    return std::string(v);
+  };
+  return {key("SHEARWATER_POOL_SECRET_KEY"), key("SHEARWATER_CLIENT_PUBLIC_KEY")};
+}
+
+}  // namespace
 
 int main(int argc, char** argv) {
   sw::MpiSession mpi(&argc, &argv);
@@ -40,6 +58,11 @@ int main(int argc, char** argv) {
                  "(lower latency in an orbit, CPU the server and client may need)")
       ->check(CLI::Range(0, 100000))
       ->capture_default_str();
+  bool curve = false;
+  app.add_flag("--curve", curve,
+               "CURVE-encrypt the tcp:// endpoint: rank 0's secret key and the one client public key it admits "
+               "come from the environment (SHEARWATER_POOL_SECRET_KEY, SHEARWATER_CLIENT_PUBLIC_KEY; Z85), "
+               "never the command line, which other users see");
   CLI11_PARSE(app, argc, argv);
   settings.catalog.dirs = dirs;
   settings.residency = sw::residency_from_name(residency);
@@ -53,7 +76,8 @@ int main(int argc, char** argv) {
     opt.idle.wake = wake.get();
     std::unique_ptr<sw::ZmqRequestSource> clients;  // rank 0's client socket
     if (comm->rank() == 0) {
-      clients = std::make_unique<sw::ZmqRequestSource>(zmq_context, endpoint);
+      clients = std::make_unique<sw::ZmqRequestSource>(zmq_context, endpoint, comm->size(),
+                                                       curve ? std::optional(curve_keys_from_environment()) : std::nullopt);
       std::fprintf(stderr, "swpool: %d ranks serving on %s\n", comm->size(), endpoint.c_str());
     }
     sw::serve_requests(*comm, [&engine](const sw::Request& r) { return engine.handle(r); }, clients.get(), opt);

@@ -6,6 +6,19 @@
 
 namespace sw {
 
+std::optional<nlohmann::json> immediate_reply(const std::string& header, int ranks) {
+  Request r;
+  try {
+    r = parse_request(header, ranks);
+  } catch (const ProtocolError&) {
+    return std::nullopt;  // the serve loop answers it with the error
+  }
+  if (r.type != RequestType::ping) return std::nullopt;
+  nlohmann::json h = ok_reply(r.id, r.type);
+  h["ranks"] = ranks;
+  return h;
+}
+
 namespace {
 
 // Rank 0: blocks until a request the whole pool must handle and returns its
@@ -14,14 +27,12 @@ std::string next_pool_request(Communicator& comm, RequestSource& source, const P
   while (true) {
     std::string header;  // the request as received
     source.receive(header, from);
+    if (std::optional<nlohmann::json> h = immediate_reply(header, comm.size())) {
+      source.reply(from, *h, {});
+      continue;
+    }
     try {
       Request r = parse_request(header, comm.size());
-      if (r.type == RequestType::ping) {
-        nlohmann::json h = ok_reply(r.id, r.type);
-        h["ranks"] = comm.size();
-        source.reply(from, h, {});
-        continue;
-      }
       if (opt.catalog && (r.type == RequestType::render || r.type == RequestType::load)) opt.catalog->resolve(r.dataset);
       return header;
     } catch (const ProtocolError& e) {

@@ -6,6 +6,7 @@
 #pragma once
 
 #include <functional>
+#include <optional>
 
 #include "comm/communicator.h"
 #include "engine/engine.h"
@@ -21,6 +22,12 @@ struct PoolOptions {
   const DatasetCatalog* catalog = nullptr;  // rank 0 answers unknown data sets itself (null: no check)
   IdleWait idle;                            // how ranks wait for the next request (comm/idle_wait.h)
 };
+
+// The reply rank 0 gives at once, without the other ranks, to a request that
+// needs no engine: a ping. Null for anything else. The serve loop uses it, and
+// so does swpool's client-socket thread, which answers pings while the engine
+// works on a long render (the server's heartbeat, /health).
+std::optional<nlohmann::json> immediate_reply(const std::string& header, int ranks);
 
 // Serves requests until a shutdown request, which is handled, answered and
 // ends the loop on every rank. Every rank calls it; `source` is used on rank 0

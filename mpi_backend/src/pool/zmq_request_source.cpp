@@ -1,37 +1,151 @@
-// zmq_request_source.cpp: requests and replies over a ZeroMQ ROUTER socket.
+// zmq_request_source.cpp: requests and replies over a ZeroMQ ROUTER socket served by its own thread.
 #include "pool/zmq_request_source.h"
 
+#include <atomic>
+#include <cstdio>
 #include <zmq_addon.hpp>
+
+#include "pool/pool_loop.h"
 
 namespace sw {
 
-ZmqRequestSource::ZmqRequestSource(zmq::context_t& context, const std::string& endpoint)
-    : socket_(context, zmq::socket_type::router) {
-  socket_.set(zmq::sockopt::linger, 0);  // a reply to a client that left must not hold up exit
-  socket_.bind(endpoint);
+namespace {
+
+std::atomic<int> pair_count{0};  // distinct inproc names when a process makes more than one source
+
+// A message of the PAIR made of one empty frame: the main thread is done (after its last reply).
+bool is_stop(const std::vector<zmq::message_t>& frames) { return frames.size() == 1 && frames[0].size() == 0; }
+
+// Where the routing envelope ends: the index of the empty delimiter frame, or frames.size().
+size_t delimiter(const std::vector<zmq::message_t>& frames) {
+  size_t d = 0;
+  while (d < frames.size() && frames[d].size() != 0) ++d;
+  return d;
 }
 
-void ZmqRequestSource::receive(std::string& header, Envelope& from) {
-  while (true) {
-    std::vector<zmq::message_t> frames;
-    if (!zmq::recv_multipart(socket_, std::back_inserter(frames))) continue;
-    size_t delim = 0;  // index of the empty frame ending the routing envelope
-    while (delim < frames.size() && frames[delim].size() != 0) ++delim;
-    if (delim + 1 >= frames.size()) continue;  // not our framing (no delimiter or no header): drop
-    from.routing.clear();
-    for (size_t n = 0; n <= delim; ++n) from.routing.push_back(frames[n].to_string());
-    header = frames[delim + 1].to_string();
-    return;
+void send_all(zmq::socket_t& socket, std::vector<zmq::message_t>& frames) {
+  for (size_t n = 0; n < frames.size(); ++n)
+    socket.send(frames[n], n + 1 < frames.size() ? zmq::send_flags::sndmore : zmq::send_flags::none);
+}
+
+}  // namespace
+
+ZmqRequestSource::ZmqRequestSource(zmq::context_t& context, const std::string& endpoint, int ranks,
+                                   const std::optional<CurveKeys>& curve)
+    : context_(context), ranks_(ranks), curve_(curve), router_(context, zmq::socket_type::router),
+      thread_end_(context, zmq::socket_type::pair), main_end_(context, zmq::socket_type::pair) {
+  router_.set(zmq::sockopt::linger, 0);  // a reply to a client that left must not hold up exit
+  if (curve_) {
+    if (!zmq_has("curve")) throw std::runtime_error("this libzmq has no CURVE support (needed for --curve)");
+    // ZAP requests go to inproc://zeromq.zap.01 of the same context; the handler must be bound first.
+    zap_ = zmq::socket_t(context, zmq::socket_type::rep);
+    zap_.set(zmq::sockopt::linger, 0);
+    zap_.bind("inproc://zeromq.zap.01");
+    router_.set(zmq::sockopt::curve_server, true);
+    router_.set(zmq::sockopt::curve_secretkey, curve_->server_secret);
+    router_.set(zmq::sockopt::zap_domain, "shearwater");
   }
+  router_.bind(endpoint);
+  const std::string pair = "inproc://swpool-requests-" + std::to_string(pair_count++);
+  thread_end_.bind(pair);
+  main_end_.connect(pair);
+  thread_ = std::thread([this] { run(); });
+}
+
+ZmqRequestSource::~ZmqRequestSource() {
+  try {
+    main_end_.send(zmq::message_t(), zmq::send_flags::none);  // after every reply: PAIR keeps the order
+  } catch (const zmq::error_t&) {
+  }
+  if (thread_.joinable()) thread_.join();
+}
+
+void ZmqRequestSource::run() {
+  std::vector<zmq::pollitem_t> items = {{router_.handle(), 0, ZMQ_POLLIN, 0},
+                                        {thread_end_.handle(), 0, ZMQ_POLLIN, 0}};
+  if (curve_) items.push_back({zap_.handle(), 0, ZMQ_POLLIN, 0});
+  try {
+    while (true) {
+      zmq::poll(items.data(), items.size(), std::chrono::milliseconds(-1));
+      if (items[1].revents & ZMQ_POLLIN) {  // a reply from the main thread, or its stop
+        std::vector<zmq::message_t> frames;
+        (void)zmq::recv_multipart(thread_end_, std::back_inserter(frames));
+        if (is_stop(frames)) return;
+        send_all(router_, frames);
+      }
+      if (items[0].revents & ZMQ_POLLIN) {  // a client's request
+        std::vector<zmq::message_t> frames;
+        if (!zmq::recv_multipart(router_, std::back_inserter(frames), zmq::recv_flags::dontwait)) continue;
+        const size_t d = delimiter(frames);
+        if (std::string refusal = framing_error(frames.size(), d); !refusal.empty()) {  // answered, never dropped
+          const std::string header = d + 1 < frames.size() ? frames[d + 1].to_string() : std::string();
+          frames.resize(d < frames.size() ? d + 1 : 1);  // the envelope (without a delimiter: the identity)
+          frames.emplace_back(error_reply(request_id_of(header), ProtocolError("invalid_request", "", refusal)).dump());
+          send_all(router_, frames);
+          continue;
+        }
+        if (std::optional<nlohmann::json> h = immediate_reply(frames[d + 1].to_string(), ranks_)) {
+          frames.resize(d + 1);  // the envelope, then the answer
+          frames.emplace_back(h->dump());
+          send_all(router_, frames);
+          continue;
+        }
+        send_all(thread_end_, frames);
+      }
+      if (curve_ && (items[2].revents & ZMQ_POLLIN)) answer_zap();
+    }
+  } catch (const zmq::error_t& e) {
+    std::fprintf(stderr, "swpool: client socket thread stopped: %s\n", e.what());
+  }
+}
+
+// ZAP (ZeroMQ RFC 27): [version, request id, domain, address, identity, mechanism, client key] in,
+// [version, request id, status code, status text, user id, metadata] out.
+void ZmqRequestSource::answer_zap() {
+  std::vector<zmq::message_t> req;
+  if (!zmq::recv_multipart(zap_, std::back_inserter(req), zmq::recv_flags::dontwait)) return;
+  bool admit = false;
+  if (req.size() >= 7 && req[5].to_string() == "CURVE" && req[6].size() == 32) {
+    char z85[41] = {};
+    zmq_z85_encode(z85, static_cast<const uint8_t*>(req[6].data()), 32);
+    admit = curve_->client_public == z85;
+  }
+  std::vector<zmq::message_t> rep;
+  rep.emplace_back(std::string("1.0"));
+  rep.emplace_back(req.size() > 1 ? req[1].to_string() : std::string());
+  rep.emplace_back(std::string(admit ? "200" : "400"));
+  rep.emplace_back(std::string(admit ? "OK" : "unknown client key"));
+  rep.emplace_back(std::string());
+  rep.emplace_back(std::string());
+  if (!admit) std::fprintf(stderr, "swpool: refused a client whose CURVE key is not the server's\n");
+  send_all(zap_, rep);
+}
+
+namespace {
+
+// A request as the socket thread forwards it: [routing frames..., empty, header].
+void unpack(const std::vector<zmq::message_t>& frames, std::string& header, Envelope& from) {
+  const size_t d = delimiter(frames);
+  from.routing.clear();
+  for (size_t n = 0; n <= d; ++n) from.routing.push_back(frames[n].to_string());
+  header = frames[d + 1].to_string();
+}
+
+}  // namespace
+
+void ZmqRequestSource::receive(std::string& header, Envelope& from) {
+  std::vector<zmq::message_t> frames;
+  while (frames.empty()) (void)zmq::recv_multipart(main_end_, std::back_inserter(frames));
+  unpack(frames, header, from);
 }
 
 void ZmqRequestSource::reply(const Envelope& to, const nlohmann::json& header,
                              const std::vector<unsigned char>& payload) {
-  for (const std::string& frame : to.routing) socket_.send(zmq::buffer(frame), zmq::send_flags::sndmore);
+  for (const std::string& frame : to.routing) main_end_.send(zmq::buffer(frame), zmq::send_flags::sndmore);
   const std::string h = header.dump();
   const bool more = !payload.empty();
-  socket_.send(zmq::buffer(h), more ? zmq::send_flags::sndmore : zmq::send_flags::none);
-  if (more) socket_.send(zmq::buffer(payload), zmq::send_flags::none);
+  main_end_.send(zmq::buffer(h), more ? zmq::send_flags::sndmore : zmq::send_flags::none);
+  if (more) main_end_.send(zmq::buffer(payload), zmq::send_flags::none);
 }
 
 }  // namespace sw

@@ -1,22 +1,55 @@
-// zmq_request_source.h: rank 0's client socket: a ZeroMQ ROUTER bound to the pool's endpoint.
+// zmq_request_source.h: rank 0's client socket: a ZeroMQ ROUTER bound to the pool's endpoint, on its own thread.
+//
+// The ROUTER lives on a thread of its own (ZeroMQ sockets belong to one thread),
+// so that rank 0 answers pings while its main thread is inside the engine on a
+// long render or load: the server's heartbeat then tells a busy pool from a dead
+// one (settings.heartbeat_timeout_s, /health). Every other request goes to the
+// main thread over an inproc PAIR, and its reply comes back the same way, in order.
+//
+// Across hosts the endpoint is tcp:// and may be CURVE-encrypted: rank 0 is the
+// CURVE server with the secret key it is given, and a ZAP handler on the same
+// thread admits only the one client public key it is given (the server's).
 #pragma once
 
+#include <atomic>
+#include <optional>
 #include <string>
+#include <thread>
 #include <zmq.hpp>
 
 #include "pool/request_source.h"
 
 namespace sw {
 
+// CurveKeys Definition: rank 0's CURVE identity and the one client it admits (Z85 text, 40 characters each).
+struct CurveKeys {
+  std::string server_secret;  // rank 0's secret key
+  std::string client_public;  // the server's (ZeroMQ client's) public key; any other key is refused
+};
+
 // ZmqRequestSource Definition: [routing frames..., empty, header] in, [routing frames..., empty, header, payload?] out.
 class ZmqRequestSource final : public RequestSource {
  public:
-  ZmqRequestSource(zmq::context_t& context, const std::string& endpoint);  // binds
+  // Binds `endpoint` (on the calling thread, so a bind error throws here) and starts the socket thread,
+  // which answers pings itself (pool_loop.h immediate_reply) for a pool of `ranks` ranks.
+  ZmqRequestSource(zmq::context_t& context, const std::string& endpoint, int ranks,
+                   const std::optional<CurveKeys>& curve = std::nullopt);
+  ~ZmqRequestSource() override;  // flushes the replies sent so far, stops the thread
   void receive(std::string& header, Envelope& from) override;
   void reply(const Envelope& to, const nlohmann::json& header, const std::vector<unsigned char>& payload) override;
 
  private:
-  zmq::socket_t socket_;  // ROUTER: one client or many, each reply routed back by its envelope
+  void run();                           // the socket thread
+  void answer_zap();                    // one ZAP request: admit the client key or refuse
+
+  zmq::context_t& context_;
+  int ranks_;                           // pool size, for ping replies
+  std::optional<CurveKeys> curve_;      // set: tcp with CURVE
+  zmq::socket_t router_;                // socket thread: the clients
+  zmq::socket_t zap_;                   // socket thread: ZAP handler (CURVE only)
+  zmq::socket_t thread_end_;            // socket thread's end of the PAIR
+  zmq::socket_t main_end_;              // main thread's end of the PAIR
+  std::thread thread_;
 };
 
 }  // namespace sw

@@ -3,7 +3,19 @@
 
 #include <algorithm>
 
+#include <unistd.h>
+
 namespace sw {
+
+const HostName& this_host_name() {
+  static const HostName name = [] {
+    HostName n{};
+    if (::gethostname(n.data(), n.size() - 1) != 0) n = {};
+    n.back() = 0;  // gethostname need not terminate a truncated name
+    return n;
+  }();
+  return name;
+}
 
 nlohmann::json render_reply(const Request& r, const Partition& part, const ViewFactorization& f,
                             const std::vector<RankFrameStats>& ranks, const FrameSummary& frame) {
@@ -17,7 +29,7 @@ nlohmann::json render_reply(const Request& r, const Partition& part, const ViewF
     // first collective. Meaningful when the ranks share a host (one steady clock).
     const double lag = s.started_ms - ranks[0].started_ms;
     worst.started_ms = std::max(worst.started_ms, lag);
-    per_rank.push_back({{"rank", q}, {"start_lag_ms", lag}, {"classify_ms", s.classify_ms}, {"plan_ms", s.plan_ms}, {"render_ms", s.render_ms}, {"encode_rle_ms", s.encode_rle_ms},
+    per_rank.push_back({{"rank", q}, {"host", std::string(s.host.data())}, {"start_lag_ms", lag}, {"classify_ms", s.classify_ms}, {"plan_ms", s.plan_ms}, {"render_ms", s.render_ms}, {"encode_rle_ms", s.encode_rle_ms},
                         {"warp_ms", s.warp_ms}, {"composite_ms", s.composite_ms},
                         {"repartition_ms", s.repartition_ms}, {"voxels", s.voxels},
                         {"voxels_composited", s.voxels_composited}, {"bytes_sent", s.bytes_sent},

@@ -1,6 +1,7 @@
 // render_reply.h: the reply header of a render (proto/schema/reply.json), from typed per-rank figures.
 #pragma once
 
+#include <array>
 #include <cstdint>
 #include <string>
 #include <type_traits>
@@ -13,6 +14,10 @@
 #include "view/factorization.h"
 
 namespace sw {
+
+// The name of the host this process runs on (gethostname, truncated to 63 characters), read once.
+using HostName = std::array<char, 64>;
+const HostName& this_host_name();
 
 // RankFrameStats Definition: one rank's figures for one frame, gathered at rank 0 as bytes.
 struct RankFrameStats {
@@ -33,6 +38,7 @@ struct RankFrameStats {
   int32_t reencoded = 0;          // 1: the frame waited for a run-length encoding
   int32_t axes_ready = 0;         // replicated: bit a set when principal axis a's encoding is ready (this rank)
   int32_t reserved = 0;           // zero (keeps the struct free of padding)
+  HostName host = this_host_name();  // where this rank runs (ranks[].host): every rank fills its own
 };
 static_assert(std::is_trivially_copyable_v<RankFrameStats>, "gathered as raw bytes");
 
