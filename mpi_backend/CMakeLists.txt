@@ -126,3 +126,13 @@ target_link_libraries(bench_error_vs_time PRIVATE swcore CLI11::CLI11)
 # WebP) on rendered frames; writes results/bench/encode.{json,md}.
 add_executable(bench_encode bench/bench_encode.cpp)
 target_link_libraries(bench_encode PRIVATE swcore CLI11::CLI11)
+
+# The paper's scaling, measured plus modelled (docs/scaling.md): per-rank work and exact compositing traffic
+# per method, P and view (loopback ranks, traced), and the MPI ping-pong that calibrates the network model.
+add_executable(bench_scaling bench/bench_scaling.cpp bench/bench_scaling_trace.cpp)
+target_link_libraries(bench_scaling PRIVATE swcore CLI11::CLI11)
+target_include_directories(bench_scaling PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/tests)
+if(TARGET swmpi)
+  add_executable(pingpong bench/pingpong.cpp)
+  target_link_libraries(pingpong PRIVATE swmpi CLI11::CLI11)
+endif()
