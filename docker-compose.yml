@@ -31,7 +31,7 @@ services:
       SHEARWATER_POOL_BIND_ENDPOINT: tcp://0.0.0.0:5555       # swpool --endpoint
       SHEARWATER_POOL_ENDPOINT: tcp://127.0.0.1:5555          # the supervisor's own heartbeat connection
       SHEARWATER_POOL_CACHE_DIR: /srv/shearwater/cache
-      SHEARWATER_MPIRUN_ARGS: '["--mca", "pml", "ob1", "--mca", "btl", "self,vader", "--bind-to", "none"]'
+      SHEARWATER_MPIRUN_ARGS: '["--mca", "pml", "ob1", "--bind-to", "none"]'  # btl and interfaces: the supervisor's
     volumes:
       - ./data:/srv/shearwater/data:ro
       - uploads:/srv/shearwater/uploads

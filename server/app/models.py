@@ -179,6 +179,14 @@ class Timings(BaseModel):
     total: float | None = None
 
 
+class RankFigures(BaseModel):
+    """One rank's figures for a frame (proto/schema/reply.json ranks[]); the timings and counters pass through."""
+
+    model_config = ConfigDict(extra="allow")
+    rank: int
+    host: str | None = Field(None, description="the host this rank runs on (its host name)")
+
+
 class RenderMetadata(BaseModel):
     """The pool's reply header for a render, plus the server's own timings."""
 
@@ -192,7 +200,7 @@ class RenderMetadata(BaseModel):
     bytes_moved: int | None = None
     voxels_composited: int | None = None
     timings_ms: Timings = Field(default_factory=Timings)
-    ranks: list[dict[str, Any]] | int | None = None
+    ranks: list[RankFigures] | int | None = None
     server_ms: dict[str, float] = Field(default_factory=dict, description="queue (wait for the pool) and total, server side")
 
 

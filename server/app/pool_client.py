@@ -5,7 +5,9 @@
 # oldest outstanding request is the one being served, and it started when the
 # previous reply came back (or when it was sent, if later): that is what `stuck`
 # measures. A request whose waiter gave up stays outstanding until the pool answers
-# it (the late reply is dropped), so the accounting never drifts.
+# it (the late reply is dropped), so the accounting never drifts. Pings are the exception:
+# rank 0's socket thread answers them out of turn, even during a long render, so they are
+# kept apart and only say the pool is alive (last_reply_at), never that a request ended.
 from __future__ import annotations
 
 import asyncio
@@ -21,6 +23,8 @@ import zmq.asyncio
 log = logging.getLogger("shearwater.pool")
 
 PROTOCOL_VERSION = 1  # proto/README.md
+POOL_SECRET_ENV = "SHEARWATER_POOL_SECRET_KEY"      # swpool --curve: rank 0's CURVE secret key (Z85)
+CLIENT_PUBLIC_ENV = "SHEARWATER_CLIENT_PUBLIC_KEY"  # swpool --curve: the one client key rank 0 admits
 
 
 def header(kind: str, **fields: Any) -> dict[str, Any]:
@@ -57,6 +61,25 @@ class PoolReplyError(PoolError):
         self.header = header
 
 
+@dataclass(frozen=True)
+class PoolKeys:
+    """CURVE key pairs made at start-up: the pool's (rank 0 is the CURVE server) and this server's (the client)."""
+
+    pool_public: bytes
+    pool_secret: bytes
+    client_public: bytes
+    client_secret: bytes
+
+    @classmethod
+    def generate(cls) -> "PoolKeys":
+        pool_public, pool_secret = zmq.curve_keypair()
+        client_public, client_secret = zmq.curve_keypair()
+        return cls(pool_public, pool_secret, client_public, client_secret)
+
+    def pool_environment(self) -> dict[str, str]:
+        return {POOL_SECRET_ENV: self.pool_secret.decode(), CLIENT_PUBLIC_ENV: self.client_public.decode()}
+
+
 @dataclass
 class PoolReply:
     """One reply: its header, the image (frame 2) if any, and how long the round trip took."""
@@ -80,13 +103,16 @@ class _Outstanding:
 class PoolClient:
     """A DEALER connected to one pool generation. Not reused across restarts."""
 
-    def __init__(self, context: zmq.asyncio.Context, endpoint: str, generation: int):
+    def __init__(self, context: zmq.asyncio.Context, endpoint: str, generation: int, curve: PoolKeys | None = None):
         self.endpoint = endpoint
         self.generation = generation
         self._context = context
+        self._curve = curve
         self._socket: zmq.asyncio.Socket | None = None
         self._reader: asyncio.Task | None = None
         self._pending: dict[str, _Outstanding] = {}  # id -> request, in send order
+        self._pings: dict[str, _Outstanding] = {}    # id -> ping: answered out of turn, by rank 0's socket thread
+        self._last_served_at: float | None = None   # monotonic time of the latest reply to a queued request
         self._counter = 0
         self._closed: PoolUnavailable | None = None
         self.last_reply_at: float | None = None    # monotonic time of the latest reply
@@ -96,12 +122,17 @@ class PoolClient:
     def open(self) -> None:
         sock = self._context.socket(zmq.DEALER)
         sock.setsockopt(zmq.LINGER, 0)
+        if self._curve is not None:  # rank 0 is the CURVE server and admits this key only
+            sock.curve_serverkey = self._curve.pool_public
+            sock.curve_publickey = self._curve.client_public
+            sock.curve_secretkey = self._curve.client_secret
         sock.connect(self.endpoint)
         self._socket = sock
         self._reader = asyncio.create_task(self._read_loop(), name=f"pool-reader-{self.generation}")
 
     @property
     def outstanding(self) -> int:
+        """Requests waiting for the pool in its queue (pings, answered out of turn, are not counted)."""
         return len(self._pending)
 
     def next_id(self) -> str:
@@ -121,11 +152,12 @@ class PoolClient:
         loop = asyncio.get_running_loop()
         entry = _Outstanding(sent_at=time.monotonic(), budget_s=budget_s, kind=str(header.get("type")),
                              future=loop.create_future())
-        self._pending[request_id] = entry
+        queue = self._pings if entry.kind == "ping" else self._pending
+        queue[request_id] = entry
         try:
             await self._socket.send_multipart([b"", json.dumps(header, allow_nan=False).encode()])
         except Exception as e:  # socket closed under us
-            self._pending.pop(request_id, None)
+            queue.pop(request_id, None)
             raise PoolUnavailable(f"cannot send to the pool: {e}") from e
         # asyncio.timeout around the future itself, not wait_for(shield(...)): one timer instead of a timer,
         # a waiter and a shield future per request. A future cancelled by the timeout counts as given up
@@ -146,7 +178,7 @@ class PoolClient:
             return None
         now = time.monotonic() if now is None else now
         oldest = next(iter(self._pending.values()))
-        started = max(oldest.sent_at, self.last_reply_at or 0.0)
+        started = max(oldest.sent_at, self._last_served_at or 0.0)
         if now - started > oldest.budget_s:
             return (f"the pool has been serving a {oldest.kind} request for {now - started:.1f} s "
                     f"(limit {oldest.budget_s:g} s) without replying")
@@ -156,11 +188,12 @@ class PoolClient:
         """Fails every waiter with `reason` and closes the socket."""
         if self._closed is None:
             self._closed = reason
-        for entry in self._pending.values():
+        for entry in [*self._pending.values(), *self._pings.values()]:
             if entry.future is not None and not entry.future.done():
                 entry.future.set_exception(reason)
                 entry.future.exception()  # mark retrieved: a waiter that left must not log "never retrieved"
         self._pending.clear()
+        self._pings.clear()
         if self._reader is not None:
             self._reader.cancel()
         if self._socket is not None:
@@ -199,7 +232,11 @@ class PoolClient:
         self.replies += 1
         request_id = header.get("id")
         key = str(request_id) if request_id is not None else next(iter(self._pending), None)  # no id: in order
-        entry = self._pending.pop(key, None) if key is not None else None
+        entry = self._pings.pop(key, None) if key is not None else None
+        in_turn = entry is None
+        if in_turn:
+            entry = self._pending.pop(key, None) if key is not None else None
+            self._last_served_at = now
         if entry is None:
             log.info("dropping a reply for unknown request id %r", request_id)
             return
@@ -213,6 +250,6 @@ class PoolClient:
         else:
             entry.future.set_result(PoolReply(header=header, payload=payload, round_trip_ms=round_trip, queue_ms=queue_ms))
         # The next request in line starts now.
-        nxt = next(iter(self._pending.values()), None)
+        nxt = next(iter(self._pending.values()), None) if in_turn else None
         if nxt is not None:
             nxt.served_from = now

@@ -12,22 +12,27 @@
 from __future__ import annotations
 
 import asyncio
+import functools
 import logging
 import math
 import os
 import signal
+import subprocess
 import time
 from collections import deque
 from pathlib import Path
 from typing import Any, Awaitable, Callable
 
+import zmq
 import zmq.asyncio
 
 from app.core.metrics import Metrics
 from app.core.settings import REPO_ROOT, Settings
 from app.errors import scrub
 from app.models import PoolInfo
-from app.pool_client import PoolBusy, PoolClient, PoolError, PoolReply, PoolTimeout, PoolUnavailable, header
+from app.pool_client import (CLIENT_PUBLIC_ENV, POOL_SECRET_ENV, PoolBusy, PoolClient, PoolError, PoolKeys, PoolReply,
+                             PoolTimeout, PoolUnavailable, header)
+from app.pool_instance import EndpointInUse, PoolInstance
 from app.progress import ProgressTask, ProgressTracker
 
 log = logging.getLogger("shearwater.supervisor")
@@ -37,15 +42,32 @@ WATCH_TICK_S = 0.1      # how often the watch loop checks for a stuck pool
 OUTPUT_LINES = 40       # lines of mpirun output kept for the log (never in a body)
 
 
-def pool_command(settings: Settings, ranks: int) -> list[str]:
-    """The mpirun command line that starts the pool with `ranks` ranks."""
-    cmd = [settings.mpirun, "-np", str(ranks)]
-    if ranks > (os.cpu_count() or 1):
-        cmd.append("--oversubscribe")
+def pool_command(settings: Settings, ranks: int, instance: PoolInstance | None = None,
+                 curve: PoolKeys | None = None) -> list[str]:
+    """The mpirun command line that starts the pool with `ranks` ranks (its CURVE keys travel in the environment)."""
+    instance = instance or PoolInstance(settings)
+    cmd = [*private_network_prefix(settings), settings.mpirun, "-np", str(ranks)]
+    if settings.hostfile is not None:
+        cmd += ["--hostfile", str(settings.hostfile)]
+        if settings.ranks_per_host is not None:
+            cmd += ["--npernode", str(settings.ranks_per_host)]
+    if ranks > (os.cpu_count() or 1) or settings.hostfile is not None:
+        cmd.append("--oversubscribe")  # a hostfile's slots bound a host's ranks only when the user says so
     if hasattr(os, "geteuid") and os.geteuid() == 0:
         cmd.append("--allow-run-as-root")
+    # Open MPI's out-of-band (mpirun <-> orted <-> ranks) and byte transports only on settings.mpi_interface:
+    # loopback by default, so nothing of the pool listens on an address other hosts reach (issue 10).
+    cmd += ["--mca", "btl", "self,vader,tcp" if settings.hostfile is not None else "self,vader",
+            "--mca", "oob_tcp_if_include", settings.mpi_interface, "--mca", "btl_tcp_if_include", settings.mpi_interface]
+    if settings.hostfile is None:  # session files and segments where this instance removes them (pool_instance.py)
+        cmd += ["--mca", "orte_tmpdir_base", str(instance.mpi_dir),
+                "--mca", "btl_vader_backing_directory", str(instance.shm_dir)]
+    if curve is not None:
+        cmd += ["-x", POOL_SECRET_ENV, "-x", CLIENT_PUBLIC_ENV]  # forwarded to every rank, never on a command line
     cmd += list(settings.mpirun_args)
     cmd += [str(settings.swpool), "--endpoint", settings.bind_endpoint]
+    if curve is not None:
+        cmd.append("--curve")
     for d in settings.pool_data_dirs:
         cmd += ["--data-dir", str(d)]
     if settings.memory_limit_mb is not None:
@@ -54,6 +76,58 @@ def pool_command(settings: Settings, ranks: int) -> list[str]:
         cmd += ["--cache-dir", str(settings.pool_cache_dir)]
     cmd += ["--residency", settings.residency]
     return cmd
+
+
+# Brings loopback up in the new network namespace, then becomes the command (mpirun): its pid stays the one spawned.
+LOOPBACK_UP = 'ip link set lo up && exec "$@"'
+
+
+def private_network_prefix(settings: Settings) -> list[str]:
+    """The command prefix that starts a single-host pool in a network namespace of its own with loopback only.
+
+    Open MPI 4.1 binds its out-of-band listeners (mpirun, orted) to every address, whatever oob_tcp_if_include
+    says (that only picks the addresses it advertises). In a namespace whose only interface is loopback nothing
+    of the pool can be reached from another host; the ipc socket and the shared memory work across it. As root
+    `unshare --net`; otherwise a user namespace maps the user to itself. [] with a hostfile, when
+    settings.pool_private_network is false, or (when it is None) for a tcp:// endpoint (other hosts or
+    containers reach it: docker-compose) or where no namespace can be made."""
+    if settings.hostfile is not None or settings.pool_private_network is False:
+        return []
+    if not settings.bind_endpoint.startswith("ipc://"):
+        if settings.pool_private_network:
+            raise PoolError("settings.pool_private_network needs an ipc:// endpoint (a tcp:// one could not be "
+                            "reached from outside the pool's network namespace)")
+        return []
+    root = hasattr(os, "geteuid") and os.geteuid() == 0
+    prefix = ["unshare", "--net"] if root else ["unshare", "--user", "--map-current-user", "--net"]
+    prefix += ["--", "sh", "-c", LOOPBACK_UP, "sh"]
+    if _namespace_works(tuple(prefix)):
+        return prefix
+    if settings.pool_private_network:
+        raise PoolError("settings.pool_private_network is true but no network namespace can be made here "
+                        "(needs root, or unprivileged user namespaces, and iproute2)")
+    log.warning("the pool runs in the host's network namespace: Open MPI's out-of-band listeners bind every "
+                "address (no network namespace can be made here; settings.pool_private_network)")
+    return []
+
+
+@functools.lru_cache(maxsize=4)
+def _namespace_works(prefix: tuple[str, ...]) -> bool:
+    try:
+        return subprocess.run([*prefix, "true"], capture_output=True, timeout=10).returncode == 0
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+
+
+def wants_curve(settings: Settings) -> bool:
+    """settings.pool_curve, or by default: when the server reaches rank 0 over tcp at an address not on loopback."""
+    if settings.pool_curve is not None:
+        return settings.pool_curve
+    endpoint = settings.pool_endpoint or ""
+    if not endpoint.startswith("tcp://"):
+        return False
+    host = endpoint[len("tcp://"):].rsplit(":", 1)[0].strip("[]")
+    return not (host == "localhost" or host.startswith("127.") or host == "::1")
 
 
 def public_endpoint(endpoint: str) -> str:
@@ -127,6 +201,9 @@ class Supervisor:
         self.progress = progress
         self.managed = settings.pool_manage
         self.ranks_wanted = settings.ranks
+        self.instance = PoolInstance(settings) if self.managed else None
+        # New each server start, handed to the pool it spawns: so only when it spawns one (managed).
+        self.keys = PoolKeys.generate() if self.managed and wants_curve(settings) else None
         self.on_up: list[Callable[[], Awaitable[None]]] = []  # run (in the background) after every start
         self._state = "stopped"
         self._ranks: int | None = None
@@ -203,6 +280,12 @@ class Supervisor:
     # --- Life cycle
     def start(self) -> str:
         """Starts the supervision task; returns the progress id of the first start."""
+        if self.instance is not None:
+            try:
+                self.instance.acquire()
+            except EndpointInUse as e:
+                log.error("%s", e)
+                raise
         task = self._new_progress(f"starting the pool ({self.ranks_wanted} ranks)", "spawning")
         self._task = asyncio.create_task(self._run(), name="pool-supervisor")
         return task.id
@@ -221,6 +304,8 @@ class Supervisor:
         await self._teardown("server stopping", clean=True)
         self._state = "stopped"
         self._context.term()
+        if self.instance is not None:
+            self.instance.release()
 
     def _new_progress(self, label: str, stage: str) -> ProgressTask:
         if self._start_progress is not None:
@@ -278,21 +363,22 @@ class Supervisor:
                                     f"exist; build mpi_backend first: bash scripts/setup.sh")
                 self._end_progress(False, self._last_error)
                 return False
-            cmd = pool_command(self.settings, ranks)
+            cmd = pool_command(self.settings, ranks, self.instance, self.keys)
             progress.update("spawning mpirun", 0.1)  # the command line goes to the log only
             log.info("starting the pool: %s", " ".join(cmd))
             prepare_upload_dir(self.settings)
             try:
                 self._proc = await asyncio.create_subprocess_exec(
                     *cmd, stdin=asyncio.subprocess.DEVNULL, stdout=asyncio.subprocess.PIPE,
-                    stderr=asyncio.subprocess.STDOUT, start_new_session=True)
+                    stderr=asyncio.subprocess.STDOUT, start_new_session=True,
+                    env={**os.environ, **self.keys.pool_environment()} if self.keys else None)
             except OSError as e:
                 log.error("cannot run %s: %s", cmd[0], e)
                 self._last_error = f"cannot run mpirun (settings.mpirun): {e.strerror or type(e).__name__}"
                 self._end_progress(False, self._last_error)
                 return False
             self._spawn(self._pipe_output(self._proc), "pool-output")
-        client = PoolClient(self._context, self.settings.pool_endpoint, self._generation)
+        client = PoolClient(self._context, self.settings.pool_endpoint, self._generation, curve=self.keys)
         client.open()
         self._client = client
         progress.update("waiting for the ranks", 0.3)
@@ -366,7 +452,9 @@ class Supervisor:
                     if misses >= self.settings.heartbeat_misses:
                         return f"the pool did not answer {misses} pings in a row"
                 now = time.monotonic()
-                if ping is None and client.outstanding == 0 and now - last_ping >= self.settings.heartbeat_interval_s:
+                # Pinged while renders are outstanding too: rank 0's socket thread answers a ping at once, even
+                # in the middle of a long render (pool/zmq_request_source.h), so silence means a dead pool.
+                if ping is None and now - last_ping >= self.settings.heartbeat_interval_s:
                     last_ping = now
                     ping = asyncio.create_task(self._ping(client))
         finally:
@@ -424,6 +512,12 @@ class Supervisor:
             await asyncio.wait_for(proc.wait(), 5.0)
         except asyncio.TimeoutError:
             log.error("mpirun (pid %d) did not exit after SIGKILL", proc.pid)
+        for _ in range(50):  # ranks orphaned by a killed mpirun leave within about 1 s (STACK-NOTES)
+            if not any(alive(pid) and is_swpool(pid) for pid in ranks):
+                break
+            await asyncio.sleep(0.1)
+        if self.instance is not None:
+            self.instance.clean_pool_files()  # what ZeroMQ and Open MPI leave after an unclean death
 
     @staticmethod
     def _signal_group(pgid: int, sig: int) -> None:

@@ -95,7 +95,9 @@ def start_service(tmp: Path, **env_extra) -> Service:
         "SHEARWATER_MAX_UPLOAD_BYTES": str(4 * 1024 * 1024),
         "SHEARWATER_LOG_LEVEL": "info",
     })
-    env.update({k: str(v) for k, v in env_extra.items()})
+    env.update({k: str(v) for k, v in env_extra.items() if v is not None})
+    for k in [k for k, v in env_extra.items() if v is None]:  # None: the server's own default
+        env.pop(k, None)
     log = tmp / "service.log"
     proc = subprocess.Popen([sys.executable, "-m", "app"], cwd=REPO, env=env, stdout=open(log, "wb"),
                             stderr=subprocess.STDOUT, start_new_session=True)

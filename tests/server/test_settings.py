@@ -16,7 +16,7 @@ def test_defaults():
     assert s.host == "127.0.0.1" and s.port == 8000
     assert s.ranks == (os.cpu_count() or 1)
     assert s.data_dirs == [REPO_ROOT / "data"] and s.upload_dir == REPO_ROOT / "var/datasets"
-    assert s.pool_endpoint == "ipc:///tmp/shearwater-pool.sock" and s.bind_endpoint == s.pool_endpoint
+    assert s.pool_endpoint == f"ipc://{s.runtime_dir}/pool.sock" and s.bind_endpoint == s.pool_endpoint  # per port
     assert s.access_log is False  # a line per request cost ~0.1 ms of every render
 
 

@@ -1,9 +1,11 @@
 # test_supervisor.py: the supervisor and pool client where no pool is needed: a missing binary, a pool
-# process that exits at once, an endpoint nobody serves (timeouts, the stuck rule, closing fails waiters).
+# process that exits at once, an endpoint nobody serves (timeouts, the stuck rule, closing fails waiters), the
+# instance's endpoint lock, and the mpirun command line (loopback transports, hostfile, CURVE).
 # The supervisor against the real pool is tested in tests/e2e/.
 from __future__ import annotations
 
 import asyncio
+import os
 import time
 
 import pytest
@@ -11,9 +13,10 @@ import zmq.asyncio
 
 from app.core.metrics import Metrics
 from app.core.settings import Settings
-from app.pool_client import PoolClient, PoolTimeout, PoolUnavailable, header
+from app.pool_client import PoolClient, PoolKeys, PoolTimeout, PoolUnavailable, header
 from app.progress import ProgressTracker
-from app.supervisor import Supervisor, descendants
+from app.pool_instance import EndpointInUse, PoolInstance
+from app.supervisor import Supervisor, descendants, pool_command, wants_curve
 
 
 def settings(tmp_path, **kw) -> Settings:
@@ -66,12 +69,15 @@ async def test_client_timeouts_and_the_stuck_rule_without_a_pool(tmp_path):
     client.open()
     t0 = time.monotonic()
     with pytest.raises(PoolTimeout):
-        await client.request(header("ping"), timeout_s=0.1, budget_s=0.3)
+        await client.request(header("status"), timeout_s=0.1, budget_s=0.3)
     assert time.monotonic() - t0 < 0.5
     assert client.outstanding == 1            # the pool might still answer it: it stays accounted for
     assert client.stuck() is None             # within its budget
+    with pytest.raises(PoolTimeout):          # a ping is answered out of turn: neither queued nor "being served"
+        await client.request(header("ping"), timeout_s=0.1, budget_s=0.1)
+    assert client.outstanding == 1
     await asyncio.sleep(0.35)
-    assert "ping" in client.stuck()
+    assert "status" in client.stuck()
     waiter = asyncio.create_task(client.request(header("status"), timeout_s=10, budget_s=10))
     await asyncio.sleep(0.05)
     client.close(PoolUnavailable("gone", 4))
@@ -92,3 +98,59 @@ def test_descendants_of_this_process_are_found(tmp_path):
     finally:
         child.kill()
         child.wait()
+
+
+def test_each_port_gets_its_own_endpoint_and_folder(tmp_path):
+    a = Settings(port=8101, runtime_dir=None, data_dirs=[tmp_path])
+    b = Settings(port=8102, runtime_dir=None, data_dirs=[tmp_path])
+    assert a.pool_endpoint != b.pool_endpoint and a.runtime_dir != b.runtime_dir
+    assert a.pool_endpoint == f"ipc://{a.runtime_dir}/pool.sock" and "8101" in a.runtime_dir.name
+
+
+def test_a_live_owner_keeps_its_endpoint_and_a_dead_ones_is_taken_over(tmp_path):
+    import os
+    import subprocess
+    import sys
+    s = settings(tmp_path, runtime_dir=tmp_path / "run-a")
+    other = settings(tmp_path, runtime_dir=tmp_path / "run-b", port=8002)  # its own folder, the same endpoint
+    first = PoolInstance(s)
+    first.acquire()
+    with pytest.raises(EndpointInUse) as e:
+        PoolInstance(other).acquire()
+    assert f"pid {os.getpid()}" in str(e.value) and s.pool_endpoint in str(e.value)
+    assert not (tmp_path / "run-b").exists()  # the refused server leaves nothing behind
+    first.release()
+    assert not (tmp_path / "run-a").exists() and not first.lock.exists()
+    # A server that died holding the lock: the kernel dropped its flock, its file is stale and is taken over.
+    code = ("import fcntl, os, sys; fd = os.open(sys.argv[1], os.O_RDWR | os.O_CREAT, 0o600); "
+            "fcntl.flock(fd, fcntl.LOCK_EX); os.write(fd, b'999999 1'); os._exit(0)")
+    subprocess.run([sys.executable, "-c", code, str(first.lock)], check=True)
+    assert first.lock.exists()
+    (tmp_path / "pool.sock").write_text("")  # not a socket: left alone
+    again = PoolInstance(other)
+    again.acquire()
+    assert first.lock.read_text().split() == [str(os.getpid()), "8002"]
+    again.release()
+
+
+def test_pool_command_keeps_open_mpi_on_loopback_unless_told(tmp_path):
+    single = pool_command(settings(tmp_path), 2)
+    for name in ("oob_tcp_if_include", "btl_tcp_if_include"):
+        assert single[single.index(name) + 1] == "lo"
+    assert single[single.index("btl") + 1] == "self,vader" and "--hostfile" not in single
+    assert "--curve" not in single
+    if os.geteuid() == 0:  # CI: the pool gets a network namespace with loopback only
+        assert single[:2] == ["unshare", "--net"]
+    hosts = tmp_path / "hosts"
+    multi = settings(tmp_path, hostfile=hosts, ranks_per_host=2, mpi_interface="10.251.0.0/24",
+                     pool_endpoint="tcp://10.251.0.2:5555")
+    keys = PoolKeys.generate()
+    cmd = pool_command(multi, 4, curve=keys)
+    assert cmd[0] == "mpirun" and cmd[cmd.index("--hostfile") + 1] == str(hosts)
+    assert cmd[cmd.index("--npernode") + 1] == "2" and cmd[cmd.index("btl") + 1] == "self,vader,tcp"
+    assert cmd[cmd.index("oob_tcp_if_include") + 1] == "10.251.0.0/24"
+    assert "--curve" in cmd and "SHEARWATER_POOL_SECRET_KEY" in cmd  # forwarded by name (-x) ...
+    assert keys.pool_secret.decode() not in " ".join(cmd)               # ... never on the command line
+    assert wants_curve(multi) and not wants_curve(settings(tmp_path))
+    assert not wants_curve(settings(tmp_path, pool_endpoint="tcp://127.0.0.1:5555"))
+    assert wants_curve(settings(tmp_path, pool_endpoint="tcp://127.0.0.1:5555", pool_curve=True))

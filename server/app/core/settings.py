@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 from typing import Any, Literal
 
@@ -21,6 +22,16 @@ from pydantic_settings import (
 
 REPO_ROOT = Path(__file__).resolve().parents[3]  # server/app/core/settings.py -> repository root
 PROTOCOL_MAX_SIDE = 8192                           # proto/schema/request.json: width, height <= 8192
+
+
+def default_runtime_base() -> Path:
+    """Where instance folders go: $XDG_RUNTIME_DIR, /run/shearwater as root, else a 0700 folder in the temp dir."""
+    xdg = os.environ.get("XDG_RUNTIME_DIR")
+    if xdg and os.access(xdg, os.W_OK):
+        return Path(xdg)
+    if hasattr(os, "geteuid") and os.geteuid() == 0 and os.access("/run", os.W_OK):
+        return Path("/run/shearwater")
+    return Path(tempfile.gettempdir()) / f"shearwater-{os.getuid() if hasattr(os, 'getuid') else 'user'}"
 
 
 def _config_file() -> Path | None:
@@ -59,10 +70,22 @@ class Settings(BaseSettings):
     pool_manage: bool = True                         # True: spawn and restart mpirun; False: connect to an external pool
     ranks: int = Field(default_factory=lambda: os.cpu_count() or 1, ge=1, le=256)  # MPI ranks (-np)
     max_ranks: int = Field(16, ge=1, le=256)         # largest rank count the API may ask for (POST /pool)
-    pool_endpoint: str = "ipc:///tmp/shearwater-pool.sock"  # where the server's DEALER connects
+    # where the server's DEALER connects; None = this instance's own ipc socket, runtime_dir/pool.sock
+    pool_endpoint: str | None = None
     pool_bind_endpoint: str | None = None            # swpool --endpoint (what rank 0 binds); None = pool_endpoint
+    # this instance's folder (0700: endpoint, lock, Open MPI's session files); None = a folder keyed by port
+    # under $XDG_RUNTIME_DIR, /run/shearwater (root) or the temporary folder (docs/multihost.md)
+    runtime_dir: Path | None = None
     mpirun: str = "mpirun"                           # mpirun executable
-    mpirun_args: list[str] = ["--mca", "pml", "ob1", "--mca", "btl", "self,vader"]  # extra mpirun options
+    mpirun_args: list[str] = ["--mca", "pml", "ob1"]  # extra mpirun options (the supervisor adds btl and interfaces)
+    # --- across hosts (docs/multihost.md)
+    hostfile: Path | None = None                     # mpirun --hostfile; None = every rank on this host
+    ranks_per_host: int | None = Field(None, ge=1)   # mpirun --npernode; None = Open MPI fills each host's slots
+    mpi_interface: str = "lo"                        # interface name or subnet (CIDR) of Open MPI's TCP traffic
+    # single host: mpirun in a network namespace of its own with loopback only (Open MPI's out-of-band listeners
+    # bind every address whatever oob_tcp_if_include says); None = when it can be made (root or user namespaces)
+    pool_private_network: bool | None = None
+    pool_curve: bool | None = None                   # CURVE on the tcp:// endpoint; None = when it is not loopback
     swpool: Path = Path("build/bin/swpool")          # the pool binary
     memory_limit_mb: int | None = Field(None, ge=1)  # swpool --memory-limit-mb (resident data per rank), None = pool default
     pool_cache_dir: Path | None = None               # swpool --cache-dir (decompressed gzip payloads), None = pool default
@@ -117,7 +140,8 @@ class Settings(BaseSettings):
                 sources.append(TomlConfigSettingsSource(settings_cls, toml_file=path))
         return tuple(sources)
 
-    @field_validator("data_dirs", "upload_dir", "web_dir", "results_dir", "swpool", "pool_cache_dir", mode="after")
+    @field_validator("data_dirs", "upload_dir", "web_dir", "results_dir", "swpool", "pool_cache_dir", "hostfile",
+                     "runtime_dir", mode="after")
     @classmethod
     def _absolute(cls, value: Any) -> Any:
         """Relative paths are taken from the repository root, so the cwd does not matter."""
@@ -139,6 +163,10 @@ class Settings(BaseSettings):
             self.max_ranks = self.ranks
         if not self.data_dirs:
             raise ValueError("data_dirs must name at least one folder")
+        if self.runtime_dir is None:
+            self.runtime_dir = default_runtime_base() / f"shearwater-{self.port}"
+        if self.pool_endpoint is None:
+            self.pool_endpoint = f"ipc://{self.runtime_dir / 'pool.sock'}"
         return self
 
     @property
