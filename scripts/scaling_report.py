@@ -46,7 +46,7 @@ NS_SUBNET = "10.253.0.0/24"
 VETH = ("swpaperva", "swpapervb")
 PAPER_METHODS = {"m1": "slice", "m2": "volume", "m3": "sheared", "m4": "1d"}
 SAMPLES = paper_data.SAMPLES
-BENCH_ARGS = ["--views", "30:15,125:-20", "--ranks", "1-20,24,28,32,40,48,56,64",
+BENCH_ARGS = ["--views", "30:15,125:-20,60:40", "--ranks", "1-20,24,28,32,40,48,56,64",
               "--sparse-ranks", "1,2,4,8,12,16,24,32,48,64", "--repeats", "5", "--composite-repeats", "2"]
 TWO_HOST_SAMPLE = "brain_large"
 
@@ -178,6 +178,9 @@ def networks(net: dict) -> list[model.Network]:
 
 
 PRIMARY = "veth"  # the network of the main tables: a real link between two hosts made on this machine
+# The paper's shortest 2D grid (Pv, Ph) in Tables 4-5.
+PAPER_BEST_GRID = {("brain_small", 16): (2, 8), ("brain_small", 32): (4, 8), ("head_large", 16): (1, 16),
+                   ("head_large", 32): (2, 16)}
 
 
 class Results:
@@ -328,6 +331,13 @@ def claims(res: Results, nets: list[model.Network], scale: float) -> tuple[str, 
     lines.append("Per network: the smallest P within 5% of the shortest 1D total / the P of the shortest 1D total "
                  "over P = 1..64 / the bound Eq. (12) itself gives, P(P+1) = T_1 / T_s.\n")
     lines.append(md_table(["sample", "n", "sqrt(n)"] + names, rows))
+    c1 = data["claim1"]
+    near = [s for s in SAMPLES if 0.5 <= c1[s][PRIMARY]["stops"] / math.sqrt(res.samples[s]["n"]) <= 2]
+    lines.append(f"\nVerdict ({PRIMARY}): the 1D total comes within 5% of its best at P = "
+                 f"{min(c1[s][PRIMARY]['stops'] for s in SAMPLES)}..{max(c1[s][PRIMARY]['stops'] for s in SAMPLES)} "
+                 f"and is shortest at P = {min(c1[s][PRIMARY]['best'] for s in SAMPLES)}.."
+                 f"{max(c1[s][PRIMARY]['best'] for s in SAMPLES)}; that knee is within a factor 2 of sqrt(n) for "
+                 f"{len(near)} of {len(SAMPLES)} samples ({', '.join(near) or 'none'}).")
     # Claim 2: 2D beyond the threshold.
     lines.append("\n### Claim 2: beyond the threshold the 2D method wins when P_h is close to sqrt(n) (Tables 4-5)\n")
     rows = []
@@ -345,6 +355,16 @@ def claims(res: Results, nets: list[model.Network], scale: float) -> tuple[str, 
                                                       "best_2d_ms": t[g], "1d_ms": one})
     lines.append(md_table(["sample", "P", "network", "best Pv x Ph", "its T_total (ms)", "1D T_total (ms)", "winner",
                            "sqrt(n)"], rows))
+    prim = [c for c in data["claim2"] if c["net"] == PRIMARY]
+    same = [c for c in prim if tuple(c["best_grid"]) == PAPER_BEST_GRID[(c["sample"], c["P"])]]
+    wins = [c for c in prim if c["best_2d_ms"] < c["1d_ms"]]
+    won = ", ".join(f"{c['sample']} P = {c['P']}" for c in wins) or "none"
+    lines.append(f"\nVerdict ({PRIMARY}): the shortest grid is the paper's in {len(same)} of {len(prim)} cases "
+                 f"(paper: brain_small 2x8 at P = 16 and 4x8 at 32, head_large 1x16 and 2x16); 2D beats 1D in "
+                 f"{len(wins)} of {len(prim)} ({won}; paper: 3 of 4, all but head_large at P = 16).")
+    noise = [abs(res.frame(c["sample"], "2d", c["P"], PRIMARY, (1, c["P"]))["total"] / c["1d_ms"] - 1) for c in prim]
+    lines.append(f"A 1 x P grid is the 1D partition (merged by column_over_merge instead of merge_gatherv): their totals "
+                 f"differ by {100 * min(noise):.1f}-{100 * max(noise):.1f}%, the resolution of these comparisons.")
     # Claim 3: 1D beats m1-m3.
     lines.append("\n### Claim 3: the 1D method beats slice, volume and sheared partitioning (Fig. 11)\n")
     rows = []
@@ -368,6 +388,10 @@ def claims(res: Results, nets: list[model.Network], scale: float) -> tuple[str, 
                                                   "worst_ratio": worst[0], "worst_at": worst[1:]})
     lines.append("(sample, P) pairs with P > 1 where 1D's total is shorter, and 1D's worst ratio to the other.\n")
     lines.append(md_table(["network", "1D against", "1D shorter", "worst T_1D / T_other"], rows))
+    prim = {c["vs"]: c for c in data["claim3"] if c["net"] == PRIMARY}
+    lines.append(f"\nVerdict ({PRIMARY}): 1D is shorter than slice in {prim['slice']['wins']}/{prim['slice']['of']}, "
+                 f"than volume in {prim['volume']['wins']}/{prim['volume']['of']} and than sheared in "
+                 f"{prim['sheared']['wins']}/{prim['sheared']['of']} of the (sample, P > 1) pairs.")
     return "\n".join(lines), data
 
 
@@ -406,7 +430,12 @@ def extension(res: Results) -> tuple[str, dict]:
                                            "holds": holds, "of": len(g)}
     head = ["sample", "non-transparent", "methods", "median reduction", "worst", "best", ">= 20%", "goal holds",
             "max/mean non-transparent, time: paper / balanced"]
-    return md_table(head, rows), data
+    held = [f"{s} {b}" for s in data for b in data[s] if data[s][b]["worst"][0] >= 0.2]
+    med = [f"{s} {b}" for s in data for b in data[s] if data[s][b]["median"] >= 0.2]
+    verdict = (f"\nVerdict: the goal (>= 20% at every P >= 8) holds for {len(held)} of {2 * len(data)} sample/method "
+               f"pairs ({', '.join(held) or 'none'}); the median reduction reaches 20% for {len(med)} "
+               f"({', '.join(med) or 'none'}).")
+    return md_table(head, rows) + verdict, data
 
 
 # ------------------------------------------------------------------ plots
@@ -432,7 +461,7 @@ def plots(res: Results, net_data: dict | None, scale: float) -> None:
         a.set_ylabel("ms")
         a.legend(fontsize=8)
         a.grid(alpha=0.3)
-    fig.suptitle("Fig. 10 analogue: head (large) 256x256x225, mean of 2 views, 256x256 image")
+    fig.suptitle(f"Fig. 10 analogue: head (large) 256x256x225, mean of {res.views('head_large')} views, 256x256 image")
     fig.tight_layout()
     fig.savefig(OUT / "fig10_head_large.png", dpi=110)
     plt.close(fig)
@@ -593,7 +622,7 @@ exact):
 
 ## Extension: work-balanced cuts against the paper's 1D and 2D (measured)
 
-Reduction of the slowest rank's module render, 1 - T_balanced / T_paper, over every P >= 8 run and both views.
+Reduction of the slowest rank's module render, 1 - T_balanced / T_paper, over every P >= 8 run and every view.
 Goal: at least 20% at P >= 8 on sparse data.
 
 {ext_md}
