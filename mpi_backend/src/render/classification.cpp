@@ -7,11 +7,46 @@
 namespace sw {
 
 uint16_t ClassQuantizer::index_of(float value) const {
-  double x = (value - value_min) * classes_per_value;  // fractional class
-  long idx = std::lround(x);
-  if (idx < 0) idx = 0;
-  if (idx >= count) idx = count - 1;
+  if (values.empty()) {
+    double x = (value - value_min) * classes_per_value;  // fractional class
+    long idx = std::lround(x);
+    if (idx < 0) idx = 0;
+    if (idx >= value_count) idx = value_count - 1;
+    return static_cast<uint16_t>(idx);
+  }
+  // Placed classes: the nearest one (the lower on a tie), found in the lookup cell's classes.
+  const double v = value;
+  const int cells = static_cast<int>(lut.size()) - 1;
+  const int cell = std::clamp(static_cast<int>((v - value_min) * lut_per_value), 0, cells - 1);
+  auto at = std::lower_bound(values.begin() + lut[cell], values.begin() + lut[cell + 1], v);  // first >= v
+  size_t idx = static_cast<size_t>(at - values.begin());
+  if (idx == values.size() || (idx > 0 && v - values[idx - 1] <= values[idx] - v)) --idx;
   return static_cast<uint16_t>(idx);
+}
+
+uint16_t ClassQuantizer::index_of(float value, double gradient) const {
+  const uint16_t vc = index_of(value);
+  if (gradients.empty()) return vc;
+  const double g = gradient_max > 0 ? gradient / gradient_max : 0.0;  // normalized magnitude
+  auto at = std::lower_bound(gradients.begin(), gradients.end(), g);
+  size_t bin = static_cast<size_t>(at - gradients.begin());
+  if (bin == gradients.size() || (bin > 0 && g - gradients[bin - 1] <= gradients[bin] - g)) --bin;
+  return static_cast<uint16_t>(vc + value_count * bin);
+}
+
+double ClassQuantizer::value_of(int index) const {
+  const int vc = index % value_count;
+  if (!values.empty()) return values[vc];
+  return value_min + (classes_per_value > 0 ? vc / classes_per_value : 0.0);
+}
+
+double ClassQuantizer::gradient_of(int index) const {
+  return gradients.empty() ? 0.0 : gradients[index / value_count];
+}
+
+bool ClassQuantizer::operator==(const ClassQuantizer& o) const {
+  return value_min == o.value_min && classes_per_value == o.classes_per_value && value_count == o.value_count &&
+         count == o.count && values == o.values && gradients == o.gradients && gradient_max == o.gradient_max;
 }
 
 ClassQuantizer make_quantizer(const Volume& v) {
@@ -20,19 +55,136 @@ ClassQuantizer make_quantizer(const Volume& v) {
   q.value_min = lo;
   double span = hi - lo;  // >= 0
   if (!(span > 0)) {
-    q.count = 1;
+    q.count = q.value_count = 1;
     q.classes_per_value = 0;
     return q;
   }
   bool integer = v.dtype != ScalarType::f32;
   if (integer && span + 1 <= kMaxClasses) {
     // One class per integer value: classification is exact.
-    q.count = static_cast<int>(span) + 1;
+    q.value_count = static_cast<int>(span) + 1;
     q.classes_per_value = 1;
   } else {
-    q.count = kMaxClasses;
+    q.value_count = kMaxClasses;
     q.classes_per_value = (kMaxClasses - 1) / span;
   }
+  q.count = q.value_count;
+  return q;
+}
+
+std::vector<double> place_classes(double lo, double hi, bool integer, std::vector<double> breakpoints,
+                                  const std::vector<double>& steps, int budget,
+                                  const std::function<double(double, double)>& variation) {
+  std::vector<double> pts{lo, hi};
+  auto add = [&](double b) {
+    if (!(b >= lo && b <= hi)) return;  // outside the data the function only continues a segment inside it
+    if (!integer) return pts.push_back(b);
+    pts.push_back(std::floor(b));
+    pts.push_back(std::ceil(b));
+  };
+  for (double b : breakpoints) add(b);
+  // A step's left-hand value: the class just below it (the one at it takes the right-hand value).
+  for (double b : steps) add(integer ? std::ceil(b) - 1 : std::nextafter(b, -INFINITY));
+  std::sort(pts.begin(), pts.end());
+  pts.erase(std::unique(pts.begin(), pts.end()), pts.end());
+  if (static_cast<int>(pts.size()) > budget) {  // more breakpoints than classes: an even subset, ends kept
+    std::vector<double> kept;
+    for (int n = 0; n < budget; ++n) kept.push_back(pts[size_t(double(n) * (pts.size() - 1) / (budget - 1) + 0.5)]);
+    pts = std::move(kept);
+  }
+  // Greedy minimax allocation: each point goes where the largest table error is.
+  struct Segment {
+    double weight;  // variation along it
+    int inside;     // points placed inside
+    int cap;        // points that fit inside (integer data: the integers strictly between the ends)
+  };
+  std::vector<Segment> seg(pts.size() - 1);
+  auto error = [&](size_t s) { return seg[s].weight / (seg[s].inside + 1); };
+  auto cmp = [&](size_t a, size_t b) { return error(a) < error(b); };
+  std::vector<size_t> heap;
+  for (size_t s = 0; s + 1 < pts.size(); ++s) {
+    const double gap = pts[s + 1] - pts[s];
+    seg[s] = {variation(pts[s], pts[s + 1]), 0, integer ? static_cast<int>(std::min(gap - 1, 1e9)) : budget};
+    if (seg[s].weight > 0 && seg[s].cap > 0) heap.push_back(s);
+  }
+  std::make_heap(heap.begin(), heap.end(), cmp);
+  for (int left = budget - static_cast<int>(pts.size()); left > 0 && !heap.empty(); --left) {
+    std::pop_heap(heap.begin(), heap.end(), cmp);
+    const size_t s = heap.back();
+    if (++seg[s].inside < seg[s].cap) std::push_heap(heap.begin(), heap.end(), cmp);
+    else heap.pop_back();
+  }
+  const size_t ends = pts.size();
+  for (size_t s = 0; s + 1 < ends; ++s)
+    for (int t = 1; t <= seg[s].inside; ++t) {
+      const double x = pts[s] + (pts[s + 1] - pts[s]) * t / (seg[s].inside + 1);
+      pts.push_back(integer ? std::round(x) : x);
+    }
+  std::sort(pts.begin(), pts.end());
+  pts.erase(std::unique(pts.begin(), pts.end()), pts.end());
+  return pts;
+}
+
+namespace {
+
+// Values of a point list at which it steps (two points with the same value).
+template <class Point>
+void collect_breakpoints(const std::vector<Point>& points, const std::function<double(double)>& to_data,
+                         std::vector<double>* breakpoints, std::vector<double>* steps) {
+  for (size_t i = 0; i < points.size(); ++i) {
+    breakpoints->push_back(to_data(points[i].value));
+    if (i > 0 && points[i].value == points[i - 1].value) steps->push_back(to_data(points[i].value));
+  }
+}
+
+// How much f changes over (a, b), where f is linear inside (a and b consecutive
+// breakpoints); the ends are read from inside, so a step at either end does not count.
+double linear_change(const std::function<double(double)>& f, double a, double b) {
+  const double m = f(0.5 * (a + b)), left = 2 * f(0.75 * a + 0.25 * b) - m, right = 2 * f(0.25 * a + 0.75 * b) - m;
+  return std::fabs(right - left);
+}
+
+}  // namespace
+
+ClassQuantizer make_quantizer(const Volume& v, const TransferFunction& tf, double gradient_max) {
+  ClassQuantizer q = make_quantizer(v);
+  const double lo = v.value_range[0], hi = v.value_range[1], span = hi - lo;
+  const bool integer = v.dtype != ScalarType::f32;
+  const bool exact = !(span > 0) || (integer && span + 1 <= kMaxClasses);
+  if (!exact) {
+    const bool normalized = tf.domain == TfDomain::normalized;
+    auto to_data = [&](double x) { return normalized ? lo + x * span : x; };
+    auto to_tf = [&](double value) { return normalized ? (value - lo) / span : value; };
+    std::vector<double> breakpoints, steps;
+    collect_breakpoints(tf.opacity, to_data, &breakpoints, &steps);
+    collect_breakpoints(tf.color, to_data, &breakpoints, &steps);
+    auto variation = [&](double a, double b) {
+      double change = linear_change([&](double x) { return std::clamp(tf.opacity_at(to_tf(x)), 0.0, 1.0); }, a, b);
+      for (int c = 0; c < 3; ++c)
+        change += linear_change([&](double x) { return tf.color_at(to_tf(x))[c]; }, a, b) / 3;
+      return change;
+    };
+    q.values = place_classes(lo, hi, integer, breakpoints, steps, kMaxClasses, variation);
+    q.value_count = static_cast<int>(q.values.size());
+    // Lookup cells: about four classes per cell on average.
+    const int cells = std::max(1, 4 * q.value_count);
+    q.lut_per_value = cells / span;
+    q.lut.resize(cells + 1);
+    for (int c = 0; c <= cells; ++c)
+      q.lut[c] = static_cast<uint16_t>(
+          std::lower_bound(q.values.begin(), q.values.end(), lo + c / q.lut_per_value) - q.values.begin());
+    q.lut[cells] = static_cast<uint16_t>(q.value_count);
+  }
+  if (!tf.gradient_opacity.empty()) {
+    std::vector<double> breakpoints, steps;
+    collect_breakpoints(tf.gradient_opacity, [](double g) { return g; }, &breakpoints, &steps);
+    const int budget = std::min(kMaxGradientBins, 65535 / q.value_count);
+    q.gradients = place_classes(0, 1, false, breakpoints, steps, budget, [&](double a, double b) {
+      return linear_change([&](double g) { return std::clamp(tf.gradient_factor_at(g), 0.0, 1.0); }, a, b);
+    });
+    q.gradient_max = gradient_max;
+  }
+  q.count = q.value_count * std::max<int>(1, static_cast<int>(q.gradients.size()));
   return q;
 }
 
@@ -45,7 +197,10 @@ ClassificationTable build_classification_table(const TransferFunction& tf, const
   for (int c = 0; c < q.count; ++c) {
     double value = q.value_of(c);  // scalar this class stands for
     double x = tf.domain == TfDomain::normalized ? (span > 0 ? (value - lo) / span : 0.0) : value;
-    t.alpha[c] = static_cast<float>(std::clamp(tf.opacity_at(x), 0.0, 1.0));
+    double alpha = std::clamp(tf.opacity_at(x), 0.0, 1.0);
+    // Gradient opacity multiplies (a factor of 1 leaves alpha as it is, bit for bit).
+    if (q.has_gradient()) alpha *= std::clamp(tf.gradient_factor_at(q.gradient_of(c)), 0.0, 1.0);
+    t.alpha[c] = static_cast<float>(alpha);
     Vec3 col = tf.color_at(x);
     t.rgb[c] = {static_cast<float>(std::clamp(col.x, 0.0, 1.0)), static_cast<float>(std::clamp(col.y, 0.0, 1.0)),
                 static_cast<float>(std::clamp(col.z, 0.0, 1.0))};
@@ -57,9 +212,31 @@ ClassificationTable build_classification_table(const TransferFunction& tf, const
 }
 
 std::vector<uint16_t> quantize_volume(const Volume& v, const ClassQuantizer& q) {
-  std::vector<uint16_t> out(v.data.size());
-  for (size_t n = 0; n < v.data.size(); ++n) out[n] = q.index_of(v.data[n]);
+  return quantize_slab(v, 0, v.dims[2], 0, v.dims[2], q);
+}
+
+std::vector<uint16_t> quantize_slab(const Volume& slab, int slab_z0, int nz, int z_begin, int z_end,
+                                    const ClassQuantizer& q) {
+  const int nx = slab.dims[0], ny = slab.dims[1];
+  std::vector<uint16_t> out(size_t(nx) * ny * std::max(0, z_end - z_begin));
+  const float* src = slab.data.data() + slab.index(0, 0, z_begin - slab_z0);
+  if (!q.has_gradient()) {
+    for (size_t n = 0; n < out.size(); ++n) out[n] = q.index_of(src[n]);
+    return out;
+  }
+  size_t o = 0;
+  for (int z = z_begin; z < z_end; ++z)
+    for (int y = 0; y < ny; ++y)
+      for (int x = 0; x < nx; ++x, ++o) out[o] = q.index_of(src[o], length(gradient_at(slab, slab_z0, nz, x, y, z)));
   return out;
+}
+
+double max_gradient_slab(const Volume& slab, int slab_z0, int nz, int z_begin, int z_end) {
+  double m = 0;
+  for (int z = z_begin; z < z_end; ++z)
+    for (int y = 0; y < slab.dims[1]; ++y)
+      for (int x = 0; x < slab.dims[0]; ++x) m = std::max(m, length(gradient_at(slab, slab_z0, nz, x, y, z)));
+  return m;
 }
 
 uint16_t encode_normal(Vec3 n) {
@@ -98,22 +275,12 @@ std::vector<uint16_t> compute_normals(const Volume& v) { return compute_normals_
 std::vector<uint16_t> compute_normals_slab(const Volume& slab, int slab_z0, int nz, int z_begin, int z_end) {
   const int nx = slab.dims[0], ny = slab.dims[1];
   std::vector<uint16_t> out(size_t(nx) * ny * std::max(0, z_end - z_begin));
-  // d/dx by central differences, one-sided at the volume's borders; divided
-  // by the spacing so the gradient is in physical units. Positions are
-  // global, so a rank's slab (with one halo slice each side) gets exactly
-  // the normals the whole volume would.
-  const auto diff = central_difference;
-  const size_t sy = nx, sz = size_t(nx) * ny;
   size_t o = 0;
   for (int z = z_begin; z < z_end; ++z)
     for (int y = 0; y < ny; ++y)
-      for (int x = 0; x < nx; ++x, ++o) {
-        const float* p = &slab.data[slab.index(x, y, z - slab_z0)];
-        Vec3 g{diff(p, x, nx, 1, slab.spacing.x), diff(p, y, ny, sy, slab.spacing.y),
-               diff(p, z, nz, sz, slab.spacing.z)};
+      for (int x = 0; x < nx; ++x, ++o)
         // The surface normal points down the gradient (from dense to empty).
-        out[o] = encode_normal(-1.0 * g);
-      }
+        out[o] = encode_normal(-1.0 * gradient_at(slab, slab_z0, nz, x, y, z));
   return out;
 }
 

@@ -1,10 +1,21 @@
-// classification.h: scalar -> class index, class -> opacity/colour, per-view correction and shading tables.
+// classification.h: scalar (and gradient magnitude) -> class index, class -> opacity/colour,
+// per-view correction and shading tables.
 //
 // Voxels are classified through a table instead of storing 8-bit opacities (as
 // VolPack does), so opacity is never quantised to 8 bits:
-//   - every voxel gets a class index, a quantisation of its scalar value. For
-//     integer data whose range spans at most kMaxClasses values the table has
-//     one entry per integer value, so classification is exact;
+//   - every voxel gets a class index. For integer data whose range spans at
+//     most kMaxClasses values the table has one entry per integer value, so
+//     classification is exact whatever the transfer function (and the classes
+//     never change). Otherwise (wider integer ranges, float data) the classes
+//     are placed for the transfer function (place_classes): one at every
+//     breakpoint (and, for integer data, at the integers either side of it),
+//     the others spread over the segments in proportion to how much opacity and
+//     colour change along them, so a feature narrower than a uniform class
+//     (an opacity spike on one value) is evaluated where the voxels carry it,
+//     and a voxel takes the class nearest its value;
+//   - with gradient opacity the class also says which gradient bin the voxel's
+//     gradient magnitude falls in (bins placed the same way over the
+//     gradient_opacity points): class = value class + value_count * bin;
 //   - a ClassificationTable holds the transfer function at every class;
 //   - per view, FrameTables hold the opacity corrected for the sample length d,
 //         alpha_d = 1 - (1 - alpha)^d = -expm1(d * log1p(-alpha)),
@@ -14,29 +25,62 @@
 
 #include <array>
 #include <cstdint>
+#include <functional>
 #include <vector>
 
+#include "render/crop_clip.h"
 #include "render/transfer_function.h"
 #include "render/volume.h"
 
 namespace sw {
 
-constexpr int kMaxClasses = 4096;          // class table entries at most (12 bits); one more is the transparent class
+constexpr int kMaxClasses = 4096;          // value classes at most (12 bits)
+constexpr int kMaxGradientBins = 15;       // gradient bins at most: kMaxClasses * 15 classes and the transparent
+                                           // one fit a uint16 index (kMaxGradientPoints, transfer_function.h, fit)
 constexpr int kNormalBits = 7;             // octahedral normal: 7 bits per coordinate
 constexpr int kNormalCount = 1 << (2 * kNormalBits);  // 16384 quantised directions
 constexpr uint16_t kNoNormal = kNormalCount;          // zero gradient: lit as unshaded
 
-// Quantisation Definition: scalar value -> class index
+// Quantisation Definition: scalar value (and gradient magnitude) -> class index
 struct ClassQuantizer {
-  double value_min = 0;                    // value of class 0
-  double classes_per_value = 1;            // index = round((value - value_min) * classes_per_value)
-  int count = 1;                           // number of classes
+  double value_min = 0;                    // uniform classes: value of class 0
+  double classes_per_value = 1;            // uniform classes: index = round((value - value_min) * classes_per_value)
+  int value_count = 1;                     // value classes
+  int count = 1;                           // classes in all: value_count * max(1, gradient bins)
+  std::vector<double> values;              // placed classes: value of each class, ascending (empty: uniform)
+  std::vector<double> gradients;           // gradient bins: normalized magnitude of each, ascending (empty: none)
+  double gradient_max = 0;                 // physical gradient magnitude that normalizes to 1
 
-  uint16_t index_of(float value) const;
-  double value_of(int index) const { return value_min + (classes_per_value > 0 ? index / classes_per_value : 0.0); }
+  uint16_t index_of(float value) const;                   // value class (the class without gradient bins)
+  uint16_t index_of(float value, double gradient) const;  // class; gradient in physical units
+  double value_of(int index) const;        // value the class stands for
+  double gradient_of(int index) const;     // normalized gradient magnitude the class stands for (0 without bins)
+  bool has_gradient() const { return !gradients.empty(); }
+  bool operator==(const ClassQuantizer& o) const;
+
+  // Lookup acceleration for placed classes (built by make_quantizer): lut[cell] is
+  // the first class at or above the cell's start, cell = (value - value_min) * lut_per_value.
+  std::vector<uint16_t> lut;
+  double lut_per_value = 0;
 };
 
+// Classes for the data alone: exact for integer data of at most kMaxClasses
+// values, else kMaxClasses uniform ones (the transfer function's table is all that changes).
 ClassQuantizer make_quantizer(const Volume& v);
+// Classes for the data and the transfer function: the above when it is exact,
+// else placed at the TF's breakpoints; gradient bins when the TF has gradient
+// opacity (gradient_max: the data set's largest gradient magnitude).
+ClassQuantizer make_quantizer(const Volume& v, const TransferFunction& tf, double gradient_max);
+
+// Sorted points over [lo, hi] at most `budget` of them: every breakpoint (and,
+// for integer data, the integers either side of it; for a step, the value just
+// below it), then, one at a time, a point more in the segment whose table error
+// variation / (points inside + 1) is largest (a segment of equal ends needs
+// none: the function is constant along it). variation(a, b): how much the
+// function changes from a to b. Integer data gets integer points only.
+std::vector<double> place_classes(double lo, double hi, bool integer, std::vector<double> breakpoints,
+                                  const std::vector<double>& steps, int budget,
+                                  const std::function<double(double, double)>& variation);
 
 // ClassificationTable Definition: the transfer function sampled at every class.
 struct ClassificationTable {
@@ -45,13 +89,23 @@ struct ClassificationTable {
   bool grey = true;                        // every colour has r = g = b
   bool shaded = false;                     // gradient shading enabled
   Shading shading;                         // lighting parameters when shaded
+  VoxelRegion region;                      // crop box and clip planes: voxels outside are left out of the
+                                           // encodings whatever their class (crop_clip.h)
 };
 
 ClassificationTable build_classification_table(const TransferFunction& tf, const Volume& v, const ClassQuantizer& q,
                                                bool shading_enabled);
 
-// Class index of every voxel (x fastest), from the scalar values.
+// Class index of every voxel (x fastest), from the scalar values (and their
+// gradient magnitudes when q has gradient bins).
 std::vector<uint16_t> quantize_volume(const Volume& v, const ClassQuantizer& q);
+// The same for slices z in [z_begin, z_end) of `slab`, which holds slices
+// [slab_z0, slab_z0 + slab.dims[2]) of a volume nz deep, with one halo slice on each
+// side where the volume has one (as compute_normals_slab).
+std::vector<uint16_t> quantize_slab(const Volume& slab, int slab_z0, int nz, int z_begin, int z_end,
+                                    const ClassQuantizer& q);
+// Largest gradient magnitude (physical units) over slices [z_begin, z_end) of `slab` (as above).
+double max_gradient_slab(const Volume& slab, int slab_z0, int nz, int z_begin, int z_end);
 
 // Octahedral encoding of a unit direction into kNormalCount cells, and back.
 uint16_t encode_normal(Vec3 n);
@@ -69,6 +123,16 @@ inline double central_difference(const float* p, int pos, int n, size_t stride, 
   if (pos == 0) return (p[stride] - p[0]) / h;
   if (pos == n - 1) return (p[0] - p[-static_cast<ptrdiff_t>(stride)]) / h;
   return (p[stride] - p[-static_cast<ptrdiff_t>(stride)]) / (2 * h);
+}
+
+// Gradient of voxel (x, y, z) (global z) of a slab as above: central differences in
+// physical units along x, y, z; positions are global, so a rank's slab (with one
+// halo slice each side) gets exactly the gradient the whole volume would.
+inline Vec3 gradient_at(const Volume& slab, int slab_z0, int nz, int x, int y, int z) {
+  const float* p = &slab.data[slab.index(x, y, z - slab_z0)];
+  const size_t sy = slab.dims[0], sz = size_t(slab.dims[0]) * slab.dims[1];
+  return {central_difference(p, x, slab.dims[0], 1, slab.spacing.x),
+          central_difference(p, y, slab.dims[1], sy, slab.spacing.y), central_difference(p, z, nz, sz, slab.spacing.z)};
 }
 
 std::vector<uint16_t> compute_normals(const Volume& v);

@@ -26,6 +26,7 @@ class RendererImpl {
   TransferFunction tf;                     // current transfer function
   bool tf_dirty = true;                    // table must be rebuilt
   ClassQuantizer quantizer;                // scalar -> class
+  double gradient_max = -1;                // largest gradient magnitude (computed when gradient opacity is first used)
   std::vector<uint16_t> classes;           // class per voxel (built once)
   std::vector<uint16_t> normals;           // normal code per voxel (built when shading is first used)
   ClassificationTable table;               // classes -> opacity, colour
@@ -44,15 +45,28 @@ class RendererImpl {
   IntermediateImage inter;                 // intermediate image (buffers reused)
   IntermediateImage classified;            // projection modes: the intermediate image's colours
 
-  void ensure_classified(bool shaded, RenderStats* st) {
+  void ensure_classified(bool shaded, const RenderOptions& opt, RenderStats* st) {
     auto t0 = std::chrono::steady_clock::now();
-    if (classes.empty()) {
-      quantizer = make_quantizer(*volume);
-      classes = quantize_volume(*volume, quantizer);
+    VoxelRegion region(volume->dims, volume->spacing, opt.crop, opt.clip_planes);
+    if (!(region == table.region)) {  // a new crop or clip: the encodings only
+      table.region = std::move(region);
+      ++table_version;
+    }
+    if (tf_dirty || classes.empty()) {
+      // Classes depend on the TF only where they are placed for it (classification.h).
+      if (!tf.gradient_opacity.empty() && gradient_max < 0)
+        gradient_max = max_gradient_slab(*volume, 0, volume->dims[2], 0, volume->dims[2]);
+      ClassQuantizer q = make_quantizer(*volume, tf, gradient_max);
+      if (classes.empty() || !(q == quantizer)) {
+        quantizer = std::move(q);
+        classes = quantize_volume(*volume, quantizer);
+      }
     }
     if (shaded && normals.empty()) normals = compute_normals(*volume);
     if (tf_dirty || table_shaded != shaded) {
+      VoxelRegion region = std::move(table.region);
       table = build_classification_table(tf, *volume, quantizer, shaded);
+      table.region = std::move(region);
       table_shaded = shaded;
       tf_dirty = false;
       ++table_version;
@@ -75,6 +89,7 @@ class RendererImpl {
       in.min_opacity = visible.min_opacity;
       in.keep_footprint = visible.keep_footprint;
       in.axis_k = axis;
+      in.region = &table.region;
       c.rle = encode_rle<Voxel>(in);
       c.version = table_version;
       c.min_opacity = min_opacity;
@@ -88,7 +103,7 @@ class RendererImpl {
     validate_view(view);
     const Volume& vol = *volume;
     const bool shaded = !is_projection(opt.blend) && opt.shading.value_or(tf.shading.enabled);
-    ensure_classified(shaded, st);
+    ensure_classified(shaded, opt, st);
     const ViewFactorization f = factorize(image_from_voxel(view, vol.dims, vol.spacing), vol.dims, vol.spacing);
     st->principal_axis = f.axis_k;
     st->inter_width = f.inter_width;

@@ -12,6 +12,7 @@
 #include <optional>
 
 #include "render/blend.h"
+#include "render/crop_clip.h"
 #include "render/image.h"
 #include "render/transfer_function.h"
 #include "render/volume.h"
@@ -26,6 +27,8 @@ struct RenderOptions {
   std::optional<bool> shading;           // override the transfer function's shading switch
   std::optional<Vec3> background;        // composite over this colour (opaque result); none = transparent
   BlendMode blend = BlendMode::composite; // how samples along a ray combine (blend.h); projections are unshaded
+  CropBox crop;                          // voxels kept, in normalized data coordinates (crop_clip.h)
+  std::vector<ClipPlane> clip_planes;    // half-spaces removed (crop_clip.h)
 };
 
 // Per-stage wall times in milliseconds and work counters of one render.

@@ -91,6 +91,12 @@ RleVolume<Voxel> encode_rle(const EncodeInput& in, const ReuseLines<Voxel>& reus
         i0 = std::max(i0, a);
         i1 = std::min(i1, b);
       }
+      if (in.region && !in.region->everything()) {
+        int a = 0, b = 0;
+        in.region->line_range(r.axis_k, j, k, &a, &b);
+        i0 = std::max(i0, a);
+        i1 = std::min(i1, b);
+      }
       if (i0 >= i1) continue;
       r.stored_voxels += i1 - i0;
       if (reuse.previous && reuse.previous->has_line(j, k) && reuse.same(j, k)) {

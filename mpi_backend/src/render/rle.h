@@ -95,6 +95,7 @@ struct EncodeInput {
   int j_begin = 0, j_end = -1;             // line range to encode (-1: all)
   int k_begin = 0, k_end = -1;             // slice range to encode (-1: all)
   LineRange line_range;                    // optional per-line i range
+  const VoxelRegion* region = nullptr;     // optional crop box and clip planes: voxels outside are left out
   LineSource line_source;                  // optional: voxels come from here instead of classes/normals
   bool keep_footprint = false;             // also keep a transparent voxel when one of its 3x3 in-slice
                                            // neighbours (a bilinear footprint) is visible (blend.h: mip, minip)

@@ -41,6 +41,11 @@ Vec3 TransferFunction::color_at(double value) const {
   return interpolate(color, value, [](const ColorPoint& p) { return p.rgb; });
 }
 
+double TransferFunction::gradient_factor_at(double gradient) const {
+  if (gradient_opacity.empty()) return 1;
+  return interpolate(gradient_opacity, gradient, [](const GradientOpacityPoint& p) { return p.factor; });
+}
+
 // Validation
 
 static std::string number_text(double x) {
@@ -64,10 +69,11 @@ static void check_unit(double x, const std::string& field) {
 // The value of point i of a list: finite, in [0, 1] for the normalized domain,
 // and not below the previous point's value.
 template <typename Point>
-static void check_values(const std::vector<Point>& points, const char* list, TfDomain domain) {
-  if (points.size() > kMaxTfPoints)
+static void check_values(const std::vector<Point>& points, const char* list, TfDomain domain,
+                         size_t max_points = kMaxTfPoints) {
+  if (points.size() > max_points)
     fail(std::string(list) + " has " + std::to_string(points.size()) + " points; at most " +
-         std::to_string(kMaxTfPoints) + " are allowed");
+         std::to_string(max_points) + " are allowed");
   for (size_t i = 0; i < points.size(); ++i) {
     std::string field = std::string(list) + "[" + std::to_string(i) + "].value";  // e.g. opacity[3].value
     double v = points[i].value;
@@ -85,6 +91,9 @@ void validate_transfer_function(const TransferFunction& tf) {
   for (size_t i = 0; i < tf.opacity.size(); ++i)
     check_unit(tf.opacity[i].alpha, "opacity[" + std::to_string(i) + "].alpha");
   check_values(tf.color, "color", tf.domain);
+  check_values(tf.gradient_opacity, "gradient_opacity", TfDomain::normalized, kMaxGradientPoints);  // g: normalized
+  for (size_t i = 0; i < tf.gradient_opacity.size(); ++i)
+    check_unit(tf.gradient_opacity[i].factor, "gradient_opacity[" + std::to_string(i) + "].factor");
   static const char* kChannel[3] = {"r", "g", "b"};
   for (size_t i = 0; i < tf.color.size(); ++i)
     for (int c = 0; c < 3; ++c)
@@ -126,11 +135,11 @@ static double number(const nlohmann::json& j, const std::string& field) {
   return j.get<double>();
 }
 
-// An array of at most kMaxTfPoints entries, checked before anything is allocated.
-static const nlohmann::json& point_list(const nlohmann::json& j, const char* list) {
+// An array of at most max_points entries, checked before anything is allocated.
+static const nlohmann::json& point_list(const nlohmann::json& j, const char* list, size_t max_points = kMaxTfPoints) {
   if (!j.is_array()) fail(std::string(list) + " must be an array of points");
-  if (j.size() > kMaxTfPoints)
-    fail(std::string(list) + " has " + std::to_string(j.size()) + " points; at most " + std::to_string(kMaxTfPoints) +
+  if (j.size() > max_points)
+    fail(std::string(list) + " has " + std::to_string(j.size()) + " points; at most " + std::to_string(max_points) +
          " are allowed");
   return j;
 }
@@ -144,6 +153,12 @@ static OpacityPoint opacity_point(const nlohmann::json& j, const std::string& wh
     return {number(j["value"], where + ".value"), number(j["alpha"], where + ".alpha")};
   }
   fail(where + " must be [value, alpha] or {\"value\": .., \"alpha\": ..} (got " + j.dump() + ")");
+}
+
+// [g, factor]
+static GradientOpacityPoint gradient_point(const nlohmann::json& j, const std::string& where) {
+  if (j.is_array() && j.size() == 2) return {number(j[0], where + ".value"), number(j[1], where + ".factor")};
+  fail(where + " must be [g, factor] (got " + j.dump() + ")");
 }
 
 // [value, grey], [value, r, g, b], {"value": .., "grey": ..} or {"value": .., "rgb": [r, g, b]}
@@ -211,7 +226,7 @@ static void read_shading(const nlohmann::json& j, Shading& s) {
 
 TransferFunction transfer_function_from_json(const nlohmann::json& j) {
   if (!j.is_object()) fail("must be a JSON object (got " + std::string(j.type_name()) + ")");
-  check_keys(j, "transfer function", {"name", "domain", "opacity", "color", "shading"});
+  check_keys(j, "transfer function", {"name", "domain", "opacity", "color", "gradient_opacity", "shading"});
   TransferFunction tf;
   tf.name = "custom";
   if (j.contains("name")) {
@@ -233,6 +248,11 @@ TransferFunction transfer_function_from_json(const nlohmann::json& j) {
     const nlohmann::json& list = point_list(j["color"], "color");
     for (size_t i = 0; i < list.size(); ++i)
       tf.color.push_back(color_point(list[i], "color[" + std::to_string(i) + "]"));
+  }
+  if (j.contains("gradient_opacity")) {
+    const nlohmann::json& list = point_list(j["gradient_opacity"], "gradient_opacity", kMaxGradientPoints);
+    for (size_t i = 0; i < list.size(); ++i)
+      tf.gradient_opacity.push_back(gradient_point(list[i], "gradient_opacity[" + std::to_string(i) + "]"));
   }
   if (j.contains("shading")) read_shading(j["shading"], tf.shading);
   validate_transfer_function(tf);
@@ -256,7 +276,7 @@ nlohmann::json transfer_function_to_json(const TransferFunction& tf) {
   for (const Light& l : tf.shading.lights)
     lights.push_back({{"direction", {l.direction.x, l.direction.y, l.direction.z}}, {"intensity", l.intensity}});
   const Shading& s = tf.shading;
-  return {{"name", tf.name},
+  nlohmann::json out = {{"name", tf.name},
           {"domain", tf.domain == TfDomain::normalized ? "normalized" : "absolute"},
           {"opacity", opacity},
           {"color", color},
@@ -267,6 +287,12 @@ nlohmann::json transfer_function_to_json(const TransferFunction& tf) {
             {"specular", s.specular},
             {"shininess", s.shininess},
             {"lights", lights}}}};
+  if (!tf.gradient_opacity.empty()) {  // absent without gradient opacity, so older forms round-trip unchanged
+    nlohmann::json g = nlohmann::json::array();
+    for (const GradientOpacityPoint& p : tf.gradient_opacity) g.push_back({p.value, p.factor});
+    out["gradient_opacity"] = g;
+  }
+  return out;
 }
 
 // Presets

@@ -24,6 +24,12 @@ struct OpacityPoint {
   double alpha;  // opacity per reference length, [0, 1]
 };
 
+// Gradient opacity (Slicer's and VTK's): a factor on the scalar opacity by gradient magnitude.
+struct GradientOpacityPoint {
+  double value;     // gradient magnitude normalized to the data set's largest, [0, 1]
+  double factor;    // multiplies the scalar opacity, [0, 1]
+};
+
 struct ColorPoint {
   double value;  // scalar, same domain as the opacity points
   Vec3 rgb;      // colour, each channel in [0, 1]
@@ -52,6 +58,7 @@ struct TransferFunction {
   TfDomain domain = TfDomain::normalized;    // how point values are read
   std::vector<OpacityPoint> opacity;         // sorted by value; constant beyond the ends
   std::vector<ColorPoint> color;             // sorted by value; empty means white
+  std::vector<GradientOpacityPoint> gradient_opacity;  // sorted by gradient; empty means factor 1
   Shading shading;                           // lighting model
 
   // True when every colour point is grey (r = g = b): the renderer then
@@ -60,11 +67,14 @@ struct TransferFunction {
   // Piecewise-linear lookups at a value in the TF's domain.
   double opacity_at(double value) const;
   Vec3 color_at(double value) const;
+  // Factor at a normalized gradient magnitude (1 without gradient opacity).
+  double gradient_factor_at(double gradient) const;
 };
 
 // JSON form (also the wire form, see proto/schema):
 // {"name": "...", "domain": "normalized"|"absolute",
 //  "opacity": [[value, alpha], ...], "color": [[value, r, g, b], ...] (or [value, grey]),
+//  "gradient_opacity": [[g, factor], ...] (g normalized to the largest gradient magnitude, both in [0, 1]),
 //  "shading": {"enabled": true, "ambient": .., "diffuse": .., "specular": .., "shininess": ..,
 //              "lights": [{"direction": [x,y,z], "intensity": 1}]}}
 // Throws TransferFunctionError naming the field and its limit.
@@ -75,6 +85,8 @@ nlohmann::json transfer_function_to_json(const TransferFunction& tf);
 void validate_transfer_function(const TransferFunction& tf);
 constexpr size_t kMaxTfPoints = 1024;  // most opacity (and, separately, colour) points accepted
 constexpr size_t kMaxTfLights = 8;     // most lights accepted (VolPack allows 6)
+constexpr size_t kMaxGradientPoints = 8;  // most gradient_opacity points (each, and a step below it, gets a
+                                          // gradient bin of its own: classification.h kMaxGradientBins)
 
 // Named presets: ct-bone, ct-soft-tissue, mr-brain, engine, linear-grey, ...
 std::vector<std::string> preset_names();

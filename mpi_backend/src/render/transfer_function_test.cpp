@@ -275,6 +275,30 @@ TEST(TransferFunctionErrors, MalformedPoints) {
 
 // Presets and loading
 
+TEST(TransferFunctionJson, GradientOpacityParsesInterpolatesAndRoundTrips) {
+  TransferFunction tf = transfer_function_from_json(
+      nlohmann::json::parse(R"({"opacity": [[0, 1]], "gradient_opacity": [[0, 0], [0.25, 0], [0.75, 1]]})"));
+  ASSERT_EQ(tf.gradient_opacity.size(), 3u);
+  EXPECT_DOUBLE_EQ(tf.gradient_factor_at(0.1), 0.0);
+  EXPECT_DOUBLE_EQ(tf.gradient_factor_at(0.5), 0.5);
+  EXPECT_DOUBLE_EQ(tf.gradient_factor_at(1.0), 1.0);
+  const TransferFunction back = transfer_function_from_json(transfer_function_to_json(tf));
+  EXPECT_EQ(transfer_function_to_json(back), transfer_function_to_json(tf));
+  // Without it the JSON form has no such key (older forms round-trip unchanged) and the factor is 1.
+  EXPECT_FALSE(transfer_function_to_json(preset("ct-bone")).contains("gradient_opacity"));
+  EXPECT_DOUBLE_EQ(preset("ct-bone").gradient_factor_at(0.3), 1.0);
+}
+
+TEST(TransferFunctionErrors, GradientOpacityLimits) {
+  auto parse = [](const char* text) { return transfer_function_from_json(nlohmann::json::parse(text)); };
+  expect_error([&] { parse(R"({"gradient_opacity": [[0, 0], [1.5, 1]]})"); }, {"gradient_opacity[1].value", "[0, 1]"});
+  expect_error([&] { parse(R"({"gradient_opacity": [[0, 2]]})"); }, {"gradient_opacity[0].factor", "[0, 1]"});
+  expect_error([&] { parse(R"({"gradient_opacity": [[0.5, 0], [0.2, 1]]})"); }, {"gradient_opacity[1].value", "sorted"});
+  expect_error([&] { parse(R"({"gradient_opacity": [[0, 0, 1]]})"); }, {"gradient_opacity[0]", "[g, factor]"});
+  expect_error([&] { parse(R"({"gradient_opacity": [[0,0],[0.1,0],[0.2,0],[0.3,0],[0.4,0],[0.5,0],[0.6,0],[0.7,0],[0.8,0]]})"); },
+               {"gradient_opacity has 9 points", "at most 8"});
+}
+
 TEST(TransferFunctionPresets, ListsTheRequiredNames) {
   std::vector<std::string> names = preset_names();
   for (const char* name : {"ct-bone", "ct-soft-tissue", "mr-brain", "engine", "linear-grey", "ct-skin", "aneurism-vessels"})
