@@ -6,6 +6,7 @@
 #include <zmq_addon.hpp>
 
 #include "pool/pool_loop.h"
+#include "protocol/protocol.h"
 
 namespace sw {
 

@@ -291,6 +291,15 @@ Request parse_request(const std::string& header, int ranks) {
   return parse_request(parse_header_json(header), ranks);
 }
 
+std::string framing_error(std::size_t frames, std::size_t delimiter) {
+  if (delimiter >= frames) return "a request is an empty delimiter frame, then the header frame: no delimiter came";
+  if (delimiter + 1 == frames) return "a request is an empty delimiter frame, then the header frame: no header came";
+  if (delimiter + 2 < frames)
+    return "a request is one header frame after the delimiter, got " + std::to_string(frames - delimiter - 1) +
+           " frames (a reply, not a request, carries an image frame)";
+  return "";
+}
+
 json request_id_of(const std::string& header) {
   json j;
   try {

@@ -53,6 +53,11 @@ struct Request {
 Request parse_request(const std::string& header, int ranks);
 Request parse_request(const nlohmann::json& header, int ranks);
 
+// Why a message as the pool's ROUTER receives it is not a request: the framing is [envelope...] [empty
+// delimiter] [header], nothing after (proto/README.md). `frames` counts every frame, `delimiter` is the index of
+// the first empty one (`frames` when none). Empty when the framing is right.
+std::string framing_error(std::size_t frames, std::size_t delimiter);
+
 // Request type and id of a header that may be malformed (for the error reply).
 nlohmann::json request_id_of(const std::string& header);
 

@@ -110,6 +110,14 @@ TEST(Protocol, HugeIntegersNeverWrapIntoARange) {
   }
 }
 
+TEST(Protocol, FramingIsDelimiterThenOneHeader) {
+  EXPECT_EQ(framing_error(3, 1), "");  // [identity] [""] [header]
+  EXPECT_EQ(framing_error(4, 2), "");  // a longer envelope
+  EXPECT_NE(framing_error(2, 2).find("no delimiter"), std::string::npos);
+  EXPECT_NE(framing_error(2, 1).find("no header"), std::string::npos);
+  EXPECT_NE(framing_error(4, 1).find("got 2 frames"), std::string::npos);
+}
+
 TEST(Protocol, CatalogListsBundledDataset) {
   DatasetCatalog catalog{{test::source_dir() + "/data"}};
   auto names = catalog.names();
