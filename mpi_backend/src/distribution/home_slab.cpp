@@ -5,7 +5,10 @@
 
 #include <algorithm>
 
+#include <cerrno>
 #include <cstdio>
+#include <cstring>
+#include <regex>
 #include <filesystem>
 #include <fstream>
 
@@ -28,6 +31,13 @@ int home_owner(int nz, int ranks, int z) {
   return r;
 }
 
+std::string cache_entry_of(const std::string& file) {
+  // NAME-SIZE-MTIME.raw: SIZE and MTIME are digits (a name may hold '-' and digits itself).
+  static const std::regex entry_re("^(.+)-[0-9]+--?[0-9]+\\.raw(\\.tmp[0-9]+)?$");
+  std::smatch m;
+  return std::regex_match(file, m, entry_re) ? m[1].str() : std::string();
+}
+
 std::string raw_payload_path(const VolumeFileInfo& info, const std::string& cache_dir, size_t* offset) {
   if (!info.gzip) {
     *offset = info.header_bytes;
@@ -41,6 +51,12 @@ std::string raw_payload_path(const VolumeFileInfo& info, const std::string& cach
   fs::path cached = fs::path(cache_dir) / (info.name + "-" + std::to_string(size) + "-" + std::to_string(mtime) + ".raw");
   const size_t expected = size_t(info.dims[0]) * info.dims[1] * info.dims[2] * scalar_size(info.dtype);
   if (fs::is_regular_file(cached, ec) && fs::file_size(cached, ec) == expected) return cached.string();
+  // The cache holds one entry per data set: older versions of this one (another size or
+  // mtime, e.g. a data set deleted and uploaded again) are removed before a new one is written.
+  for (const auto& entry : fs::directory_iterator(cache_dir, ec)) {
+    const std::string file = entry.path().filename().string();
+    if (file != cached.filename().string() && cache_entry_of(file) == info.name) fs::remove(entry.path(), ec);
+  }
   // Decompress once, streaming (never the whole payload in memory).
   gzFile in = gzopen(info.path.c_str(), "rb");
   if (!in) throw VolumeError(info.path + ": cannot open gzip payload");
@@ -51,12 +67,20 @@ std::string raw_payload_path(const VolumeFileInfo& info, const std::string& cach
   std::vector<char> buf(1 << 20);
   size_t total = 0;
   int n;
-  while (total < expected && (n = gzread(in, buf.data(), static_cast<unsigned>(std::min(buf.size(), expected - total)))) > 0) {
+  while (out && total < expected &&
+         (n = gzread(in, buf.data(), static_cast<unsigned>(std::min(buf.size(), expected - total)))) > 0) {
     out.write(buf.data(), n);
     total += n;
   }
   gzclose(in);
   out.close();
+  if (!out) {  // a full disk: no partial entry is left, the next load decompresses again
+    const int err = errno;
+    fs::remove(tmp, ec);
+    throw VolumeError("cannot write the decompressed payload of data set '" + info.name + "' (" +
+                      std::to_string(expected) + " bytes) to the cache folder: " + std::strerror(err) +
+                      " (swpool --cache-dir; free space there)");
+  }
   if (total != expected) {
     fs::remove(tmp, ec);
     throw VolumeError(info.path + ": gzip payload is truncated: " + std::to_string(total) + " of " +

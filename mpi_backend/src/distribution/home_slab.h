@@ -33,7 +33,11 @@ int home_owner(int nz, int ranks, int z);
 // itself when it is raw, else DIR/<name>-<size>-<mtime>.raw, decompressed
 // once (written to a temporary name and renamed, so concurrent readers never
 // see a partial file). Returns the path; *offset gets the payload's byte offset.
+// A full disk leaves no partial file and throws VolumeError naming the data set and
+// the reason; older entries of the same data set are removed first (one entry per name).
 std::string raw_payload_path(const VolumeFileInfo& info, const std::string& cache_dir, size_t* offset);
+// The data set name of a cache file name (NAME-SIZE-MTIME.raw, or its temporary), or "".
+std::string cache_entry_of(const std::string& file);
 
 // Reads slices [z_begin, z_end) as float voxels (a Volume of that depth;
 // value_range of those slices). Throws VolumeError for NaN/Inf (naming the

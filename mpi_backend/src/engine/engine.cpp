@@ -11,6 +11,7 @@
 #include "distribution/module_exchange.h"
 #include "distribution/replica.h"
 #include "engine/cost_projection.h"
+#include "engine/frame_memory.h"
 #include "partition/column_cost.h"
 #include "protocol/render_reply.h"
 #include "render/classification.h"
@@ -110,10 +111,20 @@ struct Engine::Dataset {
   std::vector<RankFrameStats> all_stats;  // rank 0: every rank's figures (buffers reused)
   std::vector<double> strip_shares;       // 1d-balanced: cost share per strip from the ranks' measured speeds
   uint64_t last_used = 0;                 // LRU clock
+  size_t buffers_admitted = 0;            // largest frame_buffer_estimate admitted since the buffers were last
+                                          // released (derived from requests only: the same on every rank)
   double load_ms = 0;                     // time the load took
   bool replicated() const { return replica != nullptr; }
-  size_t bytes() const {
+  size_t data_bytes() const {
     return home.bytes() + store.bytes() + renderer.rle_bytes() + (replica ? replica->bytes() : 0);
+  }
+  size_t buffer_bytes() const { return held_bytes(partial) + held_bytes(compositing) + held_bytes(final_image); }
+  size_t bytes() const { return data_bytes() + buffer_bytes(); }
+  void release_buffers() {
+    release(partial);
+    release(compositing);
+    release(final_image);
+    buffers_admitted = 0;
   }
 };
 
@@ -222,18 +233,43 @@ Engine::Dataset& Engine::resident(const std::string& name) {
   return ref;
 }
 
-void Engine::evict_over_limit(const std::string& keep) {
-  // Decided on the largest rank's usage, so every rank evicts the same sets.
+void Engine::evict_over_limit(const std::string& keep, size_t keep_buffers) {
+  // Decided on the largest rank's usage, so every rank evicts the same sets. The least
+  // recently used data set gives back its image buffers first (cheap to make again), then
+  // its voxels; `keep` counts its voxels and the buffers its next frame was admitted with.
   while (datasets_.size() > 1) {
-    int64_t mine = 0;
-    for (const auto& [n, d] : datasets_) mine += static_cast<int64_t>(d->bytes());
+    int64_t mine = static_cast<int64_t>(keep_buffers);
+    for (const auto& [n, d] : datasets_) mine += static_cast<int64_t>(n == keep ? d->data_bytes() : d->bytes());
     if (comm_.allreduce(mine, ReduceOp::max) <= static_cast<int64_t>(settings_.memory_limit_bytes)) return;
     auto lru = datasets_.end();
     for (auto it = datasets_.begin(); it != datasets_.end(); ++it)
       if (it->first != keep && (lru == datasets_.end() || it->second->last_used < lru->second->last_used)) lru = it;
     if (lru == datasets_.end()) return;
-    datasets_.erase(lru);
+    if (lru->second->buffers_admitted > 0) lru->second->release_buffers();
+    else datasets_.erase(lru);
   }
+}
+
+// Before a frame's buffers grow: its estimate must fit in the memory limit beside its data
+// set (the other data sets' buffers and voxels are given back as needed); else the request is
+// refused, naming the limit. Buffers far larger than the frame needs are released first, so one
+// large frame does not keep its memory for the small ones after it.
+void Engine::admit_buffers(Dataset& d, const Request& r) {
+  const size_t need = frame_buffer_estimate(r.view.width, r.view.height, r.format, d.header.dims, comm_.size());
+  if (need * 16 < d.buffers_admitted) d.release_buffers();
+  if (need <= d.buffers_admitted) return;  // the buffers held cover it: nothing to agree on
+  const size_t limit = settings_.memory_limit_bytes;
+  const size_t data = static_cast<size_t>(comm_.allreduce(static_cast<int64_t>(d.data_bytes()), ReduceOp::max));
+  if (data + need > limit)
+    throw ProtocolError("too_large", "width",
+                        "a " + std::to_string(r.view.width) + "x" + std::to_string(r.view.height) + " " +
+                            format_wire_name(r.format) + " frame needs about " + std::to_string(need >> 20) +
+                            " MiB per rank for its image buffers; beside data set '" + d.name + "' (" +
+                            std::to_string(data >> 20) + " MiB per rank) that exceeds the memory limit of " +
+                            std::to_string(limit >> 20) +
+                            " MiB per rank (swpool --memory-limit-mb); ask for a smaller width and height");
+  d.buffers_admitted = need;
+  evict_over_limit(d.name, need);
 }
 
 Reply Engine::handle(const Request& r) {
@@ -248,6 +284,13 @@ Reply Engine::handle(const Request& r) {
         out.header = ok_reply(r.id, r.type);
         out.header["dataset"] = d.name;
         out.header["load_ms"] = ms_since(t0);
+        return out;
+      }
+      case RequestType::unload: {
+        // Every rank drops the same set (the request is broadcast): memory and buffers go back.
+        out.header = ok_reply(r.id, r.type);
+        out.header["dataset"] = r.dataset;
+        out.header["unloaded"] = datasets_.erase(r.dataset) > 0;
         return out;
       }
       case RequestType::ping:
@@ -271,7 +314,9 @@ Reply Engine::status(const Request& r) {
   nlohmann::json list = nlohmann::json::array();
   for (const auto& [name, d] : datasets_) {
     int64_t bytes = comm_.allreduce(static_cast<int64_t>(d->bytes()), ReduceOp::sum);
-    list.push_back({{"name", name}, {"dims", d->header.dims}, {"bytes", bytes}, {"load_ms", d->load_ms},
+    int64_t buffers = comm_.allreduce(static_cast<int64_t>(d->buffer_bytes()), ReduceOp::max);  // per rank
+    list.push_back({{"name", name}, {"dims", d->header.dims}, {"bytes", bytes}, {"buffer_bytes", buffers},
+                    {"load_ms", d->load_ms},
                     {"residency", d->replicated() ? "replicated" : "distributed"}});
   }
   out.header["datasets"] = list;
@@ -287,6 +332,7 @@ Reply Engine::render(const Request& r) {
   fr.started = Clock::now();
   fr.stats.started_ms = std::chrono::duration<double, std::milli>(fr.started.time_since_epoch()).count();
   Dataset& d = resident(r.dataset);
+  admit_buffers(d, r);
   const uint64_t bytes_before = comm_.bytes_sent();
   auto t0 = Clock::now();
   update_classification(d, r);

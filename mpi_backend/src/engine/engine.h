@@ -69,7 +69,10 @@ class Engine {
   Reply reply(Dataset& d, const Request& r, const Partition& part, const ViewFactorization& f, Frame& fr);
   void rebalance_strips(Dataset& d, const Partition& part);  // within reply: the next frame's 1d-balanced cuts
   Reply status(const Request& r);
-  void evict_over_limit(const std::string& keep);
+  // Gives back buffers, then data sets, least recently used first, until the largest rank's
+  // usage (with `keep_buffers` more for `keep`) fits the memory limit.
+  void evict_over_limit(const std::string& keep, size_t keep_buffers = 0);
+  void admit_buffers(Dataset& d, const Request& r);  // before stage 1: may refuse (too_large)
 
   Communicator& comm_;
   EngineSettings settings_;

@@ -10,6 +10,7 @@
 #include <mutex>
 
 #include "comm/loopback_comm.h"
+#include "engine/frame_memory.h"
 #include "phantoms.h"
 #include "render/image_io.h"
 #include "render/renderer.h"
@@ -232,7 +233,8 @@ TEST(Engine, ResidencyFollowsTheMemoryLimitAndTooLargeIsAClearError) {
   json render = {{"v", 1}, {"type", "render"}, {"dataset", "budget"}, {"width", 16}, {"height", 16}, {"format", "raw"}};
   // A replica takes 3 orders x 4 bytes x 5760 voxels (plus as much for encodings); the largest slab
   // 9 x 360 voxels x 12 bytes (classes, normals and two axis orders).
-  std::vector<Frame> f = run_engine(2, dir, {render}, {Residency::automatic, 50000});
+  // (The limit also holds the 16 x 16 frame's buffers: frame_buffer_estimate, about 120 KB; a replica would need 177 KB.)
+  std::vector<Frame> f = run_engine(2, dir, {render}, {Residency::automatic, 175000});
   ASSERT_TRUE(f[0].header["ok"].get<bool>()) << f[0].header.dump();
   EXPECT_EQ(f[0].header["residency"], "distributed") << "a budget below a replica keeps each rank to its share";
   f = run_engine(2, dir, {render, render}, {Residency::automatic, 1000});
@@ -276,9 +278,11 @@ TEST(Engine, LeastRecentlyUsedDatasetIsEvictedOverTheMemoryLimit) {
     return json{{"v", 1}, {"type", "render"}, {"dataset", name}, {"width", 16}, {"height", 16}, {"format", "raw"}};
   };
   json status = {{"v", 1}, {"type", "status"}};
-  // A limit that holds one distributed data set but not two: only the one in use stays resident.
+  // A limit that holds one distributed data set (and its frame's buffers) but not two: only the
+  // one in use stays resident.
+  const size_t limit = 60000 + frame_buffer_estimate(16, 16, ImageFormat::raw_rgba8, {22, 18, 14}, 2);
   std::vector<Frame> f = run_engine(2, dir, {render("first"), status, render("second"), status, render("first")},
-                                    {Residency::distributed, 60000});
+                                    {Residency::distributed, limit});
   ASSERT_TRUE(f[0].header["ok"].get<bool>());
   ASSERT_EQ(f[1].header["datasets"].size(), 1u);
   EXPECT_EQ(f[1].header["datasets"][0]["name"], "first");
@@ -289,6 +293,111 @@ TEST(Engine, LeastRecentlyUsedDatasetIsEvictedOverTheMemoryLimit) {
   // A generous limit keeps both.
   f = run_engine(2, dir, {render("first"), render("second"), status});
   EXPECT_EQ(f[2].header["datasets"].size(), 2u);
+}
+
+// The per-request buffers (engine/frame_memory.h): the estimate bounds what they hold, for
+// every method, format and background at P = 1..3; status reports them.
+TEST(Engine, FrameBufferEstimateBoundsTheBuffersHeld) {
+  Volume vol = test::make_blobs(30, 22, 18);
+  const std::string dir = write_phantom(vol, "buffers");
+  json status = {{"v", 1}, {"type", "status"}};
+  double worst = 0;  // largest held / estimate seen
+  for (int P : {1, 2, 3}) {
+    for (const std::string& method : partition_method_names()) {
+      for (auto [format, image_format] : {std::pair{"png", ImageFormat::png}, std::pair{"raw", ImageFormat::raw_rgba8},
+                                          std::pair{"float", ImageFormat::raw_float}}) {
+        for (auto [background, zoom] : {std::pair{false, 1.5}, std::pair{true, 1.5}, std::pair{false, 8.0}}) {
+          // (at zoom 8 the volume covers the whole frame)
+          json r = {{"v", 1}, {"type", "render"}, {"dataset", "buffers"}, {"width", 160}, {"height", 120},
+                    {"view", {{"azimuth", 30}, {"elevation", 20}, {"zoom", zoom}}}, {"method", method},
+                    {"format", format}};
+          if (method == "2d" || method == "2d-balanced") r["grid"] = {P, 1};
+          if (background) r["background"] = {0.1, 0.2, 0.3};
+          std::vector<Frame> f = run_engine(P, dir, {r, status});
+          ASSERT_TRUE(f[0].header["ok"].get<bool>()) << f[0].header.dump();
+          const int64_t held = f[1].header["datasets"][0]["buffer_bytes"].get<int64_t>();
+          const size_t estimate = frame_buffer_estimate(160, 120, image_format, vol.dims, P);
+          EXPECT_GT(held, 0);
+          EXPECT_LE(size_t(held), estimate) << method << " " << format << " P = " << P;
+          worst = std::max(worst, double(held) / estimate);
+        }
+      }
+    }
+  }
+  // Every compositing strategy, with every partition it combines (the others are refused by name).
+  for (const std::string& strategy : composite_strategy_names()) {
+    int combined = 0;
+    for (const std::string& method : partition_method_names()) {
+      json r = {{"v", 1}, {"type", "render"}, {"dataset", "buffers"}, {"width", 160}, {"height", 120},
+                {"view", {{"azimuth", 30}, {"elevation", 20}, {"zoom", 1.5}}}, {"compositing", strategy},
+                {"method", method}, {"format", "float"}};
+      if (method == "2d" || method == "2d-balanced") r["grid"] = {1, 2};
+      std::vector<Frame> f = run_engine(2, dir, {r, status});
+      if (!f[0].header["ok"].get<bool>()) {
+        EXPECT_EQ(f[0].header["error"]["field"], "compositing") << strategy << " " << method;
+        continue;
+      }
+      ++combined;
+      const int64_t held = f[1].header["datasets"][0]["buffer_bytes"].get<int64_t>();
+      const size_t estimate = frame_buffer_estimate(160, 120, ImageFormat::raw_float, vol.dims, 2);
+      EXPECT_LE(size_t(held), estimate) << strategy << " " << method;
+      worst = std::max(worst, double(held) / estimate);
+    }
+    EXPECT_GT(combined, 0) << strategy << " combines no partition method";
+  }
+  std::printf("largest buffers held / estimate: %.2f\n", worst);
+}
+
+TEST(Engine, AFrameOverTheMemoryLimitIsRefusedAndBuffersAreReleased) {
+  Volume vol = test::make_blobs(20, 18, 16);
+  const std::string dir = write_phantom(vol, "frames");
+  write_phantom(test::make_blobs(22, 18, 14), "other");
+  auto render = [](const char* name, int side) {
+    return json{{"v", 1}, {"type", "render"}, {"dataset", name}, {"width", side}, {"height", side}, {"format", "float"}};
+  };
+  json status = {{"v", 1}, {"type", "status"}};
+  const size_t limit = frame_buffer_estimate(256, 256, ImageFormat::raw_float, vol.dims, 2) + (size_t(1) << 20);
+  std::vector<Frame> f = run_engine(
+      2, dir, {render("frames", 512), render("frames", 32), render("frames", 256), status, render("other", 256), status,
+               render("frames", 32), status},
+      {Residency::replicated, limit});
+  // 512 x 512 does not fit: refused with the limit named, and the engine keeps serving.
+  ASSERT_FALSE(f[0].header["ok"].get<bool>());
+  EXPECT_EQ(f[0].header["error"]["code"], "too_large");
+  EXPECT_EQ(f[0].header["error"]["field"], "width");
+  EXPECT_NE(f[0].header["error"]["message"].get<std::string>().find("--memory-limit-mb"), std::string::npos)
+      << f[0].header["error"]["message"];
+  EXPECT_TRUE(f[1].header["ok"].get<bool>()) << f[1].header.dump();
+  ASSERT_TRUE(f[2].header["ok"].get<bool>()) << f[2].header.dump();
+  const int64_t big = f[3].header["datasets"][0]["buffer_bytes"].get<int64_t>();
+  EXPECT_GE(big, int64_t(256) * 256 * 16) << "a 256 x 256 float frame holds at least its image";
+  // The other data set's large frame does not fit beside the first one's buffers: the least
+  // recently used data set gives its buffers back and keeps its voxels.
+  ASSERT_TRUE(f[4].header["ok"].get<bool>()) << f[4].header.dump();
+  ASSERT_EQ(f[5].header["datasets"].size(), 2u) << f[5].header.dump();
+  for (const json& d : f[5].header["datasets"]) {
+    if (d["name"] == "frames") EXPECT_EQ(d["buffer_bytes"].get<int64_t>(), 0);
+    else EXPECT_GE(d["buffer_bytes"].get<int64_t>(), int64_t(256) * 256 * 16);
+  }
+  // A frame 64 times smaller than the buffers held gives them back before it runs.
+  ASSERT_TRUE(f[6].header["ok"].get<bool>());
+  f = run_engine(2, dir, {render("frames", 256), render("frames", 32), status}, {Residency::replicated, limit});
+  ASSERT_TRUE(f[1].header["ok"].get<bool>());
+  EXPECT_LT(f[2].header["datasets"][0]["buffer_bytes"].get<int64_t>() * 16, big);
+}
+
+TEST(Engine, UnloadDropsADataSetOnEveryRank) {
+  const std::string dir = write_phantom(test::make_blobs(20, 18, 16), "gone");
+  json load = {{"v", 1}, {"type", "load"}, {"dataset", "gone"}};
+  json unload = {{"v", 1}, {"type", "unload"}, {"dataset", "gone"}};
+  json status = {{"v", 1}, {"type", "status"}};
+  json render = {{"v", 1}, {"type", "render"}, {"dataset", "gone"}, {"width", 16}, {"height", 16}, {"format", "raw"}};
+  std::vector<Frame> f = run_engine(3, dir, {load, unload, status, unload, render});
+  ASSERT_TRUE(f[1].header["ok"].get<bool>()) << f[1].header.dump();
+  EXPECT_TRUE(f[1].header["unloaded"].get<bool>());
+  EXPECT_TRUE(f[2].header["datasets"].empty()) << f[2].header.dump();
+  EXPECT_FALSE(f[3].header["unloaded"].get<bool>()) << "a second unload finds nothing";
+  EXPECT_TRUE(f[4].header["ok"].get<bool>()) << "it loads again on demand";
 }
 
 }  // namespace
