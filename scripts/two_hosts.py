@@ -47,6 +47,7 @@ METHODS = [("sheared", None), ("1d", None), ("1d-balanced", None), ("2d", "Pv=1"
 SWPOOL = Path(os.environ.get("SHEARWATER_SWPOOL") or REPO / "build/bin/swpool").resolve()
 CLONE_NEWNET = 0x40000000
 LINK_RATES = {"unshaped": None, "10GbE": "10gbit", "1GbE": "1gbit"}  # tc tbf rates
+RATE_BITS_PER_S = {"10gbit": 10e9, "1gbit": 1e9}
 RESULTS = REPO / "results/multihost"
 
 
@@ -359,15 +360,20 @@ def write_link_results(result: dict, command: str) -> None:
              "`link_bytes`: bytes both ends of the veth sent per frame (compositing, the reply to the server, "
              "Open MPI's and ZeroMQ's framing); `bytes_sent`: what the ranks' compositing sent (the reply's figures).",
              "",
-             "| link | " + " | ".join(cols) + " |",
-             "|---|" + "---|" * len(cols)]
+             "`wire_ms`: what the median frame's link bytes take at the shaped rate alone (bytes x 8 / rate), the "
+             "least the link can add to a frame.",
+             "",
+             "| link | " + " | ".join(cols) + " | wire_ms |",
+             "|---|" + "---|" * (len(cols) + 1)]
     for cond, d in result["conditions"].items():
+        rate = RATE_BITS_PER_S.get(LINK_RATES[cond] or "")
+        wire = f"{d['link_bytes']['median'] * 8 / rate * 1000:.2f}" if rate else "-"
         cells = []
         for c in cols:
             m = d[c]
             fmt = "{:.0f}" if "bytes" in c else "{:.2f}"
             cells.append(f"{fmt.format(m['median'])} ({fmt.format(m['min'])}-{fmt.format(m['max'])})")
-        lines.append(f"| {cond} | " + " | ".join(cells) + " |")
+        lines.append(f"| {cond} | " + " | ".join(cells) + f" | {wire} |")
     lines.append("")
     (RESULTS / "link.md").write_text("\n".join(lines))
 
