@@ -17,7 +17,7 @@ import pytest
 import zmq
 
 from app.models import RenderRequest
-from app.request_schema import MAX_DEPTH
+from app.request_schema import MAX_DEPTH, bounds
 from tests.conftest import DATA
 from tests.e2e.conftest import RANKS, SWPOOL
 from tests.e2e.test_render_e2e import cli_render, pixels
@@ -130,8 +130,8 @@ def exchange(context, endpoint: str, frames: list[bytes], timeout_ms: int = REPL
         sock.close(linger=0)
 
 
-def render(context, endpoint) -> bytes:
-    reply = exchange(context, endpoint, [b"", json.dumps(RENDER).encode()], timeout_ms=30_000)
+def render(context, endpoint, request: dict = RENDER) -> bytes:
+    reply = exchange(context, endpoint, [b"", json.dumps(request).encode()], timeout_ms=30_000)
     assert reply is not None, "no reply to a render"
     head = json.loads(reply[1])
     assert head["ok"], head
@@ -167,3 +167,11 @@ def test_every_malformed_message_gets_an_error_reply(pool):
     with tempfile.TemporaryDirectory() as tmp:
         want = cli_render(tmp, VIEW["azimuth"], VIEW["elevation"], VIEW["size"], VIEW["tf"])
     assert (pixels(after) == want).all() and want[..., :3].max() > 0
+
+
+def test_the_schemas_zoom_bounds_render(pool):
+    """The limits are renderable ones: zoom 1e-170 reached the renderer and failed there; the schema's bounds do not."""
+    context, endpoint, _, _ = pool
+    for zoom in bounds("view.zoom").values():
+        image = render(context, endpoint, {**RENDER, "view": {**RENDER["view"], "zoom": zoom}})
+        assert pixels(image).shape == (VIEW["size"][1], VIEW["size"][0], 4)
