@@ -89,6 +89,10 @@ class FakePool:
         if kind == "load":
             self.resident.append(header["dataset"])
             return PoolReply({**base, "dataset": header["dataset"], "load_ms": 12.5}, None, 12.6, 0.0)
+        if kind == "unload":
+            was = header["dataset"] in self.resident
+            self.resident = [n for n in self.resident if n != header["dataset"]]
+            return PoolReply({**base, "dataset": header["dataset"], "unloaded": was}, None, 0.1, 0.0)
         assert kind == "render", kind
         if self.error is not None:
             error, self.error = self.error, None
@@ -120,6 +124,7 @@ class FakePool:
 
 def test_settings(tmp_path: Path, **overrides) -> Settings:
     values = dict(pool_autostart=False, data_dirs=[DATA], upload_dir=tmp_path / "uploads", ranks=2,
+                  pool_cache_dir=tmp_path / "cache",
                   request_timeout_s=5.0, ws_rest_ms=100.0, allowed_hosts=["testserver"])  # TestClient's Host
     values.update(overrides)
     return Settings(**values)

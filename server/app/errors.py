@@ -17,7 +17,8 @@ from app.models import ErrorDetail
 from app.request_schema import DATASET_NAME_PATTERN, dataset_name_error
 
 log = logging.getLogger("shearwater.errors")
-POOL_CODE_STATUS = {"invalid_request": 422, "not_found": 404, "bad_dataset": 422, "internal": 500}  # pool code -> HTTP
+# pool code -> HTTP; too_large: a frame whose buffers do not fit the pool's memory limit
+POOL_CODE_STATUS = {"invalid_request": 422, "not_found": 404, "bad_dataset": 422, "too_large": 413, "internal": 500}
 
 
 class ApiError(HTTPException):

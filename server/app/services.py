@@ -11,6 +11,7 @@ from app.loader import DatasetLoader
 from app.models import PoolInfo
 from app.pool_client import PoolReply, PoolUnavailable
 from app.progress import ProgressTracker
+from app.quota import DiskQuota
 
 
 class NoPool:
@@ -44,6 +45,7 @@ class Services:
     progress: ProgressTracker
     catalog: DatasetCatalog
     loader: DatasetLoader
+    quota: DiskQuota                              # disk of the uploads and the pool's cache
     pool: Any = None                              # a PoolService: the Supervisor, NoPool, or a test's fake
     streams: set = field(default_factory=set)     # open WebSocket sessions
     pool_restarted_at: float | None = None        # monotonic time of the last POST /pool restart (rate limit)
@@ -52,4 +54,5 @@ class Services:
     def create(cls, settings: Settings) -> "Services":
         progress = ProgressTracker()
         return cls(settings=settings, metrics=Metrics(), progress=progress, catalog=DatasetCatalog(settings),
-                   loader=DatasetLoader(progress, settings.load_timeout_s), pool=NoPool(settings))
+                   loader=DatasetLoader(progress, settings.load_timeout_s), quota=DiskQuota(settings),
+                   pool=NoPool(settings))

@@ -16,7 +16,7 @@ import tempfile
 import time
 import zlib
 from pathlib import Path
-from typing import Any, BinaryIO, Literal
+from typing import Any, BinaryIO, Literal, Protocol
 
 import numpy as np
 
@@ -35,6 +35,28 @@ SIDECAR_KEYS_KEPT = ("description", "license", "orientation", "axis_order")  # f
 
 NO_FINITE_VALUE = ("the volume has no finite value (every voxel is NaN or infinite): its value range, which the "
                    "transfer functions are defined over, does not exist")
+
+
+class Room(Protocol):
+    """Disk room for an upload (app/quota.py UploadRoom): asked for before anything is written."""
+
+    def need(self, stored: int, temp: int = 0, cache: int = 0, field: str = "file") -> None: ...
+
+
+def stored_files(folder: Path, name: str) -> list[Path]:
+    """The files data set `name` is stored as in the upload folder: NAME.json and NAME.<dtype>.raw[.gz]
+    (the names this module writes; a data set "a" never matches "a.b"'s files)."""
+    payload = re.compile(re.escape(name) + r"\.(" + "|".join(SHORT.values()) + r")\.raw(\.gz)?")
+    try:
+        files = list(folder.iterdir())
+    except OSError:
+        return []
+    return [p for p in files if p.name == f"{name}.json" or payload.fullmatch(p.name)]
+
+
+def _stored_itemsize(dtype: np.dtype, field: str) -> int:
+    """Bytes per voxel once stored (_normalize's conversion)."""
+    return _normalize(np.zeros(0, dtype), field)[0].dtype.itemsize
 
 
 class UploadError(Exception):
@@ -275,12 +297,16 @@ def _write_sidecar(dest: Path, name: str, meta: dict[str, Any]) -> dict[str, Any
 
 
 def store_raw(sidecar: bytes, data: BinaryIO, dest: Path, name: str, max_voxels: int,
-              max_bytes: int | None = None) -> dict[str, Any]:
+              max_bytes: int | None = None, room: Room | None = None) -> dict[str, Any]:
     """Raw voxels + a client sidecar -> NAME.<dtype>.raw[.gz] + NAME.json (the file name is the server's)."""
     meta = parse_sidecar(sidecar, max_voxels, max_bytes)
     dims, dtype = meta["dims"], np.dtype(meta["dtype"]).newbyteorder("<" if meta["endianness"] == "little" else ">")
     expected = dims[0] * dims[1] * dims[2] * dtype.itemsize
     gz = meta["compression"] == "gzip"
+    if room is not None:  # the payload as received; a gzip one is decompressed into the pool's cache at load
+        size = data.seek(0, os.SEEK_END)
+        data.seek(0)
+        room.need(stored=size, cache=expected if gz else 0)
     lo, hi = _scan_payload(data, gz, expected, dtype)
     data.seek(0)
     file_name = f"{name}.{SHORT[meta['dtype']]}.raw" + (".gz" if gz else "")
@@ -343,7 +369,8 @@ def _nrrd_data_offset(src: Path) -> int:
     return min(ends)
 
 
-def store_nrrd(src: Path, dest: Path, name: str, max_voxels: int, max_bytes: int | None = None) -> dict[str, Any]:
+def store_nrrd(src: Path, dest: Path, name: str, max_voxels: int, max_bytes: int | None = None,
+               room: Room | None = None) -> dict[str, Any]:
     """An NRRD file, validated with pynrrd, stored as raw + JSON. The header's sizes and type are checked
     against the bytes received and the limits first; compressed data is inflated into a raw NRRD with
     a byte limit (the declared size) before pynrrd reads it."""
@@ -368,6 +395,9 @@ def store_nrrd(src: Path, dest: Path, name: str, max_voxels: int, max_bytes: int
     offset = _nrrd_data_offset(src)
     encoding = str(header.get("encoding", "raw")).lower()
     skip = max(int(header.get("byte skip", 0) or 0), 0)
+    if room is not None:  # the stored raw file, and the inflated copy pynrrd reads
+        stored = dims[0] * dims[1] * dims[2] * _stored_itemsize(_determine_datatype(header), "file")
+        room.need(stored=stored, temp=0 if encoding == "raw" else offset + skip + declared)
     with tempfile.TemporaryDirectory(dir=dest) as tmp:
         readable = src
         if encoding == "raw":
@@ -418,7 +448,8 @@ def nifti_header(head: bytes):
     raise UploadError("file", "not a valid NIfTI file: its header cannot be read")
 
 
-def store_nifti(src: Path, dest: Path, name: str, max_voxels: int, max_bytes: int | None = None) -> dict[str, Any]:
+def store_nifti(src: Path, dest: Path, name: str, max_voxels: int, max_bytes: int | None = None,
+                room: Room | None = None) -> dict[str, Any]:
     """A NIfTI-1/2 file (.nii or .nii.gz), read with nibabel, stored as raw + JSON. The header's shape and
     type are checked against the limits and the bytes received before nibabel reads a voxel; a .nii.gz
     is inflated first, never beyond the size its header declares."""
@@ -445,6 +476,11 @@ def store_nifti(src: Path, dest: Path, name: str, max_voxels: int, max_bytes: in
     declared = dims[0] * dims[1] * dims[2] * itemsize
     _check_bytes(declared, "file", "the NIfTI header", max_bytes)
     offset = int(hdr.get_data_offset())
+    if room is not None:  # the stored raw file (float32 when scaled), and a .nii.gz's inflated copy
+        slope, inter = hdr.get_slope_inter()
+        scaled = (slope is not None and slope == slope and slope != 1) or (inter is not None and inter == inter and inter != 0)
+        itemsize = 4 if scaled else _stored_itemsize(hdr.get_data_dtype(), "file")
+        room.need(stored=dims[0] * dims[1] * dims[2] * itemsize, temp=offset + declared if gz else 0)
     with tempfile.TemporaryDirectory(dir=dest) as tmp:
         link = Path(tmp) / "volume.nii"  # nibabel picks the reader by extension
         if gz:

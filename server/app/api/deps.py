@@ -17,6 +17,7 @@ from app.core.settings import Settings
 from app.loader import DatasetLoader
 from app.pool_service import PoolService
 from app.progress import ProgressTracker
+from app.quota import DiskQuota
 from app.services import Services
 
 
@@ -52,6 +53,10 @@ async def get_metrics(conn: HTTPConnection) -> Metrics:
     return _services(conn).metrics
 
 
+async def get_quota(conn: HTTPConnection) -> DiskQuota:
+    return _services(conn).quota
+
+
 ServicesDep = Annotated[Services, Depends(get_services)]
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 PoolDep = Annotated[PoolService, Depends(get_pool)]
@@ -59,3 +64,4 @@ CatalogDep = Annotated[DatasetCatalog, Depends(get_catalog)]
 LoaderDep = Annotated[DatasetLoader, Depends(get_loader)]
 ProgressDep = Annotated[ProgressTracker, Depends(get_progress)]
 MetricsDep = Annotated[Metrics, Depends(get_metrics)]
+QuotaDep = Annotated[DiskQuota, Depends(get_quota)]

@@ -88,7 +88,9 @@ class Settings(BaseSettings):
     pool_curve: bool | None = None                   # CURVE on the tcp:// endpoint; None = when it is not loopback
     swpool: Path = Path("build/bin/swpool")          # the pool binary
     memory_limit_mb: int | None = Field(None, ge=1)  # swpool --memory-limit-mb (resident data per rank), None = pool default
-    pool_cache_dir: Path | None = None               # swpool --cache-dir (decompressed gzip payloads), None = pool default
+    # swpool --cache-dir (decompressed gzip payloads, one entry per data set; counted in upload_quota_bytes and
+    # trimmed least recently used first), None = the pool's default (/tmp/shearwater-cache, shared by instances)
+    pool_cache_dir: Path | None = Path("var/cache")
     # swpool --residency: "replicated" (every rank holds the whole classified volume: a moving view
     # moves no data), "distributed" (each rank its share plus its module), "auto" (replicated when
     # memory_limit_mb holds a replica and its encodings, about 24 bytes per voxel; else distributed).
@@ -109,6 +111,7 @@ class Settings(BaseSettings):
 
     # --- limits
     max_upload_bytes: int = Field(512 * 1024 * 1024, ge=1)  # POST /datasets body, multipart overhead included
+    upload_quota_bytes: int = Field(16 * 1024 ** 3, ge=1)    # upload_dir + pool_cache_dir on disk (app/quota.py)
     max_body_bytes: int = Field(1024 * 1024, ge=1)           # any other request body (JSON)
     max_pixels: int = Field(8192 * 8192, ge=1)               # width * height of one render
     max_voxels: int = Field(1 << 31, ge=1)                   # voxels of an uploaded volume
