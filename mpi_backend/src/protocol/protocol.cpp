@@ -110,7 +110,7 @@ void parse_render(const json& j, Request& r, int ranks) {
             "");
   r.dataset = string_field(j, "dataset", "dataset");
   if (std::string refusal = dataset_name_error(r.dataset); !refusal.empty()) invalid("dataset", refusal);
-  if (r.type == RequestType::load) return;
+  if (r.type == RequestType::load || r.type == RequestType::unload) return;
   parse_view(j, r);
 
   // Transfer function: a preset name or an inline object.
@@ -248,6 +248,7 @@ const char* request_type_name(RequestType t) {
     case RequestType::ping: return "ping";
     case RequestType::status: return "status";
     case RequestType::load: return "load";
+    case RequestType::unload: return "unload";
     case RequestType::shutdown: return "shutdown";
   }
   return "render";
@@ -275,15 +276,17 @@ Request parse_request(const json& j, int ranks) {
   }
   if (!j.contains("v") || !j["v"].is_number_integer() || j["v"].get<long long>() != 1)
     invalid("v", "protocol version must be 1");
-  if (!j.contains("type") || !j["type"].is_string()) invalid("type", "is required: one of render, ping, status, load, shutdown");
+  if (!j.contains("type") || !j["type"].is_string()) invalid("type", "is required: one of render, ping, status, load, unload, shutdown");
   std::string type = j["type"].get<std::string>();
   if (type == "render") r.type = RequestType::render;
   else if (type == "ping") r.type = RequestType::ping;
   else if (type == "status") r.type = RequestType::status;
   else if (type == "load") r.type = RequestType::load;
+  else if (type == "unload") r.type = RequestType::unload;
   else if (type == "shutdown") r.type = RequestType::shutdown;
-  else invalid("type", "unknown type '" + type + "' (one of render, ping, status, load, shutdown)");
-  if (r.type == RequestType::render || r.type == RequestType::load) parse_render(j, r, ranks);
+  else invalid("type", "unknown type '" + type + "' (one of render, ping, status, load, unload, shutdown)");
+  if (r.type == RequestType::render || r.type == RequestType::load || r.type == RequestType::unload)
+    parse_render(j, r, ranks);
   return r;
 }
 

@@ -25,13 +25,13 @@ struct ProtocolError : std::runtime_error {
       : std::runtime_error(message), code(std::move(c)), field(std::move(f)) {}
 };
 
-enum class RequestType { render, ping, status, load, shutdown };
+enum class RequestType { render, ping, status, load, unload, shutdown };  // unload: drop a (deleted) data set
 
 // Request Definition: a validated request header.
 struct Request {
   nlohmann::json id;                       // client's id, echoed (null if absent)
   RequestType type = RequestType::render;  // what to do
-  std::string dataset;                     // data set name (render, load)
+  std::string dataset;                     // data set name (render, load, unload)
   View view;                               // camera and output size
   TransferFunction tf;                     // classification
   std::string tf_label;                    // preset name or "inline"
