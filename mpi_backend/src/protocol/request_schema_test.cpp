@@ -6,6 +6,7 @@
 #include <fstream>
 
 #include "render/transfer_function.h"
+#include "view/view.h"
 #include "test_paths.h"
 
 namespace sw {
@@ -40,6 +41,16 @@ TEST(RequestSchema, TransferFunctionCountsAreTheSchemas) {
   EXPECT_EQ(kMaxTfPoints, schema_max_size("transfer_function.opacity"));
   EXPECT_EQ(kMaxTfPoints, schema_max_size("transfer_function.color"));
   EXPECT_EQ(kMaxTfLights, schema_max_size("transfer_function.shading.lights"));
+}
+
+TEST(RequestSchema, TheViewTakesEveryImageSizeTheSchemaAllows) {
+  // view/ checks the size again for views built in code; it must not refuse what the protocol accepts.
+  View v;
+  v.width = static_cast<int>(schema_range("width").hi);
+  v.height = static_cast<int>(schema_range("height").hi);
+  EXPECT_NO_THROW(validate_view(v));
+  v.width = v.height = static_cast<int>(schema_range("width").lo);
+  EXPECT_NO_THROW(validate_view(v));
 }
 
 TEST(RequestSchema, DatasetNameRule) {

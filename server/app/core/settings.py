@@ -21,7 +21,6 @@ from pydantic_settings import (
 )
 
 REPO_ROOT = Path(__file__).resolve().parents[3]  # server/app/core/settings.py -> repository root
-PROTOCOL_MAX_SIDE = 8192                           # proto/schema/request.json: width, height <= 8192
 
 
 def default_runtime_base() -> Path:
