@@ -7,6 +7,7 @@ import pytest
 import schemathesis
 from hypothesis import HealthCheck, given, settings
 
+from app.request_schema import bounds
 from tests.server.test_fuzz_api import CHECKS
 
 pytestmark = pytest.mark.e2e
@@ -30,3 +31,15 @@ def test_the_real_service_answers_within_its_schema(service):
     assert len(statuses) >= len(operations) and max(statuses) < 500
     assert any(200 <= s < 300 for s in statuses) and any(400 <= s < 500 for s in statuses)
     assert service.health()["status"] == "ok"  # and the service is still up and its pool answering
+
+
+def test_zoom_1e_170_is_a_422_through_the_whole_service(service):
+    """Issue 10 item 10: it was a 500 carrying the C++ exception text."""
+    with service.http() as c:
+        r = c.post("/render", json={"dataset": "cthead", "width": 32, "height": 32, "view": {"zoom": 1e-170}})
+        assert r.status_code == 422, r.text
+        zoom = bounds("view.zoom")
+        assert r.json()["error"]["field"] == "view.zoom"
+        assert f"[{zoom['ge']:g}, {zoom['le']:g}]" in r.json()["error"]["message"]
+        assert c.post("/render", json={"dataset": "cthead", "width": 32, "height": 32, "view": {"zoom": zoom["ge"]}}
+                      ).status_code == 200

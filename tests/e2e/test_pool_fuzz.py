@@ -83,6 +83,12 @@ CASES = [
     ("8 MB of spaces", [b"", b" " * (8 << 20) + header(dataset="cthead", width=0)]),
 ] + [(f"random bytes {n}", [b"", random.Random(n).randbytes(random.Random(n).randint(1, 4096))]) for n in range(12)]
 
+# The field the pool names for some of them (the same as the server's, see proto/vectors).
+FIELDS = {"zoom 1e-170": "view.zoom", "zoom 1e308": "view.zoom", "width past uint64": "width", "width as text": "width",
+          "grid past int64": "grid[0]", "nesting at the limit + 1": "transfer_function", "nesting 100000 deep": "tf",
+          "path as the name": "dataset", "long name": "dataset", "NUL in the name": "dataset",
+          "dataset as number": "dataset", "huge TF": "transfer_function", "unknown field": "evil"}
+
 
 @pytest.fixture(scope="module")
 def pool(tmp_path_factory):
@@ -155,6 +161,8 @@ def test_every_malformed_message_gets_an_error_reply(pool):
                 assert head["ok"] is False and head["error"]["code"] == "invalid_request", head
                 assert isinstance(head["error"]["message"], str) and head["error"]["message"], head
                 assert len(reply[-1]) < 4096, f"a {len(reply[-1])}-byte reply"  # no echo of a huge input
+                if name in FIELDS:
+                    assert head["error"]["field"] == FIELDS[name], head
             except (AssertionError, ValueError, KeyError, IndexError) as e:
                 failures.append(f"{name}: {e!r} in {reply!r:.300}")
         if proc.poll() is not None:
