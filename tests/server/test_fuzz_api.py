@@ -3,6 +3,8 @@
 # content types, bodies). Bounded by FUZZ_EXAMPLES per route so the whole file stays near 40 s on a loaded machine.
 from __future__ import annotations
 
+import atexit
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -22,6 +24,7 @@ CHECKS = [not_a_server_error, status_code_conformance, content_type_conformance,
 def _app():
     """The app as the route tests build it, over a folder of its own (made at import: the schema is loaded then)."""
     folder = Path(tempfile.mkdtemp(prefix="shearwater-fuzz-"))
+    atexit.register(shutil.rmtree, folder, True)
     app = create_app(test_settings(folder, allowed_hosts=["testserver", "localhost", "127.0.0.1"]))
     pool = FakePool(ranks=2)
     app.dependency_overrides[get_pool] = lambda: pool

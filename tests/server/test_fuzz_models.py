@@ -7,6 +7,8 @@ from __future__ import annotations
 import json
 import math
 import re
+import atexit
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -96,7 +98,9 @@ MUTATIONS = [(f"view.{k}", ("view", k), beyond(f"view.{k}")) for k in ("azimuth"
 
 
 def _client() -> tuple[TestClient, FakePool]:
-    app = create_app(test_settings(Path(tempfile.mkdtemp(prefix="shearwater-fuzz-"))))
+    folder = Path(tempfile.mkdtemp(prefix="shearwater-fuzz-"))
+    atexit.register(shutil.rmtree, folder, True)
+    app = create_app(test_settings(folder))
     pool = FakePool(ranks=2)
     app.dependency_overrides[get_pool] = lambda: pool
     return TestClient(app), pool
