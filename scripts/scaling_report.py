@@ -162,7 +162,7 @@ def network_step(build: Path) -> dict:
     result = {"links": links, "frames": frames, "veth_bytes_crossed": crossed, "loadavg": loadavg,
               "namespaces_left": [ns for ns in NS if ns in left], "two_host_sample": TWO_HOST_SAMPLE}
     (VAR / "network.json").write_text(json.dumps(result, indent=1) + "\n")
-    return result
+    return json.loads((VAR / "network.json").read_text())  # as --skip-network reads it (P keys are strings)
 
 
 # ------------------------------------------------------------------ model over the bench's runs
@@ -552,6 +552,17 @@ def write_report(bench: dict, net_data: dict) -> None:
             meas_rows.append([where, P, f"{min(v):.3f}", f"{statistics.median(v):.3f}", f"{max(v):.3f}",
                               f"{m['total']:.3f} ({net})", f"{min(v) / m['total']:.2f}",
                               f"{statistics.median(v) / m['total']:.2f}"])
+    launch = REPO / "results" / "multihost" / "link.json"  # the two-host pool's own measurement (scripts/two_hosts.py)
+    if launch.exists():
+        lj = json.loads(launch.read_text())
+        sample = {"cthead": "head_medium"}.get(lj.get("dataset"), lj.get("dataset"))
+        m = res.frame(sample, lj.get("method", "1d"), int(lj["ranks"]), "veth") if sample in res.samples else None
+        for cond, c in lj["conditions"].items():
+            lo = sum(c[k]["min"] for k in ("render", "warp", "composite"))
+            med = sum(c[k]["median"] for k in ("render", "warp", "composite"))
+            meas_rows.append([f"results/multihost/link.json: {cond}, {lj['dataset']}", lj["ranks"], f"{lo:.3f}",
+                              f"{med:.3f}", "-", f"{m['total']:.3f} (veth, {sample})" if m else "-",
+                              f"{lo / m['total']:.2f}" if m else "-", f"{med / m['total']:.2f}" if m else "-"])
     traffic_rows = []
     for method in ("slice", "volume", "sheared", "1d", "2d", "1d-balanced", "2d-balanced"):
         row = [method]
@@ -640,6 +651,8 @@ residency and runs the whole engine (classification check, plan, reply), the mod
 
 {md_table(["where", "P", "fastest", "median", "slowest", "model", "fastest / model", "median / model"], meas_rows)}
 
+The `results/multihost/link.json` rows are the two-host pool's own measurement through the service
+(scripts/two_hosts.py, its own views; "fastest" and "median" there are sums of the per-stage minima and medians).
 Load average during the run: {net_data.get('loadavg', '?')} on 2 cores. The fastest frame is the least disturbed one;
 at P = 4 the four ranks share two cores, which the model (four processors) does not.
 
