@@ -644,7 +644,7 @@ Goal: at least 20% at P >= 8 on sparse data.
 ## Measured frames on the model's curve
 
 `swrender --method 1d` under mpirun on {TWO_HOST_SAMPLE}, 15 frames at 3-degree steps from azimuth 30, elevation 15
-(the model's first view; the model is the mean of both views), time = the reply's render + warp + composite, each the
+(the model's first view; the model is the mean of all its views), time = the reply's render + warp + composite, each the
 slowest rank's wall time (the request's end-to-end `total` on this loaded machine is mostly the idle ranks' wake-up).
 Two hosts: P/2 ranks in each namespace, Open MPI over TCP on the veth pair. The pool renders from the replicated
 residency and runs the whole engine (classification check, plan, reply), the model only module render + compositing.
