@@ -22,6 +22,7 @@ ROTATION_TOLERANCE = 1e-3                          # |R R^T - I| and |det R - 1|
 Method = Literal["slice", "volume", "sheared", "1d", "2d", "1d-balanced", "2d-balanced", "auto"]
 ImageFormat = Literal["png", "jpeg", "webp", "raw", "float"]
 Compositing = Literal["automatic", "merge_gatherv", "over_gather", "binary_swap", "column_over_merge", "column_warp_over"]
+BlendMode = Literal["composite", "mip", "minip", "average"]  # the C++ registry is render/blend.h; the schema's enum "blend"
 
 # Every range and pattern below is the schema's (app/request_schema.py reads proto/schema/request.json).
 Angle = Annotated[float, Field(strict=True, allow_inf_nan=False, **bounds("view.azimuth"), description="degrees")]
@@ -117,6 +118,9 @@ class RenderRequest(StrictModel):
         None, min_length=2, max_length=2, description="[Pv, Ph] for 2d methods; Pv*Ph = the pool's ranks")
     compositing: Compositing = Field("automatic", description="compositing strategy; automatic = the exact one "
                                      "for the partition; column_warp_over is the paper's order (not exact)")
+    blend: BlendMode = Field("composite", description="how samples along a ray combine: composite (over); mip / "
+                             "minip (largest / smallest value along the ray, then the transfer function's colour and "
+                             "opacity at it); average (mean value, then classified); projections are unshaded")
     quality: QualityModel = Field(default_factory=QualityModel)
     background: list[Unit] | None = Field(
         [0.0, 0.0, 0.0], min_length=3, max_length=3, description="[r, g, b] in [0, 1]; null = transparent")
@@ -131,6 +135,8 @@ class RenderRequest(StrictModel):
             header["view"].pop("rotation", None)
         if header["compositing"] == "automatic":  # the pool's default; left out for pools older than the field
             header.pop("compositing")
+        if header["blend"] == "composite":  # the pool's default, likewise
+            header.pop("blend")
         return header
 
 
@@ -151,6 +157,7 @@ class StreamUpdate(StrictModel):
     method: Method | None = None
     grid: list[GridSide] | None = Field(None, min_length=2, max_length=2)
     compositing: Compositing | None = None
+    blend: BlendMode | None = None
     quality: QualityModel | None = None
     background: list[Unit] | None = Field(None, min_length=3, max_length=3)
     format: Literal["png", "jpeg", "webp"] | None = Field(None, description="still-frame encoding (interactive frames are JPEG)")

@@ -92,6 +92,7 @@ int run_parallel(const std::string& dataset, const std::string& out, const std::
       req["transfer_function"] = tf_name;
     }
     if (shading != "auto") req["shading"] = shading == "on";
+    req["blend"] = sw::blend_mode_name(opt.blend);
     auto bg = parse_background(background);
     if (bg) req["background"] = {bg->x, bg->y, bg->z};
     if (!grid.empty()) {
@@ -182,6 +183,12 @@ int main(int argc, char** argv) {
   app.add_option("--shading", shading, "on | off | auto (auto: as the transfer function says)")
       ->check(CLI::IsMember({"on", "off", "auto"}))
       ->capture_default_str();
+  std::string blend = "composite";
+  app.add_option("--blend", blend,
+                 "how samples along a ray combine: composite (over), mip / minip (largest / smallest value, then "
+                 "classified), average (mean value, then classified)")
+      ->check(CLI::IsMember(sw::blend_mode_names()))
+      ->capture_default_str();
   app.add_option("--ert", opt.ert_threshold, "early ray termination opacity threshold in (0, 1]; 1 = exact")
       ->check(CLI::Range(1e-6, 1.0))
       ->capture_default_str();
@@ -205,6 +212,7 @@ int main(int argc, char** argv) {
                  "1d-balanced, 2d-balanced, auto");
   app.add_option("--grid", grid, "Pv x Ph processor grid for 2d methods, e.g. 2x4 (product = ranks)");
   CLI11_PARSE(app, argc, argv);
+  opt.blend = sw::blend_mode_from_name(blend);
 #ifdef SW_HAVE_MPI
   if (!method.empty())
     return run_parallel(dataset, out, tf_name, size, shading, background, orbit, orbit_axis, jpeg_quality, view, opt,
@@ -234,6 +242,7 @@ int main(int argc, char** argv) {
     report["dims"] = volume->dims;
     report["spacing"] = {volume->spacing.x, volume->spacing.y, volume->spacing.z};
     report["transfer_function"] = tf_name;
+    report["blend"] = blend;
     report["load_ms"] = load_ms;
     report["views"] = nlohmann::json::array();
     std::vector<double> frame_ms;

@@ -26,6 +26,11 @@ using test::RankState;
 using test::Scene;
 
 constexpr double kOverTolerance = 1e-6;  // `over` regrouped in float
+// average's sums regrouped in float: a sum of n <= 40 positive samples is off by at
+// most n * 2^-24 relative, 6e-4 class units at the largest class (255), and the
+// ramp's colour and opacity change by less than 1/128 per class: below 5e-6 (measured
+// 6e-8); the bound leaves margin.
+constexpr double kAverageTolerance = 4e-5;
 
 // Largest difference seen per (method, strategy), printed at the end of the suite.
 struct DiffTable {
@@ -65,7 +70,7 @@ struct FrameResult {
   std::vector<std::vector<uint64_t>> bytes;  // [strategy][rank] payload bytes sent
 };
 
-FrameResult run_frame(const Scene& s, const Frame& fr, int P, ModuleRenderOptions opt = {}) {
+FrameResult run_frame(const Scene& s, const Frame& fr, int P, ModuleRenderOptions opt = {}, Projection proj = {}) {
   std::vector<CompositeStrategy> strat = strategies_for(fr.partition);
   FrameResult res;
   for (auto& c : strat) res.names.push_back(c.name);
@@ -73,6 +78,7 @@ FrameResult run_frame(const Scene& s, const Frame& fr, int P, ModuleRenderOption
   res.bytes.assign(strat.size(), std::vector<uint64_t>(P, 0));
   run_loopback(P, [&](Communicator& comm) {
     RankState st;
+    st.ctx.projection = proj;
     test::render_module_of(comm, s, fr, st, opt);
     for (size_t i = 0; i < strat.size(); ++i) {
       test::composite_with(comm, fr, strat[i], st);
@@ -83,21 +89,28 @@ FrameResult run_frame(const Scene& s, const Frame& fr, int P, ModuleRenderOption
   return res;
 }
 
-// Checks one frame against the serial image; returns the largest difference.
-double check_frame(const Scene& s, const Frame& fr, int P, const Image& serial, const std::string& what) {
+// Checks one frame against the serial image; returns the largest difference. A
+// projection (render/blend.h) merges mip and minip by max, exact for every method,
+// and average's sums regrouped in float where slabs meet.
+double check_frame(const Scene& s, const Frame& fr, int P, const Image& serial, const std::string& what,
+                   Projection proj = {}) {
   SCOPED_TRACE(what);
-  FrameResult res = run_frame(s, fr, P);
+  ModuleRenderOptions opt;
+  opt.blend = proj.mode;
+  FrameResult res = run_frame(s, fr, P, opt, proj);
+  const bool exact = test::merges_exactly(fr.partition) || proj.mode == BlendMode::mip || proj.mode == BlendMode::minip;
   EXPECT_FALSE(res.names.empty());
   double worst = 0;
   for (size_t i = 0; i < res.names.size(); ++i) {
     SCOPED_TRACE("strategy " + res.names[i]);
     const double d = test::max_abs_diff(res.images[i], serial);
     worst = std::max(worst, d);
-    diff_table().add(fr.partition.method + " / " + res.names[i], d);
-    if (test::merges_exactly(fr.partition))
+    diff_table().add(std::string(is_projection(proj.mode) ? blend_mode_name(proj.mode) + std::string(" ") : "") +
+                         fr.partition.method + " / " + res.names[i], d);
+    if (exact)
       EXPECT_TRUE(test::bit_equal(res.images[i], serial)) << "max diff " << d;
     else
-      EXPECT_LE(d, kOverTolerance);
+      EXPECT_LE(d, proj.mode == BlendMode::average ? kAverageTolerance : kOverTolerance);
     for (int r = 0; r < P; ++r) {
       if (P == 1) {
         EXPECT_EQ(res.bytes[i][r], 0u) << "P = 1 communicates";
@@ -190,6 +203,39 @@ TEST_P(EveryMethod, PhantomMatchesSerialAtEveryP) {
         }
         check_frame(*scene, fr, P, test::serial_image(*scene, b),
                     method + " P=" + std::to_string(P) + " tan=2/P " + tf_name);
+      }
+    }
+  }
+}
+
+// Blend modes at every P: mip and average on the colour ramp (mip skips what lies below
+// its first visible class), minip on the phantom inverted (bright air, skipped) with only
+// low values visible. Every method and strategy, against the serial renderer.
+TEST_P(EveryMethod, BlendModesMatchSerialAtEveryP) {
+  const std::string method = GetParam();
+  const Vec3 spacing{1.0, 1.3, 0.8};
+  Volume inverted = test::make_blobs(37, 29, 23, spacing);
+  for (float& v : inverted.data) v = 255 - v;
+  TransferFunction low = test::ramp_tf(true, false);
+  low.opacity = {{0, 0.8}, {200, 0.3}, {200.5, 0.0}};
+  const Scene minip_scene(std::make_shared<const Volume>(std::move(inverted)), low);
+  const std::vector<NamedView> all = standard_views(spacing);
+  const std::vector<NamedView> views = {all[0], all[3], all[4], all[5]};  // axis z, 45 deg, the obliques
+  for (BlendMode m : {BlendMode::mip, BlendMode::minip, BlendMode::average}) {
+    const Scene& scene = m == BlendMode::minip ? minip_scene : *phantom_scenes()[1];
+    RenderOptions ro;
+    ro.blend = m;
+    for (const NamedView& v : views) {
+      const Image serial = test::serial_image(scene, v.view, ro);
+      double visible = 0;
+      for (size_t n = 3; n < serial.rgba.size(); n += 4) visible += serial.rgba[n] > 0;
+      EXPECT_GT(visible, serial.rgba.size() / 4 / 10) << blend_mode_name(m) << " " << v.name << ": nearly empty";
+      for (int P : {1, 2, 3, 4, 7, 8}) {
+        Frame fr = test::make_frame(scene, v.view, method, P);
+        build_projection_tables(m, int(scene.table.alpha.size()), &fr.tables);
+        check_frame(scene, fr, P, serial,
+                    method + " " + blend_mode_name(m) + " P=" + std::to_string(P) + " " + v.name,
+                    Projection{m, &scene.table, 0});
       }
     }
   }

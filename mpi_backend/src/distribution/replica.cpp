@@ -122,6 +122,7 @@ AnyRle VolumeReplica::encode_slices(int k, const EncodingKey& key, int k_begin, 
   in.dims = dims_;
   in.alpha = &key.alpha;
   in.min_opacity = key.min_opacity;
+  in.keep_footprint = key.keep_footprint;
   in.axis_k = k;
   in.k_begin = k_begin;
   in.k_end = k_end;

@@ -99,6 +99,7 @@ struct Engine::Dataset {
   std::string classification_key;         // TF + shading + min opacity it was built for
   ClassificationTable table;              // classes -> opacity, colour
   EncodingKey encoding_key;               // the same, as the replica's encodings are keyed
+  BlendMode blend = BlendMode::composite; // the blend mode the encodings keep voxels for (render/blend.h)
   CostProjections cost;                   // non-transparent projections (for balanced cuts)
   bool cost_valid = false;                // cost matches classification_key
   ModuleRenderer renderer;                // module encoding: distributed residency, volume blocks, or
@@ -340,7 +341,7 @@ Reply Engine::render(const Request& r) {
   t0 = Clock::now();
   const ViewFactorization f = factorize(image_from_voxel(r.view, d.header.dims, d.header.spacing), d.header.dims,
                                         d.header.spacing);
-  fr.shaded = r.shading.value_or(r.tf.shading.enabled);
+  fr.shaded = !is_projection(r.blend) && r.shading.value_or(r.tf.shading.enabled);
   std::string method;
   const Partition part = plan_partition(d, r, f, &method);
   fr.stats.plan_ms = ms_since(t0);
@@ -354,6 +355,8 @@ Reply Engine::render(const Request& r) {
 
 // Stage 1: classification, re-built only when the TF, shading or threshold changed.
 void Engine::update_classification(Dataset& d, const Request& r) {
+  if (r.blend != d.blend) d.classification_key.clear();  // each blend mode encodes its own voxels
+  d.blend = r.blend;
   const bool shaded = r.shading.value_or(r.tf.shading.enabled);
   std::string key = transfer_function_to_json(r.tf).dump() + (shaded ? "|s" : "|u") + std::to_string(r.min_opacity);
   if (key == d.classification_key) return;
@@ -362,6 +365,12 @@ void Engine::update_classification(Dataset& d, const Request& r) {
   d.cost_valid = false;
   ++d.table_version;
   d.encoding_key = EncodingKey{d.table_version, d.table.alpha, r.min_opacity, shaded};
+  // A projection mode keeps the voxels that can change its projection, unshaded (render/blend.h).
+  const VoxelVisibility visible = blend_visibility(r.blend, d.table.alpha, r.min_opacity);
+  d.encoding_key.alpha = visible.alpha;
+  d.encoding_key.min_opacity = visible.min_opacity;
+  d.encoding_key.keep_footprint = visible.keep_footprint;
+  d.encoding_key.shaded = d.encoding_key.shaded && !is_projection(r.blend);
 }
 
 // Stage 2: the partition (with the cost projection for the work-balanced methods).
@@ -374,7 +383,7 @@ Partition Engine::plan_partition(Dataset& d, const Request& r, const ViewFactori
   // One rank has one module whatever the cuts: the cost projection would buy nothing.
   if (method->find("balanced") != std::string::npos && comm_.size() > 1) {
     if (!d.cost_valid) {
-      d.cost = gather_cost_projections(comm_, d.home, d.table.alpha, r.min_opacity);
+      d.cost = gather_cost_projections(comm_, d.home, d.encoding_key.alpha, d.encoding_key.min_opacity);
       d.cost_valid = true;
     }
     popt.cost = &d.cost;
@@ -408,9 +417,11 @@ void Engine::render_module(Dataset& d, const Request& r, const Partition& part, 
   mopt.ert_threshold = r.ert;
   mopt.min_opacity = r.min_opacity;
   mopt.shading = fr.shaded;
+  mopt.blend = r.blend;
   mopt.halo_margin = store_margin(d.header.dims, comm_.size());  // encode what is stored: it survives the same steps
   auto t0 = Clock::now();
-  build_frame_tables(d.table, f.sample_length, r.view.world_from_volume_rotation(), &d.frame);
+  if (is_projection(r.blend)) build_projection_tables(r.blend, int(d.table.alpha.size()), &d.frame);
+  else build_frame_tables(d.table, f.sample_length, r.view.world_from_volume_rotation(), &d.frame);
   ModuleRenderStats mst;
   const AnyRle* whole = nullptr;
   if (d.replicated() && renders_from_whole_encoding(part)) {
@@ -458,6 +469,7 @@ void Engine::composite_frame(Dataset& d, const Request& r, const Partition& part
   ctx.height = r.view.height;
   ctx.want_rgba8 = encodes_from_rgba8(r.format);
   ctx.background = r.background ? &*r.background : nullptr;
+  ctx.projection = Projection{r.blend, &d.table, r.min_opacity};  // composite: nothing to classify
   try {
     composite(r.compositing, ctx);
   } catch (const std::invalid_argument& e) {  // a strategy that cannot combine this partition

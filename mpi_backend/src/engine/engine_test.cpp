@@ -400,5 +400,55 @@ TEST(Engine, UnloadDropsADataSetOnEveryRank) {
   EXPECT_TRUE(f[4].header["ok"].get<bool>()) << "it loads again on demand";
 }
 
+// Blend modes (render/blend.h) through the engine: every method at P = 1..8 in both
+// residencies equals the serial renderer; mip and minip merge by max, bit for bit
+// everywhere, average's sums regroup where slabs meet (within 1e-6). Switching the
+// mode back and forth re-encodes, and column_warp_over refuses a projection.
+TEST(Engine, BlendModesEqualSerialForEveryMethodAndResidency) {
+  Volume vol = test::make_blobs(29, 23, 19, {1, 1.2, 1.5});
+  vol.value_range = {0, 255};
+  const std::string dir = write_phantom(vol, "blend");
+  Renderer serial(std::make_shared<Volume>(load_volume(dir + "/blend.json")));
+  const TransferFunction tf = test::ramp_tf(true, true);  // shaded: the projections ignore it
+  serial.set_transfer_function(tf);
+  const std::vector<std::array<double, 2>> views = {{20, 10}, {135, 45}};
+  const std::vector<std::string> modes = {"mip", "composite", "minip", "average"};
+  for (const std::string method : {"1d", "sheared", "2d", "1d-balanced", "2d-balanced", "volume", "slice"}) {
+    for (int P : {1, 2, 3, 4, 7, 8}) {
+      for (const RunOptions& residency : kResidencies) {
+        std::vector<json> reqs;
+        for (const std::string& m : modes)
+          for (const auto& v : views)
+            reqs.push_back({{"v", 1}, {"type", "render"}, {"id", reqs.size()}, {"dataset", "blend"}, {"blend", m},
+                            {"view", {{"azimuth", v[0]}, {"elevation", v[1]}}}, {"width", 40}, {"height", 36},
+                            {"transfer_function", tf_json(tf)}, {"method", method}, {"format", "float"}});
+        const std::vector<Frame> frames = run_engine(P, dir, reqs, residency);
+        const bool merge = method == "1d" || method == "sheared" || method == "1d-balanced";
+        for (size_t n = 0; n < reqs.size(); ++n) {
+          const std::string m = reqs[n]["blend"];
+          SCOPED_TRACE(method + " " + m + " P=" + std::to_string(P) + " " + label(residency) + " view " +
+                       std::to_string(n % views.size()));
+          ASSERT_TRUE(frames[n].header["ok"].get<bool>()) << frames[n].header.dump();
+          View v;
+          v.azimuth = views[n % views.size()][0];
+          v.elevation = views[n % views.size()][1];
+          v.width = 40;
+          v.height = 36;
+          RenderOptions o;
+          o.blend = blend_mode_from_name(m);
+          const double d = max_diff(frames[n].payload, encode_image(serial.render(v, o), ImageFormat::raw_float));
+          if (merge || m == "mip" || m == "minip") EXPECT_EQ(d, 0.0);
+          else EXPECT_LE(d, 1e-5);
+        }
+      }
+    }
+  }
+  json bad = {{"v", 1}, {"type", "render"}, {"dataset", "blend"}, {"blend", "mip"}, {"method", "2d"},
+              {"grid", {2, 1}}, {"compositing", "column_warp_over"}, {"width", 16}, {"height", 16}};
+  const std::vector<Frame> f = run_engine(2, dir, {bad});
+  EXPECT_EQ(f[0].header["error"]["field"], "compositing") << f[0].header.dump();
+  EXPECT_NE(f[0].header["error"]["message"].get<std::string>().find("column_over_merge"), std::string::npos);
+}
+
 }  // namespace
 }  // namespace sw

@@ -106,7 +106,7 @@ void parse_view(const json& j, Request& r) {
 
 void parse_render(const json& j, Request& r, int ranks) {
   only_keys(j, {"v", "id", "type", "dataset", "view", "width", "height", "transfer_function", "shading", "method",
-                "grid", "compositing", "quality", "background", "format", "jpeg_quality"},
+                "grid", "compositing", "blend", "quality", "background", "format", "jpeg_quality"},
             "");
   r.dataset = string_field(j, "dataset", "dataset");
   if (std::string refusal = dataset_name_error(r.dataset); !refusal.empty()) invalid("dataset", refusal);
@@ -181,6 +181,14 @@ void parse_render(const json& j, Request& r, int ranks) {
       std::string list;
       for (const auto& n : names) list += (list.empty() ? "" : ", ") + n;
       invalid("compositing", "unknown strategy '" + r.compositing + "' (one of: " + list + ")");
+    }
+  }
+  if (j.contains("blend") && !j["blend"].is_null()) {
+    if (!j["blend"].is_string()) invalid("blend", "must be a string");
+    try {
+      r.blend = blend_mode_from_name(j["blend"].get<std::string>());
+    } catch (const std::invalid_argument& e) {
+      invalid("blend", e.what());
     }
   }
 

@@ -10,6 +10,7 @@
 #include <nlohmann/json.hpp>
 
 #include "partition/partition.h"
+#include "render/blend.h"
 #include "render/image_io.h"
 #include "render/transfer_function.h"
 #include "view/view.h"
@@ -39,6 +40,7 @@ struct Request {
   std::string method = "auto";             // partition method or "auto"
   std::optional<Grid> grid;                // Pv x Ph for 2d methods
   std::string compositing = "automatic";   // compositing strategy (composite/compositor.h)
+  BlendMode blend = BlendMode::composite;  // how samples along a ray combine (render/blend.h)
   float ert = 1.0f;                        // early ray termination threshold, (0, 1]
   float min_opacity = 0.0f;                // transparency threshold, [0, 1)
   bool interactive = false;                // quality mode: interactive (vs still)
