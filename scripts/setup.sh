@@ -31,6 +31,7 @@ APT_PACKAGES=(
   libopenmpi-dev openmpi-bin cppzmq-dev libzmq3-dev libopenimageio-dev nlohmann-json3-dev
   libgtest-dev pkg-config libcli11-dev zlib1g-dev libvolpack1-dev libbenchmark-dev
   libdeflate-dev libspng-dev libturbojpeg0-dev libwebp-dev
+  iproute2 util-linux  # ip, tc, unshare: the pool's own network namespace, scripts/two_hosts.py
 )
 if [[ $WITH_BROWSER == 1 ]]; then APT_PACKAGES+=(chromium); fi
 

@@ -36,7 +36,7 @@ import httpx
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "server"))
 
-from app.supervisor import alive, descendants, is_swpool  # noqa: E402
+from app.supervisor import alive, descendants, is_swpool, terminate  # noqa: E402
 
 SUBNET = "10.251.0"                                  # engineer "paper" uses 10.253.x: never the same
 HOSTS = {"swhostA": f"{SUBNET}.1", "swhostB": f"{SUBNET}.2"}  # namespace (and host name) -> its address
@@ -203,12 +203,7 @@ class Service:
             pass
         ranks = descendants(pid) if pid else []
         if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(20)
-            except subprocess.TimeoutExpired:
-                os.killpg(self.proc.pid, signal.SIGKILL)
-                self.proc.wait(5)
+            terminate(self.proc, 20)
         for p in ranks:
             if alive(p):
                 os.kill(p, signal.SIGKILL)

@@ -180,6 +180,18 @@ def alive(pid: int) -> bool:
     return stat is not None and stat[0] != "Z"
 
 
+def terminate(proc: subprocess.Popen, grace_s: float) -> bool:
+    """SIGTERM to a process started in its own session, SIGKILL to its group after `grace_s`; True if SIGTERM did."""
+    proc.send_signal(signal.SIGTERM)
+    try:
+        proc.wait(grace_s)
+        return True
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(5)
+        return False
+
+
 def swpool_descendants(pid: int) -> list[int]:
     return [p for p in descendants(pid) if is_swpool(p)]
 

@@ -17,7 +17,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from app.supervisor import alive, descendants, is_swpool
+from app.supervisor import alive, descendants, is_swpool, terminate
 from tests.conftest import DATA, REPO
 
 # The binaries under test: build/bin (SHEARWATER_SWPOOL points elsewhere, e.g. another build folder;
@@ -123,12 +123,7 @@ def stop_service(service: Service) -> None:
             os.kill(pid, signal.SIGCONT)
         except OSError:
             pass
-    service.proc.send_signal(signal.SIGTERM)
-    try:
-        service.proc.wait(20)
-    except subprocess.TimeoutExpired:
-        os.killpg(service.proc.pid, signal.SIGKILL)
-        service.proc.wait(5)
+    if not terminate(service.proc, 20):
         raise AssertionError(f"the server did not stop on SIGTERM:\n{service.log_tail()}")
     deadline = time.monotonic() + 5
     while time.monotonic() < deadline and any(alive(p) for p in ranks + ([pool_pid] if pool_pid else [])):

@@ -65,3 +65,56 @@ def test_the_pool_runs_across_two_hosts_and_renders_what_one_host_does(tmp_path,
     for name, m in summary["methods"].items():
         assert m["equal"] == m["frames"] == FRAMES, (name, m)
     assert not any(Path(tmp_path).glob("run-*")), "the servers removed their runtime folders"
+
+
+def test_curve_admits_the_servers_key_only(tmp_path):
+    """rank 0 as the CURVE server (swpool --curve), as the supervisor starts it for a tcp:// endpoint off loopback."""
+    import json
+    import time
+
+    import zmq
+
+    from app.core.settings import Settings
+    from app.pool_client import PoolKeys
+    from app.supervisor import pool_command, terminate
+    from tests.e2e.conftest import free_port
+
+    endpoint = f"tcp://127.0.0.1:{free_port()}"
+    settings = Settings(port=free_port(), ranks=1, swpool=SWPOOL, data_dirs=[REPO / "data"], upload_dir=tmp_path / "u",
+                        runtime_dir=tmp_path / "run", pool_endpoint=endpoint, pool_curve=True)
+    keys = PoolKeys.generate()
+    proc = subprocess.Popen(pool_command(settings, 1, curve=keys), env={**os.environ, **keys.pool_environment()},
+                            stdout=open(tmp_path / "pool.log", "wb"), stderr=subprocess.STDOUT, start_new_session=True)
+    ctx = zmq.Context()
+
+    def ping(public: bytes | None, secret: bytes | None, wait_s: float) -> dict | None:
+        sock = ctx.socket(zmq.DEALER)
+        sock.setsockopt(zmq.LINGER, 0)
+        sock.setsockopt(zmq.SNDTIMEO, 250)  # a refused handshake leaves no peer to queue for
+        if public is not None:
+            sock.curve_serverkey, sock.curve_publickey, sock.curve_secretkey = keys.pool_public, public, secret
+        sock.connect(endpoint)
+        deadline = time.monotonic() + wait_s
+        try:
+            while time.monotonic() < deadline:
+                try:
+                    sock.send_multipart([b"", json.dumps({"v": 1, "type": "ping", "id": "k"}).encode()])
+                except zmq.Again:
+                    continue
+                if sock.poll(250):
+                    return json.loads(sock.recv_multipart()[1])
+            return None
+        finally:
+            sock.close()
+
+    try:
+        assert ping(keys.client_public, keys.client_secret, 60) == {"v": 1, "type": "ping", "id": "k", "ok": True,
+                                                                   "ranks": 1}
+        stranger_public, stranger_secret = zmq.curve_keypair()
+        assert ping(stranger_public, stranger_secret, 1.5) is None  # a valid CURVE client, but not the server's key
+        assert ping(None, None, 1.5) is None                         # no CURVE at all
+        assert proc.poll() is None
+    finally:
+        ctx.term()
+        terminate(proc, 5)
+    assert b"refused a client whose CURVE key is not the server's" in (tmp_path / "pool.log").read_bytes()
