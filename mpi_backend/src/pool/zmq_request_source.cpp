@@ -140,6 +140,13 @@ void ZmqRequestSource::receive(std::string& header, Envelope& from) {
   unpack(frames, header, from);
 }
 
+bool ZmqRequestSource::try_receive(std::string& header, Envelope& from) {
+  std::vector<zmq::message_t> frames;
+  if (!zmq::recv_multipart(main_end_, std::back_inserter(frames), zmq::recv_flags::dontwait)) return false;
+  unpack(frames, header, from);
+  return true;
+}
+
 void ZmqRequestSource::reply(const Envelope& to, const nlohmann::json& header,
                              const std::vector<unsigned char>& payload) {
   for (const std::string& frame : to.routing) main_end_.send(zmq::buffer(frame), zmq::send_flags::sndmore);
