@@ -154,3 +154,12 @@ def test_pool_command_keeps_open_mpi_on_loopback_unless_told(tmp_path):
     assert wants_curve(multi) and not wants_curve(settings(tmp_path))
     assert not wants_curve(settings(tmp_path, pool_endpoint="tcp://127.0.0.1:5555"))
     assert wants_curve(settings(tmp_path, pool_endpoint="tcp://127.0.0.1:5555", pool_curve=True))
+
+
+def test_a_tcp_endpoint_keeps_the_hosts_network(tmp_path):
+    from app.pool_client import PoolError
+    docker = settings(tmp_path, pool_endpoint="tcp://127.0.0.1:5555", pool_bind_endpoint="tcp://0.0.0.0:5555")
+    assert pool_command(docker, 2)[0] == "mpirun"  # the frontend container must reach rank 0
+    with pytest.raises(PoolError, match="pool_private_network needs an ipc:// endpoint"):
+        pool_command(settings(tmp_path, pool_endpoint="tcp://127.0.0.1:5555", pool_private_network=True), 2)
+    assert pool_command(settings(tmp_path, pool_private_network=False), 2)[0] == "mpirun"
