@@ -23,7 +23,7 @@ function unbase64url(text) {
   return new TextDecoder().decode(Uint8Array.from(bin, (c) => c.charCodeAt(0)));
 }
 
-const num = (x) => String(Number(x.toFixed(4)));
+const num = (x) => String(x);   // shortest exact form: the link renders exactly what was shown
 
 function numbers(text, count) {
   if (text == null) return null;

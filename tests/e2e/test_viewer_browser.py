@@ -188,6 +188,14 @@ def test_dragging_an_opacity_point_sends_inline_tfs_and_changes_the_image(servic
     page.close()
 
 
+def test_blend_selector_switches_to_mip(service, browser):
+    page = open_viewer(browser, service.url)
+    sent = changes_the_image(page, lambda: page.select_option("#blend", "mip"), "MIP looks like composite")
+    assert sent[-1]["blend"] == "mip"
+    page.wait_for_function("location.search.includes('blend=mip')")
+    page.close()
+
+
 def test_screenshot_downloads_a_png_of_the_requested_size(service, browser):
     page = open_viewer(browser, service.url)
     page.select_option("#shot-size", "1024")
@@ -216,6 +224,37 @@ def test_keyboard_arrows_rotate_and_r_resets(service, browser):
     page.click("#overlay-toggle")
     assert not page.is_visible("#stages") and page.get_attribute("#overlay-toggle", "aria-expanded") == "false"
     page.close()
+
+
+def test_a_copied_url_restores_the_view(service, browser):
+    page = open_viewer(browser, service.url)
+    page.select_option("#preset", "ct-skin")
+    wait_still(page)
+    points = json.loads(page.get_attribute("#tf-canvas", "data-points"))
+    x, y = points[0]
+    drag(page, "#tf-canvas", (x, y), (x - 10, y))  # ct-skin's ramp starts earlier
+    page.keyboard.press("ArrowLeft")
+    page.keyboard.press("ArrowLeft")
+    page.keyboard.press("-")
+    page.select_option("#blend", "mip")
+    page.select_option("#size", "384")
+    wait_still(page)
+    page.wait_for_function("location.search.includes('size=384') && location.search.includes('blend=mip')")
+    page.wait_for_timeout(400)  # the URL follows the last change within 250 ms
+    link = page.url
+    last = updates(page)[-1]
+    assert isinstance(last["transfer_function"], dict) and last["blend"] == "mip"
+    shown = canvas_pixels(page)
+    page.close()
+
+    again = open_viewer(browser, link)
+    restored = updates(again)[-1]
+    for key in ("dataset", "transfer_function", "view", "blend", "method", "compositing", "width", "height"):
+        assert restored[key] == last[key], key
+    assert again.input_value("#preset") == "ct-skin" and again.input_value("#blend") == "mip"
+    assert canvas_pixels(again) == shown, "the link shows another image"
+    assert not again.errors, again.errors
+    again.close()
 
 
 def test_the_editors_preset_copies_render_as_the_pools_presets(service):
