@@ -8,11 +8,12 @@ import uvicorn
 
 from app.core.guard import exposure_error
 from app.core.settings import Settings
+from app.pool_instance import endpoint_refusal
 
 
 def main() -> int:
     settings = Settings()
-    refusal = exposure_error(settings)
+    refusal = exposure_error(settings) or endpoint_refusal(settings)
     if refusal is not None:  # before uvicorn imports app.main, whose create_app refuses too
         print(f"Shearwater: {refusal}", file=sys.stderr, flush=True)
         return 2

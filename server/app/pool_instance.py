@@ -46,6 +46,34 @@ def lock_path(settings: Settings) -> Path:
     return default_runtime_base() / ("endpoint-" + re.sub(r"[^A-Za-z0-9.]+", "_", endpoint) + ".lock")
 
 
+def endpoint_refusal(settings: Settings) -> str | None:
+    """Why this server may not start its pool (another live server owns the endpoint), or None; checked before
+    uvicorn starts so the refusal is one line. PoolInstance.acquire is what actually holds the endpoint."""
+    if not settings.pool_manage or not settings.pool_autostart:
+        return None
+    lock = lock_path(settings)
+    try:
+        fd = os.open(lock, os.O_RDONLY)
+    except OSError:
+        return None  # no lock file: nobody holds it
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        return None
+    except BlockingIOError:
+        return str(_in_use(settings.bind_endpoint, os.pread(fd, 200, 0)))
+    finally:
+        os.close(fd)
+
+
+def _in_use(endpoint: str, owner_text: bytes) -> EndpointInUse:
+    owner = owner_text.decode(errors="replace").split()
+    who = f"pid {owner[0]}, port {owner[1]}" if len(owner) >= 2 else "another process"
+    return EndpointInUse(
+        f"the pool endpoint {endpoint} belongs to a running server ({who}); give this server its own (leave "
+        f"settings.pool_endpoint unset: each port gets one, or set SHEARWATER_POOL_ENDPOINT) instead of taking "
+        f"over another server's pool")
+
+
 class PoolInstance:
     """The runtime folder, endpoint lock and pool-made files of one server."""
 
@@ -71,14 +99,10 @@ class PoolInstance:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            owner = os.pread(fd, 200, 0).decode(errors="replace").split()
+            owner = os.pread(fd, 200, 0)
             os.close(fd)
             self._remove_made()
-            who = f"pid {owner[0]}, port {owner[1]}" if len(owner) >= 2 else "another process"
-            raise EndpointInUse(
-                f"the pool endpoint {self.settings.bind_endpoint} belongs to a running server ({who}); give this "
-                f"server its own (leave settings.pool_endpoint unset: each port gets one, or set "
-                f"SHEARWATER_POOL_ENDPOINT) instead of taking over another server's pool") from None
+            raise _in_use(self.settings.bind_endpoint, owner) from None
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()} {self.settings.port}\n".encode(), 0)
         self._lock_fd = fd

@@ -75,7 +75,7 @@ def test_two_servers_get_two_pools_and_a_taken_endpoint_is_refused(tmp_path):
                "SHEARWATER_DATA_DIRS": f'["{DATA}"]', "SHEARWATER_UPLOAD_DIR": str(tmp_path / "c")}
         refused = subprocess.run([sys.executable, "-m", "app"], cwd=REPO, env=env, capture_output=True, text=True,
                                  timeout=60)
-        assert refused.returncode != 0
+        assert refused.returncode == 2 and "Traceback" not in refused.stderr, refused.stderr  # one clear line
         assert f"belongs to a running server (pid {a.proc.pid}, port {port_of(a)})" in refused.stderr, refused.stderr
         assert render(a).status_code == 200  # a's pool was not touched
         # Stopping b leaves a serving, and b leaves nothing behind.
