@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import re
 
+import numpy as np
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app.errors import ApiError
@@ -17,6 +18,8 @@ from app.request_schema import MAX_DEPTH
 
 # A JSON string (an object key when a colon follows) or a bracket; everything else cannot nest.
 _TOKEN = re.compile(rb'"[^"\\]*(?:\\.[^"\\]*)*"(\s*:)?|[\[\]{}]')
+_STRING = re.compile(rb'"[^"\\]*(?:\\.[^"\\]*)*"')
+_NOT_BRACKET = bytes(b for b in range(256) if b not in b"[]{}")  # bytes.translate deletes these
 
 
 class JsonTooDeep(ValueError):
@@ -32,6 +35,11 @@ class JsonTooDeep(ValueError):
 def check_depth(data: bytes | str, limit: int = MAX_DEPTH) -> None:
     """Raises JsonTooDeep if `data` nests deeper than `limit` (the outermost object or array is level 1)."""
     raw = data.encode("utf-8", "surrogatepass") if isinstance(data, str) else data
+    if raw.count(b"[") + raw.count(b"{") <= limit:  # cannot nest deeper (the common case: two C scans)
+        return
+    brackets = np.frombuffer(_STRING.sub(b"", raw).translate(None, _NOT_BRACKET), np.uint8)
+    if not brackets.size or np.cumsum(np.where((brackets == 0x5B) | (brackets == 0x7B), 1, -1)).max() <= limit:
+        return  # the deepest point, without a Python loop; the loop below only names the field
     depth = 0
     key: bytes | None = None  # the top-level key being read
     for m in _TOKEN.finditer(raw):
