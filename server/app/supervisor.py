@@ -46,14 +46,15 @@ def pool_command(settings: Settings, ranks: int, instance: PoolInstance | None =
                  curve: PoolKeys | None = None) -> list[str]:
     """The mpirun command line that starts the pool with `ranks` ranks (its CURVE keys travel in the environment)."""
     instance = instance or PoolInstance(settings)
-    cmd = [*private_network_prefix(settings), settings.mpirun, "-np", str(ranks)]
+    prefix = private_network_prefix(settings)
+    cmd = [*prefix, settings.mpirun, "-np", str(ranks)]
     if settings.hostfile is not None:
         cmd += ["--hostfile", str(settings.hostfile)]
         if settings.ranks_per_host is not None:
             cmd += ["--npernode", str(settings.ranks_per_host)]
     if ranks > (os.cpu_count() or 1) or settings.hostfile is not None:
         cmd.append("--oversubscribe")  # a hostfile's slots bound a host's ranks only when the user says so
-    if hasattr(os, "geteuid") and os.geteuid() == 0:
+    if (hasattr(os, "geteuid") and os.geteuid() == 0) or USER_NAMESPACE[-1] in prefix:  # root in there too
         cmd.append("--allow-run-as-root")
     # Open MPI's out-of-band (mpirun <-> orted <-> ranks) and byte transports only on settings.mpi_interface:
     # loopback by default, so nothing of the pool listens on an address other hosts reach (issue 10).
@@ -78,6 +79,7 @@ def pool_command(settings: Settings, ranks: int, instance: PoolInstance | None =
     return cmd
 
 
+USER_NAMESPACE = ("--user", "--map-root-user")  # unshare's options for a user namespace (not as root)
 # Brings loopback up in the new network namespace, then becomes the command (mpirun): its pid stays the one spawned.
 LOOPBACK_UP = 'ip link set lo up && exec "$@"'
 
@@ -88,9 +90,10 @@ def private_network_prefix(settings: Settings) -> list[str]:
     Open MPI 4.1 binds its out-of-band listeners (mpirun, orted) to every address, whatever oob_tcp_if_include
     says (that only picks the addresses it advertises). In a namespace whose only interface is loopback nothing
     of the pool can be reached from another host; the ipc socket and the shared memory work across it. As root
-    `unshare --net`; otherwise a user namespace maps the user to itself. [] with a hostfile, when
-    settings.pool_private_network is false, or (when it is None) for a tcp:// endpoint (other hosts or
-    containers reach it: docker-compose) or where no namespace can be made."""
+    `unshare --net`; otherwise in a user namespace of its own, where the user is root (needed to bring loopback
+    up: capabilities do not survive exec for another user id) and files it makes stay the user's. [] with a
+    hostfile, when settings.pool_private_network is false, or (when it is None) for a tcp:// endpoint (other
+    hosts or containers reach it: docker-compose) or where no namespace can be made."""
     if settings.hostfile is not None or settings.pool_private_network is False:
         return []
     if not settings.bind_endpoint.startswith("ipc://"):
@@ -99,7 +102,7 @@ def private_network_prefix(settings: Settings) -> list[str]:
                             "reached from outside the pool's network namespace)")
         return []
     root = hasattr(os, "geteuid") and os.geteuid() == 0
-    prefix = ["unshare", "--net"] if root else ["unshare", "--user", "--map-current-user", "--net"]
+    prefix = ["unshare", "--net"] if root else ["unshare", *USER_NAMESPACE, "--net"]
     prefix += ["--", "sh", "-c", LOOPBACK_UP, "sh"]
     if _namespace_works(tuple(prefix)):
         return prefix

@@ -163,3 +163,15 @@ def test_a_tcp_endpoint_keeps_the_hosts_network(tmp_path):
     with pytest.raises(PoolError, match="pool_private_network needs an ipc:// endpoint"):
         pool_command(settings(tmp_path, pool_endpoint="tcp://127.0.0.1:5555", pool_private_network=True), 2)
     assert pool_command(settings(tmp_path, pool_private_network=False), 2)[0] == "mpirun"
+
+
+def test_without_root_the_pool_gets_a_user_namespace_and_is_root_in_it(tmp_path, monkeypatch):
+    import app.supervisor as sup
+    monkeypatch.setattr(sup.os, "geteuid", lambda: 1000)
+    monkeypatch.setattr(sup, "_namespace_works", lambda prefix: True)
+    cmd = pool_command(settings(tmp_path), 2)
+    assert cmd[:5] == ["unshare", "--user", "--map-root-user", "--net", "--"]
+    assert "--allow-run-as-root" in cmd  # mpirun is root inside its user namespace
+    monkeypatch.setattr(sup, "_namespace_works", lambda prefix: False)  # none can be made here: the host's network
+    cmd = pool_command(settings(tmp_path), 2)
+    assert cmd[0] == "mpirun" and "--allow-run-as-root" not in cmd
