@@ -11,7 +11,10 @@ import tempfile
 import nrrd
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from app import json_depth
 from app.request_schema import DATASET_NAME_MAX, MAX_DEPTH, SCHEMA, dataset_name_error
 from tests.conftest import DATA
 from tests.server.test_datasets_route import raw_upload, volume
@@ -145,3 +148,30 @@ def test_zoom_out_of_range_is_a_422_naming_the_field_and_range(client, fake_pool
     assert error["field"] == "view.zoom" and f"[{z['minimum']:g}, {z['maximum']:g}]" in error["message"]
     assert fake_pool.requests == []
 
+
+
+# --- The nesting check itself, against the depth of what json.loads builds
+json_values = st.recursive(st.none() | st.booleans() | st.integers() | st.text(alphabet='[]{}"\\:,ab\u00e9 ', max_size=8),
+                           lambda inner: st.lists(inner, max_size=3)
+                           | st.dictionaries(st.text(alphabet='[]{}"\\:ab ', max_size=4), inner, max_size=3),
+                           max_leaves=60)
+
+
+def _depth(value) -> int:
+    children = value.values() if isinstance(value, dict) else value if isinstance(value, list) else None
+    return 0 if children is None else 1 + max(map(_depth, children), default=0)
+
+
+@settings(max_examples=300, deadline=None, derandomize=True)
+@given(st.dictionaries(st.text(alphabet='ab"\\[{', min_size=1, max_size=4), json_values, min_size=1, max_size=3),
+       st.integers(1, 6))
+def test_the_nesting_check_agrees_with_json_loads(document, limit):
+    """Brackets inside strings and escaped quotes do not count; the field named is the top-level key over the limit."""
+    text = json.dumps(document, ensure_ascii=False)
+    deep = [k for k, v in document.items() if 1 + _depth(v) > limit]
+    try:
+        json_depth.check_depth(text, limit)
+    except json_depth.JsonTooDeep as e:
+        assert deep and e.field == deep[0], (text, limit)
+    else:
+        assert not deep, (text, limit)
