@@ -24,7 +24,7 @@ from app.request_schema import DATASET_NAME_MAX, DATASET_NAME_PATTERN, bounds, d
 from tests.conftest import FakePool, test_settings
 from tests.proto.test_vectors import REQUEST, RequestValidator
 
-FUZZ = settings(max_examples=150, deadline=None, derandomize=True,
+FUZZ = settings(max_examples=150, deadline=None, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
 
 

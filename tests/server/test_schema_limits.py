@@ -162,7 +162,7 @@ def _depth(value) -> int:
     return 0 if children is None else 1 + max(map(_depth, children), default=0)
 
 
-@settings(max_examples=300, deadline=None, derandomize=True)
+@settings(max_examples=300, deadline=None, derandomize=True, database=None)
 @given(st.dictionaries(st.text(alphabet='ab"\\[{', min_size=1, max_size=4), json_values, min_size=1, max_size=3),
        st.integers(1, 6))
 def test_the_nesting_check_agrees_with_json_loads(document, limit):
