@@ -141,8 +141,15 @@ int composite_check(Communicator& comm) {
   const int P = comm.size();
   int failures = 0;
   auto vol = std::make_shared<const Volume>(test::make_blobs(29, 23, 17, Vec3{1.0, 1.2, 1.7}));
-  for (bool shaded : {false, true}) {
+  // composite unshaded and shaded, then the projections (render/blend.h: mip and minip merge by max, bitwise).
+  for (int variant = 0; variant < 5; ++variant) {
+    const bool shaded = variant == 1;
+    const BlendMode blend = variant < 2 ? BlendMode::composite : static_cast<BlendMode>(variant - 1);
     test::Scene scene(vol, test::ramp_tf(true, shaded));
+    RenderOptions ro;
+    ro.blend = blend;
+    ModuleRenderOptions mo;
+    mo.blend = blend;
     for (double az : {35.0, 200.0}) {
       View view;
       view.azimuth = az;
@@ -151,11 +158,13 @@ int composite_check(Communicator& comm) {
       view.width = 64;
       view.height = 56;
       view.zoom = 1.2;
-      Image serial = comm.rank() == 0 ? test::serial_image(scene, view) : Image{};
+      Image serial = comm.rank() == 0 ? test::serial_image(scene, view, ro) : Image{};
       for (const std::string& method : partition_method_names()) {
         test::Frame fr = test::make_frame(scene, view, method, P);
+        if (is_projection(blend)) build_projection_tables(blend, int(scene.table.alpha.size()), &fr.tables);
         test::RankState st;
-        test::render_module_of(comm, scene, fr, st);
+        st.ctx.projection = Projection{blend, &scene.table, 0};
+        test::render_module_of(comm, scene, fr, st, mo);
         for (const std::string& name : composite_strategy_names()) {
           if (!composite_strategy_exact(name)) continue;  // not exact by design; measured elsewhere
           CompositeStrategy s = CompositeStrategy::create(name);
@@ -163,12 +172,13 @@ int composite_check(Communicator& comm) {
           test::composite_with(comm, fr, s, st);
           if (comm.rank() != 0) continue;
           const double d = test::max_abs_diff(st.ctx.image, serial);
-          const bool exact = test::merges_exactly(fr.partition);
-          const bool ok = exact ? test::bit_equal(st.ctx.image, serial) : d <= 1e-6;
+          const bool exact = test::merges_exactly(fr.partition) || blend == BlendMode::mip || blend == BlendMode::minip;
+          const bool ok = exact ? test::bit_equal(st.ctx.image, serial) : d <= (blend == BlendMode::average ? 4e-5 : 1e-6);
           if (!ok) {
             ++failures;
-            std::fprintf(stderr, "mpi_comm_check P=%d: %s / %s (az %.0f%s): max diff %.3g%s\n", P, method.c_str(),
-                         name.c_str(), az, shaded ? ", shaded" : "", d, exact ? " (must be 0)" : "");
+            std::fprintf(stderr, "mpi_comm_check P=%d: %s / %s (az %.0f%s, blend %s): max diff %.3g%s\n", P,
+                         method.c_str(), name.c_str(), az, shaded ? ", shaded" : "", blend_mode_name(blend), d,
+                         exact ? " (must be 0)" : "");
           }
         }
       }
