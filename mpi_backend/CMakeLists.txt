@@ -127,6 +127,11 @@ target_link_libraries(bench_error_vs_time PRIVATE swcore CLI11::CLI11)
 add_executable(bench_encode bench/bench_encode.cpp)
 target_link_libraries(bench_encode PRIVATE swcore CLI11::CLI11)
 
+# What placed classes, gradient opacity, crop and clip changes cost (issue 12); writes
+# results/bench/classification.json.
+add_executable(bench_classification bench/bench_classification.cpp)
+target_link_libraries(bench_classification PRIVATE swcore CLI11::CLI11)
+
 # The paper's scaling, measured plus modelled (docs/scaling.md): per-rank work and exact compositing traffic
 # per method, P and view (loopback ranks, traced), and the MPI ping-pong that calibrates the network model.
 add_executable(bench_scaling bench/bench_scaling.cpp bench/bench_scaling_trace.cpp)

@@ -10,7 +10,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, PlainValidator, StrictBool, field_validator
 
-from app.request_schema import DATASET_NAME_MAX, DATASET_NAME_PATTERN, PRESET_NAME_MAX, bounds
+from app.request_schema import DATASET_NAME_MAX, DATASET_NAME_PATTERN, PRESET_NAME_MAX, bounds, max_size
 from app.transfer_function import InlineTransferFunction, TransferFunctionError, check_inline_tf
 
 METHODS = ("slice", "volume", "sheared", "1d", "2d", "1d-balanced", "2d-balanced", "auto")  # partition methods
@@ -98,6 +98,46 @@ class QualityModel(StrictModel):
     mode: Literal["still", "interactive"] = "still"
 
 
+Fraction = Annotated[float, Field(strict=True, allow_inf_nan=False, **bounds("crop.min[]"))]
+NormalComponent = Annotated[float, Field(strict=True, allow_inf_nan=False, **bounds("clip_planes[].normal[]"))]
+
+
+class CropModel(StrictModel):
+    """Crop box in normalized data coordinates (0..1 along the data's own x, y, z); a voxel stays when its centre is inside."""
+
+    model_config = ConfigDict(extra="forbid", title="Crop")
+    min: list[Fraction] = Field([0.0, 0.0, 0.0], min_length=3, max_length=3, description="[x, y, z] lowest kept")
+    max: list[Fraction] = Field([1.0, 1.0, 1.0], min_length=3, max_length=3, description="[x, y, z] highest kept, >= min")
+
+    @field_validator("max")
+    @classmethod
+    def _max_not_below_min(cls, hi: list[float], info) -> list[float]:
+        lo = info.data.get("min") or [0.0, 0.0, 0.0]
+        for axis, a, b in zip("xyz", lo, hi):
+            if b < a:
+                raise ValueError(f"must be >= crop.min along every axis ({axis}: {b:g} < {a:g})")
+        return hi
+
+
+class ClipPlaneModel(StrictModel):
+    """Removes the half-space normal . (p - centre) > offset (p a voxel's physical position, centre the volume's)."""
+
+    model_config = ConfigDict(extra="forbid", title="ClipPlane")
+    normal: list[NormalComponent] = Field(..., min_length=3, max_length=3, description="[nx, ny, nz] data axes, not zero")
+    offset: float = Field(..., strict=True, allow_inf_nan=False, **bounds("clip_planes[].offset"),
+                          description="physical units (the data's spacing) from the centre along the unit normal")
+
+    @field_validator("normal")
+    @classmethod
+    def _not_zero(cls, n: list[float]) -> list[float]:
+        if not any(n):
+            raise ValueError("must not be zero (it points into the removed half-space)")
+        return n
+
+
+ClipPlanes = Annotated[list[ClipPlaneModel] | None, Field(max_length=max_size("clip_planes"))]
+
+
 class RenderRequest(StrictModel):
     """POST /render body (and the render part of a WebSocket view update)."""
 
@@ -126,6 +166,8 @@ class RenderRequest(StrictModel):
         [0.0, 0.0, 0.0], min_length=3, max_length=3, description="[r, g, b] in [0, 1]; null = transparent")
     format: ImageFormat = "png"
     jpeg_quality: int = Field(90, strict=True, **bounds("jpeg_quality"))
+    crop: CropModel | None = Field(None, description="crop box; null = the whole volume")
+    clip_planes: ClipPlanes = Field(None, description="at most 6 clip planes; null = none")
 
     def to_wire(self, request_id: str) -> dict[str, Any]:
         """The pool request header (proto/schema/request.json), every field explicit."""
@@ -162,6 +204,8 @@ class StreamUpdate(StrictModel):
     background: list[Unit] | None = Field(None, min_length=3, max_length=3)
     format: Literal["png", "jpeg", "webp"] | None = Field(None, description="still-frame encoding (interactive frames are JPEG)")
     jpeg_quality: int | None = Field(None, strict=True, **bounds("jpeg_quality"))
+    crop: CropModel | None = None
+    clip_planes: ClipPlanes = None
 
 
 # --- Responses

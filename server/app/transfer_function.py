@@ -13,7 +13,10 @@ from pydantic import BaseModel, ConfigDict, Field
 from app.request_schema import TF_MAX_LIGHTS as MAX_LIGHTS  # shading.lights (proto/schema/request.json)
 from app.request_schema import TF_MAX_POINTS as MAX_POINTS  # opacity and colour points, each
 from app.request_schema import TF_NAME_MAX
-TOP_KEYS = ("name", "domain", "opacity", "color", "shading")
+from app.request_schema import max_size
+
+MAX_GRADIENT_POINTS = max_size("transfer_function.gradient_opacity")  # gradient_opacity points
+TOP_KEYS = ("name", "domain", "opacity", "color", "gradient_opacity", "shading")
 SHADING_KEYS = ("enabled", "ambient", "diffuse", "specular", "shininess", "lights")
 LIGHT_KEYS = ("direction", "intensity")
 
@@ -49,6 +52,10 @@ class InlineTransferFunction(BaseModel):
         default_factory=list, max_length=MAX_POINTS, description="[value, alpha] or {value, alpha}")
     color: list[list[float] | dict[str, Any]] = Field(
         default_factory=list, max_length=MAX_POINTS, description="[value, grey], [value, r, g, b], {value, grey} or {value, rgb}")
+    gradient_opacity: list[list[float]] = Field(
+        default_factory=list, max_length=MAX_GRADIENT_POINTS,
+        description="[g, factor] points sorted by g, both in [0, 1]: the opacity is multiplied by the factor at the "
+                    "voxel's gradient magnitude g, normalized to the data set's largest")
     shading: ShadingDoc | None = None
 
 
@@ -131,6 +138,25 @@ def _points(points: Any, key: str, normalized: bool) -> None:
         previous = value
 
 
+def _gradient_points(points: Any) -> None:
+    """Checks gradient_opacity: [g, factor] pairs, both in [0, 1], sorted by g."""
+    if not isinstance(points, list):
+        raise TransferFunctionError("gradient_opacity must be a list of [g, factor] points")
+    if len(points) > MAX_GRADIENT_POINTS:
+        raise TransferFunctionError(
+            f"gradient_opacity has {len(points)} points, at most {MAX_GRADIENT_POINTS} are allowed")
+    previous = -math.inf
+    for i, point in enumerate(points):
+        where = f"gradient_opacity[{i}]"
+        if not isinstance(point, list) or len(point) != 2:
+            raise TransferFunctionError(f"{where} must be [g, factor], got {point!r}")
+        g = _unit(point[0], f"{where}.value")
+        _unit(point[1], f"{where}.factor")
+        if g < previous:
+            raise TransferFunctionError(f"{where}.value must be >= gradient_opacity[{i - 1}].value ({g:g} < {previous:g})")
+        previous = g
+
+
 def _shading(shading: Any) -> None:
     if not isinstance(shading, dict):
         raise TransferFunctionError("shading must be an object")
@@ -175,6 +201,8 @@ def check_inline_tf(tf: Any) -> dict:
     for key in ("opacity", "color"):
         if key in tf:
             _points(tf[key], key, domain == "normalized")
+    if "gradient_opacity" in tf:
+        _gradient_points(tf["gradient_opacity"])
     if "shading" in tf and tf["shading"] is not None:
         _shading(tf["shading"])
     return tf

@@ -61,6 +61,7 @@ SEMANTIC = {
     # The schema requires only v and type (no per-type `required`), so a render without a data set
     # passes it; the model requires `dataset` (test_render_model_agrees) and the pool does too.
     "error_missing_dataset": "a render needs a data set: model (required) -> 422, pool -> invalid_request",
+    "error_clip_zero_normal": "a zero normal: the model's validator and the pool find it (the schema states ranges only)",
 }
 # Error vectors about the header itself: clients of the HTTP API never send v, type or id; the server writes them.
 HEADER_ONLY = {"error_bad_version": "v", "error_unknown_type": "type", "error_long_id": "id"}

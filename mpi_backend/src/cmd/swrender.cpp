@@ -19,6 +19,7 @@
 #include "comm/mpi_comm.h"
 #include "engine/engine.h"
 #endif
+#include "protocol/protocol.h"
 #include "render/renderer.h"
 
 namespace {
@@ -48,6 +49,42 @@ std::optional<sw::Vec3> parse_background(const std::string& s) {
   return sw::Vec3{r, g, b};
 }
 
+// --crop x0,y0,z0,x1,y1,z1 and --clip nx,ny,nz,d (repeated) as the protocol's "crop" and
+// "clip_planes", so the request parser checks them (and the MPI path sends them as they are).
+nlohmann::json crop_clip_json(const std::string& crop, const std::vector<std::string>& clips) {
+  auto numbers = [](const std::string& s, size_t n, const char* flag, const char* form) {
+    std::vector<double> v;
+    std::istringstream in(s);
+    std::string part;
+    while (std::getline(in, part, ',')) {
+      size_t used = 0;
+      double x = 0;
+      try {
+        x = std::stod(part, &used);
+      } catch (const std::exception&) {
+        used = 0;
+      }
+      if (used == 0 || used != part.size()) throw CLI::ValidationError(flag, std::string("expected ") + form + "; got '" + s + "'");
+      v.push_back(x);
+    }
+    if (v.size() != n) throw CLI::ValidationError(flag, std::string("expected ") + form + "; got '" + s + "'");
+    return v;
+  };
+  nlohmann::json j = nlohmann::json::object();
+  if (!crop.empty()) {
+    const std::vector<double> c = numbers(crop, 6, "--crop", "x0,y0,z0,x1,y1,z1 in [0,1]");
+    j["crop"] = {{"min", {c[0], c[1], c[2]}}, {"max", {c[3], c[4], c[5]}}};
+  }
+  if (!clips.empty()) {
+    j["clip_planes"] = nlohmann::json::array();
+    for (const std::string& s : clips) {
+      const std::vector<double> p = numbers(s, 4, "--clip", "nx,ny,nz,offset");
+      j["clip_planes"].push_back({{"normal", {p[0], p[1], p[2]}}, {"offset", p[3]}});
+    }
+  }
+  return j;
+}
+
 // Output path of view n of an orbit: out.png -> out_007.png.
 std::string orbit_path(const std::string& out, int n, int count) {
   if (count <= 1) return out;
@@ -71,7 +108,7 @@ double median(std::vector<double> v) {
 int run_parallel(const std::string& dataset, const std::string& out, const std::string& tf_name,
                  const std::string& size, const std::string& shading, const std::string& background, int orbit,
                  const std::string& orbit_axis, int jpeg_quality, const sw::View& view, const sw::RenderOptions& opt,
-                 const std::string& method, const std::string& grid, bool json) {
+                 const std::string& method, const std::string& grid, bool json, const nlohmann::json& crop_clip) {
   sw::MpiSession mpi(nullptr, nullptr);
   auto comm = sw::MpiComm::world();
   const bool root = comm->rank() == 0;
@@ -93,6 +130,7 @@ int run_parallel(const std::string& dataset, const std::string& out, const std::
     }
     if (shading != "auto") req["shading"] = shading == "on";
     req["blend"] = sw::blend_mode_name(opt.blend);
+    req.update(crop_clip);
     auto bg = parse_background(background);
     if (bg) req["background"] = {bg->x, bg->y, bg->z};
     if (!grid.empty()) {
@@ -211,12 +249,28 @@ int main(int argc, char** argv) {
                  "render through the MPI rank engine (run under mpirun -np P): slice, volume, sheared, 1d, 2d, "
                  "1d-balanced, 2d-balanced, auto");
   app.add_option("--grid", grid, "Pv x Ph processor grid for 2d methods, e.g. 2x4 (product = ranks)");
+  std::string crop;
+  std::vector<std::string> clips;
+  app.add_option("--crop", crop, "crop box x0,y0,z0,x1,y1,z1: normalized data coordinates (0..1 along the data's axes)");
+  app.add_option("--clip", clips, "clip plane nx,ny,nz,offset (repeat, at most 6): removes normal . (p - centre) > "
+                                  "offset, physical units from the volume's centre")
+      ->take_all();
   CLI11_PARSE(app, argc, argv);
+  nlohmann::json crop_clip;
+  try {
+    crop_clip = crop_clip_json(crop, clips);
+    sw::parse_crop_clip(crop_clip, &opt.crop, &opt.clip_planes);
+  } catch (const CLI::Error& e) {
+    return app.exit(e);
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "swrender: %s\n", e.what());
+    return 2;
+  }
   opt.blend = sw::blend_mode_from_name(blend);
 #ifdef SW_HAVE_MPI
   if (!method.empty())
     return run_parallel(dataset, out, tf_name, size, shading, background, orbit, orbit_axis, jpeg_quality, view, opt,
-                        method, grid, json);
+                        method, grid, json, crop_clip);
 #else
   if (!method.empty()) {
     std::fprintf(stderr, "swrender: built without MPI; --method is not available\n");

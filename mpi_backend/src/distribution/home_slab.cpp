@@ -111,17 +111,21 @@ Volume read_slab(const VolumeFileInfo& info, const std::string& raw_path, size_t
   }
 }
 
-HomeSlab classify_slab(const Volume& values, int values_z0, std::array<int, 3> dims, SlabRange range,
+HomeSlab classify_slab(Volume values, int values_z0, std::array<int, 3> dims, SlabRange range,
                        const ClassQuantizer& q) {
   HomeSlab h;
   h.range = range;
   h.dims = dims;
-  const size_t slice = size_t(dims[0]) * dims[1];
-  h.classes.resize(slice * range.size());
-  const float* src = values.data.data() + slice * (range.z_begin - values_z0);
-  for (size_t n = 0; n < h.classes.size(); ++n) h.classes[n] = q.index_of(src[n]);
-  h.normals = compute_normals_slab(values, values_z0, dims[2], range.z_begin, range.z_end);
+  h.values = std::move(values);
+  h.values_z0 = values_z0;
+  reclassify_slab(h, q);
+  h.normals = compute_normals_slab(h.values, values_z0, dims[2], range.z_begin, range.z_end);
   return h;
+}
+
+void reclassify_slab(HomeSlab& h, const ClassQuantizer& q) {
+  if (h.range.size() == 0) return;
+  h.classes = quantize_slab(h.values, h.values_z0, h.dims[2], h.range.z_begin, h.range.z_end, q);
 }
 
 void build_axis_orders(HomeSlab& h) {

@@ -50,6 +50,11 @@ struct HomeSlab {
   std::array<int, 3> dims{0, 0, 0};// global volume dims
   std::vector<uint16_t> classes;   // class index per voxel of the slab
   std::vector<uint16_t> normals;   // normal code per voxel of the slab
+  // The scalar values of the slab with its halo slices, from slice values_z0: classes
+  // placed for a transfer function (render/classification.h) or with gradient
+  // opacity are computed again from them when the TF changes.
+  Volume values;
+  int values_z0 = 0;
   // Distributed residency: the slab's records (class | normal << 16) in the x and y
   // principal-axis orders (replica.h's layout restricted to the slab's z range), so
   // that a module's lines along i are contiguous whatever the view: packing lines
@@ -68,7 +73,8 @@ struct HomeSlab {
   }
   bool has_orders() const { return !order[0].empty() || range.size() == 0; }
   size_t bytes() const {
-    return (classes.size() + normals.size()) * sizeof(uint16_t) + (order[0].size() + order[1].size()) * sizeof(uint32_t);
+    return (classes.size() + normals.size()) * sizeof(uint16_t) + (order[0].size() + order[1].size()) * sizeof(uint32_t) +
+           values.data.size() * sizeof(float);
   }
 };
 
@@ -76,8 +82,10 @@ struct HomeSlab {
 void build_axis_orders(HomeSlab& home);
 
 // Classes and normals of `range` from `values`, which holds slices
-// [values_z0, values_z0 + values.dims[2]) (the range plus its halo).
-HomeSlab classify_slab(const Volume& values, int values_z0, std::array<int, 3> dims, SlabRange range,
+// [values_z0, values_z0 + values.dims[2]) (the range plus its halo); the slab keeps the values.
+HomeSlab classify_slab(Volume values, int values_z0, std::array<int, 3> dims, SlabRange range,
                        const ClassQuantizer& q);
+// The classes again, from the values kept, for another quantizer.
+void reclassify_slab(HomeSlab& home, const ClassQuantizer& q);
 
 }  // namespace sw

@@ -127,6 +127,7 @@ AnyRle VolumeReplica::encode_slices(int k, const EncodingKey& key, int k_begin, 
   in.k_begin = k_begin;
   in.k_end = k_end;
   in.line_source = line_source(k);
+  in.region = &key.region;
   if (key.shaded) return encode_rle<VoxelShaded>(in);
   return encode_rle<VoxelUnshaded>(in);
 }

@@ -42,6 +42,7 @@ struct EncodingKey {
   std::vector<float> alpha;       // class -> opacity (copied once per classification)
   float min_opacity = 0;          // opacity at or below this is transparent
   bool shaded = false;            // VoxelShaded records (normals kept)
+  VoxelRegion region;             // crop box and clip planes (render/crop_clip.h)
   bool keep_footprint = false;    // also the bilinear footprints of visible voxels (render/blend.h: mip, minip)
 };
 

@@ -104,9 +104,72 @@ void parse_view(const json& j, Request& r) {
   }
 }
 
+// Three finite numbers at `field` in the range of the schema's items of `schema_field`
+// ("crop.min" -> "crop.min[]"; "clip_planes[2].normal" -> "clip_planes[].normal[]").
+Vec3 triple(const json& x, const std::string& field, const std::string& schema_field) {
+  const SchemaRange range = schema_range(schema_field + "[]");
+  if (!x.is_array() || x.size() != 3) invalid(field, "must be [x, y, z] with each in " + range.text());
+  Vec3 out;
+  for (int n = 0; n < 3; ++n) {
+    if (!x[n].is_number() || !std::isfinite(x[n].get<double>()) || !range.contains(x[n].get<double>()))
+      invalid(field + "[" + std::to_string(n) + "]", "must be a finite number in " + range.text() + " (got " +
+                                                         x[n].dump() + ")");
+    out[n] = x[n].get<double>();
+  }
+  return out;
+}
+
+}  // namespace
+
+void parse_crop_clip(const json& j, CropBox* crop, std::vector<ClipPlane>* planes) {
+  *crop = CropBox{};
+  planes->clear();
+  const json& c = object_field(j, "crop", "crop");
+  only_keys(c, {"min", "max"}, "crop");
+  if (c.contains("min") && !c["min"].is_null()) {
+    const Vec3 v = triple(c["min"], "crop.min", "crop.min");
+    crop->min = {v.x, v.y, v.z};
+  }
+  if (c.contains("max") && !c["max"].is_null()) {
+    const Vec3 v = triple(c["max"], "crop.max", "crop.max");
+    crop->max = {v.x, v.y, v.z};
+  }
+  static const char* kAxis[3] = {"x", "y", "z"};
+  for (int a = 0; a < 3; ++a)
+    if (crop->max[a] < crop->min[a])
+      invalid("crop.max", std::string("must be >= crop.min along every axis (") + kAxis[a] + ": " +
+                              json(crop->max[a]).dump() + " < " + json(crop->min[a]).dump() + ")");
+  if (!j.contains("clip_planes") || j["clip_planes"].is_null()) return;
+  const json& list = j["clip_planes"];
+  const std::size_t max = schema_max_size("clip_planes");
+  if (!list.is_array()) invalid("clip_planes", "must be an array of at most " + std::to_string(max) + " planes");
+  if (list.size() > max)
+    invalid("clip_planes", "has " + std::to_string(list.size()) + " planes; at most " + std::to_string(max) +
+                               " are allowed");
+  for (std::size_t n = 0; n < list.size(); ++n) {
+    const std::string field = "clip_planes[" + std::to_string(n) + "]";
+    const json& p = list[n];
+    if (!p.is_object()) invalid(field, "must be an object {\"normal\": [nx, ny, nz], \"offset\": d}");
+    only_keys(p, {"normal", "offset"}, field);
+    if (!p.contains("normal") || !p.contains("offset")) invalid(field, "needs both \"normal\" and \"offset\"");
+    ClipPlane plane;
+    plane.normal = triple(p["normal"], field + ".normal", "clip_planes[].normal");
+    if (plane.normal.x == 0 && plane.normal.y == 0 && plane.normal.z == 0)
+      invalid(field + ".normal", "must not be zero (it points into the removed half-space)");
+    const SchemaRange range = schema_range("clip_planes[].offset");
+    const json& d = p["offset"];
+    if (!d.is_number() || !std::isfinite(d.get<double>()) || !range.contains(d.get<double>()))
+      invalid(field + ".offset", "must be a finite number in " + range.text() + " (got " + d.dump() + ")");
+    plane.offset = d.get<double>();
+    planes->push_back(plane);
+  }
+}
+
+namespace {
+
 void parse_render(const json& j, Request& r, int ranks) {
   only_keys(j, {"v", "id", "type", "dataset", "view", "width", "height", "transfer_function", "shading", "method",
-                "grid", "compositing", "blend", "quality", "background", "format", "jpeg_quality"},
+                "grid", "compositing", "blend", "quality", "background", "format", "jpeg_quality", "crop", "clip_planes"},
             "");
   r.dataset = string_field(j, "dataset", "dataset");
   if (std::string refusal = dataset_name_error(r.dataset); !refusal.empty()) invalid("dataset", refusal);
@@ -228,6 +291,7 @@ void parse_render(const json& j, Request& r, int ranks) {
   else if (fmt == "float") r.format = ImageFormat::raw_float;
   else invalid("format", "unknown format '" + fmt + "' (one of png, jpeg, webp, raw, float)");
   r.jpeg_quality = integer(j, "jpeg_quality", "jpeg_quality", 90);
+  parse_crop_clip(j, &r.crop, &r.clip_planes);
 }
 
 json parse_header_json(const std::string& header) {

@@ -10,6 +10,7 @@
 #include <nlohmann/json.hpp>
 
 #include "partition/partition.h"
+#include "render/crop_clip.h"
 #include "render/blend.h"
 #include "render/image_io.h"
 #include "render/transfer_function.h"
@@ -43,6 +44,8 @@ struct Request {
   BlendMode blend = BlendMode::composite;  // how samples along a ray combine (render/blend.h)
   float ert = 1.0f;                        // early ray termination threshold, (0, 1]
   float min_opacity = 0.0f;                // transparency threshold, [0, 1)
+  CropBox crop;                            // voxels kept, normalized data coordinates (render/crop_clip.h)
+  std::vector<ClipPlane> clip_planes;      // half-spaces removed (at most the schema's clip_planes maxItems)
   bool interactive = false;                // quality mode: interactive (vs still)
   std::optional<Vec3> background;          // opaque background, or transparent
   ImageFormat format = ImageFormat::png;   // reply image encoding
@@ -54,6 +57,10 @@ struct Request {
 // Throws ProtocolError naming the field and the limit.
 Request parse_request(const std::string& header, int ranks);
 Request parse_request(const nlohmann::json& header, int ranks);
+
+// The request's "crop" and "clip_planes" (absent: everything kept), checked against the
+// schema's limits; also swrender's --crop and --clip. Throws ProtocolError naming the field.
+void parse_crop_clip(const nlohmann::json& header, CropBox* crop, std::vector<ClipPlane>* planes);
 
 // Why a message as the pool's ROUTER receives it is not a request: the framing is [envelope...] [empty
 // delimiter] [header], nothing after (proto/README.md). `frames` counts every frame, `delimiter` is the index of

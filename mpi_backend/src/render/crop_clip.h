@@ -34,8 +34,6 @@ struct ClipPlane {
   double offset = 0;                      // physical units from the volume's centre along the unit normal
 };
 
-constexpr size_t kMaxClipPlanes = 6;      // clip planes accepted at most
-
 // Exact text of a crop and clip (every number round-trips), for cache keys.
 std::string region_key(const CropBox& crop, const std::vector<ClipPlane>& planes);
 

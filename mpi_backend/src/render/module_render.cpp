@@ -102,6 +102,7 @@ void ModuleRenderer::encode(const ViewFactorization& f, const Partition& part, c
   in.k_begin = m.slices.lo;
   in.k_end = m.slices.hi;
   in.line_source = voxels.line_source;
+  in.region = &table.region;
   const std::vector<Range>& lines = key.lines;  // captured by the line filter below
   const int k0 = m.slices.lo;
   if (cut_u) {

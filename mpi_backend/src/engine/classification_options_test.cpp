@@ -1,0 +1,165 @@
+// classification_options_test.cpp: gradient opacity, classes placed for the TF (full-range u16 and
+// float data), the crop box and clip planes through the engine: every partition method, both
+// residencies, P = 1, 2, 3, 4, 7, 8, equal to the serial renderer (bitwise for the merge methods),
+// with the options changing from frame to frame in one session.
+#include <gtest/gtest.h>
+
+#include <filesystem>
+#include <cstring>
+#include <fstream>
+
+#include "comm/loopback_comm.h"
+#include "engine/engine.h"
+#include "phantoms.h"
+#include "protocol/request_schema.h"
+#include "render/image_io.h"
+#include "render/renderer.h"
+
+namespace sw {
+namespace {
+
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+// Writes `v` as raw `dtype` voxels + JSON sidecar into the test folder; returns the folder.
+std::string write_volume(const Volume& v, const std::string& name, ScalarType dtype) {
+  fs::path dir = fs::temp_directory_path() / ("sw-options-test-" + std::to_string(::getpid()));
+  fs::create_directories(dir);
+  std::vector<char> bytes;
+  for (float x : v.data) {
+    if (dtype == ScalarType::u16) {
+      const uint16_t s = static_cast<uint16_t>(x);
+      bytes.insert(bytes.end(), reinterpret_cast<const char*>(&s), reinterpret_cast<const char*>(&s) + 2);
+    } else {
+      bytes.insert(bytes.end(), reinterpret_cast<const char*>(&x), reinterpret_cast<const char*>(&x) + 4);
+    }
+  }
+  const std::string file = name + ".raw";
+  std::ofstream(dir / file, std::ios::binary).write(bytes.data(), bytes.size());
+  json meta = {{"file", file}, {"dims", v.dims}, {"dtype", dtype == ScalarType::u16 ? "uint16" : "float32"},
+               {"endianness", "little"}, {"spacing", {v.spacing.x, v.spacing.y, v.spacing.z}}};
+  std::ofstream(dir / (name + ".json")) << meta.dump();
+  return dir.string();
+}
+
+// Blobs scaled over the whole u16 range, with a plateau of one value (the spike's) inside.
+Volume wide_blobs(float scale, float offset, float spike) {
+  Volume v = test::make_blobs(23, 19, 17, {1, 1.2, 1.5});
+  for (float& x : v.data) x = x * scale + offset;
+  test::fill_box(v, 4, 9, 5, 11, 6, 12, spike);
+  return v;
+}
+
+struct Case {
+  json tf;             // transfer function
+  json crop, clip;     // null or the request's fields
+  RenderOptions serial_options() const {
+    RenderOptions o;
+    if (!crop.is_null()) {
+      for (int a = 0; a < 3; ++a) o.crop.min[a] = crop["min"][a], o.crop.max[a] = crop["max"][a];
+    }
+    if (!clip.is_null())
+      for (const json& p : clip) o.clip_planes.push_back({{p["normal"][0], p["normal"][1], p["normal"][2]}, p["offset"]});
+    return o;
+  }
+};
+
+json tf_with(double lo, double hi, double spike, double half_width, bool gradient, bool shading) {
+  json tf = {{"domain", "absolute"},
+             {"opacity", {{lo, 0}, {spike - half_width, 0.3}, {spike, 1}, {spike + half_width, 0.3}, {hi, 0.5}}},
+             {"color", {{lo, 1, 0.3, 0.1}, {hi, 0.2, 0.4, 1}}},
+             {"shading", {{"enabled", shading}}}};
+  if (gradient) tf["gradient_opacity"] = {{0, 0.1}, {0.2, 0.1}, {0.45, 1}, {1, 1}};
+  return tf;
+}
+
+TEST(ClassificationOptions, EveryOptionEveryMethodAndResidencyEqualsSerialAtAnyP) {
+  // Full-range u16 (65536 values: classes placed for the TF) and float data, each with a one-value spike.
+  const Volume u16 = wide_blobs(200, 4000, 40007);
+  Volume u16_full = u16;
+  u16_full.data[0] = 0, u16_full.data[1] = 65535;
+  const Volume f32 = wide_blobs(0.01f, -0.75f, 0.8125f);
+  const std::string dir = write_volume(u16_full, "wide", ScalarType::u16);
+  write_volume(f32, "real", ScalarType::f32);
+  const json crop = {{"min", {0.1, 0, 0.2}}, {"max", {0.55, 0.9, 1}}};
+  const json clip = {{{"normal", {0.7, -0.5, 0.2}}, {"offset", 1.5}}, {{"normal", {0, 0, -1}}, {"offset", 8}}};
+  struct Data {
+    const char* name;
+    double lo, hi, spike, half;  // TF breakpoints in the data's values
+  };
+  const Data sets[] = {{"wide", 4000, 56000, 40007, 1}, {"real", -0.75, 1.8, 0.8125, 1e-4}};
+  std::vector<std::pair<const Data*, Case>> cases;
+  for (const Data& d : sets) {
+    cases.push_back({&d, {tf_with(d.lo, d.hi, d.spike, d.half, false, false), nullptr, nullptr}});
+    cases.push_back({&d, {tf_with(d.lo, d.hi, d.spike, d.half, true, false), nullptr, nullptr}});
+    cases.push_back({&d, {tf_with(d.lo, d.hi, d.spike, d.half, false, true), crop, nullptr}});
+    cases.push_back({&d, {tf_with(d.lo, d.hi, d.spike, d.half, true, true), crop, clip}});
+  }
+  const double views[][2] = {{25, 15}, {100, -20}};
+  std::vector<Renderer> serial;
+  for (const std::string name : {"wide", "real"}) {
+    Volume loaded = load_volume(dir + "/" + name + ".json");
+    serial.emplace_back(std::make_shared<Volume>(loaded));
+  }
+  std::vector<std::vector<float>> want;  // the serial images as the reply's float encoding
+  std::vector<json> reqs;
+  for (const auto& [d, c] : cases)
+    for (const auto& v : views) {
+      json req = {{"v", 1}, {"type", "render"}, {"dataset", d->name}, {"view", {{"azimuth", v[0]}, {"elevation", v[1]}}},
+                  {"width", 36}, {"height", 32}, {"transfer_function", c.tf}, {"format", "float"}};
+      if (!c.crop.is_null()) req["crop"] = c.crop;
+      if (!c.clip.is_null()) req["clip_planes"] = c.clip;
+      reqs.push_back(req);
+      Renderer& r = serial[d == &sets[0] ? 0 : 1];
+      r.set_transfer_function(transfer_function_from_json(c.tf));
+      View view;
+      view.azimuth = v[0];
+      view.elevation = v[1];
+      view.width = 36;
+      view.height = 32;
+      const std::vector<unsigned char> bytes = encode_image(r.render(view, c.serial_options()), ImageFormat::raw_float);
+      want.emplace_back(bytes.size() / sizeof(float));
+      std::memcpy(want.back().data(), bytes.data(), bytes.size());
+      double alpha = 0;
+      for (size_t n = 3; n < want.back().size(); n += 4) alpha += want.back()[n];
+      EXPECT_GT(alpha, 1.0) << "every case renders something: " << req.dump();
+    }
+  for (const std::string method : {"1d", "sheared", "1d-balanced", "2d", "2d-balanced", "volume", "slice"})
+    for (int P : {1, 2, 3, 4, 7, 8})
+      for (const Residency residency : {Residency::distributed, Residency::replicated}) {
+        std::vector<json> frames(reqs.size());
+        std::vector<std::vector<unsigned char>> payloads(reqs.size());
+        run_loopback(P, [&](Communicator& comm) {
+          EngineSettings s;
+          s.catalog.dirs = {dir};
+          s.residency = residency;
+          Engine engine(comm, s);
+          for (size_t n = 0; n < reqs.size(); ++n) {
+            json req = reqs[n];
+            req["method"] = method;
+            Reply r = engine.handle(parse_request(req, P));
+            if (comm.rank() == 0) frames[n] = r.header, payloads[n] = std::move(r.payload);
+          }
+        });
+        const bool merge = method == "1d" || method == "sheared" || method == "1d-balanced";
+        for (size_t n = 0; n < reqs.size(); ++n) {
+          SCOPED_TRACE(method + " P=" + std::to_string(P) + " " + residency_name(residency) + " " + reqs[n].dump());
+          ASSERT_TRUE(frames[n]["ok"].get<bool>()) << frames[n].dump();
+          ASSERT_EQ(payloads[n].size(), want[n].size() * sizeof(float));
+          const float* got = reinterpret_cast<const float*>(payloads[n].data());
+          double d = 0;
+          for (size_t i = 0; i < want[n].size(); ++i) d = std::max(d, double(std::fabs(got[i] - want[n][i])));
+          if (merge) EXPECT_EQ(d, 0.0) << "merge methods are bitwise serial";
+          else EXPECT_LE(d, 1e-5);
+        }
+      }
+}
+
+// The TF parser's gradient_opacity limit is the schema's (the server reads the schema).
+TEST(ClassificationOptions, GradientPointLimitIsTheSchemas) {
+  EXPECT_EQ(schema_max_size("transfer_function.gradient_opacity"), kMaxGradientPoints);
+  EXPECT_LE(2 * kMaxGradientPoints, size_t(kMaxGradientBins) + 1);  // each point and a step below it get a bin
+}
+
+}  // namespace
+}  // namespace sw
