@@ -65,16 +65,32 @@ RleVolume<Voxel> encode_rle(const EncodeInput& in, const ReuseLines<Voxel>& reus
     return line;
   };
   // keep_footprint: keep[i - i0] marks the voxels of the line within one of a visible
-  // voxel of lines j-1, j, j+1 (those the source holds).
+  // voxel of lines j-1, j, j+1 (those the source holds). Each line's visible voxels,
+  // widened by one along i, are found once and serve its two neighbours too (three
+  // lines in flight, slot j % 3), so a line is read once, not three times.
+  struct WidenedLine {
+    int j = -1, k = -1, i0 = 0, i1 = 0;  // line (j, k), over voxels [i0, i1)
+    std::vector<uint8_t> mask;           // mask[i - i0]: voxel i lies within one of a visible voxel
+  };
+  WidenedLine widened[3];
+  auto widened_line = [&](int jj, int k, int i0, int i1) -> const WidenedLine& {
+    WidenedLine& w = widened[jj % 3];
+    if (w.j == jj && w.k == k && w.i0 == i0 && w.i1 == i1) return w;
+    w.j = jj, w.k = k, w.i0 = i0, w.i1 = i1;
+    w.mask.assign(size_t(i1 - i0), 0);
+    const LineData l = line_at(jj, k);
+    const int a = std::max({i0 - 1, l.i_begin, 0}), b = std::min({i1 + 1, l.i_end, r.ni});
+    for (int i = a; i < b; ++i)
+      if (alpha[l.cls[i * l.stride]] > min_opacity)
+        for (int t = std::max(i - 1, i0); t <= std::min(i + 1, i1 - 1); ++t) w.mask[t - i0] = 1;
+    return w;
+  };
   std::vector<uint8_t> keep;
-  auto mark_footprints = [&](const LineData& line, int j, int k, int i0, int i1) {
+  auto mark_footprints = [&](int j, int k, int i0, int i1) {
     keep.assign(size_t(i1 - i0), 0);
     for (int jj = std::max(j - 1, 0); jj <= std::min(j + 1, r.nj - 1); ++jj) {
-      const LineData l = jj == j ? line : line_at(jj, k);
-      const int a = std::max({i0 - 1, l.i_begin, 0}), b = std::min({i1 + 1, l.i_end, r.ni});
-      for (int i = a; i < b; ++i)
-        if (alpha[l.cls[i * l.stride]] > min_opacity)
-          for (int t = std::max(i - 1, i0); t <= std::min(i + 1, i1 - 1); ++t) keep[t - i0] = 1;
+      const std::vector<uint8_t>& m = widened_line(jj, k, i0, i1).mask;
+      for (size_t t = 0; t < keep.size(); ++t) keep[t] |= m[t];
     }
   };
 
@@ -113,7 +129,7 @@ RleVolume<Voxel> encode_rle(const EncodeInput& in, const ReuseLines<Voxel>& reus
       }
       const ptrdiff_t st = line.stride;
       if (in.keep_footprint) {
-        mark_footprints(line, j, k, i0, i1);
+        mark_footprints(j, k, i0, i1);
         line.segments = nullptr;  // a segment's class range says nothing of its neighbours
       }
       // Transparent voxel i: by its class, or outside every visible footprint.
