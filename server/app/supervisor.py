@@ -76,6 +76,7 @@ def pool_command(settings: Settings, ranks: int, instance: PoolInstance | None =
     if settings.pool_cache_dir is not None:
         cmd += ["--cache-dir", str(settings.pool_cache_dir)]
     cmd += ["--residency", settings.residency]
+    cmd += ["--frame-batches", "true" if settings.frame_batches else "false"]
     return cmd
 
 

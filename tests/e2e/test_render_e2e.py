@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import asyncio
+import base64
 import io
 import json
 import os
@@ -9,6 +10,7 @@ import subprocess
 import tempfile
 import time
 
+import httpx
 import nibabel as nib
 import numpy as np
 import pytest
@@ -200,3 +202,37 @@ def test_pool_answers_every_vector(service):
             sock.close()
             ctx.term()
     asyncio.run(run())
+
+
+def test_waiting_renders_go_one_per_rank_with_the_same_pixels(service):
+    """Requests that wait together form frame-parallel batches (swpool --frame-batches, on by
+    default): each rank renders one alone, and every batched frame equals the same request
+    rendered by the whole pool."""
+    def body(azimuth):
+        return {"dataset": "cthead", "view": {"azimuth": azimuth, "elevation": 20}, "width": 160, "height": 128,
+                "transfer_function": "ct-bone", "format": "raw"}
+
+    async def burst(azimuths):
+        async with httpx.AsyncClient(base_url=service.url, timeout=60) as c:
+            return await asyncio.gather(*[c.post("/render?metadata=true", json=body(a)) for a in azimuths])
+
+    with service.http() as c:
+        assert c.post("/render", json=body(0)).status_code == 200  # classified, all three axes encoded
+    batched = {}
+    for burst_no in range(5):  # the pool is busy with the first while the others arrive: batches form at once
+        azimuths = [burst_no * 45 + 7 * n for n in range(8)]
+        for a, r in zip(azimuths, asyncio.run(burst(azimuths))):
+            assert r.status_code == 200, r.text
+            meta = r.json()["metadata"]
+            if "batch" in meta:
+                assert meta["batch"]["frames"] >= 2 and 0 <= meta["batch"]["slot"] < RANKS
+                assert len(meta["ranks"]) == 1  # one rank rendered it
+                batched[a] = base64.b64decode(r.json()["image_base64"])
+        if len(batched) >= 4:
+            break
+    assert batched, "8 requests at once formed no batch in 5 bursts"
+    with service.http() as c:  # the same requests one at a time: every rank on each
+        for a, image in batched.items():
+            r = c.post("/render?metadata=true", json=body(a))
+            assert "batch" not in r.json()["metadata"]
+            assert base64.b64decode(r.json()["image_base64"]) == image, f"azimuth {a}: batched frame differs"

@@ -86,7 +86,8 @@ def test_interactive_frames_while_moving_then_a_still_frame(service):
         assert header["content_type"] == "image/png" and pixels(image).shape[:2] == (96, 96)
         ws.send(update(58, moving=True))
         h, img = frame_for(ws, 58, quality="interactive")
-        assert h["content_type"] == "image/jpeg" and Image.open(io.BytesIO(img)).size == (48, 48)
+        # ws_interactive_scale is 1 by default: interactive frames at the requested size, as JPEG
+        assert h["content_type"] == "image/jpeg" and Image.open(io.BytesIO(img)).size == (96, 96)
 
 
 def test_killing_the_pool_mid_stream_gives_503_then_recovery(service):

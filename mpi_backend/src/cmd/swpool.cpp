@@ -52,6 +52,11 @@ int main(int argc, char** argv) {
   app.add_option("--idle-sleep-us", opt.idle.poll_us, "sleep between MPI tests while idle (latency vs idle CPU)")
       ->check(CLI::Range(10, 100000))
       ->capture_default_str();
+  bool frame_batches = true;
+  app.add_option("--frame-batches", frame_batches,
+                 "while several render requests wait, render one per rank at once (each rank alone, the serial "
+                 "image) instead of each with every rank: more frames per second under many clients")
+      ->capture_default_str();
   int wake_spin_us = 0;
   app.add_option("--wake-spin-us", wake_spin_us,
                  "after a request, ranks other than 0 spin this long for the next one before sleeping "
@@ -71,6 +76,10 @@ int main(int argc, char** argv) {
   try {
     auto comm = sw::MpiComm::world();
     sw::Engine engine(*comm, settings);
+    if (frame_batches) {
+      opt.renders_alone = [&engine](const sw::Request& r) { return engine.renders_alone(r); };
+      opt.handle_alone = [&engine](const std::vector<sw::Request>& batch) { return engine.handle_alone(batch); };
+    }
     zmq::context_t zmq_context(1);
     std::unique_ptr<sw::WakeSignal> wake = sw::make_futex_wake_signal(*comm, wake_spin_us);
     opt.idle.wake = wake.get();

@@ -51,6 +51,12 @@ void collectively(Communicator& comm, const char* code, Fn fn) {
   throw ProtocolError(m.substr(0, a), m.substr(a + 1, b - a - 1), m.substr(b + 1));
 }
 
+// What a classification is built from: the TF, shading and the transparency threshold.
+std::string classification_key_of(const Request& r) {
+  const bool shaded = r.shading.value_or(r.tf.shading.enabled);
+  return transfer_function_to_json(r.tf).dump() + (shaded ? "|s" : "|u") + std::to_string(r.min_opacity);
+}
+
 }  // namespace
 
 // Voxel lines stored beyond a module's needs on each side (distributed residency, see
@@ -89,8 +95,7 @@ struct Engine::Dataset {
   std::string name;                       // data set name
   VolumeFileInfo info;                    // file layout
   Volume header;                          // dims, spacing, dtype, value_range (no voxels)
-  ClassQuantizer quantizer;               // scalar -> class (global value range; placed for the TF where needed)
-  double gradient_max = -1;               // largest gradient magnitude over the volume (-1: not yet needed)
+  ClassQuantizer quantizer;               // scalar -> class (global value range)
   HomeSlab home;                          // this rank's z-slab: classes + normals
   std::unique_ptr<VolumeReplica> replica; // replicated residency: the whole volume and its encodings
   ModuleStore store;                      // distributed residency: this rank's current module voxels
@@ -150,7 +155,7 @@ void place_dataset(Communicator& comm, const EngineSettings& s, DatasetT& d) {
   // The largest home slab: classes and normals, plus its two other axis orders when distributed.
   const size_t slab_voxels = size_t(home_slab(d.header.dims[2], comm.size(), 0).size() + 1) * d.header.dims[0] *
                              d.header.dims[1];
-  const size_t slab_max = slab_voxels * (2 * sizeof(uint16_t) + 2 * sizeof(uint32_t) + sizeof(float));  // + values
+  const size_t slab_max = slab_voxels * (2 * sizeof(uint16_t) + 2 * sizeof(uint32_t));
   // A replica holds three axis orders and, at worst, three encodings as large.
   const size_t replica = 2 * VolumeReplica::bytes_for(d.header.dims);
   const bool replicate = s.residency == Residency::replicated ||
@@ -179,7 +184,7 @@ int Engine::ranks() const { return comm_.size(); }
 Engine::Dataset& Engine::resident(const std::string& name) {
   auto it = datasets_.find(name);
   if (it != datasets_.end()) {
-    it->second->last_used = ++clock_;
+    if (!comm_.is_alone()) it->second->last_used = ++clock_;  // a batch keeps every rank's clock alike itself
     return *it->second;
   }
   auto t0 = Clock::now();
@@ -220,7 +225,7 @@ Engine::Dataset& Engine::resident(const std::string& name) {
   ds->header.value_range = {lo, hi};
   ds->header.name = name;
   ds->quantizer = make_quantizer(ds->header);
-  if (range.size() > 0) ds->home = classify_slab(std::move(values), za, ds->info.dims, range, ds->quantizer);
+  if (range.size() > 0) ds->home = classify_slab(values, za, ds->info.dims, range, ds->quantizer);
   else {
     ds->home.range = range;
     ds->home.dims = ds->info.dims;
@@ -257,6 +262,7 @@ void Engine::evict_over_limit(const std::string& keep, size_t keep_buffers) {
 // refused, naming the limit. Buffers far larger than the frame needs are released first, so one
 // large frame does not keep its memory for the small ones after it.
 void Engine::admit_buffers(Dataset& d, const Request& r) {
+  if (comm_.is_alone()) return;  // a batch's frames: admitted by renders_alone and handle_alone, alike on every rank
   const size_t need = frame_buffer_estimate(r.view.width, r.view.height, r.format, d.header.dims, comm_.size());
   if (need * 16 < d.buffers_admitted) d.release_buffers();
   if (need <= d.buffers_admitted) return;  // the buffers held cover it: nothing to agree on
@@ -306,6 +312,37 @@ Reply Engine::handle(const Request& r) {
   } catch (const std::exception& e) {
     out.header = error_reply(r.id, ProtocolError("internal", "", e.what()));
   }
+  return out;
+}
+
+bool Engine::renders_alone(const Request& r) const {
+  if (r.type != RequestType::render || comm_.size() < 2) return false;
+  if (r.method != "auto" || r.grid || r.compositing != "automatic") return false;  // asked for a parallel layout
+  auto it = datasets_.find(r.dataset);
+  if (it == datasets_.end() || !it->second->replicated()) return false;
+  const Dataset& d = *it->second;
+  if (r.blend != d.blend || classification_key_of(r) != d.classification_key) return false;  // encodings to build
+  for (int axis = 0; axis < 3; ++axis)
+    if (!d.replica->encoding(axis, d.table_version)) return false;
+  // One rank's buffers for the whole frame must fit beside the data set (admit_buffers' rule).
+  return d.data_bytes() + frame_buffer_estimate(r.view.width, r.view.height, r.format, d.header.dims, 1) <=
+         settings_.memory_limit_bytes;
+}
+
+Reply Engine::handle_alone(const std::vector<Request>& batch) {
+  // Every rank's LRU clock and buffer admissions move alike, as if each rank had
+  // rendered every frame of the batch alone: the next collective decisions agree.
+  for (const Request& r : batch) {
+    Dataset& d = *datasets_.at(r.dataset);
+    d.last_used = ++clock_;
+    d.buffers_admitted = std::max(
+        d.buffers_admitted, frame_buffer_estimate(r.view.width, r.view.height, r.format, d.header.dims, 1));
+  }
+  const int me = comm_.rank();
+  if (me >= static_cast<int>(batch.size())) return {};
+  SwitchableComm::AloneScope alone(comm_);
+  Reply out = handle(batch[me]);
+  if (out.header.value("ok", false)) out.header["batch"] = {{"frames", batch.size()}, {"slot", me}};
   return out;
 }
 
@@ -359,38 +396,13 @@ void Engine::update_classification(Dataset& d, const Request& r) {
   if (r.blend != d.blend) d.classification_key.clear();  // each blend mode encodes its own voxels
   d.blend = r.blend;
   const bool shaded = r.shading.value_or(r.tf.shading.enabled);
-  std::string key = transfer_function_to_json(r.tf).dump() + (shaded ? "|s" : "|u") + std::to_string(r.min_opacity) +
-                    "|" + region_key(r.crop, r.clip_planes);
+  std::string key = classification_key_of(r);
   if (key == d.classification_key) return;
-  if (!r.tf.gradient_opacity.empty() && d.gradient_max < 0) {
-    const HomeSlab& h = d.home;
-    const double mine = h.range.size() ? max_gradient_slab(h.values, h.values_z0, h.dims[2], h.range.z_begin,
-                                                           h.range.z_end) : 0.0;
-    d.gradient_max = comm_.allreduce(mine, ReduceOp::max);
-  }
-  // Classes placed for the TF, or with gradient bins, change with it (classification.h):
-  // the home slabs classify again and the replica or the module stores are rebuilt.
-  ClassQuantizer q = make_quantizer(d.header, r.tf, d.gradient_max);
-  if (!(q == d.quantizer)) {
-    d.quantizer = std::move(q);
-    reclassify_slab(d.home, d.quantizer);
-    if (d.replicated()) {
-      d.replica.reset();
-      d.replica = std::make_unique<VolumeReplica>(comm_, d.home);
-    } else {
-      build_axis_orders(d.home);
-      d.layouts.assign(comm_.size(), StoreLayout{});  // every module is sent again
-      d.store = ModuleStore{};
-    }
-    d.renderer.invalidate();
-  }
   d.table = build_classification_table(r.tf, d.header, d.quantizer, shaded);
-  // Crop and clip act in the encodings only (crop_clip.h): a change re-encodes, the classes stay.
-  d.table.region = VoxelRegion(d.header.dims, d.header.spacing, r.crop, r.clip_planes);
   d.classification_key = std::move(key);
   d.cost_valid = false;
   ++d.table_version;
-  d.encoding_key = EncodingKey{d.table_version, d.table.alpha, r.min_opacity, shaded, d.table.region};
+  d.encoding_key = EncodingKey{d.table_version, d.table.alpha, r.min_opacity, shaded};
   // A projection mode keeps the voxels that can change its projection, unshaded (render/blend.h).
   const VoxelVisibility visible = blend_visibility(r.blend, d.table.alpha, r.min_opacity);
   d.encoding_key.alpha = visible.alpha;

@@ -15,6 +15,7 @@
 #include <nlohmann/json.hpp>
 
 #include "comm/communicator.h"
+#include "comm/switchable_comm.h"
 #include "distribution/module_store.h"
 #include "protocol/dataset_catalog.h"
 #include "protocol/protocol.h"
@@ -52,6 +53,19 @@ class Engine {
   // Collective. Errors become error replies (the engine stays usable).
   Reply handle(const Request& request);
 
+  // Frame-parallel batches (pool/pool_loop.h): while several requests wait, the
+  // pool hands each rank one to render alone: no compositing, no idle rank
+  // while rank 0 warps and encodes, so the pool serves more frames per second
+  // (the image is the serial one, which every merge method at any P equals).
+  // renders_alone: rank 0, between requests: `request` needs nothing of the
+  // other ranks (a render of a replicated data set whose classification and
+  // three axis encodings are ready, with the default method and compositing).
+  bool renders_alone(const Request& request) const;
+  // Every rank, with the same batch of requests renders_alone() accepted; rank q
+  // renders batch[q] by itself and returns its reply (ranks past the batch an
+  // empty one). Not collective: no rank waits for another.
+  Reply handle_alone(const std::vector<Request>& batch);
+
   int rank() const;
   int ranks() const;
 
@@ -74,7 +88,7 @@ class Engine {
   void evict_over_limit(const std::string& keep, size_t keep_buffers = 0);
   void admit_buffers(Dataset& d, const Request& r);  // before stage 1: may refuse (too_large)
 
-  Communicator& comm_;
+  SwitchableComm comm_;                    // the pool's ranks, or this rank alone in a batch
   EngineSettings settings_;
   std::map<std::string, std::unique_ptr<Dataset>> datasets_;
   uint64_t clock_ = 0;                     // LRU clock (requests served)

@@ -1,8 +1,11 @@
-// pool_loop.cpp: the serve loop: rank 0 screens each request, the pool handles it together.
+// pool_loop.cpp: the serve loop: rank 0 screens each request; the pool handles it together, or a batch one per rank.
 #include "pool/pool_loop.h"
 
 #include <chrono>
+#include <deque>
 #include <stdexcept>
+
+#include "pool/frame_batch.h"
 
 namespace sw {
 
@@ -21,23 +24,64 @@ std::optional<nlohmann::json> immediate_reply(const std::string& header, int ran
 
 namespace {
 
-// Rank 0: blocks until a request the whole pool must handle and returns its
-// header; answers pings and refused requests on the way.
-std::string next_pool_request(Communicator& comm, RequestSource& source, const PoolOptions& opt, Envelope& from) {
-  while (true) {
-    std::string header;  // the request as received
+using Clock = std::chrono::steady_clock;
+
+// Rank 0: queues `header` when the pool must handle it; answers pings and
+// requests it refuses (bad header, unknown data set) itself.
+void screen(Communicator& comm, RequestSource& source, const PoolOptions& opt, const std::string& header,
+            const Envelope& from, std::deque<WaitingRequest>& waiting) {
+  if (std::optional<nlohmann::json> h = immediate_reply(header, comm.size())) {
+    source.reply(from, *h, {});
+    return;
+  }
+  try {
+    Request r = parse_request(header, comm.size());
+    if (opt.catalog && (r.type == RequestType::render || r.type == RequestType::load)) opt.catalog->resolve(r.dataset);
+    waiting.push_back({header, std::move(r), from, Clock::now()});
+  } catch (const ProtocolError& e) {
+    source.reply(from, error_reply(request_id_of(header), e), {});
+  }
+}
+
+// Rank 0: blocks until a request waits; then, while the waiting ones may all go
+// alone, takes what else has arrived, up to one per rank (the next batch).
+void gather_requests(Communicator& comm, RequestSource& source, const PoolOptions& opt,
+                     std::deque<WaitingRequest>& waiting) {
+  std::string header;  // the request as received
+  Envelope from;       // who asked
+  while (waiting.empty()) {
     source.receive(header, from);
-    if (std::optional<nlohmann::json> h = immediate_reply(header, comm.size())) {
-      source.reply(from, *h, {});
-      continue;
-    }
-    try {
-      Request r = parse_request(header, comm.size());
-      if (opt.catalog && (r.type == RequestType::render || r.type == RequestType::load)) opt.catalog->resolve(r.dataset);
-      return header;
-    } catch (const ProtocolError& e) {
-      source.reply(from, error_reply(request_id_of(header), e), {});
-    }
+    screen(comm, source, opt, header, from, waiting);
+  }
+  auto batch_grows = [&] {
+    return waiting.size() < static_cast<size_t>(comm.size()) && opt.renders_alone &&
+           opt.renders_alone(waiting.back().request);
+  };
+  while (batch_grows() && source.try_receive(header, from)) screen(comm, source, opt, header, from, waiting);
+}
+
+// Rank 0: sends a reply with the pool's own time in it: the whole request as rank 0
+// saw it, screening, waiting, broadcast and parsing included (what the server's round
+// trip adds on top of it is the transport).
+void answer(RequestSource& source, const WaitingRequest& w, Reply& reply) {
+  if (reply.header.contains("timings_ms"))
+    reply.header["timings_ms"]["pool"] = std::chrono::duration<double, std::milli>(Clock::now() - w.received).count();
+  source.reply(w.from, reply.header, reply.payload);
+}
+
+// Every rank renders its own request of the batch; rank 0 answers them all, its own first.
+void serve_batch(Communicator& comm, const std::vector<Request>& batch, const PoolOptions& opt, RequestSource* source,
+                 const std::deque<WaitingRequest>& waiting) {
+  Reply mine = opt.handle_alone(batch);
+  const int me = comm.rank();
+  if (me != 0) {
+    if (me < static_cast<int>(batch.size())) send_reply_to_root(comm, mine);
+    return;
+  }
+  answer(*source, waiting[0], mine);
+  for (int q = 1; q < static_cast<int>(batch.size()); ++q) {
+    Reply theirs = receive_reply_from(comm, q);
+    answer(*source, waiting[q], theirs);
   }
 }
 
@@ -46,27 +90,26 @@ std::string next_pool_request(Communicator& comm, RequestSource& source, const P
 void serve_requests(Communicator& comm, const RequestHandler& handle, RequestSource* source, const PoolOptions& opt) {
   const bool root = comm.rank() == 0;
   if (root && !source) throw std::invalid_argument("serve_requests: rank 0 needs a request source");
-  std::vector<uint8_t> wire;  // the screened header, broadcast from rank 0
+  std::deque<WaitingRequest> waiting;  // rank 0: screened requests not yet served, in arrival order
+  std::vector<uint8_t> wire;           // the next batch's headers, broadcast from rank 0
+  std::vector<Request> batch;          // the same, parsed
   while (true) {
-    Envelope from;  // rank 0: who asked
-    std::chrono::steady_clock::time_point received;
     if (root) {
-      const std::string header = next_pool_request(comm, *source, opt, from);
-      received = std::chrono::steady_clock::now();
-      wire.assign(header.begin(), header.end());
+      gather_requests(comm, *source, opt, waiting);
+      encode_batch(waiting, next_batch_size(waiting, comm.size(), opt.renders_alone), wire);
     }
     comm.broadcast_idle(wire, 0, opt.idle);
-    const Request r = parse_request(std::string(wire.begin(), wire.end()), comm.size());  // valid: rank 0 checked it
-    Reply reply = handle(r);
-    if (root) {
-      // The whole request in the pool as rank 0 saw it, screening, broadcast and parsing
-      // included: what the server's round trip adds on top of it is the transport.
-      if (reply.header.contains("timings_ms"))
-        reply.header["timings_ms"]["pool"] =
-            std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - received).count();
-      source->reply(from, reply.header, reply.payload);
+    batch.clear();
+    for (const std::string& h : decode_batch(wire))  // valid: rank 0 checked it (and parsed it already)
+      batch.push_back(root ? waiting[batch.size()].request : parse_request(h, comm.size()));
+    if (batch.size() == 1) {
+      Reply reply = handle(batch[0]);
+      if (root) answer(*source, waiting.front(), reply);
+    } else {
+      serve_batch(comm, batch, opt, source, waiting);
     }
-    if (r.type == RequestType::shutdown) return;
+    if (root) waiting.erase(waiting.begin(), waiting.begin() + static_cast<long>(batch.size()));
+    if (batch.size() == 1 && batch[0].type == RequestType::shutdown) return;
   }
 }
 

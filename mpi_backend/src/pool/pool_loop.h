@@ -21,6 +21,11 @@ using RequestHandler = std::function<Reply(const Request&)>;
 struct PoolOptions {
   const DatasetCatalog* catalog = nullptr;  // rank 0 answers unknown data sets itself (null: no check)
   IdleWait idle;                            // how ranks wait for the next request (comm/idle_wait.h)
+  // Frame-parallel batches (pool/frame_batch.h; null: every request is handled by all ranks together):
+  // while requests wait, rank 0 gives up to one per rank of those renders_alone accepts, and every
+  // rank calls handle_alone with the batch (Engine::renders_alone, Engine::handle_alone).
+  std::function<bool(const Request&)> renders_alone;
+  std::function<Reply(const std::vector<Request>&)> handle_alone;
 };
 
 // The reply rank 0 gives at once, without the other ranks, to a request that
@@ -33,7 +38,7 @@ std::optional<nlohmann::json> immediate_reply(const std::string& header, int ran
 // ends the loop on every rank. Every rank calls it; `source` is used on rank 0
 // only (the others may pass null). Pings and requests rank 0 refuses (bad
 // header, unknown data set) are answered by rank 0 alone: the other ranks
-// stay asleep.
+// stay asleep. Requests are answered in arrival order.
 void serve_requests(Communicator& comm, const RequestHandler& handle, RequestSource* source, const PoolOptions& options);
 
 }  // namespace sw

@@ -1,4 +1,5 @@
-// pool_loop_test.cpp: the serve loop on loopback ranks: order, pings, refused requests, shutdown, idle wake-up.
+// pool_loop_test.cpp: the serve loop on loopback ranks: order, pings, refused requests, shutdown, idle wake-up,
+// frame-parallel batches.
 //
 // Rank 0 reads from an in-memory request source; the handler stands in for
 // the engine and logs which rank handled which request. Every test runs at
@@ -50,6 +51,14 @@ class MemoryClients final : public RequestSource {
     from.routing = {requests_.front().first};
     header = requests_.front().second;
     requests_.pop_front();
+  }
+  bool try_receive(std::string& header, Envelope& from) override {
+    std::lock_guard<std::mutex> lock(mu_);
+    if (requests_.empty()) return false;
+    from.routing = {requests_.front().first};
+    header = requests_.front().second;
+    requests_.pop_front();
+    return true;
   }
   void reply(const Envelope& to, const nlohmann::json& header, const std::vector<unsigned char>& payload) override {
     std::lock_guard<std::mutex> lock(mu_);
@@ -151,6 +160,9 @@ struct PoolRun {
   std::thread thread;                         // runs the ranks
   std::exception_ptr failure;                 // what run_loopback threw
 
+  bool batches = false;                       // frame-parallel batches of renders whose id starts with "alone"
+  HandlerLog alone_log{P};                    // handle_alone calls: per rank, the request it rendered
+
   PoolRun(int ranks, bool wake) : P(ranks), with_wake(wake) {}
   ~PoolRun() {
     if (thread.joinable()) thread.join();
@@ -190,6 +202,20 @@ struct PoolRun {
       reply.payload.assign(id.begin(), id.end());
       return reply;
     };
+    // Stands in for Engine::renders_alone / handle_alone: rank q answers batch[q].
+    if (batches) {
+      opt.renders_alone = [](const Request& r) { return id_text(r.id).rfind("alone", 0) == 0; };
+      opt.handle_alone = [&](const std::vector<Request>& batch) {
+        Reply reply;
+        if (rank >= static_cast<int>(batch.size())) return reply;
+        const std::string id = id_text(batch[rank].id);
+        alone_log.add(rank, id + "/" + std::to_string(batch.size()));
+        reply.header = ok_reply(batch[rank].id, batch[rank].type);
+        reply.header["answered_by"] = rank;
+        reply.payload.assign(id.begin(), id.end());
+        return reply;
+      };
+    }
     serve_requests(comm, handle, rank == 0 ? &clients : nullptr, opt);
   }
 };
@@ -318,6 +344,58 @@ TEST(PoolLoop, ShutdownStopsEveryRank) {
     ASSERT_EQ(answers.size(), 1u);
     EXPECT_EQ(answers[0].header["type"], "shutdown");
     EXPECT_EQ(pool.clients.unread(), 1u);  // the request after shutdown was never read
+  });
+}
+
+nlohmann::json render(const std::string& id) {
+  nlohmann::json r = request("render", id);
+  r["dataset"] = "cthead";
+  return r;
+}
+
+TEST(PoolLoop, WaitingRendersGoOnePerRankInArrivalOrder) {
+  for_every_pool([](int P, bool with_wake) {
+    PoolRun pool(P, with_wake);
+    pool.batches = true;
+    // Five that may go alone, one that may not (it breaks the run), two more, shutdown.
+    const std::vector<std::string> ids = {"alone-0", "alone-1", "alone-2", "alone-3", "alone-4",
+                                          "together", "alone-5", "alone-6", "z"};
+    for (const std::string& id : ids) pool.clients.send("client-" + id, id == "z" ? request("shutdown", id) : render(id));
+    pool.start();  // everything is waiting before rank 0 looks
+    pool.join();
+    const auto answers = pool.clients.answers();
+    ASSERT_EQ(answers.size(), ids.size());
+    for (size_t n = 0; n < ids.size(); ++n) {
+      EXPECT_EQ(answers[n].header["id"], ids[n]);  // arrival order, batched or not
+      EXPECT_EQ(answers[n].client, "client-" + ids[n]);
+      EXPECT_EQ(std::string(answers[n].payload.begin(), answers[n].payload.end()), ids[n]);
+    }
+    // The batches rank 0 forms: at most P at a time from what has arrived, never fewer than two.
+    std::vector<std::vector<std::string>> expect_alone(P);  // per rank: "id/batch size"
+    std::vector<std::string> expect_together;               // every rank handles these
+    std::vector<int> by(ids.size(), 0);                     // which rank answers each request
+    auto batch_up = [&](size_t first, size_t end) {
+      for (size_t b = first; b < end;) {
+        const size_t n = std::min<size_t>(P, end - b);
+        if (n < 2) {
+          expect_together.push_back(ids[b++]);
+          continue;
+        }
+        for (size_t q = 0; q < n; ++q, ++b) {
+          expect_alone[q].push_back(ids[b] + "/" + std::to_string(n));
+          by[b] = static_cast<int>(q);
+        }
+      }
+    };
+    batch_up(0, 5);
+    expect_together.push_back("together");
+    batch_up(6, 8);
+    expect_together.push_back("z");
+    for (int r = 0; r < P; ++r) {
+      EXPECT_EQ(pool.alone_log.of(r), expect_alone[r]) << "rank " << r;
+      EXPECT_EQ(pool.log.of(r), expect_together) << "rank " << r;
+    }
+    for (size_t n = 0; n < ids.size(); ++n) EXPECT_EQ(answers[n].header["answered_by"], by[n]) << ids[n];
   });
 }
 

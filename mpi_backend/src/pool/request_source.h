@@ -23,6 +23,13 @@ class RequestSource {
   virtual ~RequestSource() = default;
   // Blocks (without CPU) until the next request arrives: its header text and sender.
   virtual void receive(std::string& header, Envelope& from) = 0;
+  // A request that has arrived already, without waiting; false when there is none (a
+  // source that cannot tell says false, and the pool serves one request at a time).
+  virtual bool try_receive(std::string& header, Envelope& from) {
+    (void)header;
+    (void)from;
+    return false;
+  }
   // Answers the request that came with `to`; an empty payload sends the header alone.
   virtual void reply(const Envelope& to, const nlohmann::json& header, const std::vector<unsigned char>& payload) = 0;
 };

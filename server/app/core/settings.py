@@ -94,6 +94,9 @@ class Settings(BaseSettings):
     # moves no data), "distributed" (each rank its share plus its module), "auto" (replicated when
     # memory_limit_mb holds a replica and its encodings, about 24 bytes per voxel; else distributed).
     residency: Literal["auto", "replicated", "distributed"] = "auto"
+    # swpool --frame-batches: while several renders wait, each rank renders one alone (the same
+    # pixels; more frames per second under many clients, each frame at one rank's speed).
+    frame_batches: bool = True
 
     # --- supervision (seconds)
     startup_timeout_s: float = Field(30.0, gt=0)      # pool start until its first ping reply
