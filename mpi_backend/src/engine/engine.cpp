@@ -51,10 +51,11 @@ void collectively(Communicator& comm, const char* code, Fn fn) {
   throw ProtocolError(m.substr(0, a), m.substr(a + 1, b - a - 1), m.substr(b + 1));
 }
 
-// What a classification is built from: the TF, shading and the transparency threshold.
+// What a classification is built from: the TF, shading, the transparency threshold, the crop and clip.
 std::string classification_key_of(const Request& r) {
   const bool shaded = r.shading.value_or(r.tf.shading.enabled);
-  return transfer_function_to_json(r.tf).dump() + (shaded ? "|s" : "|u") + std::to_string(r.min_opacity);
+  return transfer_function_to_json(r.tf).dump() + (shaded ? "|s" : "|u") + std::to_string(r.min_opacity) + "|" +
+         region_key(r.crop, r.clip_planes);
 }
 
 }  // namespace
@@ -95,7 +96,8 @@ struct Engine::Dataset {
   std::string name;                       // data set name
   VolumeFileInfo info;                    // file layout
   Volume header;                          // dims, spacing, dtype, value_range (no voxels)
-  ClassQuantizer quantizer;               // scalar -> class (global value range)
+  ClassQuantizer quantizer;               // scalar -> class (global value range; placed for the TF where needed)
+  double gradient_max = -1;               // largest gradient magnitude over the volume (-1: not yet needed)
   HomeSlab home;                          // this rank's z-slab: classes + normals
   std::unique_ptr<VolumeReplica> replica; // replicated residency: the whole volume and its encodings
   ModuleStore store;                      // distributed residency: this rank's current module voxels
@@ -155,7 +157,7 @@ void place_dataset(Communicator& comm, const EngineSettings& s, DatasetT& d) {
   // The largest home slab: classes and normals, plus its two other axis orders when distributed.
   const size_t slab_voxels = size_t(home_slab(d.header.dims[2], comm.size(), 0).size() + 1) * d.header.dims[0] *
                              d.header.dims[1];
-  const size_t slab_max = slab_voxels * (2 * sizeof(uint16_t) + 2 * sizeof(uint32_t));
+  const size_t slab_max = slab_voxels * (2 * sizeof(uint16_t) + 2 * sizeof(uint32_t) + sizeof(float));  // + values
   // A replica holds three axis orders and, at worst, three encodings as large.
   const size_t replica = 2 * VolumeReplica::bytes_for(d.header.dims);
   const bool replicate = s.residency == Residency::replicated ||
@@ -225,7 +227,7 @@ Engine::Dataset& Engine::resident(const std::string& name) {
   ds->header.value_range = {lo, hi};
   ds->header.name = name;
   ds->quantizer = make_quantizer(ds->header);
-  if (range.size() > 0) ds->home = classify_slab(values, za, ds->info.dims, range, ds->quantizer);
+  if (range.size() > 0) ds->home = classify_slab(std::move(values), za, ds->info.dims, range, ds->quantizer);
   else {
     ds->home.range = range;
     ds->home.dims = ds->info.dims;
@@ -398,11 +400,35 @@ void Engine::update_classification(Dataset& d, const Request& r) {
   const bool shaded = r.shading.value_or(r.tf.shading.enabled);
   std::string key = classification_key_of(r);
   if (key == d.classification_key) return;
+  if (!r.tf.gradient_opacity.empty() && d.gradient_max < 0) {
+    const HomeSlab& h = d.home;
+    const double mine = h.range.size() ? max_gradient_slab(h.values, h.values_z0, h.dims[2], h.range.z_begin,
+                                                           h.range.z_end) : 0.0;
+    d.gradient_max = comm_.allreduce(mine, ReduceOp::max);
+  }
+  // Classes placed for the TF, or with gradient bins, change with it (classification.h):
+  // the home slabs classify again and the replica or the module stores are rebuilt.
+  ClassQuantizer q = make_quantizer(d.header, r.tf, d.gradient_max);
+  if (!(q == d.quantizer)) {
+    d.quantizer = std::move(q);
+    reclassify_slab(d.home, d.quantizer);
+    if (d.replicated()) {
+      d.replica.reset();
+      d.replica = std::make_unique<VolumeReplica>(comm_, d.home);
+    } else {
+      build_axis_orders(d.home);
+      d.layouts.assign(comm_.size(), StoreLayout{});  // every module is sent again
+      d.store = ModuleStore{};
+    }
+    d.renderer.invalidate();
+  }
   d.table = build_classification_table(r.tf, d.header, d.quantizer, shaded);
+  // Crop and clip act in the encodings only (crop_clip.h): a change re-encodes, the classes stay.
+  d.table.region = VoxelRegion(d.header.dims, d.header.spacing, r.crop, r.clip_planes);
   d.classification_key = std::move(key);
   d.cost_valid = false;
   ++d.table_version;
-  d.encoding_key = EncodingKey{d.table_version, d.table.alpha, r.min_opacity, shaded};
+  d.encoding_key = EncodingKey{d.table_version, d.table.alpha, r.min_opacity, shaded, d.table.region};
   // A projection mode keeps the voxels that can change its projection, unshaded (render/blend.h).
   const VoxelVisibility visible = blend_visibility(r.blend, d.table.alpha, r.min_opacity);
   d.encoding_key.alpha = visible.alpha;
