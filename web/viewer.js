@@ -332,9 +332,13 @@ function showCropClip() {
   $("clip-on").checked = state.clip.enabled;
   for (const key of ["azimuth", "elevation", "offset"]) {
     $(`clip-${key}`).value = state.clip[key];
-    $(`clip-${key}-value`).textContent = String(state.clip[key]);
+    showClipValue(key);
   }
   if (!isFullCrop(state.crop) || state.clip.enabled) $("crop-box").open = true;
+}
+
+function showClipValue(key) {
+  $(`clip-${key}-value`).textContent = state.clip[key].toFixed(key === "offset" ? 1 : 0);
 }
 
 // The offset slider spans the volume's half diagonal in physical units (clip offsets are about its centre).
@@ -343,7 +347,7 @@ function fitClipRange() {
   const dims = (d && d.dims) || [256, 256, 256], spacing = (d && d.spacing) || [1, 1, 1];
   const half = Math.ceil(0.5 * Math.hypot(...dims.map((n, k) => n * spacing[k])));
   const slider = $("clip-offset");
-  slider.min = String(-half); slider.max = String(half); slider.step = String(Math.max(half / 200, 0.01));
+  slider.min = String(-half); slider.max = String(half); slider.step = "any";
   slider.value = state.clip.offset;
 }
 
@@ -368,7 +372,7 @@ function wireCropClip() {
     const input = $(`clip-${key}`);
     const read = (moving) => {
       state.clip[key] = Number(input.value);
-      $(`clip-${key}-value`).textContent = input.value;
+      showClipValue(key);
       if (!state.clip.enabled) return;
       moving ? queueUpdate(true) : sendNow(false);
     };
