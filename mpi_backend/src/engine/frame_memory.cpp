@@ -29,7 +29,12 @@ size_t frame_buffer_estimate(int width, int height, ImageFormat format, std::arr
   // spans. Measured (engine_test, every method, format and background at P = 1..3): at most 38
   // bytes per pixel held, intermediate image included; a 8192 x 8192 float frame held 1.3 GB
   // per rank (issue 10), 19 bytes per pixel.
-  const size_t per_pixel = 3 * rgba_float + (encodes_from_rgba8(format) ? 2 * 4 : 0);
+  // Rank 0 also holds the encoded reply and the transport's copy of it while it is sent (at most
+  // the raw frame: 16 bytes a pixel for float replies, 4 for the others). Measured through the
+  // service (scripts/reliability_probe.py): a 8192 x 8192 float frame raised a rank's peak RSS by
+  // 4.4 GB, 69 bytes a pixel.
+  const size_t reply = encodes_from_rgba8(format) || format == ImageFormat::jpeg ? 4 : rgba_float;
+  const size_t per_pixel = 3 * rgba_float + (encodes_from_rgba8(format) ? 2 * 4 : 0) + 2 * reply;
   // Intermediate-image side, for any principal axis: a sheared slice moves by at most one pixel per
   // slice (|shear| <= 1), so the intermediate image is at most (n_i + n_k + 2) x (n_j + n_k + 2),
   // bounded by the two largest dims: this rank's partial image, a full-size one of the compositors
