@@ -37,7 +37,7 @@ class ZmqRequestSource final : public RequestSource {
   ~ZmqRequestSource() override;  // flushes the replies sent so far, stops the thread
   void receive(std::string& header, Envelope& from) override;
   // A request the socket thread has handed over already, without waiting (the serve loop batches with it).
-  bool try_receive(std::string& header, Envelope& from);
+  bool try_receive(std::string& header, Envelope& from) override;
   void reply(const Envelope& to, const nlohmann::json& header, const std::vector<unsigned char>& payload) override;
 
  private:
