@@ -102,10 +102,12 @@ def extremes(runs: list[tuple[str, dict]], kind: str) -> list[str]:
 
 
 def targets(runs: list[tuple[str, dict]]) -> list[str]:
-    """Issue 9's load-test targets, where these runs measure them (REST 1 vs 8, WS 16)."""
-    by = {(r["args"]["rest"], r["args"]["ws"]): r for _, r in runs}
+    """Issue 9's load-test targets, where these runs measure them (REST 1 vs 8, REST 64 retrying at once,
+    WS 16, one WS client at 512x512)."""
+    by = {(r["args"]["rest"], r["args"]["ws"], r["args"]["size"], r["args"]["retry_after"]): r for _, r in runs}
+    size = "256x256"
     out = []
-    one, eight = by.get((1, 0)), by.get((8, 0))
+    one, eight = by.get((1, 0, size, "honour")), by.get((8, 0, size, "honour"))
     if one and eight:
         ratio = eight["total"]["fps"] / one["total"]["fps"]
         p95_8 = eight["total"]["latency_ms"]["p95"]
@@ -114,7 +116,13 @@ def targets(runs: list[tuple[str, dict]]) -> list[str]:
                    f"{'met' if ratio >= 1.5 else 'not met'}); p95 at 8 clients {f1(p95_8)} ms = "
                    f"{p95_8 / p50_1:.1f}x the one-client p50 {f1(p50_1)} ms (target within 8x: "
                    f"{'met' if p95_8 <= 8 * p50_1 else 'not met'}); errors {eight['errors']['total']}.")
-    ws16 = by.get((0, 16))
+    storm = by.get((64, 0, size, "ignore"))
+    if storm and eight:
+        ratio = storm["total"]["fps"] / eight["total"]["fps"]
+        out.append(f"- 64 REST clients retrying 429/503 at once: {storm['total']['fps']:.1f} good frames/s = "
+                   f"{ratio:.2f}x the 8-client figure (target at least 0.8x: {'met' if ratio >= 0.8 else 'not met'}); "
+                   f"{storm['errors']['total']} refusals answered.")
+    ws16 = by.get((0, 16, size, "honour"))
     if ws16:
         per = [c["frames_received"] for c in ws16["clients"] if c["kind"] == "ws"]
         med = sorted(per)[len(per) // 2] if per else 0
@@ -125,6 +133,14 @@ def targets(runs: list[tuple[str, dict]]) -> list[str]:
                    f"rest at most {f1(max((x for x in rts if x is not None), default=None))} ms, "
                    f"{len(late)} client(s) over 1 s or without one (target: every client within 1 s: "
                    f"{'met' if not late else 'not met'}).")
+    big = by.get((0, 1, "512x512", "honour"))
+    if big:
+        w = big["ws"]
+        fps, behind = w["fps_per_client"]["median"], w["behind_updates"]["p95"]
+        out.append(f"- One WebSocket client dragging a 512x512 view (interactive frames at full size, "
+                   f"ws_interactive_scale 1): {f1(fps)} frames/s at {f1(big['args']['ws_hz'], 0)} Hz updates, frames "
+                   f"{f1(behind)} updates behind at p95 (target 60 frames/s, at most one update behind: "
+                   f"{'met' if fps >= 60 and behind <= 1 else 'not met'}).")
     return out
 
 
