@@ -7,16 +7,16 @@ namespace sw {
 
 ExchangeResult exchange_modules(Communicator& comm, const HomeSlab& home, const Partition& part,
                                 const ViewFactorization& f, int margin, std::vector<StoreLayout>& layouts,
-                                ModuleStore& store, ExchangeBuffers& b) {
+                                ModuleStore& store, ExchangeBuffers& b, const VoxelRegion* crop) {
   const int P = comm.size(), me = comm.rank();
   ExchangeResult res;
   // Every rank derives every layout (partitions are deterministic), so all agree without a message.
   for (int q = 0; q < P && !res.repartitioned; ++q)
-    res.repartitioned = !covers(layouts[q], layout_of(part.modules[q], part, f));
+    res.repartitioned = !covers(layouts[q], layout_of(part.modules[q], part, f, 0, crop));
   if (!res.repartitioned) return res;
   std::vector<StoreLayout> next;
   next.reserve(P);
-  for (const Module& m : part.modules) next.push_back(layout_of(m, part, f, margin));
+  for (const Module& m : part.modules) next.push_back(layout_of(m, part, f, margin, crop));
 
   b.out.resize(P);
   b.send_counts.assign(P, 0);

@@ -33,8 +33,9 @@ struct ExchangeResult {
 
 // Collective. `layouts` holds every rank's current store layout (updated);
 // `store` is this rank's store (rebuilt when a module needs unstored voxels).
+// With `crop`, voxels outside its crop box are neither stored nor moved (layout_of).
 ExchangeResult exchange_modules(Communicator& comm, const HomeSlab& home, const Partition& part,
                                 const ViewFactorization& f, int margin, std::vector<StoreLayout>& layouts,
-                                ModuleStore& store, ExchangeBuffers& scratch);
+                                ModuleStore& store, ExchangeBuffers& scratch, const VoxelRegion* crop = nullptr);
 
 }  // namespace sw

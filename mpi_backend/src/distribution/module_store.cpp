@@ -45,7 +45,8 @@ bool covers(const StoreLayout& stored, const StoreLayout& needed) {
   return true;
 }
 
-StoreLayout layout_of(const Module& m, const Partition& p, const ViewFactorization& f, int margin) {
+StoreLayout layout_of(const Module& m, const Partition& p, const ViewFactorization& f, int margin,
+                      const VoxelRegion* crop) {
   StoreLayout l;
   l.axis_k = f.axis_k;
   l.axis_i = f.axis_i;
@@ -73,6 +74,14 @@ StoreLayout layout_of(const Module& m, const Partition& p, const ViewFactorizati
     }
     if (p.cut_axis == CutAxis::v) r = {0, f.ni, std::max(0, need.lo - margin), std::min(f.nj, need.hi + margin)};
     else r = {std::max(0, need.lo - margin), std::min(f.ni, need.hi + margin), 0, f.nj};
+    if (crop) {  // the crop box's part of the rectangle (an empty one outside its slices)
+      const bool inside = k >= crop->crop_lo()[f.axis_k] && k < crop->crop_hi()[f.axis_k];
+      r.i0 = std::max(r.i0, crop->crop_lo()[f.axis_i]);
+      r.i1 = inside ? std::min(r.i1, crop->crop_hi()[f.axis_i]) : r.i0;
+      r.j0 = std::max(r.j0, crop->crop_lo()[f.axis_j]);
+      r.j1 = inside ? std::min(r.j1, crop->crop_hi()[f.axis_j]) : r.j0;
+      if (r.i1 <= r.i0 || r.j1 <= r.j0) r = SliceRect{};
+    }
     l.rects.push_back(r);
   }
   return l;

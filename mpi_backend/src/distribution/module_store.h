@@ -21,6 +21,7 @@
 
 #include "distribution/home_slab.h"
 #include "partition/partition.h"
+#include "render/crop_clip.h"
 #include "render/rle.h"
 
 namespace sw {
@@ -45,8 +46,11 @@ struct StoreLayout {
 
 // The layout a module needs (empty modules store nothing), widened by
 // `margin` voxel lines on both sides along the cut axis so that small view
-// changes stay inside what is stored and move nothing.
-StoreLayout layout_of(const Module& m, const Partition& p, const ViewFactorization& f, int margin = 0);
+// changes stay inside what is stored and move nothing. With `crop`, only the
+// voxels inside its crop box (render/crop_clip.h): the others are never rendered,
+// so they are neither stored nor moved.
+StoreLayout layout_of(const Module& m, const Partition& p, const ViewFactorization& f, int margin = 0,
+                      const VoxelRegion* crop = nullptr);
 // True when `stored` holds every voxel of `needed`.
 bool covers(const StoreLayout& stored, const StoreLayout& needed);
 

@@ -155,6 +155,31 @@ TEST(ClassificationOptions, EveryOptionEveryMethodAndResidencyEqualsSerialAtAnyP
       }
 }
 
+// Distributed residency: voxels outside the crop box are neither stored nor moved.
+TEST(ClassificationOptions, CroppedVoxelsAreNotMovedBetweenRanks) {
+  const Volume v = wide_blobs(200, 4000, 40007);
+  const std::string dir = write_volume(v, "moved", ScalarType::u16);
+  json req = {{"v", 1}, {"type", "render"}, {"dataset", "moved"}, {"view", {{"azimuth", 30}, {"elevation", 10}}},
+              {"width", 32}, {"height", 32}, {"method", "1d"}, {"format", "float"},
+              {"transfer_function", tf_with(4000, 56000, 40007, 1, false, false)}};
+  json cropped = req;
+  cropped["crop"] = {{"min", {0, 0, 0}}, {"max", {0.4, 1, 1}}};
+  for (const int P : {2, 3}) {
+    int64_t moved[2] = {0, 0};
+    for (int c = 0; c < 2; ++c)
+      run_loopback(P, [&](Communicator& comm) {
+        EngineSettings s;
+        s.catalog.dirs = {dir};
+        s.residency = Residency::distributed;
+        Engine engine(comm, s);
+        Reply r = engine.handle(parse_request(c ? cropped : req, P));
+        if (comm.rank() == 0) moved[c] = r.header["bytes_moved"].get<int64_t>();
+      });
+    EXPECT_GT(moved[0], 0) << "P " << P;
+    EXPECT_LT(moved[1], moved[0] / 2) << "P " << P << ": 40% of x kept, the rest stays home";
+  }
+}
+
 // The TF parser's gradient_opacity limit is the schema's (the server reads the schema).
 TEST(ClassificationOptions, GradientPointLimitIsTheSchemas) {
   EXPECT_EQ(schema_max_size("transfer_function.gradient_opacity"), kMaxGradientPoints);

@@ -465,7 +465,7 @@ void Engine::place_modules(Dataset& d, const Partition& part, const ViewFactoriz
   if (d.replicated()) return;
   auto t0 = Clock::now();
   const ExchangeResult x = exchange_modules(comm_, d.home, part, f, store_margin(d.header.dims, comm_.size()),
-                                            d.layouts, d.store, d.exchange);
+                                            d.layouts, d.store, d.exchange, &d.table.region);  // cropped: never moved
   // The module renderer's encoding stays valid: a voxel's class and normal do not
   // depend on which store holds it, and it re-encodes by itself when the module
   // needs lines its encoding lacks.

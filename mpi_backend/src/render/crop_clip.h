@@ -49,6 +49,9 @@ class VoxelRegion {
   // (i = (k + 1) % 3, j = (k + 2) % 3 as in view/factorization.h); begin >= end when none.
   void line_range(int axis_k, int j, int k, int* i_begin, int* i_end) const;
   bool operator==(const VoxelRegion& o) const;
+  // The crop box in voxels: [lo, hi) along x, y, z (the whole volume without a crop).
+  const std::array<int, 3>& crop_lo() const { return lo_; }
+  const std::array<int, 3>& crop_hi() const { return hi_; }
 
  private:
   struct Plane {
