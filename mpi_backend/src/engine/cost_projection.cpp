@@ -6,7 +6,7 @@
 namespace sw {
 
 CostProjections gather_cost_projections(Communicator& comm, const HomeSlab& home, const std::vector<float>& alpha,
-                                        float min_opacity) {
+                                        float min_opacity, const VoxelRegion* region) {
   // Per class: transparent or not, as 0/1 bytes (one lookup per voxel, no float compare).
   std::vector<uint8_t> counts(alpha.size());
   for (size_t n = 0; n < alpha.size(); ++n) counts[n] = alpha[n] > min_opacity;
@@ -28,7 +28,9 @@ CostProjections gather_cost_projections(Communicator& comm, const HomeSlab& home
       int64_t* __restrict yx = c.along[2].data() + size_t(y) * nx;
       int32_t* __restrict m = row.data();
       int32_t line = 0;
-      for (int x = 0; x < nx; ++x) line += (m[x] = counts[cls[x]]);
+      int a = 0, b = nx;  // voxels the crop and clip keep: x lines are lines of principal axis z
+      if (region && !region->everything()) region->line_range(2, y, z + z0, &a, &b);
+      for (int x = 0; x < nx; ++x) line += (m[x] = x >= a && x < b ? counts[cls[x]] : 0);
       for (int x = 0; x < nx; ++x) {
         zx[x] += m[x];
         yx[x] += m[x];

@@ -18,8 +18,18 @@ TEST(CostProjection, SlabsSummedOverRanksEqualTheWholeVolume) {
   const ClassificationTable table = build_classification_table(test::ramp_tf(false, false), v, q, false);
   const std::vector<uint16_t> cls = quantize_volume(v, q);
   const float min_opacity = 0.02f;
-  std::vector<uint8_t> mask(cls.size());
-  for (size_t n = 0; n < cls.size(); ++n) mask[n] = table.alpha[cls[n]] > min_opacity;
+  CropBox box;
+  box.min = {0.1, 0.2, 0};
+  box.max = {0.8, 1, 0.7};
+  const VoxelRegion everything, cropped(v.dims, v.spacing, box, {{{1, -0.5, 0.3}, 2}});
+  for (const VoxelRegion* region : {&everything, &cropped}) {
+  std::vector<uint8_t> mask(cls.size());  // a cropped or clipped voxel costs nothing
+  for (int z = 0; z < v.dims[2]; ++z)
+    for (int y = 0; y < v.dims[1]; ++y)
+      for (int x = 0; x < v.dims[0]; ++x) {
+        const size_t n = v.index(x, y, z);
+        mask[n] = table.alpha[cls[n]] > min_opacity && region->contains(x, y, z);
+      }
   const CostProjections want = cost_projections(mask, v.dims);
   ASSERT_GT(want.total, 0);
   for (int P : {1, 2, 3, 5}) {
@@ -32,11 +42,12 @@ TEST(CostProjection, SlabsSummedOverRanksEqualTheWholeVolume) {
       const size_t plane = size_t(v.dims[0]) * v.dims[1];
       slab.data.assign(v.data.begin() + plane * za, v.data.begin() + plane * zb);
       const HomeSlab home = classify_slab(slab, za, v.dims, range, q);
-      const CostProjections got = gather_cost_projections(comm, home, table.alpha, min_opacity);
+      const CostProjections got = gather_cost_projections(comm, home, table.alpha, min_opacity, region);
       std::lock_guard<std::mutex> lock(m);
       EXPECT_EQ(got.total, want.total) << "P=" << P;
       for (int a = 0; a < 3; ++a) EXPECT_EQ(got.along[a], want.along[a]) << "P=" << P << " axis " << a;
     });
+  }
   }
 }
 

@@ -447,7 +447,8 @@ Partition Engine::plan_partition(Dataset& d, const Request& r, const ViewFactori
   // One rank has one module whatever the cuts: the cost projection would buy nothing.
   if (method->find("balanced") != std::string::npos && comm_.size() > 1) {
     if (!d.cost_valid) {
-      d.cost = gather_cost_projections(comm_, d.home, d.encoding_key.alpha, d.encoding_key.min_opacity);
+      d.cost = gather_cost_projections(comm_, d.home, d.encoding_key.alpha, d.encoding_key.min_opacity,
+                                       &d.table.region);
       d.cost_valid = true;
     }
     popt.cost = &d.cost;

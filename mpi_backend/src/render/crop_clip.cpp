@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <limits>
 
 namespace sw {
 
@@ -48,6 +49,7 @@ double VoxelRegion::side(const Plane& p, const int idx[3]) const {
 }
 
 bool VoxelRegion::contains(int x, int y, int z) const {
+  if (everything_) return true;
   const int idx[3] = {x, y, z};
   for (int a = 0; a < 3; ++a)
     if (idx[a] < lo_[a] || idx[a] >= hi_[a]) return false;
@@ -57,6 +59,11 @@ bool VoxelRegion::contains(int x, int y, int z) const {
 }
 
 void VoxelRegion::line_range(int axis_k, int j, int k, int* i_begin, int* i_end) const {
+  if (everything_) {  // every voxel of any line (a default region knows no dims)
+    *i_begin = 0;
+    *i_end = std::numeric_limits<int>::max();
+    return;
+  }
   const int ai = (axis_k + 1) % 3, aj = (axis_k + 2) % 3;
   if (j < lo_[aj] || j >= hi_[aj] || k < lo_[axis_k] || k >= hi_[axis_k]) {
     *i_begin = *i_end = 0;
