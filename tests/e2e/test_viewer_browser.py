@@ -237,21 +237,28 @@ def test_a_copied_url_restores_the_view(service, browser):
     page.keyboard.press("ArrowLeft")
     page.keyboard.press("-")
     page.select_option("#blend", "mip")
+    page.click("#crop-box summary")
+    set_range(page, "#crop-max-0", 0.7)
+    page.check("#clip-on")
+    set_range(page, "#clip-offset", 20)
     page.select_option("#size", "384")
     wait_still(page)
-    page.wait_for_function("location.search.includes('size=384') && location.search.includes('blend=mip')")
+    page.wait_for_function("location.search.includes('size=384') && location.search.includes('clip=')")
     page.wait_for_timeout(400)  # the URL follows the last change within 250 ms
     link = page.url
     last = updates(page)[-1]
     assert isinstance(last["transfer_function"], dict) and last["blend"] == "mip"
+    assert last["crop"] == {"min": [0, 0, 0], "max": [0.7, 1, 1]} and last["clip_planes"][0]["offset"] == 20
     shown = canvas_pixels(page)
     page.close()
 
     again = open_viewer(browser, link)
     restored = updates(again)[-1]
-    for key in ("dataset", "transfer_function", "view", "blend", "method", "compositing", "width", "height"):
+    for key in ("dataset", "transfer_function", "view", "blend", "crop", "clip_planes", "method", "compositing",
+                "width", "height"):
         assert restored[key] == last[key], key
     assert again.input_value("#preset") == "ct-skin" and again.input_value("#blend") == "mip"
+    assert again.input_value("#crop-max-0") == "0.7" and again.is_checked("#clip-on")
     assert canvas_pixels(again) == shown, "the link shows another image"
     assert not again.errors, again.errors
     again.close()
