@@ -3,9 +3,10 @@
 //  1. Classifying a volume through the data-only classes (the 4096 uniform ones, the code before
 //     classes were placed for the TF) against classes placed for the TF, interleaved, on the
 //     bunny (int16, 5082 values) and on CThead read as float; and with gradient opacity.
-//  2. Through the engine on loopback ranks (replicated residency, P = 1 and 2, CThead 256x256 raw):
-//     a frame after a view change only, after a clip-plane move, after a crop change, after a TF
-//     change, interleaved frame by frame; stages from the reply (classify, render incl. encoding).
+//  2. Through the engine on loopback ranks (replicated residency, P = 1 and 2, 256x256 raw): a frame
+//     after a view change only, after a clip-plane move, after a crop change, after a TF change,
+//     interleaved frame by frame, on CThead (exact classes) and the bunny (classes placed for the TF,
+//     so a TF change reclassifies); stages from the reply (classify, render incl. encoding).
 // Prints a table and writes results/bench/classification.json. Timings on a shared machine: medians.
 #include <CLI/CLI.hpp>
 #include <nlohmann/json.hpp>
@@ -82,7 +83,8 @@ int main(int argc, char** argv) {
 
   // 2. Through the engine: what a crop or clip change costs against a view or TF change.
   report["engine"] = nlohmann::json::array();
-  std::printf("\n%-10s %-14s %10s %10s %10s\n", "engine P", "change", "total ms", "classify", "render");
+  std::printf("\n%-8s %-10s %-18s %10s %10s %10s\n", "data", "engine P", "change", "total ms", "classify", "render");
+  for (const std::string dataset : {"cthead", "bunny"})
   for (int P : {1, 2}) {
     std::map<std::string, std::vector<std::array<double, 3>>> got;  // change -> (total, classify, render)
     sw::run_loopback(P, [&](sw::Communicator& comm) {
@@ -90,10 +92,10 @@ int main(int argc, char** argv) {
       s.catalog.dirs = {data};
       s.residency = sw::Residency::replicated;
       sw::Engine engine(comm, s);
-      nlohmann::json req = {{"v", 1}, {"type", "render"}, {"dataset", "cthead"}, {"width", 256}, {"height", 256},
+      nlohmann::json req = {{"v", 1}, {"type", "render"}, {"dataset", dataset}, {"width", 256}, {"height", 256},
                             {"transfer_function", "ct-bone"}, {"format", "raw"}, {"view", {{"azimuth", 20}}}};
       engine.handle(sw::parse_request(req, P));  // load and classify
-      double az = 20, offset = -20, crop = 0.6, opacity = 0.5;
+      double az = 20, offset = -20, crop = 0.6, edge = 0.35;
       for (int r = 0; r < 4 * rounds; ++r) {
         for (const char* change : {"view", "clip plane", "crop box", "transfer function"}) {
           const std::string c = change;
@@ -101,7 +103,8 @@ int main(int argc, char** argv) {
           if (c == "clip plane") req["clip_planes"] = {{{"normal", {1, 0, 0.2}}, {"offset", offset += 1}}};
           if (c == "crop box") req["crop"] = {{"min", {0, 0, 0}}, {"max", {crop += 0.005, 1, 1}}};
           if (c == "transfer function")
-            req["transfer_function"] = {{"opacity", {{0, 0}, {0.35, 0}, {0.4, opacity += 0.01}, {1, opacity}}}};
+            // A breakpoint moves (the bunny's placed classes move with it: a reclassification).
+            req["transfer_function"] = {{"opacity", {{0, 0}, {edge += 0.001, 0}, {0.4, 0.6}, {1, 0.6}}}};
           sw::Reply rep = engine.handle(sw::parse_request(req, P));
           if (comm.rank() != 0) continue;
           const nlohmann::json& t = rep.header["timings_ms"];
@@ -112,9 +115,9 @@ int main(int argc, char** argv) {
     for (const auto& [change, rows] : got) {
       std::vector<double> total, classify, render;
       for (const auto& row : rows) total.push_back(row[0]), classify.push_back(row[1]), render.push_back(row[2]);
-      std::printf("%-10d %-14s %10.2f %10.2f %10.2f\n", P, change.c_str(), median(total), median(classify),
-                  median(render));
-      report["engine"].push_back({{"P", P}, {"change", change}, {"total_ms", median(total)},
+      std::printf("%-8s %-10d %-18s %10.2f %10.2f %10.2f\n", dataset.c_str(), P, change.c_str(), median(total),
+                  median(classify), median(render));
+      report["engine"].push_back({{"dataset", dataset}, {"P", P}, {"change", change}, {"total_ms", median(total)},
                                   {"classify_ms", median(classify)}, {"render_ms", median(render)},
                                   {"worst_total_ms", *std::max_element(total.begin(), total.end())}});
     }
