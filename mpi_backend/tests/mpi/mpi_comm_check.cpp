@@ -141,13 +141,20 @@ int composite_check(Communicator& comm) {
   const int P = comm.size();
   int failures = 0;
   auto vol = std::make_shared<const Volume>(test::make_blobs(29, 23, 17, Vec3{1.0, 1.2, 1.7}));
-  // composite unshaded and shaded, then the projections (render/blend.h: mip and minip merge by max, bitwise).
-  for (int variant = 0; variant < 5; ++variant) {
-    const bool shaded = variant == 1;
-    const BlendMode blend = variant < 2 ? BlendMode::composite : static_cast<BlendMode>(variant - 1);
+  // composite unshaded and shaded, then the projections (render/blend.h: mip and minip merge by max, bitwise),
+  // then composite shaded with a crop box and two clip planes (render/crop_clip.h).
+  for (int variant = 0; variant < 6; ++variant) {
+    const bool shaded = variant == 1 || variant == 5;
+    const BlendMode blend = variant < 2 || variant == 5 ? BlendMode::composite : static_cast<BlendMode>(variant - 1);
     test::Scene scene(vol, test::ramp_tf(true, shaded));
     RenderOptions ro;
     ro.blend = blend;
+    if (variant == 5) {
+      ro.crop.min = {0.1, 0, 0.15};
+      ro.crop.max = {0.85, 0.7, 1};
+      ro.clip_planes = {{{0.6, -0.4, 0.5}, 2}, {{0, 0, -1}, 5}};
+      scene.table.region = VoxelRegion(vol->dims, vol->spacing, ro.crop, ro.clip_planes);
+    }
     ModuleRenderOptions mo;
     mo.blend = blend;
     for (double az : {35.0, 200.0}) {
@@ -176,8 +183,9 @@ int composite_check(Communicator& comm) {
           const bool ok = exact ? test::bit_equal(st.ctx.image, serial) : d <= (blend == BlendMode::average ? 4e-5 : 1e-6);
           if (!ok) {
             ++failures;
-            std::fprintf(stderr, "mpi_comm_check P=%d: %s / %s (az %.0f%s, blend %s): max diff %.3g%s\n", P,
-                         method.c_str(), name.c_str(), az, shaded ? ", shaded" : "", blend_mode_name(blend), d,
+            std::fprintf(stderr, "mpi_comm_check P=%d: %s / %s (az %.0f%s%s, blend %s): max diff %.3g%s\n", P,
+                         method.c_str(), name.c_str(), az, shaded ? ", shaded" : "", variant == 5 ? ", cropped and clipped" : "",
+                         blend_mode_name(blend), d,
                          exact ? " (must be 0)" : "");
           }
         }
