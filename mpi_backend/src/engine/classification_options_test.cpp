@@ -180,6 +180,45 @@ TEST(ClassificationOptions, CroppedVoxelsAreNotMovedBetweenRanks) {
   }
 }
 
+// Interactive frames keep the classes placed for the previous TF; the still frame after them
+// classifies again and equals the serial renderer.
+TEST(ClassificationOptions, InteractiveFramesKeepTheClassesAndTheStillFrameReclassifies) {
+  Volume v = wide_blobs(200, 4000, 40007);
+  v.data[0] = 0, v.data[1] = 65535;
+  const std::string dir = write_volume(v, "drag16", ScalarType::u16);
+  const json ramp = {{"domain", "absolute"}, {"opacity", {{4000, 0}, {56000, 0.3}}}, {"color", {{0, 1}}}};
+  const json spike = tf_with(4000, 56000, 40007, 1, false, false);
+  auto req = [&](const json& tf, bool interactive) {
+    return json{{"v", 1}, {"type", "render"}, {"dataset", "drag16"}, {"view", {{"azimuth", 30}, {"elevation", 10}}},
+                {"width", 32}, {"height", 32}, {"method", "1d"}, {"format", "float"}, {"transfer_function", tf},
+                {"quality", {{"mode", interactive ? "interactive" : "still"}}}};
+  };
+  const std::vector<json> reqs = {req(ramp, false), req(spike, true), req(spike, true), req(spike, false)};
+  Renderer serial(std::make_shared<Volume>(load_volume(dir + "/drag16.json")));
+  serial.set_transfer_function(transfer_function_from_json(spike));
+  View view;
+  view.azimuth = 30, view.elevation = 10, view.width = 32, view.height = 32;
+  const std::vector<unsigned char> want = encode_image(serial.render(view, RenderOptions{}), ImageFormat::raw_float);
+  for (const Residency residency : {Residency::distributed, Residency::replicated})
+    for (const int P : {1, 3}) {
+      std::vector<std::vector<unsigned char>> got(reqs.size());
+      run_loopback(P, [&](Communicator& comm) {
+        EngineSettings s;
+        s.catalog.dirs = {dir};
+        s.residency = residency;
+        Engine engine(comm, s);
+        for (size_t n = 0; n < reqs.size(); ++n) {
+          Reply r = engine.handle(parse_request(reqs[n], P));
+          if (comm.rank() == 0) got[n] = std::move(r.payload);
+        }
+      });
+      SCOPED_TRACE(std::string(residency_name(residency)) + " P=" + std::to_string(P));
+      EXPECT_NE(got[1], want) << "the drag's frames are evaluated at the ramp's classes (no class at 40007)";
+      EXPECT_EQ(got[1], got[2]);
+      EXPECT_EQ(got[3], want) << "the still frame classifies for the spike";
+    }
+}
+
 // The TF parser's gradient_opacity limit is the schema's (the server reads the schema).
 TEST(ClassificationOptions, GradientPointLimitIsTheSchemas) {
   EXPECT_EQ(schema_max_size("transfer_function.gradient_opacity"), kMaxGradientPoints);

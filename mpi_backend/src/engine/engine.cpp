@@ -399,7 +399,8 @@ void Engine::update_classification(Dataset& d, const Request& r) {
   d.blend = r.blend;
   const bool shaded = r.shading.value_or(r.tf.shading.enabled);
   std::string key = classification_key_of(r);
-  if (key == d.classification_key) return;
+  const std::string approximate_key = key + "|approximate";  // built on the previous TF's classes
+  if (key == d.classification_key || (r.interactive && approximate_key == d.classification_key)) return;
   if (!r.tf.gradient_opacity.empty() && d.gradient_max < 0) {
     const HomeSlab& h = d.home;
     const double mine = h.range.size() ? max_gradient_slab(h.values, h.values_z0, h.dims[2], h.range.z_begin,
@@ -409,7 +410,13 @@ void Engine::update_classification(Dataset& d, const Request& r) {
   // Classes placed for the TF, or with gradient bins, change with it (classification.h):
   // the home slabs classify again and the replica or the module stores are rebuilt.
   ClassQuantizer q = make_quantizer(d.header, r.tf, d.gradient_max);
-  if (!(q == d.quantizer)) {
+  // While the user drags (interactive frames) the classes placed for the previous TF stay and
+  // the new TF is evaluated at them (a new narrow feature may show only at rest); the still
+  // frame that follows classifies again. On the bunny a breakpoint move costs 411 ms with the
+  // reclassification, 42 ms without (bench_classification).
+  const bool approximate = r.interactive && !(q == d.quantizer) && q.has_gradient() == d.quantizer.has_gradient();
+  if (approximate) key = approximate_key;
+  if (!(q == d.quantizer) && !approximate) {
     d.quantizer = std::move(q);
     reclassify_slab(d.home, d.quantizer);
     if (d.replicated()) {
