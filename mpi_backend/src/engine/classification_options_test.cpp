@@ -42,6 +42,22 @@ std::string write_volume(const Volume& v, const std::string& name, ScalarType dt
   return dir.string();
 }
 
+// Rank 0's replies to `reqs`, served in order by one engine on P loopback ranks.
+std::vector<Reply> run_session(int P, const std::string& dir, Residency residency, const std::vector<json>& reqs) {
+  std::vector<Reply> replies(reqs.size());
+  run_loopback(P, [&](Communicator& comm) {
+    EngineSettings s;
+    s.catalog.dirs = {dir};
+    s.residency = residency;
+    Engine engine(comm, s);
+    for (size_t n = 0; n < reqs.size(); ++n) {
+      Reply r = engine.handle(parse_request(reqs[n], P));
+      if (comm.rank() == 0) replies[n] = std::move(r);
+    }
+  });
+  return replies;
+}
+
 // Blobs scaled over the whole u16 range, with a plateau of one value (the spike's) inside.
 Volume wide_blobs(float scale, float offset, float spike) {
   Volume v = test::make_blobs(23, 19, 17, {1, 1.2, 1.5});
@@ -127,26 +143,15 @@ TEST(ClassificationOptions, EveryOptionEveryMethodAndResidencyEqualsSerialAtAnyP
   for (const std::string method : {"1d", "sheared", "1d-balanced", "2d", "2d-balanced", "volume", "slice"})
     for (int P : {1, 2, 3, 4, 7, 8})
       for (const Residency residency : {Residency::distributed, Residency::replicated}) {
-        std::vector<json> frames(reqs.size());
-        std::vector<std::vector<unsigned char>> payloads(reqs.size());
-        run_loopback(P, [&](Communicator& comm) {
-          EngineSettings s;
-          s.catalog.dirs = {dir};
-          s.residency = residency;
-          Engine engine(comm, s);
-          for (size_t n = 0; n < reqs.size(); ++n) {
-            json req = reqs[n];
-            req["method"] = method;
-            Reply r = engine.handle(parse_request(req, P));
-            if (comm.rank() == 0) frames[n] = r.header, payloads[n] = std::move(r.payload);
-          }
-        });
+        std::vector<json> with_method = reqs;
+        for (json& req : with_method) req["method"] = method;
+        const std::vector<Reply> replies = run_session(P, dir, residency, with_method);
         const bool merge = method == "1d" || method == "sheared" || method == "1d-balanced";
         for (size_t n = 0; n < reqs.size(); ++n) {
           SCOPED_TRACE(method + " P=" + std::to_string(P) + " " + residency_name(residency) + " " + reqs[n].dump());
-          ASSERT_TRUE(frames[n]["ok"].get<bool>()) << frames[n].dump();
-          ASSERT_EQ(payloads[n].size(), want[n].size() * sizeof(float));
-          const float* got = reinterpret_cast<const float*>(payloads[n].data());
+          ASSERT_TRUE(replies[n].header["ok"].get<bool>()) << replies[n].header.dump();
+          ASSERT_EQ(replies[n].payload.size(), want[n].size() * sizeof(float));
+          const float* got = reinterpret_cast<const float*>(replies[n].payload.data());
           double d = 0;
           for (size_t i = 0; i < want[n].size(); ++i) d = std::max(d, double(std::fabs(got[i] - want[n][i])));
           if (merge) EXPECT_EQ(d, 0.0) << "merge methods are bitwise serial";
@@ -167,14 +172,7 @@ TEST(ClassificationOptions, CroppedVoxelsAreNotMovedBetweenRanks) {
   for (const int P : {2, 3}) {
     int64_t moved[2] = {0, 0};
     for (int c = 0; c < 2; ++c)
-      run_loopback(P, [&](Communicator& comm) {
-        EngineSettings s;
-        s.catalog.dirs = {dir};
-        s.residency = Residency::distributed;
-        Engine engine(comm, s);
-        Reply r = engine.handle(parse_request(c ? cropped : req, P));
-        if (comm.rank() == 0) moved[c] = r.header["bytes_moved"].get<int64_t>();
-      });
+      moved[c] = run_session(P, dir, Residency::distributed, {c ? cropped : req})[0].header["bytes_moved"].get<int64_t>();
     EXPECT_GT(moved[0], 0) << "P " << P;
     EXPECT_LT(moved[1], moved[0] / 2) << "P " << P << ": 40% of x kept, the rest stays home";
   }
@@ -201,17 +199,8 @@ TEST(ClassificationOptions, InteractiveFramesKeepTheClassesAndTheStillFrameRecla
   const std::vector<unsigned char> want = encode_image(serial.render(view, RenderOptions{}), ImageFormat::raw_float);
   for (const Residency residency : {Residency::distributed, Residency::replicated})
     for (const int P : {1, 3}) {
-      std::vector<std::vector<unsigned char>> got(reqs.size());
-      run_loopback(P, [&](Communicator& comm) {
-        EngineSettings s;
-        s.catalog.dirs = {dir};
-        s.residency = residency;
-        Engine engine(comm, s);
-        for (size_t n = 0; n < reqs.size(); ++n) {
-          Reply r = engine.handle(parse_request(reqs[n], P));
-          if (comm.rank() == 0) got[n] = std::move(r.payload);
-        }
-      });
+      std::vector<std::vector<unsigned char>> got;
+      for (Reply& r : run_session(P, dir, residency, reqs)) got.push_back(std::move(r.payload));
       SCOPED_TRACE(std::string(residency_name(residency)) + " P=" + std::to_string(P));
       EXPECT_NE(got[1], want) << "the drag's frames are evaluated at the ramp's classes (no class at 40007)";
       EXPECT_EQ(got[1], got[2]);
