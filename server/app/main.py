@@ -13,6 +13,7 @@ from app.api.main import api_router
 from app.core.guard import GuardMiddleware, exposure_error
 from app.core.limits import BodyLimitMiddleware
 from app.core.request_metrics import RequestMetricsMiddleware
+from app.core.shed import LoadShedMiddleware
 from app.core.settings import Settings
 from app.errors import install_handlers
 from app.json_depth import JsonDepthMiddleware
@@ -52,6 +53,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     install_handlers(app)
     app.add_middleware(JsonDepthMiddleware, services=services)  # inside the body limit: reads bounded bodies only
     app.add_middleware(BodyLimitMiddleware, services=services)
+    app.add_middleware(LoadShedMiddleware, services=services)  # inside the guard: a foreign page gets 403 first
     app.add_middleware(GuardMiddleware, settings=settings)  # inside the metrics: refusals are counted too
     app.add_middleware(RequestMetricsMiddleware, metrics=services.metrics)
     app.include_router(api_router)

@@ -266,14 +266,20 @@ class Supervisor:
     def retry_after(self) -> int:
         return max(self.settings.retry_after_s, int(math.ceil(self._backoff)))
 
+    def queue_full(self) -> str | None:
+        """Why a render would be refused as busy right now (max_queue_depth reached), or None."""
+        client = self._client
+        if self._state != "up" or client is None or client.outstanding < self.settings.max_queue_depth:
+            return None
+        return f"{client.outstanding} requests are already waiting for the pool (limit {self.settings.max_queue_depth})"
+
     async def request(self, request: dict[str, Any], *, timeout_s: float | None = None,
                       budget_s: float | None = None) -> PoolReply:
         client = self._client
         if self._state != "up" or client is None:
             raise PoolUnavailable(f"the pool is {self._state}; retry shortly", self.retry_after())
-        if client.outstanding >= self.settings.max_queue_depth:
-            raise PoolBusy(f"{client.outstanding} requests are already waiting for the pool "
-                           f"(limit {self.settings.max_queue_depth})", 1)
+        if (busy := self.queue_full()) is not None:
+            raise PoolBusy(busy, 1)
         kind = request.get("type")
         if budget_s is None:
             budget_s = self.settings.load_timeout_s if kind == "load" else self.settings.render_timeout_s
