@@ -138,8 +138,13 @@ exec ip netns exec "$ns" unshare --uts sh -c "hostname $ns && exec $*"
     order = [RANK0_HOST] + [ns for ns in HOSTS if ns != RANK0_HOST]
     slots = -(-ranks // len(order))
     hostfile.write_text("".join(f"{HOSTS[ns]} slots={slots}\n" for ns in order))
+    # The "hosts" share this machine's cores: slot k of every host would be the same core (with
+    # slot q // hosts, ranks 0 and 1 both ran on core 0 and a busy-polling pair turned a 4 us
+    # ping-pong into 1-20 ms), so host h's k-th rank takes core (k + h) mod cores: distinct cores
+    # within a host, spread across them.
+    cores = os.cpu_count() or 1
     rankfile = folder / "rankfile"
-    rankfile.write_text("".join(f"rank {q}={HOSTS[order[q % len(order)]]} slot={q // len(order)}\n"
+    rankfile.write_text("".join(f"rank {q}={HOSTS[order[q % len(order)]]} slot={(q // len(order) + q % len(order)) % cores}\n"
                                 for q in range(ranks)))
     return agent, hostfile, rankfile
 
