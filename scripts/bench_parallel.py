@@ -162,12 +162,15 @@ def is_swpool(pid: int) -> bool:
 class Service:
     """`python -m app` at P ranks: its own port, pool endpoint and upload folder; its own session."""
 
-    def __init__(self, ranks: int, args: argparse.Namespace, work: Path):
+    def __init__(self, ranks: int, args: argparse.Namespace, work: Path, name: str | None = None,
+                 env_extra: dict[str, str] | None = None):
+        """`name` tells apart services of the same P (default P<ranks>); `env_extra`: more SHEARWATER_* settings."""
         self.ranks = ranks
         self.port = free_port()
-        self.endpoint = f"ipc:///tmp/sw-bench-par-{ranks}.sock"
-        self.log_path = work / f"server-P{ranks}.log"
-        self.upload_dir = work / f"uploads-P{ranks}"
+        tag = name or f"P{ranks}"
+        self.endpoint = f"ipc:///tmp/sw-bench-par-{name or ranks}.sock"
+        self.log_path = work / f"server-{tag}.log"
+        self.upload_dir = work / f"uploads-{tag}"
         env = dict(os.environ, PYTHONPATH=str(args.server_dir), SHEARWATER_PORT=str(self.port),
                    SHEARWATER_RANKS=str(ranks), SHEARWATER_POOL_ENDPOINT=self.endpoint,
                    SHEARWATER_DATA_DIRS=json.dumps([str(d) for d in args.data_dirs]),
@@ -178,6 +181,7 @@ class Service:
             env["SHEARWATER_LOG_LEVEL"] = args.log_level
         if args.residency:
             env["SHEARWATER_RESIDENCY"] = args.residency
+        env.update(env_extra or {})
         self.mpirun_pid: int | None = None
         self.rank_pids: list[int] = []
         with open(self.log_path, "wb") as out:

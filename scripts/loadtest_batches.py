@@ -14,45 +14,17 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import shutil
 import statistics
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
 import loadtest  # noqa: E402
-
-
-class Service:
-    """`python -m app` at P = 2 on a free port, as the load-test README starts it."""
-
-    def __init__(self, batches: bool) -> None:
-        import os
-        import socket
-        import subprocess
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
-        env = dict(os.environ, PYTHONPATH=str(ROOT / "server"), SHEARWATER_PORT=str(port), SHEARWATER_RANKS="2",
-                   SHEARWATER_FRAME_BATCHES="true" if batches else "false")
-        self.url = f"http://127.0.0.1:{port}"
-        self.proc = subprocess.Popen([sys.executable, "-m", "app"], cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
-                                     stderr=subprocess.DEVNULL, start_new_session=True)
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            try:
-                if loadtest.httpx.get(self.url + "/health", timeout=2).status_code == 200:
-                    return
-            except loadtest.httpx.HTTPError:
-                pass
-            time.sleep(0.5)
-        self.stop()
-        raise SystemExit(f"the service on {self.url} did not come up")
-
-    def stop(self) -> None:
-        self.proc.terminate()
-        self.proc.wait(timeout=30)
+from bench_parallel import Service, parse_args as bench_parallel_args  # noqa: E402  (its service launcher)
 
 CASES = {"rest1": ["--rest", "1"], "rest8": ["--rest", "8"], "rest64-ignore": ["--rest", "64", "--retry-after", "ignore"]}
 
@@ -71,20 +43,27 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--out", type=Path, default=ROOT / "results/loadtest")
     a = ap.parse_args()
-    services = {mode: Service(batches=mode == "on") for mode in ("on", "off")}
+    work = Path(tempfile.mkdtemp(prefix="sw-loadtest-batches-"))
+    launch = bench_parallel_args([])  # the benchmarks' defaults: build/bin/swpool, the data folders
+    services = {}
     rounds = []
     try:
+        for mode in ("on", "off"):
+            services[mode] = Service(2, launch, work, name=f"batches-{mode}",
+                                     env_extra={"SHEARWATER_FRAME_BATCHES": "true" if mode == "on" else "false"})
+            services[mode].wait_up(time.monotonic() + 60)
         for n in range(a.rounds):
             got = {}
             for case in CASES:
                 for mode in (("on", "off") if n % 2 == 0 else ("off", "on")):  # the order alternates
-                    got[f"{case}/{mode}"] = one(services[mode].url, case, a.seconds)
+                    got[f"{case}/{mode}"] = one(f"http://127.0.0.1:{services[mode].port}", case, a.seconds)
                     print(f"round {n} {case:14s} batches {mode:3s} {got[f'{case}/{mode}']['fps']:7.1f} frames/s",
                           flush=True)
             rounds.append(got)
     finally:
         for s in services.values():
             s.stop()
+        shutil.rmtree(work, ignore_errors=True)
     ratio = {}
     for mode in ("on", "off"):
         r81 = [g[f"rest8/{mode}"]["fps"] / g[f"rest1/{mode}"]["fps"] for g in rounds]

@@ -1,4 +1,4 @@
-// frame_batch.cpp: batch sizing, the batch's broadcast format and the replies' way to rank 0.
+// frame_batch.cpp: the batch's broadcast format and the replies' way to rank 0.
 #include "pool/frame_batch.h"
 
 #include <cstring>
@@ -26,14 +26,6 @@ uint32_t get_u32(const std::vector<uint8_t>& in, size_t& at) {
 }
 
 }  // namespace
-
-size_t next_batch_size(const std::deque<WaitingRequest>& waiting, int ranks,
-                       const std::function<bool(const Request&)>& renders_alone) {
-  size_t n = 0;
-  if (renders_alone)
-    while (n < waiting.size() && n < static_cast<size_t>(ranks) && renders_alone(waiting[n].request)) ++n;
-  return n >= 2 ? n : 1;
-}
 
 void encode_batch(const std::deque<WaitingRequest>& waiting, size_t n, std::vector<uint8_t>& wire) {
   wire.clear();

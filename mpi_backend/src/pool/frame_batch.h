@@ -13,7 +13,6 @@
 
 #include <chrono>
 #include <deque>
-#include <functional>
 #include <string>
 #include <vector>
 
@@ -31,12 +30,6 @@ struct WaitingRequest {
   Envelope from;                                   // who asked
   std::chrono::steady_clock::time_point received;  // when rank 0 took it
 };
-
-// How many requests from the front of `waiting` the next batch serves: the
-// longest run that `renders_alone` accepts, at most `ranks`; 1 (the front
-// request, for all ranks together) when that run is shorter than 2.
-size_t next_batch_size(const std::deque<WaitingRequest>& waiting, int ranks,
-                       const std::function<bool(const Request&)>& renders_alone);
 
 // The batch's headers as one broadcast: a count, then each length and its bytes.
 void encode_batch(const std::deque<WaitingRequest>& waiting, size_t n, std::vector<uint8_t>& wire);

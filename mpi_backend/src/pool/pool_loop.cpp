@@ -44,20 +44,29 @@ void screen(Communicator& comm, RequestSource& source, const PoolOptions& opt, c
 }
 
 // Rank 0: blocks until a request waits; then, while the waiting ones may all go
-// alone, takes what else has arrived, up to one per rank (the next batch).
-void gather_requests(Communicator& comm, RequestSource& source, const PoolOptions& opt,
-                     std::deque<WaitingRequest>& waiting) {
+// alone, takes what else has arrived, up to one per rank. Returns the next batch's
+// size: the leading run renders_alone accepts (each request asked once), or 1 (the
+// front request, for all ranks together) when that run is shorter than 2.
+size_t gather_batch(Communicator& comm, RequestSource& source, const PoolOptions& opt,
+                    std::deque<WaitingRequest>& waiting) {
   std::string header;  // the request as received
   Envelope from;       // who asked
   while (waiting.empty()) {
     source.receive(header, from);
     screen(comm, source, opt, header, from, waiting);
   }
-  auto batch_grows = [&] {
-    return waiting.size() < static_cast<size_t>(comm.size()) && opt.renders_alone &&
-           opt.renders_alone(waiting.back().request);
+  const size_t ranks = static_cast<size_t>(comm.size());
+  size_t alone = 0;  // leading waiting requests that may go alone
+  auto count_alone = [&] {
+    while (opt.renders_alone && alone < waiting.size() && alone < ranks && opt.renders_alone(waiting[alone].request))
+      ++alone;
   };
-  while (batch_grows() && source.try_receive(header, from)) screen(comm, source, opt, header, from, waiting);
+  count_alone();
+  while (alone == waiting.size() && waiting.size() < ranks && source.try_receive(header, from)) {
+    screen(comm, source, opt, header, from, waiting);
+    count_alone();
+  }
+  return alone >= 2 ? alone : 1;
 }
 
 // Rank 0: sends a reply with the pool's own time in it: the whole request as rank 0
@@ -95,8 +104,7 @@ void serve_requests(Communicator& comm, const RequestHandler& handle, RequestSou
   std::vector<Request> batch;          // the same, parsed
   while (true) {
     if (root) {
-      gather_requests(comm, *source, opt, waiting);
-      encode_batch(waiting, next_batch_size(waiting, comm.size(), opt.renders_alone), wire);
+      encode_batch(waiting, gather_batch(comm, *source, opt, waiting), wire);
     }
     comm.broadcast_idle(wire, 0, opt.idle);
     batch.clear();
