@@ -25,7 +25,8 @@ REPORTS=$(mktemp -d)
 trap 'rm -rf "$REPORTS"' EXIT
 
 echo "test: ctest"
-ctest --test-dir build --output-on-failure -j2 --output-junit "$REPORTS/ctest.xml"
+# --timeout: a hung test fails alone (the slowest takes about 10 s) instead of holding CI to its limit.
+ctest --test-dir build --output-on-failure -j2 --timeout 300 --output-junit "$REPORTS/ctest.xml"
 ctest_rc=$?
 
 mapfile -t py_tests < <(find tests -name 'test_*.py' -not -path '*/node_modules/*' 2>/dev/null)

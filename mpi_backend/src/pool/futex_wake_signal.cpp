@@ -36,8 +36,11 @@ inline void cpu_relax() {
 
 }  // namespace
 
+// seen_ starts at 0, the fresh page's value, never at a read of the counter: rank 0 may leave
+// make_futex_wake_signal's last barrier and wake() before another rank constructs its signal,
+// and a rank that read 1 here would wait for a second wake-up that never comes (CI hung so).
 FutexWakeSignal::FutexWakeSignal(uint32_t* counter, void* mapping, int spin_us)
-    : counter_(counter), mapping_(mapping), seen_(__atomic_load_n(counter, __ATOMIC_ACQUIRE)), spin_us_(spin_us) {}
+    : counter_(counter), mapping_(mapping), seen_(0), spin_us_(spin_us) {}
 
 FutexWakeSignal::~FutexWakeSignal() { ::munmap(mapping_, sizeof(uint32_t)); }
 

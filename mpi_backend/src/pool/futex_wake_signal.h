@@ -25,7 +25,7 @@ namespace sw {
 // FutexWakeSignal Definition: a wake counter shared by the ranks of one host.
 class FutexWakeSignal final : public WakeSignal {
  public:
-  FutexWakeSignal(uint32_t* counter, void* mapping, int spin_us);
+  FutexWakeSignal(uint32_t* counter, void* mapping, int spin_us);  // *counter is 0: the page is new
   ~FutexWakeSignal() override;  // unmaps
   void wake() override;         // rank 0: one more wake-up, then wake the sleepers
   void wait() override;         // others: until the counter passes the wake-ups seen so far

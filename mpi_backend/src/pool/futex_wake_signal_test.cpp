@@ -7,7 +7,10 @@
 #include <chrono>
 #include <ctime>
 #include <filesystem>
+#include <future>
 #include <thread>
+
+#include <sys/mman.h>
 
 #include "comm/loopback_comm.h"
 
@@ -47,6 +50,29 @@ TEST(FutexWakeSignal, EveryWakeReachesEveryRankOnceInOrderAndLeavesNoFile) {
       EXPECT_EQ(wake_files(), before);
     }
   }
+}
+
+TEST(FutexWakeSignal, AWakeBeforeAWaiterIsMadeIsNotLost) {
+  // Rank 0 may wake before another rank has built its signal over the shared page: the
+  // waiter must still take that first wake-up as its own (CI once hung here).
+  auto page = [] {
+    void* p = ::mmap(nullptr, sizeof(uint32_t), PROT_READ | PROT_WRITE, MAP_SHARED | MAP_ANONYMOUS, -1, 0);
+    EXPECT_NE(p, MAP_FAILED);
+    return p;
+  };
+  void* root_page = page();
+  auto* counter = static_cast<uint32_t*>(root_page);
+  FutexWakeSignal root(counter, root_page, 0);
+  root.wake();  // before the waiter exists
+  void* waiter_page = page();  // the waiter's own mapping, unmapped by its destructor; its word is unused
+  FutexWakeSignal waiter(counter, waiter_page, 0);
+  auto waited = std::async(std::launch::async, [&] { waiter.wait(); });
+  const bool returned = waited.wait_for(std::chrono::seconds(2)) == std::future_status::ready;
+  if (!returned) {
+    root.wake();  // release it so the test ends
+    waited.wait();
+  }
+  EXPECT_TRUE(returned) << "the waiter missed the wake-up sent before it was constructed";
 }
 
 TEST(FutexWakeSignal, AnIdleRankSleeps) {
