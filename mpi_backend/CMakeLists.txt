@@ -24,7 +24,7 @@ find_package(ZLIB REQUIRED)
 find_package(nlohmann_json 3.2 REQUIRED)
 find_package(CLI11 CONFIG REQUIRED)
 pkg_check_modules(OIIO REQUIRED IMPORTED_TARGET OpenImageIO)
-# Frame encoders (render/image_encoders.h): PNG IDAT deflate, libspng (the PNG comparison and the
+# Frame encoders (io/image_encoders.h): PNG IDAT deflate, libspng (the PNG comparison and the
 # tests' decoder), TurboJPEG, WebP.
 pkg_check_modules(DEFLATE REQUIRED IMPORTED_TARGET libdeflate)
 pkg_check_modules(SPNG REQUIRED IMPORTED_TARGET spng)
@@ -45,7 +45,7 @@ function(sw_sources out)
 endfunction()
 
 # Source folders of swcore (a plain variable: every build compiles all of them).
-set(SW_CORE_DIRS view render partition composite comm protocol distribution engine pool)
+set(SW_CORE_DIRS view transfer render io reference partition composite comm protocol distribution engine pool)
 sw_sources(CORE_SOURCES ${SW_CORE_DIRS})
 list(FILTER CORE_SOURCES EXCLUDE REGEX "/comm/mpi_comm\\.cpp$")  # MPI code lives in swmpi only
 list(FILTER CORE_SOURCES EXCLUDE REGEX "/pool/zmq_[^/]*\\.cpp$")  # ZeroMQ code lives in swpool only

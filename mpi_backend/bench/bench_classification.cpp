@@ -20,8 +20,8 @@
 #include "comm/loopback_comm.h"
 #include "engine/engine.h"
 #include "render/classification.h"
-#include "render/transfer_function.h"
-#include "render/volume.h"
+#include "transfer/transfer_function.h"
+#include "io/volume_io.h"
 
 namespace {
 

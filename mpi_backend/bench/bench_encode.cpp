@@ -32,11 +32,11 @@
 #include <CLI/CLI.hpp>
 #include <nlohmann/json.hpp>
 
-#include "render/image_encoders.h"
-#include "render/image_io.h"
+#include "io/image_encoders.h"
+#include "io/image_io.h"
 #include "render/renderer.h"
-#include "render/transfer_function.h"
-#include "render/volume.h"
+#include "transfer/transfer_function.h"
+#include "io/volume_io.h"
 
 namespace fs = std::filesystem;
 using nlohmann::json;

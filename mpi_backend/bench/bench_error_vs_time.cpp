@@ -2,7 +2,7 @@
 // rendering method and quality setting (serial shear-warp, its fast settings, the interactive mode, and
 // the parallel engine on loopback ranks).
 //
-// Per data set and view, the reference (render/reference_raycast.h: post-classified trilinear ray
+// Per data set and view, the reference (reference/reference_raycast.h: post-classified trilinear ray
 // casting at a fine step, exact shading normals, no early termination) is computed once; each
 // configuration is then rendered, timed (median of --repeats) and compared with it:
 //   RMSE and max abs error of the premultiplied RGB (the image over black), on the 0..255 scale,
@@ -31,10 +31,10 @@
 
 #include "comm/loopback_comm.h"
 #include "engine/engine.h"
-#include "render/image_io.h"
-#include "render/reference_raycast.h"
+#include "io/image_io.h"
+#include "reference/reference_raycast.h"
 #include "render/renderer.h"
-#include "render/volume.h"
+#include "io/volume_io.h"
 
 namespace fs = std::filesystem;
 using nlohmann::json;

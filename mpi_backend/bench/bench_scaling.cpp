@@ -7,7 +7,7 @@
 //            uses (less sensitive to the other jobs on this shared machine than wall time, which is
 //            recorded beside it); run the binary under `taskset -c N` to pin it. --residency
 //            distributed (default, the paper's distributed memory): each module from its own
-//            encoding of only its voxels (render/module_render.h ModuleRenderer), encoded before the
+//            encoding of only its voxels (engine/module_render.h ModuleRenderer), encoded before the
 //            clock starts; replicated: from the whole volume's encoding (render_module_from, the
 //            pool's default on one host), which walks every line of the module's slices up to its
 //            window (volume blocks always use their own encoding).
@@ -37,7 +37,7 @@
 #include "comm/loopback_comm.h"
 #include "mpi/parallel_scene.h"
 #include "render/renderer.h"
-#include "render/volume.h"
+#include "io/volume_io.h"
 
 namespace fs = std::filesystem;
 using nlohmann::json;

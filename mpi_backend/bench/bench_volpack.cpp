@@ -35,8 +35,8 @@
 #include <vector>
 
 #include "render/renderer.h"
-#include "render/transfer_function.h"
-#include "render/volume.h"
+#include "transfer/transfer_function.h"
+#include "io/volume_io.h"
 #include "view/view.h"
 #include "volpack_measure.h"
 #include "volpack_phantom.h"

@@ -13,7 +13,7 @@
 #include <fstream>
 #include <stdexcept>
 
-#include "render/image_io.h"
+#include "io/image_io.h"
 
 namespace swbench {
 

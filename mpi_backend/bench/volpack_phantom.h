@@ -13,7 +13,7 @@
 #include <string>
 #include <vector>
 
-#include "render/transfer_function.h"
+#include "transfer/transfer_function.h"
 #include "render/volume.h"
 #include "view/view.h"
 

@@ -3,7 +3,7 @@
 
 #include <memory>
 
-#include "render/transfer_function.h"
+#include "transfer/transfer_function.h"
 #include "render/volume.h"
 
 namespace sw::test {

@@ -1,7 +1,7 @@
 # histogram.py: value counts of a data set's stored voxels, for the viewer's transfer-function editor.
 #
 # The bins span the data set's value range [min, max] as the renderer computes it (the min and max of the
-# voxels, render/volume_io.cpp), so bin i covers normalized transfer-function values [i/N, (i+1)/N]: the
+# voxels, io/volume_io.cpp), so bin i covers normalized transfer-function values [i/N, (i+1)/N]: the
 # editor draws opacity points straight over the bars. Bins follow numpy.histogram (equal widths, the last
 # bin closed).
 #

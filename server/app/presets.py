@@ -1,4 +1,4 @@
-# presets.py: the transfer function presets the pool knows (mpi_backend/src/render/transfer_function.cpp),
+# presets.py: the transfer function presets the pool knows (mpi_backend/src/transfer/transfer_function.cpp),
 # described as in docs/transfer_functions.md, for GET /presets and the render pre-check.
 from __future__ import annotations
 

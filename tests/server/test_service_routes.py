@@ -41,7 +41,7 @@ def test_metrics_after_renders_and_errors(client):
 
 def test_presets_match_the_renderer(client):
     """The server's preset list is the C++ table in transfer_function.cpp, name for name."""
-    source = (REPO / "mpi_backend/src/render/transfer_function.cpp").read_text()
+    source = (REPO / "mpi_backend/src/transfer/transfer_function.cpp").read_text()
     table = source[source.index("preset_names()") - 2000:source.index("preset_names()")]
     cpp = set(re.findall(r'\{"([a-z0-9-]+)", [a-z_0-9]+\}', table))
     body = client.get("/presets").json()

@@ -22,8 +22,8 @@
 #include "partition/partition.h"
 #include "partition/partition_json.h"
 #include "render/classification.h"
-#include "render/transfer_function.h"
-#include "render/volume.h"
+#include "transfer/transfer_function.h"
+#include "io/volume_io.h"
 #include "view/factorization.h"
 #include "view/view.h"
 

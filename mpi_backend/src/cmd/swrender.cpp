@@ -11,7 +11,7 @@
 #include <string>
 #include <vector>
 
-#include "render/image_io.h"
+#include "io/image_io.h"
 #ifdef SW_HAVE_MPI
 #include <filesystem>
 #include <fstream>
@@ -19,6 +19,7 @@
 #include "comm/mpi_comm.h"
 #include "engine/engine.h"
 #endif
+#include "io/volume_io.h"
 #include "protocol/protocol.h"
 #include "render/renderer.h"
 

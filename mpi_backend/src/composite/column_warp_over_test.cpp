@@ -22,6 +22,7 @@
 
 #include "comm/loopback_comm.h"
 #include "composite/compositor.h"
+#include "io/volume_io.h"
 #include "mpi/parallel_scene.h"
 #include "phantoms.h"
 #include "render/warp.h"

@@ -1,7 +1,7 @@
 // compositor.h: the compositing interface: every strategy has the one signature CompositeFn (IceT style).
 //
 // After each rank has rendered its module's partial intermediate image
-// (render/module_render.h), a strategy combines them into the final image on
+// (engine/module_render.h), a strategy combines them into the final image on
 // rank 0. Strategies, one file each, chosen by name in select.cpp (the only
 // place that switches on them):
 //   merge_gatherv      merge partitions (sheared, 1d, 1d-balanced): each rank warps the final

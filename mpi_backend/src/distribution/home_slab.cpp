@@ -1,6 +1,8 @@
 // home_slab.cpp: partial reads of volume files and classification of one slab.
 #include "distribution/home_slab.h"
 
+#include "io/volume_io.h"
+
 #include <zlib.h>
 
 #include <algorithm>

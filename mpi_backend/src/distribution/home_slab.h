@@ -13,7 +13,7 @@
 #include <vector>
 
 #include "render/classification.h"
-#include "render/volume.h"
+#include "io/volume_io.h"
 
 namespace sw {
 

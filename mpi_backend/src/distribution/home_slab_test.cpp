@@ -1,6 +1,8 @@
 // home_slab_test.cpp: the decompression cache of gzip payloads (one entry per data set).
 #include "distribution/home_slab.h"
 
+#include "io/volume_io.h"
+
 #include <gtest/gtest.h>
 #include <unistd.h>
 #include <zlib.h>

@@ -11,8 +11,9 @@
 #include "comm/loopback_comm.h"
 #include "engine/engine.h"
 #include "phantoms.h"
+#include "io/volume_io.h"
 #include "protocol/request_schema.h"
-#include "render/image_io.h"
+#include "io/image_io.h"
 #include "render/renderer.h"
 
 namespace sw {

@@ -7,7 +7,7 @@
 
 #include "comm/loopback_comm.h"
 #include "phantoms.h"
-#include "render/transfer_function.h"
+#include "transfer/transfer_function.h"
 
 namespace sw {
 namespace {

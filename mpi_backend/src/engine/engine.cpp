@@ -12,11 +12,12 @@
 #include "distribution/replica.h"
 #include "engine/cost_projection.h"
 #include "engine/frame_memory.h"
+#include "io/volume_io.h"
 #include "partition/column_cost.h"
 #include "protocol/render_reply.h"
 #include "render/classification.h"
-#include "render/image_io.h"
-#include "render/module_render.h"
+#include "io/image_io.h"
+#include "engine/module_render.h"
 #include "view/factorization.h"
 
 namespace sw {

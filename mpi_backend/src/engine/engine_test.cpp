@@ -12,7 +12,8 @@
 #include "comm/loopback_comm.h"
 #include "engine/frame_memory.h"
 #include "phantoms.h"
-#include "render/image_io.h"
+#include "io/image_io.h"
+#include "io/volume_io.h"
 #include "render/renderer.h"
 
 namespace sw {

@@ -13,7 +13,7 @@
 
 #include "composite/compositor.h"
 #include "render/image.h"
-#include "render/image_io.h"
+#include "io/image_io.h"
 #include "render/intermediate_image.h"
 
 namespace sw {

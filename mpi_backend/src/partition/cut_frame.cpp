@@ -21,7 +21,7 @@ CutFrame make_cut_frame(const ViewFactorization& f, CutAxis axis) {
   fr.io.resize(f.nk);
   fr.jo.resize(f.nk);
   for (int k = 0; k < f.nk; ++k) {
-    // The renderer's integer slice offsets (composite.cpp): io = floor(offset_u(k)).
+    // The renderer's integer slice offsets (render/slice_compositing.cpp): io = floor(offset_u(k)).
     double oc = u ? f.offset_u(k) : f.offset_v(k), oo = u ? f.offset_v(k) : f.offset_u(k);
     fr.io[k] = static_cast<int>(std::floor(oc));
     fr.jo[k] = static_cast<int>(std::floor(oo));

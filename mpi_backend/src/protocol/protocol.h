@@ -12,8 +12,8 @@
 #include "partition/partition.h"
 #include "render/crop_clip.h"
 #include "render/blend.h"
-#include "render/image_io.h"
-#include "render/transfer_function.h"
+#include "io/image_io.h"
+#include "transfer/transfer_function.h"
 #include "view/view.h"
 
 namespace sw {

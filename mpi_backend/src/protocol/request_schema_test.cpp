@@ -5,7 +5,7 @@
 
 #include <fstream>
 
-#include "render/transfer_function.h"
+#include "transfer/transfer_function.h"
 #include "view/view.h"
 #include "test_paths.h"
 

@@ -1,6 +1,6 @@
 // blend.h: blend modes: how the samples along a ray become a pixel.
 //
-//   composite  front-to-back `over` of classified samples (composite.h); the default
+//   composite  front-to-back `over` of classified samples (render/slice_compositing.h); the default
 //   mip        maximum intensity projection: the largest resampled scalar along the ray, then classified
 //   minip      minimum intensity projection: the smallest, then classified
 //   average    the mean resampled scalar along the ray, then classified
@@ -10,7 +10,7 @@
 // colour and opacity are applied to the projected value (no opacity correction:
 // the result is one sample, not a path). The shear-warp loop resamples slice k
 // into the intermediate image exactly as for `composite` and keeps, per pixel,
-// two floats (composite.cpp, channels 2):
+// two floats (slice_compositing.cpp, channels 2):
 //   mip     {s, s} with s = max over samples of bilinear(cls + 1)
 //   minip   {s, s} with s = max over samples of bilinear(count - cls)   (min(v) = count - max(count - v))
 //   average {S, W} with S = sum of bilinear(cls), W = sum of bilinear weights of taps inside the volume

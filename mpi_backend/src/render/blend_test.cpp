@@ -9,7 +9,7 @@
 #include <nlohmann/json.hpp>
 
 #include "phantoms.h"
-#include "render/composite.h"
+#include "render/slice_compositing.h"
 #include "render/renderer.h"
 #include "render/rle.h"
 #include "render/warp.h"

@@ -29,7 +29,7 @@
 #include <vector>
 
 #include "render/crop_clip.h"
-#include "render/transfer_function.h"
+#include "transfer/transfer_function.h"
 #include "render/volume.h"
 
 namespace sw {

@@ -4,7 +4,7 @@
 #include <chrono>
 #include <variant>
 
-#include "render/composite.h"
+#include "render/slice_compositing.h"
 #include "render/rle.h"
 #include "render/warp.h"
 

@@ -14,7 +14,7 @@
 #include "render/blend.h"
 #include "render/crop_clip.h"
 #include "render/image.h"
-#include "render/transfer_function.h"
+#include "transfer/transfer_function.h"
 #include "render/volume.h"
 #include "view/factorization.h"
 #include "view/view.h"

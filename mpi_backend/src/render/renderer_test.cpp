@@ -6,8 +6,9 @@
 #include <cmath>
 
 #include "phantoms.h"
+#include "io/volume_io.h"
 #include "render/classification.h"
-#include "render/composite.h"
+#include "render/slice_compositing.h"
 #include "render/warp.h"
 #include "test_paths.h"
 

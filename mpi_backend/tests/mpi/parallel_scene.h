@@ -19,7 +19,7 @@
 #include "partition/column_cost.h"
 #include "partition/partition.h"
 #include "render/classification.h"
-#include "render/module_render.h"
+#include "engine/module_render.h"
 #include "render/renderer.h"
 #include "view/view.h"
 

@@ -1,7 +1,7 @@
 // reference_raycast_test.cpp: the reference ray caster integrates a constant volume analytically,
 // puts markers where image_from_voxel and the shear-warp renderer put them, and agrees with shear-warp
 // on smooth data (up to the shear-warp's approximations).
-#include "render/reference_raycast.h"
+#include "reference/reference_raycast.h"
 
 #include <gtest/gtest.h>
 

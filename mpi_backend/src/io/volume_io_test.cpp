@@ -4,7 +4,7 @@
 // are chosen so that a wrong byte order, axis order or type shows up as a
 // wrong value. The real data sets (../shared/data and the bundled cthead) are
 // checked against their sidecars.
-#include "render/volume.h"
+#include "io/volume_io.h"
 
 #include <gtest/gtest.h>
 #include <unistd.h>

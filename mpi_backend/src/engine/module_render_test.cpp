@@ -1,5 +1,5 @@
 // module_render_test.cpp: a rank's module: window, empty modules, the encoding cache, module-local voxels.
-#include "render/module_render.h"
+#include "engine/module_render.h"
 
 #include <gtest/gtest.h>
 

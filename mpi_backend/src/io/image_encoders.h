@@ -1,4 +1,4 @@
-// image_encoders.h: the encoder variants behind encode_image (render/image_io.h), each callable on
+// image_encoders.h: the encoder variants behind encode_image (io/image_io.h), each callable on
 // its own so that bench/bench_encode.cpp can time them side by side and the tests can round-trip them.
 //
 // Inputs are 8-bit rows, row 0 on top, tightly packed (stride = 4 * width):
@@ -12,7 +12,7 @@
 #include <vector>
 
 #include "render/image.h"
-#include "render/image_io.h"
+#include "io/image_io.h"
 
 namespace sw {
 

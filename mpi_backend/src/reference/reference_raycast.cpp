@@ -1,5 +1,5 @@
 // reference_raycast.cpp: the post-classified, trilinear, fine-step ray caster (see reference_raycast.h).
-#include "render/reference_raycast.h"
+#include "reference/reference_raycast.h"
 
 #include "render/classification.h"
 

@@ -1,5 +1,5 @@
 // transfer_function_test.cpp: lookups, grey detection, the JSON form and its errors, presets.
-#include "render/transfer_function.h"
+#include "transfer/transfer_function.h"
 
 #include <gtest/gtest.h>
 

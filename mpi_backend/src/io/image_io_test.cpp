@@ -1,7 +1,7 @@
 // image_io_test.cpp: the frame encoders round-trip. PNG (every filter and level of our writer, libspng,
 // encode_image) decodes to to_rgba8 bit for bit; WebP lossless likewise; JPEG decodes within a measured
 // PSNR of the image over black and alpha is dropped; lossy WebP keeps alpha exactly.
-#include "render/image_io.h"
+#include "io/image_io.h"
 
 #include <gtest/gtest.h>
 #include <spng.h>
@@ -17,10 +17,10 @@
 #include <string>
 #include <utility>
 
-#include "render/image_encoders.h"
+#include "io/image_encoders.h"
 #include "render/renderer.h"
-#include "render/transfer_function.h"
-#include "render/volume.h"
+#include "transfer/transfer_function.h"
+#include "io/volume_io.h"
 #include "test_paths.h"
 
 namespace sw {

@@ -1,4 +1,4 @@
-// composite.cpp: the slice-compositing loop (the renderer's hot loop).
+// slice_compositing.cpp: the slice-compositing loop (the renderer's hot loop).
 //
 // Per slice, every voxel line is fetched once (class -> premultiplied,
 // corrected, shaded sample) into a dense scratch row laid out by the pixel it
@@ -13,7 +13,7 @@
 //
 // Variants by voxel record (shaded or not) and channel count (grey 2, colour
 // 4) are one template, instantiated four times; nothing is copy-pasted.
-#include "render/composite.h"
+#include "render/slice_compositing.h"
 
 #include "render/simd.h"
 
@@ -258,7 +258,7 @@ void clear_line(FetchedLine* line) {
 }
 
 // Blends and composites one block of pixels [x, x + P) of a row, of which the
-// first n are open pixels to composite. Sample (see composite.h):
+// first n are open pixels to composite. Sample (see slice_compositing.h):
 //     S = fu*fv*A[i-1] + (1-fu)*fv*A[i] + fu*(1-fv)*B[i-1] + (1-fu)*(1-fv)*B[i],
 // and over, I <- I + (1 - I_alpha) S, on those n pixels only. Returns the
 // pixels (bit l: pixel x + l) whose alpha reached the threshold: now opaque.

@@ -8,7 +8,7 @@
 #include <stdexcept>
 #include <string>
 
-#include "render/image_encoders.h"
+#include "io/image_encoders.h"
 
 namespace sw {
 

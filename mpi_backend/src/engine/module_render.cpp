@@ -1,5 +1,5 @@
 // module_render.cpp: encoding a rank's module (cached) and compositing its slices into its partial image.
-#include "render/module_render.h"
+#include "engine/module_render.h"
 
 #include <algorithm>
 #include <chrono>
@@ -9,7 +9,7 @@
 #include <string>
 #include <type_traits>
 
-#include "render/composite.h"
+#include "render/slice_compositing.h"
 
 namespace sw {
 
@@ -26,7 +26,7 @@ int module_channels(const ClassificationTable& table, const ModuleRenderOptions&
   return is_projection(o.blend) || table.grey ? 2 : 4;
 }
 
-// Marked opaque: what the serial loop's open bits encode (composite.cpp).
+// Marked opaque: what the serial loop's open bits encode (render/slice_compositing.cpp).
 inline bool opaque(float alpha, float ert) { return alpha > 0.0f && alpha >= ert; }
 
 // Rebuilds the opaque-pixel marks of one row from its alphas.
@@ -178,7 +178,7 @@ void ModuleRenderer::composite(const RleVolume<Voxel>& rle, const ViewFactorizat
       if (own.empty() || !key_.slices.contains(k)) continue;
       const Range stored = key_.lines[k - key_.slices.lo];
       if (stored.empty()) continue;
-      // The renderer's integer offsets (composite.cpp): floor(offset(k)).
+      // The renderer's integer offsets (render/slice_compositing.cpp): floor(offset(k)).
       const int oc = static_cast<int>(std::floor(cut_u ? f.offset_u(k) : f.offset_v(k)));
       const int oo = static_cast<int>(std::floor(cut_u ? f.offset_v(k) : f.offset_u(k)));
       const int tap_lo = own.lo == 0 ? -1 : own.lo;  // first owned lower tap

@@ -4,7 +4,7 @@
 #include <stdexcept>
 #include <string>
 
-#include "render/image_encoders.h"
+#include "io/image_encoders.h"
 
 namespace sw {
 

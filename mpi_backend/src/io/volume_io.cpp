@@ -1,12 +1,12 @@
 // volume_io.cpp: reads a volume file (raw + JSON sidecar, or NRRD) into float voxels.
 //
-// Two stages, as volume.h promises: read_volume_info parses and checks only the
+// Two stages, as volume_io.h promises: read_volume_info parses and checks only the
 // metadata (a JSON sidecar as in ../shared/data, or an NRRD header); load_volume
 // then reads the payload (raw or gzip), checks its size against the dims and
 // converts it with volume_from_bytes. Every failure is a VolumeError whose
 // message starts with the offending file's path, then states the problem and,
 // where there is one, the limit or the expected value.
-#include "render/volume.h"
+#include "io/volume_io.h"
 
 #include <zlib.h>
 
@@ -606,41 +606,6 @@ void convert_scalars(const unsigned char* bytes, size_t count, bool swap, float*
 // Volume Public Functions
 
 /*
- * scalar_size: bytes per stored value.
- */
-size_t scalar_size(ScalarType t) {
-  switch (t) {
-    case ScalarType::u8: return 1;
-    case ScalarType::u16: return 2;
-    case ScalarType::i16: return 2;
-    case ScalarType::f32: return 4;
-  }
-  return 0;
-}
-
-/*
- * scalar_name: the numpy name of the type, as the sidecars write it.
- */
-const char* scalar_name(ScalarType t) {
-  switch (t) {
-    case ScalarType::u8: return "uint8";
-    case ScalarType::u16: return "uint16";
-    case ScalarType::i16: return "int16";
-    case ScalarType::f32: return "float32";
-  }
-  return "unknown";
-}
-
-/*
- * Volume::max_extent: max over the axes of dims * spacing.
- */
-double Volume::max_extent() const {
-  double extent = 0;  // largest so far
-  for (int a = 0; a < 3; ++a) extent = std::max(extent, dims[a] * spacing[a]);
-  return extent;
-}
-
-/*
  * read_volume_info: chooses the reader by extension (.json, .nrrd, .nhdr),
  * else by the first byte ('{' or "NRRD").
  */
@@ -708,18 +673,6 @@ Volume volume_from_bytes(const VolumeFileInfo& info, const std::vector<unsigned 
   }
   update_value_range(v);
   return v;
-}
-
-/*
- * update_value_range: min and max of data, {0, 0} for an empty volume.
- */
-void update_value_range(Volume& v) {
-  if (v.data.empty()) {
-    v.value_range = {0, 0};
-    return;
-  }
-  auto [lo, hi] = std::minmax_element(v.data.begin(), v.data.end());  // extreme voxels
-  v.value_range = {double(*lo), double(*hi)};
 }
 
 }  // namespace sw

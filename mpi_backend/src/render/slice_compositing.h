@@ -1,4 +1,4 @@
-// composite.h: front-to-back compositing of sheared, bilinearly resampled slices.
+// slice_compositing.h: front-to-back compositing of sheared, bilinearly resampled slices.
 //
 // For slice k with offsets (o_u, o_v) = (offset_u(k), offset_v(k)), io =
 // floor(o_u), fu = o_u - io (likewise jo, fv), intermediate pixel (u, v)

@@ -1,13 +1,13 @@
 // image_io.cpp: the one encode entry point (per wire format, the encoder chosen in
 // results/bench/encode.md) and file writing through it.
-#include "render/image_io.h"
+#include "io/image_io.h"
 
 #include <algorithm>
 #include <cctype>
 #include <fstream>
 #include <stdexcept>
 
-#include "render/image_encoders.h"
+#include "io/image_encoders.h"
 
 namespace sw {
 

@@ -1,5 +1,5 @@
 // transfer_function.cpp: piecewise-linear lookups, the JSON form with its checks, and the named presets.
-#include "render/transfer_function.h"
+#include "transfer/transfer_function.h"
 
 #include <algorithm>
 #include <cmath>

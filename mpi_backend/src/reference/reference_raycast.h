@@ -34,7 +34,7 @@
 #include <vector>
 
 #include "render/image.h"
-#include "render/transfer_function.h"
+#include "transfer/transfer_function.h"
 #include "render/volume.h"
 #include "view/view.h"
 

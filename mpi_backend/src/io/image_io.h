@@ -1,5 +1,5 @@
 // image_io.h: encoding final images as PNG / JPEG / WebP (8-bit) or TIFF (float); the encoders
-// themselves are in render/image_encoders.h.
+// themselves are in io/image_encoders.h.
 #pragma once
 
 #include <cstdint>
