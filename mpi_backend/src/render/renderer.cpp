@@ -2,6 +2,7 @@
 #include "render/renderer.h"
 
 #include <chrono>
+#include <limits>
 #include <variant>
 
 #include "render/slice_compositing.h"
@@ -45,8 +46,13 @@ class RendererImpl {
   IntermediateImage inter;                 // intermediate image (buffers reused)
   IntermediateImage classified;            // projection modes: the intermediate image's colours
 
-  void ensure_classified(bool shaded, const RenderOptions& opt, RenderStats* st) {
+  // shaded_records: normals are needed (shading on, or LeaveOut::unshaded_records off).
+  void ensure_classified(bool shaded, bool shaded_records, const RenderOptions& opt, RenderStats* st) {
     auto t0 = std::chrono::steady_clock::now();
+    if (!opt.leave_out.cached_classification) {  // as after a TF change: classes and table again
+      tf_dirty = true;
+      classes.clear();
+    }
     VoxelRegion region(volume->dims, volume->spacing, opt.crop, opt.clip_planes);
     if (!(region == table.region)) {  // a new crop or clip: the encodings only
       table.region = std::move(region);
@@ -62,7 +68,7 @@ class RendererImpl {
         classes = quantize_volume(*volume, quantizer);
       }
     }
-    if (shaded && normals.empty()) normals = compute_normals(*volume);
+    if (shaded_records && normals.empty()) normals = compute_normals(*volume);
     if (tf_dirty || table_shaded != shaded) {
       VoxelRegion region = std::move(table.region);
       table = build_classification_table(tf, *volume, quantizer, shaded);
@@ -103,7 +109,8 @@ class RendererImpl {
     validate_view(view);
     const Volume& vol = *volume;
     const bool shaded = !is_projection(opt.blend) && opt.shading.value_or(tf.shading.enabled);
-    ensure_classified(shaded, opt, st);
+    const bool shaded_records = shaded || (!is_projection(opt.blend) && !opt.leave_out.unshaded_records);
+    ensure_classified(shaded, shaded_records, opt, st);
     const ViewFactorization f = factorize(image_from_voxel(view, vol.dims, vol.spacing), vol.dims, vol.spacing);
     st->principal_axis = f.axis_k;
     st->inter_width = f.inter_width;
@@ -113,15 +120,30 @@ class RendererImpl {
     const bool projection = is_projection(opt.blend);
     if (projection) build_projection_tables(opt.blend, int(table.alpha.size()), &frame);
     else build_frame_tables(table, f.sample_length, view.world_from_volume_rotation(), &frame);
-    inter.reset(0, 0, f.inter_width, f.inter_height, projection || table.grey ? 2 : 4);
-    const float ert = blend_ert(opt.blend, opt.ert_threshold, int(table.alpha.size()));
+    // LeaveOut switches (leave_out.h), off in production: each does more work for the same image.
+    if (shaded_records && !shaded) {  // identity shading: lit = e * 1 + alpha * 0 = e
+      frame.shade.resize(2 * (kNormalCount + 1));
+      for (size_t n = 0; n < frame.shade.size(); n += 2) frame.shade[n] = 1.0f, frame.shade[n + 1] = 0.0f;
+    }
+    const bool two_channels = projection || (table.grey && opt.leave_out.grey_channels);
+    inter.reset(0, 0, f.inter_width, f.inter_height, two_channels ? 2 : 4);
+    const float ert = opt.leave_out.opaque_pixels ? blend_ert(opt.blend, opt.ert_threshold, int(table.alpha.size()))
+                                                  : std::numeric_limits<float>::infinity();
+    // Without the transparent-run skip every voxel is kept (alpha > -1); exact at min_opacity 0.
+    const float keep_above = opt.leave_out.transparent_runs ? opt.min_opacity : -1.0f;
     CompositeStats cs;
-    if (shaded)
-      composite_slices(ensure_encoded<VoxelShaded>(f.axis_k, opt.min_opacity, opt.blend, st), f, frame, ert, 0, f.nk,
-                       inter, &cs);
+    auto count = [st](const auto& rle) -> decltype(rle) {
+      st->rle_voxels = rle.voxels.size();
+      st->rle_bytes = rle.bytes();
+      return rle;
+    };
+    if (shaded_records)
+      composite_slices(count(ensure_encoded<VoxelShaded>(f.axis_k, keep_above, opt.blend, st)), f, frame, ert, 0,
+                       f.nk, inter, &cs);
     else
-      composite_slices(ensure_encoded<VoxelUnshaded>(f.axis_k, opt.min_opacity, opt.blend, st), f, frame, ert, 0,
+      composite_slices(count(ensure_encoded<VoxelUnshaded>(f.axis_k, keep_above, opt.blend, st)), f, frame, ert, 0,
                        f.nk, inter, &cs, opt.blend);
+    st->channels = inter.channels;
     if (projection) classify_projection(Projection{opt.blend, &table, opt.min_opacity}, inter, &classified);
     st->composite_ms = ms_since(t0) - st->encode_ms;
     st->voxels_composited = cs.voxels_composited;

@@ -14,6 +14,7 @@
 #include "render/blend.h"
 #include "render/crop_clip.h"
 #include "render/image.h"
+#include "render/leave_out.h"
 #include "transfer/transfer_function.h"
 #include "render/volume.h"
 #include "view/factorization.h"
@@ -29,6 +30,7 @@ struct RenderOptions {
   BlendMode blend = BlendMode::composite; // how samples along a ray combine (blend.h); projections are unshaded
   CropBox crop;                          // voxels kept, in normalized data coordinates (crop_clip.h)
   std::vector<ClipPlane> clip_planes;    // half-spaces removed (crop_clip.h)
+  LeaveOut leave_out;                    // benchmark and tests only: turn an exact skip off (leave_out.h)
 };
 
 // Per-stage wall times in milliseconds and work counters of one render.
@@ -41,6 +43,9 @@ struct RenderStats {
   uint64_t pixels_skipped_opaque = 0;    // intermediate pixel visits skipped as already opaque
   int principal_axis = 2;                // k axis of this view (0=x, 1=y, 2=z)
   int inter_width = 0, inter_height = 0; // intermediate image size
+  int channels = 0;                      // floats per intermediate pixel: 2 (grey table, projections) or 4
+  uint64_t rle_voxels = 0;               // voxel records in this axis's encoding (what compositing may visit)
+  size_t rle_bytes = 0;                  // size of that encoding
 };
 
 class RendererImpl;
