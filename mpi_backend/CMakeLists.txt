@@ -141,3 +141,8 @@ if(TARGET swmpi)
   add_executable(pingpong bench/pingpong.cpp)
   target_link_libraries(pingpong PRIVATE swmpi CLI11::CLI11)
 endif()
+
+# What each skip saves, measured with it and without it (issue 13; render/leave_out.h, EngineSettings::leave_out):
+# serial rows and engine rows on loopback ranks; writes results/leave_out.json (scripts/leave_out_report.py: .md).
+add_executable(bench_leave_out bench/bench_leave_out.cpp)
+target_link_libraries(bench_leave_out PRIVATE swcore CLI11::CLI11)

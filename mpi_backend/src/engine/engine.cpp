@@ -473,6 +473,10 @@ Partition Engine::plan_partition(Dataset& d, const Request& r, const ViewFactori
 void Engine::place_modules(Dataset& d, const Partition& part, const ViewFactorization& f, Frame& fr) {
   if (d.replicated()) return;
   auto t0 = Clock::now();
+  if (!settings_.leave_out.unchanged_modules) {  // benchmark and tests: every module is sent again
+    d.layouts.assign(comm_.size(), StoreLayout{});
+    d.store = ModuleStore{};
+  }
   const ExchangeResult x = exchange_modules(comm_, d.home, part, f, store_margin(d.header.dims, comm_.size()),
                                             d.layouts, d.store, d.exchange, &d.table.region);  // cropped: never moved
   // The module renderer's encoding stays valid: a voxel's class and normal do not

@@ -31,12 +31,20 @@ enum class Residency {
 const char* residency_name(Residency r);             // "auto" | "replicated" | "distributed"
 Residency residency_from_name(const std::string& s); // throws std::invalid_argument listing the names
 
+// Benchmark and tests only (bench_leave_out, engine/leave_out_test.cpp): turn an engine skip off.
+// swpool has no flag for it and no request reaches it: the pool always skips.
+struct EngineLeaveOut {
+  bool unchanged_modules = true;  // false: distributed residency rebuilds every module store each frame
+                                  // (every voxel of every module sent again), as if the case had changed
+};
+
 struct EngineSettings {
   DatasetCatalog catalog;                  // data set names -> files
   std::string cache_dir = "/tmp/shearwater-cache";  // decompressed gzip payloads
   size_t memory_limit_bytes = size_t(8) << 30;      // resident data per rank before LRU eviction; the
                                                     // budget that decides the residency under `automatic`
   Residency residency = Residency::automatic;       // request-independent: fixed when a data set loads
+  EngineLeaveOut leave_out;                         // benchmark and tests only (all skips on by default)
 };
 
 // Reply Definition: header (rank 0 only) and the image bytes.
