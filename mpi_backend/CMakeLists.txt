@@ -127,6 +127,12 @@ target_link_libraries(bench_error_vs_time PRIVATE swcore CLI11::CLI11)
 add_executable(bench_encode bench/bench_encode.cpp)
 target_link_libraries(bench_encode PRIVATE swcore CLI11::CLI11)
 
+# The final 2D warp alone on real intermediate images (ms per frame, ns per pixel, hashes for A/B
+# equality); writes results/bench/warp.json.
+add_executable(bench_warp bench/bench_warp.cpp)
+target_link_libraries(bench_warp PRIVATE swcore CLI11::CLI11)
+target_include_directories(bench_warp PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/tests)
+
 # What placed classes, gradient opacity, crop and clip changes cost (issue 12); writes
 # results/bench/classification.json.
 add_executable(bench_classification bench/bench_classification.cpp)

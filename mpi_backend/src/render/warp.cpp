@@ -76,40 +76,193 @@ struct SpanRows {
   size_t last = 0;  // offset of the span being written
 };
 
-// True when final pixel c of the row is owned: exactly the per-pixel test the
-// warp applies (the same expression for u and v as the pixel loop).
-inline bool owned_at(const Affine2& ifi, const WarpOwnership& own, double u_row, double v_row, int c) {
-  const double x = own.axis == 0 ? ifi.a * (c + 0.5) + u_row : ifi.c * (c + 0.5) + v_row;
-  const double at = std::floor(x);
-  return at >= own.begin && at < own.end;
+// x(c) = slope * (c + 0.5) + x_row: the intermediate coordinate of final pixel c
+// of a row (x_row holds the row's part). One rounding where the machine fuses
+// multiply-add (what the compiler made of this expression before it was written
+// out), two elsewhere; every caller in a build (the pixel loops, the scalar and
+// the vector ones, and the ownership bisection) uses exactly this.
+inline double coord_at(double slope, int c, double x_row) {
+#if defined(__FMA__)
+  return std::fma(slope, c + 0.5, x_row);
+#else
+  return slope * (c + 0.5) + x_row;
+#endif
 }
 
-// Narrows [c0, c1) to its owned columns. floor(u(c)) is monotone in c (u is
-// linear in c and rounding keeps the order), so the owned columns of a row
-// are one interval: its ends are found by bisection with the exact test.
-void owned_columns(const Affine2& ifi, const WarpOwnership& own, double u_row, double v_row, int* c0, int* c1) {
-  const double slope = own.axis == 0 ? ifi.a : ifi.c;
-  auto below = [&](int c) {  // c lies before the owned interval (in the direction of increasing c)
-    const double x = own.axis == 0 ? ifi.a * (c + 0.5) + u_row : ifi.c * (c + 0.5) + v_row;
-    const double at = std::floor(x);
-    return slope >= 0 ? at < own.begin : at >= own.end;
-  };
-  auto inside_or_below = [&](int c) { return below(c) || owned_at(ifi, own, u_row, v_row, c); };
-  int lo = *c0, hi = *c1;  // first c not below: in [lo, hi]
+// a * b + c lane by lane, fused where the machine has FMA (as coord_at).
+template <class V>
+inline V mul_add(V a, V b, V c) {
+#if defined(__FMA__)
+  if constexpr (sizeof(V) == 16) {
+    return (V)_mm_fmadd_ps((__m128)a, (__m128)b, (__m128)c);
+  } else {
+    V r;
+    for (size_t l = 0; l < sizeof(V) / sizeof(float); ++l) r[l] = std::fma(a[l], b[l], c[l]);
+    return r;
+  }
+#else
+  return a * b + c;
+#endif
+}
+
+// The first c in [lo, hi] where the monotone predicate `before` (true, then false)
+// is false. `guess` (any value) is tried first: right, it costs two tests; wrong,
+// the search bisects what is left.
+template <class P>
+int first_not(P before, int lo, int hi, double guess) {
+  const int g = !(guess >= lo) ? lo : guess > hi ? hi : static_cast<int>(guess);  // NaN: lo
+  const bool g_before = g < hi && before(g);
+  if (g_before) lo = g + 1;
+  else if (g == lo || before(g - 1)) return g;
+  else hi = g - 1;
   while (lo < hi) {
     const int m = lo + (hi - lo) / 2;
-    if (below(m)) lo = m + 1;
+    if (before(m)) lo = m + 1;
     else hi = m;
   }
-  int a = lo, b = *c1;  // first c past the interval: in [a, c1]
-  while (a < b) {
-    const int m = a + (b - a) / 2;
-    if (inside_or_below(m)) a = m + 1;
-    else b = m;
-  }
-  *c0 = lo;
-  *c1 = std::max(lo, a);
+  return lo;
 }
+
+// Narrows [c0, c1) to the columns whose floor(x(c)) lies in [begin, end). x(c) is
+// linear in c and rounding keeps the order, so floor(x(c)) is monotone and the
+// columns are one interval. Its ends are where x(c) crosses begin and end (the
+// guesses), checked with the exact test, so the interval is the per-pixel test's.
+void columns_with_floor_in(double slope, double x_row, double begin, double end, int* c0, int* c1) {
+  const bool up = slope >= 0;
+  auto below = [&](int c) {  // c lies before the interval (in the direction of increasing c)
+    const double at = std::floor(coord_at(slope, c, x_row));
+    return up ? at < begin : at >= end;
+  };
+  auto inside_or_below = [&](int c) {
+    const double at = std::floor(coord_at(slope, c, x_row));
+    return (up ? at < begin : at >= end) || (at >= begin && at < end);
+  };
+  // x(c) = begin (end) at c = (begin - x_row) / slope - 0.5: the first column past it.
+  auto crossing = [&](double x) { return std::ceil((x - x_row) / slope - 0.5); };
+  const int lo = first_not(below, *c0, *c1, crossing(up ? begin : end));
+  const int hi = first_not(inside_or_below, lo, *c1, crossing(up ? end : begin));
+  *c0 = lo;
+  *c1 = std::max(lo, hi);
+}
+
+// The premultiplied RGBA of a bilinear sample: alpha clamped to [0, 1], colour to
+// [0, alpha] (shaded colour can exceed alpha: specular). clamp(x, 0, a) is
+// x < 0 ? 0 : (a < x ? a : x) lane by lane (std::clamp's order, so NaN stays NaN);
+// grey is replicated to RGB. The vector kernel below computes the same bits.
+template <int C>
+inline v4 clamped_rgba(sample_t<C> acc) {
+  const float a = std::clamp(acc[C - 1], 0.0f, 1.0f);
+  const v4 zero = {}, alpha = zero + a;
+  v4 colour;
+  if constexpr (C == 2) colour = zero + acc[0];
+  else colour = acc;
+  v4 px = colour < zero ? zero : (alpha < colour ? alpha : colour);
+  px[3] = a;
+  return px;
+}
+
+// Final pixels [c, c_end) of a row, one at a time, with the tap tests: the row's
+// ends, where a pixel may read outside the intermediate window (those taps read
+// as transparent; pixels with no tap inside are left alone, or zeroed when
+// `zero_outside`). Also the whole row where no vector kernel is built.
+template <int C>
+void warp_pixels_scalar(const IntermediateImage& inter, const Affine2& ifi, double u_row, double v_row, int c,
+                        int c_end, bool zero_outside, float* o) {
+  const int w = inter.width, h = inter.height;
+  const sample_t<C> zero = {};
+  for (; c < c_end; ++c, o += 4) {
+    const double u = coord_at(ifi.a, c, u_row), v = coord_at(ifi.c, c, v_row);
+    const double fu_floor = std::floor(u), fv_floor = std::floor(v);
+    // Local pixel indices and weights.
+    const int x0 = static_cast<int>(fu_floor) - inter.u0, y0 = static_cast<int>(fv_floor) - inter.v0;
+    if (x0 < -1 || x0 >= w || y0 < -1 || y0 >= h) {
+      if (zero_outside) std::memset(o, 0, 4 * sizeof(float));
+      continue;
+    }
+    const float tx = static_cast<float>(u - fu_floor), ty = static_cast<float>(v - fv_floor);
+    auto tap = [&](int x, int y) {
+      return (x < 0 || x >= w || y < 0 || y >= h) ? zero : load_sample<C>(inter.row(y) + size_t(x) * C);
+    };
+    const sample_t<C> p00 = tap(x0, y0), p10 = tap(x0 + 1, y0), p01 = tap(x0, y0 + 1), p11 = tap(x0 + 1, y0 + 1);
+    // (1 - ty) * ((1 - tx) * p00 + tx * p10) + ty * ((1 - tx) * p01 + tx * p11), each
+    // sum a fused multiply-add of its first product.
+    const sample_t<C> sx = zero + (1 - tx), sy = zero + (1 - ty);
+    const sample_t<C> top = mul_add(sx, p00, tx * p10), bottom = mul_add(sx, p01, tx * p11);
+    const v4 px = clamped_rgba<C>(mul_add(sy, top, ty * bottom));
+    std::memcpy(o, &px, sizeof px);
+  }
+}
+
+#if defined(__AVX2__) && defined(__FMA__)
+constexpr bool kVectorWarp = true;
+
+// Eight final pixels c .. c+7 of a row whose four taps all lie inside the
+// intermediate window (no test), with AVX2: the coordinates four doubles at a
+// time, then two pixels per 256-bit register. Lane by lane the same operations
+// and roundings as warp_pixels_scalar (IEEE operations round alike in vector and
+// scalar form; min/max are written in the scalar comparisons' order).
+template <int C>
+inline void warp8_interior(const IntermediateImage& inter, const Affine2& ifi, double u_row, double v_row, int c,
+                           float* o) {
+  const int stride = inter.width * C;  // floats per intermediate row
+  // Float offset of a pixel's top-left tap, (floor(v) - v0) * stride + (floor(u) - u0) * C,
+  // in double: integers below 2^31 there, so every step is exact.
+  const __m256d stride_d = _mm256_set1_pd(stride), c_d = _mm256_set1_pd(C);
+  const __m256d origin = _mm256_set1_pd(double(inter.v0) * stride + double(inter.u0) * C);
+  alignas(32) int32_t off[8];
+  __m128 wx[2], wy[2];
+  for (int half = 0; half < 2; ++half) {
+    const __m256d cc = _mm256_add_pd(_mm256_set1_pd(c + 4 * half), _mm256_setr_pd(0.5, 1.5, 2.5, 3.5));  // exact
+    const __m256d u = _mm256_fmadd_pd(_mm256_set1_pd(ifi.a), cc, _mm256_set1_pd(u_row));
+    const __m256d v = _mm256_fmadd_pd(_mm256_set1_pd(ifi.c), cc, _mm256_set1_pd(v_row));
+    const __m256d fu = _mm256_floor_pd(u), fv = _mm256_floor_pd(v);
+    const __m256d at = _mm256_fmadd_pd(fv, stride_d, _mm256_fmsub_pd(fu, c_d, origin));
+    _mm_store_si128(reinterpret_cast<__m128i*>(off + 4 * half), _mm256_cvttpd_epi32(at));
+    wx[half] = _mm256_cvtpd_ps(_mm256_sub_pd(u, fu));
+    wy[half] = _mm256_cvtpd_ps(_mm256_sub_pd(v, fv));
+  }
+  const __m256 wx8 = _mm256_setr_m128(wx[0], wx[1]), wy8 = _mm256_setr_m128(wy[0], wy[1]);
+  const float* base = inter.pixels.data();
+  const __m256 zero = _mm256_setzero_ps(), one = _mm256_set1_ps(1.0f);
+  for (int j = 0; j < 8; j += 2) {
+    // Weights: pixel j in the low four lanes, j + 1 in the high four.
+    const __m256i pick = _mm256_setr_epi32(j, j, j, j, j + 1, j + 1, j + 1, j + 1);
+    const __m256 tx = _mm256_permutevar8x32_ps(wx8, pick), ty = _mm256_permutevar8x32_ps(wy8, pick);
+    const __m256 sx = _mm256_sub_ps(one, tx), sy = _mm256_sub_ps(one, ty);
+    const float* q0 = base + off[j];
+    const float* q1 = base + off[j + 1];
+    __m256 colour_in, alpha_in;  // per pixel: the colour to clamp, its alpha in every lane
+    if constexpr (C == 4) {
+      const __m256 p00 = _mm256_loadu2_m128(q1, q0), p10 = _mm256_loadu2_m128(q1 + 4, q0 + 4);
+      const __m256 p01 = _mm256_loadu2_m128(q1 + stride, q0 + stride);
+      const __m256 p11 = _mm256_loadu2_m128(q1 + stride + 4, q0 + stride + 4);
+      const __m256 top = _mm256_fmadd_ps(sx, p00, _mm256_mul_ps(tx, p10));
+      const __m256 bottom = _mm256_fmadd_ps(sx, p01, _mm256_mul_ps(tx, p11));
+      colour_in = _mm256_fmadd_ps(sy, top, _mm256_mul_ps(ty, bottom));
+      alpha_in = _mm256_permute_ps(colour_in, _MM_SHUFFLE(3, 3, 3, 3));
+    } else {
+      // Per pixel (L00, A00, L10, A10): the first pair is the sample, the second its right neighbour.
+      const __m256 r0 = _mm256_loadu2_m128(q1, q0), r1 = _mm256_loadu2_m128(q1 + stride, q0 + stride);
+      const __m256 r0x = _mm256_permute_ps(r0, _MM_SHUFFLE(3, 2, 3, 2));
+      const __m256 r1x = _mm256_permute_ps(r1, _MM_SHUFFLE(3, 2, 3, 2));
+      const __m256 top = _mm256_fmadd_ps(sx, r0, _mm256_mul_ps(tx, r0x));
+      const __m256 bottom = _mm256_fmadd_ps(sx, r1, _mm256_mul_ps(tx, r1x));
+      const __m256 la = _mm256_fmadd_ps(sy, top, _mm256_mul_ps(ty, bottom));  // (L, A) in lanes 0, 1
+      colour_in = _mm256_add_ps(zero, _mm256_permute_ps(la, _MM_SHUFFLE(0, 0, 0, 0)));  // zero + L, as the scalar form
+      alpha_in = _mm256_permute_ps(la, _MM_SHUFFLE(1, 1, 1, 1));
+    }
+    // max(0, min(hi, x)) is x < 0 ? 0 : (hi < x ? hi : x), NaN kept: vminps/vmaxps return
+    // their second operand when the comparison is false.
+    const __m256 a = _mm256_max_ps(zero, _mm256_min_ps(one, alpha_in));
+    const __m256 colour = _mm256_max_ps(zero, _mm256_min_ps(_mm256_add_ps(zero, a), colour_in));
+    _mm256_storeu_ps(o + 4 * j, _mm256_blend_ps(colour, a, 0x88));
+  }
+}
+#else
+constexpr bool kVectorWarp = false;
+template <int C>
+inline void warp8_interior(const IntermediateImage&, const Affine2&, double, double, int, float*) {}
+#endif
 
 template <int C, class Rows>
 void warp_impl(const IntermediateImage& inter, const ViewFactorization& f, const WarpOwnership& own, Rows&& dest,
@@ -118,56 +271,35 @@ void warp_impl(const IntermediateImage& inter, const ViewFactorization& f, const
   const int w = inter.width, h = inter.height;
   const double u_lo = inter.u0, u_hi = inter.u0 + w, v_lo = inter.v0, v_hi = inter.v0 + h;
   const bool owns_all = own.begin == INT_MIN && own.end == INT_MAX;
-  const sample_t<C> zero = {};
+  // Offsets of the vector kernel are int32.
+  const bool vector = kVectorWarp && size_t(w) * size_t(h) * C < size_t(INT_MAX);
   row_end = std::min(row_end, height);
   for (int r = std::max(row_begin, 0); r < row_end; ++r) {
     // u(c) = a*(c+0.5) + [b*(r+0.5) + e], the bracket once per row: every
     // renderer and rank evaluates exactly this expression for pixel (c, r).
-    const double u_row = ifi.b * (r + 0.5) + ifi.e, v_row = ifi.d * (r + 0.5) + ifi.f;
+    const double u_row = coord_at(ifi.b, r, ifi.e), v_row = coord_at(ifi.d, r, ifi.f);
     int c0 = 0, c1 = width;
     column_range(ifi.a, ifi.a * 0.5 + u_row, u_lo, u_hi, width, &c0, &c1);
     column_range(ifi.c, ifi.c * 0.5 + v_row, v_lo, v_hi, width, &c0, &c1);
-    if (!owns_all) owned_columns(ifi, own, u_row, v_row, &c0, &c1);
+    if (!owns_all) {
+      const bool along_u = own.axis == 0;
+      columns_with_floor_in(along_u ? ifi.a : ifi.c, along_u ? u_row : v_row, own.begin, own.end, &c0, &c1);
+    }
     if (c0 >= c1) continue;
     float* o = dest.row(r, c0, c1);
-    for (int c = c0; c < c1; ++c, o += 4) {
-      const double u = ifi.a * (c + 0.5) + u_row, v = ifi.c * (c + 0.5) + v_row;
-      const double fu_floor = std::floor(u), fv_floor = std::floor(v);
-      // Local pixel indices and weights.
-      const int x0 = static_cast<int>(fu_floor) - inter.u0, y0 = static_cast<int>(fv_floor) - inter.v0;
-      if (x0 < -1 || x0 >= w || y0 < -1 || y0 >= h) {
-        if constexpr (Rows::kWritesEverySpanPixel) std::memset(o, 0, 4 * sizeof(float));
-        continue;
-      }
-      const float tx = static_cast<float>(u - fu_floor), ty = static_cast<float>(v - fv_floor);
-      sample_t<C> p00, p10, p01, p11;
-      if (x0 >= 0 && y0 >= 0 && x0 + 1 < w && y0 + 1 < h) {  // interior: no per-tap test
-        const float* q0 = inter.row(y0) + size_t(x0) * C;
-        const float* q1 = q0 + size_t(w) * C;
-        p00 = load_sample<C>(q0);
-        p10 = load_sample<C>(q0 + C);
-        p01 = load_sample<C>(q1);
-        p11 = load_sample<C>(q1 + C);
-      } else {
-        auto tap = [&](int x, int y) { return (x < 0 || x >= w || y < 0 || y >= h) ? zero : load_sample<C>(inter.row(y) + size_t(x) * C); };
-        p00 = tap(x0, y0);
-        p10 = tap(x0 + 1, y0);
-        p01 = tap(x0, y0 + 1);
-        p11 = tap(x0 + 1, y0 + 1);
-      }
-      const sample_t<C> acc = (1 - ty) * ((1 - tx) * p00 + tx * p10) + ty * ((1 - tx) * p01 + tx * p11);
-      const float a = std::clamp(acc[C - 1], 0.0f, 1.0f);
-      // Shaded colour can exceed alpha (specular): clamp to a valid premultiplied value,
-      // clamp(x, 0, a) = x < 0 ? 0 : (a < x ? a : x) lane by lane (std::clamp's order, so
-      // NaN stays NaN), all four channels in one vector instead of a scalar chain each.
-      const v4 zero = {}, alpha = zero + a;
-      v4 colour;
-      if constexpr (C == 2) colour = zero + acc[0];
-      else colour = acc;
-      v4 px = colour < zero ? zero : (alpha < colour ? alpha : colour);
-      px[3] = a;
-      std::memcpy(o, &px, sizeof px);
+    // The interior: columns whose four taps all lie inside the window, floor(u) in
+    // [u0, u0 + w - 1) and floor(v) in [v0, v0 + h - 1); the rest take the tap tests.
+    int i0 = c0, i1 = c1;
+    if (vector) {
+      columns_with_floor_in(ifi.a, u_row, inter.u0, double(inter.u0) + w - 1, &i0, &i1);
+      columns_with_floor_in(ifi.c, v_row, inter.v0, double(inter.v0) + h - 1, &i0, &i1);
+      const int n8 = (i1 - i0) / 8 * 8;
+      i1 = i0 + n8;
     }
+    if (i1 <= i0) i0 = i1 = c1;  // no vector span: all scalar
+    warp_pixels_scalar<C>(inter, ifi, u_row, v_row, c0, i0, Rows::kWritesEverySpanPixel, o);
+    for (int c = i0; c < i1; c += 8) warp8_interior<C>(inter, ifi, u_row, v_row, c, o + size_t(c - c0) * 4);
+    warp_pixels_scalar<C>(inter, ifi, u_row, v_row, i1, c1, Rows::kWritesEverySpanPixel, o + size_t(i1 - c0) * 4);
     dest.done();
   }
 }
