@@ -13,11 +13,13 @@ import argparse
 import json
 import statistics
 import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
-MODES = ["composite", "mip", "minip", "average"]
+sys.path.insert(0, str(REPO / "server"))
+from app.names import BLEND_MODES as MODES  # noqa: E402
 SETS = [("cthead", REPO / "data" / "cthead.json", "ct-bone"),
         ("mrbrain", REPO.parent / "shared" / "data" / "mrbrain.json", "mr-brain")]
 

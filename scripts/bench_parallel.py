@@ -54,6 +54,8 @@ from typing import Any, Callable
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
 from bench_pool import build_info, children, loadavg, mem_status, proc_stat, rank_of  # noqa: E402
+sys.path.insert(0, str(ROOT / "server"))
+from app.names import RESIDENCIES  # noqa: E402
 
 PRESETS = {"cthead": "ct-bone", "engine": "engine", "mrbrain": "mr-brain"}  # data set -> its transfer function
 POOL_STAGES = ("start_lag", "classify", "plan", "repartition", "render", "warp", "composite", "encode", "total")
@@ -820,7 +822,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--data-dirs", default=None, help='JSON list or comma list (default: ["data", "../shared/data"])')
     ap.add_argument("--server-dir", type=Path, default=ROOT / "server", help="PYTHONPATH of the server (A/B runs)")
     ap.add_argument("--log-level", default=None, help="SHEARWATER_LOG_LEVEL of the servers (default: theirs)")
-    ap.add_argument("--residency", default=None, choices=["auto", "replicated", "distributed"],
+    ap.add_argument("--residency", default=None, choices=RESIDENCIES,
                     help="SHEARWATER_RESIDENCY of the pools (default: the server's)")
     ap.add_argument("--out-dir", type=Path, default=ROOT / "results/bench")
     ap.add_argument("--report-only", action="store_true", help="rewrite parallel.md / .png from parallel.json")

@@ -43,7 +43,8 @@ import time
 import zmq
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-METHODS = ["slice", "volume", "sheared", "1d", "2d", "1d-balanced", "2d-balanced"]
+sys.path.insert(0, os.path.join(ROOT, "server"))
+from app.names import PARTITION_METHODS  # noqa: E402
 DATASETS = [("engine", "engine"), ("mrbrain", "mr-brain")]  # (data set, transfer-function preset)
 STAGES = ["repartition", "render", "warp", "composite", "encode", "total"]
 CLK_TCK = os.sysconf("SC_CLK_TCK")
@@ -354,7 +355,7 @@ def main():
     ap.add_argument("--data-dir", default="/work/shared/data")
     ap.add_argument("--ranks", default="1,2,4,8")
     ap.add_argument("--sizes", default="256,512")
-    ap.add_argument("--methods", default=",".join(METHODS))
+    ap.add_argument("--methods", default=",".join(PARTITION_METHODS))
     ap.add_argument("--methods-512", default=None, help="methods run at sizes > 256 (default: all)")
     ap.add_argument("--datasets", default=",".join(d for d, _ in DATASETS))
     ap.add_argument("--views", type=int, default=36)
@@ -687,7 +688,7 @@ def plot(res, path):
     st = res["settings"]
     panels = [(ds, s) for ds in res["volumes"] for s in st["sizes"]]
     fig, axes = plt.subplots(2, len(panels), figsize=(4.2 * len(panels), 7.5), squeeze=False, sharex=True)
-    colors = dict(zip(METHODS, plt.rcParams["axes.prop_cycle"].by_key()["color"]))
+    colors = dict(zip(PARTITION_METHODS, plt.rcParams["axes.prop_cycle"].by_key()["color"]))
     for j, (ds, size) in enumerate(panels):
         for row, key, title in ((0, "fps_orbit", "orbit fps (repartitions included)"),
                                 (1, "fps_median", "fps of the median frame")):

@@ -27,7 +27,8 @@ import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 RANKS = [2, 4, 8, 16, 32]
-METHODS = ["slice", "volume", "sheared", "1d", "2d", "1d-balanced", "2d-balanced"]
+sys.path.insert(0, os.path.join(ROOT, "server"))
+from app.names import PARTITION_METHODS as METHODS  # noqa: E402
 DEFAULT_DATASETS = ["cthead", "mrbrain", "engine", "aneurism", "bunny", "bonsai_small", "nucleon"]
 # Transfer functions for the data sets no preset fits (normalized domain): only the object is non-transparent.
 TF_OVERRIDES = {

@@ -35,6 +35,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import paper_data  # noqa: E402
 import scaling_model as model  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "server"))
+from app.names import PARTITION_METHODS  # noqa: E402
+
 REPO = Path(__file__).resolve().parent.parent
 VAR = REPO / "var" / "scaling"
 OUT = REPO / "results" / "scaling"
@@ -444,8 +447,7 @@ def plots(res: Results, net_data: dict | None, scale: float) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    colours = {"slice": "C0", "volume": "C1", "sheared": "C2", "1d": "C3", "2d": "C4", "1d-balanced": "C5",
-               "2d-balanced": "C6"}
+    colours = {method: f"C{n}" for n, method in enumerate(PARTITION_METHODS)}
     # Fig. 10: head_large, shear-warp (measured) and compositing (model) per method.
     fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
     for m, method in PAPER_METHODS.items():
@@ -564,7 +566,7 @@ def write_report(bench: dict, net_data: dict) -> None:
                               f"{med:.3f}", "-", f"{m['total']:.3f} (veth, {sample})" if m else "-",
                               f"{lo / m['total']:.2f}" if m else "-", f"{med / m['total']:.2f}" if m else "-"])
     traffic_rows = []
-    for method in ("slice", "volume", "sheared", "1d", "2d", "1d-balanced", "2d-balanced"):
+    for method in PARTITION_METHODS:
         row = [method]
         for P in (2, 8, 16, 32, 64):
             b, m = res.traffic("head_large", method, P)
@@ -662,8 +664,7 @@ at P = 4 the four ranks share two cores, which the model (four processors) does 
     summary = {"settings": st, "networks": [n.__dict__ for n in nets], "sp2_compute_scale": scale,
                "claims": claims_data, "extension": ext_data, "frames": fr,
                "veth_bytes_crossed": net_data["veth_bytes_crossed"],
-               "totals": {s: {m: {P: res.frame(s, m, P) for P in res.ranks(s, m)} for m in
-                              ("slice", "volume", "sheared", "1d", "2d", "1d-balanced", "2d-balanced")}
+               "totals": {s: {m: {P: res.frame(s, m, P) for P in res.ranks(s, m)} for m in PARTITION_METHODS}
                           for s in SAMPLES}}
     (OUT / "summary.json").write_text(json.dumps(summary, indent=1, default=str) + "\n")
     print(f"wrote {OUT / 'README.md'}")

@@ -10,19 +10,12 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, PlainValidator, StrictBool, field_validator
 
+from app.names import COMPOSITORS, METHODS, BlendMode, Compositing, EncodedFormat, ImageFormat, Method, QualityMode
 from app.request_schema import DATASET_NAME_MAX, DATASET_NAME_PATTERN, PRESET_NAME_MAX, bounds, max_size
 from app.transfer_function import InlineTransferFunction, TransferFunctionError, check_inline_tf
 
-METHODS = ("slice", "volume", "sheared", "1d", "2d", "1d-balanced", "2d-balanced", "auto")  # partition methods
-FORMATS = ("png", "jpeg", "webp", "raw", "float")  # image encodings of the pool
-COMPOSITORS = ("automatic", "merge_gatherv", "over_gather", "binary_swap", "column_over_merge", "column_warp_over")
 MAX_SIDE = int(bounds("width")["le"])               # proto: width and height limit (the schema's)
 ROTATION_TOLERANCE = 1e-3                          # |R R^T - I| and |det R - 1| allowed
-
-Method = Literal["slice", "volume", "sheared", "1d", "2d", "1d-balanced", "2d-balanced", "auto"]
-ImageFormat = Literal["png", "jpeg", "webp", "raw", "float"]
-Compositing = Literal["automatic", "merge_gatherv", "over_gather", "binary_swap", "column_over_merge", "column_warp_over"]
-BlendMode = Literal["composite", "mip", "minip", "average"]  # the C++ registry is render/blend.h; the schema's enum "blend"
 
 # Every range and pattern below is the schema's (app/request_schema.py reads proto/schema/request.json).
 Angle = Annotated[float, Field(strict=True, allow_inf_nan=False, **bounds("view.azimuth"), description="degrees")]
@@ -95,7 +88,7 @@ class QualityModel(StrictModel):
                        description="early ray termination opacity")
     min_opacity: float = Field(0.0, strict=True, allow_inf_nan=False, **bounds("quality.min_opacity"),
                                description="skip voxels at or below")
-    mode: Literal["still", "interactive"] = "still"
+    mode: QualityMode = "still"
 
 
 Fraction = Annotated[float, Field(strict=True, allow_inf_nan=False, **bounds("crop.min[]"))]
@@ -202,7 +195,7 @@ class StreamUpdate(StrictModel):
     blend: BlendMode | None = None
     quality: QualityModel | None = None
     background: list[Unit] | None = Field(None, min_length=3, max_length=3)
-    format: Literal["png", "jpeg", "webp"] | None = Field(None, description="still-frame encoding (interactive frames are JPEG)")
+    format: EncodedFormat | None = Field(None, description="still-frame encoding (interactive frames are JPEG)")
     jpeg_quality: int | None = Field(None, strict=True, **bounds("jpeg_quality"))
     crop: CropModel | None = None
     clip_planes: ClipPlanes = None

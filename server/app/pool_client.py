@@ -20,6 +20,8 @@ from typing import Any
 import zmq
 import zmq.asyncio
 
+from app.names import RequestType
+
 log = logging.getLogger("shearwater.pool")
 
 PROTOCOL_VERSION = 1  # proto/README.md
@@ -27,7 +29,7 @@ POOL_SECRET_ENV = "SHEARWATER_POOL_SECRET_KEY"      # swpool --curve: rank 0's C
 CLIENT_PUBLIC_ENV = "SHEARWATER_CLIENT_PUBLIC_KEY"  # swpool --curve: the one client key rank 0 admits
 
 
-def header(kind: str, **fields: Any) -> dict[str, Any]:
+def header(kind: RequestType, **fields: Any) -> dict[str, Any]:
     """A request header of protocol v1: {"v": 1, "type": kind, ...fields}."""
     return {"v": PROTOCOL_VERSION, "type": kind, **fields}
 

@@ -19,8 +19,6 @@ from app.pool_client import PoolReplyError, PoolTimeout, PoolUnavailable
 from app.pool_service import PoolService
 from app.presets import PRESET_NAMES, unknown_preset_message
 
-TWO_D = ("2d", "2d-balanced")  # methods that take a grid
-
 
 @dataclass
 class RenderResult:

@@ -6,10 +6,11 @@
 from __future__ import annotations
 
 import math
-from typing import Any, Literal
+from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from app.names import TF_DOMAINS, TfDomain
 from app.request_schema import TF_MAX_LIGHTS as MAX_LIGHTS  # shading.lights (proto/schema/request.json)
 from app.request_schema import TF_MAX_POINTS as MAX_POINTS  # opacity and colour points, each
 from app.request_schema import TF_NAME_MAX
@@ -47,7 +48,7 @@ class InlineTransferFunction(BaseModel):
 
     model_config = ConfigDict(extra="forbid", title="InlineTransferFunction")
     name: str = Field("custom", max_length=TF_NAME_MAX)
-    domain: Literal["normalized", "absolute"] = "normalized"
+    domain: TfDomain = "normalized"
     opacity: list[list[float] | dict[str, float]] = Field(
         default_factory=list, max_length=MAX_POINTS, description="[value, alpha] or {value, alpha}")
     color: list[list[float] | dict[str, Any]] = Field(
@@ -196,8 +197,9 @@ def check_inline_tf(tf: Any) -> dict:
     if len(tf.get("name", "")) > TF_NAME_MAX:
         raise TransferFunctionError(f"name must have at most {TF_NAME_MAX} characters (got {len(tf['name'])})")
     domain = tf.get("domain", "normalized")
-    if domain not in ("normalized", "absolute"):
-        raise TransferFunctionError(f'domain must be "normalized" or "absolute", got {domain!r}')
+    if domain not in TF_DOMAINS:
+        choices = " or ".join(f'"{d}"' for d in TF_DOMAINS)
+        raise TransferFunctionError(f"domain must be {choices}, got {domain!r}")
     for key in ("opacity", "color"):
         if key in tf:
             _points(tf[key], key, domain == "normalized")

@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 
+from app.names import BLEND_MODES
 from tests.conftest import DATA
 from tests.server.test_datasets_route import raw_upload
 
@@ -23,6 +24,7 @@ TF_MEAN = {"domain": "normalized", "opacity": [[0, 0], [0.08, 0], [0.3, 0.8], [1
            "color": [[0, 1, 0, 0], [0.2, 0, 1, 0], [1, 0, 0, 1]]}
 TF_OF = {"mip": TF_HIGH, "minip": TF_LOW, "average": TF_MEAN}
 PROJECT = {"mip": lambda v: v.max(axis=2), "minip": lambda v: v.min(axis=2), "average": lambda v: v.mean(axis=2)}
+PROJECTIONS = [m for m in BLEND_MODES if m != "composite"]  # each needs its TF_OF and PROJECT
 
 
 def classify(tf: dict, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -83,7 +85,7 @@ def blobs(nx: int, ny: int, nz: int) -> np.ndarray:
     return v.astype(np.uint8)
 
 
-@pytest.mark.parametrize("mode", ["mip", "minip", "average"])
+@pytest.mark.parametrize("mode", PROJECTIONS)
 def test_projections_of_a_phantom_equal_numpy(service, mode):
     vol = blobs(48, 48, 20)
     with service.http() as c:
@@ -99,7 +101,7 @@ def cthead() -> np.ndarray:
     return np.frombuffer(raw, "<u2").reshape(meta["dims"][::-1]).transpose(2, 1, 0)  # [x, y, z]
 
 
-@pytest.mark.parametrize("mode", ["mip", "minip", "average"])
+@pytest.mark.parametrize("mode", PROJECTIONS)
 def test_projections_of_cthead_equal_numpy(service, mode):
     with service.http() as c:
         check_projection(c, "cthead", cthead(), mode)

@@ -18,12 +18,11 @@ import zmq
 import zmq.asyncio
 from PIL import Image
 
+from app.names import METHODS
 from tests.conftest import DATA, load_vectors
 from tests.e2e.conftest import RANKS, SWRENDER
 
 pytestmark = pytest.mark.e2e
-
-METHODS = ["slice", "volume", "sheared", "1d", "2d", "1d-balanced", "2d-balanced", "auto"]
 
 
 def pixels(png: bytes) -> np.ndarray:

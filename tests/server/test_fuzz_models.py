@@ -19,6 +19,7 @@ from hypothesis import strategies as st
 from app.api.deps import get_pool
 from app.main import create_app
 from app.models import RenderRequest
+from app.names import QUALITY_MODES
 from app.presets import PRESET_NAMES
 from app.request_schema import DATASET_NAME_MAX, DATASET_NAME_PATTERN, bounds, dataset_name_error, enum
 from tests.conftest import FakePool, test_settings
@@ -62,7 +63,7 @@ valid_bodies = st.fixed_dictionaries(
         "method": st.sampled_from(enum("method")), "compositing": st.sampled_from(enum("compositing")),
         "quality": st.fixed_dictionaries({}, optional={"ert": number("quality.ert"),
                                                        "min_opacity": number("quality.min_opacity"),
-                                                       "mode": st.sampled_from(["still", "interactive"])}),
+                                                       "mode": st.sampled_from(QUALITY_MODES)}),
         "background": st.none() | st.lists(number("background[]"), min_size=3, max_size=3),
         "grid": st.none() | st.lists(number("grid[]", True), min_size=2, max_size=2),
         "format": st.sampled_from(enum("format")), "jpeg_quality": number("jpeg_quality", True)})

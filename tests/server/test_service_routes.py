@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import re
 
+from app.names import METHODS
 from tests.conftest import REPO
 
 
@@ -46,7 +47,7 @@ def test_presets_match_the_renderer(client):
     cpp = set(re.findall(r'\{"([a-z0-9-]+)", [a-z_0-9]+\}', table))
     body = client.get("/presets").json()
     assert {p["name"] for p in body["presets"]} == cpp
-    assert body["methods"] == ["slice", "volume", "sheared", "1d", "2d", "1d-balanced", "2d-balanced", "auto"]
+    assert body["methods"] == list(METHODS)
 
 
 def test_restart_pool_with_new_ranks(client, fake_pool):

@@ -9,7 +9,7 @@ from __future__ import annotations
 import os
 import tempfile
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import (
@@ -19,6 +19,8 @@ from pydantic_settings import (
     SettingsConfigDict,
     TomlConfigSettingsSource,
 )
+
+from app.names import Residency
 
 REPO_ROOT = Path(__file__).resolve().parents[3]  # server/app/core/settings.py -> repository root
 
@@ -93,7 +95,7 @@ class Settings(BaseSettings):
     # swpool --residency: "replicated" (every rank holds the whole classified volume: a moving view
     # moves no data), "distributed" (each rank its share plus its module), "auto" (replicated when
     # memory_limit_mb holds a replica and its encodings, about 24 bytes per voxel; else distributed).
-    residency: Literal["auto", "replicated", "distributed"] = "auto"
+    residency: Residency = "auto"
     # swpool --frame-batches: while several renders wait, each rank renders one alone (the same
     # pixels; more frames per second under many clients, each frame at one rank's speed).
     frame_batches: bool = True
