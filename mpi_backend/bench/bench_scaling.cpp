@@ -16,6 +16,10 @@
 //            sheared / 1d -> merge_gatherv, 2d -> column_over_merge) through a TracingComm: every
 //            message (bytes, peer) and the thread CPU time between messages, per rank, exactly;
 //            --composite-repeats runs after a warm-up, compute times are the per-event medians.
+//   model    per rank, the time model's terms (partition/time_cost.h: scanline visits, runs, samples estimated
+//            by the view's opacity pass, partition/view_work.h) and its predicted time, to fit and check it;
+//            the balanced methods cut on that estimate (PartitionOptions::work).
+// --work-only skips the traffic (the balanced extension and the time-model fit need only the work).
 // The 2-D grids of Tables 4-5 (every Pv x Ph = P for P in --grids) are run for the 2d method.
 // JSON (--json): settings, then per sample, view and run the per-rank work, traffic and trace.
 #include <algorithm>
@@ -26,6 +30,7 @@
 #include <fstream>
 #include <map>
 #include <memory>
+#include <numeric>
 #include <string>
 #include <vector>
 
@@ -38,6 +43,9 @@
 #include "mpi/parallel_scene.h"
 #include "render/renderer.h"
 #include "io/volume_io.h"
+#include "partition/cut_frame.h"
+#include "partition/time_cost.h"
+#include "partition/view_work.h"
 
 namespace fs = std::filesystem;
 using nlohmann::json;
@@ -102,6 +110,7 @@ struct Settings {
   int composite_repeats = 3;            // traced compositing runs (median per event)
   float ert = 0.95f;                    // early ray termination (Lacroute's renderer, as the paper's)
   bool replicated = false;              // modules from the whole encoding instead of their own
+  bool work_only = false;               // no traced compositing
   std::string json_path;
 };
 
@@ -111,6 +120,7 @@ struct ViewState {
   sw::ViewFactorization f;
   sw::FrameTables tables;
   sw::AnyRle whole;  // the whole volume's encoding along the view's principal axis
+  sw::ViewWork work;  // the view's runs and estimated composited samples per line (the balanced cuts' input)
 };
 
 sw::AnyRle encode_whole(const sw::test::Scene& s, int axis_k) {
@@ -178,34 +188,66 @@ std::vector<TraceEvent> median_trace(const std::vector<std::vector<TraceEvent>>&
   return out;
 }
 
-json run_one(const Settings& set, const sw::test::Scene& scene, const ViewState& vs, const std::string& method, int P,
-             std::optional<sw::Grid> grid) {
+// One method's run at one P: its partition, its modules' renderer and its measured work.
+struct MethodRun {
+  std::unique_ptr<const sw::Partition> part;  // on the heap: the renderer keeps a reference while runs move
+  std::unique_ptr<ModuleWork> work;
+  std::vector<std::vector<double>> cpu, wall;  // per rank, per round
+  std::vector<sw::ModuleRenderStats> stats;    // per rank
+  double partition_ms = 0;                     // make_partition's CPU time (the balanced cuts' cost)
+};
+
+MethodRun make_run(const Settings& set, const sw::test::Scene& scene, const ViewState& vs, const std::string& method,
+                   int P, std::optional<sw::Grid> grid) {
   sw::PartitionOptions po;
   po.ranks = P;
   po.cost = &scene.cost;
   po.grid = grid;
-  const sw::Partition part = sw::make_partition(method, vs.f, po);
-  ModuleWork work(scene, vs, part, set.ert, set.replicated);
+  po.work = &vs.work;
+  MethodRun m;
+  const double c0 = sw::bench::thread_cpu_seconds();
+  m.part = std::make_unique<const sw::Partition>(sw::make_partition(method, vs.f, po));
+  m.partition_ms = 1e3 * (sw::bench::thread_cpu_seconds() - c0);
+  m.work = std::make_unique<ModuleWork>(scene, vs, *m.part, set.ert, set.replicated);
+  m.cpu.resize(P);
+  m.wall.resize(P);
+  m.stats.resize(P);
+  return m;
+}
 
-  // Work: every module alone, rounds interleaved.
-  std::vector<std::vector<double>> cpu(P), wall(P);
-  std::vector<sw::ModuleRenderStats> stats(P);
+// Work: every module of every run alone, the rounds interleaved across the runs' modules (several
+// methods at one P are measured under the same load, module after module, round after round).
+void measure_work(const Settings& set, std::vector<MethodRun>& runs) {
   sw::IntermediateImage img;
-  for (int r = 0; r < P; ++r) work.render(r, img, &stats[r]);  // warm-up (volume blocks: encodes)
+  for (MethodRun& m : runs)
+    for (int r = 0; r < m.part->ranks(); ++r) m.work->render(r, img, &m.stats[r]);  // warm-up (volume blocks: encodes)
   for (int rep = 0; rep < set.repeats; ++rep)
-    for (int r = 0; r < P; ++r) {
-      const double w0 = wall_seconds(), c0 = sw::bench::thread_cpu_seconds();
-      work.render(r, img, &stats[r]);
-      cpu[r].push_back(sw::bench::thread_cpu_seconds() - c0);
-      wall[r].push_back(wall_seconds() - w0);
-    }
+    for (MethodRun& m : runs)
+      for (int r = 0; r < m.part->ranks(); ++r) {
+        const double w0 = wall_seconds(), c0 = sw::bench::thread_cpu_seconds();
+        m.work->render(r, img, &m.stats[r]);
+        m.cpu[r].push_back(sw::bench::thread_cpu_seconds() - c0);
+        m.wall[r].push_back(wall_seconds() - w0);
+      }
+}
+
+json run_json(const Settings& set, const sw::test::Scene& scene, const ViewState& vs, MethodRun& run) {
+  const sw::Partition& part = *run.part;
+  const int P = part.ranks();
+  ModuleWork& work = *run.work;
+  const std::vector<std::vector<double>>& cpu = run.cpu;
+  const std::vector<std::vector<double>>& wall = run.wall;
+  const std::vector<sw::ModuleRenderStats>& stats = run.stats;
+  const sw::CutFrame cut_frame = sw::make_cut_frame(vs.f, part.cut_axis);
+  const sw::ColumnCost nt = sw::column_cost_for(vs.f, part.cut_axis, &scene.cost);
+  const sw::StripTime model(cut_frame, nt, &vs.work, sw::calibrated_time_model());
 
   // Traffic: the P ranks on loopback threads, traced.
   const sw::CompositeStrategy strategy = sw::CompositeStrategy::create("automatic");
   std::vector<std::vector<TraceEvent>> traces(P);
   std::vector<uint64_t> counted(P);  // the Communicator's own payload count, to check the trace against
   const sw::Vec3 background{0, 0, 0};
-  sw::run_loopback(P, [&](sw::Communicator& comm) {
+  if (!set.work_only) sw::run_loopback(P, [&](sw::Communicator& comm) {
     const int me = comm.rank();
     sw::test::RankState st;
     work.render(me, st.partial, nullptr);
@@ -230,13 +272,22 @@ json run_one(const Settings& set, const sw::test::Scene& scene, const ViewState&
   json ranks = json::array(), traffic = json::array(), trace = json::array();
   for (int r = 0; r < P; ++r) {
     const sw::Module& m = part.modules[r];
+    // Volume blocks own samples, not lines: the model is for the strip methods.
+    const bool front = part.compositing == sw::Compositing::merge || m.front_to_back_order == 0;
+    const sw::TimeTerms terms = model.terms(m.strip, m.slices, front);
     ranks.push_back({{"cpu_ms", 1e3 * median(cpu[r])},
                      {"wall_ms", 1e3 * median(wall[r])},
                      {"voxels_composited", stats[r].voxels_composited},
                      {"voxel_count", m.voxel_count},
                      {"nontransparent", m.nontransparent_count},
                      {"region", {m.region_u.size(), m.region_v.size()}},
-                     {"empty", m.empty}});
+                     {"empty", m.empty},
+                     {"model", {{"lines", terms.lines},
+                                {"runs", terms.runs},
+                                {"samples", terms.samples},
+                                {"front", front},
+                                {"predicted_ms", 1e-6 * sw::predicted_ns(model.model(), terms)}}}});
+    if (set.work_only) continue;
     const sw::bench::TraceTraffic t = sw::bench::traffic_of(traces[r]);
     traffic.push_back({{"bytes_sent", t.bytes_sent},
                        {"bytes_received", t.bytes_received},
@@ -246,16 +297,20 @@ json run_one(const Settings& set, const sw::test::Scene& scene, const ViewState&
                        {"communicator_bytes_sent", counted[r]}});
     trace.push_back(trace_json(traces[r]));
   }
-  return {{"method", method},
+  json out = {{"method", part.method},
           {"P", P},
           {"grid", {part.grid.rows, part.grid.cols}},
           {"case", sw::partition_case_name(part.pcase)},
           {"tan_theta", part.tan_theta},
           {"cut_axis", sw::cut_axis_name(part.cut_axis)},
           {"compositing", sw::compositing_name(part.compositing)},
-          {"ranks", ranks},
-          {"traffic", traffic},
-          {"trace", trace}};
+          {"partition_ms", run.partition_ms},
+          {"ranks", ranks}};
+  if (!set.work_only) {
+    out["traffic"] = traffic;
+    out["trace"] = trace;
+  }
+  return out;
 }
 
 json run_sample(const Settings& set, const std::string& name) {
@@ -283,6 +338,9 @@ json run_sample(const Settings& set, const std::string& name) {
     vs.view.width = vs.view.height = set.size;
     vs.f = sw::factorize(sw::image_from_voxel(vs.view, vol->dims, vol->spacing), vol->dims, vol->spacing);
     sw::build_frame_tables(scene.table, vs.f.sample_length, vs.view.world_from_volume_rotation(), &vs.tables);
+    const double w0 = wall_seconds();
+    vs.work = sw::estimate_view_work(scene.classes.data(), vol->dims, scene.table.alpha, vs.f, set.ert, 0.0f);
+    const double work_ms = 1e3 * (wall_seconds() - w0);
     if (set.replicated) {
       if (!encodings.count(vs.f.axis_k)) encodings[vs.f.axis_k] = encode_whole(scene, vs.f.axis_k);
       vs.whole = encodings[vs.f.axis_k];
@@ -297,29 +355,48 @@ json run_sample(const Settings& set, const std::string& name) {
     }
 
     json runs = json::array();
-    auto run = [&](const std::string& method, int P, std::optional<sw::Grid> grid) {
+    // Runs measured together (interleaved): one, or with --work-only every method at the same P.
+    auto run = [&](const std::vector<std::string>& methods, int P, std::optional<sw::Grid> grid) {
       const double t0 = wall_seconds();
-      json r = run_one(set, scene, vs, method, P, grid);
-      double worst = 0;
-      for (const json& k : r["ranks"]) worst = std::max(worst, k["cpu_ms"].get<double>());
-      std::printf("  az %g el %g %-12s P %2d grid %2dx%-2d slowest rank %7.3f ms (%.2f s)\n", az, el, method.c_str(),
-                  P, r["grid"][0].get<int>(), r["grid"][1].get<int>(), worst, wall_seconds() - t0);
-      std::fflush(stdout);
-      runs.push_back(std::move(r));
+      std::vector<MethodRun> group;
+      for (const std::string& m : methods) group.push_back(make_run(set, scene, vs, m, P, grid));
+      measure_work(set, group);
+      for (MethodRun& g : group) {
+        json r = run_json(set, scene, vs, g);
+        double worst = 0;
+        for (const json& k : r["ranks"]) worst = std::max(worst, k["cpu_ms"].get<double>());
+        std::printf("  az %g el %g %-12s P %2d grid %2dx%-2d axis %s slowest rank %7.3f ms (%.2f s)\n", az, el,
+                    g.part->method.c_str(), P, g.part->grid.rows, g.part->grid.cols, sw::cut_axis_name(g.part->cut_axis),
+                    worst, wall_seconds() - t0);
+        std::fflush(stdout);
+        runs.push_back(std::move(r));
+      }
     };
-    for (const std::string& method : set.methods) {
-      const bool paper_only = method == "slice" || method == "volume" || method == "sheared";
-      for (int P : (paper_only && !set.sparse_ranks.empty()) ? set.sparse_ranks : set.ranks) run(method, P, {});
+    auto paper_only = [](const std::string& m) { return m == "slice" || m == "volume" || m == "sheared"; };
+    if (set.work_only) {
+      for (int P : set.ranks) {
+        std::vector<std::string> at_p;
+        for (const std::string& m : set.methods)
+          if (!paper_only(m) || set.sparse_ranks.empty() ||
+              std::count(set.sparse_ranks.begin(), set.sparse_ranks.end(), P))
+            at_p.push_back(m);
+        run(at_p, P, {});
+      }
+    } else {
+      for (const std::string& method : set.methods)
+        for (int P : (paper_only(method) && !set.sparse_ranks.empty()) ? set.sparse_ranks : set.ranks)
+          run({method}, P, {});
     }
     for (int P : set.grids)
       for (int pv = 1; pv <= P; ++pv)
-        if (P % pv == 0) run("2d", P, sw::Grid{pv, P / pv});
+        if (P % pv == 0) run({"2d"}, P, sw::Grid{pv, P / pv});
     views.push_back({{"azimuth", az},
                      {"elevation", el},
                      {"axis_k", vs.f.axis_k},
                      {"shear", {vs.f.shear_i, vs.f.shear_j}},
                      {"inter", {vs.f.inter_width, vs.f.inter_height}},
                      {"serial", {{"cpu_ms", median(serial_ms)}, {"voxels_composited", rs.voxels_composited}}},
+                     {"view_work", {{"wall_ms", work_ms}, {"samples_estimated", std::accumulate(vs.work.composited_j.begin(), vs.work.composited_j.end(), int64_t(0))}}},
                      {"runs", runs}});
   }
   return {{"name", name},
@@ -354,6 +431,7 @@ int main(int argc, char** argv) {
   app.add_option("--residency", residency, "distributed: each module its own encoding; replicated: the whole one")
       ->check(CLI::IsMember({"distributed", "replicated"}));
   app.add_option("--json", s.json_path, "output JSON");
+  app.add_flag("--work-only", s.work_only, "module work only, no traced compositing");
   CLI11_PARSE(app, argc, argv);
   s.replicated = residency == "replicated";
   try {
@@ -388,6 +466,7 @@ int main(int argc, char** argv) {
                 {"composite_repeats", s.composite_repeats},
                 {"ert", s.ert},
                 {"residency", residency},
+                {"work_only", s.work_only},
                 {"views", views_out},
                 {"time", "thread CPU time (cpu_ms, compute events); wall_ms beside it"},
                 {"strategy", "automatic"}}},

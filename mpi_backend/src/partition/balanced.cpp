@@ -1,25 +1,39 @@
-// balanced.cpp: work-balanced 1d / 2d (beyond the paper): cuts equalize non-transparent voxels.
+// balanced.cpp: work-balanced 1d / 2d (beyond the paper): cuts equalize the predicted render time.
 //
-// The paper equalizes raw voxel counts, but the renderer's run-length encoding
-// skips transparent voxels, so a strip through empty space costs little and one
-// through the object a lot. These cuts use the real per-column cost
-//     cost[u] = sum_k c(k, u - io(k))       (ownership rule, c from column_cost.h)
-// (and per-slice cost inside a strip for the 2d slabs), with the raw voxel
-// count deciding among equally good boundaries (runs of empty columns), so a
-// fully transparent volume falls back to the paper's cuts. The 2d grid is the
-// same as for `2d`.
+// The paper equalizes raw voxel counts. What a module costs is (time_cost.h,
+// calibrated on this machine) a fixed amount per (slice, scanline) it visits,
+// an amount per run, and the samples it composites after early ray
+// termination, which depend on what lies in front (view_work.h estimates them
+// per line). These cuts minimize the largest predicted module time: the strips
+// (and for 2d the slabs inside each strip, the front slab keeping early
+// termination and the others not) on the per-column terms by the ownership
+// rule. The 2d grid is the same as for `2d`. Without cost projections, or for
+// a fully transparent volume, they fall back to the non-transparent count with
+// the raw voxel count breaking ties: the paper's cuts. Unless the options fix
+// it, the cut axis is the one with the faster predicted slowest module.
+#include <algorithm>
+
 #include "partition/methods.h"
 
 namespace sw {
 
+std::optional<StripTime> balanced_time(const ViewFactorization& f, const CutFrame& fr, const ColumnCost& cost,
+                                       const PartitionOptions& o) {
+  if (!o.cost || o.cost->total == 0) return std::nullopt;
+  return StripTime(fr, cost, o.work && o.work->fits(f) ? o.work : nullptr, calibrated_time_model());
+}
+
 std::vector<int> balanced_strip_cuts(const CutFrame& fr, const ColumnCost& cost, int parts,
-                                     const std::vector<double>& shares) {
+                                     const std::vector<double>& shares, const StripTime* time, int rows) {
+  if (time) return time->strip_cuts(parts, shares, rows);
   std::vector<int64_t> raw = column_voxels(fr, Range{0, fr.nk});
   if (int(shares.size()) == parts) return share_cuts(column_costs(fr, cost, Range{0, fr.nk}), shares, &raw);
   return equal_cuts(column_costs(fr, cost, Range{0, fr.nk}), parts, &raw);
 }
 
-std::vector<int> balanced_slab_cuts(const CutFrame& fr, const ColumnCost& cost, Range strip, int parts) {
+std::vector<int> balanced_slab_cuts(const CutFrame& fr, const ColumnCost& cost, Range strip, int parts,
+                                    const StripTime* time) {
+  if (time) return time->slab_cuts(strip, parts);
   std::vector<int64_t> work(fr.nk), raw(fr.nk);  // per slice: non-transparent and raw voxels in the strip
   for (int k = 0; k < fr.nk; ++k) {
     Range own = fr.owned_lines(k, strip);
@@ -29,12 +43,38 @@ std::vector<int> balanced_slab_cuts(const CutFrame& fr, const ColumnCost& cost, 
   return equal_cuts(work, parts, &raw);
 }
 
+double predicted_slowest_ns(const Partition& p, const ViewFactorization& f, const PartitionOptions& o) {
+  const CutFrame fr = make_cut_frame(f, p.cut_axis);
+  const ColumnCost cost = column_cost_for(f, p.cut_axis, o.cost);
+  const StripTime t(fr, cost, o.work && o.work->fits(f) ? o.work : nullptr, calibrated_time_model());
+  double slowest = 0;
+  for (const Module& m : p.modules)
+    slowest = std::max(slowest, t.ns(m.strip, m.slices, p.compositing == Compositing::merge || m.front_to_back_order == 0));
+  return slowest;
+}
+
+namespace {
+
+// Unless the caller fixes it, the cut axis is the one whose cuts predict the faster slowest module: cut u,
+// every strip walks every scanline of every slice it touches; cut v, only its own scanlines.
+template <class Build>
+Partition on_faster_axis(const ViewFactorization& f, const PartitionOptions& o, Build build) {
+  if (o.cut_axis || !o.cost || o.cost->total == 0) return build(o);
+  PartitionOptions ou = o, ov = o;
+  ou.cut_axis = CutAxis::u;
+  ov.cut_axis = CutAxis::v;
+  Partition pu = build(ou), pv = build(ov);
+  return predicted_slowest_ns(pu, f, o) <= predicted_slowest_ns(pv, f, o) ? pu : pv;
+}
+
+}  // namespace
+
 Partition partition_1d_balanced(const ViewFactorization& f, const PartitionOptions& o) {
-  return build_1d(f, o, "1d-balanced", CutWeight::nontransparent);
+  return on_faster_axis(f, o, [&](const PartitionOptions& x) { return build_1d(f, x, "1d-balanced", CutWeight::nontransparent); });
 }
 
 Partition partition_2d_balanced(const ViewFactorization& f, const PartitionOptions& o) {
-  return build_2d(f, o, "2d-balanced", CutWeight::nontransparent);
+  return on_faster_axis(f, o, [&](const PartitionOptions& x) { return build_2d(f, x, "2d-balanced", CutWeight::nontransparent); });
 }
 
 }  // namespace sw

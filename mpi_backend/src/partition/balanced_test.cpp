@@ -8,53 +8,53 @@
 #include "partition/metrics.h"
 #include "partition/partition.h"
 #include "partition/testing.h"
+#include "partition/methods.h"
+#include "partition/view_work.h"
 
 namespace sw {
 namespace {
 
-// An off-centre ball in a 64^3 volume: most of the work sits in a few columns.
-CostProjections ball(std::array<int, 3> d, double cx, double cy, double cz, double r) {
-  std::vector<uint8_t> m(size_t(d[0]) * d[1] * d[2], 0);
-  for (int z = 0; z < d[2]; ++z)
-    for (int y = 0; y < d[1]; ++y)
-      for (int x = 0; x < d[0]; ++x) {
-        double dx = x - cx, dy = y - cy, dz = z - cz;
-        m[(size_t(z) * d[1] + y) * d[0] + x] = dx * dx + dy * dy + dz * dz < r * r;
-      }
-  return cost_projections(m, d);
-}
-
-double nt_imbalance(const Partition& p) {
-  int64_t mx = 0, tot = 0;
-  for (const Module& m : p.modules) {
-    mx = std::max(mx, m.nontransparent_count);
-    tot += m.nontransparent_count;
-  }
-  return tot ? double(mx) * p.ranks() / tot : 1.0;
-}
-
-TEST(Balanced, EqualizesNonTransparentVoxels) {
+TEST(Balanced, CutsOnThePredictedTimeAndTheFasterAxis) {
+  // An off-centre ball: most of the work sits in a few columns, and with early termination in its front half.
   std::array<int, 3> d{64, 64, 64};
-  CostProjections proj = ball(d, 20, 40, 30, 14);
+  std::vector<uint16_t> cls(size_t(64) * 64 * 64, 0);
+  for (int z = 0; z < 64; ++z)
+    for (int y = 0; y < 64; ++y)
+      for (int x = 0; x < 64; ++x) {
+        double dx = x - 20, dy = y - 40, dz = z - 30;
+        cls[(size_t(z) * 64 + y) * 64 + x] = dx * dx + dy * dy + dz * dz < 14 * 14;
+      }
+  const std::vector<uint8_t> mask(cls.begin(), cls.end());
+  const CostProjections proj = cost_projections(mask, d);
   View v;
   v.azimuth = 20;
   v.elevation = 15;
   ViewFactorization f = test::view_factorization(v, d, Vec3{1, 1, 1});
+  const ViewWork work = estimate_view_work(cls.data(), d, {0.0f, 0.3f}, f, 0.95f, 0.0f);
   for (int P : {2, 4, 8, 16}) {
     PartitionOptions o;
     o.ranks = P;
     o.cost = &proj;
-    Partition raw = make_partition("1d", f, o), bal = make_partition("1d-balanced", f, o);
-    EXPECT_GT(nt_imbalance(raw), 1.5) << "P " << P << ": raw-count strips split the ball unevenly";
-    EXPECT_LT(nt_imbalance(bal), nt_imbalance(raw)) << "P " << P;
-    if (P <= 4) EXPECT_LT(nt_imbalance(bal), 1.1) << "P " << P;
-    // In general only as even as whole columns allow: within one column's cost of the mean.
-    CutFrame fr = make_cut_frame(f, bal.cut_axis);
-    std::vector<int64_t> col = column_costs(fr, column_cost_for(f, bal.cut_axis, &proj), Range{0, fr.nk});
-    int64_t widest = *std::max_element(col.begin(), col.end());
-    for (const Module& m : bal.modules) EXPECT_LE(m.nontransparent_count, double(proj.total) / P + widest);
-    Partition raw2 = make_partition("2d", f, o), bal2 = make_partition("2d-balanced", f, o);
-    EXPECT_LE(nt_imbalance(bal2), nt_imbalance(raw2) + 1e-9) << "P " << P;
+    o.work = &work;
+    for (const char* method : {"1d", "2d"}) {
+      const std::string bal = std::string(method) + "-balanced";
+      const Partition b = make_partition(bal, f, o);
+      const double mine = predicted_slowest_ns(b, f, o);
+      // Against the paper's cuts on either axis, and the non-transparent-count cuts (no work tables).
+      for (CutAxis axis : {CutAxis::u, CutAxis::v}) {
+        PartitionOptions fixed = o;
+        fixed.cut_axis = axis;
+        EXPECT_LE(mine, predicted_slowest_ns(make_partition(method, f, fixed), f, o) * (1 + 1e-9)) << bal << " P " << P;
+        PartitionOptions counts = fixed;  // the strips' minimax is exact; the 2d slabs' greedy is not
+        counts.work = nullptr;
+        if (bal == "1d-balanced") {
+          EXPECT_LE(mine, predicted_slowest_ns(make_partition(bal, f, counts), f, o) * (1 + 1e-6)) << "P " << P;
+        }
+      }
+      if (P <= 4) {
+        EXPECT_LT(mine, 0.8 * predicted_slowest_ns(make_partition(method, f, o), f, o)) << bal << " P " << P;
+      }
+    }
   }
 }
 

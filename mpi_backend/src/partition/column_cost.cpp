@@ -63,6 +63,18 @@ static void build_prefix(ColumnCost* c) {
   }
 }
 
+ColumnCost make_column_cost(int nk, int n_cut, std::vector<int64_t> count) {
+  if (nk < 0 || n_cut < 0 || count.size() != size_t(nk) * n_cut)
+    throw std::invalid_argument("make_column_cost: " + std::to_string(count.size()) + " counts for " +
+                                std::to_string(nk) + " x " + std::to_string(n_cut) + " lines");
+  ColumnCost c;
+  c.nk = nk;
+  c.n_cut = n_cut;
+  c.count = std::move(count);
+  build_prefix(&c);
+  return c;
+}
+
 ColumnCost uniform_column_cost(int nk, int n_cut, int n_other) {
   ColumnCost c;
   c.nk = nk;

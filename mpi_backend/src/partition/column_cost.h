@@ -41,6 +41,9 @@ struct ColumnCost {
   int64_t sum(int k, Range lines) const;
 };
 
+// A table from its counts (nk * n_cut values, count[k * n_cut + l]).
+ColumnCost make_column_cost(int nk, int n_cut, std::vector<int64_t> count);
+
 // Every voxel counts: count = n_other on every line.
 ColumnCost uniform_column_cost(int nk, int n_cut, int n_other);
 

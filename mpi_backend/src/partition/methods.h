@@ -1,11 +1,13 @@
 // methods.h: the partition methods, one per file, all with the PartitionFn signature (chosen in select.cpp).
 #pragma once
 
+#include <optional>
 #include <vector>
 
 #include "partition/column_cost.h"
 #include "partition/cut_frame.h"
 #include "partition/partition.h"
+#include "partition/time_cost.h"
 
 namespace sw {
 
@@ -24,16 +26,25 @@ enum class CutWeight {
 };
 
 // Strip boundaries b_0 = 0 .. b_parts = extent along the cut axis.
-// shares: PartitionOptions::strip_shares (balanced weighting only).
+// shares: PartitionOptions::strip_shares; time: the balanced weighting's time model (null: raw counts);
+// rows: slabs per strip (2d).
 std::vector<int> strip_cuts(const CutFrame& fr, const ColumnCost& cost, int parts, CutWeight w,
-                            const std::vector<double>& shares = {});  // partition_1d.cpp
+                            const std::vector<double>& shares = {}, const StripTime* time = nullptr,
+                            int rows = 1);  // partition_1d.cpp
 // Slab boundaries k_0 = 0 .. k_parts = nk inside strip `strip`.
-std::vector<int> slab_cuts(const CutFrame& fr, const ColumnCost& cost, Range strip, int parts,
-                           CutWeight w);  // partition_2d.cpp
-// The balanced weights (balanced.cpp).
+std::vector<int> slab_cuts(const CutFrame& fr, const ColumnCost& cost, Range strip, int parts, CutWeight w,
+                           const StripTime* time = nullptr);  // partition_2d.cpp
+// The balanced weights (balanced.cpp): on the predicted time when `time` is given, else on the
+// non-transparent count (no cost projections, or a transparent volume: the paper's cuts).
 std::vector<int> balanced_strip_cuts(const CutFrame& fr, const ColumnCost& cost, int parts,
-                                     const std::vector<double>& shares = {});
-std::vector<int> balanced_slab_cuts(const CutFrame& fr, const ColumnCost& cost, Range strip, int parts);
+                                     const std::vector<double>& shares, const StripTime* time, int rows);
+std::vector<int> balanced_slab_cuts(const CutFrame& fr, const ColumnCost& cost, Range strip, int parts,
+                                    const StripTime* time);
+// The largest predicted module time of partition p (time_cost.h, the options' cost and work).
+double predicted_slowest_ns(const Partition& p, const ViewFactorization& f, const PartitionOptions& o);
+// The balanced methods' time model for frame fr, or nothing when there is no cost to balance.
+std::optional<StripTime> balanced_time(const ViewFactorization& f, const CutFrame& fr, const ColumnCost& cost,
+                                       const PartitionOptions& o);
 
 // The 1d and 2d builders behind both weightings.
 Partition build_1d(const ViewFactorization& f, const PartitionOptions& o, const char* name, CutWeight w);

@@ -8,7 +8,8 @@
 //   2d           Ph strips by the 1-D scheme, each cut into Pv slabs of equal voxel count (Eqs. 14-21);
 //                `over` inside a strip, then merge
 //   1d-balanced, 2d-balanced
-//                as 1d / 2d, with cuts placed by the non-transparent voxel count instead of the raw one
+//                as 1d / 2d, with cuts placed by the predicted render time (time_cost.h: per-line and per-run
+//                costs, samples after early termination) instead of the raw voxel count
 // Every method is a function with the one signature below, chosen by name in select.cpp.
 //
 // Geometry is pure: no MPI, no voxels. It builds on the ViewFactorization
@@ -35,6 +36,7 @@
 namespace sw {
 
 struct CostProjections;  // column_cost.h
+struct ViewWork;        // view_work.h
 
 // Range Definition: half-open integer interval [lo, hi)
 struct Range {
@@ -129,6 +131,8 @@ struct PartitionOptions {
   const CostProjections* cost = nullptr;   // non-transparent voxel counts; null = every voxel counts
   std::vector<double> strip_shares;        // 1d-balanced: fraction of the cost strip p should take (P values
                                            // summing to 1), e.g. from measured rank speeds; empty = equal
+  const ViewWork* work = nullptr;          // balanced methods: the view's runs and composited samples per line
+                                           // (view_work.h); null = every non-transparent voxel composited
 };
 
 // The one signature every method implements (one per file).

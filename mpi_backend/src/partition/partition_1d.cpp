@@ -16,8 +16,8 @@
 namespace sw {
 
 std::vector<int> strip_cuts(const CutFrame& fr, const ColumnCost& cost, int parts, CutWeight w,
-                            const std::vector<double>& shares) {
-  if (w == CutWeight::nontransparent) return balanced_strip_cuts(fr, cost, parts, shares);
+                            const std::vector<double>& shares, const StripTime* time, int rows) {
+  if (w == CutWeight::nontransparent) return balanced_strip_cuts(fr, cost, parts, shares, time, rows);
   // Column u holds n_other * #{k : 0 <= u - io(k) < n_cut} voxels; the n x n x n
   // closed form is n * (height of the parallelogram at u).
   return equal_cuts(column_voxels(fr, Range{0, fr.nk}), parts);
@@ -30,7 +30,9 @@ Partition build_1d(const ViewFactorization& f, const PartitionOptions& o, const 
   Partition part = partition_header(name, fr, Compositing::merge, Grid{1, P});
   // Algorithm 1D-partition step 2: M = 2/P against tan(theta).
   part.pcase = classify_case(part.tan_theta, P);
-  std::vector<int> b = strip_cuts(fr, cost, P, w, o.strip_shares);
+  const std::optional<StripTime> time =
+      w == CutWeight::nontransparent ? balanced_time(f, fr, cost, o) : std::optional<StripTime>{};
+  std::vector<int> b = strip_cuts(fr, cost, P, w, o.strip_shares, time ? &*time : nullptr);
   add_merge_strips(part, fr, cost, b);
   return part;
 }

@@ -27,8 +27,9 @@
 
 namespace sw {
 
-std::vector<int> slab_cuts(const CutFrame& fr, const ColumnCost& cost, Range strip, int parts, CutWeight w) {
-  if (w == CutWeight::nontransparent) return balanced_slab_cuts(fr, cost, strip, parts);
+std::vector<int> slab_cuts(const CutFrame& fr, const ColumnCost& cost, Range strip, int parts, CutWeight w,
+                           const StripTime* time) {
+  if (w == CutWeight::nontransparent) return balanced_slab_cuts(fr, cost, strip, parts, time);
   std::vector<int64_t> per_slice(fr.nk);  // voxels of the strip in slice k
   for (int k = 0; k < fr.nk; ++k) per_slice[k] = int64_t(fr.owned_lines(k, strip).size()) * fr.n_other;
   return equal_cuts(per_slice, parts);
@@ -52,12 +53,15 @@ Partition build_2d(const ViewFactorization& f, const PartitionOptions& o, const 
   // Algorithm 2D-partition step 3: M = 2/Ph against tan(theta).
   part.pcase = classify_case(part.tan_theta, g.cols);
   part.modules.resize(P);
-  std::vector<int> b = strip_cuts(fr, cost, g.cols, w);
+  const std::optional<StripTime> time =
+      w == CutWeight::nontransparent ? balanced_time(f, fr, cost, o) : std::optional<StripTime>{};
+  const StripTime* t = time ? &*time : nullptr;
+  std::vector<int> b = strip_cuts(fr, cost, g.cols, w, {}, t, g.rows);
   std::vector<Range> strips(g.cols);
   std::vector<bool> active(g.cols, false);  // column has a slab with work
   for (int j = 0; j < g.cols; ++j) {
     strips[j] = Range{b[j], b[j + 1]};
-    std::vector<int> s = slab_cuts(fr, cost, strips[j], g.rows, w);
+    std::vector<int> s = slab_cuts(fr, cost, strips[j], g.rows, w, t);
     for (int i = 0; i < g.rows; ++i) {
       Module m = strip_module(fr, cost, strips[j], Range{s[i], s[i + 1]});
       m.rank = i * g.cols + j;

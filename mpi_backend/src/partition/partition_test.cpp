@@ -17,6 +17,8 @@
 #include "partition/metrics.h"
 #include "partition/partition.h"
 #include "partition/testing.h"
+#include "partition/time_cost.h"
+#include "partition/view_work.h"
 
 namespace sw {
 namespace {
@@ -186,8 +188,50 @@ void check_partition(const Partition& p, const ViewFactorization& f, const Colum
     }
 }
 
-void check_balance(const Partition& p, const ViewFactorization& f, const ColumnCost& cost) {
+// The balanced cuts on the time model (a cost to balance): their slowest predicted module is no slower
+// than with the paper's cuts or the non-transparent-count cuts, strip by strip (2d: slab by slab in each strip).
+// With a ViewWork the slabs behind the front one are costed without early termination, which the greedy
+// slab cuts do not optimize exactly: then only the strips are compared.
+void check_time_balance(const Partition& p, const ViewFactorization& f, const ColumnCost& cost, const ViewWork* work) {
   const CutFrame fr = make_cut_frame(f, p.cut_axis);
+  const StripTime t(fr, cost, work && work->fits(f) ? work : nullptr, calibrated_time_model());
+  auto slowest = [&](const std::vector<int>& b, Range strip, bool slabs) {
+    double worst = 0;
+    for (size_t n = 0; n + 1 < b.size(); ++n)
+      worst = std::max(worst, slabs ? t.ns(strip, Range{b[n], b[n + 1]}, true)
+                                    : t.ns(Range{b[n], b[n + 1]}, Range{0, fr.nk}, true));
+    return worst;
+  };
+  const double tol = 1 + 1e-6;
+  if (p.method == "1d-balanced") {
+    std::vector<int> got;
+    for (const Module& m : p.modules) got.push_back(m.strip.lo);
+    got.push_back(fr.extent);
+    const double mine = slowest(got, {}, false);
+    EXPECT_LE(mine, tol * slowest(equal_cuts(column_voxels(fr, Range{0, fr.nk}), p.ranks()), {}, false));
+    EXPECT_LE(mine, tol * slowest(equal_cuts(column_costs(fr, cost, Range{0, fr.nk}), p.ranks()), {}, false));
+  } else if (!work) {
+    for (int j = 0; j < p.grid.cols; ++j) {
+      const Range strip = p.modules[j].strip;
+      std::vector<int> got;
+      for (int i = 0; i < p.grid.rows; ++i) got.push_back(p.modules[i * p.grid.cols + j].slices.lo);
+      got.push_back(fr.nk);
+      std::vector<int64_t> raw(fr.nk), nt(fr.nk);
+      for (int k = 0; k < fr.nk; ++k) {
+        raw[k] = int64_t(fr.owned_lines(k, strip).size()) * fr.n_other;
+        nt[k] = cost.sum(k, fr.owned_lines(k, strip));
+      }
+      const double mine = slowest(got, strip, true);
+      EXPECT_LE(mine, tol * slowest(equal_cuts(raw, p.grid.rows), strip, true)) << "strip " << j;
+      EXPECT_LE(mine, tol * slowest(equal_cuts(nt, p.grid.rows), strip, true)) << "strip " << j;
+    }
+  }
+}
+
+void check_balance(const Partition& p, const ViewFactorization& f, const ColumnCost& cost, bool timed = false,
+                   const ViewWork* work = nullptr) {
+  const CutFrame fr = make_cut_frame(f, p.cut_axis);
+  if (timed && p.method.find("balanced") != std::string::npos) return check_time_balance(p, f, cost, work);
   if (p.method == "1d" || p.method == "1d-balanced") {
     bool bal = p.method == "1d-balanced";
     std::vector<int64_t> col = bal ? column_costs(fr, cost, Range{0, fr.nk}) : column_voxels(fr, Range{0, fr.nk});
@@ -262,7 +306,7 @@ TEST(Partition, EveryMethodAtStyleRankCounts) {
         Partition p = make_partition(method, f, o);
         ColumnCost cost = column_cost_for(f, p.cut_axis, &proj);
         check_partition(p, f, cost, v.width, v.height);
-        check_balance(p, f, cost);
+        check_balance(p, f, cost, proj.total > 0);
       }
   }
 }
@@ -271,6 +315,7 @@ TEST(Partition, RandomViewsDimsAndRankCounts) {
   std::mt19937 rng(20240611);
   std::uniform_int_distribution<int> dim(1, 36), ranks(1, 64);
   std::uniform_real_distribution<double> sp(0.4, 2.5), U(0, 1);
+  std::mt19937 work_rng(17);
   const std::vector<std::string> methods = partition_method_names();
   for (int trial = 0; trial < 300; ++trial) {
     std::array<int, 3> dims{dim(rng), dim(rng), dim(rng)};
@@ -283,9 +328,13 @@ TEST(Partition, RandomViewsDimsAndRankCounts) {
     std::vector<uint8_t> mask = random_mask(dims, rng);
     CostProjections proj = cost_projections(mask, dims);
     bool with_cost = U(rng) < 0.7;
+    // Half of them with the view's work tables (classes = the mask, opacity 0.4: rays end after a few voxels).
+    const std::vector<uint16_t> classes(mask.begin(), mask.end());
+    const ViewWork work = estimate_view_work(classes.data(), dims, {0.0f, 0.4f}, f, 0.95f, 0.0f);
     PartitionOptions o;
     o.ranks = P;
     o.cost = with_cost ? &proj : nullptr;
+    o.work = work_rng() % 2 ? &work : nullptr;  // its own generator: the trials' draws stay as they were
     if (U(rng) < 0.3) o.cut_axis = U(rng) < 0.5 ? CutAxis::u : CutAxis::v;
     for (const std::string& method : methods) {
       SCOPED_TRACE("trial " + std::to_string(trial) + " " + method + " P=" + std::to_string(P) + " dims " +
@@ -293,7 +342,7 @@ TEST(Partition, RandomViewsDimsAndRankCounts) {
       Partition p = make_partition(method, f, o);
       ColumnCost cost = column_cost_for(f, p.cut_axis, o.cost);
       check_partition(p, f, cost, v.width, v.height);
-      check_balance(p, f, cost);
+      check_balance(p, f, cost, with_cost && proj.total > 0, o.work);
       if (HasFatalFailure()) return;
     }
   }

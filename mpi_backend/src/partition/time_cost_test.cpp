@@ -1,0 +1,117 @@
+// time_cost_test.cpp: minimax cuts against brute force; the time model's terms; cuts that pay for fixed costs.
+#include "partition/time_cost.h"
+
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <random>
+
+#include "partition/partition.h"
+#include "partition/testing.h"
+
+namespace sw {
+namespace {
+
+// Smallest possible largest part cost over every way to cut n items into `parts` (brute force).
+double best_max(int n, int parts, int from, const std::function<double(int, int)>& cost) {
+  if (parts == 1) return cost(from, n);
+  double best = 1e300;
+  for (int b = from; b <= n; ++b) best = std::min(best, std::max(cost(from, b), best_max(n, parts - 1, b, cost)));
+  return best;
+}
+
+TEST(TimeCost, MinimaxCutsAreOptimalForMonotoneCosts) {
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<double> U(0, 10);
+  for (int trial = 0; trial < 40; ++trial) {
+    const int n = 1 + trial % 11, parts = 1 + trial % 4;
+    std::vector<double> w(n), pre(n + 1, 0);
+    for (int i = 0; i < n; ++i) pre[i + 1] = pre[i] + (w[i] = trial % 3 == 0 && i % 2 ? 0 : U(rng));
+    const double fixed = U(rng);  // a non-empty part's fixed cost: not additive
+    auto cost = [&](int a, int b) { return a == b ? 0.0 : fixed + pre[b] - pre[a]; };
+    const std::vector<int> b = minimax_cuts(n, std::vector<double>(parts, 1.0), cost);
+    ASSERT_EQ(int(b.size()), parts + 1);
+    EXPECT_EQ(b.front(), 0);
+    EXPECT_EQ(b.back(), n);
+    double worst = 0;
+    for (int p = 0; p < parts; ++p) {
+      ASSERT_LE(b[p], b[p + 1]);
+      worst = std::max(worst, cost(b[p], b[p + 1]));
+    }
+    EXPECT_NEAR(worst, best_max(n, parts, 0, cost), 1e-6 * (1 + worst)) << "trial " << trial;
+  }
+}
+
+TEST(TimeCost, SharesScaleEachPartsCapacity) {
+  // 100 unit items, shares 1 : 3: the parts take 25 and 75.
+  auto cost = [](int a, int b) { return double(b - a); };
+  EXPECT_EQ(minimax_cuts(100, {1.0, 3.0}, cost), (std::vector<int>{0, 25, 100}));
+  EXPECT_EQ(minimax_cuts(100, {0.5, 0.5}, cost), (std::vector<int>{0, 50, 100}));
+  EXPECT_THROW(minimax_cuts(10, {1.0, 0.0}, cost), std::invalid_argument);
+  EXPECT_THROW(minimax_cuts(10, {}, cost), std::invalid_argument);
+}
+
+TEST(TimeCost, TermsOfAStripCountScanlinesRunsAndSamples) {
+  // 6 x 4 x 5 volume (i, j, k), no shear: strip u = [2, 4) owns lines i = 2, 3 of every slice.
+  ViewFactorization f = test::sheared_factorization(6, 4, 5, 0.0, 0.0);
+  const CutFrame fr = make_cut_frame(f, CutAxis::u);
+  std::vector<int64_t> nt(size_t(5) * 6), runs(nt.size()), comp(nt.size());
+  for (int k = 0; k < 5; ++k)
+    for (int i = 0; i < 6; ++i) {
+      nt[size_t(k) * 6 + i] = i + k;
+      runs[size_t(k) * 6 + i] = 1;
+      comp[size_t(k) * 6 + i] = k == 0 ? i : 0;  // only the front slice composites
+    }
+  const ColumnCost c = make_column_cost(5, 6, nt);
+  ViewWork w;
+  w.axis_k = f.axis_k;
+  w.ni = 6;
+  w.nj = 4;
+  w.nk = 5;
+  w.composited_i = comp;
+  w.runs_i = runs;
+  w.composited_j.assign(size_t(5) * 4, 0);
+  w.runs_j.assign(size_t(5) * 4, 0);
+  TimeModel m;
+  m.per_module = 1000;
+  m.per_line = 10;
+  m.per_run = 100;
+  m.per_sample = 1;
+  const StripTime t(fr, c, &w, m);
+  const TimeTerms front = t.terms(Range{2, 4}, Range{0, 5}, true), back = t.terms(Range{2, 4}, Range{0, 5}, false);
+  EXPECT_EQ(front.lines, 5 * 4);  // every slice, all 4 scanlines, whatever the strip's width
+  EXPECT_EQ(front.runs, 5 * 2);
+  EXPECT_EQ(front.samples, 2 + 3);                       // slice 0, lines 2 and 3
+  EXPECT_EQ(back.samples, 5 * (2 + 3) + 2 * (0 + 1 + 2 + 3 + 4));  // every non-transparent voxel
+  EXPECT_DOUBLE_EQ(t.ns(Range{2, 4}, Range{0, 5}, true), 1000 + 10 * 20 + 100 * 10 + 5);
+  EXPECT_EQ(predicted_ns(m, t.terms(Range{2, 2}, Range{0, 5}, true)), 0) << "an empty strip costs nothing";
+  // Cut v: the scanlines are the lines, owned plus a halo line per side.
+  const CutFrame fv = make_cut_frame(f, CutAxis::v);
+  const StripTime tv(fv, uniform_column_cost(5, 4, 6), nullptr, m);
+  EXPECT_EQ(tv.terms(Range{1, 2}, Range{0, 5}, true).lines, 5 * 3);
+  EXPECT_EQ(tv.terms(Range{1, 2}, Range{0, 5}, true).runs, 0) << "no ViewWork: runs unknown";
+}
+
+TEST(TimeCost, FixedCostPerScanlineWidensTheStripsThatPayIt) {
+  // A sheared volume cut along u: every touched slice costs all its scanlines, so the edge strips (which touch
+  // few slices of the parallelogram) get more columns than with equal voxel counts, and the slowest is faster.
+  ViewFactorization f = test::sheared_factorization(40, 50, 60, 0.9, 0.0);
+  const CutFrame fr = make_cut_frame(f, CutAxis::u);
+  const ColumnCost c = uniform_column_cost(60, 40, 50);
+  TimeModel m;
+  m.per_line = 20;
+  m.per_sample = 1;
+  const StripTime t(fr, c, nullptr, m);
+  const int P = 8;
+  const std::vector<int> mine = t.strip_cuts(P, {}), paper = equal_cuts(column_voxels(fr, Range{0, fr.nk}), P);
+  auto slowest = [&](const std::vector<int>& b) {
+    double s = 0;
+    for (int p = 0; p < P; ++p) s = std::max(s, t.ns(Range{b[p], b[p + 1]}, Range{0, fr.nk}, true));
+    return s;
+  };
+  EXPECT_LT(slowest(mine), 0.95 * slowest(paper));
+  EXPECT_GT(mine[1] - mine[0], paper[1] - paper[0]) << "the first strip touches fewest slices";
+}
+
+}  // namespace
+}  // namespace sw
