@@ -100,7 +100,7 @@ std::string preset_for(const std::string& sample) {
 struct Settings {
   std::string data_dir;                 // sidecars of the samples
   std::vector<std::string> samples;     // sample names (sidecar base names)
-  std::vector<std::string> methods{"slice", "volume", "sheared", "1d", "2d", "1d-balanced", "2d-balanced"};
+  std::vector<std::string> methods = sw::partition_method_names();  // methods run (default: every one)
   std::vector<int> ranks;               // P values
   std::vector<int> sparse_ranks;        // P values for slice / volume / sheared (empty: every P)
   std::vector<int> grids{16, 32};       // P whose every 2-D grid is run

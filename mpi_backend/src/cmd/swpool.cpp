@@ -42,12 +42,12 @@ int main(int argc, char** argv) {
   app.add_option("--memory-limit-mb", memory_limit_mb, "resident data per rank before least-recently-used eviction")
       ->check(CLI::Range(1.0, 1e7))
       ->capture_default_str();
-  std::string residency = "auto";
+  std::string residency = sw::residency_name(sw::Residency::automatic);
   app.add_option("--residency", residency,
                  "where voxels live: replicated (every rank holds the whole classified volume; no repartition "
                  "traffic), distributed (each rank its slab plus its module), auto (replicated when the memory "
                  "limit holds it)")
-      ->check(CLI::IsMember({"auto", "replicated", "distributed"}))
+      ->check(CLI::IsMember(sw::residency_names()))
       ->capture_default_str();
   app.add_option("--idle-sleep-us", opt.idle.poll_us, "sleep between MPI tests while idle (latency vs idle CPU)")
       ->check(CLI::Range(10, 100000))

@@ -247,8 +247,8 @@ int main(int argc, char** argv) {
   app.add_flag("--json", json, "print timings and counters as one JSON object");
   std::string method, grid;
   app.add_option("--method", method,
-                 "render through the MPI rank engine (run under mpirun -np P): slice, volume, sheared, 1d, 2d, "
-                 "1d-balanced, 2d-balanced, auto");
+                 "render through the MPI rank engine (run under mpirun -np P): " +
+                     sw::joined_names(sw::partition_method_choices()));
   app.add_option("--grid", grid, "Pv x Ph processor grid for 2d methods, e.g. 2x4 (product = ranks)");
   std::string crop;
   std::vector<std::string> clips;

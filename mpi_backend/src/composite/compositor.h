@@ -81,8 +81,7 @@ using CompositeFn = void (*)(CompositeContext& ctx);
 
 // CompositeStrategy Definition: a strategy chosen by name (select.cpp).
 struct CompositeStrategy {
-  std::string name;          // "merge_gatherv", "over_gather", "binary_swap", "column_over_merge", "column_warp_over",
-                             // "automatic"
+  std::string name;          // one of composite_strategy_names()
   CompositeFn run = nullptr; // the strategy
 
   // Throws std::invalid_argument listing the valid names for an unknown name.
@@ -94,6 +93,7 @@ struct CompositeStrategy {
   void operator()(CompositeContext& ctx) const;
 };
 
+// The strategy registry (select.cpp): every strategy's name, automatic first (the schema's enum "compositing").
 std::vector<std::string> composite_strategy_names();
 // False for strategies that trade exactness for speed (column_warp_over): the
 // exactness tests skip them, their error is measured instead.

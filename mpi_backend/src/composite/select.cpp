@@ -12,17 +12,18 @@ struct StrategyEntry {
   CompositeFn run;   // the strategy
 };
 
+// The strategy registry, in the wire schema's order: automatic (the default) first.
 const StrategyEntry kStrategies[] = {
+    {"automatic", composite_automatic},
     {"merge_gatherv", composite_merge_gatherv},
     {"over_gather", composite_over_gather},
     {"binary_swap", composite_binary_swap},
     {"column_over_merge", composite_column_over_merge},
     {"column_warp_over", composite_column_warp_over},
-    {"automatic", composite_automatic},
 };
 
 std::string strategy_list() {
-  std::string s;  // "merge_gatherv, over_gather, ..."
+  std::string s;  // "automatic, merge_gatherv, ..."
   for (const StrategyEntry& e : kStrategies) s += (s.empty() ? "" : ", ") + std::string(e.name);
   return s;
 }

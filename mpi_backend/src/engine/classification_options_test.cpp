@@ -141,7 +141,7 @@ TEST(ClassificationOptions, EveryOptionEveryMethodAndResidencyEqualsSerialAtAnyP
       for (size_t n = 3; n < want.back().size(); n += 4) alpha += want.back()[n];
       EXPECT_GT(alpha, 1.0) << "every case renders something: " << req.dump();
     }
-  for (const std::string method : {"1d", "sheared", "1d-balanced", "2d", "2d-balanced", "volume", "slice"})
+  for (const std::string& method : partition_method_names())
     for (int P : {1, 2, 3, 4, 7, 8})
       for (const Residency residency : {Residency::distributed, Residency::replicated}) {
         std::vector<json> with_method = reqs;

@@ -71,19 +71,17 @@ int store_margin(std::array<int, 3> dims, int ranks) {
   return std::max(12, n / (4 * ranks));
 }
 
-const char* residency_name(Residency r) {
-  switch (r) {
-    case Residency::automatic: return "auto";
-    case Residency::replicated: return "replicated";
-    case Residency::distributed: return "distributed";
-  }
-  return "auto";
+const std::vector<std::string>& residency_names() {
+  static const std::vector<std::string> names = {"auto", "replicated", "distributed"};  // enum order
+  return names;
 }
 
+const char* residency_name(Residency r) { return residency_names().at(static_cast<size_t>(r)).c_str(); }
+
 Residency residency_from_name(const std::string& s) {
-  for (Residency r : {Residency::automatic, Residency::replicated, Residency::distributed})
-    if (s == residency_name(r)) return r;
-  throw std::invalid_argument("residency '" + s + "' is not one of auto, replicated, distributed");
+  const std::string& name = checked_name(s, residency_names(), "residency");
+  return static_cast<Residency>(std::find(residency_names().begin(), residency_names().end(), name) -
+                                residency_names().begin());
 }
 
 std::string auto_method(int ranks, int n_cut) {
@@ -320,7 +318,7 @@ Reply Engine::handle(const Request& r) {
 
 bool Engine::renders_alone(const Request& r) const {
   if (r.type != RequestType::render || comm_.size() < 2) return false;
-  if (r.method != "auto" || r.grid || r.compositing != "automatic") return false;  // asked for a parallel layout
+  if (r.method != kAutoMethod || r.grid || r.compositing != "automatic") return false;  // asked for a parallel layout
   auto it = datasets_.find(r.dataset);
   if (it == datasets_.end() || !it->second->replicated()) return false;
   const Dataset& d = *it->second;
@@ -451,7 +449,7 @@ Partition Engine::plan_partition(Dataset& d, const Request& r, const ViewFactori
   popt.ranks = comm_.size();
   popt.grid = r.grid;
   popt.strip_shares = d.strip_shares;
-  *method = r.method == "auto" ? auto_method(comm_.size(), f.nj) : r.method;
+  *method = r.method == kAutoMethod ? auto_method(comm_.size(), f.nj) : r.method;
   // One rank has one module whatever the cuts: the cost projection would buy nothing.
   if (method->find("balanced") != std::string::npos && comm_.size() > 1) {
     if (!d.cost_valid) {

@@ -28,7 +28,9 @@ enum class Residency {
   replicated,   // every rank holds the whole classified volume in three axis orders: no repartition traffic
   distributed,  // every rank holds its home slab plus its current module (widened by a margin)
 };
-const char* residency_name(Residency r);             // "auto" | "replicated" | "distributed"
+// The residency registry, in enum order (swpool --residency; the server's Settings.residency is app/names.py's).
+const std::vector<std::string>& residency_names();  // "auto", "replicated", "distributed"
+const char* residency_name(Residency r);
 Residency residency_from_name(const std::string& s); // throws std::invalid_argument listing the names
 
 // Benchmark and tests only (bench_leave_out, engine/leave_out_test.cpp): turn an engine skip off.

@@ -86,7 +86,7 @@ TEST(Engine, ParallelEqualsSerialOverAnOrbitForEveryMethod) {
   serial.set_transfer_function(tf);
   // Views on all three principal axes, 45-degree ties, an axis change mid-orbit,
   // and (per P) the 1-D case boundary tan(theta) = 2/P (shear along u = tan(azimuth)).
-  for (const std::string method : {"1d", "sheared", "2d", "1d-balanced", "2d-balanced", "volume", "slice"}) {
+  for (const std::string& method : partition_method_names()) {
     for (int P : {1, 2, 3, 4, 7, 8}) {
      for (const RunOptions& mode : kResidencies) {
       std::vector<std::array<double, 2>> views = {{0, 0},   {20, 10}, {44, 10},   {45, 0},   {60, 15},
@@ -413,8 +413,8 @@ TEST(Engine, BlendModesEqualSerialForEveryMethodAndResidency) {
   const TransferFunction tf = test::ramp_tf(true, true);  // shaded: the projections ignore it
   serial.set_transfer_function(tf);
   const std::vector<std::array<double, 2>> views = {{20, 10}, {135, 45}};
-  const std::vector<std::string> modes = {"mip", "composite", "minip", "average"};
-  for (const std::string method : {"1d", "sheared", "2d", "1d-balanced", "2d-balanced", "volume", "slice"}) {
+  const std::vector<std::string> modes = {"mip", "composite", "minip", "average"};  // back and forth: re-encodes
+  for (const std::string& method : partition_method_names()) {
     for (int P : {1, 2, 3, 4, 7, 8}) {
       for (const RunOptions& residency : kResidencies) {
         std::vector<json> reqs;

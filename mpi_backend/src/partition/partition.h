@@ -140,7 +140,7 @@ using PartitionFn = Partition (*)(const ViewFactorization& f, const PartitionOpt
 
 // PartitionMethod Definition: a method chosen by name (select.cpp).
 struct PartitionMethod {
-  std::string name;        // "slice", "volume", "sheared", "1d", "2d", "1d-balanced", "2d-balanced"
+  std::string name;        // one of partition_method_names()
   PartitionFn build = nullptr;  // the method
 
   // Throws std::invalid_argument listing the valid names for an unknown name.
@@ -148,7 +148,12 @@ struct PartitionMethod {
   Partition operator()(const ViewFactorization& f, const PartitionOptions& options) const;
 };
 
+// The method registry (select.cpp): every method's name in the one C++ list of them.
 std::vector<std::string> partition_method_names();
+// The name a request gives to let the engine pick the method for its rank count (engine.cpp auto_method).
+extern const char* const kAutoMethod;  // "auto"
+// What a request's "method" may be: partition_method_names() then kAutoMethod (the schema's enum "method").
+std::vector<std::string> partition_method_choices();
 // PartitionMethod::create(name)(f, options). Throws std::invalid_argument for bad
 // names, P < 1, or a grid whose product is not P.
 Partition make_partition(const std::string& method, const ViewFactorization& f, const PartitionOptions& options);

@@ -36,6 +36,14 @@ std::vector<std::string> partition_method_names() {
   return names;
 }
 
+const char* const kAutoMethod = "auto";
+
+std::vector<std::string> partition_method_choices() {
+  std::vector<std::string> names = partition_method_names();
+  names.push_back(kAutoMethod);
+  return names;
+}
+
 PartitionMethod PartitionMethod::create(const std::string& name) {
   for (const MethodEntry& e : kMethods)
     if (name == e.name) return PartitionMethod{e.name, e.build};

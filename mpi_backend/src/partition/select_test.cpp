@@ -9,13 +9,12 @@
 namespace sw {
 namespace {
 
+// The registry's names and order: protocol/names_test.cpp (against the schema's enum).
 TEST(PartitionSelect, EveryNameBuildsItsMethod) {
-  const std::vector<std::string> want = {"slice", "volume", "sheared", "1d", "2d", "1d-balanced", "2d-balanced"};
-  EXPECT_EQ(partition_method_names(), want);
   ViewFactorization f = test::sheared_factorization(16, 12, 10, 0.4, 0.2);
   PartitionOptions o;
   o.ranks = 4;
-  for (const std::string& name : want) {
+  for (const std::string& name : partition_method_names()) {
     PartitionMethod m = PartitionMethod::create(name);
     EXPECT_EQ(m.name, name);
     Partition p = m(f, o);

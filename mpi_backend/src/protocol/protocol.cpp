@@ -66,6 +66,18 @@ std::string string_field(const json& obj, const char* key, const std::string& fi
   return obj[key].get<std::string>();
 }
 
+// A string field that must be one of a registry's `names` (what: "method", "format", ...); absent or null: `fallback`.
+std::string name_field(const json& obj, const char* key, const std::string& field, const std::vector<std::string>& names,
+                       const char* what, const std::string& fallback) {
+  if (!obj.contains(key) || obj[key].is_null()) return fallback;
+  if (!obj[key].is_string()) invalid(field, "must be a string: one of " + joined_names(names));
+  try {
+    return checked_name(obj[key].get<std::string>(), names, what);
+  } catch (const std::invalid_argument& e) {
+    invalid(field, e.what());
+  }
+}
+
 const json& object_field(const json& obj, const char* key, const std::string& field) {
   static const json empty = json::object();
   if (!obj.contains(key) || obj[key].is_null()) return empty;
@@ -211,17 +223,7 @@ void parse_render(const json& j, Request& r, int ranks) {
   }
 
   // Method and grid.
-  if (j.contains("method") && !j["method"].is_null()) {
-    if (!j["method"].is_string()) invalid("method", "must be a string");
-    r.method = j["method"].get<std::string>();
-  }
-  std::vector<std::string> methods = partition_method_names();
-  methods.push_back("auto");
-  if (std::find(methods.begin(), methods.end(), r.method) == methods.end()) {
-    std::string list;
-    for (const auto& m : methods) list += (list.empty() ? "" : ", ") + m;
-    invalid("method", "unknown method '" + r.method + "' (one of: " + list + ")");
-  }
+  r.method = name_field(j, "method", "method", partition_method_choices(), "method", r.method);
   if (j.contains("grid") && !j["grid"].is_null()) {
     const json& g = j["grid"];
     const SchemaRange side = schema_range("grid[]");
@@ -236,35 +238,17 @@ void parse_render(const json& j, Request& r, int ranks) {
     r.grid = Grid{static_cast<int>(pv), static_cast<int>(ph)};
   }
 
-  if (j.contains("compositing") && !j["compositing"].is_null()) {
-    if (!j["compositing"].is_string()) invalid("compositing", "must be a string");
-    r.compositing = j["compositing"].get<std::string>();
-    std::vector<std::string> names = composite_strategy_names();
-    if (std::find(names.begin(), names.end(), r.compositing) == names.end()) {
-      std::string list;
-      for (const auto& n : names) list += (list.empty() ? "" : ", ") + n;
-      invalid("compositing", "unknown strategy '" + r.compositing + "' (one of: " + list + ")");
-    }
-  }
-  if (j.contains("blend") && !j["blend"].is_null()) {
-    if (!j["blend"].is_string()) invalid("blend", "must be a string");
-    try {
-      r.blend = blend_mode_from_name(j["blend"].get<std::string>());
-    } catch (const std::invalid_argument& e) {
-      invalid("blend", e.what());
-    }
-  }
+  r.compositing = name_field(j, "compositing", "compositing", composite_strategy_names(), "strategy", r.compositing);
+  r.blend = blend_mode_from_name(
+      name_field(j, "blend", "blend", blend_mode_names(), "blend mode", blend_mode_name(r.blend)));
 
   // Quality.
   const json& q = object_field(j, "quality", "quality");
   only_keys(q, {"ert", "min_opacity", "mode"}, "quality");
   r.ert = static_cast<float>(number(q, "ert", "quality.ert", 1.0));
   r.min_opacity = static_cast<float>(number(q, "min_opacity", "quality.min_opacity", 0.0));
-  if (q.contains("mode") && !q["mode"].is_null()) {
-    std::string mode = q["mode"].is_string() ? q["mode"].get<std::string>() : "";
-    if (mode != "still" && mode != "interactive") invalid("quality.mode", "must be 'still' or 'interactive'");
-    r.interactive = mode == "interactive";
-  }
+  r.interactive = quality_mode_from_name(name_field(q, "mode", "quality.mode", quality_mode_names(), "quality mode",
+                                                    quality_mode_name(QualityMode::still))) == QualityMode::interactive;
 
   if (j.contains("background") && !j["background"].is_null()) {
     const json& b = j["background"];
@@ -279,17 +263,8 @@ void parse_render(const json& j, Request& r, int ranks) {
     r.background = Vec3{c[0], c[1], c[2]};
   }
 
-  std::string fmt = "png";
-  if (j.contains("format") && !j["format"].is_null()) {
-    if (!j["format"].is_string()) invalid("format", "must be one of png, jpeg, webp, raw, float");
-    fmt = j["format"].get<std::string>();
-  }
-  if (fmt == "png") r.format = ImageFormat::png;
-  else if (fmt == "jpeg") r.format = ImageFormat::jpeg;
-  else if (fmt == "webp") r.format = ImageFormat::webp;
-  else if (fmt == "raw") r.format = ImageFormat::raw_rgba8;
-  else if (fmt == "float") r.format = ImageFormat::raw_float;
-  else invalid("format", "unknown format '" + fmt + "' (one of png, jpeg, webp, raw, float)");
+  r.format = image_format_from_name(name_field(j, "format", "format", image_format_names(), "format",
+                                               format_wire_name(r.format)));
   r.jpeg_quality = integer(j, "jpeg_quality", "jpeg_quality", 90);
   parse_crop_clip(j, &r.crop, &r.clip_planes);
 }
@@ -314,30 +289,6 @@ json parse_header_json(const std::string& header) {
 
 }  // namespace
 
-const char* request_type_name(RequestType t) {
-  switch (t) {
-    case RequestType::render: return "render";
-    case RequestType::ping: return "ping";
-    case RequestType::status: return "status";
-    case RequestType::load: return "load";
-    case RequestType::unload: return "unload";
-    case RequestType::shutdown: return "shutdown";
-  }
-  return "render";
-}
-
-const char* format_wire_name(ImageFormat f) {
-  switch (f) {
-    case ImageFormat::png: return "png";
-    case ImageFormat::jpeg: return "jpeg";
-    case ImageFormat::webp: return "webp";
-    case ImageFormat::raw_rgba8: return "raw";
-    case ImageFormat::raw_float: return "float";
-    case ImageFormat::tiff_float: return "tiff";
-  }
-  return "png";
-}
-
 Request parse_request(const json& j, int ranks) {
   if (!j.is_object()) invalid("", "the request header must be a JSON object");
   Request r;
@@ -348,15 +299,9 @@ Request parse_request(const json& j, int ranks) {
   }
   if (!j.contains("v") || !j["v"].is_number_integer() || j["v"].get<long long>() != 1)
     invalid("v", "protocol version must be 1");
-  if (!j.contains("type") || !j["type"].is_string()) invalid("type", "is required: one of render, ping, status, load, unload, shutdown");
-  std::string type = j["type"].get<std::string>();
-  if (type == "render") r.type = RequestType::render;
-  else if (type == "ping") r.type = RequestType::ping;
-  else if (type == "status") r.type = RequestType::status;
-  else if (type == "load") r.type = RequestType::load;
-  else if (type == "unload") r.type = RequestType::unload;
-  else if (type == "shutdown") r.type = RequestType::shutdown;
-  else invalid("type", "unknown type '" + type + "' (one of render, ping, status, load, unload, shutdown)");
+  if (!j.contains("type") || !j["type"].is_string())
+    invalid("type", "is required: one of " + joined_names(request_type_names()));
+  r.type = request_type_from_name(name_field(j, "type", "type", request_type_names(), "type", ""));
   if (r.type == RequestType::render || r.type == RequestType::load || r.type == RequestType::unload)
     parse_render(j, r, ranks);
   return r;

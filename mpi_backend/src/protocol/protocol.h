@@ -10,6 +10,7 @@
 #include <nlohmann/json.hpp>
 
 #include "partition/partition.h"
+#include "protocol/names.h"
 #include "render/crop_clip.h"
 #include "render/blend.h"
 #include "io/image_io.h"
@@ -27,8 +28,6 @@ struct ProtocolError : std::runtime_error {
       : std::runtime_error(message), code(std::move(c)), field(std::move(f)) {}
 };
 
-enum class RequestType { render, ping, status, load, unload, shutdown };  // unload: drop a (deleted) data set
-
 // Request Definition: a validated request header.
 struct Request {
   nlohmann::json id;                       // client's id, echoed (null if absent)
@@ -38,7 +37,7 @@ struct Request {
   TransferFunction tf;                     // classification
   std::string tf_label;                    // preset name or "inline"
   std::optional<bool> shading;             // override of the TF's shading switch
-  std::string method = "auto";             // partition method or "auto"
+  std::string method = kAutoMethod;        // partition method or "auto" (partition_method_choices())
   std::optional<Grid> grid;                // Pv x Ph for 2d methods
   std::string compositing = "automatic";   // compositing strategy (composite/compositor.h)
   BlendMode blend = BlendMode::composite;  // how samples along a ray combine (render/blend.h)
@@ -72,8 +71,5 @@ nlohmann::json request_id_of(const std::string& header);
 
 nlohmann::json error_reply(const nlohmann::json& id, const ProtocolError& e);
 nlohmann::json ok_reply(const nlohmann::json& id, RequestType type);
-const char* request_type_name(RequestType t);
-// Wire name of an image format: png | jpeg | raw | float.
-const char* format_wire_name(ImageFormat f);
 
 }  // namespace sw

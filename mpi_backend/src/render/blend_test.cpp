@@ -4,31 +4,19 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
-#include <fstream>
-
-#include <nlohmann/json.hpp>
 
 #include "phantoms.h"
 #include "render/slice_compositing.h"
 #include "render/renderer.h"
 #include "render/rle.h"
 #include "render/warp.h"
-#include "test_paths.h"
 
 namespace sw {
 namespace {
 
 const BlendMode kProjections[] = {BlendMode::mip, BlendMode::minip, BlendMode::average};
 
-// The C++ registry and the wire schema's enum name the same modes in the same order
-// (tests/server/test_blend_names.py checks the Python list against the same enum).
-TEST(Blend, NamesAreTheSchemasEnum) {
-  std::ifstream in(test::source_dir() + "/proto/schema/request.json");
-  ASSERT_TRUE(in) << "proto/schema/request.json";
-  const nlohmann::json schema = nlohmann::json::parse(in);
-  EXPECT_EQ(schema.at("properties").at("blend").at("enum").get<std::vector<std::string>>(), blend_mode_names());
-}
-
+// The registry against the schema's enum: protocol/names_test.cpp.
 TEST(Blend, NamesRoundTripAndUnknownNamesListTheModes) {
   ASSERT_EQ(blend_mode_names().size(), 4u);
   for (size_t n = 0; n < blend_mode_names().size(); ++n) {

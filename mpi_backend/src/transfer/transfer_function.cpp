@@ -56,6 +56,11 @@ static std::string number_text(double x) {
 
 [[noreturn]] static void fail(const std::string& message) { throw TransferFunctionError("transfer function: " + message); }
 
+const std::vector<std::string>& tf_domain_names() {
+  static const std::vector<std::string> names = {"normalized", "absolute"};  // enum order
+  return names;
+}
+
 // A shading coefficient: finite and >= 0.
 static void check_non_negative(double x, const std::string& field) {
   if (!std::isfinite(x) || x < 0) fail(field + " must be a finite number >= 0 (got " + number_text(x) + ")");
@@ -235,9 +240,10 @@ TransferFunction transfer_function_from_json(const nlohmann::json& j) {
   }
   if (j.contains("domain")) {
     const nlohmann::json& d = j["domain"];
-    if (d == "normalized") tf.domain = TfDomain::normalized;
-    else if (d == "absolute") tf.domain = TfDomain::absolute;
-    else fail("domain must be \"normalized\" or \"absolute\" (got " + d.dump() + ")");
+    const auto& names = tf_domain_names();
+    const auto it = d.is_string() ? std::find(names.begin(), names.end(), d.get<std::string>()) : names.end();
+    if (it == names.end()) fail("domain must be \"" + names[0] + "\" or \"" + names[1] + "\" (got " + d.dump() + ")");
+    tf.domain = static_cast<TfDomain>(it - names.begin());
   }
   if (j.contains("opacity")) {
     const nlohmann::json& list = point_list(j["opacity"], "opacity");
@@ -277,7 +283,7 @@ nlohmann::json transfer_function_to_json(const TransferFunction& tf) {
     lights.push_back({{"direction", {l.direction.x, l.direction.y, l.direction.z}}, {"intensity", l.intensity}});
   const Shading& s = tf.shading;
   nlohmann::json out = {{"name", tf.name},
-          {"domain", tf.domain == TfDomain::normalized ? "normalized" : "absolute"},
+          {"domain", tf_domain_name(tf.domain)},
           {"opacity", opacity},
           {"color", color},
           {"shading",

@@ -51,6 +51,9 @@ struct Shading {
 };
 
 enum class TfDomain { normalized, absolute };
+// The domain registry: the wire names in enum order (the schema's enum "transfer_function.domain").
+const std::vector<std::string>& tf_domain_names();
+inline const char* tf_domain_name(TfDomain d) { return tf_domain_names().at(static_cast<size_t>(d)).c_str(); }
 
 // TransferFunction Definition
 struct TransferFunction {
