@@ -2,6 +2,7 @@
 # proto/schema/request.json (swcore_tests checks the C++ registries against the same enums:
 # mpi_backend/src/protocol/names_test.cpp), every enum of the schema has its tuple, and each pydantic model that
 # takes a name accepts exactly its tuple's names and hands them to the pool unchanged.
+import re
 from typing import Any, Callable
 
 import pytest
@@ -11,6 +12,7 @@ from app import names
 from app.core.settings import Settings
 from app.models import QualityModel, RenderRequest, StreamUpdate
 from app.request_schema import SCHEMA, node
+from tests.conftest import REPO
 
 # The schema's field (its dotted path, as app.request_schema.node takes it) -> the Python tuple of its names.
 TUPLES = {
@@ -86,3 +88,11 @@ def test_names_reach_the_pool_unchanged_and_its_defaults_stay_out(field, tuple_,
         assert wire.get(field, default) == name
     if default is not None:  # the pool's default is left out (pools older than the field)
         assert field not in RenderRequest.model_validate({"dataset": "cthead"}).to_wire("t")
+
+
+def test_residencies_are_the_pools():
+    # Not a request field, so not in the schema: the C++ registry (swpool --residency) is read from its source.
+    source = (REPO / "mpi_backend" / "src" / "engine" / "engine.cpp").read_text()
+    body = re.search(r"residency_names\(\) \{\s*static const std::vector<std::string> names = \{([^}]*)\}", source)
+    assert body, "engine.cpp: residency_names() not found"
+    assert tuple(re.findall(r'"([a-z]+)"', body.group(1))) == names.RESIDENCIES
