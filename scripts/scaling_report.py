@@ -14,8 +14,9 @@ One command regenerates everything under results/scaling/ (docs/scaling.md expla
      compositing trace per sample, view, method and P (-> var/scaling/bench_scaling.json);
   5. the model (scaling_model.py: trace replayed with T_s, T_p) and the tables and plots.
 
-Usage: .venv/bin/python scripts/scaling_report.py [--build build] [--skip-bench] [--skip-network]
-  --skip-bench / --skip-network reuse var/scaling/*.json from an earlier run.
+Usage: .venv/bin/python scripts/scaling_report.py [--build build] [--skip-bench] [--skip-network] [--skip-balanced]
+  --skip-bench / --skip-network / --skip-balanced reuse var/scaling/*.json from an earlier run (the balanced
+  extension is its own bench run, var/scaling/bench_balanced.json: the four methods interleaved, work only).
 """
 from __future__ import annotations
 
@@ -49,8 +50,15 @@ NS_SUBNET = "10.253.0.0/24"
 VETH = ("swpaperva", "swpapervb")
 PAPER_METHODS = {"m1": "slice", "m2": "volume", "m3": "sheared", "m4": "1d"}
 SAMPLES = paper_data.SAMPLES
-BENCH_ARGS = ["--views", "30:15,125:-20,60:40", "--ranks", "1-20,24,28,32,40,48,56,64",
+BALANCED = ("1d-balanced", "2d-balanced")
+MAIN_METHODS = tuple(m for m in PARTITION_METHODS if m not in BALANCED)
+BENCH_ARGS = ["--methods", ",".join(MAIN_METHODS), "--views", "30:15,125:-20,60:40", "--ranks", "1-20,24,28,32,40,48,56,64",
               "--sparse-ranks", "1,2,4,8,12,16,24,32,48,64", "--repeats", "5", "--composite-repeats", "2"]
+# The extension: the balanced methods against the paper's 1D and 2D, every P >= 8, work only, the four methods
+# measured interleaved at each P (var/scaling/bench_balanced.json).
+# 1d@v / 2d@v: the paper's cuts on cut axis v (the balanced methods' usual choice), to tell the axis from the cuts.
+BALANCED_ARGS = ["--work-only", "--methods", "1d,2d,1d@v,2d@v,1d-balanced,2d-balanced", "--views", "30:15,125:-20,60:40",
+                 "--ranks", "8-20,24,28,32,40,48,56,64", "--grids", "", "--repeats", "5"]
 TWO_HOST_SAMPLE = "brain_large"
 
 
@@ -398,6 +406,38 @@ def claims(res: Results, nets: list[model.Network], scale: float) -> tuple[str, 
     return "\n".join(lines), data
 
 
+def time_model_fit(bench: dict) -> tuple[str, dict]:
+    """Least-squares fit (relative error) of each module's CPU time on the time model's terms
+    (partition/time_cost.h: T = per_module + per_line L + per_run R + per_sample S), and the compiled constants'
+    own predictions (the bench's predicted_ms) against the measurement."""
+    import numpy as np
+    rows = []
+    for s in bench["samples"]:
+        for v in s["views"]:
+            for r in v["runs"]:
+                for k in r["ranks"]:
+                    if not k["empty"]:
+                        m = k["model"]
+                        rows.append((s["name"], k["cpu_ms"] * 1e6, m["lines"], m["runs"], m["samples"],
+                                     m["predicted_ms"] * 1e6))
+    out, data = [], {}
+    for label, sel in [("all samples", lambda r: True)] + [(x, (lambda x: lambda r: r[0] == x)(x)) for x in SAMPLES]:
+        rs = [r for r in rows if sel(r)]
+        y = np.array([r[1] for r in rs])
+        X = np.array([[1, r[2], r[3], r[4]] for r in rs])
+        c = np.linalg.lstsq(X / y[:, None], np.ones(len(y)), rcond=None)[0]
+        rel = np.abs(X @ c - y) / y
+        comp = np.abs(np.array([r[5] for r in rs]) - y) / y
+        r2 = 1 - ((y - X @ c) ** 2).sum() / ((y - y.mean()) ** 2).sum()
+        out.append([label, len(rs)] + [f"{x:.2f}" for x in c] + [f"{r2:.2f}", f"{100 * np.median(rel):.0f}%",
+                    f"{100 * np.percentile(rel, 90):.0f}%", f"{100 * np.median(comp):.0f}%"])
+        data[label] = {"coef_ns": list(c), "r2": r2, "median_rel_err": float(np.median(rel)),
+                       "compiled_median_rel_err": float(np.median(comp)), "modules": len(rs)}
+    head = ["fit over", "modules", "per_module ns", "per_line ns", "per_run ns", "per_sample ns", "R^2",
+            "median abs error", "90th pct", "compiled constants: median abs error"]
+    return md_table(head, out), data
+
+
 def imbalance(run: dict) -> tuple[float, float]:
     """max/mean over the ranks of the non-transparent voxels (what the balanced cuts equalize) and of the time."""
     nt = [k["nontransparent"] for k in run["ranks"]]
@@ -405,12 +445,12 @@ def imbalance(run: dict) -> tuple[float, float]:
     return max(nt) / max(statistics.mean(nt), 1e-12), max(ms) / statistics.mean(ms)
 
 
-def extension(res: Results) -> tuple[str, dict]:
+def extension(res: Results, pairs=(("1d-balanced", "1d"), ("2d-balanced", "2d"))) -> tuple[str, dict]:
     """Slowest rank of the work-balanced methods against the paper's, every P, per sample (measured)."""
     rows, data = [], {}
     for s in SAMPLES:
         nt = res.samples[s]["nontransparent_fraction"]
-        for bal, base in (("1d-balanced", "1d"), ("2d-balanced", "2d")):
+        for bal, base in pairs:
             gains = []
             for P in res.ranks(s, bal):
                 if P < 8:
@@ -425,24 +465,27 @@ def extension(res: Results) -> tuple[str, dict]:
                 pairs = [imbalance(res.run(s, vi, m, P)) for P in res.ranks(s, bal) if P >= 8
                          for vi in range(res.views(s))]
                 imb[m] = (statistics.median(p[0] for p in pairs), statistics.median(p[1] for p in pairs))
+            axes = sorted({res.run(s, vi, bal, P)["cut_axis"] for P in res.ranks(s, bal) if P >= 8
+                           for vi in range(res.views(s))})
             rows.append([s, f"{100 * nt:.1f}%", f"{bal} vs {base}", f"{100 * statistics.median(g):.1f}%",
                          f"{100 * worst[0]:.1f}% (P = {worst[1]}, view {worst[2]})", f"{100 * max(g):.1f}%",
                          f"{holds}/{len(g)}", "yes" if worst[0] >= 0.2 else "no",
-                         " / ".join(f"{imb[m][0]:.2f}, {imb[m][1]:.2f}" for m in (base, bal))])
+                         " / ".join(f"{imb[m][0]:.2f}, {imb[m][1]:.2f}" for m in (base, bal)), ", ".join(axes)])
             data.setdefault(s, {})[bal] = {"median": statistics.median(g), "worst": worst, "best": max(g),
                                            "holds": holds, "of": len(g)}
     head = ["sample", "non-transparent", "methods", "median reduction", "worst", "best", ">= 20%", "goal holds",
-            "max/mean non-transparent, time: paper / balanced"]
+            "max/mean non-transparent, time: paper / balanced", "balanced cut axes"]
     held = [f"{s} {b}" for s in data for b in data[s] if data[s][b]["worst"][0] >= 0.2]
     med = [f"{s} {b}" for s in data for b in data[s] if data[s][b]["median"] >= 0.2]
-    verdict = (f"\nVerdict: the goal (>= 20% at every P >= 8) holds for {len(held)} of {2 * len(data)} sample/method "
+    against = "" if pairs[0][1] == "1d" else f" against {pairs[0][1]} / {pairs[1][1]}"
+    verdict = (f"\nVerdict{against}: the goal (>= 20% at every P >= 8) holds for {len(held)} of {2 * len(data)} sample/method "
                f"pairs ({', '.join(held) or 'none'}); the median reduction reaches 20% for {len(med)} "
                f"({', '.join(med) or 'none'}).")
     return md_table(head, rows) + verdict, data
 
 
 # ------------------------------------------------------------------ plots
-def plots(res: Results, net_data: dict | None, scale: float) -> None:
+def plots(res: Results, net_data: dict | None, scale: float, bres: Results) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -470,7 +513,7 @@ def plots(res: Results, net_data: dict | None, scale: float) -> None:
     # Fig. 11: total per sample.
     fig, axes = plt.subplots(2, 3, figsize=(13, 7.5))
     for a, s in zip(axes.flat, SAMPLES):
-        for m, method in list(PAPER_METHODS.items()) + [("", "2d"), ("", "1d-balanced")]:
+        for m, method in list(PAPER_METHODS.items()) + [("", "2d")]:
             ps = res.ranks(s, method)
             a.plot(ps, [res.frame(s, method, P)["total"] for P in ps], "o-" if m else "--", ms=2.5,
                    color=colours[method], label=f"{m} {method}".strip())
@@ -509,13 +552,15 @@ def plots(res: Results, net_data: dict | None, scale: float) -> None:
     fig.tight_layout()
     fig.savefig(OUT / "model_vs_measured.png", dpi=110)
     plt.close(fig)
-    # Extension: slowest rank, balanced against the paper's.
+    # Extension: slowest rank, balanced against the paper's (their own interleaved run).
+    res = bres
     fig, axes = plt.subplots(2, 3, figsize=(13, 7.5))
     for a, s in zip(axes.flat, SAMPLES):
-        for method in ("1d", "1d-balanced", "2d", "2d-balanced"):
+        for method, c in (("1d", "C3"), ("1d@v", "C1"), ("1d-balanced", "C5"), ("2d", "C4"), ("2d@v", "C8"),
+                          ("2d-balanced", "C6")):
             ps = res.ranks(s, method)
             a.plot(ps, [statistics.mean(res.slowest(s, method, P, vi) for vi in range(res.views(s))) for P in ps],
-                   "o-" if "balanced" in method else "s--", ms=2.5, color=colours[method], label=method)
+                   "o-" if "balanced" in method else "s--", ms=2.5, color=c, label=method)
         a.set_title(f"{s}, {100 * res.samples[s]['nontransparent_fraction']:.1f}% non-transparent", fontsize=10)
         a.set_xscale("log", base=2)
         a.set_yscale("log")
@@ -530,14 +575,27 @@ def plots(res: Results, net_data: dict | None, scale: float) -> None:
 
 
 # ------------------------------------------------------------------ report
-def write_report(bench: dict, net_data: dict) -> None:
+def without_methods(bench: dict, methods: tuple) -> dict:
+    """The bench with the runs of `methods` left out (a main bench run before the balanced cuts changed)."""
+    out = dict(bench)
+    out["samples"] = [{**s, "views": [{**v, "runs": [r for r in v["runs"] if r["method"] not in methods]}
+                                      for v in s["views"]]} for s in bench["samples"]]
+    return out
+
+
+def write_report(bench: dict, net_data: dict, balanced: dict) -> None:
     nets = networks(net_data)
-    res = Results(bench, nets)
+    res = Results(without_methods(bench, BALANCED), nets)
+    bres = Results(balanced, nets)
     scale = sp2_scale(res)
     OUT.mkdir(parents=True, exist_ok=True)
     claims_md, claims_data = claims(res, nets, scale)
-    ext_md, ext_data = extension(res)
-    plots(res, net_data, scale)
+    ext_md, ext_data = extension(bres)
+    axis_md, axis_data = extension(bres, (("1d-balanced", "1d@v"), ("2d-balanced", "2d@v")))
+    fit_md, fit_data = time_model_fit(balanced)
+    partition_ms = sorted(r.get("partition_ms", 0.0) for s in balanced["samples"] for v in s["views"] for r in v["runs"]
+                          if r["method"] in BALANCED)
+    plots(res, net_data, scale, bres)
     st = bench["settings"]
     sample_rows = []
     for s in SAMPLES:
@@ -566,7 +624,7 @@ def write_report(bench: dict, net_data: dict) -> None:
                               f"{med:.3f}", "-", f"{m['total']:.3f} (veth, {sample})" if m else "-",
                               f"{lo / m['total']:.2f}" if m else "-", f"{med / m['total']:.2f}" if m else "-"])
     traffic_rows = []
-    for method in PARTITION_METHODS:
+    for method in MAIN_METHODS:
         row = [method]
         for P in (2, 8, 16, 32, 64):
             b, m = res.traffic("head_large", method, P)
@@ -635,10 +693,31 @@ exact):
 
 ## Extension: work-balanced cuts against the paper's 1D and 2D (measured)
 
+The balanced cuts minimize the slowest module's **predicted** time (partition/time_cost.h): per module
+T = per_module + per_line L + per_run R + per_sample S, with L its (slice, scanline) visits (cut u: every scanline of
+every slice it touches, whatever its width; cut v: its own lines plus a halo line each side), R the runs in its lines,
+S the samples composited after early ray termination, estimated per (slice, line) by a front-to-back pass over the
+classified volume that follows the renderer's alpha channel (partition/view_work.h; a slab behind another counts every
+non-transparent voxel: its rays start fresh), and the cut axis (u or v) whose cuts predict the faster slowest module.
+Its own run: `bench_scaling {" ".join(a if a else '""' for a in BALANCED_ARGS)}`, the four methods' modules measured
+interleaved at each P (thread CPU time, median of {balanced["settings"]["repeats"]} rounds); the paper's 1D and 2D
+here come from that run, not the main one above. Cutting costs {partition_ms[len(partition_ms) // 2]:.2f} ms of CPU
+per balanced partition (median; largest {partition_ms[-1]:.2f} ms).
+
 Reduction of the slowest rank's module render, 1 - T_balanced / T_paper, over every P >= 8 run and every view.
 Goal: at least 20% at P >= 8 on sparse data.
 
 {ext_md}
+
+The same against the paper's cuts on cut axis v (`1d@v`, `2d@v` in the same run), which the balanced methods chose
+in every run above: what the balanced cuts add beyond the axis.
+
+{axis_md}
+
+The time model's fit on the same run (every non-empty module of the four methods; least squares on the relative
+error), and how far the compiled constants (`calibrated_time_model()`, fitted on earlier runs) predict it:
+
+{fit_md}
 
 ![balanced](balanced_slowest.png)
 `balanced_slowest.png`: MEASURED.
@@ -664,7 +743,8 @@ at P = 4 the four ranks share two cores, which the model (four processors) does 
     summary = {"settings": st, "networks": [n.__dict__ for n in nets], "sp2_compute_scale": scale,
                "claims": claims_data, "extension": ext_data, "frames": fr,
                "veth_bytes_crossed": net_data["veth_bytes_crossed"],
-               "totals": {s: {m: {P: res.frame(s, m, P) for P in res.ranks(s, m)} for m in PARTITION_METHODS}
+               "time_model_fit": fit_data, "extension_against_axis_v": axis_data,
+               "totals": {s: {m: {P: res.frame(s, m, P) for P in res.ranks(s, m)} for m in MAIN_METHODS}
                           for s in SAMPLES}}
     (OUT / "summary.json").write_text(json.dumps(summary, indent=1, default=str) + "\n")
     print(f"wrote {OUT / 'README.md'}")
@@ -685,6 +765,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--build", type=Path, default=REPO / "build", help="build folder (its bin/ holds the binaries)")
     ap.add_argument("--skip-bench", action="store_true", help="reuse var/scaling/bench_scaling.json")
     ap.add_argument("--skip-network", action="store_true", help="reuse var/scaling/network.json")
+    ap.add_argument("--skip-balanced", action="store_true", help="reuse var/scaling/bench_balanced.json")
     ap.add_argument("--core", default="1", help="core bench_scaling is pinned to (taskset -c)")
     a = ap.parse_args(argv)
     binary = a.build / "bin"
@@ -700,7 +781,12 @@ def main(argv: list[str] | None = None) -> int:
         with open(VAR / "bench_scaling.log", "w") as log:
             subprocess.run(["taskset", "-c", a.core, str(binary / "bench_scaling"), *BENCH_ARGS, "--json",
                             str(bench_json)], check=True, stdout=log, stderr=subprocess.STDOUT)
-    write_report(json.loads(bench_json.read_text()), net_data)
+    balanced_json = VAR / "bench_balanced.json"
+    if not a.skip_balanced:
+        with open(VAR / "bench_balanced.log", "w") as log:
+            subprocess.run(["taskset", "-c", a.core, str(binary / "bench_scaling"), *BALANCED_ARGS, "--json",
+                            str(balanced_json)], check=True, stdout=log, stderr=subprocess.STDOUT)
+    write_report(json.loads(bench_json.read_text()), net_data, json.loads(balanced_json.read_text()))
     print(f"scaling_report: {time.time() - t0:.0f} s")
     return 0
 

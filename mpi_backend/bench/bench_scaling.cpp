@@ -190,6 +190,7 @@ std::vector<TraceEvent> median_trace(const std::vector<std::vector<TraceEvent>>&
 
 // One method's run at one P: its partition, its modules' renderer and its measured work.
 struct MethodRun {
+  std::string label;                          // the method, with "@u" / "@v" when its cut axis was fixed
   std::unique_ptr<const sw::Partition> part;  // on the heap: the renderer keeps a reference while runs move
   std::unique_ptr<ModuleWork> work;
   std::vector<std::vector<double>> cpu, wall;  // per rank, per round
@@ -205,8 +206,15 @@ MethodRun make_run(const Settings& set, const sw::test::Scene& scene, const View
   po.grid = grid;
   po.work = &vs.work;
   MethodRun m;
+  m.label = method;
+  std::string name = method;
+  const size_t at = method.find('@');  // "1d@v": the method with its cut axis fixed
+  if (at != std::string::npos) {
+    name = method.substr(0, at);
+    po.cut_axis = method.substr(at + 1) == "u" ? sw::CutAxis::u : sw::CutAxis::v;
+  }
   const double c0 = sw::bench::thread_cpu_seconds();
-  m.part = std::make_unique<const sw::Partition>(sw::make_partition(method, vs.f, po));
+  m.part = std::make_unique<const sw::Partition>(sw::make_partition(name, vs.f, po));
   m.partition_ms = 1e3 * (sw::bench::thread_cpu_seconds() - c0);
   m.work = std::make_unique<ModuleWork>(scene, vs, *m.part, set.ert, set.replicated);
   m.cpu.resize(P);
@@ -297,7 +305,7 @@ json run_json(const Settings& set, const sw::test::Scene& scene, const ViewState
                        {"communicator_bytes_sent", counted[r]}});
     trace.push_back(trace_json(traces[r]));
   }
-  json out = {{"method", part.method},
+  json out = {{"method", run.label},
           {"P", P},
           {"grid", {part.grid.rows, part.grid.cols}},
           {"case", sw::partition_case_name(part.pcase)},
@@ -366,7 +374,7 @@ json run_sample(const Settings& set, const std::string& name) {
         double worst = 0;
         for (const json& k : r["ranks"]) worst = std::max(worst, k["cpu_ms"].get<double>());
         std::printf("  az %g el %g %-12s P %2d grid %2dx%-2d axis %s slowest rank %7.3f ms (%.2f s)\n", az, el,
-                    g.part->method.c_str(), P, g.part->grid.rows, g.part->grid.cols, sw::cut_axis_name(g.part->cut_axis),
+                    g.label.c_str(), P, g.part->grid.rows, g.part->grid.cols, sw::cut_axis_name(g.part->cut_axis),
                     worst, wall_seconds() - t0);
         std::fflush(stdout);
         runs.push_back(std::move(r));
@@ -418,7 +426,7 @@ int main(int argc, char** argv) {
   CLI::App app{"Per-rank work and exact compositing traffic per partition method, P and view"};
   app.add_option("--data-dir", s.data_dir, "folder of the samples' JSON sidecars");
   app.add_option("--samples", samples, "comma-separated sample names (default: the paper's six)");
-  app.add_option("--methods", methods, "comma-separated partition methods (default: all seven)");
+  app.add_option("--methods", methods, "comma-separated partition methods (default: all seven); name@u or name@v fixes the cut axis");
   app.add_option("--ranks", ranks, "P values, e.g. 1-64 or 1,2,4,8");
   app.add_option("--sparse-ranks", sparse, "P values for slice, volume and sheared (default: --ranks)");
   app.add_option("--grids", grids, "P whose every 2-D grid Pv x Ph is run for 2d (empty: none)");
@@ -437,7 +445,12 @@ int main(int argc, char** argv) {
   try {
     if (!samples.empty()) s.samples = split_list(samples);
     if (!methods.empty()) s.methods = split_list(methods);
-    for (const std::string& m : s.methods) sw::PartitionMethod::create(m);  // names checked before any work
+    for (const std::string& m : s.methods) {  // names checked before any work
+      const size_t at = m.find('@');
+      if (at != std::string::npos && m.substr(at + 1) != "u" && m.substr(at + 1) != "v")
+        throw std::invalid_argument("--methods: \"" + m + "\": the cut axis after @ is u or v");
+      sw::PartitionMethod::create(m.substr(0, at));
+    }
     s.ranks = parse_ranks(ranks);
     if (!sparse.empty()) s.sparse_ranks = parse_ranks(sparse);
     s.grids.clear();
