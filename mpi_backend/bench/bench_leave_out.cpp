@@ -17,8 +17,10 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <cstring>
+#include <ctime>
 #include <fstream>
 #include <functional>
 #include <memory>
@@ -72,6 +74,13 @@ int max_diff_8bit(const sw::Image& a, const sw::Image& b) {
   for (size_t n = 0; n < x.size(); ++n) m = std::max(m, std::abs(int(x[n]) - int(y[n])));
   return m;
 }
+// Largest difference of a premultiplied float channel.
+double max_diff_float(const sw::Image& a, const sw::Image& b) {
+  double m = a.rgba.size() == b.rgba.size() ? 0 : 1;
+  for (size_t n = 0; n < std::min(a.rgba.size(), b.rgba.size()); ++n)
+    m = std::max(m, double(std::fabs(a.rgba[n] - b.rgba[n])));
+  return m;
+}
 bool bitwise_equal(const sw::Image& a, const sw::Image& b) {
   return a.rgba.size() == b.rgba.size() && std::memcmp(a.rgba.data(), b.rgba.data(), a.rgba.size() * 4) == 0;
 }
@@ -110,7 +119,7 @@ std::vector<SerialSkip> serial_skips(const sw::TransferFunction& preset) {
     s.push_back(k);
   }
   {
-    SerialSkip k{"opaque pixels (ERT 1, exact)", "", same, {}, {}};
+    SerialSkip k{"opaque pixels (ERT 1)", "", same, {}, {}};
     k.without.leave_out.opaque_pixels = false;
     s.push_back(k);
   }
@@ -142,22 +151,33 @@ std::vector<SerialSkip> serial_skips(const sw::TransferFunction& preset) {
   return s;
 }
 
+// This thread's CPU time (ms): on a loaded machine the wall time also counts the time the
+// scheduler gave to other processes; the CPU time is the frame's own work.
+double thread_cpu_ms() {
+  timespec t{};
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &t);
+  return t.tv_sec * 1e3 + t.tv_nsec / 1e6;
+}
+
 struct Frame {
-  double total_ms = 0;
+  double cpu_ms = 0;   // the render's thread CPU time
+  double wall_ms = 0;  // and its wall time
   sw::RenderStats st;
   sw::Image image;
 };
 Frame timed_render(sw::Renderer& r, const sw::View& v, const sw::RenderOptions& o) {
   Frame f;
   auto t0 = Clock::now();
+  const double c0 = thread_cpu_ms();
   f.image = r.render(v, o, &f.st);
-  f.total_ms = ms_since(t0);
+  f.cpu_ms = thread_cpu_ms() - c0;
+  f.wall_ms = ms_since(t0);
   return f;
 }
 
 json serial_part(const std::string& data, const std::vector<Subject>& subjects, int size, int rounds) {
   json rows = json::array();
-  std::printf("%-8s %-7s %-4s %-36s %9s %9s %7s %6s  %s\n", "data", "view", "axis", "skip", "with ms", "w/o ms",
+  std::printf("%-8s %-7s %-4s %-36s %9s %9s %7s %6s  %s\n", "data", "view", "axis", "skip", "CPU with", "without",
               "ratio", "diff", "work with / without");
   for (const Subject& sub : subjects) {
     auto vol = std::make_shared<const sw::Volume>(sw::load_volume(data + "/" + sub.dataset + ".json"));
@@ -171,28 +191,32 @@ json serial_part(const std::string& data, const std::vector<Subject>& subjects, 
       for (const NamedView& nv : kViews) {
         timed_render(a, make_view(nv, size, -1), k.with);  // warm: this axis's encoding
         timed_render(b, make_view(nv, size, -1), k.without);
-        std::vector<double> ta, tb, ca, cb, ea, eb;
+        std::vector<double> ta, tb, wa, wb, ca, cb, ea, eb;
         Frame fa, fb;
         bool equal = true;
         int diff = 0;
+        double diff_float = 0;
         for (int r = 0; r < n_rounds; ++r) {
           const sw::View v = make_view(nv, size, k.orbit ? 0.5 * r : 0);
           if (r % 2 == 0) fa = timed_render(a, v, k.with), fb = timed_render(b, v, k.without);
           else fb = timed_render(b, v, k.without), fa = timed_render(a, v, k.with);
-          ta.push_back(fa.total_ms), tb.push_back(fb.total_ms);
+          ta.push_back(fa.cpu_ms), tb.push_back(fb.cpu_ms);
+          wa.push_back(fa.wall_ms), wb.push_back(fb.wall_ms);
           ca.push_back(fa.st.classify_ms), cb.push_back(fb.st.classify_ms);
           ea.push_back(fa.st.encode_ms), eb.push_back(fb.st.encode_ms);
           equal = equal && bitwise_equal(fa.image, fb.image);
           diff = std::max(diff, max_diff_8bit(fa.image, fb.image));
+          diff_float = std::max(diff_float, max_diff_float(fa.image, fb.image));
         }
         const double ma = median(ta), mb = median(tb);
         json row = {{"part", "serial"}, {"dataset", sub.dataset}, {"tf", sub.preset}, {"tf_note", k.tf_note},
                     {"view", nv.name}, {"azimuth", nv.azimuth}, {"elevation", nv.elevation},
                     {"principal_axis", std::string(1, "xyz"[fa.st.principal_axis])}, {"skip", k.skip},
-                    {"metric", "frame ms"}, {"with", ma}, {"without", mb}, {"saved", mb - ma},
+                    {"metric", "frame CPU ms"}, {"with", ma}, {"without", mb}, {"saved", mb - ma},
                     {"ratio", ma > 0 ? mb / ma : 0}, {"rounds", n_rounds}, {"exact", k.exact},
                     {"bitwise_equal", equal}, {"max_diff_8bit", diff},
-                    {"with_all_ms", ta}, {"without_all_ms", tb},
+                    {"max_diff_float", diff_float}, {"with_all_ms", ta}, {"without_all_ms", tb},
+                    {"wall_ms", {median(wa), median(wb)}},
                     {"classify_ms", {median(ca), median(cb)}}, {"encode_ms", {median(ea), median(eb)}},
                     {"rle_voxels", {fa.st.rle_voxels, fb.st.rle_voxels}}, {"rle_bytes", {fa.st.rle_bytes, fb.st.rle_bytes}},
                     {"voxels_composited", {fa.st.voxels_composited, fb.st.voxels_composited}},
@@ -315,7 +339,7 @@ json engine_part(const std::string& data, const std::vector<Subject>& subjects, 
       for (const NamedView& nv : kViews) {
         handle(0, render_request(sub, nv, -0.25, size, "1d", "automatic"));  // warm: load, classify, place
         handle(1, render_request(sub, nv, -0.25, size, "1d", "automatic"));
-        std::vector<double> ms_a, ms_b, mb_a, mb_b, tot_a, tot_b;
+        std::vector<double> ms_a, ms_b, mb_a, mb_b;
         int rep_a = 0, rep_b = 0, diff = 0;
         bool equal = true;
         json h;
@@ -327,7 +351,6 @@ json engine_part(const std::string& data, const std::vector<Subject>& subjects, 
           if (fa.header.is_null()) continue;  // ranks other than 0
           h = fa.header;
           ms_a.push_back(fa.header["timings_ms"]["repartition"]), ms_b.push_back(fb.header["timings_ms"]["repartition"]);
-          tot_a.push_back(fa.header["timings_ms"]["total"]), tot_b.push_back(fb.header["timings_ms"]["total"]);
           mb_a.push_back(fa.header.value("bytes_moved", 0.0) / 1e6), mb_b.push_back(fb.header.value("bytes_moved", 0.0) / 1e6);
           rep_a += fa.header.value("repartitioned", false) ? 1 : 0;
           rep_b += fb.header.value("repartitioned", false) ? 1 : 0;
@@ -338,9 +361,10 @@ json engine_part(const std::string& data, const std::vector<Subject>& subjects, 
         const std::string skip = "repartition (case unchanged)";
         char note[128];
         std::snprintf(note, sizeof note, "repartitioned %d / %d of %d frames", rep_a, rep_b, rounds);
+        // Stage times and bytes only: on loopback ranks rank 0's frame time leaves out the work
+        // the other ranks did before rank 0 started the frame (it was encoding the previous one).
         for (auto [metric, a, b] : {std::tuple{"repartition ms", median(ms_a), median(ms_b)},
-                                    std::tuple{"MB moved", median(mb_a), median(mb_b)},
-                                    std::tuple{"frame ms", median(tot_a), median(tot_b)}}) {
+                                    std::tuple{"MB moved", median(mb_a), median(mb_b)}}) {
           json row = make_row(sub, nv, h, skip, P, metric, a, b, equal, diff);
           row["note"] = note;
           row["repartitioned_frames"] = {rep_a, rep_b};
@@ -358,7 +382,7 @@ json engine_part(const std::string& data, const std::vector<Subject>& subjects, 
         for (const NamedView& nv : kViews) {
           handle(2, render_request(sub, nv, 0, size, st.method, st.with));  // warm
           handle(2, render_request(sub, nv, 0, size, st.method, st.without));
-          std::vector<double> ca, cb, ba, bb, ta, tb;
+          std::vector<double> ca, cb, ba, bb;
           bool equal = true;
           int diff = 0;
           json h;
@@ -371,15 +395,13 @@ json engine_part(const std::string& data, const std::vector<Subject>& subjects, 
             if (fa.header.is_null()) continue;
             h = fa.header;
             ca.push_back(fa.header["timings_ms"]["composite"]), cb.push_back(fb.header["timings_ms"]["composite"]);
-            ta.push_back(fa.header["timings_ms"]["total"]), tb.push_back(fb.header["timings_ms"]["total"]);
             ba.push_back(sum_ranks(fa.header, "bytes_sent") / 1e3), bb.push_back(sum_ranks(fb.header, "bytes_sent") / 1e3);
             equal = equal && fa.payload == fb.payload;
             diff = std::max(diff, max_diff_bytes(fa.payload, fb.payload));
           }
           if (h.is_null()) continue;
           for (auto [metric, a, b] : {std::tuple{"composite ms", median(ca), median(cb)},
-                                      std::tuple{"kB sent", median(ba), median(bb)},
-                                      std::tuple{"frame ms", median(ta), median(tb)}}) {
+                                      std::tuple{"kB sent", median(ba), median(bb)}}) {
             json row = make_row(sub, nv, h, st.skip, P, metric, a, b, equal, diff);
             row["exact"] = false;  // `over` regrouped: reported, not required to be bitwise
             row["note"] = st.with + " vs " + st.without;

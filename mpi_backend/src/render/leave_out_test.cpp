@@ -50,10 +50,19 @@ TransferFunction opaque_ramp(bool colour, bool shading) {
   return tf;
 }
 
+double max_diff(const Image& a, const Image& b) {
+  double m = 0;
+  for (size_t n = 0; n < std::min(a.rgba.size(), b.rgba.size()); ++n)
+    m = std::max(m, double(std::fabs(a.rgba[n] - b.rgba[n])));
+  return m;
+}
+
 // Renders every view twice, skip on (production) and off (leave_out changed by `off`), on two
-// renderers (each keeps its own caches); checks the images are identical and `worked` on the stats.
+// renderers (each keeps its own caches); checks the images are identical (or, with a tolerance,
+// within it) and `worked` on the stats.
 void expect_exact(const TransferFunction& tf, const RenderOptions& base, const std::function<void(LeaveOut&)>& off,
-                  const std::function<void(const RenderStats& on, const RenderStats& off)>& worked) {
+                  const std::function<void(const RenderStats& on, const RenderStats& off)>& worked,
+                  double tolerance = 0) {
   Renderer with(phantom()), without(phantom());
   with.set_transfer_function(tf);
   without.set_transfer_function(tf);
@@ -66,7 +75,12 @@ void expect_exact(const TransferFunction& tf, const RenderOptions& base, const s
     if (nv.axis >= 0) {
       EXPECT_EQ(sa.principal_axis, nv.axis) << nv.name;
     }
-    EXPECT_TRUE(bitwise_equal(a, c)) << nv.name;
+    if (tolerance == 0) {
+      EXPECT_TRUE(bitwise_equal(a, c)) << nv.name;
+    } else {
+      EXPECT_LE(max_diff(a, c), tolerance) << nv.name;
+      EXPECT_EQ(to_rgba8(a), to_rgba8(c)) << nv.name;
+    }
     EXPECT_GT(sa.voxels_composited, 0u) << nv.name;  // the image is not empty
     worked(sa, sb);
   }
@@ -81,7 +95,11 @@ TEST(LeaveOut, TransparentRunsAreExact) {
                  });
 }
 
-TEST(LeaveOut, OpaquePixelsAtThresholdOneAreExact) {
+// At threshold 1 a skipped pixel has alpha >= 1, so what lies behind adds (1 - alpha) S: nothing
+// at alpha = 1, but a float sum can round a pixel's alpha a few ulps past 1, and then the pixels
+// composited without the skip move by (1 - alpha) S, about 1e-7 (seen on CThead: not bitwise,
+// identical in 8 bits). The bound: 16 ulps of 1.
+TEST(LeaveOut, OpaquePixelsAtThresholdOneDifferOnlyByRounding) {
   RenderOptions ert1;
   ert1.ert_threshold = 1.0f;
   for (bool colour : {false, true})
@@ -90,7 +108,8 @@ TEST(LeaveOut, OpaquePixelsAtThresholdOneAreExact) {
                    EXPECT_GT(on.pixels_skipped_opaque, 0u);
                    EXPECT_EQ(off.pixels_skipped_opaque, 0u);
                    EXPECT_GE(off.voxels_composited, on.voxels_composited);
-                 });
+                 },
+                 16 * 1.2e-7);
 }
 
 TEST(LeaveOut, UnshadedRecordsAreExact) {
