@@ -445,12 +445,12 @@ def imbalance(run: dict) -> tuple[float, float]:
     return max(nt) / max(statistics.mean(nt), 1e-12), max(ms) / statistics.mean(ms)
 
 
-def extension(res: Results, pairs=(("1d-balanced", "1d"), ("2d-balanced", "2d"))) -> tuple[str, dict]:
+def extension(res: Results, against=(("1d-balanced", "1d"), ("2d-balanced", "2d"))) -> tuple[str, dict]:
     """Slowest rank of the work-balanced methods against the paper's, every P, per sample (measured)."""
     rows, data = [], {}
     for s in SAMPLES:
         nt = res.samples[s]["nontransparent_fraction"]
-        for bal, base in pairs:
+        for bal, base in against:
             gains = []
             for P in res.ranks(s, bal):
                 if P < 8:
@@ -465,8 +465,9 @@ def extension(res: Results, pairs=(("1d-balanced", "1d"), ("2d-balanced", "2d"))
                 pairs = [imbalance(res.run(s, vi, m, P)) for P in res.ranks(s, bal) if P >= 8
                          for vi in range(res.views(s))]
                 imb[m] = (statistics.median(p[0] for p in pairs), statistics.median(p[1] for p in pairs))
-            axes = sorted({res.run(s, vi, bal, P)["cut_axis"] for P in res.ranks(s, bal) if P >= 8
-                           for vi in range(res.views(s))})
+            chosen = [res.run(s, vi, bal, P)["cut_axis"] for P in res.ranks(s, bal) if P >= 8
+                      for vi in range(res.views(s))]
+            axes = [f"{a} {chosen.count(a)}" for a in ("u", "v") if a in chosen]
             rows.append([s, f"{100 * nt:.1f}%", f"{bal} vs {base}", f"{100 * statistics.median(g):.1f}%",
                          f"{100 * worst[0]:.1f}% (P = {worst[1]}, view {worst[2]})", f"{100 * max(g):.1f}%",
                          f"{holds}/{len(g)}", "yes" if worst[0] >= 0.2 else "no",
@@ -474,11 +475,11 @@ def extension(res: Results, pairs=(("1d-balanced", "1d"), ("2d-balanced", "2d"))
             data.setdefault(s, {})[bal] = {"median": statistics.median(g), "worst": worst, "best": max(g),
                                            "holds": holds, "of": len(g)}
     head = ["sample", "non-transparent", "methods", "median reduction", "worst", "best", ">= 20%", "goal holds",
-            "max/mean non-transparent, time: paper / balanced", "balanced cut axes"]
+            "max/mean non-transparent, time: paper / balanced", "balanced cut axis (runs)"]
     held = [f"{s} {b}" for s in data for b in data[s] if data[s][b]["worst"][0] >= 0.2]
     med = [f"{s} {b}" for s in data for b in data[s] if data[s][b]["median"] >= 0.2]
-    against = "" if pairs[0][1] == "1d" else f" against {pairs[0][1]} / {pairs[1][1]}"
-    verdict = (f"\nVerdict{against}: the goal (>= 20% at every P >= 8) holds for {len(held)} of {2 * len(data)} sample/method "
+    versus = "" if against[0][1] == "1d" else f" against {against[0][1]} / {against[1][1]}"
+    verdict = (f"\nVerdict{versus}: the goal (>= 20% at every P >= 8) holds for {len(held)} of {2 * len(data)} sample/method "
                f"pairs ({', '.join(held) or 'none'}); the median reduction reaches 20% for {len(med)} "
                f"({', '.join(med) or 'none'}).")
     return md_table(head, rows) + verdict, data
@@ -593,6 +594,11 @@ def write_report(bench: dict, net_data: dict, balanced: dict) -> None:
     ext_md, ext_data = extension(bres)
     axis_md, axis_data = extension(bres, (("1d-balanced", "1d@v"), ("2d-balanced", "2d@v")))
     fit_md, fit_data = time_model_fit(balanced)
+    # Noise: where the default axis is v, 1d and 1d@v (2d, 2d@v) are the same cuts measured twice in one run.
+    same = [res_b / res_a - 1 for s in SAMPLES for vi in range(bres.views(s)) for base in ("1d", "2d")
+            for P in bres.ranks(s, base) if P >= 8 and bres.run(s, vi, base, P)["cut_axis"] == "v"
+            for res_a, res_b in [(bres.slowest(s, base, P, vi), bres.slowest(s, base + "@v", P, vi))]]
+    noise = sorted(abs(x) for x in same)
     partition_ms = sorted(r.get("partition_ms", 0.0) for s in balanced["samples"] for v in s["views"] for r in v["runs"]
                           if r["method"] in BALANCED)
     plots(res, net_data, scale, bres)
@@ -699,9 +705,9 @@ every slice it touches, whatever its width; cut v: its own lines plus a halo lin
 S the samples composited after early ray termination, estimated per (slice, line) by a front-to-back pass over the
 classified volume that follows the renderer's alpha channel (partition/view_work.h; a slab behind another counts every
 non-transparent voxel: its rays start fresh), and the cut axis (u or v) whose cuts predict the faster slowest module.
-Its own run: `bench_scaling {" ".join(a if a else '""' for a in BALANCED_ARGS)}`, the four methods' modules measured
+Its own run: `bench_scaling {" ".join(a if a else '""' for a in BALANCED_ARGS)}`, the six runs' modules measured
 interleaved at each P (thread CPU time, median of {balanced["settings"]["repeats"]} rounds); the paper's 1D and 2D
-here come from that run, not the main one above. Cutting costs {partition_ms[len(partition_ms) // 2]:.2f} ms of CPU
+here come from that run, not the main one above. Cutting (both axes tried, 60 bisection steps each) costs {partition_ms[len(partition_ms) // 2]:.2f} ms of CPU
 per balanced partition (median; largest {partition_ms[-1]:.2f} ms).
 
 Reduction of the slowest rank's module render, 1 - T_balanced / T_paper, over every P >= 8 run and every view.
@@ -709,10 +715,15 @@ Goal: at least 20% at P >= 8 on sparse data.
 
 {ext_md}
 
-The same against the paper's cuts on cut axis v (`1d@v`, `2d@v` in the same run), which the balanced methods chose
-in every run above: what the balanced cuts add beyond the axis.
+The same against the paper's cuts on cut axis v (`1d@v`, `2d@v` in the same run), the axis the balanced methods
+chose in most runs (last column): what the balanced cuts add beyond the choice of axis. (In view 1 the paper's
+default axis is v already, so there `1d` and `1d@v` are the same cuts.)
 
 {axis_md}
+
+Noise: where the paper's default axis is v, `1d` and `1d@v` (`2d` and `2d@v`) are the same cuts measured twice in
+this run; their slowest ranks differ by {100 * noise[len(noise) // 2]:.1f}% at the median, {100 * noise[int(0.9 * len(noise))]:.1f}%
+at the 90th percentile and {100 * noise[-1]:.1f}% at most ({len(noise)} pairs): a reduction measured once is that uncertain.
 
 The time model's fit on the same run (every non-empty module of the four methods; least squares on the relative
 error), and how far the compiled constants (`calibrated_time_model()`, fitted on earlier runs) predict it:
@@ -743,7 +754,7 @@ at P = 4 the four ranks share two cores, which the model (four processors) does 
     summary = {"settings": st, "networks": [n.__dict__ for n in nets], "sp2_compute_scale": scale,
                "claims": claims_data, "extension": ext_data, "frames": fr,
                "veth_bytes_crossed": net_data["veth_bytes_crossed"],
-               "time_model_fit": fit_data, "extension_against_axis_v": axis_data,
+               "time_model_fit": fit_data, "same_cuts_noise": noise, "extension_against_axis_v": axis_data,
                "totals": {s: {m: {P: res.frame(s, m, P) for P in res.ranks(s, m)} for m in MAIN_METHODS}
                           for s in SAMPLES}}
     (OUT / "summary.json").write_text(json.dumps(summary, indent=1, default=str) + "\n")

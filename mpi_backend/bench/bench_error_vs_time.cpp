@@ -19,6 +19,8 @@
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
+#include <functional>
+#include <optional>
 #include <fstream>
 #include <map>
 #include <memory>
@@ -35,6 +37,11 @@
 #include "reference/reference_raycast.h"
 #include "render/renderer.h"
 #include "io/volume_io.h"
+#include "render/classification.h"
+#include "render/interpolated_slices.h"
+#include "render/warp.h"
+#include "render/rle.h"
+#include "render/slice_compositing.h"
 
 namespace fs = std::filesystem;
 using nlohmann::json;
@@ -156,6 +163,9 @@ struct ViewSpec {
 };
 
 // Six views over both sides and several principal axes.
+// quality.slice_samples asked for in the interpolated-slice rows (capped by each data set's spacing).
+constexpr int kSliceSamples = 2;
+
 const std::vector<ViewSpec> kViews = {{15, 20}, {75, 20}, {135, 50}, {195, 20}, {255, -30}, {315, 60}};
 
 struct ConfigResult {
@@ -277,6 +287,20 @@ json run_dataset(const Settings& s, const std::string& name) {
       sc.renderer = static_cast<int>(k);
       serial.push_back(std::move(sc));
     }
+  // Interpolated slices along the coarsest axis (quality.slice_samples, render/interpolated_slices.h):
+  // exact, and with early termination at 0.95; capped by the spacing (2 on 1:1:2 data, 1 on isotropic).
+  for (double ert : {1.0, 0.95}) {
+    SerialConfig sc;
+    const int samples = sw::effective_slice_samples(vol->spacing, kSliceSamples);
+    char label[96];
+    std::snprintf(label, sizeof label, "serial ert=%g minop=0 slice_samples=%d", ert, samples);
+    sc.result.name = label;
+    sc.result.family = "serial";
+    sc.result.params = {{"ert", ert}, {"min_opacity", 0.0}, {"slice_samples", samples}};
+    sc.opt.ert_threshold = static_cast<float>(ert);
+    sc.opt.slice_samples = samples;
+    serial.push_back(std::move(sc));
+  }
   // Interactive: half size (same zoom, so the same field of view), upsampled bilinearly; exact,
   // and with the web server's relaxed ERT (0.95).
   for (double ert : {1.0, 0.95}) {
@@ -288,7 +312,7 @@ json run_dataset(const Settings& s, const std::string& name) {
     sc.half = true;
     serial.push_back(std::move(sc));
   }
-  std::vector<sw::Image> serial_exact(kViews.size());
+  std::vector<sw::Image> serial_exact(kViews.size()), serial_slices(kViews.size());
   for (size_t v = 0; v < kViews.size(); ++v) {
     const sw::View full = make_view(kViews[v], s.size), half = make_view(kViews[v], s.size / 2);
     for (SerialConfig& sc : serial) {  // warm-up: encodings for this axis and threshold
@@ -315,7 +339,10 @@ json run_dataset(const Settings& s, const std::string& name) {
       e.add(sc.img, refs[v]);
       c.rmse_view.push_back(e.rmse());
       c.error.add(sc.img, refs[v]);
-      if (!sc.half && sc.opt.ert_threshold == 1.0f && sc.opt.min_opacity == 0.0f) serial_exact[v] = sc.img;
+      if (!sc.half && sc.opt.ert_threshold == 1.0f && sc.opt.min_opacity == 0.0f) {
+        if (sc.opt.slice_samples == 1) serial_exact[v] = sc.img;
+        else serial_slices[v] = sc.img;
+      }
     }
   }
   if (!s.dump_dir.empty()) {
@@ -327,6 +354,11 @@ json run_dataset(const Settings& s, const std::string& name) {
       const std::string stem = s.dump_dir + "/" + name + "_view" + std::to_string(v);
       sw::write_image(a, stem + "_reference.png");
       sw::write_image(b, stem + "_serial.png");
+      if (!serial_slices[v].rgba.empty()) {
+        sw::Image c = serial_slices[v];
+        sw::composite_over_background(c, {0, 0, 0});
+        sw::write_image(c, stem + "_slice_samples.png");
+      }
     }
   }
   std::vector<ConfigResult> results;
@@ -366,6 +398,7 @@ json run_dataset(const Settings& s, const std::string& name) {
     struct EngineConfig {
       std::string method, compositing;
       std::vector<int> grid;  // [Pv, Ph]; empty = the paper's choice
+      int slice_samples = 1;  // quality.slice_samples
     };
     // column_warp_over only differs from the exact order where a grid column has more than one
     // slab (Pv > 1), so it also runs on a forced 2 x Ph grid.
@@ -373,6 +406,8 @@ json run_dataset(const Settings& s, const std::string& name) {
     std::vector<EngineConfig> configs = {{"1d", "automatic", {}},    {"2d", "automatic", {}},
                                          {"slice", "automatic", {}}, {"volume", "automatic", {}},
                                          {"2d", "column_warp_over", {}}};
+    const int samples = sw::effective_slice_samples(vol->spacing, kSliceSamples);
+    if (samples > 1) configs.push_back({"2d", "automatic", {}, samples});
     if (s.ranks >= 4 && s.ranks % 2 == 0) {
       configs.push_back({"2d", "automatic", {2, ph}});
       configs.push_back({"2d", "column_warp_over", {2, ph}});
@@ -388,9 +423,11 @@ json run_dataset(const Settings& s, const std::string& name) {
           const EngineConfig& ec = configs[k];
           c.name = "engine P=" + std::to_string(s.ranks) + " " + ec.method +
                    (ec.grid.empty() ? "" : " " + std::to_string(ec.grid[0]) + "x" + std::to_string(ec.grid[1])) +
-                   (ec.compositing == "automatic" ? "" : " " + ec.compositing);
+                   (ec.compositing == "automatic" ? "" : " " + ec.compositing) +
+                   (ec.slice_samples > 1 ? " slice_samples=" + std::to_string(ec.slice_samples) : "");
           c.family = "engine";
           c.params = {{"ranks", s.ranks}, {"method", ec.method}, {"compositing", ec.compositing},
+                      {"slice_samples", ec.slice_samples},
                       {"grid", ec.grid.empty() ? json(nullptr) : json(ec.grid)}};
           c.vs_serial_max = 0;
         }
@@ -405,6 +442,7 @@ json run_dataset(const Settings& s, const std::string& name) {
                       {"transfer_function", preset_name},
                       {"method", configs[k].method},
                       {"compositing", configs[k].compositing},
+                      {"quality", {{"slice_samples", configs[k].slice_samples}}},
                       {"format", "float"}};
           if (!configs[k].grid.empty()) req["grid"] = configs[k].grid;
           sw::Request r = sw::parse_request(req, comm.size());  // every rank: the same request
@@ -431,7 +469,8 @@ json run_dataset(const Settings& s, const std::string& name) {
           e.add(img, refs[v]);
           c.rmse_view.push_back(e.rmse());
           c.error.add(img, refs[v]);
-          c.vs_serial_max = std::max(c.vs_serial_max, max_abs_diff_255(img, serial_exact[v]));
+          const sw::Image& same_setting = configs[k].slice_samples > 1 ? serial_slices[v] : serial_exact[v];
+          c.vs_serial_max = std::max(c.vs_serial_max, max_abs_diff_255(img, same_setting));
         }
       }
     });
@@ -456,6 +495,243 @@ json run_dataset(const Settings& s, const std::string& name) {
   out["configs"] = json::array();
   for (const ConfigResult& c : results) out["configs"].push_back(c.to_json());
   return out;
+}
+
+
+// `v` with interpolated slices along any axis (render/interpolated_slices.h), `factor` per voxel slice.
+std::shared_ptr<sw::Volume> resample_axis(const sw::Volume& v, int axis, int factor) {
+  return std::make_shared<sw::Volume>(
+      sw::interpolate_slices(v, 0, axis, factor, 0, sw::interpolated_dims(v.dims, axis, factor)[2]));
+}
+
+// The transfer function with its opacity per `ratio` times the reference length (a resampled
+// volume's smallest spacing is shorter: the same physical opacity), densely resampled so the
+// piecewise-linear function stays close to the original between its points.
+sw::TransferFunction rescale_opacity(const sw::TransferFunction& tf, double ratio) {
+  if (ratio == 1 || tf.opacity.empty()) return tf;
+  sw::TransferFunction out = tf;
+  const double lo = tf.opacity.front().value, hi = tf.opacity.back().value;
+  out.opacity.clear();
+  for (int n = 0; n <= 1024; ++n) {
+    const double x = lo + (hi - lo) * n / 1024;
+    out.opacity.push_back({x, sw::corrected_alpha(std::clamp(tf.opacity_at(x), 0.0, 1.0), ratio)});
+  }
+  return out;
+}
+
+// Catmull-Rom (cubic, a = -0.5) warp of an intermediate image: the bilinear warp's sharper sibling.
+sw::Image warp_cubic(const sw::IntermediateImage& in, const sw::ViewFactorization& f, int w, int h) {
+  sw::Image out(w, h);
+  const sw::Affine2 inv = f.image_from_intermediate.inverse();
+  auto kern = [](double t) {
+    t = std::fabs(t);
+    if (t < 1) return 1.5 * t * t * t - 2.5 * t * t + 1;
+    if (t < 2) return -0.5 * t * t * t + 2.5 * t * t - 4 * t + 2;
+    return 0.0;
+  };
+  for (int r = 0; r < h; ++r)
+    for (int c = 0; c < w; ++c) {
+      double u, v;
+      inv.apply(c + 0.5, r + 0.5, &u, &v);
+      u -= in.u0;
+      v -= in.v0;
+      const int u0 = int(std::floor(u)), v0 = int(std::floor(v));
+      double acc[4] = {0, 0, 0, 0};
+      for (int dv = -1; dv <= 2; ++dv)
+        for (int du = -1; du <= 2; ++du) {
+          const int x = u0 + du, y = v0 + dv;
+          if (x < 0 || y < 0 || x >= in.width || y >= in.height) continue;
+          const double wt = kern(u - x) * kern(v - y);
+          const float* p = in.row(y) + size_t(x) * in.channels;
+          for (int ch = 0; ch < 4; ++ch) acc[ch] += wt * p[in.channels == 2 ? (ch == 3 ? 1 : 0) : ch];
+        }
+      float* o = out.pixel(c, r);
+      for (int ch = 0; ch < 4; ++ch) o[ch] = float(std::clamp(acc[ch], 0.0, 1.0));
+    }
+  return out;
+}
+
+// The serial pipeline by hand, so the diagnosis can swap its warp.
+sw::IntermediateImage shear_warp_intermediate(const sw::Volume& vol, const sw::TransferFunction& tf,
+                                              const sw::View& view, sw::ViewFactorization* f_out) {
+  const sw::ClassQuantizer q = sw::make_quantizer(vol, tf, 0);
+  const std::vector<uint16_t> classes = sw::quantize_volume(vol, q), normals = sw::compute_normals(vol);
+  const sw::ClassificationTable table = sw::build_classification_table(tf, vol, q, tf.shading.enabled);
+  const sw::ViewFactorization f = sw::factorize(sw::image_from_voxel(view, vol.dims, vol.spacing), vol.dims,
+                                                vol.spacing);
+  sw::EncodeInput in;
+  in.classes = classes.data();
+  in.normals = normals.data();
+  in.dims = vol.dims;
+  in.alpha = &table.alpha;
+  in.axis_k = f.axis_k;
+  const auto rle = sw::encode_rle<sw::VoxelShaded>(in);
+  sw::FrameTables frame;
+  sw::build_frame_tables(table, f.sample_length, view.world_from_volume_rotation(), &frame);
+  sw::IntermediateImage inter;
+  inter.reset(0, 0, f.inter_width, f.inter_height, 4);
+  sw::composite_slices(rle, f, frame, 1.0f, 0, f.nk, inter, nullptr);
+  *f_out = f;
+  return inter;
+}
+
+// --diagnose: where a data set's error comes from. Each line renders the 6 views one way and
+// compares with a reference (the standard one unless said), printing pooled and per-view RMSE.
+int diagnose(const Settings& s, const std::string& name) {
+  auto vol = std::make_shared<sw::Volume>(sw::load_volume((fs::path(s.data_dir) / (name + ".json")).string()));
+  const sw::TransferFunction tf = sw::preset(preset_for(name));
+  sw::ReferenceRaycaster rc(vol, tf);
+  sw::ReferenceOptions ro;
+  ro.step = s.step;
+  ro.threads = s.threads;
+  sw::ReferenceOptions ro_flat = ro;
+  ro_flat.shading = false;
+  std::vector<sw::Image> ref, ref_flat;
+  for (const ViewSpec& vs : kViews) {
+    ref.push_back(rc.render(make_view(vs, s.size), ro));
+    ref_flat.push_back(rc.render(make_view(vs, s.size), ro_flat));
+  }
+  if (!s.dump_dir.empty())
+    for (size_t v = 0; v < kViews.size(); ++v) {
+      fs::create_directories(s.dump_dir);
+      sw::Image over = ref[v];
+      sw::composite_over_background(over, {0, 0, 0});
+      sw::write_image(over, s.dump_dir + "/" + name + "_v" + std::to_string(v) + "_reference.png");
+    }
+  auto report = [&](const std::string& label, const std::function<sw::Image(size_t)>& render, bool flat,
+                    double ms = 0) {
+    ErrorSum all;
+    std::string per;
+    for (size_t v = 0; v < kViews.size(); ++v) {
+      ErrorSum e;
+      const sw::Image img = render(v);
+      if (!s.dump_dir.empty()) {
+        fs::create_directories(s.dump_dir);
+        std::string stem = label;
+        for (char& ch : stem)
+          if (!std::isalnum(static_cast<unsigned char>(ch))) ch = '_';
+        sw::Image over = img;
+        sw::composite_over_background(over, {0, 0, 0});
+        sw::write_image(over, s.dump_dir + "/" + name + "_v" + std::to_string(v) + "_" + stem + ".png");
+      }
+      e.add(img, flat ? ref_flat[v] : ref[v]);
+      all.add(img, flat ? ref_flat[v] : ref[v]);
+      char b[32];
+      std::snprintf(b, sizeof b, " %5.2f", e.rmse());
+      per += b;
+    }
+    std::printf("  %-58s RMSE %6.3f bias %+5.2f | per view%s", label.c_str(), all.rmse(), all.bias(), per.c_str());
+    if (ms > 0) std::printf(" | %.2f ms", ms);  // rough: 3 renders, not interleaved
+    std::printf("\n");
+  };
+  auto shear_warp = [&](std::shared_ptr<const sw::Volume> volume, std::optional<bool> shading, double* ms_out) {
+    auto r = std::make_shared<sw::Renderer>(volume);
+    auto min_spacing = [](const sw::Volume& w) { return std::min({w.spacing.x, w.spacing.y, w.spacing.z}); };
+    r->set_transfer_function(rescale_opacity(tf, min_spacing(*volume) / min_spacing(*vol)));
+    auto times = std::make_shared<std::vector<double>>();
+    return std::function<sw::Image(size_t)>([=](size_t v) {
+      sw::RenderOptions o;
+      o.shading = shading;
+      const sw::View view = make_view(kViews[v], s.size);
+      r->render(view, o);
+      std::vector<double> t;
+      sw::Image img;
+      for (int q = 0; q < 3; ++q) {
+        sw::RenderStats st;
+        img = r->render(view, o, &st);
+        t.push_back(st.composite_ms + st.warp_ms);
+      }
+      times->push_back(median(t));
+      if (v + 1 == kViews.size() && ms_out) *ms_out = median(*times);
+      return img;
+    });
+  };
+  std::printf("\n== diagnose %s (%s), views:", name.c_str(), preset_for(name).c_str());
+  for (const ViewSpec& vs : kViews) {
+    const sw::View view = make_view(vs, s.size);
+    const sw::ViewFactorization f = sw::factorize(sw::image_from_voxel(view, vol->dims, vol->spacing), vol->dims,
+                                                  vol->spacing);
+    std::printf(" (%g,%g) k=%c", vs.azimuth, vs.elevation, "xyz"[f.axis_k]);
+  }
+  std::printf("\n");
+  double ms = 0;
+  report("shear-warp as is", shear_warp(vol, std::nullopt, &ms), false);
+  std::printf("    (%.2f ms)\n", ms);
+  report("shear-warp unshaded vs reference unshaded", shear_warp(vol, false, &ms), true);
+  for (double step : {0.5, 1.0, 2.0})
+    report("reference at step " + std::to_string(step).substr(0, 3) + " (post-classified)", [&](size_t v) {
+      sw::ReferenceOptions o = ro;
+      o.step = step;
+      return rc.render(make_view(kViews[v], s.size), o);
+    }, false);
+  // The coarsest axis resampled (intermediate slices along it, and finer in-slice sampling where
+  // it lies in the slices), then every axis: how much is sample density of the pre-classified field.
+  int coarse = 0;
+  for (int a = 1; a < 3; ++a)
+    if (vol->spacing[a] > vol->spacing[coarse]) coarse = a;
+  for (int factor : {2, 4}) {
+    auto rv = resample_axis(*vol, coarse, factor);
+    report("shear-warp, axis " + std::string(1, "xyz"[coarse]) + " resampled x" + std::to_string(factor),
+           shear_warp(rv, std::nullopt, &ms), false);
+    std::printf("    (%.2f ms)\n", ms);
+    report("  same, unshaded", shear_warp(rv, false, &ms), true);
+  }
+  // The reference's rays at the intermediate image's pixels, then the shear-warp's 2D warp:
+  // how much of the error is the warp's bilinear reconstruction alone (4x reference, bilinear).
+  // Intermediate slices along each view's principal axis instead (the volume resampled along it;
+  // opacity rescaled where that axis becomes the finest).
+  std::vector<std::function<sw::Image(size_t)>> by_axis(3);
+  report("shear-warp, each view's principal axis resampled x2", [&](size_t v) {
+    const sw::View view = make_view(kViews[v], s.size);
+    const int k = sw::factorize(sw::image_from_voxel(view, vol->dims, vol->spacing), vol->dims, vol->spacing).axis_k;
+    if (!by_axis[k]) by_axis[k] = shear_warp(resample_axis(*vol, k, 2), std::nullopt, nullptr);
+    return by_axis[k](v);
+  }, false);
+  std::vector<sw::IntermediateImage> ref_inter;
+  report("reference at the intermediate pixels, warped", [&](size_t v) {
+    const sw::View view = make_view(kViews[v], s.size), fine4 = make_view(kViews[v], 4 * s.size);
+    const sw::Image r4 = rc.render(fine4, ro);
+    const sw::ViewFactorization f = sw::factorize(sw::image_from_voxel(view, vol->dims, vol->spacing), vol->dims,
+                                                  vol->spacing);
+    sw::IntermediateImage inter;
+    inter.reset(0, 0, f.inter_width, f.inter_height, 4);
+    for (int vv = 0; vv < f.inter_height; ++vv)
+      for (int u = 0; u < f.inter_width; ++u) {
+        double x, y;
+        f.image_from_intermediate.apply(u, vv, &x, &y);
+        const double px = 4 * x - 0.5, py = 4 * y - 0.5;
+        const int x0 = int(std::floor(px)), y0 = int(std::floor(py));
+        const double fx = px - x0, fy = py - y0;
+        float* o = inter.row(vv) + size_t(u) * 4;
+        for (int dy = 0; dy < 2; ++dy)
+          for (int dx = 0; dx < 2; ++dx) {
+            const int cx = x0 + dx, cy = y0 + dy;
+            if (cx < 0 || cy < 0 || cx >= r4.width || cy >= r4.height) continue;
+            const double w = (dx ? fx : 1 - fx) * (dy ? fy : 1 - fy);
+            for (int ch = 0; ch < 4; ++ch) o[ch] += float(w * r4.pixel(cx, cy)[ch]);
+          }
+      }
+    sw::Image out(view.width, view.height);
+    sw::warp_intermediate(inter, f, sw::WarpOwnership{}, out);
+    ref_inter.push_back(std::move(inter));
+    return out;
+  }, false);
+  report("  same, Catmull-Rom warp", [&](size_t v) {
+    const sw::View view = make_view(kViews[v], s.size);
+    const sw::ViewFactorization f = sw::factorize(sw::image_from_voxel(view, vol->dims, vol->spacing), vol->dims,
+                                                  vol->spacing);
+    return warp_cubic(ref_inter[v], f, s.size, s.size);
+  }, false);
+  report("shear-warp, Catmull-Rom warp", [&](size_t v) {
+    sw::ViewFactorization f;
+    const sw::IntermediateImage inter = shear_warp_intermediate(*vol, tf, make_view(kViews[v], s.size), &f);
+    return warp_cubic(inter, f, s.size, s.size);
+  }, false);
+  auto iso2 = resample_axis(*resample_axis(*resample_axis(*vol, 0, 2), 1, 2), 2, 2);
+  report("shear-warp, every axis resampled x2", shear_warp(iso2, std::nullopt, &ms), false);
+  std::printf("    (%.2f ms)\n", ms);
+  report("  same, unshaded", shear_warp(iso2, false, &ms), true);
+  return 0;
 }
 
 }  // namespace
@@ -485,12 +761,18 @@ int main(int argc, char** argv) {
   app.add_flag("--no-engine", [&s](int64_t) { s.engine = false; }, "skip the parallel engine configurations");
   app.add_flag("--verbose", s.verbose, "print every engine frame's time");
   app.add_option("--dump-dir", s.dump_dir, "write reference and exact serial PNGs per view here (for inspection)");
+  bool diag = false;
+  app.add_flag("--diagnose", diag, "print where each data set's error comes from (no timing table, no JSON)");
   app.add_option("--json", s.json_path, "results file")->capture_default_str();
   CLI11_PARSE(app, argc, argv);
   std::setvbuf(stdout, nullptr, _IOLBF, 0);  // progress lines as they come, also into a file
   s.datasets = split_list(datasets);
   if (s.threads <= 0) s.threads = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
 
+  if (diag) {
+    for (const std::string& name : s.datasets) diagnose(s, name);
+    return 0;
+  }
   auto t0 = Clock::now();
   json doc = {{"tool", "bench_error_vs_time"},
               {"size", s.size},

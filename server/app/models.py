@@ -89,6 +89,8 @@ class QualityModel(StrictModel):
     min_opacity: float = Field(0.0, strict=True, allow_inf_nan=False, **bounds("quality.min_opacity"),
                                description="skip voxels at or below")
     mode: QualityMode = "still"
+    slice_samples: int = Field(1, strict=True, **bounds("quality.slice_samples"),
+                               description="samples per voxel slice along the coarsest axis (1 = voxel slices only)")
 
 
 Fraction = Annotated[float, Field(strict=True, allow_inf_nan=False, **bounds("crop.min[]"))]
@@ -172,6 +174,8 @@ class RenderRequest(StrictModel):
             header.pop("compositing")
         if header["blend"] == "composite":  # the pool's default, likewise
             header.pop("blend")
+        if header["quality"].get("slice_samples") == 1:  # the pool's default, likewise
+            header["quality"].pop("slice_samples")
         return header
 
 

@@ -21,6 +21,7 @@
 #endif
 #include "io/volume_io.h"
 #include "protocol/protocol.h"
+#include "render/interpolated_slices.h"
 #include "render/renderer.h"
 
 namespace {
@@ -122,7 +123,8 @@ int run_parallel(const std::string& dataset, const std::string& out, const std::
     parse_size(size, &w, &h);
     nlohmann::json req = {{"v", 1}, {"type", "render"}, {"dataset", fs::path(dataset).stem().string()},
                           {"width", w}, {"height", h}, {"method", method},
-                          {"quality", {{"ert", opt.ert_threshold}, {"min_opacity", opt.min_opacity}}},
+                          {"quality", {{"ert", opt.ert_threshold}, {"min_opacity", opt.min_opacity},
+                                       {"slice_samples", opt.slice_samples}}},
                           {"jpeg_quality", jpeg_quality}};
     if (fs::exists(tf_name)) {
       req["transfer_function"] = sw::transfer_function_to_json(sw::load_transfer_function(tf_name));
@@ -234,6 +236,11 @@ int main(int argc, char** argv) {
   app.add_option("--min-opacity", opt.min_opacity,
                  "voxels with opacity at or below this are skipped as transparent, [0, 1); 0 = exact")
       ->check(CLI::Range(0.0, 0.999999))
+      ->capture_default_str();
+  app.add_option("--slice-samples", opt.slice_samples,
+                 "samples per voxel slice along the coarsest axis: n - 1 interpolated slices between voxel slices "
+                 "(capped at coarse / smallest spacing; docs/quality.md); 1 = voxel slices only")
+      ->check(CLI::Range(1, sw::kMaxSliceSamples))
       ->capture_default_str();
   app.add_option("--background", background, "r,g,b in [0,1] under the volume, or none for a transparent PNG")
       ->capture_default_str();

@@ -16,6 +16,7 @@
 #include "partition/column_cost.h"
 #include "protocol/render_reply.h"
 #include "render/classification.h"
+#include "render/interpolated_slices.h"
 #include "io/image_io.h"
 #include "engine/module_render.h"
 #include "view/factorization.h"
@@ -182,15 +183,27 @@ Engine::~Engine() = default;
 int Engine::rank() const { return comm_.rank(); }
 int Engine::ranks() const { return comm_.size(); }
 
-Engine::Dataset& Engine::resident(const std::string& name) {
-  auto it = datasets_.find(name);
+Engine::Dataset& Engine::resident(const std::string& name, int slice_samples) {
+  // Interpolated slices (render/interpolated_slices.h) make a data set of their own, read from the
+  // same file: every partition method and residency then renders it as it renders any volume.
+  const std::string file_name = name;
+  std::string key = name;
+  if (slice_samples > 1) {
+    Vec3 spacing;
+    auto base = datasets_.find(name);
+    if (base != datasets_.end()) spacing = base->second->header.spacing;
+    else collectively(comm_, "bad_dataset", [&] { spacing = read_volume_info(settings_.catalog.resolve(name)).spacing; });
+    slice_samples = effective_slice_samples(spacing, slice_samples);
+    if (slice_samples > 1) key = name + "@slice_samples=" + std::to_string(slice_samples);
+  }
+  auto it = datasets_.find(key);
   if (it != datasets_.end()) {
     if (!comm_.is_alone()) it->second->last_used = ++clock_;  // a batch keeps every rank's clock alike itself
     return *it->second;
   }
   auto t0 = Clock::now();
   auto ds = std::make_unique<Dataset>();
-  ds->name = name;
+  ds->name = key;
   const int P = comm_.size(), me = comm_.rank();
   std::string raw_path;
   size_t offset = 0;
@@ -198,18 +211,29 @@ Engine::Dataset& Engine::resident(const std::string& name) {
   SlabRange range;
   int za = 0;
   collectively(comm_, "bad_dataset", [&] {
-    std::string path = settings_.catalog.resolve(name);
+    std::string path = settings_.catalog.resolve(file_name);
     ds->info = read_volume_info(path);
     // Rank 0 decompresses a gzip payload once; the others wait, then seek into it.
     if (me == 0) raw_path = raw_payload_path(ds->info, settings_.cache_dir, &offset);
   });
   collectively(comm_, "bad_dataset", [&] {
     if (me != 0) raw_path = raw_payload_path(ds->info, settings_.cache_dir, &offset);
-    const int nz = ds->info.dims[2];
+    const int axis = coarsest_axis(ds->info.spacing);
+    const int nz = interpolated_dims(ds->info.dims, axis, slice_samples)[2];
     range = home_slab(nz, P, me);
     za = std::max(0, range.z_begin - 1);
     const int zb = std::min(nz, range.z_end + 1);
-    if (range.size() > 0) values = read_slab(ds->info, raw_path, offset, za, zb);  // own slab + halo only
+    if (range.size() > 0 && slice_samples == 1) values = read_slab(ds->info, raw_path, offset, za, zb);  // own slab + halo only
+    if (range.size() > 0 && slice_samples > 1) {  // the file slices the interpolated slab + halo lies between
+      int src_begin = 0, src_end = 0;
+      source_slices(axis, slice_samples, ds->info.dims[2], za, zb, &src_begin, &src_end);
+      values = interpolate_slices(read_slab(ds->info, raw_path, offset, src_begin, src_end), src_begin, axis,
+                                  slice_samples, za, zb);
+    }
+    if (slice_samples > 1) {  // from here on the data set is the interpolated volume
+      ds->info.dims = interpolated_dims(ds->info.dims, axis, slice_samples);
+      ds->info.spacing[axis] /= slice_samples;
+    }
   });
   // Global value range: min/max over the ranks' own slices.
   double lo = INFINITY, hi = -INFINITY;
@@ -224,7 +248,7 @@ Engine::Dataset& Engine::resident(const std::string& name) {
   ds->header.spacing = ds->info.spacing;
   ds->header.dtype = ds->info.dtype;
   ds->header.value_range = {lo, hi};
-  ds->header.name = name;
+  ds->header.name = key;
   ds->quantizer = make_quantizer(ds->header);
   if (range.size() > 0) ds->home = classify_slab(std::move(values), za, ds->info.dims, range, ds->quantizer);
   else {
@@ -236,8 +260,8 @@ Engine::Dataset& Engine::resident(const std::string& name) {
   ds->load_ms = ms_since(t0);
   ds->last_used = ++clock_;
   Dataset& ref = *ds;
-  datasets_[name] = std::move(ds);
-  evict_over_limit(name);
+  datasets_[key] = std::move(ds);
+  evict_over_limit(key);
   return ref;
 }
 
@@ -299,7 +323,11 @@ Reply Engine::handle(const Request& r) {
         // Every rank drops the same set (the request is broadcast): memory and buffers go back.
         out.header = ok_reply(r.id, r.type);
         out.header["dataset"] = r.dataset;
-        out.header["unloaded"] = datasets_.erase(r.dataset) > 0;
+        bool unloaded = datasets_.erase(r.dataset) > 0;
+        for (auto d = datasets_.begin(); d != datasets_.end();)  // and its interpolated-slice variants
+          if (d->first.rfind(r.dataset + "@", 0) == 0) d = datasets_.erase(d), unloaded = true;
+          else ++d;
+        out.header["unloaded"] = unloaded;
         return out;
       }
       case RequestType::ping:
@@ -319,6 +347,7 @@ Reply Engine::handle(const Request& r) {
 bool Engine::renders_alone(const Request& r) const {
   if (r.type != RequestType::render || comm_.size() < 2) return false;
   if (r.method != kAutoMethod || r.grid || r.compositing != "automatic") return false;  // asked for a parallel layout
+  if (r.slice_samples > 1) return false;  // an interpolated-slice data set: rendered together (resident())
   auto it = datasets_.find(r.dataset);
   if (it == datasets_.end() || !it->second->replicated()) return false;
   const Dataset& d = *it->second;
@@ -371,7 +400,7 @@ Reply Engine::render(const Request& r) {
   Frame fr;
   fr.started = Clock::now();
   fr.stats.started_ms = std::chrono::duration<double, std::milli>(fr.started.time_since_epoch()).count();
-  Dataset& d = resident(r.dataset);
+  Dataset& d = resident(r.dataset, r.slice_samples);
   admit_buffers(d, r);
   const uint64_t bytes_before = comm_.bytes_sent();
   auto t0 = Clock::now();

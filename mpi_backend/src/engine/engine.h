@@ -82,7 +82,9 @@ class Engine {
  private:
   struct Dataset;
   struct Frame;
-  Dataset& resident(const std::string& name);  // loads if needed; may evict others
+  // Loads if needed; may evict others. slice_samples > 1: the volume with interpolated slices
+  // (render/interpolated_slices.h), resident as a data set of its own ("name@slice_samples=n").
+  Dataset& resident(const std::string& name, int slice_samples = 1);
   Reply render(const Request& r);
   // The stages of a render, in order (each collective).
   void update_classification(Dataset& d, const Request& r);

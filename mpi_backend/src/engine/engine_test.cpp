@@ -451,5 +451,64 @@ TEST(Engine, BlendModesEqualSerialForEveryMethodAndResidency) {
   EXPECT_NE(f[0].header["error"]["message"].get<std::string>().find("column_over_merge"), std::string::npos);
 }
 
+// Interpolated slices (quality.slice_samples, render/interpolated_slices.h): every method at several
+// P in both residencies equals the serial renderer with the same setting (merge methods bit for
+// bit), along a coarse z (slabs interpolated with their halo) and a coarse x; the setting changes
+// the image, 3 is capped to what the spacing allows (2), and unload drops the interpolated copy.
+TEST(Engine, SliceSamplesEqualSerialForEveryMethodAndResidency) {
+  const TransferFunction tf = test::ramp_tf(true, true);
+  for (const Vec3 spacing : {Vec3{1, 1.2, 2.5}, Vec3{2, 1, 1.1}}) {
+    Volume vol = test::make_blobs(23, 19, 17, spacing);
+    vol.value_range = {0, 255};
+    const std::string dir = write_phantom(vol, "slices");
+    Renderer serial(std::make_shared<Volume>(load_volume(dir + "/slices.json")));
+    serial.set_transfer_function(tf);
+    const std::vector<std::array<double, 2>> views = {{20, 10}, {100, 5}, {135, 60}};
+    for (const std::string& method : partition_method_names()) {
+      for (int P : {1, 2, 3, 5}) {
+        for (const RunOptions& residency : kResidencies) {
+          std::vector<json> reqs;
+          for (int samples : {2, 3})
+            for (const auto& v : views)
+              reqs.push_back({{"v", 1}, {"type", "render"}, {"id", reqs.size()}, {"dataset", "slices"},
+                              {"quality", {{"slice_samples", samples}}},
+                              {"view", {{"azimuth", v[0]}, {"elevation", v[1]}}}, {"width", 40}, {"height", 36},
+                              {"transfer_function", tf_json(tf)}, {"method", method}, {"format", "float"}});
+          const std::vector<Frame> frames = run_engine(P, dir, reqs, residency);
+          const bool merge = method == "1d" || method == "sheared" || method == "1d-balanced";
+          for (size_t n = 0; n < reqs.size(); ++n) {
+            SCOPED_TRACE(method + " P=" + std::to_string(P) + " " + label(residency) + " request " +
+                         std::to_string(n) + " spacing " + std::to_string(spacing.x) + "," + std::to_string(spacing.z));
+            ASSERT_TRUE(frames[n].header["ok"].get<bool>()) << frames[n].header.dump();
+            View v;
+            v.azimuth = views[n % views.size()][0];
+            v.elevation = views[n % views.size()][1];
+            v.width = 40;
+            v.height = 36;
+            RenderOptions o;
+            o.slice_samples = 2;  // 3 is capped to 2 by the spacing
+            const std::vector<unsigned char> want = encode_image(serial.render(v, o), ImageFormat::raw_float);
+            const double d = max_diff(frames[n].payload, want);
+            if (merge) EXPECT_EQ(d, 0.0) << "merge methods must be bitwise equal";
+            else EXPECT_LE(d, 1e-5);
+            if (P == 1 && residency.residency == Residency::distributed && method == "1d")
+              EXPECT_GT(max_diff(want, encode_image(serial.render(v, RenderOptions{}), ImageFormat::raw_float)), 1e-3)
+                  << "interpolated slices change the image";
+          }
+        }
+      }
+    }
+  }
+  Volume vol = test::make_blobs(12, 10, 8, {1, 1, 2});
+  const std::string dir = write_phantom(vol, "slices_unload");
+  const json render = {{"v", 1}, {"type", "render"}, {"dataset", "slices_unload"}, {"width", 16}, {"height", 16},
+                       {"quality", {{"slice_samples", 2}}}, {"format", "float"}};
+  const std::vector<Frame> f = run_engine(2, dir, {render, {{"v", 1}, {"type", "unload"}, {"dataset", "slices_unload"}},
+                                                   {{"v", 1}, {"type", "status"}}});
+  ASSERT_TRUE(f[0].header["ok"].get<bool>()) << f[0].header.dump();
+  EXPECT_TRUE(f[1].header["unloaded"].get<bool>()) << "the interpolated copy is the one resident";
+  EXPECT_EQ(f[2].header.dump().find("slices_unload"), std::string::npos) << f[2].header.dump();
+}
+
 }  // namespace
 }  // namespace sw

@@ -5,6 +5,7 @@
 #include <limits>
 #include <variant>
 
+#include "render/interpolated_slices.h"
 #include "render/slice_compositing.h"
 #include "render/rle.h"
 #include "render/warp.h"
@@ -24,6 +25,8 @@ class RendererImpl {
   }
 
   std::shared_ptr<const Volume> volume;   // resident volume
+  std::unique_ptr<Renderer> interpolated;  // the volume with interpolated slices (RenderOptions::slice_samples)
+  int interpolated_samples = 1;            // its samples per voxel slice (1: none built)
   TransferFunction tf;                     // current transfer function
   bool tf_dirty = true;                    // table must be rebuilt
   ClassQuantizer quantizer;                // scalar -> class
@@ -172,6 +175,18 @@ const TransferFunction& Renderer::transfer_function() const { return impl_->tf; 
 const Volume& Renderer::volume() const { return *impl_->volume; }
 
 Image Renderer::render(const View& view, const RenderOptions& options, RenderStats* stats) {
+  const int samples = effective_slice_samples(impl_->volume->spacing, options.slice_samples);
+  if (samples > 1) {  // the volume with interpolated slices: a renderer of its own, kept with its caches
+    if (impl_->interpolated_samples != samples) {
+      impl_->interpolated = std::make_unique<Renderer>(
+          std::make_shared<const Volume>(interpolate_slices(*impl_->volume, samples)));
+      impl_->interpolated_samples = samples;
+    }
+    impl_->interpolated->set_transfer_function(impl_->tf);
+    RenderOptions voxel_slices = options;
+    voxel_slices.slice_samples = 1;
+    return impl_->interpolated->render(view, voxel_slices, stats);
+  }
   RenderStats local;
   Image img = impl_->render(view, options, &local);
   if (stats) *stats = local;

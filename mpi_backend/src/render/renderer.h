@@ -31,6 +31,8 @@ struct RenderOptions {
   CropBox crop;                          // voxels kept, in normalized data coordinates (crop_clip.h)
   std::vector<ClipPlane> clip_planes;    // half-spaces removed (crop_clip.h)
   LeaveOut leave_out;                    // benchmark and tests only: turn an exact skip off (leave_out.h)
+  int slice_samples = 1;                 // samples per voxel slice along the coarsest axis, 1..kMaxSliceSamples
+                                         // (interpolated_slices.h); 1 = the voxel slices only
 };
 
 // Per-stage wall times in milliseconds and work counters of one render.
