@@ -122,6 +122,11 @@ endif()
 add_executable(bench_error_vs_time bench/bench_error_vs_time.cpp)
 target_link_libraries(bench_error_vs_time PRIVATE swcore CLI11::CLI11)
 
+# The per-frame error estimate against the measured error on held-out views (docs/estimate.md);
+# writes results/estimate.json.
+add_executable(bench_estimate bench/bench_estimate.cpp)
+target_link_libraries(bench_estimate PRIVATE swcore CLI11::CLI11)
+
 # Frame encoders side by side (today's OpenImageIO PNG / JPEG, libdeflate PNG, libspng, TurboJPEG,
 # WebP) on rendered frames; writes results/bench/encode.{json,md}.
 add_executable(bench_encode bench/bench_encode.cpp)

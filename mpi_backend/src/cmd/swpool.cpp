@@ -9,6 +9,7 @@
 
 #include "comm/mpi_comm.h"
 #include "engine/engine.h"
+#include "engine/error_estimate.h"
 #include "pool/pool_loop.h"
 #include "pool/zmq_request_source.h"
 #include "pool/futex_wake_signal.h"
@@ -63,6 +64,21 @@ int main(int argc, char** argv) {
                  "(lower latency in an orbit, CPU the server and client may need)")
       ->check(CLI::Range(0, 100000))
       ->capture_default_str();
+  bool estimate = true;
+  app.add_option("--estimate", estimate,
+                 "report each frame's expected error against the reference ray caster (estimated_rmse) and honour "
+                 "quality.max_rmse, from calibrations rank 0 runs at idle priority (docs/estimate.md)")
+      ->capture_default_str();
+  sw::EstimatorOptions estimator_options;
+  app.add_option("--estimate-cache", estimator_options.max_entries, "calibrations kept (data set x transfer function)")
+      ->check(CLI::Range(1, 4096))
+      ->capture_default_str();
+  double estimate_max_mvoxels = 16.8;
+  app.add_option("--estimate-max-mvoxels", estimate_max_mvoxels,
+                 "largest copy of a volume a calibration renders, in millions of voxels (larger volumes are "
+                 "subsampled); rank 0 holds it only while a calibration runs")
+      ->check(CLI::Range(0.001, 1e4))
+      ->capture_default_str();
   bool curve = false;
   app.add_flag("--curve", curve,
                "CURVE-encrypt the tcp:// endpoint: rank 0's secret key and the one client public key it admits "
@@ -79,6 +95,16 @@ int main(int argc, char** argv) {
     if (frame_batches) {
       opt.renders_alone = [&engine](const sw::Request& r) { return engine.renders_alone(r); };
       opt.handle_alone = [&engine](const std::vector<sw::Request>& batch) { return engine.handle_alone(batch); };
+    }
+    std::unique_ptr<sw::ErrorEstimator> estimator;  // rank 0's
+    if (estimate && comm->rank() == 0) {
+      estimator = std::make_unique<sw::ErrorEstimator>(
+          sw::file_volume_source(settings.catalog, settings.cache_dir, static_cast<size_t>(estimate_max_mvoxels * 1e6)),
+          estimator_options);
+      opt.resolve = [&estimator](sw::Request& r, std::string& header) { return estimator->resolve(r, header); };
+      opt.annotate = [&estimator](const sw::Request& r, const nlohmann::json& note, nlohmann::json& h) {
+        estimator->annotate(r, note, h);
+      };
     }
     zmq::context_t zmq_context(1);
     std::unique_ptr<sw::WakeSignal> wake = sw::make_futex_wake_signal(*comm, wake_spin_us);

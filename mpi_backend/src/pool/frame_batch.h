@@ -29,6 +29,7 @@ struct WaitingRequest {
   Request request;                                 // parsed
   Envelope from;                                   // who asked
   std::chrono::steady_clock::time_point received;  // when rank 0 took it
+  nlohmann::json note;                             // PoolOptions::resolve's note for annotate (null: none)
 };
 
 // The batch's headers as one broadcast: a count, then each length and its bytes.

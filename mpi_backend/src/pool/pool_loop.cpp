@@ -37,7 +37,9 @@ void screen(Communicator& comm, RequestSource& source, const PoolOptions& opt, c
   try {
     Request r = parse_request(header, comm.size());
     if (opt.catalog && (r.type == RequestType::render || r.type == RequestType::load)) opt.catalog->resolve(r.dataset);
-    waiting.push_back({header, std::move(r), from, Clock::now()});
+    std::string text = header;
+    nlohmann::json note = opt.resolve ? opt.resolve(r, text) : nlohmann::json(nullptr);
+    waiting.push_back({std::move(text), std::move(r), from, Clock::now(), std::move(note)});
   } catch (const ProtocolError& e) {
     source.reply(from, error_reply(request_id_of(header), e), {});
   }
@@ -72,7 +74,8 @@ size_t gather_batch(Communicator& comm, RequestSource& source, const PoolOptions
 // Rank 0: sends a reply with the pool's own time in it: the whole request as rank 0
 // saw it, screening, waiting, broadcast and parsing included (what the server's round
 // trip adds on top of it is the transport).
-void answer(RequestSource& source, const WaitingRequest& w, Reply& reply) {
+void answer(RequestSource& source, const PoolOptions& opt, const WaitingRequest& w, Reply& reply) {
+  if (opt.annotate) opt.annotate(w.request, w.note, reply.header);
   if (reply.header.contains("timings_ms"))
     reply.header["timings_ms"]["pool"] = std::chrono::duration<double, std::milli>(Clock::now() - w.received).count();
   source.reply(w.from, reply.header, reply.payload);
@@ -87,10 +90,10 @@ void serve_batch(Communicator& comm, const std::vector<Request>& batch, const Po
     if (me < static_cast<int>(batch.size())) send_reply_to_root(comm, mine);
     return;
   }
-  answer(*source, waiting[0], mine);
+  answer(*source, opt, waiting[0], mine);
   for (int q = 1; q < static_cast<int>(batch.size()); ++q) {
     Reply theirs = receive_reply_from(comm, q);
-    answer(*source, waiting[q], theirs);
+    answer(*source, opt, waiting[q], theirs);
   }
 }
 
@@ -112,7 +115,7 @@ void serve_requests(Communicator& comm, const RequestHandler& handle, RequestSou
       batch.push_back(root ? waiting[batch.size()].request : parse_request(h, comm.size()));
     if (batch.size() == 1) {
       Reply reply = handle(batch[0]);
-      if (root) answer(*source, waiting.front(), reply);
+      if (root) answer(*source, opt, waiting.front(), reply);
     } else {
       serve_batch(comm, batch, opt, source, waiting);
     }

@@ -26,6 +26,11 @@ struct PoolOptions {
   // rank calls handle_alone with the batch (Engine::renders_alone, Engine::handle_alone).
   std::function<bool(const Request&)> renders_alone;
   std::function<Reply(const std::vector<Request>&)> handle_alone;
+  // Error estimates (engine/error_estimate.h; null: none), both on rank 0 only. resolve: as a
+  // request is screened; may change it and its header text (which the other ranks parse, so every
+  // rank renders what it says) and returns a note. annotate: adds fields to each reply, with the note.
+  std::function<nlohmann::json(Request&, std::string& header)> resolve;
+  std::function<void(const Request&, const nlohmann::json& note, nlohmann::json& reply_header)> annotate;
 };
 
 // The reply rank 0 gives at once, without the other ranks, to a request that
