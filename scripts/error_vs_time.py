@@ -4,10 +4,14 @@
 Usage: .venv/bin/python scripts/error_vs_time.py [--json results/error_vs_time.json]
                                                  [--png results/error_vs_time.png]
                                                  [--md results/error_vs_time.md]
+                                                 [--dump-dir DIR [--side-by-side results/quality_side_by_side.png]]
 
 One panel per data set: x = median frame time (ms), y = RMSE against the reference ray
 caster (premultiplied RGB over black, 0..255), one labelled marker per configuration.
-The markdown file holds the same numbers as a table per data set.
+The markdown file holds the same numbers as a table per data set. With --dump-dir (the folder
+bench_error_vs_time --dump-dir wrote), it also composes the side-by-side picture: per data set
+and view, reference | default | interpolated slices (quality.slice_samples) | the two
+differences from the reference, amplified 4x.
 """
 from __future__ import annotations
 
@@ -30,6 +34,8 @@ SERIAL_MARKER = {0.0: "o", 0.01: "D", 0.05: "v"}  # by min_opacity
 def style(c: dict) -> tuple[str, str, str]:
     """(marker, colour, legend entry) of a configuration."""
     fam, p = c["family"], c["params"]
+    if fam == "serial" and p.get("slice_samples", 1) > 1:
+        return "P", "tab:red", "serial, interpolated slices (quality.slice_samples)"
     if fam == "serial":
         mo = p["min_opacity"]
         return SERIAL_MARKER.get(mo, "o"), COLOUR[fam], f"serial, min opacity {mo:g}"
@@ -47,6 +53,8 @@ def style(c: dict) -> tuple[str, str, str]:
 def short_label(c: dict) -> str | None:
     """A compact label for the plot; None for points left unlabelled (the legend says what they are)."""
     p = c["params"]
+    if c["family"] == "serial" and p.get("slice_samples", 1) > 1:
+        return f"slices x{p['slice_samples']} ert {p['ert']:g}"
     if c["family"] == "serial":
         return f"ert {p['ert']:g}" if p["min_opacity"] == 0 else None
     if c["family"] == "interactive":
@@ -55,6 +63,7 @@ def short_label(c: dict) -> str | None:
         return f"step {p['step']:g}"
     grid = p.get("grid")
     name = p["method"] + (f" {grid[0]}x{grid[1]}" if grid else "")
+    name += f" slices x{p['slice_samples']}" if p.get("slice_samples", 1) > 1 else ""
     return name + (" warp-over" if p["compositing"] == "column_warp_over" else "")
 
 
@@ -130,7 +139,9 @@ def table(doc: dict) -> str:
              "- `bias` = mean of (image - reference), 0..255; `voxels` = voxels composited summed over the "
              "views (ray caster: samples classified), a work measure free of timing noise.",
              "- `vs serial` = largest |difference| of the engine image from the exact serial image "
-             "(ert 1, min opacity 0), 0..255.",
+             "(ert 1, min opacity 0; for a slice_samples row, the serial image with the same setting), 0..255.",
+             "- `slice_samples=n`: n - 1 slices interpolated between the voxel slices along the coarsest axis "
+             "(request `quality.slice_samples`, capped at coarse / smallest spacing: 1 on isotropic data).",
              "- See `docs/quality.md` for the reference and the findings.", ""]
     for ds in doc["datasets"]:
         ref = ds["reference"]
@@ -153,16 +164,49 @@ def table(doc: dict) -> str:
     return "\n".join(lines)
 
 
+def side_by_side(dump: Path, rows: list[list[str]], out: Path) -> None:
+    """Reference | default | interpolated slices | |default - reference| x4 | |slices - reference| x4."""
+    import numpy as np
+    from PIL import Image, ImageDraw
+
+    heads = ["reference", "default (voxel slices)", "slice_samples 2", "|default - ref| x4", "|slices - ref| x4"]
+    tiles = []
+    for name, view in rows:
+        stem = dump / f"{name}_view{view}"
+        ref, old, new = (np.asarray(Image.open(f"{stem}_{kind}.png").convert("RGB")).astype(float)
+                         for kind in ("reference", "serial", "slice_samples"))
+        diff = [np.clip(np.abs(x - ref) * 4, 0, 255) for x in (old, new)]
+        tiles.append(np.concatenate([ref, old, new, *diff], axis=1).astype(np.uint8))
+    h, w = tiles[0].shape[0], tiles[0].shape[1] // 5
+    canvas = Image.new("RGB", (5 * w, 18 + len(tiles) * (h + 16)), "black")
+    draw = ImageDraw.Draw(canvas)
+    for n, head in enumerate(heads):
+        draw.text((n * w + 6, 3), head, fill="white")
+    for r, ((name, view), tile) in enumerate(zip(rows, tiles)):
+        y = 18 + r * (h + 16)
+        draw.text((6, y), f"{name}, view {view}", fill="white")
+        canvas.paste(Image.fromarray(tile), (0, y + 14))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    canvas.save(out)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", type=Path, default=ROOT / "results" / "error_vs_time.json")
     ap.add_argument("--png", type=Path, default=ROOT / "results" / "error_vs_time.png")
     ap.add_argument("--md", type=Path, default=ROOT / "results" / "error_vs_time.md")
+    ap.add_argument("--dump-dir", type=Path, help="bench_error_vs_time --dump-dir output: compose the side-by-side")
+    ap.add_argument("--side-by-side", type=Path, default=ROOT / "results" / "quality_side_by_side.png")
+    ap.add_argument("--views", default="cthead:0,cthead:1,cthead:3,mrbrain:1",
+                    help="data set:view index rows of the side-by-side")
     args = ap.parse_args()
     doc = json.loads(args.json.read_text())
     plot(doc, args.png)
     args.md.write_text(table(doc))
     print(f"wrote {args.png} and {args.md}")
+    if args.dump_dir:
+        side_by_side(args.dump_dir, [v.split(":") for v in args.views.split(",")], args.side_by_side)
+        print(f"wrote {args.side_by_side}")
 
 
 if __name__ == "__main__":

@@ -565,12 +565,12 @@ sw::IntermediateImage shear_warp_intermediate(const sw::Volume& vol, const sw::T
   in.dims = vol.dims;
   in.alpha = &table.alpha;
   in.axis_k = f.axis_k;
-  const auto rle = sw::encode_rle<sw::VoxelShaded>(in);
   sw::FrameTables frame;
   sw::build_frame_tables(table, f.sample_length, view.world_from_volume_rotation(), &frame);
   sw::IntermediateImage inter;
   inter.reset(0, 0, f.inter_width, f.inter_height, 4);
-  sw::composite_slices(rle, f, frame, 1.0f, 0, f.nk, inter, nullptr);
+  if (table.shaded) sw::composite_slices(sw::encode_rle<sw::VoxelShaded>(in), f, frame, 1.0f, 0, f.nk, inter, nullptr);
+  else sw::composite_slices(sw::encode_rle<sw::VoxelUnshaded>(in), f, frame, 1.0f, 0, f.nk, inter, nullptr);
   *f_out = f;
   return inter;
 }

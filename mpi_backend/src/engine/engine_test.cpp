@@ -76,6 +76,16 @@ double max_diff(const std::vector<unsigned char>& a, const std::vector<unsigned 
 
 json tf_json(const TransferFunction& tf) { return transfer_function_to_json(tf); }
 
+// The 40 x 36 view at {azimuth, elevation} that the requests below ask for.
+View test_view(const std::array<double, 2>& az_el) {
+  View v;
+  v.azimuth = az_el[0];
+  v.elevation = az_el[1];
+  v.width = 40;
+  v.height = 36;
+  return v;
+}
+
 TEST(Engine, ParallelEqualsSerialOverAnOrbitForEveryMethod) {
   Volume vol = test::make_blobs(29, 23, 19, {1, 1.2, 1.5});
   vol.value_range = {0, 255};
@@ -430,11 +440,7 @@ TEST(Engine, BlendModesEqualSerialForEveryMethodAndResidency) {
           SCOPED_TRACE(method + " " + m + " P=" + std::to_string(P) + " " + label(residency) + " view " +
                        std::to_string(n % views.size()));
           ASSERT_TRUE(frames[n].header["ok"].get<bool>()) << frames[n].header.dump();
-          View v;
-          v.azimuth = views[n % views.size()][0];
-          v.elevation = views[n % views.size()][1];
-          v.width = 40;
-          v.height = 36;
+          const View v = test_view(views[n % views.size()]);
           RenderOptions o;
           o.blend = blend_mode_from_name(m);
           const double d = max_diff(frames[n].payload, encode_image(serial.render(v, o), ImageFormat::raw_float));
@@ -480,11 +486,7 @@ TEST(Engine, SliceSamplesEqualSerialForEveryMethodAndResidency) {
             SCOPED_TRACE(method + " P=" + std::to_string(P) + " " + label(residency) + " request " +
                          std::to_string(n) + " spacing " + std::to_string(spacing.x) + "," + std::to_string(spacing.z));
             ASSERT_TRUE(frames[n].header["ok"].get<bool>()) << frames[n].header.dump();
-            View v;
-            v.azimuth = views[n % views.size()][0];
-            v.elevation = views[n % views.size()][1];
-            v.width = 40;
-            v.height = 36;
+            const View v = test_view(views[n % views.size()]);
             RenderOptions o;
             o.slice_samples = 2;  // 3 is capped to 2 by the spacing
             const std::vector<unsigned char> want = encode_image(serial.render(v, o), ImageFormat::raw_float);
