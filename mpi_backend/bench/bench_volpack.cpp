@@ -103,6 +103,45 @@ struct Settings {
   std::string json_path;                // results file
   std::string side_by_side;             // PNG path (one per data set: _<dataset> is appended)
   bool memory = true;                   // measure memory in child processes
+  std::vector<std::string> orbits{"y36"};  // named configurations run after the data sets (NamedOrbit)
+};
+
+// The views of one orbit: azimuth 360 i / views, i = 0..views-1, at one elevation.
+struct OrbitPath {
+  int views = 36;
+  double elevation = 20;
+};
+
+// NamedOrbit Definition: one fixed configuration, run as it is whatever the
+// other flags say (only --data, --repeats and --compare-az apply).
+struct NamedOrbit {
+  const char* name;                       // --orbit NAME
+  const char* description;                // printed and in the JSON
+  const char* dataset;                    // <data>/<dataset>.json
+  sw::TransferFunction (*transfer_function)();
+  OrbitPath path;
+  int size;                               // square image
+  double ert, min_opacity;                // both renderers
+};
+
+// y36's transfer function: an opaque bone ramp (opacity 0 at 0.40 of the
+// value range to 1 at 0.45), white, Phong shaded with ct-bone's light and
+// coefficients: grey, so both renderers composite one colour channel.
+sw::TransferFunction bone_ramp() {
+  sw::TransferFunction tf = sw::preset("ct-bone");
+  tf.name = "bone-ramp";
+  tf.opacity = {{0.40, 0.0}, {0.45, 1.0}};
+  tf.color = {{0.0, {1.0, 1.0, 1.0}}, {1.0, {1.0, 1.0, 1.0}}};
+  return tf;
+}
+
+// The named configurations. y36 is the independent comparison of issue 13
+// (VolPack driven through its own API): an opaque bone surface on CThead
+// orbited about y, the case a user orbits most.
+const NamedOrbit kNamedOrbits[] = {
+    {"y36", "cthead, opaque bone ramp (white, Phong), 36 views about y at elevation 0, 256x256, ERT 0.95, "
+            "min opacity 0.05",
+     "cthead", bone_ramp, {36, 0.0}, 256, 0.95, 0.05},
 };
 
 // Phantom Self-Check: both renderers, six views, for one phantom spacing.
@@ -189,19 +228,20 @@ json memory_report(std::shared_ptr<const sw::Volume> vol, const sw::TransferFunc
 }
 
 // One (data set, size, ert, min opacity) orbit.
-json run_orbit(const Settings& s, const std::string& dataset, sw::Renderer& ours, swbench::VolpackRenderer& vp,
-               int size, double ert, double min_opacity, const char* minop_label, const std::string& png_path) {
+json run_orbit(const Settings& s, const OrbitPath& path, const std::string& dataset, sw::Renderer& ours,
+               swbench::VolpackRenderer& vp, int size, double ert, double min_opacity, const char* minop_label,
+               const std::string& png_path) {
   sw::RenderOptions opt;
   opt.ert_threshold = static_cast<float>(ert);
   opt.min_opacity = static_cast<float>(min_opacity);
-  std::vector<sw::View> orbit(s.views);
-  for (int i = 0; i < s.views; ++i) {
-    orbit[i].azimuth = 360.0 * i / s.views;
-    orbit[i].elevation = s.elevation;
+  std::vector<sw::View> orbit(path.views);
+  for (int i = 0; i < path.views; ++i) {
+    orbit[i].azimuth = 360.0 * i / path.views;
+    orbit[i].elevation = path.elevation;
     orbit[i].width = orbit[i].height = size;
   }
   int compare = 0;  // orbit index nearest compare_az
-  for (int i = 1; i < s.views; ++i)
+  for (int i = 1; i < path.views; ++i)
     if (std::fabs(orbit[i].azimuth - s.compare_az) < std::fabs(orbit[compare].azimuth - s.compare_az)) compare = i;
 
   // Warm-up: every principal axis (our encodings are built on first use) and the first view.
@@ -218,7 +258,7 @@ json run_orbit(const Settings& s, const std::string& dataset, sw::Renderer& ours
   std::vector<double> t_ours, t_vp, t_vp_shade, ratios, ratios_shade;
   int axis_mismatch = 0;  // views where the two picked different principal axes
   double rmse = -1;
-  for (int i = 0; i < s.views; ++i) {
+  for (int i = 0; i < path.views; ++i) {
     const sw::View& v = orbit[i];
     std::vector<double> to, tc, tw, tv, ts;
     sw::RenderStats st;
@@ -273,9 +313,11 @@ json run_orbit(const Settings& s, const std::string& dataset, sw::Renderer& ours
   std::printf("summary %s size=%d ert=%g minop=%s: median ours=%.2fms volpack=%.2fms (shade %.2fms) ratio=%.2f "
               "(with shade %.2f); rmse@az=%g %.2f; axis mismatches %d/%d\n\n",
               dataset.c_str(), size, ert, minop_label, med_o, med_v, median(t_vp_shade), med_r, med_rs,
-              orbit[compare].azimuth, rmse, axis_mismatch, s.views);
+              orbit[compare].azimuth, rmse, axis_mismatch, path.views);
   return {{"dataset", dataset},
           {"size", size},
+          {"views_in_orbit", path.views},
+          {"elevation", path.elevation},
           {"ert", ert},
           {"min_opacity", min_opacity},
           {"min_opacity_label", minop_label},
@@ -290,6 +332,29 @@ json run_orbit(const Settings& s, const std::string& dataset, sw::Renderer& ours
           {"views", per_view}};
 }
 
+// The named orbit `o`, both renderers built for it alone; nullptr json on a load error (printed).
+json run_named_orbit(const Settings& s, const NamedOrbit& o) {
+  const std::string path = (fs::path(s.data_dir) / (std::string(o.dataset) + ".json")).string();
+  std::shared_ptr<const sw::Volume> vol;
+  try {
+    vol = std::make_shared<sw::Volume>(sw::load_volume(path));
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "%s: %s\n", path.c_str(), e.what());
+    return nullptr;
+  }
+  const sw::TransferFunction tf = o.transfer_function();
+  std::printf("== orbit %s: %s (transfer function %s)\n", o.name, o.description, tf.name.c_str());
+  sw::Renderer ours(vol);
+  ours.set_transfer_function(tf);
+  swbench::VolpackRenderer vp(*vol, tf, o.min_opacity);
+  const std::string minop_text = std::to_string(o.min_opacity).substr(0, 4);
+  json cfg = run_orbit(s, o.path, o.dataset, ours, vp, o.size, o.ert, o.min_opacity, minop_text.c_str(), "");
+  cfg["orbit"] = o.name;
+  cfg["description"] = o.description;
+  cfg["transfer_function"] = sw::transfer_function_to_json(tf);
+  return cfg;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -298,7 +363,7 @@ int main(int argc, char** argv) {
   s.data_dir = (root / ".." / "shared" / "data").lexically_normal().string();
   s.json_path = (root / "results" / "bench" / "volpack.json").string();
   s.side_by_side = (root / "results" / "bench" / "volpack_side_by_side.png").string();
-  std::string sizes = "256,512", datasets = "mrbrain,engine";
+  std::string sizes = "256,512", datasets = "mrbrain,engine", orbits = "y36";
   bool self_check_only = false;
 
   CLI::App app{"bench_volpack: our shear-warp renderer against Lacroute's VolPack on an orbit (run under taskset -c 1)"};
@@ -320,6 +385,11 @@ int main(int argc, char** argv) {
   app.add_option("--json", s.json_path, "results file")->capture_default_str();
   app.add_option("--side-by-side", s.side_by_side, "PNG (ours | VolPack); _<dataset> is appended")
       ->capture_default_str();
+  std::string orbit_names;  // "y36, ..." for the help text
+  for (const NamedOrbit& o : kNamedOrbits) orbit_names += std::string(orbit_names.empty() ? "" : ", ") + o.name;
+  app.add_option("--orbit", orbits,
+                 "comma-separated named configurations run after the data sets (" + orbit_names + "), or none")
+      ->capture_default_str();
   app.add_flag("--no-memory", [&s](int64_t) { s.memory = false; }, "skip the child-process memory measurement");
   app.add_flag("--self-check-only", self_check_only, "run the phantom self-check and stop");
   CLI11_PARSE(app, argc, argv);
@@ -327,6 +397,18 @@ int main(int argc, char** argv) {
   s.sizes.clear();
   for (const std::string& t : split_list(sizes)) s.sizes.push_back(std::stoi(t));
   s.datasets = split_list(datasets);
+  s.orbits = orbits == "none" ? std::vector<std::string>{} : split_list(orbits);
+  std::vector<const NamedOrbit*> named;  // s.orbits, checked
+  for (const std::string& n : s.orbits) {
+    const NamedOrbit* found = nullptr;
+    for (const NamedOrbit& o : kNamedOrbits)
+      if (n == o.name) found = &o;
+    if (!found) {
+      std::fprintf(stderr, "--orbit: unknown configuration '%s' (known: %s, none)\n", n.c_str(), orbit_names.c_str());
+      return 1;
+    }
+    named.push_back(found);
+  }
 
   cpu_set_t cpus;
   CPU_ZERO(&cpus);
@@ -341,6 +423,7 @@ int main(int argc, char** argv) {
   results["settings"] = {{"views", s.views},         {"elevation", s.elevation},   {"sizes", s.sizes},
                          {"datasets", s.datasets},   {"ert", s.ert},               {"min_opacity", s.min_opacity},
                          {"repeats", s.repeats},     {"allowed_cpus", ncpu},       {"data", s.data_dir},
+                         {"named_orbits", s.orbits},
                          {"orbit", "azimuth 360*i/views, i = 0..views-1, at the elevation; zoom 1, square images"}};
   bool pass = true;
   results["self_check"] = json::array();
@@ -419,7 +502,7 @@ int main(int argc, char** argv) {
       for (int size : s.sizes)
         for (double ert : {1.0, s.ert}) {
           std::string png = png_done ? "" : tagged_path(s.side_by_side, ds);
-          json cfg = run_orbit(s, ds, ours, vp, size, ert, m.value, m.label, png);
+          json cfg = run_orbit(s, OrbitPath{s.views, s.elevation}, ds, ours, vp, size, ert, m.value, m.label, png);
           cfg["volpack_classify_ms"] = vs.classify_ms;
           cfg["volpack_classified_bytes"] = vs.rle_bytes;
           dj["configs"].push_back(cfg);
@@ -427,6 +510,13 @@ int main(int argc, char** argv) {
         }
     }
     results["datasets"].push_back(dj);
+  }
+
+  results["orbits"] = json::array();
+  for (const NamedOrbit* o : named) {
+    json cfg = run_named_orbit(s, *o);
+    if (cfg.is_null()) return 1;
+    results["orbits"].push_back(cfg);
   }
 
   fs::path jp(s.json_path);

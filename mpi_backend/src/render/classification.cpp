@@ -316,33 +316,64 @@ void build_frame_tables(const ClassificationTable& t, double d, const Mat3& worl
     lights.push_back({l, normalize(l + Vec3{0, 0, 1}), li.intensity});
   }
   out->shade.resize(2 * (kNormalCount + 1));
-  // Decoded directions are a constant of the encoding: computed once.
-  static const std::vector<Vec3> directions = [] {
-    std::vector<Vec3> d(kNormalCount);
-    for (int code = 0; code < kNormalCount; ++code) d[code] = decode_normal(static_cast<uint16_t>(code));
+  // Decoded directions are a constant of the encoding: computed once, one
+  // array per coordinate so the loops below run kNormalCount lanes wide.
+  struct Directions {
+    std::vector<double> x, y, z;
+  };
+  static const Directions directions = [] {
+    Directions d{std::vector<double>(kNormalCount), std::vector<double>(kNormalCount), std::vector<double>(kNormalCount)};
+    for (int code = 0; code < kNormalCount; ++code) {
+      const Vec3 n = decode_normal(static_cast<uint16_t>(code));
+      d.x[code] = n.x, d.y[code] = n.y, d.z[code] = n.z;
+    }
     return d;
   }();
   const double e = s.shininess;
   const bool integer_power = e == std::floor(e) && e >= 0 && e <= 1024;
-  const unsigned ei = integer_power ? static_cast<unsigned>(e) : 0;
-  // x^e by repeated squaring for whole exponents (the common case): 16384
-  // calls of pow per frame would cost more than compositing a small image.
-  auto power = [&](double x) {
-    if (!integer_power) return std::pow(x, e);
-    double r = 1, b = x;
-    for (unsigned n = ei; n; n >>= 1, b *= b)
-      if (n & 1) r *= b;
-    return r;
-  };
-  for (int code = 0; code < kNormalCount; ++code) {
-    Vec3 nrm = world_from_physical * directions[code];
-    double diff = s.ambient, spec = 0;
-    for (const EyeLight& el : lights) {
-      diff += s.diffuse * el.intensity * std::fabs(dot(nrm, el.l));
-      spec += s.specular * el.intensity * power(std::fabs(dot(nrm, el.h)));
+  // Per view this table is a frame's fixed cost (16384 normals): each block of
+  // normals goes through loops with no call or branch per normal, so the
+  // compiler runs them in vector lanes, over arrays that stay in L1 (x^e by
+  // repeated squaring for whole exponents, the common case: a call of pow per
+  // normal would cost more than compositing a small image).
+  constexpr int kBlock = 256;
+  static_assert(kNormalCount % kBlock == 0, "whole blocks of normals");
+  const auto& m = world_from_physical.m;  // normal in eye space = world_from_physical * direction
+  for (int c0 = 0; c0 < kNormalCount; c0 += kBlock) {
+    alignas(64) double nx[kBlock], ny[kBlock], nz[kBlock], diff[kBlock], spec[kBlock], power[kBlock], base[kBlock];
+    const double* __restrict dx = directions.x.data() + c0;
+    const double* __restrict dy = directions.y.data() + c0;
+    const double* __restrict dz = directions.z.data() + c0;
+    for (int c = 0; c < kBlock; ++c) {
+      nx[c] = m[0][0] * dx[c] + m[0][1] * dy[c] + m[0][2] * dz[c];
+      ny[c] = m[1][0] * dx[c] + m[1][1] * dy[c] + m[1][2] * dz[c];
+      nz[c] = m[2][0] * dx[c] + m[2][1] * dy[c] + m[2][2] * dz[c];
+      diff[c] = s.ambient;
+      spec[c] = 0;
     }
-    out->shade[2 * code + 0] = static_cast<float>(diff);
-    out->shade[2 * code + 1] = static_cast<float>(spec);
+    for (const EyeLight& el : lights) {
+      const double kd = s.diffuse * el.intensity, ks = s.specular * el.intensity;
+      for (int c = 0; c < kBlock; ++c) {
+        diff[c] += kd * std::fabs(nx[c] * el.l.x + ny[c] * el.l.y + nz[c] * el.l.z);
+        base[c] = std::fabs(nx[c] * el.h.x + ny[c] * el.h.y + nz[c] * el.h.z);  // |N.H|
+        power[c] = 1;
+      }
+      if (integer_power) {
+        for (unsigned n = static_cast<unsigned>(e); n; n >>= 1) {
+          if (n & 1)
+            for (int c = 0; c < kBlock; ++c) power[c] *= base[c];
+          for (int c = 0; c < kBlock; ++c) base[c] *= base[c];
+        }
+      } else {
+        for (int c = 0; c < kBlock; ++c) power[c] = std::pow(base[c], e);
+      }
+      for (int c = 0; c < kBlock; ++c) spec[c] += ks * power[c];
+    }
+    float* __restrict o = out->shade.data() + 2 * c0;
+    for (int c = 0; c < kBlock; ++c) {
+      o[2 * c + 0] = static_cast<float>(diff[c]);
+      o[2 * c + 1] = static_cast<float>(spec[c]);
+    }
   }
   // No gradient (homogeneous region): the unshaded colour.
   out->shade[2 * kNormalCount + 0] = 1.0f;
