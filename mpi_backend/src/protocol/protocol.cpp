@@ -244,7 +244,8 @@ void parse_render(const json& j, Request& r, int ranks) {
 
   // Quality.
   const json& q = object_field(j, "quality", "quality");
-  only_keys(q, {"ert", "min_opacity", "mode", "max_rmse"}, "quality");
+  only_keys(q, {"ert", "min_opacity", "mode", "max_rmse", "slice_samples"}, "quality");
+  r.slice_samples = integer(q, "slice_samples", "quality.slice_samples", 1);
   r.ert = static_cast<float>(number(q, "ert", "quality.ert", 1.0));
   r.min_opacity = static_cast<float>(number(q, "min_opacity", "quality.min_opacity", 0.0));
   if (q.contains("max_rmse") && !q["max_rmse"].is_null()) r.max_rmse = number(q, "max_rmse", "quality.max_rmse", 0.0);

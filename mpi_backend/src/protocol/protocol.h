@@ -46,6 +46,8 @@ struct Request {
   CropBox crop;                            // voxels kept, normalized data coordinates (render/crop_clip.h)
   std::vector<ClipPlane> clip_planes;      // half-spaces removed (at most the schema's clip_planes maxItems)
   bool interactive = false;                // quality mode: interactive (vs still)
+  int slice_samples = 1;                   // quality.slice_samples: samples per voxel slice along the coarsest
+                                           // axis (render/interpolated_slices.h), 1..kMaxSliceSamples
   std::optional<double> max_rmse;          // quality.max_rmse: the pool picks the fastest calibrated setting
                                            // whose expected RMSE (0..255) stays within it (engine/error_estimate.h)
   std::optional<Vec3> background;          // opaque background, or transparent
