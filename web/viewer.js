@@ -180,6 +180,9 @@ function showOverlay(h, latency) {
   $("fps").textContent = `${frameTimes.length.toFixed(1)} fps`;
   $("latency").textContent = `latency ${fmt(latency)} ms`;
   $("quality").textContent = `${h.quality} ${h.width}x${h.height}`;
+  // The pool's expected error of this frame against the reference ray caster (docs/estimate.md).
+  $("estimate").textContent = typeof h.estimated_rmse === "number" ? `RMSE ~${h.estimated_rmse.toFixed(2)}`
+    : h.estimate ? `RMSE ${h.estimate}` : "";
   const rows = STAGES.filter((s) => typeof (h.timings_ms || {})[s] === "number")
     .map((s) => `<tr><td>${s}</td><td class="ms">${fmt(h.timings_ms[s])} ms</td></tr>`);
   const sm = h.server_ms || {};

@@ -89,6 +89,9 @@ class QualityModel(StrictModel):
     min_opacity: float = Field(0.0, strict=True, allow_inf_nan=False, **bounds("quality.min_opacity"),
                                description="skip voxels at or below")
     mode: QualityMode = "still"
+    max_rmse: float | None = Field(None, strict=True, allow_inf_nan=False, **bounds("quality.max_rmse"),
+                                   description="largest expected RMSE (0..255) against the reference ray caster: the pool "
+                                   "renders with the fastest calibrated setting within it (docs/estimate.md)")
     slice_samples: int = Field(1, strict=True, **bounds("quality.slice_samples"),
                                description="samples per voxel slice along the coarsest axis (1 = voxel slices only)")
 
@@ -176,6 +179,8 @@ class RenderRequest(StrictModel):
             header.pop("blend")
         if header["quality"].get("slice_samples") == 1:  # the pool's default, likewise
             header["quality"].pop("slice_samples")
+        if header["quality"].get("max_rmse") is None:  # absent: the request's own settings
+            header["quality"].pop("max_rmse")
         return header
 
 
@@ -250,6 +255,11 @@ class RenderMetadata(BaseModel):
     timings_ms: Timings = Field(default_factory=Timings)
     ranks: list[RankFigures] | int | None = None
     server_ms: dict[str, float] = Field(default_factory=dict, description="queue (wait for the pool) and total, server side")
+    quality_used: dict[str, Any] | None = Field(None, description="the quality settings the frame was rendered with")
+    estimated_rmse: float | None = Field(None, description="expected RMSE (0..255) against the reference ray caster, "
+                                         "null until the pool's calibration is ready (docs/estimate.md)")
+    estimate: str | None = Field(None, description="ready, nearest, pending, unsupported or failed")
+    quality_choice: str | None = Field(None, description="with quality.max_rmse: met, unmet, pending or unsupported")
 
 
 class RenderJsonResponse(BaseModel):

@@ -42,6 +42,16 @@ def server_timing(timings: dict[str, Any], server_ms: dict[str, float]) -> str:
     return ", ".join(parts)
 
 
+def estimate_entry(header: dict[str, Any]) -> str | None:
+    """The Server-Timing entry of the pool's error estimate: `est-rmse;desc="2.310"` (expected RMSE, 0..255), or
+    `est-rmse;desc="pending"` (or unsupported, failed) while there is no number; None from a pool without estimates."""
+    status = header.get("estimate")
+    if not isinstance(status, str):
+        return None
+    rmse = header.get("estimated_rmse")
+    return f'est-rmse;desc="{rmse:.3f}"' if isinstance(rmse, (int, float)) else f'est-rmse;desc="{status}"'
+
+
 async def check_request(req: RenderRequest, pool: PoolService, catalog: DatasetCatalog, settings: Settings) -> None:
     """What the server can tell without the pool; raises ApiError naming the field."""
     if req.width * req.height > settings.max_pixels:
@@ -84,8 +94,10 @@ async def render(req: RenderRequest, *, pool: PoolService, catalog: DatasetCatal
     metadata["server_ms"] = server_ms
     metrics.observe_render(source, req.quality.mode, reply.header, reply.queue_ms, reply.round_trip_ms)
     content_type = str(reply.header.get("content_type") or _content_type(req.format))
-    return RenderResult(image=reply.payload, content_type=content_type, metadata=metadata,
-                        server_timing=server_timing(reply.header.get("timings_ms") or {}, server_ms))
+    timing = server_timing(reply.header.get("timings_ms") or {}, server_ms)
+    if (entry := estimate_entry(reply.header)) is not None:
+        timing += ", " + entry
+    return RenderResult(image=reply.payload, content_type=content_type, metadata=metadata, server_timing=timing)
 
 
 def _content_type(fmt: str) -> str:

@@ -210,6 +210,8 @@ class StreamSession:
             "view": req.view.model_dump(exclude_none=True), "timings_ms": meta.get("timings_ms") or {},
             "server_ms": meta.get("server_ms") or {}, "partition": meta.get("partition"),
             "repartitioned": meta.get("repartitioned"), "ranks": self.pool.ranks,
+            "estimated_rmse": meta.get("estimated_rmse"), "estimate": meta.get("estimate"),
+            "quality_used": meta.get("quality_used"), "quality_choice": meta.get("quality_choice"),
             "latency_ms": round((time.monotonic() - arrived) * 1000.0, 3),
             "render_ms": round((time.monotonic() - t0) * 1000.0, 3),
         }

@@ -41,6 +41,9 @@ async def render_frame(
     headers = {"Server-Timing": result.server_timing, "Cache-Control": "no-store",
                "X-Image-Width": str(result.metadata.get("width", body.width)),
                "X-Image-Height": str(result.metadata.get("height", body.height))}
+    if result.metadata.get("estimate") is not None:  # the expected RMSE, or why there is none (docs/estimate.md)
+        rmse = result.metadata.get("estimated_rmse")
+        headers["X-Estimated-RMSE"] = f"{rmse:.3f}" if isinstance(rmse, (int, float)) else str(result.metadata["estimate"])
     if metadata or request.headers.get("accept", "").startswith("application/json"):
         return Response(metadata_json(result), media_type="application/json", headers=headers)
     return Response(result.image, media_type=result.content_type, headers=headers)
