@@ -195,39 +195,42 @@ void warp_pixels_scalar(const IntermediateImage& inter, const Affine2& ifi, doub
 
 #if defined(__AVX2__) && defined(__FMA__)
 constexpr bool kVectorWarp = true;
+constexpr int kVectorChunk = 256;  // interior pixels whose taps are located before any is read
 
-// Eight final pixels c .. c+7 of a row whose four taps all lie inside the
-// intermediate window (no test), with AVX2: the coordinates four doubles at a
-// time, then two pixels per 256-bit register. Lane by lane the same operations
+// Final pixels [c, c + n) of a row (n a multiple of 4, at most kVectorChunk) whose
+// four taps all lie inside the intermediate window (no test), with AVX2, in two
+// passes so that no load waits on the coordinate arithmetic: first every pixel's
+// tap offset and weights (four doubles at a time, into small stack arrays), then
+// the samples, two pixels per 256-bit register. Lane by lane the same operations
 // and roundings as warp_pixels_scalar (IEEE operations round alike in vector and
 // scalar form; min/max are written in the scalar comparisons' order).
 template <int C>
-inline void warp8_interior(const IntermediateImage& inter, const Affine2& ifi, double u_row, double v_row, int c,
-                           float* o) {
+void warp_interior(const IntermediateImage& inter, const Affine2& ifi, double u_row, double v_row, int c, int n,
+                   float* o) {
   const int stride = inter.width * C;  // floats per intermediate row
-  // Float offset of a pixel's top-left tap, (floor(v) - v0) * stride + (floor(u) - u0) * C,
-  // in double: integers below 2^31 there, so every step is exact.
+  alignas(32) int32_t off[kVectorChunk];   // float offset of each pixel's top-left tap
+  alignas(32) float wx[kVectorChunk], wy[kVectorChunk];  // its weights
+  // The offset, (floor(v) - v0) * stride + (floor(u) - u0) * C, in double: integers
+  // below 2^31 there, so every step is exact.
   const __m256d stride_d = _mm256_set1_pd(stride), c_d = _mm256_set1_pd(C);
   const __m256d origin = _mm256_set1_pd(double(inter.v0) * stride + double(inter.u0) * C);
-  alignas(32) int32_t off[8];
-  __m128 wx[2], wy[2];
-  for (int half = 0; half < 2; ++half) {
-    const __m256d cc = _mm256_add_pd(_mm256_set1_pd(c + 4 * half), _mm256_setr_pd(0.5, 1.5, 2.5, 3.5));  // exact
-    const __m256d u = _mm256_fmadd_pd(_mm256_set1_pd(ifi.a), cc, _mm256_set1_pd(u_row));
-    const __m256d v = _mm256_fmadd_pd(_mm256_set1_pd(ifi.c), cc, _mm256_set1_pd(v_row));
+  const __m256d du = _mm256_set1_pd(ifi.a), dv = _mm256_set1_pd(ifi.c);  // per column
+  const __m256d ur = _mm256_set1_pd(u_row), vr = _mm256_set1_pd(v_row);
+  for (int k = 0; k < n; k += 4) {
+    const __m256d cc = _mm256_add_pd(_mm256_set1_pd(c + k), _mm256_setr_pd(0.5, 1.5, 2.5, 3.5));  // exact
+    const __m256d u = _mm256_fmadd_pd(du, cc, ur), v = _mm256_fmadd_pd(dv, cc, vr);
     const __m256d fu = _mm256_floor_pd(u), fv = _mm256_floor_pd(v);
     const __m256d at = _mm256_fmadd_pd(fv, stride_d, _mm256_fmsub_pd(fu, c_d, origin));
-    _mm_store_si128(reinterpret_cast<__m128i*>(off + 4 * half), _mm256_cvttpd_epi32(at));
-    wx[half] = _mm256_cvtpd_ps(_mm256_sub_pd(u, fu));
-    wy[half] = _mm256_cvtpd_ps(_mm256_sub_pd(v, fv));
+    _mm_store_si128(reinterpret_cast<__m128i*>(off + k), _mm256_cvttpd_epi32(at));
+    _mm_store_ps(wx + k, _mm256_cvtpd_ps(_mm256_sub_pd(u, fu)));
+    _mm_store_ps(wy + k, _mm256_cvtpd_ps(_mm256_sub_pd(v, fv)));
   }
-  const __m256 wx8 = _mm256_setr_m128(wx[0], wx[1]), wy8 = _mm256_setr_m128(wy[0], wy[1]);
   const float* base = inter.pixels.data();
   const __m256 zero = _mm256_setzero_ps(), one = _mm256_set1_ps(1.0f);
-  for (int j = 0; j < 8; j += 2) {
+  for (int j = 0; j < n; j += 2, o += 8) {
     // Weights: pixel j in the low four lanes, j + 1 in the high four.
-    const __m256i pick = _mm256_setr_epi32(j, j, j, j, j + 1, j + 1, j + 1, j + 1);
-    const __m256 tx = _mm256_permutevar8x32_ps(wx8, pick), ty = _mm256_permutevar8x32_ps(wy8, pick);
+    const __m256 tx = _mm256_blend_ps(_mm256_broadcast_ss(wx + j), _mm256_broadcast_ss(wx + j + 1), 0xf0);
+    const __m256 ty = _mm256_blend_ps(_mm256_broadcast_ss(wy + j), _mm256_broadcast_ss(wy + j + 1), 0xf0);
     const __m256 sx = _mm256_sub_ps(one, tx), sy = _mm256_sub_ps(one, ty);
     const float* q0 = base + off[j];
     const float* q1 = base + off[j + 1];
@@ -255,13 +258,14 @@ inline void warp8_interior(const IntermediateImage& inter, const Affine2& ifi, d
     // their second operand when the comparison is false.
     const __m256 a = _mm256_max_ps(zero, _mm256_min_ps(one, alpha_in));
     const __m256 colour = _mm256_max_ps(zero, _mm256_min_ps(_mm256_add_ps(zero, a), colour_in));
-    _mm256_storeu_ps(o + 4 * j, _mm256_blend_ps(colour, a, 0x88));
+    _mm256_storeu_ps(o, _mm256_blend_ps(colour, a, 0x88));
   }
 }
 #else
 constexpr bool kVectorWarp = false;
+constexpr int kVectorChunk = 8;
 template <int C>
-inline void warp8_interior(const IntermediateImage&, const Affine2&, double, double, int, float*) {}
+void warp_interior(const IntermediateImage&, const Affine2&, double, double, int, int, float*) {}
 #endif
 
 template <int C, class Rows>
@@ -293,12 +297,12 @@ void warp_impl(const IntermediateImage& inter, const ViewFactorization& f, const
     if (vector) {
       columns_with_floor_in(ifi.a, u_row, inter.u0, double(inter.u0) + w - 1, &i0, &i1);
       columns_with_floor_in(ifi.c, v_row, inter.v0, double(inter.v0) + h - 1, &i0, &i1);
-      const int n8 = (i1 - i0) / 8 * 8;
-      i1 = i0 + n8;
+      i1 = i0 + (i1 - i0) / 4 * 4;  // the vector kernel's step
     }
     if (i1 <= i0) i0 = i1 = c1;  // no vector span: all scalar
     warp_pixels_scalar<C>(inter, ifi, u_row, v_row, c0, i0, Rows::kWritesEverySpanPixel, o);
-    for (int c = i0; c < i1; c += 8) warp8_interior<C>(inter, ifi, u_row, v_row, c, o + size_t(c - c0) * 4);
+    for (int c = i0; c < i1; c += kVectorChunk)
+      warp_interior<C>(inter, ifi, u_row, v_row, c, std::min(kVectorChunk, i1 - c), o + size_t(c - c0) * 4);
     warp_pixels_scalar<C>(inter, ifi, u_row, v_row, i1, c1, Rows::kWritesEverySpanPixel, o + size_t(i1 - c0) * 4);
     dest.done();
   }
