@@ -288,8 +288,8 @@ json run_dataset(const Settings& s, const std::string& name) {
       serial.push_back(std::move(sc));
     }
   // Interpolated slices along the coarsest axis (quality.slice_samples, render/interpolated_slices.h):
-  // exact, and with early termination at 0.95; capped by the spacing (2 on 1:1:2 data, 1 on isotropic).
-  for (double ert : {1.0, 0.95}) {
+  // exact, and with early termination at 0.99 and 0.95; capped by the spacing (2 on 1:1:2 data, 1 on isotropic).
+  for (double ert : {1.0, 0.99, 0.95}) {
     SerialConfig sc;
     const int samples = sw::effective_slice_samples(vol->spacing, kSliceSamples);
     char label[96];
