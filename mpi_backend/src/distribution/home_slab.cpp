@@ -3,16 +3,18 @@
 
 #include "io/volume_io.h"
 
+#include <signal.h>
 #include <zlib.h>
 
 #include <algorithm>
-
+#include <atomic>
 #include <cerrno>
 #include <cstdio>
+#include <cstdlib>
 #include <cstring>
-#include <regex>
 #include <filesystem>
 #include <fstream>
+#include <regex>
 
 namespace sw {
 
@@ -40,6 +42,18 @@ std::string cache_entry_of(const std::string& file) {
   return std::regex_match(file, m, entry_re) ? m[1].str() : std::string();
 }
 
+namespace {
+
+// Whether the process that writes temporary FILE (ENTRY.tmp<pid><4 digits>) still runs.
+bool writer_alive(const std::string& file) {
+  const size_t at = file.rfind(".tmp");
+  if (at == std::string::npos || file.size() <= at + 4 + 4) return false;
+  const long pid = std::strtol(file.substr(at + 4, file.size() - at - 4 - 4).c_str(), nullptr, 10);
+  return pid > 0 && (::kill(pid_t(pid), 0) == 0 || errno == EPERM);
+}
+
+}  // namespace
+
 std::string raw_payload_path(const VolumeFileInfo& info, const std::string& cache_dir, size_t* offset) {
   if (!info.gzip) {
     *offset = info.header_bytes;
@@ -55,16 +69,23 @@ std::string raw_payload_path(const VolumeFileInfo& info, const std::string& cach
   if (fs::is_regular_file(cached, ec) && fs::file_size(cached, ec) == expected) return cached.string();
   // The cache holds one entry per data set: older versions of this one (another size or
   // mtime, e.g. a data set deleted and uploaded again) are removed before a new one is written.
+  // A temporary of this same version may be another live writer's, still being filled (two
+  // pools, ctest's parallel test processes, the error estimate's thread beside the engine): it
+  // stays; each writer renames its own complete copy over the entry, and the last one wins whole.
+  const std::string same_version = cached.filename().string();
   for (const auto& entry : fs::directory_iterator(cache_dir, ec)) {
     const std::string file = entry.path().filename().string();
-    if (file != cached.filename().string() && cache_entry_of(file) == info.name) fs::remove(entry.path(), ec);
+    if (cache_entry_of(file) != info.name || file == same_version) continue;
+    if (file.rfind(same_version, 0) == 0 && writer_alive(file)) continue;
+    fs::remove(entry.path(), ec);
   }
   // Decompress once, streaming (never the whole payload in memory).
   gzFile in = gzopen(info.path.c_str(), "rb");
   if (!in) throw VolumeError(info.path + ": cannot open gzip payload");
   if (info.header_bytes) gzseek(in, static_cast<z_off_t>(info.header_bytes), SEEK_SET);
+  static std::atomic<unsigned> writers{0};  // threads of one process need their own temporaries too
   fs::path tmp = cached;
-  tmp += ".tmp" + std::to_string(::getpid());
+  tmp += ".tmp" + std::to_string(::getpid()) + std::to_string(1000 + writers.fetch_add(1) % 9000);
   std::ofstream out(tmp, std::ios::binary);
   std::vector<char> buf(1 << 20);
   size_t total = 0;
@@ -88,7 +109,13 @@ std::string raw_payload_path(const VolumeFileInfo& info, const std::string& cach
     throw VolumeError(info.path + ": gzip payload is truncated: " + std::to_string(total) + " of " +
                       std::to_string(expected) + " bytes");
   }
-  fs::rename(tmp, cached);
+  fs::rename(tmp, cached, ec);  // atomic: a reader sees the old complete entry or the new one
+  if (ec) {
+    const std::string why = ec.message();
+    fs::remove(tmp, ec);
+    throw VolumeError("cannot store the decompressed payload of data set '" + info.name +
+                      "' in the cache folder: " + why + " (swpool --cache-dir)");
+  }
   return cached.string();
 }
 
