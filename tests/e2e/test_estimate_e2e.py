@@ -30,7 +30,8 @@ def test_estimate_becomes_ready_and_max_rmse_picks_the_setting(service):
         first, _ = render(c, max_rmse=200)
         assert first["estimate"] == "pending" and first["estimated_rmse"] is None, first
         assert first["quality_choice"] == "pending"
-        assert first["quality_used"] == {"ert": 1.0, "min_opacity": 0.0, "mode": "still"}, "exact until calibrated"
+        assert first["quality_used"] == {"ert": 1.0, "min_opacity": 0.0, "slice_samples": 1, "mode": "still"}, \
+            "exact until calibrated"
         deadline = time.monotonic() + CALIBRATION_WAIT_S
         meta = first
         while meta["estimate"] == "pending" and time.monotonic() < deadline:
@@ -46,7 +47,7 @@ def test_estimate_becomes_ready_and_max_rmse_picks_the_setting(service):
         assert (used["ert"], used["min_opacity"]) != (1.0, 0.0), lax
         assert lax["estimated_rmse"] <= 200
         # Every rank rendered the chosen setting: the image is an explicit request's for it.
-        _, explicit = render(c, ert=used["ert"], min_opacity=used["min_opacity"])
+        _, explicit = render(c, ert=used["ert"], min_opacity=used["min_opacity"], slice_samples=used["slice_samples"])
         assert np.array_equal(lax_img, explicit)
         # A bound nothing meets: the most accurate setting, flagged.
         strict, _ = render(c, max_rmse=0.01)

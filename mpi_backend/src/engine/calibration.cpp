@@ -15,28 +15,30 @@ namespace sw {
 void QualitySetting::apply(RenderOptions& o) const {
   o.ert_threshold = ert;
   o.min_opacity = min_opacity;
+  o.slice_samples = slice_samples;
 }
 
 nlohmann::json QualitySetting::to_json() const {
   // The float knobs as the decimals they were written as (0.99f is 0.9900000095 in double).
   auto decimal = [](float x) { return std::round(double(x) * 1e6) / 1e6; };
-  return {{"ert", decimal(ert)}, {"min_opacity", decimal(min_opacity)}};
+  return {{"ert", decimal(ert)}, {"min_opacity", decimal(min_opacity)}, {"slice_samples", slice_samples}};
 }
 
 const std::vector<QualitySetting>& calibration_candidates() {
-  // The settings docs/quality.md measures: early termination at 1 (exact) to 0.8, and the
-  // transparency thresholds 0 (exact), 0.01 and 0.05.
+  // The settings docs/quality.md measures: early termination at 1 (exact) to 0.8, the
+  // transparency thresholds 0 (exact), 0.01 and 0.05, and one interpolated slice between voxel slices.
   static const std::vector<QualitySetting> list = [] {
     std::vector<QualitySetting> out;
-    for (float min_opacity : {0.0f, 0.01f, 0.05f})
-      for (float ert : {1.0f, 0.99f, 0.95f, 0.9f, 0.8f}) out.push_back({ert, min_opacity});
+    for (int slice_samples : {1, 2})
+      for (float min_opacity : {0.0f, 0.01f, 0.05f})
+        for (float ert : {1.0f, 0.99f, 0.95f, 0.9f, 0.8f}) out.push_back({ert, min_opacity, slice_samples});
     return out;
   }();
   return list;
 }
 
 double setting_distance(const QualitySetting& a, const QualitySetting& b) {
-  return std::fabs(a.ert - b.ert) + std::fabs(a.min_opacity - b.min_opacity);
+  return std::fabs(a.ert - b.ert) + std::fabs(a.min_opacity - b.min_opacity) + std::abs(a.slice_samples - b.slice_samples);
 }
 
 const SettingCalibration* Calibration::nearest(const QualitySetting& s) const {

@@ -32,12 +32,17 @@ namespace sw {
 struct QualitySetting {
   float ert = 1.0f;          // early ray termination threshold, 1 = exact
   float min_opacity = 0.0f;  // transparency threshold, 0 = exact
+  int slice_samples = 1;     // samples per voxel slice along the coarsest axis (render/interpolated_slices.h)
 
   void apply(RenderOptions& o) const;
-  nlohmann::json to_json() const;  // {"ert", "min_opacity"}: the wire names
-  bool operator==(const QualitySetting& o) const { return ert == o.ert && min_opacity == o.min_opacity; }
+  nlohmann::json to_json() const;  // {"ert", "min_opacity", "slice_samples"}: the wire names
+  bool operator==(const QualitySetting& o) const {
+    return ert == o.ert && min_opacity == o.min_opacity && slice_samples == o.slice_samples;
+  }
   // Settings that differ only in ERT share a renderer's encodings (the others change what is encoded).
-  bool same_encoding(const QualitySetting& o) const { return min_opacity == o.min_opacity; }
+  bool same_encoding(const QualitySetting& o) const {
+    return min_opacity == o.min_opacity && slice_samples == o.slice_samples;
+  }
 };
 
 // The candidates, the exact setting first. A new knob is one more loop line here (and its field above).

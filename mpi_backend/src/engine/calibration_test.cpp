@@ -22,7 +22,7 @@ TransferFunction surface_tf(bool shading) {
 }
 
 std::shared_ptr<const Volume> phantom() {
-  return std::make_shared<const Volume>(test::make_blobs(40, 36, 28, {1, 1, 1.5}));
+  return std::make_shared<const Volume>(test::make_blobs(40, 36, 28, {1, 1, 2}));
 }
 
 View held_out(double azimuth, double elevation, double zoom, int size) {
@@ -62,7 +62,8 @@ TEST(Calibration, EstimateWithinAFactorOfTwoOnHeldOutViews) {
     View wide = held_out(75, 20, 1, 96);
     wide.width = 128;
     for (const View& v : {held_out(15, 20, 1, 96), held_out(135, 50, 1.4, 96), held_out(255, -30, 1, 128), wide})
-      for (const QualitySetting& s : {QualitySetting{1, 0}, QualitySetting{0.8f, 0}, QualitySetting{0.95f, 0.05f}}) {
+      for (const QualitySetting& s :
+           {QualitySetting{1, 0}, QualitySetting{0.8f, 0}, QualitySetting{0.95f, 0.05f}, QualitySetting{1, 0, 2}}) {
         const Pair p = measure(vol, tf, *cal, s, v);
         SCOPED_TRACE(testing::Message() << "shading " << shading << " az " << v.azimuth << " el " << v.elevation
                                         << " zoom " << v.zoom << " ert " << s.ert << " min_opacity " << s.min_opacity
@@ -82,7 +83,9 @@ TEST(Calibration, CheaperSettingsCompositeFewerVoxelsAndTheExactOneIsFirst) {
   const SettingCalibration& exact = cal->settings.front();
   EXPECT_EQ(exact.setting, (QualitySetting{1, 0}));
   for (const SettingCalibration& c : cal->settings) {
-    EXPECT_LE(c.voxels, exact.voxels) << c.setting.to_json().dump();
+    // Interpolated slices composite more than the same setting on the voxel slices alone.
+    if (c.setting.slice_samples == 1) EXPECT_LE(c.voxels, exact.voxels) << c.setting.to_json().dump();
+    else EXPECT_GT(c.voxels, cal->nearest({c.setting.ert, c.setting.min_opacity, 1})->voxels) << c.setting.to_json();
     EXPECT_GT(c.cpu_ms, 0);
     EXPECT_GE(c.mse_covered, 0);
   }

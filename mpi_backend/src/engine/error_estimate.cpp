@@ -73,11 +73,12 @@ const char* choice_status_name(ChoiceStatus s) {
   return "pending";
 }
 
-QualitySetting setting_of(const Request& r) { return {r.ert, r.min_opacity}; }
+QualitySetting setting_of(const Request& r) { return {r.ert, r.min_opacity, r.slice_samples}; }
 
 void apply(const QualitySetting& s, Request& r) {
   r.ert = s.ert;
   r.min_opacity = s.min_opacity;
+  r.slice_samples = s.slice_samples;
 }
 
 std::string calibration_key(const Request& r) {
@@ -233,12 +234,18 @@ size_t ErrorEstimator::pending() const {
   return pending_.size();
 }
 
+namespace {
+
+// SCHED_IDLE: below every nice level; the kernel runs the thread only on an otherwise idle core. Only while
+// it computes: holding the estimator's lock at that priority could keep rank 0's serve loop waiting on it.
+void set_idle_priority(bool idle) {
+  sched_param p{};
+  pthread_setschedparam(pthread_self(), idle ? SCHED_IDLE : SCHED_OTHER, &p);
+}
+
+}  // namespace
+
 void ErrorEstimator::work() {
-  if (options_.idle_priority) {
-    // SCHED_IDLE: below every nice level; the kernel runs it only on an otherwise idle core.
-    sched_param p{};
-    pthread_setschedparam(pthread_self(), SCHED_IDLE, &p);
-  }
   while (true) {
     Job job;
     {
@@ -255,6 +262,7 @@ void ErrorEstimator::work() {
     e.key = job.key;
     e.dataset = job.dataset;
     bool stopped = false;
+    if (options_.idle_priority) set_idle_priority(true);
     try {
       std::shared_ptr<const Volume> volume = source_(job.dataset);
       e.dims = volume->dims;
@@ -264,6 +272,7 @@ void ErrorEstimator::work() {
     } catch (const std::exception&) {
       e.calibration.reset();  // failed: kept, so that it is not tried again frame after frame
     }
+    if (options_.idle_priority) set_idle_priority(false);
     {
       std::lock_guard<std::mutex> lock(mu_);
       running_.clear();

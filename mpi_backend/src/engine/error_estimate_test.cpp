@@ -30,7 +30,7 @@ TransferFunction surface_tf(double threshold) {
 }
 
 std::shared_ptr<const Volume> phantom() {
-  return std::make_shared<const Volume>(test::make_blobs(36, 32, 28, {1, 1, 1.5}));
+  return std::make_shared<const Volume>(test::make_blobs(36, 32, 28, {1, 1, 2}));
 }
 
 EstimatorOptions small_options() {
@@ -69,7 +69,7 @@ TEST(ErrorEstimator, PendingUntilTheCalibrationIsReadyThenAFiniteEstimate) {
   EXPECT_EQ(h["estimate"], "pending");
   EXPECT_TRUE(h["estimated_rmse"].is_null());
   EXPECT_EQ(h["quality_choice"], "pending");
-  EXPECT_EQ(h["quality_used"], (json{{"ert", 1.0}, {"min_opacity", 0.0}, {"mode", "still"}}));
+  EXPECT_EQ(h["quality_used"], (json{{"ert", 1.0}, {"min_opacity", 0.0}, {"slice_samples", 1}, {"mode", "still"}}));
   for (int n = 0; n < 3; ++n) est.annotate(r, nullptr, h);  // frames while it runs queue nothing more
   gate.unlock();
   ASSERT_TRUE(est.wait_idle(kPatience));
