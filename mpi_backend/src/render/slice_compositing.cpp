@@ -248,11 +248,44 @@ void fetch_line(const RleVolume<Voxel>& rle, int j, int k, const VoxelFetch<Voxe
   }
 }
 
+// Asks the caches for line (j, k)'s runs and voxels, a few rows before the
+// line is fetched: a view touches a few voxels in each of many lines spread
+// over megabytes, so a fetch would otherwise wait on memory for most lines.
+template <class Voxel>
+inline void prefetch_line(const RleVolume<Voxel>& rle, int j, int k) {
+  if (!rle.has_line(j, k)) return;
+  const size_t li = rle.line_index(j, k);
+  const uint32_t r0 = rle.line_runs[li], r1 = rle.line_runs[li + 1];
+  if (r0 == r1) return;
+  const Run& last = rle.runs[r1 - 1];
+  const char* p = reinterpret_cast<const char*>(rle.voxels.data() + rle.runs[r0].data);
+  const char* const e = reinterpret_cast<const char*>(rle.voxels.data() + last.data + (last.end - last.begin));
+  for (; p < e; p += 64) __builtin_prefetch(p);
+  __builtin_prefetch(e - 1);
+}
+
+// Lines [*j0, *j1) of slice k hold every run of the slice (empty range: none).
+// line_runs only grows, so both ends are binary searches.
+template <class Voxel>
+void nonempty_lines(const RleVolume<Voxel>& rle, int k, int* j0, int* j1) {
+  *j0 = *j1 = rle.j_begin;
+  if (!rle.has_line(rle.j_begin, k)) return;
+  const uint32_t* const first = rle.line_runs.data() + rle.line_index(rle.j_begin, k);
+  const uint32_t* const last = first + (rle.j_end - rle.j_begin);  // the entry closing the slice's last line
+  // Line j holds runs iff first[j + 1] > first[j]; the first such j, and one past the last.
+  *j0 = rle.j_begin + int(std::upper_bound(first, last, *first) - first) - 1;
+  *j1 = rle.j_begin + int(std::lower_bound(first, last, *last) - first);
+  if (*j1 < *j0) *j1 = *j0;  // no run at all
+}
+
 template <int C>
 void clear_line(FetchedLine* line) {
+  // 64-byte stores from each span's first slot (the line has a block of
+  // padding past its last slot): a call of memset per span costs more.
   for (int n = 0; n < line->n_written; ++n) {
     const Span s = line->written[n];
-    std::memset(line->slots + size_t(s.begin) * C, 0, size_t(s.end - s.begin) * C * sizeof(float));
+    float* p = line->slots + size_t(s.begin) * C;
+    for (int f = (s.end - s.begin) * C; f > 0; f -= 16, p += 16) store_vec(p, v16f{});
   }
   line->n_written = line->n_pixels = 0;
 }
@@ -338,6 +371,8 @@ void composite_span(float* row, uint64_t* open, int width, const float* a, const
   blk_out = blk;
 }
 
+constexpr int kPrefetchRows = 4;  // lines are asked for this many rows before they are fetched
+
 template <class Voxel, int C, SampleOp Op>
 void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, const FrameTables& tables, float ert,
                     int k_begin, int k_end, IntermediateImage& img, CompositeStats* stats) {
@@ -377,9 +412,13 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
     const int io = static_cast<int>(std::floor(ou)), jo = static_cast<int>(std::floor(ov));
     const float fu = static_cast<float>(ou - io), fv = static_cast<float>(ov - jo);
     const int reach = fu > 0 ? 1 : 0;
-    // Rows this slice reaches: line j feeds v = j + jo (and j + jo + 1 when fv > 0).
-    const int row_lo = std::max(v_lo, rle.j_begin + jo);
-    const int row_hi = std::min(v_hi, rle.j_end + jo + (fv > 0 ? 1 : 0));
+    // Rows this slice reaches: line j feeds v = j + jo (and j + jo + 1 when
+    // fv > 0), for the lines [j0, j1) between the slice's first and last line
+    // with a run (a slice of an opaque object has empty lines above and below it).
+    int j0 = 0, j1 = 0;
+    nonempty_lines(rle, k, &j0, &j1);
+    const int row_lo = std::max(v_lo, j0 + jo);
+    const int row_hi = std::min(v_hi, j1 + jo + (fv > 0 ? 1 : 0));
     if (row_lo >= row_hi) continue;
     // Bilinear weights: A = line v-jo-1 (weight fv), B = line v-jo (1-fv); l = i-1, r = i.
     blk.w_al = fv * fu;
@@ -404,6 +443,7 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
     fetch_for(row_lo - 1, a);
     fetch_for(row_lo, b);
     for (int v = row_lo; v < row_hi; ++v) {
+      prefetch_line(rle, v + kPrefetchRows - jo, k);
       if (v + 1 < row_hi) fetch_for(v + 1, c);
       const int na = fv > 0 ? a->n_pixels : 0, nb = b->n_pixels;
       if (na + nb > 0) {
