@@ -60,10 +60,10 @@ double thread_cpu_ms() {
 
 std::optional<Calibration> calibrate(std::shared_ptr<const Volume> volume, const TransferFunction& tf,
                                      std::optional<bool> shading, const CalibrationOptions& options,
-                                     const std::atomic<bool>* stop) {
+                                     const std::function<bool()>& proceed) {
   const auto wall0 = std::chrono::steady_clock::now();
   const double cpu0 = thread_cpu_ms();
-  auto stopped = [stop] { return stop && stop->load(std::memory_order_relaxed); };
+  auto stopped = [&proceed] { return proceed && !proceed(); };
   Calibration cal;
   cal.dims = volume->dims;
   std::vector<View> views;

@@ -14,7 +14,7 @@
 // error is the footprint's share of its pixels times the calibrated error per covered pixel.
 #pragma once
 
-#include <atomic>
+#include <functional>
 #include <memory>
 #include <optional>
 #include <string>
@@ -88,10 +88,11 @@ struct Calibration {
 double expected_rmse(const SettingCalibration& c, double coverage);
 
 // Runs the calibration on the calling thread. `shading` overrides the TF's switch, as a request's
-// `shading` does. Returns null when `stop` becomes true (checked between renders).
+// `shading` does. `proceed` (null: always) is called before every render; it may wait (the pool
+// calibrates only while no request is in flight) and returns false to stop: the result is then null.
 std::optional<Calibration> calibrate(std::shared_ptr<const Volume> volume, const TransferFunction& tf,
                                      std::optional<bool> shading, const CalibrationOptions& options,
-                                     const std::atomic<bool>* stop = nullptr);
+                                     const std::function<bool()>& proceed = nullptr);
 
 // Thread CPU time of the calling thread, ms (CLOCK_THREAD_CPUTIME_ID: a preempted thread is not charged).
 double thread_cpu_ms();

@@ -94,8 +94,10 @@ TEST(Calibration, CheaperSettingsCompositeFewerVoxelsAndTheExactOneIsFirst) {
 }
 
 TEST(Calibration, StopsWhenAsked) {
-  std::atomic<bool> stop{true};
-  EXPECT_FALSE(calibrate(phantom(), surface_tf(false), std::nullopt, CalibrationOptions{}, &stop));
+  int renders = 0;
+  EXPECT_FALSE(calibrate(phantom(), surface_tf(false), std::nullopt, CalibrationOptions{},
+                         [&] { return ++renders < 3; }));
+  EXPECT_EQ(renders, 3);
 }
 
 }  // namespace

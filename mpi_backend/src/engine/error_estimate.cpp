@@ -186,7 +186,23 @@ void ErrorEstimator::forget(const std::string& dataset) {
   if (running_dataset_ == dataset) running_forgotten_ = true;
 }
 
+namespace {
+int64_t steady_ns() {
+  return std::chrono::duration_cast<std::chrono::nanoseconds>(std::chrono::steady_clock::now().time_since_epoch())
+      .count();
+}
+}  // namespace
+
+bool ErrorEstimator::wait_until_quiet() {
+  const int64_t quiet = std::chrono::duration_cast<std::chrono::nanoseconds>(options_.quiet).count();
+  while (!stop_ && (in_flight_.load() > 0 || steady_ns() - last_activity_ns_.load() < quiet))
+    std::this_thread::sleep_for(std::chrono::milliseconds(5));
+  return !stop_;
+}
+
 nlohmann::json ErrorEstimator::resolve(Request& r, std::string& header) {
+  ++in_flight_;
+  last_activity_ns_ = steady_ns();
   if (r.type != RequestType::render || !r.max_rmse) return nullptr;
   const QualityChoice c = choose(r);
   if (c.status == ChoiceStatus::met || c.status == ChoiceStatus::unmet) {
@@ -200,6 +216,9 @@ nlohmann::json ErrorEstimator::resolve(Request& r, std::string& header) {
 }
 
 void ErrorEstimator::annotate(const Request& r, const nlohmann::json& note, nlohmann::json& h) {
+  for (int n = in_flight_.load(); n > 0 && !in_flight_.compare_exchange_weak(n, n - 1);) {
+  }
+  last_activity_ns_ = steady_ns();
   if (r.type == RequestType::unload) forget(r.dataset);
   if (r.type != RequestType::render || !h.value("ok", false)) return;
   const FrameEstimate e = estimate(r);
@@ -264,11 +283,13 @@ void ErrorEstimator::work() {
     bool stopped = false;
     if (options_.idle_priority) set_idle_priority(true);
     try {
-      std::shared_ptr<const Volume> volume = source_(job.dataset);
-      e.dims = volume->dims;
-      e.spacing = volume->spacing;
-      e.calibration = calibrate(volume, job.tf, job.shading, options_.calibration, &stop_);
-      stopped = !e.calibration;
+      if (wait_until_quiet()) {
+        std::shared_ptr<const Volume> volume = source_(job.dataset);
+        e.dims = volume->dims;
+        e.spacing = volume->spacing;
+        e.calibration = calibrate(volume, job.tf, job.shading, options_.calibration, [this] { return wait_until_quiet(); });
+      }
+      stopped = !e.calibration && stop_;
     } catch (const std::exception&) {
       e.calibration.reset();  // failed: kept, so that it is not tried again frame after frame
     }

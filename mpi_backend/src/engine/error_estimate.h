@@ -79,6 +79,10 @@ struct EstimatorOptions {
   size_t max_pending = 4;                    // calibrations waiting
   CalibrationOptions calibration;
   bool idle_priority = true;                 // the worker at SCHED_IDLE (tests turn it off: a loaded host starves it)
+  // The worker renders only while no request is in flight and none came for this long: a SCHED_IDLE
+  // thread that is running when a request arrives still delayed its reply (by about 8 ms per frame
+  // measured at P = 2, bench_estimate_frames), so during an orbit the calibration waits.
+  std::chrono::milliseconds quiet{50};
 };
 
 // The request's quality knobs, and the same written into a request.
@@ -104,7 +108,8 @@ class ErrorEstimator {
   // Drops a data set's calibrations (it was unloaded or deleted).
   void forget(const std::string& dataset);
 
-  // The serve loop's hooks on rank 0 (pool/pool_loop.h). resolve: before the request is
+  // The serve loop's hooks on rank 0 (pool/pool_loop.h), which also tell the worker when the pool is
+  // busy (a request between resolve and annotate). resolve: before the request is
   // broadcast, a render with quality.max_rmse gets the chosen settings, in `r` and in its header
   // text (which the other ranks parse). annotate: on the reply, quality_used, estimated_rmse,
   // estimate and (with max_rmse) quality_choice; queues the calibration; an unload forgets.
@@ -146,6 +151,9 @@ class ErrorEstimator {
   std::string running_dataset_;  // its data set
   bool running_forgotten_ = false;  // its data set was forgotten meanwhile: the result is dropped
   std::atomic<bool> stop_{false};
+  std::atomic<int> in_flight_{0};                    // requests resolve() saw that annotate() has not answered
+  std::atomic<int64_t> last_activity_ns_{0};         // steady clock of the last resolve() or annotate()
+  bool wait_until_quiet();                           // the worker, before each render; false: stop
   std::atomic<uint64_t> runs_{0};
   std::thread worker_;
 };

@@ -128,7 +128,9 @@ TEST(ErrorEstimator, MaxRmsePicksASettingWhoseMeasuredErrorIsWithinTheBound) {
   ASSERT_TRUE(at_pick.rmse);
   EXPECT_LE(*at_pick.rmse, bound);
   for (const SettingCalibration& c : cal->settings)
-    if (c.cpu_ms < picked->cpu_ms) EXPECT_GT(expected_rmse(c, at_pick.coverage), bound) << c.setting.to_json();
+    if (c.cpu_ms < picked->cpu_ms) {
+      EXPECT_GT(expected_rmse(c, at_pick.coverage), bound) << c.setting.to_json();
+    }
   json reply = ok_render_reply();
   est.annotate(r, note, reply);
   EXPECT_EQ(reply["quality_choice"], "met");
