@@ -17,6 +17,7 @@
 // once before); vpShadeTable, which shaded presets need per view, is timed
 // apart and reported as "shade" (ratio_with_shade includes it).
 // Run on one core: taskset -c 1 build/bin/bench_volpack.
+#include "bench_datasets.h"
 #include "bench_paths.h"
 #include <sched.h>
 #include <unistd.h>
@@ -63,14 +64,7 @@ std::vector<std::string> split_list(const std::string& s) {
   return out;
 }
 
-// The preset each data set is benchmarked with.
-std::string preset_for(const std::string& dataset) {
-  static const std::pair<const char*, const char*> kMap[] = {
-      {"mrbrain", "mr-brain"}, {"engine", "engine"}, {"cthead", "ct-bone"}, {"aneurism", "aneurism-vessels"}};
-  for (const auto& [d, p] : kMap)
-    if (dataset == d) return p;
-  return "linear-grey";
-}
+using sw::bench::preset_for;  // the preset each data set is benchmarked with
 
 // Inserts `_tag` before the extension: a/b.png -> a/b_tag.png.
 std::string tagged_path(const std::string& path, const std::string& tag) {

@@ -13,6 +13,7 @@
 // floats and of the span stream per (data set, size): two builds that warp alike
 // print the same hashes. JSON goes to --json (default results/bench/warp.json).
 // Run on one core: taskset -c 1 build/bin/bench_warp.
+#include "bench_datasets.h"
 #include "bench_paths.h"
 
 #include <CLI/CLI.hpp>
@@ -20,7 +21,6 @@
 #include <cstdio>
 #include <fstream>
 #include <nlohmann/json.hpp>
-#include <sstream>
 #include <string>
 #include <vector>
 
@@ -49,23 +49,6 @@ uint64_t fnv1a(const void* data, size_t n, uint64_t h = 1469598103934665603ull) 
   return h;
 }
 
-std::vector<std::string> split_list(const std::string& s) {
-  std::vector<std::string> out;
-  std::stringstream in(s);
-  std::string item;
-  while (std::getline(in, item, ','))
-    if (!item.empty()) out.push_back(item);
-  return out;
-}
-
-// bench_volpack's preset per data set.
-std::string preset_for(const std::string& dataset) {
-  if (dataset == "mrbrain") return "mr-brain";
-  if (dataset == "engine") return "engine";
-  if (dataset == "cthead") return "ct-bone";
-  return "linear-grey";
-}
-
 // Times f() `repeats` times; the median in ms.
 template <class F>
 double time_median(int repeats, F&& f) {
@@ -84,13 +67,14 @@ int main(int argc, char** argv) {
   const fs::path root = sw::bench::repo_root();
   std::string data_dir = (root / ".." / "shared" / "data").lexically_normal().string();
   std::string json_path = (root / "results" / "bench" / "warp.json").string();
-  std::string datasets_text = "cthead,mrbrain,engine", sizes_text = "256,512";
+  std::vector<std::string> datasets{"cthead", "mrbrain", "engine"};
+  std::vector<int> sizes{256, 512};
   int views = 12, repeats = 15;
   double elevation = 20, ert = 0.95;
   CLI::App app{"bench_warp: the final 2D warp alone on real intermediate images (run under taskset -c 1)"};
   app.add_option("--data", data_dir, "directory with the volume JSON sidecars")->capture_default_str();
-  app.add_option("--datasets", datasets_text, "comma-separated data set names")->capture_default_str();
-  app.add_option("--sizes", sizes_text, "comma-separated square image sizes")->capture_default_str();
+  app.add_option("--datasets", datasets, "comma-separated data set names")->delimiter(',')->capture_default_str();
+  app.add_option("--sizes", sizes, "comma-separated square image sizes")->delimiter(',')->capture_default_str();
   app.add_option("--views", views, "orbit views")->capture_default_str()->check(CLI::Range(1, 3600));
   app.add_option("--elevation", elevation, "orbit elevation in degrees")->capture_default_str();
   app.add_option("--ert", ert, "early-termination threshold of the compositing")->capture_default_str()->check(
@@ -102,16 +86,15 @@ int main(int argc, char** argv) {
 
   json results;
   results["settings"] = {{"views", views}, {"elevation", elevation}, {"ert", ert}, {"repeats", repeats},
-                         {"datasets", datasets_text}, {"sizes", sizes_text}};
+                         {"datasets", datasets}, {"sizes", sizes}};
   results["rows"] = json::array();
   std::printf("%-8s %4s %9s %8s %9s %11s %12s %10s  %-16s %-16s\n", "dataset", "size", "warp_ms", "ns/px",
               "ns/in_px", "alloc+warp",
               "spans+rgba8", "to_rgba8", "hash(warp)", "hash(spans)");
-  for (const std::string& ds : split_list(datasets_text)) {
+  for (const std::string& ds : datasets) {
     auto vol = std::make_shared<const sw::Volume>(sw::load_volume((fs::path(data_dir) / (ds + ".json")).string()));
-    sw::test::Scene scene(vol, sw::preset(preset_for(ds)));
-    for (const std::string& size_text : split_list(sizes_text)) {
-      const int size = std::stoi(size_text);
+    sw::test::Scene scene(vol, sw::preset(sw::bench::preset_for(ds)));
+    for (const int size : sizes) {
       std::vector<double> t_warp, t_alloc, t_spans, t_rgba8;
       double window_px = 0;  // final pixels whose sample point lies in the intermediate window, summed over views
       uint64_t h_warp = 1469598103934665603ull, h_spans = h_warp;
@@ -174,7 +157,7 @@ int main(int argc, char** argv) {
                   mw * 1e6 / in_px, ma, ms, mr8, hw, hs);
       std::fflush(stdout);
       results["rows"].push_back({{"dataset", ds},
-                                 {"preset", preset_for(ds)},
+                                 {"preset", sw::bench::preset_for(ds)},
                                  {"size", size},
                                  {"warp_ms", mw},
                                  {"warp_ns_per_pixel", mw * 1e6 / px},

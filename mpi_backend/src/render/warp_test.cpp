@@ -13,14 +13,8 @@ namespace {
 
 // The formula of warp.h written as plainly as possible: every pixel, every tap tested.
 // Fused multiply-adds where the build has FMA, as the warp's (coord_at, mul_add).
-double fused(double a, double b, double c) {
-#if defined(__FMA__)
-  return std::fma(a, b, c);
-#else
-  return a * b + c;
-#endif
-}
-float fused(float a, float b, float c) {
+template <class T>
+T fused(T a, T b, T c) {
 #if defined(__FMA__)
   return std::fma(a, b, c);
 #else
