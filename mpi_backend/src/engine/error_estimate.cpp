@@ -115,24 +115,26 @@ void ErrorEstimator::store_locked(Entry e) {
   while (entries_.size() > std::max<size_t>(options_.max_entries, 1)) entries_.pop_back();
 }
 
-FrameEstimate ErrorEstimator::estimate(const Request& r) {
-  FrameEstimate out;
+const ErrorEstimator::Entry* ErrorEstimator::lookup_locked(const Request& r, EstimateStatus* why) {
   const std::string key = calibration_key(r);
   if (key.empty()) {
-    out.status = EstimateStatus::unsupported;
-    return out;
+    *why = EstimateStatus::unsupported;
+    return nullptr;
   }
-  std::lock_guard<std::mutex> lock(mu_);
   auto it = find_locked(key);
-  if (it == entries_.end()) return out;  // pending
-  if (!it->calibration) {
-    out.status = EstimateStatus::failed;
-    return out;
-  }
+  *why = it == entries_.end() ? EstimateStatus::pending : EstimateStatus::failed;
+  return it == entries_.end() || !it->calibration ? nullptr : &*it;
+}
+
+FrameEstimate ErrorEstimator::estimate(const Request& r) {
+  FrameEstimate out;
+  std::lock_guard<std::mutex> lock(mu_);
+  const Entry* e = lookup_locked(r, &out.status);
+  if (!e) return out;
   const QualitySetting s = setting_of(r);
-  const SettingCalibration* c = it->calibration->nearest(s);
+  const SettingCalibration* c = e->calibration->nearest(s);
   out.status = c->setting == s ? EstimateStatus::ready : EstimateStatus::nearest;
-  out.coverage = footprint_fraction(r.view, it->dims, it->spacing);
+  out.coverage = footprint_fraction(r.view, e->dims, e->spacing);
   out.rmse = expected_rmse(*c, out.coverage);
   return out;
 }
@@ -140,16 +142,11 @@ FrameEstimate ErrorEstimator::estimate(const Request& r) {
 QualityChoice ErrorEstimator::choose(const Request& r) {
   QualityChoice out;
   out.setting = setting_of(r);
-  const std::string key = calibration_key(r);
-  if (key.empty()) {
-    out.status = ChoiceStatus::unsupported;
-    return out;
-  }
   std::lock_guard<std::mutex> lock(mu_);
-  auto it = find_locked(key);
-  if (it == entries_.end()) return out;  // pending
-  if (!it->calibration) {
-    out.status = ChoiceStatus::unsupported;
+  EstimateStatus why;
+  const Entry* it = lookup_locked(r, &why);
+  if (!it) {
+    out.status = why == EstimateStatus::pending ? ChoiceStatus::pending : ChoiceStatus::unsupported;
     return out;
   }
   const double coverage = footprint_fraction(r.view, it->dims, it->spacing);

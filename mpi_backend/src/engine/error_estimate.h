@@ -139,6 +139,8 @@ class ErrorEstimator {
   };
   void work();
   std::list<Entry>::iterator find_locked(const std::string& key);  // moves it to the front (most recent)
+  // r's kept calibration, or null and why: unsupported, pending (not kept) or failed.
+  const Entry* lookup_locked(const Request& r, EstimateStatus* why);
   void store_locked(Entry e);
 
   VolumeSource source_;
