@@ -104,7 +104,7 @@ TEST(Warp, EqualsThePerPixelFormulaBitForBit) {
   for (int channels : {2, 4})
     for (int n = 0; n < 150; ++n, ++trials) {
       const IntermediateImage in = random_window(rng, channels);
-      const int width = 17 + n % 61, height = 9 + n % 53;
+      const int width = 17 + n * 37 % 280, height = 9 + n % 53;  // wider than a band (128 columns) too
       ViewFactorization f;
       f.image_from_intermediate = random_image_from_intermediate(rng, in, width, height);
       Image want = sentinel_image(width, height), got = sentinel_image(width, height);
