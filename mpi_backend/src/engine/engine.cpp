@@ -487,6 +487,13 @@ Partition Engine::plan_partition(Dataset& d, const Request& r, const ViewFactori
       d.cost_valid = true;
     }
     popt.cost = &d.cost;
+    // The pool cuts on the non-transparent count, on the paper's cut axis (the larger shear), with the
+    // ranks' measured speeds as strip shares: the time model (time_cost.h) has no early-termination
+    // estimate for a pool frame, and its cuts left rank 0 60% of the composited samples at ERT 0.95
+    // (cthead 256, P = 2: render 2.5 against 1.5 ms, the plan stage 0.8-2.3 ms instead of 0.2, and a
+    // cut across the other axis 1.6-3.8 ms of compositing). bench_scaling measures the time model.
+    popt.time_model = false;
+    if (!popt.cut_axis) popt.cut_axis = default_cut_axis(f);
   }
   try {
     return make_partition(*method, f, popt);

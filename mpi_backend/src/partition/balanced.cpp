@@ -19,7 +19,7 @@ namespace sw {
 
 std::optional<StripTime> balanced_time(const ViewFactorization& f, const CutFrame& fr, const ColumnCost& cost,
                                        const PartitionOptions& o) {
-  if (!o.cost || o.cost->total == 0) return std::nullopt;
+  if (!o.time_model || !o.cost || o.cost->total == 0) return std::nullopt;
   return StripTime(fr, cost, o.work && o.work->fits(f) ? o.work : nullptr, calibrated_time_model());
 }
 

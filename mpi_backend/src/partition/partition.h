@@ -133,6 +133,8 @@ struct PartitionOptions {
                                            // summing to 1), e.g. from measured rank speeds; empty = equal
   const ViewWork* work = nullptr;          // balanced methods: the view's runs and composited samples per line
                                            // (view_work.h); null = every non-transparent voxel composited
+  bool time_model = true;                  // balanced methods: cut on the predicted time (time_cost.h);
+                                           // false = on the non-transparent count (with strip_shares)
 };
 
 // The one signature every method implements (one per file).

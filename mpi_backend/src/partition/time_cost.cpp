@@ -75,23 +75,20 @@ StripTime::StripTime(const CutFrame& fr, const ColumnCost& nt, const ViewWork* w
     runs_ = make_column_cost(fr.nk, fr.n_cut, u ? work->runs_i : work->runs_j);
     ert_ = make_column_cost(fr.nk, fr.n_cut, u ? work->composited_i : work->composited_j);
     has_runs_ = true;
-  } else {
-    ert_ = nt;  // no estimate: every non-transparent voxel
-    runs_ = make_column_cost(fr.nk, fr.n_cut, std::vector<int64_t>(size_t(fr.nk) * fr.n_cut, 0));
   }
   // Per column (ownership rule), full depth: owned cells, runs, samples with and without the estimate.
+  // Without an estimate (the pool's frames) runs count 0 and the samples are the non-transparent
+  // voxels: those tables are not built (the plan stage ran 4 of them per axis, 1.4-2.3 ms a frame at P = 2).
   const Range all{0, fr.nk};
-  std::vector<int64_t> cells = column_voxels(fr, all), runs = column_costs(fr, runs_, all),
-                       ert = column_costs(fr, ert_, all), ntc = column_costs(fr, nt_, all);
   auto prefix = [](const std::vector<int64_t>& v, double scale) {
     std::vector<double> p(v.size() + 1, 0);
     for (size_t n = 0; n < v.size(); ++n) p[n + 1] = p[n] + double(v[n]) * scale;
     return p;
   };
-  pre_cells_ = prefix(cells, fr.n_other > 0 ? 1.0 / fr.n_other : 0.0);
-  pre_runs_ = prefix(runs, 1);
-  pre_ert_ = prefix(ert, 1);
-  pre_nt_ = prefix(ntc, 1);
+  pre_cells_ = prefix(column_voxels(fr, all), fr.n_other > 0 ? 1.0 / fr.n_other : 0.0);
+  pre_nt_ = prefix(column_costs(fr, nt_, all), 1);
+  pre_runs_ = has_runs_ ? prefix(column_costs(fr, runs_, all), 1) : std::vector<double>(pre_nt_.size(), 0.0);
+  pre_ert_ = has_runs_ ? prefix(column_costs(fr, ert_, all), 1) : pre_nt_;
 }
 
 TimeTerms StripTime::strip_terms(int u0, int u1, int rows) const {
@@ -113,13 +110,13 @@ TimeTerms StripTime::strip_terms(int u0, int u1, int rows) const {
 
 TimeTerms StripTime::terms(Range strip, Range slices, bool front) const {
   TimeTerms t;
-  const ColumnCost& samples = front ? ert_ : nt_;
+  const ColumnCost& samples = front && has_runs_ ? ert_ : nt_;
   for (int k = slices.lo; k < slices.hi; ++k) {
     const Range need = fr_.needed_lines(k, strip), own = fr_.owned_lines(k, strip);
     if (need.empty()) continue;
     t.empty = false;
     t.lines += fr_.axis == CutAxis::u ? fr_.n_other : own.size() + 2;  // owned plus a halo line per side
-    t.runs += double(runs_.sum(k, own));
+    if (has_runs_) t.runs += double(runs_.sum(k, own));
     t.samples += double(samples.sum(k, own));
   }
   return t;

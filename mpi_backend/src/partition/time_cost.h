@@ -55,6 +55,8 @@ class StripTime {
   // nontransparent: the view's non-transparent count table (column_cost_for); work: null, or its ViewWork
   // (used when it fits the factorization the frame was made from).
   StripTime(const CutFrame& fr, const ColumnCost& nontransparent, const ViewWork* work, const TimeModel& model);
+  // The table is kept by reference: a temporary would dangle.
+  StripTime(const CutFrame& fr, ColumnCost&& nontransparent, const ViewWork* work, const TimeModel& model) = delete;
 
   // Terms of strip `strip` over slices `slices`; front: its rays start at the view's front (early termination
   // estimate), else every non-transparent voxel is composited.
@@ -76,8 +78,8 @@ class StripTime {
   const CutFrame& fr_;
   TimeModel model_;
   const ColumnCost& nt_;           // non-transparent voxels per (slice, line)
-  ColumnCost runs_, ert_;          // runs and estimated composited samples per (slice, line)
-  bool has_runs_ = false;          // runs_ known
+  ColumnCost runs_, ert_;          // runs and estimated composited samples per (slice, line), from a ViewWork
+  bool has_runs_ = false;          // runs_ and ert_ built (else: no runs, samples = nt_)
   std::vector<int> io_sorted_;     // fr.io sorted: slices a strip touches by two binary searches
   std::vector<double> pre_cells_, pre_runs_, pre_ert_, pre_nt_;  // per column u, prefix sums over [0, u)
 };

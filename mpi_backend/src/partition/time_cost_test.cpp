@@ -87,7 +87,8 @@ TEST(TimeCost, TermsOfAStripCountScanlinesRunsAndSamples) {
   EXPECT_EQ(predicted_ns(m, t.terms(Range{2, 2}, Range{0, 5}, true)), 0) << "an empty strip costs nothing";
   // Cut v: the scanlines are the lines, owned plus a halo line per side.
   const CutFrame fv = make_cut_frame(f, CutAxis::v);
-  const StripTime tv(fv, uniform_column_cost(5, 4, 6), nullptr, m);
+  const ColumnCost uniform = uniform_column_cost(5, 4, 6);
+  const StripTime tv(fv, uniform, nullptr, m);
   EXPECT_EQ(tv.terms(Range{1, 2}, Range{0, 5}, true).lines, 5 * 3);
   EXPECT_EQ(tv.terms(Range{1, 2}, Range{0, 5}, true).runs, 0) << "no ViewWork: runs unknown";
 }
