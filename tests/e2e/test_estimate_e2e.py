@@ -35,7 +35,7 @@ def test_estimate_becomes_ready_and_max_rmse_picks_the_setting(service):
         deadline = time.monotonic() + CALIBRATION_WAIT_S
         meta = first
         while meta["estimate"] == "pending" and time.monotonic() < deadline:
-            time.sleep(0.25)
+            time.sleep(1.5)  # the worker renders only after 500 ms without a request (EstimatorOptions::quiet)
             meta, _ = render(c)
         assert meta["estimate"] == "ready", f"no calibration within {CALIBRATION_WAIT_S} s: {meta}"
         exact = meta["estimated_rmse"]

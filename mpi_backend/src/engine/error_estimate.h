@@ -81,8 +81,10 @@ struct EstimatorOptions {
   bool idle_priority = true;                 // the worker at SCHED_IDLE (tests turn it off: a loaded host starves it)
   // The worker renders only while no request is in flight and none came for this long: a SCHED_IDLE
   // thread that is running when a request arrives still delayed its reply (by about 8 ms per frame
-  // measured at P = 2, bench_estimate_frames), so during an orbit the calibration waits.
-  std::chrono::milliseconds quiet{50};
+  // measured at P = 2, bench_estimate_frames), so during an orbit the calibration waits. 500 ms, not
+  // 50: with 50 a transfer-function edit stream (a user dragging a point, bench_parallel's tf-edit row)
+  // met a calibration started in each pause, and its frames took 64-76 ms at P = 2 instead of 30-35.
+  std::chrono::milliseconds quiet{500};
 };
 
 // The request's quality knobs, and the same written into a request.
