@@ -183,6 +183,9 @@ class Service:
             env["SHEARWATER_LOG_LEVEL"] = args.log_level
         if args.residency:
             env["SHEARWATER_RESIDENCY"] = args.residency
+        # Each pool's error-estimate worker calibrates while its own pool is idle, that is while the
+        # others are measured: off unless asked for (bench_estimate_frames measures its cost alone).
+        env["SHEARWATER_ESTIMATE"] = "true" if args.estimate else "false"
         env.update(env_extra or {})
         self.mpirun_pid: int | None = None
         self.rank_pids: list[int] = []
@@ -470,6 +473,7 @@ def run(args: argparse.Namespace) -> dict:
         "settings": {"ranks": args.ranks, "rounds": args.rounds, "metadata_rounds": args.metadata_rounds,
                      "datasets": {d: PRESETS[d] for d in args.datasets}, "sizes": args.sizes, "format": args.format,
                      "ert": args.ert, "method": args.method, "quick": args.quick, "residency": args.residency,
+                     "estimate": args.estimate,
                      "data_dirs": [str(d) for d in args.data_dirs], "server_dir": str(args.server_dir),
                      "static_view": STATIC_VIEW, "client": "http.client, one keep-alive connection, TCP_NODELAY",
                      "order": "per round, each row at every P in turn; P order alternates between rounds; "
@@ -609,7 +613,9 @@ def write_report(res: dict, out: Path) -> None:
          f"{res['elapsed_s']:.0f} s.\n",
          f"Each P is its own service (`python -m app`, SHEARWATER_RANKS=P) running at the same time; "
          f"POST /render, format {st['format']}, ERT {st['ert']}, method {st['method']}, residency "
-         f"{st.get('residency') or 'the server default'}, one keep-alive connection per sequence, "
+         f"{st.get('residency') or 'the server default'}, error estimates "
+         f"{'on' if st.get('estimate') else 'off (each pool would calibrate while another is measured)'}, "
+         f"one keep-alive connection per sequence, "
          f"{st['rounds']} timed rounds ({st['order']}). fps = frames / sum of client wall times over the whole "
          "sequence (first frame and repartitions included; median over rounds). Frame times pool every timed "
          "round. overhead = client wall - pool total (client, HTTP, server, zmq); server = Server-Timing "
@@ -824,6 +830,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--log-level", default=None, help="SHEARWATER_LOG_LEVEL of the servers (default: theirs)")
     ap.add_argument("--residency", default=None, choices=RESIDENCIES,
                     help="SHEARWATER_RESIDENCY of the pools (default: the server's)")
+    ap.add_argument("--estimate", action="store_true",
+                    help="keep the pools' error estimates on (off by default: side-by-side pools disturb each other)")
     ap.add_argument("--out-dir", type=Path, default=ROOT / "results/bench")
     ap.add_argument("--report-only", action="store_true", help="rewrite parallel.md / .png from parallel.json")
     args = ap.parse_args(argv)

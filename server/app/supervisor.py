@@ -77,6 +77,7 @@ def pool_command(settings: Settings, ranks: int, instance: PoolInstance | None =
         cmd += ["--cache-dir", str(settings.pool_cache_dir)]
     cmd += ["--residency", settings.residency]
     cmd += ["--frame-batches", "true" if settings.frame_batches else "false"]
+    cmd += ["--estimate", "true" if settings.estimate else "false"]
     return cmd
 
 

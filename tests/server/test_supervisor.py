@@ -156,6 +156,12 @@ def test_pool_command_keeps_open_mpi_on_loopback_unless_told(tmp_path):
     assert wants_curve(settings(tmp_path, pool_endpoint="tcp://127.0.0.1:5555", pool_curve=True))
 
 
+def test_pool_command_passes_the_estimate_switch(tmp_path):
+    on, off = pool_command(settings(tmp_path), 2), pool_command(settings(tmp_path, estimate=False), 2)
+    assert on[on.index("--estimate") + 1] == "true"
+    assert off[off.index("--estimate") + 1] == "false"
+
+
 def test_a_tcp_endpoint_keeps_the_hosts_network(tmp_path):
     from app.pool_client import PoolError
     docker = settings(tmp_path, pool_endpoint="tcp://127.0.0.1:5555", pool_bind_endpoint="tcp://0.0.0.0:5555")

@@ -99,6 +99,10 @@ class Settings(BaseSettings):
     # swpool --frame-batches: while several renders wait, each rank renders one alone (the same
     # pixels; more frames per second under many clients, each frame at one rank's speed).
     frame_batches: bool = True
+    # swpool --estimate: each frame's expected error against the reference (estimated_rmse) from
+    # calibrations rank 0 runs while the pool is idle (docs/estimate.md); benchmarks that run several
+    # pools side by side turn it off, since one pool's calibration runs while another is measured.
+    estimate: bool = True
 
     # --- supervision (seconds)
     startup_timeout_s: float = Field(30.0, gt=0)      # pool start until its first ping reply
