@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import re
+import time
 from pathlib import Path
 
 import httpx
@@ -72,6 +73,16 @@ def open_viewer(browser, url: str):
 
 def updates(page, since: int = 0) -> list[dict]:
     return [m for m in page.sent[since:] if m.get("type") == "view"]
+
+
+def wait_for_view(page, wanted, what: str, timeout_s: float = 30.0) -> None:
+    """Until the page has sent a view update for which `wanted(view)` holds, then its still frame: a key's
+    update reaches page.sent a moment after the press, and wait_still alone may see the previous still frame."""
+    deadline = time.monotonic() + timeout_s
+    while not (sent := updates(page)) or not wanted(sent[-1]["view"]):
+        assert time.monotonic() < deadline, f"no view update {what}: last {sent[-1:]}"
+        page.wait_for_timeout(50)  # lets Playwright deliver the WebSocket frames the page sent
+    wait_still(page)
 
 
 def changes_the_image(page, action, what: str) -> list[dict]:
@@ -215,11 +226,9 @@ def test_keyboard_arrows_rotate_and_r_resets(service, browser):
     view = sent[-1]["view"]
     assert (view["azimuth"], view["elevation"]) == (35, 25), view
     page.keyboard.press("+")
-    wait_still(page)
-    assert updates(page)[-1]["view"]["zoom"] == pytest.approx(1.1)
+    wait_for_view(page, lambda v: v["zoom"] == pytest.approx(1.1), "zooming to 1.1 after +")
     page.keyboard.press("r")
-    wait_still(page)
-    assert updates(page)[-1]["view"] == {"azimuth": 30, "elevation": 20, "roll": 0, "zoom": 1}
+    wait_for_view(page, lambda v: v == {"azimuth": 30, "elevation": 20, "roll": 0, "zoom": 1}, "back to the default after r")
     assert canvas_pixels(page) == before, "r did not restore the default view"
     page.click("#overlay-toggle")
     assert not page.is_visible("#stages") and page.get_attribute("#overlay-toggle", "aria-expanded") == "false"
