@@ -34,6 +34,7 @@
 #include "comm/loopback_comm.h"
 #include "engine/engine.h"
 #include "io/image_io.h"
+#include "reference/image_error.h"
 #include "reference/reference_raycast.h"
 #include "render/renderer.h"
 #include "io/volume_io.h"
@@ -79,26 +80,8 @@ std::string preset_for(const std::string& dataset) {
   return it == presets.end() ? "linear-grey" : it->second;
 }
 
-// Squared-error sums of the premultiplied RGB against the reference, 0..255 scale.
-struct ErrorSum {
-  double se = 0;      // sum of squared differences
-  double n = 0;       // values compared
-  double max_abs = 0; // largest |difference|
-  double signed_sum = 0;  // sum of (image - reference): the bias
-  void add(const sw::Image& img, const sw::Image& ref) {
-    for (size_t p = 0; p < ref.rgba.size(); p += 4)
-      for (int c = 0; c < 3; ++c) {
-        const double a = std::clamp(img.rgba[p + c], 0.0f, 1.0f) * 255.0;
-        const double b = std::clamp(ref.rgba[p + c], 0.0f, 1.0f) * 255.0;
-        se += (a - b) * (a - b);
-        signed_sum += a - b;
-        max_abs = std::max(max_abs, std::fabs(a - b));
-      }
-    n += 3.0 * (ref.rgba.size() / 4);
-  }
-  double rmse() const { return n > 0 ? std::sqrt(se / n) : 0; }
-  double bias() const { return n > 0 ? signed_sum / n : 0; }
-};
+// The error metric is reference/image_error.h (docs/quality.md), pooled over views by add().
+using ErrorSum = sw::ImageError;
 
 // Bilinear upsampling of a (w/2 x h/2)-style image to w x h, pixel centres aligned, clamped at the edges.
 sw::Image upsample_bilinear(const sw::Image& src, int w, int h) {
