@@ -1,6 +1,9 @@
 # guard.py: who may talk to the server (ASGI middleware), and whether it may listen where it is told to.
 #
 # Per request, before routing:
+#   bind    without a token or settings.allow_open, a request that reached the server on a non-loopback local
+#           address (scope["server"], the socket's own address) is refused, 403: `uvicorn app.main:app
+#           --host 0.0.0.0` bypasses settings.host, and its Host check alone lets `Host: localhost` through.
 #   Host    must be a loopback name, settings.host, or in settings.allowed_hosts (DNS rebinding): 400.
 #   token   when settings.api_token is set, every path but /health and the viewer's static files needs
 #           `Authorization: Bearer TOKEN` or the cookie `shearwater_token` (the viewer's, also sent with
@@ -76,9 +79,22 @@ def cookie_value(cookie: bytes, name: bytes) -> bytes | None:
     return None
 
 
+def exposed_local_address(server: tuple | list | None) -> bool:
+    """True if a connection's local address (ASGI scope["server"]) is an IP address other hosts may reach.
+    None (a Unix socket) and names (the test client's "testserver") are not socket addresses: False."""
+    if not server:
+        return False
+    try:
+        return not ipaddress.ip_address(str(server[0]).strip("[]").partition("%")[0]).is_loopback
+    except ValueError:
+        return False
+
+
 class GuardMiddleware:
     def __init__(self, app: ASGIApp, settings: Settings) -> None:
         self.app = app
+        self.open_bind_ok = bool(settings.api_token or settings.allow_open)  # a public local address is allowed
+        self._exposed: dict[str, bool] = {}                                    # local address -> exposed_local_address
         self.hosts = allowed_host_names(settings)
         self.any_origin = "*" in settings.allowed_origins
         self.origins = frozenset(o.rstrip("/").lower().encode("latin-1") for o in settings.allowed_origins)
@@ -88,6 +104,16 @@ class GuardMiddleware:
         if web.is_dir():  # the viewer's static files, fixed at start-up
             public |= {"/" + p.relative_to(web).as_posix() for p in web.rglob("*") if p.is_file()}
         self.public = frozenset(public)
+
+    def _is_exposed(self, server: tuple | list | None) -> bool:
+        key = str(server[0]) if server else ""
+        exposed = self._exposed.get(key)
+        if exposed is None:
+            exposed = self._exposed[key] = exposed_local_address(server)
+            if exposed:
+                log.error("reached on %s, not a loopback address, without an API token: every request there is "
+                          "refused (set settings.api_token or settings.allow_open, or bind 127.0.0.1)", key)
+        return exposed
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         kind = scope["type"]
@@ -105,7 +131,11 @@ class GuardMiddleware:
             elif key == b"cookie":
                 cookie = value
         error = None
-        if self.hosts is not None and (host is None or host_name(host) not in self.hosts):
+        if not self.open_bind_ok and self._is_exposed(scope.get("server")):
+            error = ApiError(403, "forbidden", "this server has no API token and was reached on an address other than "
+                             "loopback: set SHEARWATER_API_TOKEN (or SHEARWATER_ALLOW_OPEN=true on a trusted network), "
+                             "or bind 127.0.0.1 (settings.api_token)", field="Host")
+        elif self.hosts is not None and (host is None or host_name(host) not in self.hosts):
             error = ApiError(400, "invalid_request", "the Host header names a host this server does not serve "
                              "(settings.allowed_hosts)", field="Host")
         elif self.token is not None and scope["path"] not in self.public:
@@ -122,7 +152,7 @@ class GuardMiddleware:
         if error is None:
             await self.app(scope, receive, send)
             return
-        log.info("refused %s %s: %s", scope.get("method", "WS"), scope["path"], error.field)
+        log.info("refused %s %s: %s %s", scope.get("method", "WS"), scope["path"], error.status_code, error.field)
         if kind == "websocket" and "websocket.http.response" not in scope.get("extensions", {}):
             await send({"type": "websocket.close", "code": 1008, "reason": error.message[:120]})
             return
