@@ -4,7 +4,10 @@
 #   start:    spawn `mpirun -np N ... swpool --endpoint E --data-dir D...` in its own
 #             session (managed mode), connect a fresh DEALER, ping until a reply.
 #   watch:    until mpirun exits, the pool sticks (the request it serves ran over its
-#             budget), pings go unanswered, or a restart is asked for.
+#             budget), pings go unanswered, or a restart is asked for. Heartbeat pings
+#             travel on a DEALER of their own: on the requests' connection a ping reply
+#             waits behind a large reply in transit (a 1 GiB float frame took 8 s to
+#             arrive on a busy host, and the pool was restarted as dead after it).
 #   teardown: fail every waiter with PoolUnavailable (503 + Retry-After), kill the
 #             process group and any rank left over, reap.
 # In connect-only mode (settings.pool_manage = False: Docker, the pool in another
@@ -226,6 +229,7 @@ class Supervisor:
         self._ranks: int | None = None
         self._context = zmq.asyncio.Context()
         self._client: PoolClient | None = None
+        self._heartbeat: PoolClient | None = None  # the pings' own connection to the same pool
         self._proc: asyncio.subprocess.Process | None = None
         self._rank_pids: list[int] = []
         self._task: asyncio.Task | None = None
@@ -253,7 +257,7 @@ class Supervisor:
 
     def info(self) -> PoolInfo:
         client = self._client
-        last = client.last_reply_at if client else None
+        last = max((c.last_reply_at for c in (client, self._heartbeat) if c and c.last_reply_at), default=None)
         return PoolInfo(
             state=self._state, managed=self.managed, endpoint=public_endpoint(self.settings.pool_endpoint),
             ranks=self._ranks, ranks_wanted=self.ranks_wanted,
@@ -404,6 +408,8 @@ class Supervisor:
         client = PoolClient(self._context, self.settings.pool_endpoint, self._generation, curve=self.keys)
         client.open()
         self._client = client
+        self._heartbeat = PoolClient(self._context, self.settings.pool_endpoint, self._generation, curve=self.keys)
+        self._heartbeat.open()
         progress.update("waiting for the ranks", 0.3)
         deadline = time.monotonic() + self.settings.startup_timeout_s
         while time.monotonic() < deadline and not self._stopping and self._restart_reason is None:
@@ -443,8 +449,8 @@ class Supervisor:
 
     async def _watch(self) -> str:
         """Returns why the pool must be torn down."""
-        assert self._client is not None
-        client = self._client
+        assert self._client is not None and self._heartbeat is not None
+        client, heartbeat = self._client, self._heartbeat
         exit_wait = asyncio.create_task(self._proc.wait()) if self._proc is not None else None
         misses = 0
         ping: asyncio.Task | None = None
@@ -479,7 +485,7 @@ class Supervisor:
                 # in the middle of a long render (pool/zmq_request_source.h), so silence means a dead pool.
                 if ping is None and now - last_ping >= self.settings.heartbeat_interval_s:
                     last_ping = now
-                    ping = asyncio.create_task(self._ping(client))
+                    ping = asyncio.create_task(self._ping(heartbeat))
         finally:
             if ping is not None:
                 ping.cancel()
@@ -498,7 +504,10 @@ class Supervisor:
             self._state = "restarting" if not self._stopping else "stopped"
         self._up_since = None
         client, self._client = self._client, None
+        heartbeat, self._heartbeat = self._heartbeat, None
         proc, self._proc = self._proc, None
+        if heartbeat is not None:
+            heartbeat.close(PoolUnavailable(f"the pool went down ({reason})", self.retry_after()))
         if client is not None:
             if clean and proc is not None and proc.returncode is None:
                 try:  # a clean stop first: swpool finalizes MPI
