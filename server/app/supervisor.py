@@ -230,6 +230,7 @@ class Supervisor:
         self._context = zmq.asyncio.Context()
         self._client: PoolClient | None = None
         self._heartbeat: PoolClient | None = None  # the pings' own connection to the same pool
+        self._served_s: dict[str, float] = {}      # data set -> longest load or request it took this generation
         self._proc: asyncio.subprocess.Process | None = None
         self._rank_pids: list[int] = []
         self._task: asyncio.Task | None = None
@@ -285,14 +286,34 @@ class Supervisor:
             raise PoolUnavailable(f"the pool is {self._state}; retry shortly", self.retry_after())
         if (busy := self.queue_full()) is not None:
             raise PoolBusy(busy, 1)
-        kind = request.get("type")
         if budget_s is None:
-            budget_s = self.settings.load_timeout_s if kind == "load" else self.settings.render_timeout_s
+            budget_s = self.budget(request)
         timeout_s = min(timeout_s or self.settings.request_timeout_s, self.settings.request_timeout_s)
         try:
-            return await client.request(request, timeout_s=timeout_s, budget_s=budget_s)
+            reply = await client.request(request, timeout_s=timeout_s, budget_s=budget_s)
         except PoolUnavailable as e:
             raise PoolUnavailable(str(e), self.retry_after()) from None
+        dataset = request.get("dataset")
+        if isinstance(dataset, str) and client is self._client:  # what this data set costs in this pool
+            served = max(0.0, reply.round_trip_ms - reply.queue_ms) / 1000.0
+            self._served_s[dataset] = min(max(served, self._served_s.get(dataset, 0.0)), self.settings.load_timeout_s)
+        return reply
+
+    def budget(self, request: dict[str, Any]) -> float:
+        """How long the pool may serve `request` before it counts as stuck (the watch loop then restarts it).
+
+        A load: settings.load_timeout_s. A render (or any request naming a data set): settings.render_timeout_s
+        plus the longest this data set's load or requests took in this pool: the first render of a large data set
+        builds its per-rank modules (19 s of repartition after a 57 s load for 512x512x1024 at P = 2) and ran past
+        a flat 30 s, so a healthy pool was restarted under every client. A data set this pool has not served yet
+        may be loaded by the render itself: load_timeout_s more."""
+        kind = request.get("type")
+        if kind == "load":
+            return self.settings.load_timeout_s
+        dataset = request.get("dataset")
+        if not isinstance(dataset, str):
+            return self.settings.render_timeout_s
+        return self.settings.render_timeout_s + self._served_s.get(dataset, self.settings.load_timeout_s)
 
     async def restart(self, ranks: int | None = None) -> str:
         if not self.managed:
@@ -379,6 +400,7 @@ class Supervisor:
     async def _start_once(self, progress: ProgressTask) -> bool:
         self._generation += 1
         self._state = "starting" if self._generation == 1 else "restarting"
+        self._served_s.clear()  # a new pool holds nothing
         self._restart_reason = None
         self._wake.clear()
         ranks = self.ranks_wanted

@@ -1,0 +1,49 @@
+# test_render_budget_e2e.py (issue 10, reliability): the first renders of a fresh, slow upload must not get a healthy
+# pool restarted as stuck. A render's budget was a flat render_timeout_s; the first frame of a 254 KiB gzip upload
+# (512x512x1024) needed 19 s of repartition after its 57 s load, ran past 30 s on a busy host, and every client got
+# 503 while the pool restarted. Here the same thing, scaled down: render_timeout_s 0.5 s and a 256^3 noise volume whose
+# load takes a few seconds and whose first frame more than 0.5 s. The real service and the real pool.
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from tests.e2e.conftest import SWPOOL, start_service, stop_service
+
+pytestmark = pytest.mark.e2e
+
+N = 256  # voxels per side: 16 MiB of uint8 noise, every voxel visible (nothing skipped)
+
+
+@pytest.fixture(scope="module")
+def tight_budget(tmp_path_factory):
+    if not SWPOOL.exists():
+        pytest.fail(f"{SWPOOL} is missing: scripts/test.sh builds it (bash scripts/setup.sh)")
+    svc = start_service(tmp_path_factory.mktemp("budget"), SHEARWATER_RENDER_TIMEOUT_S="0.5",
+                        SHEARWATER_MAX_UPLOAD_BYTES=str(64 << 20), SHEARWATER_ESTIMATE="false")
+    yield svc
+    stop_service(svc)
+
+
+def test_the_first_frames_of_a_slow_upload_do_not_restart_the_pool(tight_budget):
+    service = tight_budget
+    generation = service.health()["pool"]["generation"]
+    volume = (np.random.default_rng(1).random((N, N, N)) * 255).astype(np.uint8).tobytes()
+    with service.http(timeout=120) as c:
+        up = c.post("/datasets", data={"name": "noise"},
+                    files={"file": ("v.raw", volume), "sidecar": ("v.json", json.dumps({"dims": [N] * 3, "dtype": "uint8"}))})
+        assert up.status_code == 201, up.text
+        # At once, as a client would: queued behind the load the upload started, then the first frame.
+        timings = []
+        for azimuth in (0, 40, 100):
+            r = c.post("/render", json={"dataset": "noise", "width": 64, "height": 64, "view": {"azimuth": azimuth}})
+            assert r.status_code == 200, r.text[:300]
+            timings.append(r.headers["server-timing"])
+        load = c.get(f"/progress/{up.json()['load_progress_id']}").json()
+        assert load["state"] == "done", load
+    health = service.health()
+    assert health["pool"]["generation"] == generation and health["pool"]["restarts"] == 0, (health["pool"], timings)
+    first_total = float(timings[0].split("total;dur=")[1].split(",")[0])
+    assert first_total > 500.0, f"the first frame took {first_total:.0f} ms in the pool: too fast to show anything"
