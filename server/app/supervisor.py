@@ -19,6 +19,7 @@ import functools
 import logging
 import math
 import os
+import shutil
 import signal
 import subprocess
 import time
@@ -125,6 +126,22 @@ def _namespace_works(prefix: tuple[str, ...]) -> bool:
         return subprocess.run([*prefix, "true"], capture_output=True, timeout=10).returncode == 0
     except (OSError, subprocess.TimeoutExpired):
         return False
+
+
+PARENT_DEATH = ("setpriv", "--pdeathsig", "TERM")  # util-linux: the pool gets SIGTERM when its parent dies
+
+
+def dying_with_the_server(cmd: list[str], mpirun: str) -> list[str]:
+    """`cmd` with mpirun started through `setpriv --pdeathsig TERM`: when the server dies, however it dies (SIGKILL,
+    OOM killer), mpirun gets SIGTERM and stops its ranks. The pool runs in a session of its own, so nothing else
+    tells it; an orphaned pool kept its ranks' memory (250 MB each for CThead) and its socket for ever, and the next
+    server on the port started a second one beside it. The signal is set right before mpirun, after unshare: a new
+    user namespace changes the credentials, which clears it. The process keeps its pid through every exec, so its
+    parent stays the server. Unchanged where setpriv is missing."""
+    if shutil.which(PARENT_DEATH[0]) is None or mpirun not in cmd:
+        return cmd
+    at = cmd.index(mpirun)
+    return [*cmd[:at], *PARENT_DEATH, *cmd[at:]]
 
 
 def wants_curve(settings: Settings) -> bool:
@@ -412,7 +429,7 @@ class Supervisor:
                                     f"exist; build mpi_backend first: bash scripts/setup.sh")
                 self._end_progress(False, self._last_error)
                 return False
-            cmd = pool_command(self.settings, ranks, self.instance, self.keys)
+            cmd = dying_with_the_server(pool_command(self.settings, ranks, self.instance, self.keys), self.settings.mpirun)
             progress.update("spawning mpirun", 0.1)  # the command line goes to the log only
             log.info("starting the pool: %s", " ".join(cmd))
             prepare_upload_dir(self.settings)
