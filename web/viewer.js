@@ -127,12 +127,19 @@ function scheduleUrlSync() {
   urlTimer = setTimeout(() => history.replaceState(null, "", "?" + encodeState(state) + location.hash), URL_SYNC_MS);
 }
 
-// At most one update per animation frame; the latest state wins.
+// At most one update per animation frame; the latest state wins. A still update sent meanwhile (a slider's
+// or the editor's change right after its last input) already carries the state: the queued moving one is
+// dropped, so the last word the server gets is "at rest".
 function queueUpdate(moving) {
   sendMoving = moving;
   if (sendScheduled) return;
   sendScheduled = true;
-  requestAnimationFrame(() => { sendScheduled = false; sendNow(sendMoving); });
+  const queuedAt = clientSeq;
+  requestAnimationFrame(() => {
+    sendScheduled = false;
+    if (sendMoving && clientSeq !== queuedAt && !pointers.size) return;
+    sendNow(sendMoving);
+  });
 }
 
 // A wheel or key gesture: interactive frames while it lasts, a still frame once it rests.

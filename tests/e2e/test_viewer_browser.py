@@ -297,3 +297,89 @@ def test_the_viewer_works_with_the_api_token(token_service, browser):
     changes_the_image(page, lambda: drag(page, "#tf-canvas", (x, y), (x, y + 40)), "an opacity point moved")
     assert not page.errors, page.errors
     page.close()
+
+
+def canvas_rgb(page):
+    """The canvas as an array of rows of RGB pixels (numpy), read through getImageData."""
+    import numpy as np
+    data = page.evaluate("(() => { const c = document.getElementById('view');"
+                         " return Array.from(c.getContext('2d').getImageData(0, 0, c.width, c.height).data); })()")
+    side = int(page.get_attribute("#view", "width"))
+    return np.array(data, np.uint8).reshape(side, side, 4)[..., :3]
+
+
+def test_crop_slider_and_clip_plane_cut_the_image_where_they_say(service, browser):
+    """Looking along z (az 0, el 0): the x crop slider at 0.5 empties one half of the image and leaves the other
+    as it was away from the cut; the clip plane with its default normal (+x) and offset 0 removes the same voxels."""
+    page = open_viewer(browser, service.url + "?dataset=cthead&tf=ct-bone&az=0&el=0&size=256")
+    whole = canvas_rgb(page)
+    assert whole[..., 0].sum() > 0
+    page.click("#crop-box summary")
+    sent = changes_the_image(page, lambda: set_range(page, "#crop-max-0", 0.5), "the crop slider")
+    assert sent[-1]["crop"] == {"min": [0, 0, 0], "max": [0.5, 1, 1]}, sent[-1]
+    cropped = canvas_rgb(page)
+    lit = cropped.any(axis=(0, 2)).nonzero()[0]
+    n = cropped.shape[1]
+    kept_right = lit.mean() > n / 2
+    gone = slice(0, n // 2 - 2) if kept_right else slice(n // 2 + 2, n)
+    kept = slice(n // 2 + 2, n) if kept_right else slice(0, n // 2 - 2)
+    assert whole[:, gone].any() and not cropped[:, gone].any(), "the cropped half must be empty"
+    assert (cropped[:, kept] == whole[:, kept]).all(), "the kept half must equal the uncropped image"
+    set_range(page, "#crop-max-0", 1)
+    wait_still(page)
+    assert (canvas_rgb(page) == whole).all(), "the full crop box gives the whole image back"
+    sent = changes_the_image(page, lambda: page.check("#clip-on"), "the clip plane")
+    plane = sent[-1]["clip_planes"]
+    assert len(plane) == 1 and plane[0]["offset"] == 0 and plane[0]["normal"][0] == 1, plane
+    assert (canvas_rgb(page) == cropped).all(), "the plane x > centre removes what the crop to x < 0.5 removes"
+    assert not page.errors, page.errors
+    page.close()
+
+
+def test_a_colour_stop_added_on_the_bar_and_recoloured_changes_the_image(service, browser):
+    page = open_viewer(browser, service.url)
+    before = json.loads(json.dumps(updates(page)[-1]))
+    box = page.locator("#tf-canvas").bounding_box()
+    x, y = box["width"] * 0.55, box["height"] - 6 - 7  # the middle of the colour bar (PAD 6, BAR_H 14)
+    page.mouse.click(box["x"] + x, box["y"] + y)
+    assert page.is_enabled("#tf-color"), "a click on the bar selects the new stop"
+
+    def recolour():
+        page.eval_on_selector("#tf-color", "el => { el.value = '#ff0000'; el.dispatchEvent(new Event('input'));"
+                                           " el.dispatchEvent(new Event('change')); }")
+
+    sent = changes_the_image(page, recolour, "a colour stop turned red")
+    tf = sent[-1]["transfer_function"]
+    assert isinstance(tf, dict) and sent[-1]["moving"] is False
+    old = before["transfer_function"]
+    old_stops = len(old["color"]) if isinstance(old, dict) else 2  # ct-bone: two colour stops
+    assert len(tf["color"]) == old_stops + 1, tf["color"]
+    red = [p for p in tf["color"] if p[1:] == [1, 0, 0]]
+    assert len(red) == 1 and 0.5 < red[0][0] < 0.6, tf["color"]
+    assert tf["opacity"] == [[0.4, 0.0], [0.5, 0.6], [0.62, 1.0]], "the opacity points did not move"
+    assert not page.errors, page.errors
+    page.close()
+
+
+def test_the_screenshot_is_the_render_of_the_view_shown(service, browser):
+    """After switching to MIP and cropping, the downloaded PNG equals POST /render of the fields the page sent."""
+    import io
+
+    import numpy as np
+    page = open_viewer(browser, service.url + "?dataset=cthead&tf=ct-bone&az=50&el=10&size=256&blend=mip"
+                                              "&crop=0,0,0,0.7,1,1")
+    last = updates(page)[-1]
+    assert last["blend"] == "mip" and last["crop"]["max"] == [0.7, 1, 1], last
+    page.select_option("#shot-size", "view")
+    _, shot = screenshot(page)
+    assert shot.size == (256, 256)
+    fields = {k: last[k] for k in ("dataset", "transfer_function", "method", "compositing", "view", "blend", "crop")}
+    with service.http() as http:
+        r = http.post("/render", json={**fields, "width": 256, "height": 256, "format": "png"})
+        plain = http.post("/render", json={**fields, "blend": "composite", "width": 256, "height": 256, "format": "png"})
+    assert r.status_code == 200 and plain.status_code == 200, r.text
+    want = np.asarray(Image.open(io.BytesIO(r.content)).convert("RGBA"))
+    got = np.asarray(shot.convert("RGBA"))
+    assert np.array_equal(got, want), "the screenshot is another image than the view's render"
+    assert not np.array_equal(got, np.asarray(Image.open(io.BytesIO(plain.content)).convert("RGBA")))
+    page.close()
