@@ -129,6 +129,12 @@ TEST(Classification, SpikeOnFloatDataRendersTheVoxelsThatCarryIt) {
   expect_spike_rendered(ScalarType::f32, {-1.5, 2.25}, 0.3125f, 0.3f, 1e-4);
 }
 
+// The issue's spike itself, [[30007, 0], [30008, 1], [30009, 0]], on float data whose values are not
+// integers (range -0.75 .. 65535.25): 30008 shows, 30007 does not.
+TEST(Classification, TheIssuesSpikeOnFloatDataRendersTheVoxelsThatCarryIt) {
+  expect_spike_rendered(ScalarType::f32, {-0.75, 65535.25}, 30008.0f, 30007.0f, 1);
+}
+
 // A ramp along x (gradient 1 per voxel) for x < 16, then a constant (gradient 0).
 Volume ramp_then_flat() {
   Volume v = test::make_volume(32, 16, 12);
