@@ -127,6 +127,9 @@ class Settings(BaseSettings):
     max_pixels: int = Field(8192 * 8192, ge=1)               # width * height of one render
     max_voxels: int = Field(1 << 31, ge=1)                   # voxels of an uploaded volume
     max_datasets_listed: int = Field(1000, ge=1)             # GET /datasets entries
+    # uploads checked and converted at once (NRRD and NIfTI hold about twice their volume in server memory while
+    # converted: at most this many times 2 x max_upload_bytes); the others wait, their bodies spooled on disk
+    max_concurrent_uploads: int = Field(2, ge=1)
 
     # --- WebSocket streaming
     ws_rest_ms: float = Field(200.0, ge=0)             # no view update for this long = the view rests: still frame

@@ -8,6 +8,7 @@ import os
 import re
 import shutil
 import tempfile
+import weakref
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -30,6 +31,15 @@ log = logging.getLogger("shearwater.datasets")
 
 COPY_CHUNK = 1 << 20
 _reserved: set[str] = set()  # names of uploads being stored right now
+# event loop -> {settings.max_concurrent_uploads: its semaphore} (a semaphore belongs to one loop; tests run several)
+_store_slots: "weakref.WeakKeyDictionary[asyncio.AbstractEventLoop, dict[int, asyncio.Semaphore]]" = \
+    weakref.WeakKeyDictionary()
+
+
+def _slots(limit: int) -> asyncio.Semaphore:
+    """Held while an upload is checked and converted: at most `limit` at once."""
+    per_loop = _store_slots.setdefault(asyncio.get_running_loop(), {})
+    return per_loop.setdefault(limit, asyncio.Semaphore(limit))
 
 
 @router.get("/datasets", response_model=DatasetList, summary="Data sets the pool can render")
@@ -104,7 +114,6 @@ async def upload_dataset(
         task.info.label = f"upload of {stored}"
         await asyncio.to_thread(room.need, stored=0, temp=file.size or 0)  # the private copy made next
         incoming = await asyncio.to_thread(_save, file, folder)
-        task.update("checking and converting", 0.7)
         if kind == "raw":
             assert sidecar is not None
             sidecar_bytes = await sidecar.read((1 << 20) + 1)
@@ -118,7 +127,9 @@ async def upload_dataset(
         else:
             def work():
                 return store_nifti(incoming, folder, stored, settings.max_voxels, settings.max_upload_bytes, room)
-        await asyncio.to_thread(work)
+        async with _slots(settings.max_concurrent_uploads):  # each may hold twice its volume in memory
+            task.update("checking and converting", 0.7)
+            await asyncio.to_thread(work)
         stored_ok = True
     except (UploadError, QuotaError) as e:
         task.fail(e.message)
