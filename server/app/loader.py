@@ -57,6 +57,9 @@ class DatasetLoader:
         job = asyncio.create_task(self._load(pool, name, task), name=f"load-{name}")
         self._loads[name] = (task, job)
         job.add_done_callback(lambda _: self._loads.pop(name, None))
+        # Its failure is in the progress task (and raised to whoever awaits it): a load nobody awaits (an upload's)
+        # must not also log "Task exception was never retrieved" with the pool's raw message.
+        job.add_done_callback(lambda j: j.cancelled() or j.exception())
         return task
 
     async def ensure_loaded(self, pool: PoolService, name: str) -> dict[str, Any]:
