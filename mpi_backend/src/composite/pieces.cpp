@@ -8,6 +8,8 @@
 #include <cstring>
 #include <stdexcept>
 
+#include "render/frame_buffers.h"
+
 namespace sw {
 
 namespace {
@@ -303,7 +305,8 @@ void merge_rgba8_spans(CompositeContext& ctx) {
   uint8_t fill[4];
   const float zero[4] = {0, 0, 0, 0};
   rgba8_from_pixels(zero, 1, ctx.background, fill);
-  ctx.rgba8.resize(size_t(ctx.width) * ctx.height * 4);
+  const size_t bytes = size_t(ctx.width) * ctx.height * 4;
+  if (ctx.rgba8.size() != bytes) ctx.rgba8 = take_frame_buffer(bytes);  // the last one left with its reply
   for (size_t p = 0; p < ctx.rgba8.size(); p += 4) std::memcpy(ctx.rgba8.data() + p, fill, 4);
   auto copy_in = [&](const std::vector<uint8_t>& stream) {
     size_t at = 0;

@@ -8,6 +8,7 @@
 #include <stdexcept>
 
 #include "io/image_encoders.h"
+#include "render/frame_buffers.h"
 
 namespace sw {
 
@@ -63,7 +64,7 @@ std::vector<unsigned char> encode_rgba8(std::vector<uint8_t>&& rgba, int width, 
 std::vector<unsigned char> encode_image(const Image& img, ImageFormat format, int jpeg_quality) {
   switch (format) {
     case ImageFormat::raw_rgba8: {
-      std::vector<unsigned char> out(img.rgba.size());
+      std::vector<unsigned char> out = take_frame_buffer(img.rgba.size());  // every byte written below
       to_rgba8(img, out.data());
       return out;
     }

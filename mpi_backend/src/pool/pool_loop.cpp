@@ -78,7 +78,7 @@ void answer(RequestSource& source, const PoolOptions& opt, const WaitingRequest&
   if (opt.annotate) opt.annotate(w.request, w.note, reply.header);
   if (reply.header.contains("timings_ms"))
     reply.header["timings_ms"]["pool"] = std::chrono::duration<double, std::milli>(Clock::now() - w.received).count();
-  source.reply(w.from, reply.header, reply.payload);
+  source.reply(w.from, reply.header, std::move(reply.payload));
 }
 
 // Every rank renders its own request of the batch; rank 0 answers them all, its own first.

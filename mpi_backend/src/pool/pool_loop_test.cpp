@@ -60,9 +60,9 @@ class MemoryClients final : public RequestSource {
     requests_.pop_front();
     return true;
   }
-  void reply(const Envelope& to, const nlohmann::json& header, const std::vector<unsigned char>& payload) override {
+  void reply(const Envelope& to, const nlohmann::json& header, std::vector<unsigned char>&& payload) override {
     std::lock_guard<std::mutex> lock(mu_);
-    answers_.push_back({to.routing.at(0), header, payload});
+    answers_.push_back({to.routing.at(0), header, std::move(payload)});
     cv_.notify_all();
   }
   // The replies so far, once there are n of them (or kPatience has passed).

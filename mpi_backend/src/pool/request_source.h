@@ -30,8 +30,9 @@ class RequestSource {
     (void)from;
     return false;
   }
-  // Answers the request that came with `to`; an empty payload sends the header alone.
-  virtual void reply(const Envelope& to, const nlohmann::json& header, const std::vector<unsigned char>& payload) = 0;
+  // Answers the request that came with `to`; an empty payload sends the header alone. The
+  // payload is the source's from here on (ZeroMQ sends the frame's own bytes, no copy).
+  virtual void reply(const Envelope& to, const nlohmann::json& header, std::vector<unsigned char>&& payload) = 0;
 };
 
 }  // namespace sw

@@ -6,6 +6,7 @@
 #include <zmq_addon.hpp>
 
 #include "pool/pool_loop.h"
+#include "render/frame_buffers.h"
 #include "protocol/protocol.h"
 
 namespace sw {
@@ -147,13 +148,25 @@ bool ZmqRequestSource::try_receive(std::string& header, Envelope& from) {
   return true;
 }
 
-void ZmqRequestSource::reply(const Envelope& to, const nlohmann::json& header,
-                             const std::vector<unsigned char>& payload) {
+void ZmqRequestSource::reply(const Envelope& to, const nlohmann::json& header, std::vector<unsigned char>&& payload) {
   for (const std::string& frame : to.routing) main_end_.send(zmq::buffer(frame), zmq::send_flags::sndmore);
   const std::string h = header.dump();
   const bool more = !payload.empty();
   main_end_.send(zmq::buffer(h), more ? zmq::send_flags::sndmore : zmq::send_flags::none);
-  if (more) main_end_.send(zmq::buffer(payload), zmq::send_flags::none);
+  if (!more) return;
+  // Zero copy: a 512x512 RGBA frame is 1 MiB, and copying it into a message cost a
+  // malloc and a memcpy per frame on rank 0's critical path. The inproc PAIR hands the
+  // message itself to the socket thread; the I/O thread gives the vector back once sent
+  // (render/frame_buffers.h), and the next frame's image is assembled in it.
+  auto* owned = new std::vector<unsigned char>(std::move(payload));
+  zmq::message_t frame(owned->data(), owned->size(),
+                       [](void*, void* hint) {
+                         auto* v = static_cast<std::vector<unsigned char>*>(hint);
+                         give_back_frame_buffer(std::move(*v));  // the next frame's image buffer
+                         delete v;
+                       },
+                       owned);
+  main_end_.send(frame, zmq::send_flags::none);
 }
 
 }  // namespace sw

@@ -38,7 +38,8 @@ class ZmqRequestSource final : public RequestSource {
   void receive(std::string& header, Envelope& from) override;
   // A request the socket thread has handed over already, without waiting (the serve loop batches with it).
   bool try_receive(std::string& header, Envelope& from) override;
-  void reply(const Envelope& to, const nlohmann::json& header, const std::vector<unsigned char>& payload) override;
+  // The payload travels as its own ZeroMQ frame: the message owns the vector until the I/O thread has sent it.
+  void reply(const Envelope& to, const nlohmann::json& header, std::vector<unsigned char>&& payload) override;
 
  private:
   void run();                           // the socket thread
