@@ -46,7 +46,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             if supervisor is not None:
                 await supervisor.stop()
 
+    # telemetry off: FastAPI's native OpenTelemetry looked up the global tracer and meter providers on
+    # every request (to find them unconfigured); the service exports its own Prometheus metrics.
     app = FastAPI(title="Shearwater", version=VERSION, lifespan=lifespan, docs_url="/docs",
+                  telemetry={"tracing": False, "metrics": False, "logs": False},
                   description="Parallel shear-warp volume rendering service: renders, a WebSocket stream "
                               "for the viewer at /, data set uploads, health and Prometheus metrics.")
     app.state.services = services

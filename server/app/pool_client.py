@@ -87,7 +87,7 @@ class PoolReply:
     """One reply: its header, the image (frame 2) if any, and how long the round trip took."""
 
     header: dict[str, Any]
-    payload: bytes | None
+    payload: bytes | memoryview | None  # the image frame's own bytes (no copy of a 1 MiB frame)
     round_trip_ms: float       # send to reply, server side
     queue_ms: float            # of which waiting behind earlier requests
 
@@ -207,15 +207,18 @@ class PoolClient:
         assert self._socket is not None
         try:
             while True:
-                frames = await self._socket.recv_multipart()
-                self._dispatch(frames)
+                # copy=False: the image frame is handed on as a view of ZeroMQ's message (pyzmq still
+                # copies frames under its copy_threshold, the header among them).
+                frames = await self._socket.recv_multipart(copy=False)
+                # The header frames as bytes, the image (the last of [empty, header, image]) as a view.
+                self._dispatch([f.buffer if n == 2 else f.bytes for n, f in enumerate(frames)])
         except asyncio.CancelledError:
             pass
         except zmq.ZMQError as e:
             if self._closed is None:
                 log.warning("pool reader stopped: %s", e)
 
-    def _dispatch(self, frames: list[bytes]) -> None:
+    def _dispatch(self, frames: list[bytes | memoryview]) -> None:
         now = time.monotonic()
         if frames and frames[0] == b"":
             frames = frames[1:]

@@ -22,7 +22,7 @@ from app.presets import PRESET_NAMES, unknown_preset_message
 
 @dataclass
 class RenderResult:
-    image: bytes
+    image: bytes | memoryview  # the pool's image frame, not copied
     content_type: str
     metadata: dict[str, Any]   # the pool's reply header plus server_ms
     server_timing: str         # Server-Timing header value
