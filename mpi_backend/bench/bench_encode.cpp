@@ -1,6 +1,7 @@
 // bench_encode.cpp: frame encoders side by side on rendered frames, one core: the previous encoders
-// (OpenImageIO: libpng at zlib level 2, libjpeg), our PNG writer (libdeflate) at several levels and row
-// filters, libspng, TurboJPEG, WebP lossy and lossless.
+// (OpenImageIO: libpng at zlib level 2, libjpeg), our PNG writer (libdeflate at several levels, and
+// deflate_runs: Huffman-coded literals and zero runs) with several row filters, libspng, TurboJPEG, WebP
+// lossy and lossless.
 //
 // Frames: sw::Renderer views of CThead (data/cthead.json, ct-bone) and the MR brain
 // (../shared/data/mrbrain.json, mr-brain), transparent background, at 256x256 and 512x512.
@@ -19,6 +20,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <ctime>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -44,6 +46,18 @@ using nlohmann::json;
 namespace {
 
 using Clock = std::chrono::steady_clock;
+
+// Milliseconds now on the chosen clock: the thread's CPU time (the default: on a shared machine the
+// slices other processes take do not count) or wall time (steady_clock).
+bool g_cpu_clock = true;
+double now_ms() {
+  if (g_cpu_clock) {
+    timespec t;
+    clock_gettime(CLOCK_THREAD_CPUTIME_ID, &t);
+    return t.tv_sec * 1e3 + t.tv_nsec * 1e-6;
+  }
+  return std::chrono::duration<double, std::milli>(Clock::now().time_since_epoch()).count();
+}
 using Bytes = std::vector<unsigned char>;
 
 double quantile(std::vector<double> v, double q) {
@@ -105,6 +119,12 @@ std::vector<Variant> variants() {
     const std::string s = std::string("level 1 ") + png_filter_name(f);
     v.push_back({"png libdeflate " + s, "png", "libdeflate (ours)", s, false, Kind::lossless,
                  [=](const Image& img) { return png_encode_deflate(rgba8(img), img.width, img.height, PngOptions{1, f}); }});
+  }
+  for (PngFilter f : {PngFilter::up, PngFilter::sub, PngFilter::paeth, PngFilter::adaptive}) {
+    const std::string s = png_filter_name(f);
+    v.push_back({"png runs " + s, "png", "deflate_runs (ours)", s, false, Kind::lossless, [=](const Image& img) {
+                   return png_encode_deflate(rgba8(img), img.width, img.height, PngOptions{1, f, PngDeflate::runs});
+                 }});
   }
   for (int level : {1, 2})
     v.push_back({"png libspng zlib " + std::to_string(level), "png", "libspng", "zlib " + std::to_string(level), false,
@@ -204,7 +224,11 @@ int main(int argc, char** argv) {
   app.add_option("--sizes", sizes, "square frame sides")->capture_default_str();
   std::string only;
   app.add_option("--only", only, "run only the variants whose name contains this (profiling)");
+  std::string clock = "cpu";
+  app.add_option("--clock", clock, "cpu: the thread's CPU time (other processes' slices excluded); wall: steady_clock")
+      ->capture_default_str()->check(CLI::IsMember({"cpu", "wall"}));
   CLI11_PARSE(app, argc, argv);
+  g_cpu_clock = clock == "cpu";
 
   // Render the frames.
   struct Source {
@@ -257,17 +281,17 @@ int main(int argc, char** argv) {
   for (int rep = 0; rep < repeats; ++rep)
     for (const Frame& f : frames) {
       scratch.resize(f.img.rgba.size());
-      auto t0 = Clock::now();
+      const double t0 = now_ms();
       sw::to_rgba8(f.img, scratch.data());
-      auto t1 = Clock::now();
+      const double t1 = now_ms();
       sw::to_rgbx8_over_black(f.img, scratch.data());
-      auto t2 = Clock::now();
-      conv_rgba[f.size].push_back(std::chrono::duration<double, std::milli>(t1 - t0).count());
-      conv_rgbx[f.size].push_back(std::chrono::duration<double, std::milli>(t2 - t1).count());
+      const double t2 = now_ms();
+      conv_rgba[f.size].push_back(t1 - t0);
+      conv_rgbx[f.size].push_back(t2 - t1);
       for (size_t k = 0; k < vs.size(); ++k) {
-        auto t = Clock::now();
+        const double t = now_ms();
         const Bytes b = vs[k].encode(f.img);
-        results[k][f.size].ms.push_back(std::chrono::duration<double, std::milli>(Clock::now() - t).count());
+        results[k][f.size].ms.push_back(now_ms() - t);
         if (b.empty()) std::fprintf(stderr, "empty output from %s\n", vs[k].name.c_str());
       }
     }
@@ -279,13 +303,16 @@ int main(int argc, char** argv) {
     j["frames"].push_back({{"dataset", f.dataset}, {"size", f.size}, {"azimuth", f.azimuth}, {"elevation", f.elevation}});
   j["repeats"] = repeats;
   j["timing"] = "ms per frame from the float image (8-bit conversion included), one core; median and p95 over frames x repeats";
+  j["clock"] = g_cpu_clock ? "thread CPU time" : "wall time";
   j["psnr"] = "dB of the decoded frame over black against the frame over black (0..255), mean over frames";
   j["variants"] = json::array();
   std::ostringstream md;
   md << "# Frame encoders, measured\n\n"
      << "`taskset -c 1 build/bin/bench_encode` (mpi_backend/bench/bench_encode.cpp) on " << frames.size()
      << " rendered frames: CThead (ct-bone) and the MR brain (mr-brain), 3 views each, transparent background, "
-     << "per size; " << repeats << " timed encodes per frame and variant, interleaved. Time is what rank 0 pays, "
+     << "per size; " << repeats << " timed encodes per frame and variant, interleaved. Time ("
+     << (g_cpu_clock ? "the thread's CPU time, so that other processes' slices on a shared core do not count"
+                     : "wall time") << ") is what rank 0 pays, "
      << "from the float image to the bytes (the 8-bit conversion included: to_rgba8 "
      << fmt("%.2f", quantile(conv_rgba[sizes.back()], 0.5)) << " ms, to_rgbx8_over_black "
      << fmt("%.2f", quantile(conv_rgbx[sizes.back()], 0.5)) << " ms at " << sizes.back() << "x" << sizes.back()

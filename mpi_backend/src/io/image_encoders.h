@@ -26,13 +26,21 @@ enum class PngFilter {
 };
 const char* png_filter_name(PngFilter f);
 
+// Who writes the IDAT's zlib stream.
+enum class PngDeflate {
+  libdeflate,  // libdeflate at PngOptions::level (LZ77 string matching)
+  runs,        // io/deflate_runs.h: Huffman-coded literals and runs of zeros only (level ignored)
+};
+const char* png_deflate_name(PngDeflate d);
+
 struct PngOptions {
   int level = 1;                   // libdeflate compression level, 0..12 (0 = stored)
   PngFilter filter = PngFilter::up;
+  PngDeflate deflate = PngDeflate::libdeflate;
 };
 
-// Our PNG writer: signature, IHDR (8-bit RGBA), one IDAT (zlib stream by libdeflate), IEND;
-// CRC-32 by libdeflate_crc32. Straight RGBA in, so a decoder returns exactly these bytes.
+// Our PNG writer: signature, IHDR (8-bit RGBA), one IDAT (zlib stream by libdeflate or deflate_runs),
+// IEND; CRC-32 by libdeflate_crc32. Straight RGBA in, so a decoder returns exactly these bytes.
 std::vector<unsigned char> png_encode_deflate(const uint8_t* rgba, int width, int height, const PngOptions& o);
 
 // libspng's encoder (zlib inside, its own adaptive filter choice); level as zlib's 0..9, -1 = its default.

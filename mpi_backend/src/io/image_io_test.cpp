@@ -166,7 +166,8 @@ TEST(ImageIo, FormatNamesAndMimeTypes) {
   EXPECT_STREQ(mime_type(ImageFormat::jpeg), "image/jpeg");
 }
 
-// Every PNG this code writes decodes (CRCs checked) to to_rgba8 of the image, bit for bit.
+// Every PNG this code writes (libdeflate's streams and deflate_runs's) decodes (CRCs checked) to
+// to_rgba8 of the image, bit for bit.
 TEST(ImageIo, PngRoundTripIsExact) {
   const PngFilter filters[] = {PngFilter::none, PngFilter::sub, PngFilter::up, PngFilter::paeth, PngFilter::adaptive};
   for (const Named& n : images()) {
@@ -177,6 +178,9 @@ TEST(ImageIo, PngRoundTripIsExact) {
       for (int level : {0, 1, 6, 12})
         pngs.emplace_back(std::string("deflate ") + png_filter_name(f) + " level " + std::to_string(level),
                           png_encode_deflate(want.data(), n.img.width, n.img.height, PngOptions{level, f}));
+    for (PngFilter f : filters)
+      pngs.emplace_back(std::string("runs ") + png_filter_name(f),
+                        png_encode_deflate(want.data(), n.img.width, n.img.height, PngOptions{1, f, PngDeflate::runs}));
     pngs.emplace_back("spng", png_encode_spng(want.data(), n.img.width, n.img.height, 1));
     pngs.emplace_back("oiio", encode_image_oiio(n.img, ImageFormat::png, 90));
     for (const auto& [what, png] : pngs) {
@@ -198,8 +202,9 @@ TEST(ImageIo, PngFiltersAtRowAndImageEdges) {
   const std::vector<uint8_t> want = to_rgba8(img);
   for (PngFilter f : {PngFilter::sub, PngFilter::up, PngFilter::paeth, PngFilter::adaptive}) {
     int w = 0, h = 0;
-    EXPECT_EQ(first_difference(decode_png(png_encode_deflate(want.data(), 3, 2, PngOptions{1, f}), &w, &h), want), -1)
-        << png_filter_name(f);
+    for (PngDeflate d : {PngDeflate::libdeflate, PngDeflate::runs})
+      EXPECT_EQ(first_difference(decode_png(png_encode_deflate(want.data(), 3, 2, PngOptions{1, f, d}), &w, &h), want), -1)
+          << png_filter_name(f) << " " << png_deflate_name(d);
   }
 }
 

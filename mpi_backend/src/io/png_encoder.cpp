@@ -2,12 +2,14 @@
 #include <libdeflate.h>
 #include <spng.h>
 
+#include <algorithm>
 #include <cstdlib>
 #include <cstring>
 #include <memory>
 #include <stdexcept>
 #include <string>
 
+#include "io/deflate_runs.h"
 #include "io/image_encoders.h"
 
 namespace sw {
@@ -22,6 +24,8 @@ const char* png_filter_name(PngFilter f) {
   }
   return "none";
 }
+
+const char* png_deflate_name(PngDeflate d) { return d == PngDeflate::runs ? "runs" : "libdeflate"; }
 
 namespace {
 
@@ -78,7 +82,14 @@ inline uint8_t paeth(int a, int b, int c) {
 
 void filter_paeth(const uint8_t* x, const uint8_t* above, size_t n, uint8_t* out) {
   for (size_t i = 0; i < kBpp && i < n; ++i) out[i] = static_cast<uint8_t>(x[i] - above[i]);  // a = c = 0
-  for (size_t i = kBpp; i < n; ++i) out[i] = static_cast<uint8_t>(x[i] - paeth(x[i - kBpp], above[i], above[i - kBpp]));
+  // paeth() in 16-bit lanes, without branches: the compiler vectorizes this loop.
+  for (size_t i = kBpp; i < n; ++i) {
+    const int16_t a = x[i - kBpp], b = above[i], c = above[i - kBpp];
+    const int16_t pa = static_cast<int16_t>(std::abs(b - c)), pb = static_cast<int16_t>(std::abs(a - c));
+    const int16_t pc = static_cast<int16_t>(std::abs(a + b - 2 * c));
+    const int16_t pred = (pa <= pb) & (pa <= pc) ? a : pb <= pc ? b : c;
+    out[i] = static_cast<uint8_t>(x[i] - pred);
+  }
 }
 
 // libpng's heuristic: the filtered row whose bytes, read as signed, have the least sum of magnitudes.
@@ -144,11 +155,21 @@ std::vector<unsigned char> png_encode_deflate(const uint8_t* rgba, int width, in
     filter_row(o.filter, x, above, row, &filtered[size_t(r) * (row + 1)], scratch.data());
   }
 
-  libdeflate_compressor* c = compressor(o.level);
   static const unsigned char kSignature[8] = {0x89, 'P', 'N', 'G', '\r', '\n', 0x1a, '\n'};
   const size_t ihdr_at = 8, idat_at = ihdr_at + 12 + 13;
-  const size_t bound = libdeflate_zlib_compress_bound(c, filtered.size());
-  std::vector<unsigned char> png(idat_at + 12 + bound + 12);
+  // The zlib stream first, into a buffer kept per thread; then the file at its exact size.
+  thread_local std::vector<uint8_t> z;
+  size_t z_len = 0;
+  if (o.deflate == PngDeflate::runs) {
+    z.resize(std::max(z.size(), zlib_runs_bound(filtered.size())));
+    z_len = zlib_compress_runs(filtered.data(), filtered.size(), z.data());
+  } else {
+    libdeflate_compressor* c = compressor(o.level);
+    z.resize(std::max(z.size(), libdeflate_zlib_compress_bound(c, filtered.size())));
+    z_len = libdeflate_zlib_compress(c, filtered.data(), filtered.size(), z.data(), z.size());
+    if (z_len == 0) throw std::runtime_error("libdeflate_zlib_compress failed");
+  }
+  std::vector<unsigned char> png(idat_at + 12 + z_len + 12);
   std::memcpy(png.data(), kSignature, 8);
   // IHDR: width, height, bit depth 8, colour type 6 (RGBA), deflate, adaptive filtering, no interlace.
   unsigned char* ihdr = &png[ihdr_at + 8];
@@ -157,12 +178,10 @@ std::vector<unsigned char> png_encode_deflate(const uint8_t* rgba, int width, in
   const unsigned char rest[5] = {8, 6, 0, 0, 0};
   std::memcpy(ihdr + 8, rest, 5);
   finish_chunk(&png[ihdr_at], "IHDR", 13);
-  // IDAT: the zlib stream, compressed straight into place.
-  const size_t z = libdeflate_zlib_compress(c, filtered.data(), filtered.size(), &png[idat_at + 8], bound);
-  if (z == 0) throw std::runtime_error("libdeflate_zlib_compress failed");
-  const size_t iend_at = idat_at + finish_chunk(&png[idat_at], "IDAT", z);
-  const size_t end = iend_at + finish_chunk(&png[iend_at], "IEND", 0);
-  png.resize(end);
+  // IDAT: the zlib stream.
+  std::memcpy(&png[idat_at + 8], z.data(), z_len);
+  const size_t iend_at = idat_at + finish_chunk(&png[idat_at], "IDAT", z_len);
+  finish_chunk(&png[iend_at], "IEND", 0);
   return png;
 }
 
