@@ -10,6 +10,9 @@ Drives the service as its users do, for a bounded time, and stops by itself:
                      angle), for --seconds; then a rest (the same view with "moving": false) and the
                      wait for its still frame (at most --still-timeout seconds more).
 A 429/503 with Retry-After is waited out (--retry-after honour) or retried at once (ignore).
+The REST connections are opened before the clock starts and speak raw keep-alive HTTP/1.1 over asyncio
+streams (--client raw, the default for http://; httpx took about as much CPU per request as the whole
+server, on the machine the service shares), on uvloop when installed (--loop).
 Requests still in flight at the end are cut (counted apart, not as errors).
 
 Measured, per client and in total (JSON with --json, a table on stdout):
@@ -22,7 +25,8 @@ Measured, per client and in total (JSON with --json, a table on stdout):
   coalesced (sent but never shown by a frame), how far behind the latest update sent each frame was
   (in updates and in ms between the two updates' send times), and the time from the rest to the
   still frame; errors by status and code (HTTP status, WS error messages, WS close codes, transport
-  failures); the RSS of the server process and of the pool (mpirun and its swpool ranks) before
+  failures); the 429/503 refusals (how many, with Retry-After, how long each took); the CPU time of
+  the server, of each rank and of the load test itself (also per frame served); the RSS of the server process and of the pool (mpirun and its swpool ranks) before
   and after, when the service is local (the server is the process listening on the URL's port,
   found through /proc/net/tcp* and /proc/*/fd, or --server-pid; the ranks are swpool children of
   the server's mpirun).
@@ -32,7 +36,7 @@ All traffic goes to --url only (default http://127.0.0.1:8000, the local service
 
 Usage: .venv/bin/python scripts/loadtest.py [--url http://127.0.0.1:8000] [--rest N] [--ws M] [--seconds S]
        [--dataset NAME] [--size WxH] [--format png|jpeg|raw] [--orbit-step DEG] [--ws-hz HZ]
-       [--retry-after honour|ignore] [--json OUT.json] [--plot OUT.png]
+       [--retry-after honour|ignore] [--json OUT.json] [--plot OUT.png] [--client raw|httpx] [--loop uvloop|asyncio]
 """
 from __future__ import annotations
 
@@ -63,6 +67,7 @@ PRESETS = {"cthead": "ct-bone", "engine": "engine", "mrbrain": "mr-brain"}  # da
 STAGES = POOL_STAGES + SERVER_STAGES + ("overhead",)  # overhead = server - pool: the server's own share
 ELEVATION = 15.0
 REQUEST_TIMEOUT_S = 30.0
+CLOCK_TICKS = os.sysconf("SC_CLK_TCK")  # /proc/PID/stat's CPU time unit
 
 
 # ---------------------------------------------------------------- figures
@@ -166,7 +171,9 @@ def memory_snapshot(server_pid: int | None, mpirun_hint: int | None) -> dict[str
 
     def one(pid: int) -> dict[str, Any]:
         m = mem_status(pid) or {}
-        return {"pid": pid, "rss_bytes": m.get("VmRSS"), "hwm_bytes": m.get("VmHWM")}
+        st = proc_stat(pid)
+        return {"pid": pid, "rss_bytes": m.get("VmRSS"), "hwm_bytes": m.get("VmHWM"),
+                "cpu_s": st[1] / CLOCK_TICKS if st else None}
 
     rank_mem = [dict(one(p), rank=rank_of(p)) for p in ranks]
     return {"t": time.time(), "server": one(server_pid), "mpirun": one(mpirun) if mpirun else None,
@@ -183,6 +190,7 @@ class Stats:
     errors: dict[tuple[str, str], int] = field(default_factory=dict)
     retries: int = 0              # 429/503 answers retried
     cut_at_end: int = 0           # requests in flight at the end (not errors)
+    refusals: list[tuple[float, bool]] = field(default_factory=list)  # REST 429/503: (latency ms, had Retry-After)
     # WebSocket only
     updates_sent: int = 0
     drag_s: float | None = None
@@ -203,29 +211,112 @@ def render_fields(args: argparse.Namespace, azimuth: float) -> dict[str, Any]:
     return body
 
 
-def error_code(r: httpx.Response) -> str:
+def error_code(r: Any) -> str:
     try:
         return str(r.json()["error"]["code"])
     except Exception:  # noqa: BLE001 - not the service's error body
         return "-"
 
 
-async def rest_client(st: Stats, args: argparse.Namespace, t0: float, deadline: float) -> None:
-    limits = httpx.Limits(max_connections=1, max_keepalive_connections=1)
-    async with httpx.AsyncClient(base_url=args.url, timeout=REQUEST_TIMEOUT_S, limits=limits,
-                                 headers=args.headers) as c:
+class Reply:
+    """What a REST client needs of a response: status, headers (lower-case names), body."""
+
+    def __init__(self, status_code: int, headers: dict[str, str], content: bytes):
+        self.status_code = status_code
+        self.headers = headers
+        self.content = content
+
+    def json(self) -> Any:
+        return json.loads(self.content)
+
+
+class RawHttpClient:
+    """One keep-alive HTTP/1.1 connection over asyncio streams (plain http:// only): POST with a
+    Content-Length body, the response read by its Content-Length (or chunks). The load generator shares
+    the machine with the service, and httpx costs it about as much CPU per request as the whole server
+    (measured: 2-6 ms per frame); this client a small fraction of that (`--client httpx` keeps httpx)."""
+
+    class Error(Exception):
+        pass
+
+    def __init__(self, url: str, headers: dict[str, str]):
+        u = urlparse(url)
+        if u.scheme != "http":
+            raise ValueError("the raw client speaks plain http:// only (use --client httpx)")
+        self.host, self.port = u.hostname or "127.0.0.1", u.port or 80
+        self.prefix = u.path.rstrip("/")
+        extra = "".join(f"{k}: {v}\r\n" for k, v in headers.items())
+        self.head = f"Host: {u.netloc}\r\nContent-Type: application/json\r\n{extra}"
+        self.reader: asyncio.StreamReader | None = None
+        self.writer: asyncio.StreamWriter | None = None
+
+    async def connect(self) -> None:
+        self.reader, self.writer = await asyncio.open_connection(self.host, self.port)
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+        self.reader = self.writer = None
+
+    async def post(self, path: str, body: bytes) -> Reply:
+        try:
+            if self.writer is None:
+                await self.connect()
+            assert self.reader is not None and self.writer is not None
+            self.writer.write(f"POST {self.prefix}{path} HTTP/1.1\r\n{self.head}Content-Length: {len(body)}\r\n\r\n"
+                              .encode() + body)
+            head = await self.reader.readuntil(b"\r\n\r\n")
+            lines = head.decode("latin-1").split("\r\n")
+            status = int(lines[0].split(" ", 2)[1])
+            headers: dict[str, str] = {}
+            for line in lines[1:]:
+                if line:
+                    k, _, v = line.partition(":")
+                    headers[k.strip().lower()] = v.strip()
+            if "content-length" in headers:
+                content = await self.reader.readexactly(int(headers["content-length"]))
+            elif headers.get("transfer-encoding", "").lower() == "chunked":
+                parts = []
+                while True:
+                    size = int((await self.reader.readuntil(b"\r\n")).split(b";")[0], 16)
+                    parts.append(await self.reader.readexactly(size + 2))
+                    if size == 0:
+                        break
+                content = b"".join(p[:-2] for p in parts)
+            else:
+                content = await self.reader.read()
+                headers["connection"] = "close"
+        except (OSError, asyncio.IncompleteReadError, asyncio.LimitOverrunError, ValueError, IndexError) as e:
+            self.close()
+            raise RawHttpClient.Error(type(e).__name__) from e
+        if headers.get("connection", "").lower() == "close":
+            self.close()
+        return Reply(status, headers, content)
+
+
+async def rest_client(st: Stats, args: argparse.Namespace, t0: float, deadline: float, conn: Any = None) -> None:
+    """Orbits until the deadline: POST /render back to back over one keep-alive connection (`conn`: a
+    RawHttpClient made and connected before the clock started; None: an httpx client of its own)."""
+    own = None
+    if conn is None:
+        limits = httpx.Limits(max_connections=1, max_keepalive_connections=1)
+        own = httpx.AsyncClient(base_url=args.url, timeout=REQUEST_TIMEOUT_S, limits=limits, headers=args.headers)
+    try:
         k = 0
         while (left := deadline - time.perf_counter()) > 0:
             body = render_fields(args, st.start_azimuth + k * args.orbit_step)
             body["format"] = args.format
             ts = time.perf_counter()
             try:
-                r = await asyncio.wait_for(c.post("/render", json=body), left)
+                if own is not None:
+                    r = await asyncio.wait_for(own.post("/render", json=body), left)
+                else:
+                    r = await asyncio.wait_for(conn.post("/render", json.dumps(body).encode()), left)
             except asyncio.TimeoutError:
                 st.cut_at_end += 1
                 return
-            except httpx.HTTPError as e:
-                st.error("transport", type(e).__name__)
+            except (httpx.HTTPError, RawHttpClient.Error) as e:
+                st.error("transport", str(e) if isinstance(e, RawHttpClient.Error) else type(e).__name__)
                 await asyncio.sleep(min(0.05, max(0.0, deadline - time.perf_counter())))
                 continue
             te = time.perf_counter()
@@ -238,6 +329,7 @@ async def rest_client(st: Stats, args: argparse.Namespace, t0: float, deadline: 
             st.error(r.status_code, error_code(r))
             if r.status_code in (429, 503):
                 st.retries += 1
+                st.refusals.append(((te - ts) * 1000.0, "retry-after" in r.headers))
                 if args.retry_after == "honour":
                     try:
                         wait = float(r.headers.get("retry-after", "1"))
@@ -247,6 +339,11 @@ async def rest_client(st: Stats, args: argparse.Namespace, t0: float, deadline: 
             else:
                 k += 1  # a lasting error: move on (and do not spin at full speed)
                 await asyncio.sleep(min(0.01, max(0.0, deadline - time.perf_counter())))
+    finally:
+        if own is not None:
+            await own.aclose()
+        elif conn is not None:
+            conn.close()
 
 
 def ws_url(url: str) -> str:
@@ -384,10 +481,16 @@ async def run_load(args: argparse.Namespace) -> dict[str, Any]:
 
     rest = [Stats("rest", i, (i * 360.0 / args.rest) if args.rest else 0.0) for i in range(args.rest)]
     wss = [Stats("ws", i, (i * 360.0 / args.ws + 180.0 / max(1, args.ws)) if args.ws else 0.0) for i in range(args.ws)]
+    # The REST connections are opened before the clock starts (64 httpx clients took seconds of CPU to make).
+    conns: list[Any] = [None] * len(rest)
+    if args.client == "raw":
+        conns = [RawHttpClient(args.url, args.headers) for _ in rest]
+        await asyncio.gather(*(c.connect() for c in conns))
     cpu0 = time.process_time()
     t0 = time.perf_counter()
     deadline = t0 + args.seconds
-    tasks = [rest_client(s, args, t0, deadline) for s in rest] + [ws_client(s, args, t0, deadline) for s in wss]
+    tasks = ([rest_client(s, args, t0, deadline, c) for s, c in zip(rest, conns)]
+             + [ws_client(s, args, t0, deadline) for s in wss])
     await asyncio.gather(*tasks)
     wall_s = time.perf_counter() - t0
     client_cpu_s = time.process_time() - cpu0
@@ -398,7 +501,31 @@ async def run_load(args: argparse.Namespace) -> dict[str, Any]:
     # the load generator shares the machine with the service: what it took itself
     res["machine"]["loadtest_cpu_s"] = client_cpu_s
     res["machine"]["loadtest_cpu_fraction"] = client_cpu_s / wall_s if wall_s else None
+    res["cpu"] = cpu_use(mem_before, mem_after, client_cpu_s, wall_s, res["total"]["frames"])
     return res
+
+
+def cpu_use(before: dict | None, after: dict | None, client_cpu_s: float, wall_s: float, frames: int) -> dict[str, Any]:
+    """Where the machine's CPU went during the run: the server process, each rank, the load test itself
+    (seconds, fraction of one core, and milliseconds per frame served)."""
+    def delta(b: dict | None, a: dict | None) -> float | None:
+        if not b or not a or b.get("cpu_s") is None or a.get("cpu_s") is None or b["pid"] != a["pid"]:
+            return None
+        return a["cpu_s"] - b["cpu_s"]
+
+    out: dict[str, Any] = {"wall_s": wall_s, "loadtest_s": client_cpu_s, "server_s": None, "ranks_s": None}
+    if before and after:
+        out["server_s"] = delta(before["server"], after["server"])
+        ranks_b = {r["pid"]: r for r in before["ranks"]}
+        out["ranks_s"] = [delta(ranks_b.get(r["pid"]), r) for r in after["ranks"]]
+    parts = [out["server_s"], client_cpu_s, *(out["ranks_s"] or [])]
+    known = [x for x in parts if x is not None]
+    out["total_s"] = sum(known) if known else None
+    out["cores_busy"] = out["total_s"] / wall_s if known and wall_s else None
+    per = lambda x: None if x is None or not frames else 1000.0 * x / frames  # noqa: E731
+    out["ms_per_frame"] = {"server": per(out["server_s"]), "loadtest": per(client_cpu_s),
+                           "ranks": per(sum(x for x in (out["ranks_s"] or []) if x is not None) if out["ranks_s"] else None)}
+    return out
 
 
 def client_summary(st: Stats, seconds: float) -> dict[str, Any]:
@@ -470,7 +597,7 @@ def summarize(args, rest, wss, wall_s, h0, h1, mem_before, mem_after, server_pid
         }
     all_frames = [f for s in every for f in s.frames]
     res = {
-        "tool": "scripts/loadtest.py", "argv": sys.argv[1:],
+        "tool": "scripts/loadtest.py", "argv": args.argv,
         "args": {k: v for k, v in vars(args).items()},
         "started_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "git_commit": git_commit(),
         "machine": {"host": platform.node(), "cpus": os.cpu_count(), "loadavg_before": list(load_before),
@@ -483,6 +610,7 @@ def summarize(args, rest, wss, wall_s, h0, h1, mem_before, mem_after, server_pid
         "rest": kind_block(rest) if rest else None,
         "ws": dict(kind_block(wss), **ws_block) if wss else None,
         "clients": clients,
+        "refusals": refusal_summary([x for s in rest for x in s.refusals]),
         "errors": {"total": sum(errors.values()),
                    "by_status_code": [{"status": k[0], "code": k[1], "count": v} for k, v in sorted(errors.items())],
                    "retries": sum(s.retries for s in every), "cut_at_end": sum(s.cut_at_end for s in every)},
@@ -493,6 +621,12 @@ def summarize(args, rest, wss, wall_s, h0, h1, mem_before, mem_after, server_pid
                     f.get("quality", "rest")] for s in every for f in s.frames],
     }
     return res
+
+
+def refusal_summary(refusals: list[tuple[float, bool]]) -> dict[str, Any]:
+    """REST 429/503 answers: how many, how many said Retry-After, how long each took to arrive."""
+    return {"count": len(refusals), "with_retry_after": sum(1 for _, ra in refusals if ra),
+            "latency_ms": dist([ms for ms, _ in refusals])}
 
 
 def git_commit() -> str | None:
@@ -545,6 +679,10 @@ def print_table(res: dict[str, Any], out=sys.stdout) -> None:
           f"behind p50/p95 {f1(w['behind_updates']['p50'])}/{f1(w['behind_updates']['p95'])} updates, "
           f"{f1(w['behind_ms']['p50'])}/{f1(w['behind_ms']['p95'])} ms; rest->still p50/max "
           f"{f1(w['rest_to_still_ms']['p50'])}/{f1(w['rest_to_still_ms']['max'])} ms, {w['still_missing']} missing")
+    rf = res.get("refusals") or {}
+    if rf.get("count"):
+        p(f"refusals: {rf['count']} (429/503), {rf['with_retry_after']} with Retry-After, answered after p50/p95 "
+          f"{f1(rf['latency_ms']['p50'])}/{f1(rf['latency_ms']['p95'])} ms")
     e = res["errors"]
     p("errors: " + (", ".join(f"{x['status']} {x['code']} x{x['count']}" for x in e["by_status_code"]) or "none")
       + f" (retries {e['retries']}, cut at end {e['cut_at_end']})")
@@ -552,6 +690,12 @@ def print_table(res: dict[str, Any], out=sys.stdout) -> None:
     if mc.get("loadtest_cpu_s") is not None:
         p(f"the load test itself: {mc['loadtest_cpu_s']:.1f} s CPU ({100 * mc['loadtest_cpu_fraction']:.0f}% of a core); "
           f"load average {mc['loadavg_before'][0]:.2f} -> {mc['loadavg_after'][0]:.2f}")
+    c = res.get("cpu") or {}
+    if c.get("server_s") is not None:
+        pf = c["ms_per_frame"]
+        p(f"CPU: server {c['server_s']:.1f} s, ranks {', '.join(f1(x) for x in c['ranks_s'])} s, load test "
+          f"{c['loadtest_s']:.1f} s ({f1(c['cores_busy'], 2)} cores busy); per frame served: server {f1(pf['server'], 2)} ms, "
+          f"ranks {f1(pf['ranks'], 2)} ms, load test {f1(pf['loadtest'], 2)} ms")
     m = res["memory"]
     if m["before"] and m["after"]:
         b, af = m["before"], m["after"]
@@ -658,7 +802,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--server-pid", type=int, default=None, help="the server's pid (default: the listener on the port)")
     ap.add_argument("--token", default=None, help="send `Authorization: Bearer TOKEN` (a service with an API token)")
     ap.add_argument("--no-warm-up", action="store_true", help="no warm-up render before the clock starts")
+    ap.add_argument("--client", choices=("raw", "httpx"), default=None,
+                    help="REST clients' HTTP: raw (asyncio streams, keep-alive, the least CPU; http:// only) or httpx "
+                         "(default raw for http://, httpx for https://)")
+    ap.add_argument("--loop", choices=("uvloop", "asyncio"), default="uvloop",
+                    help="the load test's event loop (default uvloop when installed: less CPU per message)")
     args = ap.parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # as given (the JSON's "argv")
     try:
         w, h = args.size.lower().split("x")
         args.width, args.height = int(w), int(h)
@@ -672,15 +822,30 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         args.transfer_function = PRESETS.get(args.dataset)
     args.ws_format = args.format if args.format in ("png", "jpeg") else "png"  # /ws still frames: png|jpeg|webp
     args.url = args.url.rstrip("/")
+    if args.client is None:
+        args.client = "raw" if urlparse(args.url).scheme == "http" else "httpx"
+    elif args.client == "raw" and urlparse(args.url).scheme != "http":
+        ap.error("--client raw speaks plain http:// only")
     args.headers = {"Authorization": f"Bearer {args.token}"} if args.token else {}
     return args
 
 
+def run(coro: Any, loop: str = "uvloop") -> Any:
+    """asyncio.run on uvloop when asked and installed, else on asyncio's own loop."""
+    if loop == "uvloop":
+        try:
+            import uvloop
+            return uvloop.run(coro)
+        except ImportError:
+            pass
+    return asyncio.run(coro)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    res = asyncio.run(run_load(args))
+    res = run(run_load(args), args.loop)
     res["args"] = {k: (str(v) if isinstance(v, Path) else v) for k, v in res["args"].items()
-                   if k not in ("token", "headers")}
+                   if k not in ("token", "headers", "argv")}
     print_table(res)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

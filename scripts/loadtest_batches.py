@@ -32,7 +32,7 @@ CASES = {"rest1": ["--rest", "1"], "rest8": ["--rest", "8"], "rest64-ignore": ["
 def one(url: str, case: str, seconds: float) -> dict:
     args = loadtest.parse_args(["--url", url, "--ws", "0", "--seconds", str(seconds), "--dataset", "cthead",
                                 "--size", "256x256", "--format", "png", *CASES[case]])
-    res = asyncio.run(loadtest.run_load(args))
+    res = loadtest.run(loadtest.run_load(args), args.loop)
     return {"fps": res["total"]["fps"], "p50_ms": res["total"]["latency_ms"]["p50"],
             "p95_ms": res["total"]["latency_ms"]["p95"], "errors": res["errors"]["total"]}
 

@@ -58,19 +58,23 @@ def row(name: str, r: dict) -> str:
                    f"{f1(w['rest_to_still_ms']['p50'])} / {f1(w['rest_to_still_ms']['max'])}",
                    f"{w['frames_per_client']['min']} / {f1(w['frames_per_client']['median'], 0)}"]
     cpu = r["machine"].get("loadtest_cpu_fraction")
+    pf = (r.get("cpu") or {}).get("ms_per_frame") or {}
+    cpu_pf = (f"{f1(pf.get('server'), 2)} / {f1(pf.get('ranks'), 2)} / {f1(pf.get('loadtest'), 2)}"
+              if pf.get("server") is not None else "-")
     cells = [f"`{name}`", f"{a['rest']} + {a['ws']}", f"{r['total']['fps']:.1f}",
              f"{f1(fpc.get('min'))} / {f1(fpc.get('median'))} / {f1(fpc.get('max'))}",
              f"{f1(lat['p50'])} / {f1(lat['p95'])} / {f1(lat['p99'])}",
              f"{f1(st.get('queue'), 2)}", f"{f1(st.get('render'), 2)}", f"{f1(st.get('encode'), 2)}",
              f"{f1(st.get('overhead'), 2)}", *ws_cols, str(r["errors"]["total"]), srv, pool,
-             "-" if cpu is None else f"{100 * cpu:.0f}%"]
+             "-" if cpu is None else f"{100 * cpu:.0f}%", cpu_pf]
     return "| " + " | ".join(cells) + " |"
 
 
 HEADER = ("| run | REST + WS clients | frames/s total | frames/s per client min / median / max | latency p50 / p95 / p99 ms "
           "| queue ms | render ms | encode ms | server overhead ms | WS frames / updates | WS coalesced "
           "| WS behind p95 updates / ms | WS rest → still p50 / max ms | WS frames per client min / median "
-          "| errors | server RSS MiB before → after | pool RSS MiB before → after | load test CPU |")
+          "| errors | server RSS MiB before → after | pool RSS MiB before → after | load test CPU "
+          "| CPU ms per frame: server / ranks / load test |")
 
 
 def extremes(runs: list[tuple[str, dict]], kind: str) -> list[str]:
@@ -121,7 +125,7 @@ def targets(runs: list[tuple[str, dict]]) -> list[str]:
         ratio = storm["total"]["fps"] / eight["total"]["fps"]
         out.append(f"- 64 REST clients retrying 429/503 at once: {storm['total']['fps']:.1f} good frames/s = "
                    f"{ratio:.2f}x the 8-client figure (target at least 0.8x: {'met' if ratio >= 0.8 else 'not met'}); "
-                   f"{storm['errors']['total']} refusals answered.")
+                   f"{storm['errors']['total']} refusals answered" + refusal_text(storm) + ".")
     ws16 = by.get((0, 16, size, "honour"))
     if ws16:
         per = [c["frames_received"] for c in ws16["clients"] if c["kind"] == "ws"]
@@ -133,15 +137,36 @@ def targets(runs: list[tuple[str, dict]]) -> list[str]:
                    f"rest at most {f1(max((x for x in rts if x is not None), default=None))} ms, "
                    f"{len(late)} client(s) over 1 s or without one (target: every client within 1 s: "
                    f"{'met' if not late else 'not met'}).")
-    big = by.get((0, 1, "512x512", "honour"))
-    if big:
+    bigs = sorted((r for _, r in runs if (r["args"]["rest"], r["args"]["ws"], r["args"]["size"]) == (0, 1, "512x512")),
+                  key=lambda r: r["args"]["ws_hz"])
+    for big in bigs:
         w = big["ws"]
-        fps, behind = w["fps_per_client"]["median"], w["behind_updates"]["p95"]
-        out.append(f"- One WebSocket client dragging a 512x512 view (interactive frames at full size, "
-                   f"ws_interactive_scale 1): {f1(fps)} frames/s at {f1(big['args']['ws_hz'], 0)} Hz updates, frames "
-                   f"{f1(behind)} updates behind at p95 (target 60 frames/s, at most one update behind: "
-                   f"{'met' if fps >= 60 and behind <= 1 else 'not met'}).")
+        hz = big["args"]["ws_hz"]
+        drag_fps = next((c["drag_fps"] for c in big["clients"] if c["kind"] == "ws"), None)
+        frames_i, updates = w["frames_interactive"], w["updates_sent"]
+        b = w["behind_updates"]
+        every = frames_i >= 0.98 * updates
+        if hz <= 60:  # the user's drag rate: every update gets its frame, none more than one behind
+            ok = every and (b["max"] or 0) <= 1
+            verdict = (f"target: 60 frames/s at 60 updates/s, every frame at most one update behind: "
+                       f"{'met' if ok else 'not met'}")
+        else:  # above the target's rate: how many frames the service can send
+            ok = (drag_fps or 0) >= 60
+            verdict = f"frames/s above 60: {'met' if ok else 'not met'}"
+        out.append(f"- One WebSocket client dragging a 512x512 view at {f1(hz, 0)} updates/s (interactive frames at full "
+                   f"size, 512x512 JPEG, ws_interactive_scale 1): {frames_i} interactive frames for {updates} updates, "
+                   f"{f1(drag_fps)} frames/s while dragging; frames behind the newest update p50 / p95 / max "
+                   f"{f1(b['p50'], 0)} / {f1(b['p95'], 0)} / {f1(b['max'], 0)} ({verdict}).")
     return out
+
+
+def refusal_text(r: dict) -> str:
+    rf = r.get("refusals") or {}
+    if not rf.get("count"):
+        return ""
+    lat = rf["latency_ms"]
+    return (f" ({rf['with_retry_after']} of {rf['count']} with Retry-After, each after {f1(lat['p50'])} ms at the "
+            f"median, p95 {f1(lat['p95'])} ms: settings.busy_answer_delay_s holds a refusal without CPU)")
 
 
 def strip_url(argv: list[str]) -> list[str]:
@@ -156,6 +181,15 @@ def strip_url(argv: list[str]) -> list[str]:
     return out
 
 
+def commits(runs: list[tuple[str, dict]]) -> list[str]:
+    seen: list[str] = []
+    for _, r in runs:
+        c = (r.get("git_commit") or "?")[:10]
+        if c not in seen:
+            seen.append(c)
+    return seen
+
+
 def write_readme(d: Path, runs: list[tuple[str, dict]]) -> None:
     first = runs[0][1]
     a = first["args"]
@@ -166,12 +200,14 @@ def write_readme(d: Path, runs: list[tuple[str, dict]]) -> None:
         f"{a['dataset']} {a['width']}x{a['height']} {a['format']}, orbit step {a['orbit_step']:g} degrees, WebSocket "
         f"updates at {a['ws_hz']:g} Hz, Retry-After {a['retry_after']}, {first['seconds']:g} s, against one service "
         f"at P = {(first['service'].get('pool_before') or {}).get('ranks', '?')} "
-        f"on a {first['machine']['cpus']}-core machine shared with the load generator (its CPU is the last column). "
+        f"on a {first['machine']['cpus']}-core machine shared with the load generator (its CPU is in the last two columns). "
         "One round per row on a shared machine: rows move between reruns (the one-client REST row most), so "
         "treat the ratios between rows as indicative.",
         "",
-        "Commands (one service, `SHEARWATER_RANKS=2 PYTHONPATH=server .venv/bin/python -m app`, then these, each "
-        "with `--url` of the service: they ran on a free port):",
+        f"Measured at commit{'s' if len(commits(runs)) > 1 else ''} {', '.join(commits(runs))}. "
+        "`scripts/loadtest_suite.py` ran them all (it starts one service, `python -m app` at P = 2 with the "
+        "server's own settings, on a free port, then runs these one after the other, each with `--url` of the "
+        "service):",
         "",
         "```sh",
     ]
@@ -184,7 +220,9 @@ def write_readme(d: Path, runs: list[tuple[str, dict]]) -> None:
               "(server minus the pool round trip) are medians of the frames' own timings (Server-Timing, or the "
               "frame header's timings_ms and server_ms). WS behind: how many updates newer than the one shown had "
               "been sent when a frame arrived, and the time between the two updates. Coalesced: updates never shown "
-              "by any frame.", "", HEADER, "|" + "---|" * HEADER.count(" | ") + "---|"]
+              "by any frame. CPU ms per frame: the CPU time the server process, the ranks together and the load test "
+              "itself (REST clients on raw keep-alive HTTP/1.1, uvloop) used during the run, over the frames served.",
+              "", HEADER, "|" + "---|" * HEADER.count(" | ") + "---|"]
     lines += [row(n, r) for n, r in runs]
     lines += ["", "![latency over time per run](loadtest.png)", ""]
     lines += ["Per run: `NAME.json` (every figure, every frame's time and latency), `NAME.png` (its latency over time).", ""]

@@ -81,6 +81,25 @@ def test_short_run_reports_frames_no_errors_and_every_field(service, tmp_path):
         assert m["server"]["pid"] == service.proc.pid and m["server"]["rss_bytes"] > 0
         assert {r["pid"] for r in m["ranks"]} == ranks and len(ranks) == 2
         assert all(r["rss_bytes"] > 0 for r in m["ranks"]) and m["pool_rss_bytes"] > 0
+    # where the CPU went: the server, each rank, the load test itself (its REST clients on raw HTTP/1.1)
+    assert res["args"]["client"] == "raw"
+    cpu = res["cpu"]
+    assert cpu["server_s"] > 0 and len(cpu["ranks_s"]) == 2 and all(x is not None and x >= 0 for x in cpu["ranks_s"])
+    assert cpu["loadtest_s"] > 0 and cpu["ms_per_frame"]["server"] > 0 and cpu["ms_per_frame"]["loadtest"] > 0
+    assert "CPU: server" in run.stdout
+    # refusals (none here: the queue never fills)
+    assert res["refusals"]["count"] == 0 and res["refusals"]["with_retry_after"] == 0
     # latency over time, for the plot
     assert len(res["series"]) == res["total"]["frames"]
     assert png.stat().st_size > 10_000
+
+
+def test_httpx_client_still_works(service, tmp_path):
+    """--client httpx (the https:// path) against the same service: frames, no errors."""
+    out = tmp_path / "httpx.json"
+    cmd = [sys.executable, str(REPO / "scripts/loadtest.py"), "--url", service.url, "--rest", "2", "--ws", "0",
+           "--seconds", "2", "--size", "64x64", "--client", "httpx", "--loop", "asyncio", "--json", str(out)]
+    run = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=90)
+    assert run.returncode == 0, run.stderr[-3000:]
+    res = json.loads(out.read_text())
+    assert res["args"]["client"] == "httpx" and res["total"]["frames"] > 0 and res["errors"]["total"] == 0
