@@ -13,7 +13,7 @@
 namespace sw {
 
 // Encoder Defaults (results/bench/encode.md has the figures behind them)
-constexpr PngOptions kPng{2, PngFilter::up};  // libdeflate level, row filter
+constexpr PngOptions kPng{1, PngFilter::paeth, PngDeflate::runs};  // level (unused by runs), row filter, coder
 constexpr int kWebpMethod = 0;                // libwebp effort, 0 = fastest
 
 ImageFormat format_from_path(const std::string& path) {
