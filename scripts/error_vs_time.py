@@ -190,6 +190,50 @@ def side_by_side(dump: Path, rows: list[list[str]], out: Path) -> None:
     canvas.save(out)
 
 
+# --error-sources: bench_error_vs_time --diagnose-post --dump-dir output, per cthead view: the reference,
+# slice_samples 2 as it is, the same with its interpolated slices shaded by the original's gradients
+# interpolated, and the post-classified emulation; then each one's signed error x4 (red: brighter than
+# the reference, blue: darker).
+ERROR_SOURCES = [
+    ("slice_samples 2 (as is)", "slice_samples_2__shear_warp__own_central_differences"),
+    ("+ interpolated gradients", "slice_samples_2__shear_warp__the_original_s_gradients_interpolated"),
+    ("+ classified after interp.", "slice_samples_2__same__the_original_s_gradients_interpolated"),
+]
+
+
+def error_sources(dump: Path, name: str, views: list[str], out: Path) -> None:
+    import numpy as np
+    from PIL import Image, ImageDraw
+
+    def load(stem: str, view: str):
+        return np.asarray(Image.open(dump / f"{name}_v{view}_{stem}.png").convert("RGB")).astype(float)
+
+    def signed(d):
+        lum = d.mean(axis=2) * 4
+        return np.stack([np.clip(lum, 0, 255), np.zeros_like(lum), np.clip(-lum, 0, 255)], axis=2)
+
+    heads = ["reference"] + [h for h, _ in ERROR_SOURCES] + [f"error x4: {h}" for h, _ in ERROR_SOURCES]
+    tiles = []
+    for view in views:
+        ref = load("reference", view)
+        imgs = [load(stem, view) for _, stem in ERROR_SOURCES]
+        tiles.append(np.concatenate([ref, *imgs, *(signed(i - ref) for i in imgs)], axis=1).astype(np.uint8))
+    n = len(heads)
+    h, w = tiles[0].shape[0], tiles[0].shape[1] // n
+    canvas = Image.new("RGB", (n * w, 30 + len(tiles) * (h + 16)), "black")
+    draw = ImageDraw.Draw(canvas)
+    for k, head in enumerate(heads):
+        words = head.split(": ")
+        for line, text in enumerate(words):
+            draw.text((k * w + 4, 2 + 12 * line), text, fill="white")
+    for r, (view, tile) in enumerate(zip(views, tiles)):
+        y = 30 + r * (h + 16)
+        draw.text((6, y), f"{name}, view {view}", fill="white")
+        canvas.paste(Image.fromarray(tile), (0, y + 14))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    canvas.save(out)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", type=Path, default=ROOT / "results" / "error_vs_time.json")
@@ -199,7 +243,15 @@ def main() -> None:
     ap.add_argument("--side-by-side", type=Path, default=ROOT / "results" / "quality_side_by_side.png")
     ap.add_argument("--views", default="cthead:0,cthead:1,cthead:3,mrbrain:1",
                     help="data set:view index rows of the side-by-side")
+    ap.add_argument("--error-sources", type=Path,
+                    help="bench_error_vs_time --diagnose-post --dump-dir output: compose "
+                         "results/quality_error_sources.png (cthead views 0, 1, 3) and stop")
     args = ap.parse_args()
+    if args.error_sources:
+        out = ROOT / "results" / "quality_error_sources.png"
+        error_sources(args.error_sources, "cthead", ["0", "1", "3"], out)
+        print(f"wrote {out}")
+        return
     doc = json.loads(args.json.read_text())
     plot(doc, args.png)
     args.md.write_text(table(doc))

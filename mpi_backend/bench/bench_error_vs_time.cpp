@@ -139,6 +139,7 @@ struct Settings {
   bool verbose = false;     // per-view engine times
   std::string dump_dir;     // when set: PNGs of the reference and the exact serial image per view (over black)
   std::string json_path;
+  std::string tf;           // --diagnose only: transfer function (preset or JSON file) instead of the data set's preset
 };
 
 struct ViewSpec {
@@ -535,10 +536,13 @@ sw::Image warp_cubic(const sw::IntermediateImage& in, const sw::ViewFactorizatio
 }
 
 // The serial pipeline by hand, so the diagnosis can swap its warp.
+// With `normals_in`, those normal codes instead of the central differences of `vol`.
 sw::IntermediateImage shear_warp_intermediate(const sw::Volume& vol, const sw::TransferFunction& tf,
-                                              const sw::View& view, sw::ViewFactorization* f_out) {
+                                              const sw::View& view, sw::ViewFactorization* f_out,
+                                              const std::vector<uint16_t>* normals_in = nullptr) {
   const sw::ClassQuantizer q = sw::make_quantizer(vol, tf, 0);
-  const std::vector<uint16_t> classes = sw::quantize_volume(vol, q), normals = sw::compute_normals(vol);
+  const std::vector<uint16_t> classes = sw::quantize_volume(vol, q),
+                              normals = normals_in ? *normals_in : sw::compute_normals(vol);
   const sw::ClassificationTable table = sw::build_classification_table(tf, vol, q, tf.shading.enabled);
   const sw::ViewFactorization f = sw::factorize(sw::image_from_voxel(view, vol.dims, vol.spacing), vol.dims,
                                                 vol.spacing);
@@ -562,7 +566,7 @@ sw::IntermediateImage shear_warp_intermediate(const sw::Volume& vol, const sw::T
 // compares with a reference (the standard one unless said), printing pooled and per-view RMSE.
 int diagnose(const Settings& s, const std::string& name) {
   auto vol = std::make_shared<sw::Volume>(sw::load_volume((fs::path(s.data_dir) / (name + ".json")).string()));
-  const sw::TransferFunction tf = sw::preset(preset_for(name));
+  const sw::TransferFunction tf = sw::load_transfer_function(s.tf.empty() ? preset_for(name) : s.tf);
   sw::ReferenceRaycaster rc(vol, tf);
   sw::ReferenceOptions ro;
   ro.step = s.step;
@@ -717,6 +721,311 @@ int diagnose(const Settings& s, const std::string& name) {
   return 0;
 }
 
+// The reference's rays taken at the intermediate pixels of `geom`'s factorization (bilinearly from a
+// 4x reference image), the floor of any shear-warp whose intermediate image has geom's voxel pitch.
+sw::IntermediateImage reference_at_intermediate(sw::ReferenceRaycaster& rc, const sw::ReferenceOptions& ro,
+                                                const sw::Volume& geom, const sw::View& view, sw::ViewFactorization* f_out) {
+  sw::View fine4 = view;
+  fine4.width *= 4;
+  fine4.height *= 4;
+  const sw::Image r4 = rc.render(fine4, ro);
+  const sw::ViewFactorization f =
+      sw::factorize(sw::image_from_voxel(view, geom.dims, geom.spacing), geom.dims, geom.spacing);
+  sw::IntermediateImage inter;
+  inter.reset(0, 0, f.inter_width, f.inter_height, 4);
+  for (int vv = 0; vv < f.inter_height; ++vv)
+    for (int u = 0; u < f.inter_width; ++u) {
+      double x, y;
+      f.image_from_intermediate.apply(u, vv, &x, &y);
+      const double px = 4 * x - 0.5, py = 4 * y - 0.5;
+      const int x0 = int(std::floor(px)), y0 = int(std::floor(py));
+      const double fx = px - x0, fy = py - y0;
+      float* o = inter.row(vv) + size_t(u) * 4;
+      for (int dy = 0; dy < 2; ++dy)
+        for (int dx = 0; dx < 2; ++dx) {
+          const int cx = x0 + dx, cy = y0 + dy;
+          if (cx < 0 || cy < 0 || cx >= r4.width || cy >= r4.height) continue;
+          const double w = (dx ? fx : 1 - fx) * (dy ? fy : 1 - fy);
+          for (int ch = 0; ch < 4; ++ch) o[ch] += float(w * r4.pixel(cx, cy)[ch]);
+        }
+    }
+  *f_out = f;
+  return inter;
+}
+
+// Normal codes for `g`, which interpolates `from` `factor` x along z: the original's central-difference
+// gradients interpolated linearly to g's slices (the reference's gradient field), not g's own differences.
+std::vector<uint16_t> interpolated_gradient_normals(const sw::Volume& from, const sw::Volume& g, int factor) {
+  const int nx = g.dims[0], ny = g.dims[1], nz = g.dims[2], n0 = from.dims[2];
+  std::vector<uint16_t> out(g.voxel_count());
+  size_t o = 0;
+  for (int z = 0; z < nz; ++z) {
+    const int za = z / factor, zb = std::min(za + 1, n0 - 1);
+    const double w = double(z % factor) / factor;
+    for (int y = 0; y < ny; ++y)
+      for (int x = 0; x < nx; ++x, ++o) {
+        const sw::Vec3 a = sw::gradient_at(from, 0, n0, x, y, za), b = sw::gradient_at(from, 0, n0, x, y, zb);
+        out[o] = sw::encode_normal(-1.0 * ((1 - w) * a + w * b));
+      }
+  }
+  return out;
+}
+
+// Shear-warp with classification after interpolation: slice by slice, each intermediate pixel
+// interpolates the scalar value (and the central-difference gradient) bilinearly inside the
+// slice, then classifies, shades with the exact normal and opacity-corrects it, as the reference
+// does at its samples. Unoptimised (no run-length skipping): what a post-classified compositing
+// loop would reach, on the same slices, intermediate image and warp as shear-warp.
+// With `from` (the volume g interpolates `factor` x along z), the normals are the original volume's
+// central-difference gradients interpolated linearly (the reference's gradient field), instead of
+// central differences of the interpolated volume.
+sw::IntermediateImage post_classified_intermediate(const sw::Volume& g, const sw::TransferFunction& tf,
+                                                   const sw::View& view, sw::ViewFactorization* f_out,
+                                                   const sw::Volume* from = nullptr, int factor = 1) {
+  const sw::ViewFactorization f = sw::factorize(sw::image_from_voxel(view, g.dims, g.spacing), g.dims, g.spacing);
+  const int nx = g.dims[0], ny = g.dims[1], nz = g.dims[2];
+  const size_t stride[3] = {1, size_t(nx), size_t(nx) * ny};
+  const double sp[3] = {g.spacing.x, g.spacing.y, g.spacing.z};
+  const bool shaded = tf.shading.enabled;
+  std::vector<float> grad;
+  if (shaded) {
+    grad.resize(g.voxel_count() * 3);
+    const int n[3] = {nx, ny, nz};
+    for (int z = 0; z < nz; ++z)
+      for (int y = 0; y < ny; ++y)
+        for (int x = 0; x < nx; ++x) {
+          const int p[3] = {x, y, z};
+          const size_t o = size_t(z) * stride[2] + size_t(y) * stride[1] + x;
+          for (int a = 0; a < 3; ++a) {
+            const int lo = std::max(0, p[a] - 1), hi = std::min(n[a] - 1, p[a] + 1);
+            grad[3 * o + a] = hi > lo ? float((g.data[o + (hi - p[a]) * stride[a]] - g.data[o - (p[a] - lo) * stride[a]]) /
+                                              ((hi - lo) * sp[a]))
+                                      : 0.0f;
+          }
+        }
+    if (from) {  // the original's gradients, interpolated along z to g's slices
+      const sw::Volume& o = *from;
+      const size_t plane = size_t(nx) * ny;
+      std::vector<float> og(o.voxel_count() * 3);
+      const int n[3] = {o.dims[0], o.dims[1], o.dims[2]};
+      const size_t ost[3] = {1, size_t(n[0]), plane};
+      const double osp[3] = {o.spacing.x, o.spacing.y, o.spacing.z};
+      for (int z = 0; z < n[2]; ++z)
+        for (int y = 0; y < n[1]; ++y)
+          for (int x = 0; x < n[0]; ++x) {
+            const int p[3] = {x, y, z};
+            const size_t q = size_t(z) * plane + size_t(y) * n[0] + x;
+            for (int a = 0; a < 3; ++a) {
+              const int lo = std::max(0, p[a] - 1), hi = std::min(n[a] - 1, p[a] + 1);
+              og[3 * q + a] = hi > lo ? float((o.data[q + (hi - p[a]) * ost[a]] - o.data[q - (p[a] - lo) * ost[a]]) /
+                                              ((hi - lo) * osp[a]))
+                                      : 0.0f;
+            }
+          }
+      for (int z = 0; z < nz; ++z) {
+        const int za = z / factor, zb = std::min(za + 1, n[2] - 1);
+        const float w = float(z % factor) / factor;
+        for (size_t q = 0; q < plane; ++q)
+          for (int a = 0; a < 3; ++a)
+            grad[3 * (size_t(z) * plane + q) + a] =
+                og[3 * (size_t(za) * plane + q) + a] * (1 - w) + og[3 * (size_t(zb) * plane + q) + a] * w;
+      }
+    }
+  }
+  const double lo_v = g.value_range[0], span = g.value_range[1] - g.value_range[0];
+  const bool normalized = tf.domain == sw::TfDomain::normalized;
+  const sw::Mat3 world_from_physical = view.world_from_volume_rotation();
+  struct EyeLight {
+    sw::Vec3 l, h;
+    double intensity;
+  };
+  std::vector<EyeLight> lights;
+  for (const sw::Light& li : tf.shading.lights) {
+    const sw::Vec3 l = sw::normalize(li.direction);
+    lights.push_back({l, sw::normalize(l + sw::Vec3{0, 0, 1}), li.intensity});
+  }
+  const sw::Shading& sh = tf.shading;
+  const double d = f.sample_length;
+  sw::IntermediateImage inter;
+  inter.reset(0, 0, f.inter_width, f.inter_height, 4);
+  const size_t si = stride[f.axis_i], sj = stride[f.axis_j], sk = stride[f.axis_k];
+  for (int m = 0; m < f.nk; ++m) {
+    const int k = f.slice_at(m);
+    const double ou = f.offset_u(k), ov = f.offset_v(k);
+    for (int v = 0; v < f.inter_height; ++v) {
+      const double j = v - ov;
+      if (j < 0 || j > f.nj - 1) continue;
+      const int j0 = std::min(int(j), std::max(0, f.nj - 2));
+      const double fj = j - j0;
+      const size_t dj = f.nj > 1 ? sj : 0;
+      for (int u = 0; u < f.inter_width; ++u) {
+        const double i = u - ou;
+        if (i < 0 || i > f.ni - 1) continue;
+        float* px = inter.row(v) + size_t(u) * 4;
+        if (px[3] >= 1) continue;
+        const int i0 = std::min(int(i), std::max(0, f.ni - 2));
+        const double fi = i - i0;
+        const size_t di = f.ni > 1 ? si : 0;
+        const size_t o0 = size_t(k) * sk + size_t(j0) * sj + size_t(i0) * si;
+        const size_t o[4] = {o0, o0 + di, o0 + dj, o0 + di + dj};
+        const double w[4] = {(1 - fi) * (1 - fj), fi * (1 - fj), (1 - fi) * fj, fi * fj};
+        double sv = 0;
+        for (int q = 0; q < 4; ++q) sv += w[q] * g.data[o[q]];
+        const double x = normalized ? (span > 0 ? (sv - lo_v) / span : 0.0) : sv;
+        const double alpha = std::clamp(tf.opacity_at(x), 0.0, 1.0);
+        if (!(alpha > 0)) continue;
+        const double a_h = alpha >= 1 ? 1.0 : -std::expm1(d * std::log1p(-alpha));
+        const sw::Vec3 col = tf.color_at(x);
+        double diffuse = 1, specular = 0;
+        if (shaded) {
+          sw::Vec3 gv{0, 0, 0};
+          for (int q = 0; q < 4; ++q) gv = gv + w[q] * sw::Vec3{grad[3 * o[q]], grad[3 * o[q] + 1], grad[3 * o[q] + 2]};
+          const double gl = sw::length(gv);
+          if (gl > 0) {
+            const sw::Vec3 nrm = world_from_physical * ((-1.0 / gl) * gv);
+            diffuse = sh.ambient;
+            for (const EyeLight& el : lights) {
+              diffuse += sh.diffuse * el.intensity * std::fabs(sw::dot(nrm, el.l));
+              specular += sh.specular * el.intensity * std::pow(std::fabs(sw::dot(nrm, el.h)), sh.shininess);
+            }
+          }
+        }
+        const double T = 1 - px[3];
+        const double rgb[3] = {std::clamp(col.x, 0.0, 1.0), std::clamp(col.y, 0.0, 1.0), std::clamp(col.z, 0.0, 1.0)};
+        for (int ch = 0; ch < 3; ++ch) px[ch] += float(T * a_h * (rgb[ch] * diffuse + specular));
+        px[3] += float(T * a_h);
+      }
+    }
+  }
+  *f_out = f;
+  return inter;
+}
+
+// --diagnose-floor: the intermediate-image floor and the warp filter, for the voxel slices and for
+// slice_samples 2 (the coarsest axis resampled x2, whose intermediate image is finer in x and y views).
+int diagnose_floor(const Settings& s, const std::string& name, bool floors) {
+  auto vol = std::make_shared<sw::Volume>(sw::load_volume((fs::path(s.data_dir) / (name + ".json")).string()));
+  const sw::TransferFunction tf = sw::load_transfer_function(s.tf.empty() ? preset_for(name) : s.tf);
+  sw::ReferenceRaycaster rc(vol, tf);
+  sw::ReferenceOptions ro;
+  ro.step = s.step;
+  ro.threads = s.threads;
+  std::vector<sw::Image> ref;
+  for (const ViewSpec& vs : kViews) ref.push_back(rc.render(make_view(vs, s.size), ro));
+  if (!s.dump_dir.empty())
+    for (size_t v = 0; v < kViews.size(); ++v) {
+      fs::create_directories(s.dump_dir);
+      sw::Image r = ref[v];
+      sw::composite_over_background(r, {0, 0, 0});
+      sw::write_image(r, s.dump_dir + "/" + name + "_v" + std::to_string(v) + "_reference.png");
+    }
+  auto report = [&](const std::string& label, const std::function<sw::Image(size_t)>& render) {
+    ErrorSum all;
+    std::string per;
+    for (size_t v = 0; v < kViews.size(); ++v) {
+      ErrorSum e;
+      const sw::Image img = render(v);
+      if (!s.dump_dir.empty()) {
+        fs::create_directories(s.dump_dir);
+        std::string stem = label;
+        for (char& ch : stem)
+          if (!std::isalnum(static_cast<unsigned char>(ch))) ch = '_';
+        sw::Image over = img;
+        sw::composite_over_background(over, {0, 0, 0});
+        sw::write_image(over, s.dump_dir + "/" + name + "_v" + std::to_string(v) + "_" + stem + ".png");
+      }
+      e.add(img, ref[v]);
+      all.add(img, ref[v]);
+      char b[32];
+      std::snprintf(b, sizeof b, " %5.2f", e.rmse());
+      per += b;
+    }
+    std::printf("  %-58s RMSE %6.3f bias %+5.2f | per view%s\n", label.c_str(), all.rmse(), all.bias(), per.c_str());
+  };
+  int coarse = 0;
+  for (int a = 1; a < 3; ++a)
+    if (vol->spacing[a] > vol->spacing[coarse]) coarse = a;
+  std::printf("\n== diagnose-floor %s (%s)\n", name.c_str(), s.tf.empty() ? preset_for(name).c_str() : s.tf.c_str());
+  std::vector<std::pair<std::string, std::shared_ptr<const sw::Volume>>> geoms = {
+      {"voxel slices", vol}, {"slice_samples 2", resample_axis(*vol, coarse, 2)}};
+  if (!floors) {
+    geoms.push_back({"slice_samples 4", resample_axis(*vol, coarse, 4)});
+    geoms.push_back({"every axis x2", resample_axis(*resample_axis(*resample_axis(*vol, 0, 2), 1, 2), 2, 2)});
+    for (double step : {1.0, 1.25, 1.5})
+      report("reference at step " + std::to_string(step).substr(0, 4), [&](size_t v) {
+        sw::ReferenceOptions o = ro;
+        o.step = step;
+        return rc.render(make_view(kViews[v], s.size), o);
+      });
+  }
+  for (const auto& [label, geom] : geoms) {
+    const double ratio = std::min({geom->spacing.x, geom->spacing.y, geom->spacing.z}) /
+                         std::min({vol->spacing.x, vol->spacing.y, vol->spacing.z});
+    const sw::TransferFunction gtf = rescale_opacity(tf, ratio);  // opacity per the geometry's smallest spacing
+    if (!floors) {
+      std::vector<sw::IntermediateImage> pi(kViews.size());
+      std::vector<sw::ViewFactorization> pf(kViews.size());
+      for (size_t v = 0; v < kViews.size(); ++v)
+        pi[v] = post_classified_intermediate(*geom, gtf, make_view(kViews[v], s.size), &pf[v]);
+      report(label + ": classified after interpolation, bilinear", [&](size_t v) {
+        sw::Image out(s.size, s.size);
+        sw::warp_intermediate(pi[v], pf[v], sw::WarpOwnership{}, out);
+        return out;
+      });
+      if (coarse == 2 && geom != vol && label.rfind("slice_samples", 0) == 0) {
+        const int factor = (geom->dims[2] - 1) / std::max(1, vol->dims[2] - 1);
+        // The shear-warp itself (pre-classified), its interpolated slices shaded with the original's
+        // gradients interpolated instead of their own central differences.
+        const std::vector<uint16_t> nrm = interpolated_gradient_normals(*vol, *geom, factor);
+        report(label + ": shear-warp, own central differences", [&](size_t v) {
+          sw::ViewFactorization f;
+          const sw::IntermediateImage in = shear_warp_intermediate(*geom, gtf, make_view(kViews[v], s.size), &f);
+          sw::Image out(s.size, s.size);
+          sw::warp_intermediate(in, f, sw::WarpOwnership{}, out);
+          return out;
+        });
+        report(label + ": shear-warp, the original's gradients interpolated", [&](size_t v) {
+          sw::ViewFactorization f;
+          const sw::IntermediateImage in = shear_warp_intermediate(*geom, gtf, make_view(kViews[v], s.size), &f, &nrm);
+          sw::Image out(s.size, s.size);
+          sw::warp_intermediate(in, f, sw::WarpOwnership{}, out);
+          return out;
+        });
+        for (size_t v = 0; v < kViews.size(); ++v)
+          pi[v] = post_classified_intermediate(*geom, gtf, make_view(kViews[v], s.size), &pf[v], vol.get(), factor);
+        report(label + ": same, the original's gradients interpolated", [&](size_t v) {
+          sw::Image out(s.size, s.size);
+          sw::warp_intermediate(pi[v], pf[v], sw::WarpOwnership{}, out);
+          return out;
+        });
+      }
+      continue;
+    }
+    std::vector<sw::IntermediateImage> ri(kViews.size()), si(kViews.size());
+    std::vector<sw::ViewFactorization> rf(kViews.size()), sf(kViews.size());
+    for (size_t v = 0; v < kViews.size(); ++v) {
+      ri[v] = reference_at_intermediate(rc, ro, *geom, make_view(kViews[v], s.size), &rf[v]);
+      si[v] = shear_warp_intermediate(*geom, tf, make_view(kViews[v], s.size), &sf[v]);
+    }
+    auto bilinear = [&](const sw::IntermediateImage& in, const sw::ViewFactorization& f) {
+      sw::Image out(s.size, s.size);
+      sw::warp_intermediate(in, f, sw::WarpOwnership{}, out);
+      return out;
+    };
+    report(label + ": bilinear warp", [&](size_t v) { return bilinear(si[v], sf[v]); });
+    report(label + ": Catmull-Rom warp", [&](size_t v) { return warp_cubic(si[v], sf[v], s.size, s.size); });
+    report(label + ": reference rays at its intermediate pixels, bilinear", [&](size_t v) { return bilinear(ri[v], rf[v]); });
+    report(label + ": same rays, Catmull-Rom", [&](size_t v) { return warp_cubic(ri[v], rf[v], s.size, s.size); });
+    std::vector<sw::IntermediateImage> pi(kViews.size());
+    std::vector<sw::ViewFactorization> pf(kViews.size());
+    for (size_t v = 0; v < kViews.size(); ++v)
+      pi[v] = post_classified_intermediate(*geom, tf, make_view(kViews[v], s.size), &pf[v]);
+    report(label + ": classified after interpolation, bilinear", [&](size_t v) { return bilinear(pi[v], pf[v]); });
+    report(label + ": same, Catmull-Rom", [&](size_t v) { return warp_cubic(pi[v], pf[v], s.size, s.size); });
+  }
+  return 0;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -744,7 +1053,10 @@ int main(int argc, char** argv) {
   app.add_flag("--no-engine", [&s](int64_t) { s.engine = false; }, "skip the parallel engine configurations");
   app.add_flag("--verbose", s.verbose, "print every engine frame's time");
   app.add_option("--dump-dir", s.dump_dir, "write reference and exact serial PNGs per view here (for inspection)");
-  bool diag = false;
+  bool diag = false, diag_floor = false, diag_post = false;
+  app.add_flag("--diagnose-post", diag_post, "print post-classified shear-warp (unoptimised) at several slice densities (no JSON)");
+  app.add_flag("--diagnose-floor", diag_floor, "print the intermediate-image floor and the warp filter's share (no JSON)");
+  app.add_option("--tf", s.tf, "with --diagnose*: transfer function (preset or JSON file) instead of the data set's");
   app.add_flag("--diagnose", diag, "print where each data set's error comes from (no timing table, no JSON)");
   app.add_option("--json", s.json_path, "results file")->capture_default_str();
   CLI11_PARSE(app, argc, argv);
@@ -752,6 +1064,14 @@ int main(int argc, char** argv) {
   s.datasets = split_list(datasets);
   if (s.threads <= 0) s.threads = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
 
+  if (diag_floor) {
+    for (const std::string& name : s.datasets) diagnose_floor(s, name, true);
+    return 0;
+  }
+  if (diag_post) {
+    for (const std::string& name : s.datasets) diagnose_floor(s, name, false);
+    return 0;
+  }
   if (diag) {
     for (const std::string& name : s.datasets) diagnose(s, name);
     return 0;
