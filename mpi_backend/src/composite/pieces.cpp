@@ -299,32 +299,33 @@ void spans_to_rgba8(const std::vector<uint8_t>& in, const Vec3* background, std:
 
 // Rank 0, 8-bit merge: every final pixel its background value, then each rank's spans
 // (its own included) copied in: each pixel has one owner, and a pixel no span covers
-// is transparent, which converts to exactly that background value.
-void merge_rgba8_spans(CompositeContext& ctx) {
-  CompositeBuffers& b = ctx.buffers;
+// is transparent, which converts to exactly that background value. This copies one
+// stream of 8-bit spans (WarpSpan + straight RGBA8) into the frame.
+void copy_rgba8_spans(CompositeContext& ctx, const std::vector<uint8_t>& stream) {
+  size_t at = 0;
+  while (at < stream.size()) {
+    WarpSpan s;
+    if (stream.size() - at < sizeof s) throw std::runtime_error("composite: truncated span header");
+    std::memcpy(&s, stream.data() + at, sizeof s);
+    at += sizeof s;
+    const size_t bytes = size_t(s.c1 - s.c0) * 4;
+    if (s.row < 0 || s.row >= ctx.height || s.c0 < 0 || s.c1 > ctx.width || s.c1 < s.c0 || stream.size() - at < bytes)
+      throw std::runtime_error("composite: malformed span");
+    std::memcpy(ctx.rgba8.data() + (size_t(s.row) * ctx.width + s.c0) * 4, stream.data() + at, bytes);
+    at += bytes;
+  }
+}
+
+// The first half, before the gather: the background and rank 0's own spans, while the
+// other ranks are still warping theirs (rank 0 would only wait in the gather).
+void start_rgba8_merge(CompositeContext& ctx) {
   uint8_t fill[4];
   const float zero[4] = {0, 0, 0, 0};
   rgba8_from_pixels(zero, 1, ctx.background, fill);
   const size_t bytes = size_t(ctx.width) * ctx.height * 4;
   if (ctx.rgba8.size() != bytes) ctx.rgba8 = take_frame_buffer(bytes);  // the last one left with its reply
   for (size_t p = 0; p < ctx.rgba8.size(); p += 4) std::memcpy(ctx.rgba8.data() + p, fill, 4);
-  auto copy_in = [&](const std::vector<uint8_t>& stream) {
-    size_t at = 0;
-    while (at < stream.size()) {
-      WarpSpan s;
-      if (stream.size() - at < sizeof s) throw std::runtime_error("composite: truncated span header");
-      std::memcpy(&s, stream.data() + at, sizeof s);
-      at += sizeof s;
-      const size_t bytes = size_t(s.c1 - s.c0) * 4;
-      if (s.row < 0 || s.row >= ctx.height || s.c0 < 0 || s.c1 > ctx.width || s.c1 < s.c0 || stream.size() - at < bytes)
-        throw std::runtime_error("composite: malformed span");
-      std::memcpy(ctx.rgba8.data() + (size_t(s.row) * ctx.width + s.c0) * 4, stream.data() + at, bytes);
-      at += bytes;
-    }
-  };
-  copy_in(b.send);  // rank 0's own
-  copy_in(b.recv);  // the others', back to back
-  ctx.rgba8_ready = true;
+  copy_rgba8_spans(ctx, ctx.buffers.send);
 }
 
 }  // namespace
@@ -349,9 +350,13 @@ void merge_final_pixels(CompositeContext& ctx, const IntermediateImage* src, con
       }
     }
     auto t0 = std::chrono::steady_clock::now();
+    if (me == 0) start_rgba8_merge(ctx);
     if (ctx.comm->size() > 1) ctx.comm->gatherv(b.send.data(), me == 0 ? 0 : b.send.size(), 0, b.recv, b.counts);
     else b.recv.clear();
-    if (me == 0) merge_rgba8_spans(ctx);
+    if (me == 0) {
+      copy_rgba8_spans(ctx, b.recv);  // the others', back to back
+      ctx.rgba8_ready = true;
+    }
     ctx.composite_ms += ms_since(t0);
     return;
   }
