@@ -14,7 +14,7 @@ One command regenerates everything under results/scaling/ (docs/scaling.md expla
      compositing trace per sample, view, method and P (-> var/scaling/bench_scaling.json);
   5. the model (scaling_model.py: trace replayed with T_s, T_p) and the tables and plots.
 
-Usage: .venv/bin/python scripts/scaling_report.py [--build build] [--skip-bench] [--skip-network] [--skip-balanced]
+Usage: .venv/bin/python scripts/scaling_report.py [--build build] [--skip-bench] [--skip-network] [--skip-balanced] [--extension-only]
   --skip-bench / --skip-network / --skip-balanced reuse var/scaling/*.json from an earlier run (the balanced
   extension is its own bench run, var/scaling/bench_balanced.json: the four methods interleaved, work only).
 """
@@ -245,6 +245,21 @@ class Results:
         return statistics.mean(b), statistics.mean(m)
 
 
+LINK_RATES_BITS = {"10GbE": 10e9, "1GbE": 1e9}  # scripts/two_hosts.py's tc tbf conditions
+
+
+def link_network(res: Results, cond: str) -> str:
+    """The network model of a results/multihost/link.json condition: veth itself when unshaped, else veth's T_s with
+    T_p = 8 / rate (the tbf rate, when it is slower than the veth's own per-byte time); added to res.nets."""
+    if cond not in LINK_RATES_BITS:
+        return PRIMARY
+    veth = res.nets[PRIMARY]
+    name = f"veth@{cond}"
+    res.nets[name] = model.Network(name, veth.ts, max(veth.tp, 8 / LINK_RATES_BITS[cond]),
+                                   f"veth's T_s, T_p = 8 / ({cond} rate)")
+    return name
+
+
 def sp2_scale(res: Results) -> float:
     """Compute scale making our 1D T_shear-warp at P = 16 the paper's (Table 3, median of the samples)."""
     ratios = []
@@ -445,43 +460,64 @@ def imbalance(run: dict) -> tuple[float, float]:
     return max(nt) / max(statistics.mean(nt), 1e-12), max(ms) / statistics.mean(ms)
 
 
+# The goal's reading (issue 11: "at least 20% less time on the slowest rank at P >= 8 on sparse data"): per
+# sample and P, the slowest rank's module render summed over the run's views (a frame sequence, the same views
+# for both methods; the main tables' times are the views' mean too), 1 - T_balanced / T_paper >= 20% at every
+# P >= 8. Every sample counts as sparse (5.4-21.8% non-transparent). The stricter reading, every (P, view) run
+# on its own, is reported beside it: a single run is as uncertain as the same cuts measured twice (the Noise line).
+GOAL = 0.2
+
+
 def extension(res: Results, against=(("1d-balanced", "1d"), ("2d-balanced", "2d"))) -> tuple[str, dict]:
     """Slowest rank of the work-balanced methods against the paper's, every P, per sample (measured)."""
     rows, data = [], {}
     for s in SAMPLES:
         nt = res.samples[s]["nontransparent_fraction"]
         for bal, base in against:
-            gains = []
+            gains, per_p = [], []
             for P in res.ranks(s, bal):
                 if P < 8:
                     continue
-                for vi in range(res.views(s)):
-                    gains.append((1 - res.slowest(s, bal, P, vi) / res.slowest(s, base, P, vi), P, vi))
+                tb = [res.slowest(s, bal, P, vi) for vi in range(res.views(s))]
+                tp = [res.slowest(s, base, P, vi) for vi in range(res.views(s))]
+                gains += [(1 - b / p, P, vi) for vi, (b, p) in enumerate(zip(tb, tp))]
+                per_p.append((1 - sum(tb) / sum(tp), P))
             g = sorted(x[0] for x in gains)
-            worst = min(gains)
-            holds = sum(x >= 0.2 for x in g)
+            worst, worst_p = min(gains), min(per_p)
+            holds = sum(x >= GOAL for x in g)
             imb = {}
             for m in (base, bal):
                 pairs = [imbalance(res.run(s, vi, m, P)) for P in res.ranks(s, bal) if P >= 8
                          for vi in range(res.views(s))]
                 imb[m] = (statistics.median(p[0] for p in pairs), statistics.median(p[1] for p in pairs))
-            chosen = [res.run(s, vi, bal, P)["cut_axis"] for P in res.ranks(s, bal) if P >= 8
-                      for vi in range(res.views(s))]
+            runs = [res.run(s, vi, bal, P) for P in res.ranks(s, bal) if P >= 8 for vi in range(res.views(s))]
+            chosen = [r["cut_axis"] for r in runs]
             axes = [f"{a} {chosen.count(a)}" for a in ("u", "v") if a in chosen]
-            rows.append([s, f"{100 * nt:.1f}%", f"{bal} vs {base}", f"{100 * statistics.median(g):.1f}%",
+            if bal.startswith("2d"):
+                same = sum(tuple(r["grid"]) == tuple(res.run(s, vi, base, P)["grid"]) for P in res.ranks(s, bal)
+                           if P >= 8 for vi in range(res.views(s)) for r in [res.run(s, vi, bal, P)])
+                axes.append(f"grid as {base}'s {same}/{len(runs)}")
+            rows.append([s, f"{100 * nt:.1f}%", f"{bal} vs {base}",
+                         f"{100 * statistics.median(x[0] for x in per_p):.1f}%",
+                         f"{100 * worst_p[0]:.1f}% (P = {worst_p[1]})", "yes" if worst_p[0] >= GOAL else "no",
+                         f"{100 * statistics.median(g):.1f}%",
                          f"{100 * worst[0]:.1f}% (P = {worst[1]}, view {worst[2]})", f"{100 * max(g):.1f}%",
-                         f"{holds}/{len(g)}", "yes" if worst[0] >= 0.2 else "no",
+                         f"{holds}/{len(g)}", "yes" if worst[0] >= GOAL else "no",
                          " / ".join(f"{imb[m][0]:.2f}, {imb[m][1]:.2f}" for m in (base, bal)), ", ".join(axes)])
             data.setdefault(s, {})[bal] = {"median": statistics.median(g), "worst": worst, "best": max(g),
-                                           "holds": holds, "of": len(g)}
-    head = ["sample", "non-transparent", "methods", "median reduction", "worst", "best", ">= 20%", "goal holds",
+                                           "holds": holds, "of": len(g),
+                                           "per_p": {"median": statistics.median(x[0] for x in per_p),
+                                                     "worst": worst_p, "holds": worst_p[0] >= GOAL,
+                                                     "reductions": {P: x for x, P in per_p}}}
+    head = ["sample", "non-transparent", "methods", "per P: median", "per P: worst", "goal holds (per P)",
+            "per run: median", "per run: worst", "best", ">= 20%", "holds per run",
             "max/mean non-transparent, time: paper / balanced", "balanced cut axis (runs)"]
-    held = [f"{s} {b}" for s in data for b in data[s] if data[s][b]["worst"][0] >= 0.2]
-    med = [f"{s} {b}" for s in data for b in data[s] if data[s][b]["median"] >= 0.2]
+    held_p = [f"{s} {b}" for s in data for b in data[s] if data[s][b]["per_p"]["holds"]]
+    held = [f"{s} {b}" for s in data for b in data[s] if data[s][b]["worst"][0] >= GOAL]
     versus = "" if against[0][1] == "1d" else f" against {against[0][1]} / {against[1][1]}"
-    verdict = (f"\nVerdict{versus}: the goal (>= 20% at every P >= 8) holds for {len(held)} of {2 * len(data)} sample/method "
-               f"pairs ({', '.join(held) or 'none'}); the median reduction reaches 20% for {len(med)} "
-               f"({', '.join(med) or 'none'}).")
+    verdict = (f"\nVerdict{versus}: the goal (>= 20% less slowest-rank time at every P >= 8, the views summed) holds "
+               f"for {len(held_p)} of {2 * len(data)} sample/method pairs ({', '.join(held_p) or 'none'}); read per "
+               f"single (P, view) run it holds for {len(held)} ({', '.join(held) or 'none'}).")
     return md_table(head, rows) + verdict, data
 
 
@@ -553,8 +589,15 @@ def plots(res: Results, net_data: dict | None, scale: float, bres: Results) -> N
     fig.tight_layout()
     fig.savefig(OUT / "model_vs_measured.png", dpi=110)
     plt.close(fig)
-    # Extension: slowest rank, balanced against the paper's (their own interleaved run).
-    res = bres
+    plot_balanced(bres)
+
+
+def plot_balanced(res: Results) -> None:
+    """Extension: slowest rank, balanced against the paper's (their own interleaved run)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
     fig, axes = plt.subplots(2, 3, figsize=(13, 7.5))
     for a, s in zip(axes.flat, SAMPLES):
         for method, c in (("1d", "C3"), ("1d@v", "C1"), ("1d-balanced", "C5"), ("2d", "C4"), ("2d@v", "C8"),
@@ -584,13 +627,8 @@ def without_methods(bench: dict, methods: tuple) -> dict:
     return out
 
 
-def write_report(bench: dict, net_data: dict, balanced: dict) -> None:
-    nets = networks(net_data)
-    res = Results(without_methods(bench, BALANCED), nets)
-    bres = Results(balanced, nets)
-    scale = sp2_scale(res)
-    OUT.mkdir(parents=True, exist_ok=True)
-    claims_md, claims_data = claims(res, nets, scale)
+def extension_section(balanced: dict, bres: Results) -> tuple[str, dict]:
+    """The extension's markdown section and its summary entries, from the balanced run alone."""
     ext_md, ext_data = extension(bres)
     axis_md, axis_data = extension(bres, (("1d-balanced", "1d@v"), ("2d-balanced", "2d@v")))
     fit_md, fit_data = time_model_fit(balanced)
@@ -599,8 +637,77 @@ def write_report(bench: dict, net_data: dict, balanced: dict) -> None:
             for P in bres.ranks(s, base) if P >= 8 and bres.run(s, vi, base, P)["cut_axis"] == "v"
             for res_a, res_b in [(bres.slowest(s, base, P, vi), bres.slowest(s, base + "@v", P, vi))]]
     noise = sorted(abs(x) for x in same)
-    partition_ms = sorted(r.get("partition_ms", 0.0) for s in balanced["samples"] for v in s["views"] for r in v["runs"]
-                          if r["method"] in BALANCED)
+    cut_ms = {m: sorted(r.get("partition_ms", 0.0) for s in balanced["samples"] for v in s["views"] for r in v["runs"]
+                        if r["method"] == m) for m in BALANCED}
+    cut_cost = "; ".join(f"{m} {v[len(v) // 2]:.2f} ms of CPU per partition at the median (largest {v[-1]:.2f} ms)"
+                         for m, v in cut_ms.items() if v)
+    md = f"""## Extension: work-balanced cuts against the paper's 1D and 2D (measured)
+
+The balanced cuts minimize the slowest module's **predicted** time (partition/time_cost.h): per module
+T = per_module + per_line L + per_run R + per_sample S, with L its (slice, scanline) visits (cut u: every scanline of
+every slice it touches, whatever its width; cut v: its own lines plus a halo line each side), R the runs in its lines,
+S the samples composited after early ray termination, estimated per (slice, line) by a front-to-back pass over the
+classified volume that follows the renderer's alpha channel (partition/view_work.h; a slab behind another counts every
+non-transparent voxel: its rays start fresh), and the cut axis (u or v) whose cuts predict the faster slowest module.
+Its own run: `bench_scaling {" ".join(a if a else '""' for a in BALANCED_ARGS)}`, the six runs' modules measured
+interleaved at each P (thread CPU time, median of {balanced["settings"]["repeats"]} rounds); the paper's 1D and 2D
+here come from that run, not the main one above. `2d-balanced` also chooses its grid: the Pv x Ph with the fastest
+predicted slowest module among those with no more slabs (Pv) than the paper's grid on that axis, so its compositing
+never takes more `over` layers than `2d`'s (last column: how often it kept `2d`'s grid). Cutting (both axes tried, 60
+bisection steps each) costs {cut_cost}.
+
+Reduction of the slowest rank's module render, 1 - T_balanced / T_paper, at every P >= 8. Goal: at least 20% at
+P >= 8 on sparse data. **Reading used** ("per P"): per sample and P, the slowest rank's time summed over the
+{len(balanced["settings"]["views"])} views (the same views for both methods; the main tables' times are the views' mean too),
+at least 20% less at every P >= 8; every sample counts as sparse (5.4-21.8% non-transparent). "Per run" is the
+stricter reading, every (P, view) run on its own: a single run is as uncertain as the Noise line below says.
+
+{ext_md}
+
+The same against the paper's cuts on cut axis v (`1d@v`, `2d@v` in the same run), the axis the balanced methods
+chose in most runs (last column): what the balanced cuts add beyond the choice of axis. (In view 1 the paper's
+default axis is v already, so there `1d` and `1d@v` are the same cuts.)
+
+{axis_md}
+
+Noise: where the paper's default axis is v, `1d` and `1d@v` (`2d` and `2d@v`) are the same cuts measured twice in
+this run; their slowest ranks differ by {100 * noise[len(noise) // 2]:.1f}% at the median, {100 * noise[int(0.9 * len(noise))]:.1f}%
+at the 90th percentile and {100 * noise[-1]:.1f}% at most ({len(noise)} pairs): a reduction measured once is that uncertain.
+
+The time model's fit on the same run (every non-empty module of the four methods; least squares on the relative
+error), and how far the compiled constants (`calibrated_time_model()`, fitted on earlier runs) predict it:
+
+{fit_md}
+
+![balanced](balanced_slowest.png)
+`balanced_slowest.png`: MEASURED.
+
+"""
+    return md, {"extension": ext_data, "time_model_fit": fit_data, "same_cuts_noise": noise,
+                "extension_against_axis_v": axis_data}
+
+
+def write_extension(balanced: dict, command: str) -> None:
+    """--extension-only: results/scaling/extension.md (+ .json) and balanced_slowest.png from the balanced run alone."""
+    bres = Results(balanced, [])
+    OUT.mkdir(parents=True, exist_ok=True)
+    md, summary = extension_section(balanced, bres)
+    plot_balanced(bres)
+    head = (f"# The work-balanced extension (issue 11), from its own run\n\nRegenerated by `{command}` from "
+            f"`var/scaling/bench_balanced.json` alone (the rest of the report, README.md here, by the full command).\n\n")
+    (OUT / "extension.md").write_text(head + md.replace("## Extension: work-balanced", "## Work-balanced", 1))
+    (OUT / "extension.json").write_text(json.dumps(summary, indent=1, default=str) + "\n")
+    print(f"wrote {OUT / 'extension.md'}")
+
+
+def write_report(bench: dict, net_data: dict, balanced: dict) -> None:
+    nets = networks(net_data)
+    res = Results(without_methods(bench, BALANCED), nets)
+    bres = Results(balanced, nets)
+    scale = sp2_scale(res)
+    OUT.mkdir(parents=True, exist_ok=True)
+    claims_md, claims_data = claims(res, nets, scale)
+    ext_section, ext_summary = extension_section(balanced, bres)
     plots(res, net_data, scale, bres)
     st = bench["settings"]
     sample_rows = []
@@ -622,12 +729,14 @@ def write_report(bench: dict, net_data: dict, balanced: dict) -> None:
     if launch.exists():
         lj = json.loads(launch.read_text())
         sample = {"cthead": "head_medium"}.get(lj.get("dataset"), lj.get("dataset"))
-        m = res.frame(sample, lj.get("method", "1d"), int(lj["ranks"]), "veth") if sample in res.samples else None
         for cond, c in lj["conditions"].items():
+            # The model at the link's rate: veth's T_s, and T_p = 8 / rate when tbf makes the link slower.
+            net = link_network(res, cond)
+            m = res.frame(sample, lj.get("method", "1d"), int(lj["ranks"]), net) if sample in res.samples else None
             lo = sum(c[k]["min"] for k in ("render", "warp", "composite"))
             med = sum(c[k]["median"] for k in ("render", "warp", "composite"))
             meas_rows.append([f"results/multihost/link.json: {cond}, {lj['dataset']}", lj["ranks"], f"{lo:.3f}",
-                              f"{med:.3f}", "-", f"{m['total']:.3f} (veth, {sample})" if m else "-",
+                              f"{med:.3f}", "-", f"{m['total']:.3f} ({net}, {sample})" if m else "-",
                               f"{lo / m['total']:.2f}" if m else "-", f"{med / m['total']:.2f}" if m else "-"])
     traffic_rows = []
     for method in MAIN_METHODS:
@@ -697,42 +806,7 @@ exact):
 
 {claims_md}
 
-## Extension: work-balanced cuts against the paper's 1D and 2D (measured)
-
-The balanced cuts minimize the slowest module's **predicted** time (partition/time_cost.h): per module
-T = per_module + per_line L + per_run R + per_sample S, with L its (slice, scanline) visits (cut u: every scanline of
-every slice it touches, whatever its width; cut v: its own lines plus a halo line each side), R the runs in its lines,
-S the samples composited after early ray termination, estimated per (slice, line) by a front-to-back pass over the
-classified volume that follows the renderer's alpha channel (partition/view_work.h; a slab behind another counts every
-non-transparent voxel: its rays start fresh), and the cut axis (u or v) whose cuts predict the faster slowest module.
-Its own run: `bench_scaling {" ".join(a if a else '""' for a in BALANCED_ARGS)}`, the six runs' modules measured
-interleaved at each P (thread CPU time, median of {balanced["settings"]["repeats"]} rounds); the paper's 1D and 2D
-here come from that run, not the main one above. Cutting (both axes tried, 60 bisection steps each) costs {partition_ms[len(partition_ms) // 2]:.2f} ms of CPU
-per balanced partition (median; largest {partition_ms[-1]:.2f} ms).
-
-Reduction of the slowest rank's module render, 1 - T_balanced / T_paper, over every P >= 8 run and every view.
-Goal: at least 20% at P >= 8 on sparse data.
-
-{ext_md}
-
-The same against the paper's cuts on cut axis v (`1d@v`, `2d@v` in the same run), the axis the balanced methods
-chose in most runs (last column): what the balanced cuts add beyond the choice of axis. (In view 1 the paper's
-default axis is v already, so there `1d` and `1d@v` are the same cuts.)
-
-{axis_md}
-
-Noise: where the paper's default axis is v, `1d` and `1d@v` (`2d` and `2d@v`) are the same cuts measured twice in
-this run; their slowest ranks differ by {100 * noise[len(noise) // 2]:.1f}% at the median, {100 * noise[int(0.9 * len(noise))]:.1f}%
-at the 90th percentile and {100 * noise[-1]:.1f}% at most ({len(noise)} pairs): a reduction measured once is that uncertain.
-
-The time model's fit on the same run (every non-empty module of the four methods; least squares on the relative
-error), and how far the compiled constants (`calibrated_time_model()`, fitted on earlier runs) predict it:
-
-{fit_md}
-
-![balanced](balanced_slowest.png)
-`balanced_slowest.png`: MEASURED.
-
+{ext_section}
 ## Measured frames on the model's curve
 
 `swrender --method 1d` under mpirun on {TWO_HOST_SAMPLE}, 15 frames at 3-degree steps from azimuth 30, elevation 15
@@ -744,7 +818,9 @@ residency and runs the whole engine (classification check, plan, reply), the mod
 {md_table(["where", "P", "fastest", "median", "slowest", "model", "fastest / model", "median / model"], meas_rows)}
 
 The `results/multihost/link.json` rows are the two-host pool's own measurement through the service
-(scripts/two_hosts.py, its own views; "fastest" and "median" there are sums of the per-stage minima and medians).
+(scripts/two_hosts.py, its own views; "fastest" and "median" there are sums of the per-stage minima and medians),
+each against the model at its link's rate: unshaped on the veth's ping-pong figures, the tc tbf rows on the veth's
+T_s with T_p = 8 / rate (0.8 ns/byte at 10 GbE, 8 ns/byte at 1 GbE; the kernel has no netem, so no added latency).
 Load average during the run: {net_data.get('loadavg', '?')} on 2 cores. The fastest frame is the least disturbed one;
 at P = 4 the four ranks share two cores, which the model (four processors) does not.
 
@@ -752,9 +828,8 @@ at P = 4 the four ranks share two cores, which the model (four processors) does 
 """
     (OUT / "README.md").write_text(md)
     summary = {"settings": st, "networks": [n.__dict__ for n in nets], "sp2_compute_scale": scale,
-               "claims": claims_data, "extension": ext_data, "frames": fr,
+               "claims": claims_data, **ext_summary, "frames": fr,
                "veth_bytes_crossed": net_data["veth_bytes_crossed"],
-               "time_model_fit": fit_data, "same_cuts_noise": noise, "extension_against_axis_v": axis_data,
                "totals": {s: {m: {P: res.frame(s, m, P) for P in res.ranks(s, m)} for m in MAIN_METHODS}
                           for s in SAMPLES}}
     (OUT / "summary.json").write_text(json.dumps(summary, indent=1, default=str) + "\n")
@@ -771,6 +846,12 @@ def table_1d_scaled(res: Results, samples: list[str], ps: list[int], scale: floa
     return md_table(["sample (sp2-paced)", "P"] + [str(P) for P in ps], rows)
 
 
+def run_balanced(binary: Path, core: str, out: Path) -> None:
+    with open(VAR / "bench_balanced.log", "w") as log:
+        subprocess.run(["taskset", "-c", core, str(binary / "bench_scaling"), *BALANCED_ARGS, "--json", str(out)],
+                       check=True, stdout=log, stderr=subprocess.STDOUT)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--build", type=Path, default=REPO / "build", help="build folder (its bin/ holds the binaries)")
@@ -778,6 +859,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--skip-network", action="store_true", help="reuse var/scaling/network.json")
     ap.add_argument("--skip-balanced", action="store_true", help="reuse var/scaling/bench_balanced.json")
     ap.add_argument("--core", default="1", help="core bench_scaling is pinned to (taskset -c)")
+    ap.add_argument("--extension-only", action="store_true",
+                    help="only the balanced extension: runs its bench (unless --skip-balanced) and writes "
+                         "results/scaling/extension.{md,json} and balanced_slowest.png; needs no main bench")
     a = ap.parse_args(argv)
     binary = a.build / "bin"
     for b in ("bench_scaling", "pingpong", "swrender"):
@@ -786,17 +870,22 @@ def main(argv: list[str] | None = None) -> int:
     paper_data.main([])
     VAR.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
+    balanced_json = VAR / "bench_balanced.json"
+    if a.extension_only:
+        if not a.skip_balanced:
+            run_balanced(binary, a.core, balanced_json)
+        write_extension(json.loads(balanced_json.read_text()), "scripts/scaling_report.py --extension-only" +
+                        (" --skip-balanced" if a.skip_balanced else ""))
+        print(f"scaling_report: {time.time() - t0:.0f} s")
+        return 0
     net_data = json.loads((VAR / "network.json").read_text()) if a.skip_network else network_step(binary)
     bench_json = VAR / "bench_scaling.json"
     if not a.skip_bench:
         with open(VAR / "bench_scaling.log", "w") as log:
             subprocess.run(["taskset", "-c", a.core, str(binary / "bench_scaling"), *BENCH_ARGS, "--json",
                             str(bench_json)], check=True, stdout=log, stderr=subprocess.STDOUT)
-    balanced_json = VAR / "bench_balanced.json"
     if not a.skip_balanced:
-        with open(VAR / "bench_balanced.log", "w") as log:
-            subprocess.run(["taskset", "-c", a.core, str(binary / "bench_scaling"), *BALANCED_ARGS, "--json",
-                            str(balanced_json)], check=True, stdout=log, stderr=subprocess.STDOUT)
+        run_balanced(binary, a.core, balanced_json)
     write_report(json.loads(bench_json.read_text()), net_data, json.loads(balanced_json.read_text()))
     print(f"scaling_report: {time.time() - t0:.0f} s")
     return 0
