@@ -756,19 +756,7 @@ sw::IntermediateImage reference_at_intermediate(sw::ReferenceRaycaster& rc, cons
 // Normal codes for `g`, which interpolates `from` `factor` x along z: the original's central-difference
 // gradients interpolated linearly to g's slices (the reference's gradient field), not g's own differences.
 std::vector<uint16_t> interpolated_gradient_normals(const sw::Volume& from, const sw::Volume& g, int factor) {
-  const int nx = g.dims[0], ny = g.dims[1], nz = g.dims[2], n0 = from.dims[2];
-  std::vector<uint16_t> out(g.voxel_count());
-  size_t o = 0;
-  for (int z = 0; z < nz; ++z) {
-    const int za = z / factor, zb = std::min(za + 1, n0 - 1);
-    const double w = double(z % factor) / factor;
-    for (int y = 0; y < ny; ++y)
-      for (int x = 0; x < nx; ++x, ++o) {
-        const sw::Vec3 a = sw::gradient_at(from, 0, n0, x, y, za), b = sw::gradient_at(from, 0, n0, x, y, zb);
-        out[o] = sw::encode_normal(-1.0 * ((1 - w) * a + w * b));
-      }
-  }
-  return out;
+  return sw::interpolated_normals(from, 0, from.dims[2], 2, factor, 0, g.dims[2]);  // uncapped: x4 too
 }
 
 // Shear-warp with classification after interpolation: slice by slice, each intermediate pixel

@@ -6,6 +6,8 @@
 #include <stdexcept>
 #include <string>
 
+#include "render/classification.h"
+
 namespace sw {
 
 int coarsest_axis(Vec3 spacing) {
@@ -94,6 +96,67 @@ Volume interpolate_slices(const Volume& v, int samples) {
   const int nz = interpolated_dims(v.dims, axis, s)[2];
   Volume out = interpolate_slices(v, 0, axis, s, 0, axis == 2 ? nz : v.dims[2]);
   return out;
+}
+
+void source_normal_slices(int axis, int samples, int nz, int z_begin, int z_end, int* src_begin, int* src_end) {
+  source_slices(axis, samples, nz, z_begin, z_end, src_begin, src_end);
+  if (*src_begin >= *src_end) return;
+  *src_begin = std::max(0, *src_begin - 1);
+  *src_end = std::min(nz, *src_end + 1);
+}
+
+std::vector<uint16_t> interpolated_normals(const Volume& src, int src_z0, int nz, int axis, int samples, int z_begin,
+                                           int z_end) {
+  std::array<int, 3> dims = src.dims;
+  if (axis != 2) dims = interpolated_dims(src.dims, axis, samples);
+  const int nx = dims[0], ny = dims[1];
+  const int n_axis = axis == 2 ? nz : src.dims[axis];
+  std::vector<uint16_t> out(size_t(nx) * ny * std::max(0, z_end - z_begin));
+  // The two source positions and the weight of interpolated index p along the axis (as interpolate_slices).
+  auto taps = [&](int p, int* a, int* b, float* w) {
+    *a = p / samples;
+    const int t = p % samples;
+    *b = t == 0 ? *a : std::min(*a + 1, n_axis - 1);
+    *w = static_cast<float>(t) / static_cast<float>(samples);
+  };
+  size_t o = 0;
+  for (int z = z_begin; z < z_end; ++z) {
+    int za = z, zb = z;
+    float wz = 0;
+    if (axis == 2) {
+      taps(z, &za, &zb, &wz);
+      const int need0 = std::max(0, za - 1), need1 = std::min(nz - 1, zb + 1);
+      if (need0 < src_z0 || need1 >= src_z0 + src.dims[2])
+        throw std::invalid_argument("interpolated_normals: the source slab does not hold the slices around " +
+                                    std::to_string(z));
+    }
+    for (int y = 0; y < ny; ++y)
+      for (int x = 0; x < nx; ++x, ++o) {
+        int p0[3] = {x, y, za}, p1[3] = {x, y, zb};
+        float w = wz;
+        if (axis != 2) {
+          int a, b;
+          taps(axis == 0 ? x : y, &a, &b, &w);
+          p0[axis] = a;
+          p1[axis] = b;
+        }
+        const Vec3 ga = gradient_at(src, src_z0, nz, p0[0], p0[1], p0[2]);
+        if (w == 0) {  // a voxel slice: exactly compute_normals' code
+          out[o] = encode_normal(-1.0 * ga);
+          continue;
+        }
+        const Vec3 gb = gradient_at(src, src_z0, nz, p1[0], p1[1], p1[2]);
+        out[o] = encode_normal(-1.0 * (double(1 - w) * ga + double(w) * gb));
+      }
+  }
+  return out;
+}
+
+std::vector<uint16_t> interpolated_normals(const Volume& v, int samples) {
+  const int axis = coarsest_axis(v.spacing);
+  const int s = effective_slice_samples(v.spacing, samples);
+  const int nz = interpolated_dims(v.dims, axis, s)[2];
+  return interpolated_normals(v, 0, v.dims[2], axis, s, 0, axis == 2 ? nz : v.dims[2]);
 }
 
 }  // namespace sw

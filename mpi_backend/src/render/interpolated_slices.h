@@ -20,6 +20,8 @@
 #pragma once
 
 #include <array>
+#include <cstdint>
+#include <vector>
 
 #include "render/volume.h"
 
@@ -51,5 +53,27 @@ Volume interpolate_slices(const Volume& src, int src_z0, int axis, int samples, 
 
 // The whole volume interpolated along its coarsest axis (samples as effective_slice_samples gives).
 Volume interpolate_slices(const Volume& v, int samples);
+
+// Shading normals of the interpolated slices. Central differences of the interpolated volume
+// (compute_normals of interpolate_slices' result) are, along the interpolated axis, one-sided
+// slopes of the linear interpolation: constant between two voxel slices and jumping at each,
+// which shades an opaque surface in rings one new slice apart (cthead slice_samples 2: RMSE 6.05;
+// docs/quality.md). The reference (and the trilinear field) interpolates the voxels' gradients
+// instead. These codes do the same: the original's central-difference gradients (gradient_at)
+// of the two voxels a new sample lies between, interpolated linearly with interpolate_slices'
+// weight, negated and encoded as compute_normals does (cthead 5.01 in the bench's emulation).
+// At the voxel slices (weight 0) they equal compute_normals of the original bit for bit.
+//
+// Slices [z_begin, z_end) (indices of the interpolated volume) from `src`, which holds slices
+// [src_z0, src_z0 + src.dims[2]) of the original's nz slices: source_normal_slices says which
+// (one more each side than source_slices, for the central differences). x fastest, as
+// compute_normals; slabs equal the whole volume bit for bit.
+std::vector<uint16_t> interpolated_normals(const Volume& src, int src_z0, int nz, int axis, int samples, int z_begin,
+                                           int z_end);
+// The whole volume's, along its coarsest axis (samples as effective_slice_samples gives).
+std::vector<uint16_t> interpolated_normals(const Volume& v, int samples);
+// Source slices interpolated_normals reads for interpolated slices [z_begin, z_end): source_slices
+// widened by one slice on each side (clamped to [0, nz)).
+void source_normal_slices(int axis, int samples, int nz, int z_begin, int z_end, int* src_begin, int* src_end);
 
 }  // namespace sw

@@ -1,17 +1,25 @@
 // interpolated_slices_test.cpp: slices interpolated along the coarsest axis: the cap, slabs that
-// equal the whole volume bit for bit, the schema's limit, and a lower error against the reference.
+// equal the whole volume bit for bit, the schema's limit, and a lower error against the reference;
+// the interpolated slices' normals from the voxels' gradients (interpolated_normals).
 #include "render/interpolated_slices.h"
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
+#include <array>
 #include <cmath>
 #include <cstring>
+#include <vector>
 #include <memory>
 
 #include "phantoms.h"
 #include "protocol/request_schema.h"
 #include "reference/reference_raycast.h"
+#include "render/classification.h"
 #include "render/renderer.h"
+#include "render/rle.h"
+#include "render/slice_compositing.h"
+#include "render/warp.h"
 
 namespace sw {
 namespace {
@@ -137,6 +145,132 @@ TEST(InterpolatedSlices, LowerTheErrorAgainstTheReferenceOnAnAnisotropicBall) {
   const double rmse1 = std::sqrt(se[0] / n), rmse2 = std::sqrt(se[1] / n);
   std::printf("ball RMSE: slice_samples 1: %.3f, 2: %.3f\n", rmse1, rmse2);
   EXPECT_LT(rmse2, 0.85 * rmse1) << "measured 5.63 -> 4.26";
+}
+
+// A ball with a 2-voxel soft edge whose values are not linear (so central differences of the
+// interpolated volume differ from the interpolated gradients); `coarse` is the 2 mm axis.
+Volume soft_ball(int coarse) {
+  std::array<int, 3> n{40, 40, 40};
+  n[coarse] = 20;
+  Vec3 spacing{1, 1, 1};
+  spacing[coarse] = 2;
+  Volume v = test::make_volume(n[0], n[1], n[2], 0, spacing);
+  for (int z = 0; z < n[2]; ++z)
+    for (int y = 0; y < n[1]; ++y)
+      for (int x = 0; x < n[0]; ++x) {
+        const double p[3] = {(x - (n[0] - 1) / 2.0) * spacing.x, (y - (n[1] - 1) / 2.0) * spacing.y,
+                             (z - (n[2] - 1) / 2.0) * spacing.z};
+        const double r = std::sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2]);
+        v.data[v.index(x, y, z)] = static_cast<float>(std::clamp(255 * (15 - r) / 2, 0.0, 255.0));
+      }
+  return v;
+}
+
+TEST(InterpolatedNormals, VoxelSlicesKeepTheirNormalsAndSlabsEqualTheWholeVolume) {
+  for (int axis : {0, 2}) {
+    const Volume v = soft_ball(axis);
+    const std::vector<uint16_t> orig = compute_normals(v), whole = interpolated_normals(v, 2);
+    const Volume iv = interpolate_slices(v, 2);
+    ASSERT_EQ(whole.size(), iv.voxel_count());
+    const std::vector<uint16_t> own = compute_normals(iv);
+    size_t voxel_equal = 0, voxel_total = 0, between_differ = 0;
+    for (int z = 0; z < iv.dims[2]; ++z)
+      for (int y = 0; y < iv.dims[1]; ++y)
+        for (int x = 0; x < iv.dims[0]; ++x) {
+          const int p[3] = {x, y, z};
+          const size_t o = iv.index(x, y, z);
+          if (p[axis] % 2 == 0) {  // a voxel slice
+            int q[3] = {x, y, z};
+            q[axis] /= 2;
+            ++voxel_total;
+            voxel_equal += whole[o] == orig[v.index(q[0], q[1], q[2])];
+          } else {
+            between_differ += whole[o] != own[o];
+          }
+        }
+    EXPECT_EQ(voxel_equal, voxel_total) << "axis " << axis << ": voxel slices keep compute_normals' codes";
+    EXPECT_GT(between_differ, 100u) << "axis " << axis << ": the new slices' normals are not their own differences";
+    const int nz = iv.dims[2];
+    for (int z0 = 0; z0 < nz; z0 += 3)
+      for (int z1 = z0 + 1; z1 <= nz; z1 += 4) {
+        int s0 = 0, s1 = 0;
+        source_normal_slices(axis, 2, v.dims[2], z0, z1, &s0, &s1);
+        ASSERT_TRUE(s0 >= 0 && s1 <= v.dims[2] && s0 < s1);
+        Volume src = v;
+        src.dims[2] = s1 - s0;
+        src.data.assign(v.data.begin() + v.index(0, 0, s0), v.data.begin() + v.index(0, 0, 0) + v.index(0, 0, s1));
+        const std::vector<uint16_t> slab = interpolated_normals(src, s0, v.dims[2], axis, 2, z0, z1);
+        const size_t plane = size_t(iv.dims[0]) * iv.dims[1];
+        ASSERT_EQ(slab.size(), plane * (z1 - z0));
+        EXPECT_TRUE(std::equal(slab.begin(), slab.end(), whole.begin() + plane * z0))
+            << "axis " << axis << " slices " << z0 << ".." << z1;
+      }
+  }
+}
+
+// Shear-warp of `vol` with the given normal codes (the serial pipeline by hand), 64x64.
+Image render_with_normals(const Volume& vol, const TransferFunction& tf, const View& view,
+                          const std::vector<uint16_t>& normals) {
+  const ClassQuantizer q = make_quantizer(vol, tf, 0);
+  const std::vector<uint16_t> classes = quantize_volume(vol, q);
+  const ClassificationTable table = build_classification_table(tf, vol, q, true);
+  const ViewFactorization f = factorize(image_from_voxel(view, vol.dims, vol.spacing), vol.dims, vol.spacing);
+  EncodeInput in;
+  in.classes = classes.data();
+  in.normals = normals.data();
+  in.dims = vol.dims;
+  in.alpha = &table.alpha;
+  in.axis_k = f.axis_k;
+  FrameTables frame;
+  build_frame_tables(table, f.sample_length, view.world_from_volume_rotation(), &frame);
+  IntermediateImage inter;
+  inter.reset(0, 0, f.inter_width, f.inter_height, 4);
+  composite_slices(encode_rle<VoxelShaded>(in), f, frame, 1.0f, 0, f.nk, inter, nullptr);
+  Image out(view.width, view.height);
+  warp_intermediate(inter, f, WarpOwnership{}, out);
+  return out;
+}
+
+// The same shaded ball, slice_samples 2: shading the new slices with the interpolated gradients
+// lowers the error against the reference (whose normals are the interpolated gradients).
+TEST(InterpolatedNormals, LowerTheErrorOfInterpolatedSlicesOnAShadedBall) {
+  auto vol = std::make_shared<Volume>(soft_ball(2));
+  TransferFunction tf;
+  tf.domain = TfDomain::absolute;
+  tf.opacity = {{60, 0.0}, {140, 1.0}};
+  tf.color = {{60, {0.9, 0.85, 0.72}}, {140, {0.9, 0.85, 0.72}}};
+  tf.shading.enabled = true;
+  tf.shading.specular = 0.3;
+  tf.shading.shininess = 20;
+  ReferenceRaycaster ref(vol, tf);
+  const Volume iv = interpolate_slices(*vol, 2);
+  const std::vector<uint16_t> own = compute_normals(iv), lerped = interpolated_normals(*vol, 2);
+  Renderer r(vol);
+  r.set_transfer_function(tf);
+  double se[2] = {0, 0}, n = 0;
+  for (const auto& [az, el] : std::vector<std::pair<double, double>>{{10, 15}, {80, 10}, {200, 30}, {30, 70}}) {
+    View view;
+    view.azimuth = az;
+    view.elevation = el;
+    view.width = view.height = 64;
+    const Image want = ref.render(view, {});
+    RenderOptions o;
+    o.slice_samples = 2;
+    const Image by_renderer = r.render(view, o), mine = render_with_normals(iv, tf, view, own);
+    ASSERT_EQ(by_renderer.rgba, mine.rgba) << "the hand-made pipeline is the Renderer's";
+    const Image got[2] = {mine, render_with_normals(iv, tf, view, lerped)};
+    for (int s = 0; s < 2; ++s)
+      for (size_t p = 0; p < want.rgba.size(); p += 4)
+        for (int c = 0; c < 3; ++c) {
+          const double d = 255.0 * (std::clamp(got[s].rgba[p + c], 0.0f, 1.0f) - std::clamp(want.rgba[p + c], 0.0f, 1.0f));
+          se[s] += d * d;
+          if (s == 0) n += 1;
+        }
+  }
+  const double own_rmse = std::sqrt(se[0] / n), lerped_rmse = std::sqrt(se[1] / n);
+  std::printf("ball RMSE, slice_samples 2: own central differences %.3f, interpolated gradients %.3f\n", own_rmse,
+              lerped_rmse);
+  EXPECT_LT(lerped_rmse, 0.9 * own_rmse) << "measured 6.19 -> 4.81";
 }
 
 }  // namespace
