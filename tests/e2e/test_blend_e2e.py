@@ -63,8 +63,13 @@ def check_projection(c, dataset: str, vol: np.ndarray, mode: str) -> None:
     # table of one class per integer value, linearly between classes: exact at mip's and
     # minip's integer values, off by at most a quarter class times the TF's steepest
     # slope at average's fractional means (a breakpoint between two integers).
+    # Classes placed for the TF (float data, integer data of more than 4096 values): a voxel takes its nearest
+    # class's value, and the classes sit at most a few thousandths of the range apart where the TF changes.
     tol = 1e-3
-    if mode == "average":
+    exact_classes = vol.dtype.kind in "ui" and hi - lo + 1 <= 4096
+    if not exact_classes:
+        tol = 3e-3
+    elif mode == "average":
         pts = [np.array(tf["opacity"], float), np.array(tf["color"], float)]
         slope = max(np.abs(np.diff(p[:, 1:], axis=0) / np.diff(p[:, :1], axis=0)).max() for p in pts)
         tol += 0.25 * slope / (hi - lo)
@@ -113,3 +118,33 @@ def test_unknown_blend_is_422_naming_the_field_and_the_modes(service):
     assert r.status_code == 422, r.text
     err = r.json()["error"]
     assert err["field"] == "blend" and "mip" in err["message"], err
+
+
+GRADIENT = [[0, 0], [0.3, 0], [0.6, 1], [1, 1]]  # would hide the homogeneous regions in composite
+
+
+def upload(c, vol: np.ndarray, name: str) -> str:
+    r = c.post("/datasets", files=raw_upload(vol, spacing=[1, 1, 1]), data={"name": name})
+    assert r.status_code in (201, 409), r.text
+    return r.json()["dataset"]["name"] if r.status_code == 201 else name
+
+
+@pytest.mark.parametrize("kind", ["float32", "uint16 full range"])
+@pytest.mark.parametrize("mode", PROJECTIONS)
+def test_projections_of_classes_placed_for_the_tf_equal_numpy(service, mode, kind):
+    """Float data and integer data of more than 4096 values get classes placed for the TF: the projections
+    still follow the values (average: the mean value, not the mean of the class indices)."""
+    vol = blobs(48, 48, 20).astype(np.float64)
+    vol = (vol * 0.013 - 0.7).astype(np.float32) if kind == "float32" else (vol * 257).astype(np.uint16)
+    with service.http() as c:
+        check_projection(c, upload(c, vol, "blendplaced" + vol.dtype.name), vol, mode)
+
+
+@pytest.mark.parametrize("mode", PROJECTIONS)
+def test_projections_ignore_gradient_opacity(service, mode, monkeypatch):
+    """A TF with gradient_opacity (classes = value classes x gradient bins) projects as the TF without it."""
+    monkeypatch.setitem(TF_OF, mode, {**TF_OF[mode], "gradient_opacity": GRADIENT})
+    with service.http() as c:
+        check_projection(c, upload(c, blobs(48, 48, 20), "blendphantom"), blobs(48, 48, 20), mode)
+        if mode == "mip":
+            check_projection(c, "cthead", cthead(), mode)

@@ -14,6 +14,7 @@
 #include "io/volume_io.h"
 #include "protocol/request_schema.h"
 #include "io/image_io.h"
+#include "render/blend.h"
 #include "render/renderer.h"
 
 namespace sw {
@@ -156,6 +157,66 @@ TEST(ClassificationOptions, EveryOptionEveryMethodAndResidencyEqualsSerialAtAnyP
           double d = 0;
           for (size_t i = 0; i < want[n].size(); ++i) d = std::max(d, double(std::fabs(got[i] - want[n][i])));
           if (merge) EXPECT_EQ(d, 0.0) << "merge methods are bitwise serial";
+          else EXPECT_LE(d, 1e-5);
+        }
+      }
+}
+
+// The projections over classes placed for the TF (full-range u16, float) and with gradient bins, with a
+// crop and a clip plane: every method and residency at P = 1, 2, 3, 4, 7, 8 equals the serial renderer
+// (mip and minip bit for bit; average within float regrouping).
+TEST(ClassificationOptions, ProjectionsOfPlacedClassesWithGradientBinsEqualSerialAtAnyP) {
+  Volume u16 = wide_blobs(200, 4000, 40007);
+  u16.data[0] = 0, u16.data[1] = 65535;
+  const std::string dir = write_volume(u16, "pwide", ScalarType::u16);
+  write_volume(wide_blobs(0.01f, -0.75f, 0.8125f), "preal", ScalarType::f32);
+  const json crop = {{"min", {0.05, 0, 0.1}}, {"max", {0.8, 1, 1}}};
+  const json clip = {{{"normal", {0.3, 0.8, -0.2}}, {"offset", 3}}};
+  std::vector<json> reqs;
+  std::vector<std::vector<unsigned char>> want;
+  for (const std::string name : {"pwide", "preal"}) {
+    Renderer serial(std::make_shared<Volume>(load_volume(dir + "/" + name + ".json")));
+    const bool wide = name == "pwide";
+    const json tf = wide ? tf_with(4000, 56000, 40007, 1, true, false) : tf_with(-0.75, 1.8, 0.8125, 1e-4, true, false);
+    serial.set_transfer_function(transfer_function_from_json(tf));
+    for (const std::string mode : {"mip", "minip", "average"}) {
+      json req = {{"v", 1}, {"type", "render"}, {"dataset", name}, {"view", {{"azimuth", 25}, {"elevation", 15}}},
+                  {"width", 36}, {"height", 32}, {"transfer_function", tf}, {"format", "float"}, {"blend", mode},
+                  {"crop", crop}, {"clip_planes", clip}};
+      reqs.push_back(req);
+      Case c{tf, crop, clip};
+      RenderOptions o = c.serial_options();
+      o.blend = blend_mode_from_name(mode);
+      View view;
+      view.azimuth = 25, view.elevation = 15, view.width = 36, view.height = 32;
+      want.push_back(encode_image(serial.render(view, o), ImageFormat::raw_float));
+    }
+  }
+  for (const std::string& method : partition_method_names())
+    for (int P : {1, 2, 3, 4, 7, 8})
+      for (const Residency residency : {Residency::distributed, Residency::replicated}) {
+        std::vector<json> with_method = reqs;
+        for (json& req : with_method) req["method"] = method;
+        const std::vector<Reply> replies = run_session(P, dir, residency, with_method);
+        for (size_t n = 0; n < reqs.size(); ++n) {
+          SCOPED_TRACE(method + " P=" + std::to_string(P) + " " + residency_name(residency) + " " +
+                       reqs[n]["dataset"].get<std::string>() + " " + reqs[n]["blend"].get<std::string>());
+          ASSERT_TRUE(replies[n].header["ok"].get<bool>()) << replies[n].header.dump();
+          ASSERT_EQ(replies[n].payload.size(), want[n].size());
+          const float* got = reinterpret_cast<const float*>(replies[n].payload.data());
+          const float* w = reinterpret_cast<const float*>(want[n].data());
+          double d = 0, alpha = 0;
+          // Compared premultiplied: the float reply's colour is straight, and a pixel of alpha 1e-10
+          // (average's mean a hair above the TF's first point) has the TF's colour where 0 has none.
+          for (size_t i = 0; i < want[n].size() / sizeof(float); i += 4)
+            for (int c = 0; c < 4; ++c) {
+              const bool straight = c == 3 || reqs[n]["blend"] != "average";  // mip, minip: bit for bit as sent
+              const float a = straight ? 1.0f : got[i + 3], b = straight ? 1.0f : w[i + 3];
+              d = std::max(d, double(std::fabs(got[i + c] * a - w[i + c] * b)));
+            }
+          for (size_t i = 3; i < want[n].size() / sizeof(float); i += 4) alpha += w[i];
+          EXPECT_GT(alpha, 1.0) << "the projection shows something";
+          if (reqs[n]["blend"] != "average") EXPECT_EQ(d, 0.0);
           else EXPECT_LE(d, 1e-5);
         }
       }

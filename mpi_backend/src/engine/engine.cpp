@@ -465,7 +465,7 @@ void Engine::update_classification(Dataset& d, const Request& r) {
   ++d.table_version;
   d.encoding_key = EncodingKey{d.table_version, d.table.alpha, r.min_opacity, shaded, d.table.region};
   // A projection mode keeps the voxels that can change its projection, unshaded (render/blend.h).
-  const VoxelVisibility visible = blend_visibility(r.blend, d.table.alpha, r.min_opacity);
+  const VoxelVisibility visible = blend_visibility(r.blend, d.table, r.min_opacity);
   d.encoding_key.alpha = visible.alpha;
   d.encoding_key.min_opacity = visible.min_opacity;
   d.encoding_key.keep_footprint = visible.keep_footprint;
@@ -531,7 +531,7 @@ void Engine::render_module(Dataset& d, const Request& r, const Partition& part, 
   mopt.blend = r.blend;
   mopt.halo_margin = store_margin(d.header.dims, comm_.size());  // encode what is stored: it survives the same steps
   auto t0 = Clock::now();
-  if (is_projection(r.blend)) build_projection_tables(r.blend, int(d.table.alpha.size()), &d.frame);
+  if (is_projection(r.blend)) build_projection_tables(r.blend, d.table, &d.frame);
   else build_frame_tables(d.table, f.sample_length, r.view.world_from_volume_rotation(), &d.frame);
   ModuleRenderStats mst;
   const AnyRle* whole = nullptr;

@@ -90,7 +90,7 @@ void ModuleRenderer::encode(const ViewFactorization& f, const Partition& part, c
     if (!r.empty()) j_span = Range{std::min(j_span.lo, r.lo), std::max(j_span.hi, r.hi)};
   }
 
-  const VoxelVisibility visible = blend_visibility(o.blend, table.alpha, o.min_opacity);
+  const VoxelVisibility visible = blend_visibility(o.blend, table, o.min_opacity);
   EncodeInput in;
   in.classes = voxels.classes;
   in.normals = voxels.normals;

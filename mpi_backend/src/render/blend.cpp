@@ -48,21 +48,62 @@ VoxelVisibility blend_visibility(BlendMode m, const std::vector<float>& alpha, f
   return v;
 }
 
-void build_projection_tables(BlendMode m, int class_count, FrameTables* out) {
-  const int n = class_count;
+namespace {
+
+// Value classes of a table (a table built by hand has no value_* lists: every class is one).
+int value_classes(const ClassificationTable& t) {
+  return t.value_count > 0 ? t.value_count : static_cast<int>(t.alpha.size());
+}
+const std::vector<float>& value_alpha(const ClassificationTable& t) {
+  return t.value_count > 0 ? t.value_alpha : t.alpha;
+}
+const std::vector<std::array<float, 3>>& value_rgb(const ClassificationTable& t) {
+  return t.value_count > 0 ? t.value_rgb : t.rgb;
+}
+
+}  // namespace
+
+VoxelVisibility blend_visibility(BlendMode m, const ClassificationTable& t, float min_opacity) {
+  if (!is_projection(m)) return blend_visibility(m, t.alpha, min_opacity);
+  VoxelVisibility v = blend_visibility(m, value_alpha(t), min_opacity);  // per value class
+  const size_t nv = v.alpha.size(), n = t.alpha.size();
+  if (n != nv) {  // gradient bins: class c is value class c % nv
+    std::vector<float> all(n);
+    for (size_t c = 0; c < n; ++c) all[c] = v.alpha[c % nv];
+    v.alpha = std::move(all);
+  }
+  return v;
+}
+
+namespace {
+
+// n classes of the encoding, class c standing for value class c % nv; axis: the value classes' positions
+// on a linear value axis (empty: the class index).
+void projection_tables(BlendMode m, int n, int nv, const std::vector<float>& axis, FrameTables* out) {
   out->transparent_class = static_cast<uint16_t>(n);
   out->grey.assign(2 * (size_t(n) + 1), 0.0f);  // the transparent class stays zero: no sample
   out->rgba.clear();
   out->shade.clear();
   for (int c = 0; c < n; ++c) {
     float* e = &out->grey[2 * size_t(c)];
+    const int vc = c % nv;  // value class
     switch (m) {
-      case BlendMode::mip: e[0] = e[1] = float(c + 1); break;
-      case BlendMode::minip: e[0] = e[1] = float(n - c); break;
-      case BlendMode::average: e[0] = float(c), e[1] = 1.0f; break;
+      case BlendMode::mip: e[0] = e[1] = float(vc + 1); break;
+      case BlendMode::minip: e[0] = e[1] = float(nv - vc); break;
+      case BlendMode::average: e[0] = axis.empty() ? float(vc) : axis[vc], e[1] = 1.0f; break;
       case BlendMode::composite: throw std::invalid_argument("build_projection_tables: composite has no projection");
     }
   }
+}
+
+}  // namespace
+
+void build_projection_tables(BlendMode m, const ClassificationTable& t, FrameTables* out) {
+  projection_tables(m, static_cast<int>(t.alpha.size()), value_classes(t), t.value_axis, out);
+}
+
+void build_projection_tables(BlendMode m, int class_count, FrameTables* out) {
+  projection_tables(m, class_count, class_count, {}, out);
 }
 
 float blend_ert(BlendMode m, float requested, int class_count) {
@@ -80,14 +121,17 @@ namespace {
 template <int C>
 void classify_impl(const Projection& p, const IntermediateImage& in, IntermediateImage* out) {
   const ClassificationTable& t = *p.table;
-  const int n = static_cast<int>(t.alpha.size());
-  // Per class: straight colour and opacity, the classes at or below min_opacity transparent.
+  const int n = value_classes(t);
+  const std::vector<float>& alpha = value_alpha(t);
+  const std::vector<std::array<float, 3>>& rgb = value_rgb(t);
+  const std::vector<float>& axis = t.value_axis;  // average over placed classes: back from the value axis
+  // Per value class: straight colour and opacity, the classes at or below min_opacity transparent.
   std::vector<float> entry(size_t(n) * 4);
   for (int c = 0; c < n; ++c) {
-    entry[4 * size_t(c) + 0] = t.rgb[c][0];
-    entry[4 * size_t(c) + 1] = t.rgb[c][1];
-    entry[4 * size_t(c) + 2] = t.rgb[c][2];
-    entry[4 * size_t(c) + 3] = t.alpha[c] > p.min_opacity ? t.alpha[c] : 0.0f;
+    entry[4 * size_t(c) + 0] = rgb[c][0];
+    entry[4 * size_t(c) + 1] = rgb[c][1];
+    entry[4 * size_t(c) + 2] = rgb[c][2];
+    entry[4 * size_t(c) + 3] = alpha[c] > p.min_opacity ? alpha[c] : 0.0f;
   }
   const float top = float(n - 1);
   const size_t pixels = size_t(in.width) * in.height;
@@ -102,7 +146,16 @@ void classify_impl(const Projection& p, const IntermediateImage& in, Intermediat
     switch (p.mode) {
       case BlendMode::mip: x = s[1] - 1.0f; break;
       case BlendMode::minip: x = float(n) - s[1]; break;
-      default: x = s[0] / s[1]; break;
+      default:
+        x = s[0] / s[1];
+        if (!axis.empty()) {  // the class pair around the mean value, and where the value lies between them
+          const float u = std::clamp(x, axis.front(), axis.back());
+          const size_t hi = std::clamp<size_t>(std::upper_bound(axis.begin(), axis.end(), u) - axis.begin(), 1,
+                                               axis.size() - 1);
+          const float width = axis[hi] - axis[hi - 1];
+          x = float(hi - 1) + (width > 0 ? (u - axis[hi - 1]) / width : 0.0f);
+        }
+        break;
     }
     x = std::clamp(x, 0.0f, top);
     const int c0 = static_cast<int>(x);  // floor: x >= 0

@@ -5,15 +5,17 @@
 //   minip      minimum intensity projection: the smallest, then classified
 //   average    the mean resampled scalar along the ray, then classified
 //
-// The projection modes follow ParaView and vtk.js: the scalar (here the class
-// coordinate, linear in the value) is projected, and the transfer function's
+// The projection modes follow ParaView and vtk.js: the scalar (here the value
+// class; for average its position on a linear value axis) is projected, and the transfer function's
 // colour and opacity are applied to the projected value (no opacity correction:
 // the result is one sample, not a path). The shear-warp loop resamples slice k
 // into the intermediate image exactly as for `composite` and keeps, per pixel,
 // two floats (slice_compositing.cpp, channels 2):
 //   mip     {s, s} with s = max over samples of bilinear(cls + 1)
 //   minip   {s, s} with s = max over samples of bilinear(count - cls)   (min(v) = count - max(count - v))
-//   average {S, W} with S = sum of bilinear(cls), W = sum of bilinear weights of taps inside the volume
+//   average {S, W} with S = sum of bilinear(axis(cls)), W = sum of bilinear weights of taps inside the volume
+// (cls the value class, count the value classes, axis() the value axis: the class
+// index itself for uniform classes, the class's value rescaled for placed ones).
 // A voxel the encoding leaves out, and a tap outside the volume, reads as zero, so
 // zero is "no sample", the identity of both merges: partial images of several
 // ranks combine by max (exact) or by sum (exact up to float regrouping), and a
@@ -59,9 +61,17 @@ struct VoxelVisibility {
   bool keep_footprint = false;     // keep the bilinear footprint of visible voxels too
 };
 VoxelVisibility blend_visibility(BlendMode m, const std::vector<float>& alpha, float min_opacity);
+// The same over a table's classes: composite by each class's opacity, a projection by its value
+// class's (ClassificationTable::value_alpha: gradient bins do not order the values, and projections
+// ignore gradient opacity).
+VoxelVisibility blend_visibility(BlendMode m, const ClassificationTable& t, float min_opacity);
 
 // Per-view fetch tables of a projection mode: FrameTables::grey holds each
-// class's two floats (see above), and the transparent class zero.
+// class's two floats (see above; `cls` is the class's value class, and average's
+// sum takes its position on the value axis, ClassificationTable::value_axis), and
+// the transparent class zero.
+void build_projection_tables(BlendMode m, const ClassificationTable& t, FrameTables* out);
+// The same for class_count classes that are value classes on a uniform axis (no gradient bins, not placed).
 void build_projection_tables(BlendMode m, int class_count, FrameTables* out);
 
 // The compositor's saturation threshold on the second float: `requested` (the
@@ -78,9 +88,10 @@ struct Projection {
 
 // Classifies every pixel of `projected` (2 floats per pixel, as above) into `out`
 // (same window; 2 channels for a grey table, else 4; premultiplied): the class
-// coordinate x (mip: s - 1, minip: count - s, average: S / W), clamped to the
-// classes, reads the table linearly between floor(x) and floor(x) + 1, with the
-// classes at or below min_opacity as zero; a pixel with no sample is zero.
+// coordinate x (mip: s - 1, minip: count - s, average: S / W, a position on the
+// value axis taken back to the classes), clamped to the value classes, reads the
+// value-class table linearly between floor(x) and floor(x) + 1, with the classes at
+// or below min_opacity as zero; a pixel with no sample is zero.
 void classify_projection(const Projection& p, const IntermediateImage& projected, IntermediateImage* out);
 
 }  // namespace sw

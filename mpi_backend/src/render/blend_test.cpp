@@ -108,6 +108,75 @@ TEST(Blend, ProjectionsAlongTheViewingAxisEqualTheColumnsMaxMinAndMean) {
   EXPECT_NE(r.render(view, mip).rgba, r.render(view, RenderOptions{}).rgba);
 }
 
+// Projections of data whose classes are placed for the TF (float data, integer data of more than
+// 4096 values) and of a TF with gradient opacity (classes = value classes x gradient bins): at
+// azimuth 0, elevation 0 each mode is the max, min or mean of the column's (class) values with the
+// TF evaluated there; projections ignore gradient opacity, bit for bit.
+TEST(Blend, ProjectionsOfPlacedClassesAndGradientBinsFollowTheValues) {
+  const int n = 24, nz = 17;
+  Volume base = test::make_blobs(n, n, nz);
+  for (float& v : base.data) v = std::min(255.0f, v + 30.0f);
+  test::fill_box(base, 3, 9, 14, 20, 0, nz, 150);
+  struct Data {
+    const char* name;
+    float scale, offset;
+    ScalarType dtype;
+  };
+  for (const Data& d : {Data{"f32", 0.013f, -0.7f, ScalarType::f32}, Data{"u16 wide", 257, 0, ScalarType::u16}}) {
+    Volume vol = base;
+    vol.dtype = d.dtype;
+    for (float& v : vol.data) v = v * d.scale + d.offset;
+    update_value_range(vol);
+    TransferFunction tf = window_tf();
+    tf.domain = TfDomain::normalized;  // breakpoints where window_tf has them, on this data's range
+    const double lo = vol.value_range[0], span = vol.value_range[1] - lo;
+    for (auto& p : tf.opacity) p.value = std::clamp((p.value * d.scale + d.offset - lo) / span, 0.0, 1.0);
+    for (auto& p : tf.color) p.value = std::clamp((p.value * d.scale + d.offset - lo) / span, 0.0, 1.0);
+    TransferFunction low = tf;
+    low.opacity = {{0, 0.5}, {0.2, 0.8}, {0.21, 0.0}};
+    Renderer r(std::make_shared<Volume>(vol));
+    View view;
+    view.zoom = std::sqrt(2.0);
+    view.width = view.height = n;
+    for (BlendMode m : kProjections) {
+      SCOPED_TRACE(std::string(d.name) + " " + blend_mode_name(m));
+      const TransferFunction& used = m == BlendMode::minip ? low : tf;
+      const ClassQuantizer q = make_quantizer(vol, used, 0);
+      ASSERT_FALSE(q.values.empty()) << "the classes must be placed for the TF";
+      r.set_transfer_function(used);
+      RenderOptions o;
+      o.blend = m;
+      const Image img = r.render(view, o);
+      double worst = 0;
+      int visible = 0;
+      for (int row = 0; row < n; ++row)
+        for (int c = 0; c < n; ++c) {
+          double mx = -1e30, mn = 1e30, sum = 0;
+          for (int z = 0; z < nz; ++z) {
+            const double v = q.value_of(q.index_of(vol.at(c, n - 1 - row, z)));  // the value its class stands for
+            mx = std::max(mx, v), mn = std::min(mn, v), sum += v;
+          }
+          const double v = m == BlendMode::mip ? mx : m == BlendMode::minip ? mn : sum / nz;
+          const double x = (v - lo) / span, a = used.opacity_at(x);
+          const Vec3 col = used.color_at(x);
+          const double want[4] = {a * col.x, a * col.y, a * col.z, a};
+          visible += a > 0.05;
+          for (int ch = 0; ch < 4; ++ch) worst = std::max(worst, std::fabs(img.pixel(c, row)[ch] - want[ch]));
+        }
+      EXPECT_LE(worst, 2e-3);
+      EXPECT_GE(visible, 36);
+      // Gradient opacity (classes with gradient bins) changes no projection.
+      TransferFunction graded = used;
+      for (const std::vector<GradientOpacityPoint>& g :
+           {std::vector<GradientOpacityPoint>{{0, 1}, {1, 1}}, std::vector<GradientOpacityPoint>{{0, 0}, {0.3, 0}, {0.6, 1}, {1, 1}}}) {
+        graded.gradient_opacity = g;
+        r.set_transfer_function(graded);
+        EXPECT_EQ(r.render(view, o).rgba, img.rgba) << "gradient opacity with " << g.size() << " points";
+      }
+    }
+  }
+}
+
 // What mip and minip skip (voxels outside every visible footprint) and their
 // saturation skip change nothing: the image equals, bit for bit, the one from an
 // encoding that keeps every voxel, at oblique views on all three axes.
@@ -151,7 +220,7 @@ TEST(Blend, SkippedVoxelsChangeNothingBitForBit) {
       }();
       EXPECT_LT(skipping.voxels.size(), rle.voxels.size() / 2) << "the TF must let the mode skip voxels";
       FrameTables ft;
-      build_projection_tables(m, count, &ft);
+      build_projection_tables(m, table, &ft);
       IntermediateImage inter, colours;
       inter.reset(0, 0, f.inter_width, f.inter_height, 2);
       composite_slices(rle, f, ft, INFINITY, 0, f.nk, inter, nullptr, m);

@@ -205,6 +205,28 @@ ClassificationTable build_classification_table(const TransferFunction& tf, const
     t.rgb[c] = {static_cast<float>(std::clamp(col.x, 0.0, 1.0)), static_cast<float>(std::clamp(col.y, 0.0, 1.0)),
                 static_cast<float>(std::clamp(col.z, 0.0, 1.0))};
   }
+  // The projections' value classes: the same evaluation without the gradient factor.
+  t.value_count = q.value_count;
+  t.value_alpha.resize(q.value_count);
+  t.value_rgb.resize(q.value_count);
+  for (int c = 0; c < q.value_count; ++c) {
+    if (!q.has_gradient()) {
+      t.value_alpha[c] = t.alpha[c], t.value_rgb[c] = t.rgb[c];
+      continue;
+    }
+    const double value = q.value_of(c);
+    const double x = tf.domain == TfDomain::normalized ? (span > 0 ? (value - lo) / span : 0.0) : value;
+    t.value_alpha[c] = static_cast<float>(std::clamp(tf.opacity_at(x), 0.0, 1.0));
+    const Vec3 col = tf.color_at(x);
+    t.value_rgb[c] = {static_cast<float>(std::clamp(col.x, 0.0, 1.0)), static_cast<float>(std::clamp(col.y, 0.0, 1.0)),
+                      static_cast<float>(std::clamp(col.z, 0.0, 1.0))};
+  }
+  if (!q.values.empty() && q.value_count > 1) {
+    const double first = q.values.front(), width = q.values.back() - q.values.front();
+    t.value_axis.resize(q.value_count);
+    for (int c = 0; c < q.value_count; ++c)
+      t.value_axis[c] = static_cast<float>((q.values[c] - first) / width * (q.value_count - 1));
+  }
   t.grey = tf.is_grey();
   t.shaded = shading_enabled;
   t.shading = tf.shading;

@@ -91,6 +91,15 @@ struct ClassificationTable {
   Shading shading;                         // lighting parameters when shaded
   VoxelRegion region;                      // crop box and clip planes: voxels outside are left out of the
                                            // encodings whatever their class (crop_clip.h)
+  // Projections (render/blend.h) classify a projected value, not a voxel: the TF per value class (class c
+  // stands for value class c % value_count), without the gradient factor (projections ignore gradient
+  // opacity, as they ignore shading), and where the classes are placed for the TF, each value class's
+  // value on a linear axis (what `average` sums).
+  int value_count = 0;                     // value classes (0: a table built by hand, every class one)
+  std::vector<float> value_alpha;          // opacity per value class, no gradient factor
+  std::vector<std::array<float, 3>> value_rgb;  // colour per value class
+  std::vector<float> value_axis;           // placed classes: (value - first) / (last - first) * (value_count - 1),
+                                           // ascending; empty for uniform classes (the axis is the class index)
 };
 
 ClassificationTable build_classification_table(const TransferFunction& tf, const Volume& v, const ClassQuantizer& q,

@@ -7,6 +7,7 @@
 #include <memory>
 
 #include "phantoms.h"
+#include "render/blend.h"
 #include "render/renderer.h"
 
 namespace sw {
@@ -107,12 +108,15 @@ TEST(Classification, PlacedClassesPutAClassAtEveryBreakpointOfFloatData) {
 }
 
 // The spike through the renderer: the voxels carrying the spiked value show, their neighbours' value does not.
-void expect_spike_rendered(ScalarType dtype, std::array<double, 2> range, float hit, float miss, double half_width) {
+void expect_spike_rendered(ScalarType dtype, std::array<double, 2> range, float hit, float miss, double half_width,
+                           BlendMode blend = BlendMode::composite) {
   const Volume v = spike_phantom(dtype, range, hit, miss);
   Renderer r(std::make_shared<Volume>(v));
   r.set_transfer_function(spike_tf(hit, half_width));
   const View view = front_view();
-  const Image im = r.render(view, RenderOptions{});
+  RenderOptions o;
+  o.blend = blend;
+  const Image im = r.render(view, o);
   const PixelBox shown = inside_of(v, view, 3, 8, 4, 9), hidden = inside_of(v, view, 14, 19, 4, 9);
   ASSERT_GT(shown.u1 - shown.u0, 2);
   ASSERT_GT(shown.v1 - shown.v0, 2);
@@ -133,6 +137,12 @@ TEST(Classification, SpikeOnFloatDataRendersTheVoxelsThatCarryIt) {
 // integers (range -0.75 .. 65535.25): 30008 shows, 30007 does not.
 TEST(Classification, TheIssuesSpikeOnFloatDataRendersTheVoxelsThatCarryIt) {
   expect_spike_rendered(ScalarType::f32, {-0.75, 65535.25}, 30008.0f, 30007.0f, 1);
+}
+
+// Maximum intensity projection reads the same placed classes: the spike shows there too.
+TEST(Classification, TheIssuesSpikeShowsInMaximumIntensityProjection) {
+  expect_spike_rendered(ScalarType::u16, {0, 65535}, 30008, 30007, 1, BlendMode::mip);
+  expect_spike_rendered(ScalarType::f32, {-0.75, 65535.25}, 30008.0f, 30007.0f, 1, BlendMode::mip);
 }
 
 // A ramp along x (gradient 1 per voxel) for x < 16, then a constant (gradient 0).

@@ -89,7 +89,7 @@ class RendererImpl {
     if (c.version != table_version || c.min_opacity != min_opacity || c.blend != blend ||
         !std::holds_alternative<RleVolume<Voxel>>(c.rle)) {
       auto t0 = std::chrono::steady_clock::now();
-      const VoxelVisibility visible = blend_visibility(blend, table.alpha, min_opacity);
+      const VoxelVisibility visible = blend_visibility(blend, table, min_opacity);
       EncodeInput in;
       in.classes = classes.data();
       in.normals = normals.empty() ? nullptr : normals.data();
@@ -121,7 +121,7 @@ class RendererImpl {
 
     auto t0 = std::chrono::steady_clock::now();
     const bool projection = is_projection(opt.blend);
-    if (projection) build_projection_tables(opt.blend, int(table.alpha.size()), &frame);
+    if (projection) build_projection_tables(opt.blend, table, &frame);
     else build_frame_tables(table, f.sample_length, view.world_from_volume_rotation(), &frame);
     // LeaveOut switches (leave_out.h), off in production: each does more work for the same image.
     if (shaded_records && !shaded) {  // identity shading: lit = e * 1 + alpha * 0 = e
