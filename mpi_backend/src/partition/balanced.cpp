@@ -7,13 +7,19 @@
 // per line). These cuts minimize the largest predicted module time: the strips
 // (and for 2d the slabs inside each strip, the front slab keeping early
 // termination and the others not) on the per-column terms by the ownership
-// rule. The 2d grid is the same as for `2d`. Without cost projections, or for
-// a fully transparent volume, they fall back to the non-transparent count with
-// the raw voxel count breaking ties: the paper's cuts. Unless the options fix
-// it, the cut axis is the one with the faster predicted slowest module.
+// rule. Without cost projections, or for a fully transparent volume, they fall
+// back to the non-transparent count with the raw voxel count breaking ties: the
+// paper's cuts. Unless the options fix it, the cut axis is the one with the
+// faster predicted slowest module. On the time model, unless the options fix the
+// grid, 2d-balanced also chooses its grid Pv x Ph: the one with the fastest
+// predicted slowest module among those with no more slabs than the paper's grid
+// for that axis (`2d`'s step 2), so its compositing never takes more `over`
+// layers than the paper's; at a P with no divisor near sqrt(n) (P = 11 with
+// n = 109 gives the paper 11 x 1, slice partitioning) that is 1 x P.
 #include <algorithm>
 
 #include "partition/methods.h"
+#include "partition/paper_formulas.h"
 
 namespace sw {
 
@@ -74,7 +80,29 @@ Partition partition_1d_balanced(const ViewFactorization& f, const PartitionOptio
 }
 
 Partition partition_2d_balanced(const ViewFactorization& f, const PartitionOptions& o) {
-  return on_faster_axis(f, o, [&](const PartitionOptions& x) { return build_2d(f, x, "2d-balanced", CutWeight::nontransparent); });
+  auto build = [&](const PartitionOptions& x) { return build_2d(f, x, "2d-balanced", CutWeight::nontransparent); };
+  if (o.grid || !o.time_model || !o.cost || o.cost->total == 0) return on_faster_axis(f, o, build);
+  // Grid and axis by the predicted slowest module: every axis (unless fixed) and every Pv x Ph = P with
+  // Pv at most the paper's Pv on that axis; ties go to the paper's grid, then to the earlier candidate.
+  std::optional<Partition> best;
+  double best_ns = 0;
+  for (CutAxis axis : {CutAxis::u, CutAxis::v}) {
+    if (o.cut_axis && *o.cut_axis != axis) continue;
+    PartitionOptions x = o;
+    x.cut_axis = axis;
+    const int paper_cols = paper::paper_ph(o.ranks, axis == CutAxis::u ? f.ni : f.nj);
+    for (int cols = paper_cols; cols <= o.ranks; ++cols) {
+      if (o.ranks % cols) continue;
+      x.grid = Grid{o.ranks / cols, cols};
+      Partition p = build(x);
+      const double ns = predicted_slowest_ns(p, f, o) * (cols == paper_cols ? 1.0 : 1.0 + 1e-9);
+      if (!best || ns < best_ns) {
+        best_ns = ns;
+        best = std::move(p);
+      }
+    }
+  }
+  return std::move(*best);
 }
 
 }  // namespace sw

@@ -58,6 +58,63 @@ TEST(Balanced, CutsOnThePredictedTimeAndTheFasterAxis) {
   }
 }
 
+TEST(Balanced, TwoDChoosesItsGridWithNoMoreSlabsThanThePapers) {
+  // The off-centre ball again, 64^3 (n = 64, sqrt(n) = 8): at P = 13 (prime) the paper's grid is 13 x 1,
+  // slice partitioning; at P = 16 it is 2 x 8.
+  std::array<int, 3> d{64, 64, 64};
+  std::vector<uint16_t> cls(size_t(64) * 64 * 64, 0);
+  for (int z = 0; z < 64; ++z)
+    for (int y = 0; y < 64; ++y)
+      for (int x = 0; x < 64; ++x) {
+        double dx = x - 20, dy = y - 40, dz = z - 30;
+        cls[(size_t(z) * 64 + y) * 64 + x] = dx * dx + dy * dy + dz * dz < 14 * 14;
+      }
+  const std::vector<uint8_t> mask(cls.begin(), cls.end());
+  const CostProjections proj = cost_projections(mask, d);
+  View v;
+  v.azimuth = 20;
+  v.elevation = 15;
+  ViewFactorization f = test::view_factorization(v, d, Vec3{1, 1, 1});
+  const ViewWork work = estimate_view_work(cls.data(), d, {0.0f, 0.3f}, f, 0.95f, 0.0f);
+  int chose_other = 0;
+  for (int P : {4, 6, 12, 13, 16}) {
+    PartitionOptions o;
+    o.ranks = P;
+    o.cost = &proj;
+    o.work = &work;
+    const Partition b = make_partition("2d-balanced", f, o);
+    ASSERT_EQ(b.grid.rows * b.grid.cols, P);
+    PartitionOptions on_axis = o;
+    on_axis.cut_axis = b.cut_axis;
+    const Partition paper = make_partition("2d", f, on_axis);
+    EXPECT_LE(b.grid.rows, paper.grid.rows) << "P " << P;  // never more `over` layers than the paper's grid
+    // At least as fast (predicted) as the balanced cuts on the paper's grid, on either axis.
+    for (CutAxis axis : {CutAxis::u, CutAxis::v}) {
+      PartitionOptions fixed = o;
+      fixed.cut_axis = axis;
+      fixed.grid = make_partition("2d", f, fixed).grid;
+      EXPECT_LE(predicted_slowest_ns(b, f, o), predicted_slowest_ns(make_partition("2d-balanced", f, fixed), f, o) * (1 + 1e-9))
+          << "P " << P;
+    }
+    if (P == 13) {
+      EXPECT_EQ(paper.grid.rows, 13);
+      EXPECT_EQ(b.grid.rows, 1) << "13 slabs of one strip lose early termination in 12 of them";
+    }
+    chose_other += b.grid.rows != paper.grid.rows;
+    // Without the time model (the pool's frames) the grid stays the paper's.
+    PartitionOptions counts = on_axis;
+    counts.time_model = false;
+    const Partition c = make_partition("2d-balanced", f, counts);
+    EXPECT_EQ(c.grid.rows, paper.grid.rows);
+    EXPECT_EQ(c.grid.cols, paper.grid.cols);
+    // A grid the options fix is kept.
+    PartitionOptions fixed_grid = o;
+    fixed_grid.grid = Grid{P / paper.grid.cols, paper.grid.cols};
+    EXPECT_EQ(make_partition("2d-balanced", f, fixed_grid).grid.cols, paper.grid.cols);
+  }
+  EXPECT_GT(chose_other, 0);
+}
+
 TEST(Balanced, UniformCostGivesThePapersCuts) {
   ViewFactorization f = test::sheared_factorization(40, 30, 50, 0.7, -0.2);
   for (int P : {1, 3, 8, 33}) {

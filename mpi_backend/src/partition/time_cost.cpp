@@ -8,16 +8,19 @@
 namespace sw {
 
 TimeModel calibrated_time_model() {
-  // Least-squares fit (relative error) of thread CPU time over 17712 module renders on this machine:
-  // bench_scaling --work-only --methods 1d,2d,1d-balanced,2d-balanced, P = 2..64, the six paper samples,
-  // three views, distributed residency, ERT 0.95. Median |error| 24%, R^2 0.86; the same modules
-  // measured twice differ by 20% at the 10th/90th percentile on this loaded machine, so most of the
-  // error is noise. Per-sample fits move the constants (per_run 21-75 ns): docs/scaling.md.
+  // Least-squares fit (relative error) of thread CPU time over 51192 module renders on this machine
+  // (scripts/scaling_report.py's balanced run, bench_scaling --work-only --methods
+  // 1d,2d,1d@v,2d@v,1d-balanced,2d-balanced, P = 8..64, the six paper samples, three views, distributed
+  // residency, ERT 0.95), refitted after 99a36bf (the compositing loop visits only the rows between a
+  // slice's first and last line with a run): per_line fell from 10.85 to 1.24 ns and the samples now
+  // weigh 9.0 ns each instead of 0.35 (the old constants balanced runs and scanlines, and left the strips
+  // whose rays composite many samples per run, the sheared parallelogram's edges, 1.3-2.5x their share).
+  // Median |error| 19%, R^2 see results/scaling/README.md; per-sample fits move per_sample 6-20 ns.
   TimeModel m;
-  m.per_module = 3070;
-  m.per_line = 10.85;
-  m.per_run = 58;
-  m.per_sample = 0.35;
+  m.per_module = 5450;
+  m.per_line = 1.24;
+  m.per_run = 105;
+  m.per_sample = 9.0;
   return m;
 }
 
@@ -75,6 +78,16 @@ StripTime::StripTime(const CutFrame& fr, const ColumnCost& nt, const ViewWork* w
     runs_ = make_column_cost(fr.nk, fr.n_cut, u ? work->runs_i : work->runs_j);
     ert_ = make_column_cost(fr.nk, fr.n_cut, u ? work->composited_i : work->composited_j);
     has_runs_ = true;
+    if (u && work->crossing_i.size() == size_t(fr.nk) * fr.n_cut) {
+      crossing_ = make_column_cost(fr.nk, fr.n_cut, work->crossing_i);
+      // A strip [U0, U1) owns lines from U0 - io(k) of slice k: the runs crossing that line come with it.
+      cross_col_.assign(size_t(fr.extent) + 1, 0.0);
+      for (int c = 0; c <= fr.extent; ++c)
+        for (int k = 0; k < fr.nk; ++k) {
+          const int l = c - fr.io[k];
+          if (l > 0 && l < fr.n_cut) cross_col_[c] += double(crossing_.at(k, l));
+        }
+    }
   }
   // Per column (ownership rule), full depth: owned cells, runs, samples with and without the estimate.
   // Without an estimate (the pool's frames) runs count 0 and the samples are the non-transparent
@@ -102,7 +115,7 @@ TimeTerms StripTime::strip_terms(int u0, int u1, int rows) const {
   t.empty = false;
   const double cells = pre_cells_[u1] - pre_cells_[u0];
   t.lines = fr_.axis == CutAxis::u ? touched * fr_.n_other : cells + 2 * touched;
-  t.runs = pre_runs_[u1] - pre_runs_[u0];
+  t.runs = pre_runs_[u1] - pre_runs_[u0] + (cross_col_.empty() ? 0.0 : cross_col_[u0]);
   const double ert = pre_ert_[u1] - pre_ert_[u0], nt = pre_nt_[u1] - pre_nt_[u0];
   t.samples = (ert + (rows - 1) * nt) / rows;
   return t;
@@ -116,10 +129,15 @@ TimeTerms StripTime::terms(Range strip, Range slices, bool front) const {
     if (need.empty()) continue;
     t.empty = false;
     t.lines += fr_.axis == CutAxis::u ? fr_.n_other : own.size() + 2;  // owned plus a halo line per side
-    if (has_runs_) t.runs += double(runs_.sum(k, own));
+    if (has_runs_) t.runs += double(runs_.sum(k, own)) + (own.empty() ? 0.0 : crossing_at(k, own.lo));
     t.samples += double(samples.sum(k, own));
   }
   return t;
+}
+
+double StripTime::crossing_at(int k, int first_line) const {
+  if (crossing_.count.empty() || first_line <= 0 || first_line >= fr_.n_cut) return 0;
+  return double(crossing_.at(k, first_line));
 }
 
 std::vector<int> StripTime::strip_cuts(int parts, const std::vector<double>& shares, int rows) const {

@@ -7,7 +7,10 @@
 //      scanline by scanline. Cut u (strips of columns): each touched slice
 //      visits all n_other scanlines, whatever the strip's width; cut v (strips
 //      of scanlines): the slice's owned lines plus one halo line per side;
-//   R  runs of non-transparent voxels in its owned lines (ViewWork runs);
+//   R  runs of non-transparent voxels its own encoding holds (ViewWork runs):
+//      cut v, the runs of its scanlines; cut u, the runs starting in its lines
+//      plus those crossing its first line from the left (ViewWork crossing_i:
+//      a narrow strip holds a piece of every run through it);
 //   S  samples composited: after early ray termination for a module whose rays
 //      start at the view's front (ViewWork composited), every non-transparent
 //      voxel for a slab behind another (its rays start fresh).
@@ -79,6 +82,9 @@ class StripTime {
   TimeModel model_;
   const ColumnCost& nt_;           // non-transparent voxels per (slice, line)
   ColumnCost runs_, ert_;          // runs and estimated composited samples per (slice, line), from a ViewWork
+  ColumnCost crossing_;            // cut u: runs crossing into line i from the left (empty: none)
+  std::vector<double> cross_col_;  // per column u: sum over slices of crossing at line u - io(k) (a strip from u)
+  double crossing_at(int k, int first_line) const;  // crossing_ of slice k at a strip's first owned line
   bool has_runs_ = false;          // runs_ and ert_ built (else: no runs, samples = nt_)
   std::vector<int> io_sorted_;     // fr.io sorted: slices a strip touches by two binary searches
   std::vector<double> pre_cells_, pre_runs_, pre_ert_, pre_nt_;  // per column u, prefix sums over [0, u)

@@ -85,6 +85,14 @@ TEST(TimeCost, TermsOfAStripCountScanlinesRunsAndSamples) {
   EXPECT_EQ(back.samples, 5 * (2 + 3) + 2 * (0 + 1 + 2 + 3 + 4));  // every non-transparent voxel
   EXPECT_DOUBLE_EQ(t.ns(Range{2, 4}, Range{0, 5}, true), 1000 + 10 * 20 + 100 * 10 + 5);
   EXPECT_EQ(predicted_ns(m, t.terms(Range{2, 2}, Range{0, 5}, true)), 0) << "an empty strip costs nothing";
+  // Cut u: runs crossing a strip's first line from the left are in its encoding too (3 per slice at line 2).
+  ViewWork wc = w;
+  wc.crossing_i.assign(size_t(5) * 6, 0);
+  for (int k = 0; k < 5; ++k) wc.crossing_i[size_t(k) * 6 + 2] = 3;
+  const StripTime tc(fr, c, &wc, m);
+  EXPECT_EQ(tc.terms(Range{2, 4}, Range{0, 5}, true).runs, 5 * 2 + 5 * 3);
+  EXPECT_EQ(tc.terms(Range{3, 4}, Range{0, 5}, true).runs, 5 * 1) << "nothing crosses line 3";
+
   // Cut v: the scanlines are the lines, owned plus a halo line per side.
   const CutFrame fv = make_cut_frame(f, CutAxis::v);
   const ColumnCost uniform = uniform_column_cost(5, 4, 6);

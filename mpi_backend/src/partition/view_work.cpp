@@ -24,6 +24,7 @@ ViewWork estimate_view_work(const uint16_t* classes, std::array<int, 3> dims, co
   w.composited_j.assign(size_t(f.nk) * f.nj, 0);
   w.runs_i.assign(size_t(f.nk) * f.ni, 0);
   w.runs_j.assign(size_t(f.nk) * f.nj, 0);
+  w.crossing_i.assign(size_t(f.nk) * f.ni, 0);
   // Per class: the opacity a voxel adds, 0 for a transparent class (render/classification.h).
   std::vector<float> a_d(alpha.size());
   for (size_t c = 0; c < alpha.size(); ++c)
@@ -41,6 +42,7 @@ ViewWork estimate_view_work(const uint16_t* classes, std::array<int, 3> dims, co
     int64_t* cj = &w.composited_j[size_t(k) * nj];
     int64_t* ri = &w.runs_i[size_t(k) * ni];
     int64_t* rj = &w.runs_j[size_t(k) * nj];
+    int64_t* xi = &w.crossing_i[size_t(k) * ni];
     bool any = false;
     for (int j = 0; j < nj; ++j) {
       const uint16_t* line = classes + size_t(k) * sk + size_t(j) * sj;
@@ -57,6 +59,8 @@ ViewWork estimate_view_work(const uint16_t* classes, std::array<int, 3> dims, co
           ++ri[i];
           ++rj[j];
           in_run = true;
+        } else {
+          ++xi[i];  // the run began before i
         }
       }
     }

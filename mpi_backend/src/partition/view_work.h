@@ -8,7 +8,10 @@
 //   composited  samples blended, estimated by a front-to-back opacity pass
 //               (estimate_view_work) or counted by a renderer;
 //   runs        runs of non-transparent voxels (the run-length encoding's runs
-//               along i): starting on line i (cut u), or on scanline j (cut v).
+//               along i): starting on line i (cut u), or on scanline j (cut v);
+//   crossing    (cut u) runs that cover line i and began before it: a strip of
+//               columns from line i holds them too, cut at its edge (its own
+//               encoding stores every run that meets its lines).
 #pragma once
 
 #include <array>
@@ -26,6 +29,7 @@ struct ViewWork {
   std::vector<int64_t> composited_j;        // [k * nj + j]: the same summed over i
   std::vector<int64_t> runs_i;              // [k * ni + i]: runs starting at i in slice k (over every scanline j)
   std::vector<int64_t> runs_j;              // [k * nj + j]: runs of scanline j of slice k
+  std::vector<int64_t> crossing_i;          // [k * ni + i]: runs of slice k covering i that began before i (empty: not made)
 
   // Made for this factorization's principal axis and size (offsets may differ: a close view's tables serve).
   bool fits(const ViewFactorization& f) const {

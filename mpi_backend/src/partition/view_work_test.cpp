@@ -53,6 +53,9 @@ TEST(ViewWork, RunsAreTheLinesRunsAndSamplesCoverTheFootprint) {
           int64_t starts = 0;
           for (int j = 0; j < f.nj; ++j) starts += at(i, j, k) && (i == 0 || !at(i - 1, j, k));
           EXPECT_EQ(w.runs_i[size_t(k) * f.ni + i], starts);
+          int64_t crossing = 0;  // runs through i that began before it
+          for (int j = 0; j < f.nj; ++j) crossing += at(i, j, k) && i > 0 && at(i - 1, j, k);
+          EXPECT_EQ(w.crossing_i[size_t(k) * f.ni + i], crossing);
         }
       }
     }
