@@ -295,6 +295,73 @@ void clear_line(FetchedLine* line) {
 //     S = fu*fv*A[i-1] + (1-fu)*fv*A[i] + fu*(1-fv)*B[i-1] + (1-fu)*(1-fv)*B[i],
 // and over, I <- I + (1 - I_alpha) S, on those n pixels only. Returns the
 // pixels (bit l: pixel x + l) whose alpha reached the threshold: now opaque.
+// The sum is evaluated as fma(w_br, B[i], fma(w_bl, B[i-1], fma(w_al, A[i-1],
+// w_ar * A[i]))) and over as fma(1 - I_alpha, S, I), on every target: the
+// generic vectors contract to that, and the AVX2 form spells it out.
+#if defined(__AVX2__) && defined(__FMA__) && !defined(__AVX512F__)
+// AVX2: a block is two 8-float registers. GCC lowers the generic 16-float
+// vectors' shuffles (alpha splat, alpha lanes, pixel masks) to per-element
+// moves through the stack on this target, which cost more than the blend;
+// here each is one or two instructions.
+template <int C, SampleOp Op>
+struct BlockCompositor {
+  static constexpr int P = PixelBlock<C>::P;
+  float w_al, w_ar, w_bl, w_br;  // bilinear weights of A[i-1], A[i], B[i-1], B[i]
+  float ert;                     // a pixel whose alpha reaches this turns opaque
+  uint64_t composited = 0;       // samples with non-zero alpha blended
+
+  uint64_t composited_count() const { return composited; }
+
+  // One bit per pixel of the block (bit l: pixel l) where `alpha op t` holds in x0 | x1.
+  template <int Cmp>
+  static inline unsigned alpha_bits(__m256 x0, __m256 x1, __m256 t) {
+    if constexpr (C == 2) {
+      // Alphas in order: {x0.1, x0.3, x1.1, x1.3 | x0.5, x0.7, x1.5, x1.7} -> pixels 0..7.
+      const __m256 al = _mm256_shuffle_ps(x0, x1, 0xdd);
+      const __m256 ord = _mm256_castpd_ps(_mm256_permute4x64_pd(_mm256_castps_pd(al), 0xd8));
+      return unsigned(_mm256_movemask_ps(_mm256_cmp_ps(ord, t, Cmp)));
+    } else {
+      const unsigned m0 = unsigned(_mm256_movemask_ps(_mm256_cmp_ps(x0, t, Cmp)));
+      const unsigned m1 = unsigned(_mm256_movemask_ps(_mm256_cmp_ps(x1, t, Cmp)));
+      return ((m0 >> 3) & 1u) | ((m0 >> 6) & 2u) | ((m1 >> 1) & 4u) | ((m1 >> 4) & 8u);
+    }
+  }
+
+  inline uint64_t operator()(float* px, const float* a, const float* b, int n) {
+    const __m256 wal = _mm256_set1_ps(w_al), war = _mm256_set1_ps(w_ar);
+    const __m256 wbl = _mm256_set1_ps(w_bl), wbr = _mm256_set1_ps(w_br);
+    // Pixel of each float lane, per half; a lane is composited when its pixel < n.
+    const __m256i lane_px0 = C == 2 ? _mm256_setr_epi32(0, 0, 1, 1, 2, 2, 3, 3) : _mm256_setr_epi32(0, 0, 0, 0, 1, 1, 1, 1);
+    const __m256i lane_px1 = C == 2 ? _mm256_setr_epi32(4, 4, 5, 5, 6, 6, 7, 7) : _mm256_setr_epi32(2, 2, 2, 2, 3, 3, 3, 3);
+    const __m256i nn = _mm256_set1_epi32(n);
+    __m256 smp[2], res[2];
+    for (int h = 0; h < 2; ++h) {
+      const int o = 8 * h;
+      __m256 s = _mm256_mul_ps(war, _mm256_loadu_ps(a + C + o));
+      s = _mm256_fmadd_ps(wal, _mm256_loadu_ps(a + o), s);
+      s = _mm256_fmadd_ps(wbl, _mm256_loadu_ps(b + o), s);
+      s = _mm256_fmadd_ps(wbr, _mm256_loadu_ps(b + C + o), s);
+      const __m256 acc = _mm256_loadu_ps(px + o);
+      __m256 blended;
+      if constexpr (Op == SampleOp::over) {
+        const __m256 ia = C == 2 ? _mm256_movehdup_ps(acc) : _mm256_permute_ps(acc, 0xff);  // I_alpha per channel
+        blended = _mm256_fmadd_ps(_mm256_sub_ps(_mm256_set1_ps(1.0f), ia), s, acc);          // I += (1 - I_alpha) S
+      } else if constexpr (Op == SampleOp::max) {
+        blended = _mm256_blendv_ps(acc, s, _mm256_cmp_ps(acc, s, _CMP_LT_OQ));  // I = max(I, S): S where I < S
+      } else {
+        blended = _mm256_add_ps(acc, s);  // I += S
+      }
+      const __m256 in = _mm256_castsi256_ps(_mm256_cmpgt_epi32(nn, h == 0 ? lane_px0 : lane_px1));
+      res[h] = _mm256_blendv_ps(acc, blended, in);
+      _mm256_storeu_ps(px + o, res[h]);
+      smp[h] = s;
+    }
+    const unsigned in_bits = n >= P ? (1u << P) - 1 : (1u << n) - 1;
+    composited += unsigned(__builtin_popcount(alpha_bits<_CMP_GT_OQ>(smp[0], smp[1], _mm256_setzero_ps()) & in_bits));
+    return alpha_bits<_CMP_GE_OQ>(res[0], res[1], _mm256_set1_ps(ert)) & in_bits;
+  }
+};
+#else
 template <int C, SampleOp Op>
 struct BlockCompositor {
   using PB = PixelBlock<C>;
@@ -302,6 +369,12 @@ struct BlockCompositor {
   float w_al, w_ar, w_bl, w_br;  // bilinear weights of A[i-1], A[i], B[i-1], B[i]
   float ert;                     // a pixel whose alpha reaches this turns opaque
   pi composited{};               // per lane: minus the samples with non-zero alpha blended
+
+  uint64_t composited_count() const {
+    uint64_t n = 0;
+    for (int l = 0; l < PB::P; ++l) n += uint64_t(-int64_t(composited[l]));
+    return n;
+  }
 
   inline uint64_t operator()(float* px, const float* a, const float* b, int n) {
     const v16f al = load_vec<v16f>(a), ar = load_vec<v16f>(a + C);
@@ -319,6 +392,7 @@ struct BlockCompositor {
     return lane_bits(in & (PB::alphas(result) >= ert));
   }
 };
+#endif
 
 // Composites local pixels [x0, e) of a row from fetched lines A and B: each
 // stretch of open pixels, a block at a time. The pixels turning opaque are
@@ -479,9 +553,7 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
     clear_line<C>(b);
   }
   if (stats) {
-    uint64_t composited = 0;
-    for (int l = 0; l < P; ++l) composited += uint64_t(-int64_t(blk.composited[l]));
-    stats->voxels_composited += composited;
+    stats->voxels_composited += blk.composited_count();
     stats->opaque_skipped += skipped;
   }
 }
