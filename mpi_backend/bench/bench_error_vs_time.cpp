@@ -539,7 +539,7 @@ sw::Image warp_cubic(const sw::IntermediateImage& in, const sw::ViewFactorizatio
 // With `normals_in`, those normal codes instead of the central differences of `vol`.
 sw::IntermediateImage shear_warp_intermediate(const sw::Volume& vol, const sw::TransferFunction& tf,
                                               const sw::View& view, sw::ViewFactorization* f_out,
-                                              const std::vector<uint16_t>* normals_in = nullptr) {
+                                              const std::vector<uint16_t>* normals_in = nullptr, float ert = 1.0f) {
   const sw::ClassQuantizer q = sw::make_quantizer(vol, tf, 0);
   const std::vector<uint16_t> classes = sw::quantize_volume(vol, q),
                               normals = normals_in ? *normals_in : sw::compute_normals(vol);
@@ -556,8 +556,8 @@ sw::IntermediateImage shear_warp_intermediate(const sw::Volume& vol, const sw::T
   sw::build_frame_tables(table, f.sample_length, view.world_from_volume_rotation(), &frame);
   sw::IntermediateImage inter;
   inter.reset(0, 0, f.inter_width, f.inter_height, 4);
-  if (table.shaded) sw::composite_slices(sw::encode_rle<sw::VoxelShaded>(in), f, frame, 1.0f, 0, f.nk, inter, nullptr);
-  else sw::composite_slices(sw::encode_rle<sw::VoxelUnshaded>(in), f, frame, 1.0f, 0, f.nk, inter, nullptr);
+  if (table.shaded) sw::composite_slices(sw::encode_rle<sw::VoxelShaded>(in), f, frame, ert, 0, f.nk, inter, nullptr);
+  else sw::composite_slices(sw::encode_rle<sw::VoxelUnshaded>(in), f, frame, ert, 0, f.nk, inter, nullptr);
   *f_out = f;
   return inter;
 }
@@ -972,13 +972,17 @@ int diagnose_floor(const Settings& s, const std::string& name, bool floors) {
           sw::warp_intermediate(in, f, sw::WarpOwnership{}, out);
           return out;
         });
-        report(label + ": shear-warp, the original's gradients interpolated", [&](size_t v) {
-          sw::ViewFactorization f;
-          const sw::IntermediateImage in = shear_warp_intermediate(*geom, gtf, make_view(kViews[v], s.size), &f, &nrm);
-          sw::Image out(s.size, s.size);
-          sw::warp_intermediate(in, f, sw::WarpOwnership{}, out);
-          return out;
-        });
+        for (float ert : {1.0f, 0.95f}) {
+          const std::string at = ert < 1 ? ", ERT 0.95" : "";
+          report(label + ": shear-warp, the original's gradients interpolated" + at, [&](size_t v) {
+            sw::ViewFactorization f;
+            const sw::IntermediateImage in =
+                shear_warp_intermediate(*geom, gtf, make_view(kViews[v], s.size), &f, &nrm, ert);
+            sw::Image out(s.size, s.size);
+            sw::warp_intermediate(in, f, sw::WarpOwnership{}, out);
+            return out;
+          });
+        }
         for (size_t v = 0; v < kViews.size(); ++v)
           pi[v] = post_classified_intermediate(*geom, gtf, make_view(kViews[v], s.size), &pf[v], vol.get(), factor);
         report(label + ": same, the original's gradients interpolated", [&](size_t v) {
