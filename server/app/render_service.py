@@ -12,6 +12,7 @@ from typing import Any
 
 from app.catalog import DatasetCatalog
 from app.core.metrics import STAGES, Metrics
+from app.core.reply_memory import ReplyMemory, Reservation, reply_bytes
 from app.core.settings import Settings
 from app.errors import ApiError, from_pool_error, unavailable
 from app.models import RenderRequest
@@ -26,6 +27,11 @@ class RenderResult:
     content_type: str
     metadata: dict[str, Any]   # the pool's reply header plus server_ms
     server_timing: str         # Server-Timing header value
+    reservation: Reservation | None = None  # the reply's server memory: release() once the client has it
+
+    def release(self) -> None:
+        if self.reservation is not None:
+            self.reservation.release()
 
 
 def server_timing(timings: dict[str, Any], server_ms: dict[str, float]) -> str:
@@ -69,12 +75,25 @@ async def check_request(req: RenderRequest, pool: PoolService, catalog: DatasetC
 
 
 async def render(req: RenderRequest, *, pool: PoolService, catalog: DatasetCatalog, settings: Settings,
-                 metrics: Metrics, source: str = "http", started: float | None = None) -> RenderResult:
+                 metrics: Metrics, source: str = "http", started: float | None = None,
+                 memory: ReplyMemory | None = None, metadata_body: bool = False) -> RenderResult:
     """Renders one frame; raises ApiError (4xx, 5xx, 503 with Retry-After) on every failure.
     `started` (perf_counter) is when the request reached the server, so that `server` in Server-Timing
-    covers body parsing and validation too; by default, now."""
+    covers body parsing and validation too; by default, now. With `memory`, the reply's size is reserved
+    before the pool renders it (413 / 503 when it does not fit) and the caller releases it once sent."""
     t0 = time.perf_counter() if started is None else started
     await check_request(req, pool, catalog, settings)
+    reservation = memory.reserve(reply_bytes(req.width, req.height, req.format, metadata_body)) if memory else None
+    try:
+        return await _render_reserved(req, pool, settings, metrics, source, t0, reservation)
+    except BaseException:
+        if reservation is not None:
+            reservation.release()
+        raise
+
+
+async def _render_reserved(req: RenderRequest, pool: PoolService, settings: Settings, metrics: Metrics, source: str,
+                           t0: float, reservation: Reservation | None) -> RenderResult:
     header = req.to_wire(request_id="")
     header.pop("id")  # the pool client numbers its requests
     try:
@@ -97,7 +116,8 @@ async def render(req: RenderRequest, *, pool: PoolService, catalog: DatasetCatal
     timing = server_timing(reply.header.get("timings_ms") or {}, server_ms)
     if (entry := estimate_entry(reply.header)) is not None:
         timing += ", " + entry
-    return RenderResult(image=reply.payload, content_type=content_type, metadata=metadata, server_timing=timing)
+    return RenderResult(image=reply.payload, content_type=content_type, metadata=metadata, server_timing=timing,
+                        reservation=reservation)
 
 
 def _content_type(fmt: str) -> str:

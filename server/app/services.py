@@ -6,6 +6,7 @@ from typing import Any
 
 from app.catalog import DatasetCatalog
 from app.core.metrics import Metrics
+from app.core.reply_memory import ReplyMemory
 from app.core.settings import Settings
 from app.loader import DatasetLoader
 from app.models import PoolInfo
@@ -46,6 +47,7 @@ class Services:
     catalog: DatasetCatalog
     loader: DatasetLoader
     quota: DiskQuota                              # disk of the uploads and the pool's cache
+    reply_memory: ReplyMemory                     # server memory of the replies in flight
     pool: Any = None                              # a PoolService: the Supervisor, NoPool, or a test's fake
     streams: set = field(default_factory=set)     # open WebSocket sessions
     pool_restarted_at: float | None = None        # monotonic time of the last POST /pool restart (rate limit)
@@ -55,4 +57,5 @@ class Services:
         progress = ProgressTracker()
         return cls(settings=settings, metrics=Metrics(), progress=progress, catalog=DatasetCatalog(settings),
                    loader=DatasetLoader(progress, settings.load_timeout_s), quota=DiskQuota(settings),
+                   reply_memory=ReplyMemory(settings.max_reply_memory_bytes, settings.retry_after_s),
                    pool=NoPool(settings))

@@ -188,7 +188,7 @@ class StreamSession:
             if req.dataset not in self.services.loader.resident:
                 await self._ensure_loaded(req.dataset)
             result = await render(req, pool=self.pool, catalog=self.services.catalog, settings=self.settings,
-                                  metrics=self.services.metrics, source="ws")
+                                  metrics=self.services.metrics, source="ws", memory=self.services.reply_memory)
         except ApiError as e:
             if e.status_code == 503:
                 if not self._unavailable_sent:  # once per outage, not once per retry
@@ -200,24 +200,27 @@ class StreamSession:
             self.services.metrics.errors.labels(e.code).inc()
             await self._error(e.status_code, e.code, e.field, e.message, version=version)
             return False
-        self._unavailable_sent = False
-        meta = result.metadata
-        header = {
-            "type": "frame", "seq": self.seq, "version": version, "quality": quality, "client_seq": client_seq,
-            "width": meta.get("width", req.width), "height": meta.get("height", req.height),
-            "content_type": result.content_type, "dataset": req.dataset, "method": req.method,
-            "transfer_function": req.transfer_function if isinstance(req.transfer_function, str) else "inline",
-            "view": req.view.model_dump(exclude_none=True), "timings_ms": meta.get("timings_ms") or {},
-            "server_ms": meta.get("server_ms") or {}, "partition": meta.get("partition"),
-            "repartitioned": meta.get("repartitioned"), "ranks": self.pool.ranks,
-            "estimated_rmse": meta.get("estimated_rmse"), "estimate": meta.get("estimate"),
-            "quality_used": meta.get("quality_used"), "quality_choice": meta.get("quality_choice"),
-            "latency_ms": round((time.monotonic() - arrived) * 1000.0, 3),
-            "render_ms": round((time.monotonic() - t0) * 1000.0, 3),
-        }
-        blob = json.dumps(header).encode()
-        async with self._send_lock:
-            await self.ws.send_bytes(struct.pack(">I", len(blob)) + blob + result.image)
+        try:  # from here the reply's memory is released whatever happens (app/core/reply_memory.py)
+            self._unavailable_sent = False
+            meta = result.metadata
+            header = {
+                "type": "frame", "seq": self.seq, "version": version, "quality": quality, "client_seq": client_seq,
+                "width": meta.get("width", req.width), "height": meta.get("height", req.height),
+                "content_type": result.content_type, "dataset": req.dataset, "method": req.method,
+                "transfer_function": req.transfer_function if isinstance(req.transfer_function, str) else "inline",
+                "view": req.view.model_dump(exclude_none=True), "timings_ms": meta.get("timings_ms") or {},
+                "server_ms": meta.get("server_ms") or {}, "partition": meta.get("partition"),
+                "repartitioned": meta.get("repartitioned"), "ranks": self.pool.ranks,
+                "estimated_rmse": meta.get("estimated_rmse"), "estimate": meta.get("estimate"),
+                "quality_used": meta.get("quality_used"), "quality_choice": meta.get("quality_choice"),
+                "latency_ms": round((time.monotonic() - arrived) * 1000.0, 3),
+                "render_ms": round((time.monotonic() - t0) * 1000.0, 3),
+            }
+            blob = json.dumps(header).encode()
+            async with self._send_lock:
+                await self.ws.send_bytes(struct.pack(">I", len(blob)) + blob + result.image)
+        finally:
+            result.release()
         self.seq += 1
         return True
 

@@ -7,6 +7,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query, Request
 from fastapi.responses import Response
+from starlette.types import Receive, Scope, Send
 
 from app.api.deps import PoolDep, ServicesDep
 from app.core.request_metrics import SCOPE_T0
@@ -36,17 +37,36 @@ async def render_frame(
     pool round trip, server). `?metadata=true` (or `Accept: application/json`) returns the
     whole reply header as JSON instead, the image base64-encoded."""
     # FastAPI solves each dependency at ~10 us a request; the pool stays one of its own (tests override it).
+    as_json = metadata or request.headers.get("accept", "").startswith("application/json")
     result = await render(body, pool=pool, catalog=services.catalog, settings=services.settings, metrics=services.metrics,
-                          started=request.scope.get(SCOPE_T0))
+                          started=request.scope.get(SCOPE_T0), memory=services.reply_memory, metadata_body=as_json)
     headers = {"Server-Timing": result.server_timing, "Cache-Control": "no-store",
                "X-Image-Width": str(result.metadata.get("width", body.width)),
                "X-Image-Height": str(result.metadata.get("height", body.height))}
     if result.metadata.get("estimate") is not None:  # the expected RMSE, or why there is none (docs/estimate.md)
         rmse = result.metadata.get("estimated_rmse")
         headers["X-Estimated-RMSE"] = f"{rmse:.3f}" if isinstance(rmse, (int, float)) else str(result.metadata["estimate"])
-    if metadata or request.headers.get("accept", "").startswith("application/json"):
-        return Response(metadata_json(result), media_type="application/json", headers=headers)
-    return Response(result.image, media_type=result.content_type, headers=headers)
+    if as_json:
+        return ReplyResponse(result, metadata_json(result), media_type="application/json", headers=headers)
+    return ReplyResponse(result, result.image, media_type=result.content_type, headers=headers)
+
+
+class ReplyResponse(Response):
+    """A render's response: its reply memory is released once it is sent, or failed to be (client gone)."""
+
+    def __init__(self, result: RenderResult, content, **kwargs):
+        self._result = result
+        try:
+            super().__init__(content, **kwargs)
+        except BaseException:
+            result.release()
+            raise
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        try:
+            await super().__call__(scope, receive, send)
+        finally:
+            self._result.release()
 
 
 def metadata_json(result: RenderResult) -> bytes:
