@@ -66,7 +66,7 @@ def row(name: str, r: dict) -> str:
              f"{f1(lat['p50'])} / {f1(lat['p95'])} / {f1(lat['p99'])}",
              f"{f1(st.get('queue'), 2)}", f"{f1(st.get('render'), 2)}", f"{f1(st.get('encode'), 2)}",
              f"{f1(st.get('overhead'), 2)}", *ws_cols, str(r["errors"]["total"]), srv, pool,
-             "-" if cpu is None else f"{100 * cpu:.0f}%", cpu_pf]
+             "-" if cpu is None else f"{100 * cpu:.0f}%", cpu_pf, load_text(r)]
     return "| " + " | ".join(cells) + " |"
 
 
@@ -74,7 +74,19 @@ HEADER = ("| run | REST + WS clients | frames/s total | frames/s per client min 
           "| queue ms | render ms | encode ms | server overhead ms | WS frames / updates | WS coalesced "
           "| WS behind p95 updates / ms | WS rest → still p50 / max ms | WS frames per client min / median "
           "| errors | server RSS MiB before → after | pool RSS MiB before → after | load test CPU "
-          "| CPU ms per frame: server / ranks / load test |")
+          "| CPU ms per frame: server / ranks / load test | load average before → after |")
+
+
+def load_text(r: dict) -> str:
+    m = r["machine"]
+    b, a = m.get("loadavg_before"), m.get("loadavg_after")
+    return f"{b[0]:.1f} → {a[0]:.1f}" if b and a else "-"
+
+
+def load_range(runs: list[tuple[str, dict]]) -> str:
+    xs = [x for _, r in runs for x in ((r["machine"].get("loadavg_before") or [None])[0],
+                                        (r["machine"].get("loadavg_after") or [None])[0]) if x is not None]
+    return f"{min(xs):.1f}-{max(xs):.1f}" if xs else "?"
 
 
 def extremes(runs: list[tuple[str, dict]], kind: str) -> list[str]:
@@ -202,7 +214,9 @@ def write_readme(d: Path, runs: list[tuple[str, dict]]) -> None:
         f"at P = {(first['service'].get('pool_before') or {}).get('ranks', '?')} "
         f"on a {first['machine']['cpus']}-core machine shared with the load generator (its CPU is in the last two columns). "
         "One round per row on a shared machine: rows move between reruns (the one-client REST row most), so "
-        "treat the ratios between rows as indicative.",
+        "treat the ratios between rows as indicative. The machine's 1-minute load average during these runs was "
+        f"{load_range(runs)} (its 2 cores also ran other work; last column): the service's processes got the CPU "
+        "in the CPU columns, and absolute figures scale with it.",
         "",
         f"Measured at commit{'s' if len(commits(runs)) > 1 else ''} {', '.join(commits(runs))}. "
         "`scripts/loadtest_suite.py` ran them all (it starts one service, `python -m app` at P = 2 with the "
