@@ -562,6 +562,38 @@ sw::IntermediateImage shear_warp_intermediate(const sw::Volume& vol, const sw::T
   return inter;
 }
 
+// The reference's rays taken at the intermediate pixels of `geom`'s factorization (bilinearly from a
+// 4x reference image), the floor of any shear-warp whose intermediate image has geom's voxel pitch.
+sw::IntermediateImage reference_at_intermediate(sw::ReferenceRaycaster& rc, const sw::ReferenceOptions& ro,
+                                                const sw::Volume& geom, const sw::View& view, sw::ViewFactorization* f_out) {
+  sw::View fine4 = view;
+  fine4.width *= 4;
+  fine4.height *= 4;
+  const sw::Image r4 = rc.render(fine4, ro);
+  const sw::ViewFactorization f =
+      sw::factorize(sw::image_from_voxel(view, geom.dims, geom.spacing), geom.dims, geom.spacing);
+  sw::IntermediateImage inter;
+  inter.reset(0, 0, f.inter_width, f.inter_height, 4);
+  for (int vv = 0; vv < f.inter_height; ++vv)
+    for (int u = 0; u < f.inter_width; ++u) {
+      double x, y;
+      f.image_from_intermediate.apply(u, vv, &x, &y);
+      const double px = 4 * x - 0.5, py = 4 * y - 0.5;
+      const int x0 = int(std::floor(px)), y0 = int(std::floor(py));
+      const double fx = px - x0, fy = py - y0;
+      float* o = inter.row(vv) + size_t(u) * 4;
+      for (int dy = 0; dy < 2; ++dy)
+        for (int dx = 0; dx < 2; ++dx) {
+          const int cx = x0 + dx, cy = y0 + dy;
+          if (cx < 0 || cy < 0 || cx >= r4.width || cy >= r4.height) continue;
+          const double w = (dx ? fx : 1 - fx) * (dy ? fy : 1 - fy);
+          for (int ch = 0; ch < 4; ++ch) o[ch] += float(w * r4.pixel(cx, cy)[ch]);
+        }
+    }
+  *f_out = f;
+  return inter;
+}
+
 // --diagnose: where a data set's error comes from. Each line renders the 6 views one way and
 // compares with a reference (the standard one unless said), printing pooled and per-view RMSE.
 int diagnose(const Settings& s, const std::string& name) {
@@ -676,28 +708,9 @@ int diagnose(const Settings& s, const std::string& name) {
   }, false);
   std::vector<sw::IntermediateImage> ref_inter;
   report("reference at the intermediate pixels, warped", [&](size_t v) {
-    const sw::View view = make_view(kViews[v], s.size), fine4 = make_view(kViews[v], 4 * s.size);
-    const sw::Image r4 = rc.render(fine4, ro);
-    const sw::ViewFactorization f = sw::factorize(sw::image_from_voxel(view, vol->dims, vol->spacing), vol->dims,
-                                                  vol->spacing);
-    sw::IntermediateImage inter;
-    inter.reset(0, 0, f.inter_width, f.inter_height, 4);
-    for (int vv = 0; vv < f.inter_height; ++vv)
-      for (int u = 0; u < f.inter_width; ++u) {
-        double x, y;
-        f.image_from_intermediate.apply(u, vv, &x, &y);
-        const double px = 4 * x - 0.5, py = 4 * y - 0.5;
-        const int x0 = int(std::floor(px)), y0 = int(std::floor(py));
-        const double fx = px - x0, fy = py - y0;
-        float* o = inter.row(vv) + size_t(u) * 4;
-        for (int dy = 0; dy < 2; ++dy)
-          for (int dx = 0; dx < 2; ++dx) {
-            const int cx = x0 + dx, cy = y0 + dy;
-            if (cx < 0 || cy < 0 || cx >= r4.width || cy >= r4.height) continue;
-            const double w = (dx ? fx : 1 - fx) * (dy ? fy : 1 - fy);
-            for (int ch = 0; ch < 4; ++ch) o[ch] += float(w * r4.pixel(cx, cy)[ch]);
-          }
-      }
+    const sw::View view = make_view(kViews[v], s.size);
+    sw::ViewFactorization f;
+    sw::IntermediateImage inter = reference_at_intermediate(rc, ro, *vol, view, &f);
     sw::Image out(view.width, view.height);
     sw::warp_intermediate(inter, f, sw::WarpOwnership{}, out);
     ref_inter.push_back(std::move(inter));
@@ -719,38 +732,6 @@ int diagnose(const Settings& s, const std::string& name) {
   std::printf("    (%.2f ms)\n", ms);
   report("  same, unshaded", shear_warp(iso2, false, &ms), true);
   return 0;
-}
-
-// The reference's rays taken at the intermediate pixels of `geom`'s factorization (bilinearly from a
-// 4x reference image), the floor of any shear-warp whose intermediate image has geom's voxel pitch.
-sw::IntermediateImage reference_at_intermediate(sw::ReferenceRaycaster& rc, const sw::ReferenceOptions& ro,
-                                                const sw::Volume& geom, const sw::View& view, sw::ViewFactorization* f_out) {
-  sw::View fine4 = view;
-  fine4.width *= 4;
-  fine4.height *= 4;
-  const sw::Image r4 = rc.render(fine4, ro);
-  const sw::ViewFactorization f =
-      sw::factorize(sw::image_from_voxel(view, geom.dims, geom.spacing), geom.dims, geom.spacing);
-  sw::IntermediateImage inter;
-  inter.reset(0, 0, f.inter_width, f.inter_height, 4);
-  for (int vv = 0; vv < f.inter_height; ++vv)
-    for (int u = 0; u < f.inter_width; ++u) {
-      double x, y;
-      f.image_from_intermediate.apply(u, vv, &x, &y);
-      const double px = 4 * x - 0.5, py = 4 * y - 0.5;
-      const int x0 = int(std::floor(px)), y0 = int(std::floor(py));
-      const double fx = px - x0, fy = py - y0;
-      float* o = inter.row(vv) + size_t(u) * 4;
-      for (int dy = 0; dy < 2; ++dy)
-        for (int dx = 0; dx < 2; ++dx) {
-          const int cx = x0 + dx, cy = y0 + dy;
-          if (cx < 0 || cy < 0 || cx >= r4.width || cy >= r4.height) continue;
-          const double w = (dx ? fx : 1 - fx) * (dy ? fy : 1 - fy);
-          for (int ch = 0; ch < 4; ++ch) o[ch] += float(w * r4.pixel(cx, cy)[ch]);
-        }
-    }
-  *f_out = f;
-  return inter;
 }
 
 // Normal codes for `g`, which interpolates `from` `factor` x along z: the original's central-difference
