@@ -594,6 +594,36 @@ sw::IntermediateImage reference_at_intermediate(sw::ReferenceRaycaster& rc, cons
   return inter;
 }
 
+// One diagnosis line: renders the views with `render`, compares each with refs[v] and prints the
+// pooled and per-view RMSE (and `ms` when > 0); with a dump folder, writes each image (over black)
+// as <name>_v<view>_<label>.png.
+void report_line(const Settings& s, const std::string& name, const std::string& label,
+                 const std::function<sw::Image(size_t)>& render, const std::vector<sw::Image>& refs, double ms = 0) {
+  ErrorSum all;
+  std::string per;
+  for (size_t v = 0; v < kViews.size(); ++v) {
+    ErrorSum e;
+    const sw::Image img = render(v);
+    if (!s.dump_dir.empty()) {
+      fs::create_directories(s.dump_dir);
+      std::string stem = label;
+      for (char& ch : stem)
+        if (!std::isalnum(static_cast<unsigned char>(ch))) ch = '_';
+      sw::Image over = img;
+      sw::composite_over_background(over, {0, 0, 0});
+      sw::write_image(over, s.dump_dir + "/" + name + "_v" + std::to_string(v) + "_" + stem + ".png");
+    }
+    e.add(img, refs[v]);
+    all.add(img, refs[v]);
+    char b[32];
+    std::snprintf(b, sizeof b, " %5.2f", e.rmse());
+    per += b;
+  }
+  std::printf("  %-58s RMSE %6.3f bias %+5.2f | per view%s", label.c_str(), all.rmse(), all.bias(), per.c_str());
+  if (ms > 0) std::printf(" | %.2f ms", ms);  // rough: 3 renders, not interleaved
+  std::printf("\n");
+}
+
 // --diagnose: where a data set's error comes from. Each line renders the 6 views one way and
 // compares with a reference (the standard one unless said), printing pooled and per-view RMSE.
 int diagnose(const Settings& s, const std::string& name) {
@@ -618,31 +648,7 @@ int diagnose(const Settings& s, const std::string& name) {
       sw::write_image(over, s.dump_dir + "/" + name + "_v" + std::to_string(v) + "_reference.png");
     }
   auto report = [&](const std::string& label, const std::function<sw::Image(size_t)>& render, bool flat,
-                    double ms = 0) {
-    ErrorSum all;
-    std::string per;
-    for (size_t v = 0; v < kViews.size(); ++v) {
-      ErrorSum e;
-      const sw::Image img = render(v);
-      if (!s.dump_dir.empty()) {
-        fs::create_directories(s.dump_dir);
-        std::string stem = label;
-        for (char& ch : stem)
-          if (!std::isalnum(static_cast<unsigned char>(ch))) ch = '_';
-        sw::Image over = img;
-        sw::composite_over_background(over, {0, 0, 0});
-        sw::write_image(over, s.dump_dir + "/" + name + "_v" + std::to_string(v) + "_" + stem + ".png");
-      }
-      e.add(img, flat ? ref_flat[v] : ref[v]);
-      all.add(img, flat ? ref_flat[v] : ref[v]);
-      char b[32];
-      std::snprintf(b, sizeof b, " %5.2f", e.rmse());
-      per += b;
-    }
-    std::printf("  %-58s RMSE %6.3f bias %+5.2f | per view%s", label.c_str(), all.rmse(), all.bias(), per.c_str());
-    if (ms > 0) std::printf(" | %.2f ms", ms);  // rough: 3 renders, not interleaved
-    std::printf("\n");
-  };
+                    double ms = 0) { report_line(s, name, label, render, flat ? ref_flat : ref, ms); };
   auto shear_warp = [&](std::shared_ptr<const sw::Volume> volume, std::optional<bool> shading, double* ms_out) {
     auto r = std::make_shared<sw::Renderer>(volume);
     auto min_spacing = [](const sw::Volume& w) { return std::min({w.spacing.x, w.spacing.y, w.spacing.z}); };
@@ -889,32 +895,13 @@ int diagnose_floor(const Settings& s, const std::string& name, bool floors) {
       sw::write_image(r, s.dump_dir + "/" + name + "_v" + std::to_string(v) + "_reference.png");
     }
   auto report = [&](const std::string& label, const std::function<sw::Image(size_t)>& render) {
-    ErrorSum all;
-    std::string per;
-    for (size_t v = 0; v < kViews.size(); ++v) {
-      ErrorSum e;
-      const sw::Image img = render(v);
-      if (!s.dump_dir.empty()) {
-        fs::create_directories(s.dump_dir);
-        std::string stem = label;
-        for (char& ch : stem)
-          if (!std::isalnum(static_cast<unsigned char>(ch))) ch = '_';
-        sw::Image over = img;
-        sw::composite_over_background(over, {0, 0, 0});
-        sw::write_image(over, s.dump_dir + "/" + name + "_v" + std::to_string(v) + "_" + stem + ".png");
-      }
-      e.add(img, ref[v]);
-      all.add(img, ref[v]);
-      char b[32];
-      std::snprintf(b, sizeof b, " %5.2f", e.rmse());
-      per += b;
-    }
-    std::printf("  %-58s RMSE %6.3f bias %+5.2f | per view%s\n", label.c_str(), all.rmse(), all.bias(), per.c_str());
+    report_line(s, name, label, render, ref);
   };
   int coarse = 0;
   for (int a = 1; a < 3; ++a)
     if (vol->spacing[a] > vol->spacing[coarse]) coarse = a;
-  std::printf("\n== diagnose-floor %s (%s)\n", name.c_str(), s.tf.empty() ? preset_for(name).c_str() : s.tf.c_str());
+  std::printf("\n== %s %s (%s)\n", floors ? "diagnose-floor" : "diagnose-post", name.c_str(),
+              s.tf.empty() ? preset_for(name).c_str() : s.tf.c_str());
   std::vector<std::pair<std::string, std::shared_ptr<const sw::Volume>>> geoms = {
       {"voxel slices", vol}, {"slice_samples 2", resample_axis(*vol, coarse, 2)}};
   if (!floors) {

@@ -10,6 +10,19 @@
 
 namespace sw {
 
+namespace {
+
+// The two source positions (of n_src along the axis) and the weight of interpolated index p:
+// every interpolated value and normal takes a + w (b - a) from these.
+void taps(int p, int samples, int n_src, int* a, int* b, float* w) {
+  *a = p / samples;
+  const int t = p % samples;
+  *b = t == 0 ? *a : std::min(*a + 1, n_src - 1);
+  *w = static_cast<float>(t) / static_cast<float>(samples);
+}
+
+}  // namespace
+
 int coarsest_axis(Vec3 spacing) {
   int a = 0;
   for (int b = 1; b < 3; ++b)
@@ -56,19 +69,12 @@ Volume interpolate_slices(const Volume& src, int src_z0, int axis, int samples, 
   if (axis == 2 || n_axis > 1) out.spacing[axis] = src.spacing[axis] / samples;
   out.data.resize(out.voxel_count());
   const int nx = out.dims[0], ny = out.dims[1];
-  // The two source positions and the weight of interpolated index p along the axis.
-  auto taps = [&](int p, int n_src, int* a, int* b, float* w) {
-    *a = p / samples;
-    const int t = p % samples;
-    *b = t == 0 ? *a : std::min(*a + 1, n_src - 1);
-    *w = static_cast<float>(t) / static_cast<float>(samples);
-  };
   size_t o = 0;
   for (int z = z_begin; z < z_end; ++z) {
     int za = z, zb = z;
     float wz = 0;
     if (axis == 2) {
-      taps(z, src_z0 + src.dims[2], &za, &zb, &wz);
+      taps(z, samples, src_z0 + src.dims[2], &za, &zb, &wz);
       if (za < src_z0 || zb >= src_z0 + src.dims[2])
         throw std::invalid_argument("interpolate_slices: the source slab does not hold slice " + std::to_string(z));
     }
@@ -79,7 +85,7 @@ Volume interpolate_slices(const Volume& src, int src_z0, int axis, int samples, 
         if (axis != 2) {
           const int p = axis == 0 ? x : y;
           int a, b;
-          taps(p, n_axis, &a, &b, &w);
+          taps(p, samples, n_axis, &a, &b, &w);
           p0[axis] = a;
           p1[axis] = b;
         }
@@ -112,19 +118,12 @@ std::vector<uint16_t> interpolated_normals(const Volume& src, int src_z0, int nz
   const int nx = dims[0], ny = dims[1];
   const int n_axis = axis == 2 ? nz : src.dims[axis];
   std::vector<uint16_t> out(size_t(nx) * ny * std::max(0, z_end - z_begin));
-  // The two source positions and the weight of interpolated index p along the axis (as interpolate_slices).
-  auto taps = [&](int p, int* a, int* b, float* w) {
-    *a = p / samples;
-    const int t = p % samples;
-    *b = t == 0 ? *a : std::min(*a + 1, n_axis - 1);
-    *w = static_cast<float>(t) / static_cast<float>(samples);
-  };
   size_t o = 0;
   for (int z = z_begin; z < z_end; ++z) {
     int za = z, zb = z;
     float wz = 0;
     if (axis == 2) {
-      taps(z, &za, &zb, &wz);
+      taps(z, samples, n_axis, &za, &zb, &wz);
       const int need0 = std::max(0, za - 1), need1 = std::min(nz - 1, zb + 1);
       if (need0 < src_z0 || need1 >= src_z0 + src.dims[2])
         throw std::invalid_argument("interpolated_normals: the source slab does not hold the slices around " +
@@ -136,7 +135,7 @@ std::vector<uint16_t> interpolated_normals(const Volume& src, int src_z0, int nz
         float w = wz;
         if (axis != 2) {
           int a, b;
-          taps(axis == 0 ? x : y, &a, &b, &w);
+          taps(axis == 0 ? x : y, samples, n_axis, &a, &b, &w);
           p0[axis] = a;
           p1[axis] = b;
         }
