@@ -14,23 +14,36 @@
 namespace sw {
 namespace {
 
-TEST(Balanced, CutsOnThePredictedTimeAndTheFasterAxis) {
-  // An off-centre ball: most of the work sits in a few columns, and with early termination in its front half.
+// An off-centre ball in 64^3 (n = 64, sqrt(n) = 8): most of the work sits in a few columns, and
+// with early termination in its front half; its projections, a view and that view's work tables.
+struct OffCentreBall {
   std::array<int, 3> d{64, 64, 64};
-  std::vector<uint16_t> cls(size_t(64) * 64 * 64, 0);
-  for (int z = 0; z < 64; ++z)
-    for (int y = 0; y < 64; ++y)
-      for (int x = 0; x < 64; ++x) {
-        double dx = x - 20, dy = y - 40, dz = z - 30;
-        cls[(size_t(z) * 64 + y) * 64 + x] = dx * dx + dy * dy + dz * dz < 14 * 14;
-      }
-  const std::vector<uint8_t> mask(cls.begin(), cls.end());
-  const CostProjections proj = cost_projections(mask, d);
-  View v;
-  v.azimuth = 20;
-  v.elevation = 15;
-  ViewFactorization f = test::view_factorization(v, d, Vec3{1, 1, 1});
-  const ViewWork work = estimate_view_work(cls.data(), d, {0.0f, 0.3f}, f, 0.95f, 0.0f);
+  std::vector<uint16_t> cls;
+  CostProjections proj;
+  ViewFactorization f;
+  ViewWork work;
+
+  OffCentreBall() : cls(size_t(64) * 64 * 64, 0) {
+    for (int z = 0; z < 64; ++z)
+      for (int y = 0; y < 64; ++y)
+        for (int x = 0; x < 64; ++x) {
+          double dx = x - 20, dy = y - 40, dz = z - 30;
+          cls[(size_t(z) * 64 + y) * 64 + x] = dx * dx + dy * dy + dz * dz < 14 * 14;
+        }
+    proj = cost_projections(std::vector<uint8_t>(cls.begin(), cls.end()), d);
+    View v;
+    v.azimuth = 20;
+    v.elevation = 15;
+    f = test::view_factorization(v, d, Vec3{1, 1, 1});
+    work = estimate_view_work(cls.data(), d, {0.0f, 0.3f}, f, 0.95f, 0.0f);
+  }
+};
+
+TEST(Balanced, CutsOnThePredictedTimeAndTheFasterAxis) {
+  const OffCentreBall ball;
+  const CostProjections& proj = ball.proj;
+  const ViewFactorization& f = ball.f;
+  const ViewWork& work = ball.work;
   for (int P : {2, 4, 8, 16}) {
     PartitionOptions o;
     o.ranks = P;
@@ -59,23 +72,12 @@ TEST(Balanced, CutsOnThePredictedTimeAndTheFasterAxis) {
 }
 
 TEST(Balanced, TwoDChoosesItsGridWithNoMoreSlabsThanThePapers) {
-  // The off-centre ball again, 64^3 (n = 64, sqrt(n) = 8): at P = 13 (prime) the paper's grid is 13 x 1,
+  // The off-centre ball again (n = 64, sqrt(n) = 8): at P = 13 (prime) the paper's grid is 13 x 1,
   // slice partitioning; at P = 16 it is 2 x 8.
-  std::array<int, 3> d{64, 64, 64};
-  std::vector<uint16_t> cls(size_t(64) * 64 * 64, 0);
-  for (int z = 0; z < 64; ++z)
-    for (int y = 0; y < 64; ++y)
-      for (int x = 0; x < 64; ++x) {
-        double dx = x - 20, dy = y - 40, dz = z - 30;
-        cls[(size_t(z) * 64 + y) * 64 + x] = dx * dx + dy * dy + dz * dz < 14 * 14;
-      }
-  const std::vector<uint8_t> mask(cls.begin(), cls.end());
-  const CostProjections proj = cost_projections(mask, d);
-  View v;
-  v.azimuth = 20;
-  v.elevation = 15;
-  ViewFactorization f = test::view_factorization(v, d, Vec3{1, 1, 1});
-  const ViewWork work = estimate_view_work(cls.data(), d, {0.0f, 0.3f}, f, 0.95f, 0.0f);
+  const OffCentreBall ball;
+  const CostProjections& proj = ball.proj;
+  const ViewFactorization& f = ball.f;
+  const ViewWork& work = ball.work;
   int chose_other = 0;
   for (int P : {4, 6, 12, 13, 16}) {
     PartitionOptions o;
