@@ -60,6 +60,19 @@ std::vector<Reply> run_session(int P, const std::string& dir, Residency residenc
   return replies;
 }
 
+// `reqs` served by every partition method at P = 1, 2, 3, 4, 7, 8 in both residencies (the pool's
+// exactness rule); `check(method, P, residency, replies)` compares each session with the serial images.
+template <class Check>
+void for_every_session(const std::string& dir, const std::vector<json>& reqs, const Check& check) {
+  for (const std::string& method : partition_method_names())
+    for (int P : {1, 2, 3, 4, 7, 8})
+      for (const Residency residency : {Residency::distributed, Residency::replicated}) {
+        std::vector<json> with_method = reqs;
+        for (json& req : with_method) req["method"] = method;
+        check(method, P, residency, run_session(P, dir, residency, with_method));
+      }
+}
+
 // Blobs scaled over the whole u16 range, with a plateau of one value (the spike's) inside.
 Volume wide_blobs(float scale, float offset, float spike) {
   Volume v = test::make_blobs(23, 19, 17, {1, 1.2, 1.5});
@@ -142,12 +155,8 @@ TEST(ClassificationOptions, EveryOptionEveryMethodAndResidencyEqualsSerialAtAnyP
       for (size_t n = 3; n < want.back().size(); n += 4) alpha += want.back()[n];
       EXPECT_GT(alpha, 1.0) << "every case renders something: " << req.dump();
     }
-  for (const std::string& method : partition_method_names())
-    for (int P : {1, 2, 3, 4, 7, 8})
-      for (const Residency residency : {Residency::distributed, Residency::replicated}) {
-        std::vector<json> with_method = reqs;
-        for (json& req : with_method) req["method"] = method;
-        const std::vector<Reply> replies = run_session(P, dir, residency, with_method);
+  for_every_session(dir, reqs, [&](const std::string& method, int P, Residency residency,
+                                   const std::vector<Reply>& replies) {
         const bool merge = method == "1d" || method == "sheared" || method == "1d-balanced";
         for (size_t n = 0; n < reqs.size(); ++n) {
           SCOPED_TRACE(method + " P=" + std::to_string(P) + " " + residency_name(residency) + " " + reqs[n].dump());
@@ -159,7 +168,7 @@ TEST(ClassificationOptions, EveryOptionEveryMethodAndResidencyEqualsSerialAtAnyP
           if (merge) EXPECT_EQ(d, 0.0) << "merge methods are bitwise serial";
           else EXPECT_LE(d, 1e-5);
         }
-      }
+      });
 }
 
 // The projections over classes placed for the TF (full-range u16, float) and with gradient bins, with a
@@ -192,12 +201,8 @@ TEST(ClassificationOptions, ProjectionsOfPlacedClassesWithGradientBinsEqualSeria
       want.push_back(encode_image(serial.render(view, o), ImageFormat::raw_float));
     }
   }
-  for (const std::string& method : partition_method_names())
-    for (int P : {1, 2, 3, 4, 7, 8})
-      for (const Residency residency : {Residency::distributed, Residency::replicated}) {
-        std::vector<json> with_method = reqs;
-        for (json& req : with_method) req["method"] = method;
-        const std::vector<Reply> replies = run_session(P, dir, residency, with_method);
+  for_every_session(dir, reqs, [&](const std::string& method, int P, Residency residency,
+                                   const std::vector<Reply>& replies) {
         for (size_t n = 0; n < reqs.size(); ++n) {
           SCOPED_TRACE(method + " P=" + std::to_string(P) + " " + residency_name(residency) + " " +
                        reqs[n]["dataset"].get<std::string>() + " " + reqs[n]["blend"].get<std::string>());
@@ -219,7 +224,7 @@ TEST(ClassificationOptions, ProjectionsOfPlacedClassesWithGradientBinsEqualSeria
           if (reqs[n]["blend"] != "average") EXPECT_EQ(d, 0.0);
           else EXPECT_LE(d, 1e-5);
         }
-      }
+      });
 }
 
 // Distributed residency: voxels outside the crop box are neither stored nor moved.
