@@ -624,15 +624,31 @@ void report_line(const Settings& s, const std::string& name, const std::string& 
   std::printf("\n");
 }
 
+// What every diagnosis starts from: the data set, its TF (--tf, or the data set's preset) and the
+// reference's options (--step, --threads).
+struct DiagnosisInputs {
+  std::shared_ptr<sw::Volume> vol;
+  sw::TransferFunction tf;
+  sw::ReferenceOptions ro;
+};
+
+DiagnosisInputs diagnosis_inputs(const Settings& s, const std::string& name) {
+  DiagnosisInputs in;
+  in.vol = std::make_shared<sw::Volume>(sw::load_volume((fs::path(s.data_dir) / (name + ".json")).string()));
+  in.tf = sw::load_transfer_function(s.tf.empty() ? preset_for(name) : s.tf);
+  in.ro.step = s.step;
+  in.ro.threads = s.threads;
+  return in;
+}
+
 // --diagnose: where a data set's error comes from. Each line renders the 6 views one way and
 // compares with a reference (the standard one unless said), printing pooled and per-view RMSE.
 int diagnose(const Settings& s, const std::string& name) {
-  auto vol = std::make_shared<sw::Volume>(sw::load_volume((fs::path(s.data_dir) / (name + ".json")).string()));
-  const sw::TransferFunction tf = sw::load_transfer_function(s.tf.empty() ? preset_for(name) : s.tf);
+  const DiagnosisInputs in = diagnosis_inputs(s, name);
+  const std::shared_ptr<sw::Volume>& vol = in.vol;
+  const sw::TransferFunction& tf = in.tf;
   sw::ReferenceRaycaster rc(vol, tf);
-  sw::ReferenceOptions ro;
-  ro.step = s.step;
-  ro.threads = s.threads;
+  sw::ReferenceOptions ro = in.ro;
   sw::ReferenceOptions ro_flat = ro;
   ro_flat.shading = false;
   std::vector<sw::Image> ref, ref_flat;
@@ -879,12 +895,11 @@ sw::IntermediateImage post_classified_intermediate(const sw::Volume& g, const sw
 // --diagnose-floor: the intermediate-image floor and the warp filter, for the voxel slices and for
 // slice_samples 2 (the coarsest axis resampled x2, whose intermediate image is finer in x and y views).
 int diagnose_floor(const Settings& s, const std::string& name, bool floors) {
-  auto vol = std::make_shared<sw::Volume>(sw::load_volume((fs::path(s.data_dir) / (name + ".json")).string()));
-  const sw::TransferFunction tf = sw::load_transfer_function(s.tf.empty() ? preset_for(name) : s.tf);
+  const DiagnosisInputs in = diagnosis_inputs(s, name);
+  const std::shared_ptr<sw::Volume>& vol = in.vol;
+  const sw::TransferFunction& tf = in.tf;
   sw::ReferenceRaycaster rc(vol, tf);
-  sw::ReferenceOptions ro;
-  ro.step = s.step;
-  ro.threads = s.threads;
+  sw::ReferenceOptions ro = in.ro;
   std::vector<sw::Image> ref;
   for (const ViewSpec& vs : kViews) ref.push_back(rc.render(make_view(vs, s.size), ro));
   if (!s.dump_dir.empty())
