@@ -1,8 +1,8 @@
 # test_render_budget_e2e.py (issue 10, reliability): the first renders of a fresh, slow upload must not get a healthy
 # pool restarted as stuck. A render's budget was a flat render_timeout_s; the first frame of a 254 KiB gzip upload
 # (512x512x1024) needed 19 s of repartition after its 57 s load, ran past 30 s on a busy host, and every client got
-# 503 while the pool restarted. Here the same thing, scaled down: render_timeout_s 0.5 s and a 256^3 noise volume whose
-# load takes a few seconds and whose first frame more than 0.5 s. The real service and the real pool.
+# 503 while the pool restarted. Here the same thing, scaled down: render_timeout_s 0.15 s and a 256^3 noise volume whose
+# load takes a few seconds and whose first frame more than 0.15 s (419 ms on a quiet 2-core host, more under load). The real service and the real pool.
 from __future__ import annotations
 
 import json
@@ -15,13 +15,14 @@ from tests.e2e.conftest import SWPOOL, start_service, stop_service
 pytestmark = pytest.mark.e2e
 
 N = 256  # voxels per side: 16 MiB of uint8 noise, every voxel visible (nothing skipped)
+RENDER_TIMEOUT_S = 0.15  # the flat budget the first frame must outlast
 
 
 @pytest.fixture(scope="module")
 def tight_budget(tmp_path_factory):
     if not SWPOOL.exists():
         pytest.fail(f"{SWPOOL} is missing: scripts/test.sh builds it (bash scripts/setup.sh)")
-    svc = start_service(tmp_path_factory.mktemp("budget"), SHEARWATER_RENDER_TIMEOUT_S="0.5",
+    svc = start_service(tmp_path_factory.mktemp("budget"), SHEARWATER_RENDER_TIMEOUT_S=str(RENDER_TIMEOUT_S),
                         SHEARWATER_MAX_UPLOAD_BYTES=str(64 << 20), SHEARWATER_ESTIMATE="false")
     yield svc
     stop_service(svc)
@@ -46,4 +47,5 @@ def test_the_first_frames_of_a_slow_upload_do_not_restart_the_pool(tight_budget)
     health = service.health()
     assert health["pool"]["generation"] == generation and health["pool"]["restarts"] == 0, (health["pool"], timings)
     first_total = float(timings[0].split("total;dur=")[1].split(",")[0])
-    assert first_total > 500.0, f"the first frame took {first_total:.0f} ms in the pool: too fast to show anything"
+    assert first_total > RENDER_TIMEOUT_S * 1000, \
+        f"the first frame took {first_total:.0f} ms in the pool: within the flat budget, so it shows nothing"

@@ -126,8 +126,8 @@ class Settings(BaseSettings):
     max_body_bytes: int = Field(1024 * 1024, ge=1)           # any other request body (JSON)
     max_pixels: int = Field(8192 * 8192, ge=1)               # width * height of one render
     # server memory for the images of replies in flight (app/core/reply_memory.py): a render that alone needs more
-    # is refused 413, one that needs more than is left 503 + Retry-After; 1 GiB holds one 8192^2 float frame
-    max_reply_memory_bytes: int = Field(1 << 30, ge=1)
+    # is refused 413, one that needs more than is left 503 + Retry-After; 2 GiB holds two 8192^2 float frames
+    max_reply_memory_bytes: int = Field(2 << 30, ge=1)
     max_voxels: int = Field(1 << 31, ge=1)                   # voxels of an uploaded volume
     max_datasets_listed: int = Field(1000, ge=1)             # GET /datasets entries
     # uploads checked and converted at once (NRRD and NIfTI hold about twice their volume in server memory while
