@@ -67,10 +67,25 @@ def public_address() -> str | None:
     return None
 
 
-def test_uvicorn_on_every_address_refuses_a_remote_client_with_a_loopback_host(tmp_path):
+@pytest.fixture
+def local_non_loopback_address():
+    """A non-loopback IPv4 address the server can be reached on: the host's own, or (a host with loopback only,
+    as root, which CI is) TEST-NET-1's 192.0.2.77 added to lo for the test and removed after it."""
     address = public_address()
-    if address is None:
-        pytest.skip("this host has no address other than loopback")
+    if address is not None:
+        yield address
+        return
+    added = "192.0.2.77"
+    result = subprocess.run(["ip", "addr", "add", f"{added}/32", "dev", "lo"], capture_output=True, text=True)
+    assert result.returncode == 0, f"no non-loopback address here and none could be added (root needed): {result.stderr}"
+    try:
+        yield added
+    finally:
+        subprocess.run(["ip", "addr", "del", f"{added}/32", "dev", "lo"], capture_output=True)
+
+
+def test_uvicorn_on_every_address_refuses_a_remote_client_with_a_loopback_host(tmp_path, local_non_loopback_address):
+    address = local_non_loopback_address
     port = free_port()
     env = {**os.environ, "PYTHONPATH": str(REPO / "server"), "SHEARWATER_POOL_AUTOSTART": "false",
            "SHEARWATER_UPLOAD_DIR": str(tmp_path / "up"), "SHEARWATER_DATA_DIRS": f'["{DATA}"]'}
