@@ -1,6 +1,7 @@
 # services.py: the long-lived objects of one app instance, reached by routes through app/api/deps.py.
 from __future__ import annotations
 
+import asyncio
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -48,6 +49,7 @@ class Services:
     loader: DatasetLoader
     quota: DiskQuota                              # disk of the uploads and the pool's cache
     reply_memory: ReplyMemory                     # server memory of the replies in flight
+    conversions: asyncio.Semaphore                # uploads checked and converted at once (settings.max_concurrent_uploads)
     pool: Any = None                              # a PoolService: the Supervisor, NoPool, or a test's fake
     streams: set = field(default_factory=set)     # open WebSocket sessions
     pool_restarted_at: float | None = None        # monotonic time of the last POST /pool restart (rate limit)
@@ -58,4 +60,5 @@ class Services:
         return cls(settings=settings, metrics=Metrics(), progress=progress, catalog=DatasetCatalog(settings),
                    loader=DatasetLoader(progress, settings.load_timeout_s), quota=DiskQuota(settings),
                    reply_memory=ReplyMemory(settings.max_reply_memory_bytes, settings.retry_after_s),
+                   conversions=asyncio.Semaphore(settings.max_concurrent_uploads),
                    pool=NoPool(settings))

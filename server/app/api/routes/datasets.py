@@ -8,14 +8,13 @@ import os
 import re
 import shutil
 import tempfile
-import weakref
 from pathlib import Path
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, File, Form, Query, Request, UploadFile
 from pydantic import BaseModel, Field
 
-from app.api.deps import CatalogDep, LoaderDep, MetricsDep, PoolDep, ProgressDep, QuotaDep, SettingsDep
+from app.api.deps import CatalogDep, LoaderDep, MetricsDep, PoolDep, ProgressDep, QuotaDep, ServicesDep, SettingsDep
 from app.core.limits import SCOPE_PROGRESS
 from app.errors import ApiError, unavailable
 from app.histogram import DEFAULT_BINS, MAX_BINS, histograms
@@ -31,15 +30,6 @@ log = logging.getLogger("shearwater.datasets")
 
 COPY_CHUNK = 1 << 20
 _reserved: set[str] = set()  # names of uploads being stored right now
-# event loop -> {settings.max_concurrent_uploads: its semaphore} (a semaphore belongs to one loop; tests run several)
-_store_slots: "weakref.WeakKeyDictionary[asyncio.AbstractEventLoop, dict[int, asyncio.Semaphore]]" = \
-    weakref.WeakKeyDictionary()
-
-
-def _slots(limit: int) -> asyncio.Semaphore:
-    """Held while an upload is checked and converted: at most `limit` at once."""
-    per_loop = _store_slots.setdefault(asyncio.get_running_loop(), {})
-    return per_loop.setdefault(limit, asyncio.Semaphore(limit))
 
 
 @router.get("/datasets", response_model=DatasetList, summary="Data sets the pool can render")
@@ -82,7 +72,7 @@ def _discard(folder: Path, name: str) -> None:
 )
 async def upload_dataset(
     request: Request, settings: SettingsDep, catalog: CatalogDep, loader: LoaderDep, pool: PoolDep,
-    progress: ProgressDep, metrics: MetricsDep, quota: QuotaDep,
+    progress: ProgressDep, metrics: MetricsDep, quota: QuotaDep, services: ServicesDep,
     file: Annotated[UploadFile, File(description="the volume: raw voxels (with `sidecar`), .nrrd, .nii or .nii.gz")],
     sidecar: Annotated[UploadFile | None, File(description="JSON sidecar for raw voxels (dims, dtype, spacing, ...)")] = None,
     name: Annotated[str | None, Form(description="data set name wanted; the server may add -2, -3, ...")] = None,
@@ -127,7 +117,7 @@ async def upload_dataset(
         else:
             def work():
                 return store_nifti(incoming, folder, stored, settings.max_voxels, settings.max_upload_bytes, room)
-        async with _slots(settings.max_concurrent_uploads):  # each may hold twice its volume in memory
+        async with services.conversions:  # each may hold twice its volume in memory
             task.update("checking and converting", 0.7)
             await asyncio.to_thread(work)
         stored_ok = True
