@@ -233,7 +233,7 @@ TEST_P(EveryMethod, BlendModesMatchSerialAtEveryP) {
       EXPECT_GT(visible, serial.rgba.size() / 4 / 10) << blend_mode_name(m) << " " << v.name << ": nearly empty";
       for (int P : {1, 2, 3, 4, 7, 8}) {
         Frame fr = test::make_frame(scene, v.view, method, P);
-        build_projection_tables(m, int(scene.table.alpha.size()), &fr.tables);
+        build_projection_tables(m, scene.table, &fr.tables);
         check_frame(scene, fr, P, serial,
                     method + " " + blend_mode_name(m) + " P=" + std::to_string(P) + " " + v.name,
                     Projection{m, &scene.table, 0});

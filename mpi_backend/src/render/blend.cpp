@@ -75,11 +75,11 @@ VoxelVisibility blend_visibility(BlendMode m, const ClassificationTable& t, floa
   return v;
 }
 
-namespace {
-
-// n classes of the encoding, class c standing for value class c % nv; axis: the value classes' positions
-// on a linear value axis (empty: the class index).
-void projection_tables(BlendMode m, int n, int nv, const std::vector<float>& axis, FrameTables* out) {
+void build_projection_tables(BlendMode m, const ClassificationTable& t, FrameTables* out) {
+  // n classes of the encoding, class c standing for value class c % nv; axis: the value classes' positions
+  // on a linear value axis (empty: the class index).
+  const int n = static_cast<int>(t.alpha.size()), nv = value_classes(t);
+  const std::vector<float>& axis = t.value_axis;
   out->transparent_class = static_cast<uint16_t>(n);
   out->grey.assign(2 * (size_t(n) + 1), 0.0f);  // the transparent class stays zero: no sample
   out->rgba.clear();
@@ -94,16 +94,6 @@ void projection_tables(BlendMode m, int n, int nv, const std::vector<float>& axi
       case BlendMode::composite: throw std::invalid_argument("build_projection_tables: composite has no projection");
     }
   }
-}
-
-}  // namespace
-
-void build_projection_tables(BlendMode m, const ClassificationTable& t, FrameTables* out) {
-  projection_tables(m, static_cast<int>(t.alpha.size()), value_classes(t), t.value_axis, out);
-}
-
-void build_projection_tables(BlendMode m, int class_count, FrameTables* out) {
-  projection_tables(m, class_count, class_count, {}, out);
 }
 
 float blend_ert(BlendMode m, float requested, int class_count) {

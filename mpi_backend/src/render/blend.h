@@ -71,8 +71,6 @@ VoxelVisibility blend_visibility(BlendMode m, const ClassificationTable& t, floa
 // sum takes its position on the value axis, ClassificationTable::value_axis), and
 // the transparent class zero.
 void build_projection_tables(BlendMode m, const ClassificationTable& t, FrameTables* out);
-// The same for class_count classes that are value classes on a uniform axis (no gradient bins, not placed).
-void build_projection_tables(BlendMode m, int class_count, FrameTables* out);
 
 // The compositor's saturation threshold on the second float: `requested` (the
 // request's early termination) for composite; for mip and minip the largest

@@ -194,32 +194,22 @@ ClassificationTable build_classification_table(const TransferFunction& tf, const
   t.alpha.resize(q.count);
   t.rgb.resize(q.count);
   double lo = v.value_range[0], span = v.value_range[1] - v.value_range[0];
+  // The projections' value classes (classification.h): class c < value_count is value class c in
+  // gradient bin 0, so its evaluation before the gradient factor is theirs.
+  t.value_count = q.value_count;
+  t.value_alpha.resize(q.value_count);
+  t.value_rgb.resize(q.value_count);
   for (int c = 0; c < q.count; ++c) {
     double value = q.value_of(c);  // scalar this class stands for
     double x = tf.domain == TfDomain::normalized ? (span > 0 ? (value - lo) / span : 0.0) : value;
     double alpha = std::clamp(tf.opacity_at(x), 0.0, 1.0);
-    // Gradient opacity multiplies (a factor of 1 leaves alpha as it is, bit for bit).
-    if (q.has_gradient()) alpha *= std::clamp(tf.gradient_factor_at(q.gradient_of(c)), 0.0, 1.0);
-    t.alpha[c] = static_cast<float>(alpha);
     Vec3 col = tf.color_at(x);
     t.rgb[c] = {static_cast<float>(std::clamp(col.x, 0.0, 1.0)), static_cast<float>(std::clamp(col.y, 0.0, 1.0)),
                 static_cast<float>(std::clamp(col.z, 0.0, 1.0))};
-  }
-  // The projections' value classes: the same evaluation without the gradient factor.
-  t.value_count = q.value_count;
-  t.value_alpha.resize(q.value_count);
-  t.value_rgb.resize(q.value_count);
-  for (int c = 0; c < q.value_count; ++c) {
-    if (!q.has_gradient()) {
-      t.value_alpha[c] = t.alpha[c], t.value_rgb[c] = t.rgb[c];
-      continue;
-    }
-    const double value = q.value_of(c);
-    const double x = tf.domain == TfDomain::normalized ? (span > 0 ? (value - lo) / span : 0.0) : value;
-    t.value_alpha[c] = static_cast<float>(std::clamp(tf.opacity_at(x), 0.0, 1.0));
-    const Vec3 col = tf.color_at(x);
-    t.value_rgb[c] = {static_cast<float>(std::clamp(col.x, 0.0, 1.0)), static_cast<float>(std::clamp(col.y, 0.0, 1.0)),
-                      static_cast<float>(std::clamp(col.z, 0.0, 1.0))};
+    if (c < q.value_count) t.value_alpha[c] = static_cast<float>(alpha), t.value_rgb[c] = t.rgb[c];
+    // Gradient opacity multiplies (a factor of 1 leaves alpha as it is, bit for bit).
+    if (q.has_gradient()) alpha *= std::clamp(tf.gradient_factor_at(q.gradient_of(c)), 0.0, 1.0);
+    t.alpha[c] = static_cast<float>(alpha);
   }
   if (!q.values.empty() && q.value_count > 1) {
     const double first = q.values.front(), width = q.values.back() - q.values.front();

@@ -168,7 +168,7 @@ int composite_check(Communicator& comm) {
       Image serial = comm.rank() == 0 ? test::serial_image(scene, view, ro) : Image{};
       for (const std::string& method : partition_method_names()) {
         test::Frame fr = test::make_frame(scene, view, method, P);
-        if (is_projection(blend)) build_projection_tables(blend, int(scene.table.alpha.size()), &fr.tables);
+        if (is_projection(blend)) build_projection_tables(blend, scene.table, &fr.tables);
         test::RankState st;
         st.ctx.projection = Projection{blend, &scene.table, 0};
         test::render_module_of(comm, scene, fr, st, mo);
