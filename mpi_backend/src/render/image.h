@@ -31,5 +31,8 @@ void to_rgba8(const Image& img, uint8_t* out);
 // background first when one is given (composite_over_background's formula): the one
 // conversion every path uses, so a rank's pixels convert exactly as the whole image does.
 void rgba8_from_pixels(const float* px, size_t n, const Vec3* background, uint8_t* out);
+// Every float of the image clamped to [0, 1] and rounded as to_rgba8 rounds, premultiplied
+// colour as is: the image over black, alpha in byte 3 (what JPEG's RGBX input takes).
+void quantize_over_black(const Image& img, uint8_t* out);
 
 }  // namespace sw
