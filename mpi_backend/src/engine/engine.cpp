@@ -208,6 +208,7 @@ Engine::Dataset& Engine::resident(const std::string& name, int slice_samples) {
   std::string raw_path;
   size_t offset = 0;
   Volume values;
+  std::vector<uint16_t> normals;  // interpolated slices: their shading normals (interpolated_normals)
   SlabRange range;
   int za = 0;
   collectively(comm_, "bad_dataset", [&] {
@@ -229,6 +230,10 @@ Engine::Dataset& Engine::resident(const std::string& name, int slice_samples) {
       source_slices(axis, slice_samples, ds->info.dims[2], za, zb, &src_begin, &src_end);
       values = interpolate_slices(read_slab(ds->info, raw_path, offset, src_begin, src_end), src_begin, axis,
                                   slice_samples, za, zb);
+      // Shading normals: the file's gradients interpolated (one more source slice each side).
+      source_normal_slices(axis, slice_samples, ds->info.dims[2], range.z_begin, range.z_end, &src_begin, &src_end);
+      normals = interpolated_normals(read_slab(ds->info, raw_path, offset, src_begin, src_end), src_begin,
+                                     ds->info.dims[2], axis, slice_samples, range.z_begin, range.z_end);
     }
     if (slice_samples > 1) {  // from here on the data set is the interpolated volume
       ds->info.dims = interpolated_dims(ds->info.dims, axis, slice_samples);
@@ -250,8 +255,10 @@ Engine::Dataset& Engine::resident(const std::string& name, int slice_samples) {
   ds->header.value_range = {lo, hi};
   ds->header.name = key;
   ds->quantizer = make_quantizer(ds->header);
-  if (range.size() > 0) ds->home = classify_slab(std::move(values), za, ds->info.dims, range, ds->quantizer);
-  else {
+  if (range.size() > 0) {
+    ds->home = classify_slab(std::move(values), za, ds->info.dims, range, ds->quantizer);
+    if (!normals.empty()) ds->home.normals = std::move(normals);  // interpolated slices'
+  } else {
     ds->home.range = range;
     ds->home.dims = ds->info.dims;
   }

@@ -231,8 +231,9 @@ Image render_with_normals(const Volume& vol, const TransferFunction& tf, const V
   return out;
 }
 
-// The same shaded ball, slice_samples 2: shading the new slices with the interpolated gradients
-// lowers the error against the reference (whose normals are the interpolated gradients).
+// The same shaded ball, slice_samples 2: shading the new slices with the interpolated gradients (what
+// Renderer::render does) lowers the error against the reference (whose normals are the interpolated
+// gradients) below the interpolated volume's own central differences.
 TEST(InterpolatedNormals, LowerTheErrorOfInterpolatedSlicesOnAShadedBall) {
   auto vol = std::make_shared<Volume>(soft_ball(2));
   TransferFunction tf;
@@ -256,9 +257,9 @@ TEST(InterpolatedNormals, LowerTheErrorOfInterpolatedSlicesOnAShadedBall) {
     const Image want = ref.render(view, {});
     RenderOptions o;
     o.slice_samples = 2;
-    const Image by_renderer = r.render(view, o), mine = render_with_normals(iv, tf, view, own);
-    ASSERT_EQ(by_renderer.rgba, mine.rgba) << "the hand-made pipeline is the Renderer's";
-    const Image got[2] = {mine, render_with_normals(iv, tf, view, lerped)};
+    const Image by_renderer = r.render(view, o), mine = render_with_normals(iv, tf, view, lerped);
+    ASSERT_EQ(by_renderer.rgba, mine.rgba) << "the Renderer shades interpolated slices with interpolated gradients";
+    const Image got[2] = {render_with_normals(iv, tf, view, own), mine};
     for (int s = 0; s < 2; ++s)
       for (size_t p = 0; p < want.rgba.size(); p += 4)
         for (int c = 0; c < 3; ++c) {

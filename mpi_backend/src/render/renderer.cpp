@@ -33,6 +33,10 @@ class RendererImpl {
   double gradient_max = -1;                // largest gradient magnitude (computed when gradient opacity is first used)
   std::vector<uint16_t> classes;           // class per voxel (built once)
   std::vector<uint16_t> normals;           // normal code per voxel (built when shading is first used)
+  // An interpolated-slice volume's normals come from the voxel volume it was interpolated from: its gradients
+  // interpolated (interpolated_normals), not the interpolated volume's own differences (interpolated_slices.h).
+  std::shared_ptr<const Volume> normals_source;  // that voxel volume (null: compute_normals of `volume`)
+  int normals_samples = 1;                 // its samples per voxel slice
   ClassificationTable table;               // classes -> opacity, colour
   bool table_shaded = false;               // table built with shading on
   uint64_t table_version = 0;              // bumped whenever the table changes
@@ -71,7 +75,8 @@ class RendererImpl {
         classes = quantize_volume(*volume, quantizer);
       }
     }
-    if (shaded_records && normals.empty()) normals = compute_normals(*volume);
+    if (shaded_records && normals.empty())
+      normals = normals_source ? interpolated_normals(*normals_source, normals_samples) : compute_normals(*volume);
     if (tf_dirty || table_shaded != shaded) {
       VoxelRegion region = std::move(table.region);
       table = build_classification_table(tf, *volume, quantizer, shaded);
@@ -180,6 +185,8 @@ Image Renderer::render(const View& view, const RenderOptions& options, RenderSta
     if (impl_->interpolated_samples != samples) {
       impl_->interpolated = std::make_unique<Renderer>(
           std::make_shared<const Volume>(interpolate_slices(*impl_->volume, samples)));
+      impl_->interpolated->impl_->normals_source = impl_->volume;
+      impl_->interpolated->impl_->normals_samples = samples;
       impl_->interpolated_samples = samples;
     }
     impl_->interpolated->set_transfer_function(impl_->tf);
