@@ -2,6 +2,9 @@
 #include "engine/cost_projection.h"
 
 #include <algorithm>
+#include <stdexcept>
+#include <type_traits>
+#include <variant>
 
 namespace sw {
 
@@ -42,6 +45,63 @@ CostProjections gather_cost_projections(Communicator& comm, const HomeSlab& home
   for (auto& a : c.along) comm.allreduce(a.data(), static_cast<int>(a.size()), ReduceOp::sum);
   c.total = comm.allreduce(total, ReduceOp::sum);
   return c;
+}
+
+namespace {
+
+template <class Voxel>
+CostProjections from_encoding(const RleVolume<Voxel>& r, std::array<int, 3> dims, uint16_t transparent_cls) {
+  if (r.j_begin != 0 || r.j_end != r.nj || r.k_begin != 0 || r.k_end != r.nk || dims[r.axis_i] != r.ni ||
+      dims[r.axis_j] != r.nj || dims[r.axis_k] != r.nk)
+    throw std::invalid_argument("cost_projections_from_encoding: the encoding is not of the whole volume");
+  CostProjections c;
+  c.dims = dims;
+  // along[a] is indexed by the other two axes, the lower one fastest (column_cost.h).
+  auto strides = [&](int a, int axis_one, size_t* s_one, size_t* s_other) {
+    const int fast = a == 0 ? 1 : 0;
+    *s_one = axis_one == fast ? 1 : size_t(dims[fast]);
+    *s_other = axis_one == fast ? size_t(dims[fast]) : 1;
+  };
+  size_t line_j, line_k, col_i, col_k;  // along[axis_i] at (j, k), along[axis_j] at (i, k)
+  strides(r.axis_i, r.axis_j, &line_j, &line_k);
+  strides(r.axis_j, r.axis_i, &col_i, &col_k);
+  c.along[r.axis_i].assign(size_t(r.nj) * r.nk, 0);
+  c.along[r.axis_j].assign(size_t(r.ni) * r.nk, 0);
+  int64_t* lines = c.along[r.axis_i].data();
+  int64_t* cols = c.along[r.axis_j].data();
+  std::vector<int32_t> col(r.ni);  // slice k's counts per i
+  for (int k = 0; k < r.nk; ++k) {
+    std::fill(col.begin(), col.end(), 0);
+    for (int j = 0; j < r.nj; ++j) {
+      const size_t l = r.line_index(j, k);
+      int64_t line = 0;
+      for (uint32_t n = r.line_runs[l]; n < r.line_runs[l + 1]; ++n) {
+        const Run& run = r.runs[n];
+        const Voxel* v = r.voxels.data() + run.data;  // the run's voxels, from i = run.begin
+        int32_t* at = col.data() + run.begin;
+        for (int i = 0; i < run.end - run.begin; ++i) {
+          const int32_t visible = v[i].cls != transparent_cls;
+          at[i] += visible;
+          line += visible;
+        }
+      }
+      lines[j * line_j + k * line_k] = line;
+      c.total += line;
+    }
+    for (int i = 0; i < r.ni; ++i) cols[i * col_i + k * col_k] = col[i];
+  }
+  return c;
+}
+
+}  // namespace
+
+CostProjections cost_projections_from_encoding(const AnyRle& whole, std::array<int, 3> dims,
+                                               uint16_t transparent_cls) {
+  return std::visit([&](const auto& r) -> CostProjections {
+    if constexpr (std::is_same_v<std::decay_t<decltype(r)>, std::monostate>)
+      throw std::invalid_argument("cost_projections_from_encoding: no encoding");
+    else return from_encoding(r, dims, transparent_cls);
+  }, whole);
 }
 
 }  // namespace sw

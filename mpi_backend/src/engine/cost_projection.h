@@ -5,6 +5,7 @@
 #include "distribution/home_slab.h"
 #include "partition/column_cost.h"
 #include "render/crop_clip.h"
+#include "render/rle.h"
 
 namespace sw {
 
@@ -13,5 +14,16 @@ namespace sw {
 // `region`, voxels its crop box and clip planes remove cost nothing (they are not rendered).
 CostProjections gather_cost_projections(Communicator& comm, const HomeSlab& home, const std::vector<float>& alpha,
                                         float min_opacity, const VoxelRegion* region = nullptr);
+
+// Not collective. The two projections a view of principal axis k cuts on, from an encoding
+// of the whole volume along k (the replica's, on every rank alike): along[axis_i] (per
+// voxel line) and along[axis_j] (per slice and i), and the total. along[axis_k] stays
+// empty: only views of principal axis k may use the result. The encoding's stored voxels
+// are the mask's (alpha > min_opacity, inside the crop and clip), except the short gaps
+// merged into runs, which carry `transparent_cls` (rle.h: the class count) and cost
+// nothing; an encoding that keeps footprints (mip, minip) holds more and must not be used.
+// Reads the stored voxels only (CThead ct-bone: 0.5 M of 7.4 M), not the volume.
+CostProjections cost_projections_from_encoding(const AnyRle& whole, std::array<int, 3> dims,
+                                               uint16_t transparent_cls);
 
 }  // namespace sw

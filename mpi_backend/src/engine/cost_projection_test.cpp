@@ -51,5 +51,78 @@ TEST(CostProjection, SlabsSummedOverRanksEqualTheWholeVolume) {
   }
 }
 
+// The replicated residency cuts on the projections of the axis in use, read from its
+// encoding: they must equal the mask's (merged gaps, crop and clip included).
+template <class Voxel>
+void check_from_encoding() {
+  Volume v = test::make_blobs(23, 17, 19);
+  const ClassQuantizer q = make_quantizer(v);
+  const ClassificationTable table = build_classification_table(test::ramp_tf(false, false), v, q, false);
+  const std::vector<uint16_t> cls = quantize_volume(v, q);
+  CropBox box;
+  box.min = {0.1, 0.2, 0};
+  box.max = {0.8, 1, 0.7};
+  const VoxelRegion everything, cropped(v.dims, v.spacing, box, {{{1, -0.5, 0.3}, 2}});
+  for (float min_opacity : {0.0f, 0.02f, 0.3f}) {
+    for (const VoxelRegion* region : {&everything, &cropped}) {
+      std::vector<uint8_t> mask(cls.size());
+      for (int z = 0; z < v.dims[2]; ++z)
+        for (int y = 0; y < v.dims[1]; ++y)
+          for (int x = 0; x < v.dims[0]; ++x) {
+            const size_t n = v.index(x, y, z);
+            mask[n] = table.alpha[cls[n]] > min_opacity && region->contains(x, y, z);
+          }
+      const CostProjections want = cost_projections(mask, v.dims);
+      ASSERT_GT(want.total, 0);
+      for (int k = 0; k < 3; ++k) {
+        EncodeInput in;
+        in.classes = cls.data();
+        in.dims = v.dims;
+        in.alpha = &table.alpha;
+        in.min_opacity = min_opacity;
+        in.axis_k = k;
+        in.region = region;
+        const RleVolume<Voxel> rle = encode_rle<Voxel>(in);
+        size_t merged = 0;  // the test means something only if some gap was merged into a run
+        for (const Voxel& vox : rle.voxels) merged += vox.cls == table.alpha.size();
+        if (min_opacity == 0.02f && region == &everything) {
+          EXPECT_GT(merged, 0u) << "axis " << k;
+        }
+        const CostProjections got =
+            cost_projections_from_encoding(AnyRle(rle), v.dims, static_cast<uint16_t>(table.alpha.size()));
+        const int i = (k + 1) % 3, j = (k + 2) % 3;
+        EXPECT_EQ(got.total, want.total) << "axis " << k;
+        EXPECT_EQ(got.along[i], want.along[i]) << "axis " << k << " lines";
+        EXPECT_EQ(got.along[j], want.along[j]) << "axis " << k << " columns";
+        EXPECT_TRUE(got.along[k].empty());
+        // The cut tables of both cut axes of this principal axis are the mask's.
+        for (int line_axis : {i, j}) {
+          const ColumnCost a = column_cost(got, k, line_axis), b = column_cost(want, k, line_axis);
+          EXPECT_EQ(a.count, b.count) << "axis " << k << " cut along " << line_axis;
+        }
+      }
+    }
+  }
+}
+
+TEST(CostProjection, FromTheEncodingEqualsTheMaskUnshaded) { check_from_encoding<VoxelUnshaded>(); }
+TEST(CostProjection, FromTheEncodingEqualsTheMaskShaded) { check_from_encoding<VoxelShaded>(); }
+
+TEST(CostProjection, FromAnEncodingOfPartOfTheVolumeThrows) {
+  Volume v = test::make_blobs(9, 8, 7);
+  const ClassQuantizer q = make_quantizer(v);
+  const ClassificationTable table = build_classification_table(test::ramp_tf(false, false), v, q, false);
+  const std::vector<uint16_t> cls = quantize_volume(v, q);
+  EncodeInput in;
+  in.classes = cls.data();
+  in.dims = v.dims;
+  in.alpha = &table.alpha;
+  in.k_begin = 2;
+  const AnyRle part = encode_rle<VoxelUnshaded>(in);
+  EXPECT_THROW(cost_projections_from_encoding(part, v.dims, static_cast<uint16_t>(table.alpha.size())),
+               std::invalid_argument);
+  EXPECT_THROW(cost_projections_from_encoding(AnyRle{}, v.dims, 0), std::invalid_argument);
+}
+
 }  // namespace
 }  // namespace sw

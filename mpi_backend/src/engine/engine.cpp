@@ -110,6 +110,8 @@ struct Engine::Dataset {
   BlendMode blend = BlendMode::composite; // the blend mode the encodings keep voxels for (render/blend.h)
   CostProjections cost;                   // non-transparent projections (for balanced cuts)
   bool cost_valid = false;                // cost matches classification_key
+  int cost_axis = -1;                     // the principal axis whose two projections `cost` holds
+                                          // (from its encoding), or -1: all three (from the home slabs)
   ModuleRenderer renderer;                // module encoding: distributed residency, volume blocks, or
                                           // while the replica's encoding of a new axis is not ready
   uint64_t table_version = 0;             // bumped with every classification change
@@ -418,7 +420,7 @@ Reply Engine::render(const Request& r) {
                                         d.header.spacing);
   fr.shaded = !is_projection(r.blend) && r.shading.value_or(r.tf.shading.enabled);
   std::string method;
-  const Partition part = plan_partition(d, r, f, &method);
+  const Partition part = plan_partition(d, r, f, fr, &method);
   fr.stats.plan_ms = ms_since(t0);
   place_modules(d, part, f, fr);
   render_module(d, r, part, f, fr);
@@ -480,7 +482,8 @@ void Engine::update_classification(Dataset& d, const Request& r) {
 }
 
 // Stage 2: the partition (with the cost projection for the work-balanced methods).
-Partition Engine::plan_partition(Dataset& d, const Request& r, const ViewFactorization& f, std::string* method) {
+Partition Engine::plan_partition(Dataset& d, const Request& r, const ViewFactorization& f, Frame& fr,
+                                 std::string* method) {
   PartitionOptions popt;
   popt.ranks = comm_.size();
   popt.grid = r.grid;
@@ -488,10 +491,31 @@ Partition Engine::plan_partition(Dataset& d, const Request& r, const ViewFactori
   *method = r.method == kAutoMethod ? auto_method(comm_.size(), f.nj) : r.method;
   // One rank has one module whatever the cuts: the cost projection would buy nothing.
   if (method->find("balanced") != std::string::npos && comm_.size() > 1) {
-    if (!d.cost_valid) {
+    if (d.replicated() && !d.encoding_key.keep_footprint) {
+      // Replicated: the projections come from the encoding of the axis in use, which every rank
+      // holds whole after encoding it together (its share of the slices, the slabs swapped), and
+      // which the render needs anyway: it is encoded here, first, and the render encodes the other
+      // two axes. The encoding's stored voxels are the mask's, so the cuts are those the home slabs'
+      // projection gave, for a pass over the stored voxels (CThead ct-bone 0.5 M) instead of every
+      // voxel of the home slab and an allreduce of the three tables (7.3 ms at P = 2 on a TF edit).
+      const AnyRle* whole = d.replica->encoding(f.axis_k, d.table_version);
+      if (!whole) {
+        auto te = Clock::now();
+        whole = &d.replica->encode_together(comm_, f.axis_k, d.encoding_key);
+        fr.stats.encode_rle_ms += ms_since(te);
+        fr.stats.reencoded = 1;
+      }
+      if (!d.cost_valid || d.cost_axis != f.axis_k) {
+        d.cost = cost_projections_from_encoding(*whole, d.header.dims,
+                                                static_cast<uint16_t>(d.encoding_key.alpha.size()));
+        d.cost_valid = true;
+        d.cost_axis = f.axis_k;
+      }
+    } else if (!d.cost_valid || d.cost_axis >= 0) {
       d.cost = gather_cost_projections(comm_, d.home, d.encoding_key.alpha, d.encoding_key.min_opacity,
                                        &d.table.region);
       d.cost_valid = true;
+      d.cost_axis = -1;
     }
     popt.cost = &d.cost;
     // The pool cuts on the non-transparent count, on the paper's cut axis (the larger shear), with the

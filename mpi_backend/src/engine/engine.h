@@ -88,7 +88,7 @@ class Engine {
   Reply render(const Request& r);
   // The stages of a render, in order (each collective).
   void update_classification(Dataset& d, const Request& r);
-  Partition plan_partition(Dataset& d, const Request& r, const ViewFactorization& f, std::string* method);
+  Partition plan_partition(Dataset& d, const Request& r, const ViewFactorization& f, Frame& fr, std::string* method);
   void place_modules(Dataset& d, const Partition& part, const ViewFactorization& f, Frame& fr);
   void render_module(Dataset& d, const Request& r, const Partition& part, const ViewFactorization& f, Frame& fr);
   void composite_frame(Dataset& d, const Request& r, const Partition& part, const ViewFactorization& f, Frame& fr);
