@@ -10,6 +10,7 @@ from fastapi import FastAPI
 from fastapi.staticfiles import StaticFiles
 
 from app.api.main import api_router
+from app.api.routes.render import RenderFastPath
 from app.core.guard import GuardMiddleware, exposure_error
 from app.core.limits import BodyLimitMiddleware
 from app.core.request_metrics import RequestMetricsMiddleware
@@ -54,6 +55,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                               "for the viewer at /, data set uploads, health and Prometheus metrics.")
     app.state.services = services
     install_handlers(app)
+    app.add_middleware(RenderFastPath, services=services)  # innermost: POST /render behind every check below
     app.add_middleware(JsonDepthMiddleware, services=services)  # inside the body limit: reads bounded bodies only
     app.add_middleware(BodyLimitMiddleware, services=services)
     app.add_middleware(LoadShedMiddleware, services=services)  # inside the guard: a foreign page gets 403 first
