@@ -46,10 +46,12 @@ class RendererImpl {
     uint64_t version = ~0ull;              // table_version it was built for
     float min_opacity = -1;                // transparency threshold it was built with
     BlendMode blend = BlendMode::composite;  // which voxels it keeps (blend_visibility)
+    bool post = false;                     // post-classified (post_visibility)
     std::variant<std::monostate, RleVolume<VoxelUnshaded>, RleVolume<VoxelShaded>> rle;
   };
   CachedRle rle_cache[3];
   FrameTables frame;                       // per-view tables (buffers reused)
+  PostTables post_tables;                  // per-view post-classification tables (buffers reused)
   IntermediateImage inter;                 // intermediate image (buffers reused)
   IntermediateImage classified;            // projection modes: the intermediate image's colours
 
@@ -89,12 +91,13 @@ class RendererImpl {
   }
 
   template <class Voxel>
-  const RleVolume<Voxel>& ensure_encoded(int axis, float min_opacity, BlendMode blend, RenderStats* st) {
+  const RleVolume<Voxel>& ensure_encoded(int axis, float min_opacity, BlendMode blend, bool post, RenderStats* st) {
     CachedRle& c = rle_cache[axis];
-    if (c.version != table_version || c.min_opacity != min_opacity || c.blend != blend ||
+    if (c.version != table_version || c.min_opacity != min_opacity || c.blend != blend || c.post != post ||
         !std::holds_alternative<RleVolume<Voxel>>(c.rle)) {
       auto t0 = std::chrono::steady_clock::now();
-      const VoxelVisibility visible = blend_visibility(blend, table, min_opacity);
+      const VoxelVisibility visible =
+          post ? post_visibility(table, min_opacity) : blend_visibility(blend, table, min_opacity);
       EncodeInput in;
       in.classes = classes.data();
       in.normals = normals.empty() ? nullptr : normals.data();
@@ -108,6 +111,7 @@ class RendererImpl {
       c.version = table_version;
       c.min_opacity = min_opacity;
       c.blend = blend;
+      c.post = post;
       st->encode_ms = ms_since(t0);
     }
     return std::get<RleVolume<Voxel>>(c.rle);
@@ -145,12 +149,20 @@ class RendererImpl {
       st->rle_bytes = rle.bytes();
       return rle;
     };
-    if (shaded_records)
-      composite_slices(count(ensure_encoded<VoxelShaded>(f.axis_k, keep_above, opt.blend, st)), f, frame, ert, 0,
-                       f.nk, inter, &cs);
+    const bool post = opt.classification == Classification::post && post_classification_applies(table, opt.blend);
+    if (post) build_post_tables(table, frame, opt.min_opacity, inter.channels, &post_tables);
+    if (shaded_records && post)
+      composite_slices_post(count(ensure_encoded<VoxelShaded>(f.axis_k, keep_above, opt.blend, true, st)), f,
+                            post_tables, ert, 0, f.nk, inter, &cs);
+    else if (post)
+      composite_slices_post(count(ensure_encoded<VoxelUnshaded>(f.axis_k, keep_above, opt.blend, true, st)), f,
+                            post_tables, ert, 0, f.nk, inter, &cs);
+    else if (shaded_records)
+      composite_slices(count(ensure_encoded<VoxelShaded>(f.axis_k, keep_above, opt.blend, false, st)), f, frame, ert,
+                       0, f.nk, inter, &cs);
     else
-      composite_slices(count(ensure_encoded<VoxelUnshaded>(f.axis_k, keep_above, opt.blend, st)), f, frame, ert, 0,
-                       f.nk, inter, &cs, opt.blend);
+      composite_slices(count(ensure_encoded<VoxelUnshaded>(f.axis_k, keep_above, opt.blend, false, st)), f, frame,
+                       ert, 0, f.nk, inter, &cs, opt.blend);
     st->channels = inter.channels;
     if (projection) classify_projection(Projection{opt.blend, &table, opt.min_opacity}, inter, &classified);
     st->composite_ms = ms_since(t0) - st->encode_ms;

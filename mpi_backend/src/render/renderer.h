@@ -15,6 +15,7 @@
 #include "render/crop_clip.h"
 #include "render/image.h"
 #include "render/leave_out.h"
+#include "render/post_classification.h"
 #include "transfer/transfer_function.h"
 #include "render/volume.h"
 #include "view/factorization.h"
@@ -33,6 +34,8 @@ struct RenderOptions {
   LeaveOut leave_out;                    // benchmark and tests only: turn an exact skip off (leave_out.h)
   int slice_samples = 1;                 // samples per voxel slice along the coarsest axis, 1..kMaxSliceSamples
                                          // (interpolated_slices.h); 1 = the voxel slices only
+  Classification classification = Classification::pre;  // post: classify each resampled sample
+                                         // (post_classification.h; composite without gradient opacity only)
 };
 
 // Per-stage wall times in milliseconds and work counters of one render.

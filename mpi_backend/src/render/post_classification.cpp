@@ -1,0 +1,295 @@
+// post_classification.cpp: the post-classified slice-compositing loop (see post_classification.h).
+//
+// Per slice, each voxel line a row needs is fetched once into a dense scratch line of slots
+// {position, diffuse, specular, stored} laid out by the pixel it feeds (slot s: voxel
+// s - 1 + u_lo - io, the left tap of pixel s and the right tap of pixel s - 1), as in
+// slice_compositing.cpp; a line serves two rows (B of row v, A of row v + 1). Each open pixel of
+// the rows' run spans then blends its four slots with the slice's weights, classifies the sample
+// and composites it.
+#include "render/post_classification.h"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <stdexcept>
+#include <type_traits>
+
+#include "render/simd.h"
+
+#if defined(__SSE__)
+#include <xmmintrin.h>
+#endif
+
+namespace sw {
+
+bool post_classification_applies(const ClassificationTable& t, BlendMode m) {
+  const size_t values = t.value_count > 0 ? size_t(t.value_count) : t.alpha.size();
+  return m == BlendMode::composite && values == t.alpha.size() && !t.alpha.empty();
+}
+
+VoxelVisibility post_visibility(const ClassificationTable& t, float min_opacity) {
+  const int n = static_cast<int>(t.alpha.size());
+  int first = n, last = -1;  // the hull of the visible classes, in value order
+  for (int c = 0; c < n; ++c)
+    if (t.alpha[c] > min_opacity) first = std::min(first, c), last = c;
+  VoxelVisibility v;
+  v.alpha.assign(n, 0.0f);
+  for (int c = first; c <= last; ++c) v.alpha[c] = 1.0f;
+  v.min_opacity = 0.5f;
+  v.keep_footprint = true;
+  return v;
+}
+
+void build_post_tables(const ClassificationTable& t, const FrameTables& frame, float min_opacity, int channels,
+                       PostTables* out) {
+  if (channels != 2 && channels != 4) throw std::invalid_argument("build_post_tables: 2 or 4 channels");
+  const int n = static_cast<int>(t.alpha.size());
+  const int C = channels;
+  out->channels = C;
+  out->shade = frame.shade.empty() ? nullptr : frame.shade.data();
+  const bool placed = !t.value_axis.empty();
+  out->position.assign(size_t(n) + 1, -1.0f);  // the transparent class is not a value
+  for (int c = 0; c < n; ++c) out->position[c] = placed ? t.value_axis[c] : float(c);
+  const float* src = C == 2 ? frame.grey.data() : frame.rgba.data();  // per class, corrected and premultiplied
+  auto class_entry = [&](int c, int ch) { return t.alpha[c] > min_opacity ? src[size_t(c) * C + ch] : 0.0f; };
+  // Uniform classes: an entry per class. Placed classes: kMaxClasses entries evenly over the value
+  // axis, each the classes either side of it interpolated linearly.
+  out->count = placed ? std::max(n, kMaxClasses) : n;
+  out->scale = n > 1 ? float(out->count - 1) / float(n - 1) : 0.0f;
+  out->entry.assign(size_t(out->count + 1) * C, 0.0f);
+  for (int e = 0; e < out->count; ++e) {
+    float* dst = &out->entry[size_t(e) * C];
+    if (!placed) {
+      for (int ch = 0; ch < C; ++ch) dst[ch] = class_entry(e, ch);
+      continue;
+    }
+    const float p = out->count > 1 ? float(e) * float(n - 1) / float(out->count - 1) : 0.0f;
+    const int hi = std::clamp(int(std::upper_bound(t.value_axis.begin(), t.value_axis.end(), p) - t.value_axis.begin()),
+                              1, n - 1);
+    const int lo = hi - 1;
+    const float span = t.value_axis[hi] - t.value_axis[lo];
+    const float w = span > 0 ? std::clamp((p - t.value_axis[lo]) / span, 0.0f, 1.0f) : 0.0f;
+    for (int ch = 0; ch < C; ++ch) dst[ch] = class_entry(lo, ch) + w * (class_entry(hi, ch) - class_entry(lo, ch));
+  }
+  std::copy_n(out->entry.end() - 2 * C, C, out->entry.end() - C);  // the repeated last entry
+}
+
+namespace {
+
+// As slice_compositing.cpp: subnormals flushed while compositing (identical for every caller).
+class FlushSubnormals {
+ public:
+#if defined(__SSE__)
+  FlushSubnormals() : saved_(_mm_getcsr()) { _mm_setcsr(saved_ | 0x8040u); }  // FTZ | DAZ
+  ~FlushSubnormals() { _mm_setcsr(saved_); }
+
+ private:
+  unsigned saved_;  // caller's MXCSR
+#endif
+};
+
+struct Span {
+  int begin, end;  // [begin, end)
+};
+
+constexpr float kMissing = -3e38f;  // a slot's position when no voxel is stored there: any weight of it
+                                   // takes the sample's position below zero, i.e. "a tap is missing"
+
+// PostLine Definition: one fetched voxel line: 4 floats per slot {position, diffuse factor, specular
+// term, 0} (the shading terms of the voxel's normal, FrameTables::shade; 1 and 0 unshaded), position
+// kMissing where nothing is stored; the slot spans written and the pixel spans its runs reach.
+struct PostLine {
+  int j = std::numeric_limits<int>::min();  // line held (min: none)
+  std::vector<float> slots;
+  std::vector<Span> written;
+  std::vector<Span> pixels;
+  void reset_slots(size_t from, size_t to) {
+    for (size_t n = from; n < to; ++n) {
+      float* p = &slots[n * 4];
+      p[0] = kMissing, p[1] = 1.0f, p[2] = p[3] = 0.0f;
+    }
+  }
+  void clear() {
+    for (const Span& s : written) reset_slots(size_t(s.begin), size_t(s.end));
+    written.clear();
+    pixels.clear();
+    j = std::numeric_limits<int>::min();
+  }
+};
+
+// 64 bits of a row's open bits from bit p on (p >= 0; the row has a word past p's); null: none open.
+inline uint64_t bits_at(const uint64_t* w, int p) {
+  if (!w) return 0;
+  const int i = p >> 6, s = p & 63;
+  return (w[i] >> s) | ((w[i + 1] << 1) << (63 - s));
+}
+
+// Fetches line (j, k) into `out` (reset): the slots pixels open in row o0 or o1 (null: none) read.
+template <class Voxel>
+void fetch_line(const RleVolume<Voxel>& rle, int j, int k, const PostTables& t, int io, int u_lo, int width,
+                const uint64_t* o0, const uint64_t* o1, PostLine* out) {
+  out->j = j;
+  if (!rle.has_line(j, k)) return;
+  const size_t li = rle.line_index(j, k);
+  const int slot_of_i = io - u_lo + 1;  // slot = i + slot_of_i, slots [0, width]
+  for (uint32_t n = rle.line_runs[li]; n < rle.line_runs[li + 1]; ++n) {
+    const Run& r = rle.runs[n];
+    const int i0 = std::max(r.begin, -slot_of_i), i1 = std::min(r.end, width + 1 - slot_of_i);
+    if (i0 >= i1) continue;
+    const int s0 = i0 + slot_of_i, s1 = i1 + slot_of_i;
+    const Voxel* vx = rle.voxels.data() + r.data + (i0 - r.begin) - s0;  // voxel of slot s: vx[s]
+    bool any = false;
+    for (int p = s0; p < s1; p += 64) {
+      // Slot s feeds pixels s - 1 and s: needed while one of them is open in a row the line serves.
+      const uint64_t open = bits_at(o0, p) | bits_at(o1, p);  // pixels p .. p + 63
+      uint64_t need = open | (p > 0 ? bits_at(o0, p - 1) | bits_at(o1, p - 1) : open << 1);
+      if (s1 - p < 64) need &= (uint64_t(1) << (s1 - p)) - 1;
+      any |= need != 0;
+      for (; need; need &= need - 1) {
+        const int s = p + __builtin_ctzll(need);
+        const float pos = t.position[vx[s].cls];
+        if (pos < 0) continue;  // a gap inside the run: not stored
+        float* dst = out->slots.data() + size_t(s) * 4;
+        dst[0] = pos;
+        if constexpr (std::is_same_v<Voxel, VoxelShaded>) {
+          if (t.shade) dst[1] = t.shade[size_t(vx[s].normal) * 2], dst[2] = t.shade[size_t(vx[s].normal) * 2 + 1];
+        }
+      }
+    }
+    if (!any) continue;  // behind opaque pixels in both rows
+    if (!out->written.empty() && out->written.back().end == s0) out->written.back().end = s1;
+    else out->written.push_back({s0, s1});
+    // Pixel x reads slots x and x + 1.
+    const int b = std::max(s0 - 1, 0), e = std::min(s1, width);
+    if (b >= e) continue;
+    if (!out->pixels.empty() && out->pixels.back().end >= b) out->pixels.back().end = std::max(out->pixels.back().end, e);
+    else out->pixels.push_back({b, e});
+  }
+}
+
+// One pixel: the sample of taps A[x], A[x+1], B[x], B[x+1], classified, lit and put under I.
+// Returns whether a visible sample was composited. Every caller evaluates this same expression.
+template <int C>
+inline bool composite_pixel(float* px, const float* a, const float* b, const float w[4], const PostTables& t) {
+  const v4 al = load_sample<4>(a), ar = load_sample<4>(a + 4), bl = load_sample<4>(b), br = load_sample<4>(b + 4);
+  v4 s = w[0] * al;
+  s = w[1] * ar + s;
+  s = w[2] * bl + s;
+  s = w[3] * br + s;
+  if (!(s[0] >= 0.0f)) return false;  // a tap of weight is not stored: transparent (post_classification.h)
+  const float x = std::min(s[0] * t.scale, float(t.count - 1));
+  const int i = int(x);
+  const float f = x - float(i);
+  const sample_t<C> e0 = load_sample<C>(&t.entry[size_t(i) * C]), e1 = load_sample<C>(&t.entry[size_t(i + 1) * C]);
+  const sample_t<C> e = (e1 - e0) * f + e0;
+  const float alpha = e[C - 1];
+  if (!(alpha > 0.0f)) return false;
+  sample_t<C> lit = e * s[1] + s[2] * alpha;  // colour * alpha * diffuse + alpha * specular (interpolated terms)
+  lit[C - 1] = alpha;
+  const sample_t<C> acc = load_sample<C>(px);
+  store_sample<C>(px, (1.0f - acc[C - 1]) * lit + acc);  // I += (1 - I_alpha) S
+  return true;
+}
+
+template <class Voxel, int C>
+void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, const PostTables& t, float ert,
+                    int k_begin, int k_end, IntermediateImage& img, CompositeStats* stats) {
+  const FlushSubnormals flush;
+  const int width = img.width;
+  const int u_lo = img.u0, v_lo = img.v0, v_hi = img.v0 + img.height;
+  if (width <= 0 || img.height <= 0) return;
+  thread_local PostLine lines[2];
+  for (PostLine& l : lines) {
+    l.clear();
+    if (l.slots.size() < size_t(width + 2) * 4) {
+      l.slots.resize(size_t(width + 2) * 4);
+      l.reset_slots(0, size_t(width + 2));
+    }
+  }
+  uint64_t composited = 0, skipped = 0;
+  std::vector<Span> spans;
+  k_begin = std::max(k_begin, rle.k_begin);
+  k_end = std::min(k_end, rle.k_end);
+  for (int n = 0; n < f.nk; ++n) {
+    const int k = f.slice_at(n);  // front to back
+    if (k < k_begin || k >= k_end) continue;
+    const double ou = f.offset_u(k), ov = f.offset_v(k);
+    const int io = static_cast<int>(std::floor(ou)), jo = static_cast<int>(std::floor(ov));
+    const float fu = static_cast<float>(ou - io), fv = static_cast<float>(ov - jo);
+    // The weights of slice_compositing: A = line v-jo-1 (fv), B = line v-jo (1-fv); left tap i-1 (fu).
+    const float w[4] = {fv * fu, fv * (1 - fu), (1 - fv) * fu, (1 - fv) * (1 - fu)};
+    const int row_lo = std::max(v_lo, rle.j_begin + jo), row_hi = std::min(v_hi, rle.j_end + jo + (fv > 0 ? 1 : 0));
+    for (PostLine& l : lines) l.clear();
+    // The line j, fetched (one of the two buffers, never `keep`'s).
+    auto line = [&](int j, const PostLine* keep) -> PostLine* {
+      for (PostLine& l : lines)
+        if (l.j == j) return &l;
+      PostLine* l = &lines[0] == keep ? &lines[1] : &lines[0];
+      l->clear();
+      // Its rows: B of row j + jo, A of row j + jo + 1 (when fv > 0).
+      auto open_of = [&](int w) -> const uint64_t* { return w >= v_lo && w < v_hi ? img.open_row(w - v_lo) : nullptr; };
+      fetch_line(rle, j, k, t, io, u_lo, width, open_of(j + jo), fv > 0 ? open_of(j + jo + 1) : nullptr, l);
+      return l;
+    };
+    for (int v = row_lo; v < row_hi; ++v) {
+      const int y = v - v_lo;
+      uint64_t* open = img.open_row(y);
+      if (first_open(img, y, 0) >= width) {
+        skipped += width;
+        continue;
+      }
+      PostLine* a = fv > 0 ? line(v - jo - 1, nullptr) : nullptr;  // B of the row before, when it was fetched
+      PostLine* b = line(v - jo, a);
+      spans.clear();
+      if (a) spans.insert(spans.end(), a->pixels.begin(), a->pixels.end());
+      spans.insert(spans.end(), b->pixels.begin(), b->pixels.end());
+      if (spans.empty()) continue;
+      std::sort(spans.begin(), spans.end(), [](Span p, Span q) { return p.begin < q.begin; });
+      // A line not fetched reads as the zero slots of an empty buffer: weight fv = 0 then.
+      const float* sa = a ? a->slots.data() : b->slots.data();
+      const float* sb = b->slots.data();
+      const float wa[4] = {a ? w[0] : 0.0f, a ? w[1] : 0.0f, w[2], w[3]};
+      float* row = img.row(y);
+      int done = 0;  // pixels before this are visited
+      for (const Span& sp : spans) {
+        int x = std::max(sp.begin, done);
+        const int e = sp.end;
+        while (true) {
+          x = next_set_bit(open, x);  // the sentinel at `width` is set
+          if (x >= e) break;
+          float* px = row + size_t(x) * C;
+          if (composite_pixel<C>(px, sa + size_t(x) * 4, sb + size_t(x) * 4, wa, t)) {
+            ++composited;
+            if (px[C - 1] >= ert) img.set_open(y, x, false);
+          }
+          ++x;
+        }
+        done = std::max(done, e);
+      }
+    }
+  }
+  for (PostLine& l : lines) l.clear();
+  if (stats) {
+    stats->voxels_composited += composited;
+    stats->opaque_skipped += skipped;
+  }
+}
+
+}  // namespace
+
+template <class Voxel>
+void composite_slices_post(const RleVolume<Voxel>& rle, const ViewFactorization& f, const PostTables& tables,
+                           float ert_threshold, int k_begin, int k_end, IntermediateImage& image,
+                           CompositeStats* stats) {
+  if (image.channels != tables.channels)
+    throw std::invalid_argument("composite_slices_post: the image's channels are not the tables'");
+  if (image.channels == 2) composite_impl<Voxel, 2>(rle, f, tables, ert_threshold, k_begin, k_end, image, stats);
+  else composite_impl<Voxel, 4>(rle, f, tables, ert_threshold, k_begin, k_end, image, stats);
+}
+
+template void composite_slices_post(const RleVolume<VoxelUnshaded>&, const ViewFactorization&, const PostTables&,
+                                    float, int, int, IntermediateImage&, CompositeStats*);
+template void composite_slices_post(const RleVolume<VoxelShaded>&, const ViewFactorization&, const PostTables&,
+                                    float, int, int, IntermediateImage&, CompositeStats*);
+
+}  // namespace sw

@@ -1,0 +1,83 @@
+// post_classification.h: compositing that classifies each resampled sample (RenderOptions::classification
+// post) instead of resampling classified voxels (pre, render/slice_compositing.h).
+//
+// Pre-classification (Lacroute's shear-warp) interpolates four premultiplied, classified voxels per
+// intermediate pixel. On a sharp transfer function (CThead's opaque ct-bone ramp) that spreads each
+// opaque voxel over its whole bilinear footprint: silhouettes and thin bone come out thicker and
+// brighter than the iso-surface the reference cuts through the interpolated field (docs/quality.md).
+// Here the same four taps, with the same per-slice weights, interpolate the scalar value instead
+// (as its position on the class table's value axis) and the two shading terms of each tap's normal
+// (interpolating the normals and looking the sample's up instead measured the same error, slower);
+// the sample is then classified at that value and lit:
+//     p = sum w_t pos(cls_t),  (d, s) = sum w_t shade(normal_t),
+//     S = E(p) * d + alpha(p) * s   (alpha lane: alpha(p)),
+// with E(p) the per-view premultiplied, opacity-corrected table entry interpolated linearly at p
+// (exact between classes for integer data of at most kMaxClasses values; placed classes sit at every
+// breakpoint, so the transfer function is linear between them too). S joins its pixel by `over`,
+// front to back, with early termination as in slice_compositing.
+//
+// Transparent runs. A sample can be visible when none of its taps is (a value between two
+// transparent ones), so the encoding keeps (post_visibility) every voxel whose class lies inside
+// the hull [first, last] of the classes above min_opacity, in value order, and every voxel of such
+// a voxel's 3x3 in-slice footprint (EncodeInput::keep_footprint). A sample is composited only when
+// each tap of non-zero weight is stored; otherwise none of its taps is in the hull, each tap is
+// below the first visible class or above the last, and when they are all on one side the sample is
+// transparent exactly. (Taps on both sides, a cell stepping from below the visible values to above
+// them, is the one case skipped; ct-bone's ramp reaches the largest value, so it has no such cell.)
+//
+// Applies to the composite blend mode without gradient opacity (post_classification_applies); the
+// renderers fall back to pre-classification otherwise. Every renderer and rank calls this one loop,
+// which computes each pixel by the same expression whatever window, strip or slice range it is given.
+#pragma once
+
+#include <string>
+#include <vector>
+
+#include "render/blend.h"
+#include "render/classification.h"
+#include "render/intermediate_image.h"
+#include "render/rle.h"
+#include "render/slice_compositing.h"
+#include "view/factorization.h"
+
+namespace sw {
+
+// RenderOptions::classification. Not a request setting (yet): measured in bench_error_vs_time only
+// (docs/quality.md: cthead 5.01 -> 4.20 at slice_samples 2, at about 3.5x the default's time).
+enum class Classification { pre, post };
+
+// Whether `table` can be post-classified for blend mode `m`: composite, one class per value (no gradient bins).
+bool post_classification_applies(const ClassificationTable& table, BlendMode m);
+
+// What the post-classified encoding keeps (see above): classes in the visible hull, and their footprints.
+VoxelVisibility post_visibility(const ClassificationTable& table, float min_opacity);
+
+// PostTables Definition: one view's tables for composite_slices_post.
+struct PostTables {
+  int channels = 4;                // entry floats: 2 (grey {L a, a}) or 4 (rgba), as the intermediate image
+  std::vector<float> position;     // per class (transparent class last): value-axis position; -1: not a value
+  std::vector<float> entry;        // (count + 1) entries of `channels` floats, premultiplied and corrected; the
+                                   // last repeats the one before, so entry i + 1 exists for every p
+  int count = 1;                   // entries over positions [0, value classes - 1], evenly spaced
+  float scale = 1;                 // entry index per unit of position
+  const float* shade = nullptr;    // FrameTables::shade (per normal: diffuse factor, specular term), or null
+};
+
+// From the classification and the view's FrameTables (which must outlive the result: shade is borrowed).
+// Classes at or below min_opacity are transparent.
+void build_post_tables(const ClassificationTable& table, const FrameTables& frame, float min_opacity, int channels,
+                       PostTables* out);
+
+// Composites slices [k_begin, k_end) of an encoding made with post_visibility into `image` (2 or 4
+// channels, as tables.channels), front to back, post-classified; arguments as composite_slices.
+template <class Voxel>
+void composite_slices_post(const RleVolume<Voxel>& rle, const ViewFactorization& f, const PostTables& tables,
+                           float ert_threshold, int k_begin, int k_end, IntermediateImage& image,
+                           CompositeStats* stats);
+
+extern template void composite_slices_post(const RleVolume<VoxelUnshaded>&, const ViewFactorization&,
+                                           const PostTables&, float, int, int, IntermediateImage&, CompositeStats*);
+extern template void composite_slices_post(const RleVolume<VoxelShaded>&, const ViewFactorization&,
+                                           const PostTables&, float, int, int, IntermediateImage&, CompositeStats*);
+
+}  // namespace sw

@@ -1,0 +1,137 @@
+// post_classification_test.cpp: post-classified compositing (RenderOptions::classification post): its
+// transparent-run skipping changes no pixel, it falls back to pre-classification where it does not
+// apply, it changes the image, and it lowers the error against the (post-classified) reference on a
+// sharp opaque ball.
+#include "render/post_classification.h"
+
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <memory>
+#include <vector>
+
+#include "phantoms.h"
+#include "reference/reference_raycast.h"
+#include "render/renderer.h"
+
+namespace sw {
+namespace {
+
+const std::vector<std::pair<double, double>> kViews = {{20, 10}, {100, 5}, {135, 60}, {250, -35}};
+
+View view_of(std::pair<double, double> v, int size) {
+  View view;
+  view.azimuth = v.first;
+  view.elevation = v.second;
+  view.width = view.height = size;
+  return view;
+}
+
+double max_diff(const Image& a, const Image& b) {
+  double d = 0;
+  for (size_t n = 0; n < a.rgba.size(); ++n) d = std::max(d, double(std::fabs(a.rgba[n] - b.rgba[n])));
+  return d;
+}
+
+// Skipping (the encoding's runs by the visible hull and its footprints, and a sample with a missing
+// tap taken as transparent) gives exactly the image of an encoding that keeps every voxel, for a
+// transfer function whose transparent values all lie below the visible ones; colour and grey
+// (4 and 2 channels), shaded and not, the voxel slices and interpolated ones, ERT off and 0.95.
+TEST(PostClassification, SkippingTransparentRunsChangesNoPixel) {
+  auto vol = std::make_shared<Volume>(test::make_blobs(27, 23, 15, {1, 1.2, 2}));
+  for (const bool colour : {true, false})
+    for (const bool shading : {true, false}) {
+      Renderer r(vol);
+      r.set_transfer_function(test::ramp_tf(colour, shading));
+      size_t visible = 0;
+      for (const int samples : {1, 2})
+        for (const float ert : {1.0f, 0.95f})
+          for (const auto& v : kViews) {
+            RenderOptions o;
+            o.classification = Classification::post;
+            o.slice_samples = samples;
+            o.ert_threshold = ert;
+            RenderOptions all = o;
+            all.leave_out.transparent_runs = false;
+            RenderStats st, st_all;
+            const Image skipped = r.render(view_of(v, 48), o, &st), kept = r.render(view_of(v, 48), all, &st_all);
+            SCOPED_TRACE(std::string(colour ? "colour" : "grey") + (shading ? " shaded" : "") + " samples " +
+                         std::to_string(samples) + " ert " + std::to_string(ert));
+            ASSERT_EQ(skipped.rgba, kept.rgba);
+            EXPECT_LT(st.rle_voxels, st_all.rle_voxels) << "the skip must leave voxels out";
+            EXPECT_EQ(st.channels, colour ? 4 : 2);
+            for (size_t n = 3; n < skipped.rgba.size(); n += 4) visible += skipped.rgba[n] > 0.1f;
+          }
+      EXPECT_GT(visible, 1000u) << "the phantom must be seen";
+    }
+}
+
+// Where it does not apply (gradient opacity; projections) the renderer composites pre-classified;
+// where it does, the image changes.
+TEST(PostClassification, FallsBackWhereItDoesNotApplyAndChangesTheImageWhereItDoes) {
+  auto vol = std::make_shared<Volume>(test::make_blobs(24, 20, 18));
+  TransferFunction tf = test::ramp_tf(true, true);
+  Renderer r(vol);
+  r.set_transfer_function(tf);
+  RenderOptions pre, post;
+  post.classification = Classification::post;
+  const View v = view_of(kViews[0], 40);
+  EXPECT_GT(max_diff(r.render(v, pre), r.render(v, post)), 1e-2) << "post-classification changes the image";
+  for (BlendMode m : {BlendMode::mip, BlendMode::average}) {
+    RenderOptions a = pre, b = post;
+    a.blend = b.blend = m;
+    EXPECT_EQ(r.render(v, a).rgba, r.render(v, b).rgba) << blend_mode_name(m);
+  }
+  tf.gradient_opacity = {{0.0, 0.2}, {1.0, 1.0}};
+  r.set_transfer_function(tf);
+  EXPECT_EQ(r.render(v, pre).rgba, r.render(v, post).rgba) << "gradient opacity: pre-classified";
+}
+
+// An opaque shaded ball with a sharp edge on 1:1:2 voxels, slice_samples 2: classifying the
+// resampled value cuts the surface where the reference's iso-surface is, instead of spreading each
+// opaque voxel over its footprint; the error against the reference falls.
+TEST(PostClassification, LowersTheErrorOnASharpOpaqueBall) {
+  Volume ball = test::make_volume(40, 40, 20, 0, {1, 1, 2});
+  for (int z = 0; z < 20; ++z)
+    for (int y = 0; y < 40; ++y)
+      for (int x = 0; x < 40; ++x) {
+        const double p[3] = {x - 19.5, y - 19.5, (z - 9.5) * 2};
+        const double rr = std::sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2]);
+        ball.data[ball.index(x, y, z)] = static_cast<float>(std::clamp(255 * (15 - rr) / 3, 0.0, 255.0));
+      }
+  auto vol = std::make_shared<Volume>(std::move(ball));
+  TransferFunction tf;
+  tf.domain = TfDomain::absolute;
+  tf.opacity = {{100, 0.0}, {130, 1.0}};  // a near-binary surface, as ct-bone
+  tf.color = {{0, {0.9, 0.85, 0.72}}, {255, {0.9, 0.85, 0.72}}};
+  tf.shading.enabled = true;
+  tf.shading.specular = 0.3;
+  tf.shading.shininess = 20;
+  ReferenceRaycaster ref(vol, tf);
+  Renderer r(vol);
+  r.set_transfer_function(tf);
+  double se[2] = {0, 0}, n = 0;
+  for (const auto& v : kViews) {
+    const Image want = ref.render(view_of(v, 64), {});
+    for (int s = 0; s < 2; ++s) {
+      RenderOptions o;
+      o.slice_samples = 2;
+      o.classification = s == 0 ? Classification::pre : Classification::post;
+      const Image got = r.render(view_of(v, 64), o);
+      for (size_t p = 0; p < want.rgba.size(); p += 4)
+        for (int c = 0; c < 3; ++c) {
+          const double d = 255.0 * (std::clamp(got.rgba[p + c], 0.0f, 1.0f) - std::clamp(want.rgba[p + c], 0.0f, 1.0f));
+          se[s] += d * d;
+          if (s == 0) n += 1;
+        }
+    }
+  }
+  const double pre_rmse = std::sqrt(se[0] / n), post_rmse = std::sqrt(se[1] / n);
+  std::printf("sharp ball RMSE, slice_samples 2: pre-classified %.3f, post-classified %.3f\n", pre_rmse, post_rmse);
+  EXPECT_LT(post_rmse, 0.85 * pre_rmse);
+}
+
+}  // namespace
+}  // namespace sw
