@@ -10,8 +10,8 @@ One panel per data set: x = median frame time (ms), y = RMSE against the referen
 caster (premultiplied RGB over black, 0..255), one labelled marker per configuration.
 The markdown file holds the same numbers as a table per data set. With --dump-dir (the folder
 bench_error_vs_time --dump-dir wrote), it also composes the side-by-side picture: per data set
-and view, reference | default | interpolated slices (quality.slice_samples) | the two
-differences from the reference, amplified 4x.
+and view, reference | default | interpolated slices (quality.slice_samples) | those post-classified
+(RenderOptions::classification) | the three differences from the reference, amplified 4x.
 """
 from __future__ import annotations
 
@@ -34,6 +34,8 @@ SERIAL_MARKER = {0.0: "o", 0.01: "D", 0.05: "v"}  # by min_opacity
 def style(c: dict) -> tuple[str, str, str]:
     """(marker, colour, legend entry) of a configuration."""
     fam, p = c["family"], c["params"]
+    if fam == "serial" and p.get("classification") == "post":
+        return "h", "tab:brown", "serial, post-classified (RenderOptions::classification)"
     if fam == "serial" and p.get("slice_samples", 1) > 1:
         return "P", "tab:red", "serial, interpolated slices (quality.slice_samples)"
     if fam == "serial":
@@ -53,6 +55,8 @@ def style(c: dict) -> tuple[str, str, str]:
 def short_label(c: dict) -> str | None:
     """A compact label for the plot; None for points left unlabelled (the legend says what they are)."""
     p = c["params"]
+    if c["family"] == "serial" and p.get("classification") == "post":
+        return f"post x{p['slice_samples']} ert {p['ert']:g}"
     if c["family"] == "serial" and p.get("slice_samples", 1) > 1:
         return f"slices x{p['slice_samples']} ert {p['ert']:g}"
     if c["family"] == "serial":
@@ -141,7 +145,10 @@ def table(doc: dict) -> str:
              "- `vs serial` = largest |difference| of the engine image from the exact serial image "
              "(ert 1, min opacity 0; for a slice_samples row, the serial image with the same setting), 0..255.",
              "- `slice_samples=n`: n - 1 slices interpolated between the voxel slices along the coarsest axis "
-             "(request `quality.slice_samples`, capped at coarse / smallest spacing: 1 on isotropic data).",
+             "(request `quality.slice_samples`, capped at coarse / smallest spacing: 1 on isotropic data); "
+             "the interpolated slices are shaded with the voxels' gradients interpolated.",
+             "- `post`: post-classified compositing (each resampled value classified, `RenderOptions::classification`; "
+             "not a request setting).",
              "- See `docs/quality.md` for the reference and the findings.", ""]
     for ds in doc["datasets"]:
         ref = ds["reference"]
@@ -165,20 +172,21 @@ def table(doc: dict) -> str:
 
 
 def side_by_side(dump: Path, rows: list[list[str]], out: Path) -> None:
-    """Reference | default | interpolated slices | |default - reference| x4 | |slices - reference| x4."""
+    """Reference | default | interpolated slices | post-classified | each one's |image - reference| x4."""
     import numpy as np
     from PIL import Image, ImageDraw
 
-    heads = ["reference", "default (voxel slices)", "slice_samples 2", "|default - ref| x4", "|slices - ref| x4"]
+    heads = ["reference", "default (voxel slices)", "slice_samples 2", "+ post-classified", "|default - ref| x4",
+             "|slices - ref| x4", "|post - ref| x4"]
     tiles = []
     for name, view in rows:
         stem = dump / f"{name}_view{view}"
-        ref, old, new = (np.asarray(Image.open(f"{stem}_{kind}.png").convert("RGB")).astype(float)
-                         for kind in ("reference", "serial", "slice_samples"))
-        diff = [np.clip(np.abs(x - ref) * 4, 0, 255) for x in (old, new)]
-        tiles.append(np.concatenate([ref, old, new, *diff], axis=1).astype(np.uint8))
-    h, w = tiles[0].shape[0], tiles[0].shape[1] // 5
-    canvas = Image.new("RGB", (5 * w, 18 + len(tiles) * (h + 16)), "black")
+        ref, old, new, post = (np.asarray(Image.open(f"{stem}_{kind}.png").convert("RGB")).astype(float)
+                               for kind in ("reference", "serial", "slice_samples", "post"))
+        diff = [np.clip(np.abs(x - ref) * 4, 0, 255) for x in (old, new, post)]
+        tiles.append(np.concatenate([ref, old, new, post, *diff], axis=1).astype(np.uint8))
+    h, w = tiles[0].shape[0], tiles[0].shape[1] // len(heads)
+    canvas = Image.new("RGB", (len(heads) * w, 18 + len(tiles) * (h + 16)), "black")
     draw = ImageDraw.Draw(canvas)
     for n, head in enumerate(heads):
         draw.text((n * w + 6, 3), head, fill="white")

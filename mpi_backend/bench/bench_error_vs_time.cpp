@@ -257,6 +257,8 @@ json run_dataset(const Settings& s, const std::string& name) {
     renderers.push_back(std::make_unique<sw::Renderer>(vol));
     renderers.back()->set_transfer_function(tf);
   }
+  renderers.push_back(std::make_unique<sw::Renderer>(vol));  // the post-classified rows' (min_opacity 0)
+  renderers.back()->set_transfer_function(tf);
   std::vector<SerialConfig> serial;
   for (size_t k = 0; k < min_ops.size(); ++k)
     for (double ert : {1.0, 0.99, 0.95, 0.9, 0.8}) {
@@ -285,6 +287,23 @@ json run_dataset(const Settings& s, const std::string& name) {
     sc.opt.slice_samples = samples;
     serial.push_back(std::move(sc));
   }
+  // Post-classification (quality.classification "post", render/post_classification.h): with the
+  // interpolated slices at ERT 1, 0.99, 0.95 and 0.9, and on the voxel slices alone (exact).
+  for (const auto& [ert, requested] : std::vector<std::pair<double, int>>{
+           {1.0, kSliceSamples}, {0.99, kSliceSamples}, {0.95, kSliceSamples}, {0.9, kSliceSamples}, {1.0, 1}}) {
+    SerialConfig sc;
+    const int samples = sw::effective_slice_samples(vol->spacing, requested);
+    char label[96];
+    std::snprintf(label, sizeof label, "serial ert=%g minop=0 slice_samples=%d post", ert, samples);
+    sc.result.name = label;
+    sc.result.family = "serial";
+    sc.result.params = {{"ert", ert}, {"min_opacity", 0.0}, {"slice_samples", samples}, {"classification", "post"}};
+    sc.opt.ert_threshold = static_cast<float>(ert);
+    sc.opt.slice_samples = samples;
+    sc.opt.classification = sw::Classification::post;
+    sc.renderer = static_cast<int>(min_ops.size());  // its own Renderer: its own cached encodings
+    serial.push_back(std::move(sc));
+  }
   // Interactive: half size (same zoom, so the same field of view), upsampled bilinearly; exact,
   // and with the web server's relaxed ERT (0.95).
   for (double ert : {1.0, 0.95}) {
@@ -296,7 +315,7 @@ json run_dataset(const Settings& s, const std::string& name) {
     sc.half = true;
     serial.push_back(std::move(sc));
   }
-  std::vector<sw::Image> serial_exact(kViews.size()), serial_slices(kViews.size());
+  std::vector<sw::Image> serial_exact(kViews.size()), serial_slices(kViews.size()), serial_post(kViews.size());
   for (size_t v = 0; v < kViews.size(); ++v) {
     const sw::View full = make_view(kViews[v], s.size), half = make_view(kViews[v], s.size / 2);
     for (SerialConfig& sc : serial) {  // warm-up: encodings for this axis and threshold
@@ -324,8 +343,10 @@ json run_dataset(const Settings& s, const std::string& name) {
       c.rmse_view.push_back(e.rmse());
       c.error.add(sc.img, refs[v]);
       if (!sc.half && sc.opt.ert_threshold == 1.0f && sc.opt.min_opacity == 0.0f) {
-        if (sc.opt.slice_samples == 1) serial_exact[v] = sc.img;
-        else serial_slices[v] = sc.img;
+        const bool post = sc.opt.classification == sw::Classification::post;
+        if (sc.opt.slice_samples == 1 && !post) serial_exact[v] = sc.img;
+        else if (!post) serial_slices[v] = sc.img;
+        else if (sc.opt.slice_samples > 1 || serial_post[v].rgba.empty()) serial_post[v] = sc.img;
       }
     }
   }
@@ -342,6 +363,11 @@ json run_dataset(const Settings& s, const std::string& name) {
         sw::Image c = serial_slices[v];
         sw::composite_over_background(c, {0, 0, 0});
         sw::write_image(c, stem + "_slice_samples.png");
+      }
+      if (!serial_post[v].rgba.empty()) {
+        sw::Image c = serial_post[v];
+        sw::composite_over_background(c, {0, 0, 0});
+        sw::write_image(c, stem + "_post.png");
       }
     }
   }
