@@ -1,6 +1,6 @@
 # pool_client.py: the server's ZeroMQ DEALER to one running pool (proto/README.md framing).
 #
-# One socket carries every outstanding request; a reader task matches replies to
+# One socket carries every outstanding request; a callback on its descriptor matches replies to
 # waiters by "id". The pool serves requests in arrival order, one at a time, so the
 # oldest outstanding request is the one being served, and it started when the
 # previous reply came back (or when it was sent, if later): that is what `stuck`
@@ -18,7 +18,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import zmq
-import zmq.asyncio
 
 from app.names import RequestType
 
@@ -105,13 +104,14 @@ class _Outstanding:
 class PoolClient:
     """A DEALER connected to one pool generation. Not reused across restarts."""
 
-    def __init__(self, context: zmq.asyncio.Context, endpoint: str, generation: int, curve: PoolKeys | None = None):
+    def __init__(self, context: zmq.Context, endpoint: str, generation: int, curve: PoolKeys | None = None):
         self.endpoint = endpoint
         self.generation = generation
         self._context = context
         self._curve = curve
-        self._socket: zmq.asyncio.Socket | None = None
-        self._reader: asyncio.Task | None = None
+        self._socket: zmq.Socket | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._fd: int | None = None                 # the socket's ZMQ_FD, watched by the loop while open
         self._pending: dict[str, _Outstanding] = {}  # id -> request, in send order
         self._pings: dict[str, _Outstanding] = {}    # id -> ping: answered out of turn, by rank 0's socket thread
         self._last_served_at: float | None = None   # monotonic time of the latest reply to a queued request
@@ -122,7 +122,11 @@ class PoolClient:
 
     # --- PoolClient Public Methods
     def open(self) -> None:
-        sock = self._context.socket(zmq.DEALER)
+        """Connects and starts reading replies (call it inside the event loop that will use the client)."""
+        # A plain socket, read from a callback on its file descriptor, not a zmq.asyncio one: that made a future
+        # per send and per receive and woke a reader task that woke the waiter, 0.3-0.4 ms of the server's time
+        # per request on this host (tests/server/test_pool_client.py checks the descriptor rules below).
+        sock = zmq.Socket(self._context, zmq.DEALER)
         sock.setsockopt(zmq.LINGER, 0)
         if self._curve is not None:  # rank 0 is the CURVE server and admits this key only
             sock.curve_serverkey = self._curve.pool_public
@@ -130,7 +134,9 @@ class PoolClient:
             sock.curve_secretkey = self._curve.client_secret
         sock.connect(self.endpoint)
         self._socket = sock
-        self._reader = asyncio.create_task(self._read_loop(), name=f"pool-reader-{self.generation}")
+        self._loop = asyncio.get_running_loop()
+        self._fd = sock.getsockopt(zmq.FD)
+        self._loop.add_reader(self._fd, self._drain)
 
     @property
     def outstanding(self) -> int:
@@ -151,28 +157,53 @@ class PoolClient:
         header = dict(header)
         request_id = header.setdefault("id", self.next_id())
         request_id = str(request_id)
-        loop = asyncio.get_running_loop()
         entry = _Outstanding(sent_at=time.monotonic(), budget_s=budget_s, kind=str(header.get("type")),
-                             future=loop.create_future())
+                             future=self._loop.create_future())
         queue = self._pings if entry.kind == "ping" else self._pending
         queue[request_id] = entry
+        frames = [b"", json.dumps(header, allow_nan=False).encode()]
+        sent = False
         try:
-            await self._socket.send_multipart([b"", json.dumps(header, allow_nan=False).encode()])
-        except Exception as e:  # socket closed under us
-            queue.pop(request_id, None)
-            raise PoolUnavailable(f"cannot send to the pool: {e}") from e
-        # asyncio.timeout around the future itself, not wait_for(shield(...)): one timer instead of a timer,
-        # a waiter and a shield future per request. A future cancelled by the timeout counts as given up
-        # (done), so its late reply is dropped as before.
-        try:
+            # asyncio.timeout around the send and the future itself, not wait_for(shield(...)): one timer for the
+            # request. A future cancelled by the timeout counts as given up (done), so its late reply is dropped.
             async with asyncio.timeout(timeout_s):
+                await self._send(frames, entry)
+                sent = True
                 return await entry.future
         except TimeoutError:
-            entry.future = None  # the reply, when it comes, is dropped
+            self._give_up(queue, request_id, entry, sent)
             raise PoolTimeout(f"the pool did not answer the {entry.kind} request within {timeout_s:g} s") from None
+        except zmq.ZMQError as e:  # socket closed under us
+            queue.pop(request_id, None)
+            raise PoolUnavailable(f"cannot send to the pool: {e}") from e
         except asyncio.CancelledError:
-            entry.future = None
+            self._give_up(queue, request_id, entry, sent)
             raise
+
+    @staticmethod
+    def _give_up(queue: dict[str, _Outstanding], request_id: str, entry: _Outstanding, sent: bool) -> None:
+        """The waiter leaves: a request the pool has stays outstanding (its reply is dropped); one never sent goes."""
+        entry.future = None
+        if not sent:
+            queue.pop(request_id, None)
+
+    async def _send(self, frames: list[bytes], entry: _Outstanding) -> None:
+        """Sends without blocking the loop. A DEALER queues a message up to its high-water mark (1000; the server
+        keeps at most settings.max_queue_depth outstanding), so the first try sends; while it may not, this tries
+        again every millisecond (the request's timeout bounds it)."""
+        while True:
+            if self._socket is None:
+                raise self._closed or PoolUnavailable("the pool connection is closed")
+            entry.sent_at = time.monotonic()
+            try:
+                self._socket.send_multipart(frames, zmq.NOBLOCK)
+                break
+            except zmq.Again:
+                await asyncio.sleep(0.001)
+        # A send may take in the notice of a reply that arrived meanwhile, which leaves the descriptor quiet with a
+        # message waiting (ZMQ_FD signals edges of the socket's state): look, and read it on the loop's next turn.
+        if self._socket.getsockopt(zmq.EVENTS) & zmq.POLLIN:
+            self._loop.call_soon(self._drain)
 
     def stuck(self, now: float | None = None) -> str | None:
         """Why the pool looks stuck, or None: the request it is serving has run over its budget."""
@@ -196,27 +227,35 @@ class PoolClient:
                 entry.future.exception()  # mark retrieved: a waiter that left must not log "never retrieved"
         self._pending.clear()
         self._pings.clear()
-        if self._reader is not None:
-            self._reader.cancel()
+        self._stop_reading()
         if self._socket is not None:
             self._socket.close(linger=0)
             self._socket = None
 
     # --- Reading
-    async def _read_loop(self) -> None:
-        assert self._socket is not None
+    def _drain(self) -> None:
+        """Every reply waiting on the socket, dispatched; the loop calls this when the descriptor signals."""
+        sock = self._socket
+        if sock is None:
+            return
         try:
             while True:
                 # copy=False: the image frame is handed on as a view of ZeroMQ's message (pyzmq still
                 # copies frames under its copy_threshold, the header among them).
-                frames = await self._socket.recv_multipart(copy=False)
+                frames = sock.recv_multipart(zmq.NOBLOCK, copy=False)
                 # The header frames as bytes, the image (the last of [empty, header, image]) as a view.
                 self._dispatch([f.buffer if n == 2 else f.bytes for n, f in enumerate(frames)])
-        except asyncio.CancelledError:
+        except zmq.Again:
             pass
         except zmq.ZMQError as e:
             if self._closed is None:
                 log.warning("pool reader stopped: %s", e)
+            self._stop_reading()
+
+    def _stop_reading(self) -> None:
+        if self._fd is not None and self._loop is not None and not self._loop.is_closed():
+            self._loop.remove_reader(self._fd)
+        self._fd = None
 
     def _dispatch(self, frames: list[bytes | memoryview]) -> None:
         now = time.monotonic()

@@ -28,7 +28,6 @@ from pathlib import Path
 from typing import Any, Awaitable, Callable
 
 import zmq
-import zmq.asyncio
 
 from app.core.metrics import Metrics
 from app.core.settings import REPO_ROOT, Settings
@@ -244,7 +243,7 @@ class Supervisor:
         self.on_up: list[Callable[[], Awaitable[None]]] = []  # run (in the background) after every start
         self._state = "stopped"
         self._ranks: int | None = None
-        self._context = zmq.asyncio.Context()
+        self._context = zmq.Context()  # plain sockets: PoolClient reads them from the event loop itself
         self._client: PoolClient | None = None
         self._heartbeat: PoolClient | None = None  # the pings' own connection to the same pool
         self._served_s: dict[str, float] = {}      # data set -> longest load or request it took this generation
