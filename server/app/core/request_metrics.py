@@ -34,4 +34,4 @@ class RequestMetricsMiddleware:
             route = scope.get("route")
             path = getattr(route, "path", None) or ("static" if status < 400 else "unmatched")
             self.metrics.child(self.metrics.requests, path, scope["method"], str(status)).inc()
-            self.metrics.child(self.metrics.request_latency, path).observe(time.perf_counter() - t0)
+            self.metrics.request_latency.observe(path, time.perf_counter() - t0)
