@@ -140,7 +140,8 @@ const AnyRle& VolumeReplica::encode_now(int k, const EncodingKey& key) {
   Slot& s = slots_[k];
   if (s.ready != key.version) {
     s.rle = encode_slices(k, key, 0, dims_[k]);
-    s.ready = key.version;
+    s.ready = s.partial = key.version;
+    s.next_k = dims_[k];
   }
   return s.rle;
 }
@@ -190,31 +191,47 @@ RleSlices<Voxel> received_slices(const std::vector<uint8_t>& in) {
 
 }  // namespace
 
-const AnyRle& VolumeReplica::encode_together(Communicator& comm, int k, const EncodingKey& key) {
-  const int P = comm.size();
-  if (P == 1) return encode_now(k, key);
-  Slot& s = slots_[k];  // ready or not on this rank, every rank takes part in the exchange below
-  const int nk = dims_[k], me = comm.rank();
-  AnyRle mine = encode_slices(k, key, int(int64_t(nk) * me / P), int(int64_t(nk) * (me + 1) / P));
-  AnyRle whole;
+void VolumeReplica::append_together(Communicator& comm, int k, const EncodingKey& key, int k_end) {
+  Slot& s = slots_[k];
+  if (s.partial != key.version) {  // a new encoding: nothing of the old one is kept
+    s.rle = AnyRle{};
+    s.ready = 0;
+    s.partial = key.version;
+    s.next_k = 0;
+  }
+  const int P = comm.size(), me = comm.rank(), a = s.next_k, n = k_end - a;
+  AnyRle mine = encode_slices(k, key, a + int(int64_t(n) * me / P), a + int(int64_t(n) * (me + 1) / P));
   std::vector<uint8_t> bytes;
   std::visit([&](auto& own) {
     using R = std::decay_t<decltype(own)>;
     if constexpr (!std::is_same_v<R, std::monostate>) {
-      R built;
+      if (!std::holds_alternative<R>(s.rle)) s.rle = R{};
+      R& built = std::get<R>(s.rle);
       for (int q = 0; q < P; ++q) {  // an allgather, rank by rank: the slabs in slice order
-        if (q == me) serialize(own, &bytes);
-        comm.broadcast(bytes, q);
-        if (q == me && q == 0) built = std::move(own);
+        if (P > 1 && q == me) serialize(own, &bytes);
+        if (P > 1) comm.broadcast(bytes, q);
+        if (q == me && built.line_runs.empty()) built = std::move(own);
         else if (q == me) append_slices(built, own);
         else append_slices(built, received_slices<typename R::Voxel>(bytes));
       }
-      whole = std::move(built);
     }
   }, mine);
-  s.rle = std::move(whole);
-  s.ready = key.version;
-  return s.rle;
+  s.next_k = k_end;
+  if (k_end == dims_[k]) s.ready = key.version;
+}
+
+const AnyRle& VolumeReplica::encode_together(Communicator& comm, int k, const EncodingKey& key) {
+  // Every rank holds the same encodings, so all take this branch or none.
+  if (slots_[k].ready != key.version) append_together(comm, k, key, dims_[k]);
+  return slots_[k].rle;
+}
+
+bool VolumeReplica::encode_some_together(Communicator& comm, int k, const EncodingKey& key, int slices) {
+  Slot& s = slots_[k];
+  if (s.ready == key.version) return true;
+  const int from = s.partial == key.version ? s.next_k : 0;
+  append_together(comm, k, key, std::min(dims_[k], from + std::max(1, slices)));
+  return s.ready == key.version;
 }
 
 }  // namespace sw

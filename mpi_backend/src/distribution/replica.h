@@ -15,14 +15,17 @@
 // walked along y or z strides through memory: 60 ms instead of 9 ms measured
 // on CThead).
 //
-// Encodings: when the classification changes, the ranks encode all three axes
-// together, each 1/P of every axis's slices, and swap the encoded slabs
-// (encode_together). Afterwards the view can turn anywhere, axis switches
-// included, without a frame waiting for an encoding. Measured alternatives: a
-// background thread at low priority (SCHED_IDLE, nice 10 or 19) got too little
-// time on a busy 2-core host (an axis still missing 45 frames into an orbit, a
-// 16 ms frame at the switch); at normal priority it slowed the first frames after
-// the change by up to 3x. The price is paid on the classification's first frame.
+// Encodings: when the classification changes, the ranks encode the axis in use
+// together, each 1/P of its slices, and swap the encoded slabs (encode_together);
+// the other two axes follow a part at a time in the frames after it
+// (encode_some_together; engine.cpp render_module). Afterwards the view can turn
+// anywhere, axis switches included, without a frame waiting for an encoding, and a
+// run of new classifications (a TF editor dragging) pays for one axis each (the
+// three axes in the classification's first frame made cthead 256 at P = 1 20 ms
+// a frame instead of 9). Measured alternatives: a background thread at low
+// priority (SCHED_IDLE, nice 10 or 19) got too little time on a busy 2-core host
+// (an axis still missing 45 frames into an orbit, a 16 ms frame at the switch); at
+// normal priority it slowed the first frames after the change by up to 3x.
 #pragma once
 
 #include <array>
@@ -69,16 +72,25 @@ class VolumeReplica {
   const AnyRle& encode_now(int axis_k, const EncodingKey& key);
   // Collective: the same, with the work split: each rank encodes its share of the
   // slices and the ranks exchange their run-length encoded slabs (far fewer bytes
-  // than the voxels they describe), then append them in slice order.
+  // than the voxels they describe), then append them in slice order. Slices an
+  // earlier encode_some_together() encoded for this classification are kept.
   const AnyRle& encode_together(Communicator& comm, int axis_k, const EncodingKey& key);
+  // Collective: the next `slices` slices of axis k together (appended to those done
+  // already); true when the axis is ready. A frame's share of an axis it does not use,
+  // so that a new classification's frame pays for its own axis only.
+  bool encode_some_together(Communicator& comm, int axis_k, const EncodingKey& key, int slices);
 
  private:
   struct Slot {
     uint64_t ready = 0;               // classification version of `rle` (0: none)
+    uint64_t partial = 0;             // classification version of the slices [0, next_k) `rle` holds
+    int next_k = 0;                   //   while the axis is being encoded a part at a time
     AnyRle rle;                       // the encoding
   };
   // The encoding of slices [k_begin, k_end) of axis k.
   AnyRle encode_slices(int axis_k, const EncodingKey& key, int k_begin, int k_end) const;
+  // Collective: slices [next_k, k_end) of axis k, each rank its share, appended to the slot.
+  void append_together(Communicator& comm, int axis_k, const EncodingKey& key, int k_end);
 
   std::array<int, 3> dims_{0, 0, 0};           // volume size x, y, z
   std::array<std::vector<uint32_t>, 3> order_; // per principal axis: records in (k, j, i) order

@@ -62,6 +62,9 @@ std::string classification_key_of(const Request& r) {
 
 }  // namespace
 
+// Parts an axis the view does not use is encoded in, one part per frame (render_module()).
+constexpr int kAxisParts = 8;
+
 // Voxel lines stored beyond a module's needs on each side (distributed residency, see
 // place_modules()): at least 12, and an eighth of a module's share of the lines, so that
 // the hysteresis lasts as many degrees of an orbit at any P (measured on CThead at P = 2:
@@ -146,6 +149,7 @@ struct Engine::Frame {
   RankFrameStats stats;                   // this rank's figures
   std::string method;                     // the partition method that ran (auto resolved)
   double encode_ms = 0;                   // rank 0: image encoding
+  bool new_classification = false;        // this frame changed the classification (stage 1)
 };
 
 namespace {
@@ -361,8 +365,10 @@ bool Engine::renders_alone(const Request& r) const {
   if (it == datasets_.end() || !it->second->replicated()) return false;
   const Dataset& d = *it->second;
   if (r.blend != d.blend || classification_key_of(r) != d.classification_key) return false;  // encodings to build
-  for (int axis = 0; axis < 3; ++axis)
-    if (!d.replica->encoding(axis, d.table_version)) return false;
+  // The axis the view uses must be encoded: a rank alone never encodes (every rank holds the same encodings).
+  const ViewFactorization f = factorize(image_from_voxel(r.view, d.header.dims, d.header.spacing), d.header.dims,
+                                        d.header.spacing);
+  if (!d.replica->encoding(f.axis_k, d.table_version)) return false;
   // One rank's buffers for the whole frame must fit beside the data set (admit_buffers' rule).
   return d.data_bytes() + frame_buffer_estimate(r.view.width, r.view.height, r.format, d.header.dims, 1) <=
          settings_.memory_limit_bytes;
@@ -413,7 +419,9 @@ Reply Engine::render(const Request& r) {
   admit_buffers(d, r);
   const uint64_t bytes_before = comm_.bytes_sent();
   auto t0 = Clock::now();
+  const uint64_t version = d.table_version;
   update_classification(d, r);
+  fr.new_classification = d.table_version != version;
   fr.stats.classify_ms = ms_since(t0);
   t0 = Clock::now();
   const ViewFactorization f = factorize(image_from_voxel(r.view, d.header.dims, d.header.spacing), d.header.dims,
@@ -567,20 +575,33 @@ void Engine::render_module(Dataset& d, const Request& r, const Partition& part, 
   ModuleRenderStats mst;
   const AnyRle* whole = nullptr;
   if (d.replicated() && renders_from_whole_encoding(part)) {
-    // A new classification: the ranks encode the three principal axes together,
-    // each rank 1/P of every axis's slices, swapping the encoded slabs. Afterwards
-    // the view can turn anywhere without a frame waiting for an encoding. (Left to
-    // a background thread, an axis was still missing 45 frames into an orbit on a
-    // busy host: a 16 ms frame at the switch; at a priority that got it done in
-    // time, it slowed the first frames by up to 3x.) The axis in use goes first.
-    // Every rank makes the same encodings in the same frames, so each can tell from
-    // its own replica whether this one is collective work (no message to agree on it).
-    for (int axis : {f.axis_k, (f.axis_k + 1) % 3, (f.axis_k + 2) % 3}) {
-      if (d.replica->encoding(axis, d.table_version)) continue;
+    // The axis in use, if the plan stage has not encoded it: the ranks encode it
+    // together, each rank 1/P of its slices, swapping the encoded slabs. The two
+    // other axes follow a part at a time, 1/kAxisParts of an axis in each frame that
+    // keeps the classification, so that the view can turn without a frame waiting
+    // for a whole axis. A frame with a new classification encodes its own axis only:
+    // a TF editor dragging a point makes one such frame after another, and encoding
+    // all three axes in each (cthead 256: 3 x 5 ms at P = 1) paid for two it never
+    // used. (Left to a background thread, an axis was still missing 45 frames into an
+    // orbit on a busy host: a 16 ms frame at the switch; at a priority that got it
+    // done in time, it slowed the first frames by up to 3x.) Every rank makes the same
+    // encodings in the same frames, so each can tell from its own replica whether this
+    // one is collective work (no message to agree on it). A rank rendering alone (a
+    // batch) never encodes: renders_alone() asked for its axis to be ready.
+    if (!d.replica->encoding(f.axis_k, d.table_version)) {
       auto te = Clock::now();
-      d.replica->encode_together(comm_, axis, d.encoding_key);
+      d.replica->encode_together(comm_, f.axis_k, d.encoding_key);
       fr.stats.encode_rle_ms += ms_since(te);
       fr.stats.reencoded = 1;
+    }
+    for (int axis : {(f.axis_k + 1) % 3, (f.axis_k + 2) % 3}) {
+      if (fr.new_classification || comm_.is_alone()) break;
+      if (d.replica->encoding(axis, d.table_version)) continue;
+      auto te = Clock::now();
+      const int slices = (d.header.dims[axis] + kAxisParts - 1) / kAxisParts;
+      d.replica->encode_some_together(comm_, axis, d.encoding_key, slices);
+      fr.stats.encode_rle_ms += ms_since(te);  // not `reencoded`: the frame's own axis was ready, and
+      break;                                   // the 1d-balanced speeds (render less this) stay measured
     }
     whole = d.replica->encoding(f.axis_k, d.table_version);
   }

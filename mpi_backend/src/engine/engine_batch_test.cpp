@@ -80,8 +80,14 @@ TEST(EngineBatch, OnlyReadyDefaultRendersGoAlone) {
     Engine engine(comm, cthead_settings());
     const Request first = parse_request(render(10), 2);
     if (comm.rank() == 0) EXPECT_FALSE(engine.renders_alone(first)) << "not resident yet";
-    engine.handle(first);  // loads, classifies, encodes all three axes
+    engine.handle(first);  // loads, classifies, encodes the axis of its view only
+    if (comm.rank() == 0) {
+      EXPECT_TRUE(engine.renders_alone(parse_request(render(20), 2))) << "the same principal axis";
+      EXPECT_FALSE(engine.renders_alone(parse_request(render(100), 2))) << "an axis not encoded yet";
+    }
+    for (int n = 0; n < 16; ++n) engine.handle(first);  // each encodes 1/8 of another axis
     if (comm.rank() != 0) return;
+    EXPECT_TRUE(engine.renders_alone(parse_request(render(100), 2)));
     EXPECT_TRUE(engine.renders_alone(parse_request(render(250), 2)));
     json other_tf = render(10);
     other_tf["transfer_function"] = "ct-skin";  // a new classification is collective work
