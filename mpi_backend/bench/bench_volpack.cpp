@@ -26,6 +26,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <cstdint>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -252,6 +253,7 @@ json run_orbit(const Settings& s, const OrbitPath& path, const std::string& data
   std::vector<double> t_ours, t_vp, t_vp_shade, ratios, ratios_shade;
   int axis_mismatch = 0;  // views where the two picked different principal axes
   double rmse = -1;
+  uint64_t image_hash = 14695981039346656037ull;  // FNV-1a over our images' floats, view by view
   for (int i = 0; i < path.views; ++i) {
     const sw::View& v = orbit[i];
     std::vector<double> to, tc, tw, tv, ts;
@@ -273,6 +275,8 @@ json run_orbit(const Settings& s, const OrbitPath& path, const std::string& data
       vp.render();
       tv.push_back(ms_since(t0));
     }
+    const unsigned char* bytes = reinterpret_cast<const unsigned char*>(ours_img.rgba.data());
+    for (size_t b = 0; b < ours_img.rgba.size() * sizeof(float); ++b) image_hash = (image_hash ^ bytes[b]) * 1099511628211ull;
     double mo = median(to), mv = median(tv), ms = median(ts);
     double ratio = mv > 0 ? mo / mv : 0, ratio_shade = mv + ms > 0 ? mo / (mv + ms) : 0;
     int vp_axis = vp.principal_axis();
@@ -305,9 +309,9 @@ json run_orbit(const Settings& s, const OrbitPath& path, const std::string& data
   }
   double med_o = median(t_ours), med_v = median(t_vp), med_r = median(ratios), med_rs = median(ratios_shade);
   std::printf("summary %s size=%d ert=%g minop=%s: median ours=%.2fms volpack=%.2fms (shade %.2fms) ratio=%.2f "
-              "(with shade %.2f); rmse@az=%g %.2f; axis mismatches %d/%d\n\n",
+              "(with shade %.2f); rmse@az=%g %.2f; axis mismatches %d/%d; image hash %016llx\n\n",
               dataset.c_str(), size, ert, minop_label, med_o, med_v, median(t_vp_shade), med_r, med_rs,
-              orbit[compare].azimuth, rmse, axis_mismatch, path.views);
+              orbit[compare].azimuth, rmse, axis_mismatch, path.views, static_cast<unsigned long long>(image_hash));
   return {{"dataset", dataset},
           {"size", size},
           {"views_in_orbit", path.views},
@@ -323,6 +327,11 @@ json run_orbit(const Settings& s, const OrbitPath& path, const std::string& data
           {"rmse_rgb8", rmse},
           {"rmse_azimuth", orbit[compare].azimuth},
           {"axis_mismatches", axis_mismatch},
+          {"ours_image_hash", [&] {  // the same images give the same hash: a change that must not move a pixel shows here
+             char h[17];
+             std::snprintf(h, sizeof h, "%016llx", static_cast<unsigned long long>(image_hash));
+             return std::string(h);
+           }()},
           {"views", per_view}};
 }
 
