@@ -3,10 +3,11 @@
 // Per slice, every voxel line is fetched once (class -> premultiplied,
 // corrected, shaded sample) into a dense scratch row laid out by the pixel it
 // feeds; a line serves two intermediate rows (as B of row v and as A of row
-// v+1), so fetching per line halves the table lookups of a per-row walk. Each
-// row then blends its two fetched lines over the union of their runs' pixel
-// spans, a block of pixels (16 floats) at a time, and composites with the
-// over operator; opaque pixels are jumped with the links and masked inside a
+// v+1), so fetching per line halves the table lookups of a per-row walk; the
+// fetch walks the runs with the open pixels' bits and skips what is hidden.
+// Each row then blends its two fetched lines on the open pixels they reach,
+// found 64 at a time from the bits, a block of pixels (16 floats) at a time,
+// and composites with the over operator; opaque pixels are masked inside a
 // block. Every pixel goes through the same vector expression whatever block,
 // span or window it falls in, so a rank's strip computes each pixel exactly as
 // the whole image does.
@@ -148,6 +149,20 @@ struct VoxelFetch<VoxelShaded, C> {
       const __m512 lit = _mm512_fmadd_ps(e, s0, _mm512_mul_ps(s1, a));
       _mm512_mask_storeu_ps(dst, __mmask16(first_lanes(C * std::min(n, V), 16)), _mm512_mask_blend_ps(alpha_lanes, lit, e));
     }
+#elif defined(__FMA__)
+    if constexpr (C == 2) {
+      // Grey in scalars: the lit lane of operator() as the machine computes it,
+      // fma(L, diffuse, specular * alpha), without its unused second lane.
+      for (; n > 0; --n, ++v, dst += 2) {
+        const float* e = table + size_t(v->cls) * 2;
+        const float* sh = shade + size_t(v->normal) * 2;
+        const float a = e[1];
+        dst[0] = std::fma(e[0], sh[0], sh[1] * a);
+        dst[1] = a;
+      }
+    } else {
+      for (; n > 0; --n, ++v, dst += C) store_sample<C>(dst, (*this)(*v));
+    }
 #else
     for (; n > 0; --n, ++v, dst += C) store_sample<C>(dst, (*this)(*v));
 #endif
@@ -157,7 +172,7 @@ struct VoxelFetch<VoxelShaded, C> {
 // How a sample joins its pixel: the over operator (composite) or a projection's merge (blend.h).
 enum class SampleOp { over, max, add };
 
-// A span [begin, end) of local pixels or scratch slots.
+// A span [begin, end) of scratch slots.
 struct Span {
   int begin, end;
 };
@@ -167,12 +182,15 @@ struct Span {
 // x = s - 1 with weight (1-fu) and pixel x + 1 with weight fu; so pixel x
 // reads slots x (left tap, i-1) and x + 1 (right tap, i). Slots outside
 // `written` are zero (a transparent voxel fetches as zero), and are zeroed
-// again when the line is dropped, so no row is ever cleared whole.
+// again when the line is dropped, so no row is ever cleared whole; `fetched`
+// has bit s set for each written slot, so a row finds the pixels a line
+// reaches a word (64 pixels) at a time.
 struct FetchedLine {
-  float* slots = nullptr;        // (width + 1 + block) * C floats
-  std::vector<Span> written;     // slot ranges holding fetched voxels (capacity: a line's runs)
-  std::vector<Span> pixels;      // local pixel spans the line's runs reach (sorted, disjoint)
-  int n_written = 0, n_pixels = 0;  // entries in use
+  float* slots = nullptr;           // (width + 1 + block) * C floats
+  uint64_t* fetched = nullptr;      // bit s: slot s written (the window's open words long)
+  std::vector<Span> written;        // slot ranges holding fetched voxels (capacity: a line's runs)
+  int n_written = 0;                // entries in use
+  int word_lo = INT_MAX, word_hi = -1;  // words of `fetched` that may be non-zero
 };
 
 // 64 bits of a row's bit array from bit p on (p >= 0; the array has a word past p's).
@@ -181,70 +199,91 @@ inline uint64_t bits_at(const uint64_t* w, int p) {
   return (w[i] >> s) | ((w[i + 1] << 1) << (63 - s));
 }
 
+// Records slots [a, b) (a < b, after every slot recorded before) as written.
+inline void mark_written(FetchedLine* out, int a, int b) {
+  if (out->n_written > 0 && out->written[out->n_written - 1].end == a) {
+    out->written[out->n_written - 1].end = b;
+  } else {
+    if (size_t(out->n_written) == out->written.size()) out->written.resize(2 * out->written.size() + 8);
+    out->written[out->n_written++] = {a, b};
+  }
+  const int wa = a >> 6, wb = (b - 1) >> 6;
+  const uint64_t first = ~uint64_t(0) << (a & 63), last = ~uint64_t(0) >> (63 - ((b - 1) & 63));
+  if (wa == wb) {
+    out->fetched[wa] |= first & last;
+  } else {
+    out->fetched[wa] |= first;
+    for (int w = wa + 1; w < wb; ++w) out->fetched[w] = ~uint64_t(0);
+    out->fetched[wb] |= last;
+  }
+  out->word_lo = std::min(out->word_lo, wa);
+  out->word_hi = wb;
+}
+
 // Fetches line (j, k) of `rle` into `out` (which is clear): the voxels that
-// feed open window pixels, and the pixel spans [b + io, e + io + reach) of
-// its runs. The line's consumers are the rows with open bits `o0` and `o1`
-// (the same row twice when there is one). Slot s feeds pixels s - 1 and s, so
-// it is needed when one of them is open in either row; the needed stretches
-// of each run are found 64 slots at a time from the bits. An opaque pixel may
-// read an unfetched (zero) slot, but its result is discarded. A run with no
-// needed slot has only opaque pixels in both rows: it adds no span either.
+// feed open window pixels. The line's consumers are the rows with open bits
+// `o0` and `o1` (the same row twice when there is one). Slot s feeds pixels
+// s - 1 and s, so it is needed when one of them is open in either row. The
+// walk follows the needed slots, 64 at a time from the bits, and the runs
+// together (as VolPack's opaque-pixel links skip the runs behind opaque
+// pixels): a run that ends before the next needed slot is passed over by its
+// end alone, so the voxels of hidden runs are never read. A needed stretch
+// runs on over hidden gaps of fewer than kBridge slots inside a run (their
+// voxels feed only opaque pixels, whose results are discarded, so fetching
+// them changes nothing and saves a stretch); an opaque pixel may likewise
+// read an unfetched (zero) slot.
+constexpr int kBridge = 4;
 template <class Voxel, int C>
-void fetch_line(const RleVolume<Voxel>& rle, int j, int k, const VoxelFetch<Voxel, C> fetch, int io, int reach,
-                int u_lo, int width, const uint64_t* o0, const uint64_t* o1, FetchedLine* out) {
+void fetch_line(const RleVolume<Voxel>& rle, int j, int k, const VoxelFetch<Voxel, C> fetch, int io, int u_lo,
+                int width, const uint64_t* o0, const uint64_t* o1, FetchedLine* out) {
   if (!rle.has_line(j, k)) return;
   const size_t li = rle.line_index(j, k);
   const Run* r = rle.runs.data() + rle.line_runs[li];
   const Run* const end = rle.runs.data() + rle.line_runs[li + 1];
+  if (r == end) return;
   const int slot_of_i = io - u_lo + 1;  // slot = i + slot_of_i
   // Needed slots p .. p+63: pixel s-1 or s open in either row.
   auto need_bits = [&](int p) {
     const uint64_t open = bits_at(o0, p) | bits_at(o1, p);  // pixels p .. p+63
     return open | (p > 0 ? bits_at(o0, p - 1) | bits_at(o1, p - 1) : open << 1);
   };
-  for (; r < end; ++r) {
-    const int i0 = std::max(r->begin, -slot_of_i), i1 = std::min(r->end, width + 1 - slot_of_i);
-    if (i0 >= i1) continue;
-    const int t1 = i1 + slot_of_i;  // slots [i0 + slot_of_i, t1), within [0, width]
-    const Voxel* const vx = rle.voxels.data() + r->data - r->begin - slot_of_i;  // voxel of slot t: vx[t]
-    const int fetched_before = out->n_written;
-    int t = i0 + slot_of_i;
-    while (t < t1) {
-      // The next needed slot...
-      uint64_t need = need_bits(t);
-      if (need == 0) {
-        t += 64;
+  // Slots [0, width] of the window; the line's voxels lie in [first begin, last end).
+  const int t_hi = std::min(end[-1].end + slot_of_i, width + 1);
+  int t = std::max(r->begin + slot_of_i, 0);
+  while (t < t_hi) {
+    // The run holding slot t or the first after it: hidden runs pass by their end.
+    while (r->end + slot_of_i <= t) ++r;  // the last run ends at or past t_hi
+    t = std::max(t, r->begin + slot_of_i);
+    if (t >= t_hi) break;
+    uint64_t here = need_bits(t);  // slots t .. t+63
+    if (!(here & 1)) {  // slot t is hidden: on to the next needed one
+      t += here ? __builtin_ctzll(here) : 64;
+      continue;
+    }
+    // The stretch ends at the run's end or at the first hidden gap of kBridge slots or more.
+    const int t1 = std::min(r->end + slot_of_i, width + 1);  // the run's last slot in the window, plus one
+    int stop = t;
+    while (true) {
+      const uint64_t gap = ~here;  // bit 0 clear
+      if (gap == 0) {              // needed to the word's end: on to the next word
+        stop += 64;
+        if (stop >= t1) break;
+        here = need_bits(stop);
         continue;
       }
-      const int z = __builtin_ctzll(need);
-      t += z;
-      if (t >= t1) break;
-      // ... and the first one after it that is not needed.
-      const uint64_t gap = ~(need >> z);  // bit 0 clear; ones past the window's end
-      int stop = t + (gap ? __builtin_ctzll(gap) : 64);
-      if (stop - t >= 64 - z) {  // the stretch reaches the window's end: scan on
-        while (stop < t1) {
-          const uint64_t g = ~need_bits(stop);
-          if (g) {
-            stop += __builtin_ctzll(g);
-            break;
-          }
-          stop += 64;
-        }
-      }
-      stop = std::min(stop, t1);
-      if (out->n_written > 0 && out->written[out->n_written - 1].end == t) {
-        out->written[out->n_written - 1].end = stop;
-      } else {
-        if (size_t(out->n_written) == out->written.size()) out->written.resize(2 * out->written.size() + 8);
-        out->written[out->n_written++] = {t, stop};
-      }
-      fetch.stretch(vx + t, out->slots + size_t(t) * C, stop - t);
-      t = stop;
+      stop += __builtin_ctzll(gap);  // the first hidden slot
+      if (stop >= t1) break;
+      here = need_bits(stop);
+      if ((here & ((uint64_t(1) << kBridge) - 1)) == 0) break;  // a long gap
+      stop += __builtin_ctzll(here);  // bridged to the next needed slot
+      if (stop >= t1) break;
+      here >>= __builtin_ctzll(here);
     }
-    if (out->n_written == fetched_before) continue;  // hidden behind opaque pixels
-    const int b = std::max(r->begin + io - u_lo, 0), e = std::min(r->end + io + reach - u_lo, width);
-    if (b < e) out->pixels[out->n_pixels++] = {b, e};
+    stop = std::min(stop, t1);
+    mark_written(out, t, stop);
+    const Voxel* const vx = rle.voxels.data() + r->data - r->begin - slot_of_i;  // voxel of slot t: vx[t]
+    fetch.stretch(vx + t, out->slots + size_t(t) * C, stop - t);
+    t = stop;
   }
 }
 
@@ -285,15 +324,21 @@ void clear_line(FetchedLine* line) {
   for (int n = 0; n < line->n_written; ++n) {
     const Span s = line->written[n];
     float* p = line->slots + size_t(s.begin) * C;
-    for (int f = (s.end - s.begin) * C; f > 0; f -= 16, p += 16) store_vec(p, v16f{});
+    // (A span is a slot or two as a rule: the first store before the loop, which
+    // GCC would otherwise turn into a call of memset.)
+    store_vec(p, v16f{});
+    for (int f = (s.end - s.begin) * C - 16; f > 0; f -= 16) store_vec(p += 16, v16f{});
   }
-  line->n_written = line->n_pixels = 0;
+  for (int w = line->word_lo; w <= line->word_hi; ++w) line->fetched[w] = 0;
+  line->n_written = 0;
+  line->word_lo = INT_MAX;
+  line->word_hi = -1;
 }
 
-// Blends and composites one block of pixels [x, x + P) of a row, of which the
-// first n are open pixels to composite. Sample (see slice_compositing.h):
+// Blends and composites one block of pixels [x, x + P) of a row, those with
+// their bit set in `lanes` (bit l: pixel x + l). Sample (see slice_compositing.h):
 //     S = fu*fv*A[i-1] + (1-fu)*fv*A[i] + fu*(1-fv)*B[i-1] + (1-fu)*(1-fv)*B[i],
-// and over, I <- I + (1 - I_alpha) S, on those n pixels only. Returns the
+// and over, I <- I + (1 - I_alpha) S, on those pixels only. Returns the
 // pixels (bit l: pixel x + l) whose alpha reached the threshold: now opaque.
 // The sum is evaluated as fma(w_br, B[i], fma(w_bl, B[i-1], fma(w_al, A[i-1],
 // w_ar * A[i]))) and over as fma(1 - I_alpha, S, I), on every target: the
@@ -327,13 +372,15 @@ struct BlockCompositor {
     }
   }
 
-  inline uint64_t operator()(float* px, const float* a, const float* b, int n) {
+  inline uint64_t operator()(float* px, const float* a, const float* b, unsigned lanes) {
     const __m256 wal = _mm256_set1_ps(w_al), war = _mm256_set1_ps(w_ar);
     const __m256 wbl = _mm256_set1_ps(w_bl), wbr = _mm256_set1_ps(w_br);
-    // Pixel of each float lane, per half; a lane is composited when its pixel < n.
-    const __m256i lane_px0 = C == 2 ? _mm256_setr_epi32(0, 0, 1, 1, 2, 2, 3, 3) : _mm256_setr_epi32(0, 0, 0, 0, 1, 1, 1, 1);
-    const __m256i lane_px1 = C == 2 ? _mm256_setr_epi32(4, 4, 5, 5, 6, 6, 7, 7) : _mm256_setr_epi32(2, 2, 2, 2, 3, 3, 3, 3);
-    const __m256i nn = _mm256_set1_epi32(n);
+    // The bit of `lanes` each float lane belongs to, per half; a lane is composited when it is set.
+    const __m256i lane_bit0 =
+        C == 2 ? _mm256_setr_epi32(1, 1, 2, 2, 4, 4, 8, 8) : _mm256_setr_epi32(1, 1, 1, 1, 2, 2, 2, 2);
+    const __m256i lane_bit1 =
+        C == 2 ? _mm256_setr_epi32(16, 16, 32, 32, 64, 64, 128, 128) : _mm256_setr_epi32(4, 4, 4, 4, 8, 8, 8, 8);
+    const __m256i ll = _mm256_set1_epi32(int(lanes));
     __m256 smp[2], res[2];
     for (int h = 0; h < 2; ++h) {
       const int o = 8 * h;
@@ -351,14 +398,14 @@ struct BlockCompositor {
       } else {
         blended = _mm256_add_ps(acc, s);  // I += S
       }
-      const __m256 in = _mm256_castsi256_ps(_mm256_cmpgt_epi32(nn, h == 0 ? lane_px0 : lane_px1));
+      const __m256i bit = h == 0 ? lane_bit0 : lane_bit1;
+      const __m256 in = _mm256_castsi256_ps(_mm256_cmpeq_epi32(_mm256_and_si256(ll, bit), bit));
       res[h] = _mm256_blendv_ps(acc, blended, in);
       _mm256_storeu_ps(px + o, res[h]);
       smp[h] = s;
     }
-    const unsigned in_bits = n >= P ? (1u << P) - 1 : (1u << n) - 1;
-    composited += unsigned(__builtin_popcount(alpha_bits<_CMP_GT_OQ>(smp[0], smp[1], _mm256_setzero_ps()) & in_bits));
-    return alpha_bits<_CMP_GE_OQ>(res[0], res[1], _mm256_set1_ps(ert)) & in_bits;
+    composited += unsigned(__builtin_popcount(alpha_bits<_CMP_GT_OQ>(smp[0], smp[1], _mm256_setzero_ps()) & lanes));
+    return alpha_bits<_CMP_GE_OQ>(res[0], res[1], _mm256_set1_ps(ert)) & lanes;
   }
 };
 #else
@@ -376,7 +423,7 @@ struct BlockCompositor {
     return n;
   }
 
-  inline uint64_t operator()(float* px, const float* a, const float* b, int n) {
+  inline uint64_t operator()(float* px, const float* a, const float* b, unsigned lanes) {
     const v16f al = load_vec<v16f>(a), ar = load_vec<v16f>(a + C);
     const v16f bl = load_vec<v16f>(b), br = load_vec<v16f>(b + C);
     const v16f sample = w_al * al + w_ar * ar + w_bl * bl + w_br * br;
@@ -385,63 +432,69 @@ struct BlockCompositor {
     if constexpr (Op == SampleOp::over) blended = acc + (1.0f - PB::splat_alpha(acc)) * sample;  // I += (1 - I_alpha) S
     else if constexpr (Op == SampleOp::max) blended = acc < sample ? sample : acc;               // I = max(I, S)
     else blended = acc + sample;                                                                  // I += S
-    const v16f result = (PB::pixel_of_lane() < n) ? blended : acc;
+    const v16i lane_bit = v16i{} + 1 << PB::pixel_of_lane();  // the bit of `lanes` of each float lane
+    const v16f result = ((v16i{} + int(lanes)) & lane_bit) != 0 ? blended : acc;
     store_vec(px, result);
-    const pi in = PB::iota() < n;
+    const pi in = (((pi{} + int(lanes)) >> PB::iota()) & 1) != 0;
     composited += in & (PB::alphas(sample) > 0.0f);
     return lane_bits(in & (PB::alphas(result) >= ert));
   }
 };
 #endif
 
-// Composites local pixels [x0, e) of a row from fetched lines A and B: each
-// stretch of open pixels, a block at a time. The pixels turning opaque are
-// gathered in registers (a word and the next) and cleared from the row's open
-// bits as the stretch moves on: no store-to-load chain from block to block.
+// Composites row v from its fetched lines A (line v-jo-1, used when fv > 0)
+// and B (line v-jo): the open pixels with a fetched tap, found a word (64
+// pixels) at a time. Pixel x reads slots x (weight fu) and x + 1 (1 - fu), so
+// it is reached when slot x + 1 was written, or slot x with fu > 0 (`reach`).
+// Those are the open pixels of the lines' runs' spans [b + io, e + io + reach)
+// (a run's open pixels have their taps fetched): the rest would composite a
+// zero sample. Each block of P pixels holding such a pixel is composited with
+// those pixels' lanes, and the pixels turning opaque leave the open bits.
 template <int C, SampleOp Op>
-void composite_span(float* row, uint64_t* open, int width, const float* a, const float* b, int x0, int e,
-                    BlockCompositor<C, Op>& blk_out, uint64_t* skipped) {
+void composite_row(float* row, uint64_t* open, int width, const FetchedLine* a, const FetchedLine& b, bool reach,
+                   BlockCompositor<C, Op>& blk_out, uint64_t* skipped) {
   constexpr int P = PixelBlock<C>::P;
+  constexpr uint64_t kBlock = (uint64_t(1) << P) - 1;
+  int lo = b.word_lo, hi = b.word_hi;
+  if (a) lo = std::min(lo, a->word_lo), hi = std::max(hi, a->word_hi);
+  if (lo > hi) return;
+  lo = std::max(lo - 1, 0);       // pixel 64 w - 1 reads slot 64 w
+  const int last = width >> 6;    // the word of pixel `width` (the sentinel: not a pixel)
+  hi = std::min(hi, last);
   BlockCompositor<C, Op> blk = blk_out;  // weights and counters in registers
-  int visited = 0;                   // open pixels composited
-  int x = x0;
-  while (true) {
-    x = next_set_bit(open, x);  // the sentinel at `width` is set
-    if (x >= e) break;
-    const int stretch_end = std::min(e, next_clear_bit(open, x));
-    visited += stretch_end - x;
-    int word = x >> 6;                    // opaque bits pending for open[word] and open[word + 1]
-    uint64_t lo = 0, hi = 0;
-    for (;; x += P) {
-      const int n = stretch_end - x;
-      uint64_t opaque;
+  const float* const sa = a ? a->slots : b.slots;  // A's taps (weight 0 when fv = 0: any line's slots)
+  uint64_t hidden = 0;                   // reached pixels already opaque
+  for (int w = lo; w <= hi; ++w) {
+    uint64_t here = b.fetched[w], next = b.fetched[w + 1];  // slots 64 w .. 64 w + 63, and the next word's
+    if (a) here |= a->fetched[w], next |= a->fetched[w + 1];
+    uint64_t reached = (here >> 1) | (next << 63);
+    if (reach) reached |= here;
+    if (w == last) reached &= (uint64_t(1) << (width & 63)) - 1;
+    const uint64_t o = open[w];
+    hidden += uint64_t(__builtin_popcountll(reached & ~o));
+    uint64_t todo = reached & o, opaque = 0;
+    while (todo) {
+      const int g = __builtin_ctzll(todo) / P * P;  // the block's first pixel in the word
+      const unsigned lanes = unsigned((todo >> g) & kBlock);
+      todo &= ~(kBlock << g);
+      const int x = 64 * w + g;
+      uint64_t turned;
       if (x + P <= width) {
-        opaque = blk(row + size_t(x) * C, a + size_t(x) * C, b + size_t(x) * C, n);
+        turned = blk(row + size_t(x) * C, sa + size_t(x) * C, b.slots + size_t(x) * C, lanes);
       } else {
         // The window's last pixels: the same block through a copy, so no load or
         // store leaves the row (the scratch slots are padded for the block).
         const int m = width - x;
         alignas(64) float px[16] = {};
         std::memcpy(px, row + size_t(x) * C, size_t(m) * C * sizeof(float));
-        opaque = blk(px, a + size_t(x) * C, b + size_t(x) * C, n);
+        turned = blk(px, sa + size_t(x) * C, b.slots + size_t(x) * C, lanes);
         std::memcpy(row + size_t(x) * C, px, size_t(m) * C * sizeof(float));
       }
-      if ((x >> 6) != word) {  // moved on by one word (P < 64)
-        open[word] &= ~lo;
-        lo = hi;
-        hi = 0;
-        ++word;
-      }
-      const int s = x & 63;
-      lo |= opaque << s;
-      hi |= (opaque >> 1) >> (63 - s);
-      if (n <= P) break;
+      opaque |= turned << g;
     }
-    open[word] &= ~lo;
-    open[word + 1] &= ~hi;
-    x = stretch_end;
+    open[w] = o & ~opaque;
   }
-  *skipped += (e - x0) - visited;
+  *skipped += hidden;
   blk_out = blk;
 }
 
@@ -460,19 +513,20 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
   if (width <= 0) return;
 
   // Scratch: three fetched lines (zero outside what they hold) and their
-  // span lists; sized per call, reused across calls (buffers only grow).
+  // written spans and bits; sized per call, reused across calls (buffers only grow).
   thread_local std::vector<float> slot_store;
+  thread_local std::vector<uint64_t> bit_store;
   thread_local FetchedLine lines[3];
   const size_t line_floats = (size_t(width) + 1 + P + 15) / 16 * 16 * C;  // multiple of 16 floats
   if (slot_store.size() < 3 * line_floats + 16) slot_store.resize(3 * line_floats + 16, 0.0f);
+  const size_t line_words = size_t(img.open_words());  // slots [0, width] and a word past them
+  if (bit_store.size() < 3 * line_words) bit_store.resize(3 * line_words, 0);
   float* base = slot_store.data();
   base += (16 - (reinterpret_cast<uintptr_t>(base) / sizeof(float)) % 16) % 16;  // 64-byte aligned
-  lines[0].slots = base;
-  lines[1].slots = base + line_floats;
-  lines[2].slots = base + 2 * line_floats;
-  for (FetchedLine& l : lines) {
-    if (l.written.size() < rle.max_line_runs) l.written.resize(rle.max_line_runs);
-    if (l.pixels.size() < rle.max_line_runs) l.pixels.resize(rle.max_line_runs);
+  for (int l = 0; l < 3; ++l) {
+    lines[l].slots = base + l * line_floats;
+    lines[l].fetched = bit_store.data() + l * line_words;
+    if (lines[l].written.size() < rle.max_line_runs) lines[l].written.resize(rle.max_line_runs);
   }
 
   BlockCompositor<C, Op> blk{};
@@ -485,7 +539,7 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
     const double ou = f.offset_u(k), ov = f.offset_v(k);
     const int io = static_cast<int>(std::floor(ou)), jo = static_cast<int>(std::floor(ov));
     const float fu = static_cast<float>(ou - io), fv = static_cast<float>(ov - jo);
-    const int reach = fu > 0 ? 1 : 0;
+    const bool reach = fu > 0;  // pixel x also reads slot x (left tap) with a non-zero weight
     // Rows this slice reaches: line j feeds v = j + jo (and j + jo + 1 when
     // fv > 0), for the lines [j0, j1) between the slice's first and last line
     // with a run (a slice of an opaque object has empty lines above and below it).
@@ -507,7 +561,7 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
       if (!as_b && !as_a) return;
       const uint64_t* o0 = img.open_row((as_b ? w : w + 1) - v_lo);
       const uint64_t* o1 = img.open_row((as_a ? w + 1 : w) - v_lo);
-      fetch_line(rle, w - jo, k, fetch, io, reach, u_lo, width, o0, o1, into);
+      fetch_line(rle, w - jo, k, fetch, io, u_lo, width, o0, o1, into);
     };
     // Three lines in flight: A and B of row v, and B of row v + 1, fetched
     // one row ahead so its stores have drained before the blend reads them.
@@ -519,30 +573,8 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
     for (int v = row_lo; v < row_hi; ++v) {
       prefetch_line(rle, v + kPrefetchRows - jo, k);
       if (v + 1 < row_hi) fetch_for(v + 1, c);
-      const int na = fv > 0 ? a->n_pixels : 0, nb = b->n_pixels;
-      if (na + nb > 0) {
-        if (!row_open(v)) {
-          skipped += width;  // the whole row is opaque already
-        } else {
-          float* row = img.row(v - v_lo);
-          uint64_t* open = img.open_row(v - v_lo);
-          // Union of the two sorted span lists, merged by begin and coalesced.
-          const Span* sa = a->pixels.data();
-          const Span* sb = b->pixels.data();
-          const Span* const ea = sa + na;
-          const Span* const eb = sb + nb;
-          while (sa < ea || sb < eb) {
-            const Span* take = (sb == eb || (sa < ea && sa->begin <= sb->begin)) ? sa++ : sb++;
-            int s0 = take->begin, s1 = take->end;
-            while (true) {  // absorb every span that starts inside [s0, s1)
-              if (sa < ea && sa->begin <= s1) s1 = std::max(s1, (sa++)->end);
-              else if (sb < eb && sb->begin <= s1) s1 = std::max(s1, (sb++)->end);
-              else break;
-            }
-            composite_span<C, Op>(row, open, width, a->slots, b->slots, s0, s1, blk, &skipped);
-          }
-        }
-      }
+      composite_row<C, Op>(img.row(v - v_lo), img.open_row(v - v_lo), width, fv > 0 ? a : nullptr, *b, reach, blk,
+                           &skipped);
       clear_line<C>(a);
       FetchedLine* done = a;
       a = b;
