@@ -423,8 +423,8 @@ def claims(res: Results, nets: list[model.Network], scale: float) -> tuple[str, 
 
 def time_model_fit(bench: dict) -> tuple[str, dict]:
     """Least-squares fit (relative error) of each module's CPU time on the time model's terms
-    (partition/time_cost.h: T = per_module + per_line L + per_run R + per_sample S), and the compiled constants'
-    own predictions (the bench's predicted_ms) against the measurement."""
+    (partition/time_cost.h: T = per_module + per_slice K + per_line L + per_run R + per_sample S), and the compiled
+    constants' own predictions (the bench's predicted_ms, per voxel record) against the measurement."""
     import numpy as np
     rows = []
     for s in bench["samples"]:
@@ -433,22 +433,22 @@ def time_model_fit(bench: dict) -> tuple[str, dict]:
                 for k in r["ranks"]:
                     if not k["empty"]:
                         m = k["model"]
-                        rows.append((s["name"], k["cpu_ms"] * 1e6, m["lines"], m["runs"], m["samples"],
-                                     m["predicted_ms"] * 1e6))
+                        rows.append((s["name"], k["cpu_ms"] * 1e6, m.get("slices", 0.0), m["lines"], m["runs"],
+                                     m["samples"], m["predicted_ms"] * 1e6))
     out, data = [], {}
     for label, sel in [("all samples", lambda r: True)] + [(x, (lambda x: lambda r: r[0] == x)(x)) for x in SAMPLES]:
         rs = [r for r in rows if sel(r)]
         y = np.array([r[1] for r in rs])
-        X = np.array([[1, r[2], r[3], r[4]] for r in rs])
+        X = np.array([[1, r[2], r[3], r[4], r[5]] for r in rs])
         c = np.linalg.lstsq(X / y[:, None], np.ones(len(y)), rcond=None)[0]
         rel = np.abs(X @ c - y) / y
-        comp = np.abs(np.array([r[5] for r in rs]) - y) / y
+        comp = np.abs(np.array([r[6] for r in rs]) - y) / y
         r2 = 1 - ((y - X @ c) ** 2).sum() / ((y - y.mean()) ** 2).sum()
         out.append([label, len(rs)] + [f"{x:.2f}" for x in c] + [f"{r2:.2f}", f"{100 * np.median(rel):.0f}%",
                     f"{100 * np.percentile(rel, 90):.0f}%", f"{100 * np.median(comp):.0f}%"])
         data[label] = {"coef_ns": list(c), "r2": r2, "median_rel_err": float(np.median(rel)),
                        "compiled_median_rel_err": float(np.median(comp)), "modules": len(rs)}
-    head = ["fit over", "modules", "per_module ns", "per_line ns", "per_run ns", "per_sample ns", "R^2",
+    head = ["fit over", "modules", "per_module ns", "per_slice ns", "per_line ns", "per_run ns", "per_sample ns", "R^2",
             "median abs error", "90th pct", "compiled constants: median abs error"]
     return md_table(head, out), data
 
@@ -644,11 +644,15 @@ def extension_section(balanced: dict, bres: Results) -> tuple[str, dict]:
     md = f"""## Extension: work-balanced cuts against the paper's 1D and 2D (measured)
 
 The balanced cuts minimize the slowest module's **predicted** time (partition/time_cost.h): per module
-T = per_module + per_line L + per_run R + per_sample S, with L its (slice, scanline) visits (cut u: every scanline of
-every slice it touches, whatever its width; cut v: its own lines plus a halo line each side), R the runs in its lines,
-S the samples composited after early ray termination, estimated per (slice, line) by a front-to-back pass over the
-classified volume that follows the renderer's alpha channel (partition/view_work.h; a slab behind another counts every
-non-transparent voxel: its rays start fresh), and the cut axis (u or v) whose cuts predict the faster slowest module.
+T = per_module + per_slice K + per_line L + per_run R + per_sample S, with K the slices it walks (those with a run
+among the scanlines it reads), L its (slice, scanline) visits between each slice's first and last scanline with a run
+(cut u: all of them, whatever the strip's width; cut v: those among its own lines plus a halo line each side), R the
+runs in its lines, S the samples composited after early ray termination, estimated per (slice, line) by a
+front-to-back pass over the classified volume that follows the renderer's alpha channel (partition/view_work.h; a slab
+behind another counts every non-transparent voxel: its rays start fresh), and the cut axis (u or v) whose cuts
+predict the faster slowest module. The constants are per voxel record (`calibrated_time_model(SampleKind)`): grey
+unshaded (the brains' mr-brain) and colour or shaded (ct-bone, engine), each fitted on the modules at or above their
+run's median time (the ones that decide the slowest), time_cost.cpp says on which run.
 Its own run: `bench_scaling {" ".join(a if a else '""' for a in BALANCED_ARGS)}`, the six runs' modules measured
 interleaved at each P (thread CPU time, median of {balanced["settings"]["repeats"]} rounds); the paper's 1D and 2D
 here come from that run, not the main one above. `2d-balanced` also chooses its grid: the Pv x Ph with the fastest
@@ -674,7 +678,7 @@ Noise: where the paper's default axis is v, `1d` and `1d@v` (`2d` and `2d@v`) ar
 this run; their slowest ranks differ by {100 * noise[len(noise) // 2]:.1f}% at the median, {100 * noise[int(0.9 * len(noise))]:.1f}%
 at the 90th percentile and {100 * noise[-1]:.1f}% at most ({len(noise)} pairs): a reduction measured once is that uncertain.
 
-The time model's fit on the same run (every non-empty module of the four methods; least squares on the relative
+The time model's fit on the same run (every non-empty module of the six methods; least squares on the relative
 error), and how far the compiled constants (`calibrated_time_model()`, fitted on earlier runs) predict it:
 
 {fit_md}

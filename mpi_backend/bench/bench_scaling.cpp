@@ -198,6 +198,11 @@ struct MethodRun {
   double partition_ms = 0;                     // make_partition's CPU time (the balanced cuts' cost)
 };
 
+// The voxel record the scene's renderer fetches (the time model's constants are per record).
+sw::SampleKind sample_kind(const sw::test::Scene& scene) {
+  return scene.table.grey && !scene.table.shaded ? sw::SampleKind::grey_unshaded : sw::SampleKind::colour_or_shaded;
+}
+
 MethodRun make_run(const Settings& set, const sw::test::Scene& scene, const ViewState& vs, const std::string& method,
                    int P, std::optional<sw::Grid> grid) {
   sw::PartitionOptions po;
@@ -205,6 +210,7 @@ MethodRun make_run(const Settings& set, const sw::test::Scene& scene, const View
   po.cost = &scene.cost;
   po.grid = grid;
   po.work = &vs.work;
+  po.samples = sample_kind(scene);
   MethodRun m;
   m.label = method;
   std::string name = method;
@@ -248,7 +254,7 @@ json run_json(const Settings& set, const sw::test::Scene& scene, const ViewState
   const std::vector<sw::ModuleRenderStats>& stats = run.stats;
   const sw::CutFrame cut_frame = sw::make_cut_frame(vs.f, part.cut_axis);
   const sw::ColumnCost nt = sw::column_cost_for(vs.f, part.cut_axis, &scene.cost);
-  const sw::StripTime model(cut_frame, nt, &vs.work, sw::calibrated_time_model());
+  const sw::StripTime model(cut_frame, nt, &vs.work, sw::calibrated_time_model(sample_kind(scene)));
 
   // Traffic: the P ranks on loopback threads, traced.
   const sw::CompositeStrategy strategy = sw::CompositeStrategy::create("automatic");
@@ -291,6 +297,7 @@ json run_json(const Settings& set, const sw::test::Scene& scene, const ViewState
                      {"region", {m.region_u.size(), m.region_v.size()}},
                      {"empty", m.empty},
                      {"model", {{"lines", terms.lines},
+                                {"slices", terms.slices},
                                 {"runs", terms.runs},
                                 {"samples", terms.samples},
                                 {"front", front},

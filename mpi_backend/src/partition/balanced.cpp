@@ -26,7 +26,7 @@ namespace sw {
 std::optional<StripTime> balanced_time(const ViewFactorization& f, const CutFrame& fr, const ColumnCost& cost,
                                        const PartitionOptions& o) {
   if (!o.time_model || !o.cost || o.cost->total == 0) return std::nullopt;
-  return StripTime(fr, cost, o.work && o.work->fits(f) ? o.work : nullptr, calibrated_time_model());
+  return StripTime(fr, cost, o.work && o.work->fits(f) ? o.work : nullptr, calibrated_time_model(o.samples));
 }
 
 std::vector<int> balanced_strip_cuts(const CutFrame& fr, const ColumnCost& cost, int parts,
@@ -52,7 +52,7 @@ std::vector<int> balanced_slab_cuts(const CutFrame& fr, const ColumnCost& cost, 
 double predicted_slowest_ns(const Partition& p, const ViewFactorization& f, const PartitionOptions& o) {
   const CutFrame fr = make_cut_frame(f, p.cut_axis);
   const ColumnCost cost = column_cost_for(f, p.cut_axis, o.cost);
-  const StripTime t(fr, cost, o.work && o.work->fits(f) ? o.work : nullptr, calibrated_time_model());
+  const StripTime t(fr, cost, o.work && o.work->fits(f) ? o.work : nullptr, calibrated_time_model(o.samples));
   double slowest = 0;
   for (const Module& m : p.modules)
     slowest = std::max(slowest, t.ns(m.strip, m.slices, p.compositing == Compositing::merge || m.front_to_back_order == 0));

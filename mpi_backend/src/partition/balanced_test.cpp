@@ -99,8 +99,19 @@ TEST(Balanced, TwoDChoosesItsGridWithNoMoreSlabsThanThePapers) {
           << "P " << P;
     }
     if (P == 13) {
+      // A prime P has two grids, the paper's 13 x 1 and 1 x 13: the choice is the faster predicted of the
+      // two on either axis (which one depends on the time model's constants).
       EXPECT_EQ(paper.grid.rows, 13);
-      EXPECT_EQ(b.grid.rows, 1) << "13 slabs of one strip lose early termination in 12 of them";
+      double fastest = 1e300;
+      for (CutAxis axis : {CutAxis::u, CutAxis::v})
+        for (Grid g : {Grid{13, 1}, Grid{1, 13}}) {
+          PartitionOptions fixed = o;
+          fixed.cut_axis = axis;
+          fixed.grid = g;
+          fastest = std::min(fastest, predicted_slowest_ns(make_partition("2d-balanced", f, fixed), f, o));
+        }
+      EXPECT_LE(predicted_slowest_ns(b, f, o), fastest * (1 + 1e-9));
+      EXPECT_TRUE(b.grid.rows == 1 || b.grid.rows == 13);
     }
     chose_other += b.grid.rows != paper.grid.rows;
     // Without the time model (the pool's frames) the grid stays the paper's.

@@ -123,6 +123,11 @@ struct Partition {
   int ranks() const { return static_cast<int>(modules.size()); }
 };
 
+// The voxel record a frame's renderer fetches per sample (render/slice_compositing.cpp): a grey unshaded one is
+// one table entry into 2-float pixels; colour or shading takes gathers, a lighting term and 4-float pixels. The
+// balanced methods' time model (time_cost.h) has its constants for each.
+enum class SampleKind { grey_unshaded, colour_or_shaded };
+
 // Inputs shared by every method.
 struct PartitionOptions {
   int ranks = 1;                           // P >= 1
@@ -135,6 +140,7 @@ struct PartitionOptions {
                                            // (view_work.h); null = every non-transparent voxel composited
   bool time_model = true;                  // balanced methods: cut on the predicted time (time_cost.h);
                                            // false = on the non-transparent count (with strip_shares)
+  SampleKind samples = SampleKind::colour_or_shaded;  // balanced methods' time model: the frame's voxel record
 };
 
 // The one signature every method implements (one per file).

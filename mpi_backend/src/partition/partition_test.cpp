@@ -194,7 +194,7 @@ void check_partition(const Partition& p, const ViewFactorization& f, const Colum
 // slab cuts do not optimize exactly: then only the strips are compared.
 void check_time_balance(const Partition& p, const ViewFactorization& f, const ColumnCost& cost, const ViewWork* work) {
   const CutFrame fr = make_cut_frame(f, p.cut_axis);
-  const StripTime t(fr, cost, work && work->fits(f) ? work : nullptr, calibrated_time_model());
+  const StripTime t(fr, cost, work && work->fits(f) ? work : nullptr, calibrated_time_model(PartitionOptions{}.samples));
   auto slowest = [&](const std::vector<int>& b, Range strip, bool slabs) {
     double worst = 0;
     for (size_t n = 0; n + 1 < b.size(); ++n)

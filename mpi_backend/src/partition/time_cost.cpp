@@ -7,26 +7,42 @@
 
 namespace sw {
 
-TimeModel calibrated_time_model() {
-  // Least-squares fit (relative error) of thread CPU time over 51192 module renders on this machine
-  // (scripts/scaling_report.py's balanced run, bench_scaling --work-only --methods
-  // 1d,2d,1d@v,2d@v,1d-balanced,2d-balanced, P = 8..64, the six paper samples, three views, distributed
-  // residency, ERT 0.95), refitted after 99a36bf (the compositing loop visits only the rows between a
-  // slice's first and last line with a run): per_line fell from 10.85 to 1.24 ns and the samples now
-  // weigh 9.0 ns each instead of 0.35 (the old constants balanced runs and scanlines, and left the strips
-  // whose rays composite many samples per run, the sheared parallelogram's edges, 1.3-2.5x their share).
-  // Median |error| 19%, R^2 see results/scaling/README.md; per-sample fits move per_sample 6-20 ns.
+TimeModel calibrated_time_model(SampleKind kind) {
+  // Least-squares fits (relative error) of thread CPU time on this machine, over the module renders at or above
+  // their run's median time (those decide the slowest rank) of three runs of bench_scaling --work-only --views
+  // 30:15,125:-20,60:40 (the six paper samples, P = 8..64 with 1d,2d,1d@v,2d@v,1d-balanced,2d-balanced, and twice
+  // P = 8..20 with 1d,2d,1d-balanced,2d-balanced; distributed residency, ERT 0.95; clean builds of 420d42e with
+  // these terms), one fit per voxel record:
+  //   grey unshaded: the two brains (mr-brain), 13152 modules, median |error| 10%;
+  //   colour or shaded: the three heads (ct-bone, shaded), the modules whose rays start at the front (15578,
+  //     median |error| 9%): a slab behind another counts every non-transparent voxel as a sample, but an opaque
+  //     slab ends its rays inside itself, so with those slabs per_sample fits 1.6 ns instead of 14 (and the
+  //     strips, cut on the front estimate, balance worse). The engine (shaded colour too) fits apart no better
+  //     (per_module 33 us, per_sample 9.4 ns, 11%); its cuts on these constants are measured against the
+  //     previous ones in results/scaling/brain_check.md.
+  // The constants before (one set: per_module 5450, per_line 1.24 on every scanline, per_run 105, per_sample 9.0,
+  // from a build slowed by uncommitted render work) predicted the brains' modules with a 136-174% median error;
+  // a brain's P x 1 grid (P = 17, 19) gave its end slabs, many thinly filled slices each, 1.5-1.9x the others' time.
   TimeModel m;
-  m.per_module = 5450;
-  m.per_line = 1.24;
-  m.per_run = 105;
-  m.per_sample = 9.0;
+  if (kind == SampleKind::grey_unshaded) {
+    m.per_module = 5530;
+    m.per_slice = 290;
+    m.per_line = 20.3;
+    m.per_run = 27.0;
+    m.per_sample = 1.37;
+  } else {
+    m.per_module = 919;
+    m.per_slice = 388;
+    m.per_line = 4.07;
+    m.per_run = 21.3;
+    m.per_sample = 14.3;
+  }
   return m;
 }
 
 double predicted_ns(const TimeModel& m, const TimeTerms& t) {
   if (t.empty) return 0;
-  return m.per_module + m.per_line * t.lines + m.per_run * t.runs + m.per_sample * t.samples;
+  return m.per_module + m.per_slice * t.slices + m.per_line * t.lines + m.per_run * t.runs + m.per_sample * t.samples;
 }
 
 std::vector<int> minimax_cuts(int n, const std::vector<double>& shares, const std::function<double(int, int)>& cost) {
@@ -75,6 +91,42 @@ StripTime::StripTime(const CutFrame& fr, const ColumnCost& nt, const ViewWork* w
   std::sort(io_sorted_.begin(), io_sorted_.end());
   const bool u = fr.axis == CutAxis::u;
   if (work && work->nk == fr.nk && (u ? work->ni : work->nj) == fr.n_cut && (u ? work->nj : work->ni) == fr.n_other) {
+    if (work->j_lo.size() == size_t(fr.nk) && work->j_hi.size() == size_t(fr.nk)) {
+      j_lo_ = work->j_lo;
+      j_hi_ = work->j_hi;
+      if (u) {
+        // Slices in increasing io (ties in k), the order io_sorted_ holds: their scanlines with runs, summed.
+        std::vector<int> order(fr.nk);
+        for (int k = 0; k < fr.nk; ++k) order[k] = k;
+        std::stable_sort(order.begin(), order.end(), [&](int a, int b) { return fr.io[a] < fr.io[b]; });
+        pre_rows_.assign(size_t(fr.nk) + 1, 0.0);
+        pre_walked_.assign(size_t(fr.nk) + 1, 0.0);
+        for (int n = 0; n < fr.nk; ++n) {
+          const int rows = std::max(0, j_hi_[order[n]] - j_lo_[order[n]]);
+          pre_rows_[n + 1] = pre_rows_[n] + rows;
+          pre_walked_[n + 1] = pre_walked_[n] + (rows > 0 ? 1 : 0);
+        }
+      } else {
+        // Slice k's lines with runs sit at columns [io + j_lo, io + j_hi): count them per column c, at c + 2.
+        std::vector<double> d(size_t(fr.extent) + 6, 0.0);
+        auto at = [&](int c) { return size_t(std::clamp(c + 2, 0, fr.extent + 5)); };
+        for (int k = 0; k < fr.nk; ++k)
+          if (j_hi_[k] > j_lo_[k]) {
+            d[at(fr.io[k] + j_lo_[k])] += 1;
+            d[at(fr.io[k] + j_hi_[k])] -= 1;
+            act_lo_.push_back(fr.io[k] + j_lo_[k]);
+            act_hi_.push_back(fr.io[k] + j_hi_[k]);
+          }
+        std::sort(act_lo_.begin(), act_lo_.end());
+        std::sort(act_hi_.begin(), act_hi_.end());
+        pre_active_.assign(d.size() + 1, 0.0);
+        double run = 0;
+        for (size_t c = 0; c < d.size(); ++c) {
+          run += d[c];
+          pre_active_[c + 1] = pre_active_[c] + run;
+        }
+      }
+    }
     runs_ = make_column_cost(fr.nk, fr.n_cut, u ? work->runs_i : work->runs_j);
     ert_ = make_column_cost(fr.nk, fr.n_cut, u ? work->composited_i : work->composited_j);
     has_runs_ = true;
@@ -114,7 +166,21 @@ TimeTerms StripTime::strip_terms(int u0, int u1, int rows) const {
   if (touched <= 0) return t;
   t.empty = false;
   const double cells = pre_cells_[u1] - pre_cells_[u0];
-  t.lines = fr_.axis == CutAxis::u ? touched * fr_.n_other : cells + 2 * touched;
+  if (!pre_rows_.empty()) {  // cut u: every scanline with runs of each touched slice
+    t.lines = pre_rows_[last - io_sorted_.begin()] - pre_rows_[first - io_sorted_.begin()];
+    t.slices = pre_walked_[last - io_sorted_.begin()] - pre_walked_[first - io_sorted_.begin()];
+  } else if (!pre_active_.empty()) {  // cut v: the lines with runs among [U0 - 1, U1 + 1) - io
+    auto at = [&](int c) { return pre_active_[size_t(std::clamp(c + 2, 0, int(pre_active_.size()) - 1))]; };
+    t.lines = at(u1 + 1) - at(u0 - 1);
+    // Slices whose lines with runs [io + j_lo, io + j_hi) meet [U0 - 1, U1 + 1): all but those ending before
+    // and those starting after.
+    const auto before = std::upper_bound(act_hi_.begin(), act_hi_.end(), u0 - 1) - act_hi_.begin();
+    const auto after = act_lo_.end() - std::lower_bound(act_lo_.begin(), act_lo_.end(), u1 + 1);
+    t.slices = double(act_lo_.size() - before - after);
+  } else {
+    t.lines = fr_.axis == CutAxis::u ? touched * fr_.n_other : cells + 2 * touched;
+    t.slices = touched;
+  }
   t.runs = pre_runs_[u1] - pre_runs_[u0] + (cross_col_.empty() ? 0.0 : cross_col_[u0]);
   const double ert = pre_ert_[u1] - pre_ert_[u0], nt = pre_nt_[u1] - pre_nt_[u0];
   t.samples = (ert + (rows - 1) * nt) / rows;
@@ -128,11 +194,20 @@ TimeTerms StripTime::terms(Range strip, Range slices, bool front) const {
     const Range need = fr_.needed_lines(k, strip), own = fr_.owned_lines(k, strip);
     if (need.empty()) continue;
     t.empty = false;
-    t.lines += fr_.axis == CutAxis::u ? fr_.n_other : own.size() + 2;  // owned plus a halo line per side
+    const int rows = rows_of(k, need, own);
+    t.lines += rows;
+    t.slices += rows > 0 ? 1 : 0;
     if (has_runs_) t.runs += double(runs_.sum(k, own)) + (own.empty() ? 0.0 : crossing_at(k, own.lo));
     t.samples += double(samples.sum(k, own));
   }
   return t;
+}
+
+int StripTime::rows_of(int k, Range need, Range own) const {
+  const bool u = fr_.axis == CutAxis::u;
+  if (j_lo_.empty()) return u ? fr_.n_other : own.size() + 2;  // runs not known: owned plus a halo line per side
+  const Range with_runs{j_lo_[k], std::max(j_lo_[k], j_hi_[k])};
+  return u ? with_runs.size() : intersect(need, with_runs).size();
 }
 
 double StripTime::crossing_at(int k, int first_line) const {

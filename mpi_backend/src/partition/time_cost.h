@@ -2,11 +2,17 @@
 //
 // What a module costs the renderer (render/slice_compositing.cpp), measured on
 // this machine (docs/scaling.md, "The time model"):
-//   T = per_module + per_line * L + per_run * R + per_sample * S
+//   T = per_module + per_slice * K + per_line * L + per_run * R + per_sample * S
+//   K  slices walked: touched, with runs among the scanlines it reads (a
+//      slice's set-up; the thinly filled slices at a volume's ends cost it
+//      with hardly any L, R or S);
 //   L  (slice, scanline) visits: every slice the module touches is walked
-//      scanline by scanline. Cut u (strips of columns): each touched slice
-//      visits all n_other scanlines, whatever the strip's width; cut v (strips
-//      of scanlines): the slice's owned lines plus one halo line per side;
+//      scanline by scanline, from its first to its last scanline with a run
+//      (ViewWork j_lo, j_hi). Cut u (strips of columns): each touched slice
+//      visits all those scanlines, whatever the strip's width; cut v (strips
+//      of scanlines): the lines it reads (owned plus a halo line per side)
+//      among them. Without a ViewWork: every scanline of a touched slice
+//      (cut u), the owned lines plus the halo (cut v);
 //   R  runs of non-transparent voxels its own encoding holds (ViewWork runs):
 //      cut v, the runs of its scanlines; cut u, the runs starting in its lines
 //      plus those crossing its first line from the left (ViewWork crossing_i:
@@ -33,16 +39,19 @@ namespace sw {
 struct TimeModel {
   double per_module = 0;  // a non-empty module's set-up
   double per_line = 0;    // per (slice, scanline) visit
+  double per_slice = 0;   // per slice walked (one with a scanline of runs among the lines it reads)
   double per_run = 0;     // per run
   double per_sample = 0;  // per sample composited
 };
 
-// The constants fitted on this machine (time_cost.cpp says by which command and how well).
-TimeModel calibrated_time_model();
+// The constants fitted on this machine for frames of that voxel record (time_cost.cpp says by which command
+// and how well).
+TimeModel calibrated_time_model(SampleKind kind);
 
 // TimeTerms Definition: a module's L, R, S (see above).
 struct TimeTerms {
   double lines = 0, runs = 0, samples = 0;
+  double slices = 0;  // slices walked: touched, with a scanline of runs among its lines (without a ViewWork: touched)
   bool empty = true;  // touches no slice
 };
 
@@ -86,7 +95,13 @@ class StripTime {
   std::vector<double> cross_col_;  // per column u: sum over slices of crossing at line u - io(k) (a strip from u)
   double crossing_at(int k, int first_line) const;  // crossing_ of slice k at a strip's first owned line
   bool has_runs_ = false;          // runs_ and ert_ built (else: no runs, samples = nt_)
+  std::vector<int> j_lo_, j_hi_;   // per slice: scanlines with a run (ViewWork j_lo, j_hi; empty: every scanline)
+  int rows_of(int k, Range need, Range own) const;  // scanlines slice k walks for a module reading `need`, owning `own`
   std::vector<int> io_sorted_;     // fr.io sorted: slices a strip touches by two binary searches
+  std::vector<double> pre_rows_;   // cut u with j_lo_: prefix over slices in io_sorted_ order of j_hi - j_lo
+  std::vector<double> pre_active_; // cut v with j_lo_: prefix over columns c + 2 of #{k : io + j_lo <= c < io + j_hi}
+  std::vector<double> pre_walked_; // cut u with j_lo_: prefix in io_sorted_ order of [j_lo < j_hi]
+  std::vector<int> act_lo_, act_hi_;  // cut v with j_lo_: io + j_lo and io + j_hi of the slices with runs, sorted
   std::vector<double> pre_cells_, pre_runs_, pre_ert_, pre_nt_;  // per column u, prefix sums over [0, u)
 };
 

@@ -101,6 +101,98 @@ TEST(TimeCost, TermsOfAStripCountScanlinesRunsAndSamples) {
   EXPECT_EQ(tv.terms(Range{1, 2}, Range{0, 5}, true).runs, 0) << "no ViewWork: runs unknown";
 }
 
+// A hand-made ViewWork for f: random runs and samples per line, and per slice the scanlines [j_lo, j_hi) with runs
+// (slice 1 has none).
+ViewWork random_work(const ViewFactorization& f, std::mt19937& rng) {
+  ViewWork w;
+  w.axis_k = f.axis_k;
+  w.ni = f.ni;
+  w.nj = f.nj;
+  w.nk = f.nk;
+  auto fill = [&](int n) {
+    std::vector<int64_t> v(size_t(f.nk) * n);
+    for (auto& x : v) x = rng() % 7;
+    return v;
+  };
+  w.runs_i = fill(f.ni);
+  w.runs_j = fill(f.nj);
+  w.composited_i = fill(f.ni);
+  w.composited_j = fill(f.nj);
+  for (int k = 0; k < f.nk; ++k) {
+    const int lo = int(rng() % f.nj), hi = k == 1 ? lo : lo + 1 + int(rng() % (f.nj - lo));
+    w.j_lo.push_back(lo);
+    w.j_hi.push_back(hi);
+  }
+  return w;
+}
+
+TEST(TimeCost, ScanlinesAndSlicesWalkedAreThoseWithRuns) {
+  // 6 x 5 x 4 volume, no shear; slice k's scanlines with runs are [k, k + 2) (slice 3: none).
+  ViewFactorization f = test::sheared_factorization(6, 5, 4, 0.0, 0.0);
+  ViewWork w;
+  w.axis_k = f.axis_k;
+  w.ni = 6;
+  w.nj = 5;
+  w.nk = 4;
+  w.runs_i.assign(size_t(4) * 6, 1);
+  w.composited_i.assign(size_t(4) * 6, 0);
+  w.runs_j.assign(size_t(4) * 5, 1);
+  w.composited_j.assign(size_t(4) * 5, 0);
+  w.j_lo = {0, 1, 2, 3};
+  w.j_hi = {2, 3, 4, 3};
+  TimeModel m;
+  m.per_slice = 100;
+  m.per_line = 1;
+  // Cut u: a strip walks every scanline with runs of each slice it touches, whatever its width.
+  const CutFrame fu = make_cut_frame(f, CutAxis::u);
+  const ColumnCost cu = uniform_column_cost(4, 6, 5);
+  const StripTime tu(fu, cu, &w, m);
+  const TimeTerms su = tu.terms(Range{2, 3}, Range{0, 4}, true);
+  EXPECT_EQ(su.lines, 2 + 2 + 2 + 0);
+  EXPECT_EQ(su.slices, 3) << "slice 3 has no run";
+  EXPECT_DOUBLE_EQ(tu.ns(Range{2, 3}, Range{0, 4}, true), 3 * 100 + 6);
+  // Cut v: the scanlines a strip reads (owned plus a halo line per side) that hold runs.
+  const CutFrame fv = make_cut_frame(f, CutAxis::v);
+  const ColumnCost cv = uniform_column_cost(4, 5, 6);
+  const StripTime tv(fv, cv, &w, m);
+  const TimeTerms sv = tv.terms(Range{3, 4}, Range{0, 4}, true);  // reads scanlines [2, 5)
+  EXPECT_EQ(sv.lines, 0 + 1 + 2 + 0);
+  EXPECT_EQ(sv.slices, 2);
+  EXPECT_EQ(tv.terms(Range{0, 1}, Range{3, 4}, true).slices, 0) << "slice 3 is walked by no strip";
+  EXPECT_FALSE(tv.terms(Range{0, 1}, Range{3, 4}, true).empty) << "it still holds a module";
+}
+
+TEST(TimeCost, FullDepthStripCutsAreOptimalOnTheTermsOfTheirStrips) {
+  // strip_cuts' fast full-depth terms (prefix sums over columns) must be terms() over all slices: then its two
+  // parts are the best single cut for the slowest predicted strip, found here by trying every cut with terms().
+  std::mt19937 rng(9);
+  TimeModel m;
+  m.per_module = 50;
+  m.per_slice = 40;
+  m.per_line = 3;
+  m.per_run = 5;
+  m.per_sample = 1;
+  for (int trial = 0; trial < 12; ++trial) {
+    const double su = trial % 3 == 0 ? 0.0 : 0.8 - 0.2 * (trial % 5), sv = trial % 2 ? 0.6 : -0.4;
+    ViewFactorization f = test::sheared_factorization(7 + trial % 4, 6 + trial % 3, 5 + trial % 4, su, sv);
+    const ViewWork w = random_work(f, rng);
+    for (CutAxis axis : {CutAxis::u, CutAxis::v}) {
+      const CutFrame fr = make_cut_frame(f, axis);
+      std::vector<int64_t> nt(size_t(fr.nk) * fr.n_cut);
+      for (auto& x : nt) x = rng() % 9;
+      const ColumnCost c = make_column_cost(fr.nk, fr.n_cut, nt);
+      const StripTime t(fr, c, &w, m);
+      auto slowest = [&](int cut) {
+        return std::max(t.ns(Range{0, cut}, Range{0, fr.nk}, true), t.ns(Range{cut, fr.extent}, Range{0, fr.nk}, true));
+      };
+      double best = 1e300;
+      for (int cut = 0; cut <= fr.extent; ++cut) best = std::min(best, slowest(cut));
+      const std::vector<int> b = t.strip_cuts(2, {});
+      EXPECT_NEAR(slowest(b[1]), best, 1e-6 * best) << "trial " << trial << " axis " << (axis == CutAxis::u ? "u" : "v");
+    }
+  }
+}
+
 TEST(TimeCost, FixedCostPerScanlineWidensTheStripsThatPayIt) {
   // A sheared volume cut along u: every touched slice costs all its scanlines, so the edge strips (which touch
   // few slices of the parallelogram) get more columns than with equal voxel counts, and the slowest is faster.

@@ -1,6 +1,7 @@
 // view_work.cpp: the front-to-back opacity pass behind the time-balanced cuts' estimate of composited work.
 #include "partition/view_work.h"
 
+#include <algorithm>
 #include <cmath>
 #include <stdexcept>
 
@@ -25,6 +26,8 @@ ViewWork estimate_view_work(const uint16_t* classes, std::array<int, 3> dims, co
   w.runs_i.assign(size_t(f.nk) * f.ni, 0);
   w.runs_j.assign(size_t(f.nk) * f.nj, 0);
   w.crossing_i.assign(size_t(f.nk) * f.ni, 0);
+  w.j_lo.assign(size_t(f.nk), 0);
+  w.j_hi.assign(size_t(f.nk), 0);
   // Per class: the opacity a voxel adds, 0 for a transparent class (render/classification.h).
   std::vector<float> a_d(alpha.size());
   for (size_t c = 0; c < alpha.size(); ++c)
@@ -44,6 +47,7 @@ ViewWork estimate_view_work(const uint16_t* classes, std::array<int, 3> dims, co
     int64_t* rj = &w.runs_j[size_t(k) * nj];
     int64_t* xi = &w.crossing_i[size_t(k) * ni];
     bool any = false;
+    int j_first = nj, j_last = -1;  // scanlines of slice k with a run
     for (int j = 0; j < nj; ++j) {
       const uint16_t* line = classes + size_t(k) * sk + size_t(j) * sj;
       float* row = &a[size_t(j + 1) * pitch + 1];
@@ -55,6 +59,8 @@ ViewWork estimate_view_work(const uint16_t* classes, std::array<int, 3> dims, co
           continue;
         }
         any = true;
+        j_first = std::min(j_first, j);
+        j_last = j;
         if (!in_run) {
           ++ri[i];
           ++rj[j];
@@ -65,6 +71,8 @@ ViewWork estimate_view_work(const uint16_t* classes, std::array<int, 3> dims, co
       }
     }
     if (!any) continue;
+    w.j_lo[k] = j_first;
+    w.j_hi[k] = j_last + 1;
     // The renderer's sample (render/slice_compositing.h): pixel (u, v) blends voxels u-io-1, u-io (weights
     // fu, 1-fu) of lines v-jo-1, v-jo (fv, 1-fv); it counts when its opacity is > 0 and the pixel is open.
     const double ou = f.offset_u(k), ov = f.offset_v(k);

@@ -11,7 +11,10 @@
 //               along i): starting on line i (cut u), or on scanline j (cut v);
 //   crossing    (cut u) runs that cover line i and began before it: a strip of
 //               columns from line i holds them too, cut at its edge (its own
-//               encoding stores every run that meets its lines).
+//               encoding stores every run that meets its lines);
+// and per slice k the scanlines [j_lo, j_hi) from its first to past its last
+// scanline with a non-transparent voxel: the renderer walks a slice's rows only
+// there (render/slice_compositing.cpp, nonempty_lines), each row at a cost.
 #pragma once
 
 #include <array>
@@ -30,6 +33,7 @@ struct ViewWork {
   std::vector<int64_t> runs_i;              // [k * ni + i]: runs starting at i in slice k (over every scanline j)
   std::vector<int64_t> runs_j;              // [k * nj + j]: runs of scanline j of slice k
   std::vector<int64_t> crossing_i;          // [k * ni + i]: runs of slice k covering i that began before i (empty: not made)
+  std::vector<int> j_lo, j_hi;              // [k]: slice k's scanlines with a run lie in [j_lo, j_hi) (equal: none; empty: not made)
 
   // Made for this factorization's principal axis and size (offsets may differ: a close view's tables serve).
   bool fits(const ViewFactorization& f) const {

@@ -3,6 +3,7 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <random>
 
 #include "partition/column_cost.h"
@@ -59,6 +60,47 @@ TEST(ViewWork, RunsAreTheLinesRunsAndSamplesCoverTheFootprint) {
         }
       }
     }
+}
+
+TEST(ViewWork, ScanlineBoundsAreEachSlicesFirstAndPastItsLastScanlineWithARun) {
+  // A sparse volume (about 1 voxel in 25 non-transparent) with one slice left empty along each axis.
+  const std::array<int, 3> d{10, 9, 8};
+  std::mt19937 rng(3);
+  std::vector<uint16_t> cls(size_t(d[0]) * d[1] * d[2]);
+  for (auto& c : cls) c = rng() % 25 == 0 ? 1 : 0;
+  for (int y = 0; y < d[1]; ++y)
+    for (int x = 0; x < d[0]; ++x) cls[(size_t(4) * d[1] + y) * d[0] + x] = 0;  // z = 4 empty
+  for (double az : {15.0, 100.0}) {
+    for (double el : {5.0, 80.0}) {
+      View v;
+      v.azimuth = az;
+      v.elevation = el;
+      const ViewFactorization f = test::view_factorization(v, d, Vec3{1, 1, 1});
+      const ViewWork w = estimate_view_work(cls.data(), d, {0.0f, 0.4f}, f, 0.95f, 0.0f);
+      ASSERT_EQ(w.j_lo.size(), size_t(f.nk));
+      ASSERT_EQ(w.j_hi.size(), size_t(f.nk));
+      int empty = 0;
+      for (int k = 0; k < f.nk; ++k) {
+        int lo = f.nj, hi = 0;  // brute force: scanlines j of slice k holding a non-transparent voxel
+        for (int j = 0; j < f.nj; ++j)
+          for (int i = 0; i < f.ni; ++i) {
+            int q[3];
+            q[f.axis_i] = i;
+            q[f.axis_j] = j;
+            q[f.axis_k] = k;
+            if (cls[(size_t(q[2]) * d[1] + q[1]) * d[0] + q[0]]) lo = std::min(lo, j), hi = std::max(hi, j + 1);
+          }
+        if (hi == 0) {
+          ++empty;
+          EXPECT_EQ(w.j_lo[k], w.j_hi[k]) << "an empty slice walks no scanline";
+        } else {
+          EXPECT_EQ(w.j_lo[k], lo) << "az " << az << " el " << el << " k " << k;
+          EXPECT_EQ(w.j_hi[k], hi) << "az " << az << " el " << el << " k " << k;
+        }
+      }
+      if (f.axis_k == 2) EXPECT_GE(empty, 1) << "slice z = 4 is empty";
+    }
+  }
 }
 
 TEST(ViewWork, WithoutShearSamplesAreTheNonTransparentVoxelsOfEachLine) {
