@@ -37,9 +37,14 @@ class BodyLimitMiddleware:
         upload = scope["method"] == "POST" and scope["path"].rstrip("/") == UPLOAD_PATH
         limit = settings.max_upload_bytes if upload else settings.max_body_bytes
         setting = "max_upload_bytes" if upload else "max_body_bytes"
-        headers = {k.decode("latin-1").lower(): v.decode("latin-1") for k, v in scope.get("headers", [])}
+        content_length = progress_id = None  # the two headers read here (ASGI names them in lower case)
+        for key, value in scope.get("headers", ()):
+            if key == b"content-length":
+                content_length = value
+            elif key == b"x-progress-id":
+                progress_id = value
         try:
-            length = int(headers["content-length"]) if "content-length" in headers else None
+            length = int(content_length) if content_length is not None else None
         except ValueError:
             length = None
         if length is not None and length > limit:
@@ -50,7 +55,7 @@ class BodyLimitMiddleware:
             return
         task = None
         if upload:
-            wanted = headers.get("x-progress-id")
+            wanted = progress_id.decode("latin-1") if progress_id is not None else None
             task = self.services.progress.start(
                 "upload", "receiving an upload", "receiving", 0.0,
                 task_id=wanted if wanted and PROGRESS_ID_RE.match(wanted) else None)
