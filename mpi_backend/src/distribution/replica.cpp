@@ -226,6 +226,11 @@ const AnyRle& VolumeReplica::encode_together(Communicator& comm, int k, const En
   return slots_[k].rle;
 }
 
+int VolumeReplica::encoded_slices(int k, uint64_t version) const {
+  const Slot& s = slots_[k];
+  return s.ready == version ? dims_[k] : s.partial == version ? s.next_k : 0;
+}
+
 bool VolumeReplica::encode_some_together(Communicator& comm, int k, const EncodingKey& key, int slices) {
   Slot& s = slots_[k];
   if (s.ready == key.version) return true;

@@ -79,6 +79,8 @@ class VolumeReplica {
   // already); true when the axis is ready. A frame's share of an axis it does not use,
   // so that a new classification's frame pays for its own axis only.
   bool encode_some_together(Communicator& comm, int axis_k, const EncodingKey& key, int slices);
+  // Slices [0, n) of axis k encoded for classification `version` so far (dims()[k] when ready).
+  int encoded_slices(int axis_k, uint64_t version) const;
 
  private:
   struct Slot {

@@ -111,6 +111,8 @@ struct Engine::Dataset {
   ClassificationTable table;              // classes -> opacity, colour
   EncodingKey encoding_key;               // the same, as the replica's encodings are keyed
   BlendMode blend = BlendMode::composite; // the blend mode the encodings keep voxels for (render/blend.h)
+  std::array<std::vector<double>, 3> part_work;  // replicated: per slice of each axis, its encoding's work
+  uint64_t part_work_version = 0;         //   estimate (render_module()'s parts), for this classification
   CostProjections cost;                   // non-transparent projections (for balanced cuts)
   bool cost_valid = false;                // cost matches classification_key
   int cost_axis = -1;                     // the principal axis whose two projections `cost` holds
@@ -153,6 +155,30 @@ struct Engine::Frame {
 };
 
 namespace {
+
+// The work of encoding each slice of the other two axes, estimated from an encoding of one axis:
+// the slice's non-transparent voxels (each stored, with its normal) plus a sixteenth of
+// its voxels (the transparent ones are skipped a segment at a time, or read and dropped).
+std::array<std::vector<double>, 3> slice_work(const AnyRle& whole, std::array<int, 3> dims, uint16_t transparent_cls) {
+  const CostProjections c = cost_projections_from_encoding(whole, dims, transparent_cls);
+  std::array<std::vector<double>, 3> w;
+  for (int a = 0; a < 3; ++a) w[a].assign(dims[a], double(dims[(a + 1) % 3]) * dims[(a + 2) % 3] / 16);
+  // along[b] is indexed by the other two axes, the lower fastest: add it up onto each of them.
+  for (int b = 0; b < 3; ++b) {
+    if (c.along[b].empty()) continue;
+    const int fast = b == 0 ? 1 : 0, slow = b == 2 ? 1 : 2;
+    for (int s = 0; s < dims[slow]; ++s)
+      for (int q = 0; q < dims[fast]; ++q) {
+        const double n = double(c.along[b][size_t(s) * dims[fast] + q]);
+        // A voxel counted in along[b] lies in slice q of axis `fast` and slice s of axis `slow`.
+        // Each of the two projections holds every voxel once, so the axis encoded counts twice
+        // (it is not asked for: it is encoded already) and each other axis once.
+        w[fast][q] += n;
+        w[slow][s] += n;
+      }
+  }
+  return w;
+}
 
 // Decides where the data set's voxels live and builds the replica when it is
 // replicated. The decision depends only on the dims and the settings, so every
@@ -598,8 +624,20 @@ void Engine::render_module(Dataset& d, const Request& r, const Partition& part, 
       if (fr.new_classification || comm_.is_alone()) break;
       if (d.replica->encoding(axis, d.table_version)) continue;
       auto te = Clock::now();
-      const int slices = (d.header.dims[axis] + kAxisParts - 1) / kAxisParts;
-      d.replica->encode_some_together(comm_, axis, d.encoding_key, slices);
+      // Parts of equal estimated work, not of equal slice counts: CThead's middle x slices
+      // took 5 ms of a 32-slice part at P = 1, its outer ones 0.1 ms.
+      if (d.part_work_version != d.table_version) {
+        d.part_work = slice_work(*d.replica->encoding(f.axis_k, d.table_version), d.header.dims,
+                                 static_cast<uint16_t>(d.encoding_key.alpha.size()));
+        d.part_work_version = d.table_version;
+      }
+      const std::vector<double>& w = d.part_work[axis];
+      double total = 0;
+      for (double x : w) total += x;
+      const int from = d.replica->encoded_slices(axis, d.table_version);
+      int to = from;
+      for (double part = 0; to < int(w.size()) && (to == from || part + w[to] <= total / kAxisParts); ++to) part += w[to];
+      d.replica->encode_some_together(comm_, axis, d.encoding_key, to - from);
       fr.stats.encode_rle_ms += ms_since(te);  // not `reencoded`: the frame's own axis was ready, and
       break;                                   // the 1d-balanced speeds (render less this) stay measured
     }
