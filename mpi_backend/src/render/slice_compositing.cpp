@@ -242,10 +242,14 @@ void fetch_line(const RleVolume<Voxel>& rle, int j, int k, const VoxelFetch<Voxe
   const Run* const end = rle.runs.data() + rle.line_runs[li + 1];
   if (r == end) return;
   const int slot_of_i = io - u_lo + 1;  // slot = i + slot_of_i
-  // Needed slots p .. p+63: pixel s-1 or s open in either row.
+  // Needed slots p .. p+63: pixel s-1 or s open in either row, i.e. the open
+  // pixels p .. p+63, those shifted by one, and pixel p-1.
   auto need_bits = [&](int p) {
-    const uint64_t open = bits_at(o0, p) | bits_at(o1, p);  // pixels p .. p+63
-    return open | (p > 0 ? bits_at(o0, p - 1) | bits_at(o1, p - 1) : open << 1);
+    const int i = p >> 6, s = p & 63;
+    const uint64_t w0 = o0[i] | o1[i], w1 = o0[i + 1] | o1[i + 1];  // the rows' open words, merged
+    const uint64_t open = (w0 >> s) | ((w1 << 1) << (63 - s));      // pixels p .. p+63
+    const uint64_t before = s > 0 ? (w0 >> (s - 1)) & 1 : i > 0 ? (o0[i - 1] | o1[i - 1]) >> 63 : 0;
+    return open | (open << 1) | before;
   };
   // Slots [0, width] of the window; the line's voxels lie in [first begin, last end).
   const int t_hi = std::min(end[-1].end + slot_of_i, width + 1);
@@ -459,8 +463,7 @@ void composite_row(float* row, uint64_t* open, int width, const FetchedLine* a, 
   if (a) lo = std::min(lo, a->word_lo), hi = std::max(hi, a->word_hi);
   if (lo > hi) return;
   lo = std::max(lo - 1, 0);       // pixel 64 w - 1 reads slot 64 w
-  const int last = width >> 6;    // the word of pixel `width` (the sentinel: not a pixel)
-  hi = std::min(hi, last);
+  hi = std::min(hi, width >> 6);  // the word of pixel `width` (the sentinel: not a pixel)
   BlockCompositor<C, Op> blk = blk_out;  // weights and counters in registers
   const float* const sa = a ? a->slots : b.slots;  // A's taps (weight 0 when fv = 0: any line's slots)
   uint64_t hidden = 0;                   // reached pixels already opaque
@@ -469,13 +472,12 @@ void composite_row(float* row, uint64_t* open, int width, const FetchedLine* a, 
     if (a) here |= a->fetched[w], next |= a->fetched[w + 1];
     uint64_t reached = (here >> 1) | (next << 63);
     if (reach) reached |= here;
-    if (w == last) reached &= (uint64_t(1) << (width & 63)) - 1;
-    const uint64_t o = open[w];
+    const uint64_t o = open[w];  // with the sentinel at `width`, which the last block leaves out
     hidden += uint64_t(__builtin_popcountll(reached & ~o));
     uint64_t todo = reached & o, opaque = 0;
     while (todo) {
       const int g = __builtin_ctzll(todo) / P * P;  // the block's first pixel in the word
-      const unsigned lanes = unsigned((todo >> g) & kBlock);
+      unsigned lanes = unsigned((todo >> g) & kBlock);
       todo &= ~(kBlock << g);
       const int x = 64 * w + g;
       uint64_t turned;
@@ -485,6 +487,8 @@ void composite_row(float* row, uint64_t* open, int width, const FetchedLine* a, 
         // The window's last pixels: the same block through a copy, so no load or
         // store leaves the row (the scratch slots are padded for the block).
         const int m = width - x;
+        lanes &= (1u << m) - 1;  // not the sentinel
+        if (lanes == 0) continue;
         alignas(64) float px[16] = {};
         std::memcpy(px, row + size_t(x) * C, size_t(m) * C * sizeof(float));
         turned = blk(px, sa + size_t(x) * C, b.slots + size_t(x) * C, lanes);
@@ -529,6 +533,9 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
     if (lines[l].written.size() < rle.max_line_runs) lines[l].written.resize(rle.max_line_runs);
   }
 
+  const size_t row_words = size_t(img.open_words());
+  auto open_row = [&](int v) { return img.open_bits.data() + size_t(v - v_lo) * row_words; };  // row v's open bits
+
   BlockCompositor<C, Op> blk{};
   blk.ert = ert;
   k_begin = std::max(k_begin, rle.k_begin);
@@ -554,13 +561,13 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
     blk.w_bl = (1 - fv) * fu;
     blk.w_br = (1 - fv) * (1 - fu);
     // Row w is composited by this slice and still has an open pixel.
-    auto row_open = [&](int w) { return w >= row_lo && w < row_hi && first_open(img, w - v_lo, 0) < width; };
+    auto row_open = [&](int w) { return w >= row_lo && w < row_hi && next_set_bit(open_row(w), 0) < width; };
     // Fetches line w - jo (B of row w, A of row w + 1) where those rows need it.
     auto fetch_for = [&](int w, FetchedLine* into) {
       const bool as_b = row_open(w), as_a = fv > 0 && row_open(w + 1);
       if (!as_b && !as_a) return;
-      const uint64_t* o0 = img.open_row((as_b ? w : w + 1) - v_lo);
-      const uint64_t* o1 = img.open_row((as_a ? w + 1 : w) - v_lo);
+      const uint64_t* o0 = open_row(as_b ? w : w + 1);
+      const uint64_t* o1 = open_row(as_a ? w + 1 : w);
       fetch_line(rle, w - jo, k, fetch, io, u_lo, width, o0, o1, into);
     };
     // Three lines in flight: A and B of row v, and B of row v + 1, fetched
@@ -573,8 +580,7 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
     for (int v = row_lo; v < row_hi; ++v) {
       prefetch_line(rle, v + kPrefetchRows - jo, k);
       if (v + 1 < row_hi) fetch_for(v + 1, c);
-      composite_row<C, Op>(img.row(v - v_lo), img.open_row(v - v_lo), width, fv > 0 ? a : nullptr, *b, reach, blk,
-                           &skipped);
+      composite_row<C, Op>(img.row(v - v_lo), open_row(v), width, fv > 0 ? a : nullptr, *b, reach, blk, &skipped);
       clear_line<C>(a);
       FetchedLine* done = a;
       a = b;
