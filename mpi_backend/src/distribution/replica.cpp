@@ -191,7 +191,8 @@ RleSlices<Voxel> received_slices(const std::vector<uint8_t>& in) {
 
 }  // namespace
 
-void VolumeReplica::append_together(Communicator& comm, int k, const EncodingKey& key, int k_end) {
+void VolumeReplica::append_together(Communicator& comm, int k, const EncodingKey& key, int k_end,
+                                    const std::vector<double>* work) {
   Slot& s = slots_[k];
   if (s.partial != key.version) {  // a new encoding: nothing of the old one is kept
     s.rle = AnyRle{};
@@ -200,7 +201,22 @@ void VolumeReplica::append_together(Communicator& comm, int k, const EncodingKey
     s.next_k = 0;
   }
   const int P = comm.size(), me = comm.rank(), a = s.next_k, n = k_end - a;
-  AnyRle mine = encode_slices(k, key, a + int(int64_t(n) * me / P), a + int(int64_t(n) * (me + 1) / P));
+  int lo = a + int(int64_t(n) * me / P), hi = a + int(int64_t(n) * (me + 1) / P);
+  if (work && work->size() == size_t(dims_[k]) && P > 1) {  // rank q: from q/P of the work to (q+1)/P
+    double total = 0;
+    for (int x = a; x < k_end; ++x) total += (*work)[x];
+    auto start = [&](int q) {
+      if (q == 0) return a;
+      if (q == P) return k_end;
+      double sum = 0;
+      int x = a;
+      while (x < k_end && sum + (*work)[x] / 2 < total * q / P) sum += (*work)[x++];
+      return x;
+    };
+    lo = start(me);
+    hi = std::max(lo, start(me + 1));
+  }
+  AnyRle mine = encode_slices(k, key, lo, hi);
   std::vector<uint8_t> bytes;
   std::visit([&](auto& own) {
     using R = std::decay_t<decltype(own)>;
@@ -220,9 +236,10 @@ void VolumeReplica::append_together(Communicator& comm, int k, const EncodingKey
   if (k_end == dims_[k]) s.ready = key.version;
 }
 
-const AnyRle& VolumeReplica::encode_together(Communicator& comm, int k, const EncodingKey& key) {
+const AnyRle& VolumeReplica::encode_together(Communicator& comm, int k, const EncodingKey& key,
+                                             const std::vector<double>* work) {
   // Every rank holds the same encodings, so all take this branch or none.
-  if (slots_[k].ready != key.version) append_together(comm, k, key, dims_[k]);
+  if (slots_[k].ready != key.version) append_together(comm, k, key, dims_[k], work);
   return slots_[k].rle;
 }
 

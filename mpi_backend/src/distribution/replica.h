@@ -74,7 +74,10 @@ class VolumeReplica {
   // slices and the ranks exchange their run-length encoded slabs (far fewer bytes
   // than the voxels they describe), then append them in slice order. Slices an
   // earlier encode_some_together() encoded for this classification are kept.
-  const AnyRle& encode_together(Communicator& comm, int axis_k, const EncodingKey& key);
+  // `work`: an estimate per slice of axis k (dims()[k] values, the same on every rank): the
+  // ranks' shares are of equal work instead of equal slice counts.
+  const AnyRle& encode_together(Communicator& comm, int axis_k, const EncodingKey& key,
+                                const std::vector<double>* work = nullptr);
   // Collective: the next `slices` slices of axis k together (appended to those done
   // already); true when the axis is ready. A frame's share of an axis it does not use,
   // so that a new classification's frame pays for its own axis only.
@@ -92,7 +95,8 @@ class VolumeReplica {
   // The encoding of slices [k_begin, k_end) of axis k.
   AnyRle encode_slices(int axis_k, const EncodingKey& key, int k_begin, int k_end) const;
   // Collective: slices [next_k, k_end) of axis k, each rank its share, appended to the slot.
-  void append_together(Communicator& comm, int axis_k, const EncodingKey& key, int k_end);
+  void append_together(Communicator& comm, int axis_k, const EncodingKey& key, int k_end,
+                       const std::vector<double>* work = nullptr);
 
   std::array<int, 3> dims_{0, 0, 0};           // volume size x, y, z
   std::array<std::vector<uint32_t>, 3> order_; // per principal axis: records in (k, j, i) order

@@ -47,7 +47,7 @@ TEST(VolumeReplica, AnAxisEncodedInPartsOnSeveralRanksIsTheWholeEncoding) {
       const size_t plane = size_t(v.dims[0]) * v.dims[1];
       slab.data.assign(v.data.begin() + plane * za, v.data.begin() + plane * zb);
       const HomeSlab home = classify_slab(slab, za, v.dims, range, q);
-      VolumeReplica parts(comm, home), whole(comm, home);
+      VolumeReplica parts(comm, home), whole(comm, home), weighted(comm, home);
       EncodingKey key{1, table.alpha, 0.02f, true, VoxelRegion{}};
       for (int k = 0; k < 3; ++k) {
         const std::string what = "P=" + std::to_string(P) + " axis " + std::to_string(k);
@@ -56,7 +56,17 @@ TEST(VolumeReplica, AnAxisEncodedInPartsOnSeveralRanksIsTheWholeEncoding) {
         EXPECT_EQ(parts.encoding(k, 1), nullptr) << what << ": a part is not an encoding";
         parts.encode_together(comm, k, key);
         const AnyRle& want = whole.encode_now(k, key);
+        // Shares by work (skewed to the far slices, one slice with all of it) instead of by count.
+        std::vector<double> work(v.dims[k]);
+        for (int x = 0; x < v.dims[k]; ++x) work[x] = double(x) * x;
+        const AnyRle& by_work = weighted.encode_together(comm, k, key, &work);
+        std::vector<double> spike(v.dims[k], 0.0);
+        spike[v.dims[k] / 2] = 1;
+        VolumeReplica one(comm, home);
+        const AnyRle& by_spike = one.encode_together(comm, k, key, &spike);
         std::lock_guard<std::mutex> lock(m);
+        expect_same<VoxelShaded>(by_work, want, what + " (shares by work)");
+        expect_same<VoxelShaded>(by_spike, want, what + " (all work in one slice)");
         if (!parts.encoding(k, 1)) ADD_FAILURE() << what << ": not ready after encode_together";
         else expect_same<VoxelShaded>(*parts.encoding(k, 1), want, what + " (4 + rest)");
       }

@@ -115,6 +115,7 @@ struct Engine::Dataset {
   uint64_t part_work_version = 0;         //   estimate (render_module()'s parts), for this classification
   CostProjections cost;                   // non-transparent projections (for balanced cuts)
   bool cost_valid = false;                // cost matches classification_key
+  uint64_t cost_version = 0;              // the classification `cost` was made for
   int cost_axis = -1;                     // the principal axis whose two projections `cost` holds
                                           // (from its encoding), or -1: all three (from the home slabs)
   ModuleRenderer renderer;                // module encoding: distributed residency, volume blocks, or
@@ -532,18 +533,36 @@ Partition Engine::plan_partition(Dataset& d, const Request& r, const ViewFactori
       // two axes. The encoding's stored voxels are the mask's, so the cuts are those the home slabs'
       // projection gave, for a pass over the stored voxels (CThead ct-bone 0.5 M) instead of every
       // voxel of the home slab and an allreduce of the three tables (7.3 ms at P = 2 on a TF edit).
+      //
+      // A new classification's frame (a TF editor dragging makes one after another) cuts on
+      // the previous classification's projections when they are of this axis (cuts only
+      // balance the work: any cuts give the same image, and the next point of a drag moves
+      // the costs a little), and shares the axis's slices between the ranks by their work
+      // in them: the 1.3 ms pass and the ranks' uneven halves (CThead x: 3.2 against 1.7 ms
+      // of encoding) were on that frame's path at P = 2.
+      // (For 8 classifications at most: then the cost is made again.)
+      const bool previous = d.cost_axis == f.axis_k && !d.cost.along[(f.axis_k + 1) % 3].empty() &&
+                            d.table_version - d.cost_version < 8;
       const AnyRle* whole = d.replica->encoding(f.axis_k, d.table_version);
       if (!whole) {
+        std::vector<double> work;  // per slice of the axis: its non-transparent voxels and a sixteenth of the rest
+        if (previous) {
+          const int nk = f.nk, nj = f.nj;
+          work.assign(nk, double(f.ni) * nj / 16);
+          for (int k = 0; k < nk; ++k)
+            for (int j = 0; j < nj; ++j) work[k] += double(d.cost.line(f.axis_k, k, f.axis_j, j));
+        }
         auto te = Clock::now();
-        whole = &d.replica->encode_together(comm_, f.axis_k, d.encoding_key);
+        whole = &d.replica->encode_together(comm_, f.axis_k, d.encoding_key, previous ? &work : nullptr);
         fr.stats.encode_rle_ms += ms_since(te);
         fr.stats.reencoded = 1;
       }
-      if (!d.cost_valid || d.cost_axis != f.axis_k) {
+      if ((!d.cost_valid || d.cost_axis != f.axis_k) && !(fr.new_classification && previous)) {
         d.cost = cost_projections_from_encoding(*whole, d.header.dims,
                                                 static_cast<uint16_t>(d.encoding_key.alpha.size()));
         d.cost_valid = true;
         d.cost_axis = f.axis_k;
+        d.cost_version = d.table_version;
       }
     } else if (!d.cost_valid || d.cost_axis >= 0) {
       d.cost = gather_cost_projections(comm_, d.home, d.encoding_key.alpha, d.encoding_key.min_opacity,
