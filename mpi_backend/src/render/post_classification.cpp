@@ -76,18 +76,6 @@ void build_post_tables(const ClassificationTable& t, const FrameTables& frame, f
 
 namespace {
 
-// As slice_compositing.cpp: subnormals flushed while compositing (identical for every caller).
-class FlushSubnormals {
- public:
-#if defined(__SSE__)
-  FlushSubnormals() : saved_(_mm_getcsr()) { _mm_setcsr(saved_ | 0x8040u); }  // FTZ | DAZ
-  ~FlushSubnormals() { _mm_setcsr(saved_); }
-
- private:
-  unsigned saved_;  // caller's MXCSR
-#endif
-};
-
 struct Span {
   int begin, end;  // [begin, end)
 };
@@ -117,12 +105,8 @@ struct PostLine {
   }
 };
 
-// 64 bits of a row's open bits from bit p on (p >= 0; the row has a word past p's); null: none open.
-inline uint64_t bits_at(const uint64_t* w, int p) {
-  if (!w) return 0;
-  const int i = p >> 6, s = p & 63;
-  return (w[i] >> s) | ((w[i + 1] << 1) << (63 - s));
-}
+// 64 bits of a row's open bits from bit p on (bits_at); null: none open.
+inline uint64_t open_bits(const uint64_t* w, int p) { return w ? bits_at(w, p) : 0; }
 
 // Fetches line (j, k) into `out` (reset): the slots pixels open in row o0 or o1 (null: none) read.
 template <class Voxel>
@@ -141,8 +125,8 @@ void fetch_line(const RleVolume<Voxel>& rle, int j, int k, const PostTables& t, 
     bool any = false;
     for (int p = s0; p < s1; p += 64) {
       // Slot s feeds pixels s - 1 and s: needed while one of them is open in a row the line serves.
-      const uint64_t open = bits_at(o0, p) | bits_at(o1, p);  // pixels p .. p + 63
-      uint64_t need = open | (p > 0 ? bits_at(o0, p - 1) | bits_at(o1, p - 1) : open << 1);
+      const uint64_t open = open_bits(o0, p) | open_bits(o1, p);  // pixels p .. p + 63
+      uint64_t need = open | (p > 0 ? open_bits(o0, p - 1) | open_bits(o1, p - 1) : open << 1);
       if (s1 - p < 64) need &= (uint64_t(1) << (s1 - p)) - 1;
       any |= need != 0;
       for (; need; need &= need - 1) {

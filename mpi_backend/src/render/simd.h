@@ -98,4 +98,27 @@ inline unsigned lane_bits(M m) {
   return bits;
 }
 
+// Subnormal floats (specular terms far from a highlight, their products with
+// small alphas) cost a microcode assist per operation on x86, several times
+// the whole sample. While compositing they are flushed to zero (MXCSR FTZ and
+// DAZ, restored on return). Only values below FLT_MIN (1.2e-38) change, and
+// every renderer and rank composites through this same call, so results stay
+// identical between them.
+class FlushSubnormals {
+ public:
+#if defined(__SSE__)
+  FlushSubnormals() : saved_(_mm_getcsr()) { _mm_setcsr(saved_ | 0x8040u); }  // FTZ | DAZ
+  ~FlushSubnormals() { _mm_setcsr(saved_); }
+
+ private:
+  unsigned saved_;  // caller's MXCSR
+#endif
+};
+
+// 64 bits of a row's bit array from bit p on (p >= 0; the array has a word past p's).
+inline uint64_t bits_at(const uint64_t* w, int p) {
+  const int i = p >> 6, s = p & 63;
+  return (w[i] >> s) | ((w[i + 1] << 1) << (63 - s));
+}
+
 }  // namespace sw

@@ -36,23 +36,6 @@ namespace sw {
 
 namespace {
 
-// Subnormal floats (specular terms far from a highlight, their products with
-// small alphas) cost a microcode assist per operation on x86, several times
-// the whole sample. While compositing they are flushed to zero (MXCSR FTZ and
-// DAZ, restored on return). Only values below FLT_MIN (1.2e-38) change, and
-// every renderer and rank composites through this same call, so results stay
-// identical between them.
-class FlushSubnormals {
- public:
-#if defined(__SSE__)
-  FlushSubnormals() : saved_(_mm_getcsr()) { _mm_setcsr(saved_ | 0x8040u); }  // FTZ | DAZ
-  ~FlushSubnormals() { _mm_setcsr(saved_); }
-
- private:
-  unsigned saved_;  // caller's MXCSR
-#endif
-};
-
 // Premultiplied, corrected sample of one voxel record: operator() for one,
 // stretch() for n consecutive records into n consecutive slots. With AVX-512
 // a stretch is fetched 64 bytes of output at a time by gathers, the last
@@ -192,12 +175,6 @@ struct FetchedLine {
   int n_written = 0;                // entries in use
   int word_lo = INT_MAX, word_hi = -1;  // words of `fetched` that may be non-zero
 };
-
-// 64 bits of a row's bit array from bit p on (p >= 0; the array has a word past p's).
-inline uint64_t bits_at(const uint64_t* w, int p) {
-  const int i = p >> 6, s = p & 63;
-  return (w[i] >> s) | ((w[i + 1] << 1) << (63 - s));
-}
 
 // Records slots [a, b) (a < b, after every slot recorded before) as written.
 inline void mark_written(FetchedLine* out, int a, int b) {
