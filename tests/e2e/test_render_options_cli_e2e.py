@@ -96,3 +96,25 @@ def test_the_issues_spike_on_float_data_renders_the_voxels_that_carry_it(service
     cols = np.nonzero(alpha.sum(axis=0) > 0.5)[0]
     assert alpha.max() == pytest.approx(1.0, abs=1e-6), "the 30008 cube shows, fully opaque"
     assert 6 <= cols.size <= 24 and cols.max() - cols.min() < 24, "and the 30007 cube stays empty"
+
+
+def test_swrender_classification_post(tmp_path):
+    """--classification post resamples values and classifies each sample: another image than pre on cthead's
+    bone; it falls back to pre where it does not apply (mip), and is refused with --method (serial only)."""
+    def run(*extra: str) -> subprocess.CompletedProcess:
+        return subprocess.run([str(SWRENDER), str(DATA / "cthead.json"), "--azimuth", "35", "--elevation", "15",
+                               "--size", "96x80", "--tf", "ct-bone", "--slice-samples", "2", *extra],
+                              capture_output=True, text=True)
+
+    def image(name: str, *extra: str) -> np.ndarray:
+        out = tmp_path / f"{name}.png"
+        assert run("--out", str(out), *extra).returncode == 0
+        return pixels(out.read_bytes())
+
+    pre, post = image("pre"), image("post", "--classification", "post")
+    assert pre[..., 3].any() and post[..., 3].any()
+    changed = np.abs(pre.astype(int) - post.astype(int)).max(axis=2) > 2
+    assert changed.mean() > 0.01, "post-classification left the image as pre-classification renders it"
+    assert np.array_equal(image("mip", "--blend", "mip"), image("mip_post", "--blend", "mip", "--classification", "post"))
+    refused = run("--out", str(tmp_path / "x.png"), "--classification", "post", "--method", "1d")
+    assert refused.returncode == 2 and "serial only" in refused.stderr

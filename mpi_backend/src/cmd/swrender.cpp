@@ -242,6 +242,13 @@ int main(int argc, char** argv) {
                  "(capped at coarse / smallest spacing; docs/quality.md); 1 = voxel slices only")
       ->check(CLI::Range(1, sw::kMaxSliceSamples))
       ->capture_default_str();
+  std::string classification = "pre";
+  app.add_option("--classification", classification,
+                 "pre: classify voxels, then resample (the service's way); post: resample values, then classify "
+                 "each sample (serial only; composite blend without gradient opacity, otherwise pre; slower, fewer artifacts: "
+                 "docs/quality.md)")
+      ->check(CLI::IsMember({"pre", "post"}))
+      ->capture_default_str();
   app.add_option("--background", background, "r,g,b in [0,1] under the volume, or none for a transparent PNG")
       ->capture_default_str();
   app.add_option("--orbit", orbit, "render N views evenly spaced over 360 degrees (files out_000.png ...)")
@@ -275,6 +282,11 @@ int main(int argc, char** argv) {
     return 2;
   }
   opt.blend = sw::blend_mode_from_name(blend);
+  opt.classification = classification == "post" ? sw::Classification::post : sw::Classification::pre;
+  if (opt.classification == sw::Classification::post && !method.empty()) {
+    std::fprintf(stderr, "swrender: --classification post is serial only (not with --method)\n");
+    return 2;
+  }
 #ifdef SW_HAVE_MPI
   if (!method.empty())
     return run_parallel(dataset, out, tf_name, size, shading, background, orbit, orbit_axis, jpeg_quality, view, opt,

@@ -42,8 +42,8 @@
 
 namespace sw {
 
-// RenderOptions::classification. Not a request setting (yet): measured in bench_error_vs_time only
-// (docs/quality.md: cthead 5.01 -> 4.20 at slice_samples 2, at about 3.5x the default's time).
+// RenderOptions::classification (swrender --classification; not a request setting: serial only, and it
+// misses issue 13's time bound; docs/quality.md: cthead 5.01 -> 4.20 at slice_samples 2, at about 3.5x the default's time).
 enum class Classification { pre, post };
 
 // Whether `table` can be post-classified for blend mode `m`: composite, one class per value (no gradient bins).
