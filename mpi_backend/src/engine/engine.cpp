@@ -63,7 +63,9 @@ std::string classification_key_of(const Request& r) {
 }  // namespace
 
 // Parts an axis the view does not use is encoded in, one part per frame (render_module()).
-constexpr int kAxisParts = 8;
+// 16: at 8, a part took 1-2 ms on a loaded host, a frame of CThead's 1-degree orbit 2.2x
+// its median at P = 1; both axes are still whole 32 frames (degrees) into an orbit.
+constexpr int kAxisParts = 16;
 
 // Voxel lines stored beyond a module's needs on each side (distributed residency, see
 // place_modules()): at least 12, and an eighth of a module's share of the lines, so that
@@ -622,7 +624,7 @@ void Engine::render_module(Dataset& d, const Request& r, const Partition& part, 
   if (d.replicated() && renders_from_whole_encoding(part)) {
     // The axis in use, if the plan stage has not encoded it: the ranks encode it
     // together, each rank 1/P of its slices, swapping the encoded slabs. The two
-    // other axes follow a part at a time, 1/kAxisParts of an axis in each frame that
+    // other axes follow a part at a time, 1/kAxisParts of an axis' work in each frame that
     // keeps the classification, so that the view can turn without a frame waiting
     // for a whole axis. A frame with a new classification encodes its own axis only:
     // a TF editor dragging a point makes one such frame after another, and encoding

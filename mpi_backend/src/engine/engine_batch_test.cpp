@@ -85,7 +85,7 @@ TEST(EngineBatch, OnlyReadyDefaultRendersGoAlone) {
       EXPECT_TRUE(engine.renders_alone(parse_request(render(20), 2))) << "the same principal axis";
       EXPECT_FALSE(engine.renders_alone(parse_request(render(100), 2))) << "an axis not encoded yet";
     }
-    for (int n = 0; n < 32; ++n) engine.handle(first);  // each encodes a part (about 1/8) of another axis
+    for (int n = 0; n < 64; ++n) engine.handle(first);  // each encodes a part (about 1/16) of another axis
     if (comm.rank() != 0) return;
     EXPECT_TRUE(engine.renders_alone(parse_request(render(100), 2)));
     EXPECT_TRUE(engine.renders_alone(parse_request(render(250), 2)));
