@@ -11,8 +11,9 @@ import json
 import re
 
 import numpy as np
-from starlette.types import ASGIApp, Message, Receive, Scope, Send
+from starlette.types import ASGIApp, Receive, Scope, Send
 
+from app.core.asgi_body import read_body, replaying
 from app.errors import ApiError
 from app.request_schema import MAX_DEPTH
 
@@ -82,18 +83,9 @@ class JsonDepthMiddleware:
         if scope["type"] != "http" or scope["method"] in ("GET", "HEAD", "OPTIONS") or not _is_json(scope):
             await self.app(scope, receive, send)
             return
-        chunks: list[bytes] = []
-        messages: list[Message] = []
         try:
-            while True:
-                message = await receive()
-                messages.append(message)
-                if message["type"] != "http.request":
-                    break
-                chunks.append(message.get("body", b""))
-                if not message.get("more_body", False):
-                    break
-            check_depth(b"".join(chunks))
+            messages, body = await read_body(receive)
+            check_depth(body)
         except ApiError as e:  # the body limit, raised from its receive: answered here, outside the routes
             await e.response()(scope, receive, send)
             return
@@ -102,10 +94,7 @@ class JsonDepthMiddleware:
             await ApiError(422, "invalid_request", e.message, field=e.field).response()(scope, receive, send)
             return
 
-        async def replay() -> Message:
-            return messages.pop(0) if messages else await receive()
-
-        await self.app(scope, replay, send)
+        await self.app(scope, replaying(messages, receive), send)
 
 
 def _is_json(scope: Scope) -> bool:

@@ -17,10 +17,11 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query, Request
 from fastapi.responses import Response
-from starlette.types import ASGIApp, Message, Receive, Scope, Send
+from starlette.types import ASGIApp, Receive, Scope, Send
 
 from app.api.deps import PoolDep, ServicesDep, get_pool, get_services
 from app.core.request_metrics import SCOPE_T0
+from app.core.asgi_body import read_body, replaying
 from app.errors import ApiError
 from app.models import ErrorResponse, RenderJsonResponse, RenderMetadata, RenderRequest
 from app.render_service import RenderResult, render
@@ -133,23 +134,11 @@ class RenderFastPath:
         if content_type is None or content_type.split(b";", 1)[0].strip().lower() != b"application/json" or pool is None:
             await self.app(scope, receive, send)
             return
-        messages: list[Message] = []
-        chunks: list[bytes] = []
-        while True:  # bounded by BodyLimitMiddleware outside (and already read once by JsonDepthMiddleware)
-            message = await receive()
-            messages.append(message)
-            if message["type"] != "http.request":
-                break
-            chunks.append(message.get("body", b""))
-            if not message.get("more_body", False):
-                break
+        messages, raw = await read_body(receive)  # bounded outside, and read once already by JsonDepthMiddleware
         try:  # as FastAPI does: json.loads (Starlette's Request.json), then the body model, in Python mode
-            body = RenderRequest.model_validate(json.loads(chunks[0] if len(chunks) == 1 else b"".join(chunks)))
+            body = RenderRequest.model_validate(json.loads(raw))
         except ValueError:  # not JSON (json.JSONDecodeError), or not valid (pydantic's ValidationError), or not valid: the route answers, with its messages
-            async def replay() -> Message:
-                return messages.pop(0) if messages else await receive()
-
-            await self.app(scope, replay, send)
+            await self.app(scope, replaying(messages, receive), send)
             return
         scope["route"] = _ROUTE  # what routing would have set: the request metrics label by its path
         self.served += 1
