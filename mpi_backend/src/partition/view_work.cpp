@@ -75,9 +75,9 @@ ViewWork estimate_view_work(const uint16_t* classes, std::array<int, 3> dims, co
     w.j_hi[k] = j_last + 1;
     // The renderer's sample (render/slice_compositing.h): pixel (u, v) blends voxels u-io-1, u-io (weights
     // fu, 1-fu) of lines v-jo-1, v-jo (fv, 1-fv); it counts when its opacity is > 0 and the pixel is open.
-    const double ou = f.offset_u(k), ov = f.offset_v(k);
-    const int io = static_cast<int>(std::floor(ou)), jo = static_cast<int>(std::floor(ov));
-    const float fu = static_cast<float>(ou - io), fv = static_cast<float>(ov - jo);
+    const ViewFactorization::Shift sh = f.shift(k);
+    const int io = sh.io, jo = sh.jo;
+    const float fu = sh.fu, fv = sh.fv;
     for (int y = 0; y <= nj; ++y) {  // pixel row v = y + jo reads lines y - 1 (A) and y (B)
       const int v = y + jo;
       if (v < 0 || v >= H) continue;

@@ -197,9 +197,9 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
   for (int n = 0; n < f.nk; ++n) {
     const int k = f.slice_at(n);  // front to back
     if (k < k_begin || k >= k_end) continue;
-    const double ou = f.offset_u(k), ov = f.offset_v(k);
-    const int io = static_cast<int>(std::floor(ou)), jo = static_cast<int>(std::floor(ov));
-    const float fu = static_cast<float>(ou - io), fv = static_cast<float>(ov - jo);
+    const ViewFactorization::Shift sh = f.shift(k);
+    const int io = sh.io, jo = sh.jo;
+    const float fu = sh.fu, fv = sh.fv;
     // The weights of slice_compositing: A = line v-jo-1 (fv), B = line v-jo (1-fv); left tap i-1 (fu).
     const float w[4] = {fv * fu, fv * (1 - fu), (1 - fv) * fu, (1 - fv) * (1 - fu)};
     const int row_lo = std::max(v_lo, rle.j_begin + jo), row_hi = std::min(v_hi, rle.j_end + jo + (fv > 0 ? 1 : 0));

@@ -520,9 +520,9 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
   for (int n = 0; n < f.nk; ++n) {
     const int k = f.slice_at(n);  // front to back
     if (k < k_begin || k >= k_end) continue;
-    const double ou = f.offset_u(k), ov = f.offset_v(k);
-    const int io = static_cast<int>(std::floor(ou)), jo = static_cast<int>(std::floor(ov));
-    const float fu = static_cast<float>(ou - io), fv = static_cast<float>(ov - jo);
+    const ViewFactorization::Shift sh = f.shift(k);
+    const int io = sh.io, jo = sh.jo;
+    const float fu = sh.fu, fv = sh.fv;
     const bool reach = fu > 0;  // pixel x also reads slot x (left tap) with a non-zero weight
     // Rows this slice reaches: line j feeds v = j + jo (and j + jo + 1 when
     // fv > 0), for the lines [j0, j1) between the slice's first and last line

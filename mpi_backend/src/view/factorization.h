@@ -11,6 +11,8 @@
 // so that image_from_voxel restricted to (c, r) equals warp o shear.
 #pragma once
 
+#include <cmath>
+
 #include <array>
 
 #include "geom/vec.h"
@@ -33,6 +35,17 @@ struct ViewFactorization {
   // Offset of slice k in the intermediate image (u, v of voxel (0, 0, k)).
   double offset_u(int k) const { return shear_i * k + trans_i; }
   double offset_v(int k) const { return shear_j * k + trans_j; }
+  // Slice k's offset split as the resampling uses it: the whole pixels (io, jo = floor) and the
+  // fractions left (fu, fv in [0, 1), float: the bilinear weights are formed from them).
+  struct Shift {
+    int io, jo;
+    float fu, fv;
+  };
+  Shift shift(int k) const {
+    const double ou = offset_u(k), ov = offset_v(k);
+    const int io = static_cast<int>(std::floor(ou)), jo = static_cast<int>(std::floor(ov));
+    return {io, jo, static_cast<float>(ou - io), static_cast<float>(ov - jo)};
+  }
   // k of the n-th slice in front-to-back order.
   int slice_at(int n) const { return front_is_high_k ? nk - 1 - n : n; }
   // Voxel axis sizes permuted: dims_ijk[0] = ni, ...
