@@ -145,11 +145,14 @@ def two_host_frames(swrender: Path, launcher: list[str], np: int) -> list[float]
     wall time of the request) is not used: on this loaded machine it is mostly the idle ranks' wake-up."""
     d = VAR / "frames"
     d.mkdir(parents=True, exist_ok=True)
+    # The orbit starts 120 degrees early: frame 0 classifies and encodes the axis in use, and the frames after
+    # it encode the other two axes a part at a time (engine: VolumeReplica::encode_some_together; all done 32
+    # frames in), work the model does not count. Frames 41-55 are the views at 33..75 degrees, as before.
     cmd = launcher + [swrender, REPO / "var" / "paper_data" / f"{TWO_HOST_SAMPLE}.json", "--method", "1d",
-                      "--azimuth", "30", "--elevation", "15", "--size", "256x256", "--tf", "mr-brain", "--ert", "0.95",
+                      "--azimuth", "-90", "--elevation", "15", "--size", "256x256", "--tf", "mr-brain", "--ert", "0.95",
                       "--orbit", "120", "--out", d / "frame.jpg", "--json"]
     rep = json.loads(run(cmd).stdout)
-    views = rep["views"][1:16]  # frame 0 classifies and encodes
+    views = rep["views"][41:56]
     return [sum(v["timings_ms"][k] for k in ("render", "warp", "composite")) for v in views]
 
 
@@ -814,8 +817,10 @@ exact):
 {ext_section}
 ## Measured frames on the model's curve
 
-`swrender --method 1d` under mpirun on {TWO_HOST_SAMPLE}, 15 frames at 3-degree steps from azimuth 30, elevation 15
-(the model's first view; the model is the mean of all its views), time = the reply's render + warp + composite, each the
+`swrender --method 1d` under mpirun on {TWO_HOST_SAMPLE}, 15 frames at 3-degree steps from azimuth 33, elevation 15
+(next to the model's first view; the model is the mean of all its views), frames 41-55 of an orbit begun 120 degrees
+earlier, so that the pool has encoded every axis (the frames after a classification encode the other two axes a part
+at a time, which the model does not count), time = the reply's render + warp + composite, each the
 slowest rank's wall time (the request's end-to-end `total` on this loaded machine is mostly the idle ranks' wake-up).
 Two hosts: P/2 ranks in each namespace, Open MPI over TCP on the veth pair. The pool renders from the replicated
 residency and runs the whole engine (classification check, plan, reply), the model only module render + compositing.
