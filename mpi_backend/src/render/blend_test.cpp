@@ -48,6 +48,17 @@ TransferFunction low_tf() {
   return tf;
 }
 
+// What projection m makes of one ray's values value(z), z = 0 .. nz-1: the largest, the smallest or the mean.
+template <class Value>
+double projected(BlendMode m, int nz, Value value) {
+  double mx = -1e30, mn = 1e30, sum = 0;
+  for (int z = 0; z < nz; ++z) {
+    const double v = value(z);
+    mx = std::max(mx, v), mn = std::min(mn, v), sum += v;
+  }
+  return m == BlendMode::mip ? mx : m == BlendMode::minip ? mn : sum / nz;
+}
+
 // Premultiplied RGBA of class coordinate x read from the table as classify_projection does.
 std::array<double, 4> classified(const ClassificationTable& t, double x) {
   const int c0 = int(std::floor(x)), c1 = std::min(c0 + 1, int(t.alpha.size()) - 1);
@@ -86,13 +97,7 @@ TEST(Blend, ProjectionsAlongTheViewingAxisEqualTheColumnsMaxMinAndMean) {
     int visible = 0;
     for (int row = 0; row < n; ++row)
       for (int c = 0; c < n; ++c) {
-        const int y = n - 1 - row;
-        double mx = -1, mn = 1e9, sum = 0;
-        for (int z = 0; z < nz; ++z) {
-          const double v = quant.index_of(vol.at(c, y, z));
-          mx = std::max(mx, v), mn = std::min(mn, v), sum += v;
-        }
-        const double x = m == BlendMode::mip ? mx : m == BlendMode::minip ? mn : sum / nz;
+        const double x = projected(m, nz, [&](int z) { return double(quant.index_of(vol.at(c, n - 1 - row, z))); });
         const std::array<double, 4> want = classified(table, x);
         visible += want[3] > 0;
         for (int ch = 0; ch < 4; ++ch) worst = std::max(worst, std::fabs(img.pixel(c, row)[ch] - want[ch]));
@@ -151,12 +156,8 @@ TEST(Blend, ProjectionsOfPlacedClassesAndGradientBinsFollowTheValues) {
       int visible = 0;
       for (int row = 0; row < n; ++row)
         for (int c = 0; c < n; ++c) {
-          double mx = -1e30, mn = 1e30, sum = 0;
-          for (int z = 0; z < nz; ++z) {
-            const double v = q.value_of(q.index_of(vol.at(c, n - 1 - row, z)));  // the value its class stands for
-            mx = std::max(mx, v), mn = std::min(mn, v), sum += v;
-          }
-          const double v = m == BlendMode::mip ? mx : m == BlendMode::minip ? mn : sum / nz;
+          const double v =  // of the values the voxels' classes stand for
+              projected(m, nz, [&](int z) { return double(q.value_of(q.index_of(vol.at(c, n - 1 - row, z)))); });
           const double x = (v - lo) / span, a = used.opacity_at(x);
           const Vec3 col = used.color_at(x);
           const double want[4] = {a * col.x, a * col.y, a * col.z, a};
