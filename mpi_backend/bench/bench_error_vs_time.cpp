@@ -275,33 +275,36 @@ json run_dataset(const Settings& s, const std::string& name) {
     }
   // Interpolated slices along the coarsest axis (quality.slice_samples, render/interpolated_slices.h):
   // exact, and with early termination at 0.99 and 0.95; capped by the spacing (2 on 1:1:2 data, 1 on isotropic).
-  for (double ert : {1.0, 0.99, 0.95}) {
+  // Post-classification (render/post_classification.h): with the interpolated slices at ERT 1, 0.99, 0.95 and
+  // 0.9, and on the voxel slices alone (exact); on a Renderer of its own, which keeps its own encodings.
+  struct SliceRow {
+    double ert;
+    int requested;
+    bool post;
+  };
+  for (const SliceRow& row : std::vector<SliceRow>{{1.0, kSliceSamples, false},
+                                                   {0.99, kSliceSamples, false},
+                                                   {0.95, kSliceSamples, false},
+                                                   {1.0, kSliceSamples, true},
+                                                   {0.99, kSliceSamples, true},
+                                                   {0.95, kSliceSamples, true},
+                                                   {0.9, kSliceSamples, true},
+                                                   {1.0, 1, true}}) {
     SerialConfig sc;
-    const int samples = sw::effective_slice_samples(vol->spacing, kSliceSamples);
+    const int samples = sw::effective_slice_samples(vol->spacing, row.requested);
     char label[96];
-    std::snprintf(label, sizeof label, "serial ert=%g minop=0 slice_samples=%d", ert, samples);
+    std::snprintf(label, sizeof label, "serial ert=%g minop=0 slice_samples=%d%s", row.ert, samples,
+                  row.post ? " post" : "");
     sc.result.name = label;
     sc.result.family = "serial";
-    sc.result.params = {{"ert", ert}, {"min_opacity", 0.0}, {"slice_samples", samples}};
-    sc.opt.ert_threshold = static_cast<float>(ert);
+    sc.result.params = {{"ert", row.ert}, {"min_opacity", 0.0}, {"slice_samples", samples}};
+    sc.opt.ert_threshold = static_cast<float>(row.ert);
     sc.opt.slice_samples = samples;
-    serial.push_back(std::move(sc));
-  }
-  // Post-classification (quality.classification "post", render/post_classification.h): with the
-  // interpolated slices at ERT 1, 0.99, 0.95 and 0.9, and on the voxel slices alone (exact).
-  for (const auto& [ert, requested] : std::vector<std::pair<double, int>>{
-           {1.0, kSliceSamples}, {0.99, kSliceSamples}, {0.95, kSliceSamples}, {0.9, kSliceSamples}, {1.0, 1}}) {
-    SerialConfig sc;
-    const int samples = sw::effective_slice_samples(vol->spacing, requested);
-    char label[96];
-    std::snprintf(label, sizeof label, "serial ert=%g minop=0 slice_samples=%d post", ert, samples);
-    sc.result.name = label;
-    sc.result.family = "serial";
-    sc.result.params = {{"ert", ert}, {"min_opacity", 0.0}, {"slice_samples", samples}, {"classification", "post"}};
-    sc.opt.ert_threshold = static_cast<float>(ert);
-    sc.opt.slice_samples = samples;
-    sc.opt.classification = sw::Classification::post;
-    sc.renderer = static_cast<int>(min_ops.size());  // its own Renderer: its own cached encodings
+    if (row.post) {
+      sc.result.params["classification"] = "post";
+      sc.opt.classification = sw::Classification::post;
+      sc.renderer = static_cast<int>(min_ops.size());
+    }
     serial.push_back(std::move(sc));
   }
   // Interactive: half size (same zoom, so the same field of view), upsampled bilinearly; exact,
