@@ -104,7 +104,7 @@ std::vector<Variant> variants() {
   auto rgbx8 = [](const Image& img) {
     thread_local std::vector<uint8_t> b;
     b.resize(img.rgba.size());
-    to_rgbx8_over_black(img, b.data());
+    quantize_over_black(img, b.data());
     return b.data();
   };
   v.push_back({"png oiio zlib 2 (previous)", "png", "OpenImageIO/libpng", "zlib 2", true, Kind::lossless,
@@ -284,7 +284,7 @@ int main(int argc, char** argv) {
       const double t0 = now_ms();
       sw::to_rgba8(f.img, scratch.data());
       const double t1 = now_ms();
-      sw::to_rgbx8_over_black(f.img, scratch.data());
+      sw::quantize_over_black(f.img, scratch.data());
       const double t2 = now_ms();
       conv_rgba[f.size].push_back(t1 - t0);
       conv_rgbx[f.size].push_back(t2 - t1);
@@ -314,7 +314,7 @@ int main(int argc, char** argv) {
      << (g_cpu_clock ? "the thread's CPU time, so that other processes' slices on a shared core do not count"
                      : "wall time") << ") is what rank 0 pays, "
      << "from the float image to the bytes (the 8-bit conversion included: to_rgba8 "
-     << fmt("%.2f", quantile(conv_rgba[sizes.back()], 0.5)) << " ms, to_rgbx8_over_black "
+     << fmt("%.2f", quantile(conv_rgba[sizes.back()], 0.5)) << " ms, quantize_over_black "
      << fmt("%.2f", quantile(conv_rgbx[sizes.back()], 0.5)) << " ms at " << sizes.back() << "x" << sizes.back()
      << "). Bytes: mean per frame. PSNR (lossy): the decoded frame over black against the frame over black, "
      << "dB, mean over frames. Exact (lossless): every frame decoded equal to to_rgba8.\n\n";
@@ -349,7 +349,7 @@ int main(int argc, char** argv) {
   j["conversion_ms"] = json::object();
   for (int size : sizes)
     j["conversion_ms"][std::to_string(size)] = {{"to_rgba8", quantile(conv_rgba[size], 0.5)},
-                                                {"to_rgbx8_over_black", quantile(conv_rgbx[size], 0.5)}};
+                                                {"quantize_over_black", quantile(conv_rgbx[size], 0.5)}};
   fs::create_directories(out_dir);
   std::ofstream(fs::path(out_dir) / "encode.json") << j.dump(2) << "\n";
   // The choice and its reasons are kept by hand below the figures (results/bench/encode.md, after

@@ -3,7 +3,7 @@
 //
 // Inputs are 8-bit rows, row 0 on top, tightly packed (stride = 4 * width):
 //   straight RGBA (to_rgba8, render/image.h) for PNG and WebP;
-//   RGBX (to_rgbx8_over_black below; X is ignored) for JPEG.
+//   RGBX (render/image.h's quantize_over_black; X is ignored) for JPEG.
 // encode_image picks one variant per wire format; the choice and its figures are in
 // results/bench/encode.md.
 #pragma once
@@ -65,9 +65,5 @@ std::vector<unsigned char> webp_encode(const uint8_t* rgba, int width, int heigh
 //   tiff_float: straight float RGBA.
 std::vector<unsigned char> encode_image_oiio(const Image& img, ImageFormat format, int jpeg_quality,
                                              int png_level = 2);
-
-// JPEG's input: the premultiplied colour as is (the image composited over black), rounded as
-// to_rgba8 rounds (lround of the clamped value times 255); the X byte is the rounded alpha.
-void to_rgbx8_over_black(const Image& img, uint8_t* out);
 
 }  // namespace sw

@@ -91,7 +91,7 @@ std::vector<unsigned char> encode_image(const Image& img, ImageFormat format, in
       return png_encode_deflate(bytes.data(), img.width, img.height, kPng);
     case ImageFormat::jpeg:
       // JPEG has no alpha: the colour is composited over black (premultiplied colour as is).
-      to_rgbx8_over_black(img, bytes.data());
+      quantize_over_black(img, bytes.data());
       return jpeg_encode_turbo(bytes.data(), img.width, img.height, jpeg_quality);
     case ImageFormat::webp: {
       // Lossy colour at the request's quality with lossless alpha (the browser's streaming format).

@@ -262,7 +262,7 @@ TEST(ImageIo, RgbxOverBlackRoundsLikeLround) {
   Image img(static_cast<int>(values.size() / 4) + 1, 1);  // the last pixel partly zero
   std::copy(values.begin(), values.end(), img.rgba.begin());
   std::vector<uint8_t> got(img.rgba.size());
-  to_rgbx8_over_black(img, got.data());
+  quantize_over_black(img, got.data());
   for (size_t i = 0; i < got.size(); ++i)
     ASSERT_EQ(got[i], static_cast<uint8_t>(std::lround(std::clamp(img.rgba[i], 0.0f, 1.0f) * 255.0f))) << i;
 }

@@ -8,7 +8,6 @@
 #include <string>
 
 #include "io/image_encoders.h"
-#include "render/image.h"
 
 namespace sw {
 
@@ -40,9 +39,5 @@ std::vector<unsigned char> jpeg_encode_turbo(const uint8_t* rgbx, int width, int
     throw std::runtime_error(std::string("JPEG encoding failed: ") + tjGetErrorStr2(h));
   return std::vector<unsigned char>(out, out + size);
 }
-
-// Premultiplied colour over black (render/image.cpp's quantize_over_black, the same rounding as
-// to_rgba8); the X byte, the rounded alpha, is ignored by TJPF_RGBX.
-void to_rgbx8_over_black(const Image& img, uint8_t* out) { quantize_over_black(img, out); }
 
 }  // namespace sw
