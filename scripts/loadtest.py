@@ -26,7 +26,9 @@ Measured, per client and in total (JSON with --json, a table on stdout):
   (in updates and in ms between the two updates' send times), and the time from the rest to the
   still frame; errors by status and code (HTTP status, WS error messages, WS close codes, transport
   failures); the 429/503 refusals (how many, with Retry-After, how long each took); the CPU time of
-  the server, of each rank and of the load test itself (also per frame served); the RSS of the server process and of the pool (mpirun and its swpool ranks) before
+  the server, of each rank and of the load test itself (also per frame served); how the pool served the
+  frames (how many came from frame-parallel batches, one rank each: the Server-Timing `batch` entry or the
+  WS header's `batch`, by batch size and by rank; the rest all ranks rendered together); the RSS of the server process and of the pool (mpirun and its swpool ranks) before
   and after, when the service is local (the server is the process listening on the URL's port,
   found through /proc/net/tcp* and /proc/*/fd, or --server-pid; the ranks are swpool children of
   the server's mpirun).
@@ -94,6 +96,35 @@ def stage_medians(timings: list[dict[str, float]]) -> dict[str, float | None]:
         vals = [t[s] for t in timings if isinstance(t.get(s), (int, float))]
         out[s] = statistics.median(vals) if vals else None
     return out
+
+
+def batch_of(value: str | None) -> list[int] | None:
+    """[frames in its batch, rank that rendered it] from a Server-Timing `batch;desc="2/1"` entry (a frame
+    rank-parallel batches rendered, pool/frame_batch.h); None for a frame all ranks rendered together."""
+    for part in (value or "").split(","):
+        name, _, params = part.strip().partition(";")
+        if name == "batch" and params.startswith('desc="'):
+            try:
+                frames, slot = params[6:].rstrip('"').split("/")
+                return [int(frames), int(slot)]
+            except ValueError:
+                return None
+    return None
+
+
+def batch_summary(frames: list[dict[str, Any]]) -> dict[str, Any]:
+    """How the pool served the frames: how many came from frame-parallel batches (one rank each), the batch
+    sizes they came in, and how many each rank rendered alone."""
+    batched = [f["batch"] for f in frames if f.get("batch")]
+    sizes: dict[str, int] = {}
+    slots: dict[str, int] = {}
+    for n, slot in batched:
+        sizes[str(n)] = sizes.get(str(n), 0) + 1
+        slots[str(slot)] = slots.get(str(slot), 0) + 1
+    return {"frames": len(frames), "batched": len(batched), "together": len(frames) - len(batched),
+            "batched_fraction": len(batched) / len(frames) if frames else None,
+            "frames_by_batch_size": dict(sorted(sizes.items(), key=lambda kv: int(kv[0]))),
+            "frames_by_rank": dict(sorted(slots.items(), key=lambda kv: int(kv[0])))}
 
 
 def with_overhead(t: dict[str, float]) -> dict[str, float]:
@@ -321,9 +352,9 @@ async def rest_client(st: Stats, args: argparse.Namespace, t0: float, deadline: 
                 continue
             te = time.perf_counter()
             if r.status_code == 200:
-                timings = with_overhead(parse_server_timing(r.headers.get("server-timing")))
+                timing = r.headers.get("server-timing")
                 st.frames.append({"t": te - t0, "latency_ms": (te - ts) * 1000.0, "bytes": len(r.content),
-                                  "timings": timings})
+                                  "timings": with_overhead(parse_server_timing(timing)), "batch": batch_of(timing)})
                 k += 1
                 continue
             st.error(r.status_code, error_code(r))
@@ -390,6 +421,9 @@ async def ws_client(st: Stats, args: argparse.Namespace, t0: float, drag_end: fl
                 f = {"t": tr - t0, "quality": h.get("quality"), "client_seq": cs, "bytes": len(msg) - 4 - n,
                      "timings": with_overhead({k: v for k, v in timings.items() if isinstance(v, (int, float))}),
                      "server_latency_ms": h.get("latency_ms"), "during_drag": rest_seq[0] is None}
+                b = h.get("batch")
+                if isinstance(b, dict) and isinstance(b.get("frames"), int) and isinstance(b.get("slot"), int):
+                    f["batch"] = [b["frames"], b["slot"]]
                 if isinstance(cs, int) and cs in sent:
                     f["latency_ms"] = (tr - sent[cs]) * 1000.0
                     f["behind_updates"] = latest[0] - cs
@@ -524,7 +558,8 @@ def cpu_use(before: dict | None, after: dict | None, client_cpu_s: float, wall_s
     out["cores_busy"] = out["total_s"] / wall_s if known and wall_s else None
     per = lambda x: None if x is None or not frames else 1000.0 * x / frames  # noqa: E731
     out["ms_per_frame"] = {"server": per(out["server_s"]), "loadtest": per(client_cpu_s),
-                           "ranks": per(sum(x for x in (out["ranks_s"] or []) if x is not None) if out["ranks_s"] else None)}
+                           "ranks": per(sum(x for x in (out["ranks_s"] or []) if x is not None) if out["ranks_s"] else None),
+                           "by_rank": [per(x) for x in (out["ranks_s"] or [])]}
     return out
 
 
@@ -571,7 +606,7 @@ def summarize(args, rest, wss, wall_s, h0, h1, mem_before, mem_after, server_pid
                 "fps_per_client": {"min": min(fps) if fps else None, "median": statistics.median(fps) if fps else None,
                                    "max": max(fps) if fps else None},
                 "latency_ms": dist([f.get("latency_ms") for f in frames]),
-                "stages_ms": stage_medians([f["timings"] for f in frames])}
+                "stages_ms": stage_medians([f["timings"] for f in frames]), "batches": batch_summary(frames)}
 
     ws_block: dict[str, Any] | None = None
     if wss:
@@ -679,6 +714,12 @@ def print_table(res: dict[str, Any], out=sys.stdout) -> None:
           f"behind p50/p95 {f1(w['behind_updates']['p50'])}/{f1(w['behind_updates']['p95'])} updates, "
           f"{f1(w['behind_ms']['p50'])}/{f1(w['behind_ms']['p95'])} ms; rest->still p50/max "
           f"{f1(w['rest_to_still_ms']['p50'])}/{f1(w['rest_to_still_ms']['max'])} ms, {w['still_missing']} missing")
+    bt = (res.get("rest") or {}).get("batches") or {}
+    if bt.get("frames"):
+        p(f"rest frames from frame-parallel batches: {bt['batched']} of {bt['frames']} "
+          f"({100 * bt['batched_fraction']:.0f}%; by batch size "
+          f"{', '.join(f'{k}: {v}' for k, v in bt['frames_by_batch_size'].items()) or '-'}; by rank "
+          f"{', '.join(f'{k}: {v}' for k, v in bt['frames_by_rank'].items()) or '-'}), {bt['together']} by all ranks together")
     rf = res.get("refusals") or {}
     if rf.get("count"):
         p(f"refusals: {rf['count']} (429/503), {rf['with_retry_after']} with Retry-After, answered after p50/p95 "
@@ -695,7 +736,8 @@ def print_table(res: dict[str, Any], out=sys.stdout) -> None:
         pf = c["ms_per_frame"]
         p(f"CPU: server {c['server_s']:.1f} s, ranks {', '.join(f1(x) for x in c['ranks_s'])} s, load test "
           f"{c['loadtest_s']:.1f} s ({f1(c['cores_busy'], 2)} cores busy); per frame served: server {f1(pf['server'], 2)} ms, "
-          f"ranks {f1(pf['ranks'], 2)} ms, load test {f1(pf['loadtest'], 2)} ms")
+          f"ranks {f1(pf['ranks'], 2)} ms ({', '.join(f1(x, 2) for x in pf.get('by_rank') or [])}), "
+          f"load test {f1(pf['loadtest'], 2)} ms")
     m = res["memory"]
     if m["before"] and m["after"]:
         b, af = m["before"], m["after"]

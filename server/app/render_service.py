@@ -48,6 +48,15 @@ def server_timing(timings: dict[str, Any], server_ms: dict[str, float]) -> str:
     return ", ".join(parts)
 
 
+def batch_entry(header: dict[str, Any]) -> str | None:
+    """The Server-Timing entry of a frame rank-parallel batches rendered: `batch;desc="2/1"` (frames in its
+    batch / the rank that rendered it, pool/frame_batch.h); None for a frame all ranks rendered together."""
+    batch = header.get("batch")
+    if not isinstance(batch, dict) or not isinstance(batch.get("frames"), int) or not isinstance(batch.get("slot"), int):
+        return None
+    return f'batch;desc="{batch["frames"]}/{batch["slot"]}"'
+
+
 def estimate_entry(header: dict[str, Any]) -> str | None:
     """The Server-Timing entry of the pool's error estimate: `est-rmse;desc="2.310"` (expected RMSE, 0..255), or
     `est-rmse;desc="pending"` (or unsupported, failed) while there is no number; None from a pool without estimates."""
@@ -114,8 +123,9 @@ async def _render_reserved(req: RenderRequest, pool: PoolService, settings: Sett
     metrics.observe_render(source, req.quality.mode, reply.header, reply.queue_ms, reply.round_trip_ms)
     content_type = str(reply.header.get("content_type") or _content_type(req.format))
     timing = server_timing(reply.header.get("timings_ms") or {}, server_ms)
-    if (entry := estimate_entry(reply.header)) is not None:
-        timing += ", " + entry
+    for entry in (batch_entry(reply.header), estimate_entry(reply.header)):
+        if entry is not None:
+            timing += ", " + entry
     return RenderResult(image=reply.payload, content_type=content_type, metadata=metadata, server_timing=timing,
                         reservation=reservation)
 

@@ -5,6 +5,7 @@ import asyncio
 import base64
 import io
 import json
+import sys
 import time
 
 import httpx
@@ -17,7 +18,7 @@ from app.main import create_app
 from app.api.routes.render import metadata_json
 from app.models import RenderJsonResponse, RenderRequest
 from app.render_service import RenderResult, render
-from tests.conftest import PROTO, FakePool, test_settings
+from tests.conftest import PROTO, REPO, FakePool, test_settings
 
 GOOD = {"dataset": "cthead", "view": {"azimuth": 30, "elevation": 20}, "width": 64, "height": 48,
         "transfer_function": "ct-bone", "method": "1d", "format": "png"}
@@ -276,3 +277,30 @@ def test_metadata_body_equals_the_model_dump():
                           server_timing="")
     expected = RenderJsonResponse(metadata=meta, image_base64=base64.b64encode(result.image).decode())
     assert json.loads(metadata_json(result)) == expected.model_dump(mode="json")
+
+
+class BatchingPool(FakePool):
+    """Answers as a pool serving frame-parallel batches does (engine.cpp: the reply's `batch`)."""
+
+    async def request(self, header, **kwargs):
+        reply = await super().request(header, **kwargs)
+        if header["type"] == "render" and len(self.requests) % 2 == 0:
+            reply.header["batch"] = {"frames": 2, "slot": 1}
+        return reply
+
+
+def test_a_batched_frame_says_its_batch_in_server_timing(make_client):
+    """`batch;desc="frames/slot"` for a frame one rank rendered alone in a batch (what scripts/loadtest.py
+    counts), nothing for a frame the ranks rendered together."""
+    sys.path.insert(0, str(REPO / "scripts"))
+    import loadtest
+    client = make_client(BatchingPool())
+    first, second = client.post("/render", json=GOOD), client.post("/render", json=GOOD)
+    assert first.status_code == second.status_code == 200
+    assert "batch" not in first.headers["server-timing"] and loadtest.batch_of(first.headers["server-timing"]) is None
+    assert 'batch;desc="2/1"' in second.headers["server-timing"]
+    assert loadtest.batch_of(second.headers["server-timing"]) == [2, 1]
+    assert loadtest.parse_server_timing(second.headers["server-timing"])["render"] > 0  # the durations as before
+    summary = loadtest.batch_summary([{"batch": None}, {"batch": [2, 1]}, {"batch": [2, 0]}, {"batch": [3, 2]}])
+    assert summary == {"frames": 4, "batched": 3, "together": 1, "batched_fraction": 0.75,
+                       "frames_by_batch_size": {"2": 2, "3": 1}, "frames_by_rank": {"0": 1, "1": 1, "2": 1}}
