@@ -66,6 +66,8 @@ def pool_command(settings: Settings, ranks: int, instance: PoolInstance | None =
     if settings.hostfile is None:  # session files and segments where this instance removes them (pool_instance.py)
         cmd += ["--mca", "orte_tmpdir_base", str(instance.mpi_dir),
                 "--mca", "btl_vader_backing_directory", str(instance.shm_dir)]
+    if settings.mpi_yield_when_idle:  # waits inside MPI yield the core (Open MPI spins at full speed otherwise)
+        cmd += ["--mca", "mpi_yield_when_idle", "1"]
     if curve is not None:
         cmd += ["-x", POOL_SECRET_ENV, "-x", CLIENT_PUBLIC_ENV]  # forwarded to every rank, never on a command line
     cmd += list(settings.mpirun_args)

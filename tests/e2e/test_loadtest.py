@@ -9,6 +9,7 @@ import json
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -86,7 +87,13 @@ def test_short_run_reports_frames_no_errors_and_every_field(service, tmp_path):
     cpu = res["cpu"]
     assert cpu["server_s"] > 0 and len(cpu["ranks_s"]) == 2 and all(x is not None and x >= 0 for x in cpu["ranks_s"])
     assert cpu["loadtest_s"] > 0 and cpu["ms_per_frame"]["server"] > 0 and cpu["ms_per_frame"]["loadtest"] > 0
+    assert len(cpu["ms_per_frame"]["by_rank"]) == 2 and all(x is not None and x >= 0 for x in cpu["ms_per_frame"]["by_rank"])
     assert "CPU: server" in run.stdout
+    # how the pool served the frames: from frame-parallel batches (one rank each) or all ranks together
+    for kind in ("rest", "ws"):
+        b = res[kind]["batches"]
+        assert b["frames"] == res[kind]["frames"] and b["batched"] + b["together"] == b["frames"], (kind, b)
+        assert sum(b["frames_by_batch_size"].values()) == sum(b["frames_by_rank"].values()) == b["batched"]
     # refusals (none here: the queue never fills)
     assert res["refusals"]["count"] == 0 and res["refusals"]["with_retry_after"] == 0
     # latency over time, for the plot
@@ -103,3 +110,23 @@ def test_httpx_client_still_works(service, tmp_path):
     assert run.returncode == 0, run.stderr[-3000:]
     res = json.loads(out.read_text())
     assert res["args"]["client"] == "httpx" and res["total"]["frames"] > 0 and res["errors"]["total"] == 0
+
+
+def test_clients_waiting_together_are_served_in_batches_by_every_rank(service, tmp_path):
+    """4 REST clients keep requests waiting: the pool serves them in frame-parallel batches, one frame per rank,
+    and the load test counts them (the Server-Timing `batch` entry); the ranks wait inside MPI yielding their
+    core (the supervisor's mpi_yield_when_idle reaches every rank)."""
+    out = tmp_path / "batches.json"
+    cmd = [sys.executable, str(REPO / "scripts/loadtest.py"), "--url", service.url, "--rest", "4", "--ws", "0",
+           "--seconds", "3", "--size", "128x128", "--json", str(out)]
+    run = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=90)
+    assert run.returncode == 0, run.stderr[-3000:]
+    res = json.loads(out.read_text())
+    b = res["rest"]["batches"]
+    assert res["errors"]["total"] == 0 and b["frames"] == res["total"]["frames"] > 0
+    assert b["batched"] > 0 and set(b["frames_by_rank"]) == {"0", "1"}, b
+    assert all(int(n) >= 2 for n in b["frames_by_batch_size"]), b
+    assert "frames from frame-parallel batches" in run.stdout
+    for pid in service.rank_pids():
+        env = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+        assert b"OMPI_MCA_mpi_yield_when_idle=1" in env, pid

@@ -181,3 +181,13 @@ def test_without_root_the_pool_gets_a_user_namespace_and_is_root_in_it(tmp_path,
     monkeypatch.setattr(sup, "_namespace_works", lambda prefix: False)  # none can be made here: the host's network
     cmd = pool_command(settings(tmp_path), 2)
     assert cmd[0] == "mpirun" and "--allow-run-as-root" not in cmd
+
+
+def test_pool_command_makes_waiting_ranks_yield_unless_told(tmp_path):
+    """Open MPI's mpi_yield_when_idle on by default (a rank waiting inside MPI yields its core to the server
+    and the other rank), off with settings.mpi_yield_when_idle = False."""
+    on = pool_command(settings(tmp_path), 2)
+    off = pool_command(settings(tmp_path, mpi_yield_when_idle=False), 2)
+    assert on[on.index("mpi_yield_when_idle") - 1] == "--mca" and on[on.index("mpi_yield_when_idle") + 1] == "1"
+    assert on.index("mpi_yield_when_idle") < on.index(str(settings(tmp_path).swpool))  # mpirun's option, not swpool's
+    assert "mpi_yield_when_idle" not in off

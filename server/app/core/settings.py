@@ -99,6 +99,10 @@ class Settings(BaseSettings):
     # swpool --frame-batches: while several renders wait, each rank renders one alone (the same
     # pixels; more frames per second under many clients, each frame at one rank's speed).
     frame_batches: bool = True
+    # Open MPI's mpi_yield_when_idle: a rank waiting inside MPI (the other rank's half of a frame, a batch's
+    # reply) calls sched_yield between polls instead of spinning at full speed. The server, the clients and
+    # the other rank share the cores with it: spinning took 3-6 ms of CPU per frame at 8 clients on 2 cores.
+    mpi_yield_when_idle: bool = True
     # swpool --estimate: each frame's expected error against the reference (estimated_rmse) from
     # calibrations rank 0 runs while the pool is idle (docs/estimate.md); benchmarks that run several
     # pools side by side turn it off, since one pool's calibration runs while another is measured.
