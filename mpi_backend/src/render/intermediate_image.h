@@ -11,10 +11,33 @@
 // block of pixels reads its open mask with one shift.
 #pragma once
 
+#include <algorithm>
+#include <climits>
 #include <cstdint>
+#include <cstring>
 #include <vector>
 
 namespace sw {
+
+// PixelBox Definition: local pixels [x0, x1) x [y0, y1) of an intermediate
+// image (empty when x0 >= x1 or y0 >= y1): where a compositor may have
+// written, so that the rest is known to be zero.
+struct PixelBox {
+  int x0 = INT_MAX, y0 = INT_MAX, x1 = INT_MIN, y1 = INT_MIN;  // empty
+
+  bool empty() const { return x0 >= x1 || y0 >= y1; }
+  static PixelBox all(int w, int h) { return {0, 0, w, h}; }
+  // Grows the box to hold columns [a, b) of row y.
+  void add(int y, int a, int b) {
+    x0 = std::min(x0, a), x1 = std::max(x1, b);
+    y0 = std::min(y0, y), y1 = std::max(y1, y + 1);
+  }
+  void add(const PixelBox& o) {
+    if (o.empty()) return;
+    x0 = std::min(x0, o.x0), x1 = std::max(x1, o.x1);
+    y0 = std::min(y0, o.y0), y1 = std::max(y1, o.y1);
+  }
+};
 
 // IntermediateImage Definition
 struct IntermediateImage {
@@ -36,12 +59,37 @@ struct IntermediateImage {
     height = h;
     channels = ch;
     pixels.assign(size_t(w) * h * ch, 0.0f);  // reuses capacity: no allocation per frame once sized
+    reset_open_bits();
+  }
+  // As reset, where every pixel outside `dirty` is zero already (this image
+  // as a previous frame left it, having written only inside `dirty`): only
+  // `dirty` is cleared, in the old size, and the vector then resized, which
+  // zeroes only what it grows by.
+  void reset_zero_outside(int u0_, int v0_, int w, int h, int ch, const PixelBox& dirty) {
+    const int x0 = std::max(dirty.x0, 0), x1 = std::min(dirty.x1, width);
+    const int y0 = std::max(dirty.y0, 0), y1 = std::min(dirty.y1, height);
+    if (pixels.size() != size_t(width) * height * channels) {  // not the layout `dirty` speaks of: all of it
+      pixels.assign(pixels.size(), 0.0f);
+    } else if (x0 < x1) {
+      for (int y = y0; y < y1; ++y)
+        std::memset(row(y) + size_t(x0) * channels, 0, size_t(x1 - x0) * channels * sizeof(float));
+    }
+    u0 = u0_;
+    v0 = v0_;
+    width = w;
+    height = h;
+    channels = ch;
+    pixels.resize(size_t(w) * h * ch, 0.0f);
+    reset_open_bits();
+  }
+  // Every pixel open, up to the sentinel.
+  void reset_open_bits() {
     const int nw = open_words();
-    open_bits.assign(size_t(nw) * h, 0);
-    for (int r = 0; r < h; ++r) {
+    open_bits.assign(size_t(nw) * height, 0);
+    for (int r = 0; r < height; ++r) {
       uint64_t* bits = open_row(r);
-      for (int i = 0; i < (w + 1) / 64; ++i) bits[i] = ~uint64_t(0);
-      bits[(w + 1) / 64] = (uint64_t(1) << ((w + 1) % 64)) - 1;  // pixels up to the sentinel
+      for (int i = 0; i < (width + 1) / 64; ++i) bits[i] = ~uint64_t(0);
+      bits[(width + 1) / 64] = (uint64_t(1) << ((width + 1) % 64)) - 1;  // pixels up to the sentinel
     }
   }
   float* row(int v_local) { return &pixels[size_t(v_local) * width * channels]; }

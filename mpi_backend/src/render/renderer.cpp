@@ -53,6 +53,7 @@ class RendererImpl {
   FrameTables frame;                       // per-view tables (buffers reused)
   PostTables post_tables;                  // per-view post-classification tables (buffers reused)
   IntermediateImage inter;                 // intermediate image (buffers reused)
+  PixelBox inter_dirty;                    // where `inter` may hold non-zero pixels (zero elsewhere)
   IntermediateImage classified;            // projection modes: the intermediate image's colours
 
   // shaded_records: normals are needed (shading on, or LeaveOut::unshaded_records off).
@@ -138,7 +139,12 @@ class RendererImpl {
       for (size_t n = 0; n < frame.shade.size(); n += 2) frame.shade[n] = 1.0f, frame.shade[n + 1] = 0.0f;
     }
     const bool two_channels = projection || (table.grey && opt.leave_out.grey_channels);
-    inter.reset(0, 0, f.inter_width, f.inter_height, two_channels ? 2 : 4);
+    const bool post = opt.classification == Classification::post && post_classification_applies(table, opt.blend);
+    // The pre-classified composite says which pixels it wrote (CompositeStats::written): the next
+    // frame clears only those, and the warp reads only those.
+    const bool tracked = !post && !projection;
+    inter.reset_zero_outside(0, 0, f.inter_width, f.inter_height, two_channels ? 2 : 4, inter_dirty);
+    inter_dirty = PixelBox::all(inter.width, inter.height);
     const float ert = opt.leave_out.opaque_pixels ? blend_ert(opt.blend, opt.ert_threshold, int(table.alpha.size()))
                                                   : std::numeric_limits<float>::infinity();
     // Without the transparent-run skip every voxel is kept (alpha > -1); exact at min_opacity 0.
@@ -149,7 +155,6 @@ class RendererImpl {
       st->rle_bytes = rle.bytes();
       return rle;
     };
-    const bool post = opt.classification == Classification::post && post_classification_applies(table, opt.blend);
     if (post) build_post_tables(table, frame, opt.min_opacity, inter.channels, &post_tables);
     if (shaded_records && post)
       composite_slices_post(count(ensure_encoded<VoxelShaded>(f.axis_k, keep_above, opt.blend, true, st)), f,
@@ -163,6 +168,7 @@ class RendererImpl {
     else
       composite_slices(count(ensure_encoded<VoxelUnshaded>(f.axis_k, keep_above, opt.blend, false, st)), f, frame,
                        ert, 0, f.nk, inter, &cs, opt.blend);
+    if (tracked) inter_dirty = cs.written;
     st->channels = inter.channels;
     if (projection) classify_projection(Projection{opt.blend, &table, opt.min_opacity}, inter, &classified);
     st->composite_ms = ms_since(t0) - st->encode_ms;
@@ -171,7 +177,8 @@ class RendererImpl {
 
     t0 = std::chrono::steady_clock::now();
     Image out(view.width, view.height);
-    warp_intermediate(projection ? classified : inter, f, WarpOwnership{}, out);
+    warp_intermediate(projection ? classified : inter, f, WarpOwnership{}, out, 0, INT_MAX,
+                      tracked ? &inter_dirty : nullptr);
     if (opt.background) composite_over_background(out, *opt.background);
     st->warp_ms = ms_since(t0);
     return out;

@@ -197,46 +197,47 @@ inline void mark_written(FetchedLine* out, int a, int b) {
   out->word_hi = wb;
 }
 
-// Fetches line (j, k) of `rle` into `out` (which is clear): the voxels that
-// feed open window pixels. The line's consumers are the rows with open bits
-// `o0` and `o1` (the same row twice when there is one). Slot s feeds pixels
-// s - 1 and s, so it is needed when one of them is open in either row. The
-// walk follows the needed slots, 64 at a time from the bits, and the runs
-// together (as VolPack's opaque-pixel links skip the runs behind opaque
-// pixels): a run that ends before the next needed slot is passed over by its
-// end alone, so the voxels of hidden runs are never read. A needed stretch
-// runs on over hidden gaps of fewer than kBridge slots inside a run (their
-// voxels feed only opaque pixels, whose results are discarded, so fetching
-// them changes nothing and saves a stretch); an opaque pixel may likewise
-// read an unfetched (zero) slot.
+// The slots a line's two consumer rows need, one bit per slot, for words
+// [w0, w1] (and a word past them, for bits_at): slot s feeds pixels s - 1 and
+// s, so it is needed when one of them is open in either row (open bits `o0`
+// and `o1`, the same row twice when there is one):
+//     need(s) = open(s) | open(s - 1),   open = o0 | o1.
+inline void need_words(const uint64_t* o0, const uint64_t* o1, int w0, int w1, uint64_t* need) {
+  uint64_t prev = w0 > 0 ? o0[w0 - 1] | o1[w0 - 1] : 0;  // the word before: its last pixel feeds slot 64 w0
+  for (int w = w0; w <= w1 + 1; ++w) {
+    const uint64_t m = o0[w] | o1[w];
+    need[w] = m | (m << 1) | (prev >> 63);
+    prev = m;
+  }
+}
+
+// Fetches line `li` of `rle` (a line with runs) into `out` (which is clear):
+// the voxels that feed open window pixels, those of the slots `need_words`
+// marks. The walk follows the needed slots, 64 at a time from the bits, and
+// the runs together (as VolPack's opaque-pixel links skip the runs behind
+// opaque pixels): a run that ends before the next needed slot is passed over
+// by its end alone, so the voxels of hidden runs are never read. A needed
+// stretch runs on over hidden gaps of fewer than kBridge slots inside a run
+// (their voxels feed only opaque pixels, whose results are discarded, so
+// fetching them changes nothing and saves a stretch); an opaque pixel may
+// likewise read an unfetched (zero) slot. `need` is scratch of the rows' length.
 constexpr int kBridge = 4;
 template <class Voxel, int C>
-void fetch_line(const RleVolume<Voxel>& rle, int j, int k, const VoxelFetch<Voxel, C> fetch, int io, int u_lo,
-                int width, const uint64_t* o0, const uint64_t* o1, FetchedLine* out) {
-  if (!rle.has_line(j, k)) return;
-  const size_t li = rle.line_index(j, k);
+void fetch_line(const RleVolume<Voxel>& rle, size_t li, const VoxelFetch<Voxel, C>& fetch, int slot_of_i, int width,
+                const uint64_t* o0, const uint64_t* o1, uint64_t* need, FetchedLine* out) {
   const Run* r = rle.runs.data() + rle.line_runs[li];
   const Run* const end = rle.runs.data() + rle.line_runs[li + 1];
-  if (r == end) return;
-  const int slot_of_i = io - u_lo + 1;  // slot = i + slot_of_i
-  // Needed slots p .. p+63: pixel s-1 or s open in either row, i.e. the open
-  // pixels p .. p+63, those shifted by one, and pixel p-1.
-  auto need_bits = [&](int p) {
-    const int i = p >> 6, s = p & 63;
-    const uint64_t w0 = o0[i] | o1[i], w1 = o0[i + 1] | o1[i + 1];  // the rows' open words, merged
-    const uint64_t open = (w0 >> s) | ((w1 << 1) << (63 - s));      // pixels p .. p+63
-    const uint64_t before = s > 0 ? (w0 >> (s - 1)) & 1 : i > 0 ? (o0[i - 1] | o1[i - 1]) >> 63 : 0;
-    return open | (open << 1) | before;
-  };
   // Slots [0, width] of the window; the line's voxels lie in [first begin, last end).
   const int t_hi = std::min(end[-1].end + slot_of_i, width + 1);
   int t = std::max(r->begin + slot_of_i, 0);
+  if (t >= t_hi) return;
+  need_words(o0, o1, t >> 6, (t_hi - 1) >> 6, need);
   while (t < t_hi) {
     // The run holding slot t or the first after it: hidden runs pass by their end.
     while (r->end + slot_of_i <= t) ++r;  // the last run ends at or past t_hi
     t = std::max(t, r->begin + slot_of_i);
     if (t >= t_hi) break;
-    uint64_t here = need_bits(t);  // slots t .. t+63
+    uint64_t here = bits_at(need, t);  // slots t .. t+63
     if (!(here & 1)) {  // slot t is hidden: on to the next needed one
       t += here ? __builtin_ctzll(here) : 64;
       continue;
@@ -249,12 +250,12 @@ void fetch_line(const RleVolume<Voxel>& rle, int j, int k, const VoxelFetch<Voxe
       if (gap == 0) {              // needed to the word's end: on to the next word
         stop += 64;
         if (stop >= t1) break;
-        here = need_bits(stop);
+        here = bits_at(need, stop);
         continue;
       }
       stop += __builtin_ctzll(gap);  // the first hidden slot
       if (stop >= t1) break;
-      here = need_bits(stop);
+      here = bits_at(need, stop);
       if ((here & ((uint64_t(1) << kBridge) - 1)) == 0) break;  // a long gap
       stop += __builtin_ctzll(here);  // bridged to the next needed slot
       if (stop >= t1) break;
@@ -310,7 +311,14 @@ void clear_line(FetchedLine* line) {
     store_vec(p, v16f{});
     for (int f = (s.end - s.begin) * C - 16; f > 0; f -= 16) store_vec(p += 16, v16f{});
   }
-  for (int w = line->word_lo; w <= line->word_hi; ++w) line->fetched[w] = 0;
+  // (The bits: a word or two, likewise stored before the loop.)
+  if (line->word_hi >= 0) {
+    line->fetched[line->word_lo] = 0;
+    for (int w = line->word_lo + 1; w <= line->word_hi; ++w) {
+      asm("" : "+r"(w));  // (an opaque index: GCC would turn even this loop into a call of memset)
+      line->fetched[w] = 0;
+    }
+  }
   line->n_written = 0;
   line->word_lo = INT_MAX;
   line->word_hi = -1;
@@ -433,14 +441,15 @@ struct BlockCompositor {
 // those pixels' lanes, and the pixels turning opaque leave the open bits.
 template <int C, SampleOp Op>
 void composite_row(float* row, uint64_t* open, int width, const FetchedLine* a, const FetchedLine& b, bool reach,
-                   BlockCompositor<C, Op>& blk_out, uint64_t* skipped) {
+                   BlockCompositor<C, Op>& blk_out, uint64_t* skipped, int v_local, PixelBox* written) {
   constexpr int P = PixelBlock<C>::P;
   constexpr uint64_t kBlock = (uint64_t(1) << P) - 1;
   int lo = b.word_lo, hi = b.word_hi;
   if (a) lo = std::min(lo, a->word_lo), hi = std::max(hi, a->word_hi);
   if (lo > hi) return;
-  lo = std::max(lo - 1, 0);       // pixel 64 w - 1 reads slot 64 w
+  if (lo > 0 && ((b.fetched[lo] | (a ? a->fetched[lo] : 0)) & 1)) --lo;  // pixel 64 lo - 1 reads slot 64 lo
   hi = std::min(hi, width >> 6);  // the word of pixel `width` (the sentinel: not a pixel)
+  written->add(v_local, 64 * lo, std::min(64 * hi + 64, width));  // the blocks below lie in these words
   BlockCompositor<C, Op> blk = blk_out;  // weights and counters in registers
   const float* const sa = a ? a->slots : b.slots;  // A's taps (weight 0 when fv = 0: any line's slots)
   uint64_t hidden = 0;                   // reached pixels already opaque
@@ -449,6 +458,7 @@ void composite_row(float* row, uint64_t* open, int width, const FetchedLine* a, 
     if (a) here |= a->fetched[w], next |= a->fetched[w + 1];
     uint64_t reached = (here >> 1) | (next << 63);
     if (reach) reached |= here;
+    if (reached == 0) continue;  // a word between two spans
     const uint64_t o = open[w];  // with the sentinel at `width`, which the last block leaves out
     hidden += uint64_t(__builtin_popcountll(reached & ~o));
     uint64_t todo = reached & o, opaque = 0;
@@ -491,6 +501,7 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
   const int u_lo = img.u0;                             // window, global u
   const int v_lo = img.v0, v_hi = img.v0 + img.height;
   uint64_t skipped = 0;
+  PixelBox written;  // rows and columns composited into
   if (width <= 0) return;
 
   // Scratch: three fetched lines (zero outside what they hold) and their
@@ -501,7 +512,8 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
   const size_t line_floats = (size_t(width) + 1 + P + 15) / 16 * 16 * C;  // multiple of 16 floats
   if (slot_store.size() < 3 * line_floats + 16) slot_store.resize(3 * line_floats + 16, 0.0f);
   const size_t line_words = size_t(img.open_words());  // slots [0, width] and a word past them
-  if (bit_store.size() < 3 * line_words) bit_store.resize(3 * line_words, 0);
+  if (bit_store.size() < 4 * line_words) bit_store.resize(4 * line_words, 0);
+  uint64_t* const need = bit_store.data() + 3 * line_words;  // fetch_line's needed-slot bits
   float* base = slot_store.data();
   base += (16 - (reinterpret_cast<uintptr_t>(base) / sizeof(float)) % 16) % 16;  // 64-byte aligned
   for (int l = 0; l < 3; ++l) {
@@ -537,15 +549,20 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
     blk.w_ar = fv * (1 - fu);
     blk.w_bl = (1 - fv) * fu;
     blk.w_br = (1 - fv) * (1 - fu);
+    // Line j's runs are line_runs[j] .. line_runs[j + 1] of this slice (j in [j0, j1)).
+    const uint32_t* const slice_runs = rle.line_runs.data() + rle.line_index(j0, k) - j0;
+    const int slot_of_i = io - u_lo + 1;  // a line's slot s holds voxel i = s - slot_of_i
     // Row w is composited by this slice and still has an open pixel.
     auto row_open = [&](int w) { return w >= row_lo && w < row_hi && next_set_bit(open_row(w), 0) < width; };
-    // Fetches line w - jo (B of row w, A of row w + 1) where those rows need it.
+    // Fetches line w - jo (B of row w, A of row w + 1) where it has runs and those rows need it.
     auto fetch_for = [&](int w, FetchedLine* into) {
+      const int j = w - jo;
+      if (j < j0 || j >= j1 || slice_runs[j] == slice_runs[j + 1]) return;
       const bool as_b = row_open(w), as_a = fv > 0 && row_open(w + 1);
       if (!as_b && !as_a) return;
       const uint64_t* o0 = open_row(as_b ? w : w + 1);
       const uint64_t* o1 = open_row(as_a ? w + 1 : w);
-      fetch_line(rle, w - jo, k, fetch, io, u_lo, width, o0, o1, into);
+      fetch_line(rle, size_t(slice_runs + j - rle.line_runs.data()), fetch, slot_of_i, width, o0, o1, need, into);
     };
     // Three lines in flight: A and B of row v, and B of row v + 1, fetched
     // one row ahead so its stores have drained before the blend reads them.
@@ -557,8 +574,10 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
     for (int v = row_lo; v < row_hi; ++v) {
       prefetch_line(rle, v + kPrefetchRows - jo, k);
       if (v + 1 < row_hi) fetch_for(v + 1, c);
-      composite_row<C, Op>(img.row(v - v_lo), open_row(v), width, fv > 0 ? a : nullptr, *b, reach, blk, &skipped);
-      clear_line<C>(a);
+      const FetchedLine* const la = fv > 0 ? a : nullptr;
+      if (b->word_hi >= 0 || (la && la->word_hi >= 0))  // a line reaches the row
+        composite_row<C, Op>(img.row(v - v_lo), open_row(v), width, la, *b, reach, blk, &skipped, v - v_lo, &written);
+      if (a->word_hi >= 0) clear_line<C>(a);
       FetchedLine* done = a;
       a = b;
       b = c;
@@ -570,6 +589,7 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
   if (stats) {
     stats->voxels_composited += blk.composited_count();
     stats->opaque_skipped += skipped;
+    stats->written.add(written);
   }
 }
 

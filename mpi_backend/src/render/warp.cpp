@@ -270,10 +270,15 @@ void warp_interior(const IntermediateImage&, const Affine2&, double, double, int
 
 template <int C, class Rows>
 void warp_impl(const IntermediateImage& inter, const ViewFactorization& f, const WarpOwnership& own, Rows&& dest,
-               int row_begin, int row_end, int width, int height) {
+               int row_begin, int row_end, int width, int height, const PixelBox* content = nullptr) {
   const Affine2 ifi = f.image_from_intermediate.inverse();  // intermediate_from_image
   const int w = inter.width, h = inter.height;
-  const double u_lo = inter.u0, u_hi = inter.u0 + w, v_lo = inter.v0, v_hi = inter.v0 + h;
+  // The pixels that may be non-zero (the whole window unless told): a final
+  // pixel with no tap among them is zero, and left alone.
+  const PixelBox box = content ? *content : PixelBox::all(w, h);
+  if (box.empty()) return;
+  const double u_lo = inter.u0 + std::max(box.x0, 0), u_hi = inter.u0 + std::min(box.x1, w);
+  const double v_lo = inter.v0 + std::max(box.y0, 0), v_hi = inter.v0 + std::min(box.y1, h);
   const bool owns_all = own.begin == INT_MIN && own.end == INT_MAX;
   // Offsets of the vector kernel are int32.
   const bool vector = kVectorWarp && size_t(w) * size_t(h) * C < size_t(INT_MAX);
@@ -311,11 +316,11 @@ void warp_impl(const IntermediateImage& inter, const ViewFactorization& f, const
 }  // namespace
 
 void warp_intermediate(const IntermediateImage& inter, const ViewFactorization& f, const WarpOwnership& own,
-                       Image& out, int row_begin, int row_end) {
+                       Image& out, int row_begin, int row_end, const PixelBox* content) {
   if (inter.channels == 2)
-    warp_impl<2>(inter, f, own, ImageRows{out}, row_begin, row_end, out.width, out.height);
+    warp_impl<2>(inter, f, own, ImageRows{out}, row_begin, row_end, out.width, out.height, content);
   else
-    warp_impl<4>(inter, f, own, ImageRows{out}, row_begin, row_end, out.width, out.height);
+    warp_impl<4>(inter, f, own, ImageRows{out}, row_begin, row_end, out.width, out.height, content);
 }
 
 void warp_owned_spans(const IntermediateImage& inter, const ViewFactorization& f, const WarpOwnership& own, int width,
