@@ -1,6 +1,16 @@
 // frame_batch.cpp: the batch's broadcast format and the replies' way to rank 0.
 #include "pool/frame_batch.h"
 
+#include <fcntl.h>
+#include <linux/futex.h>
+#include <sys/mman.h>
+#include <sys/syscall.h>
+#include <unistd.h>
+
+#include <atomic>
+#include <climits>
+#include <cstddef>
+#include <cstdint>
 #include <cstring>
 #include <stdexcept>
 
@@ -10,6 +20,8 @@ namespace {
 
 constexpr int kTagReplyHeader = 32001;   // a batched frame's reply header, rank q -> 0
 constexpr int kTagReplyPayload = 32002;  // its image
+constexpr int kTagSlotName = 32003;      // rank 0 -> q: the shared slot's name and rank 0's host
+constexpr int kTagSlotAck = 32004;       // q -> 0: 1 when q mapped the slot, 0 when not (another host)
 
 void put_u32(std::vector<uint8_t>& out, uint32_t v) {
   const size_t at = out.size();
@@ -23,6 +35,11 @@ uint32_t get_u32(const std::vector<uint8_t>& in, size_t& at) {
   std::memcpy(&v, in.data() + at, sizeof v);
   at += sizeof v;
   return v;
+}
+
+// Shared (not process-private) futex operations: the word lives in a page two processes map.
+long futex(uint32_t* word, int op, uint32_t value) {
+  return ::syscall(SYS_futex, word, op, value, nullptr, nullptr, 0);
 }
 
 }  // namespace
@@ -61,6 +78,121 @@ Reply receive_reply_from(Communicator& comm, int rank) {
   Reply out;
   out.header = nlohmann::json::parse(bytes.begin(), bytes.end());
   comm.recv(out.payload, rank, kTagReplyPayload);  // unsigned char is uint8_t: straight into the reply
+  return out;
+}
+
+// BatchReplies Public Methods
+
+// The shared page: a futex word, the reply's sizes, then its header text and payload.
+struct BatchReplies::Slot {
+  uint32_t full;                // 0: empty (rank q may write), 1: a reply is in (rank 0 may read)
+  uint32_t payload_by_mpi;      // 1: the payload did not fit and follows through MPI
+  uint64_t header_bytes;        // header text in data[]
+  uint64_t payload_bytes;       // payload after it in data[] (unless payload_by_mpi)
+  unsigned char data[1];        // slot_bytes_ of them
+};
+
+BatchReplies::BatchReplies(Communicator& comm, size_t slot_bytes)
+    : comm_(comm), slot_bytes_(slot_bytes), slots_(comm.size(), nullptr), asked_(comm.size(), false) {}
+
+BatchReplies::~BatchReplies() {
+  for (Slot* s : slots_)
+    if (s) ::munmap(s, offsetof(Slot, data) + slot_bytes_);
+}
+
+bool BatchReplies::shared_with(int rank) const { return slots_.at(comm_.rank() == 0 ? rank : 0) != nullptr; }
+
+BatchReplies::Slot* BatchReplies::connect(int rank) {
+  const int peer = comm_.rank() == 0 ? rank : 0;
+  if (asked_.at(peer)) return slots_[peer];
+  asked_[peer] = true;
+  const size_t bytes = offsetof(Slot, data) + slot_bytes_;
+  if (comm_.rank() == 0) {
+    // A name no other pool or test uses: pid, this object, the peer.
+    const std::string name = "/sw-replies-" + std::to_string(::getpid()) + "-" +
+                             std::to_string(reinterpret_cast<uintptr_t>(this)) + "-" + std::to_string(rank);
+    void* page = MAP_FAILED;
+    const int fd = ::shm_open(name.c_str(), O_RDWR | O_CREAT | O_EXCL, 0600);
+    if (fd >= 0) {
+      if (::ftruncate(fd, static_cast<off_t>(bytes)) == 0)
+        page = ::mmap(nullptr, bytes, PROT_READ | PROT_WRITE, MAP_SHARED, fd, 0);
+      ::close(fd);
+    }
+    const std::string offer = page == MAP_FAILED ? std::string() : name + "\n" + comm_.host_name();
+    comm_.send(offer.data(), offer.size(), rank, kTagSlotName);
+    std::vector<uint8_t> ack;
+    comm_.recv(ack, rank, kTagSlotAck);
+    if (fd >= 0) ::shm_unlink(name.c_str());  // both hold it mapped now (or q never will)
+    if (page != MAP_FAILED && ack.size() == 1 && ack[0] == 1) {
+      slots_[peer] = static_cast<Slot*>(page);
+    } else if (page != MAP_FAILED) {
+      ::munmap(page, bytes);
+    }
+    return slots_[peer];
+  }
+  std::vector<uint8_t> offer;
+  comm_.recv(offer, 0, kTagSlotName);
+  const std::string text(offer.begin(), offer.end());
+  const size_t cut = text.find('\n');
+  void* page = MAP_FAILED;
+  if (cut != std::string::npos && text.substr(cut + 1) == comm_.host_name()) {  // the same host's shared memory
+    const int fd = ::shm_open(text.substr(0, cut).c_str(), O_RDWR, 0600);
+    if (fd >= 0) {
+      page = ::mmap(nullptr, bytes, PROT_READ | PROT_WRITE, MAP_SHARED, fd, 0);
+      ::close(fd);
+    }
+  }
+  const uint8_t ack = page == MAP_FAILED ? 0 : 1;
+  comm_.send(&ack, 1, 0, kTagSlotAck);
+  if (page != MAP_FAILED) slots_[peer] = static_cast<Slot*>(page);
+  return slots_[peer];
+}
+
+void BatchReplies::send_to_root(const Reply& reply) {
+  Slot* slot = connect(0);
+  if (!slot) {
+    send_reply_to_root(comm_, reply);
+    return;
+  }
+  // Empty already: rank 0 took the last reply before it broadcast this batch (the wait is for safety).
+  while (__atomic_load_n(&slot->full, __ATOMIC_ACQUIRE) != 0) futex(&slot->full, FUTEX_WAIT, 1);
+  const std::string h = reply.header.dump();
+  const bool fits = h.size() + reply.payload.size() <= slot_bytes_;
+  if (h.size() > slot_bytes_) {  // not even the header: all of it through MPI (rank 0 reads the flag first)
+    slot->payload_by_mpi = 2;
+  } else {
+    std::memcpy(slot->data, h.data(), h.size());
+    if (fits && !reply.payload.empty()) std::memcpy(slot->data + h.size(), reply.payload.data(), reply.payload.size());
+    slot->header_bytes = h.size();
+    slot->payload_bytes = fits ? reply.payload.size() : 0;
+    slot->payload_by_mpi = fits ? 0 : 1;
+  }
+  __atomic_store_n(&slot->full, 1, __ATOMIC_RELEASE);
+  futex(&slot->full, FUTEX_WAKE, INT_MAX);
+  if (slot->payload_by_mpi == 2) {
+    send_reply_to_root(comm_, reply);
+  } else if (!fits) {
+    comm_.send(reply.payload.data(), reply.payload.size(), 0, kTagReplyPayload);
+  }
+}
+
+Reply BatchReplies::receive_from(int rank) {
+  Slot* slot = connect(rank);
+  if (!slot) return receive_reply_from(comm_, rank);
+  while (__atomic_load_n(&slot->full, __ATOMIC_ACQUIRE) == 0) futex(&slot->full, FUTEX_WAIT, 0);  // asleep until in
+  Reply out;
+  const uint32_t by_mpi = slot->payload_by_mpi;
+  if (by_mpi == 2) {
+    __atomic_store_n(&slot->full, 0, __ATOMIC_RELEASE);
+    futex(&slot->full, FUTEX_WAKE, INT_MAX);
+    return receive_reply_from(comm_, rank);
+  }
+  const unsigned char* at = slot->data;
+  out.header = nlohmann::json::parse(at, at + slot->header_bytes);
+  if (!by_mpi) out.payload.assign(at + slot->header_bytes, at + slot->header_bytes + slot->payload_bytes);
+  __atomic_store_n(&slot->full, 0, __ATOMIC_RELEASE);  // rank q may write its next reply
+  futex(&slot->full, FUTEX_WAKE, INT_MAX);
+  if (by_mpi) comm_.recv(out.payload, rank, kTagReplyPayload);
   return out;
 }
 

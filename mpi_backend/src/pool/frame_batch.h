@@ -40,4 +40,38 @@ std::vector<std::string> decode_batch(const std::vector<uint8_t>& wire);
 void send_reply_to_root(Communicator& comm, const Reply& reply);
 Reply receive_reply_from(Communicator& comm, int rank);
 
+// BatchReplies Definition: the batch's replies to rank 0 without a rank spinning for them.
+//
+// Through MPI the rank that finished its frame first waits inside MPI for the other
+// (rank q's send of its image until rank 0 receives; rank 0's receive until rank q
+// sends), and Open MPI's waits poll: a quarter of rank 0's CPU at 8 clients went to
+// receive_reply_from, a sixth of rank 1's to send_reply_to_root, on the two cores the
+// server and the other rank share. So on one host each rank q > 0 gets a slot in
+// shared memory: it writes its reply there and goes on; rank 0 sleeps on a futex
+// over the slot's word until the reply is in. The slot is set up with rank q over
+// MPI at its first reply (rank 0 makes the page, rank q maps it and says whether it
+// could: not on another host), and removed from the file system at once. Replies
+// larger than the slot, and every reply between hosts, go through MPI as before.
+class BatchReplies {
+ public:
+  // Not collective; a slot is set up with a rank at its first reply. slot_bytes: a slot's room for
+  // header and payload (address space; the pages a reply does not touch cost nothing).
+  explicit BatchReplies(Communicator& comm, size_t slot_bytes = size_t(8) << 20);
+  ~BatchReplies();
+  BatchReplies(const BatchReplies&) = delete;
+  BatchReplies& operator=(const BatchReplies&) = delete;
+
+  void send_to_root(const Reply& reply);  // rank q > 0: its reply of the batch
+  Reply receive_from(int rank);           // rank 0: rank q's reply (waits for it without spinning on one host)
+  bool shared_with(int rank) const;       // rank 0 or q: their replies go through shared memory (after the first)
+
+ private:
+  struct Slot;                            // the shared page's layout (frame_batch.cpp)
+  Slot* connect(int rank);                // the slot with `rank` (set up at first use; null: MPI)
+  Communicator& comm_;
+  size_t slot_bytes_;                     // data room per slot
+  std::vector<Slot*> slots_;              // by peer rank (rank 0: every q; rank q: index 0); null: MPI
+  std::vector<bool> asked_;               // by peer rank: set up already (slot or MPI)
+};
+
 }  // namespace sw

@@ -83,16 +83,16 @@ void answer(RequestSource& source, const PoolOptions& opt, const WaitingRequest&
 
 // Every rank renders its own request of the batch; rank 0 answers them all, its own first.
 void serve_batch(Communicator& comm, const std::vector<Request>& batch, const PoolOptions& opt, RequestSource* source,
-                 const std::deque<WaitingRequest>& waiting) {
+                 const std::deque<WaitingRequest>& waiting, BatchReplies& replies) {
   Reply mine = opt.handle_alone(batch);
   const int me = comm.rank();
   if (me != 0) {
-    if (me < static_cast<int>(batch.size())) send_reply_to_root(comm, mine);
+    if (me < static_cast<int>(batch.size())) replies.send_to_root(mine);
     return;
   }
   answer(*source, opt, waiting[0], mine);
   for (int q = 1; q < static_cast<int>(batch.size()); ++q) {
-    Reply theirs = receive_reply_from(comm, q);
+    Reply theirs = replies.receive_from(q);
     answer(*source, opt, waiting[q], theirs);
   }
 }
@@ -105,6 +105,7 @@ void serve_requests(Communicator& comm, const RequestHandler& handle, RequestSou
   std::deque<WaitingRequest> waiting;  // rank 0: screened requests not yet served, in arrival order
   std::vector<uint8_t> wire;           // the next batch's headers, broadcast from rank 0
   std::vector<Request> batch;          // the same, parsed
+  BatchReplies replies(comm);          // the batches' replies to rank 0 (pool/frame_batch.h)
   while (true) {
     if (root) {
       encode_batch(waiting, gather_batch(comm, *source, opt, waiting), wire);
@@ -117,7 +118,7 @@ void serve_requests(Communicator& comm, const RequestHandler& handle, RequestSou
       Reply reply = handle(batch[0]);
       if (root) answer(*source, opt, waiting.front(), reply);
     } else {
-      serve_batch(comm, batch, opt, source, waiting);
+      serve_batch(comm, batch, opt, source, waiting, replies);
     }
     if (root) waiting.erase(waiting.begin(), waiting.begin() + static_cast<long>(batch.size()));
     if (batch.size() == 1 && batch[0].type == RequestType::shutdown) return;
