@@ -33,8 +33,13 @@ def one(url: str, case: str, seconds: float) -> dict:
     args = loadtest.parse_args(["--url", url, "--ws", "0", "--seconds", str(seconds), "--dataset", "cthead",
                                 "--size", "256x256", "--format", "png", *CASES[case]])
     res = loadtest.run(loadtest.run_load(args), args.loop)
+    per = (res.get("cpu") or {}).get("ms_per_frame") or {}
+    batches = res["rest"]["batches"]
     return {"fps": res["total"]["fps"], "p50_ms": res["total"]["latency_ms"]["p50"],
-            "p95_ms": res["total"]["latency_ms"]["p95"], "errors": res["errors"]["total"]}
+            "p95_ms": res["total"]["latency_ms"]["p95"], "errors": res["errors"]["total"],
+            "cpu_ms_per_frame": {"loadtest": per.get("loadtest"), "server": per.get("server"),
+                                 "ranks": per.get("by_rank")},
+            "batched_fraction": batches["batched_fraction"], "loadavg_before": res["machine"]["loadavg_before"][0]}
 
 
 def main() -> int:
@@ -73,13 +78,13 @@ def main() -> int:
                        "median_rest64_over_rest8": statistics.median(r648)}
     gain = [g["rest8/on"]["fps"] / g["rest8/off"]["fps"] for g in rounds]
     out = {"tool": "scripts/loadtest_batches.py", "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-           "git_commit": loadtest.git_commit(), "args": vars(a) | {"out": str(a.out)}, "rounds": rounds,
+           "git_commit": loadtest.git_commit(), "swpool": str(launch.swpool), "args": vars(a) | {"out": str(a.out)}, "rounds": rounds,
            "ratios": ratio, "rest8_on_over_off": gain, "median_rest8_on_over_off": statistics.median(gain)}
     a.out.mkdir(parents=True, exist_ok=True)
     (a.out / "batches.json").write_text(json.dumps(out, indent=1))
     lines = ["# Frame-parallel batches on and off (issue 9)", "",
              f"`.venv/bin/python scripts/loadtest_batches.py --rounds {a.rounds} --seconds {a.seconds:g}` at commit "
-             f"{out['git_commit']}: two services at P = 2 (swpool --frame-batches true / false), cthead 256x256 png, "
+             f"{out['git_commit']}: two services at P = 2 ({launch.swpool} --frame-batches true / false), cthead 256x256 png, "
              "the cases interleaved, the order alternating between rounds. Total frames/s per round:", "",
              "| round | case | batches on | batches off | on / off |", "|---|---|---|---|---|"]
     for n, g in enumerate(rounds):
@@ -95,8 +100,26 @@ def main() -> int:
                      f"{r['median_rest64_over_rest8']:.2f}x (rounds {', '.join(f'{x:.2f}' for x in r['rest64_over_rest8'])})")
     lines.append(f"- 8 clients, batches on against off: {out['median_rest8_on_over_off']:.2f}x "
                  f"(rounds {', '.join(f'{x:.2f}' for x in gain)})")
+    loads = [g[k]["loadavg_before"] for g in rounds for k in g]
+    lines += ["", f"CPU per frame served, medians over rounds (ms; the load test, the server, each rank), the frames "
+              f"that came from frame-parallel batches, and the host's 1-minute load average before the runs "
+              f"({min(loads):.1f}-{max(loads):.1f}; 2 cores):", "",
+              "| case | batches | load test | server | rank 0 | rank 1 | from batches |", "|---|---|---|---|---|---|---|"]
+
+    def med(xs: list) -> str:
+        xs = [x for x in xs if x is not None]
+        return f"{statistics.median(xs):.2f}" if xs else "-"
+    for case in CASES:
+        for mode in ("on", "off"):
+            runs = [g[f"{case}/{mode}"] for g in rounds]
+            cpu = [r["cpu_ms_per_frame"] for r in runs]
+            ranks = [c["ranks"] or [] for c in cpu]
+            lines.append(f"| {case} | {mode} | {med([c['loadtest'] for c in cpu])} | {med([c['server'] for c in cpu])} | "
+                         f"{med([r[0] if len(r) > 0 else None for r in ranks])} | "
+                         f"{med([r[1] if len(r) > 1 else None for r in ranks])} | "
+                         f"{100 * statistics.median(r['batched_fraction'] or 0 for r in runs):.0f}% |")
     (a.out / "batches.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines[-3:]))
+    print("\n".join(lines[-(7 + 2 * len(CASES)):]))
     return 0
 
 
