@@ -197,47 +197,43 @@ inline void mark_written(FetchedLine* out, int a, int b) {
   out->word_hi = wb;
 }
 
-// The slots a line's two consumer rows need, one bit per slot, for words
-// [w0, w1] (and a word past them, for bits_at): slot s feeds pixels s - 1 and
-// s, so it is needed when one of them is open in either row (open bits `o0`
-// and `o1`, the same row twice when there is one):
-//     need(s) = open(s) | open(s - 1),   open = o0 | o1.
-inline void need_words(const uint64_t* o0, const uint64_t* o1, int w0, int w1, uint64_t* need) {
-  uint64_t prev = w0 > 0 ? o0[w0 - 1] | o1[w0 - 1] : 0;  // the word before: its last pixel feeds slot 64 w0
-  for (int w = w0; w <= w1 + 1; ++w) {
-    const uint64_t m = o0[w] | o1[w];
-    need[w] = m | (m << 1) | (prev >> 63);
-    prev = m;
-  }
-}
-
 // Fetches line `li` of `rle` (a line with runs) into `out` (which is clear):
-// the voxels that feed open window pixels, those of the slots `need_words`
-// marks. The walk follows the needed slots, 64 at a time from the bits, and
+// the voxels that feed open window pixels. The line's consumers are the rows
+// with open bits `o0` and `o1` (the same row twice when there is one). Slot s
+// feeds pixels s - 1 and s, so it is needed when one of them is open in
+// either row. The walk follows the needed slots, 64 at a time from the bits, and
 // the runs together (as VolPack's opaque-pixel links skip the runs behind
 // opaque pixels): a run that ends before the next needed slot is passed over
 // by its end alone, so the voxels of hidden runs are never read. A needed
 // stretch runs on over hidden gaps of fewer than kBridge slots inside a run
 // (their voxels feed only opaque pixels, whose results are discarded, so
 // fetching them changes nothing and saves a stretch); an opaque pixel may
-// likewise read an unfetched (zero) slot. `need` is scratch of the rows' length.
+// likewise read an unfetched (zero) slot.
 constexpr int kBridge = 4;
 template <class Voxel, int C>
 void fetch_line(const RleVolume<Voxel>& rle, size_t li, const VoxelFetch<Voxel, C>& fetch, int slot_of_i, int width,
-                const uint64_t* o0, const uint64_t* o1, uint64_t* need, FetchedLine* out) {
+                const uint64_t* o0, const uint64_t* o1, FetchedLine* out) {
   const Run* r = rle.runs.data() + rle.line_runs[li];
   const Run* const end = rle.runs.data() + rle.line_runs[li + 1];
   // Slots [0, width] of the window; the line's voxels lie in [first begin, last end).
   const int t_hi = std::min(end[-1].end + slot_of_i, width + 1);
   int t = std::max(r->begin + slot_of_i, 0);
   if (t >= t_hi) return;
-  need_words(o0, o1, t >> 6, (t_hi - 1) >> 6, need);
+  // Needed slots p .. p+63: pixel s-1 or s open in either row, i.e. the open
+  // pixels p .. p+63, those shifted by one, and pixel p-1.
+  auto need_bits = [&](int p) {
+    const int i = p >> 6, s = p & 63;
+    const uint64_t w0 = o0[i] | o1[i], w1 = o0[i + 1] | o1[i + 1];  // the rows' open words, merged
+    const uint64_t open = (w0 >> s) | ((w1 << 1) << (63 - s));      // pixels p .. p+63
+    const uint64_t before = s > 0 ? (w0 >> (s - 1)) & 1 : i > 0 ? (o0[i - 1] | o1[i - 1]) >> 63 : 0;
+    return open | (open << 1) | before;
+  };
   while (t < t_hi) {
     // The run holding slot t or the first after it: hidden runs pass by their end.
     while (r->end + slot_of_i <= t) ++r;  // the last run ends at or past t_hi
     t = std::max(t, r->begin + slot_of_i);
     if (t >= t_hi) break;
-    uint64_t here = bits_at(need, t);  // slots t .. t+63
+    uint64_t here = need_bits(t);  // slots t .. t+63
     if (!(here & 1)) {  // slot t is hidden: on to the next needed one
       t += here ? __builtin_ctzll(here) : 64;
       continue;
@@ -250,12 +246,12 @@ void fetch_line(const RleVolume<Voxel>& rle, size_t li, const VoxelFetch<Voxel, 
       if (gap == 0) {              // needed to the word's end: on to the next word
         stop += 64;
         if (stop >= t1) break;
-        here = bits_at(need, stop);
+        here = need_bits(stop);
         continue;
       }
       stop += __builtin_ctzll(gap);  // the first hidden slot
       if (stop >= t1) break;
-      here = bits_at(need, stop);
+      here = need_bits(stop);
       if ((here & ((uint64_t(1) << kBridge) - 1)) == 0) break;  // a long gap
       stop += __builtin_ctzll(here);  // bridged to the next needed slot
       if (stop >= t1) break;
@@ -512,8 +508,7 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
   const size_t line_floats = (size_t(width) + 1 + P + 15) / 16 * 16 * C;  // multiple of 16 floats
   if (slot_store.size() < 3 * line_floats + 16) slot_store.resize(3 * line_floats + 16, 0.0f);
   const size_t line_words = size_t(img.open_words());  // slots [0, width] and a word past them
-  if (bit_store.size() < 4 * line_words) bit_store.resize(4 * line_words, 0);
-  uint64_t* const need = bit_store.data() + 3 * line_words;  // fetch_line's needed-slot bits
+  if (bit_store.size() < 3 * line_words) bit_store.resize(3 * line_words, 0);
   float* base = slot_store.data();
   base += (16 - (reinterpret_cast<uintptr_t>(base) / sizeof(float)) % 16) % 16;  // 64-byte aligned
   for (int l = 0; l < 3; ++l) {
@@ -562,7 +557,7 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
       if (!as_b && !as_a) return;
       const uint64_t* o0 = open_row(as_b ? w : w + 1);
       const uint64_t* o1 = open_row(as_a ? w + 1 : w);
-      fetch_line(rle, size_t(slice_runs + j - rle.line_runs.data()), fetch, slot_of_i, width, o0, o1, need, into);
+      fetch_line(rle, size_t(slice_runs + j - rle.line_runs.data()), fetch, slot_of_i, width, o0, o1, into);
     };
     // Three lines in flight: A and B of row v, and B of row v + 1, fetched
     // one row ahead so its stores have drained before the blend reads them.
