@@ -112,7 +112,8 @@ int main(int argc, char** argv) {
     std::unique_ptr<sw::ZmqRequestSource> clients;  // rank 0's client socket
     if (comm->rank() == 0) {
       clients = std::make_unique<sw::ZmqRequestSource>(zmq_context, endpoint, comm->size(),
-                                                       curve ? std::optional(curve_keys_from_environment()) : std::nullopt);
+                                                       curve ? std::optional(curve_keys_from_environment()) : std::nullopt,
+                                                       wake.get());
       std::fprintf(stderr, "swpool: %d ranks serving on %s\n", comm->size(), endpoint.c_str());
     }
     sw::serve_requests(*comm, [&engine](const sw::Request& r) { return engine.handle(r); }, clients.get(), opt);

@@ -44,9 +44,20 @@ FutexWakeSignal::FutexWakeSignal(uint32_t* counter, void* mapping, int spin_us)
 
 FutexWakeSignal::~FutexWakeSignal() { ::munmap(mapping_, sizeof(uint32_t)); }
 
-void FutexWakeSignal::wake() {
+void FutexWakeSignal::raise() {
   __atomic_fetch_add(counter_, 1, __ATOMIC_RELEASE);
   futex(counter_, FUTEX_WAKE, INT_MAX);
+}
+
+// Exactly one raise() per broadcast: whichever of wake_early and wake flips the flag first pays
+// for it, the other takes it. (wake() may take the flag just before wake_early's raise() lands:
+// the waiters then wake a moment later, never twice.)
+void FutexWakeSignal::wake_early() {
+  if (!early_.exchange(true, std::memory_order_acq_rel)) raise();
+}
+
+void FutexWakeSignal::wake() {
+  if (!early_.exchange(false, std::memory_order_acq_rel)) raise();
 }
 
 void FutexWakeSignal::wait() {

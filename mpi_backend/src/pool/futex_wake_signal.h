@@ -14,6 +14,7 @@
 // as every rank has mapped it: nothing is left behind, even by a killed pool.
 #pragma once
 
+#include <atomic>
 #include <cstdint>
 #include <memory>
 
@@ -27,11 +28,16 @@ class FutexWakeSignal final : public WakeSignal {
  public:
   FutexWakeSignal(uint32_t* counter, void* mapping, int spin_us);  // *counter is 0: the page is new
   ~FutexWakeSignal() override;  // unmaps
-  void wake() override;         // rank 0: one more wake-up, then wake the sleepers
+  void wake() override;         // rank 0: one more wake-up, then wake the sleepers (unless wake_early did)
   void wait() override;         // others: until the counter passes the wake-ups seen so far
+  // Rank 0, any thread: the next broadcast's wake-up now (once: a second call before wake() does nothing).
+  void wake_early() override;
+  bool woken_early() const override { return early_.load(std::memory_order_acquire); }
 
  private:
+  void raise();                 // one more wake-up, then wake the sleepers
   uint32_t* counter_;           // the shared wake-up count
+  std::atomic<bool> early_{false};  // rank 0: wake_early raised the next broadcast's wake-up already
   void* mapping_;               // the shared page
   uint32_t seen_ = 0;           // wake-ups this rank has consumed
   int spin_us_;                 // spin this long before sleeping

@@ -92,5 +92,39 @@ TEST(FutexWakeSignal, AnIdleRankSleeps) {
   });
 }
 
+// An early wake-up (swpool's socket thread, as a request arrives) is the next broadcast's
+// wake-up: the waiter wakes at once, the broadcast's wake() raises nothing more, and a second
+// early call before it is no second wake-up. The shared counter says how many were raised.
+TEST(FutexWakeSignal, AnEarlyWakeUpIsTheNextBroadcastsOnlyOne) {
+  void* root_page = ::mmap(nullptr, sizeof(uint32_t), PROT_READ | PROT_WRITE, MAP_SHARED | MAP_ANONYMOUS, -1, 0);
+  void* waiter_page = ::mmap(nullptr, sizeof(uint32_t), PROT_READ | PROT_WRITE, MAP_SHARED | MAP_ANONYMOUS, -1, 0);
+  ASSERT_NE(root_page, MAP_FAILED);
+  ASSERT_NE(waiter_page, MAP_FAILED);
+  auto* counter = static_cast<uint32_t*>(root_page);
+  FutexWakeSignal root(counter, root_page, 0);
+  FutexWakeSignal waiter(counter, waiter_page, 0);
+  auto returns_within = [&](std::chrono::milliseconds limit) {
+    auto waited = std::async(std::launch::async, [&] { waiter.wait(); });
+    if (waited.wait_for(limit) == std::future_status::ready) return true;
+    root.wake_early();  // release it so the test ends (and take that wake-up back)
+    root.wake();
+    waited.wait();
+    return false;
+  };
+  EXPECT_FALSE(root.woken_early());
+  std::thread([&] { root.wake_early(); }).join();  // another thread of rank 0
+  EXPECT_TRUE(root.woken_early());
+  root.wake_early();  // a second arrival before the broadcast
+  EXPECT_EQ(*counter, 1u);
+  EXPECT_TRUE(returns_within(std::chrono::seconds(2))) << "the early wake-up did not wake the waiter";
+  root.wake();  // the broadcast it was for
+  EXPECT_FALSE(root.woken_early());
+  EXPECT_EQ(*counter, 1u) << "the broadcast's wake() raised a second wake-up";
+  EXPECT_FALSE(returns_within(std::chrono::milliseconds(150))) << "the waiter woke without a new wake-up";
+  root.wake();  // a broadcast without an early wake-up raises its own
+  EXPECT_EQ(*counter, 3u);  // the release above took one, this one more
+  EXPECT_TRUE(returns_within(std::chrono::seconds(2)));
+}
+
 }  // namespace
 }  // namespace sw

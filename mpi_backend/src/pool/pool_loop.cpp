@@ -48,13 +48,19 @@ void screen(Communicator& comm, RequestSource& source, const PoolOptions& opt, c
 // Rank 0: blocks until a request waits; then, while the waiting ones may all go
 // alone, takes what else has arrived, up to one per rank. Returns the next batch's
 // size: the leading run renders_alone accepts (each request asked once), or 1 (the
-// front request, for all ranks together) when that run is shorter than 2.
+// front request, for all ranks together) when that run is shorter than 2. Returns 0
+// (an empty batch) instead of going idle while the other ranks were woken early for
+// a request rank 0 then answered itself (comm/idle_wait.h): they leave the broadcast.
 size_t gather_batch(Communicator& comm, RequestSource& source, const PoolOptions& opt,
                     std::deque<WaitingRequest>& waiting) {
   std::string header;  // the request as received
   Envelope from;       // who asked
   while (waiting.empty()) {
-    source.receive(header, from);
+    if (opt.idle.wake && opt.idle.wake->woken_early()) {  // for a request waiting already, or refused
+      if (!source.try_receive(header, from)) return 0;
+    } else {
+      source.receive(header, from);
+    }
     screen(comm, source, opt, header, from, waiting);
   }
   const size_t ranks = static_cast<size_t>(comm.size());
@@ -114,6 +120,7 @@ void serve_requests(Communicator& comm, const RequestHandler& handle, RequestSou
     batch.clear();
     for (const std::string& h : decode_batch(wire))  // valid: rank 0 checked it (and parsed it already)
       batch.push_back(root ? waiting[batch.size()].request : parse_request(h, comm.size()));
+    if (batch.empty()) continue;  // an early wake-up taken back (gather_batch)
     if (batch.size() == 1) {
       Reply reply = handle(batch[0]);
       if (root) answer(*source, opt, waiting.front(), reply);

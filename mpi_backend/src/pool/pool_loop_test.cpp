@@ -15,6 +15,7 @@
 #include <ctime>
 #include <deque>
 #include <exception>
+#include <functional>
 #include <mutex>
 #include <stdexcept>
 #include <thread>
@@ -40,10 +41,12 @@ class MemoryClients final : public RequestSource {
 
   void send(const std::string& client, const nlohmann::json& header) { send(client, header.dump()); }
   void send(const std::string& client, const std::string& header) {
+    if (on_arrival) on_arrival();  // as swpool's socket thread raises the early wake-up before it hands a request on
     std::lock_guard<std::mutex> lock(mu_);
     requests_.push_back({client, header});
     cv_.notify_all();
   }
+  std::function<void()> on_arrival;  // set before the pool starts (null: nothing)
   void receive(std::string& header, Envelope& from) override {
     std::unique_lock<std::mutex> lock(mu_);
     if (!cv_.wait_for(lock, kPatience, [&] { return !requests_.empty(); }))
@@ -86,29 +89,51 @@ class MemoryClients final : public RequestSource {
 
 // WakeBoard Definition: the wake-ups rank 0 raised; each rank's BoardWake waits for the next one it has not seen
 // (what a ZeroMQ SUB socket does with the PUB's messages).
+// Early wake-ups follow FutexWakeSignal's rule: one wake-up per broadcast, raised by whichever of
+// wake_early and wake comes first.
 struct WakeBoard {
-  std::mutex mu;                // guards raised
+  std::mutex mu;                // guards everything below
   std::condition_variable cv;   // signalled on every wake-up
   int raised = 0;               // wake-ups so far
+  int broadcasts = 0;           // wake() calls: broadcasts rank 0 began
+  bool early = false;           // an early wake-up no broadcast has taken yet
+  std::vector<int> consumed = std::vector<int>(8, 0);  // per rank: wake-ups it waited for
+  void raise() {
+    ++raised;
+    cv.notify_all();
+  }
+  void wake_early() {
+    std::lock_guard<std::mutex> lock(mu);
+    if (!early) raise();
+    early = true;
+  }
 };
 
 class BoardWake final : public WakeSignal {
  public:
-  explicit BoardWake(WakeBoard& board) : board_(board) {}
+  BoardWake(WakeBoard& board, int rank) : board_(board), rank_(rank) {}
   void wake() override {
     std::lock_guard<std::mutex> lock(board_.mu);
-    ++board_.raised;
-    board_.cv.notify_all();
+    ++board_.broadcasts;
+    if (!board_.early) board_.raise();
+    board_.early = false;
   }
   void wait() override {
     std::unique_lock<std::mutex> lock(board_.mu);
     if (!board_.cv.wait_for(lock, kPatience, [&] { return board_.raised > seen_; }))
       throw std::runtime_error("BoardWake: never woken");
     ++seen_;
+    board_.consumed.at(rank_) = seen_;
+  }
+  void wake_early() override { board_.wake_early(); }
+  bool woken_early() const override {
+    std::lock_guard<std::mutex> lock(board_.mu);
+    return board_.early;
   }
 
  private:
   WakeBoard& board_;
+  int rank_;      // whose end this is
   int seen_ = 0;  // wake-ups this rank has consumed
 };
 
@@ -187,7 +212,7 @@ struct PoolRun {
   void serve(Communicator& comm) {
     const int rank = comm.rank();
     const double cpu_at_start = thread_cpu_seconds();
-    BoardWake wake(board);  // this rank's end of the wake-up channel
+    BoardWake wake(board, rank);  // this rank's end of the wake-up channel
     PoolOptions opt;
     opt.catalog = &catalog;
     if (with_wake) opt.idle.wake = &wake;
@@ -421,6 +446,57 @@ TEST(PoolLoop, IdleRanksSleepUntilARequestArrives) {
     pool.join();
     EXPECT_EQ(pool.clients.answers().size(), 2u);
   });
+}
+
+// swpool's socket thread wakes the other ranks as each request arrives, before rank 0 has
+// screened it. A request rank 0 then answers alone (refused, or a ping) must not leave them
+// awake in the broadcast (under MPI: spinning on a core until the next request): rank 0
+// takes the wake-up back with an empty batch, which no handler sees.
+TEST(PoolLoop, AnEarlyWakeUpForARequestRankZeroAnswersAloneIsTakenBack) {
+  for (int P : {2, 3, 4}) {
+    SCOPED_TRACE("P=" + std::to_string(P));
+    PoolRun pool(P, true);
+    pool.clients.on_arrival = [&] { pool.board.wake_early(); };
+    pool.start();
+    const std::vector<std::string> sent = {"{not json", request("status", "s").dump(), request("teleport", "t").dump(),
+                                           request("ping", "p").dump(), request("shutdown", "z").dump()};
+    for (size_t n = 0; n < sent.size(); ++n) {  // one at a time: every early wake-up meets an idle pool
+      pool.clients.send("c", sent[n]);
+      ASSERT_EQ(pool.clients.wait_for_answers(n + 1).size(), n + 1);
+      if (n + 1 < sent.size()) std::this_thread::sleep_for(20ms);  // the others back asleep before the next
+    }
+    pool.join();
+    for (int r = 0; r < P; ++r) EXPECT_EQ(pool.log.of(r), (std::vector<std::string>{"s", "z"})) << "rank " << r;
+    const auto answers = pool.clients.answers();
+    ASSERT_EQ(answers.size(), 5u);
+    EXPECT_EQ(answers[0].header["ok"], false);
+    EXPECT_EQ(answers[1].header["id"], "s");
+    EXPECT_EQ(answers[2].header["error"]["field"], "type");
+    EXPECT_EQ(answers[3].header["type"], "ping");
+    EXPECT_EQ(answers[4].header["id"], "z");
+    EXPECT_EQ(pool.board.raised, 5) << "one wake-up per request, each raised early, none raised twice";
+    EXPECT_EQ(pool.board.broadcasts, 5) << "two served, three taken back by empty batches";
+    for (int r = 1; r < P; ++r) EXPECT_EQ(pool.board.consumed[r], 5) << "rank " << r << " left a wake-up untaken";
+  }
+}
+
+TEST(PoolLoop, EarlyWakeUpsOfQueuedRequestsAreTakenOncePerBroadcast) {
+  for (int P : {2, 4}) {
+    SCOPED_TRACE("P=" + std::to_string(P));
+    PoolRun pool(P, true);
+    pool.clients.on_arrival = [&] { pool.board.wake_early(); };
+    const std::vector<std::string> ids = {"a", "b", "c", "z"};
+    for (const char* id : {"a", "b", "c"}) pool.clients.send("c", request("status", id));
+    pool.clients.send("c", std::string("{not json"));
+    pool.clients.send("c", request("shutdown", "z"));
+    pool.start();  // all queued: the first arrival's early wake-up stands for the first broadcast
+    pool.join();
+    for (int r = 0; r < P; ++r) EXPECT_EQ(pool.log.of(r), ids) << "rank " << r;
+    ASSERT_EQ(pool.clients.answers().size(), 5u);
+    EXPECT_EQ(pool.board.broadcasts, 4);
+    EXPECT_EQ(pool.board.raised, 4) << "the early wake-up served a broadcast; the others raised their own";
+    for (int r = 1; r < P; ++r) EXPECT_EQ(pool.board.consumed[r], 4) << "rank " << r;
+  }
 }
 
 }  // namespace

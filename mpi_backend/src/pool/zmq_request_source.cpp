@@ -3,6 +3,7 @@
 
 #include <atomic>
 #include <cstdio>
+#include <string_view>
 #include <zmq_addon.hpp>
 
 #include "pool/pool_loop.h"
@@ -25,6 +26,14 @@ size_t delimiter(const std::vector<zmq::message_t>& frames) {
   return d;
 }
 
+// Whether a header may be a ping, without parsing it: a ping's text holds "ping", or an escape
+// that could spell it. Anything else goes to the main thread unparsed (a ping that slips through
+// is answered there, in turn): parsing every render header here cost 50-100 us per request.
+bool may_be_ping(const zmq::message_t& header) {
+  const std::string_view h(static_cast<const char*>(header.data()), header.size());
+  return h.find("ping") != std::string_view::npos || h.find('\\') != std::string_view::npos;
+}
+
 void send_all(zmq::socket_t& socket, std::vector<zmq::message_t>& frames) {
   for (size_t n = 0; n < frames.size(); ++n)
     socket.send(frames[n], n + 1 < frames.size() ? zmq::send_flags::sndmore : zmq::send_flags::none);
@@ -33,8 +42,8 @@ void send_all(zmq::socket_t& socket, std::vector<zmq::message_t>& frames) {
 }  // namespace
 
 ZmqRequestSource::ZmqRequestSource(zmq::context_t& context, const std::string& endpoint, int ranks,
-                                   const std::optional<CurveKeys>& curve)
-    : context_(context), ranks_(ranks), curve_(curve), router_(context, zmq::socket_type::router),
+                                   const std::optional<CurveKeys>& curve, WakeSignal* early)
+    : context_(context), ranks_(ranks), early_(early), curve_(curve), router_(context, zmq::socket_type::router),
       thread_end_(context, zmq::socket_type::pair), main_end_(context, zmq::socket_type::pair) {
   router_.set(zmq::sockopt::linger, 0);  // a reply to a client that left must not hold up exit
   if (curve_) {
@@ -86,12 +95,15 @@ void ZmqRequestSource::run() {
           send_all(router_, frames);
           continue;
         }
-        if (std::optional<nlohmann::json> h = immediate_reply(frames[d + 1].to_string(), ranks_)) {
-          frames.resize(d + 1);  // the envelope, then the answer
-          frames.emplace_back(h->dump());
-          send_all(router_, frames);
-          continue;
+        if (may_be_ping(frames[d + 1])) {
+          if (std::optional<nlohmann::json> h = immediate_reply(frames[d + 1].to_string(), ranks_)) {
+            frames.resize(d + 1);  // the envelope, then the answer
+            frames.emplace_back(h->dump());
+            send_all(router_, frames);
+            continue;
+          }
         }
+        if (early_) early_->wake_early();  // before the hand-over: the other ranks have further to come
         send_all(thread_end_, frames);
       }
       if (curve_ && (items[2].revents & ZMQ_POLLIN)) answer_zap();

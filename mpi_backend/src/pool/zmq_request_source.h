@@ -17,6 +17,7 @@
 #include <thread>
 #include <zmq.hpp>
 
+#include "comm/idle_wait.h"
 #include "pool/request_source.h"
 
 namespace sw {
@@ -31,9 +32,11 @@ struct CurveKeys {
 class ZmqRequestSource final : public RequestSource {
  public:
   // Binds `endpoint` (on the calling thread, so a bind error throws here) and starts the socket thread,
-  // which answers pings itself (pool_loop.h immediate_reply) for a pool of `ranks` ranks.
+  // which answers pings itself (pool_loop.h immediate_reply) for a pool of `ranks` ranks. With `early`
+  // (the serve loop's wake-up signal), the socket thread wakes the other ranks as it hands a request
+  // on (WakeSignal::wake_early): they wake while the main thread receives and screens it.
   ZmqRequestSource(zmq::context_t& context, const std::string& endpoint, int ranks,
-                   const std::optional<CurveKeys>& curve = std::nullopt);
+                   const std::optional<CurveKeys>& curve = std::nullopt, WakeSignal* early = nullptr);
   ~ZmqRequestSource() override;  // flushes the replies sent so far, stops the thread
   void receive(std::string& header, Envelope& from) override;
   // A request the socket thread has handed over already, without waiting (the serve loop batches with it).
@@ -47,6 +50,7 @@ class ZmqRequestSource final : public RequestSource {
 
   zmq::context_t& context_;
   int ranks_;                           // pool size, for ping replies
+  WakeSignal* early_;                   // raised as a request goes to the main thread (null: none)
   std::optional<CurveKeys> curve_;      // set: tcp with CURVE
   zmq::socket_t router_;                // socket thread: the clients
   zmq::socket_t zap_;                   // socket thread: ZAP handler (CURVE only)
