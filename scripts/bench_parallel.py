@@ -6,7 +6,7 @@ Starts one Shearwater service (`python -m app`, the FastAPI server with its supe
 (ipc:///tmp/sw-bench-par-P.sock; an idle pool costs no CPU), preloads the data sets, and sends the
 same request sequences to each P in turn: rows interleaved over P (the order of P alternates from
 round to round), so a noise burst on the shared machine hits every P alike. Views go one after
-the other over one keep-alive HTTP connection (http.client, no heavy client library), as POST
+the other over one keep-alive HTTP connection (a bare socket, `--client raw`; or http.client), as POST
 /render with format raw (`--format`), ERT 0.95.
 
 Rows (data sets cthead `ct-bone`, engine `engine`, mrbrain `mr-brain`; sizes 256 and 512):
@@ -34,6 +34,7 @@ Usage: .venv/bin/python scripts/bench_parallel.py [--ranks 1,2,4] [--rounds 3] [
 from __future__ import annotations
 
 import argparse
+import fnmatch
 import http.client
 import json
 import math
@@ -303,12 +304,13 @@ def parse_server_timing(value: str | None) -> dict[str, float]:
 
 
 class Client:
-    """One keep-alive HTTP/1.1 connection per sequence; a frame is one POST /render."""
+    """One keep-alive HTTP/1.1 connection per sequence; a frame is one POST /render (http.client)."""
 
     def __init__(self, port: int):
         self.port = port
         self.conn: http.client.HTTPConnection | None = None
         self.reconnects = 0
+        self.client_cpu_ms: list[float] = []  # per frame: this client's own CPU time (thread time)
 
     def connect(self) -> None:
         """A fresh connection before a sequence, outside its clock: uvicorn closes a connection idle for 5 s,
@@ -333,17 +335,25 @@ class Client:
                 self.connect()
         raise AssertionError("unreachable")
 
+    def _exchange(self, path: str, body: bytes) -> tuple[int, str | None, bytes | memoryview]:
+        """One POST: status, its Server-Timing header, the body."""
+        r, data = self._post(path, body)
+        return r.status, r.getheader("Server-Timing"), data
+
     def render(self, body: bytes, metadata: bool) -> dict:
+        c0 = time.thread_time_ns()
         t0 = time.perf_counter()
-        r, data = self._post("/render?metadata=true" if metadata else "/render", body)
+        status, server_timing, data = self._exchange("/render?metadata=true" if metadata else "/render", body)
         wall = (time.perf_counter() - t0) * 1e3
-        if r.status != 200:
-            raise RuntimeError(f"POST /render {r.status}: {data[:300]!r}")
-        timing = parse_server_timing(r.getheader("Server-Timing"))
+        self.client_cpu_ms.append((time.thread_time_ns() - c0) / 1e6)
+        if status != 200:
+            raise RuntimeError(f"POST /render {status}: {bytes(data[:300])!r}")
+        timing = parse_server_timing(server_timing)
         frame: dict[str, Any] = {"wall_ms": wall, "pool": {s: timing.get(s) for s in POOL_STAGES},
-                                 "server": {s: timing.get(s) for s in SERVER_STAGES}}
+                                 "server": {s: timing.get(s) for s in SERVER_STAGES},
+                                 "client_cpu_ms": self.client_cpu_ms[-1]}
         if metadata:
-            meta = json.loads(data)["metadata"]
+            meta = json.loads(bytes(data))["metadata"]
             frame["bytes"] = meta.get("width", 0) * meta.get("height", 0)
             frame["repartitioned"] = meta.get("repartitioned")
             frame["bytes_moved"] = meta.get("bytes_moved")
@@ -364,6 +374,80 @@ class Client:
         if self.conn is not None:
             self.conn.close()
             self.conn = None
+
+
+class RawClient(Client):
+    """The same keep-alive exchange over a bare socket: the request's bytes built in one piece, the reply read
+    with recv_into into one reused buffer up to its Content-Length (what http.client spends on its line reader,
+    header parsing and the body's copies is no part of what is measured). Needs a Content-Length reply, which
+    POST /render always has."""
+
+    def __init__(self, port: int):
+        super().__init__(port)
+        self.sock: socket.socket | None = None
+        self.buf = bytearray(1 << 20)
+
+    def connect(self) -> None:
+        self.close()
+        self.sock = socket.create_connection(("127.0.0.1", self.port), timeout=120)
+        self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+
+    def close(self) -> None:
+        if self.sock is not None:
+            self.sock.close()
+            self.sock = None
+
+    def _read_reply(self) -> tuple[int, str | None, memoryview]:
+        view, n, end = memoryview(self.buf), 0, -1
+        while end < 0:
+            if n == len(self.buf):
+                raise RuntimeError("reply headers larger than the client's buffer")
+            k = self.sock.recv_into(view[n:])
+            if k == 0:
+                raise ConnectionResetError("the server closed the connection")
+            n += k
+            end = self.buf.find(b"\r\n\r\n", max(0, n - k - 3), n)
+        lines = bytes(self.buf[:end]).decode("latin-1").split("\r\n")
+        status = int(lines[0].split(" ", 2)[1])
+        headers = {}
+        for line in lines[1:]:
+            name, _, value = line.partition(":")
+            headers[name.strip().lower()] = value.strip()
+        if "content-length" not in headers:
+            raise RuntimeError(f"reply without Content-Length: {lines[0]}")
+        total = end + 4 + int(headers["content-length"])
+        if total > len(self.buf):  # grow once; every later frame of that size reuses it
+            grown = bytearray(total)
+            grown[:n] = self.buf[:n]
+            self.buf = grown
+            view = memoryview(self.buf)
+        while n < total:
+            k = self.sock.recv_into(view[n:total])
+            if k == 0:
+                raise ConnectionResetError("the server closed the connection mid-reply")
+            n += k
+        if headers.get("connection", "").lower() == "close":
+            self.close()
+        return status, headers.get("server-timing"), view[end + 4:total]
+
+    def _exchange(self, path: str, body: bytes) -> tuple[int, str | None, memoryview]:
+        request = (f"POST {path} HTTP/1.1\r\nHost: 127.0.0.1:{self.port}\r\nContent-Type: application/json\r\n"
+                   f"Content-Length: {len(body)}\r\n\r\n").encode("latin-1") + body
+        for attempt in (0, 1):
+            if self.sock is None:
+                self.connect()
+            try:
+                self.sock.sendall(request)
+                return self._read_reply()
+            except (BrokenPipeError, ConnectionResetError):
+                if attempt:
+                    raise
+                self.reconnects += 1  # the server closed the idle connection: once more on a new one
+                self.connect()
+        raise AssertionError("unreachable")
+
+
+CLIENTS = {"raw": RawClient, "http.client": Client}
 
 
 def run_sequence(client: Client, row: Row, bodies: list[bytes], metadata: bool) -> dict:
@@ -414,7 +498,7 @@ def summarize_runs(runs: list[dict]) -> dict:
         "server_median_ms": {s: median([f["server"][s] for r in runs for f in r["frames"]]) for s in SERVER_STAGES},
         "overhead_median_ms": med_of("overhead_ms"), "server_overhead_median_ms": med_of("server_overhead_ms"),
         "outside_render_median_ms": med_of("outside_render_ms"), "transport_median_ms": med_of("transport_ms"),
-        "non_pool_median_ms": med_of("non_pool_ms"),
+        "non_pool_median_ms": med_of("non_pool_ms"), "client_cpu_median_ms": med_of("client_cpu_ms"),
     }
 
 
@@ -464,8 +548,15 @@ def git_commit() -> str | None:
     return r.stdout.strip() or None
 
 
+def row_selected(row: Row, patterns: list[str] | None) -> bool:
+    """--rows: shell patterns over row keys (dataset/size/name, e.g. cthead/512/static or */256/drag1); none: all."""
+    return not patterns or any(fnmatch.fnmatchcase(row.key, p) for p in patterns)
+
+
 def run(args: argparse.Namespace) -> dict:
-    rows = make_rows(args.datasets, args.sizes, args.quick, args.static_frames)
+    rows = [r for r in make_rows(args.datasets, args.sizes, args.quick, args.static_frames) if row_selected(r, args.rows)]
+    if not rows:
+        raise SystemExit(f"--rows {','.join(args.rows)} selects no row")
     res: dict[str, Any] = {
         "benchmark": "parallel: the same orbits at every P through the service (issue 8)",
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "machine": machine_info(), "git_commit": git_commit(),
@@ -475,7 +566,8 @@ def run(args: argparse.Namespace) -> dict:
                      "ert": args.ert, "method": args.method, "quick": args.quick, "residency": args.residency,
                      "estimate": args.estimate,
                      "data_dirs": [str(d) for d in args.data_dirs], "server_dir": str(args.server_dir),
-                     "static_view": STATIC_VIEW, "client": "http.client, one keep-alive connection, TCP_NODELAY",
+                     "static_view": STATIC_VIEW, "rows_filter": args.rows,
+                     "client": f"{args.client}, one keep-alive connection, TCP_NODELAY",
                      "order": "per round, each row at every P in turn; P order alternates between rounds; "
                               "metadata rounds (?metadata=true) run last"},
         "targets": {"ratio_p2_p1": TARGET_RATIO, "static_512_ratio": TARGET_STATIC_512,
@@ -501,7 +593,7 @@ def run(args: argparse.Namespace) -> dict:
                 res["pools"][P]["loads"].append(svc.load(ds))
             res["pools"][P]["memory"]["after_load"] = svc.memory()
             log(f"P={P}: up on :{svc.port}, ranks {svc.rank_pids}, loaded {', '.join(args.datasets)}")
-        clients = {P: Client(svc.port) for P, svc in services.items()}
+        clients = {P: CLIENTS[args.client](svc.port) for P, svc in services.items()}
         passes = [(k, False) for k in range(args.rounds)] + [(args.rounds + k, True) for k in range(args.metadata_rounds)]
         for round_no, metadata in passes:
             order = list(args.ranks) if round_no % 2 == 0 else list(reversed(args.ranks))
@@ -702,14 +794,16 @@ def write_report(res: dict, out: Path) -> None:
     L.append("overhead = client wall - pool total; non-pool = client wall - Server-Timing `pool` (client, HTTP and "
              "the whole server); server = `server` - `pool` (the server from the request's arrival in the app to the "
              "reply headers: parsing, validation, checks, metrics); transport = `pool` - pool total (zmq and the "
-             "pool's own request handling).\n")
-    L.append("| row | " + " | ".join(f"P={P} overhead / non-pool / server / transport" for P in ranks) + " |")
+             "pool's own request handling); client = the benchmark client's own CPU time per request (its thread "
+             f"time: building the request, sending, reading the reply; client: {res['settings'].get('client', 'http.client')}).\n")
+    L.append("| row | " + " | ".join(f"P={P} overhead / non-pool / server / transport / client" for P in ranks) + " |")
     L.append("|---|" + "---|" * len(ranks))
     for e in summary:
         pp = _int_keys(e["per_p"])
         L.append(f"| {e['key']} | " + " | ".join(
             f"{f1(pp[P]['overhead_median_ms'], 2)} / {f1(pp[P].get('non_pool_median_ms'), 2)} / "
-            f"{f1(pp[P]['server_overhead_median_ms'], 2)} / {f1(pp[P]['transport_median_ms'], 2)}" if P in pp else "-"
+            f"{f1(pp[P]['server_overhead_median_ms'], 2)} / {f1(pp[P]['transport_median_ms'], 2)} / "
+            f"{f1(pp[P].get('client_cpu_median_ms'), 2)}" if P in pp else "-"
             for P in ranks) + " |")
     L.append("")
 
@@ -834,7 +928,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                     help="keep the pools' error estimates on (off by default: side-by-side pools disturb each other)")
     ap.add_argument("--out-dir", type=Path, default=ROOT / "results/bench")
     ap.add_argument("--report-only", action="store_true", help="rewrite parallel.md / .png from parallel.json")
+    ap.add_argument("--rows", default=None,
+                    help="only these rows: comma-separated shell patterns over dataset/size/name "
+                         "(e.g. 'cthead/*/static,cthead/*/drag1'); default every row")
+    ap.add_argument("--client", default="raw", choices=sorted(CLIENTS),
+                    help="the benchmark's HTTP client: raw (a bare keep-alive socket, the leanest) or http.client")
     args = ap.parse_args(argv)
+    args.rows = [p.strip() for p in args.rows.split(",") if p.strip()] if args.rows else None
     args.ranks = [int(x) for x in str(args.ranks).split(",")]
     if args.quick:
         args.datasets = "cthead" if args.datasets == ap.get_default("datasets") else args.datasets

@@ -49,3 +49,77 @@ def test_quick_run_writes_every_row_at_every_p(tmp_path):
     md = (tmp_path / "parallel.md").read_text()
     assert "Targets (issue 8)" in md and "cthead/256/drag1" in md
     assert (tmp_path / "parallel.png").stat().st_size > 10_000
+
+
+def test_rows_filter_and_both_clients_read_the_same_frames(tmp_path):
+    """--rows keeps only the rows it names; the raw-socket client (the default) and http.client give the same
+    replies (image bytes and Server-Timing), and every frame says the client's own CPU time."""
+    if not SWPOOL.exists():
+        pytest.fail(f"{SWPOOL} is missing: scripts/test.sh builds it (bash scripts/setup.sh)")
+    out = {}
+    for client in ("raw", "http.client"):
+        cmd = [sys.executable, str(REPO / "scripts/bench_parallel.py"), "--quick", "--ranks", "1", "--metadata-rounds", "0",
+               "--rows", "cthead/*/static,*/256/tf-edit", "--client", client,
+               "--data-dirs", str(DATA), "--swpool", str(SWPOOL), "--out-dir", str(tmp_path / client)]
+        run = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=90)
+        assert run.returncode == 0, run.stderr[-3000:]
+        out[client] = json.loads((tmp_path / client / "parallel.json").read_text())
+    for client, res in out.items():
+        assert res["settings"]["client"].startswith(client)
+        assert {r["key"] for r in res["rows"]} == {"cthead/256/static", "cthead/256/tf-edit"}
+        runs = res["pools"]["1"]["runs"]
+        assert set(runs) == {"cthead/256/static", "cthead/256/tf-edit"}
+        for frames in (r["frames"] for rs in runs.values() for r in rs):
+            for f in frames:
+                assert f["bytes"] == 256 * 256 * 4  # the whole raw RGBA image was read
+                assert f["pool"]["total"] > 0 and f["server"]["pool"] > 0
+                assert 0 < f["client_cpu_ms"] < f["wall_ms"]
+        assert "client: " + client in (tmp_path / client / "parallel.md").read_text()
+
+
+def test_raw_client_reads_keep_alive_replies_and_reconnects(tmp_path):
+    """The raw client against a stand-in HTTP server: bodies larger than its first buffer, the Server-Timing
+    header, several requests on one connection, and a connection the server closed (retried once, counted)."""
+    import http.server
+    import threading
+
+    sys.path.insert(0, str(REPO / "scripts"))
+    import bench_parallel as bp
+
+    body = bytes(range(256)) * 8192  # 2 MiB: more than the client's 1 MiB buffer
+    seen: list[tuple[str, bytes]] = []
+
+    class Handler(http.server.BaseHTTPRequestHandler):
+        protocol_version = "HTTP/1.1"
+
+        def do_POST(self):
+            seen.append((self.path, self.rfile.read(int(self.headers["Content-Length"]))))
+            self.send_response(200)
+            self.send_header("Server-Timing", "total;dur=1.5, pool;dur=2.0, server;dur=2.5")
+            self.send_header("Content-Length", str(len(body)))
+            if len(seen) == 2:
+                self.send_header("Connection", "close")
+                self.close_connection = True
+            self.end_headers()
+            self.wfile.write(body)
+
+        def log_message(self, *args):
+            pass
+
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        c = bp.RawClient(server.server_address[1])
+        for n in range(3):
+            status, timing, data = c._exchange("/render", b'{"n": %d}' % n)
+            assert status == 200 and bytes(data) == body
+            assert bp.parse_server_timing(timing) == {"total": 1.5, "pool": 2.0, "server": 2.5}
+        assert [b for _, b in seen] == [b'{"n": 0}', b'{"n": 1}', b'{"n": 2}']
+        assert c.reconnects == 0  # the close after the second reply was seen: the third went on a new connection
+        c.connect()
+        c.sock.shutdown(__import__("socket").SHUT_RDWR)  # a connection gone under the client
+        status, _, data = c._exchange("/render", b"{}")
+        assert status == 200 and bytes(data) == body and c.reconnects == 1
+        c.close()
+    finally:
+        server.shutdown()
