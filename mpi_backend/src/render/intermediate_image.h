@@ -19,24 +19,14 @@
 
 namespace sw {
 
-// PixelBox Definition: local pixels [x0, x1) x [y0, y1) of an intermediate
-// image (empty when x0 >= x1 or y0 >= y1): where a compositor may have
-// written, so that the rest is known to be zero.
-struct PixelBox {
-  int x0 = INT_MAX, y0 = INT_MAX, x1 = INT_MIN, y1 = INT_MIN;  // empty
+// RowSpans Definition: per local row y of an intermediate image, the columns
+// [lo[y], hi[y]) a compositor may have written (lo >= hi: none), so that the
+// rest of the row is known to be zero.
+struct RowSpans {
+  std::vector<int32_t> lo, hi;
 
-  bool empty() const { return x0 >= x1 || y0 >= y1; }
-  static PixelBox all(int w, int h) { return {0, 0, w, h}; }
-  // Grows the box to hold columns [a, b) of row y.
-  void add(int y, int a, int b) {
-    x0 = std::min(x0, a), x1 = std::max(x1, b);
-    y0 = std::min(y0, y), y1 = std::max(y1, y + 1);
-  }
-  void add(const PixelBox& o) {
-    if (o.empty()) return;
-    x0 = std::min(x0, o.x0), x1 = std::max(x1, o.x1);
-    y0 = std::min(y0, o.y0), y1 = std::max(y1, o.y1);
-  }
+  void none(int h) { lo.assign(size_t(h), INT32_MAX), hi.assign(size_t(h), INT32_MIN); }
+  void all(int h, int w) { lo.assign(size_t(h), 0), hi.assign(size_t(h), w); }
 };
 
 // IntermediateImage Definition
@@ -65,14 +55,14 @@ struct IntermediateImage {
   // as a previous frame left it, having written only inside `dirty`): only
   // `dirty` is cleared, in the old size, and the vector then resized, which
   // zeroes only what it grows by.
-  void reset_zero_outside(int u0_, int v0_, int w, int h, int ch, const PixelBox& dirty) {
-    const int x0 = std::max(dirty.x0, 0), x1 = std::min(dirty.x1, width);
-    const int y0 = std::max(dirty.y0, 0), y1 = std::min(dirty.y1, height);
-    if (pixels.size() != size_t(width) * height * channels) {  // not the layout `dirty` speaks of: all of it
-      pixels.assign(pixels.size(), 0.0f);
-    } else if (x0 < x1) {
-      for (int y = y0; y < y1; ++y)
-        std::memset(row(y) + size_t(x0) * channels, 0, size_t(x1 - x0) * channels * sizeof(float));
+  void reset_zero_outside(int u0_, int v0_, int w, int h, int ch, const RowSpans& dirty) {
+    if (pixels.size() != size_t(width) * height * channels || dirty.lo.size() != size_t(height)) {
+      pixels.assign(pixels.size(), 0.0f);  // not the layout `dirty` speaks of: all of it
+    } else {
+      for (int y = 0; y < height; ++y) {
+        const int x0 = std::max(dirty.lo[y], 0), x1 = std::min(dirty.hi[y], width);
+        if (x0 < x1) std::memset(row(y) + size_t(x0) * channels, 0, size_t(x1 - x0) * channels * sizeof(float));
+      }
     }
     u0 = u0_;
     v0 = v0_;

@@ -53,7 +53,7 @@ class RendererImpl {
   FrameTables frame;                       // per-view tables (buffers reused)
   PostTables post_tables;                  // per-view post-classification tables (buffers reused)
   IntermediateImage inter;                 // intermediate image (buffers reused)
-  PixelBox inter_dirty;                    // where `inter` may hold non-zero pixels (zero elsewhere)
+  RowSpans inter_dirty;                    // where `inter` may hold non-zero pixels (zero elsewhere)
   IntermediateImage classified;            // projection modes: the intermediate image's colours
 
   // shaded_records: normals are needed (shading on, or LeaveOut::unshaded_records off).
@@ -144,12 +144,14 @@ class RendererImpl {
     // frame clears only those, and the warp reads only those.
     const bool tracked = !post && !projection;
     inter.reset_zero_outside(0, 0, f.inter_width, f.inter_height, two_channels ? 2 : 4, inter_dirty);
-    inter_dirty = PixelBox::all(inter.width, inter.height);
+    if (tracked) inter_dirty.none(inter.height);
+    else inter_dirty.all(inter.height, inter.width);
     const float ert = opt.leave_out.opaque_pixels ? blend_ert(opt.blend, opt.ert_threshold, int(table.alpha.size()))
                                                   : std::numeric_limits<float>::infinity();
     // Without the transparent-run skip every voxel is kept (alpha > -1); exact at min_opacity 0.
     const float keep_above = opt.leave_out.transparent_runs ? opt.min_opacity : -1.0f;
     CompositeStats cs;
+    if (tracked) cs.written = &inter_dirty;
     auto count = [st](const auto& rle) -> decltype(rle) {
       st->rle_voxels = rle.voxels.size();
       st->rle_bytes = rle.bytes();
@@ -168,7 +170,6 @@ class RendererImpl {
     else
       composite_slices(count(ensure_encoded<VoxelUnshaded>(f.axis_k, keep_above, opt.blend, false, st)), f, frame,
                        ert, 0, f.nk, inter, &cs, opt.blend);
-    if (tracked) inter_dirty = cs.written;
     st->channels = inter.channels;
     if (projection) classify_projection(Projection{opt.blend, &table, opt.min_opacity}, inter, &classified);
     st->composite_ms = ms_since(t0) - st->encode_ms;

@@ -291,6 +291,42 @@ TEST(Renderer, CachesEncodingAcrossViewsAndReclassifiesOnTfChange) {
   EXPECT_GT(st.encode_ms, 0.0);
 }
 
+// A renderer clears only the intermediate pixels its last frame wrote and warps only
+// final pixels with a tap among those (CompositeStats::written): a sequence of views
+// whose intermediate images differ in size, channels and blend mode gives, view by
+// view, the images of a renderer that renders that view first.
+TEST(Renderer, FrameAfterFrameEqualsFirstFrame) {
+  Volume vol = test::make_blobs(24, 20, 16, {1, 1.25, 1.5});
+  const TransferFunction tfs[] = {test::ramp_tf(false, true), test::ramp_tf(true, false)};
+  for (const TransferFunction& tf : tfs) {
+    Renderer seq(share(vol));
+    seq.set_transfer_function(tf);
+    int compared = 0, nonzero = 0;
+    for (int n = 0; n < 14; ++n) {
+      View v;
+      v.azimuth = 37.0 * n;
+      v.elevation = n % 3 == 0 ? 50 : -20;
+      v.width = n % 4 == 0 ? 48 : 32;
+      v.height = 32;
+      RenderOptions opt;
+      opt.ert_threshold = n % 2 ? 0.95f : 1.0f;
+      if (n == 5) opt.blend = BlendMode::mip;           // a projection between composites: the whole image dirty
+      if (n == 9) opt.classification = Classification::post;
+      Renderer fresh(share(vol));
+      fresh.set_transfer_function(tf);
+      const Image want = fresh.render(v, opt), got = seq.render(v, opt);
+      ASSERT_EQ(got.rgba.size(), want.rgba.size());
+      for (size_t p = 0; p < got.rgba.size(); ++p) {
+        nonzero += want.rgba[p] != 0;
+        ASSERT_EQ(got.rgba[p], want.rgba[p]) << "view " << n << " float " << p;
+      }
+      ++compared;
+    }
+    EXPECT_EQ(compared, 14);
+    EXPECT_GT(nonzero, 1000);  // the views see the blobs
+  }
+}
+
 TEST(Renderer, TransparentVolumeCompositesNothing) {
   Renderer r(share(make_volume(30, 30, 30, 5)));
   r.set_transfer_function(step_tf(100, 1.0));

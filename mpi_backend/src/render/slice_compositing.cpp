@@ -437,7 +437,7 @@ struct BlockCompositor {
 // those pixels' lanes, and the pixels turning opaque leave the open bits.
 template <int C, SampleOp Op>
 void composite_row(float* row, uint64_t* open, int width, const FetchedLine* a, const FetchedLine& b, bool reach,
-                   BlockCompositor<C, Op>& blk_out, uint64_t* skipped, int v_local, PixelBox* written) {
+                   BlockCompositor<C, Op>& blk_out, uint64_t* skipped, int32_t* written_lo, int32_t* written_hi) {
   constexpr int P = PixelBlock<C>::P;
   constexpr uint64_t kBlock = (uint64_t(1) << P) - 1;
   int lo = b.word_lo, hi = b.word_hi;
@@ -445,7 +445,10 @@ void composite_row(float* row, uint64_t* open, int width, const FetchedLine* a, 
   if (lo > hi) return;
   if (lo > 0 && ((b.fetched[lo] | (a ? a->fetched[lo] : 0)) & 1)) --lo;  // pixel 64 lo - 1 reads slot 64 lo
   hi = std::min(hi, width >> 6);  // the word of pixel `width` (the sentinel: not a pixel)
-  written->add(v_local, 64 * lo, std::min(64 * hi + 64, width));  // the blocks below lie in these words
+  if (written_lo) {  // the blocks below lie in these words
+    *written_lo = std::min(*written_lo, 64 * lo);
+    *written_hi = std::max(*written_hi, std::min(64 * hi + 64, width));
+  }
   BlockCompositor<C, Op> blk = blk_out;  // weights and counters in registers
   const float* const sa = a ? a->slots : b.slots;  // A's taps (weight 0 when fv = 0: any line's slots)
   uint64_t hidden = 0;                   // reached pixels already opaque
@@ -497,8 +500,13 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
   const int u_lo = img.u0;                             // window, global u
   const int v_lo = img.v0, v_hi = img.v0 + img.height;
   uint64_t skipped = 0;
-  PixelBox written;  // rows and columns composited into
   if (width <= 0) return;
+  // Where the rows are written, when the caller asks (nullptr: not kept).
+  RowSpans* const written = stats ? stats->written : nullptr;
+  if (written && written->lo.size() != size_t(img.height))
+    throw std::invalid_argument("composite_slices: CompositeStats::written is not sized to the image's rows");
+  int32_t* const written_lo = written ? written->lo.data() : nullptr;
+  int32_t* const written_hi = written ? written->hi.data() : nullptr;
 
   // Scratch: three fetched lines (zero outside what they hold) and their
   // written spans and bits; sized per call, reused across calls (buffers only grow).
@@ -571,7 +579,9 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
       if (v + 1 < row_hi) fetch_for(v + 1, c);
       const FetchedLine* const la = fv > 0 ? a : nullptr;
       if (b->word_hi >= 0 || (la && la->word_hi >= 0))  // a line reaches the row
-        composite_row<C, Op>(img.row(v - v_lo), open_row(v), width, la, *b, reach, blk, &skipped, v - v_lo, &written);
+        composite_row<C, Op>(img.row(v - v_lo), open_row(v), width, la, *b, reach, blk, &skipped,
+                             written_lo ? written_lo + (v - v_lo) : nullptr,
+                             written_hi ? written_hi + (v - v_lo) : nullptr);
       if (a->word_hi >= 0) clear_line<C>(a);
       FetchedLine* done = a;
       a = b;
@@ -584,7 +594,6 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
   if (stats) {
     stats->voxels_composited += blk.composited_count();
     stats->opaque_skipped += skipped;
-    stats->written.add(written);
   }
 }
 

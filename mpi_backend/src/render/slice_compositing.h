@@ -25,8 +25,8 @@ namespace sw {
 struct CompositeStats {
   uint64_t voxels_composited = 0;   // samples with non-zero alpha blended
   uint64_t opaque_skipped = 0;      // pixel visits saved by opaque-pixel links
-  PixelBox written;                 // local pixels the call may have written (composite_slices: outside it the
-                                    // image is as it was; grown, never shrunk, by each call)
+  RowSpans* written = nullptr;       // when set (sized to the image's rows): grown to hold every pixel the
+                                    // call writes (outside it the image is as it was)
 };
 
 // Composites the slices k in [k_begin, k_end) of `rle` (in front-to-back

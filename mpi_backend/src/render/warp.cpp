@@ -270,15 +270,17 @@ void warp_interior(const IntermediateImage&, const Affine2&, double, double, int
 
 template <int C, class Rows>
 void warp_impl(const IntermediateImage& inter, const ViewFactorization& f, const WarpOwnership& own, Rows&& dest,
-               int row_begin, int row_end, int width, int height, const PixelBox* content = nullptr) {
+               int row_begin, int row_end, int width, int height, const RowSpans* content = nullptr) {
   const Affine2 ifi = f.image_from_intermediate.inverse();  // intermediate_from_image
   const int w = inter.width, h = inter.height;
-  // The pixels that may be non-zero (the whole window unless told): a final
-  // pixel with no tap among them is zero, and left alone.
-  const PixelBox box = content ? *content : PixelBox::all(w, h);
-  if (box.empty()) return;
-  const double u_lo = inter.u0 + std::max(box.x0, 0), u_hi = inter.u0 + std::min(box.x1, w);
-  const double v_lo = inter.v0 + std::max(box.y0, 0), v_hi = inter.v0 + std::min(box.y1, h);
+  const double u_lo = inter.u0, u_hi = inter.u0 + w, v_lo = inter.v0, v_hi = inter.v0 + h;
+  // The rows that may hold non-zero pixels (all unless told): [y_first, y_last].
+  int y_first = 0, y_last = h - 1;
+  if (content) {
+    while (y_first < h && content->lo[y_first] >= content->hi[y_first]) ++y_first;
+    while (y_last >= y_first && content->lo[y_last] >= content->hi[y_last]) --y_last;
+    if (y_first > y_last) return;  // all zero
+  }
   const bool owns_all = own.begin == INT_MIN && own.end == INT_MAX;
   // Offsets of the vector kernel are int32.
   const bool vector = kVectorWarp && size_t(w) * size_t(h) * C < size_t(INT_MAX);
@@ -290,6 +292,20 @@ void warp_impl(const IntermediateImage& inter, const ViewFactorization& f, const
     int c0 = 0, c1 = width;
     column_range(ifi.a, ifi.a * 0.5 + u_row, u_lo, u_hi, width, &c0, &c1);
     column_range(ifi.c, ifi.c * 0.5 + v_row, v_lo, v_hi, width, &c0, &c1);
+    if (content && c0 < c1) {
+      // Only pixels with a tap in a row's written columns can be non-zero: the
+      // rows the row's taps span (v between its first and last column), their
+      // written columns' union, and the columns whose u can reach it.
+      const double va = coord_at(ifi.c, c0, v_row), vb = coord_at(ifi.c, c1 - 1, v_row);
+      const int ya = std::max(int(std::floor(std::min(va, vb))) - inter.v0 - 1, y_first);
+      const int yb = std::min(int(std::floor(std::max(va, vb))) - inter.v0 + 2, y_last);
+      int32_t xa = INT32_MAX, xb = INT32_MIN;
+      for (int y = ya; y <= yb; ++y) xa = std::min(xa, content->lo[y]), xb = std::max(xb, content->hi[y]);
+      xa = std::max(xa, 0), xb = std::min(xb, int32_t(w));
+      if (xa >= xb) continue;
+      column_range(ifi.a, ifi.a * 0.5 + u_row, u_lo + xa, u_lo + xb, width, &c0, &c1);
+      column_range(ifi.c, ifi.c * 0.5 + v_row, v_lo + ya, v_lo + yb + 1, width, &c0, &c1);
+    }
     if (!owns_all) {
       const bool along_u = own.axis == 0;
       columns_with_floor_in(along_u ? ifi.a : ifi.c, along_u ? u_row : v_row, own.begin, own.end, &c0, &c1);
@@ -316,7 +332,7 @@ void warp_impl(const IntermediateImage& inter, const ViewFactorization& f, const
 }  // namespace
 
 void warp_intermediate(const IntermediateImage& inter, const ViewFactorization& f, const WarpOwnership& own,
-                       Image& out, int row_begin, int row_end, const PixelBox* content) {
+                       Image& out, int row_begin, int row_end, const RowSpans* content) {
   if (inter.channels == 2)
     warp_impl<2>(inter, f, own, ImageRows{out}, row_begin, row_end, out.width, out.height, content);
   else

@@ -44,7 +44,7 @@ struct WarpSpan {
 // `content`, when given, holds every non-zero pixel of `inter` (CompositeStats::written):
 // final pixels with no tap in it would be zero and are not written (`out` holds zeros there).
 void warp_intermediate(const IntermediateImage& inter, const ViewFactorization& f, const WarpOwnership& own,
-                       Image& out, int row_begin = 0, int row_end = INT_MAX, const PixelBox* content = nullptr);
+                       Image& out, int row_begin = 0, int row_end = INT_MAX, const RowSpans* content = nullptr);
 // The same pixels, appended to `out` as spans (WarpSpan + pixels) of a width x height
 // final image: what a rank sends of its share, without a full-size image to clear.
 // The owned pixels of a row are one interval of columns (floor(u) is monotone along a row).
