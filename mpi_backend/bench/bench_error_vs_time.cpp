@@ -799,9 +799,25 @@ std::vector<uint16_t> interpolated_gradient_normals(const sw::Volume& from, cons
 // With `from` (the volume g interpolates `factor` x along z), the normals are the original volume's
 // central-difference gradients interpolated linearly (the reference's gradient field), instead of
 // central differences of the interpolated volume.
+//
+// PostEmulation::preintegrate = n: each sample integrates the ray's segment from the previous slice's
+// sample at the same intermediate pixel (the front) to itself, the value linear along it, by n
+// sub-samples (pre-integration), shaded with the gradient interpolated between the front's and its own at
+// the segment's opacity-weighted position. fronts_at_edge: a front below the transfer function's
+// transparent edge (the last zero-opacity point before the first visible one) takes the edge's value,
+// as a loop that skips transparent runs would have to (it does not store those voxels).
+// unit_gradients: the per-voxel gradients normalised before any interpolation (the renderer's normal
+// codes hold directions only, no magnitudes).
+struct PostEmulation {
+  int preintegrate = 0;         // sub-samples per segment; 0: each sample classified alone
+  bool fronts_at_edge = false;  // fronts below the transparent edge at the edge
+  bool unit_gradients = false;  // gradients without their magnitudes
+};
+
 sw::IntermediateImage post_classified_intermediate(const sw::Volume& g, const sw::TransferFunction& tf,
                                                    const sw::View& view, sw::ViewFactorization* f_out,
-                                                   const sw::Volume* from = nullptr, int factor = 1) {
+                                                   const sw::Volume* from = nullptr, int factor = 1,
+                                                   PostEmulation emu = {}) {
   const sw::ViewFactorization f = sw::factorize(sw::image_from_voxel(view, g.dims, g.spacing), g.dims, g.spacing);
   const int nx = g.dims[0], ny = g.dims[1], nz = g.dims[2];
   const size_t stride[3] = {1, size_t(nx), size_t(nx) * ny};
@@ -842,6 +858,11 @@ sw::IntermediateImage post_classified_intermediate(const sw::Volume& g, const sw
                                       : 0.0f;
             }
           }
+      if (emu.unit_gradients)
+        for (size_t q = 0; q < og.size(); q += 3) {
+          const double l = std::sqrt(double(og[q]) * og[q] + double(og[q + 1]) * og[q + 1] + double(og[q + 2]) * og[q + 2]);
+          if (l > 0) og[q] = float(og[q] / l), og[q + 1] = float(og[q + 1] / l), og[q + 2] = float(og[q + 2] / l);
+        }
       for (int z = 0; z < nz; ++z) {
         const int za = z / factor, zb = std::min(za + 1, n[2] - 1);
         const float w = float(z % factor) / factor;
@@ -868,6 +889,11 @@ sw::IntermediateImage post_classified_intermediate(const sw::Volume& g, const sw
   const double d = f.sample_length;
   sw::IntermediateImage inter;
   inter.reset(0, 0, f.inter_width, f.inter_height, 4);
+  // Pre-integration: per intermediate pixel, the front's value (NaN: none) and gradient.
+  std::vector<double> front_value(size_t(f.inter_width) * f.inter_height, std::nan(""));
+  std::vector<sw::Vec3> front_gradient(front_value.size(), sw::Vec3{0, 0, 0});
+  double edge = tf.opacity.empty() ? 0.0 : tf.opacity.front().value;  // the transparent edge (fronts_at_edge)
+  for (size_t p = 0; p < tf.opacity.size() && !(tf.opacity[p].alpha > 0); ++p) edge = tf.opacity[p].value;
   const size_t si = stride[f.axis_i], sj = stride[f.axis_j], sk = stride[f.axis_k];
   for (int m = 0; m < f.nk; ++m) {
     const int k = f.slice_at(m);
@@ -892,14 +918,42 @@ sw::IntermediateImage post_classified_intermediate(const sw::Volume& g, const sw
         double sv = 0;
         for (int q = 0; q < 4; ++q) sv += w[q] * g.data[o[q]];
         const double x = normalized ? (span > 0 ? (sv - lo_v) / span : 0.0) : sv;
-        const double alpha = std::clamp(tf.opacity_at(x), 0.0, 1.0);
-        if (!(alpha > 0)) continue;
-        const double a_h = alpha >= 1 ? 1.0 : -std::expm1(d * std::log1p(-alpha));
-        const sw::Vec3 col = tf.color_at(x);
+        // The sample alone (a slab of length d), or the segment from the front (pre-integrated): its
+        // premultiplied unlit colour, opacity, and opacity-weighted position (0 front .. 1 back).
+        const size_t pix = size_t(v) * f.inter_width + u;
+        double x_front = front_value[pix];
+        front_value[pix] = x;
+        if (emu.fronts_at_edge && x_front < edge) x_front = edge;
+        double a_h = 0, seg[3] = {0, 0, 0}, t_mean = 1;
+        auto add = [&](double xv, double length, double t) {  // a sub-sample behind what is in seg
+          const double al = std::clamp(tf.opacity_at(xv), 0.0, 1.0);
+          if (!(al > 0)) return;
+          const double ah = (al >= 1 ? 1.0 : -std::expm1(length * std::log1p(-al))) * (1 - a_h);
+          const sw::Vec3 cv = tf.color_at(xv);
+          seg[0] += ah * std::clamp(cv.x, 0.0, 1.0);
+          seg[1] += ah * std::clamp(cv.y, 0.0, 1.0);
+          seg[2] += ah * std::clamp(cv.z, 0.0, 1.0);
+          t_mean = (t_mean * a_h + t * ah) / (a_h + ah);
+          a_h += ah;
+        };
+        if (emu.preintegrate > 0 && !std::isnan(x_front)) {
+          for (int q = 0; q < emu.preintegrate; ++q) {
+            const double t = (q + 0.5) / emu.preintegrate;
+            add(x_front + (x - x_front) * t, d / emu.preintegrate, t);
+          }
+        } else {
+          add(x, d, 1);
+        }
+        sw::Vec3 gv{0, 0, 0};
+        if (shaded) {
+          for (int q = 0; q < 4; ++q) gv = gv + w[q] * sw::Vec3{grad[3 * o[q]], grad[3 * o[q] + 1], grad[3 * o[q] + 2]};
+          const sw::Vec3 g_back = gv;
+          if (t_mean < 1) gv = (1 - t_mean) * front_gradient[pix] + t_mean * gv;
+          front_gradient[pix] = g_back;
+        }
+        if (!(a_h > 0)) continue;
         double diffuse = 1, specular = 0;
         if (shaded) {
-          sw::Vec3 gv{0, 0, 0};
-          for (int q = 0; q < 4; ++q) gv = gv + w[q] * sw::Vec3{grad[3 * o[q]], grad[3 * o[q] + 1], grad[3 * o[q] + 2]};
           const double gl = sw::length(gv);
           if (gl > 0) {
             const sw::Vec3 nrm = world_from_physical * ((-1.0 / gl) * gv);
@@ -911,8 +965,7 @@ sw::IntermediateImage post_classified_intermediate(const sw::Volume& g, const sw
           }
         }
         const double T = 1 - px[3];
-        const double rgb[3] = {std::clamp(col.x, 0.0, 1.0), std::clamp(col.y, 0.0, 1.0), std::clamp(col.z, 0.0, 1.0)};
-        for (int ch = 0; ch < 3; ++ch) px[ch] += float(T * a_h * (rgb[ch] * diffuse + specular));
+        for (int ch = 0; ch < 3; ++ch) px[ch] += float(T * (seg[ch] * diffuse + a_h * specular));
         px[3] += float(T * a_h);
       }
     }
@@ -1002,6 +1055,23 @@ int diagnose_floor(const Settings& s, const std::string& name, bool floors) {
           sw::warp_intermediate(pi[v], pf[v], sw::WarpOwnership{}, out);
           return out;
         });
+        // Pre-integration along the ray, and what the gradients' magnitudes do (PostEmulation).
+        const std::vector<std::pair<std::string, PostEmulation>> emulations = {
+            {"  + pre-integrated segments (2 sub-samples)", {2, false, false}},
+            {"  + pre-integrated, fronts below the edge at the edge", {2, true, false}},
+            {"  + pre-integrated, 16 sub-samples, fronts at the edge", {16, true, false}},
+            {"  same as 'the original's gradients', unit gradients", {0, false, true}},
+            {"  + pre-integrated, fronts at the edge, unit gradients", {2, true, true}}};
+        for (const auto& [what, emu] : emulations) {
+          for (size_t v = 0; v < kViews.size(); ++v)
+            pi[v] = post_classified_intermediate(*geom, gtf, make_view(kViews[v], s.size), &pf[v], vol.get(), factor,
+                                                 emu);
+          report(label + ":" + what, [&](size_t v) {
+            sw::Image out(s.size, s.size);
+            sw::warp_intermediate(pi[v], pf[v], sw::WarpOwnership{}, out);
+            return out;
+          });
+        }
       }
       continue;
     }
