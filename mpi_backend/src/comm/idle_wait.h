@@ -16,14 +16,14 @@ namespace sw {
 // One wake-up per broadcast. A signal may also be raised early, from any thread of the
 // root, as soon as it knows a broadcast will follow (swpool's client-socket thread, when
 // a request arrives): the other ranks then wake while the root is still screening the
-// request, and the broadcast's own wake() takes that early wake-up as its own. An early
-// wake-up no broadcast has taken yet is pending; a root that goes idle with one pending
-// broadcasts an empty batch (pool/pool_loop.cpp) so that no rank waits awake in the
-// broadcast for a request that was refused.
+// request, and wait outside MPI for the broadcast's own wake(), the go (the futex signal
+// spins on its counter, briefly). An early wake-up no broadcast has taken yet is pending;
+// a root that goes idle with one pending broadcasts an empty batch (pool/pool_loop.cpp)
+// so that no rank is left readied for a request that was refused.
 class WakeSignal {
  public:
   virtual ~WakeSignal() = default;
-  virtual void wake() = 0;  // root: wake every other rank (nothing more when woken early)
+  virtual void wake() = 0;  // root: wake every other rank for the broadcast that follows (the go)
   virtual void wait() = 0;  // others: block until the root wakes them
   virtual void wake_early() {}                   // root, any thread: wake them now for the next broadcast
   virtual bool woken_early() const { return false; }  // root: an early wake-up no broadcast has taken yet

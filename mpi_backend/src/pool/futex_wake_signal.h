@@ -28,18 +28,19 @@ class FutexWakeSignal final : public WakeSignal {
  public:
   FutexWakeSignal(uint32_t* counter, void* mapping, int spin_us);  // *counter is 0: the page is new
   ~FutexWakeSignal() override;  // unmaps
-  void wake() override;         // rank 0: one more wake-up, then wake the sleepers (unless wake_early did)
-  void wait() override;         // others: until the counter passes the wake-ups seen so far
-  // Rank 0, any thread: the next broadcast's wake-up now (once: a second call before wake() does nothing).
+  void wake() override;         // rank 0: the next broadcast's go (after wake_early's "get ready", or both at once)
+  void wait() override;         // others: until the counter reaches the next go (spinning briefly once it is ready)
+  // Rank 0, any thread: "get ready" for the next broadcast now (once: a second call before wake() does nothing).
   void wake_early() override;
   bool woken_early() const override { return early_.load(std::memory_order_acquire); }
+  static constexpr int kReadySpinUs = 2000;  // a waiter woken early spins this long for the go, then sleeps
 
  private:
-  void raise();                 // one more wake-up, then wake the sleepers
+  void raise(uint32_t steps);   // the counter forward, then wake the sleepers
   uint32_t* counter_;           // the shared wake-up count
   std::atomic<bool> early_{false};  // rank 0: wake_early raised the next broadcast's wake-up already
   void* mapping_;               // the shared page
-  uint32_t seen_ = 0;           // wake-ups this rank has consumed
+  uint32_t seen_ = 0;           // the counter's value at the last go this rank consumed (two per broadcast)
   int spin_us_;                 // spin this long before sleeping
 };
 

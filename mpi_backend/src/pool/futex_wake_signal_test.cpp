@@ -92,10 +92,10 @@ TEST(FutexWakeSignal, AnIdleRankSleeps) {
   });
 }
 
-// An early wake-up (swpool's socket thread, as a request arrives) is the next broadcast's
-// wake-up: the waiter wakes at once, the broadcast's wake() raises nothing more, and a second
-// early call before it is no second wake-up. The shared counter says how many were raised.
-TEST(FutexWakeSignal, AnEarlyWakeUpIsTheNextBroadcastsOnlyOne) {
+// An early wake-up (swpool's socket thread, as a request arrives) gets the waiter ready; it
+// returns at the broadcast's wake() (the go), not before, and a second early call before it is no
+// second wake-up. The shared counter moves by two per broadcast, whichever way it was woken.
+TEST(FutexWakeSignal, AnEarlyWakeUpReadiesTheWaiterForTheNextBroadcastsGo) {
   void* root_page = ::mmap(nullptr, sizeof(uint32_t), PROT_READ | PROT_WRITE, MAP_SHARED | MAP_ANONYMOUS, -1, 0);
   void* waiter_page = ::mmap(nullptr, sizeof(uint32_t), PROT_READ | PROT_WRITE, MAP_SHARED | MAP_ANONYMOUS, -1, 0);
   ASSERT_NE(root_page, MAP_FAILED);
@@ -103,27 +103,52 @@ TEST(FutexWakeSignal, AnEarlyWakeUpIsTheNextBroadcastsOnlyOne) {
   auto* counter = static_cast<uint32_t*>(root_page);
   FutexWakeSignal root(counter, root_page, 0);
   FutexWakeSignal waiter(counter, waiter_page, 0);
-  auto returns_within = [&](std::chrono::milliseconds limit) {
-    auto waited = std::async(std::launch::async, [&] { waiter.wait(); });
-    if (waited.wait_for(limit) == std::future_status::ready) return true;
-    root.wake_early();  // release it so the test ends (and take that wake-up back)
-    root.wake();
-    waited.wait();
-    return false;
-  };
   EXPECT_FALSE(root.woken_early());
+  auto waited = std::async(std::launch::async, [&] { waiter.wait(); });
+  std::this_thread::sleep_for(std::chrono::milliseconds(20));  // asleep on the futex
   std::thread([&] { root.wake_early(); }).join();  // another thread of rank 0
+  root.wake_early();                               // a second arrival before the broadcast
   EXPECT_TRUE(root.woken_early());
-  root.wake_early();  // a second arrival before the broadcast
   EXPECT_EQ(*counter, 1u);
-  EXPECT_TRUE(returns_within(std::chrono::seconds(2))) << "the early wake-up did not wake the waiter";
+  EXPECT_NE(waited.wait_for(std::chrono::milliseconds(100)), std::future_status::ready)
+      << "the waiter returned on \"get ready\", before the broadcast's go";
   root.wake();  // the broadcast it was for
   EXPECT_FALSE(root.woken_early());
-  EXPECT_EQ(*counter, 1u) << "the broadcast's wake() raised a second wake-up";
-  EXPECT_FALSE(returns_within(std::chrono::milliseconds(150))) << "the waiter woke without a new wake-up";
-  root.wake();  // a broadcast without an early wake-up raises its own
-  EXPECT_EQ(*counter, 3u);  // the release above took one, this one more
-  EXPECT_TRUE(returns_within(std::chrono::seconds(2)));
+  EXPECT_EQ(*counter, 2u);
+  ASSERT_EQ(waited.wait_for(std::chrono::seconds(2)), std::future_status::ready) << "the go did not wake the waiter";
+  auto next = std::async(std::launch::async, [&] { waiter.wait(); });
+  EXPECT_NE(next.wait_for(std::chrono::milliseconds(150)), std::future_status::ready)
+      << "the waiter woke without a new wake-up";
+  root.wake();  // a broadcast without an early wake-up: ready and go at once
+  EXPECT_EQ(*counter, 4u);
+  EXPECT_EQ(next.wait_for(std::chrono::seconds(2)), std::future_status::ready);
+}
+
+// A rank woken early whose go is late (rank 0 slow to screen, or busy elsewhere) spins only
+// FutexWakeSignal::kReadySpinUs, then sleeps until the go.
+TEST(FutexWakeSignal, AWaiterReadiedEarlySleepsWhenTheGoIsLate) {
+  void* root_page = ::mmap(nullptr, sizeof(uint32_t), PROT_READ | PROT_WRITE, MAP_SHARED | MAP_ANONYMOUS, -1, 0);
+  void* waiter_page = ::mmap(nullptr, sizeof(uint32_t), PROT_READ | PROT_WRITE, MAP_SHARED | MAP_ANONYMOUS, -1, 0);
+  ASSERT_NE(root_page, MAP_FAILED);
+  ASSERT_NE(waiter_page, MAP_FAILED);
+  auto* counter = static_cast<uint32_t*>(root_page);
+  FutexWakeSignal root(counter, root_page, 0);
+  FutexWakeSignal waiter(counter, waiter_page, 0);
+  double cpu = -1, waited_s = 0;
+  std::thread t([&] {
+    const auto t0 = std::chrono::steady_clock::now();
+    const double c0 = thread_cpu_s();
+    waiter.wait();
+    cpu = thread_cpu_s() - c0;
+    waited_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  });
+  std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  root.wake_early();
+  std::this_thread::sleep_for(std::chrono::milliseconds(300));  // the go is late
+  root.wake();
+  t.join();
+  EXPECT_GE(waited_s, 0.3);
+  EXPECT_LT(cpu, 0.05) << "a waiter readied early burned CPU while the go was late";
 }
 
 }  // namespace
