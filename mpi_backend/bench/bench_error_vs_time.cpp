@@ -806,8 +806,8 @@ std::vector<uint16_t> interpolated_gradient_normals(const sw::Volume& from, cons
 // the segment's opacity-weighted position. fronts_at_edge: a front below the transfer function's
 // transparent edge (the last zero-opacity point before the first visible one) takes the edge's value,
 // as a loop that skips transparent runs would have to (it does not store those voxels).
-// unit_gradients: the per-voxel gradients normalised before any interpolation (the renderer's normal
-// codes hold directions only, no magnitudes).
+// unit_gradients: each voxel's gradient (of g, after the interpolation along z) normalised before the
+// in-slice interpolation, as the renderer's normal codes hold directions only, no magnitudes (unquantised).
 struct PostEmulation {
   int preintegrate = 0;         // sub-samples per segment; 0: each sample classified alone
   bool fronts_at_edge = false;  // fronts below the transparent edge at the edge
@@ -858,11 +858,6 @@ sw::IntermediateImage post_classified_intermediate(const sw::Volume& g, const sw
                                       : 0.0f;
             }
           }
-      if (emu.unit_gradients)
-        for (size_t q = 0; q < og.size(); q += 3) {
-          const double l = std::sqrt(double(og[q]) * og[q] + double(og[q + 1]) * og[q + 1] + double(og[q + 2]) * og[q + 2]);
-          if (l > 0) og[q] = float(og[q] / l), og[q + 1] = float(og[q + 1] / l), og[q + 2] = float(og[q + 2] / l);
-        }
       for (int z = 0; z < nz; ++z) {
         const int za = z / factor, zb = std::min(za + 1, n[2] - 1);
         const float w = float(z % factor) / factor;
@@ -872,6 +867,12 @@ sw::IntermediateImage post_classified_intermediate(const sw::Volume& g, const sw
                 og[3 * (size_t(za) * plane + q) + a] * (1 - w) + og[3 * (size_t(zb) * plane + q) + a] * w;
       }
     }
+    if (emu.unit_gradients)  // per voxel of g, as its normal code
+      for (size_t q = 0; q < grad.size(); q += 3) {
+        const double l = std::sqrt(double(grad[q]) * grad[q] + double(grad[q + 1]) * grad[q + 1] +
+                                   double(grad[q + 2]) * grad[q + 2]);
+        if (l > 0) grad[q] = float(grad[q] / l), grad[q + 1] = float(grad[q + 1] / l), grad[q + 2] = float(grad[q + 2] / l);
+      }
   }
   const double lo_v = g.value_range[0], span = g.value_range[1] - g.value_range[0];
   const bool normalized = tf.domain == sw::TfDomain::normalized;
