@@ -295,6 +295,13 @@ void nonempty_lines(const RleVolume<Voxel>& rle, int k, int* j0, int* j1) {
   if (*j1 < *j0) *j1 = *j0;  // no run at all
 }
 
+// Zeroes 16 floats as two 8-float stores (GCC lowers a 16-float vector's
+// store to four 16-byte ones on AVX2; one 64-byte store with AVX-512).
+inline void zero16(float* p) {
+  store_vec(p, v8f{});
+  store_vec(p + 8, v8f{});
+}
+
 template <int C>
 void clear_line(FetchedLine* line) {
   // 64-byte stores from each span's first slot (the line has a block of
@@ -304,8 +311,11 @@ void clear_line(FetchedLine* line) {
     float* p = line->slots + size_t(s.begin) * C;
     // (A span is a slot or two as a rule: the first store before the loop, which
     // GCC would otherwise turn into a call of memset.)
-    store_vec(p, v16f{});
-    for (int f = (s.end - s.begin) * C - 16; f > 0; f -= 16) store_vec(p += 16, v16f{});
+    zero16(p);
+    for (int f = (s.end - s.begin) * C - 16; f > 0; f -= 16) {
+      asm("" : "+r"(f));  // (an opaque count: GCC would turn the loop into a call of memset)
+      zero16(p += 16);
+    }
   }
   // (The bits: a word or two, likewise stored before the loop.)
   if (line->word_hi >= 0) {
