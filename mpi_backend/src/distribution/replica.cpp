@@ -191,6 +191,25 @@ RleSlices<Voxel> received_slices(const std::vector<uint8_t>& in) {
 
 }  // namespace
 
+// An axis encoded a part at a time grows by appends: without room, each vector doubles
+// once it is full, copying what is there and faulting in the new pages in one frame
+// (engine 256 at P = 1: a 0.6 ms part took 2-5 ms when its voxels or runs moved).
+// Room for the whole axis, from an axis encoded for the same classification: the
+// same voxels are stored (up to the gaps of kRunGapMerge, a quarter more allowed),
+// the runs may differ more (twice allowed), the lines are every line of the axis.
+// Untouched room costs address space only.
+template <class R>
+void VolumeReplica::reserve_like_sibling(R& built, int k, uint64_t version) const {
+  for (int other = 0; other < 3; ++other) {
+    if (other == k || slots_[other].ready != version || !std::holds_alternative<R>(slots_[other].rle)) continue;
+    const R& like = std::get<R>(slots_[other].rle);
+    built.line_runs.reserve(size_t(dims_[axis_j_of(k)]) * dims_[k] + 1);
+    built.runs.reserve(2 * like.runs.size());
+    built.voxels.reserve(like.voxels.size() + like.voxels.size() / 4);
+    return;
+  }
+}
+
 void VolumeReplica::append_together(Communicator& comm, int k, const EncodingKey& key, int k_end,
                                     const std::vector<double>* work) {
   Slot& s = slots_[k];
@@ -223,12 +242,14 @@ void VolumeReplica::append_together(Communicator& comm, int k, const EncodingKey
     if constexpr (!std::is_same_v<R, std::monostate>) {
       if (!std::holds_alternative<R>(s.rle)) s.rle = R{};
       R& built = std::get<R>(s.rle);
+      const bool fresh = built.line_runs.empty();
       for (int q = 0; q < P; ++q) {  // an allgather, rank by rank: the slabs in slice order
         if (P > 1 && q == me) serialize(own, &bytes);
         if (P > 1) comm.broadcast(bytes, q);
         if (q == me && built.line_runs.empty()) built = std::move(own);
         else if (q == me) append_slices(built, own);
         else append_slices(built, received_slices<typename R::Voxel>(bytes));
+        if (fresh && q == 0 && k_end < dims_[k]) reserve_like_sibling(built, k, key.version);
       }
     }
   }, mine);
@@ -248,11 +269,12 @@ int VolumeReplica::encoded_slices(int k, uint64_t version) const {
   return s.ready == version ? dims_[k] : s.partial == version ? s.next_k : 0;
 }
 
-bool VolumeReplica::encode_some_together(Communicator& comm, int k, const EncodingKey& key, int slices) {
+bool VolumeReplica::encode_some_together(Communicator& comm, int k, const EncodingKey& key, int slices,
+                                         const std::vector<double>* work) {
   Slot& s = slots_[k];
   if (s.ready == key.version) return true;
   const int from = s.partial == key.version ? s.next_k : 0;
-  append_together(comm, k, key, std::min(dims_[k], from + std::max(1, slices)));
+  append_together(comm, k, key, std::min(dims_[k], from + std::max(1, slices)), work);
   return s.ready == key.version;
 }
 

@@ -80,8 +80,10 @@ class VolumeReplica {
                                 const std::vector<double>* work = nullptr);
   // Collective: the next `slices` slices of axis k together (appended to those done
   // already); true when the axis is ready. A frame's share of an axis it does not use,
-  // so that a new classification's frame pays for its own axis only.
-  bool encode_some_together(Communicator& comm, int axis_k, const EncodingKey& key, int slices);
+  // so that a new classification's frame pays for its own axis only. `work` as for
+  // encode_together: the ranks' shares of the slices are of equal work.
+  bool encode_some_together(Communicator& comm, int axis_k, const EncodingKey& key, int slices,
+                            const std::vector<double>* work = nullptr);
   // Slices [0, n) of axis k encoded for classification `version` so far (dims()[k] when ready).
   int encoded_slices(int axis_k, uint64_t version) const;
 
@@ -97,6 +99,10 @@ class VolumeReplica {
   // Collective: slices [next_k, k_end) of axis k, each rank its share, appended to the slot.
   void append_together(Communicator& comm, int axis_k, const EncodingKey& key, int k_end,
                        const std::vector<double>* work = nullptr);
+  // Room in `built` (axis k's first slices) for the whole axis, sized from another axis
+  // encoded for classification `version`, if there is one.
+  template <class R>
+  void reserve_like_sibling(R& built, int axis_k, uint64_t version) const;
 
   std::array<int, 3> dims_{0, 0, 0};           // volume size x, y, z
   std::array<std::vector<uint32_t>, 3> order_; // per principal axis: records in (k, j, i) order

@@ -70,11 +70,15 @@ TEST(VolumeReplica, AnAxisEncodedInPartsOnSeveralRanksIsTheWholeEncoding) {
         if (!parts.encoding(k, 1)) ADD_FAILURE() << what << ": not ready after encode_together";
         else expect_same<VoxelShaded>(*parts.encoding(k, 1), want, what + " (4 + rest)");
       }
-      // A new classification: parts of 5 slices until ready, none of the old one kept.
+      // A new classification: parts of 5 slices until ready, none of the old one kept; the
+      // ranks' shares of each part by a skewed work (axes 1 and 2 grow into room reserved
+      // from axis 0, encoded first).
       EncodingKey next{2, table.alpha, 0.3f, false, VoxelRegion{}};
       for (int k = 0; k < 3; ++k) {
+        std::vector<double> skew(v.dims[k]);
+        for (int x = 0; x < v.dims[k]; ++x) skew[x] = double(x) * x * x;
         int calls = 1;
-        while (!parts.encode_some_together(comm, k, next, 5)) ++calls;
+        while (!parts.encode_some_together(comm, k, next, 5, &skew)) ++calls;
         EXPECT_EQ(calls, (v.dims[k] + 4) / 5);
         EXPECT_EQ(parts.encoding(k, 1), nullptr);
         const AnyRle& want = whole.encode_now(k, next);
