@@ -5,6 +5,9 @@
 #include <chrono>
 #include <cmath>
 #include <cstring>
+#include <stdexcept>
+#include <type_traits>
+#include <variant>
 
 #include "composite/compositor.h"
 #include "distribution/home_slab.h"
@@ -115,6 +118,8 @@ struct Engine::Dataset {
   BlendMode blend = BlendMode::composite; // the blend mode the encodings keep voxels for (render/blend.h)
   std::array<std::vector<double>, 3> part_work;  // replicated: per slice of each axis, its encoding's work
   uint64_t part_work_version = 0;         //   estimate (render_module()'s parts), for this classification
+  Vec3 last_view_dir;                     // unit viewing direction (voxel space) of the last collective frame
+  bool has_last_view = false;             //   (render_module(): which axis the view turns to)
   CostProjections cost;                   // non-transparent projections (for balanced cuts)
   bool cost_valid = false;                // cost matches classification_key
   uint64_t cost_version = 0;              // the classification `cost` was made for
@@ -160,27 +165,40 @@ struct Engine::Frame {
 namespace {
 
 // The work of encoding each slice of the other two axes, estimated from an encoding of one axis:
-// the slice's non-transparent voxels (each stored, with its normal) plus a sixteenth of
-// its voxels (the transparent ones are skipped a segment at a time, or read and dropped).
-std::array<std::vector<double>, 3> slice_work(const AnyRle& whole, std::array<int, 3> dims, uint16_t transparent_cls) {
-  const CostProjections c = cost_projections_from_encoding(whole, dims, transparent_cls);
+// the slice's stored voxels (each stored, with its normal) plus a sixteenth of its voxels (the
+// transparent ones are skipped a segment at a time, or read and dropped). From the runs alone: a
+// run of line (j, k) over [begin, end) adds its length to slice j of axis_j and one to each slice
+// i in [begin, end) of axis_i (a difference table, summed once), so the pass is over the runs, not
+// the voxels (the cost projections it replaces took 2 ms of engine 256's second frame at P = 1).
+// The gaps of fewer than kRunGapMerge voxels a run keeps count as stored: they are.
+template <class Voxel>
+std::array<std::vector<double>, 3> slice_work_of(const RleVolume<Voxel>& r, std::array<int, 3> dims) {
   std::array<std::vector<double>, 3> w;
   for (int a = 0; a < 3; ++a) w[a].assign(dims[a], double(dims[(a + 1) % 3]) * dims[(a + 2) % 3] / 16);
-  // along[b] is indexed by the other two axes, the lower fastest: add it up onto each of them.
-  for (int b = 0; b < 3; ++b) {
-    if (c.along[b].empty()) continue;
-    const int fast = b == 0 ? 1 : 0, slow = b == 2 ? 1 : 2;
-    for (int s = 0; s < dims[slow]; ++s)
-      for (int q = 0; q < dims[fast]; ++q) {
-        const double n = double(c.along[b][size_t(s) * dims[fast] + q]);
-        // A voxel counted in along[b] lies in slice q of axis `fast` and slice s of axis `slow`.
-        // Each of the two projections holds every voxel once, so the axis encoded counts twice
-        // (it is not asked for: it is encoded already) and each other axis once.
-        w[fast][q] += n;
-        w[slow][s] += n;
+  std::vector<int64_t> starts(size_t(r.ni) + 1, 0);  // runs beginning minus runs ending at i
+  std::vector<int64_t> per_j(r.nj, 0);                // stored voxels per j
+  for (int k = r.k_begin; k < r.k_end; ++k)
+    for (int j = r.j_begin; j < r.j_end; ++j) {
+      const size_t l = r.line_index(j, k);
+      for (uint32_t n = r.line_runs[l]; n < r.line_runs[l + 1]; ++n) {
+        const Run& run = r.runs[n];
+        per_j[j] += run.end - run.begin;
+        ++starts[run.begin];
+        --starts[run.end];
       }
-  }
+    }
+  int64_t open = 0;
+  for (int i = 0; i < r.ni; ++i) w[r.axis_i][i] += double(open += starts[i]);
+  for (int j = 0; j < r.nj; ++j) w[r.axis_j][j] += double(per_j[j]);
   return w;
+}
+
+std::array<std::vector<double>, 3> slice_work(const AnyRle& whole, std::array<int, 3> dims) {
+  return std::visit([&](const auto& r) -> std::array<std::vector<double>, 3> {
+    if constexpr (std::is_same_v<std::decay_t<decltype(r)>, std::monostate>)
+      throw std::invalid_argument("slice_work: no encoding");
+    else return slice_work_of(r, dims);
+  }, whole);
 }
 
 // Decides where the data set's voxels live and builds the replica when it is
@@ -637,19 +655,35 @@ void Engine::render_module(Dataset& d, const Request& r, const Partition& part, 
     // batch) never encodes: renders_alone() asked for its axis to be ready.
     if (!d.replica->encoding(f.axis_k, d.table_version)) {
       auto te = Clock::now();
-      d.replica->encode_together(comm_, f.axis_k, d.encoding_key);
+      // An axis switch before the axis is whole: the rest of it, shared by work when it is known.
+      const bool known = d.part_work_version == d.table_version;
+      d.replica->encode_together(comm_, f.axis_k, d.encoding_key, known ? &d.part_work[f.axis_k] : nullptr);
       fr.stats.encode_rle_ms += ms_since(te);
       fr.stats.reencoded = 1;
     }
-    for (int axis : {(f.axis_k + 1) % 3, (f.axis_k + 2) % 3}) {
+    // The axis the view turns to first: of the two, the one that leans most in the view
+    // 16 frames on, if it keeps turning as since the last frame (mrbrain's 1-degree orbit
+    // turns to x at 27 degrees while it leans to y more before; its x not whole then cost
+    // that frame 7 ms at P = 1). The same views, the same order on every rank.
+    const Vec3 dir = normalize(f.view_dir_voxel);
+    auto lean = [&](int a) {
+      const double turn = d.has_last_view ? dir[a] - d.last_view_dir[a] : 0.0;
+      return std::abs(dir[a] + 16 * turn);
+    };
+    int first = (f.axis_k + 1) % 3, second = (f.axis_k + 2) % 3;
+    if (lean(second) > lean(first)) std::swap(first, second);
+    if (!comm_.is_alone()) {
+      d.last_view_dir = dir;
+      d.has_last_view = true;
+    }
+    for (int axis : {first, second}) {
       if (fr.new_classification || comm_.is_alone()) break;
       if (d.replica->encoding(axis, d.table_version)) continue;
       auto te = Clock::now();
       // Parts of equal estimated work, not of equal slice counts: CThead's middle x slices
       // took 5 ms of a 32-slice part at P = 1, its outer ones 0.1 ms.
       if (d.part_work_version != d.table_version) {
-        d.part_work = slice_work(*d.replica->encoding(f.axis_k, d.table_version), d.header.dims,
-                                 static_cast<uint16_t>(d.encoding_key.alpha.size()));
+        d.part_work = slice_work(*d.replica->encoding(f.axis_k, d.table_version), d.header.dims);
         d.part_work_version = d.table_version;
       }
       const std::vector<double>& w = d.part_work[axis];
@@ -658,7 +692,7 @@ void Engine::render_module(Dataset& d, const Request& r, const Partition& part, 
       const int from = d.replica->encoded_slices(axis, d.table_version);
       int to = from;
       for (double part = 0; to < int(w.size()) && (to == from || part + w[to] <= total / kAxisParts); ++to) part += w[to];
-      d.replica->encode_some_together(comm_, axis, d.encoding_key, to - from);
+      d.replica->encode_some_together(comm_, axis, d.encoding_key, to - from, &w);
       fr.stats.encode_rle_ms += ms_since(te);  // not `reencoded`: the frame's own axis was ready, and
       break;                                   // the 1d-balanced speeds (render less this) stay measured
     }
