@@ -269,6 +269,10 @@ int VolumeReplica::encoded_slices(int k, uint64_t version) const {
   return s.ready == version ? dims_[k] : s.partial == version ? s.next_k : 0;
 }
 
+const AnyRle* VolumeReplica::encoded_part(int k, uint64_t version) const {
+  return encoded_slices(k, version) > 0 ? &slots_[k].rle : nullptr;
+}
+
 bool VolumeReplica::encode_some_together(Communicator& comm, int k, const EncodingKey& key, int slices,
                                          const std::vector<double>* work) {
   Slot& s = slots_[k];

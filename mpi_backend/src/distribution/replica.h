@@ -86,6 +86,8 @@ class VolumeReplica {
                             const std::vector<double>* work = nullptr);
   // Slices [0, n) of axis k encoded for classification `version` so far (dims()[k] when ready).
   int encoded_slices(int axis_k, uint64_t version) const;
+  // Those slices' encoding (the whole axis when ready), or null when there are none.
+  const AnyRle* encoded_part(int axis_k, uint64_t version) const;
 
  private:
   struct Slot {

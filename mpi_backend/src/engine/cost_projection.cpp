@@ -3,6 +3,7 @@
 
 #include <algorithm>
 #include <stdexcept>
+#include <string>
 #include <type_traits>
 #include <variant>
 
@@ -49,13 +50,10 @@ CostProjections gather_cost_projections(Communicator& comm, const HomeSlab& home
 
 namespace {
 
+// Slices [k0, k1) of `r` into c, whose along[axis_i] and along[axis_j] are sized already.
 template <class Voxel>
-CostProjections from_encoding(const RleVolume<Voxel>& r, std::array<int, 3> dims, uint16_t transparent_cls) {
-  if (r.j_begin != 0 || r.j_end != r.nj || r.k_begin != 0 || r.k_end != r.nk || dims[r.axis_i] != r.ni ||
-      dims[r.axis_j] != r.nj || dims[r.axis_k] != r.nk)
-    throw std::invalid_argument("cost_projections_from_encoding: the encoding is not of the whole volume");
-  CostProjections c;
-  c.dims = dims;
+void add_slices(const RleVolume<Voxel>& r, std::array<int, 3> dims, uint16_t transparent_cls, int k0, int k1,
+                CostProjections& c) {
   // along[a] is indexed by the other two axes, the lower one fastest (column_cost.h).
   auto strides = [&](int a, int axis_one, size_t* s_one, size_t* s_other) {
     const int fast = a == 0 ? 1 : 0;
@@ -65,12 +63,10 @@ CostProjections from_encoding(const RleVolume<Voxel>& r, std::array<int, 3> dims
   size_t line_j, line_k, col_i, col_k;  // along[axis_i] at (j, k), along[axis_j] at (i, k)
   strides(r.axis_i, r.axis_j, &line_j, &line_k);
   strides(r.axis_j, r.axis_i, &col_i, &col_k);
-  c.along[r.axis_i].assign(size_t(r.nj) * r.nk, 0);
-  c.along[r.axis_j].assign(size_t(r.ni) * r.nk, 0);
   int64_t* lines = c.along[r.axis_i].data();
   int64_t* cols = c.along[r.axis_j].data();
   std::vector<int32_t> col(r.ni);  // slice k's counts per i
-  for (int k = 0; k < r.nk; ++k) {
+  for (int k = k0; k < k1; ++k) {
     std::fill(col.begin(), col.end(), 0);
     for (int j = 0; j < r.nj; ++j) {
       const size_t l = r.line_index(j, k);
@@ -90,6 +86,24 @@ CostProjections from_encoding(const RleVolume<Voxel>& r, std::array<int, 3> dims
     }
     for (int i = 0; i < r.ni; ++i) cols[i * col_i + k * col_k] = col[i];
   }
+}
+
+template <class Voxel>
+void check_lines(const RleVolume<Voxel>& r, std::array<int, 3> dims, const char* what) {
+  if (r.j_begin != 0 || r.j_end != r.nj || dims[r.axis_i] != r.ni || dims[r.axis_j] != r.nj || dims[r.axis_k] != r.nk)
+    throw std::invalid_argument(std::string(what) + ": the encoding is not of every line of the volume");
+}
+
+template <class Voxel>
+CostProjections from_encoding(const RleVolume<Voxel>& r, std::array<int, 3> dims, uint16_t transparent_cls) {
+  check_lines(r, dims, "cost_projections_from_encoding");
+  if (r.k_begin != 0 || r.k_end != r.nk)
+    throw std::invalid_argument("cost_projections_from_encoding: the encoding is not of the whole volume");
+  CostProjections c;
+  c.dims = dims;
+  c.along[r.axis_i].assign(size_t(r.nj) * r.nk, 0);
+  c.along[r.axis_j].assign(size_t(r.ni) * r.nk, 0);
+  add_slices(r, dims, transparent_cls, 0, r.nk, c);
   return c;
 }
 
@@ -102,6 +116,34 @@ CostProjections cost_projections_from_encoding(const AnyRle& whole, std::array<i
       throw std::invalid_argument("cost_projections_from_encoding: no encoding");
     else return from_encoding(r, dims, transparent_cls);
   }, whole);
+}
+
+namespace {
+template <class Voxel>
+void add_slices_checked(const RleVolume<Voxel>& r, std::array<int, 3> dims, uint16_t transparent_cls, int k_begin,
+                        int k_end, CostProjections* c) {
+  check_lines(r, dims, "add_cost_projection_slices");
+  if (k_begin < r.k_begin || k_end > r.k_end || k_begin > k_end)
+    throw std::invalid_argument("add_cost_projection_slices: slices outside the encoding");
+  if (c->along[r.axis_i].size() != size_t(r.nj) * r.nk || c->along[r.axis_j].size() != size_t(r.ni) * r.nk) {
+    for (auto& a : c->along) a.clear();
+    c->total = 0;
+    c->dims = dims;
+    c->along[r.axis_i].assign(size_t(r.nj) * r.nk, 0);
+    c->along[r.axis_j].assign(size_t(r.ni) * r.nk, 0);
+  }
+  add_slices(r, dims, transparent_cls, k_begin, k_end, *c);
+}
+}  // namespace
+
+void add_cost_projection_slices(const AnyRle& encoding, std::array<int, 3> dims, uint16_t transparent_cls,
+                                int k_begin, int k_end, CostProjections* c) {
+  if (const auto* u = std::get_if<RleVolume<VoxelUnshaded>>(&encoding))
+    add_slices_checked(*u, dims, transparent_cls, k_begin, k_end, c);
+  else if (const auto* s = std::get_if<RleVolume<VoxelShaded>>(&encoding))
+    add_slices_checked(*s, dims, transparent_cls, k_begin, k_end, c);
+  else
+    throw std::invalid_argument("add_cost_projection_slices: no encoding");
 }
 
 }  // namespace sw

@@ -25,5 +25,12 @@ CostProjections gather_cost_projections(Communicator& comm, const HomeSlab& home
 // Reads the stored voxels only (CThead ct-bone: 0.5 M of 7.4 M), not the volume.
 CostProjections cost_projections_from_encoding(const AnyRle& whole, std::array<int, 3> dims,
                                                uint16_t transparent_cls);
+// The same for slices [k_begin, k_end) of the encoding's axis only, into `c` (sized on its
+// first call for that axis): an axis encoded a part at a time gets its projections a part
+// at a time, so that the frame which turns to it does not make them (a pass over every
+// stored voxel: 2.7-5 ms of engine's and mrbrain's axis-switch frames at P = 2). The
+// encoding needs those slices and every line; the result is the whole pass's, slice by slice.
+void add_cost_projection_slices(const AnyRle& encoding, std::array<int, 3> dims, uint16_t transparent_cls,
+                                int k_begin, int k_end, CostProjections* c);
 
 }  // namespace sw

@@ -92,6 +92,15 @@ void check_from_encoding() {
         EXPECT_EQ(got.along[i], want.along[i]) << "axis " << k << " lines";
         EXPECT_EQ(got.along[j], want.along[j]) << "axis " << k << " columns";
         EXPECT_TRUE(got.along[k].empty());
+        // Slice range by slice range (an axis encoded a part at a time): the same tables.
+        CostProjections parts;
+        const int nk = v.dims[k];
+        for (int k0 = 0; k0 < nk; k0 += 3)
+          add_cost_projection_slices(AnyRle(rle), v.dims, static_cast<uint16_t>(table.alpha.size()), k0,
+                                     std::min(nk, k0 + 3), &parts);
+        EXPECT_EQ(parts.total, want.total) << "axis " << k << " in parts";
+        EXPECT_EQ(parts.along[i], want.along[i]) << "axis " << k << " lines in parts";
+        EXPECT_EQ(parts.along[j], want.along[j]) << "axis " << k << " columns in parts";
         // The cut tables of both cut axes of this principal axis are the mask's.
         for (int line_axis : {i, j}) {
           const ColumnCost a = column_cost(got, k, line_axis), b = column_cost(want, k, line_axis);

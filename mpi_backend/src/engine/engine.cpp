@@ -118,6 +118,8 @@ struct Engine::Dataset {
   BlendMode blend = BlendMode::composite; // the blend mode the encodings keep voxels for (render/blend.h)
   std::array<std::vector<double>, 3> part_work;  // replicated: per slice of each axis, its encoding's work
   uint64_t part_work_version = 0;         //   estimate (render_module()'s parts), for this classification
+  std::array<CostProjections, 3> axis_cost;  // replicated, P > 1: per axis encoded a part at a time, the
+  std::array<uint64_t, 3> axis_cost_version{};  //   projections of its slices so far, for this classification
   Vec3 last_view_dir;                     // unit viewing direction (voxel space) of the last collective frame
   bool has_last_view = false;             //   (render_module(): which axis the view turns to)
   CostProjections cost;                   // non-transparent projections (for balanced cuts)
@@ -578,8 +580,15 @@ Partition Engine::plan_partition(Dataset& d, const Request& r, const ViewFactori
         fr.stats.reencoded = 1;
       }
       if ((!d.cost_valid || d.cost_axis != f.axis_k) && !(fr.new_classification && previous)) {
-        d.cost = cost_projections_from_encoding(*whole, d.header.dims,
-                                                static_cast<uint16_t>(d.encoding_key.alpha.size()));
+        // An axis encoded a part at a time has its projections made with its parts (render_module()).
+        if (d.axis_cost_version[f.axis_k] == d.table_version) {
+          d.cost = d.axis_cost[f.axis_k];
+        } else {  // kept for a turn back to this axis
+          d.cost = cost_projections_from_encoding(*whole, d.header.dims,
+                                                  static_cast<uint16_t>(d.encoding_key.alpha.size()));
+          d.axis_cost[f.axis_k] = d.cost;
+          d.axis_cost_version[f.axis_k] = d.table_version;
+        }
         d.cost_valid = true;
         d.cost_axis = f.axis_k;
         d.cost_version = d.table_version;
@@ -692,7 +701,19 @@ void Engine::render_module(Dataset& d, const Request& r, const Partition& part, 
       const int from = d.replica->encoded_slices(axis, d.table_version);
       int to = from;
       for (double part = 0; to < int(w.size()) && (to == from || part + w[to] <= total / kAxisParts); ++to) part += w[to];
-      d.replica->encode_some_together(comm_, axis, d.encoding_key, to - from, &w);
+      const bool ready = d.replica->encode_some_together(comm_, axis, d.encoding_key, to - from, &w);
+      // The cuts of a frame that turns to this axis (plan_partition()) from projections made part by part.
+      if (comm_.size() > 1 && !d.encoding_key.keep_footprint) {
+        if (d.axis_cost_version[axis] != d.table_version) d.axis_cost_version[axis] = 0;
+        const int done = d.replica->encoded_slices(axis, d.table_version);
+        if (from == 0) for (auto& a : d.axis_cost[axis].along) a.clear();  // sized again below
+        if (from == 0 || d.axis_cost[axis].along[(axis + 1) % 3].size()) {
+          add_cost_projection_slices(*d.replica->encoded_part(axis, d.table_version), d.header.dims,
+                                     static_cast<uint16_t>(d.encoding_key.alpha.size()), from, done,
+                                     &d.axis_cost[axis]);
+          if (ready) d.axis_cost_version[axis] = d.table_version;
+        }
+      }
       fr.stats.encode_rle_ms += ms_since(te);  // not `reencoded`: the frame's own axis was ready, and
       break;                                   // the 1d-balanced speeds (render less this) stay measured
     }
