@@ -649,74 +649,7 @@ void Engine::render_module(Dataset& d, const Request& r, const Partition& part, 
   ModuleRenderStats mst;
   const AnyRle* whole = nullptr;
   if (d.replicated() && renders_from_whole_encoding(part)) {
-    // The axis in use, if the plan stage has not encoded it: the ranks encode it
-    // together, each rank 1/P of its slices, swapping the encoded slabs. The two
-    // other axes follow a part at a time, 1/kAxisParts of an axis' work in each frame that
-    // keeps the classification, so that the view can turn without a frame waiting
-    // for a whole axis. A frame with a new classification encodes its own axis only:
-    // a TF editor dragging a point makes one such frame after another, and encoding
-    // all three axes in each (cthead 256: 3 x 5 ms at P = 1) paid for two it never
-    // used. (Left to a background thread, an axis was still missing 45 frames into an
-    // orbit on a busy host: a 16 ms frame at the switch; at a priority that got it
-    // done in time, it slowed the first frames by up to 3x.) Every rank makes the same
-    // encodings in the same frames, so each can tell from its own replica whether this
-    // one is collective work (no message to agree on it). A rank rendering alone (a
-    // batch) never encodes: renders_alone() asked for its axis to be ready.
-    if (!d.replica->encoding(f.axis_k, d.table_version)) {
-      auto te = Clock::now();
-      // An axis switch before the axis is whole: the rest of it, shared by work when it is known.
-      const bool known = d.part_work_version == d.table_version;
-      d.replica->encode_together(comm_, f.axis_k, d.encoding_key, known ? &d.part_work[f.axis_k] : nullptr);
-      fr.stats.encode_rle_ms += ms_since(te);
-      fr.stats.reencoded = 1;
-    }
-    // The axis the view turns to first: of the two, the one that leans most in the view
-    // 16 frames on, if it keeps turning as since the last frame (mrbrain's 1-degree orbit
-    // turns to x at 27 degrees while it leans to y more before; its x not whole then cost
-    // that frame 7 ms at P = 1). The same views, the same order on every rank.
-    const Vec3 dir = normalize(f.view_dir_voxel);
-    auto lean = [&](int a) {
-      const double turn = d.has_last_view ? dir[a] - d.last_view_dir[a] : 0.0;
-      return std::abs(dir[a] + 16 * turn);
-    };
-    int first = (f.axis_k + 1) % 3, second = (f.axis_k + 2) % 3;
-    if (lean(second) > lean(first)) std::swap(first, second);
-    if (!comm_.is_alone()) {
-      d.last_view_dir = dir;
-      d.has_last_view = true;
-    }
-    for (int axis : {first, second}) {
-      if (fr.new_classification || comm_.is_alone()) break;
-      if (d.replica->encoding(axis, d.table_version)) continue;
-      auto te = Clock::now();
-      // Parts of equal estimated work, not of equal slice counts: CThead's middle x slices
-      // took 5 ms of a 32-slice part at P = 1, its outer ones 0.1 ms.
-      if (d.part_work_version != d.table_version) {
-        d.part_work = slice_work(*d.replica->encoding(f.axis_k, d.table_version), d.header.dims);
-        d.part_work_version = d.table_version;
-      }
-      const std::vector<double>& w = d.part_work[axis];
-      double total = 0;
-      for (double x : w) total += x;
-      const int from = d.replica->encoded_slices(axis, d.table_version);
-      int to = from;
-      for (double part = 0; to < int(w.size()) && (to == from || part + w[to] <= total / kAxisParts); ++to) part += w[to];
-      const bool ready = d.replica->encode_some_together(comm_, axis, d.encoding_key, to - from, &w);
-      // The cuts of a frame that turns to this axis (plan_partition()) from projections made part by part.
-      if (comm_.size() > 1 && !d.encoding_key.keep_footprint) {
-        if (d.axis_cost_version[axis] != d.table_version) d.axis_cost_version[axis] = 0;
-        const int done = d.replica->encoded_slices(axis, d.table_version);
-        if (from == 0) for (auto& a : d.axis_cost[axis].along) a.clear();  // sized again below
-        if (from == 0 || d.axis_cost[axis].along[(axis + 1) % 3].size()) {
-          add_cost_projection_slices(*d.replica->encoded_part(axis, d.table_version), d.header.dims,
-                                     static_cast<uint16_t>(d.encoding_key.alpha.size()), from, done,
-                                     &d.axis_cost[axis]);
-          if (ready) d.axis_cost_version[axis] = d.table_version;
-        }
-      }
-      fr.stats.encode_rle_ms += ms_since(te);  // not `reencoded`: the frame's own axis was ready, and
-      break;                                   // the 1d-balanced speeds (render less this) stay measured
-    }
+    encode_replica_axes(d, f, fr);
     whole = d.replica->encoding(f.axis_k, d.table_version);
   }
   if (whole) {
@@ -732,6 +665,91 @@ void Engine::render_module(Dataset& d, const Request& r, const Partition& part, 
   fr.stats.render_ms = ms_since(t0);
   fr.stats.voxels = part.modules[comm_.rank()].voxel_count;
   fr.stats.voxels_composited = static_cast<int64_t>(mst.voxels_composited);
+}
+
+// Stage 4a (replicated): the encodings the module render reads. The axis in use, if the plan
+// stage has not encoded it: the ranks encode it together, each rank 1/P of its slices
+// (by work when it is known), swapping the encoded slabs. The two other axes follow a
+// part at a time, 1/kAxisParts of an axis' work in each frame that keeps the
+// classification, so that the view can turn without a frame waiting for a whole axis.
+// A frame with a new classification encodes its own axis only: a TF editor dragging a
+// point makes one such frame after another, and encoding all three axes in each
+// (cthead 256: 3 x 5 ms at P = 1) paid for two it never used. (Left to a background
+// thread, an axis was still missing 45 frames into an orbit on a busy host: a 16 ms
+// frame at the switch; at a priority that got it done in time, it slowed the first
+// frames by up to 3x.) Every rank makes the same encodings in the same frames, so each
+// can tell from its own replica whether this one is collective work (no message to
+// agree on it). A rank rendering alone (a batch) never encodes: renders_alone() asked
+// for its axis to be ready.
+void Engine::encode_replica_axes(Dataset& d, const ViewFactorization& f, Frame& fr) {
+  if (!d.replica->encoding(f.axis_k, d.table_version)) {
+    auto te = Clock::now();
+    // An axis switch before the axis is whole: the rest of it, shared by work when it is known.
+    const bool known = d.part_work_version == d.table_version;
+    d.replica->encode_together(comm_, f.axis_k, d.encoding_key, known ? &d.part_work[f.axis_k] : nullptr);
+    fr.stats.encode_rle_ms += ms_since(te);
+    fr.stats.reencoded = 1;
+  }
+  if (comm_.is_alone()) return;
+  const std::array<int, 2> order = axes_ahead(d, f);  // remembers this collective frame's view too
+  if (fr.new_classification) return;
+  for (int axis : order) {
+    if (d.replica->encoding(axis, d.table_version)) continue;
+    auto te = Clock::now();
+    encode_axis_part(d, f.axis_k, axis);
+    fr.stats.encode_rle_ms += ms_since(te);  // not `reencoded`: the frame's own axis was ready, and
+    return;                                  // the 1d-balanced speeds (render less this) stay measured
+  }
+}
+
+// The two other axes, the one the view turns to first ahead: of the two, the one that
+// leans most in the view 16 frames on, if it keeps turning as since the last collective
+// frame (mrbrain's 1-degree orbit turns to x at 27 degrees while it leans to y more
+// before; its x not whole then cost that frame 7 ms at P = 1). The same views, the same
+// order on every rank.
+std::array<int, 2> Engine::axes_ahead(Dataset& d, const ViewFactorization& f) {
+  const Vec3 dir = normalize(f.view_dir_voxel);
+  auto lean = [&](int a) {
+    const double turn = d.has_last_view ? dir[a] - d.last_view_dir[a] : 0.0;
+    return std::abs(dir[a] + 16 * turn);
+  };
+  int first = (f.axis_k + 1) % 3, second = (f.axis_k + 2) % 3;
+  if (lean(second) > lean(first)) std::swap(first, second);
+  d.last_view_dir = dir;
+  d.has_last_view = true;
+  return {first, second};
+}
+
+// One part of `axis`'s encoding (1/kAxisParts of its estimated work, estimated from the
+// encoding of the axis in use), and at P > 1 the
+// cost projections of the part's slices, so that a frame turning to this axis cuts on
+// them (plan_partition()) instead of a pass over every stored voxel.
+void Engine::encode_axis_part(Dataset& d, int axis_in_use, int axis) {
+  // Parts of equal estimated work, not of equal slice counts: CThead's middle x slices
+  // took 5 ms of a 32-slice part at P = 1, its outer ones 0.1 ms.
+  if (d.part_work_version != d.table_version) {
+    d.part_work = slice_work(*d.replica->encoding(axis_in_use, d.table_version), d.header.dims);
+    d.part_work_version = d.table_version;
+  }
+  const std::vector<double>& w = d.part_work[axis];
+  double total = 0;
+  for (double x : w) total += x;
+  const int from = d.replica->encoded_slices(axis, d.table_version);
+  int to = from;
+  for (double part = 0; to < int(w.size()) && (to == from || part + w[to] <= total / kAxisParts); ++to) part += w[to];
+  const bool ready = d.replica->encode_some_together(comm_, axis, d.encoding_key, to - from, &w);
+  // The cuts of a frame that turns to this axis (plan_partition()) from projections made part by part.
+  if (comm_.size() > 1 && !d.encoding_key.keep_footprint) {
+    if (d.axis_cost_version[axis] != d.table_version) d.axis_cost_version[axis] = 0;
+    const int done = d.replica->encoded_slices(axis, d.table_version);
+    if (from == 0) for (auto& a : d.axis_cost[axis].along) a.clear();  // sized again below
+    if (from == 0 || d.axis_cost[axis].along[(axis + 1) % 3].size()) {
+      add_cost_projection_slices(*d.replica->encoded_part(axis, d.table_version), d.header.dims,
+                                 static_cast<uint16_t>(d.encoding_key.alpha.size()), from, done,
+                                 &d.axis_cost[axis]);
+      if (ready) d.axis_cost_version[axis] = d.table_version;
+    }
+  }
 }
 
 // Stage 5: the partial images into the final image on rank 0.

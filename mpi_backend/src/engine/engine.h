@@ -6,6 +6,7 @@
 // through a Communicator, so it runs under MPI and on loopback_comm alike.
 #pragma once
 
+#include <array>
 #include <cstdint>
 #include <map>
 #include <memory>
@@ -91,6 +92,9 @@ class Engine {
   Partition plan_partition(Dataset& d, const Request& r, const ViewFactorization& f, Frame& fr, std::string* method);
   void place_modules(Dataset& d, const Partition& part, const ViewFactorization& f, Frame& fr);
   void render_module(Dataset& d, const Request& r, const Partition& part, const ViewFactorization& f, Frame& fr);
+  void encode_replica_axes(Dataset& d, const ViewFactorization& f, Frame& fr);  // render_module's encodings
+  std::array<int, 2> axes_ahead(Dataset& d, const ViewFactorization& f);        // the other axes, next first
+  void encode_axis_part(Dataset& d, int axis_in_use, int axis);                 // one part of a lazy axis
   void composite_frame(Dataset& d, const Request& r, const Partition& part, const ViewFactorization& f, Frame& fr);
   Reply reply(Dataset& d, const Request& r, const Partition& part, const ViewFactorization& f, Frame& fr);
   void rebalance_strips(Dataset& d, const Partition& part);  // within reply: the next frame's 1d-balanced cuts
