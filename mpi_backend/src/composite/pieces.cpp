@@ -279,24 +279,6 @@ void append_spans(std::vector<uint8_t>& out, const IntermediateImage& img, Rect 
 
 namespace {
 
-// Converts a stream of float spans (WarpSpan + RGBA floats) into 8-bit spans
-// (WarpSpan + straight RGBA8), compositing over the background on the way.
-void spans_to_rgba8(const std::vector<uint8_t>& in, const Vec3* background, std::vector<uint8_t>* out) {
-  out->clear();
-  size_t at = 0;
-  while (at < in.size()) {
-    WarpSpan s;
-    std::memcpy(&s, in.data() + at, sizeof s);
-    at += sizeof s;
-    const size_t n = size_t(s.c1 - s.c0);
-    const size_t o = out->size();
-    out->resize(o + sizeof s + 4 * n);
-    std::memcpy(out->data() + o, &s, sizeof s);
-    rgba8_from_pixels(reinterpret_cast<const float*>(in.data() + at), n, background, out->data() + o + sizeof s);
-    at += n * 4 * sizeof(float);
-  }
-}
-
 // Rank 0, 8-bit merge: every final pixel its background value, then each rank's spans
 // (its own included) copied in: each pixel has one owner, and a pixel no span covers
 // is transparent, which converts to exactly that background value. This copies one
@@ -336,16 +318,14 @@ void merge_final_pixels(CompositeContext& ctx, const IntermediateImage* src, con
   if (src && src->width > 0 && src->height > 0) src = &warp_source(ctx, *src);
   b.send.clear();
   if (ctx.want_rgba8) {
-    // Every rank warps its pixels into spans and converts them to 8 bits itself:
-    // rank 0 neither clears a float image nor converts the whole frame, and a quarter
-    // of the bytes travel.
-    b.spans.clear();
+    // Every rank warps its pixels into spans and converts them to 8 bits itself, row
+    // by row (no float stream in between): rank 0 neither clears a float image nor
+    // converts the whole frame, and a quarter of the bytes travel.
     if (src && src->width > 0 && src->height > 0) {
       const Rect box = final_rect(*ctx.f, *src, ctx.width, ctx.height);
       if (!box.empty()) {
         auto t0 = std::chrono::steady_clock::now();
-        warp_owned_spans(*src, *ctx.f, own, ctx.width, ctx.height, box.y0, box.y1, &b.spans);
-        spans_to_rgba8(b.spans, ctx.background, &b.send);
+        warp_owned_rgba8_spans(*src, *ctx.f, own, ctx.width, ctx.height, box.y0, box.y1, ctx.background, &b.send);
         ctx.warp_ms += ms_since(t0);
       }
     }

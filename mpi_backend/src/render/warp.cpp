@@ -76,6 +76,40 @@ struct SpanRows {
   size_t last = 0;  // offset of the span being written
 };
 
+// The span sink of warp_owned_rgba8_spans: each row is warped into a row of
+// floats that stays in L1 and leaves as an 8-bit span, trimmed of the zero bits
+// SpanRows trims: the bytes of SpanRows' float stream converted span by span
+// (rgba8_from_pixels), without that stream (16 bytes a pixel written after the
+// resize's zero fill, then read again: 12 MiB of traffic a 512x512 frame).
+struct Rgba8SpanRows {
+  static constexpr bool kWritesEverySpanPixel = true;
+  std::vector<uint8_t>& out;
+  const Vec3* background;
+  std::vector<float>& px;  // the row's float pixels
+  int r = 0, c0 = 0, c1 = 0;
+  float* row(int r_, int c0_, int c1_) {
+    r = r_, c0 = c0_, c1 = c1_;
+    if (px.size() < size_t(c1 - c0) * 4) px.resize(size_t(c1 - c0) * 4);
+    return px.data();
+  }
+  void done() {
+    constexpr size_t P = 4 * sizeof(float);
+    auto zero = [&](int c) {
+      static const uint8_t kZero[P] = {};
+      return std::memcmp(px.data() + size_t(c - c0) * 4, kZero, P) == 0;
+    };
+    int a = c0, b = c1;
+    while (a < b && zero(a)) ++a;
+    while (b > a && zero(b - 1)) --b;
+    if (a == b) return;
+    const WarpSpan s{r, a, b};
+    const size_t at = out.size(), n = size_t(b - a);
+    out.resize(at + sizeof s + 4 * n);
+    std::memcpy(out.data() + at, &s, sizeof s);
+    rgba8_from_pixels(px.data() + size_t(a - c0) * 4, n, background, out.data() + at + sizeof s);
+  }
+};
+
 // x(c) = slope * (c + 0.5) + x_row: the intermediate coordinate of final pixel c
 // of a row (x_row holds the row's part). One rounding where the machine fuses
 // multiply-add (what the compiler made of this expression before it was written
@@ -345,6 +379,16 @@ void warp_owned_spans(const IntermediateImage& inter, const ViewFactorization& f
     warp_impl<2>(inter, f, own, SpanRows{*out}, row_begin, row_end, width, height);
   else
     warp_impl<4>(inter, f, own, SpanRows{*out}, row_begin, row_end, width, height);
+}
+
+void warp_owned_rgba8_spans(const IntermediateImage& inter, const ViewFactorization& f, const WarpOwnership& own,
+                            int width, int height, int row_begin, int row_end, const Vec3* background,
+                            std::vector<uint8_t>* out) {
+  thread_local std::vector<float> px;  // one row's float pixels (the pool's ranks warp on one thread each)
+  if (inter.channels == 2)
+    warp_impl<2>(inter, f, own, Rgba8SpanRows{*out, background, px}, row_begin, row_end, width, height);
+  else
+    warp_impl<4>(inter, f, own, Rgba8SpanRows{*out, background, px}, row_begin, row_end, width, height);
 }
 
 }  // namespace sw

@@ -50,5 +50,11 @@ void warp_intermediate(const IntermediateImage& inter, const ViewFactorization& 
 // The owned pixels of a row are one interval of columns (floor(u) is monotone along a row).
 void warp_owned_spans(const IntermediateImage& inter, const ViewFactorization& f, const WarpOwnership& own, int width,
                       int height, int row_begin, int row_end, std::vector<uint8_t>* out);
+// The same spans as 8-bit pixels (WarpSpan + straight RGBA8, over `background` when
+// given: rgba8_from_pixels), each row converted as it is warped: the bytes of
+// warp_owned_spans followed by that conversion of every span, without the float stream.
+void warp_owned_rgba8_spans(const IntermediateImage& inter, const ViewFactorization& f, const WarpOwnership& own,
+                            int width, int height, int row_begin, int row_end, const Vec3* background,
+                            std::vector<uint8_t>* out);
 
 }  // namespace sw

@@ -186,5 +186,41 @@ TEST(Warp, OwnedStripsTileTheImageWithNoPixelLostOrDoubled) {
     }
 }
 
+// The 8-bit spans are the float spans converted span by span (rgba8_from_pixels), byte for
+// byte, with and without a background, for whole images and owned strips, grey and colour.
+TEST(Warp, Rgba8SpansAreTheFloatSpansConverted) {
+  std::mt19937 rng(41);
+  const Vec3 background{0.25, 0.5, 0.75};
+  int spans_seen = 0;
+  for (int channels : {2, 4})
+    for (int n = 0; n < 60; ++n) {
+      const IntermediateImage in = random_window(rng, channels);
+      const int width = 40 + n % 7 * 40, height = 33;  // past a 64-pixel background chunk too
+      ViewFactorization f;
+      f.image_from_intermediate = random_image_from_intermediate(rng, in, width, height);
+      const int axis = n % 2, lo = axis == 0 ? in.u0 : in.v0, extent = axis == 0 ? in.width : in.height;
+      const WarpOwnership own = n % 3 == 0 ? WarpOwnership{} : WarpOwnership{axis, lo + extent / 3, lo + extent};
+      for (const Vec3* bg : {static_cast<const Vec3*>(nullptr), &background}) {
+        std::vector<uint8_t> floats, want, got = {1, 2, 3};  // appended to: what was there stays
+        warp_owned_spans(in, f, own, width, height, 2, height - 1, &floats);
+        want = got;
+        for (size_t at = 0; at < floats.size();) {
+          WarpSpan s;
+          std::memcpy(&s, floats.data() + at, sizeof s);
+          at += sizeof s;
+          const size_t px = size_t(s.c1 - s.c0), o = want.size();
+          want.resize(o + sizeof s + 4 * px);
+          std::memcpy(want.data() + o, &s, sizeof s);
+          rgba8_from_pixels(reinterpret_cast<const float*>(floats.data() + at), px, bg, want.data() + o + sizeof s);
+          at += px * 4 * sizeof(float);
+          ++spans_seen;
+        }
+        warp_owned_rgba8_spans(in, f, own, width, height, 2, height - 1, bg, &got);
+        ASSERT_EQ(want, got) << "channels " << channels << " trial " << n << (bg ? " background" : "");
+      }
+    }
+  EXPECT_GT(spans_seen, 1000);  // not vacuous: the streams held spans
+}
+
 }  // namespace
 }  // namespace sw
