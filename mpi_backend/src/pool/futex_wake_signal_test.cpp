@@ -8,6 +8,8 @@
 #include <ctime>
 #include <filesystem>
 #include <future>
+#include <memory>
+#include <stdexcept>
 #include <thread>
 
 #include <sys/mman.h>
@@ -29,6 +31,20 @@ int wake_files() {
     n += e.path().filename().string().rfind("shearwater-wake-", 0) == 0;
   return n;
 }
+
+// Rank 0's signal and a waiter's on one counter in one process (two threads stand for two
+// ranks); each signal unmaps a page of its own, as each rank does in swpool.
+struct TwoSignals {
+  void* root_page = ::mmap(nullptr, sizeof(uint32_t), PROT_READ | PROT_WRITE, MAP_SHARED | MAP_ANONYMOUS, -1, 0);
+  void* waiter_page = ::mmap(nullptr, sizeof(uint32_t), PROT_READ | PROT_WRITE, MAP_SHARED | MAP_ANONYMOUS, -1, 0);
+  uint32_t* counter = static_cast<uint32_t*>(root_page);
+  std::unique_ptr<FutexWakeSignal> root, waiter;
+  TwoSignals() {
+    if (root_page == MAP_FAILED || waiter_page == MAP_FAILED) throw std::runtime_error("mmap failed");
+    root = std::make_unique<FutexWakeSignal>(counter, root_page, 0);
+    waiter = std::make_unique<FutexWakeSignal>(counter, waiter_page, 0);
+  }
+};
 
 TEST(FutexWakeSignal, EveryWakeReachesEveryRankOnceInOrderAndLeavesNoFile) {
   for (int P : {2, 3, 4}) {
@@ -96,13 +112,10 @@ TEST(FutexWakeSignal, AnIdleRankSleeps) {
 // returns at the broadcast's wake() (the go), not before, and a second early call before it is no
 // second wake-up. The shared counter moves by two per broadcast, whichever way it was woken.
 TEST(FutexWakeSignal, AnEarlyWakeUpReadiesTheWaiterForTheNextBroadcastsGo) {
-  void* root_page = ::mmap(nullptr, sizeof(uint32_t), PROT_READ | PROT_WRITE, MAP_SHARED | MAP_ANONYMOUS, -1, 0);
-  void* waiter_page = ::mmap(nullptr, sizeof(uint32_t), PROT_READ | PROT_WRITE, MAP_SHARED | MAP_ANONYMOUS, -1, 0);
-  ASSERT_NE(root_page, MAP_FAILED);
-  ASSERT_NE(waiter_page, MAP_FAILED);
-  auto* counter = static_cast<uint32_t*>(root_page);
-  FutexWakeSignal root(counter, root_page, 0);
-  FutexWakeSignal waiter(counter, waiter_page, 0);
+  TwoSignals pair;
+  uint32_t* counter = pair.counter;
+  FutexWakeSignal& root = *pair.root;
+  FutexWakeSignal& waiter = *pair.waiter;
   EXPECT_FALSE(root.woken_early());
   auto waited = std::async(std::launch::async, [&] { waiter.wait(); });
   std::this_thread::sleep_for(std::chrono::milliseconds(20));  // asleep on the futex
@@ -127,13 +140,9 @@ TEST(FutexWakeSignal, AnEarlyWakeUpReadiesTheWaiterForTheNextBroadcastsGo) {
 // A rank woken early whose go is late (rank 0 slow to screen, or busy elsewhere) spins only
 // FutexWakeSignal::kReadySpinUs, then sleeps until the go.
 TEST(FutexWakeSignal, AWaiterReadiedEarlySleepsWhenTheGoIsLate) {
-  void* root_page = ::mmap(nullptr, sizeof(uint32_t), PROT_READ | PROT_WRITE, MAP_SHARED | MAP_ANONYMOUS, -1, 0);
-  void* waiter_page = ::mmap(nullptr, sizeof(uint32_t), PROT_READ | PROT_WRITE, MAP_SHARED | MAP_ANONYMOUS, -1, 0);
-  ASSERT_NE(root_page, MAP_FAILED);
-  ASSERT_NE(waiter_page, MAP_FAILED);
-  auto* counter = static_cast<uint32_t*>(root_page);
-  FutexWakeSignal root(counter, root_page, 0);
-  FutexWakeSignal waiter(counter, waiter_page, 0);
+  TwoSignals pair;
+  FutexWakeSignal& root = *pair.root;
+  FutexWakeSignal& waiter = *pair.waiter;
   double cpu = -1, waited_s = 0;
   std::thread t([&] {
     const auto t0 = std::chrono::steady_clock::now();
