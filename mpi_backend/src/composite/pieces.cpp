@@ -279,10 +279,10 @@ void append_spans(std::vector<uint8_t>& out, const IntermediateImage& img, Rect 
 
 namespace {
 
-// Rank 0, 8-bit merge: every final pixel its background value, then each rank's spans
-// (its own included) copied in: each pixel has one owner, and a pixel no span covers
-// is transparent, which converts to exactly that background value. This copies one
-// stream of 8-bit spans (WarpSpan + straight RGBA8) into the frame.
+// Rank 0, 8-bit merge: every final pixel its background value, its own pixels warped
+// straight in, then the other ranks' spans copied in: each pixel has one owner, and a
+// pixel no span covers is transparent, which converts to exactly that background value.
+// This copies one stream of 8-bit spans (WarpSpan + straight RGBA8) into the frame.
 void copy_rgba8_spans(CompositeContext& ctx, const std::vector<uint8_t>& stream) {
   size_t at = 0;
   while (at < stream.size()) {
@@ -298,16 +298,15 @@ void copy_rgba8_spans(CompositeContext& ctx, const std::vector<uint8_t>& stream)
   }
 }
 
-// The first half, before the gather: the background and rank 0's own spans, while the
-// other ranks are still warping theirs (rank 0 would only wait in the gather).
-void start_rgba8_merge(CompositeContext& ctx) {
+// Rank 0, before its warp: the frame (the buffer the last reply gave back), every pixel
+// the background's value; its own pixels are then warped straight into it.
+void start_rgba8_frame(CompositeContext& ctx) {
   uint8_t fill[4];
   const float zero[4] = {0, 0, 0, 0};
   rgba8_from_pixels(zero, 1, ctx.background, fill);
   const size_t bytes = size_t(ctx.width) * ctx.height * 4;
   if (ctx.rgba8.size() != bytes) ctx.rgba8 = take_frame_buffer(bytes);  // the last one left with its reply
   for (size_t p = 0; p < ctx.rgba8.size(); p += 4) std::memcpy(ctx.rgba8.data() + p, fill, 4);
-  copy_rgba8_spans(ctx, ctx.buffers.send);
 }
 
 }  // namespace
@@ -318,19 +317,27 @@ void merge_final_pixels(CompositeContext& ctx, const IntermediateImage* src, con
   if (src && src->width > 0 && src->height > 0) src = &warp_source(ctx, *src);
   b.send.clear();
   if (ctx.want_rgba8) {
-    // Every rank warps its pixels into spans and converts them to 8 bits itself, row
-    // by row (no float stream in between): rank 0 neither clears a float image nor
-    // converts the whole frame, and a quarter of the bytes travel.
+    // Every rank warps its pixels and converts them to 8 bits itself, row by row (no
+    // float stream in between): rank 0 straight into the frame, the others into spans
+    // for the gather. Rank 0 neither clears a float image nor converts the whole
+    // frame, and a quarter of the bytes travel.
+    if (me == 0) {
+      auto t0 = std::chrono::steady_clock::now();
+      start_rgba8_frame(ctx);
+      ctx.composite_ms += ms_since(t0);
+    }
     if (src && src->width > 0 && src->height > 0) {
       const Rect box = final_rect(*ctx.f, *src, ctx.width, ctx.height);
       if (!box.empty()) {
         auto t0 = std::chrono::steady_clock::now();
-        warp_owned_rgba8_spans(*src, *ctx.f, own, ctx.width, ctx.height, box.y0, box.y1, ctx.background, &b.send);
+        if (me == 0)
+          warp_owned_rgba8(*src, *ctx.f, own, ctx.width, ctx.height, box.y0, box.y1, ctx.background, ctx.rgba8.data());
+        else
+          warp_owned_rgba8_spans(*src, *ctx.f, own, ctx.width, ctx.height, box.y0, box.y1, ctx.background, &b.send);
         ctx.warp_ms += ms_since(t0);
       }
     }
     auto t0 = std::chrono::steady_clock::now();
-    if (me == 0) start_rgba8_merge(ctx);
     if (ctx.comm->size() > 1) ctx.comm->gatherv(b.send.data(), me == 0 ? 0 : b.send.size(), 0, b.recv, b.counts);
     else b.recv.clear();
     if (me == 0) {

@@ -110,6 +110,34 @@ struct Rgba8SpanRows {
   }
 };
 
+// The sink of warp_owned_rgba8: each row's owned pixels converted straight into the
+// 8-bit frame but for the zero bits at both ends (as SpanRows trims them: a +0 pixel
+// converts to the background value the frame holds there already).
+struct Rgba8FrameRows {
+  static constexpr bool kWritesEverySpanPixel = true;
+  uint8_t* frame;
+  int width;
+  const Vec3* background;
+  std::vector<float>& px;  // the row's float pixels
+  int r = 0, c0 = 0, c1 = 0;
+  float* row(int r_, int c0_, int c1_) {
+    r = r_, c0 = c0_, c1 = c1_;
+    if (px.size() < size_t(c1 - c0) * 4) px.resize(size_t(c1 - c0) * 4);
+    return px.data();
+  }
+  void done() {
+    constexpr size_t P = 4 * sizeof(float);
+    auto zero = [&](int c) {
+      static const uint8_t kZero[P] = {};
+      return std::memcmp(px.data() + size_t(c - c0) * 4, kZero, P) == 0;
+    };
+    int a = c0, b = c1;
+    while (a < b && zero(a)) ++a;
+    while (b > a && zero(b - 1)) --b;
+    if (a < b) rgba8_from_pixels(px.data() + size_t(a - c0) * 4, size_t(b - a), background, frame + (size_t(r) * width + a) * 4);
+  }
+};
+
 // x(c) = slope * (c + 0.5) + x_row: the intermediate coordinate of final pixel c
 // of a row (x_row holds the row's part). One rounding where the machine fuses
 // multiply-add (what the compiler made of this expression before it was written
@@ -389,6 +417,15 @@ void warp_owned_rgba8_spans(const IntermediateImage& inter, const ViewFactorizat
     warp_impl<2>(inter, f, own, Rgba8SpanRows{*out, background, px}, row_begin, row_end, width, height);
   else
     warp_impl<4>(inter, f, own, Rgba8SpanRows{*out, background, px}, row_begin, row_end, width, height);
+}
+
+void warp_owned_rgba8(const IntermediateImage& inter, const ViewFactorization& f, const WarpOwnership& own, int width,
+                      int height, int row_begin, int row_end, const Vec3* background, uint8_t* frame) {
+  thread_local std::vector<float> px;  // one row's float pixels
+  if (inter.channels == 2)
+    warp_impl<2>(inter, f, own, Rgba8FrameRows{frame, width, background, px}, row_begin, row_end, width, height);
+  else
+    warp_impl<4>(inter, f, own, Rgba8FrameRows{frame, width, background, px}, row_begin, row_end, width, height);
 }
 
 }  // namespace sw

@@ -56,5 +56,11 @@ void warp_owned_spans(const IntermediateImage& inter, const ViewFactorization& f
 void warp_owned_rgba8_spans(const IntermediateImage& inter, const ViewFactorization& f, const WarpOwnership& own,
                             int width, int height, int row_begin, int row_end, const Vec3* background,
                             std::vector<uint8_t>* out);
+// The same pixels written straight into `frame`, a width x height straight RGBA8 image
+// (row-major) that holds the background's value (rgba8_from_pixels of a zero pixel) where
+// nothing is warped: each owned pixel of every row computed, the rest untouched. The
+// bytes warp_owned_rgba8_spans' spans copied into that frame give.
+void warp_owned_rgba8(const IntermediateImage& inter, const ViewFactorization& f, const WarpOwnership& own, int width,
+                      int height, int row_begin, int row_end, const Vec3* background, uint8_t* frame);
 
 }  // namespace sw

@@ -222,5 +222,43 @@ TEST(Warp, Rgba8SpansAreTheFloatSpansConverted) {
   EXPECT_GT(spans_seen, 1000);  // not vacuous: the streams held spans
 }
 
+// Warped straight into an 8-bit frame holding the background's value, the pixels are those
+// the 8-bit spans copied into that frame give, byte for byte (zeros and -0 included).
+TEST(Warp, Rgba8FrameEqualsItsSpansCopiedIn) {
+  std::mt19937 rng(43);
+  const Vec3 background{0.125, 0.5, 1.0};
+  int pixels_written = 0;
+  for (int channels : {2, 4})
+    for (int n = 0; n < 60; ++n) {
+      const IntermediateImage in = random_window(rng, channels);
+      const int width = 40 + n % 5 * 50, height = 31;
+      ViewFactorization f;
+      f.image_from_intermediate = random_image_from_intermediate(rng, in, width, height);
+      const int axis = n % 2, lo = axis == 0 ? in.u0 : in.v0, extent = axis == 0 ? in.width : in.height;
+      const WarpOwnership own = n % 3 == 0 ? WarpOwnership{} : WarpOwnership{axis, lo, lo + extent / 2};
+      for (const Vec3* bg : {static_cast<const Vec3*>(nullptr), &background}) {
+        uint8_t fill[4];
+        const float zero[4] = {0, 0, 0, 0};
+        rgba8_from_pixels(zero, 1, bg, fill);
+        std::vector<uint8_t> want(size_t(width) * height * 4), got;
+        for (size_t p = 0; p < want.size(); p += 4) std::memcpy(&want[p], fill, 4);
+        got = want;
+        std::vector<uint8_t> spans;
+        warp_owned_rgba8_spans(in, f, own, width, height, 1, height, bg, &spans);
+        for (size_t at = 0; at < spans.size();) {
+          WarpSpan s;
+          std::memcpy(&s, spans.data() + at, sizeof s);
+          at += sizeof s;
+          std::memcpy(&want[(size_t(s.row) * width + s.c0) * 4], spans.data() + at, size_t(s.c1 - s.c0) * 4);
+          at += size_t(s.c1 - s.c0) * 4;
+          pixels_written += s.c1 - s.c0;
+        }
+        warp_owned_rgba8(in, f, own, width, height, 1, height, bg, got.data());
+        ASSERT_EQ(want, got) << "channels " << channels << " trial " << n << (bg ? " background" : "");
+      }
+    }
+  EXPECT_GT(pixels_written, 10000);  // not vacuous: the warps wrote pixels
+}
+
 }  // namespace
 }  // namespace sw
