@@ -306,7 +306,12 @@ void start_rgba8_frame(CompositeContext& ctx) {
   rgba8_from_pixels(zero, 1, ctx.background, fill);
   const size_t bytes = size_t(ctx.width) * ctx.height * 4;
   if (ctx.rgba8.size() != bytes) ctx.rgba8 = take_frame_buffer(bytes);  // the last one left with its reply
-  for (size_t p = 0; p < ctx.rgba8.size(); p += 4) std::memcpy(ctx.rgba8.data() + p, fill, 4);
+  // One pixel, then the filled part copied after itself (a memcpy of 4, 8, 16, ... bytes):
+  // the per-pixel loop of 4-byte copies was not vectorized (0.9% of swpool's samples, a
+  // fifth of the warp's, in a perf of the 512 static rows).
+  uint8_t* px = ctx.rgba8.data();
+  if (bytes) std::memcpy(px, fill, 4);
+  for (size_t done = 4; done < bytes; done *= 2) std::memcpy(px + done, px, std::min(done, bytes - done));
 }
 
 }  // namespace
