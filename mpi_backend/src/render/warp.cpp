@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <utility>
 
 namespace sw {
 
@@ -76,15 +77,10 @@ struct SpanRows {
   size_t last = 0;  // offset of the span being written
 };
 
-// The span sink of warp_owned_rgba8_spans: each row is warped into a row of
-// floats that stays in L1 and leaves as an 8-bit span, trimmed of the zero bits
-// SpanRows trims: the bytes of SpanRows' float stream converted span by span
-// (rgba8_from_pixels), without that stream (16 bytes a pixel written after the
-// resize's zero fill, then read again: 12 MiB of traffic a 512x512 frame).
-struct Rgba8SpanRows {
-  static constexpr bool kWritesEverySpanPixel = true;
-  std::vector<uint8_t>& out;
-  const Vec3* background;
+// The row of floats the 8-bit sinks below hand to the warp: it stays in L1, and
+// leaves converted (rgba8_from_pixels) but for the zero bits at both ends, which
+// SpanRows trims too.
+struct FloatRow {
   std::vector<float>& px;  // the row's float pixels
   int r = 0, c0 = 0, c1 = 0;
   float* row(int r_, int c0_, int c1_) {
@@ -92,7 +88,8 @@ struct Rgba8SpanRows {
     if (px.size() < size_t(c1 - c0) * 4) px.resize(size_t(c1 - c0) * 4);
     return px.data();
   }
-  void done() {
+  // The row's columns [a, b) without the +0 pixels at both ends (a == b: none left).
+  std::pair<int, int> content() const {
     constexpr size_t P = 4 * sizeof(float);
     auto zero = [&](int c) {
       static const uint8_t kZero[P] = {};
@@ -101,40 +98,39 @@ struct Rgba8SpanRows {
     int a = c0, b = c1;
     while (a < b && zero(a)) ++a;
     while (b > a && zero(b - 1)) --b;
+    return {a, b};
+  }
+  const float* at(int c) const { return px.data() + size_t(c - c0) * 4; }
+};
+
+// The span sink of warp_owned_rgba8_spans: the bytes of SpanRows' float stream
+// converted span by span, without that stream (16 bytes a pixel written after the
+// resize's zero fill, then read again: 12 MiB of traffic a 512x512 frame).
+struct Rgba8SpanRows : FloatRow {
+  static constexpr bool kWritesEverySpanPixel = true;
+  std::vector<uint8_t>& out;
+  const Vec3* background;
+  void done() {
+    const auto [a, b] = content();
     if (a == b) return;
     const WarpSpan s{r, a, b};
-    const size_t at = out.size(), n = size_t(b - a);
-    out.resize(at + sizeof s + 4 * n);
-    std::memcpy(out.data() + at, &s, sizeof s);
-    rgba8_from_pixels(px.data() + size_t(a - c0) * 4, n, background, out.data() + at + sizeof s);
+    const size_t at_byte = out.size(), n = size_t(b - a);
+    out.resize(at_byte + sizeof s + 4 * n);
+    std::memcpy(out.data() + at_byte, &s, sizeof s);
+    rgba8_from_pixels(at(a), n, background, out.data() + at_byte + sizeof s);
   }
 };
 
 // The sink of warp_owned_rgba8: each row's owned pixels converted straight into the
-// 8-bit frame but for the zero bits at both ends (as SpanRows trims them: a +0 pixel
-// converts to the background value the frame holds there already).
-struct Rgba8FrameRows {
+// 8-bit frame (a +0 pixel converts to the background value the frame holds there already).
+struct Rgba8FrameRows : FloatRow {
   static constexpr bool kWritesEverySpanPixel = true;
   uint8_t* frame;
   int width;
   const Vec3* background;
-  std::vector<float>& px;  // the row's float pixels
-  int r = 0, c0 = 0, c1 = 0;
-  float* row(int r_, int c0_, int c1_) {
-    r = r_, c0 = c0_, c1 = c1_;
-    if (px.size() < size_t(c1 - c0) * 4) px.resize(size_t(c1 - c0) * 4);
-    return px.data();
-  }
   void done() {
-    constexpr size_t P = 4 * sizeof(float);
-    auto zero = [&](int c) {
-      static const uint8_t kZero[P] = {};
-      return std::memcmp(px.data() + size_t(c - c0) * 4, kZero, P) == 0;
-    };
-    int a = c0, b = c1;
-    while (a < b && zero(a)) ++a;
-    while (b > a && zero(b - 1)) --b;
-    if (a < b) rgba8_from_pixels(px.data() + size_t(a - c0) * 4, size_t(b - a), background, frame + (size_t(r) * width + a) * 4);
+    const auto [a, b] = content();
+    if (a < b) rgba8_from_pixels(at(a), size_t(b - a), background, frame + (size_t(r) * width + a) * 4);
   }
 };
 
@@ -414,18 +410,18 @@ void warp_owned_rgba8_spans(const IntermediateImage& inter, const ViewFactorizat
                             std::vector<uint8_t>* out) {
   thread_local std::vector<float> px;  // one row's float pixels (the pool's ranks warp on one thread each)
   if (inter.channels == 2)
-    warp_impl<2>(inter, f, own, Rgba8SpanRows{*out, background, px}, row_begin, row_end, width, height);
+    warp_impl<2>(inter, f, own, Rgba8SpanRows{{px}, *out, background}, row_begin, row_end, width, height);
   else
-    warp_impl<4>(inter, f, own, Rgba8SpanRows{*out, background, px}, row_begin, row_end, width, height);
+    warp_impl<4>(inter, f, own, Rgba8SpanRows{{px}, *out, background}, row_begin, row_end, width, height);
 }
 
 void warp_owned_rgba8(const IntermediateImage& inter, const ViewFactorization& f, const WarpOwnership& own, int width,
                       int height, int row_begin, int row_end, const Vec3* background, uint8_t* frame) {
   thread_local std::vector<float> px;  // one row's float pixels
   if (inter.channels == 2)
-    warp_impl<2>(inter, f, own, Rgba8FrameRows{frame, width, background, px}, row_begin, row_end, width, height);
+    warp_impl<2>(inter, f, own, Rgba8FrameRows{{px}, frame, width, background}, row_begin, row_end, width, height);
   else
-    warp_impl<4>(inter, f, own, Rgba8FrameRows{frame, width, background, px}, row_begin, row_end, width, height);
+    warp_impl<4>(inter, f, own, Rgba8FrameRows{{px}, frame, width, background}, row_begin, row_end, width, height);
 }
 
 }  // namespace sw
