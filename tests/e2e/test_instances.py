@@ -146,8 +146,8 @@ def test_the_pool_listens_on_loopback_only(tmp_path):
 
 
 def test_heartbeats_go_on_during_a_long_render_and_a_stopped_pool_is_reported(tmp_path):
-    timeout_s = 1.0
-    service = start_service(tmp_path, SHEARWATER_HEARTBEAT_INTERVAL_S="0.2", SHEARWATER_HEARTBEAT_TIMEOUT_S=str(timeout_s),
+    timeout_s = 0.6
+    service = start_service(tmp_path, SHEARWATER_HEARTBEAT_INTERVAL_S="0.15", SHEARWATER_HEARTBEAT_TIMEOUT_S=str(timeout_s),
                             SHEARWATER_RENDER_TIMEOUT_S="120", SHEARWATER_REQUEST_TIMEOUT_S="150")
     try:
         assert render(service).status_code == 200  # loaded and classified: what follows is the render itself
@@ -164,9 +164,11 @@ def test_heartbeats_go_on_during_a_long_render_and_a_stopped_pool_is_reported(tm
         poller = threading.Thread(target=poll)
         t0 = time.monotonic()
         poller.start()
-        try:  # long on purpose: the largest image, magnified, every sample (no early termination), PNG-encoded
+        try:  # long on purpose: the largest image, magnified, every sample (no early termination), slices
+            # interpolated along CThead's coarse axis, PNG-encoded (without the interpolated slices the
+            # render took 1.5 s on the CI host by 2026-12-24, under the 2 s this test needs)
             r = render(service, timeout=150, width=8192, height=8192, view={"zoom": 4.0},
-                       quality={"ert": 1.0, "min_opacity": 0, "mode": "still"})
+                       quality={"ert": 1.0, "min_opacity": 0, "mode": "still", "slice_samples": 2})
         finally:
             done.set()
             poller.join()
@@ -188,7 +190,7 @@ def test_heartbeats_go_on_during_a_long_render_and_a_stopped_pool_is_reported(tm
                 time.sleep(0.05)
             noticed = time.monotonic() - stopped
             assert h.status_code == 503 and h.json()["status"] in ("unresponsive", "starting"), h.text
-            assert noticed < timeout_s + 0.2 + 0.5, f"noticed after {noticed:.2f} s"
+            assert noticed < timeout_s + 0.15 + 0.5, f"noticed after {noticed:.2f} s"
         finally:
             for pid in pids:
                 try:
