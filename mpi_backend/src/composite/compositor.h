@@ -48,7 +48,6 @@ struct CompositeBuffers {
   std::vector<size_t> offsets;         // start of each rank's block in recv
   IntermediateImage inter;             // a full-size or column intermediate image
   IntermediateImage classified;        // projection modes: the colours of the image about to be warped
-  std::vector<uint8_t> spans;          // unused: the 8-bit merge converts each row as it warps (frame_memory counts it)
   Image partial_final;                 // this rank's warped pixels before cropping (all zero between frames)
 };
 

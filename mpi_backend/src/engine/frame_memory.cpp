@@ -53,7 +53,7 @@ size_t held_bytes(const CompositeContext& ctx) {
   const CompositeBuffers& b = ctx.buffers;
   return held_bytes(ctx.image) + capacity_bytes(ctx.rgba8) + capacity_bytes(b.send) + capacity_bytes(b.recv) +
          capacity_bytes(b.counts) + capacity_bytes(b.row) + capacity_bytes(b.ranks) + capacity_bytes(b.offsets) +
-         held_bytes(b.inter) + capacity_bytes(b.spans) + held_bytes(b.partial_final);
+         held_bytes(b.inter) + held_bytes(b.partial_final);
 }
 
 void release(IntermediateImage& img) {
@@ -79,7 +79,6 @@ void release(CompositeContext& ctx) {
   free_vector(b.ranks);
   free_vector(b.offsets);
   release(b.inter);
-  free_vector(b.spans);
   release(b.partial_final);
 }
 

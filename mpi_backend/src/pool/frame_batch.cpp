@@ -1,10 +1,10 @@
 // frame_batch.cpp: the batch's broadcast format and the replies' way to rank 0.
 #include "pool/frame_batch.h"
 
+#include "pool/shared_futex.h"
+
 #include <fcntl.h>
-#include <linux/futex.h>
 #include <sys/mman.h>
-#include <sys/syscall.h>
 #include <unistd.h>
 
 #include <atomic>
@@ -37,10 +37,6 @@ uint32_t get_u32(const std::vector<uint8_t>& in, size_t& at) {
   return v;
 }
 
-// Shared (not process-private) futex operations: the word lives in a page two processes map.
-long futex(uint32_t* word, int op, uint32_t value) {
-  return ::syscall(SYS_futex, word, op, value, nullptr, nullptr, 0);
-}
 
 }  // namespace
 
@@ -155,7 +151,7 @@ void BatchReplies::send_to_root(const Reply& reply) {
     return;
   }
   // Empty already: rank 0 took the last reply before it broadcast this batch (the wait is for safety).
-  while (__atomic_load_n(&slot->full, __ATOMIC_ACQUIRE) != 0) futex(&slot->full, FUTEX_WAIT, 1);
+  while (__atomic_load_n(&slot->full, __ATOMIC_ACQUIRE) != 0) futex_wait(&slot->full, 1);
   const std::string h = reply.header.dump();
   const bool fits = h.size() + reply.payload.size() <= slot_bytes_;
   if (h.size() > slot_bytes_) {  // not even the header: all of it through MPI (rank 0 reads the flag first)
@@ -168,7 +164,7 @@ void BatchReplies::send_to_root(const Reply& reply) {
     slot->payload_by_mpi = fits ? 0 : 1;
   }
   __atomic_store_n(&slot->full, 1, __ATOMIC_RELEASE);
-  futex(&slot->full, FUTEX_WAKE, INT_MAX);
+  futex_wake_all(&slot->full);
   if (slot->payload_by_mpi == 2) {
     send_reply_to_root(comm_, reply);
   } else if (!fits) {
@@ -179,19 +175,19 @@ void BatchReplies::send_to_root(const Reply& reply) {
 Reply BatchReplies::receive_from(int rank) {
   Slot* slot = connect(rank);
   if (!slot) return receive_reply_from(comm_, rank);
-  while (__atomic_load_n(&slot->full, __ATOMIC_ACQUIRE) == 0) futex(&slot->full, FUTEX_WAIT, 0);  // asleep until in
+  while (__atomic_load_n(&slot->full, __ATOMIC_ACQUIRE) == 0) futex_wait(&slot->full, 0);  // asleep until in
   Reply out;
   const uint32_t by_mpi = slot->payload_by_mpi;
   if (by_mpi == 2) {
     __atomic_store_n(&slot->full, 0, __ATOMIC_RELEASE);
-    futex(&slot->full, FUTEX_WAKE, INT_MAX);
+    futex_wake_all(&slot->full);
     return receive_reply_from(comm_, rank);
   }
   const unsigned char* at = slot->data;
   out.header = nlohmann::json::parse(at, at + slot->header_bytes);
   if (!by_mpi) out.payload.assign(at + slot->header_bytes, at + slot->header_bytes + slot->payload_bytes);
   __atomic_store_n(&slot->full, 0, __ATOMIC_RELEASE);  // rank q may write its next reply
-  futex(&slot->full, FUTEX_WAKE, INT_MAX);
+  futex_wake_all(&slot->full);
   if (by_mpi) comm_.recv(out.payload, rank, kTagReplyPayload);
   return out;
 }

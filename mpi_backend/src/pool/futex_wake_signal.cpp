@@ -1,10 +1,10 @@
 // futex_wake_signal.cpp: the shared counter's set-up, wake and wait.
 #include "pool/futex_wake_signal.h"
 
+#include "pool/shared_futex.h"
+
 #include <fcntl.h>
-#include <linux/futex.h>
 #include <sys/mman.h>
-#include <sys/syscall.h>
 #include <unistd.h>
 
 #include <cerrno>
@@ -23,10 +23,6 @@ namespace sw {
 
 namespace {
 
-// Shared (not process-private) futex operations: the word lives in a page several processes map.
-long futex(uint32_t* word, int op, uint32_t value) {
-  return ::syscall(SYS_futex, word, op, value, nullptr, nullptr, 0);
-}
 
 inline void cpu_relax() {
 #if defined(__x86_64__)
@@ -52,7 +48,7 @@ FutexWakeSignal::~FutexWakeSignal() { ::munmap(mapping_, sizeof(uint32_t)); }
 // rank 0's screening on this host; after kReadySpinUs it sleeps again until the go.
 void FutexWakeSignal::raise(uint32_t steps) {
   __atomic_fetch_add(counter_, steps, __ATOMIC_RELEASE);
-  futex(counter_, FUTEX_WAKE, INT_MAX);
+  futex_wake_all(counter_);
 }
 
 // Whichever of wake_early and wake flips the flag first raises "get ready"; wake then raises the
@@ -83,7 +79,7 @@ void FutexWakeSignal::wait() {
       spin_until(go, kReadySpinUs);
       continue;
     }
-    futex(counter_, FUTEX_WAIT, now);  // returns at once when the counter moved meanwhile (EAGAIN)
+    futex_wait(counter_, now);  // returns at once when the counter moved meanwhile (EAGAIN)
   }
   seen_ = go;
 }
