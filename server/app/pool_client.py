@@ -8,11 +8,20 @@
 # it (the late reply is dropped), so the accounting never drifts. Pings are the exception:
 # rank 0's socket thread answers them out of turn, even during a long render, so they are
 # kept apart and only say the pool is alive (last_reply_at), never that a request ended.
+#
+# The reply ring (mpi_backend/src/pool/reply_ring.h): rank 0 offers shared memory in its ping replies
+# (`reply_ring`); the client maps it once and writes its routing id into the ring's attach table, and from then
+# on a reply's image sits in a slot the header names (`ring`): the client copies it out (the one copy, into the
+# bytes the HTTP response sends) and releases the slot. Any reply without `ring` carries its image as frame 2.
 from __future__ import annotations
 
 import asyncio
 import json
 import logging
+import mmap
+import os
+import stat
+import struct
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -52,6 +61,98 @@ class PoolBusy(PoolUnavailable):
 
 class PoolTimeout(PoolError):
     """No reply within the caller's time limit: 504."""
+
+
+class ReplyRingLayout:
+    """The ring's shared header (ring_layout in mpi_backend/src/pool/reply_ring.h: the same numbers)."""
+
+    MAGIC = b"SWRING01"
+    NONCE_AT = 8          # u64
+    SLOTS_AT = 16         # u32
+    ENTRIES_AT = 20       # u32
+    SLOT_BYTES_AT = 24    # u64
+    ENTRY_TABLE = 64      # attach entries: u32 id length (0: free), u32 spare, the routing id
+    ENTRY_BYTES = 64
+    ENTRY_ID_MAX = 56
+    SLOT_TABLE = 64 + 4 * 64  # per slot: u64 written (rank 0) at +0, u64 released (this client) at +32
+    SLOT_WORD_BYTES = 64
+
+
+class ReplyRing:
+    """This client's mapping of a pool's reply ring, attached under its routing id."""
+
+    def __init__(self, mm: mmap.mmap, routing_id: bytes):
+        L = ReplyRingLayout
+        self._mm = mm
+        self._words = memoryview(mm).cast("Q")  # aligned 8-byte loads and stores (x86: each one atomic)
+        self._u32 = memoryview(mm).cast("I")
+        self.slots = self._u32[L.SLOTS_AT // 4]
+        self.size = len(mm)
+        entries = self._u32[L.ENTRIES_AT // 4]
+        # A free entry, else one chosen by the id (a table left full by clients that died without detaching).
+        lens = [self._u32[(L.ENTRY_TABLE + e * L.ENTRY_BYTES) // 4] for e in range(entries)]
+        free = [e for e, n in enumerate(lens) if n == 0]
+        self.entry = free[0] if free else sum(routing_id) % entries
+        at = L.ENTRY_TABLE + self.entry * L.ENTRY_BYTES
+        self._u32[at // 4] = 0                     # invalid while the id is written
+        mm[at + 8:at + 8 + len(routing_id)] = routing_id
+        self._u32[at // 4] = len(routing_id)       # attached: rank 0 compares this id with the reply's
+        self._routing_id = routing_id
+
+    @classmethod
+    def open(cls, offer: dict[str, Any], routing_id: bytes) -> "ReplyRing | None":
+        """Maps the offered ring and attaches, or None: not this host (no such path, another file, a wrong nonce)."""
+        L = ReplyRingLayout
+        try:
+            path, size, nonce = str(offer["path"]), int(offer["bytes"]), int(str(offer["nonce"]), 16)
+            if len(routing_id) > L.ENTRY_ID_MAX or size < L.SLOT_TABLE + 48 * L.SLOT_WORD_BYTES or size % 8:
+                return None
+            fd = os.open(path, os.O_RDWR | os.O_NONBLOCK | os.O_CLOEXEC)
+        except (KeyError, TypeError, ValueError, OSError):
+            return None
+        try:
+            st = os.fstat(fd)
+            if not stat.S_ISREG(st.st_mode) or st.st_size != size:
+                return None
+            mm = mmap.mmap(fd, size)
+        except (OSError, ValueError):
+            return None
+        finally:
+            os.close(fd)
+        if mm[:8] != L.MAGIC or struct.unpack_from("<Q", mm, L.NONCE_AT)[0] != nonce:
+            mm.close()
+            return None
+        return cls(mm, routing_id)
+
+    def take(self, ref: dict[str, Any]) -> bytes | None:
+        """The payload the header's `ring` names (a copy), and its slot released; None if the slot holds it no more."""
+        L = ReplyRingLayout
+        try:
+            slot, offset, length, seq = int(ref["slot"]), int(ref["offset"]), int(ref["length"]), int(ref["seq"])
+        except (KeyError, TypeError, ValueError):
+            return None
+        if not (0 <= slot < self.slots and 0 <= offset and offset + length <= self.size and seq > 0):
+            return None
+        written = (L.SLOT_TABLE + slot * L.SLOT_WORD_BYTES) // 8
+        if self._words[written] != seq:
+            return None
+        data = self._mm[offset:offset + length]  # the one copy
+        if self._words[written] != seq:           # rank 0 reused the slot meanwhile: never serve torn bytes
+            return None
+        self._words[written + 4] = seq            # released: rank 0 may write the slot again
+        return data
+
+    def close(self) -> None:
+        """Detaches (rank 0 takes back the slots still held) and unmaps."""
+        L = ReplyRingLayout
+        at = L.ENTRY_TABLE + self.entry * L.ENTRY_BYTES
+        try:
+            if bytes(self._mm[at + 8:at + 8 + len(self._routing_id)]) == self._routing_id:
+                self._u32[at // 4] = 0
+        finally:
+            self._words.release()
+            self._u32.release()
+            self._mm.close()
 
 
 class PoolReplyError(PoolError):
@@ -105,7 +206,8 @@ class _Outstanding:
 class PoolClient:
     """A DEALER connected to one pool generation. Not reused across restarts."""
 
-    def __init__(self, context: zmq.Context, endpoint: str, generation: int, curve: PoolKeys | None = None):
+    def __init__(self, context: zmq.Context, endpoint: str, generation: int, curve: PoolKeys | None = None,
+                 reply_ring: bool = True):
         self.endpoint = endpoint
         self.generation = generation
         self._context = context
@@ -120,6 +222,10 @@ class PoolClient:
         self._closed: PoolUnavailable | None = None
         self.last_reply_at: float | None = None    # monotonic time of the latest reply
         self.replies = 0
+        self._want_ring = reply_ring                # attach to the reply ring a ping reply offers
+        self.ring: ReplyRing | None = None          # the pool's reply ring, once attached
+        self.routing_id = b"sw" + os.urandom(8).hex().encode()  # ours, not the ROUTER's: the ring's attach table names it
+        self.ring_replies = 0                       # replies whose image came through the ring
 
     # --- PoolClient Public Methods
     def open(self) -> None:
@@ -129,6 +235,7 @@ class PoolClient:
         # per request on this host (tests/server/test_pool_client.py checks the descriptor rules below).
         sock = zmq.Socket(self._context, zmq.DEALER)
         sock.setsockopt(zmq.LINGER, 0)
+        sock.setsockopt(zmq.ROUTING_ID, self.routing_id)
         if self._curve is not None:  # rank 0 is the CURVE server and admits this key only
             sock.curve_serverkey = self._curve.pool_public
             sock.curve_publickey = self._curve.client_public
@@ -232,6 +339,9 @@ class PoolClient:
         if self._socket is not None:
             self._socket.close(linger=0)
             self._socket = None
+        if self.ring is not None:
+            self.ring.close()
+            self.ring = None
 
     # --- Reading
     def _drain(self) -> None:
@@ -275,6 +385,19 @@ class PoolClient:
             log.warning("pool sent a malformed reply header (%s): %.200r", e, frames[0])
             return
         payload = frames[1] if len(frames) > 1 else None
+        ring_ref = header.pop("ring", None)
+        if ring_ref is not None:  # the image is in the reply ring; take it (and free its slot) even if nobody waits
+            payload = self.ring.take(ring_ref) if self.ring is not None else None
+            if payload is None:
+                log.warning("pool reply %r named a reply-ring slot that does not hold it", header.get("id"))
+                header = {**header, "ok": False, "error": {"code": "internal", "field": None,
+                                                           "message": "the reply's image was lost in the reply ring"}}
+            else:
+                self.ring_replies += 1
+        offer = header.pop("reply_ring", None)
+        if offer is not None and self._want_ring and self.ring is None and isinstance(offer, dict):
+            self.ring = ReplyRing.open(offer, self.routing_id)
+            self._want_ring = self.ring is not None  # not this host: ask no more
         self.last_reply_at = now
         self.replies += 1
         request_id = header.get("id")

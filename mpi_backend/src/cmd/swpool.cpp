@@ -11,6 +11,7 @@
 #include "engine/engine.h"
 #include "engine/error_estimate.h"
 #include "pool/pool_loop.h"
+#include "pool/reply_ring.h"
 #include "pool/zmq_request_source.h"
 #include "pool/futex_wake_signal.h"
 
@@ -79,6 +80,17 @@ int main(int argc, char** argv) {
                  "subsampled); rank 0 holds it only while a calibration runs")
       ->check(CLI::Range(0.001, 1e4))
       ->capture_default_str();
+  unsigned reply_slots = 8;
+  app.add_option("--reply-slots", reply_slots,
+                 "slots of the reply ring: shared memory a server on this host maps once, so a reply's image is "
+                 "copied there instead of sent through the socket (0: every reply carries its bytes)")
+      ->check(CLI::Range(0u, 48u))
+      ->capture_default_str();
+  double reply_slot_mb = 4;
+  app.add_option("--reply-slot-mb", reply_slot_mb,
+                 "room of one reply-ring slot (a larger reply carries its bytes; 4 MiB holds a 1024x1024 RGBA frame)")
+      ->check(CLI::Range(0.0625, 256.0))
+      ->capture_default_str();
   bool curve = false;
   app.add_flag("--curve", curve,
                "CURVE-encrypt the tcp:// endpoint: rank 0's secret key and the one client public key it admits "
@@ -109,11 +121,13 @@ int main(int argc, char** argv) {
     zmq::context_t zmq_context(1);
     std::unique_ptr<sw::WakeSignal> wake = sw::make_futex_wake_signal(*comm, wake_spin_us);
     opt.idle.wake = wake.get();
+    std::unique_ptr<sw::ReplyRing> ring;            // rank 0's reply ring (outlives the source)
     std::unique_ptr<sw::ZmqRequestSource> clients;  // rank 0's client socket
     if (comm->rank() == 0) {
+      ring = sw::make_reply_ring(reply_slots, static_cast<size_t>(reply_slot_mb * 1024 * 1024) / 64 * 64);
       clients = std::make_unique<sw::ZmqRequestSource>(zmq_context, endpoint, comm->size(),
                                                        curve ? std::optional(curve_keys_from_environment()) : std::nullopt,
-                                                       wake.get());
+                                                       wake.get(), ring.get());
       std::fprintf(stderr, "swpool: %d ranks serving on %s\n", comm->size(), endpoint.c_str());
     }
     sw::serve_requests(*comm, [&engine](const sw::Request& r) { return engine.handle(r); }, clients.get(), opt);

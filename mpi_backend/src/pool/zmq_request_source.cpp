@@ -42,8 +42,8 @@ void send_all(zmq::socket_t& socket, std::vector<zmq::message_t>& frames) {
 }  // namespace
 
 ZmqRequestSource::ZmqRequestSource(zmq::context_t& context, const std::string& endpoint, int ranks,
-                                   const std::optional<CurveKeys>& curve, WakeSignal* early)
-    : context_(context), ranks_(ranks), early_(early), curve_(curve), router_(context, zmq::socket_type::router),
+                                   const std::optional<CurveKeys>& curve, WakeSignal* early, ReplyRing* ring)
+    : context_(context), ranks_(ranks), early_(early), ring_(ring), curve_(curve), router_(context, zmq::socket_type::router),
       thread_end_(context, zmq::socket_type::pair), main_end_(context, zmq::socket_type::pair) {
   router_.set(zmq::sockopt::linger, 0);  // a reply to a client that left must not hold up exit
   if (curve_) {
@@ -97,6 +97,7 @@ void ZmqRequestSource::run() {
         }
         if (may_be_ping(frames[d + 1])) {
           if (std::optional<nlohmann::json> h = immediate_reply(frames[d + 1].to_string(), ranks_)) {
+            if (ring_) (*h)["reply_ring"] = ring_->offer();  // immutable: safe to read on this thread
             frames.resize(d + 1);  // the envelope, then the answer
             frames.emplace_back(h->dump());
             send_all(router_, frames);
@@ -162,7 +163,16 @@ bool ZmqRequestSource::try_receive(std::string& header, Envelope& from) {
 
 void ZmqRequestSource::reply(const Envelope& to, const nlohmann::json& header, std::vector<unsigned char>&& payload) {
   for (const std::string& frame : to.routing) main_end_.send(zmq::buffer(frame), zmq::send_flags::sndmore);
-  const std::string h = header.dump();
+  std::string h = header.dump();
+  if (ring_ && !payload.empty() && !to.routing.empty() && !h.empty() && h.back() == '}') {
+    if (std::optional<RingRef> at = ring_->write(to.routing.front(), payload.data(), payload.size())) {
+      h.pop_back();  // the header's object, with `ring` as its last field (no copy of the json)
+      h += (h.size() > 1 ? ",\"ring\":" : "\"ring\":") + at->to_json().dump() + "}";
+      main_end_.send(zmq::buffer(h), zmq::send_flags::none);
+      give_back_frame_buffer(std::move(payload));  // the next frame's image buffer, at once
+      return;
+    }
+  }
   const bool more = !payload.empty();
   main_end_.send(zmq::buffer(h), more ? zmq::send_flags::sndmore : zmq::send_flags::none);
   if (!more) return;

@@ -9,6 +9,10 @@
 // Across hosts the endpoint is tcp:// and may be CURVE-encrypted: rank 0 is the
 // CURVE server with the secret key it is given, and a ZAP handler on the same
 // thread admits only the one client public key it is given (the server's).
+//
+// With a reply ring (pool/reply_ring.h), the socket thread offers it in its ping replies
+// (`reply_ring`), and the main thread writes the payload of a reply to an attached client
+// into a slot: the header then says where (`ring`) and travels alone.
 #pragma once
 
 #include <atomic>
@@ -18,6 +22,7 @@
 #include <zmq.hpp>
 
 #include "comm/idle_wait.h"
+#include "pool/reply_ring.h"
 #include "pool/request_source.h"
 
 namespace sw {
@@ -34,14 +39,17 @@ class ZmqRequestSource final : public RequestSource {
   // Binds `endpoint` (on the calling thread, so a bind error throws here) and starts the socket thread,
   // which answers pings itself (pool_loop.h immediate_reply) for a pool of `ranks` ranks. With `early`
   // (the serve loop's wake-up signal), the socket thread wakes the other ranks as it hands a request
-  // on (WakeSignal::wake_early): they wake while the main thread receives and screens it.
+  // on (WakeSignal::wake_early): they wake while the main thread receives and screens it. With `ring`
+  // (which must outlive the source), replies to the clients attached to it carry their payload there.
   ZmqRequestSource(zmq::context_t& context, const std::string& endpoint, int ranks,
-                   const std::optional<CurveKeys>& curve = std::nullopt, WakeSignal* early = nullptr);
+                   const std::optional<CurveKeys>& curve = std::nullopt, WakeSignal* early = nullptr,
+                   ReplyRing* ring = nullptr);
   ~ZmqRequestSource() override;  // flushes the replies sent so far, stops the thread
   void receive(std::string& header, Envelope& from) override;
   // A request the socket thread has handed over already, without waiting (the serve loop batches with it).
   bool try_receive(std::string& header, Envelope& from) override;
-  // The payload travels as its own ZeroMQ frame: the message owns the vector until the I/O thread has sent it.
+  // The payload goes into the reply ring when the client is attached to it and it fits; else it travels as its
+  // own ZeroMQ frame: the message owns the vector until the I/O thread has sent it.
   void reply(const Envelope& to, const nlohmann::json& header, std::vector<unsigned char>&& payload) override;
 
  private:
@@ -51,6 +59,7 @@ class ZmqRequestSource final : public RequestSource {
   zmq::context_t& context_;
   int ranks_;                           // pool size, for ping replies
   WakeSignal* early_;                   // raised as a request goes to the main thread (null: none)
+  ReplyRing* ring_;                     // main thread: reply payloads to attached clients (null: none)
   std::optional<CurveKeys> curve_;      // set: tcp with CURVE
   zmq::socket_t router_;                // socket thread: the clients
   zmq::socket_t zap_;                   // socket thread: ZAP handler (CURVE only)
