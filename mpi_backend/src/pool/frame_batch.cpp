@@ -163,12 +163,19 @@ void BatchReplies::send_to_root(const Reply& reply) {
     slot->payload_bytes = fits ? reply.payload.size() : 0;
     slot->payload_by_mpi = fits ? 0 : 1;
   }
+  const uint32_t by_mpi = slot->payload_by_mpi;
   __atomic_store_n(&slot->full, 1, __ATOMIC_RELEASE);
   futex_wake_all(&slot->full);
-  if (slot->payload_by_mpi == 2) {
+  if (by_mpi == 2) {
     send_reply_to_root(comm_, reply);
-  } else if (!fits) {
+  } else if (by_mpi == 1) {
     comm_.send(reply.payload.data(), reply.payload.size(), 0, kTagReplyPayload);
+  } else {
+    // Asleep until rank 0 has taken it. Rank 0 broadcasts the next batch only after that (it answers its own
+    // frame, then takes the others' replies), so a rank that returned now would wait for that broadcast in the
+    // wake signal's spin (futex_wake_signal.h: 2 ms once a request has arrived, as under many clients), on the
+    // cores rank 0, the server and the clients share: a fifth of rank 1's CPU at 8 clients (perf).
+    while (__atomic_load_n(&slot->full, __ATOMIC_ACQUIRE) != 0) futex_wait(&slot->full, 1);
   }
 }
 

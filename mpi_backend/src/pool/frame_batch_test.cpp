@@ -135,6 +135,32 @@ TEST(FrameBatch, RankZeroWaitsForAReplyWithoutSpinning) {
   });
 }
 
+// Rank 1's send returns once rank 0 has taken the reply (rank 0 broadcasts the next batch only after
+// that), and rank 1 sleeps until then instead of going on to spin for that broadcast.
+TEST(FrameBatch, RankQSleepsUntilRankZeroTookItsReply) {
+  run_loopback(2, [&](Communicator& comm) {
+    BatchReplies replies(comm);
+    for (int n = 0; n < 2; ++n) {  // the first reply sets the slot up; the second is the one timed
+      comm.barrier();
+      if (comm.rank() == 0) {
+        if (n == 1) std::this_thread::sleep_for(std::chrono::milliseconds(300));
+        EXPECT_EQ(replies.receive_from(1).payload, reply_of(1, n, 60000).payload);
+        continue;
+      }
+      const auto t0 = std::chrono::steady_clock::now();
+      const double cpu0 = thread_cpu_ms();
+      replies.send_to_root(reply_of(1, n, 60000));
+      const double waited_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+      const double cpu_ms = thread_cpu_ms() - cpu0;
+      EXPECT_TRUE(replies.shared_with(0));
+      if (n == 1) {
+        EXPECT_GE(waited_ms, 250.0) << "rank 1 went on before rank 0 took its reply";
+        EXPECT_LT(cpu_ms, 30.0) << "rank 1 spun while it waited " << waited_ms << " ms";
+      }
+    }
+  });
+}
+
 // A rank on another host (its host name differs) sends its replies through the communicator.
 TEST(FrameBatch, RanksOnAnotherHostKeepToTheCommunicator) {
   run_loopback(3, [&](Communicator& loop) {
