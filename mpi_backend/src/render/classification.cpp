@@ -296,6 +296,16 @@ std::vector<uint16_t> compute_normals_slab(const Volume& slab, int slab_z0, int 
   return out;
 }
 
+std::vector<float> gradient_magnitudes(const Volume& v) {
+  const int nx = v.dims[0], ny = v.dims[1], nz = v.dims[2];
+  std::vector<float> out(v.voxel_count());
+  size_t o = 0;
+  for (int z = 0; z < nz; ++z)
+    for (int y = 0; y < ny; ++y)
+      for (int x = 0; x < nx; ++x, ++o) out[o] = float(length(gradient_at(v, 0, nz, x, y, z)));
+  return out;
+}
+
 void build_frame_tables(const ClassificationTable& t, double d, const Mat3& world_from_physical, FrameTables* out) {
   const size_t n = t.alpha.size();
   // One extra all-zero entry: the compositor reads transparent voxels as it.

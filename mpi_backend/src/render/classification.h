@@ -150,6 +150,10 @@ std::vector<uint16_t> compute_normals(const Volume& v);
 // halo slice on each side where the volume has one.
 std::vector<uint16_t> compute_normals_slab(const Volume& slab, int slab_z0, int nz, int z_begin, int z_end);
 
+// Length of every voxel's gradient (gradient_at, physical units; x fastest): what the normal codes
+// of compute_normals drop (post-classification weights its taps' shading by it, post_classification.h).
+std::vector<float> gradient_magnitudes(const Volume& v);
+
 // Per-view tables. Entries are premultiplied and corrected for sample_length.
 struct FrameTables {
   uint16_t transparent_class = 0;          // extra last class whose entries are all zero

@@ -111,13 +111,17 @@ void source_normal_slices(int axis, int samples, int nz, int z_begin, int z_end,
   *src_end = std::min(nz, *src_end + 1);
 }
 
-std::vector<uint16_t> interpolated_normals(const Volume& src, int src_z0, int nz, int axis, int samples, int z_begin,
-                                           int z_end) {
+namespace {
+// Visits the interpolated gradients of slices [z_begin, z_end) (interpolated_normals' arguments), x
+// fastest: emit(o, ga, gb, w) with the two source voxels' gradients and the weight of gb (w = 0 at a
+// voxel slice, gb then unused).
+template <class Emit>
+void visit_interpolated_gradients(const Volume& src, int src_z0, int nz, int axis, int samples, int z_begin, int z_end,
+                                  const char* who, Emit&& emit) {
   std::array<int, 3> dims = src.dims;
   if (axis != 2) dims = interpolated_dims(src.dims, axis, samples);
   const int nx = dims[0], ny = dims[1];
   const int n_axis = axis == 2 ? nz : src.dims[axis];
-  std::vector<uint16_t> out(size_t(nx) * ny * std::max(0, z_end - z_begin));
   size_t o = 0;
   for (int z = z_begin; z < z_end; ++z) {
     int za = z, zb = z;
@@ -126,7 +130,7 @@ std::vector<uint16_t> interpolated_normals(const Volume& src, int src_z0, int nz
       taps(z, samples, n_axis, &za, &zb, &wz);
       const int need0 = std::max(0, za - 1), need1 = std::min(nz - 1, zb + 1);
       if (need0 < src_z0 || need1 >= src_z0 + src.dims[2])
-        throw std::invalid_argument("interpolated_normals: the source slab does not hold the slices around " +
+        throw std::invalid_argument(std::string(who) + ": the source slab does not hold the slices around " +
                                     std::to_string(z));
     }
     for (int y = 0; y < ny; ++y)
@@ -140,15 +144,49 @@ std::vector<uint16_t> interpolated_normals(const Volume& src, int src_z0, int nz
           p1[axis] = b;
         }
         const Vec3 ga = gradient_at(src, src_z0, nz, p0[0], p0[1], p0[2]);
-        if (w == 0) {  // a voxel slice: exactly compute_normals' code
-          out[o] = encode_normal(-1.0 * ga);
+        if (w == 0) {
+          emit(o, ga, ga, 0.0f);
           continue;
         }
-        const Vec3 gb = gradient_at(src, src_z0, nz, p1[0], p1[1], p1[2]);
-        out[o] = encode_normal(-1.0 * (double(1 - w) * ga + double(w) * gb));
+        emit(o, ga, gradient_at(src, src_z0, nz, p1[0], p1[1], p1[2]), w);
       }
   }
+}
+
+size_t interpolated_voxels(const Volume& src, int axis, int samples, int z_begin, int z_end) {
+  std::array<int, 3> dims = src.dims;
+  if (axis != 2) dims = interpolated_dims(src.dims, axis, samples);
+  return size_t(dims[0]) * dims[1] * std::max(0, z_end - z_begin);
+}
+}  // namespace
+
+std::vector<uint16_t> interpolated_normals(const Volume& src, int src_z0, int nz, int axis, int samples, int z_begin,
+                                           int z_end) {
+  std::vector<uint16_t> out(interpolated_voxels(src, axis, samples, z_begin, z_end));
+  visit_interpolated_gradients(src, src_z0, nz, axis, samples, z_begin, z_end, "interpolated_normals",
+                               [&](size_t o, const Vec3& ga, const Vec3& gb, float w) {
+                                 // a voxel slice (w = 0): exactly compute_normals' code
+                                 out[o] = w == 0 ? encode_normal(-1.0 * ga)
+                                                 : encode_normal(-1.0 * (double(1 - w) * ga + double(w) * gb));
+                               });
   return out;
+}
+
+std::vector<float> interpolated_gradient_magnitudes(const Volume& src, int src_z0, int nz, int axis, int samples,
+                                                    int z_begin, int z_end) {
+  std::vector<float> out(interpolated_voxels(src, axis, samples, z_begin, z_end));
+  visit_interpolated_gradients(src, src_z0, nz, axis, samples, z_begin, z_end, "interpolated_gradient_magnitudes",
+                               [&](size_t o, const Vec3& ga, const Vec3& gb, float w) {
+                                 out[o] = float(w == 0 ? length(ga) : length(double(1 - w) * ga + double(w) * gb));
+                               });
+  return out;
+}
+
+std::vector<float> interpolated_gradient_magnitudes(const Volume& v, int samples) {
+  const int axis = coarsest_axis(v.spacing);
+  const int s = effective_slice_samples(v.spacing, samples);
+  const int nz = interpolated_dims(v.dims, axis, s)[2];
+  return interpolated_gradient_magnitudes(v, 0, v.dims[2], axis, s, 0, axis == 2 ? nz : v.dims[2]);
 }
 
 std::vector<uint16_t> interpolated_normals(const Volume& v, int samples) {

@@ -72,6 +72,12 @@ std::vector<uint16_t> interpolated_normals(const Volume& src, int src_z0, int nz
                                            int z_end);
 // The whole volume's, along its coarsest axis (samples as effective_slice_samples gives).
 std::vector<uint16_t> interpolated_normals(const Volume& v, int samples);
+// The lengths of the same interpolated gradients (physical units, x fastest; 0 where the gradient is
+// zero): what the normal codes drop, and post-classification weights its taps' shading by
+// (post_classification.h). At the voxel slices they equal gradient_magnitudes of the original.
+std::vector<float> interpolated_gradient_magnitudes(const Volume& src, int src_z0, int nz, int axis, int samples,
+                                                    int z_begin, int z_end);
+std::vector<float> interpolated_gradient_magnitudes(const Volume& v, int samples);
 // Source slices interpolated_normals reads for interpolated slices [z_begin, z_end): source_slices
 // widened by one slice on each side (clamped to [0, nz)).
 void source_normal_slices(int axis, int samples, int nz, int z_begin, int z_end, int* src_begin, int* src_end);

@@ -208,6 +208,84 @@ TEST(InterpolatedNormals, VoxelSlicesKeepTheirNormalsAndSlabsEqualTheWholeVolume
   }
 }
 
+// Central-difference gradient of voxel (x, y, z) in physical units, one-sided at the borders, written
+// out here (not gradient_at) for the magnitude tests.
+std::array<double, 3> hand_gradient(const Volume& v, int x, int y, int z) {
+  const int p[3] = {x, y, z};
+  const double h[3] = {v.spacing.x, v.spacing.y, v.spacing.z};
+  std::array<double, 3> g{};
+  for (int a = 0; a < 3; ++a) {
+    int lo[3] = {x, y, z}, hi[3] = {x, y, z};
+    lo[a] = std::max(0, p[a] - 1);
+    hi[a] = std::min(v.dims[a] - 1, p[a] + 1);
+    if (hi[a] == lo[a]) continue;
+    g[a] = (double(v.data[v.index(hi[0], hi[1], hi[2])]) - double(v.data[v.index(lo[0], lo[1], lo[2])])) /
+           ((hi[a] - lo[a]) * h[a]);
+  }
+  return g;
+}
+
+// gradient_magnitudes is the length of the central differences; interpolated_gradient_magnitudes is
+// it at the voxel slices, the length of the two voxels' gradients interpolated (not the mean of their
+// lengths) between them, and slabs equal the whole volume bit for bit.
+TEST(GradientMagnitudes, AreTheLengthsOfTheCentralDifferencesAndOfTheirInterpolation) {
+  for (int axis : {0, 2}) {
+    Volume v = soft_ball(axis);
+    for (size_t o = 0; o < v.data.size(); o += 7) v.data[o] += float(o % 13);  // not only radial gradients
+    const std::vector<float> m = gradient_magnitudes(v);
+    ASSERT_EQ(m.size(), v.voxel_count());
+    size_t nonzero = 0;
+    for (int z = 0; z < v.dims[2]; ++z)
+      for (int y = 0; y < v.dims[1]; ++y)
+        for (int x = 0; x < v.dims[0]; ++x) {
+          const std::array<double, 3> g = hand_gradient(v, x, y, z);
+          const double want = std::sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2]);
+          ASSERT_NEAR(m[v.index(x, y, z)], want, 1e-5 * std::max(1.0, want)) << x << " " << y << " " << z;
+          nonzero += want > 1;
+        }
+    EXPECT_GT(nonzero, v.voxel_count() / 4);
+    const Volume iv = interpolate_slices(v, 2);
+    const std::vector<float> im = interpolated_gradient_magnitudes(v, 2);
+    ASSERT_EQ(im.size(), iv.voxel_count());
+    size_t not_mean = 0;
+    for (int z = 0; z < iv.dims[2]; ++z)
+      for (int y = 0; y < iv.dims[1]; ++y)
+        for (int x = 0; x < iv.dims[0]; ++x) {
+          int q[3] = {x, y, z};
+          const float got = im[iv.index(x, y, z)];
+          if (q[axis] % 2 == 0) {
+            q[axis] /= 2;
+            ASSERT_EQ(got, m[v.index(q[0], q[1], q[2])]) << "voxel slice";
+            continue;
+          }
+          int r[3] = {q[0], q[1], q[2]};
+          q[axis] /= 2;
+          r[axis] = q[axis] + 1;
+          const std::array<double, 3> ga = hand_gradient(v, q[0], q[1], q[2]), gb = hand_gradient(v, r[0], r[1], r[2]);
+          const double g[3] = {(ga[0] + gb[0]) / 2, (ga[1] + gb[1]) / 2, (ga[2] + gb[2]) / 2};
+          const double want = std::sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2]);
+          ASSERT_NEAR(got, want, 1e-5 * std::max(1.0, want));
+          const double mean = (m[v.index(q[0], q[1], q[2])] + m[v.index(r[0], r[1], r[2])]) / 2;
+          not_mean += std::fabs(mean - want) > 1e-3 * std::max(1.0, want);
+        }
+    EXPECT_GT(not_mean, 100u) << "between the slices: the interpolated gradient's length";
+    const int nz = iv.dims[2];
+    for (int z0 = 0; z0 < nz; z0 += 5)
+      for (int z1 = z0 + 1; z1 <= nz; z1 += 6) {
+        int s0 = 0, s1 = 0;
+        source_normal_slices(axis, 2, v.dims[2], z0, z1, &s0, &s1);
+        Volume src = v;
+        src.dims[2] = s1 - s0;
+        src.data.assign(v.data.begin() + v.index(0, 0, s0), v.data.begin() + v.index(0, 0, 0) + v.index(0, 0, s1));
+        const std::vector<float> slab = interpolated_gradient_magnitudes(src, s0, v.dims[2], axis, 2, z0, z1);
+        const size_t plane = size_t(iv.dims[0]) * iv.dims[1];
+        ASSERT_EQ(slab.size(), plane * (z1 - z0));
+        EXPECT_TRUE(std::equal(slab.begin(), slab.end(), im.begin() + plane * z0))
+            << "axis " << axis << " slices " << z0 << ".." << z1;
+      }
+  }
+}
+
 // Shear-warp of `vol` with the given normal codes (the serial pipeline by hand), 64x64.
 Image render_with_normals(const Volume& vol, const TransferFunction& tf, const View& view,
                           const std::vector<uint16_t>& normals) {

@@ -74,6 +74,18 @@ void build_post_tables(const ClassificationTable& t, const FrameTables& frame, f
   std::copy_n(out->entry.end() - 2 * C, C, out->entry.end() - C);  // the repeated last entry
 }
 
+const float* normal_directions() {
+  static const std::vector<float> table = [] {
+    std::vector<float> d(size_t(kNormalCount + 1) * 3, 0.0f);  // kNoNormal: the zero vector
+    for (int c = 0; c < kNormalCount; ++c) {
+      const Vec3 n = decode_normal(uint16_t(c));
+      d[size_t(c) * 3] = float(n.x), d[size_t(c) * 3 + 1] = float(n.y), d[size_t(c) * 3 + 2] = float(n.z);
+    }
+    return d;
+  }();
+  return table.data();
+}
+
 namespace {
 
 struct Span {
@@ -111,7 +123,7 @@ inline uint64_t open_bits(const uint64_t* w, int p) { return w ? bits_at(w, p) :
 // Fetches line (j, k) into `out` (reset): the slots pixels open in row o0 or o1 (null: none) read.
 template <class Voxel>
 void fetch_line(const RleVolume<Voxel>& rle, int j, int k, const PostTables& t, int io, int u_lo, int width,
-                const uint64_t* o0, const uint64_t* o1, PostLine* out) {
+                const uint64_t* o0, const uint64_t* o1, const float* mag, PostLine* out) {
   out->j = j;
   if (!rle.has_line(j, k)) return;
   const size_t li = rle.line_index(j, k);
@@ -136,7 +148,16 @@ void fetch_line(const RleVolume<Voxel>& rle, int j, int k, const PostTables& t, 
         float* dst = out->slots.data() + size_t(s) * 4;
         dst[0] = pos;
         if constexpr (std::is_same_v<Voxel, VoxelShaded>) {
-          if (t.shade) dst[1] = t.shade[size_t(vx[s].normal) * 2], dst[2] = t.shade[size_t(vx[s].normal) * 2 + 1];
+          if (t.shade) {
+            const float d = t.shade[size_t(vx[s].normal) * 2], sp = t.shade[size_t(vx[s].normal) * 2 + 1];
+            if (mag) {  // the gradient m n (its code's direction n, its magnitude m), blended as a vector
+              const float m = mag[(vx + s) - rle.voxels.data()];
+              const float* n = normal_directions() + size_t(vx[s].normal) * 3;
+              dst[1] = m * n[0], dst[2] = m * n[1], dst[3] = m * n[2];
+            } else {
+              dst[1] = d, dst[2] = sp;
+            }
+          }
         }
       }
     }
@@ -153,7 +174,7 @@ void fetch_line(const RleVolume<Voxel>& rle, int j, int k, const PostTables& t, 
 
 // One pixel: the sample of taps A[x], A[x+1], B[x], B[x+1], classified, lit and put under I.
 // Returns whether a visible sample was composited. Every caller evaluates this same expression.
-template <int C>
+template <int C, bool Magnitudes>
 inline bool composite_pixel(float* px, const float* a, const float* b, const float w[4], const PostTables& t) {
   const v4 al = load_sample<4>(a), ar = load_sample<4>(a + 4), bl = load_sample<4>(b), br = load_sample<4>(b + 4);
   v4 s = w[0] * al;
@@ -168,16 +189,21 @@ inline bool composite_pixel(float* px, const float* a, const float* b, const flo
   const sample_t<C> e = (e1 - e0) * f + e0;
   const float alpha = e[C - 1];
   if (!(alpha > 0.0f)) return false;
-  sample_t<C> lit = e * s[1] + s[2] * alpha;  // colour * alpha * diffuse + alpha * specular (interpolated terms)
+  float diffuse = s[1], specular = s[2];
+  if constexpr (Magnitudes) {  // lanes 1-3 hold sum w m n: the interpolated gradient (negated), lit by its code
+    const uint16_t code = encode_normal_fast(s[1], s[2], s[3]);  // kNoNormal (unlit) when zero
+    diffuse = t.shade[size_t(code) * 2], specular = t.shade[size_t(code) * 2 + 1];
+  }
+  sample_t<C> lit = e * diffuse + specular * alpha;  // colour * alpha * diffuse + alpha * specular (interpolated)
   lit[C - 1] = alpha;
   const sample_t<C> acc = load_sample<C>(px);
   store_sample<C>(px, (1.0f - acc[C - 1]) * lit + acc);  // I += (1 - I_alpha) S
   return true;
 }
 
-template <class Voxel, int C>
+template <class Voxel, int C, bool Magnitudes>
 void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, const PostTables& t, float ert,
-                    int k_begin, int k_end, IntermediateImage& img, CompositeStats* stats) {
+                    int k_begin, int k_end, IntermediateImage& img, CompositeStats* stats, const float* mag) {
   const FlushSubnormals flush;
   const int width = img.width;
   const int u_lo = img.u0, v_lo = img.v0, v_hi = img.v0 + img.height;
@@ -212,7 +238,7 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
       l->clear();
       // Its rows: B of row j + jo, A of row j + jo + 1 (when fv > 0).
       auto open_of = [&](int w) -> const uint64_t* { return w >= v_lo && w < v_hi ? img.open_row(w - v_lo) : nullptr; };
-      fetch_line(rle, j, k, t, io, u_lo, width, open_of(j + jo), fv > 0 ? open_of(j + jo + 1) : nullptr, l);
+      fetch_line(rle, j, k, t, io, u_lo, width, open_of(j + jo), fv > 0 ? open_of(j + jo + 1) : nullptr, mag, l);
       return l;
     };
     for (int v = row_lo; v < row_hi; ++v) {
@@ -242,7 +268,7 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
           x = next_set_bit(open, x);  // the sentinel at `width` is set
           if (x >= e) break;
           float* px = row + size_t(x) * C;
-          if (composite_pixel<C>(px, sa + size_t(x) * 4, sb + size_t(x) * 4, wa, t)) {
+          if (composite_pixel<C, Magnitudes>(px, sa + size_t(x) * 4, sb + size_t(x) * 4, wa, t)) {
             ++composited;
             if (px[C - 1] >= ert) img.set_open(y, x, false);
           }
@@ -262,18 +288,49 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
 }  // namespace
 
 template <class Voxel>
+std::vector<float> encoding_magnitudes(const RleVolume<Voxel>& rle, const std::vector<float>& per_voxel) {
+  int n[3];
+  n[rle.axis_i] = rle.ni, n[rle.axis_j] = rle.nj, n[rle.axis_k] = rle.nk;
+  if (per_voxel.size() != size_t(n[0]) * n[1] * n[2])
+    throw std::invalid_argument("encoding_magnitudes: not one magnitude per voxel of the encoded volume");
+  size_t stride[3] = {1, size_t(n[0]), size_t(n[0]) * n[1]};
+  std::vector<float> out(rle.voxels.size(), 0.0f);
+  for (int k = rle.k_begin; k < rle.k_end; ++k)
+    for (int j = rle.j_begin; j < rle.j_end; ++j) {
+      const size_t li = rle.line_index(j, k);
+      const size_t base = size_t(j) * stride[rle.axis_j] + size_t(k) * stride[rle.axis_k];
+      for (uint32_t r = rle.line_runs[li]; r < rle.line_runs[li + 1]; ++r) {
+        const Run& run = rle.runs[r];
+        for (int i = run.begin; i < run.end; ++i)
+          out[run.data + size_t(i - run.begin)] = per_voxel[base + size_t(i) * stride[rle.axis_i]];
+      }
+    }
+  return out;
+}
+
+template <class Voxel>
 void composite_slices_post(const RleVolume<Voxel>& rle, const ViewFactorization& f, const PostTables& tables,
                            float ert_threshold, int k_begin, int k_end, IntermediateImage& image,
-                           CompositeStats* stats) {
+                           CompositeStats* stats, const float* magnitudes) {
   if (image.channels != tables.channels)
     throw std::invalid_argument("composite_slices_post: the image's channels are not the tables'");
-  if (image.channels == 2) composite_impl<Voxel, 2>(rle, f, tables, ert_threshold, k_begin, k_end, image, stats);
-  else composite_impl<Voxel, 4>(rle, f, tables, ert_threshold, k_begin, k_end, image, stats);
+  if (!std::is_same_v<Voxel, VoxelShaded> || !tables.shade) magnitudes = nullptr;  // nothing to weight
+  const int C = image.channels;
+  if (C == 2 && magnitudes)
+    composite_impl<Voxel, 2, true>(rle, f, tables, ert_threshold, k_begin, k_end, image, stats, magnitudes);
+  else if (C == 2)
+    composite_impl<Voxel, 2, false>(rle, f, tables, ert_threshold, k_begin, k_end, image, stats, nullptr);
+  else if (magnitudes)
+    composite_impl<Voxel, 4, true>(rle, f, tables, ert_threshold, k_begin, k_end, image, stats, magnitudes);
+  else
+    composite_impl<Voxel, 4, false>(rle, f, tables, ert_threshold, k_begin, k_end, image, stats, nullptr);
 }
 
 template void composite_slices_post(const RleVolume<VoxelUnshaded>&, const ViewFactorization&, const PostTables&,
-                                    float, int, int, IntermediateImage&, CompositeStats*);
+                                    float, int, int, IntermediateImage&, CompositeStats*, const float*);
 template void composite_slices_post(const RleVolume<VoxelShaded>&, const ViewFactorization&, const PostTables&,
-                                    float, int, int, IntermediateImage&, CompositeStats*);
+                                    float, int, int, IntermediateImage&, CompositeStats*, const float*);
+template std::vector<float> encoding_magnitudes(const RleVolume<VoxelUnshaded>&, const std::vector<float>&);
+template std::vector<float> encoding_magnitudes(const RleVolume<VoxelShaded>&, const std::vector<float>&);
 
 }  // namespace sw

@@ -30,6 +30,8 @@
 // which computes each pixel by the same expression whatever window, strip or slice range it is given.
 #pragma once
 
+#include <algorithm>
+#include <cmath>
 #include <string>
 #include <vector>
 
@@ -68,16 +70,54 @@ struct PostTables {
 void build_post_tables(const ClassificationTable& table, const FrameTables& frame, float min_opacity, int channels,
                        PostTables* out);
 
+// The unit direction of each normal code (decode_normal, as floats, 3 a code; kNoNormal: 0, 0, 0).
+const float* normal_directions();
+
+// encode_normal of (x, y, z) in float: the same cells (octahedral, kNormalBits a coordinate, rounded to
+// the nearest), kNoNormal for the zero vector. The per-sample quantisation of composite_slices_post.
+inline uint16_t encode_normal_fast(float x, float y, float z) {
+  const float l1 = std::fabs(x) + std::fabs(y) + std::fabs(z);
+  if (!(l1 > 0.0f) || !(l1 < 3e38f)) return kNoNormal;
+  float px = x / l1, py = y / l1;
+  if (z < 0.0f) {
+    const float ox = (1.0f - std::fabs(py)) * (px >= 0.0f ? 1.0f : -1.0f);
+    const float oy = (1.0f - std::fabs(px)) * (py >= 0.0f ? 1.0f : -1.0f);
+    px = ox, py = oy;
+  }
+  constexpr float half_cells = 0.5f * float((1 << kNormalBits) - 1);
+  const int ix = std::clamp(int((px + 1.0f) * half_cells + 0.5f), 0, (1 << kNormalBits) - 1);
+  const int iy = std::clamp(int((py + 1.0f) * half_cells + 0.5f), 0, (1 << kNormalBits) - 1);
+  return static_cast<uint16_t>((iy << kNormalBits) | ix);
+}
+
+// The gradient magnitude of each record of rle.voxels (rle.voxels.size() floats, in record order),
+// taken from `per_voxel` (the volume's, x fastest: gradient_magnitudes, or interpolated_gradient_magnitudes
+// for an interpolated-slice volume; the encoding's full ni, nj, nk are the volume's dims).
+template <class Voxel>
+std::vector<float> encoding_magnitudes(const RleVolume<Voxel>& rle, const std::vector<float>& per_voxel);
+
 // Composites slices [k_begin, k_end) of an encoding made with post_visibility into `image` (2 or 4
 // channels, as tables.channels), front to back, post-classified; arguments as composite_slices.
+// magnitudes (shaded records with shading tables only; null: not used): encoding_magnitudes of rle.
+// The taps' gradients are then interpolated as vectors, m_t n_t (n_t the direction of the tap's normal
+// code, m_t its gradient's magnitude), and the sample is lit by the code of their sum,
+//     (d, s) = shade(encode_normal_fast(sum w_t m_t n_t))    (unlit, d = 1 and s = 0, when the sum is 0),
+// as the reference interpolates unnormalised gradients and normalises after: a tap on the surface
+// (large gradient) sets the sample's normal, a tap in the flat inside or outside hardly does.
+// (Weighting the shading terms by m_t instead, sum w m shade / sum w m, measured cthead 4.14-4.15
+// against 4.21 without magnitudes; the vector sum is what the reference does.)
 template <class Voxel>
 void composite_slices_post(const RleVolume<Voxel>& rle, const ViewFactorization& f, const PostTables& tables,
                            float ert_threshold, int k_begin, int k_end, IntermediateImage& image,
-                           CompositeStats* stats);
+                           CompositeStats* stats, const float* magnitudes = nullptr);
 
 extern template void composite_slices_post(const RleVolume<VoxelUnshaded>&, const ViewFactorization&,
-                                           const PostTables&, float, int, int, IntermediateImage&, CompositeStats*);
+                                           const PostTables&, float, int, int, IntermediateImage&, CompositeStats*,
+                                           const float*);
 extern template void composite_slices_post(const RleVolume<VoxelShaded>&, const ViewFactorization&,
-                                           const PostTables&, float, int, int, IntermediateImage&, CompositeStats*);
+                                           const PostTables&, float, int, int, IntermediateImage&, CompositeStats*,
+                                           const float*);
+extern template std::vector<float> encoding_magnitudes(const RleVolume<VoxelUnshaded>&, const std::vector<float>&);
+extern template std::vector<float> encoding_magnitudes(const RleVolume<VoxelShaded>&, const std::vector<float>&);
 
 }  // namespace sw

@@ -15,6 +15,8 @@
 #include "phantoms.h"
 #include "reference/reference_raycast.h"
 #include "render/renderer.h"
+#include "render/rle.h"
+#include "render/warp.h"
 
 namespace sw {
 namespace {
@@ -59,7 +61,7 @@ TEST(PostClassification, SkippingTransparentRunsChangesNoPixel) {
             const Image skipped = r.render(view_of(v, 48), o, &st), kept = r.render(view_of(v, 48), all, &st_all);
             SCOPED_TRACE(std::string(colour ? "colour" : "grey") + (shading ? " shaded" : "") + " samples " +
                          std::to_string(samples) + " ert " + std::to_string(ert));
-            ASSERT_EQ(skipped.rgba, kept.rgba);
+            ASSERT_EQ(skipped.rgba, kept.rgba) << max_diff(skipped, kept);
             EXPECT_LT(st.rle_voxels, st_all.rle_voxels) << "the skip must leave voxels out";
             EXPECT_EQ(st.channels, colour ? 4 : 2);
             for (size_t n = 3; n < skipped.rgba.size(); n += 4) visible += skipped.rgba[n] > 0.1f;
@@ -87,6 +89,121 @@ TEST(PostClassification, FallsBackWhereItDoesNotApplyAndChangesTheImageWhereItDo
   tf.gradient_opacity = {{0.0, 0.2}, {1.0, 1.0}};
   r.set_transfer_function(tf);
   EXPECT_EQ(r.render(v, pre).rgba, r.render(v, post).rgba) << "gradient opacity: pre-classified";
+}
+
+// encoding_magnitudes gives each record the magnitude of the voxel it encodes, on every axis.
+TEST(PostClassification, EncodingMagnitudesFollowTheRecords) {
+  const Volume v = test::make_blobs(21, 17, 13, {1, 1.2, 2});
+  const TransferFunction tf = test::ramp_tf(true, true);
+  const ClassQuantizer q = make_quantizer(v, tf, 0);
+  const std::vector<uint16_t> classes = quantize_volume(v, q);
+  const std::vector<uint16_t> normals = compute_normals(v);
+  const ClassificationTable table = build_classification_table(tf, v, q, true);
+  const VoxelVisibility visible = post_visibility(table, 0.0f);
+  std::vector<float> id(v.voxel_count());
+  for (size_t o = 0; o < id.size(); ++o) id[o] = float(o);  // exact below 2^24
+  for (int axis = 0; axis < 3; ++axis) {
+    EncodeInput in;
+    in.classes = classes.data();
+    in.normals = normals.data();
+    in.dims = v.dims;
+    in.alpha = &visible.alpha;
+    in.min_opacity = visible.min_opacity;
+    in.keep_footprint = visible.keep_footprint;
+    in.axis_k = axis;
+    const RleVolume<VoxelShaded> rle = encode_rle<VoxelShaded>(in);
+    const std::vector<float> m = encoding_magnitudes(rle, id);
+    ASSERT_EQ(m.size(), rle.voxels.size());
+    ASSERT_GT(m.size(), 100u);
+    size_t stored = 0;
+    for (size_t r = 0; r < m.size(); ++r) {
+      if (rle.voxels[r].cls >= table.alpha.size()) continue;  // a gap inside a run: no voxel
+      ++stored;
+      const size_t o = size_t(m[r]);
+      ASSERT_EQ(classes[o], rle.voxels[r].cls) << "axis " << axis << " record " << r;
+      ASSERT_EQ(normals[o], rle.voxels[r].normal) << "axis " << axis << " record " << r;
+    }
+    EXPECT_GT(stored, 100u);
+    const std::vector<float> g = gradient_magnitudes(v);
+    const std::vector<float> mg = encoding_magnitudes(rle, g);
+    for (size_t r = 0; r < m.size(); ++r) ASSERT_EQ(mg[r], g[size_t(m[r])]);
+  }
+}
+
+// encode_normal_fast quantises a direction to encode_normal's cell (any length), and the zero vector
+// to kNoNormal.
+TEST(PostClassification, FastNormalCodesAreEncodeNormals) {
+  const float* dir = normal_directions();
+  size_t differ = 0;
+  for (int c = 0; c < kNormalCount; ++c)
+    for (const float scale : {1.0f, 2.5f, 1e-3f}) {
+      const float x = dir[3 * c] * scale, y = dir[3 * c + 1] * scale, z = dir[3 * c + 2] * scale;
+      differ += encode_normal_fast(x, y, z) != encode_normal(Vec3{x, y, z});
+    }
+  EXPECT_EQ(differ, 0u);
+  for (const Vec3 n : {Vec3{0.3, -0.5, 0.8}, Vec3{-0.9, 0.1, -0.2}, Vec3{0, 0, -1}, Vec3{0.577, 0.577, -0.577}})
+    EXPECT_EQ(encode_normal_fast(float(n.x), float(n.y), float(n.z)), encode_normal(n));
+  EXPECT_EQ(encode_normal_fast(0, 0, 0), kNoNormal);
+  EXPECT_EQ(dir[3 * kNoNormal] + dir[3 * kNoNormal + 1] + dir[3 * kNoNormal + 2], 0.0f);
+}
+
+// The taps' gradients interpolated as vectors (magnitudes given): only the magnitudes' ratios matter
+// (all of them times 4, a power of two: the same pixels), the volume's own change the image, and a
+// zero magnitude everywhere is unlit (diffuse 1, specular 0), as the reference lights a zero gradient.
+TEST(PostClassification, GradientMagnitudesWeightTheNormals) {
+  const Volume v = test::make_blobs(27, 23, 15, {1, 1.2, 2});
+  TransferFunction tf = test::ramp_tf(true, true);
+  tf.shading.specular = 0.4;
+  const ClassQuantizer q = make_quantizer(v, tf, 0);
+  const std::vector<uint16_t> classes = quantize_volume(v, q);
+  const std::vector<uint16_t> normals = compute_normals(v);
+  const ClassificationTable table = build_classification_table(tf, v, q, true);
+  const VoxelVisibility visible = post_visibility(table, 0.0f);
+  for (const auto& vs : kViews) {
+    const View view = view_of(vs, 48);
+    const ViewFactorization f = factorize(image_from_voxel(view, v.dims, v.spacing), v.dims, v.spacing);
+    EncodeInput in;
+    in.classes = classes.data();
+    in.normals = normals.data();
+    in.dims = v.dims;
+    in.alpha = &visible.alpha;
+    in.min_opacity = visible.min_opacity;
+    in.keep_footprint = visible.keep_footprint;
+    in.axis_k = f.axis_k;
+    const RleVolume<VoxelShaded> rle = encode_rle<VoxelShaded>(in);
+    FrameTables frame;
+    build_frame_tables(table, f.sample_length, view.world_from_volume_rotation(), &frame);
+    PostTables pt;
+    build_post_tables(table, frame, 0.0f, 4, &pt);
+    auto render = [&](const float* mag, const FrameTables* unlit) {
+      PostTables t = pt;
+      if (unlit) t.shade = unlit->shade.data();
+      IntermediateImage inter;
+      inter.reset(0, 0, f.inter_width, f.inter_height, 4);
+      composite_slices_post(rle, f, t, 1.0f, 0, f.nk, inter, nullptr, mag);
+      return inter.pixels;
+    };
+    const std::vector<float> none = render(nullptr, nullptr);
+    const std::vector<float> own = encoding_magnitudes(rle, gradient_magnitudes(v));
+    std::vector<float> own4 = own;
+    for (float& m : own4) m *= 4;
+    const std::vector<float> zero(rle.voxels.size(), 0.0f);
+    const std::vector<float> weighted = render(own.data(), nullptr);
+    EXPECT_EQ(weighted, render(own4.data(), nullptr)) << "magnitudes times 4";
+    double d_own = 0, lit = 0;
+    for (size_t n = 0; n < none.size(); ++n) {
+      d_own = std::max(d_own, double(std::fabs(none[n] - weighted[n])));
+      lit += none[n];
+    }
+    EXPECT_GT(lit, 10.0) << "the phantom must be seen";
+    EXPECT_GT(d_own, 1e-3) << "the gradients' magnitudes";
+    FrameTables unlit = frame;  // every normal lit as unshaded
+    for (size_t n = 0; n < unlit.shade.size(); n += 2) unlit.shade[n] = 1.0f, unlit.shade[n + 1] = 0.0f;
+    const std::vector<float> flat = render(nullptr, &unlit), zero_m = render(zero.data(), nullptr);
+    double d_zero = 0;  // without magnitudes the diffuse factor is the weights' sum, 1 to rounding
+    for (size_t n = 0; n < flat.size(); ++n) d_zero = std::max(d_zero, double(std::fabs(flat[n] - zero_m[n])));
+    EXPECT_LT(d_zero, 1e-5) << "zero magnitudes: unlit";
+  }
 }
 
 // An opaque shaded ball with a sharp edge on 1:1:2 voxels, slice_samples 2: classifying the

@@ -33,6 +33,8 @@ class RendererImpl {
   double gradient_max = -1;                // largest gradient magnitude (computed when gradient opacity is first used)
   std::vector<uint16_t> classes;           // class per voxel (built once)
   std::vector<uint16_t> normals;           // normal code per voxel (built when shading is first used)
+  std::vector<float> magnitudes;           // gradient magnitude per voxel (built for the first post-classified
+                                           // shaded encoding; from normals_source as the normals)
   // An interpolated-slice volume's normals come from the voxel volume it was interpolated from: its gradients
   // interpolated (interpolated_normals), not the interpolated volume's own differences (interpolated_slices.h).
   std::shared_ptr<const Volume> normals_source;  // that voxel volume (null: compute_normals of `volume`)
@@ -48,6 +50,7 @@ class RendererImpl {
     BlendMode blend = BlendMode::composite;  // which voxels it keeps (blend_visibility)
     bool post = false;                     // post-classified (post_visibility)
     std::variant<std::monostate, RleVolume<VoxelUnshaded>, RleVolume<VoxelShaded>> rle;
+    std::vector<float> magnitudes;         // post, shaded records: encoding_magnitudes (composite_slices_post)
   };
   CachedRle rle_cache[3];
   FrameTables frame;                       // per-view tables (buffers reused)
@@ -109,6 +112,13 @@ class RendererImpl {
       in.axis_k = axis;
       in.region = &table.region;
       c.rle = encode_rle<Voxel>(in);
+      c.magnitudes.clear();
+      if (post && std::is_same_v<Voxel, VoxelShaded>) {
+        if (magnitudes.empty())
+          magnitudes = normals_source ? interpolated_gradient_magnitudes(*normals_source, normals_samples)
+                                      : gradient_magnitudes(*volume);
+        c.magnitudes = encoding_magnitudes(std::get<RleVolume<Voxel>>(c.rle), magnitudes);
+      }
       c.version = table_version;
       c.min_opacity = min_opacity;
       c.blend = blend;
@@ -158,10 +168,10 @@ class RendererImpl {
       return rle;
     };
     if (post) build_post_tables(table, frame, opt.min_opacity, inter.channels, &post_tables);
-    if (shaded_records && post)
-      composite_slices_post(count(ensure_encoded<VoxelShaded>(f.axis_k, keep_above, opt.blend, true, st)), f,
-                            post_tables, ert, 0, f.nk, inter, &cs);
-    else if (post)
+    if (shaded_records && post) {
+      const RleVolume<VoxelShaded>& rle = count(ensure_encoded<VoxelShaded>(f.axis_k, keep_above, opt.blend, true, st));
+      composite_slices_post(rle, f, post_tables, ert, 0, f.nk, inter, &cs, rle_cache[f.axis_k].magnitudes.data());
+    } else if (post)
       composite_slices_post(count(ensure_encoded<VoxelUnshaded>(f.axis_k, keep_above, opt.blend, true, st)), f,
                             post_tables, ert, 0, f.nk, inter, &cs);
     else if (shaded_records)
