@@ -140,6 +140,8 @@ struct Settings {
   std::string dump_dir;     // when set: PNGs of the reference and the exact serial image per view (over black)
   std::string json_path;
   std::string tf;           // --diagnose only: transfer function (preset or JSON file) instead of the data set's preset
+  std::vector<std::string> rows;  // --rows: only the serial rows with these labels (an A/B; no JSON
+                                  // unless --json is given)
 };
 
 struct ViewSpec {
@@ -318,6 +320,14 @@ json run_dataset(const Settings& s, const std::string& name) {
     sc.half = true;
     serial.push_back(std::move(sc));
   }
+  if (!s.rows.empty())  // --rows: the rows asked for (interleaved as ever), and nothing else
+    serial.erase(std::remove_if(serial.begin(), serial.end(),
+                                [&](const SerialConfig& sc) {
+                                  return std::none_of(s.rows.begin(), s.rows.end(), [&](const std::string& r) {
+                                    return sc.result.name == r;
+                                  });
+                                }),
+                 serial.end());
   std::vector<sw::Image> serial_exact(kViews.size()), serial_slices(kViews.size()), serial_post(kViews.size());
   for (size_t v = 0; v < kViews.size(); ++v) {
     const sw::View full = make_view(kViews[v], s.size), half = make_view(kViews[v], s.size / 2);
@@ -382,7 +392,7 @@ json run_dataset(const Settings& s, const std::string& name) {
 
   // The ray caster itself at coarser steps, on one thread like the serial renderer: another
   // method on the trade-off (one render per view: it is slow enough not to need a median).
-  for (double step : {1.0, 0.5}) {
+  for (double step : s.rows.empty() ? std::vector<double>{1.0, 0.5} : std::vector<double>{}) {
     ConfigResult c;
     char label[96];
     std::snprintf(label, sizeof label, "raycast step=%g (1 thread)", step);
@@ -407,7 +417,7 @@ json run_dataset(const Settings& s, const std::string& name) {
   }
 
   // The parallel engine on loopback ranks.
-  if (s.engine) {
+  if (s.engine && s.rows.empty()) {
     struct EngineConfig {
       std::string method, compositing;
       std::vector<int> grid;  // [Pv, Ph]; empty = the paper's choice
@@ -1133,8 +1143,12 @@ int main(int argc, char** argv) {
   app.add_flag("--diagnose-floor", diag_floor, "print the intermediate-image floor and the warp filter's share (no JSON)");
   app.add_option("--tf", s.tf, "with --diagnose*: transfer function (preset or JSON file) instead of the data set's");
   app.add_flag("--diagnose", diag, "print where each data set's error comes from (no timing table, no JSON)");
-  app.add_option("--json", s.json_path, "results file")->capture_default_str();
+  auto* json_opt = app.add_option("--json", s.json_path, "results file")->capture_default_str();
+  app.add_option("--rows", s.rows,
+                 "A/B: only the serial rows with these labels (as printed; repeat the option per row), no ray caster "
+                 "or engine rows, no JSON unless --json is given");
   CLI11_PARSE(app, argc, argv);
+  const bool write_json = s.rows.empty() || json_opt->count() > 0;
   std::setvbuf(stdout, nullptr, _IOLBF, 0);  // progress lines as they come, also into a file
   s.datasets = split_list(datasets);
   if (s.threads <= 0) s.threads = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
@@ -1174,6 +1188,7 @@ int main(int argc, char** argv) {
     return 1;
   }
   doc["total_s"] = ms_since(t0) / 1000;
+  if (!write_json) return 0;
   fs::create_directories(fs::path(s.json_path).parent_path());
   std::ofstream(s.json_path) << doc.dump(1) << "\n";
   std::printf("\nwrote %s (%.0f s)\n", s.json_path.c_str(), ms_since(t0) / 1000);
