@@ -26,7 +26,8 @@ Measured, per client and in total (JSON with --json, a table on stdout):
   (in updates and in ms between the two updates' send times), and the time from the rest to the
   still frame; errors by status and code (HTTP status, WS error messages, WS close codes, transport
   failures); the 429/503 refusals (how many, with Retry-After, how long each took); the CPU time of
-  the server, of each rank and of the load test itself (also per frame served); how the pool served the
+  the server, of each rank and of the load test itself (also per frame served), and what the host's other
+  processes took meanwhile (/proc/stat: on average and every 0.25 s, cpu.series); how the pool served the
   frames (how many came from frame-parallel batches, one rank each: the Server-Timing `batch` entry or the
   WS header's `batch`, by batch size and by rank; the rest all ranks rendered together); the RSS of the server process and of the pool (mpirun and its swpool ranks) before
   and after, when the service is local (the server is the process listening on the URL's port,
@@ -195,6 +196,50 @@ def pool_pids(server_pid: int, mpirun_hint: int | None) -> tuple[int | None, lis
     return mpirun, sorted(ranks, key=lambda p: (rank_of(p) is None, rank_of(p) or 0, p))
 
 
+def host_busy_s() -> float | None:
+    """CPU seconds every process on the host has had since boot (/proc/stat: all but idle and iowait)."""
+    try:
+        f = Path("/proc/stat").read_text().split("\n", 1)[0].split()
+    except OSError:
+        return None
+    if not f or f[0] != "cpu" or len(f) < 6:
+        return None
+    ticks = [int(x) for x in f[1:9]]  # user nice system idle iowait irq softirq steal
+    return (sum(ticks) - ticks[3] - ticks[4]) / CLOCK_TICKS
+
+
+def ours_cpu_s(snap: dict | None) -> float | None:
+    """CPU seconds so far of the service's processes in `snap` (server, mpirun, ranks), read again now."""
+    if not snap:
+        return None
+    pids = [snap["server"]["pid"], *([snap["mpirun"]["pid"]] if snap.get("mpirun") else []),
+            *(r["pid"] for r in snap["ranks"])]
+    total = 0.0
+    for pid in pids:
+        st = proc_stat(pid)
+        if st is None:
+            return None
+        total += st[1] / CLOCK_TICKS
+    return total
+
+
+async def sample_host(snap: dict | None, t0: float, deadline: float, every_s: float = 0.25) -> list[list[float]]:
+    """Until the deadline, every `every_s`: [t s (interval's end), host cores busy, the service's, the load test's,
+    everything else's] over the interval: whether a dip in frames/s had the cores taken by other work."""
+    rows: list[list[float]] = []
+    last = (time.perf_counter(), host_busy_s(), ours_cpu_s(snap), time.process_time())
+    while (left := deadline - time.perf_counter()) > 0:
+        await asyncio.sleep(min(every_s, left))
+        now = (time.perf_counter(), host_busy_s(), ours_cpu_s(snap), time.process_time())
+        dt = now[0] - last[0]
+        if dt > 0 and None not in (now[1], now[2], last[1], last[2]):
+            host, ours, me = (now[1] - last[1]) / dt, (now[2] - last[2]) / dt, (now[3] - last[3]) / dt
+            rows.append([round(now[0] - t0, 3), round(host, 3), round(ours, 3), round(me, 3),
+                         round(max(0.0, host - ours - me), 3)])
+        last = now
+    return rows
+
+
 def memory_snapshot(server_pid: int | None, mpirun_hint: int | None) -> dict[str, Any] | None:
     if server_pid is None or proc_stat(server_pid) is None:
         return None
@@ -207,7 +252,7 @@ def memory_snapshot(server_pid: int | None, mpirun_hint: int | None) -> dict[str
                 "cpu_s": st[1] / CLOCK_TICKS if st else None}
 
     rank_mem = [dict(one(p), rank=rank_of(p)) for p in ranks]
-    return {"t": time.time(), "server": one(server_pid), "mpirun": one(mpirun) if mpirun else None,
+    return {"t": time.time(), "host_busy_s": host_busy_s(), "server": one(server_pid), "mpirun": one(mpirun) if mpirun else None,
             "ranks": rank_mem, "pool_rss_bytes": sum(r["rss_bytes"] or 0 for r in rank_mem) if ranks else None}
 
 
@@ -525,7 +570,9 @@ async def run_load(args: argparse.Namespace) -> dict[str, Any]:
     deadline = t0 + args.seconds
     tasks = ([rest_client(s, args, t0, deadline, c) for s, c in zip(rest, conns)]
              + [ws_client(s, args, t0, deadline) for s in wss])
+    sampler = asyncio.ensure_future(sample_host(mem_before, t0, deadline)) if mem_before else None
     await asyncio.gather(*tasks)
+    host_series = await sampler if sampler else []
     wall_s = time.perf_counter() - t0
     client_cpu_s = time.process_time() - cpu0
 
@@ -536,6 +583,9 @@ async def run_load(args: argparse.Namespace) -> dict[str, Any]:
     res["machine"]["loadtest_cpu_s"] = client_cpu_s
     res["machine"]["loadtest_cpu_fraction"] = client_cpu_s / wall_s if wall_s else None
     res["cpu"] = cpu_use(mem_before, mem_after, client_cpu_s, wall_s, res["total"]["frames"])
+    res["cpu"]["series"] = host_series
+    others = [r[4] for r in host_series]
+    res["cpu"]["others_cores_max"] = max(others) if others else None  # the busiest 0.25 s of other work
     return res
 
 
@@ -556,6 +606,14 @@ def cpu_use(before: dict | None, after: dict | None, client_cpu_s: float, wall_s
     known = [x for x in parts if x is not None]
     out["total_s"] = sum(known) if known else None
     out["cores_busy"] = out["total_s"] / wall_s if known and wall_s else None
+    # The host's other work in the same time (other processes; mpirun is the service's): cores the run did not get.
+    out["host_busy_s"] = out["others_s"] = out["others_cores"] = None
+    if before and after and before.get("host_busy_s") is not None and after.get("host_busy_s") is not None:
+        out["host_busy_s"] = after["host_busy_s"] - before["host_busy_s"]
+        mpirun_s = delta(before.get("mpirun"), after.get("mpirun")) if before.get("mpirun") and after.get("mpirun") else 0.0
+        if out["total_s"] is not None:
+            out["others_s"] = max(0.0, out["host_busy_s"] - out["total_s"] - (mpirun_s or 0.0))
+            out["others_cores"] = out["others_s"] / wall_s if wall_s else None
     per = lambda x: None if x is None or not frames else 1000.0 * x / frames  # noqa: E731
     out["ms_per_frame"] = {"server": per(out["server_s"]), "loadtest": per(client_cpu_s),
                            "ranks": per(sum(x for x in (out["ranks_s"] or []) if x is not None) if out["ranks_s"] else None),
@@ -738,6 +796,9 @@ def print_table(res: dict[str, Any], out=sys.stdout) -> None:
           f"{c['loadtest_s']:.1f} s ({f1(c['cores_busy'], 2)} cores busy); per frame served: server {f1(pf['server'], 2)} ms, "
           f"ranks {f1(pf['ranks'], 2)} ms ({', '.join(f1(x, 2) for x in pf.get('by_rank') or [])}), "
           f"load test {f1(pf['loadtest'], 2)} ms")
+        if c.get("others_cores") is not None:
+            p(f"other work on the host meanwhile: {f1(c['others_cores'], 2)} cores on average, "
+              f"{f1(c.get('others_cores_max'), 2)} in its busiest 0.25 s (cpu.series has each 0.25 s)")
     m = res["memory"]
     if m["before"] and m["after"]:
         b, af = m["before"], m["after"]

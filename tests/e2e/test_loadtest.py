@@ -89,6 +89,15 @@ def test_short_run_reports_frames_no_errors_and_every_field(service, tmp_path):
     assert cpu["loadtest_s"] > 0 and cpu["ms_per_frame"]["server"] > 0 and cpu["ms_per_frame"]["loadtest"] > 0
     assert len(cpu["ms_per_frame"]["by_rank"]) == 2 and all(x is not None and x >= 0 for x in cpu["ms_per_frame"]["by_rank"])
     assert "CPU: server" in run.stdout
+    # the host's other work meanwhile: at least what the run's own processes took was busy, the rest is others'
+    assert cpu["host_busy_s"] >= cpu["total_s"] * 0.9, cpu
+    assert cpu["others_s"] >= 0 and cpu["others_cores"] >= 0 and cpu["others_cores_max"] >= 0
+    rows = cpu["series"]
+    assert len(rows) >= SECONDS * 2, len(rows)            # every 0.25 s (some may be cut by a late loop turn)
+    assert all(len(r) == 5 and r[1] >= 0 and r[2] >= 0 and r[3] >= 0 and r[4] >= 0 for r in rows), rows[:3]
+    assert [r[0] for r in rows] == sorted(r[0] for r in rows) and rows[-1][0] <= SECONDS + 0.5
+    assert any(r[2] > 0 for r in rows)                    # the service's processes worked during the run
+    assert "other work on the host meanwhile" in run.stdout
     # how the pool served the frames: from frame-parallel batches (one rank each) or all ranks together
     for kind in ("rest", "ws"):
         b = res[kind]["batches"]
