@@ -172,6 +172,32 @@ void fetch_line(const RleVolume<Voxel>& rle, int j, int k, const PostTables& t, 
   }
 }
 
+// The shading terms of direction (x, y, z), interpolated bilinearly between the four normal codes
+// around its octahedral position (encode_normal's grid, clamped at its edges); unlit when zero.
+inline void shade_bilinear(const float* shade, float x, float y, float z, float* d, float* sp) {
+  const float l1 = std::fabs(x) + std::fabs(y) + std::fabs(z);
+  if (!(l1 > 0.0f) || !(l1 < 3e38f)) {
+    *d = shade[size_t(kNoNormal) * 2], *sp = shade[size_t(kNoNormal) * 2 + 1];
+    return;
+  }
+  float px = x / l1, py = y / l1;
+  if (z < 0.0f) {
+    const float ox = (1.0f - std::fabs(py)) * (px >= 0.0f ? 1.0f : -1.0f);
+    const float oy = (1.0f - std::fabs(px)) * (py >= 0.0f ? 1.0f : -1.0f);
+    px = ox, py = oy;
+  }
+  constexpr int last = (1 << kNormalBits) - 1;
+  constexpr float half_cells = 0.5f * float(last);
+  const float gx = std::clamp((px + 1.0f) * half_cells, 0.0f, float(last)), gy = std::clamp((py + 1.0f) * half_cells, 0.0f, float(last));
+  const int x0 = std::min(int(gx), last - 1), y0 = std::min(int(gy), last - 1);
+  const float fx = gx - float(x0), fy = gy - float(y0);
+  const float* r0 = shade + size_t((y0 << kNormalBits) | x0) * 2;
+  const float* r1 = r0 + (size_t(1) << kNormalBits) * 2;
+  const float w00 = (1 - fx) * (1 - fy), w01 = fx * (1 - fy), w10 = (1 - fx) * fy, w11 = fx * fy;
+  *d = w00 * r0[0] + w01 * r0[2] + w10 * r1[0] + w11 * r1[2];
+  *sp = w00 * r0[1] + w01 * r0[3] + w10 * r1[1] + w11 * r1[3];
+}
+
 // One pixel: the sample of taps A[x], A[x+1], B[x], B[x+1], classified, lit and put under I.
 // Returns whether a visible sample was composited. Every caller evaluates this same expression.
 template <int C, bool Magnitudes>
@@ -191,8 +217,7 @@ inline bool composite_pixel(float* px, const float* a, const float* b, const flo
   if (!(alpha > 0.0f)) return false;
   float diffuse = s[1], specular = s[2];
   if constexpr (Magnitudes) {  // lanes 1-3 hold sum w m n: the interpolated gradient (negated), lit by its code
-    const uint16_t code = encode_normal_fast(s[1], s[2], s[3]);  // kNoNormal (unlit) when zero
-    diffuse = t.shade[size_t(code) * 2], specular = t.shade[size_t(code) * 2 + 1];
+    shade_bilinear(t.shade, s[1], s[2], s[3], &diffuse, &specular);
   }
   sample_t<C> lit = e * diffuse + specular * alpha;  // colour * alpha * diffuse + alpha * specular (interpolated)
   lit[C - 1] = alpha;
