@@ -43,8 +43,13 @@ def one(url: str, case: str, seconds: float) -> dict:
             "cpu_ms_per_frame": {"loadtest": per.get("loadtest"), "server": per.get("server"),
                                  "ranks": per.get("by_rank")},
             "cores_busy": (res.get("cpu") or {}).get("cores_busy"),
+            "others_cores": (res.get("cpu") or {}).get("others_cores"),
             "stages_ms": res["rest"].get("stages_ms"),
             "loadavg_before": res["machine"]["loadavg_before"][0]}
+
+
+def f2(x: float | None) -> str:
+    return "-" if x is None else f"{x:.2f}"
 
 
 def env_pairs(items: list[str]) -> dict[str, str]:
@@ -102,8 +107,9 @@ def main(argv: list[str] | None = None) -> int:
                     c = r["cpu_ms_per_frame"]
                     ranks = "+".join(f"{x:.2f}" for x in (c["ranks"] or []))
                     print(f"round {n} {case:7s} {side}: {r['fps']:7.1f} frames/s  p50 {r['p50_ms']:6.1f}  p95 "
-                          f"{r['p95_ms']:6.1f} ms  errors {r['errors']}  CPU/frame load test {c['loadtest']} server "
-                          f"{c['server']} ranks {ranks}  load {r['loadavg_before']:.1f}", flush=True)
+                          f"{r['p95_ms']:6.1f} ms  errors {r['errors']}  CPU/frame load test {f2(c['loadtest'])} server "
+                          f"{f2(c['server'])} ranks {ranks}  load {r['loadavg_before']:.1f}, other work "
+                          f"{f2(r['others_cores'])} cores", flush=True)
             rounds.append(got)
     finally:
         for s in services.values():
