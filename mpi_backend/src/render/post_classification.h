@@ -45,7 +45,8 @@
 namespace sw {
 
 // RenderOptions::classification (swrender --classification; not a request setting: serial only, and it
-// misses issue 13's time bound; docs/quality.md: cthead 5.01 -> 4.20 at slice_samples 2, at about 3.5x the default's time).
+// misses issue 13's time bound; docs/quality.md: cthead 5.01 -> 3.995 at slice_samples 2 and ERT 0.99, with the
+// gradients' magnitudes, at about 5x the default's time).
 enum class Classification { pre, post };
 
 // Whether `table` can be post-classified for blend mode `m`: composite, one class per value (no gradient bins).
