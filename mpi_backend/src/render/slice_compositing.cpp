@@ -155,35 +155,22 @@ struct VoxelFetch<VoxelShaded, C> {
 // How a sample joins its pixel: the over operator (composite) or a projection's merge (blend.h).
 enum class SampleOp { over, max, add };
 
-// A span [begin, end) of scratch slots.
-struct Span {
-  int begin, end;
-};
-
 // FetchedLine Definition: one voxel line of the current slice, fetched.
 // Slot s holds voxel i = s - 1 + u_lo - io, the voxel that feeds local pixel
 // x = s - 1 with weight (1-fu) and pixel x + 1 with weight fu; so pixel x
-// reads slots x (left tap, i-1) and x + 1 (right tap, i). Slots outside
-// `written` are zero (a transparent voxel fetches as zero), and are zeroed
-// again when the line is dropped, so no row is ever cleared whole; `fetched`
-// has bit s set for each written slot, so a row finds the pixels a line
-// reaches a word (64 pixels) at a time.
+// reads slots x (left tap, i-1) and x + 1 (right tap, i). `fetched` has bit s
+// set for each written slot, so a row finds the pixels a line reaches a word
+// (64 pixels) at a time; the other slots are zero (a transparent voxel fetches
+// as zero), and the written ones are zeroed again, from the bits, when the
+// line is dropped, so no row is ever cleared whole.
 struct FetchedLine {
-  float* slots = nullptr;           // (width + 1 + block) * C floats
+  float* slots = nullptr;           // (width + 1 + block) * C floats, 64-byte aligned
   uint64_t* fetched = nullptr;      // bit s: slot s written (the window's open words long)
-  std::vector<Span> written;        // slot ranges holding fetched voxels (capacity: a line's runs)
-  int n_written = 0;                // entries in use
   int word_lo = INT_MAX, word_hi = -1;  // words of `fetched` that may be non-zero
 };
 
 // Records slots [a, b) (a < b, after every slot recorded before) as written.
 inline void mark_written(FetchedLine* out, int a, int b) {
-  if (out->n_written > 0 && out->written[out->n_written - 1].end == a) {
-    out->written[out->n_written - 1].end = b;
-  } else {
-    if (size_t(out->n_written) == out->written.size()) out->written.resize(2 * out->written.size() + 8);
-    out->written[out->n_written++] = {a, b};
-  }
   const int wa = a >> 6, wb = (b - 1) >> 6;
   const uint64_t first = ~uint64_t(0) << (a & 63), last = ~uint64_t(0) >> (63 - ((b - 1) & 63));
   if (wa == wb) {
@@ -304,28 +291,19 @@ inline void zero16(float* p) {
 
 template <int C>
 void clear_line(FetchedLine* line) {
-  // 64-byte stores from each span's first slot (the line has a block of
-  // padding past its last slot): a call of memset per span costs more.
-  for (int n = 0; n < line->n_written; ++n) {
-    const Span s = line->written[n];
-    float* p = line->slots + size_t(s.begin) * C;
-    // (A span is a slot or two as a rule: the first store before the loop, which
-    // GCC would otherwise turn into a call of memset.)
-    zero16(p);
-    for (int f = (s.end - s.begin) * C - 16; f > 0; f -= 16) {
-      asm("" : "+r"(f));  // (an opaque count: GCC would turn the loop into a call of memset)
-      zero16(p += 16);
+  // Each group of 16 / C slots (16 floats, 64 aligned bytes) holding a
+  // written slot is zeroed with two 32-byte stores, found from the bits, and
+  // then the bits (a word or two as a rule).
+  constexpr int S = 16 / C;  // slots per group
+  constexpr uint64_t kGroup = (uint64_t(1) << S) - 1;
+  for (int w = line->word_lo; w <= line->word_hi; ++w) {
+    for (uint64_t bits = line->fetched[w]; bits;) {
+      const int g = __builtin_ctzll(bits) & ~(S - 1);  // the group's first slot in the word
+      zero16(line->slots + size_t(64 * w + g) * C);
+      bits &= ~(kGroup << g);
     }
+    line->fetched[w] = 0;
   }
-  // (The bits: a word or two, likewise stored before the loop.)
-  if (line->word_hi >= 0) {
-    line->fetched[line->word_lo] = 0;
-    for (int w = line->word_lo + 1; w <= line->word_hi; ++w) {
-      asm("" : "+r"(w));  // (an opaque index: GCC would turn even this loop into a call of memset)
-      line->fetched[w] = 0;
-    }
-  }
-  line->n_written = 0;
   line->word_lo = INT_MAX;
   line->word_hi = -1;
 }
@@ -437,6 +415,19 @@ struct BlockCompositor {
 };
 #endif
 
+// The window's last m < P pixels of a row: the same block through a copy, so
+// no load or store leaves the row (the scratch slots are padded for the
+// block). Out of line: the row loop then keeps its registers and stack frame.
+template <int C, SampleOp Op>
+__attribute__((noinline)) uint64_t last_block(BlockCompositor<C, Op>& blk, float* row, const float* a, const float* b,
+                                              int m, unsigned lanes) {
+  alignas(64) float px[16] = {};
+  std::memcpy(px, row, size_t(m) * C * sizeof(float));
+  const uint64_t turned = blk(px, a, b, lanes);
+  std::memcpy(row, px, size_t(m) * C * sizeof(float));
+  return turned;
+}
+
 // Composites row v from its fetched lines A (line v-jo-1, used when fv > 0)
 // and B (line v-jo): the open pixels with a fetched tap, found a word (64
 // pixels) at a time. Pixel x reads slots x (weight fu) and x + 1 (1 - fu), so
@@ -480,15 +471,9 @@ void composite_row(float* row, uint64_t* open, int width, const FetchedLine* a, 
       if (x + P <= width) {
         turned = blk(row + size_t(x) * C, sa + size_t(x) * C, b.slots + size_t(x) * C, lanes);
       } else {
-        // The window's last pixels: the same block through a copy, so no load or
-        // store leaves the row (the scratch slots are padded for the block).
-        const int m = width - x;
-        lanes &= (1u << m) - 1;  // not the sentinel
+        lanes &= (1u << (width - x)) - 1;  // not the sentinel
         if (lanes == 0) continue;
-        alignas(64) float px[16] = {};
-        std::memcpy(px, row + size_t(x) * C, size_t(m) * C * sizeof(float));
-        turned = blk(px, sa + size_t(x) * C, b.slots + size_t(x) * C, lanes);
-        std::memcpy(row + size_t(x) * C, px, size_t(m) * C * sizeof(float));
+        turned = last_block(blk, row + size_t(x) * C, sa + size_t(x) * C, b.slots + size_t(x) * C, width - x, lanes);
       }
       opaque |= turned << g;
     }
@@ -519,7 +504,7 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
   int32_t* const written_hi = written ? written->hi.data() : nullptr;
 
   // Scratch: three fetched lines (zero outside what they hold) and their
-  // written spans and bits; sized per call, reused across calls (buffers only grow).
+  // bits; sized per call, reused across calls (buffers only grow).
   thread_local std::vector<float> slot_store;
   thread_local std::vector<uint64_t> bit_store;
   thread_local FetchedLine lines[3];
@@ -532,7 +517,6 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
   for (int l = 0; l < 3; ++l) {
     lines[l].slots = base + l * line_floats;
     lines[l].fetched = bit_store.data() + l * line_words;
-    if (lines[l].written.size() < rle.max_line_runs) lines[l].written.resize(rle.max_line_runs);
   }
 
   const size_t row_words = size_t(img.open_words());
