@@ -16,7 +16,7 @@ ExchangeResult exchange_modules(Communicator& comm, const HomeSlab& home, const 
   if (!res.repartitioned) return res;
   std::vector<StoreLayout> next;
   next.reserve(P);
-  for (const Module& m : part.modules) next.push_back(layout_of(m, part, f, margin, crop));
+  for (int q = 0; q < P; ++q) next.push_back(next_layout(layouts[q], part.modules[q], part, f, margin, crop));
 
   b.out.resize(P);
   b.send_counts.assign(P, 0);
@@ -37,7 +37,7 @@ ExchangeResult exchange_modules(Communicator& comm, const HomeSlab& home, const 
     if (b.recv_counts[q]) std::memcpy(b.received[q].data(), b.recv.data() + at, b.recv_counts[q]);
     at += b.recv_counts[q];
   }
-  store = assemble_store(next[me], home, store, P, b.received);
+  update_store(store, next[me], home, P, b.received);
   layouts = std::move(next);
   return res;
 }

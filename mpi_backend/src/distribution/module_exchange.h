@@ -2,9 +2,11 @@
 // when the partition needs voxels a rank does not hold, moving only what changed.
 //
 // Repartition only when some rank's module needs a voxel it does not store;
-// then store the new modules widened by a margin (hysteresis: an orbit's small
-// steps then move nothing) and move only the voxels whose holder changed
-// (module_store.h: sender and receiver walk the receiver's new layout).
+// then each rank keeps the slices whose stored lines still hold the module's,
+// stores the others widened by a margin (hysteresis: an orbit's small steps then
+// move nothing, and a step that does moves only the slices its lines left), and
+// only the voxels whose holder changed move (module_store.h: sender and receiver
+// walk the receiver's new layout).
 #pragma once
 
 #include <cstdint>

@@ -2,6 +2,7 @@
 #include "distribution/module_store.h"
 
 #include <algorithm>
+#include <climits>
 #include <stdexcept>
 
 namespace sw {
@@ -87,6 +88,26 @@ StoreLayout layout_of(const Module& m, const Partition& p, const ViewFactorizati
   return l;
 }
 
+StoreLayout next_layout(const StoreLayout& stored, const Module& m, const Partition& p, const ViewFactorization& f,
+                        int margin, const VoxelRegion* crop) {
+  StoreLayout wide = layout_of(m, p, f, margin, crop);
+  if (stored.axis_k != wide.axis_k || stored.axis_i != wide.axis_i || stored.voxels() == 0 || m.empty) return wide;
+  const StoreLayout need = layout_of(m, p, f, 0, crop);
+  const bool cut_v = p.cut_axis == CutAxis::v;
+  auto extent = [cut_v](const SliceRect& r) { return cut_v ? r.j1 - r.j0 : r.i1 - r.i0; };
+  for (int k = wide.k_begin; k < wide.k_end; ++k) {
+    if (k < stored.k_begin || k >= stored.k_end) continue;
+    const SliceRect& s = stored.rects[k - stored.k_begin];
+    SliceRect& w = wide.rects[k - wide.k_begin];
+    if (s.voxels() == 0) continue;
+    if (extent(s) > extent(w) + margin) continue;  // bounded: a kept rectangle never grows past this
+    const bool in_need = k >= need.k_begin && k < need.k_end;
+    const SliceRect n = in_need ? need.rects[k - need.k_begin] : SliceRect{};
+    if (n.voxels() == 0 || (n.i0 >= s.i0 && n.i1 <= s.i1 && n.j0 >= s.j0 && n.j1 <= s.j1)) w = s;
+  }
+  return wide;
+}
+
 LineSource ModuleStore::line_source() const {
   return [this](int j, int k) {
     LineData d;
@@ -94,7 +115,7 @@ LineSource ModuleStore::line_source() const {
     const SliceRect& r = layout.rects[k - layout.k_begin];
     if (j < r.j0 || j >= r.j1 || r.i1 <= r.i0) return d;
     // uint32 voxel = two uint16 (class, normal) on a little-endian host: stride 2.
-    const uint16_t* row = reinterpret_cast<const uint16_t*>(voxels.data() + slice_offset[k - layout.k_begin] +
+    const uint16_t* row = reinterpret_cast<const uint16_t*>(slices[k - layout.k_begin].data() +
                                                             size_t(j - r.j0) * (r.i1 - r.i0));
     d.cls = row - 2 * ptrdiff_t(r.i0);
     d.nrm = d.cls + 1;
@@ -105,7 +126,17 @@ LineSource ModuleStore::line_source() const {
   };
 }
 
+size_t ModuleStore::bytes() const {
+  size_t n = 0;
+  for (const auto& v : slices) n += v.size();
+  return n * sizeof(uint32_t);
+}
+
 namespace {
+
+bool same_rect(const SliceRect& a, const SliceRect& b) {
+  return (a.voxels() == 0 && b.voxels() == 0) || (a.i0 == b.i0 && a.i1 == b.i1 && a.j0 == b.j0 && a.j1 == b.j1);
+}
 
 // Where a piece of a receiver's line comes from.
 enum class Source { home, previous, remote };
@@ -117,17 +148,23 @@ enum class Source { home, previous, remote };
 // copy per voxel. A previous store sliced along another principal axis is
 // not reused: after an axis change nearly every voxel changes hands anyway,
 // and testing it voxel by voxel cost more than fetching from the slabs.
-template <class Piece>
+// A slice stored before with the same rectangle is not split: `kept(k)` is called
+// instead (all of it is in the previous store: nothing to send or copy).
+template <class Piece, class Kept>
 void for_each_piece(const StoreLayout& layout, const StoreLayout& previous, SlabRange home, int nz, int ranks,
-                    Piece piece) {
+                    Piece piece, Kept kept) {
   const bool z_along_line = layout.axis_i == 2;  // z varies along each line
-  const bool same_axes = previous.axis_k == layout.axis_k;
+  const bool same_axes = previous.axis_k == layout.axis_k && previous.axis_i == layout.axis_i;
   int p[3];
   for (int k = layout.k_begin; k < layout.k_end; ++k) {
     const SliceRect& r = layout.rects[k - layout.k_begin];
     p[layout.axis_k] = k;
     const bool prev_slice = same_axes && k >= previous.k_begin && k < previous.k_end;
     const SliceRect* pr = prev_slice ? &previous.rects[k - previous.k_begin] : nullptr;
+    if (pr && same_rect(*pr, r)) {
+      kept(k);
+      continue;
+    }
     for (int j = r.j0; j < r.j1; ++j) {
       p[layout.axis_j] = j;
       // The previous store's part of this line, when the axes agree.
@@ -214,49 +251,55 @@ void pack_for_rank(const HomeSlab& home, const StoreLayout& new_d, const StoreLa
                    int q[3] = {p[0], p[1], p[2]};
                    q[new_d.axis_i] = i0;
                    append_home_line(home, new_d.axis_k, q, i1 - i0, si, out);
-                 });
+                 },
+                 [](int) {});
 }
 
-ModuleStore assemble_store(const StoreLayout& layout, const HomeSlab& home, const ModuleStore& previous, int ranks,
-                           const std::vector<std::vector<uint32_t>>& received) {
-  ModuleStore s;
-  s.layout = layout;
-  size_t total = 0;
-  for (const SliceRect& r : layout.rects) {
-    s.slice_offset.push_back(total);
-    total += r.voxels();
-  }
-  s.voxels.resize(total);
+void update_store(ModuleStore& store, const StoreLayout& layout, const HomeSlab& home, int ranks,
+                  const std::vector<std::vector<uint32_t>>& received) {
+  const StoreLayout& pl = store.layout;
+  std::vector<std::vector<uint32_t>> next(layout.rects.size());
   std::vector<size_t> cursor(ranks, 0);  // next unread voxel of each sender's stream
   const int nz = home.dims[2];
-  const StoreLayout& pl = previous.layout;
   const size_t si = home_stride(home, layout.axis_i);
+  int at_k = INT_MIN;     // slice being written
+  uint32_t* dst = nullptr;
   size_t o = 0;
-  for_each_piece(layout, pl, home.range, nz, ranks, [&](const int* p, int, int, int i0, int i1, Source src, int owner) {
+  for_each_piece(layout, pl, home.range, nz, ranks, [&](const int* p, int, int k, int i0, int i1, Source src, int owner) {
+    if (k != at_k) {
+      at_k = k;
+      std::vector<uint32_t>& v = next[k - layout.k_begin];
+      v.resize(layout.rects[k - layout.k_begin].voxels());
+      dst = v.data();
+      o = 0;
+    }
     const int n = i1 - i0;
     if (src == Source::home) {
-      copy_home_line(home, layout.axis_k, p, n, si, s.voxels.data() + o);
+      copy_home_line(home, layout.axis_k, p, n, si, dst + o);
     } else if (src == Source::previous) {
-      const int k = p[pl.axis_k];
-      const SliceRect& r = pl.rects[k - pl.k_begin];
-      const size_t base = previous.slice_offset[k - pl.k_begin] + size_t(p[pl.axis_j] - r.j0) * (r.i1 - r.i0) +
-                          (p[pl.axis_i] - r.i0);  // same axes: the piece is contiguous there too
-      std::copy_n(previous.voxels.begin() + base, n, s.voxels.begin() + o);
+      const int kp = p[pl.axis_k];
+      const SliceRect& r = pl.rects[kp - pl.k_begin];
+      const size_t base = size_t(p[pl.axis_j] - r.j0) * (r.i1 - r.i0) + (p[pl.axis_i] - r.i0);  // same axes: contiguous
+      std::copy_n(store.slices[kp - pl.k_begin].begin() + base, n, dst + o);
     } else {
       const std::vector<uint32_t>& stream = received[owner];
       if (cursor[owner] + n > stream.size())
         throw std::runtime_error("module exchange: rank " + std::to_string(owner) + " sent too few voxels");
-      std::copy_n(stream.begin() + cursor[owner], n, s.voxels.begin() + o);
+      std::copy_n(stream.begin() + cursor[owner], n, dst + o);
       cursor[owner] += n;
     }
     o += n;
-  });
+  },
+  [&](int k) { next[k - layout.k_begin] = std::move(store.slices[k - pl.k_begin]); });
   for (int r = 0; r < ranks; ++r)
     if (cursor[r] != received[r].size())
       throw std::runtime_error("module exchange: rank " + std::to_string(r) + " sent " +
                                std::to_string(received[r].size()) + " voxels, " + std::to_string(cursor[r]) +
                                " expected");
-  return s;
+  // Slices with empty rectangles (or empty lines) got no piece: size them (empty).
+  for (size_t n = 0; n < next.size(); ++n) next[n].resize(layout.rects[n].voxels());
+  store.slices = std::move(next);
+  store.layout = layout;
 }
 
 }  // namespace sw

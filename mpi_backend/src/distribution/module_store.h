@@ -9,7 +9,10 @@
 //
 // Repartitioning moves only voxels whose holder changed: a voxel the rank
 // needs comes from its own home slab, else from its previous module store,
-// else from the home slab's owner. Every rank can derive every other rank's
+// else from the home slab's owner. A slice whose stored rectangle still holds
+// what the module needs there keeps it (next_layout): a small view step then
+// rebuilds, moves and re-encodes only the slices whose lines left what they store,
+// and a slice kept is neither walked nor copied (each slice has its own array). Every rank can derive every other rank's
 // old and new layout (partitions are deterministic), so sender and receiver
 // agree on the voxel order without sending coordinates: both walk the
 // receiver's new layout slice by slice, line by line, voxel by voxel.
@@ -53,14 +56,26 @@ StoreLayout layout_of(const Module& m, const Partition& p, const ViewFactorizati
                       const VoxelRegion* crop = nullptr);
 // True when `stored` holds every voxel of `needed`.
 bool covers(const StoreLayout& stored, const StoreLayout& needed);
+// The layout to store next for module m, given what is stored (`stored`): per slice, the
+// stored rectangle when it holds the slice's needs (layout_of without margin) and is at
+// most `margin` lines wider along the cut axis than the slice's widened rectangle (so the
+// stored share stays bounded), else the widened rectangle (layout_of with `margin`).
+// Equals `stored` when stored covers the module (nothing moves), layout_of(margin) after
+// an axis change.
+StoreLayout next_layout(const StoreLayout& stored, const Module& m, const Partition& p, const ViewFactorization& f,
+                        int margin, const VoxelRegion* crop = nullptr);
 
 // ModuleStore Definition
 struct ModuleStore {
-  StoreLayout layout;                 // what is stored
-  std::vector<size_t> slice_offset;   // index of each slice's first voxel in `voxels`
-  std::vector<uint32_t> voxels;       // class | normal << 16, slice by slice, j rows, i fastest
+  StoreLayout layout;                          // what is stored
+  std::vector<std::vector<uint32_t>> slices;   // per slice k - k_begin: class | normal << 16, j rows, i fastest
 
-  size_t bytes() const { return voxels.size() * sizeof(uint32_t); }
+  size_t bytes() const;
+  // Voxel (i, j) of slice k, which must be stored.
+  uint32_t at(int k, int j, int i) const {
+    const SliceRect& r = layout.rects[k - layout.k_begin];
+    return slices[k - layout.k_begin][size_t(j - r.j0) * (r.i1 - r.i0) + (i - r.i0)];
+  }
   // RLE line source over this store (render/rle.h).
   LineSource line_source() const;
 };
@@ -68,12 +83,14 @@ struct ModuleStore {
 inline uint32_t pack_voxel(uint16_t cls, uint16_t normal) { return uint32_t(cls) | (uint32_t(normal) << 16); }
 
 // Sender side: the voxels of `home` that rank d needs under `new_d` and did
-// not already hold under `old_d`, in new_d's walk order.
+// not already hold under `old_d`, in new_d's walk order (slices whose rectangle
+// is unchanged are skipped: they need nothing).
 void pack_for_rank(const HomeSlab& home, const StoreLayout& new_d, const StoreLayout& old_d, std::vector<uint32_t>* out);
 
-// Receiver side: builds the new store from the home slab, the previous store
-// and the streams received from each rank (indexed by sender).
-ModuleStore assemble_store(const StoreLayout& layout, const HomeSlab& home, const ModuleStore& previous, int ranks,
-                           const std::vector<std::vector<uint32_t>>& received);
+// Receiver side: `store` becomes `layout`'s, from the home slab, its previous
+// slices and the streams received from each rank (indexed by sender). A slice
+// whose rectangle is unchanged keeps its array (no copy).
+void update_store(ModuleStore& store, const StoreLayout& layout, const HomeSlab& home, int ranks,
+                  const std::vector<std::vector<uint32_t>>& received);
 
 }  // namespace sw

@@ -3,6 +3,8 @@
 
 #include <gtest/gtest.h>
 
+#include <cstdio>
+
 #include "phantoms.h"
 #include "view/view.h"
 
@@ -50,24 +52,25 @@ size_t exchange(const std::vector<HomeSlab>& homes, std::vector<ModuleStore>& st
       pack_for_rank(homes[s], next[d], stores[d].layout, &inbox[d][s]);
       moved += inbox[d][s].size();
     }
-  for (int d = 0; d < P; ++d) stores[d] = assemble_store(next[d], homes[d], stores[d], P, inbox[d]);
+  for (int d = 0; d < P; ++d) update_store(stores[d], next[d], homes[d], P, inbox[d]);
   return moved;
 }
 
 void expect_stores_match(const Truth& t, const std::vector<ModuleStore>& stores) {
   for (const ModuleStore& s : stores) {
-    size_t o = 0;
     const StoreLayout& l = s.layout;
+    ASSERT_EQ(s.slices.size(), l.rects.size());
     int p[3];
     for (int k = l.k_begin; k < l.k_end; ++k) {
       const SliceRect& r = l.rects[k - l.k_begin];
+      ASSERT_EQ(s.slices[k - l.k_begin].size(), r.voxels());
       p[l.axis_k] = k;
       for (int j = r.j0; j < r.j1; ++j)
-        for (int i = r.i0; i < r.i1; ++i, ++o) {
+        for (int i = r.i0; i < r.i1; ++i) {
           p[l.axis_j] = j;
           p[l.axis_i] = i;
           size_t n = t.vol.index(p[0], p[1], p[2]);
-          ASSERT_EQ(s.voxels[o], pack_voxel(t.classes[n], t.normals[n])) << "voxel " << p[0] << "," << p[1] << "," << p[2];
+          ASSERT_EQ(s.at(k, j, i), pack_voxel(t.classes[n], t.normals[n])) << "voxel " << p[0] << "," << p[1] << "," << p[2];
         }
     }
   }
@@ -130,6 +133,69 @@ TEST(ModuleStore, ExchangeBuildsExactModulesAndMovesOnlyChanges) {
       EXPECT_LE(moved, needed_elsewhere);
     }
    }
+  }
+}
+
+// A user dragging, 1 degree a frame: the next layout keeps every slice whose stored
+// lines still hold the module's, so a step moves only the slices whose lines left the
+// store (never a whole module), and the stores
+// stay exact (a step the stores cover does not exchange: module_exchange.cpp).
+TEST(ModuleStore, SmallViewStepsMoveOnlyTheSlicesWhoseLinesLeftTheStore) {
+  Truth t = make_truth({40, 34, 30});
+  const int margin = 2;
+  for (int P : {2, 3})
+  for (int start : {10, 60}) {  // z, then x principal: the lines that enter come from the other slabs
+    SCOPED_TRACE("P=" + std::to_string(P) + " from azimuth " + std::to_string(start));
+    std::vector<HomeSlab> homes = make_homes(t, P);
+    for (HomeSlab& h : homes) build_axis_orders(h);
+    std::vector<ModuleStore> stores(P);
+    size_t moved_steps = 0, whole_modules = 0;
+    int changed_steps = 0;
+    std::vector<double> orbit = {double(start), double(start)};  // a first frame, then the same view again
+    for (int a = start + 1; a <= start + 26; ++a) orbit.push_back(a);
+    orbit.push_back(start + 26);
+    for (double az : orbit) {
+      View v;
+      v.azimuth = az;
+      v.elevation = 8;
+      ViewFactorization f = factorize(image_from_voxel(v, t.vol.dims, t.vol.spacing), t.vol.dims, t.vol.spacing);
+      PartitionOptions o;
+      o.ranks = P;
+      Partition part = make_partition("1d", f, o);
+      std::vector<StoreLayout> next;
+      bool covered = true;
+      for (int r = 0; r < P; ++r) {
+        next.push_back(next_layout(stores[r].layout, part.modules[r], part, f, margin));
+        covered = covered && covers(stores[r].layout, layout_of(part.modules[r], part, f));
+      }
+      if (covered) continue;  // as exchange_modules: nothing to move (the engine test checks it moves nothing)
+      size_t changed = 0;  // voxels of the slices whose rectangle changed
+      for (int r = 0; r < P; ++r) {
+        const StoreLayout& was = stores[r].layout;
+        for (int k = next[r].k_begin; k < next[r].k_end; ++k) {
+          const SliceRect& n = next[r].rects[k - next[r].k_begin];
+          const bool kept = was.voxels() && k >= was.k_begin && k < was.k_end &&
+                            n.voxels() == was.rects[k - was.k_begin].voxels() && n.i0 == was.rects[k - was.k_begin].i0 &&
+                            n.j0 == was.rects[k - was.k_begin].j0;
+          if (!kept) changed += n.voxels();
+        }
+      }
+      const bool first = stores[0].layout.voxels() == 0;
+      size_t moved = exchange(homes, stores, next);
+      expect_stores_match(t, stores);
+      EXPECT_LE(moved, changed) << "only slices that changed move";
+      if (!first) {
+        moved_steps += moved;
+        changed_steps += changed > 0;
+        for (int r = 0; r < P; ++r) whole_modules += next[r].voxels();
+      }
+    }
+    EXPECT_GT(changed_steps, 0) << "the orbit must leave the margins somewhere";
+    if (start == 60) EXPECT_GT(moved_steps, 0u) << "leaving them moves voxels";
+    std::printf("[ exchange ] P=%d: %d of %zu steps changed slices, %zu voxels moved over steps storing %zu\n", P,
+                changed_steps, orbit.size() - 1, moved_steps, whole_modules);
+    // Over the steps, far less than the modules the steps store (a full rebuild would move about half of them).
+    EXPECT_LT(double(moved_steps), 0.1 * double(whole_modules));
   }
 }
 

@@ -70,6 +70,10 @@ std::string classification_key_of(const Request& r) {
 // its median at P = 1; both axes are still whole 32 frames (degrees) into an orbit.
 constexpr int kAxisParts = 16;
 
+// Distributed residency, 1d-balanced: new strip shares move voxels only when the slowest
+// rank's time is above this times the mean (plan_partition()'s hysteresis on the cut).
+constexpr double kUrgentImbalance = 1.3;
+
 // Voxel lines stored beyond a module's needs on each side (distributed residency, see
 // place_modules()): at least 12, and an eighth of a module's share of the lines, so that
 // the hysteresis lasts as many degrees of an orbit at any P (measured on CThead at P = 2:
@@ -136,6 +140,9 @@ struct Engine::Dataset {
   Image final_image;                      // rank 0: the final image with its background (buffers reused)
   std::vector<RankFrameStats> all_stats;  // rank 0: every rank's figures (buffers reused)
   std::vector<double> strip_shares;       // 1d-balanced: cost share per strip from the ranks' measured speeds
+  std::vector<double> layout_shares;      //   distributed: the shares the stores were last laid out for
+  bool urgent_rebalance = false;          //   the ranks' times differ by more than kUrgentImbalance
+  int imbalanced_frames = 0;              //   rank 0: measured frames in a row that did
   uint64_t last_used = 0;                 // LRU clock
   size_t buffers_admitted = 0;            // largest frame_buffer_estimate admitted since the buffers were last
                                           // released (derived from requests only: the same on every rank)
@@ -609,10 +616,30 @@ Partition Engine::plan_partition(Dataset& d, const Request& r, const ViewFactori
     if (!popt.cut_axis) popt.cut_axis = default_cut_axis(f);
   }
   try {
-    return make_partition(*method, f, popt);
+    Partition part = make_partition(*method, f, popt);
+    // Distributed, hysteresis on the cut: shares that moved since the stores were laid out
+    // (rebalance_strips) would move voxels; while the ranks' times differ by less than
+    // kUrgentImbalance, the cuts of those shares are kept when the stores hold them and the
+    // new ones' are not (a view that does not move then moves nothing: measured, following
+    // the shares moved 0.7-1.7 MiB on 3-7 of 20 static frames of CThead 256 at P = 2).
+    if (!d.replicated() && comm_.size() > 1 && !d.urgent_rebalance && !d.layout_shares.empty() &&
+        popt.strip_shares != d.layout_shares && !stores_cover(d, part, f)) {
+      popt.strip_shares = d.layout_shares;
+      Partition kept = make_partition(*method, f, popt);
+      if (stores_cover(d, kept, f)) return kept;
+    }
+    return part;
   } catch (const std::invalid_argument& e) {
     throw ProtocolError("invalid_request", r.grid ? "grid" : "method", e.what());
   }
+}
+
+// True when every rank's store holds what its module of `part` needs (distributed).
+bool Engine::stores_cover(const Dataset& d, const Partition& part, const ViewFactorization& f) const {
+  if (d.layouts.size() != part.modules.size()) return false;
+  for (size_t q = 0; q < part.modules.size(); ++q)
+    if (!covers(d.layouts[q], layout_of(part.modules[q], part, f, 0, &d.table.region))) return false;
+  return true;
 }
 
 // Stage 3: each rank gets the voxels of its module. A replica holds them all
@@ -627,8 +654,11 @@ void Engine::place_modules(Dataset& d, const Partition& part, const ViewFactoriz
   const ExchangeResult x = exchange_modules(comm_, d.home, part, f, store_margin(d.header.dims, comm_.size()),
                                             d.layouts, d.store, d.exchange, &d.table.region);  // cropped: never moved
   // The module renderer's encoding stays valid: a voxel's class and normal do not
-  // depend on which store holds it, and it re-encodes by itself when the module
-  // needs lines its encoding lacks.
+  // depend on which store holds it, and it re-encodes by itself the slices whose
+  // needs left its lines (render_module(): it keeps only lines the store holds).
+  if (x.repartitioned && part.method == "1d-balanced")  // the shares this partition was cut with
+    d.layout_shares = d.strip_shares.empty() ? std::vector<double>(comm_.size(), 1.0 / comm_.size()) : d.strip_shares;
+  else if (x.repartitioned) d.layout_shares.clear();
   fr.stats.repartitioned = x.repartitioned;
   fr.stats.bytes_moved = static_cast<int64_t>(x.bytes_sent);
   fr.stats.repartition_ms = ms_since(t0);
@@ -658,6 +688,12 @@ void Engine::render_module(Dataset& d, const Request& r, const Partition& part, 
     ModuleVoxels voxels;
     voxels.dims = d.header.dims;
     voxels.line_source = d.replicated() ? d.replica->line_source(f.axis_k) : d.store.line_source();
+    if (!d.replicated())
+      voxels.stored_lines = [&l = d.store.layout, cut_u = part.cut_axis == CutAxis::u](int k) {
+        if (k < l.k_begin || k >= l.k_end) return Range{};
+        const SliceRect& s = l.rects[k - l.k_begin];
+        return s.voxels() == 0 ? Range{} : cut_u ? Range{s.i0, s.i1} : Range{s.j0, s.j1};
+      };
     d.renderer.render(f, part, comm_.rank(), voxels, d.table, d.table_version, d.frame, mopt, d.partial, &mst);
     fr.stats.encode_rle_ms += mst.encode_ms;
     fr.stats.reencoded = fr.stats.reencoded || mst.encoded;
@@ -793,11 +829,19 @@ void Engine::rebalance_strips(Dataset& d, const Partition& part) {
       const RankFrameStats& s = d.all_stats[q];
       const double ms = s.render_ms - s.encode_rle_ms;
       const int64_t cost = part.modules[q].nontransparent_count;
-      measured = measured && !s.reencoded && ms > 0.05 && cost > 0;
+      // Distributed, most frames that repartition encode a few lines: their render less the
+      // encoding is still a measure (else the shares stopped moving: 1.3 M against 6.1 M voxels,
+      // 1.6 against 7.8 ms, over 60 frames of CThead 256's 1-degree orbit at P = 2).
+      const bool encoded = s.reencoded && (d.replicated() || s.encode_rle_ms > 0.3 * s.render_ms);
+      measured = measured && !encoded && ms > 0.05 && cost > 0;
       speed[q] = measured ? double(cost) / ms : 0;
       slowest = std::max(slowest, ms);
       mean += ms / P;
     }
+    // Two measured frames in a row: on a loaded host one frame's times swing by 5x (the
+    // scheduler's, not the cuts'), and following each swing moved voxels on most static frames.
+    d.imbalanced_frames = measured && slowest > kUrgentImbalance * mean ? d.imbalanced_frames + 1 : 0;
+    const bool urgent = d.imbalanced_frames >= 2;
     // Distributed, moving a cut moves voxels: only when the ranks' times differ by
     // more than a tenth (hysteresis; measured, following every frame's times made
     // 41 of 90 frames of a 1-degree orbit repartition). Replicated, cuts are free.
@@ -808,12 +852,15 @@ void Engine::rebalance_strips(Dataset& d, const Partition& part) {
       for (int q = 0; q < P; ++q) sum += (shares[q] = std::clamp(0.5 * shares[q] + 0.5 * speed[q] / total, 0.05 / P, 1.0));
       for (double& s : shares) s /= sum;
     }
-    wire.resize(P * sizeof(double));
+    shares.push_back(urgent ? 1.0 : 0.0);  // sent with the shares: every rank keeps or moves the same cuts
+    wire.resize((P + 1) * sizeof(double));
     std::memcpy(wire.data(), shares.data(), wire.size());
   }
   comm_.broadcast(wire, 0);
-  d.strip_shares.resize(P);
+  d.strip_shares.resize(P + 1);
   std::memcpy(d.strip_shares.data(), wire.data(), wire.size());
+  d.urgent_rebalance = d.strip_shares[P] != 0.0;
+  d.strip_shares.resize(P);
 }
 
 // Stage 6: every rank's figures to rank 0, which encodes the image and builds the header.

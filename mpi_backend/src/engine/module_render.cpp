@@ -82,15 +82,26 @@ void ModuleRenderer::encode(const ViewFactorization& f, const Partition& part, c
   key.shaded = o.shading;
   key.blend = o.blend;
   key.lines.resize(m.slices.size());
+  const VoxelVisibility visible = blend_visibility(o.blend, table, o.min_opacity);
+  // Lines the cached encoding holds identically (same axis, cut, classification and
+  // line range) are copied from it: after a repartition only the lines that entered
+  // the module are read and encoded. Not with keep_footprint: a line's runs then
+  // depend on its neighbour lines, which a module's storage may have gained since.
+  const bool comparable = key_.axis_k == key.axis_k && key_.cut == key.cut && key_.table_version == table_version &&
+                          key_.min_opacity == o.min_opacity && key_.shaded == o.shading && key_.blend == o.blend &&
+                          !visible.keep_footprint;
   Range j_span{INT_MAX, INT_MIN};  // lines j stored (cut v)
   for (int k = m.slices.lo; k < m.slices.hi; ++k) {
     Range need = m.needed_at(k);
     Range r = need.empty() ? Range{} : intersect(Range{need.lo - o.halo_margin, need.hi + o.halo_margin}, Range{0, n_cut});
+    if (voxels.stored_lines && !r.empty()) r = intersect(r, voxels.stored_lines(k));
+    // A slice whose cached lines still hold its needs keeps them (and so its runs, copied below).
+    if (comparable && key_.slices.contains(k) && contains_range(key_.lines[k - key_.slices.lo], need))
+      r = key_.lines[k - key_.slices.lo];
     key.lines[k - m.slices.lo] = r;
     if (!r.empty()) j_span = Range{std::min(j_span.lo, r.lo), std::max(j_span.hi, r.hi)};
   }
 
-  const VoxelVisibility visible = blend_visibility(o.blend, table, o.min_opacity);
   EncodeInput in;
   in.classes = voxels.classes;
   in.normals = voxels.normals;
@@ -122,13 +133,6 @@ void ModuleRenderer::encode(const ViewFactorization& f, const Partition& part, c
       if (!lines[k - k0].contains(j)) *a = *b = 0;
     };
   }
-  // Lines the cached encoding holds identically (same axis, cut, classification and
-  // line range) are copied from it: after a repartition only the lines that entered
-  // the module are read and encoded. Not with keep_footprint: a line's runs then
-  // depend on its neighbour lines, which a module's storage may have gained since.
-  const bool comparable = key_.axis_k == key.axis_k && key_.cut == key.cut && key_.table_version == table_version &&
-                          key_.min_opacity == o.min_opacity && key_.shaded == o.shading && key_.blend == o.blend &&
-                          !visible.keep_footprint;
   const Key& old = key_;
   auto same = [&old, &key, cut_u](int j, int k) {
     if (!old.slices.contains(k)) return false;

@@ -25,11 +25,14 @@
 // The encoding is cached in the ModuleRenderer: a frame whose module needs no
 // line beyond the cached ones (same partition, or a view change that stays
 // inside the cached lines) does not re-encode. halo_margin widens the encoded
-// lines so that small view changes keep hitting the cache.
+// lines so that small view changes keep hitting the cache. When some slice's
+// needs leave its cached lines, only those slices take new lines (the others keep
+// theirs, copied from the cache): a small step encodes what entered.
 #pragma once
 
 #include <array>
 #include <cstdint>
+#include <functional>
 #include <variant>
 #include <vector>
 
@@ -49,6 +52,10 @@ struct ModuleVoxels {
   std::array<int, 3> dims{0, 0, 0};    // volume size x, y, z (voxels); always required
   LineSource line_source;              // optional: line (j, k) of the module (rle.h); lines the rank does not
                                        // store must come back empty (i_begin == i_end)
+  std::function<Range(int k)> stored_lines;  // optional, with line_source: the voxel lines along the partition's
+                                       // cut axis that it holds in slice k; the encoding keeps no others (it
+                                       // would claim lines it read empty), and keeps a slice's lines from one
+                                       // encoding to the next while they hold the module's needs
 };
 
 struct ModuleRenderOptions {
