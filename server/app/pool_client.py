@@ -11,11 +11,12 @@
 #
 # The reply ring (mpi_backend/src/pool/reply_ring.h): rank 0 offers shared memory in its ping replies
 # (`reply_ring`); the client maps it once and writes its routing id into the ring's attach table, and from then
-# on a reply's image sits in a slot the header names (`ring`): the client copies it out (the one copy, into the
-# bytes the HTTP response sends) and releases the slot. Any reply without `ring` carries its image as frame 2.
+# on a reply's image sits in a slot the header names (`ring`): the payload is a view of that slot (the HTTP
+# response's send is the one copy), and the slot is released when the last view of it goes. Any reply without `ring` carries its image as frame 2.
 from __future__ import annotations
 
 import asyncio
+import ctypes
 import json
 import logging
 import mmap
@@ -23,6 +24,7 @@ import os
 import stat
 import struct
 import time
+import weakref
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -98,6 +100,8 @@ class ReplyRing:
         mm[at + 8:at + 8 + len(routing_id)] = routing_id
         self._u32[at // 4] = len(routing_id)       # attached: rank 0 compares this id with the reply's
         self._routing_id = routing_id
+        self.held = 0          # slots whose payload view is still alive
+        self._closing = False  # close() asked: unmap when the last view goes
 
     @classmethod
     def open(cls, offer: dict[str, Any], routing_id: bytes) -> "ReplyRing | None":
@@ -124,35 +128,52 @@ class ReplyRing:
             return None
         return cls(mm, routing_id)
 
-    def take(self, ref: dict[str, Any]) -> bytes | None:
-        """The payload the header's `ring` names (a copy), and its slot released; None if the slot holds it no more."""
+    def take(self, ref: dict[str, Any]) -> memoryview | None:
+        """The payload the header's `ring` names, as a view of the slot itself (no copy: the HTTP response's send is
+        the one copy), or None if the slot does not hold it. The slot is released when the last view of it is
+        dropped: rank 0 never writes a slot until then, so the bytes cannot change under the response."""
         L = ReplyRingLayout
         try:
             slot, offset, length, seq = int(ref["slot"]), int(ref["offset"]), int(ref["length"]), int(ref["seq"])
         except (KeyError, TypeError, ValueError):
             return None
-        if not (0 <= slot < self.slots and 0 <= offset and offset + length <= self.size and seq > 0):
+        if not (0 <= slot < self.slots and 0 < length and 0 <= offset and offset + length <= self.size and seq > 0):
             return None
         written = (L.SLOT_TABLE + slot * L.SLOT_WORD_BYTES) // 8
-        if self._words[written] != seq:
+        if self._words[written] != seq:  # not what the header says: never serve another frame's bytes
             return None
-        data = self._mm[offset:offset + length]  # the one copy
-        if self._words[written] != seq:           # rank 0 reused the slot meanwhile: never serve torn bytes
-            return None
-        self._words[written + 4] = seq            # released: rank 0 may write the slot again
-        return data
+        # A fresh 1 MiB bytes object per reply cost 0.1-0.8 ms here (its pages faulted in anew): a view instead.
+        # The ctypes array is what the views hold; its finalizer, once they are all gone, releases the slot.
+        block = (ctypes.c_ubyte * length).from_buffer(self._mm, offset)
+        self.held += 1
+        weakref.finalize(block, self._release, written + 4, seq)
+        return memoryview(block).cast("B")
+
+    def _release(self, released_word: int, seq: int) -> None:
+        self._words[released_word] = seq  # rank 0 may write the slot again
+        self.held -= 1
+        if self._closing and self.held == 0:
+            self._unmap()
 
     def close(self) -> None:
-        """Detaches (rank 0 takes back the slots still held) and unmaps."""
+        """Detaches (rank 0 takes back the slots still held) and unmaps, once no payload view is left."""
+        self._closing = True
+        if self.held == 0:
+            self._unmap()
+
+    def _unmap(self) -> None:
+        if self._mm.closed:
+            return
         L = ReplyRingLayout
         at = L.ENTRY_TABLE + self.entry * L.ENTRY_BYTES
+        if bytes(self._mm[at + 8:at + 8 + len(self._routing_id)]) == self._routing_id:
+            self._u32[at // 4] = 0
+        self._words.release()
+        self._u32.release()
         try:
-            if bytes(self._mm[at + 8:at + 8 + len(self._routing_id)]) == self._routing_id:
-                self._u32[at // 4] = 0
-        finally:
-            self._words.release()
-            self._u32.release()
             self._mm.close()
+        except BufferError:  # from the last view's finalizer, which runs before that view lets go of the map:
+            pass             # it is unmapped with the mmap object, a moment later
 
 
 class PoolReplyError(PoolError):
@@ -188,7 +209,7 @@ class PoolReply:
     """One reply: its header, the image (frame 2) if any, and how long the round trip took."""
 
     header: dict[str, Any]
-    payload: bytes | memoryview | None  # the image frame's own bytes (no copy of a 1 MiB frame)
+    payload: bytes | memoryview | None  # the image frame's own bytes, or its reply-ring slot (no copy of a 1 MiB frame)
     round_trip_ms: float       # send to reply, server side
     queue_ms: float            # of which waiting behind earlier requests
 

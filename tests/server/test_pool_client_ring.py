@@ -2,6 +2,7 @@
 # ROUTER peer standing in for rank 0 with a ring of its own (a memfd of the same layout, offered in ping replies).
 from __future__ import annotations
 
+import asyncio
 import json
 import mmap
 import os
@@ -128,10 +129,22 @@ async def test_after_a_ping_the_image_comes_through_the_ring_and_its_slot_is_rel
     assert client.ring is not None and "reply_ring" not in ping.header
     for n in range(3):
         reply = await render(client)
-        assert isinstance(reply.payload, bytes) and reply.payload == IMAGE and "ring" not in reply.header
-        assert peer.released(0) == peer.written(0) == peer.seq  # released at once: slot 0 serves every reply
+        assert isinstance(reply.payload, memoryview) and reply.payload == IMAGE and "ring" not in reply.header
+        assert peer.written(0) == peer.seq and peer.released(0) != peer.seq  # the view is the slot: held
+        del reply  # the response sent: its last view goes, and the slot with it (once the loop's
+        await asyncio.sleep(0)  # handle that woke this task, holding the reply's future, is done)
+        assert peer.released(0) == peer.written(0) == peer.seq
     assert peer.frames_sent == [2, 1, 1, 1] and client.ring_replies == 3
+    kept = [await render(client) for _ in range(2)]  # payloads still held: the next reply takes the next slot
+    assert [peer.written(k) for k in range(SLOTS)] == [peer.seq - 1, peer.seq] and client.ring.held == 2
+    third = await render(client)  # every slot held: the bytes come over ZeroMQ, nothing waits
+    assert peer.frames_sent[-1] == 2 and bytes(third.payload) == IMAGE
+    assert [bytes(r.payload) for r in kept] == [IMAGE, IMAGE]  # never overwritten while held
     client.close(PoolUnavailable("done"))
+    assert peer.attached(client.routing_id)  # closed with views alive: still attached (their slots stay held)
+    kept.clear()
+    await asyncio.sleep(0)
+    assert not peer.attached(client.routing_id)  # the last view gone: detached and unmapped
 
 
 async def test_an_image_larger_than_a_slot_comes_as_bytes(ring_peer):
