@@ -345,6 +345,11 @@ struct BlockCompositor {
     }
   }
 
+  // kUsesA false: fv = 0 (w_al = w_ar = 0); kReach false: fu = 0 (w_al = w_bl = 0). The
+  // taps of zero weight are left out: fma(0, x, y) is y for a finite tap x (+0 for y = -0,
+  // and a -0 sample leaves every pixel as +0 does: I + (1 - I_alpha) * -0 is I), so every
+  // variant gives the pixels of the full sum.
+  template <bool kUsesA = true, bool kReach = true>
   inline uint64_t operator()(float* px, const float* a, const float* b, unsigned lanes) {
     const __m256 wal = _mm256_set1_ps(w_al), war = _mm256_set1_ps(w_ar);
     const __m256 wbl = _mm256_set1_ps(w_bl), wbr = _mm256_set1_ps(w_br);
@@ -357,10 +362,17 @@ struct BlockCompositor {
     __m256 smp[2], res[2];
     for (int h = 0; h < 2; ++h) {
       const int o = 8 * h;
-      __m256 s = _mm256_mul_ps(war, _mm256_loadu_ps(a + C + o));
-      s = _mm256_fmadd_ps(wal, _mm256_loadu_ps(a + o), s);
-      s = _mm256_fmadd_ps(wbl, _mm256_loadu_ps(b + o), s);
-      s = _mm256_fmadd_ps(wbr, _mm256_loadu_ps(b + C + o), s);
+      __m256 s;
+      if constexpr (kUsesA) {
+        s = _mm256_mul_ps(war, _mm256_loadu_ps(a + C + o));
+        if constexpr (kReach) s = _mm256_fmadd_ps(wal, _mm256_loadu_ps(a + o), s);
+        if constexpr (kReach) s = _mm256_fmadd_ps(wbl, _mm256_loadu_ps(b + o), s);
+        s = _mm256_fmadd_ps(wbr, _mm256_loadu_ps(b + C + o), s);
+      } else if constexpr (kReach) {
+        s = _mm256_fmadd_ps(wbr, _mm256_loadu_ps(b + C + o), _mm256_mul_ps(wbl, _mm256_loadu_ps(b + o)));
+      } else {
+        s = _mm256_mul_ps(wbr, _mm256_loadu_ps(b + C + o));
+      }
       const __m256 acc = _mm256_loadu_ps(px + o);
       __m256 blended;
       if constexpr (Op == SampleOp::over) {
@@ -396,6 +408,7 @@ struct BlockCompositor {
     return n;
   }
 
+  template <bool kUsesA = true, bool kReach = true>  // (all four taps on every variant here)
   inline uint64_t operator()(float* px, const float* a, const float* b, unsigned lanes) {
     const v16f al = load_vec<v16f>(a), ar = load_vec<v16f>(a + C);
     const v16f bl = load_vec<v16f>(b), br = load_vec<v16f>(b + C);
@@ -418,12 +431,12 @@ struct BlockCompositor {
 // The window's last m < P pixels of a row: the same block through a copy, so
 // no load or store leaves the row (the scratch slots are padded for the
 // block). Out of line: the row loop then keeps its registers and stack frame.
-template <int C, SampleOp Op>
+template <bool kUsesA, bool kReach, int C, SampleOp Op>
 __attribute__((noinline)) uint64_t last_block(BlockCompositor<C, Op>& blk, float* row, const float* a, const float* b,
                                               int m, unsigned lanes) {
   alignas(64) float px[16] = {};
   std::memcpy(px, row, size_t(m) * C * sizeof(float));
-  const uint64_t turned = blk(px, a, b, lanes);
+  const uint64_t turned = blk.template operator()<kUsesA, kReach>(px, a, b, lanes);
   std::memcpy(row, px, size_t(m) * C * sizeof(float));
   return turned;
 }
@@ -436,28 +449,29 @@ __attribute__((noinline)) uint64_t last_block(BlockCompositor<C, Op>& blk, float
 // (a run's open pixels have their taps fetched): the rest would composite a
 // zero sample. Each block of P pixels holding such a pixel is composited with
 // those pixels' lanes, and the pixels turning opaque leave the open bits.
-template <int C, SampleOp Op>
-void composite_row(float* row, uint64_t* open, int width, const FetchedLine* a, const FetchedLine& b, bool reach,
+// One variant per (A used, fu > 0), so the word loop tests neither.
+template <int C, SampleOp Op, bool kUsesA, bool kReach>
+void composite_row(float* row, uint64_t* open, int width, const FetchedLine* a, const FetchedLine& b,
                    BlockCompositor<C, Op>& blk_out, uint64_t* skipped, int32_t* written_lo, int32_t* written_hi) {
   constexpr int P = PixelBlock<C>::P;
   constexpr uint64_t kBlock = (uint64_t(1) << P) - 1;
   int lo = b.word_lo, hi = b.word_hi;
-  if (a) lo = std::min(lo, a->word_lo), hi = std::max(hi, a->word_hi);
+  if (kUsesA) lo = std::min(lo, a->word_lo), hi = std::max(hi, a->word_hi);
   if (lo > hi) return;
-  if (lo > 0 && ((b.fetched[lo] | (a ? a->fetched[lo] : 0)) & 1)) --lo;  // pixel 64 lo - 1 reads slot 64 lo
+  if (lo > 0 && ((b.fetched[lo] | (kUsesA ? a->fetched[lo] : 0)) & 1)) --lo;  // pixel 64 lo - 1 reads slot 64 lo
   hi = std::min(hi, width >> 6);  // the word of pixel `width` (the sentinel: not a pixel)
   if (written_lo) {  // the blocks below lie in these words
     *written_lo = std::min(*written_lo, 64 * lo);
     *written_hi = std::max(*written_hi, std::min(64 * hi + 64, width));
   }
   BlockCompositor<C, Op> blk = blk_out;  // weights and counters in registers
-  const float* const sa = a ? a->slots : b.slots;  // A's taps (weight 0 when fv = 0: any line's slots)
+  const float* const sa = kUsesA ? a->slots : b.slots;  // A's taps (weight 0 when fv = 0: any line's slots)
   uint64_t hidden = 0;                   // reached pixels already opaque
   for (int w = lo; w <= hi; ++w) {
     uint64_t here = b.fetched[w], next = b.fetched[w + 1];  // slots 64 w .. 64 w + 63, and the next word's
-    if (a) here |= a->fetched[w], next |= a->fetched[w + 1];
+    if (kUsesA) here |= a->fetched[w], next |= a->fetched[w + 1];
     uint64_t reached = (here >> 1) | (next << 63);
-    if (reach) reached |= here;
+    if (kReach) reached |= here;
     if (reached == 0) continue;  // a word between two spans
     const uint64_t o = open[w];  // with the sentinel at `width`, which the last block leaves out
     hidden += uint64_t(__builtin_popcountll(reached & ~o));
@@ -469,11 +483,13 @@ void composite_row(float* row, uint64_t* open, int width, const FetchedLine* a, 
       const int x = 64 * w + g;
       uint64_t turned;
       if (x + P <= width) {
-        turned = blk(row + size_t(x) * C, sa + size_t(x) * C, b.slots + size_t(x) * C, lanes);
+        turned = blk.template operator()<kUsesA, kReach>(row + size_t(x) * C, sa + size_t(x) * C,
+                                                         b.slots + size_t(x) * C, lanes);
       } else {
         lanes &= (1u << (width - x)) - 1;  // not the sentinel
         if (lanes == 0) continue;
-        turned = last_block(blk, row + size_t(x) * C, sa + size_t(x) * C, b.slots + size_t(x) * C, width - x, lanes);
+        turned = last_block<kUsesA, kReach>(blk, row + size_t(x) * C, sa + size_t(x) * C, b.slots + size_t(x) * C,
+                                            width - x, lanes);
       }
       opaque |= turned << g;
     }
@@ -571,11 +587,16 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
     for (int v = row_lo; v < row_hi; ++v) {
       prefetch_line(rle, v + kPrefetchRows - jo, k);
       if (v + 1 < row_hi) fetch_for(v + 1, c);
-      const FetchedLine* const la = fv > 0 ? a : nullptr;
-      if (b->word_hi >= 0 || (la && la->word_hi >= 0))  // a line reaches the row
-        composite_row<C, Op>(img.row(v - v_lo), open_row(v), width, la, *b, reach, blk, &skipped,
-                             written_lo ? written_lo + (v - v_lo) : nullptr,
-                             written_hi ? written_hi + (v - v_lo) : nullptr);
+      if (b->word_hi >= 0 || (fv > 0 && a->word_hi >= 0)) {  // a line reaches the row
+        float* const row = img.row(v - v_lo);
+        uint64_t* const open = open_row(v);
+        int32_t* const lo = written_lo ? written_lo + (v - v_lo) : nullptr;
+        int32_t* const hi = written_hi ? written_hi + (v - v_lo) : nullptr;
+        if (fv > 0 && reach) composite_row<C, Op, true, true>(row, open, width, a, *b, blk, &skipped, lo, hi);
+        else if (fv > 0) composite_row<C, Op, true, false>(row, open, width, a, *b, blk, &skipped, lo, hi);
+        else if (reach) composite_row<C, Op, false, true>(row, open, width, a, *b, blk, &skipped, lo, hi);
+        else composite_row<C, Op, false, false>(row, open, width, a, *b, blk, &skipped, lo, hi);
+      }
       if (a->word_hi >= 0) clear_line<C>(a);
       FetchedLine* done = a;
       a = b;
