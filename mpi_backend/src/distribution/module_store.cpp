@@ -128,7 +128,7 @@ LineSource ModuleStore::line_source() const {
 
 size_t ModuleStore::bytes() const {
   size_t n = 0;
-  for (const auto& v : slices) n += v.size();
+  for (const auto& v : slices) n += v.capacity();  // held, not only used (arrays are reused)
   return n * sizeof(uint32_t);
 }
 
@@ -262,13 +262,28 @@ void update_store(ModuleStore& store, const StoreLayout& layout, const HomeSlab&
   std::vector<size_t> cursor(ranks, 0);  // next unread voxel of each sender's stream
   const int nz = home.dims[2];
   const size_t si = home_stride(home, layout.axis_i);
+  // Arrays of previous slices no longer read, reused for the new ones: after an axis
+  // change every one (no piece comes from them), else a changed slice's once it is built.
+  // Fresh arrays of a 20 MiB store were page faults and zeroing on the switch frame.
+  std::vector<std::vector<uint32_t>> spare;
+  const bool same_axes = pl.axis_k == layout.axis_k && pl.axis_i == layout.axis_i;
+  if (!same_axes) spare = std::move(store.slices);
   int at_k = INT_MIN;     // slice being written
   uint32_t* dst = nullptr;
   size_t o = 0;
+  auto done_with = [&](int k) {  // previous slice k is read no more
+    if (same_axes && k >= pl.k_begin && k < pl.k_end && store.slices[k - pl.k_begin].capacity())
+      spare.push_back(std::move(store.slices[k - pl.k_begin]));
+  };
   for_each_piece(layout, pl, home.range, nz, ranks, [&](const int* p, int, int k, int i0, int i1, Source src, int owner) {
     if (k != at_k) {
+      if (at_k != INT_MIN) done_with(at_k);
       at_k = k;
       std::vector<uint32_t>& v = next[k - layout.k_begin];
+      if (!spare.empty()) {
+        v = std::move(spare.back());
+        spare.pop_back();
+      }
       v.resize(layout.rects[k - layout.k_begin].voxels());
       dst = v.data();
       o = 0;

@@ -94,10 +94,15 @@ void ModuleRenderer::encode(const ViewFactorization& f, const Partition& part, c
   for (int k = m.slices.lo; k < m.slices.hi; ++k) {
     Range need = m.needed_at(k);
     Range r = need.empty() ? Range{} : intersect(Range{need.lo - o.halo_margin, need.hi + o.halo_margin}, Range{0, n_cut});
-    if (voxels.stored_lines && !r.empty()) r = intersect(r, voxels.stored_lines(k));
-    // A slice whose cached lines still hold its needs keeps them (and so its runs, copied below).
-    if (comparable && key_.slices.contains(k) && contains_range(key_.lines[k - key_.slices.lo], need))
-      r = key_.lines[k - key_.slices.lo];
+    if (voxels.stored_lines) {
+      // Every line the source stores: the encoding then lasts as long as the store (a
+      // distributed store's slices keep their lines while they hold the module's needs).
+      // With a halo margin alone, CThead 256's slices left it every 3 degrees of an orbit at
+      // P = 2 and each time the module was encoded again (1.3-1.8 ms) with no voxel moved.
+      r = intersect(voxels.stored_lines(k), Range{0, n_cut});
+    } else if (comparable && key_.slices.contains(k) && contains_range(key_.lines[k - key_.slices.lo], need)) {
+      r = key_.lines[k - key_.slices.lo];  // the cached lines still hold its needs: kept, runs copied below
+    }
     key.lines[k - m.slices.lo] = r;
     if (!r.empty()) j_span = Range{std::min(j_span.lo, r.lo), std::max(j_span.hi, r.hi)};
   }

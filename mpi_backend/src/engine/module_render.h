@@ -53,9 +53,9 @@ struct ModuleVoxels {
   LineSource line_source;              // optional: line (j, k) of the module (rle.h); lines the rank does not
                                        // store must come back empty (i_begin == i_end)
   std::function<Range(int k)> stored_lines;  // optional, with line_source: the voxel lines along the partition's
-                                       // cut axis that it holds in slice k; the encoding keeps no others (it
-                                       // would claim lines it read empty), and keeps a slice's lines from one
-                                       // encoding to the next while they hold the module's needs
+                                       // cut axis that it holds in slice k (they must hold the module's needs);
+                                       // the encoding holds exactly those (instead of needs + halo_margin), so
+                                       // it lasts while they do, and a slice whose lines did not change is copied
 };
 
 struct ModuleRenderOptions {
