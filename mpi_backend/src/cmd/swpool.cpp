@@ -82,8 +82,8 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   unsigned reply_slots = 8;
   app.add_option("--reply-slots", reply_slots,
-                 "slots of the reply ring: shared memory a server on this host maps once, so a reply's image is "
-                 "copied there instead of sent through the socket (0: every reply carries its bytes)")
+                 "slots of the reply ring (ipc:// endpoints only): shared memory a server on this host maps once, so a "
+                 "reply's image is copied there instead of sent through the socket (0: every reply carries its bytes)")
       ->check(CLI::Range(0u, 48u))
       ->capture_default_str();
   double reply_slot_mb = 4;
@@ -124,7 +124,9 @@ int main(int argc, char** argv) {
     std::unique_ptr<sw::ReplyRing> ring;            // rank 0's reply ring (outlives the source)
     std::unique_ptr<sw::ZmqRequestSource> clients;  // rank 0's client socket
     if (comm->rank() == 0) {
-      ring = sw::make_reply_ring(reply_slots, static_cast<size_t>(reply_slot_mb * 1024 * 1024) / 64 * 64);
+      // Only on ipc:// (the server is on this host by construction); a tcp:// endpoint may be another host's.
+      if (endpoint.rfind("ipc://", 0) == 0)
+        ring = sw::make_reply_ring(reply_slots, static_cast<size_t>(reply_slot_mb * 1024 * 1024) / 64 * 64);
       clients = std::make_unique<sw::ZmqRequestSource>(zmq_context, endpoint, comm->size(),
                                                        curve ? std::optional(curve_keys_from_environment()) : std::nullopt,
                                                        wake.get(), ring.get());
