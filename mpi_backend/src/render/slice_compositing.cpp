@@ -252,22 +252,6 @@ void fetch_line(const RleVolume<Voxel>& rle, size_t li, const VoxelFetch<Voxel, 
   }
 }
 
-// Asks the caches for line (j, k)'s runs and voxels, a few rows before the
-// line is fetched: a view touches a few voxels in each of many lines spread
-// over megabytes, so a fetch would otherwise wait on memory for most lines.
-template <class Voxel>
-inline void prefetch_line(const RleVolume<Voxel>& rle, int j, int k) {
-  if (!rle.has_line(j, k)) return;
-  const size_t li = rle.line_index(j, k);
-  const uint32_t r0 = rle.line_runs[li], r1 = rle.line_runs[li + 1];
-  if (r0 == r1) return;
-  const Run& last = rle.runs[r1 - 1];
-  const char* p = reinterpret_cast<const char*>(rle.voxels.data() + rle.runs[r0].data);
-  const char* const e = reinterpret_cast<const char*>(rle.voxels.data() + last.data + (last.end - last.begin));
-  for (; p < e; p += 64) __builtin_prefetch(p);
-  __builtin_prefetch(e - 1);
-}
-
 // Lines [*j0, *j1) of slice k hold every run of the slice (empty range: none).
 // line_runs only grows, so both ends are binary searches.
 template <class Voxel>
@@ -499,7 +483,6 @@ void composite_row(float* row, uint64_t* open, int width, const FetchedLine* a, 
   blk_out = blk;
 }
 
-constexpr int kPrefetchRows = 4;  // lines are asked for this many rows before they are fetched
 
 template <class Voxel, int C, SampleOp Op>
 void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, const FrameTables& tables, float ert,
@@ -585,7 +568,6 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
     fetch_for(row_lo - 1, a);
     fetch_for(row_lo, b);
     for (int v = row_lo; v < row_hi; ++v) {
-      prefetch_line(rle, v + kPrefetchRows - jo, k);
       if (v + 1 < row_hi) fetch_for(v + 1, c);
       if (b->word_hi >= 0 || (fv > 0 && a->word_hi >= 0)) {  // a line reaches the row
         float* const row = img.row(v - v_lo);
