@@ -83,18 +83,14 @@ class ReplyRingLayout:
 class ReplyRing:
     """This client's mapping of a pool's reply ring, attached under its routing id."""
 
-    def __init__(self, mm: mmap.mmap, routing_id: bytes):
+    def __init__(self, mm: mmap.mmap, routing_id: bytes, entry: int):
         L = ReplyRingLayout
         self._mm = mm
         self._words = memoryview(mm).cast("Q")  # aligned 8-byte loads and stores (x86: each one atomic)
         self._u32 = memoryview(mm).cast("I")
         self.slots = self._u32[L.SLOTS_AT // 4]
         self.size = len(mm)
-        entries = self._u32[L.ENTRIES_AT // 4]
-        # A free entry, else one chosen by the id (a table left full by clients that died without detaching).
-        lens = [self._u32[(L.ENTRY_TABLE + e * L.ENTRY_BYTES) // 4] for e in range(entries)]
-        free = [e for e, n in enumerate(lens) if n == 0]
-        self.entry = free[0] if free else sum(routing_id) % entries
+        self.entry = entry
         at = L.ENTRY_TABLE + self.entry * L.ENTRY_BYTES
         self._u32[at // 4] = 0                     # invalid while the id is written
         mm[at + 8:at + 8 + len(routing_id)] = routing_id
@@ -105,7 +101,8 @@ class ReplyRing:
 
     @classmethod
     def open(cls, offer: dict[str, Any], routing_id: bytes) -> "ReplyRing | None":
-        """Maps the offered ring and attaches, or None: not this host (no such path, another file, a wrong nonce)."""
+        """Maps the offered ring and attaches, or None: not this host (no such path, another file, a wrong nonce), or
+        every entry of the attach table taken."""
         L = ReplyRingLayout
         try:
             path, size, nonce = str(offer["path"]), int(offer["bytes"]), int(str(offer["nonce"]), 16)
@@ -126,7 +123,14 @@ class ReplyRing:
         if mm[:8] != L.MAGIC or struct.unpack_from("<Q", mm, L.NONCE_AT)[0] != nonce:
             mm.close()
             return None
-        return cls(mm, routing_id)
+        entries = struct.unpack_from("<I", mm, L.ENTRIES_AT)[0]
+        free = [e for e in range(entries) if struct.unpack_from("<I", mm, L.ENTRY_TABLE + e * L.ENTRY_BYTES)[0] == 0]
+        if not free:
+            # Never another client's entry: rank 0 would take back that client's slots while views of them may
+            # still be sending, and a response could carry the next frame's bytes. A full table: bytes as before.
+            mm.close()
+            return None
+        return cls(mm, routing_id, free[0])
 
     def take(self, ref: dict[str, Any]) -> memoryview | None:
         """The payload the header's `ring` names, as a view of the slot itself (no copy: the HTTP response's send is

@@ -203,3 +203,20 @@ async def test_a_closed_client_detaches_and_one_that_opts_out_never_attaches(rin
     assert plain.ring is None and not peer.attached(plain.routing_id)
     assert bytes((await render(plain)).payload) == IMAGE
     plain.close(PoolUnavailable("done"))
+
+
+async def test_a_full_attach_table_is_not_attached_and_no_other_client_is_detached(ring_peer):
+    """Taking a live client's entry would let rank 0 reuse slots whose views are still being sent."""
+    ctx, make = ring_peer
+    peer = make()
+    clients = [PoolClient(ctx, endpoint(peer), generation=1) for _ in range(5)]
+    for c in clients:
+        c.open()
+        await c.request(header("ping"), timeout_s=5, budget_s=5)
+    assert [c.ring is not None for c in clients] == [True, True, True, True, False]
+    assert all(peer.attached(c.routing_id) for c in clients[:4]) and not peer.attached(clients[4].routing_id)
+    held = await render(clients[0])  # the first client's view stays valid and its slot held
+    assert bytes((await render(clients[4])).payload) == IMAGE and peer.frames_sent[-1] == 2
+    assert held.payload == IMAGE
+    for c in clients:
+        c.close(PoolUnavailable("done"))
