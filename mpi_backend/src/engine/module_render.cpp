@@ -94,14 +94,19 @@ void ModuleRenderer::encode(const ViewFactorization& f, const Partition& part, c
   for (int k = m.slices.lo; k < m.slices.hi; ++k) {
     Range need = m.needed_at(k);
     Range r = need.empty() ? Range{} : intersect(Range{need.lo - o.halo_margin, need.hi + o.halo_margin}, Range{0, n_cut});
-    if (voxels.stored_lines) {
-      // Every line the source stores: the encoding then lasts as long as the store (a
-      // distributed store's slices keep their lines while they hold the module's needs).
-      // With a halo margin alone, CThead 256's slices left it every 3 degrees of an orbit at
-      // P = 2 and each time the module was encoded again (1.3-1.8 ms) with no voxel moved.
-      r = intersect(voxels.stored_lines(k), Range{0, n_cut});
-    } else if (comparable && key_.slices.contains(k) && contains_range(key_.lines[k - key_.slices.lo], need)) {
+    const bool cached = comparable && key_.slices.contains(k);
+    if (cached && contains_range(key_.lines[k - key_.slices.lo], need)) {
       r = key_.lines[k - key_.slices.lo];  // the cached lines still hold its needs: kept, runs copied below
+    } else if (voxels.stored_lines && cached) {
+      // A slice that left its cached lines takes every line the source stores: it then lasts
+      // as long as the store (a distributed store's slices keep their lines while they hold
+      // the module's needs). With the halo margin alone, CThead 256's slices left it every
+      // 3 degrees of an orbit at P = 2, each time an encoding (1.3-1.8 ms) with no voxel
+      // moved. Not for a whole new encoding (a new transfer function): the stored lines are
+      // up to twice the needed ones, and a TF editor's frames encoded 13 ms more at P = 2.
+      r = intersect(voxels.stored_lines(k), Range{0, n_cut});
+    } else if (voxels.stored_lines && !r.empty()) {
+      r = intersect(r, voxels.stored_lines(k));  // never a line the source does not hold
     }
     key.lines[k - m.slices.lo] = r;
     if (!r.empty()) j_span = Range{std::min(j_span.lo, r.lo), std::max(j_span.hi, r.hi)};

@@ -54,8 +54,8 @@ struct ModuleVoxels {
                                        // store must come back empty (i_begin == i_end)
   std::function<Range(int k)> stored_lines;  // optional, with line_source: the voxel lines along the partition's
                                        // cut axis that it holds in slice k (they must hold the module's needs);
-                                       // the encoding holds exactly those (instead of needs + halo_margin), so
-                                       // it lasts while they do, and a slice whose lines did not change is copied
+                                       // the encoding keeps no other line, and a slice that leaves its cached
+                                       // lines takes all of these (it then lasts as long as they do)
 };
 
 struct ModuleRenderOptions {
