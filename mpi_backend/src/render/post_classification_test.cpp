@@ -37,6 +37,34 @@ double max_diff(const Image& a, const Image& b) {
   return d;
 }
 
+// What a post-classified shaded encoding is made of (the renderer's steps, written out), and the
+// encoding along one axis.
+struct PostEncoding {
+  PostEncoding(const Volume& vol, const TransferFunction& tf)
+      : v(vol),
+        q(make_quantizer(vol, tf, 0)),
+        classes(quantize_volume(vol, q)),
+        normals(compute_normals(vol)),
+        table(build_classification_table(tf, vol, q, true)),
+        visible(post_visibility(table, 0.0f)) {}
+  RleVolume<VoxelShaded> encode(int axis) const {
+    EncodeInput in;
+    in.classes = classes.data();
+    in.normals = normals.data();
+    in.dims = v.dims;
+    in.alpha = &visible.alpha;
+    in.min_opacity = visible.min_opacity;
+    in.keep_footprint = visible.keep_footprint;
+    in.axis_k = axis;
+    return encode_rle<VoxelShaded>(in);
+  }
+  const Volume& v;
+  ClassQuantizer q;
+  std::vector<uint16_t> classes, normals;
+  ClassificationTable table;
+  VoxelVisibility visible;
+};
+
 // Skipping (the encoding's runs by the visible hull and its footprints, and a sample with a missing
 // tap taken as transparent) gives exactly the image of an encoding that keeps every voxel, for a
 // transfer function whose transparent values all lie below the visible ones; colour and grey
@@ -95,23 +123,14 @@ TEST(PostClassification, FallsBackWhereItDoesNotApplyAndChangesTheImageWhereItDo
 TEST(PostClassification, EncodingMagnitudesFollowTheRecords) {
   const Volume v = test::make_blobs(21, 17, 13, {1, 1.2, 2});
   const TransferFunction tf = test::ramp_tf(true, true);
-  const ClassQuantizer q = make_quantizer(v, tf, 0);
-  const std::vector<uint16_t> classes = quantize_volume(v, q);
-  const std::vector<uint16_t> normals = compute_normals(v);
-  const ClassificationTable table = build_classification_table(tf, v, q, true);
-  const VoxelVisibility visible = post_visibility(table, 0.0f);
+  const PostEncoding post(v, tf);
+  const std::vector<uint16_t>& classes = post.classes;
+  const std::vector<uint16_t>& normals = post.normals;
+  const ClassificationTable& table = post.table;
   std::vector<float> id(v.voxel_count());
   for (size_t o = 0; o < id.size(); ++o) id[o] = float(o);  // exact below 2^24
   for (int axis = 0; axis < 3; ++axis) {
-    EncodeInput in;
-    in.classes = classes.data();
-    in.normals = normals.data();
-    in.dims = v.dims;
-    in.alpha = &visible.alpha;
-    in.min_opacity = visible.min_opacity;
-    in.keep_footprint = visible.keep_footprint;
-    in.axis_k = axis;
-    const RleVolume<VoxelShaded> rle = encode_rle<VoxelShaded>(in);
+    const RleVolume<VoxelShaded> rle = post.encode(axis);
     const std::vector<float> m = encoding_magnitudes(rle, id);
     ASSERT_EQ(m.size(), rle.voxels.size());
     ASSERT_GT(m.size(), 100u);
@@ -154,23 +173,12 @@ TEST(PostClassification, GradientMagnitudesWeightTheNormals) {
   const Volume v = test::make_blobs(27, 23, 15, {1, 1.2, 2});
   TransferFunction tf = test::ramp_tf(true, true);
   tf.shading.specular = 0.4;
-  const ClassQuantizer q = make_quantizer(v, tf, 0);
-  const std::vector<uint16_t> classes = quantize_volume(v, q);
-  const std::vector<uint16_t> normals = compute_normals(v);
-  const ClassificationTable table = build_classification_table(tf, v, q, true);
-  const VoxelVisibility visible = post_visibility(table, 0.0f);
+  const PostEncoding post(v, tf);
+  const ClassificationTable& table = post.table;
   for (const auto& vs : kViews) {
     const View view = view_of(vs, 48);
     const ViewFactorization f = factorize(image_from_voxel(view, v.dims, v.spacing), v.dims, v.spacing);
-    EncodeInput in;
-    in.classes = classes.data();
-    in.normals = normals.data();
-    in.dims = v.dims;
-    in.alpha = &visible.alpha;
-    in.min_opacity = visible.min_opacity;
-    in.keep_footprint = visible.keep_footprint;
-    in.axis_k = f.axis_k;
-    const RleVolume<VoxelShaded> rle = encode_rle<VoxelShaded>(in);
+    const RleVolume<VoxelShaded> rle = post.encode(f.axis_k);
     FrameTables frame;
     build_frame_tables(table, f.sample_length, view.world_from_volume_rotation(), &frame);
     PostTables pt;
