@@ -114,6 +114,14 @@ def endpoint(peer: RingPeer) -> str:
     return peer.sock.getsockopt_string(zmq.LAST_ENDPOINT)
 
 
+async def pinged_client(ctx: zmq.Context, peer: RingPeer, **kw) -> PoolClient:
+    """A client that has had one ping reply (with the ring's offer, when the peer makes one)."""
+    client = PoolClient(ctx, endpoint(peer), generation=kw.pop("generation", 1), **kw)
+    client.open()
+    await client.request(header("ping"), timeout_s=5, budget_s=5)
+    return client
+
+
 async def render(client: PoolClient):
     return await client.request(header("render", width=64), timeout_s=5, budget_s=5)
 
@@ -150,9 +158,7 @@ async def test_after_a_ping_the_image_comes_through_the_ring_and_its_slot_is_rel
 async def test_an_image_larger_than_a_slot_comes_as_bytes(ring_peer):
     ctx, make = ring_peer
     peer = make()
-    client = PoolClient(ctx, endpoint(peer), generation=1)
-    client.open()
-    await client.request(header("ping"), timeout_s=5, budget_s=5)
+    client = await pinged_client(ctx, peer)
     peer.image_bytes = SLOT_BYTES + 1
     big = await render(client)
     assert len(big.payload) == SLOT_BYTES + 1 and bytes(big.payload[:len(IMAGE)]) == IMAGE
@@ -166,9 +172,7 @@ async def test_a_ring_of_another_host_is_not_attached(ring_peer, tmp_path):
     for spoil in ({"nonce": "00000000000000ff"}, {"path": str(tmp_path / "none")}, {"bytes": 4096}):
         peer = make()
         peer.offer = {**peer.offer, **spoil}
-        client = PoolClient(ctx, endpoint(peer), generation=1)
-        client.open()
-        await client.request(header("ping"), timeout_s=5, budget_s=5)
+        client = await pinged_client(ctx, peer)
         assert client.ring is None, spoil
         assert bytes((await render(client)).payload) == IMAGE and peer.frames_sent == [2]
         client.close(PoolUnavailable("done"))
@@ -177,9 +181,7 @@ async def test_a_ring_of_another_host_is_not_attached(ring_peer, tmp_path):
 async def test_a_slot_reused_under_the_client_is_an_error_never_torn_bytes(ring_peer):
     ctx, make = ring_peer
     peer = make()
-    client = PoolClient(ctx, endpoint(peer), generation=1)
-    client.open()
-    await client.request(header("ping"), timeout_s=5, budget_s=5)
+    client = await pinged_client(ctx, peer)
     peer.corrupt = True
     with pytest.raises(PoolReplyError) as e:
         await render(client)
@@ -191,15 +193,11 @@ async def test_a_slot_reused_under_the_client_is_an_error_never_torn_bytes(ring_
 async def test_a_closed_client_detaches_and_one_that_opts_out_never_attaches(ring_peer):
     ctx, make = ring_peer
     peer = make()
-    client = PoolClient(ctx, endpoint(peer), generation=1)
-    client.open()
-    await client.request(header("ping"), timeout_s=5, budget_s=5)
+    client = await pinged_client(ctx, peer)
     assert peer.attached(client.routing_id)
     client.close(PoolUnavailable("done"))
     assert not peer.attached(client.routing_id) and client.ring is None
-    plain = PoolClient(ctx, endpoint(peer), generation=2, reply_ring=False)
-    plain.open()
-    await plain.request(header("ping"), timeout_s=5, budget_s=5)
+    plain = await pinged_client(ctx, peer, generation=2, reply_ring=False)
     assert plain.ring is None and not peer.attached(plain.routing_id)
     assert bytes((await render(plain)).payload) == IMAGE
     plain.close(PoolUnavailable("done"))
@@ -209,10 +207,7 @@ async def test_a_full_attach_table_is_not_attached_and_no_other_client_is_detach
     """Taking a live client's entry would let rank 0 reuse slots whose views are still being sent."""
     ctx, make = ring_peer
     peer = make()
-    clients = [PoolClient(ctx, endpoint(peer), generation=1) for _ in range(5)]
-    for c in clients:
-        c.open()
-        await c.request(header("ping"), timeout_s=5, budget_s=5)
+    clients = [await pinged_client(ctx, peer) for _ in range(5)]
     assert [c.ring is not None for c in clients] == [True, True, True, True, False]
     assert all(peer.attached(c.routing_id) for c in clients[:4]) and not peer.attached(clients[4].routing_id)
     held = await render(clients[0])  # the first client's view stays valid and its slot held
