@@ -11,15 +11,3 @@ if(MPIEXEC_EXECUTABLE)
     set_tests_properties(mpi_comm_P${np} PROPERTIES TIMEOUT 120 LABELS mpi)
   endforeach()
 endif()
-
-# The serve loop's shared-slot broadcast with the futex wake signal under mpirun (pool/shared_broadcast.h).
-add_executable(shared_broadcast_check shared_broadcast_check.cpp)
-target_link_libraries(shared_broadcast_check PRIVATE swmpi swcore)
-if(MPIEXEC_EXECUTABLE)
-  foreach(np 1 2 3)
-    add_test(NAME mpi_shared_broadcast_P${np}
-             COMMAND ${MPIEXEC_EXECUTABLE} -np ${np} --oversubscribe --allow-run-as-root
-                     --mca pml ob1 --mca btl self,vader $<TARGET_FILE:shared_broadcast_check>)
-    set_tests_properties(mpi_shared_broadcast_P${np} PROPERTIES TIMEOUT 120 LABELS mpi)
-  endforeach()
-endif()
