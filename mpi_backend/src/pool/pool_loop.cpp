@@ -6,7 +6,6 @@
 #include <stdexcept>
 
 #include "pool/frame_batch.h"
-#include "pool/shared_broadcast.h"
 
 namespace sw {
 
@@ -111,14 +110,13 @@ void serve_requests(Communicator& comm, const RequestHandler& handle, RequestSou
   if (root && !source) throw std::invalid_argument("serve_requests: rank 0 needs a request source");
   std::deque<WaitingRequest> waiting;  // rank 0: screened requests not yet served, in arrival order
   std::vector<uint8_t> wire;           // the next batch's headers, broadcast from rank 0
-  SharedBroadcast headers(comm, opt.idle);  // how: a shared slot on one host, rank 0 not waiting (pool/shared_broadcast.h)
   std::vector<Request> batch;          // the same, parsed
   BatchReplies replies(comm);          // the batches' replies to rank 0 (pool/frame_batch.h)
   while (true) {
     if (root) {
       encode_batch(waiting, gather_batch(comm, *source, opt, waiting), wire);
     }
-    headers.broadcast(wire);  // comm.broadcast_idle's wake-up, then the slot (or MPI)
+    comm.broadcast_idle(wire, 0, opt.idle);
     batch.clear();
     for (const std::string& h : decode_batch(wire))  // valid: rank 0 checked it (and parsed it already)
       batch.push_back(root ? waiting[batch.size()].request : parse_request(h, comm.size()));
