@@ -48,6 +48,8 @@ let urlTimer = null;               // the pending URL update
 const pointers = new Map();        // pointerId -> {x, y}
 let pinchDistance = null;          // distance between two touch points at the last move
 let framesDrawn = 0;
+let framesArrived = 0;             // frames received, in the order the server sent them
+let arrivalDrawn = 0;              // the arrival number of the frame on the canvas
 
 // --- API token (server setting api_token) ------------------------------------------------------
 // Open the viewer once as http://host:port/#token=TOKEN (a fragment never reaches the server or its logs),
@@ -164,7 +166,12 @@ function onFrame(buffer) {
   const n = view.getUint32(0);
   const header = JSON.parse(new TextDecoder().decode(new Uint8Array(buffer, 4, n)));
   const blob = new Blob([new Uint8Array(buffer, 4 + n)], { type: header.content_type });
+  const arrival = ++framesArrived;
   createImageBitmap(blob).then((bitmap) => {
+    // Decodes finish in any order (the still PNG can beat the interactive JPEG sent just before it): a frame
+    // that arrived before the one on the canvas is dropped, so the canvas never goes back to an older view.
+    if (arrival < arrivalDrawn) { bitmap.close(); return; }
+    arrivalDrawn = arrival;
     ctx.drawImage(bitmap, 0, 0, canvas.width, canvas.height);
     bitmap.close();
     framesDrawn++;

@@ -59,9 +59,11 @@ def wait_still(page, timeout: float = 30000) -> None:
     assert "error" not in (message.get_attribute("class") or ""), f"the viewer shows: {message.inner_text()}"
 
 
-def open_viewer(browser, url: str):
+def open_viewer(browser, url: str, init_script: str | None = None):
     """A page on `url` that has shown its first still frame; page.sent collects the view updates it sends."""
     page = browser.new_page(viewport={"width": 1100, "height": 900})
+    if init_script:
+        page.add_init_script(init_script)
     page.errors = []
     page.sent = []
     page.on("pageerror", lambda e: page.errors.append(str(e)))
@@ -382,4 +384,32 @@ def test_the_screenshot_is_the_render_of_the_view_shown(service, browser):
     got = np.asarray(shot.convert("RGBA"))
     assert np.array_equal(got, want), "the screenshot is another image than the view's render"
     assert not np.array_equal(got, np.asarray(Image.open(io.BytesIO(plain.content)).convert("RGBA")))
+    page.close()
+
+
+# The browser's image decodes finish in any order; this makes it so every time: a JPEG (the interactive
+# frames) decodes 400 ms late, anything else (the still PNG) at once.
+LATE_JPEG_DECODES = """
+(() => {
+  const decode = window.createImageBitmap.bind(window);
+  window.createImageBitmap = (blob, ...rest) => blob.type === "image/jpeg"
+    ? new Promise((ok, fail) => setTimeout(() => decode(blob, ...rest).then(ok, fail), 400))
+    : decode(blob, ...rest);
+})();
+"""
+
+
+def test_a_frame_decoded_late_never_replaces_the_still_frame_after_it(service, browser):
+    page = open_viewer(browser, service.url, init_script=LATE_JPEG_DECODES)
+    still = canvas_pixels(page)
+    box = page.locator("#view").bounding_box()
+    drag(page, "#view", (box["width"] / 2, box["height"] / 2), (box["width"] / 2 + 120, box["height"] / 2 + 20))
+    wait_still(page)
+    assert page.get_attribute("#view", "data-quality") == "still"
+    moved = canvas_pixels(page)
+    page.wait_for_timeout(1200)  # every late interactive decode has finished by now
+    assert page.get_attribute("#view", "data-quality") == "still", "an older interactive frame replaced the still one"
+    assert page.get_attribute("#view", "data-shown") == page.get_attribute("#view", "data-sent")
+    assert canvas_pixels(page) == moved != still
+    assert not page.errors, page.errors
     page.close()
