@@ -17,10 +17,11 @@
 //
 // A slot: rank 0 stores written = 0, copies the payload, stores written = seq (a number
 // used once); the reply header says {slot, offset, length, seq}. The server checks
-// written == seq, copies the bytes out, checks written == seq again (so a slot reused
-// under it is seen, never served), then stores released = seq. A slot is free when
-// released == written, or when the client it was written for has left the attach table
-// (its entry taken over by a newer client: its unreleased slots come back).
+// written == seq and sends the slot's bytes from the map itself (no copy out); when the
+// last view of them is gone it stores released = seq. A slot is free when released ==
+// written, or when the client it was written for has left the attach table (it detaches
+// only once none of its views is left). A client that finds the table full does not
+// attach (it never takes another's entry: that client's views may still be sending).
 #pragma once
 
 #include <cstddef>
