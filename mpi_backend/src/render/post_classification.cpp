@@ -128,6 +128,7 @@ void fetch_line(const RleVolume<Voxel>& rle, int j, int k, const PostTables& t, 
   if (!rle.has_line(j, k)) return;
   const size_t li = rle.line_index(j, k);
   const int slot_of_i = io - u_lo + 1;  // slot = i + slot_of_i, slots [0, width]
+  const float* const dirs = mag ? normal_directions() : nullptr;  // once per line, not per sample
   for (uint32_t n = rle.line_runs[li]; n < rle.line_runs[li + 1]; ++n) {
     const Run& r = rle.runs[n];
     const int i0 = std::max(r.begin, -slot_of_i), i1 = std::min(r.end, width + 1 - slot_of_i);
@@ -149,13 +150,12 @@ void fetch_line(const RleVolume<Voxel>& rle, int j, int k, const PostTables& t, 
         dst[0] = pos;
         if constexpr (std::is_same_v<Voxel, VoxelShaded>) {
           if (t.shade) {
-            const float d = t.shade[size_t(vx[s].normal) * 2], sp = t.shade[size_t(vx[s].normal) * 2 + 1];
             if (mag) {  // the gradient m n (its code's direction n, its magnitude m), blended as a vector
               const float m = mag[(vx + s) - rle.voxels.data()];
-              const float* n = normal_directions() + size_t(vx[s].normal) * 3;
+              const float* n = dirs + size_t(vx[s].normal) * 3;
               dst[1] = m * n[0], dst[2] = m * n[1], dst[3] = m * n[2];
             } else {
-              dst[1] = d, dst[2] = sp;
+              dst[1] = t.shade[size_t(vx[s].normal) * 2], dst[2] = t.shade[size_t(vx[s].normal) * 2 + 1];
             }
           }
         }
