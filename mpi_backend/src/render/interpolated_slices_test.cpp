@@ -24,6 +24,21 @@
 namespace sw {
 namespace {
 
+// The z slab of v that interpolated slices [z0, z1) along `axis` read (source_normal_slices, slice_samples
+// 2), as a volume of its own; *s0 is its first slice in v.
+Volume source_slab(const Volume& v, int axis, int z0, int z1, int* s0) {
+  int s1 = 0;
+  source_normal_slices(axis, 2, v.dims[2], z0, z1, s0, &s1);
+  if (!(*s0 >= 0 && s1 <= v.dims[2] && *s0 < s1)) {
+    ADD_FAILURE() << "source slices " << *s0 << ".." << s1 << " for slices " << z0 << ".." << z1;
+    return Volume{};
+  }
+  Volume src = v;
+  src.dims[2] = s1 - *s0;
+  src.data.assign(v.data.begin() + v.index(0, 0, *s0), v.data.begin() + v.index(0, 0, 0) + v.index(0, 0, s1));
+  return src;
+}
+
 TEST(InterpolatedSlices, SamplesAreCappedAtTheSpacingRatio) {
   EXPECT_EQ(coarsest_axis({1, 1, 2}), 2);
   EXPECT_EQ(coarsest_axis({2.5, 1, 1}), 0);
@@ -193,12 +208,8 @@ TEST(InterpolatedNormals, VoxelSlicesKeepTheirNormalsAndSlabsEqualTheWholeVolume
     const int nz = iv.dims[2];
     for (int z0 = 0; z0 < nz; z0 += 3)
       for (int z1 = z0 + 1; z1 <= nz; z1 += 4) {
-        int s0 = 0, s1 = 0;
-        source_normal_slices(axis, 2, v.dims[2], z0, z1, &s0, &s1);
-        ASSERT_TRUE(s0 >= 0 && s1 <= v.dims[2] && s0 < s1);
-        Volume src = v;
-        src.dims[2] = s1 - s0;
-        src.data.assign(v.data.begin() + v.index(0, 0, s0), v.data.begin() + v.index(0, 0, 0) + v.index(0, 0, s1));
+        int s0 = 0;
+        const Volume src = source_slab(v, axis, z0, z1, &s0);
         const std::vector<uint16_t> slab = interpolated_normals(src, s0, v.dims[2], axis, 2, z0, z1);
         const size_t plane = size_t(iv.dims[0]) * iv.dims[1];
         ASSERT_EQ(slab.size(), plane * (z1 - z0));
@@ -272,11 +283,8 @@ TEST(GradientMagnitudes, AreTheLengthsOfTheCentralDifferencesAndOfTheirInterpola
     const int nz = iv.dims[2];
     for (int z0 = 0; z0 < nz; z0 += 5)
       for (int z1 = z0 + 1; z1 <= nz; z1 += 6) {
-        int s0 = 0, s1 = 0;
-        source_normal_slices(axis, 2, v.dims[2], z0, z1, &s0, &s1);
-        Volume src = v;
-        src.dims[2] = s1 - s0;
-        src.data.assign(v.data.begin() + v.index(0, 0, s0), v.data.begin() + v.index(0, 0, 0) + v.index(0, 0, s1));
+        int s0 = 0;
+        const Volume src = source_slab(v, axis, z0, z1, &s0);
         const std::vector<float> slab = interpolated_gradient_magnitudes(src, s0, v.dims[2], axis, 2, z0, z1);
         const size_t plane = size_t(iv.dims[0]) * iv.dims[1];
         ASSERT_EQ(slab.size(), plane * (z1 - z0));
