@@ -2,6 +2,7 @@
 #include "comm/mpi_comm.h"
 
 #include <mpi.h>
+#include <sys/prctl.h>
 
 #include <algorithm>
 #include <chrono>
@@ -34,6 +35,43 @@ MPI_Op mpi_op(ReduceOp op) {
 }
 
 constexpr int kTagLarge = 1;  // chunked collective fallbacks, on the internal communicator
+
+// Every wait of this file: until `done()` (one MPI_Test or MPI_Improbe, which also drives Open MPI's
+// progress) is true, testing back to back for kQuietSpinUs, then between sleeps that double from
+// kQuietFirstSleepUs up to kQuietMaxSleepUs. Open MPI's own blocking waits poll (sched_yield with
+// mpi_yield_when_idle, which still holds the core): perf of the pool at P = 2 on 2 cores put half of
+// rank 0's CPU at one client, and an eighth at 8 clients, in waits for the other rank (the compositor's
+// gatherv while the other rank renders, a batch's broadcast while it wakes), CPU the other rank, the
+// server and the clients needed. A wait now costs at most about kQuietMaxSleepUs of latency past the
+// peer's arrival, and a few microseconds of CPU per sleep.
+constexpr int kQuietSpinUs = 30;
+constexpr int kQuietFirstSleepUs = 10;
+constexpr int kQuietMaxSleepUs = 80;
+
+template <class Done>
+void quietly(Done done) {
+  if (done()) return;
+  using Clock = std::chrono::steady_clock;
+  const Clock::time_point spin_until = Clock::now() + std::chrono::microseconds(kQuietSpinUs);
+  while (Clock::now() < spin_until)
+    if (done()) return;
+  // The kernel's default timer slack (50 us) would stretch every short sleep: 1 us for this thread.
+  thread_local const bool slack = ::prctl(PR_SET_TIMERSLACK, 1000UL, 0, 0, 0) == 0;
+  (void)slack;
+  for (int us = kQuietFirstSleepUs;; us = std::min(2 * us, kQuietMaxSleepUs)) {
+    std::this_thread::sleep_for(std::chrono::microseconds(us));
+    if (done()) return;
+  }
+}
+
+// MPI_Wait, quietly.
+void wait(MPI_Request* request, const char* what) {
+  quietly([&] {
+    int finished = 0;
+    check(MPI_Test(request, &finished, MPI_STATUS_IGNORE), what);
+    return finished != 0;
+  });
+}
 
 }  // namespace
 
@@ -75,7 +113,9 @@ struct MpiComm::Impl {
     size_t off = 0;  // bytes sent so far
     while (true) {
       const size_t len = std::min(n - off, chunk);
-      check(MPI_Send(p + off, static_cast<int>(len), MPI_BYTE, dst, tag, c), "Send");
+      MPI_Request sent;
+      check(MPI_Isend(p + off, static_cast<int>(len), MPI_BYTE, dst, tag, c, &sent), "Isend");
+      wait(&sent, "Send");
       off += len;
       if (len < chunk) break;
     }
@@ -94,7 +134,7 @@ struct MpiComm::Impl {
   }
   void wait_all() {
     if (requests.empty()) return;
-    check(MPI_Waitall(static_cast<int>(requests.size()), requests.data(), MPI_STATUSES_IGNORE), "Waitall");
+    for (MPI_Request& r : requests) wait(&r, "Waitall");
     requests.clear();
   }
   // The root's n bytes (its size already broadcast) into every rank's `bytes`, in chunks.
@@ -102,7 +142,9 @@ struct MpiComm::Impl {
     if (rank != root) bytes.resize(n);
     for (size_t off = 0; off < n; off += chunk) {
       const size_t len = std::min(size_t(n) - off, chunk);
-      check(MPI_Bcast(bytes.data() + off, static_cast<int>(len), MPI_BYTE, root, comm), "Bcast");
+      MPI_Request done;
+      check(MPI_Ibcast(bytes.data() + off, static_cast<int>(len), MPI_BYTE, root, comm, &done), "Ibcast");
+      wait(&done, "Bcast");
     }
   }
   // Receives one chunked message into `out` (resized), probing each chunk's size.
@@ -111,12 +153,18 @@ struct MpiComm::Impl {
     while (true) {
       MPI_Message msg;
       MPI_Status st;
-      check(MPI_Mprobe(src, tag, c, &msg, &st), "Mprobe");
+      quietly([&] {
+        int found = 0;
+        check(MPI_Improbe(src, tag, c, &found, &msg, &st), "Improbe");
+        return found != 0;
+      });
       int len = 0;
       check(MPI_Get_count(&st, MPI_BYTE, &len), "Get_count");
       const size_t at = out.size();
       out.resize(at + size_t(len));
-      check(MPI_Mrecv(out.data() + at, len, MPI_BYTE, &msg, MPI_STATUS_IGNORE), "Mrecv");
+      MPI_Request received;
+      check(MPI_Imrecv(out.data() + at, len, MPI_BYTE, &msg, &received), "Imrecv");
+      wait(&received, "Mrecv");
       if (size_t(len) < chunk) break;
     }
   }
@@ -156,13 +204,19 @@ void MpiComm::set_message_limit(size_t bytes) { impl_->chunk = std::max<size_t>(
 int MpiComm::rank() const { return impl_->rank; }
 int MpiComm::size() const { return impl_->size; }
 
-void MpiComm::barrier() { check(MPI_Barrier(impl_->comm), "Barrier"); }
+void MpiComm::barrier() {
+  MPI_Request done;
+  check(MPI_Ibarrier(impl_->comm, &done), "Ibarrier");
+  wait(&done, "Barrier");
+}
 
 void MpiComm::broadcast(std::vector<uint8_t>& bytes, int root) {
   Impl& m = *impl_;
   if (m.size == 1) return;
   uint64_t n = bytes.size();  // the root's size
-  check(MPI_Bcast(&n, 1, MPI_UINT64_T, root, m.comm), "Bcast");
+  MPI_Request size_sent;
+  check(MPI_Ibcast(&n, 1, MPI_UINT64_T, root, m.comm, &size_sent), "Ibcast");
+  wait(&size_sent, "Bcast");
   m.broadcast_payload(bytes, n, root);
   if (m.rank == root) bytes_sent_ += n * uint64_t(m.size - 1);
 }
@@ -192,7 +246,9 @@ void MpiComm::gatherv(const void* data, size_t n, int root, std::vector<uint8_t>
   // Every rank learns every count, so all agree on the path below.
   uint64_t mine = n;
   m.u64.resize(m.size);
-  check(MPI_Allgather(&mine, 1, MPI_UINT64_T, m.u64.data(), 1, MPI_UINT64_T, m.comm), "Allgather");
+  MPI_Request done;
+  check(MPI_Iallgather(&mine, 1, MPI_UINT64_T, m.u64.data(), 1, MPI_UINT64_T, m.comm, &done), "Iallgather");
+  wait(&done, "Allgather");
   uint64_t total = 0;  // bytes arriving at the root
   for (uint64_t c : m.u64) total += c;
   if (m.rank == root) {
@@ -212,9 +268,10 @@ void MpiComm::gatherv(const void* data, size_t n, int root, std::vector<uint8_t>
         at += m.icount[r];
       }
     }
-    check(MPI_Gatherv(data, static_cast<int>(n), MPI_BYTE, recv.data(), m.icount.data(), m.idispl.data(), MPI_BYTE,
-                      root, m.comm),
-          "Gatherv");
+    check(MPI_Igatherv(data, static_cast<int>(n), MPI_BYTE, recv.data(), m.icount.data(), m.idispl.data(), MPI_BYTE,
+                       root, m.comm, &done),
+          "Igatherv");
+    wait(&done, "Gatherv");
     return;
   }
   // Beyond the limit (2 GiB): every rank sends its block in chunks, the root receives them in rank order.
@@ -241,7 +298,9 @@ void MpiComm::alltoallv(const void* send, const std::vector<size_t>& send_counts
   std::vector<uint64_t>& sc = m.u64_send;  // send counts as uint64
   sc.assign(send_counts.begin(), send_counts.end());
   m.u64.resize(m.size);
-  check(MPI_Alltoall(sc.data(), 1, MPI_UINT64_T, m.u64.data(), 1, MPI_UINT64_T, m.comm), "Alltoall");
+  MPI_Request done;
+  check(MPI_Ialltoall(sc.data(), 1, MPI_UINT64_T, m.u64.data(), 1, MPI_UINT64_T, m.comm, &done), "Ialltoall");
+  wait(&done, "Alltoall");
   recv_counts.assign(m.u64.begin(), m.u64.end());
   uint64_t send_total = 0, recv_total = 0;
   for (int r = 0; r < m.size; ++r) {
@@ -252,7 +311,8 @@ void MpiComm::alltoallv(const void* send, const std::vector<size_t>& send_counts
   recv.resize(recv_total);
   // All ranks must take the same path: any rank beyond int counts sends everyone to the fallback.
   int large = send_total > m.collective_limit() || recv_total > m.collective_limit();
-  check(MPI_Allreduce(MPI_IN_PLACE, &large, 1, MPI_INT, MPI_MAX, m.comm), "Allreduce");
+  check(MPI_Iallreduce(MPI_IN_PLACE, &large, 1, MPI_INT, MPI_MAX, m.comm, &done), "Iallreduce");
+  wait(&done, "Allreduce");
   const uint8_t* sp = static_cast<const uint8_t*>(send);
   if (!large) {
     m.icount.resize(m.size);
@@ -268,9 +328,10 @@ void MpiComm::alltoallv(const void* send, const std::vector<size_t>& send_counts
       m.idispl2[r] = r_at;
       r_at += m.icount2[r];
     }
-    check(MPI_Alltoallv(sp, m.icount.data(), m.idispl.data(), MPI_BYTE, recv.data(), m.icount2.data(),
-                        m.idispl2.data(), MPI_BYTE, m.comm),
-          "Alltoallv");
+    check(MPI_Ialltoallv(sp, m.icount.data(), m.idispl.data(), MPI_BYTE, recv.data(), m.icount2.data(),
+                         m.idispl2.data(), MPI_BYTE, m.comm, &done),
+          "Ialltoallv");
+    wait(&done, "Alltoallv");
     return;
   }
   // Beyond the limit (2 GiB): pairwise exchanges (step s: send to rank+s, receive from rank-s), chunked.
@@ -320,13 +381,17 @@ void MpiComm::sendrecv(const void* data, size_t n, int dst, int send_tag, std::v
 
 void MpiComm::allreduce(double* values, int n, ReduceOp op) {
   if (impl_->size == 1 || n <= 0) return;
-  check(MPI_Allreduce(MPI_IN_PLACE, values, n, MPI_DOUBLE, mpi_op(op), impl_->comm), "Allreduce");
+  MPI_Request done;
+  check(MPI_Iallreduce(MPI_IN_PLACE, values, n, MPI_DOUBLE, mpi_op(op), impl_->comm, &done), "Iallreduce");
+  wait(&done, "Allreduce");
   bytes_sent_ += sizeof(double) * uint64_t(n);
 }
 
 void MpiComm::allreduce(int64_t* values, int n, ReduceOp op) {
   if (impl_->size == 1 || n <= 0) return;
-  check(MPI_Allreduce(MPI_IN_PLACE, values, n, MPI_INT64_T, mpi_op(op), impl_->comm), "Allreduce");
+  MPI_Request done;
+  check(MPI_Iallreduce(MPI_IN_PLACE, values, n, MPI_INT64_T, mpi_op(op), impl_->comm, &done), "Iallreduce");
+  wait(&done, "Allreduce");
   bytes_sent_ += sizeof(int64_t) * uint64_t(n);
 }
 

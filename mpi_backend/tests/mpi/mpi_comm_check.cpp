@@ -9,12 +9,18 @@
 //    The battery runs twice: with the default message limit and with a
 //    1000-byte limit, which forces the chunked point-to-point paths and the
 //    collectives' fallbacks (the paths beyond 2 GiB).
-// 2. Every partition method with every strategy that supports it renders a
+// 2. Waits hold no core: while the last rank is 250 ms late, every other rank
+//    waiting for it in a broadcast, gatherv, allreduce, barrier or receive
+//    uses under a fifth of its wall time in CPU (Open MPI's own waits poll).
+// 3. Every partition method with every strategy that supports it renders a
 //    phantom at P = size; rank 0 compares with the serial renderer (bit for bit
 //    for the merge methods, 1e-6 otherwise).
 // Exit status 0 on every rank when everything matched.
+#include <chrono>
 #include <cstdio>
+#include <ctime>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "comm/loopback_comm.h"
@@ -136,6 +142,49 @@ std::vector<uint8_t> battery(Communicator& c) {
   return t.bytes;
 }
 
+double thread_cpu_s() {
+  timespec t{};
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &t);
+  return t.tv_sec + 1e-9 * t.tv_nsec;
+}
+
+// Each wait for a late rank (the last) costs the waiting ranks under a fifth of their wall time in CPU.
+int quiet_wait_check(Communicator& c) {
+  const int P = c.size(), me = c.rank(), late = P - 1;
+  if (P == 1) return 0;
+  int failures = 0;
+  auto timed = [&](const char* what, auto&& call) {
+    c.barrier();
+    const auto w0 = std::chrono::steady_clock::now();
+    const double c0 = thread_cpu_s();
+    if (me == late) std::this_thread::sleep_for(std::chrono::milliseconds(250));
+    call();
+    const double cpu = thread_cpu_s() - c0;
+    const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - w0).count();
+    if (me != late && wall < 0.2) {
+      ++failures;
+      std::fprintf(stderr, "mpi_comm_check rank %d/%d: %s returned after %.3f s, before the late rank came\n", me, P,
+                   what, wall);
+    } else if (me != late && cpu > 0.2 * wall) {
+      ++failures;
+      std::fprintf(stderr, "mpi_comm_check rank %d/%d: waiting in %s used %.0f ms of CPU in %.0f ms\n", me, P, what,
+                   1e3 * cpu, 1e3 * wall);
+    }
+  };
+  std::vector<uint8_t> bytes = pattern(me, 2, 100000), got;
+  std::vector<size_t> counts;
+  timed("broadcast", [&] { c.broadcast(bytes, late); });
+  timed("gatherv", [&] { c.gatherv(bytes.data(), bytes.size(), 0, got, counts); });
+  timed("allreduce", [&] { (void)c.allreduce(double(me), ReduceOp::sum); });
+  timed("barrier", [&] { c.barrier(); });
+  timed("recv", [&] {
+    if (me == late) c.send(bytes.data(), bytes.size(), 0, 7);
+    else if (me == 0) c.recv(got, late, 7);
+    else std::this_thread::sleep_for(std::chrono::milliseconds(250));  // not waiting on anyone: keeps the pace
+  });
+  return failures;
+}
+
 // Every method x every supported strategy at P = size, compared with the serial renderer on rank 0.
 int composite_check(Communicator& comm) {
   const int P = comm.size();
@@ -230,6 +279,7 @@ int main(int argc, char** argv) {
         std::fprintf(stderr, "mpi_comm_check rank %d/%d: chunked paths (1000-byte limit) differ from loopback\n", me,
                      P);
       }
+      failures += quiet_wait_check(*world);
       failures += composite_check(*world);
     } catch (const std::exception& e) {
       ++failures;
