@@ -9,6 +9,18 @@
 
 namespace sw {
 
+namespace {
+
+// A ping's answer (null for any other request).
+std::optional<nlohmann::json> ping_reply(const Request& r, int ranks) {
+  if (r.type != RequestType::ping) return std::nullopt;
+  nlohmann::json h = ok_reply(r.id, r.type);
+  h["ranks"] = ranks;
+  return h;
+}
+
+}  // namespace
+
 std::optional<nlohmann::json> immediate_reply(const std::string& header, int ranks) {
   Request r;
   try {
@@ -16,10 +28,7 @@ std::optional<nlohmann::json> immediate_reply(const std::string& header, int ran
   } catch (const ProtocolError&) {
     return std::nullopt;  // the serve loop answers it with the error
   }
-  if (r.type != RequestType::ping) return std::nullopt;
-  nlohmann::json h = ok_reply(r.id, r.type);
-  h["ranks"] = ranks;
-  return h;
+  return ping_reply(r, ranks);
 }
 
 namespace {
@@ -30,12 +39,12 @@ using Clock = std::chrono::steady_clock;
 // requests it refuses (bad header, unknown data set) itself.
 void screen(Communicator& comm, RequestSource& source, const PoolOptions& opt, const std::string& header,
             const Envelope& from, std::deque<WaitingRequest>& waiting) {
-  if (std::optional<nlohmann::json> h = immediate_reply(header, comm.size())) {
-    source.reply(from, *h, {});
-    return;
-  }
   try {
-    Request r = parse_request(header, comm.size());
+    Request r = parse_request(header, comm.size());  // once (a ping's test parsed it too: 3% of rank 0 at 8 clients)
+    if (std::optional<nlohmann::json> h = ping_reply(r, comm.size())) {
+      source.reply(from, *h, {});
+      return;
+    }
     if (opt.catalog && (r.type == RequestType::render || r.type == RequestType::load)) opt.catalog->resolve(r.dataset);
     std::string text = header;
     nlohmann::json note = opt.resolve ? opt.resolve(r, text) : nlohmann::json(nullptr);
