@@ -104,7 +104,8 @@ void ZmqRequestSource::run() {
             continue;
           }
         }
-        if (early_) early_->wake_early();  // before the hand-over: the other ranks have further to come
+        // Before the hand-over (the other ranks have further to come), and only to a main thread that waits.
+        if (early_ && receiving_.load(std::memory_order_acquire)) early_->wake_early();
         send_all(thread_end_, frames);
       }
       if (curve_ && (items[2].revents & ZMQ_POLLIN)) answer_zap();
@@ -150,7 +151,9 @@ void unpack(const std::vector<zmq::message_t>& frames, std::string& header, Enve
 
 void ZmqRequestSource::receive(std::string& header, Envelope& from) {
   std::vector<zmq::message_t> frames;
+  receiving_.store(true, std::memory_order_release);
   while (frames.empty()) (void)zmq::recv_multipart(main_end_, std::back_inserter(frames));
+  receiving_.store(false, std::memory_order_release);
   unpack(frames, header, from);
 }
 

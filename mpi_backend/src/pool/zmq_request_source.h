@@ -38,14 +38,19 @@ class ZmqRequestSource final : public RequestSource {
  public:
   // Binds `endpoint` (on the calling thread, so a bind error throws here) and starts the socket thread,
   // which answers pings itself (pool_loop.h immediate_reply) for a pool of `ranks` ranks. With `early`
-  // (the serve loop's wake-up signal), the socket thread wakes the other ranks as it hands a request
-  // on (WakeSignal::wake_early): they wake while the main thread receives and screens it. With `ring`
+  // (the serve loop's wake-up signal), the socket thread wakes the other ranks as it hands on a request
+  // that the main thread waits for in receive() (WakeSignal::wake_early): they wake while the main thread
+  // receives and screens it. A request that arrives while the main thread is busy (rendering, answering)
+  // raises nothing: the other ranks would only spin until the main thread came round to it (the wake
+  // signal's ready-spin: 7% of rank 1's CPU at 8 clients), and they wake with its broadcast. With `ring`
   // (which must outlive the source), replies to the clients attached to it carry their payload there.
   ZmqRequestSource(zmq::context_t& context, const std::string& endpoint, int ranks,
                    const std::optional<CurveKeys>& curve = std::nullopt, WakeSignal* early = nullptr,
                    ReplyRing* ring = nullptr);
   ~ZmqRequestSource() override;  // flushes the replies sent so far, stops the thread
   void receive(std::string& header, Envelope& from) override;
+  // Whether the main thread is blocked in receive() now (what the socket thread asks before an early wake-up).
+  bool waiting_in_receive() const { return receiving_.load(std::memory_order_acquire); }
   // A request the socket thread has handed over already, without waiting (the serve loop batches with it).
   bool try_receive(std::string& header, Envelope& from) override;
   // The payload goes into the reply ring when the client is attached to it and it fits; else it travels as its
@@ -58,7 +63,8 @@ class ZmqRequestSource final : public RequestSource {
 
   zmq::context_t& context_;
   int ranks_;                           // pool size, for ping replies
-  WakeSignal* early_;                   // raised as a request goes to the main thread (null: none)
+  WakeSignal* early_;                   // raised as a request goes to a waiting main thread (null: none)
+  std::atomic<bool> receiving_{false};  // the main thread is blocked in receive()
   ReplyRing* ring_;                     // main thread: reply payloads to attached clients (null: none)
   std::optional<CurveKeys> curve_;      // set: tcp with CURVE
   zmq::socket_t router_;                // socket thread: the clients
