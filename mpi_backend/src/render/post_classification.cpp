@@ -5,7 +5,9 @@
 // s - 1 + u_lo - io, the left tap of pixel s and the right tap of pixel s - 1), as in
 // slice_compositing.cpp; a line serves two rows (B of row v, A of row v + 1). Each open pixel of
 // the rows' run spans then blends its four slots with the slice's weights, classifies the sample
-// and composites it.
+// and composites it: one pixel at a time (composite_pixel), or, for colour with the gradients'
+// magnitudes in an AVX2 build (cthead's ct-bone), 8 neighbouring pixels a step (composite_block8: the
+// same steps in 8 lanes, branch-free up to the visible lanes' `over`).
 #include "render/post_classification.h"
 
 #include <algorithm>
@@ -95,19 +97,29 @@ struct Span {
 constexpr float kMissing = -3e38f;  // a slot's position when no voxel is stored there: any weight of it
                                    // takes the sample's position below zero, i.e. "a tap is missing"
 
-// PostLine Definition: one fetched voxel line: 4 floats per slot {position, diffuse factor, specular
-// term, 0} (the shading terms of the voxel's normal, FrameTables::shade; 1 and 0 unshaded), position
-// kMissing where nothing is stored; the slot spans written and the pixel spans its runs reach.
+// PostLine Definition: one fetched voxel line: 4 planes of `plane` floats, a slot's 4 lanes {position,
+// diffuse factor, specular term, 0} (the shading terms of the voxel's normal, FrameTables::shade; 1 and 0
+// unshaded; with magnitudes the gradient m n) at slots[c * plane + s], position kMissing where nothing is
+// stored; the slot spans written and the pixel spans its runs reach. Planes (not a slot's 4 floats side by
+// side) so that 8 neighbouring slots' lane is one load (composite_block8); plane >= width + 10 holds the
+// slots a block past the last pixel reads, never written (kMissing).
 struct PostLine {
   int j = std::numeric_limits<int>::min();  // line held (min: none)
+  size_t plane = 0;
   std::vector<float> slots;
   std::vector<Span> written;
   std::vector<Span> pixels;
   void reset_slots(size_t from, size_t to) {
-    for (size_t n = from; n < to; ++n) {
-      float* p = &slots[n * 4];
-      p[0] = kMissing, p[1] = 1.0f, p[2] = p[3] = 0.0f;
-    }
+    std::fill(slots.begin() + from, slots.begin() + to, kMissing);
+    std::fill(slots.begin() + plane + from, slots.begin() + plane + to, 1.0f);
+    std::fill(slots.begin() + 2 * plane + from, slots.begin() + 2 * plane + to, 0.0f);
+    std::fill(slots.begin() + 3 * plane + from, slots.begin() + 3 * plane + to, 0.0f);
+  }
+  void size_for(int width) {  // every slot reset
+    if (plane == size_t(width) + 10) return;
+    plane = size_t(width) + 10;
+    slots.assign(plane * 4, 0.0f);
+    reset_slots(0, plane);
   }
   void clear() {
     for (const Span& s : written) reset_slots(size_t(s.begin), size_t(s.end));
@@ -146,16 +158,17 @@ void fetch_line(const RleVolume<Voxel>& rle, int j, int k, const PostTables& t, 
         const int s = p + __builtin_ctzll(need);
         const float pos = t.position[vx[s].cls];
         if (pos < 0) continue;  // a gap inside the run: not stored
-        float* dst = out->slots.data() + size_t(s) * 4;
+        float* dst = out->slots.data() + size_t(s);
+        const size_t P = out->plane;
         dst[0] = pos;
         if constexpr (std::is_same_v<Voxel, VoxelShaded>) {
           if (t.shade) {
             if (mag) {  // the gradient m n (its code's direction n, its magnitude m), blended as a vector
               const float m = mag[(vx + s) - rle.voxels.data()];
               const float* n = dirs + size_t(vx[s].normal) * 3;
-              dst[1] = m * n[0], dst[2] = m * n[1], dst[3] = m * n[2];
+              dst[P] = m * n[0], dst[2 * P] = m * n[1], dst[3 * P] = m * n[2];
             } else {
-              dst[1] = t.shade[size_t(vx[s].normal) * 2], dst[2] = t.shade[size_t(vx[s].normal) * 2 + 1];
+              dst[P] = t.shade[size_t(vx[s].normal) * 2], dst[2 * P] = t.shade[size_t(vx[s].normal) * 2 + 1];
             }
           }
         }
@@ -198,11 +211,23 @@ inline void shade_bilinear(const float* shade, float x, float y, float z, float*
   *sp = w00 * r0[1] + w01 * r0[3] + w10 * r1[1] + w11 * r1[3];
 }
 
-// One pixel: the sample of taps A[x], A[x+1], B[x], B[x+1], classified, lit and put under I.
-// Returns whether a visible sample was composited. Every caller evaluates this same expression.
+// A slot's 4 lanes (a: the slot in plane 0).
+inline v4 slot_lanes(const float* a, size_t P) { return v4{a[0], a[P], a[2 * P], a[3 * P]}; }
+
+// I += (1 - I_alpha) S, the lit sample S under pixel px.
+template <int C>
+inline void put_under(float* px, sample_t<C> lit) {
+  const sample_t<C> acc = load_sample<C>(px);
+  store_sample<C>(px, (1.0f - acc[C - 1]) * lit + acc);
+}
+
+// One pixel: the sample of taps A[x], A[x+1], B[x], B[x+1] (a, b: slot x of the lines, plane 0),
+// classified, lit and put under I. Returns whether a visible sample was composited. Every caller
+// evaluates this same expression (composite_block8 the same per lane, in 8 lanes).
 template <int C, bool Magnitudes>
-inline bool composite_pixel(float* px, const float* a, const float* b, const float w[4], const PostTables& t) {
-  const v4 al = load_sample<4>(a), ar = load_sample<4>(a + 4), bl = load_sample<4>(b), br = load_sample<4>(b + 4);
+inline bool composite_pixel(float* px, const float* a, const float* b, size_t P, const float w[4],
+                            const PostTables& t) {
+  const v4 al = slot_lanes(a, P), ar = slot_lanes(a + 1, P), bl = slot_lanes(b, P), br = slot_lanes(b + 1, P);
   v4 s = w[0] * al;
   s = w[1] * ar + s;
   s = w[2] * bl + s;
@@ -221,10 +246,119 @@ inline bool composite_pixel(float* px, const float* a, const float* b, const flo
   }
   sample_t<C> lit = e * diffuse + specular * alpha;  // colour * alpha * diffuse + alpha * specular (interpolated)
   lit[C - 1] = alpha;
-  const sample_t<C> acc = load_sample<C>(px);
-  store_sample<C>(px, (1.0f - acc[C - 1]) * lit + acc);  // I += (1 - I_alpha) S
+  put_under<C>(px, lit);
   return true;
 }
+
+#if defined(__AVX2__) && defined(__FMA__)
+constexpr bool kBlock8 = true;
+
+// The 4 floats at base + at[l] of each lane l, as 4 vectors of 8 lanes (float c of lane l in out[c][l]):
+// 128-bit loads and a transpose, cheaper than 4 gathers.
+inline void load_transposed(const float* base, const int32_t at[8], __m256 out[4]) {
+  __m256 r[4];
+  for (int l = 0; l < 4; ++l)
+    r[l] = _mm256_insertf128_ps(_mm256_castps128_ps256(_mm_loadu_ps(base + at[l])), _mm_loadu_ps(base + at[l + 4]), 1);
+  const __m256 t0 = _mm256_unpacklo_ps(r[0], r[1]), t1 = _mm256_unpackhi_ps(r[0], r[1]);
+  const __m256 t2 = _mm256_unpacklo_ps(r[2], r[3]), t3 = _mm256_unpackhi_ps(r[2], r[3]);
+  out[0] = _mm256_shuffle_ps(t0, t2, _MM_SHUFFLE(1, 0, 1, 0));
+  out[1] = _mm256_shuffle_ps(t0, t2, _MM_SHUFFLE(3, 2, 3, 2));
+  out[2] = _mm256_shuffle_ps(t1, t3, _MM_SHUFFLE(1, 0, 1, 0));
+  out[3] = _mm256_shuffle_ps(t1, t3, _MM_SHUFFLE(3, 2, 3, 2));
+}
+
+// composite_pixel<4, true> for pixels x .. x + 7 of a row, lane by lane the same steps (the classification
+// and the lighting in 8 lanes, the tables read by 128-bit loads, then each visible lane put under its pixel):
+// lanes whose bit is set in `lanes` (open and inside the span). Invalid lanes read no table (their indices
+// are taken as 0). Pixels that reach `ert` are closed in `open`. Returns the lanes composited.
+inline int composite_block8(float* row, int x, uint32_t lanes, const float* sa, const float* sb, size_t P,
+                            const float w[4], const PostTables& t, float ert, uint64_t* open) {
+  const __m256 w0 = _mm256_set1_ps(w[0]), w1 = _mm256_set1_ps(w[1]), w2 = _mm256_set1_ps(w[2]),
+               w3 = _mm256_set1_ps(w[3]);
+  auto lane = [&](int c) {  // sum w_t tap_t of lane c, as composite_pixel's s
+    const float* a = sa + size_t(c) * P + x;
+    const float* b = sb + size_t(c) * P + x;
+    __m256 s = _mm256_mul_ps(w0, _mm256_loadu_ps(a));
+    s = _mm256_fmadd_ps(w1, _mm256_loadu_ps(a + 1), s);
+    s = _mm256_fmadd_ps(w2, _mm256_loadu_ps(b), s);
+    return _mm256_fmadd_ps(w3, _mm256_loadu_ps(b + 1), s);
+  };
+  const __m256 zero = _mm256_setzero_ps(), one = _mm256_set1_ps(1.0f);
+  const __m256i bit = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
+  const __m256 in = _mm256_castsi256_ps(
+      _mm256_cmpeq_epi32(_mm256_and_si256(_mm256_set1_epi32(int(lanes)), bit), bit));
+  const __m256 s0 = lane(0);
+  __m256 valid = _mm256_and_ps(in, _mm256_cmp_ps(s0, zero, _CMP_GE_OQ));  // every tap of weight stored
+  if (_mm256_movemask_ps(valid) == 0) return 0;
+  const __m256 p = _mm256_and_ps(valid, _mm256_min_ps(_mm256_mul_ps(s0, _mm256_set1_ps(t.scale)),
+                                                      _mm256_set1_ps(float(t.count - 1))));
+  const __m256i i = _mm256_cvttps_epi32(p);
+  const __m256 f = _mm256_sub_ps(p, _mm256_cvtepi32_ps(i));
+  alignas(32) int32_t at[8];
+  _mm256_store_si256(reinterpret_cast<__m256i*>(at), _mm256_slli_epi32(i, 2));  // entry i's first float
+  __m256 lo[4], hi[4];
+  load_transposed(t.entry.data(), at, lo);
+  load_transposed(t.entry.data() + 4, at, hi);
+  auto entry = [&](int ch) { return _mm256_fmadd_ps(_mm256_sub_ps(hi[ch], lo[ch]), f, lo[ch]); };  // (e1 - e0) f + e0
+  const __m256 alpha = entry(3);
+  valid = _mm256_and_ps(valid, _mm256_cmp_ps(alpha, zero, _CMP_GT_OQ));
+  const int visible = _mm256_movemask_ps(valid);
+  if (visible == 0) return 0;
+  // shade_bilinear in 8 lanes.
+  const __m256 gx = lane(1), gy = lane(2), gz = lane(3);
+  const __m256 sign = _mm256_set1_ps(-0.0f);
+  auto fabs8 = [&](__m256 v) { return _mm256_andnot_ps(sign, v); };
+  const __m256 l1 = _mm256_add_ps(_mm256_add_ps(fabs8(gx), fabs8(gy)), fabs8(gz));
+  const __m256 lit_ok = _mm256_and_ps(_mm256_cmp_ps(l1, zero, _CMP_GT_OQ),
+                                      _mm256_cmp_ps(l1, _mm256_set1_ps(3e38f), _CMP_LT_OQ));
+  const __m256 l1s = _mm256_blendv_ps(one, l1, lit_ok);  // unlit lanes: any finite direction
+  __m256 px = _mm256_and_ps(lit_ok, _mm256_div_ps(gx, l1s)), py = _mm256_and_ps(lit_ok, _mm256_div_ps(gy, l1s));
+  {
+    const __m256 neg = _mm256_and_ps(lit_ok, _mm256_cmp_ps(gz, zero, _CMP_LT_OQ));
+    auto sgn = [&](__m256 v) { return _mm256_blendv_ps(one, _mm256_set1_ps(-1.0f), _mm256_cmp_ps(v, zero, _CMP_LT_OQ)); };
+    const __m256 ox = _mm256_mul_ps(_mm256_sub_ps(one, fabs8(py)), sgn(px));
+    const __m256 oy = _mm256_mul_ps(_mm256_sub_ps(one, fabs8(px)), sgn(py));
+    px = _mm256_blendv_ps(px, ox, neg), py = _mm256_blendv_ps(py, oy, neg);
+  }
+  constexpr int last = (1 << kNormalBits) - 1;
+  const __m256 half = _mm256_set1_ps(0.5f * float(last)), lastf = _mm256_set1_ps(float(last));
+  auto grid = [&](__m256 v) { return _mm256_max_ps(_mm256_min_ps(_mm256_mul_ps(_mm256_add_ps(v, one), half), lastf), zero); };
+  const __m256 gxg = grid(px), gyg = grid(py);
+  const __m256i x0 = _mm256_min_epi32(_mm256_cvttps_epi32(gxg), _mm256_set1_epi32(last - 1));
+  const __m256i y0 = _mm256_min_epi32(_mm256_cvttps_epi32(gyg), _mm256_set1_epi32(last - 1));
+  const __m256 fx = _mm256_sub_ps(gxg, _mm256_cvtepi32_ps(x0)), fy = _mm256_sub_ps(gyg, _mm256_cvtepi32_ps(y0));
+  _mm256_store_si256(reinterpret_cast<__m256i*>(at),
+                     _mm256_slli_epi32(_mm256_or_si256(_mm256_slli_epi32(y0, kNormalBits), x0), 1));
+  const float* S = t.shade;
+  __m256 q0[4], q1[4];  // codes (x0, y0), (x0 + 1, y0): d, s, d, s; q1 the same at y0 + 1
+  load_transposed(S, at, q0);
+  load_transposed(S + (2 << kNormalBits), at, q1);
+  const __m256 gxm = _mm256_sub_ps(one, fx), gym = _mm256_sub_ps(one, fy);
+  const __m256 w00 = _mm256_mul_ps(gxm, gym), w01 = _mm256_mul_ps(fx, gym), w10 = _mm256_mul_ps(gxm, fy),
+               w11 = _mm256_mul_ps(fx, fy);
+  auto term = [&](int o) {  // w00 r0[o] + w01 r0[o + 2] + w10 r1[o] + w11 r1[o + 2]
+    __m256 v = _mm256_mul_ps(w00, q0[o]);
+    v = _mm256_fmadd_ps(w01, q0[o + 2], v);
+    v = _mm256_fmadd_ps(w10, q1[o], v);
+    return _mm256_fmadd_ps(w11, q1[o + 2], v);
+  };
+  const __m256 diffuse = _mm256_blendv_ps(_mm256_set1_ps(S[size_t(kNoNormal) * 2]), term(0), lit_ok);
+  const __m256 specular = _mm256_blendv_ps(_mm256_set1_ps(S[size_t(kNoNormal) * 2 + 1]), term(1), lit_ok);
+  const __m256 sa_ = _mm256_mul_ps(specular, alpha);
+  alignas(32) float lit[4][8];
+  for (int ch = 0; ch < 3; ++ch) _mm256_store_ps(lit[ch], _mm256_fmadd_ps(entry(ch), diffuse, sa_));
+  _mm256_store_ps(lit[3], alpha);
+  for (uint32_t m = uint32_t(visible); m; m &= m - 1) {
+    const int l = __builtin_ctz(m);
+    float* pix = row + size_t(x + l) * 4;
+    put_under<4>(pix, v4{lit[0][l], lit[1][l], lit[2][l], lit[3][l]});
+    if (pix[3] >= ert) open[(x + l) >> 6] &= ~(uint64_t(1) << ((x + l) & 63));
+  }
+  return __builtin_popcount(uint32_t(visible));
+}
+#else
+constexpr bool kBlock8 = false;
+#endif
 
 template <class Voxel, int C, bool Magnitudes>
 void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, const PostTables& t, float ert,
@@ -236,11 +370,10 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
   thread_local PostLine lines[2];
   for (PostLine& l : lines) {
     l.clear();
-    if (l.slots.size() < size_t(width + 2) * 4) {
-      l.slots.resize(size_t(width + 2) * 4);
-      l.reset_slots(0, size_t(width + 2));
-    }
+    l.size_for(width);
   }
+  const size_t P = lines[0].plane;
+  constexpr bool block8 = kBlock8 && C == 4 && Magnitudes;
   uint64_t composited = 0, skipped = 0;
   std::vector<Span> spans;
   k_begin = std::max(k_begin, rle.k_begin);
@@ -292,8 +425,19 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
         while (true) {
           x = next_set_bit(open, x);  // the sentinel at `width` is set
           if (x >= e) break;
+#if defined(__AVX2__) && defined(__FMA__)
+          if constexpr (block8) {
+            if (!t.one_pixel) {
+              uint32_t lanes = uint32_t(bits_at(open, x)) & 0xffu;  // pixels x .. x + 7 open
+              if (e - x < 8) lanes &= (1u << (e - x)) - 1;
+              composited += uint64_t(composite_block8(row, x, lanes, sa, sb, P, wa, t, ert, open));
+              x += 8;
+              continue;
+            }
+          }
+#endif
           float* px = row + size_t(x) * C;
-          if (composite_pixel<C, Magnitudes>(px, sa + size_t(x) * 4, sb + size_t(x) * 4, wa, t)) {
+          if (composite_pixel<C, Magnitudes>(px, sa + x, sb + x, P, wa, t)) {
             ++composited;
             if (px[C - 1] >= ert) img.set_open(y, x, false);
           }

@@ -64,6 +64,9 @@ struct PostTables {
   int count = 1;                   // entries over positions [0, value classes - 1], evenly spaced
   float scale = 1;                 // entry index per unit of position
   const float* shade = nullptr;    // FrameTables::shade (per normal: diffuse factor, specular term), or null
+  // Tests only: every pixel by the one-pixel loop, also where (colour, gradients' magnitudes, an AVX2 build)
+  // the loop otherwise takes 8 neighbouring pixels a step (the same steps per pixel, in 8 lanes).
+  bool one_pixel = false;
 };
 
 // From the classification and the view's FrameTables (which must outlive the result: shade is borrowed).

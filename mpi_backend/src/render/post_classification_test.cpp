@@ -214,6 +214,65 @@ TEST(PostClassification, GradientMagnitudesWeightTheNormals) {
   }
 }
 
+// The loop that takes 8 neighbouring pixels a step (colour, gradients' magnitudes: cthead's case, in an
+// AVX2 build) computes each pixel as the one-pixel loop does (the same steps per lane; the compiler may
+// fuse a multiply-add differently: within 1e-6), at ERT off and 0.95; and with it, a window of rows and a
+// slab of slices composite exactly the pixels of the whole (slabs front to back into one image).
+TEST(PostClassification, BlocksOfEightEqualTheOnePixelLoopAndSlabsTheWhole) {
+  const Volume v = test::make_blobs(41, 37, 19, {1, 1.2, 2});
+  TransferFunction tf = test::ramp_tf(true, true);
+  tf.shading.specular = 0.4;
+  const PostEncoding post(v, tf);
+  const std::vector<float> per_voxel = gradient_magnitudes(v);
+  size_t lanes = 0, visible = 0;
+  for (const auto& vs : kViews) {
+    const View view = view_of(vs, 64);
+    const ViewFactorization f = factorize(image_from_voxel(view, v.dims, v.spacing), v.dims, v.spacing);
+    const RleVolume<VoxelShaded> rle = post.encode(f.axis_k);
+    const std::vector<float> mag = encoding_magnitudes(rle, per_voxel);
+    FrameTables frame;
+    build_frame_tables(post.table, f.sample_length, view.world_from_volume_rotation(), &frame);
+    PostTables pt;
+    build_post_tables(post.table, frame, 0.0f, 4, &pt);
+    for (const float ert : {1.0f, 0.95f}) {
+      // Rows [v0, v1) of the intermediate image, slices [k0, k1) (k0 < 0: the whole volume in one call).
+      auto render = [&](bool one_pixel, int v0, int v1, int k_split) {
+        PostTables t = pt;
+        t.one_pixel = one_pixel;
+        IntermediateImage inter;
+        inter.reset(0, v0, f.inter_width, v1 - v0, 4);
+        if (k_split < 0) {
+          composite_slices_post(rle, f, t, ert, 0, f.nk, inter, nullptr, mag.data());
+        } else {  // the slab holding the front slice first
+          const bool zero_in_front = f.slice_at(0) < k_split;
+          const int ranges[2][2] = {{0, k_split}, {k_split, f.nk}};
+          for (int s = 0; s < 2; ++s) {
+            const int* r = ranges[zero_in_front ? s : 1 - s];
+            composite_slices_post(rle, f, t, ert, r[0], r[1], inter, nullptr, mag.data());
+          }
+        }
+        return inter.pixels;
+      };
+      const int h = f.inter_height;
+      const std::vector<float> block = render(false, 0, h, -1), one = render(true, 0, h, -1);
+      ASSERT_EQ(block.size(), one.size());
+      double d = 0;
+      for (size_t n = 0; n < block.size(); ++n) {
+        d = std::max(d, double(std::fabs(block[n] - one[n])));
+        if (n % 4 == 3 && one[n] > 0) ++visible;
+      }
+      lanes += block.size() / 4;
+      EXPECT_LT(d, 1e-6) << "view " << vs.first << ", ERT " << ert;
+      // A window of rows (the lower half) and two slabs: the whole's pixels, bitwise.
+      const std::vector<float> lower = render(false, h / 2, h, -1);
+      EXPECT_TRUE(std::equal(lower.begin(), lower.end(), block.begin() + size_t(h / 2) * f.inter_width * 4))
+          << "a window of rows, view " << vs.first;
+      EXPECT_EQ(render(false, 0, h, f.nk / 2), block) << "two slabs, view " << vs.first;
+    }
+  }
+  EXPECT_GT(visible, lanes / 10) << "the phantom must cover the image";
+}
+
 // An opaque shaded ball with a sharp edge on 1:1:2 voxels, slice_samples 2: classifying the
 // resampled value cuts the surface where the reference's iso-surface is, instead of spreading each
 // opaque voxel over its footprint; the error against the reference falls.
