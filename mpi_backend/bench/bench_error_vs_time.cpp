@@ -140,6 +140,7 @@ struct Settings {
   std::string dump_dir;     // when set: PNGs of the reference and the exact serial image per view (over black)
   std::string json_path;
   std::string tf;           // --diagnose only: transfer function (preset or JSON file) instead of the data set's preset
+  bool hybrid_only = false;  // --diagnose-hybrid: --diagnose-post's slice_samples 2 hybrid emulations only
   std::vector<std::string> rows;  // --rows: only the serial rows with these labels (an A/B; no JSON
                                   // unless --json is given)
 };
@@ -822,6 +823,11 @@ struct PostEmulation {
   int preintegrate = 0;         // sub-samples per segment; 0: each sample classified alone
   bool fronts_at_edge = false;  // fronts below the transparent edge at the edge
   bool unit_gradients = false;  // gradients without their magnitudes
+  // hybrid (opacity post-classified, colour pre-classified): each tap is classified and shaded alone (its
+  // own gradient), c_t = a_t (rgb_t d_t + s_t), and the sample's opacity is the post-classified a(x).
+  // 1: colour a(x) sum w c_t / sum w a_t (opacity-weighted); 2: colour sum w c_t unscaled;
+  // 3: colour rgb(x) post, shading terms opacity-weighted from the taps, sum w a_t d_t / sum w a_t.
+  int hybrid = 0;
 };
 
 sw::IntermediateImage post_classified_intermediate(const sw::Volume& g, const sw::TransferFunction& tf,
@@ -963,17 +969,47 @@ sw::IntermediateImage post_classified_intermediate(const sw::Volume& g, const sw
           front_gradient[pix] = g_back;
         }
         if (!(a_h > 0)) continue;
-        double diffuse = 1, specular = 0;
-        if (shaded) {
-          const double gl = sw::length(gv);
-          if (gl > 0) {
-            const sw::Vec3 nrm = world_from_physical * ((-1.0 / gl) * gv);
-            diffuse = sh.ambient;
-            for (const EyeLight& el : lights) {
-              diffuse += sh.diffuse * el.intensity * std::fabs(sw::dot(nrm, el.l));
-              specular += sh.specular * el.intensity * std::pow(std::fabs(sw::dot(nrm, el.h)), sh.shininess);
-            }
+        auto light = [&](const sw::Vec3& gvec, double* dif, double* spe) {
+          *dif = 1, *spe = 0;
+          if (!shaded) return;
+          const double gl = sw::length(gvec);
+          if (!(gl > 0)) return;
+          const sw::Vec3 nrm = world_from_physical * ((-1.0 / gl) * gvec);
+          *dif = sh.ambient;
+          for (const EyeLight& el : lights) {
+            *dif += sh.diffuse * el.intensity * std::fabs(sw::dot(nrm, el.l));
+            *spe += sh.specular * el.intensity * std::pow(std::fabs(sw::dot(nrm, el.h)), sh.shininess);
           }
+        };
+        double diffuse = 1, specular = 0;
+        light(gv, &diffuse, &specular);
+        if (emu.hybrid > 0) {  // each tap classified and lit alone, as pre-classification does
+          double c[3] = {0, 0, 0}, wa = 0, wd = 0, ws = 0;
+          for (int q = 0; q < 4; ++q) {
+            const double xt = normalized ? (span > 0 ? (g.data[o[q]] - lo_v) / span : 0.0) : g.data[o[q]];
+            const double al = std::clamp(tf.opacity_at(xt), 0.0, 1.0);
+            if (!(al > 0) || !(w[q] > 0)) continue;
+            const double ah = al >= 1 ? 1.0 : -std::expm1(d * std::log1p(-al));
+            const sw::Vec3 cv = tf.color_at(xt);
+            double dt = 1, st = 0;
+            if (shaded) light(sw::Vec3{grad[3 * o[q]], grad[3 * o[q] + 1], grad[3 * o[q] + 2]}, &dt, &st);
+            c[0] += w[q] * ah * (std::clamp(cv.x, 0.0, 1.0) * dt + st);
+            c[1] += w[q] * ah * (std::clamp(cv.y, 0.0, 1.0) * dt + st);
+            c[2] += w[q] * ah * (std::clamp(cv.z, 0.0, 1.0) * dt + st);
+            wa += w[q] * ah, wd += w[q] * ah * dt, ws += w[q] * ah * st;
+          }
+          const double T = 1 - px[3];
+          for (int ch = 0; ch < 3; ++ch) {
+            double col = seg[ch] * diffuse + a_h * specular;  // no tap visible: as post
+            if (wa > 0) {
+              if (emu.hybrid == 1) col = a_h * c[ch] / wa;
+              else if (emu.hybrid == 2) col = c[ch];
+              else col = seg[ch] * (wd / wa) + a_h * (ws / wa);
+            }
+            px[ch] += float(T * col);
+          }
+          px[3] += float(T * a_h);
+          continue;
         }
         const double T = 1 - px[3];
         for (int ch = 0; ch < 3; ++ch) px[ch] += float(T * (seg[ch] * diffuse + a_h * specular));
@@ -1012,7 +1048,8 @@ int diagnose_floor(const Settings& s, const std::string& name, bool floors) {
               s.tf.empty() ? preset_for(name).c_str() : s.tf.c_str());
   std::vector<std::pair<std::string, std::shared_ptr<const sw::Volume>>> geoms = {
       {"voxel slices", vol}, {"slice_samples 2", resample_axis(*vol, coarse, 2)}};
-  if (!floors) {
+  if (s.hybrid_only) geoms.erase(geoms.begin());
+  if (!floors && !s.hybrid_only) {
     geoms.push_back({"slice_samples 4", resample_axis(*vol, coarse, 4)});
     geoms.push_back({"every axis x2", resample_axis(*resample_axis(*resample_axis(*vol, 0, 2), 1, 2), 2, 2)});
     for (double step : {1.0, 1.25, 1.5})
@@ -1067,12 +1104,22 @@ int diagnose_floor(const Settings& s, const std::string& name, bool floors) {
           return out;
         });
         // Pre-integration along the ray, and what the gradients' magnitudes do (PostEmulation).
-        const std::vector<std::pair<std::string, PostEmulation>> emulations = {
+        std::vector<std::pair<std::string, PostEmulation>> emulations = {
             {"  + pre-integrated segments (2 sub-samples)", {2, false, false}},
             {"  + pre-integrated, fronts below the edge at the edge", {2, true, false}},
             {"  + pre-integrated, 16 sub-samples, fronts at the edge", {16, true, false}},
             {"  same as 'the original's gradients', unit gradients", {0, false, true}},
             {"  + pre-integrated, fronts at the edge, unit gradients", {2, true, true}}};
+        if (s.hybrid_only) emulations.clear();
+        for (int h = 1; h <= 3; ++h) {
+          PostEmulation e;
+          e.hybrid = h;
+          emulations.push_back({std::string("  hybrid ") + std::to_string(h) +
+                                    (h == 1   ? ": opacity post, colour pre opacity-weighted"
+                                     : h == 2 ? ": opacity post, colour pre unscaled"
+                                              : ": opacity and colour post, shading pre opacity-weighted"),
+                                e});
+        }
         for (const auto& [what, emu] : emulations) {
           for (size_t v = 0; v < kViews.size(); ++v)
             pi[v] = post_classified_intermediate(*geom, gtf, make_view(kViews[v], s.size), &pf[v], vol.get(), factor,
@@ -1140,6 +1187,8 @@ int main(int argc, char** argv) {
   app.add_option("--dump-dir", s.dump_dir, "write reference and exact serial PNGs per view here (for inspection)");
   bool diag = false, diag_floor = false, diag_post = false;
   app.add_flag("--diagnose-post", diag_post, "print post-classified shear-warp (unoptimised) at several slice densities (no JSON)");
+  app.add_flag("--diagnose-hybrid", s.hybrid_only,
+               "with --diagnose-post: only slice_samples 2 and the hybrid emulations (opacity post, colour pre)");
   app.add_flag("--diagnose-floor", diag_floor, "print the intermediate-image floor and the warp filter's share (no JSON)");
   app.add_option("--tf", s.tf, "with --diagnose*: transfer function (preset or JSON file) instead of the data set's");
   app.add_flag("--diagnose", diag, "print where each data set's error comes from (no timing table, no JSON)");
