@@ -58,6 +58,9 @@ struct CompositeContext {
   const Partition* partition = nullptr;         // the partition the partial images follow
   const ViewFactorization* f = nullptr;         // the view
   const IntermediateImage* partial = nullptr;   // this rank's partial intermediate image (module window)
+  const RowSpans* partial_content = nullptr;    // optional: per local row of *partial, columns holding every
+                                                // non-zero pixel of it (what its composite wrote): the merge
+                                                // strategies' warps skip the final pixels with no tap there
   int width = 0, height = 0;                    // final image size (pixels)
   bool want_rgba8 = false;                      // the reply is 8-bit (image_io encodes_from_rgba8): merge
                                                 // strategies may assemble `rgba8` instead of `image`

@@ -6,6 +6,7 @@
 // give the serial renderer's image bit for bit; the `over` ones within 1e-6.
 #include <gtest/gtest.h>
 
+#include <atomic>
 #include <cctype>
 #include <cmath>
 #include <cstdio>
@@ -371,6 +372,68 @@ TEST(Compositor, SecondFrameReusesEncodingAndBuffers) {
       }
     });
   }
+}
+
+// The merge warps only final pixels with a tap in the partial image's content
+// (CompositeContext::partial_content): with spans that hold every non-zero pixel,
+// the float and the 8-bit images are the ones without spans, bit for bit; with no
+// content at all, nothing is warped (the spans are read, not ignored).
+TEST(Compositor, MergeWarpsOnlyThePartialsContent) {
+  const Scene& scene = *phantom_scenes()[2];
+  const Vec3 background{0.2, 0.3, 0.4};
+  std::atomic<int> content_pixels{0};  // non-zero partial pixels the spans were made of (every rank)
+  for (const char* method : {"1d-balanced", "1d", "sheared"})
+    for (int P : {1, 2, 3}) {
+      Frame fr = test::make_frame(scene, make_view(35, 25, 10), method, P);
+      run_loopback(P, [&](Communicator& comm) {
+        RankState st;
+        test::render_module_of(comm, scene, fr, st);
+        const IntermediateImage& img = st.partial;
+        RowSpans tight, none;  // each row's non-zero pixels; no pixel
+        tight.none(img.height);
+        none.none(img.height);
+        for (int y = 0; y < img.height; ++y)
+          for (int x = 0; x < img.width; ++x)
+            for (int c = 0; c < img.channels; ++c)
+              if (img.row(y)[size_t(x) * img.channels + c] != 0.0f) {
+                tight.lo[y] = std::min(tight.lo[y], x);
+                tight.hi[y] = std::max(tight.hi[y], x + 1);
+              }
+        CompositeStrategy merge = CompositeStrategy::create("merge_gatherv");
+        for (bool rgba8 : {false, true}) {
+          SCOPED_TRACE(std::string(method) + " P=" + std::to_string(P) + (rgba8 ? " rgba8" : " float"));
+          st.ctx.want_rgba8 = rgba8;
+          st.ctx.background = rgba8 ? &background : nullptr;
+          Image want_image, got_image, none_image;
+          std::vector<uint8_t> want8, got8, none8;
+          for (const RowSpans* content : std::vector<const RowSpans*>{nullptr, &tight, &none}) {
+            st.ctx.partial_content = content;
+            test::composite_with(comm, fr, merge, st);
+            if (comm.rank() != 0) continue;
+            ASSERT_EQ(st.ctx.rgba8_ready, rgba8);
+            (content == nullptr ? want_image : content == &tight ? got_image : none_image) = st.ctx.image;
+            (content == nullptr ? want8 : content == &tight ? got8 : none8) = st.ctx.rgba8;
+          }
+          if (comm.rank() != 0) continue;
+          if (rgba8) {
+            EXPECT_EQ(got8, want8);
+            ASSERT_EQ(none8.size(), size_t(fr.view.width) * fr.view.height * 4);
+            EXPECT_NE(none8, want8);
+            uint8_t fill[4];
+            const float zero[4] = {0, 0, 0, 0};
+            rgba8_from_pixels(zero, 1, &background, fill);
+            for (size_t n = 0; n < none8.size(); ++n) ASSERT_EQ(none8[n], fill[n % 4]) << "byte " << n;
+          } else {
+            EXPECT_TRUE(test::bit_equal(got_image, want_image));
+            EXPECT_FALSE(test::bit_equal(none_image, want_image));
+            for (float x : none_image.rgba) ASSERT_EQ(x, 0.0f);
+          }
+        }
+        st.ctx.partial_content = nullptr;
+        for (int y = 0; y < img.height; ++y) content_pixels += std::max(0, tight.hi[y] - tight.lo[y]);
+      });
+    }
+  EXPECT_GT(content_pixels, 0);
 }
 
 TEST(Compositor, SelectRejectsUnknownAndUnsupported) {

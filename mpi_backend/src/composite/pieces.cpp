@@ -319,7 +319,12 @@ void start_rgba8_frame(CompositeContext& ctx) {
 void merge_final_pixels(CompositeContext& ctx, const IntermediateImage* src, const WarpOwnership& own) {
   const int me = ctx.comm->rank();
   CompositeBuffers& b = ctx.buffers;
+  // The partial image's content, while it is the image warped (a projection warps its colours).
+  const RowSpans* content = src == ctx.partial && ctx.partial_content &&
+                                    ctx.partial_content->lo.size() == size_t(std::max(src->height, 0))
+                                ? ctx.partial_content : nullptr;
   if (src && src->width > 0 && src->height > 0) src = &warp_source(ctx, *src);
+  if (src != ctx.partial) content = nullptr;
   b.send.clear();
   if (ctx.want_rgba8) {
     // Every rank warps its pixels and converts them to 8 bits itself, row by row (no
@@ -336,9 +341,11 @@ void merge_final_pixels(CompositeContext& ctx, const IntermediateImage* src, con
       if (!box.empty()) {
         auto t0 = std::chrono::steady_clock::now();
         if (me == 0)
-          warp_owned_rgba8(*src, *ctx.f, own, ctx.width, ctx.height, box.y0, box.y1, ctx.background, ctx.rgba8.data());
+          warp_owned_rgba8(*src, *ctx.f, own, ctx.width, ctx.height, box.y0, box.y1, ctx.background, ctx.rgba8.data(),
+                           content);
         else
-          warp_owned_rgba8_spans(*src, *ctx.f, own, ctx.width, ctx.height, box.y0, box.y1, ctx.background, &b.send);
+          warp_owned_rgba8_spans(*src, *ctx.f, own, ctx.width, ctx.height, box.y0, box.y1, ctx.background, &b.send,
+                                 content);
         ctx.warp_ms += ms_since(t0);
       }
     }
@@ -359,7 +366,7 @@ void merge_final_pixels(CompositeContext& ctx, const IntermediateImage* src, con
       const Rect box = final_rect(*ctx.f, *src, ctx.width, ctx.height);
       if (!box.empty()) {
         auto t0 = std::chrono::steady_clock::now();
-        warp_intermediate(*src, *ctx.f, own, ctx.image, box.y0, box.y1);
+        warp_intermediate(*src, *ctx.f, own, ctx.image, box.y0, box.y1, content);
         ctx.warp_ms += ms_since(t0);
       }
     } else {
@@ -368,7 +375,7 @@ void merge_final_pixels(CompositeContext& ctx, const IntermediateImage* src, con
       const Rect box = final_rect(*ctx.f, *src, ctx.width, ctx.height);
       if (!box.empty()) {
         auto t0 = std::chrono::steady_clock::now();
-        warp_owned_spans(*src, *ctx.f, own, ctx.width, ctx.height, box.y0, box.y1, &b.send);
+        warp_owned_spans(*src, *ctx.f, own, ctx.width, ctx.height, box.y0, box.y1, &b.send, content);
         ctx.warp_ms += ms_since(t0);
       }
     }

@@ -136,9 +136,12 @@ struct Engine::Dataset {
   uint64_t table_version = 0;             // bumped with every classification change
   FrameTables frame;                      // per-view tables (buffers reused)
   IntermediateImage partial;              // this rank's partial intermediate image (buffers reused)
+  RowSpans partial_written;               // where `partial` may be non-zero (render_module_from's `written`);
+                                          //   no rows: unknown (the module renderer wrote it)
   CompositeContext compositing;           // compositor inputs, outputs and scratch (buffers reused)
   Image final_image;                      // rank 0: the final image with its background (buffers reused)
-  std::vector<RankFrameStats> all_stats;  // rank 0: every rank's figures (buffers reused)
+  std::vector<RankFrameStats> all_stats;  // every rank's figures, on every rank (buffers reused)
+  std::vector<int64_t> stats_words;       //   the same as the words of their allreduce
   std::vector<double> strip_shares;       // 1d-balanced: cost share per strip from the ranks' measured speeds
   std::vector<double> layout_shares;      //   distributed: the shares the stores were last laid out for
   bool urgent_rebalance = false;          //   the ranks' times differ by more than kUrgentImbalance
@@ -155,6 +158,7 @@ struct Engine::Dataset {
   size_t bytes() const { return data_bytes() + buffer_bytes(); }
   void release_buffers() {
     release(partial);
+    partial_written = RowSpans{};
     release(compositing);
     release(final_image);
     buffers_admitted = 0;
@@ -683,8 +687,9 @@ void Engine::render_module(Dataset& d, const Request& r, const Partition& part, 
     whole = d.replica->encoding(f.axis_k, d.table_version);
   }
   if (whole) {
-    render_module_from(*whole, f, part, comm_.rank(), d.table, d.frame, mopt, d.partial, &mst);
+    render_module_from(*whole, f, part, comm_.rank(), d.table, d.frame, mopt, d.partial, &mst, &d.partial_written);
   } else {
+    d.partial_written = RowSpans{};  // the module renderer does not say what it writes: the next frame clears all
     ModuleVoxels voxels;
     voxels.dims = d.header.dims;
     voxels.line_source = d.replicated() ? d.replica->line_source(f.axis_k) : d.store.line_source();
@@ -796,6 +801,7 @@ void Engine::composite_frame(Dataset& d, const Request& r, const Partition& part
   ctx.partition = &part;
   ctx.f = &f;
   ctx.partial = &d.partial;
+  ctx.partial_content = d.partial_written.lo.size() == size_t(d.partial.height) ? &d.partial_written : nullptr;
   ctx.width = r.view.width;
   ctx.height = r.view.height;
   ctx.want_rgba8 = encodes_from_rgba8(r.format);
@@ -814,20 +820,22 @@ void Engine::composite_frame(Dataset& d, const Request& r, const Partition& part
 // voxel counts are not equal times (early termination and the opaque-pixel skip
 // make a strip's cost depend on what is in front; measured on CThead at P = 2:
 // 1.35 ms against 0.68 ms). Each rank's speed is its module's cost over its
-// compositing time; the shares move halfway towards the speed shares each
-// frame. Rank 0 decides and broadcasts, so every rank cuts the same strips.
+// compositing and warp time (both scale with its strip: a cut balanced on the
+// render alone left one rank a third more warp, measured on CThead 512 at P = 2);
+// the shares move halfway towards the speed shares each frame. Every rank
+// computes them from the same figures (reply()'s allreduce) with the same
+// operations, so every rank cuts the same strips with no message.
 void Engine::rebalance_strips(Dataset& d, const Partition& part) {
   const int P = comm_.size();
   if (P == 1 || part.method != "1d-balanced") return;
-  std::vector<uint8_t> wire;
-  if (comm_.rank() == 0) {
+  {
     std::vector<double> shares = d.strip_shares.size() == size_t(P) ? d.strip_shares : std::vector<double>(P, 1.0 / P);
     std::vector<double> speed(P, 0);
     bool measured = true;
     double slowest = 0, mean = 0;  // compositing times
     for (int q = 0; q < P; ++q) {
       const RankFrameStats& s = d.all_stats[q];
-      const double ms = s.render_ms - s.encode_rle_ms;
+      const double ms = s.render_ms - s.encode_rle_ms + s.warp_ms;
       const int64_t cost = part.modules[q].nontransparent_count;
       // Distributed, most frames that repartition encode a few lines: their render less the
       // encoding is still a measure (else the shares stopped moving: 1.3 M against 6.1 M voxels,
@@ -852,30 +860,28 @@ void Engine::rebalance_strips(Dataset& d, const Partition& part) {
       for (int q = 0; q < P; ++q) sum += (shares[q] = std::clamp(0.5 * shares[q] + 0.5 * speed[q] / total, 0.05 / P, 1.0));
       for (double& s : shares) s /= sum;
     }
-    shares.push_back(urgent ? 1.0 : 0.0);  // sent with the shares: every rank keeps or moves the same cuts
-    wire.resize((P + 1) * sizeof(double));
-    std::memcpy(wire.data(), shares.data(), wire.size());
+    d.urgent_rebalance = urgent;  // every rank keeps or moves the same cuts
+    d.strip_shares = std::move(shares);
   }
-  comm_.broadcast(wire, 0);
-  d.strip_shares.resize(P + 1);
-  std::memcpy(d.strip_shares.data(), wire.data(), wire.size());
-  d.urgent_rebalance = d.strip_shares[P] != 0.0;
-  d.strip_shares.resize(P);
 }
 
-// Stage 6: every rank's figures to rank 0, which encodes the image and builds the header.
+// Stage 6: every rank's figures to every rank; rank 0 encodes the image and builds the header.
 Reply Engine::reply(Dataset& d, const Request& r, const Partition& part, const ViewFactorization& f, Frame& fr) {
   fr.stats.resident_bytes = static_cast<int64_t>(d.bytes());
   if (d.replica)
     for (int a = 0; a < 3; ++a) fr.stats.axes_ready |= d.replica->encoding(a, d.table_version) ? 1 << a : 0;
-  std::vector<uint8_t> all;
-  std::vector<size_t> counts;
-  comm_.gatherv(&fr.stats, sizeof fr.stats, 0, all, counts);
+  // Every rank's figures to every rank in one allreduce (a sum in which each rank adds its own
+  // words to zeros: exact for any bits), so that each rank cuts the next frame's strips from the
+  // same figures by itself (rebalance_strips): one collective where a gather and a broadcast were.
+  static_assert(sizeof(RankFrameStats) % sizeof(int64_t) == 0, "whole words");
+  constexpr size_t kWords = sizeof(RankFrameStats) / sizeof(int64_t);
+  const int P = comm_.size();
+  d.stats_words.assign(kWords * P, 0);
+  std::memcpy(d.stats_words.data() + kWords * comm_.rank(), &fr.stats, sizeof fr.stats);
+  comm_.allreduce(d.stats_words.data(), static_cast<int>(d.stats_words.size()), ReduceOp::sum);
+  d.all_stats.resize(P);
+  std::memcpy(static_cast<void*>(d.all_stats.data()), d.stats_words.data(), sizeof(RankFrameStats) * P);
   Reply out;
-  if (comm_.rank() == 0) {
-    d.all_stats.resize(comm_.size());
-    std::memcpy(d.all_stats.data(), all.data(), all.size());
-  }
   rebalance_strips(d, part);
   if (comm_.rank() != 0) return out;
   CompositeContext& ctx = d.compositing;

@@ -225,17 +225,27 @@ bool renders_from_whole_encoding(const Partition& part) { return part.compositin
 
 void render_module_from(const AnyRle& whole, const ViewFactorization& f, const Partition& part, int rank,
                         const ClassificationTable& table, const FrameTables& frame,
-                        const ModuleRenderOptions& options, IntermediateImage& out, ModuleRenderStats* stats) {
+                        const ModuleRenderOptions& options, IntermediateImage& out, ModuleRenderStats* stats,
+                        RowSpans* written) {
   if (!renders_from_whole_encoding(part))
     throw std::invalid_argument("render_module_from: volume blocks need their own encoding");
   const Module& m = part.modules.at(rank);
   ModuleRenderStats local;
   if (m.empty || m.region_u.empty() || m.region_v.empty()) {
     out.reset(0, 0, 0, 0, module_channels(table, options));  // no voxels, no pixels: no work
+    if (written) written->none(0);
   } else {
-    out.reset(m.region_u.lo, m.region_v.lo, m.region_u.size(), m.region_v.size(), module_channels(table, options));
+    const int C = module_channels(table, options);
+    if (written) {  // only what the last frame wrote is cleared (at 512x512, P = 1: 5 MiB of floats otherwise)
+      out.reset_zero_outside(m.region_u.lo, m.region_v.lo, m.region_u.size(), m.region_v.size(), C, *written);
+      if (is_projection(options.blend)) written->all(out.height, out.width);
+      else written->none(out.height);
+    } else {
+      out.reset(m.region_u.lo, m.region_v.lo, m.region_u.size(), m.region_v.size(), C);
+    }
     auto t0 = std::chrono::steady_clock::now();
     CompositeStats cs;
+    if (written && !is_projection(options.blend)) cs.written = written;
     std::visit([&](const auto& rle) {
       using R = std::decay_t<decltype(rle)>;
       if constexpr (std::is_same_v<R, std::monostate>) {

@@ -84,10 +84,17 @@ struct ModuleRenderStats {
 // would hold are simply there), so the result is the same bit for bit. Volume
 // blocks (Compositing::over) own their samples line by line and need their own
 // encoding (ModuleRenderer): renders_from_whole_encoding is false for them.
+// `written`, when given, makes the frame-to-frame reuse of `out` cheap: on entry it must
+// say where `out` may hold non-zero pixels as the previous call with it left them (any
+// other state: its rows cleared, which clears `out` whole); only there is `out` cleared
+// (not the whole window: a full image per frame), and it leaves holding every pixel this
+// call wrote (the warp's `content`, render/warp.h), or every pixel of the window in a
+// projection mode (its composite does not track what it writes).
 bool renders_from_whole_encoding(const Partition& part);
 void render_module_from(const AnyRle& whole, const ViewFactorization& f, const Partition& part, int rank,
                         const ClassificationTable& table, const FrameTables& frame,
-                        const ModuleRenderOptions& options, IntermediateImage& out, ModuleRenderStats* stats);
+                        const ModuleRenderOptions& options, IntermediateImage& out, ModuleRenderStats* stats,
+                        RowSpans* written = nullptr);
 
 // ModuleRenderer Definition: one rank's encoding cache and scratch, kept across frames.
 class ModuleRenderer {

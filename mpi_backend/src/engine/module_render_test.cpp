@@ -192,6 +192,59 @@ TEST(ModuleRender, ModuleLocalVoxelsMatchTheDenseArrays) {
   }
 }
 
+// The replicated path reuses one partial image from frame to frame, clearing only what the
+// last frame wrote (`written`): over views whose module windows move and change size (and a
+// principal-axis switch), every frame equals a fresh render bit for bit, and the spans it
+// leaves hold every non-zero pixel (the merge warp skips the rest).
+TEST(ModuleRender, WrittenSpansClearOnlyWhatTheLastFrameWroteAndHoldEveryVisiblePixel) {
+  Scene& scene = blobs_scene();
+  auto whole = [&](int axis) {
+    EncodeInput in;
+    in.classes = scene.classes.data();
+    in.normals = scene.normals.data();
+    in.dims = scene.volume->dims;
+    in.alpha = &scene.table.alpha;
+    in.axis_k = axis;
+    return AnyRle(encode_rle<VoxelShaded>(in));
+  };
+  const AnyRle by_axis[3] = {whole(0), whole(1), whole(2)};
+  for (int P : {1, 2, 3}) {
+    for (int r = 0; r < P; ++r) {
+      IntermediateImage reused;
+      RowSpans written;  // empty: the first frame clears all
+      int visible = 0, frames = 0, axes_seen = 0;
+      for (const auto& [az, el] : std::vector<std::pair<double, double>>{
+               {35, 25}, {37, 26}, {20, 10}, {60, 15}, {100, 5}, {102, 40}, {35, 25}}) {
+        Frame fr = test::make_frame(scene, oblique(az, el), "1d-balanced", P);
+        axes_seen |= 1 << fr.f.axis_k;
+        ModuleRenderOptions o;
+        o.shading = true;
+        o.ert_threshold = 0.95f;
+        IntermediateImage fresh;
+        render_module_from(by_axis[fr.f.axis_k], fr.f, fr.partition, r, scene.table, fr.tables, o, fresh, nullptr);
+        render_module_from(by_axis[fr.f.axis_k], fr.f, fr.partition, r, scene.table, fr.tables, o, reused, nullptr,
+                           &written);
+        SCOPED_TRACE("P=" + std::to_string(P) + " rank " + std::to_string(r) + " az " + std::to_string(az));
+        ASSERT_TRUE(same_partial(fresh, reused));
+        ASSERT_EQ(written.lo.size(), size_t(reused.height));
+        for (int y = 0; y < reused.height; ++y)
+          for (int x = 0; x < reused.width; ++x) {
+            const float* px = reused.row(y) + size_t(x) * reused.channels;
+            bool nz = false;
+            for (int c = 0; c < reused.channels; ++c) nz = nz || px[c] != 0.0f;
+            if (!nz) continue;
+            ++visible;
+            ASSERT_TRUE(x >= written.lo[y] && x < written.hi[y]) << "pixel " << x << "," << y << " outside the spans";
+          }
+        ++frames;
+      }
+      EXPECT_GT(visible, 0);
+      EXPECT_EQ(frames, 7);
+      EXPECT_GE(__builtin_popcount(axes_seen), 2) << "the views must cross a principal-axis switch";
+    }
+  }
+}
+
 TEST(ModuleRender, RejectsBadInputs) {
   Scene& scene = blobs_scene();
   Frame fr = test::make_frame(scene, oblique(), "1d", 2);

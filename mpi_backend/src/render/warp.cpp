@@ -398,30 +398,33 @@ void warp_intermediate(const IntermediateImage& inter, const ViewFactorization& 
 }
 
 void warp_owned_spans(const IntermediateImage& inter, const ViewFactorization& f, const WarpOwnership& own, int width,
-                      int height, int row_begin, int row_end, std::vector<uint8_t>* out) {
+                      int height, int row_begin, int row_end, std::vector<uint8_t>* out, const RowSpans* content) {
   if (inter.channels == 2)
-    warp_impl<2>(inter, f, own, SpanRows{*out}, row_begin, row_end, width, height);
+    warp_impl<2>(inter, f, own, SpanRows{*out}, row_begin, row_end, width, height, content);
   else
-    warp_impl<4>(inter, f, own, SpanRows{*out}, row_begin, row_end, width, height);
+    warp_impl<4>(inter, f, own, SpanRows{*out}, row_begin, row_end, width, height, content);
 }
 
 void warp_owned_rgba8_spans(const IntermediateImage& inter, const ViewFactorization& f, const WarpOwnership& own,
                             int width, int height, int row_begin, int row_end, const Vec3* background,
-                            std::vector<uint8_t>* out) {
+                            std::vector<uint8_t>* out, const RowSpans* content) {
   thread_local std::vector<float> px;  // one row's float pixels (the pool's ranks warp on one thread each)
   if (inter.channels == 2)
-    warp_impl<2>(inter, f, own, Rgba8SpanRows{{px}, *out, background}, row_begin, row_end, width, height);
+    warp_impl<2>(inter, f, own, Rgba8SpanRows{{px}, *out, background}, row_begin, row_end, width, height, content);
   else
-    warp_impl<4>(inter, f, own, Rgba8SpanRows{{px}, *out, background}, row_begin, row_end, width, height);
+    warp_impl<4>(inter, f, own, Rgba8SpanRows{{px}, *out, background}, row_begin, row_end, width, height, content);
 }
 
 void warp_owned_rgba8(const IntermediateImage& inter, const ViewFactorization& f, const WarpOwnership& own, int width,
-                      int height, int row_begin, int row_end, const Vec3* background, uint8_t* frame) {
+                      int height, int row_begin, int row_end, const Vec3* background, uint8_t* frame,
+                      const RowSpans* content) {
   thread_local std::vector<float> px;  // one row's float pixels
   if (inter.channels == 2)
-    warp_impl<2>(inter, f, own, Rgba8FrameRows{{px}, frame, width, background}, row_begin, row_end, width, height);
+    warp_impl<2>(inter, f, own, Rgba8FrameRows{{px}, frame, width, background}, row_begin, row_end, width, height,
+                 content);
   else
-    warp_impl<4>(inter, f, own, Rgba8FrameRows{{px}, frame, width, background}, row_begin, row_end, width, height);
+    warp_impl<4>(inter, f, own, Rgba8FrameRows{{px}, frame, width, background}, row_begin, row_end, width, height,
+                 content);
 }
 
 }  // namespace sw

@@ -48,19 +48,23 @@ void warp_intermediate(const IntermediateImage& inter, const ViewFactorization& 
 // The same pixels, appended to `out` as spans (WarpSpan + pixels) of a width x height
 // final image: what a rank sends of its share, without a full-size image to clear.
 // The owned pixels of a row are one interval of columns (floor(u) is monotone along a row).
+// `content` as in warp_intermediate (every call below takes it): pixels with no tap in it are not
+// computed, so they are left out of the spans (they would be zero) or keep the frame's value.
 void warp_owned_spans(const IntermediateImage& inter, const ViewFactorization& f, const WarpOwnership& own, int width,
-                      int height, int row_begin, int row_end, std::vector<uint8_t>* out);
+                      int height, int row_begin, int row_end, std::vector<uint8_t>* out,
+                      const RowSpans* content = nullptr);
 // The same spans as 8-bit pixels (WarpSpan + straight RGBA8, over `background` when
 // given: rgba8_from_pixels), each row converted as it is warped: the bytes of
 // warp_owned_spans followed by that conversion of every span, without the float stream.
 void warp_owned_rgba8_spans(const IntermediateImage& inter, const ViewFactorization& f, const WarpOwnership& own,
                             int width, int height, int row_begin, int row_end, const Vec3* background,
-                            std::vector<uint8_t>* out);
+                            std::vector<uint8_t>* out, const RowSpans* content = nullptr);
 // The same pixels written straight into `frame`, a width x height straight RGBA8 image
 // (row-major) that holds the background's value (rgba8_from_pixels of a zero pixel) where
 // nothing is warped: each owned pixel of every row computed, the rest untouched. The
 // bytes warp_owned_rgba8_spans' spans copied into that frame give.
 void warp_owned_rgba8(const IntermediateImage& inter, const ViewFactorization& f, const WarpOwnership& own, int width,
-                      int height, int row_begin, int row_end, const Vec3* background, uint8_t* frame);
+                      int height, int row_begin, int row_end, const Vec3* background, uint8_t* frame,
+                      const RowSpans* content = nullptr);
 
 }  // namespace sw
