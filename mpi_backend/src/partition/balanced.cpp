@@ -51,7 +51,8 @@ std::vector<int> balanced_slab_cuts(const CutFrame& fr, const ColumnCost& cost, 
 
 double predicted_slowest_ns(const Partition& p, const ViewFactorization& f, const PartitionOptions& o) {
   const CutFrame fr = make_cut_frame(f, p.cut_axis);
-  const ColumnCost cost = column_cost_for(f, p.cut_axis, o.cost);
+  const std::shared_ptr<const ColumnCost> table = shared_column_cost_for(f, p.cut_axis, o.cost);
+  const ColumnCost& cost = *table;
   const StripTime t(fr, cost, o.work && o.work->fits(f) ? o.work : nullptr, calibrated_time_model(o.samples));
   double slowest = 0;
   for (const Module& m : p.modules)

@@ -1,6 +1,7 @@
 // column_cost.cpp: projections of the non-transparent mask and the per-view nk x n_cut cost table.
 #include "partition/column_cost.h"
 
+#include <algorithm>
 #include <stdexcept>
 #include <string>
 
@@ -111,6 +112,40 @@ ColumnCost column_cost_for(const ViewFactorization& f, CutAxis axis, const CostP
                                 " volume, the view factorization for " + std::to_string(fd[0]) + "x" +
                                 std::to_string(fd[1]) + "x" + std::to_string(fd[2]));
   return column_cost(*p, f.axis_k, line_axis);
+}
+
+std::shared_ptr<const ColumnCost> shared_column_cost_for(const ViewFactorization& f, CutAxis axis,
+                                                         const CostProjections* p) {
+  struct Entry {
+    std::array<int, 4> key{};            // k axis, line axis, n_cut, nk (uniform: -1, n_other, n_cut, nk)
+    std::array<int, 3> dims{};           // the projections' dims (uniform: zeros)
+    std::vector<int64_t> source;         // the projection the table was built from (uniform: empty)
+    std::shared_ptr<const ColumnCost> table;
+    uint64_t used = 0;                   // last use (replacement: the least recent)
+  };
+  constexpr size_t kEntries = 3;         // both cut axes of a view, and one more
+  thread_local std::vector<Entry> cache;
+  thread_local uint64_t clock = 0;
+  const int line_axis = axis == CutAxis::u ? f.axis_i : f.axis_j;
+  const int n_cut = axis == CutAxis::u ? f.ni : f.nj, n_other = axis == CutAxis::u ? f.nj : f.ni;
+  std::array<int, 4> key = p ? std::array<int, 4>{f.axis_k, line_axis, n_cut, f.nk}
+                             : std::array<int, 4>{-1, n_other, n_cut, f.nk};
+  const std::vector<int64_t>* source = p ? &p->along[3 - f.axis_k - line_axis] : nullptr;
+  for (Entry& e : cache)
+    if (e.key == key && (!p || (e.dims == p->dims && e.source == *source))) {
+      e.used = ++clock;
+      return e.table;
+    }
+  auto table = std::make_shared<const ColumnCost>(column_cost_for(f, axis, p));  // checks the dims
+  if (cache.size() < kEntries) cache.emplace_back();
+  Entry& e = *std::min_element(cache.begin(), cache.end(), [](const Entry& a, const Entry& b) { return a.used < b.used; });
+  e.key = key;
+  e.dims = p ? p->dims : std::array<int, 3>{};
+  if (p) e.source.assign(source->begin(), source->end());
+  else e.source.clear();
+  e.table = table;
+  e.used = ++clock;
+  return table;
 }
 
 }  // namespace sw

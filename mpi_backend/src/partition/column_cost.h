@@ -10,6 +10,7 @@
 
 #include <array>
 #include <cstdint>
+#include <memory>
 #include <vector>
 
 #include "partition/partition.h"
@@ -52,5 +53,11 @@ ColumnCost column_cost(const CostProjections& p, int k_axis, int line_axis);
 
 // The table a partition with this factorization and cut axis uses (uniform without projections).
 ColumnCost column_cost_for(const ViewFactorization& f, CutAxis axis, const CostProjections* p);
+// The same table, kept by this thread for the next call that would build it again: the last few
+// tables it made are reused while their inputs (axes, sizes and the projection's counts, compared
+// whole) are the same. The pool's every frame cut on the same projections and built the same table
+// (256 x 256 counts and prefixes: 1 MiB allocated and written, both ranks, every frame).
+std::shared_ptr<const ColumnCost> shared_column_cost_for(const ViewFactorization& f, CutAxis axis,
+                                                         const CostProjections* p);
 
 }  // namespace sw

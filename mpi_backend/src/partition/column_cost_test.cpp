@@ -58,5 +58,39 @@ TEST(ColumnCost, UniformAndMismatch) {
   EXPECT_THROW(cost_projections(mask, {7, 5, 5}), std::invalid_argument);
 }
 
+// The table kept per thread is the one column_cost_for builds; it is built again when the
+// counts change, even in the same projections object, and kept while they do not.
+TEST(ColumnCost, SharedTableFollowsTheCountsAndIsKeptWhileTheyHold) {
+  std::array<int, 3> d{7, 5, 4};
+  std::mt19937 rng(5);
+  std::vector<uint8_t> mask(size_t(d[0]) * d[1] * d[2]);
+  for (auto& m : mask) m = rng() % 3 == 0;
+  CostProjections p = cost_projections(mask, d);
+  ViewFactorization f = test::sheared_factorization(7, 5, 4, 0.1, 0.2);
+  ASSERT_EQ(f.axis_k, 2);
+  auto same = [](const ColumnCost& a, const ColumnCost& b) {
+    return a.nk == b.nk && a.n_cut == b.n_cut && a.count == b.count && a.prefix == b.prefix;
+  };
+  for (CutAxis axis : {CutAxis::u, CutAxis::v}) {
+    SCOPED_TRACE(axis == CutAxis::u ? "cut u" : "cut v");
+    std::shared_ptr<const ColumnCost> a = shared_column_cost_for(f, axis, &p);
+    EXPECT_TRUE(same(*a, column_cost_for(f, axis, &p)));
+    EXPECT_EQ(shared_column_cost_for(f, axis, &p), a) << "the same counts: the same table";
+    CostProjections copy = p;  // another object, the same counts
+    EXPECT_EQ(shared_column_cost_for(f, axis, &copy), a);
+    // One voxel more on a line: the table follows.
+    const int summed = 3 - f.axis_k - (axis == CutAxis::u ? f.axis_i : f.axis_j);
+    copy.along[summed][3] += 1;
+    std::shared_ptr<const ColumnCost> b = shared_column_cost_for(f, axis, &copy);
+    EXPECT_NE(b, a);
+    EXPECT_TRUE(same(*b, column_cost_for(f, axis, &copy)));
+    EXPECT_FALSE(same(*b, *a));
+    // Uniform tables (no projections) are kept apart from the counted ones.
+    std::shared_ptr<const ColumnCost> u = shared_column_cost_for(f, axis, nullptr);
+    EXPECT_TRUE(same(*u, column_cost_for(f, axis, nullptr)));
+    EXPECT_EQ(shared_column_cost_for(f, axis, nullptr), u);
+  }
+}
+
 }  // namespace
 }  // namespace sw

@@ -25,7 +25,8 @@ std::vector<int> strip_cuts(const CutFrame& fr, const ColumnCost& cost, int part
 
 Partition build_1d(const ViewFactorization& f, const PartitionOptions& o, const char* name, CutWeight w) {
   CutFrame fr = make_cut_frame(f, resolve_cut_axis(f, o));
-  ColumnCost cost = column_cost_for(f, fr.axis, o.cost);
+  const std::shared_ptr<const ColumnCost> table = shared_column_cost_for(f, fr.axis, o.cost);
+  const ColumnCost& cost = *table;
   const int P = o.ranks;
   Partition part = partition_header(name, fr, Compositing::merge, Grid{1, P});
   // Algorithm 1D-partition step 2: M = 2/P against tan(theta).

@@ -37,7 +37,8 @@ std::vector<int> slab_cuts(const CutFrame& fr, const ColumnCost& cost, Range str
 
 Partition build_2d(const ViewFactorization& f, const PartitionOptions& o, const char* name, CutWeight w) {
   CutFrame fr = make_cut_frame(f, resolve_cut_axis(f, o));
-  ColumnCost cost = column_cost_for(f, fr.axis, o.cost);
+  const std::shared_ptr<const ColumnCost> table = shared_column_cost_for(f, fr.axis, o.cost);
+  const ColumnCost& cost = *table;
   const int P = o.ranks;
   Grid g;
   if (o.grid) {
