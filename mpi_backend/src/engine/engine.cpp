@@ -135,6 +135,16 @@ struct Engine::Dataset {
                                           // while the replica's encoding of a new axis is not ready
   uint64_t table_version = 0;             // bumped with every classification change
   FrameTables frame;                      // per-view tables (buffers reused)
+  struct FrameKey {                       //   what `frame` was built for (render_module())
+    uint64_t table_version = 0;
+    BlendMode blend = BlendMode::composite;
+    double sample_length = -1;
+    Mat3 rotation;
+    bool operator==(const FrameKey& o) const {
+      return table_version == o.table_version && blend == o.blend && sample_length == o.sample_length &&
+             rotation.m == o.rotation.m;
+    }
+  } frame_key;
   IntermediateImage partial;              // this rank's partial intermediate image (buffers reused)
   RowSpans partial_written;               // where `partial` may be non-zero (render_module_from's `written`);
                                           //   no rows: unknown (the module renderer wrote it)
@@ -678,8 +688,15 @@ void Engine::render_module(Dataset& d, const Request& r, const Partition& part, 
   mopt.blend = r.blend;
   mopt.halo_margin = store_margin(d.header.dims, comm_.size());  // encode what is stored: it survives the same steps
   auto t0 = Clock::now();
-  if (is_projection(r.blend)) build_projection_tables(r.blend, d.table, &d.frame);
-  else build_frame_tables(d.table, f.sample_length, r.view.world_from_volume_rotation(), &d.frame);
+  // The per-view tables follow the classification, the blend mode, the sample length and the
+  // rotation only: a view that does not move keeps them (every rank rebuilt them every frame:
+  // 1.5% of P = 1's samples and 3% of P = 2's in a perf of the 512 static row).
+  const Dataset::FrameKey key{d.table_version, r.blend, f.sample_length, r.view.world_from_volume_rotation()};
+  if (!(key == d.frame_key)) {
+    if (is_projection(r.blend)) build_projection_tables(r.blend, d.table, &d.frame);
+    else build_frame_tables(d.table, f.sample_length, key.rotation, &d.frame);
+    d.frame_key = key;
+  }
   ModuleRenderStats mst;
   const AnyRle* whole = nullptr;
   if (d.replicated() && renders_from_whole_encoding(part)) {

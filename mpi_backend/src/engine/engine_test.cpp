@@ -171,6 +171,44 @@ TEST(Engine, OneDegreeOrbitAcrossAnAxisSwitchAndTransferFunctionEditsEqualSerial
   }
 }
 
+// A view that does not move keeps its per-view tables (render_module()) and its cost tables
+// (partition/column_cost.h) from frame to frame: they must follow every transfer-function,
+// shading and blend change at that same view. Each frame equals the serial renderer's (merge
+// method: bit for bit), at P = 1, 2, 3, 4, 7, 8, in both residencies.
+TEST(Engine, AViewThatDoesNotMoveFollowsTransferFunctionAndBlendChanges) {
+  Volume vol = test::make_blobs(27, 23, 19, {1, 1.1, 1.4});
+  vol.value_range = {0, 255};
+  const std::string dir = write_phantom(vol, "still");
+  Renderer serial(std::make_shared<Volume>(load_volume(dir + "/still.json")));
+  const std::vector<TransferFunction> tfs = {test::ramp_tf(true, true), test::ramp_tf(true, false),
+                                             test::step_tf(90, 0.8)};
+  // (transfer function, blend): repeats, changes and returns, all at one view.
+  const std::vector<std::pair<size_t, std::string>> steps = {{0, "composite"}, {0, "composite"}, {1, "composite"},
+                                                             {0, "composite"}, {0, "mip"},       {0, "composite"},
+                                                             {2, "composite"}, {2, "composite"}, {0, "composite"}};
+  std::vector<json> reqs;
+  for (const auto& [t, m] : steps)
+    reqs.push_back({{"v", 1}, {"type", "render"}, {"dataset", "still"}, {"blend", m},
+                    {"view", {{"azimuth", 33}, {"elevation", 21}}}, {"width", 40}, {"height", 36},
+                    {"transfer_function", tf_json(tfs[t])}, {"method", "1d-balanced"}, {"format", "float"}});
+  for (int P : {1, 2, 3, 4, 7, 8}) {
+    for (const RunOptions& mode : kResidencies) {
+      const std::vector<Frame> frames = run_engine(P, dir, reqs, mode);
+      for (size_t n = 0; n < reqs.size(); ++n) {
+        SCOPED_TRACE("P=" + std::to_string(P) + " " + label(mode) + " step " + std::to_string(n));
+        ASSERT_TRUE(frames[n].header["ok"].get<bool>()) << frames[n].header.dump();
+        serial.set_transfer_function(tfs[steps[n].first]);
+        RenderOptions o;
+        o.blend = blend_mode_from_name(steps[n].second);
+        EXPECT_EQ(max_diff(frames[n].payload, encode_image(serial.render(test_view({33, 21}), o),
+                                                           ImageFormat::raw_float)), 0.0);
+      }
+      EXPECT_NE(frames[0].payload, frames[2].payload) << "the transfer functions must change the image";
+      EXPECT_NE(frames[3].payload, frames[4].payload) << "the blend mode must change the image";
+    }
+  }
+}
+
 // 8-bit replies are assembled from pixels each rank converted itself (background
 // included): the bytes equal the serial renderer's encoding, whatever the method.
 TEST(Engine, EightBitRepliesEqualSerialEncodingWithAndWithoutBackground) {
