@@ -115,14 +115,24 @@ struct PostLine {
     std::fill(slots.begin() + 2 * plane + from, slots.begin() + 2 * plane + to, 0.0f);
     std::fill(slots.begin() + 3 * plane + from, slots.begin() + 3 * plane + to, 0.0f);
   }
-  void size_for(int width) {  // every slot reset
-    if (plane == size_t(width) + 10) return;
+  // Lanes 1-3 of a slot not stored are read only with weight 0 (a weight of it makes the sample's
+  // position negative: not composited), so when the fetches write them (`shaded`) a line's clear resets
+  // only the positions; stale finite values times 0 add nothing. Unshaded fetches never write them and
+  // read the reset 1, 0, 0, so a call of the other kind resets every slot first (each composite_impl
+  // instantiation has its own buffers, so only a shaded encoding without shading tables would be one).
+  bool stale_lanes = false;  // lanes 1-3 hold values of a shaded fetch
+  void size_for(int width, bool shaded) {  // every position reset; lanes 1-3 as `shaded` needs
+    if (plane == size_t(width) + 10 && (shaded || !stale_lanes)) return;
     plane = size_t(width) + 10;
     slots.assign(plane * 4, 0.0f);
     reset_slots(0, plane);
+    stale_lanes = false;
   }
   void clear() {
-    for (const Span& s : written) reset_slots(size_t(s.begin), size_t(s.end));
+    if (stale_lanes)
+      for (const Span& s : written) std::fill(slots.begin() + s.begin, slots.begin() + s.end, kMissing);
+    else
+      for (const Span& s : written) reset_slots(size_t(s.begin), size_t(s.end));
     written.clear();
     pixels.clear();
     j = std::numeric_limits<int>::min();
@@ -141,6 +151,7 @@ void fetch_line(const RleVolume<Voxel>& rle, int j, int k, const PostTables& t, 
   const size_t li = rle.line_index(j, k);
   const int slot_of_i = io - u_lo + 1;  // slot = i + slot_of_i, slots [0, width]
   const float* const dirs = mag ? normal_directions() : nullptr;  // once per line, not per sample
+  if constexpr (std::is_same_v<Voxel, VoxelShaded>) out->stale_lanes |= t.shade != nullptr;
   for (uint32_t n = rle.line_runs[li]; n < rle.line_runs[li + 1]; ++n) {
     const Run& r = rle.runs[n];
     const int i0 = std::max(r.begin, -slot_of_i), i1 = std::min(r.end, width + 1 - slot_of_i);
@@ -370,7 +381,7 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
   thread_local PostLine lines[2];
   for (PostLine& l : lines) {
     l.clear();
-    l.size_for(width);
+    l.size_for(width, std::is_same_v<Voxel, VoxelShaded> && t.shade);
   }
   const size_t P = lines[0].plane;
   constexpr bool block8 = kBlock8 && C == 4 && Magnitudes;
