@@ -55,12 +55,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                               "for the viewer at /, data set uploads, health and Prometheus metrics.")
     app.state.services = services
     install_handlers(app)
-    app.add_middleware(RenderFastPath, services=services)  # innermost: POST /render behind every check below
     app.add_middleware(JsonDepthMiddleware, services=services)  # inside the body limit: reads bounded bodies only
     app.add_middleware(BodyLimitMiddleware, services=services)
     app.add_middleware(LoadShedMiddleware, services=services)  # inside the guard: a foreign page gets 403 first
     app.add_middleware(GuardMiddleware, settings=settings)  # inside the metrics: refusals are counted too
     app.add_middleware(RequestMetricsMiddleware, metrics=services.metrics)
+    # Outermost: the common POST /render makes every check above itself, in one layer; anything they would refuse,
+    # and every other request, goes through them and the route unchanged.
+    app.add_middleware(RenderFastPath, services=services)
     app.include_router(api_router)
     app.mount("/results", StaticFiles(directory=settings.results_dir, check_dir=False), name="results")
     app.mount("/", StaticFiles(directory=settings.web_dir, html=True, check_dir=False), name="web")

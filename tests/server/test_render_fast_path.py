@@ -123,3 +123,59 @@ def test_a_dependency_override_with_parameters_is_left_to_fastapi(make_client, f
     client.app.dependency_overrides[get_pool] = pool_for
     r = post(client, "/render", GOOD)
     assert r.status_code == 200 and seen == ["/render"] and fast_path(client).served == 0
+
+
+# The lean path is the outermost layer and makes the checks of the layers behind it itself: what they would refuse
+# it hands to them (served stays 0), and they answer as before; what they pass it serves, counted as they count.
+def test_requests_the_layers_would_refuse_are_theirs_to_answer(make_client, fake_pool):
+    client = make_client(fake_pool, api_token="s3cret-token-for-tests", max_body_bytes=4096)
+    auth = {"authorization": "Bearer s3cret-token-for-tests", "content-type": "application/json"}
+    cases = [
+        ({"content-type": "application/json"}, json.dumps(GOOD), 401),                      # guard: no token
+        ({**auth, "origin": "http://evil.example"}, json.dumps(GOOD), 403),                 # guard: foreign Origin
+        ({**auth, "host": "evil.example"}, json.dumps(GOOD), 400),                          # guard: Host
+        (auth, json.dumps({**GOOD, "view": {"azimuth": 1, "x": "a" * 5000}}), 413),         # body limit (Content-Length)
+        (auth, '{"dataset": "cthead", "view": ' + "[" * 70 + "]" * 70 + "}", 422),         # JSON depth
+    ]
+    fp = fast_path(client)
+    for headers, body, status in cases:
+        r = client.post("/render", content=body, headers=headers)
+        assert r.status_code == status, (status, r.text)
+        assert r.json()["error"]["message"]
+    assert fp.served == 0
+    deep = client.post("/render", content=cases[-1][1], headers=auth).json()["error"]
+    assert deep["field"] == "view" and "nested deeper than" in deep["message"]
+    r = client.post("/render", content=json.dumps(GOOD), headers=auth)
+    assert r.status_code == 200 and fp.served == 1
+    text = client.get("/metrics", headers=auth).text
+    assert 'shearwater_http_requests_total{method="POST",route="/render",status="200"} 1.0' in text
+    for status in ("400", "401", "403", "413", "422"):  # refused before routing, as the metrics layer counts them
+        assert f'shearwater_http_requests_total{{method="POST",route="unmatched",status="{status}"}}' in text, status
+    assert 'shearwater_http_request_duration_seconds_count{route="/render"}' in text
+
+
+def test_a_chunked_body_past_the_limit_is_the_body_limits_413(make_client, fake_pool):
+    client = make_client(fake_pool, max_body_bytes=1024)
+
+    def chunks():
+        yield b'{"dataset": "cthead", "pad": "'
+        for _ in range(8):
+            yield b"x" * 512
+        yield b'"}'
+
+    r = client.post("/render", content=chunks(), headers={"content-type": "application/json"})
+    assert r.status_code == 413 and r.json()["error"]["code"] == "too_large"
+    assert fast_path(client).served == 0
+
+
+def test_a_full_queue_is_the_load_shedding_layers_503(make_client, fake_pool):
+    client = make_client(fake_pool, busy_answer_delay_s=0)
+
+    class Full:
+        def queue_full(self):
+            return "full (limit 1)"
+
+    client.app.state.services.pool = Full()
+    r = post(client, "/render", GOOD)
+    assert r.status_code == 503 and r.headers["retry-after"] == "1" and "limit 1" in r.json()["error"]["message"]
+    assert fast_path(client).served == 0 and fake_pool.render_times == []

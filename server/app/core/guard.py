@@ -115,6 +115,30 @@ class GuardMiddleware:
                           "refused (set settings.api_token or settings.allow_open, or bind 127.0.0.1)", key)
         return exposed
 
+    def refusal(self, scope: Scope, host: bytes | None, origin: bytes | None, auth: bytes | None,
+                cookie: bytes | None) -> ApiError | None:
+        """Why this request is refused (the rules at the top), or None; the four headers already picked out of
+        scope["headers"] (RenderFastPath reads them in its own pass)."""
+        if not self.open_bind_ok and self._is_exposed(scope.get("server")):
+            return ApiError(403, "forbidden", "this server has no API token and was reached on an address other than "
+                            "loopback: set SHEARWATER_API_TOKEN (or SHEARWATER_ALLOW_OPEN=true on a trusted network), "
+                            "or bind 127.0.0.1 (settings.api_token)", field="Host")
+        if self.hosts is not None and (host is None or host_name(host) not in self.hosts):
+            return ApiError(400, "invalid_request", "the Host header names a host this server does not serve "
+                            "(settings.allowed_hosts)", field="Host")
+        if self.token is not None and scope["path"] not in self.public:
+            presented = auth[7:] if auth is not None and auth[:7].lower() == b"bearer " else \
+                cookie_value(cookie, TOKEN_COOKIE.encode()) if cookie is not None else None
+            if presented is None or not hmac.compare_digest(presented, self.token):
+                return ApiError(401, "unauthorized", "this server needs its API token: send 'Authorization: Bearer "
+                                f"<token>' or the cookie {TOKEN_COOKIE} (settings.api_token)",
+                                field="Authorization", headers={"WWW-Authenticate": "Bearer"})
+        if origin is not None and (scope["type"] == "websocket" or scope["method"] in STATE_CHANGING):
+            if origin.partition(b"://")[2] != host and not self.any_origin and origin.lower() not in self.origins:
+                return ApiError(403, "forbidden", "the Origin header names another site; only same-origin pages "
+                                "(or settings.allowed_origins) may change state or open /ws", field="Origin")
+        return None
+
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         kind = scope["type"]
         if kind == "lifespan":
@@ -130,25 +154,7 @@ class GuardMiddleware:
                 auth = value
             elif key == b"cookie":
                 cookie = value
-        error = None
-        if not self.open_bind_ok and self._is_exposed(scope.get("server")):
-            error = ApiError(403, "forbidden", "this server has no API token and was reached on an address other than "
-                             "loopback: set SHEARWATER_API_TOKEN (or SHEARWATER_ALLOW_OPEN=true on a trusted network), "
-                             "or bind 127.0.0.1 (settings.api_token)", field="Host")
-        elif self.hosts is not None and (host is None or host_name(host) not in self.hosts):
-            error = ApiError(400, "invalid_request", "the Host header names a host this server does not serve "
-                             "(settings.allowed_hosts)", field="Host")
-        elif self.token is not None and scope["path"] not in self.public:
-            presented = auth[7:] if auth is not None and auth[:7].lower() == b"bearer " else \
-                cookie_value(cookie, TOKEN_COOKIE.encode()) if cookie is not None else None
-            if presented is None or not hmac.compare_digest(presented, self.token):
-                error = ApiError(401, "unauthorized", "this server needs its API token: send 'Authorization: Bearer "
-                                 f"<token>' or the cookie {TOKEN_COOKIE} (settings.api_token)",
-                                 field="Authorization", headers={"WWW-Authenticate": "Bearer"})
-        if error is None and origin is not None and (kind == "websocket" or scope["method"] in STATE_CHANGING):
-            if origin.partition(b"://")[2] != host and not self.any_origin and origin.lower() not in self.origins:
-                error = ApiError(403, "forbidden", "the Origin header names another site; only same-origin pages "
-                                 "(or settings.allowed_origins) may change state or open /ws", field="Origin")
+        error = self.refusal(scope, host, origin, auth, cookie)
         if error is None:
             await self.app(scope, receive, send)
             return

@@ -1,8 +1,9 @@
 # render.py: POST /render, one frame as an image (or as JSON with the full reply metadata).
 #
 # Two ways in, one behaviour. The FastAPI route below is what the OpenAPI schema describes and what answers every
-# request the lean path leaves to it. RenderFastPath (an ASGI middleware, innermost: behind the guard, the load
-# shedding and the body limits) answers the common request itself: POST /render, a JSON body, no query string.
+# request the lean path leaves to it. RenderFastPath (an ASGI middleware, outermost of the app's: it makes the
+# checks of the request metrics, guard, load shedding, body limit and JSON depth layers itself, and hands them
+# anything they would refuse) answers the common request itself: POST /render, a JSON body, no query string.
 # FastAPI spends about 60% of such a request's server time on routing, dependency solving and its request
 # and response objects (a profile with a pool that answers at once); the lean path parses and validates the body
 # as FastAPI does (json.loads, then the same pydantic model) and calls the same render(). A body that does not
@@ -13,16 +14,19 @@ from __future__ import annotations
 import base64
 import inspect
 import json
+import time
 from typing import Annotated
 
 from fastapi import APIRouter, Query, Request
 from fastapi.responses import Response
-from starlette.types import ASGIApp, Receive, Scope, Send
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app.api.deps import PoolDep, ServicesDep, get_pool, get_services
+from app.core.guard import GuardMiddleware
 from app.core.request_metrics import SCOPE_T0
-from app.core.asgi_body import read_body, replaying
+from app.core.asgi_body import replaying
 from app.errors import ApiError
+from app.json_depth import check_depth
 from app.models import ErrorResponse, RenderJsonResponse, RenderMetadata, RenderRequest
 from app.render_service import RenderResult, render
 
@@ -101,6 +105,37 @@ class ReplyResponse(Response):
 
 
 _ROUTE = next(r for r in router.routes if getattr(r, "endpoint", None) is render_frame)
+_STATUS = {200: "200"}  # the metrics' status label of the common answer, made once
+
+
+async def _read_body(receive: Receive, limit: int) -> tuple[list[Message], bytes | None]:
+    """The request's messages and its body (asgi_body.read_body), but at most `limit` bytes read: the body is None
+    when it grew past the limit or ended in a disconnect (the messages so far are replayed to the layers)."""
+    messages: list[Message] = []
+    chunks: list[bytes] = []
+    size = 0
+    while True:
+        message = await receive()
+        messages.append(message)
+        if message["type"] != "http.request":
+            return messages, None
+        chunk = message.get("body", b"")
+        size += len(chunk)
+        if size > limit:
+            return messages, None
+        chunks.append(chunk)
+        if not message.get("more_body", False):
+            return messages, chunks[0] if len(chunks) == 1 else b"".join(chunks)
+
+
+def _over(length: bytes | None, limit: int) -> bool:
+    """A Content-Length over the body limit, or one that is not a number (BodyLimitMiddleware judges both)."""
+    if length is None:
+        return False
+    try:
+        return int(length) > limit
+    except ValueError:
+        return True
 
 
 def metadata_json(result: RenderResult) -> bytes:
@@ -112,44 +147,80 @@ def metadata_json(result: RenderResult) -> bytes:
 
 
 class RenderFastPath:
-    """POST /render without FastAPI's routing, dependency solving and request objects, for the common request."""
+    """POST /render without FastAPI's routing, dependency solving and request objects, for the common request; and
+    without the five middleware layers between it and the app (request metrics, guard, load shedding, body limit,
+    JSON depth), each of which wrapped this request's receive or send or read its body again: it is the outermost
+    of them and makes their checks itself, in one pass over the headers. A request any check would refuse, or
+    that is not the common kind, goes through those layers unchanged (its body replayed), so every refusal is
+    theirs, with their messages, logs and counts."""
 
     def __init__(self, app: ASGIApp, services) -> None:
         self.app = app
         self.services = services
-        self.served = 0  # requests this path answered itself (the rest went to the route)
+        self.guard = GuardMiddleware(app, services.settings)  # its refusal() only: the layer behind answers refusals
+        self.metrics = services.metrics
+        self.served = 0  # requests this path answered itself (the rest went to the layers and the route)
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if (scope["type"] != "http" or scope["path"] != RENDER_PATH or scope["method"] != "POST"
                 or scope.get("query_string")):
             await self.app(scope, receive, send)
             return
-        content_type = accept = None
+        t0 = scope[SCOPE_T0] = time.perf_counter()  # RequestMetricsMiddleware's start, for a request handed on too
+        content_type = accept = length = host = origin = auth = cookie = None
         for key, value in scope["headers"]:
-            if key == b"content-type" and content_type is None:
-                content_type = value
-            elif key == b"accept" and accept is None:
-                accept = value
+            if key == b"content-type":
+                if content_type is None:
+                    content_type = value
+            elif key == b"host":
+                host = value
+            elif key == b"content-length":
+                length = value
+            elif key == b"accept":
+                if accept is None:
+                    accept = value
+            elif key == b"origin":
+                origin = value
+            elif key == b"authorization":
+                auth = value
+            elif key == b"cookie":
+                cookie = value
+        services = self.services
+        limit = services.settings.max_body_bytes
+        is_full = getattr(services.pool, "queue_full", None)  # LoadShedMiddleware's test
         pool = self._pool(scope)
-        if content_type is None or content_type.split(b";", 1)[0].strip().lower() != b"application/json" or pool is None:
+        if (content_type is None or content_type.split(b";", 1)[0].strip().lower() != b"application/json"
+                or pool is None or self.guard.refusal(scope, host, origin, auth, cookie) is not None
+                or (is_full is not None and is_full() is not None) or _over(length, limit)):
             await self.app(scope, receive, send)
             return
-        messages, raw = await read_body(receive)  # bounded outside, and read once already by JsonDepthMiddleware
+        messages, raw = await _read_body(receive, limit)
         try:  # as FastAPI does: json.loads (Starlette's Request.json), then the body model, in Python mode
+            if raw is None:
+                raise ValueError("cut short, or over the limit: BodyLimitMiddleware's answer")
+            check_depth(raw)  # JsonTooDeep is a ValueError: JsonDepthMiddleware's answer
             body = RenderRequest.model_validate(json.loads(raw))
-        except ValueError:  # not JSON (json.JSONDecodeError), or not valid (pydantic's ValidationError), or not valid: the route answers, with its messages
+        except ValueError:  # not JSON (json.JSONDecodeError), or not valid (pydantic's ValidationError): the route answers, with its messages
             await self.app(scope, replaying(messages, receive), send)
             return
-        scope["route"] = _ROUTE  # what routing would have set: the request metrics label by its path
+        scope["route"] = _ROUTE  # what routing would have set
         self.served += 1
         as_json = accept is not None and accept.startswith(b"application/json")
+        status = 500  # as RequestMetricsMiddleware counts a request that raised before its answer
         try:
-            response = await render_reply(body, pool, self.services, scope.get(SCOPE_T0), as_json)
-        except ApiError as e:  # as the app's ApiError handler answers (app/errors.py): counted, then its body
-            self.services.metrics.errors.labels(e.code).inc()
-            await e.response()(scope, receive, send)
-            return
-        await response(scope, receive, send)
+            try:
+                response = await render_reply(body, pool, services, t0, as_json)
+            except ApiError as e:  # as the app's ApiError handler answers (app/errors.py): counted, then its body
+                self.metrics.errors.labels(e.code).inc()
+                status = e.status_code
+                await e.response()(scope, receive, send)
+                return
+            status = 200
+            await response(scope, receive, send)
+        finally:  # RequestMetricsMiddleware's count and latency, under the route's path
+            metrics = self.metrics
+            metrics.child(metrics.requests, RENDER_PATH, "POST", _STATUS.get(status) or str(status)).inc()
+            metrics.request_latency.observe(RENDER_PATH, time.perf_counter() - t0)
 
     def _pool(self, scope: Scope):
         """The pool the route would get: the services' pool, or a test's override of get_pool when it is a plain
