@@ -39,6 +39,13 @@ PROTOCOL_VERSION = 1  # proto/README.md
 POOL_SECRET_ENV = "SHEARWATER_POOL_SECRET_KEY"      # swpool --curve: rank 0's CURVE secret key (Z85)
 CLIENT_PUBLIC_ENV = "SHEARWATER_CLIENT_PUBLIC_KEY"  # swpool --curve: the one client key rank 0 admits
 
+# pyzmq's constants are enum flags, whose & and | run Python code (Flag.__and__, __or__) on every use: a request's
+# send and its reply's reads used five of them. Plain ints, made once.
+_EVENTS = int(zmq.EVENTS)
+_POLLIN = int(zmq.POLLIN)
+_NOBLOCK = int(zmq.NOBLOCK)
+_SNDMORE_NOBLOCK = int(zmq.SNDMORE) | _NOBLOCK
+
 
 def header(kind: RequestType, **fields: Any) -> dict[str, Any]:
     """A request header of protocol v1: {"v": 1, "type": kind, ...fields}."""
@@ -328,14 +335,15 @@ class PoolClient:
             if self._socket is None:
                 raise self._closed or PoolUnavailable("the pool connection is closed")
             entry.sent_at = time.monotonic()
-            try:
-                self._socket.send_multipart(frames, zmq.NOBLOCK)
+            try:  # send_multipart's two sends, without its checks and its flag arithmetic per frame
+                self._socket.send(frames[0], _SNDMORE_NOBLOCK)
+                self._socket.send(frames[1], _NOBLOCK)
                 break
             except zmq.Again:
                 await asyncio.sleep(0.001)
         # A send may take in the notice of a reply that arrived meanwhile, which leaves the descriptor quiet with a
         # message waiting (ZMQ_FD signals edges of the socket's state): look, and read it on the loop's next turn.
-        if self._socket.getsockopt(zmq.EVENTS) & zmq.POLLIN:
+        if self._socket.getsockopt(_EVENTS) & _POLLIN:
             self._loop.call_soon(self._drain)
 
     def stuck(self, now: float | None = None) -> str | None:
@@ -377,10 +385,10 @@ class PoolClient:
         try:
             # ZMQ_EVENTS, not a receive until zmq.Again: raising that exception cost more than the look (and the
             # look, like the receive, takes in the socket's notices, so the descriptor is quiet when it says none).
-            while sock.getsockopt(zmq.EVENTS) & zmq.POLLIN:
+            while sock.getsockopt(_EVENTS) & _POLLIN:
                 # copy=False: the image frame is handed on as a view of ZeroMQ's message (pyzmq still
                 # copies frames under its copy_threshold, the header among them).
-                frames = sock.recv_multipart(zmq.NOBLOCK, copy=False)
+                frames = sock.recv_multipart(_NOBLOCK, copy=False)
                 # The header frames as bytes, the image (the last of [empty, header, image]) as a view.
                 self._dispatch([f.buffer if n == 2 else f.bytes for n, f in enumerate(frames)])
         except zmq.Again:
