@@ -52,6 +52,19 @@ def f2(x: float | None) -> str:
     return "-" if x is None else f"{x:.2f}"
 
 
+def own_ms(r: dict) -> float | None:
+    """The server's own time of a run: the median frame's server minus pool round trip (loadtest's "overhead")."""
+    return (r.get("stages_ms") or {}).get("overhead")
+
+
+def spread(xs: list[float | None]) -> str:
+    """`median ms (worst round W; rounds a, b, ...)` of the rounds that have the figure."""
+    got = [x for x in xs if x is not None]
+    if not got:
+        return "-"
+    return f"{statistics.median(got):.3f} ms (worst {max(got):.3f}; rounds {', '.join(f'{x:.3f}' for x in got)})"
+
+
 def env_pairs(items: list[str]) -> dict[str, str]:
     out = {}
     for item in items:
@@ -108,7 +121,8 @@ def main(argv: list[str] | None = None) -> int:
                     ranks = "+".join(f"{x:.2f}" for x in (c["ranks"] or []))
                     print(f"round {n} {case:7s} {side}: {r['fps']:7.1f} frames/s  p50 {r['p50_ms']:6.1f}  p95 "
                           f"{r['p95_ms']:6.1f} ms  errors {r['errors']}  CPU/frame load test {f2(c['loadtest'])} server "
-                          f"{f2(c['server'])} ranks {ranks}  load {r['loadavg_before']:.1f}, other work "
+                          f"{f2(c['server'])} ranks {ranks}  server own p50 {f2(own_ms(r))} ms  "
+                          f"load {r['loadavg_before']:.1f}, other work "
                           f"{f2(r['others_cores'])} cores", flush=True)
             rounds.append(got)
     finally:
@@ -127,6 +141,11 @@ def main(argv: list[str] | None = None) -> int:
     for case in cases:
         ab = [g[f"{case}/b"]["fps"] / g[f"{case}/a"]["fps"] for g in rounds]
         print(f"{case}: b / a frames/s median {statistics.median(ab):.2f} (rounds {', '.join(f'{x:.2f}' for x in ab)})")
+        for side in ("a", "b"):  # issue 9's server-time target (p50 of request minus pool round trip), and its CPU
+            own = [own_ms(g[f"{case}/{side}"]) for g in rounds]
+            cpu = [g[f"{case}/{side}"]["cpu_ms_per_frame"]["server"] for g in rounds]
+            print(f"{case} {side}: server own time p50 median {spread(own)}; server CPU per frame median {spread(cpu)}")
+            summary.setdefault(side, {})[case] = {"server_own_p50_ms": own, "server_cpu_ms_per_frame": cpu}
     if a.json:
         a.json.write_text(json.dumps({"tool": "scripts/loadtest_ab.py", "git_commit": loadtest.git_commit(),
                                       "args": {k: str(v) for k, v in vars(a).items()}, "rounds": rounds,
