@@ -26,6 +26,7 @@
 #pragma once
 
 #include <cstdint>
+#include <functional>
 #include <string>
 #include <vector>
 
@@ -65,12 +66,18 @@ struct CompositeContext {
   bool want_rgba8 = false;                      // the reply is 8-bit (image_io encodes_from_rgba8): merge
                                                 // strategies may assemble `rgba8` instead of `image`
   const Vec3* background = nullptr;             // with want_rgba8: composited under each pixel first
+  // Optional, the same on every rank; merge strategies only (the others ignore it): bytes each rank
+  // but 0 sends rank 0 in the one message of its final pixels, appended to `out` right before it
+  // sends (after its warp: what ctx then says of this rank's frame is complete but for the send).
+  std::function<void(const CompositeContext& ctx, std::vector<uint8_t>& out)> append_carry;
   Projection projection;                        // a projection blend mode (render/blend.h): the partial images
                                                 // merge by max or sum and are classified before the warp
   // Outputs.
   Image image;                                  // final image on rank 0 (premultiplied RGBA); others untouched
   std::vector<uint8_t> rgba8;                   // or, when rgba8_ready, the final image on rank 0 as straight
   bool rgba8_ready = false;                     // RGBA8, background included (each rank converted its pixels)
+  bool carry_delivered = false;                 // append_carry's bytes went to rank 0 with the pixels (P > 1)
+  std::vector<std::vector<uint8_t>> carried;    // rank 0, when delivered: carried[q] from rank q >= 1
   uint64_t bytes_sent = 0;                      // payload bytes this rank sent in this frame
   double warp_ms = 0;                           // intermediate -> final image (this rank)
   double composite_ms = 0;                      // `over` and placement of received pixels (this rank)

@@ -436,6 +436,46 @@ TEST(Compositor, MergeWarpsOnlyThePartialsContent) {
   EXPECT_GT(content_pixels, 0);
 }
 
+// The merge strategies take each rank's carry (CompositeContext::append_carry) to rank 0 in the
+// message of its pixels, empty modules and all, without changing a pixel; a strategy that does
+// not carry says so (carry_delivered false), so the caller gathers its figures itself.
+TEST(Compositor, MergeCarriesEachRanksBytesToRankZeroWithItsPixels) {
+  const Scene& scene = *phantom_scenes()[2];
+  for (const char* method : {"1d-balanced", "sheared", "volume"})
+    for (int P : {1, 2, 3, 4, 8}) {
+      Frame fr = test::make_frame(scene, make_view(35, 25, 10), method, P);
+      const bool merge = fr.partition.compositing == Compositing::merge;
+      run_loopback(P, [&](Communicator& comm) {
+        RankState st;
+        test::render_module_of(comm, scene, fr, st);
+        CompositeStrategy automatic = CompositeStrategy::create("automatic");
+        for (bool rgba8 : {false, true}) {
+          SCOPED_TRACE(std::string(method) + " P=" + std::to_string(P) + (rgba8 ? " rgba8" : " float"));
+          st.ctx.want_rgba8 = rgba8;
+          st.ctx.append_carry = nullptr;
+          test::composite_with(comm, fr, automatic, st);
+          const Image plain = st.ctx.image;
+          const std::vector<uint8_t> plain8 = st.ctx.rgba8;
+          EXPECT_FALSE(st.ctx.carry_delivered);
+          const int me = comm.rank();
+          st.ctx.append_carry = [me](const CompositeContext&, std::vector<uint8_t>& out) {
+            for (int n = 0; n <= me; ++n) out.push_back(static_cast<uint8_t>(100 + me));  // me + 1 bytes
+          };
+          test::composite_with(comm, fr, automatic, st);
+          EXPECT_EQ(st.ctx.carry_delivered, merge && P > 1);
+          if (me == 0 && merge && P > 1) {
+            ASSERT_EQ(st.ctx.carried.size(), size_t(P));
+            for (int q = 1; q < P; ++q)
+              EXPECT_EQ(st.ctx.carried[q], std::vector<uint8_t>(size_t(q + 1), uint8_t(100 + q))) << "rank " << q;
+          }
+          if (me == 0 && rgba8) EXPECT_EQ(st.ctx.rgba8, plain8);
+          if (me == 0 && !rgba8) EXPECT_TRUE(test::bit_equal(st.ctx.image, plain));
+        }
+        st.ctx.append_carry = nullptr;
+      });
+    }
+}
+
 TEST(Compositor, SelectRejectsUnknownAndUnsupported) {
   EXPECT_THROW(CompositeStrategy::create("tree"), std::invalid_argument);
   try {

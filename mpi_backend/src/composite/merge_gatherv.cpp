@@ -3,8 +3,8 @@
 // Every rank warps its partial intermediate image with ownership of the final
 // pixels whose floor(u) (or floor(v)) lies in [final_lo, final_hi), crops the
 // result to the bounding box of its non-zero pixels (nothing when empty) and
-// one gatherv (MPI Gatherv under mpi_comm) brings the boxes to rank 0, which
-// adds them into a zero image. The strips tile the final image, so each pixel
+// sends the boxes to rank 0 in one message (pieces.cpp: no collective, and
+// the caller's figures may ride along), which adds them into a zero image. The strips tile the final image, so each pixel
 // is the serial warp's value, bit for bit.
 #include "composite/pieces.h"
 #include "composite/strategies.h"

@@ -279,21 +279,66 @@ void append_spans(std::vector<uint8_t>& out, const IntermediateImage& img, Rect 
 
 namespace {
 
+constexpr int kTagMergeSpans = 5;  // a rank's final-pixel spans (and the caller's carry) -> rank 0
+
+// The merge's transfer: every rank but 0 sends ctx.buffers.send (its spans), then what
+// ctx.append_carry appends and that carry's size (8 bytes), to rank 0 in one message (no byte
+// at all when there is neither); rank 0 takes the messages in rank order and hands each
+// rank's spans to `place`. One message a rank and no collective: rank 0 waits only for the
+// messages, never for a rank to answer it (the gatherv's count exchange before its data
+// made each wait for the other to run), and the frame's figures ride along (engine.cpp).
+template <class Place>
+void send_spans_to_root(CompositeContext& ctx, Place&& place) {
+  Communicator& comm = *ctx.comm;
+  CompositeBuffers& b = ctx.buffers;
+  const int P = comm.size(), me = comm.rank();
+  if (P == 1) return;
+  const bool carry = static_cast<bool>(ctx.append_carry);
+  if (me != 0) {
+    if (carry) {
+      const size_t at = b.send.size();
+      ctx.append_carry(ctx, b.send);
+      const uint64_t n = b.send.size() - at;
+      b.send.resize(b.send.size() + sizeof n);
+      std::memcpy(b.send.data() + b.send.size() - sizeof n, &n, sizeof n);
+    }
+    comm.send(b.send.data(), b.send.size(), 0, kTagMergeSpans);
+    ctx.carry_delivered = carry;
+    return;
+  }
+  ctx.carried.resize(P);
+  for (int q = 1; q < P; ++q) {
+    comm.recv(b.recv, q, kTagMergeSpans);
+    size_t spans = b.recv.size();
+    ctx.carried[q].clear();
+    if (carry) {
+      uint64_t n = 0;
+      if (spans < sizeof n) throw std::runtime_error("composite: a merge message without its carry");
+      std::memcpy(&n, b.recv.data() + spans - sizeof n, sizeof n);
+      if (n > spans - sizeof n) throw std::runtime_error("composite: malformed merge carry");
+      spans -= sizeof n + n;
+      ctx.carried[q].assign(b.recv.begin() + spans, b.recv.begin() + spans + n);
+    }
+    place(b.recv.data(), spans);
+  }
+  ctx.carry_delivered = carry;
+}
+
 // Rank 0, 8-bit merge: every final pixel its background value, its own pixels warped
 // straight in, then the other ranks' spans copied in: each pixel has one owner, and a
 // pixel no span covers is transparent, which converts to exactly that background value.
 // This copies one stream of 8-bit spans (WarpSpan + straight RGBA8) into the frame.
-void copy_rgba8_spans(CompositeContext& ctx, const std::vector<uint8_t>& stream) {
+void copy_rgba8_spans(CompositeContext& ctx, const uint8_t* stream, size_t size) {
   size_t at = 0;
-  while (at < stream.size()) {
+  while (at < size) {
     WarpSpan s;
-    if (stream.size() - at < sizeof s) throw std::runtime_error("composite: truncated span header");
-    std::memcpy(&s, stream.data() + at, sizeof s);
+    if (size - at < sizeof s) throw std::runtime_error("composite: truncated span header");
+    std::memcpy(&s, stream + at, sizeof s);
     at += sizeof s;
     const size_t bytes = size_t(s.c1 - s.c0) * 4;
-    if (s.row < 0 || s.row >= ctx.height || s.c0 < 0 || s.c1 > ctx.width || s.c1 < s.c0 || stream.size() - at < bytes)
+    if (s.row < 0 || s.row >= ctx.height || s.c0 < 0 || s.c1 > ctx.width || s.c1 < s.c0 || size - at < bytes)
       throw std::runtime_error("composite: malformed span");
-    std::memcpy(ctx.rgba8.data() + (size_t(s.row) * ctx.width + s.c0) * 4, stream.data() + at, bytes);
+    std::memcpy(ctx.rgba8.data() + (size_t(s.row) * ctx.width + s.c0) * 4, stream + at, bytes);
     at += bytes;
   }
 }
@@ -350,12 +395,8 @@ void merge_final_pixels(CompositeContext& ctx, const IntermediateImage* src, con
       }
     }
     auto t0 = std::chrono::steady_clock::now();
-    if (ctx.comm->size() > 1) ctx.comm->gatherv(b.send.data(), me == 0 ? 0 : b.send.size(), 0, b.recv, b.counts);
-    else b.recv.clear();
-    if (me == 0) {
-      copy_rgba8_spans(ctx, b.recv);  // the others', back to back
-      ctx.rgba8_ready = true;
-    }
+    send_spans_to_root(ctx, [&](const uint8_t* spans, size_t n) { copy_rgba8_spans(ctx, spans, n); });
+    if (me == 0) ctx.rgba8_ready = true;
     ctx.composite_ms += ms_since(t0);
     return;
   }
@@ -385,28 +426,27 @@ void merge_final_pixels(CompositeContext& ctx, const IntermediateImage* src, con
 
 void gather_final_spans(CompositeContext& ctx) {
   Communicator& comm = *ctx.comm;
-  CompositeBuffers& b = ctx.buffers;
   if (comm.size() == 1) return;
-  comm.gatherv(b.send.data(), b.send.size(), 0, b.recv, b.counts);
-  if (comm.rank() != 0) return;
   auto t0 = std::chrono::steady_clock::now();
-  size_t at = 0;  // read position in recv
-  while (at < b.recv.size()) {
-    WarpSpan s;
-    if (b.recv.size() - at < sizeof s) throw std::runtime_error("composite: truncated span header");
-    std::memcpy(&s, b.recv.data() + at, sizeof s);
-    at += sizeof s;
-    const size_t bytes = size_t(s.c1 - s.c0) * 4 * sizeof(float);
-    if (s.row < 0 || s.row >= ctx.height || s.c0 < 0 || s.c1 > ctx.width || s.c1 < s.c0 || b.recv.size() - at < bytes)
-      throw std::runtime_error("composite: malformed span");
-    // Each final pixel has one owner, so one of the two terms is zero: the sum is exact.
-    // (A span may carry zeros over pixels another rank owns: a copy would erase those.)
-    float* dst = ctx.image.pixel(s.c0, s.row);
-    const float* src = reinterpret_cast<const float*>(b.recv.data() + at);
-    for (size_t n = 0; n < size_t(s.c1 - s.c0) * 4; ++n) dst[n] += src[n];
-    at += bytes;
-  }
-  ctx.composite_ms += ms_since(t0);
+  send_spans_to_root(ctx, [&](const uint8_t* stream, size_t size) {
+    size_t at = 0;  // read position in the stream
+    while (at < size) {
+      WarpSpan s;
+      if (size - at < sizeof s) throw std::runtime_error("composite: truncated span header");
+      std::memcpy(&s, stream + at, sizeof s);
+      at += sizeof s;
+      const size_t bytes = size_t(s.c1 - s.c0) * 4 * sizeof(float);
+      if (s.row < 0 || s.row >= ctx.height || s.c0 < 0 || s.c1 > ctx.width || s.c1 < s.c0 || size - at < bytes)
+        throw std::runtime_error("composite: malformed span");
+      // Each final pixel has one owner, so one of the two terms is zero: the sum is exact.
+      // (A span may carry zeros over pixels another rank owns: a copy would erase those.)
+      float* dst = ctx.image.pixel(s.c0, s.row);
+      const float* src = reinterpret_cast<const float*>(stream + at);
+      for (size_t n = 0; n < size_t(s.c1 - s.c0) * 4; ++n) dst[n] += src[n];
+      at += bytes;
+    }
+  });
+  if (comm.rank() == 0) ctx.composite_ms += ms_since(t0);
 }
 
 ColumnRoles column_roles(const Partition& p, const Module& m) {

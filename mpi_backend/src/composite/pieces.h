@@ -106,8 +106,9 @@ void warp_owned_pixels(CompositeContext& ctx, const IntermediateImage& src, cons
 void append_spans(std::vector<uint8_t>& out, const IntermediateImage& img, Rect r);
 
 // The gather of the merge step: ctx.buffers.send holds this rank's spans
-// (rank 0's own pixels are already in ctx.image, which it has cleared); one
-// gatherv brings them to rank 0, which copies them into ctx.image.
+// (rank 0's own pixels are already in ctx.image, which it has cleared); each
+// rank sends them to rank 0 in one message (with ctx.append_carry's bytes),
+// and rank 0 adds them into ctx.image.
 // The spans of different ranks must not overlap (each final pixel has one owner).
 void gather_final_spans(CompositeContext& ctx);
 

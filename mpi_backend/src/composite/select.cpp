@@ -93,6 +93,7 @@ void CompositeStrategy::operator()(CompositeContext& ctx) const {
   ctx.warp_ms = 0;
   ctx.composite_ms = 0;
   ctx.rgba8_ready = false;
+  ctx.carry_delivered = false;
   const uint64_t before = ctx.comm->bytes_sent();
   run(ctx);
   ctx.bytes_sent = ctx.comm->bytes_sent() - before;

@@ -150,8 +150,7 @@ struct Engine::Dataset {
                                           //   no rows: unknown (the module renderer wrote it)
   CompositeContext compositing;           // compositor inputs, outputs and scratch (buffers reused)
   Image final_image;                      // rank 0: the final image with its background (buffers reused)
-  std::vector<RankFrameStats> all_stats;  // every rank's figures, on every rank (buffers reused)
-  std::vector<int64_t> stats_words;       //   the same as the words of their allreduce
+  std::vector<RankFrameStats> all_stats;  // rank 0: every rank's figures (buffers reused)
   std::vector<double> strip_shares;       // 1d-balanced: cost share per strip from the ranks' measured speeds
   std::vector<double> layout_shares;      //   distributed: the shares the stores were last laid out for
   bool urgent_rebalance = false;          //   the ranks' times differ by more than kUrgentImbalance
@@ -182,6 +181,7 @@ struct Engine::Frame {
   RankFrameStats stats;                   // this rank's figures
   std::string method;                     // the partition method that ran (auto resolved)
   double encode_ms = 0;                   // rank 0: image encoding
+  uint64_t bytes_before = 0;              // the communicator's bytes sent when the frame started
   bool new_classification = false;        // this frame changed the classification (stage 1)
 };
 
@@ -487,7 +487,7 @@ Reply Engine::render(const Request& r) {
   fr.stats.started_ms = std::chrono::duration<double, std::milli>(fr.started.time_since_epoch()).count();
   Dataset& d = resident(r.dataset, r.slice_samples);
   admit_buffers(d, r);
-  const uint64_t bytes_before = comm_.bytes_sent();
+  const uint64_t bytes_before = fr.bytes_before = comm_.bytes_sent();
   auto t0 = Clock::now();
   const uint64_t version = d.table_version;
   update_classification(d, r);
@@ -824,6 +824,22 @@ void Engine::composite_frame(Dataset& d, const Request& r, const Partition& part
   ctx.want_rgba8 = encodes_from_rgba8(r.format);
   ctx.background = r.background ? &*r.background : nullptr;
   ctx.projection = Projection{r.blend, &d.table, r.min_opacity};  // composite: nothing to classify
+  // A merge strategy takes this rank's figures to rank 0 in the message of its pixels (reply():
+  // no gather of its own, so rank 0 never waits for a rank that has sent everything).
+  ctx.append_carry = [this, &d, &fr](const CompositeContext& c, std::vector<uint8_t>& out) {
+    RankFrameStats s = fr.stats;
+    s.warp_ms = c.warp_ms;
+    s.composite_ms = c.composite_ms;
+    s.bytes_sent = static_cast<int64_t>(comm_.bytes_sent() - fr.bytes_before + out.size());  // with its pixels
+    finish_stats(d, s);
+    const size_t at = out.size();
+    out.resize(at + sizeof s);
+    std::memcpy(out.data() + at, &s, sizeof s);
+  };
+  struct CarryOff {  // the carry refers to this frame: it never outlives the call
+    CompositeContext& c;
+    ~CarryOff() { c.append_carry = nullptr; }
+  } carry_off{ctx};
   try {
     composite(r.compositing, ctx);
   } catch (const std::invalid_argument& e) {  // a strategy that cannot combine this partition
@@ -839,13 +855,14 @@ void Engine::composite_frame(Dataset& d, const Request& r, const Partition& part
 // 1.35 ms against 0.68 ms). Each rank's speed is its module's cost over its
 // compositing and warp time (both scale with its strip: a cut balanced on the
 // render alone left one rank a third more warp, measured on CThead 512 at P = 2);
-// the shares move halfway towards the speed shares each frame. Every rank
-// computes them from the same figures (reply()'s allreduce) with the same
-// operations, so every rank cuts the same strips with no message.
+// the shares move halfway towards the speed shares each frame. Rank 0 decides
+// and broadcasts (it does not wait for the others to receive), so every rank
+// cuts the same strips.
 void Engine::rebalance_strips(Dataset& d, const Partition& part) {
   const int P = comm_.size();
   if (P == 1 || part.method != "1d-balanced") return;
-  {
+  std::vector<uint8_t> wire;
+  if (comm_.rank() == 0) {
     std::vector<double> shares = d.strip_shares.size() == size_t(P) ? d.strip_shares : std::vector<double>(P, 1.0 / P);
     std::vector<double> speed(P, 0);
     bool measured = true;
@@ -877,31 +894,50 @@ void Engine::rebalance_strips(Dataset& d, const Partition& part) {
       for (int q = 0; q < P; ++q) sum += (shares[q] = std::clamp(0.5 * shares[q] + 0.5 * speed[q] / total, 0.05 / P, 1.0));
       for (double& s : shares) s /= sum;
     }
-    d.urgent_rebalance = urgent;  // every rank keeps or moves the same cuts
-    d.strip_shares = std::move(shares);
+    shares.push_back(urgent ? 1.0 : 0.0);  // sent with the shares: every rank keeps or moves the same cuts
+    wire.resize((P + 1) * sizeof(double));
+    std::memcpy(wire.data(), shares.data(), wire.size());
   }
+  comm_.broadcast(wire, 0);
+  d.strip_shares.resize(P + 1);
+  std::memcpy(d.strip_shares.data(), wire.data(), wire.size());
+  d.urgent_rebalance = d.strip_shares[P] != 0.0;
+  d.strip_shares.resize(P);
 }
 
-// Stage 6: every rank's figures to every rank; rank 0 encodes the image and builds the header.
-Reply Engine::reply(Dataset& d, const Request& r, const Partition& part, const ViewFactorization& f, Frame& fr) {
-  fr.stats.resident_bytes = static_cast<int64_t>(d.bytes());
+// Stage 6: every rank's figures to rank 0 (with the pixels, or a gather), which encodes the image and
+// builds the header.
+void Engine::finish_stats(const Dataset& d, RankFrameStats& s) const {
+  s.resident_bytes = static_cast<int64_t>(d.bytes());
   if (d.replica)
-    for (int a = 0; a < 3; ++a) fr.stats.axes_ready |= d.replica->encoding(a, d.table_version) ? 1 << a : 0;
-  // Every rank's figures to every rank in one allreduce (a sum in which each rank adds its own
-  // words to zeros: exact for any bits), so that each rank cuts the next frame's strips from the
-  // same figures by itself (rebalance_strips): one collective where a gather and a broadcast were.
-  static_assert(sizeof(RankFrameStats) % sizeof(int64_t) == 0, "whole words");
-  constexpr size_t kWords = sizeof(RankFrameStats) / sizeof(int64_t);
+    for (int a = 0; a < 3; ++a) s.axes_ready |= d.replica->encoding(a, d.table_version) ? 1 << a : 0;
+}
+
+Reply Engine::reply(Dataset& d, const Request& r, const Partition& part, const ViewFactorization& f, Frame& fr) {
+  finish_stats(d, fr.stats);
   const int P = comm_.size();
-  d.stats_words.assign(kWords * P, 0);
-  std::memcpy(d.stats_words.data() + kWords * comm_.rank(), &fr.stats, sizeof fr.stats);
-  comm_.allreduce(d.stats_words.data(), static_cast<int>(d.stats_words.size()), ReduceOp::sum);
-  d.all_stats.resize(P);
-  std::memcpy(static_cast<void*>(d.all_stats.data()), d.stats_words.data(), sizeof(RankFrameStats) * P);
+  CompositeContext& ctx = d.compositing;
+  if (ctx.carry_delivered) {  // the other ranks' figures came with their pixels
+    if (comm_.rank() == 0) {
+      d.all_stats.resize(P);
+      d.all_stats[0] = fr.stats;
+      for (int q = 1; q < P; ++q) {
+        if (ctx.carried[q].size() != sizeof(RankFrameStats)) throw std::runtime_error("reply: malformed rank figures");
+        std::memcpy(static_cast<void*>(&d.all_stats[q]), ctx.carried[q].data(), sizeof(RankFrameStats));
+      }
+    }
+  } else {
+    std::vector<uint8_t> all;
+    std::vector<size_t> counts;
+    comm_.gatherv(&fr.stats, sizeof fr.stats, 0, all, counts);
+    if (comm_.rank() == 0) {
+      d.all_stats.resize(P);
+      std::memcpy(static_cast<void*>(d.all_stats.data()), all.data(), all.size());
+    }
+  }
   Reply out;
   rebalance_strips(d, part);
   if (comm_.rank() != 0) return out;
-  CompositeContext& ctx = d.compositing;
   auto t_enc = Clock::now();
   if (ctx.rgba8_ready) {  // the ranks converted their own pixels (background included)
     out.payload = encode_rgba8(std::move(ctx.rgba8), r.view.width, r.view.height, r.format, r.jpeg_quality);

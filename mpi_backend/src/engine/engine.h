@@ -23,6 +23,8 @@
 
 namespace sw {
 
+struct RankFrameStats;  // protocol/render_reply.h
+
 // Where a data set's classified voxels live (distribution/replica.h, module_store.h).
 enum class Residency {
   automatic,    // replicated when the memory limit holds a replica (and its encodings), else distributed
@@ -98,6 +100,7 @@ class Engine {
   void encode_axis_part(Dataset& d, int axis_in_use, int axis);                 // one part of a lazy axis
   void composite_frame(Dataset& d, const Request& r, const Partition& part, const ViewFactorization& f, Frame& fr);
   Reply reply(Dataset& d, const Request& r, const Partition& part, const ViewFactorization& f, Frame& fr);
+  void finish_stats(const Dataset& d, RankFrameStats& s) const;  // resident bytes and axes ready
   void rebalance_strips(Dataset& d, const Partition& part);  // within reply: the next frame's 1d-balanced cuts
   Reply status(const Request& r);
   // Gives back buffers, then data sets, least recently used first, until the largest rank's

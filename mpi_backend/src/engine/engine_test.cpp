@@ -209,6 +209,42 @@ TEST(Engine, AViewThatDoesNotMoveFollowsTransferFunctionAndBlendChanges) {
   }
 }
 
+// A merge frame's per-rank figures reach rank 0 with each rank's pixels (no gather of their
+// own): every entry is its rank's, with its module's voxels, its times and what it sent.
+TEST(Engine, EveryRanksFiguresReachTheReplyWithItsPixels) {
+  Volume vol = test::make_blobs(29, 23, 19, {1, 1.2, 1.5});
+  vol.value_range = {0, 255};
+  const std::string dir = write_phantom(vol, "figures");
+  for (const char* format : {"raw", "float"})
+    for (int P : {2, 3, 4}) {
+      std::vector<json> reqs;
+      for (int n = 0; n < 3; ++n)
+        reqs.push_back({{"v", 1}, {"type", "render"}, {"dataset", "figures"},
+                        {"view", {{"azimuth", 30 + n}, {"elevation", 15}}}, {"width", 40}, {"height", 36},
+                        {"transfer_function", tf_json(test::ramp_tf(true, true))}, {"method", "1d-balanced"},
+                        {"format", format}});
+      const std::vector<Frame> frames = run_engine(P, dir, reqs, {Residency::replicated});
+      for (const Frame& fr : frames) {
+        SCOPED_TRACE(std::string(format) + " P=" + std::to_string(P));
+        ASSERT_TRUE(fr.header["ok"].get<bool>()) << fr.header.dump();
+        const json& ranks = fr.header["ranks"];
+        ASSERT_EQ(ranks.size(), size_t(P));
+        int64_t voxels = 0, sent_by_others = 0;
+        for (int q = 0; q < P; ++q) {
+          EXPECT_EQ(ranks[q]["rank"].get<int>(), q);
+          EXPECT_GT(ranks[q]["render_ms"].get<double>(), 0.0) << "rank " << q;
+          EXPECT_GT(ranks[q]["resident_bytes"].get<int64_t>(), 0) << "rank " << q;
+          EXPECT_FALSE(ranks[q]["axes_ready"].get<std::string>().empty()) << "rank " << q;
+          EXPECT_EQ(ranks[q]["axes_ready"], ranks[0]["axes_ready"]) << "every rank encodes the same axes";
+          voxels += ranks[q]["voxels"].get<int64_t>();
+          if (q > 0) sent_by_others += ranks[q]["bytes_sent"].get<int64_t>();
+        }
+        EXPECT_GT(sent_by_others, 0) << "the other ranks' pixels";
+        EXPECT_EQ(voxels, int64_t(29) * 23 * 19) << "the modules tile the volume";
+      }
+    }
+}
+
 // 8-bit replies are assembled from pixels each rank converted itself (background
 // included): the bytes equal the serial renderer's encoding, whatever the method.
 TEST(Engine, EightBitRepliesEqualSerialEncodingWithAndWithoutBackground) {
