@@ -3,6 +3,7 @@
 #   uvicorn --app-dir server app.main:app       or       python -m app   (prints the URL)
 from __future__ import annotations
 
+import gc
 import logging
 from contextlib import asynccontextmanager
 
@@ -41,6 +42,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             supervisor.on_up.append(lambda: _after_pool_start(services, supervisor))
             services.pool = supervisor
             supervisor.start()
+        # What start-up made (modules, the app, the models: ~90k objects) is kept out of the collector: otherwise a
+        # full collection walks it all every ~20000 requests, a 55-60 ms stop of every render in flight.
+        gc.collect()
+        gc.freeze()
         try:
             yield
         finally:
