@@ -160,8 +160,9 @@ class RenderRequest(StrictModel):
                              "minip (largest / smallest value along the ray, then the transfer function's colour and "
                              "opacity at it); average (mean value, then classified); projections are unshaded")
     quality: QualityModel = Field(default_factory=QualityModel)
-    background: list[Unit] | None = Field(
-        [0.0, 0.0, 0.0], min_length=3, max_length=3, description="[r, g, b] in [0, 1]; null = transparent")
+    background: list[Unit] | None = Field(  # a factory: a list default is deep-copied on every validation
+        default_factory=lambda: [0.0, 0.0, 0.0], json_schema_extra={"default": [0.0, 0.0, 0.0]},
+        min_length=3, max_length=3, description="[r, g, b] in [0, 1]; null = transparent")
     format: ImageFormat = "png"
     jpeg_quality: int = Field(90, strict=True, **bounds("jpeg_quality"))
     crop: CropModel | None = Field(None, description="crop box; null = the whole volume")

@@ -106,8 +106,11 @@ async def _render_reserved(req: RenderRequest, pool: PoolService, settings: Sett
     header = req.to_wire(request_id="")
     header.pop("id")  # the pool client numbers its requests
     try:
-        async with asyncio.timeout(settings.request_timeout_s + 0.5):  # last resort: never hang
+        if getattr(pool, "times_out_itself", False):  # the supervisor: its client's own timer is the one needed
             reply = await pool.request(header, timeout_s=settings.request_timeout_s)
+        else:
+            async with asyncio.timeout(settings.request_timeout_s + 0.5):  # last resort: never hang
+                reply = await pool.request(header, timeout_s=settings.request_timeout_s)
     except PoolReplyError as e:
         raise from_pool_error(e.error, req.dataset) from None
     except PoolUnavailable as e:

@@ -233,6 +233,10 @@ def is_swpool(pid: int) -> bool:
 class Supervisor:
     """The real PoolService: owns the mpirun process and the DEALER to it."""
 
+    # request() awaits nothing but its client's request, which holds one timer for the send and the reply
+    # (PoolClient.request: PoolTimeout after timeout_s): render() needs no second one around it.
+    times_out_itself = True
+
     def __init__(self, settings: Settings, metrics: Metrics, progress: ProgressTracker):
         self.settings = settings
         self.metrics = metrics

@@ -191,3 +191,29 @@ def test_pool_command_makes_waiting_ranks_yield_unless_told(tmp_path):
     assert on[on.index("mpi_yield_when_idle") - 1] == "--mca" and on[on.index("mpi_yield_when_idle") + 1] == "1"
     assert on.index("mpi_yield_when_idle") < on.index(str(settings(tmp_path).swpool))  # mpirun's option, not swpool's
     assert "mpi_yield_when_idle" not in off
+
+
+async def test_a_render_the_pool_never_answers_ends_504_on_the_supervisors_own_timer(tmp_path):
+    # render() puts no timer of its own around the supervisor (times_out_itself): its client's timer must end it.
+    from app.catalog import DatasetCatalog
+    from app.errors import ApiError
+    from app.models import RenderRequest
+    from app.render_service import render
+
+    from pathlib import Path
+    s = settings(tmp_path, request_timeout_s=0.2, data_dirs=[Path(__file__).resolve().parents[2] / "data"])
+    sup = Supervisor(s, Metrics(), ProgressTracker())
+    assert sup.times_out_itself
+    ctx = zmq.asyncio.Context()
+    sup._client = PoolClient(ctx, f"ipc://{tmp_path}/nobody.sock", generation=1)
+    sup._client.open()
+    sup._state, sup._ranks = "up", 1
+    catalog = DatasetCatalog(s)
+    assert await catalog.exists("cthead")
+    t0 = time.monotonic()
+    with pytest.raises(ApiError) as e:
+        await render(RenderRequest(dataset="cthead", width=8, height=8), pool=sup, catalog=catalog, settings=s,
+                     metrics=Metrics())
+    assert e.value.status_code == 504 and time.monotonic() - t0 < 0.6
+    sup._client.close(PoolUnavailable("done"))
+    ctx.term()
