@@ -28,7 +28,8 @@ import loadtest  # noqa: E402
 from bench_parallel import Service, parse_args as bench_parallel_args  # noqa: E402  (its service launcher)
 
 CASES = {"rest1": ["--rest", "1"], "rest2": ["--rest", "2"], "rest4": ["--rest", "4"], "rest8": ["--rest", "8"],
-         "rest16": ["--rest", "16"]}
+         "rest16": ["--rest", "16"], "ws1": ["--rest", "0", "--ws", "1"],  # one viewer dragging at 60 Hz
+         "ws1-512": ["--rest", "0", "--ws", "1", "--size", "512x512"]}
 
 
 def one(url: str, case: str, seconds: float) -> dict:
@@ -44,7 +45,7 @@ def one(url: str, case: str, seconds: float) -> dict:
                                  "ranks": per.get("by_rank")},
             "cores_busy": (res.get("cpu") or {}).get("cores_busy"),
             "others_cores": (res.get("cpu") or {}).get("others_cores"),
-            "stages_ms": res["rest"].get("stages_ms"),
+            "stages_ms": (res["rest"] or res["ws"]).get("stages_ms"),
             "loadavg_before": res["machine"]["loadavg_before"][0]}
 
 
