@@ -181,3 +181,16 @@ def test_pool_restart_needs_the_token(token_client, fake_pool):
     assert token_client.post("/pool", json={"ranks": 3}).status_code == 401
     r = token_client.post("/pool", json={"ranks": 3}, headers={"Authorization": f"Bearer {TOKEN}"})
     assert r.status_code == 202 and fake_pool.restarted_with == [3]
+
+
+# --- The header pass the guard and the render fast path share
+def test_picked_takes_the_last_value_or_the_first_for_the_names_asked():
+    from app.core.guard import GUARD_HEADERS, picked
+
+    slots = {name: slot for slot, name in enumerate(GUARD_HEADERS + (b"accept",))}
+    headers = [(b"host", b"127.0.0.1"), (b"accept", b"application/json"), (b"x-other", b"1"),
+               (b"host", b"evil.example"), (b"accept", b"image/png")]
+    # A repeated Host is judged by its last value, as every layer reads it, so a loopback first value hides nothing.
+    assert picked(headers, slots) == [b"evil.example", None, None, None, b"image/png"]
+    assert picked(headers, slots, frozenset({b"accept"})) == [b"evil.example", None, None, None, b"application/json"]
+    assert picked([], slots) == [None] * 5

@@ -31,6 +31,20 @@ LOOPBACK_HOSTS = ("localhost", "127.0.0.1", "::1", "[::1]")
 ANY_ADDRESS = ("0.0.0.0", "::", "")                       # binds every interface
 STATE_CHANGING = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 OPEN_PATHS = ("/health",)                                 # answered without the token (health checks)
+GUARD_HEADERS = (b"host", b"origin", b"authorization", b"cookie")  # what refusal() reads, in its argument order
+_GUARD_SLOTS = {name: slot for slot, name in enumerate(GUARD_HEADERS)}
+
+
+def picked(headers, slots: dict[bytes, int], first: frozenset[bytes] = frozenset()) -> list[bytes | None]:
+    """The values of the headers `slots` numbers (name -> index), None when absent, in one pass over the list:
+    the last one sent of each (as every layer here reads them), or the first for the names in `first` (as
+    Starlette's Request.headers does)."""
+    values: list[bytes | None] = [None] * len(slots)
+    for key, value in headers:
+        slot = slots.get(key)
+        if slot is not None and (values[slot] is None or key not in first):
+            values[slot] = value
+    return values
 
 
 def is_loopback(host: str) -> bool:
@@ -144,17 +158,7 @@ class GuardMiddleware:
         if kind == "lifespan":
             await self.app(scope, receive, send)
             return
-        host = origin = auth = cookie = None
-        for key, value in scope.get("headers", ()):
-            if key == b"host":
-                host = value
-            elif key == b"origin":
-                origin = value
-            elif key == b"authorization":
-                auth = value
-            elif key == b"cookie":
-                cookie = value
-        error = self.refusal(scope, host, origin, auth, cookie)
+        error = self.refusal(scope, *picked(scope.get("headers", ()), _GUARD_SLOTS))
         if error is None:
             await self.app(scope, receive, send)
             return

@@ -22,7 +22,7 @@ from fastapi.responses import Response
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app.api.deps import PoolDep, ServicesDep, get_pool, get_services
-from app.core.guard import GuardMiddleware
+from app.core.guard import GUARD_HEADERS, GuardMiddleware, picked
 from app.core.request_metrics import SCOPE_T0
 from app.core.asgi_body import replaying
 from app.errors import ApiError
@@ -106,6 +106,9 @@ class ReplyResponse(Response):
 
 _ROUTE = next(r for r in router.routes if getattr(r, "endpoint", None) is render_frame)
 _STATUS = {200: "200"}  # the metrics' status label of the common answer, made once
+# The headers the lean path reads in its one pass: the guard's, then its own and the body limit's.
+_FAST_SLOTS = {name: slot for slot, name in enumerate(GUARD_HEADERS + (b"content-type", b"accept", b"content-length"))}
+_FIRST = frozenset({b"content-type", b"accept"})  # the first one sent, as the route (Starlette) reads them
 
 
 async def _read_body(receive: Receive, limit: int) -> tuple[list[Message], bytes | None]:
@@ -167,24 +170,7 @@ class RenderFastPath:
             await self.app(scope, receive, send)
             return
         t0 = scope[SCOPE_T0] = time.perf_counter()  # RequestMetricsMiddleware's start, for a request handed on too
-        content_type = accept = length = host = origin = auth = cookie = None
-        for key, value in scope["headers"]:
-            if key == b"content-type":
-                if content_type is None:
-                    content_type = value
-            elif key == b"host":
-                host = value
-            elif key == b"content-length":
-                length = value
-            elif key == b"accept":
-                if accept is None:
-                    accept = value
-            elif key == b"origin":
-                origin = value
-            elif key == b"authorization":
-                auth = value
-            elif key == b"cookie":
-                cookie = value
+        host, origin, auth, cookie, content_type, accept, length = picked(scope["headers"], _FAST_SLOTS, _FIRST)
         services = self.services
         limit = services.settings.max_body_bytes
         is_full = getattr(services.pool, "queue_full", None)  # LoadShedMiddleware's test
