@@ -433,10 +433,15 @@ __attribute__((noinline)) uint64_t last_block(BlockCompositor<C, Op>& blk, float
 // (a run's open pixels have their taps fetched): the rest would composite a
 // zero sample. Each block of P pixels holding such a pixel is composited with
 // those pixels' lanes, and the pixels turning opaque leave the open bits.
-// One variant per (A used, fu > 0), so the word loop tests neither.
+// One variant per (A used, fu > 0), so the word loop tests neither. Grey rows are inlined into the
+// slice loop (composite_row below): a row composites a few pixels (y36: 9.3 k rows of 5.5 pixels a
+// view), and the call's set-up and spills cost as much as a block (1.6% of y36's instructions).
+// Colour rows keep the call, as before (inlined too, bench_volpack's rows moved within the host's noise).
 template <int C, SampleOp Op, bool kUsesA, bool kReach>
-void composite_row(float* row, uint64_t* open, int width, const FetchedLine* a, const FetchedLine& b,
-                   BlockCompositor<C, Op>& blk_out, uint64_t* skipped, int32_t* written_lo, int32_t* written_hi) {
+__attribute__((always_inline)) inline void composite_row_body(float* row, uint64_t* open, int width,
+                                                              const FetchedLine* a, const FetchedLine& b,
+                                                              BlockCompositor<C, Op>& blk_out, uint64_t* skipped,
+                                                              int32_t* written_lo, int32_t* written_hi) {
   constexpr int P = PixelBlock<C>::P;
   constexpr uint64_t kBlock = (uint64_t(1) << P) - 1;
   int lo = b.word_lo, hi = b.word_hi;
@@ -481,6 +486,23 @@ void composite_row(float* row, uint64_t* open, int width, const FetchedLine* a, 
   }
   *skipped += hidden;
   blk_out = blk;
+}
+
+template <int C, SampleOp Op, bool kUsesA, bool kReach>
+__attribute__((noinline)) void composite_row_call(float* row, uint64_t* open, int width, const FetchedLine* a,
+                                                  const FetchedLine& b, BlockCompositor<C, Op>& blk,
+                                                  uint64_t* skipped, int32_t* written_lo, int32_t* written_hi) {
+  composite_row_body<C, Op, kUsesA, kReach>(row, open, width, a, b, blk, skipped, written_lo, written_hi);
+}
+
+template <int C, SampleOp Op, bool kUsesA, bool kReach>
+__attribute__((always_inline)) inline void composite_row(float* row, uint64_t* open, int width, const FetchedLine* a,
+                                                         const FetchedLine& b, BlockCompositor<C, Op>& blk,
+                                                         uint64_t* skipped, int32_t* written_lo, int32_t* written_hi) {
+  if constexpr (C == 2)
+    composite_row_body<C, Op, kUsesA, kReach>(row, open, width, a, b, blk, skipped, written_lo, written_hi);
+  else
+    composite_row_call<C, Op, kUsesA, kReach>(row, open, width, a, b, blk, skipped, written_lo, written_hi);
 }
 
 
