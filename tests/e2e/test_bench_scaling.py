@@ -110,10 +110,11 @@ def test_module_work_sums_to_the_serial_work(bench):
 
 
 def test_replay_counts_eq10_startups_and_bytes(bench):
+    # The merge sends each rank's pieces to the root in one message and nothing else (bb38a61: no count
+    # Allgather before them), so the replay is Eq. (10) itself: one start-up per piece, every byte once.
     for _, r in runs(bench, "1d"):
-        P, t = r["P"], r["traffic"]
-        gathers = math.ceil(math.log2(P)) if P > 1 else 0
+        t = r["traffic"]
         startups = scaling_model.replay(r["trace"], scaling_model.Network("ts", 1.0, 0.0, ""), compute_scale=0.0)
-        assert startups.composite == pytest.approx(gathers + t[0]["messages_received"])
+        assert startups.composite == pytest.approx(t[0]["messages_received"])
         per_byte = scaling_model.replay(r["trace"], scaling_model.Network("tp", 0.0, 1.0, ""), compute_scale=0.0)
-        assert per_byte.composite == pytest.approx(8 * (P - 1) + t[0]["bytes_received"])
+        assert per_byte.composite == pytest.approx(t[0]["bytes_received"])
