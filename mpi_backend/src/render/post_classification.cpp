@@ -97,23 +97,38 @@ struct Span {
 constexpr float kMissing = -3e38f;  // a slot's position when no voxel is stored there: any weight of it
                                    // takes the sample's position below zero, i.e. "a tap is missing"
 
-// PostLine Definition: one fetched voxel line: 4 planes of `plane` floats, a slot's 4 lanes {position,
-// diffuse factor, specular term, 0} (the shading terms of the voxel's normal, FrameTables::shade; 1 and 0
-// unshaded; with magnitudes the gradient m n) at slots[c * plane + s], position kMissing where nothing is
-// stored; the slot spans written and the pixel spans its runs reach. Planes (not a slot's 4 floats side by
-// side) so that 8 neighbouring slots' lane is one load (composite_block8); plane >= width + 10 holds the
-// slots a block past the last pixel reads, never written (kMissing).
+// PostLine Definition: one fetched voxel line: a slot's 4 lanes {position, diffuse factor, specular term,
+// 0} (the shading terms of the voxel's normal, FrameTables::shade; 1 and 0 unshaded; with magnitudes the
+// gradient m n) at slots[s * slot + c * lane], position kMissing where nothing is stored; the slot spans
+// written and the pixel spans its runs reach. Two layouts of the same 4 * plane floats: planes (slot 1,
+// lane plane) so that 8 neighbouring slots' lane is one load (composite_block8), or a slot's 4 lanes side
+// by side (slot 4, lane 1) so that the one-pixel loop reads a slot with one load (planes cost it four:
+// +30% on mrbrain's post rows). plane >= width + 10 holds the slots a block past the last pixel reads,
+// never written (kMissing).
 struct PostLine {
   int j = std::numeric_limits<int>::min();  // line held (min: none)
   size_t plane = 0;
+  size_t slot = 4, lane = 1;  // strides of the layout (floats)
   std::vector<float> slots;
   std::vector<Span> written;
   std::vector<Span> pixels;
   void reset_slots(size_t from, size_t to) {
-    std::fill(slots.begin() + from, slots.begin() + to, kMissing);
-    std::fill(slots.begin() + plane + from, slots.begin() + plane + to, 1.0f);
-    std::fill(slots.begin() + 2 * plane + from, slots.begin() + 2 * plane + to, 0.0f);
-    std::fill(slots.begin() + 3 * plane + from, slots.begin() + 3 * plane + to, 0.0f);
+    if (slot == 1) {
+      std::fill(slots.begin() + from, slots.begin() + to, kMissing);
+      std::fill(slots.begin() + plane + from, slots.begin() + plane + to, 1.0f);
+      std::fill(slots.begin() + 2 * plane + from, slots.begin() + 2 * plane + to, 0.0f);
+      std::fill(slots.begin() + 3 * plane + from, slots.begin() + 3 * plane + to, 0.0f);
+      return;
+    }
+    for (size_t n = from; n < to; ++n) {
+      float* p = &slots[n * 4];
+      p[0] = kMissing, p[1] = 1.0f, p[2] = p[3] = 0.0f;
+    }
+  }
+  void reset_positions(size_t from, size_t to) {
+    if (slot == 1) std::fill(slots.begin() + from, slots.begin() + to, kMissing);
+    else
+      for (size_t n = from; n < to; ++n) slots[n * 4] = kMissing;
   }
   // Lanes 1-3 of a slot not stored are read only with weight 0 (a weight of it makes the sample's
   // position negative: not composited), so when the fetches write them (`shaded`) a line's clear resets
@@ -121,16 +136,17 @@ struct PostLine {
   // read the reset 1, 0, 0, so a call of the other kind resets every slot first (each composite_impl
   // instantiation has its own buffers, so only a shaded encoding without shading tables would be one).
   bool stale_lanes = false;  // lanes 1-3 hold values of a shaded fetch
-  void size_for(int width, bool shaded) {  // every position reset; lanes 1-3 as `shaded` needs
-    if (plane == size_t(width) + 10 && (shaded || !stale_lanes)) return;
+  void size_for(int width, bool shaded, bool planes) {  // every position reset; lanes 1-3 as `shaded` needs
+    if (plane == size_t(width) + 10 && (slot == 1) == planes && (shaded || !stale_lanes)) return;
     plane = size_t(width) + 10;
+    slot = planes ? 1 : 4, lane = planes ? plane : 1;
     slots.assign(plane * 4, 0.0f);
     reset_slots(0, plane);
     stale_lanes = false;
   }
   void clear() {
     if (stale_lanes)
-      for (const Span& s : written) std::fill(slots.begin() + s.begin, slots.begin() + s.end, kMissing);
+      for (const Span& s : written) reset_positions(size_t(s.begin), size_t(s.end));
     else
       for (const Span& s : written) reset_slots(size_t(s.begin), size_t(s.end));
     written.clear();
@@ -169,8 +185,8 @@ void fetch_line(const RleVolume<Voxel>& rle, int j, int k, const PostTables& t, 
         const int s = p + __builtin_ctzll(need);
         const float pos = t.position[vx[s].cls];
         if (pos < 0) continue;  // a gap inside the run: not stored
-        float* dst = out->slots.data() + size_t(s);
-        const size_t P = out->plane;
+        float* dst = out->slots.data() + size_t(s) * out->slot;
+        const size_t P = out->lane;
         dst[0] = pos;
         if constexpr (std::is_same_v<Voxel, VoxelShaded>) {
           if (t.shade) {
@@ -222,8 +238,12 @@ inline void shade_bilinear(const float* shade, float x, float y, float z, float*
   *sp = w00 * r0[1] + w01 * r0[3] + w10 * r1[1] + w11 * r1[3];
 }
 
-// A slot's 4 lanes (a: the slot in plane 0).
-inline v4 slot_lanes(const float* a, size_t P) { return v4{a[0], a[P], a[2 * P], a[3 * P]}; }
+// A slot's 4 lanes (a: its position; P: the lane stride of planes).
+template <bool Planes>
+inline v4 slot_lanes(const float* a, size_t P) {
+  if constexpr (Planes) return v4{a[0], a[P], a[2 * P], a[3 * P]};
+  else return load_sample<4>(a);
+}
 
 // I += (1 - I_alpha) S, the lit sample S under pixel px.
 template <int C>
@@ -232,13 +252,15 @@ inline void put_under(float* px, sample_t<C> lit) {
   store_sample<C>(px, (1.0f - acc[C - 1]) * lit + acc);
 }
 
-// One pixel: the sample of taps A[x], A[x+1], B[x], B[x+1] (a, b: slot x of the lines, plane 0),
-// classified, lit and put under I. Returns whether a visible sample was composited. Every caller
-// evaluates this same expression (composite_block8 the same per lane, in 8 lanes).
-template <int C, bool Magnitudes>
+// One pixel: the sample of taps A[x], A[x+1], B[x], B[x+1] (a, b: slot x of the lines, in either layout;
+// P the lane stride of planes), classified, lit and put under I. Returns whether a visible sample was
+// composited. Every caller evaluates this same expression (composite_block8 the same per lane, in 8 lanes).
+template <int C, bool Magnitudes, bool Planes>
 inline bool composite_pixel(float* px, const float* a, const float* b, size_t P, const float w[4],
                             const PostTables& t) {
-  const v4 al = slot_lanes(a, P), ar = slot_lanes(a + 1, P), bl = slot_lanes(b, P), br = slot_lanes(b + 1, P);
+  constexpr size_t next = Planes ? 1 : 4;  // the slot after
+  const v4 al = slot_lanes<Planes>(a, P), ar = slot_lanes<Planes>(a + next, P), bl = slot_lanes<Planes>(b, P),
+           br = slot_lanes<Planes>(b + next, P);
   v4 s = w[0] * al;
   s = w[1] * ar + s;
   s = w[2] * bl + s;
@@ -379,12 +401,12 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
   const int u_lo = img.u0, v_lo = img.v0, v_hi = img.v0 + img.height;
   if (width <= 0 || img.height <= 0) return;
   thread_local PostLine lines[2];
+  constexpr bool block8 = kBlock8 && C == 4 && Magnitudes;  // planes for it, a slot's lanes together otherwise
   for (PostLine& l : lines) {
     l.clear();
-    l.size_for(width, std::is_same_v<Voxel, VoxelShaded> && t.shade);
+    l.size_for(width, std::is_same_v<Voxel, VoxelShaded> && t.shade, block8);
   }
-  const size_t P = lines[0].plane;
-  constexpr bool block8 = kBlock8 && C == 4 && Magnitudes;
+  const size_t P = lines[0].lane, S = lines[0].slot;
   uint64_t composited = 0, skipped = 0;
   std::vector<Span> spans;
   k_begin = std::max(k_begin, rle.k_begin);
@@ -448,7 +470,7 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
           }
 #endif
           float* px = row + size_t(x) * C;
-          if (composite_pixel<C, Magnitudes>(px, sa + x, sb + x, P, wa, t)) {
+          if (composite_pixel<C, Magnitudes, block8>(px, sa + size_t(x) * S, sb + size_t(x) * S, P, wa, t)) {
             ++composited;
             if (px[C - 1] >= ert) img.set_open(y, x, false);
           }
