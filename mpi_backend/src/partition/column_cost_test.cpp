@@ -10,11 +10,17 @@
 namespace sw {
 namespace {
 
-TEST(ColumnCost, ProjectionsMatchBruteForce) {
-  std::array<int, 3> d{7, 5, 4};
-  std::mt19937 rng(3);
+// A mask of dims d with about a third of its voxels set, the same for the same seed.
+std::vector<uint8_t> random_mask(const std::array<int, 3>& d, unsigned seed) {
+  std::mt19937 rng(seed);
   std::vector<uint8_t> mask(size_t(d[0]) * d[1] * d[2]);
   for (auto& m : mask) m = rng() % 3 == 0;
+  return mask;
+}
+
+TEST(ColumnCost, ProjectionsMatchBruteForce) {
+  std::array<int, 3> d{7, 5, 4};
+  const std::vector<uint8_t> mask = random_mask(d, 3);
   CostProjections p = cost_projections(mask, d);
   int64_t total = 0;
   for (uint8_t m : mask) total += m;
@@ -62,9 +68,7 @@ TEST(ColumnCost, UniformAndMismatch) {
 // counts change, even in the same projections object, and kept while they do not.
 TEST(ColumnCost, SharedTableFollowsTheCountsAndIsKeptWhileTheyHold) {
   std::array<int, 3> d{7, 5, 4};
-  std::mt19937 rng(5);
-  std::vector<uint8_t> mask(size_t(d[0]) * d[1] * d[2]);
-  for (auto& m : mask) m = rng() % 3 == 0;
+  const std::vector<uint8_t> mask = random_mask(d, 5);
   CostProjections p = cost_projections(mask, d);
   ViewFactorization f = test::sheared_factorization(7, 5, 4, 0.1, 0.2);
   ASSERT_EQ(f.axis_k, 2);
