@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -106,11 +107,11 @@ async def _render_reserved(req: RenderRequest, pool: PoolService, settings: Sett
     header = req.to_wire(request_id="")
     header.pop("id")  # the pool client numbers its requests
     try:
-        if getattr(pool, "times_out_itself", False):  # the supervisor: its client's own timer is the one needed
+        # A last-resort timer (never hang), but not around the supervisor: its client's own timer is the one needed.
+        last_resort = (contextlib.nullcontext() if getattr(pool, "times_out_itself", False)
+                       else asyncio.timeout(settings.request_timeout_s + 0.5))
+        async with last_resort:
             reply = await pool.request(header, timeout_s=settings.request_timeout_s)
-        else:
-            async with asyncio.timeout(settings.request_timeout_s + 0.5):  # last resort: never hang
-                reply = await pool.request(header, timeout_s=settings.request_timeout_s)
     except PoolReplyError as e:
         raise from_pool_error(e.error, req.dataset) from None
     except PoolUnavailable as e:

@@ -826,12 +826,18 @@ void Engine::composite_frame(Dataset& d, const Request& r, const Partition& part
   ctx.projection = Projection{r.blend, &d.table, r.min_opacity};  // composite: nothing to classify
   // A merge strategy takes this rank's figures to rank 0 in the message of its pixels (reply():
   // no gather of its own, so rank 0 never waits for a rank that has sent everything).
-  ctx.append_carry = [this, &d, &fr](const CompositeContext& c, std::vector<uint8_t>& out) {
-    RankFrameStats s = fr.stats;
+  // One pointer captured: std::function keeps it in place (three pointers would be a heap block a frame).
+  struct Carry {
+    Engine* engine;
+    const Dataset* d;
+    const Frame* fr;
+  } carry{this, &d, &fr};
+  ctx.append_carry = [k = &carry](const CompositeContext& c, std::vector<uint8_t>& out) {
+    RankFrameStats s = k->fr->stats;
     s.warp_ms = c.warp_ms;
     s.composite_ms = c.composite_ms;
-    s.bytes_sent = static_cast<int64_t>(comm_.bytes_sent() - fr.bytes_before + out.size());  // with its pixels
-    finish_stats(d, s);
+    s.bytes_sent = static_cast<int64_t>(k->engine->comm_.bytes_sent() - k->fr->bytes_before + out.size());  // with its pixels
+    k->engine->finish_stats(*k->d, s);
     const size_t at = out.size();
     out.resize(at + sizeof s);
     std::memcpy(out.data() + at, &s, sizeof s);
