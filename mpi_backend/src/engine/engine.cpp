@@ -627,7 +627,14 @@ Partition Engine::plan_partition(Dataset& d, const Request& r, const ViewFactori
     // (cthead 256, P = 2: render 2.5 against 1.5 ms, the plan stage 0.8-2.3 ms instead of 0.2, and a
     // cut across the other axis 1.6-3.8 ms of compositing). bench_scaling measures the time model.
     popt.time_model = false;
-    if (!popt.cut_axis) popt.cut_axis = default_cut_axis(f);
+    // The cut axis. Replicated, across v: each rank then composites whole rows (voxel lines j) of
+    // its strip. Cut across u, both ranks walk every line and row of every slice for half its
+    // pixels, and the render's cost is in its lines and rows (a line fetch and a row composite
+    // cost some 300 instructions each, against about 13 a voxel): engine 512 static at P = 2
+    // rendered 3.55 + 2.96 ms against P = 1's 4.62 with cuts across u (its larger shear),
+    // 2.61 + 2.76 across v. Distributed keeps the paper's axis (the larger shear), which the
+    // module stores and their margins were measured with.
+    if (!popt.cut_axis) popt.cut_axis = d.replicated() ? CutAxis::v : default_cut_axis(f);
   }
   try {
     Partition part = make_partition(*method, f, popt);

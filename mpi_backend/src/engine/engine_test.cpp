@@ -128,6 +128,41 @@ TEST(Engine, ParallelEqualsSerialOverAnOrbitForEveryMethod) {
   }
 }
 
+// Replicated, the balanced strips are cut across v (each rank composites whole rows of its
+// strip) even where the larger shear is along u, the paper's cut axis that the distributed
+// residency keeps; the pixels are the serial renderer's bit for bit either way.
+TEST(Engine, ReplicatedBalancedStripsAreCutAcrossV) {
+  Volume vol = test::make_blobs(29, 23, 19, {1, 1.2, 1.5});
+  vol.value_range = {0, 255};
+  const std::string dir = write_phantom(vol, "cutv");
+  Renderer serial(std::make_shared<Volume>(load_volume(dir + "/cutv.json")));
+  TransferFunction tf = test::ramp_tf(true, true);
+  serial.set_transfer_function(tf);
+  const std::vector<std::array<double, 2>> views = {{20, 10}, {35, 5}, {60, 15}, {110, 20}, {250, -30}};
+  std::vector<json> reqs;
+  for (const auto& v : views)
+    reqs.push_back({{"v", 1}, {"type", "render"}, {"dataset", "cutv"}, {"view", {{"azimuth", v[0]}, {"elevation", v[1]}}},
+                    {"width", 40}, {"height", 36}, {"transfer_function", tf_json(tf)}, {"method", "1d-balanced"},
+                    {"format", "float"}});
+  for (int P : {2, 3}) {
+    std::vector<Frame> rep = run_engine(P, dir, reqs, {Residency::replicated});
+    std::vector<Frame> dis = run_engine(P, dir, reqs, {Residency::distributed});
+    int cut_u = 0;  // views on which the distributed residency (the larger shear) cuts across u
+    for (size_t n = 0; n < views.size(); ++n) {
+      SCOPED_TRACE("P=" + std::to_string(P) + " az=" + std::to_string(views[n][0]));
+      ASSERT_TRUE(rep[n].header["ok"].get<bool>()) << rep[n].header.dump();
+      ASSERT_TRUE(dis[n].header["ok"].get<bool>()) << dis[n].header.dump();
+      EXPECT_EQ(rep[n].header["partition"]["cut_axis"], "v");
+      cut_u += dis[n].header["partition"]["cut_axis"] == "u";
+      View v = test_view(views[n]);
+      const std::vector<unsigned char> want = encode_image(serial.render(v, RenderOptions{}), ImageFormat::raw_float);
+      EXPECT_EQ(max_diff(rep[n].payload, want), 0.0);
+      EXPECT_EQ(max_diff(dis[n].payload, want), 0.0);
+    }
+    EXPECT_GE(cut_u, 2) << "the views must include some whose larger shear is along u";
+  }
+}
+
 // A user dragging: 1-degree steps across the 45-degree principal-axis switch,
 // then transfer-function edits on the way, in both residencies. Every frame
 // equals the serial renderer's bit for bit (merge method).
