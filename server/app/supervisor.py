@@ -72,6 +72,8 @@ def pool_command(settings: Settings, ranks: int, instance: PoolInstance | None =
         cmd += ["-x", POOL_SECRET_ENV, "-x", CLIENT_PUBLIC_ENV]  # forwarded to every rank, never on a command line
     cmd += list(settings.mpirun_args)
     cmd += [str(settings.swpool), "--endpoint", settings.bind_endpoint]
+    if settings.ping_bind_endpoint is not None:
+        cmd += ["--ping-endpoint", settings.ping_bind_endpoint]
     if curve is not None:
         cmd.append("--curve")
     for d in settings.pool_data_dirs:
@@ -452,7 +454,10 @@ class Supervisor:
         client = PoolClient(self._context, self.settings.pool_endpoint, self._generation, curve=self.keys)
         client.open()
         self._client = client
-        self._heartbeat = PoolClient(self._context, self.settings.pool_endpoint, self._generation, curve=self.keys)
+        # The heartbeat on the ping socket when the pool has one (rank 0's socket thread answers it during a render;
+        # on the requests' endpoint rank 0's main thread does, in turn); no reply ring there.
+        self._heartbeat = PoolClient(self._context, self.settings.ping_endpoint or self.settings.pool_endpoint,
+                                     self._generation, curve=self.keys, reply_ring=False)
         self._heartbeat.open()
         progress.update("waiting for the ranks", 0.3)
         deadline = time.monotonic() + self.settings.startup_timeout_s

@@ -193,6 +193,60 @@ def test_pool_command_makes_waiting_ranks_yield_unless_told(tmp_path):
     assert "mpi_yield_when_idle" not in off
 
 
+def test_pool_command_gives_an_ipc_pool_a_ping_socket_of_its_own(tmp_path):
+    """A managed ipc pool gets --ping-endpoint ENDPOINT.ping (rank 0's main thread then owns the requests' socket)
+    and the heartbeat connects there; tcp, settings.pool_ping_socket = False or an external pool: pings on the
+    endpoint itself, no --ping-endpoint."""
+    s = settings(tmp_path)
+    cmd = pool_command(s, 2)
+    assert cmd[cmd.index("--ping-endpoint") + 1] == f"ipc://{tmp_path}/pool.sock.ping" == s.ping_endpoint
+    assert cmd.index("--ping-endpoint") > cmd.index(str(s.swpool))  # swpool's option, not mpirun's
+    assert "--ping-endpoint" not in pool_command(settings(tmp_path, pool_ping_socket=False), 2)
+    assert settings(tmp_path, pool_ping_socket=False).ping_endpoint is None
+    assert "--ping-endpoint" not in pool_command(settings(tmp_path, pool_endpoint="tcp://127.0.0.1:5555",
+                                                          pool_private_network=False), 2)
+    assert settings(tmp_path, pool_manage=False).ping_endpoint is None
+
+
+async def test_the_heartbeat_pings_the_ping_socket(tmp_path):
+    """The supervisor's start-up ping goes to the requests' endpoint, its heartbeat to ENDPOINT.ping: a stand-in
+    pool (two ROUTERs) counts the pings each gets: the heartbeat's go to the ping socket."""
+    fake = tmp_path / "fake-mpirun"  # stays up; the stand-in sockets below play rank 0
+    fake.write_text("#!/bin/sh\nexec sleep 1000\n")
+    fake.chmod(0o755)
+    s = settings(tmp_path, mpirun=str(fake), swpool="/bin/true", heartbeat_interval_s=0.05,
+                 heartbeat_timeout_s=0.2, heartbeat_misses=2, startup_timeout_s=5)
+    ctx = zmq.asyncio.Context()
+    main, pings = ctx.socket(zmq.ROUTER), ctx.socket(zmq.ROUTER)
+    seen = {"main": 0, "ping": 0}
+
+    async def serve(sock, name):
+        while True:
+            frames = await sock.recv_multipart()
+            seen[name] += 1
+            h = __import__("json").loads(frames[-1])
+            await sock.send_multipart(frames[:-1] + [__import__("json").dumps(
+                {"v": 1, "id": h.get("id"), "type": "ping", "ok": True, "ranks": 1}).encode()])
+
+    tasks = [asyncio.create_task(serve(main, "main")), asyncio.create_task(serve(pings, "ping"))]
+    sup = Supervisor(s, Metrics(), ProgressTracker())
+    try:
+        sup.start()
+        assert await wait_for(lambda: sup.info().pid is not None)  # after the instance cleared stale socket files
+        main.bind(s.pool_endpoint)
+        pings.bind(s.ping_endpoint)
+        assert await wait_for(lambda: sup.state == "up", timeout=5), sup.info()
+        assert await wait_for(lambda: seen["ping"] >= 4, timeout=5), seen
+        assert sup.state == "up" and seen["main"] >= 1
+    finally:
+        await sup.stop()
+        for t in tasks:
+            t.cancel()
+        main.close(0)
+        pings.close(0)
+        ctx.term()
+
+
 async def test_a_render_the_pool_never_answers_ends_504_on_the_supervisors_own_timer(tmp_path):
     # render() puts no timer of its own around the supervisor (times_out_itself): its client's timer must end it.
     from app.catalog import DatasetCatalog

@@ -39,6 +39,12 @@ int main(int argc, char** argv) {
   double memory_limit_mb = 8192;
   app.add_option("--endpoint", endpoint, "ZeroMQ endpoint rank 0 binds (ipc://... or tcp://127.0.0.1:PORT)")
       ->capture_default_str();
+  std::string ping_endpoint;  // empty: pings on the endpoint, answered by rank 0's socket thread
+  app.add_option("--ping-endpoint", ping_endpoint,
+                 "a second endpoint rank 0 binds for pings only (the server's heartbeat). With it, rank 0's main thread "
+                 "owns the endpoint's socket itself (no hop through the socket thread per request) and the socket "
+                 "thread answers pings here while the main thread renders")
+      ->capture_default_str();
   app.add_option("--data-dir", dirs, "folder of data sets (NAME.json + raw, or NAME.nrrd); repeatable")->required();
   app.add_option("--cache-dir", settings.cache_dir, "folder for decompressed gzip payloads")->capture_default_str();
   app.add_option("--memory-limit-mb", memory_limit_mb, "resident data per rank before least-recently-used eviction")
@@ -129,8 +135,9 @@ int main(int argc, char** argv) {
         ring = sw::make_reply_ring(reply_slots, static_cast<size_t>(reply_slot_mb * 1024 * 1024) / 64 * 64);
       clients = std::make_unique<sw::ZmqRequestSource>(zmq_context, endpoint, comm->size(),
                                                        curve ? std::optional(curve_keys_from_environment()) : std::nullopt,
-                                                       wake.get(), ring.get());
-      std::fprintf(stderr, "swpool: %d ranks serving on %s\n", comm->size(), endpoint.c_str());
+                                                       wake.get(), ring.get(), ping_endpoint);
+      std::fprintf(stderr, "swpool: %d ranks serving on %s%s%s\n", comm->size(), endpoint.c_str(),
+                   ping_endpoint.empty() ? "" : ", pings on ", ping_endpoint.c_str());
     }
     sw::serve_requests(*comm, [&engine](const sw::Request& r) { return engine.handle(r); }, clients.get(), opt);
     return 0;

@@ -39,13 +39,46 @@ void send_all(zmq::socket_t& socket, std::vector<zmq::message_t>& frames) {
     socket.send(frames[n], n + 1 < frames.size() ? zmq::send_flags::sndmore : zmq::send_flags::none);
 }
 
+// Answers a message that is no request the main thread should see: a framing error (answered, never dropped) or
+// a ping (with the reply ring's offer, if any). With `pings_only` (the ping endpoint), anything else is refused.
+// Returns whether it answered; `frames` is then used up.
+bool answer_out_of_turn(zmq::socket_t& socket, std::vector<zmq::message_t>& frames, int ranks, const ReplyRing* ring,
+                        bool pings_only) {
+  const size_t d = delimiter(frames);
+  std::string refusal = framing_error(frames.size(), d);
+  if (refusal.empty()) {
+    if (may_be_ping(frames[d + 1])) {
+      if (std::optional<nlohmann::json> h = immediate_reply(frames[d + 1].to_string(), ranks)) {
+        if (ring) (*h)["reply_ring"] = ring->offer();  // immutable: safe to read on any thread
+        frames.resize(d + 1);  // the envelope, then the answer
+        frames.emplace_back(h->dump());
+        send_all(socket, frames);
+        return true;
+      }
+    }
+    if (!pings_only) return false;
+    refusal = "this endpoint answers pings only (requests go to the pool's endpoint)";
+  }
+  const std::string header = d + 1 < frames.size() ? frames[d + 1].to_string() : std::string();
+  frames.resize(d < frames.size() ? d + 1 : 1);  // the envelope (without a delimiter: the identity)
+  frames.emplace_back(error_reply(request_id_of(header), ProtocolError("invalid_request", "", refusal)).dump());
+  send_all(socket, frames);
+  return true;
+}
+
 }  // namespace
 
 ZmqRequestSource::ZmqRequestSource(zmq::context_t& context, const std::string& endpoint, int ranks,
-                                   const std::optional<CurveKeys>& curve, WakeSignal* early, ReplyRing* ring)
-    : context_(context), ranks_(ranks), early_(early), ring_(ring), curve_(curve), router_(context, zmq::socket_type::router),
-      thread_end_(context, zmq::socket_type::pair), main_end_(context, zmq::socket_type::pair) {
+                                   const std::optional<CurveKeys>& curve, WakeSignal* early, ReplyRing* ring,
+                                   const std::string& ping_endpoint)
+    : context_(context), ranks_(ranks), early_(early), ring_(ring), curve_(curve), direct_(!ping_endpoint.empty()),
+      router_(context, zmq::socket_type::router), thread_end_(context, zmq::socket_type::pair),
+      main_end_(context, zmq::socket_type::pair) {
   router_.set(zmq::sockopt::linger, 0);  // a reply to a client that left must not hold up exit
+  if (direct_) {
+    ping_router_ = zmq::socket_t(context, zmq::socket_type::router);
+    ping_router_.set(zmq::sockopt::linger, 0);
+  }
   if (curve_) {
     if (!zmq_has("curve")) throw std::runtime_error("this libzmq has no CURVE support (needed for --curve)");
     // ZAP requests go to inproc://zeromq.zap.01 of the same context; the handler must be bound first.
@@ -55,8 +88,14 @@ ZmqRequestSource::ZmqRequestSource(zmq::context_t& context, const std::string& e
     router_.set(zmq::sockopt::curve_server, true);
     router_.set(zmq::sockopt::curve_secretkey, curve_->server_secret);
     router_.set(zmq::sockopt::zap_domain, "shearwater");
+    if (direct_) {  // the same identity and the same one admitted client on the ping endpoint
+      ping_router_.set(zmq::sockopt::curve_server, true);
+      ping_router_.set(zmq::sockopt::curve_secretkey, curve_->server_secret);
+      ping_router_.set(zmq::sockopt::zap_domain, "shearwater");
+    }
   }
   router_.bind(endpoint);
+  if (direct_) ping_router_.bind(ping_endpoint);
   const std::string pair = "inproc://swpool-requests-" + std::to_string(pair_count++);
   thread_end_.bind(pair);
   main_end_.connect(pair);
@@ -72,13 +111,14 @@ ZmqRequestSource::~ZmqRequestSource() {
 }
 
 void ZmqRequestSource::run() {
-  std::vector<zmq::pollitem_t> items = {{router_.handle(), 0, ZMQ_POLLIN, 0},
+  zmq::socket_t& clients = direct_ ? ping_router_ : router_;  // the socket this thread serves
+  std::vector<zmq::pollitem_t> items = {{clients.handle(), 0, ZMQ_POLLIN, 0},
                                         {thread_end_.handle(), 0, ZMQ_POLLIN, 0}};
   if (curve_) items.push_back({zap_.handle(), 0, ZMQ_POLLIN, 0});
   try {
     while (true) {
       zmq::poll(items.data(), items.size(), std::chrono::milliseconds(-1));
-      if (items[1].revents & ZMQ_POLLIN) {  // a reply from the main thread, or its stop
+      if (items[1].revents & ZMQ_POLLIN) {  // a reply from the main thread, or its stop (direct mode: only that)
         std::vector<zmq::message_t> frames;
         (void)zmq::recv_multipart(thread_end_, std::back_inserter(frames));
         if (is_stop(frames)) return;
@@ -86,24 +126,8 @@ void ZmqRequestSource::run() {
       }
       if (items[0].revents & ZMQ_POLLIN) {  // a client's request
         std::vector<zmq::message_t> frames;
-        if (!zmq::recv_multipart(router_, std::back_inserter(frames), zmq::recv_flags::dontwait)) continue;
-        const size_t d = delimiter(frames);
-        if (std::string refusal = framing_error(frames.size(), d); !refusal.empty()) {  // answered, never dropped
-          const std::string header = d + 1 < frames.size() ? frames[d + 1].to_string() : std::string();
-          frames.resize(d < frames.size() ? d + 1 : 1);  // the envelope (without a delimiter: the identity)
-          frames.emplace_back(error_reply(request_id_of(header), ProtocolError("invalid_request", "", refusal)).dump());
-          send_all(router_, frames);
-          continue;
-        }
-        if (may_be_ping(frames[d + 1])) {
-          if (std::optional<nlohmann::json> h = immediate_reply(frames[d + 1].to_string(), ranks_)) {
-            if (ring_) (*h)["reply_ring"] = ring_->offer();  // immutable: safe to read on this thread
-            frames.resize(d + 1);  // the envelope, then the answer
-            frames.emplace_back(h->dump());
-            send_all(router_, frames);
-            continue;
-          }
-        }
+        if (!zmq::recv_multipart(clients, std::back_inserter(frames), zmq::recv_flags::dontwait)) continue;
+        if (answer_out_of_turn(clients, frames, ranks_, direct_ ? nullptr : ring_, direct_)) continue;
         // Before the hand-over (the other ranks have further to come), and only to a main thread that waits.
         if (early_ && receiving_.load(std::memory_order_acquire)) early_->wake_early();
         send_all(thread_end_, frames);
@@ -149,8 +173,33 @@ void unpack(const std::vector<zmq::message_t>& frames, std::string& header, Enve
 
 }  // namespace
 
+bool ZmqRequestSource::take_direct(std::vector<zmq::message_t>& frames, std::string& header, Envelope& from) {
+  if (answer_out_of_turn(router_, frames, ranks_, ring_, false)) return false;
+  unpack(frames, header, from);
+  return true;
+}
+
 void ZmqRequestSource::receive(std::string& header, Envelope& from) {
   std::vector<zmq::message_t> frames;
+  if (direct_) {
+    while (true) {
+      frames.clear();
+      if (zmq::recv_multipart(router_, std::back_inserter(frames), zmq::recv_flags::dontwait)) {
+        if (take_direct(frames, header, from)) return;  // arrived while the main thread was busy: no early wake-up
+        continue;
+      }
+      receiving_.store(true, std::memory_order_release);
+      frames.clear();
+      while (frames.empty()) (void)zmq::recv_multipart(router_, std::back_inserter(frames));
+      receiving_.store(false, std::memory_order_release);
+      const size_t d = delimiter(frames);
+      // A request waited for: the other ranks wake while this thread screens it (not for a ping or a refusal).
+      const bool request = framing_error(frames.size(), d).empty() &&
+                           !(may_be_ping(frames[d + 1]) && immediate_reply(frames[d + 1].to_string(), ranks_));
+      if (request && early_) early_->wake_early();
+      if (take_direct(frames, header, from)) return;
+    }
+  }
   receiving_.store(true, std::memory_order_release);
   while (frames.empty()) (void)zmq::recv_multipart(main_end_, std::back_inserter(frames));
   receiving_.store(false, std::memory_order_release);
@@ -159,25 +208,33 @@ void ZmqRequestSource::receive(std::string& header, Envelope& from) {
 
 bool ZmqRequestSource::try_receive(std::string& header, Envelope& from) {
   std::vector<zmq::message_t> frames;
+  if (direct_) {
+    while (true) {
+      frames.clear();
+      if (!zmq::recv_multipart(router_, std::back_inserter(frames), zmq::recv_flags::dontwait)) return false;
+      if (take_direct(frames, header, from)) return true;
+    }
+  }
   if (!zmq::recv_multipart(main_end_, std::back_inserter(frames), zmq::recv_flags::dontwait)) return false;
   unpack(frames, header, from);
   return true;
 }
 
 void ZmqRequestSource::reply(const Envelope& to, const nlohmann::json& header, std::vector<unsigned char>&& payload) {
-  for (const std::string& frame : to.routing) main_end_.send(zmq::buffer(frame), zmq::send_flags::sndmore);
+  zmq::socket_t& out = direct_ ? router_ : main_end_;  // direct: straight to the client; else via the socket thread
+  for (const std::string& frame : to.routing) out.send(zmq::buffer(frame), zmq::send_flags::sndmore);
   std::string h = header.dump();
   if (ring_ && !payload.empty() && !to.routing.empty() && !h.empty() && h.back() == '}') {
     if (std::optional<RingRef> at = ring_->write(to.routing.front(), payload.data(), payload.size())) {
       h.pop_back();  // the header's object, with `ring` as its last field (no copy of the json)
       h += (h.size() > 1 ? ",\"ring\":" : "\"ring\":") + at->to_json().dump() + "}";
-      main_end_.send(zmq::buffer(h), zmq::send_flags::none);
+      out.send(zmq::buffer(h), zmq::send_flags::none);
       give_back_frame_buffer(std::move(payload));  // the next frame's image buffer, at once
       return;
     }
   }
   const bool more = !payload.empty();
-  main_end_.send(zmq::buffer(h), more ? zmq::send_flags::sndmore : zmq::send_flags::none);
+  out.send(zmq::buffer(h), more ? zmq::send_flags::sndmore : zmq::send_flags::none);
   if (!more) return;
   // Zero copy: a 512x512 RGBA frame is 1 MiB, and copying it into a message cost a
   // malloc and a memcpy per frame on rank 0's critical path. The inproc PAIR hands the
@@ -191,7 +248,7 @@ void ZmqRequestSource::reply(const Envelope& to, const nlohmann::json& header, s
                          delete v;
                        },
                        owned);
-  main_end_.send(frame, zmq::send_flags::none);
+  out.send(frame, zmq::send_flags::none);
 }
 
 }  // namespace sw

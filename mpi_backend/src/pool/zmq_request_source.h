@@ -10,6 +10,12 @@
 // CURVE server with the secret key it is given, and a ZAP handler on the same
 // thread admits only the one client public key it is given (the server's).
 //
+// With a ping endpoint (direct mode), the main thread owns the clients' ROUTER itself: a request reaches it
+// and its reply leaves it with no hop through the socket thread and the PAIR (on this 2-vCPU host that hop
+// was about 20 us in and 40-50 us out per request). The socket thread then serves a ROUTER of its own on the
+// ping endpoint, which answers pings (and refuses anything else) while the main thread renders; pings on the
+// clients' endpoint are answered by the main thread, in turn. The server's heartbeat connects to the ping endpoint.
+//
 // With a reply ring (pool/reply_ring.h), the socket thread offers it in its ping replies
 // (`reply_ring`), and the main thread writes the payload of a reply to an attached client
 // into a slot: the header then says where (`ring`) and travels alone.
@@ -46,7 +52,7 @@ class ZmqRequestSource final : public RequestSource {
   // (which must outlive the source), replies to the clients attached to it carry their payload there.
   ZmqRequestSource(zmq::context_t& context, const std::string& endpoint, int ranks,
                    const std::optional<CurveKeys>& curve = std::nullopt, WakeSignal* early = nullptr,
-                   ReplyRing* ring = nullptr);
+                   ReplyRing* ring = nullptr, const std::string& ping_endpoint = "");
   ~ZmqRequestSource() override;  // flushes the replies sent so far, stops the thread
   void receive(std::string& header, Envelope& from) override;
   // Whether the main thread is blocked in receive() now (what the socket thread asks before an early wake-up).
@@ -60,6 +66,9 @@ class ZmqRequestSource final : public RequestSource {
  private:
   void run();                           // the socket thread
   void answer_zap();                    // one ZAP request: admit the client key or refuse
+  // Direct mode, main thread: one message from the clients' ROUTER. Answers a framing error or a ping itself
+  // (false), or hands on a request (true).
+  bool take_direct(std::vector<zmq::message_t>& frames, std::string& header, Envelope& from);
 
   zmq::context_t& context_;
   int ranks_;                           // pool size, for ping replies
@@ -67,7 +76,9 @@ class ZmqRequestSource final : public RequestSource {
   std::atomic<bool> receiving_{false};  // the main thread is blocked in receive()
   ReplyRing* ring_;                     // main thread: reply payloads to attached clients (null: none)
   std::optional<CurveKeys> curve_;      // set: tcp with CURVE
-  zmq::socket_t router_;                // socket thread: the clients
+  bool direct_;                         // a ping endpoint was given: the main thread owns router_
+  zmq::socket_t router_;                // the clients (socket thread; direct mode: main thread)
+  zmq::socket_t ping_router_;           // direct mode, socket thread: the ping endpoint
   zmq::socket_t zap_;                   // socket thread: ZAP handler (CURVE only)
   zmq::socket_t thread_end_;            // socket thread's end of the PAIR
   zmq::socket_t main_end_;              // main thread's end of the PAIR

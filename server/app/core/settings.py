@@ -99,6 +99,10 @@ class Settings(BaseSettings):
     # swpool --frame-batches: while several renders wait, each rank renders one alone (the same
     # pixels; more frames per second under many clients, each frame at one rank's speed).
     frame_batches: bool = True
+    # swpool --ping-endpoint (a managed pool on an ipc:// endpoint): rank 0's main thread owns the requests'
+    # socket itself, with no hop through its socket thread per request, and the heartbeat's pings go to a
+    # socket of their own (ENDPOINT.ping), which the socket thread answers while the main thread renders.
+    pool_ping_socket: bool = True
     # Open MPI's mpi_yield_when_idle: a rank waiting inside MPI (the other rank's half of a frame, a batch's
     # reply) calls sched_yield between polls instead of spinning at full speed. The server, the clients and
     # the other rank share the cores with it: spinning took 3-6 ms of CPU per frame at 8 clients on 2 cores.
@@ -199,9 +203,24 @@ class Settings(BaseSettings):
         return self.pool_bind_endpoint or self.pool_endpoint
 
     @property
+    def ping_bind_endpoint(self) -> str | None:
+        """swpool --ping-endpoint (what rank 0 binds for pings), or None: pings on the endpoint itself."""
+        return ping_endpoint_of(self.bind_endpoint) if self.pool_ping_socket and self.pool_manage else None
+
+    @property
+    def ping_endpoint(self) -> str | None:
+        """Where the heartbeat connects (None: the requests' endpoint)."""
+        return ping_endpoint_of(self.pool_endpoint) if self.ping_bind_endpoint is not None else None
+
+    @property
     def pool_data_dirs(self) -> list[Path]:
         """Every --data-dir of the pool: the data folders, then the upload folder."""
         dirs = list(self.data_dirs)
         if self.upload_dir not in dirs:
             dirs.append(self.upload_dir)
         return dirs
+
+
+def ping_endpoint_of(endpoint: str | None) -> str | None:
+    """The ping socket beside an ipc:// endpoint (ipc://PATH.ping); None for any other transport."""
+    return f"{endpoint}.ping" if endpoint and endpoint.startswith("ipc://") else None
