@@ -862,6 +862,31 @@ void Engine::composite_frame(Dataset& d, const Request& r, const Partition& part
   fr.stats.composite_ms = ctx.composite_ms;
 }
 
+std::vector<double> next_strip_shares(std::vector<double> shares, const std::vector<double>& speed,
+                                      const std::vector<double>& fixed_ms, double cost) {
+  // Equal ends T with sum x_q = C: x_q = speed[q] (T - fixed[q]), T = (C + sum speed[q] fixed[q]) / sum speed[q]
+  // over the ranks that start before T (a rank whose fixed time is past T takes nothing; T again without it).
+  const size_t P = shares.size();
+  std::vector<bool> in(P, true);
+  double end = 0;
+  for (bool again = true; again;) {
+    double total = 0, weighted = 0;
+    for (size_t q = 0; q < P; ++q)
+      if (in[q]) total += speed[q], weighted += speed[q] * fixed_ms[q];
+    end = (cost + weighted) / total;
+    again = false;
+    for (size_t q = 0; q < P; ++q)
+      if (in[q] && fixed_ms[q] >= end) in[q] = false, again = true;
+  }
+  double sum = 0;
+  for (size_t q = 0; q < P; ++q) {
+    const double target = in[q] ? speed[q] * (end - fixed_ms[q]) / cost : 0.0;
+    sum += (shares[q] = std::clamp(0.5 * shares[q] + 0.5 * target, 0.05 / double(P), 1.0));
+  }
+  for (double& s : shares) s /= sum;
+  return shares;
+}
+
 // After a 1d-balanced frame: the next frame's strip shares. Equal non-transparent
 // voxel counts are not equal times (early termination and the opaque-pixel skip
 // make a strip's cost depend on what is in front; measured on CThead at P = 2:
@@ -877,13 +902,23 @@ void Engine::rebalance_strips(Dataset& d, const Partition& part) {
   std::vector<uint8_t> wire;
   if (comm_.rank() == 0) {
     std::vector<double> shares = d.strip_shares.size() == size_t(P) ? d.strip_shares : std::vector<double>(P, 1.0 / P);
-    std::vector<double> speed(P, 0);
+    std::vector<double> speed(P, 0), fixed(P, 0);
     bool measured = true;
     double slowest = 0, mean = 0;  // compositing times
     for (int q = 0; q < P; ++q) {
       const RankFrameStats& s = d.all_stats[q];
       const double ms = s.render_ms - s.encode_rle_ms + s.warp_ms;
       const int64_t cost = part.modules[q].nontransparent_count;
+      // Replicated: what rank q spends before its strip's work, which its strip's size does not
+      // change: how long after rank 0 it started (one host, one steady clock), its classification,
+      // plan and encoding. Shares that equal the strips' times alone left rank 0 waiting for the
+      // last rank's pixels by that much (cthead 256 1-degree orbit at P = 2: 0.4 ms of a 2.6 ms
+      // frame in rank 0's composite, with render + warp 1.59 against 1.60 ms).
+      if (d.replicated()) {
+        const bool one_clock = std::memcmp(s.host.data(), d.all_stats[0].host.data(), s.host.size()) == 0;
+        const double lag = one_clock ? std::max(0.0, s.started_ms - d.all_stats[0].started_ms) : 0.0;
+        fixed[q] = lag + s.classify_ms + s.plan_ms + s.repartition_ms + s.encode_rle_ms;
+      }
       // Distributed, most frames that repartition encode a few lines: their render less the
       // encoding is still a measure (else the shares stopped moving: 1.3 M against 6.1 M voxels,
       // 1.6 against 7.8 ms, over 60 frames of CThead 256's 1-degree orbit at P = 2).
@@ -901,11 +936,10 @@ void Engine::rebalance_strips(Dataset& d, const Partition& part) {
     // more than a tenth (hysteresis; measured, following every frame's times made
     // 41 of 90 frames of a 1-degree orbit repartition). Replicated, cuts are free.
     if (!d.replicated()) measured = measured && slowest > 1.1 * mean;
-    if (measured) {
-      double total = 0, sum = 0;
-      for (double v : speed) total += v;
-      for (int q = 0; q < P; ++q) sum += (shares[q] = std::clamp(0.5 * shares[q] + 0.5 * speed[q] / total, 0.05 / P, 1.0));
-      for (double& s : shares) s /= sum;
+    if (measured) {  // (fixed is zero distributed: there the speed shares)
+      double cost = 0;
+      for (int q = 0; q < P; ++q) cost += double(part.modules[q].nontransparent_count);
+      shares = next_strip_shares(std::move(shares), speed, fixed, cost);
     }
     shares.push_back(urgent ? 1.0 : 0.0);  // sent with the shares: every rank keeps or moves the same cuts
     wire.resize((P + 1) * sizeof(double));

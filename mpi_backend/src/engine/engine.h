@@ -120,4 +120,11 @@ class Engine {
 // work-balanced form, since medical volumes are mostly empty.
 std::string auto_method(int ranks, int n_cut);
 
+// 1d-balanced: the next frame's strip shares (they sum to 1), half-way from `shares` towards those
+// at which every rank would end its strip at once, rank q ending at fixed_ms[q] + x_q / speed[q]
+// for a cost x_q of the `cost` in all (speed: cost per ms; fixed_ms: its time the strip's size does
+// not change). With no fixed time that is the speed shares. A share is at least 0.05 / P.
+std::vector<double> next_strip_shares(std::vector<double> shares, const std::vector<double>& speed,
+                                      const std::vector<double>& fixed_ms, double cost);
+
 }  // namespace sw

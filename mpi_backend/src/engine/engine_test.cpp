@@ -128,6 +128,29 @@ TEST(Engine, ParallelEqualsSerialOverAnOrbitForEveryMethod) {
   }
 }
 
+// The strip shares: with no fixed time, half-way to the speed shares; a rank that starts later
+// (or plans longer) gets less, so that at the target every rank ends its strip at once.
+TEST(Engine, NextStripSharesEqualTheRanksEnds) {
+  const double cost = 1000;
+  std::vector<double> s = next_strip_shares({0.5, 0.5}, {300, 100}, {0, 0}, cost);
+  EXPECT_NEAR(s[0], 0.5 * 0.5 + 0.5 * 0.75, 1e-12);
+  EXPECT_NEAR(s[0] + s[1], 1.0, 1e-12);
+  // Equal speeds, rank 1 0.5 ms late: the target ends at T = (1000 + 100 * 0.5) / 200 = 5.25 ms,
+  // rank 0 with 525, rank 1 with 475 of the cost; repeated, the shares converge there.
+  std::vector<double> t = {0.5, 0.5};
+  for (int n = 0; n < 40; ++n) t = next_strip_shares(t, {100, 100}, {0, 0.5}, cost);
+  EXPECT_NEAR(t[0], 0.525, 1e-9);
+  EXPECT_NEAR(t[1], 0.475, 1e-9);
+  EXPECT_NEAR(0 + t[0] * cost / 100, 0.5 + t[1] * cost / 100, 1e-6);  // the ends meet
+  // A rank whose fixed time exceeds the others' whole frame keeps the least share.
+  std::vector<double> u = {0.25, 0.25, 0.25, 0.25};
+  for (int n = 0; n < 40; ++n) u = next_strip_shares(u, {100, 100, 100, 100}, {0, 0, 0, 50}, cost);
+  EXPECT_NEAR(u[0] + u[1] + u[2] + u[3], 1.0, 1e-12);
+  EXPECT_LT(u[3], 0.02);  // the floor, 0.05 / P, renormalized
+  EXPECT_NEAR(u[0], u[2], 1e-12);
+  EXPECT_NEAR(u[0], (1 - u[3]) / 3, 1e-9);
+}
+
 // Replicated, the balanced strips are cut across v (each rank composites whole rows of its
 // strip) even where the larger shear is along u, the paper's cut axis that the distributed
 // residency keeps; the pixels are the serial renderer's bit for bit either way.
