@@ -32,6 +32,9 @@ std::optional<StripTime> balanced_time(const ViewFactorization& f, const CutFram
 std::vector<int> balanced_strip_cuts(const CutFrame& fr, const ColumnCost& cost, int parts,
                                      const std::vector<double>& shares, const StripTime* time, int rows) {
   if (time) return time->strip_cuts(parts, shares, rows);
+  // One strip is every column whatever the weights (equal_cuts and share_cuts give {0, extent}): a rank
+  // rendering a batch's frame alone skips the per-column passes (column_costs was 1.5% of each rank at 8 clients).
+  if (parts == 1) return {0, fr.extent};
   std::vector<int64_t> raw = column_voxels(fr, Range{0, fr.nk});
   if (int(shares.size()) == parts) return share_cuts(column_costs(fr, cost, Range{0, fr.nk}), shares, &raw);
   return equal_cuts(column_costs(fr, cost, Range{0, fr.nk}), parts, &raw);
