@@ -86,6 +86,7 @@ class PoolInstance:
         base = SHM_ROOT if SHM_ROOT.is_dir() and os.access(SHM_ROOT, os.W_OK) else self.runtime_dir
         self.shm_dir = base / f"shearwater-{settings.port}-{uid}"   # btl_vader_backing_directory
         self.socket = ipc_path(settings.bind_endpoint)
+        self.ping_socket = ipc_path(settings.ping_bind_endpoint or "")  # swpool --ping-endpoint's file, if any
         self.lock = lock_path(settings)
         self._lock_fd: int | None = None
         self._made: list[Path] = []                                 # folders this instance created, removed at release
@@ -110,10 +111,12 @@ class PoolInstance:
 
     def clean_pool_files(self) -> None:
         """Removes what a pool left (socket file, Open MPI session files, shared-memory segments); pool down only."""
-        if self.socket is not None:
+        for sock in (self.socket, self.ping_socket):
+            if sock is None:
+                continue
             try:
-                if stat.S_ISSOCK(self.socket.lstat().st_mode):
-                    self.socket.unlink()
+                if stat.S_ISSOCK(sock.lstat().st_mode):
+                    sock.unlink()
             except FileNotFoundError:
                 pass
         for folder in (self.mpi_dir, self.shm_dir):

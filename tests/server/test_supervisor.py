@@ -193,6 +193,25 @@ def test_pool_command_makes_waiting_ranks_yield_unless_told(tmp_path):
     assert "mpi_yield_when_idle" not in off
 
 
+def test_the_ping_sockets_file_goes_with_the_pool(tmp_path):
+    """ENDPOINT.ping, like ENDPOINT, is removed when the instance clears the pool's files (a killed pool leaves
+    both): the runtime folder is then empty and goes at release."""
+    import socket as pysocket
+    s = settings(tmp_path, runtime_dir=tmp_path / "run-p", pool_endpoint=f"ipc://{tmp_path}/run-p/pool.sock")
+    inst = PoolInstance(s)
+    inst.acquire()
+    files = []
+    for path in (tmp_path / "run-p" / "pool.sock", tmp_path / "run-p" / "pool.sock.ping"):
+        sock = pysocket.socket(pysocket.AF_UNIX)
+        sock.bind(str(path))  # a socket file nobody serves, as a killed pool leaves it
+        files.append((path, sock))
+    inst.release()
+    for path, sock in files:
+        sock.close()
+        assert not path.exists(), path
+    assert not (tmp_path / "run-p").exists()
+
+
 def test_pool_command_gives_an_ipc_pool_a_ping_socket_of_its_own(tmp_path):
     """A managed ipc pool gets --ping-endpoint ENDPOINT.ping (rank 0's main thread then owns the requests' socket)
     and the heartbeat connects there; tcp, settings.pool_ping_socket = False or an external pool: pings on the
