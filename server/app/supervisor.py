@@ -72,7 +72,7 @@ def pool_command(settings: Settings, ranks: int, instance: PoolInstance | None =
         cmd += ["-x", POOL_SECRET_ENV, "-x", CLIENT_PUBLIC_ENV]  # forwarded to every rank, never on a command line
     cmd += list(settings.mpirun_args)
     cmd += [str(settings.swpool), "--endpoint", settings.bind_endpoint]
-    if settings.ping_bind_endpoint is not None:
+    if uses_ping_socket(settings):
         cmd += ["--ping-endpoint", settings.ping_bind_endpoint]
     if curve is not None:
         cmd.append("--curve")
@@ -86,6 +86,28 @@ def pool_command(settings: Settings, ranks: int, instance: PoolInstance | None =
     cmd += ["--frame-batches", "true" if settings.frame_batches else "false"]
     cmd += ["--estimate", "true" if settings.estimate else "false"]
     return cmd
+
+
+@functools.lru_cache(maxsize=16)
+def _binary_has(path: str, mtime_ns: int, size: int, text: bytes) -> bool:
+    try:
+        with open(path, "rb") as f:
+            return text in f.read()
+    except OSError:
+        return False
+
+
+def uses_ping_socket(settings: Settings) -> bool:
+    """Whether the pool gets --ping-endpoint: settings.ping_bind_endpoint is set and the swpool binary knows the
+    option (an older build, e.g. a baseline in an A/B run, would refuse it and never start; it keeps its pings on
+    the endpoint). The binary is read once per path and modification time."""
+    if settings.ping_bind_endpoint is None:
+        return False
+    try:
+        st = os.stat(settings.swpool)
+    except OSError:
+        return False
+    return _binary_has(str(settings.swpool), st.st_mtime_ns, st.st_size, b"--ping-endpoint")
 
 
 USER_NAMESPACE = ("--user", "--map-root-user")  # unshare's options for a user namespace (not as root)
@@ -456,7 +478,8 @@ class Supervisor:
         self._client = client
         # The heartbeat on the ping socket when the pool has one (rank 0's socket thread answers it during a render;
         # on the requests' endpoint rank 0's main thread does, in turn); no reply ring there.
-        self._heartbeat = PoolClient(self._context, self.settings.ping_endpoint or self.settings.pool_endpoint,
+        pings = self.settings.ping_endpoint if uses_ping_socket(self.settings) else None
+        self._heartbeat = PoolClient(self._context, pings or self.settings.pool_endpoint,
                                      self._generation, curve=self.keys, reply_ring=False)
         self._heartbeat.open()
         progress.update("waiting for the ranks", 0.3)

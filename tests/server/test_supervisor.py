@@ -16,7 +16,7 @@ from app.core.settings import Settings
 from app.pool_client import PoolClient, PoolKeys, PoolTimeout, PoolUnavailable, header
 from app.progress import ProgressTracker
 from app.pool_instance import EndpointInUse, PoolInstance
-from app.supervisor import Supervisor, descendants, pool_command, wants_curve
+from app.supervisor import Supervisor, descendants, pool_command, uses_ping_socket, wants_curve
 
 
 def settings(tmp_path, **kw) -> Settings:
@@ -212,17 +212,27 @@ def test_the_ping_sockets_file_goes_with_the_pool(tmp_path):
     assert not (tmp_path / "run-p").exists()
 
 
+def fake_swpool(tmp_path, knows_ping_endpoint: bool):
+    path = tmp_path / ("swpool-new" if knows_ping_endpoint else "swpool-old")
+    path.write_bytes(b"\x7fELF...--endpoint..." + (b"--ping-endpoint..." if knows_ping_endpoint else b""))
+    return path
+
+
 def test_pool_command_gives_an_ipc_pool_a_ping_socket_of_its_own(tmp_path):
     """A managed ipc pool gets --ping-endpoint ENDPOINT.ping (rank 0's main thread then owns the requests' socket)
-    and the heartbeat connects there; tcp, settings.pool_ping_socket = False or an external pool: pings on the
-    endpoint itself, no --ping-endpoint."""
-    s = settings(tmp_path)
+    and the heartbeat connects there; tcp, settings.pool_ping_socket = False, an external pool, or a swpool build
+    that does not know the option (a baseline of an A/B run): pings on the endpoint itself, no --ping-endpoint."""
+    new, old = fake_swpool(tmp_path, True), fake_swpool(tmp_path, False)
+    s = settings(tmp_path, swpool=new)
     cmd = pool_command(s, 2)
     assert cmd[cmd.index("--ping-endpoint") + 1] == f"ipc://{tmp_path}/pool.sock.ping" == s.ping_endpoint
     assert cmd.index("--ping-endpoint") > cmd.index(str(s.swpool))  # swpool's option, not mpirun's
-    assert "--ping-endpoint" not in pool_command(settings(tmp_path, pool_ping_socket=False), 2)
+    assert uses_ping_socket(s)
+    assert "--ping-endpoint" not in pool_command(settings(tmp_path, swpool=old), 2)
+    assert not uses_ping_socket(settings(tmp_path, swpool=old))
+    assert "--ping-endpoint" not in pool_command(settings(tmp_path, swpool=new, pool_ping_socket=False), 2)
     assert settings(tmp_path, pool_ping_socket=False).ping_endpoint is None
-    assert "--ping-endpoint" not in pool_command(settings(tmp_path, pool_endpoint="tcp://127.0.0.1:5555",
+    assert "--ping-endpoint" not in pool_command(settings(tmp_path, swpool=new, pool_endpoint="tcp://127.0.0.1:5555",
                                                           pool_private_network=False), 2)
     assert settings(tmp_path, pool_manage=False).ping_endpoint is None
 
@@ -233,7 +243,7 @@ async def test_the_heartbeat_pings_the_ping_socket(tmp_path):
     fake = tmp_path / "fake-mpirun"  # stays up; the stand-in sockets below play rank 0
     fake.write_text("#!/bin/sh\nexec sleep 1000\n")
     fake.chmod(0o755)
-    s = settings(tmp_path, mpirun=str(fake), swpool="/bin/true", heartbeat_interval_s=0.05,
+    s = settings(tmp_path, mpirun=str(fake), swpool=fake_swpool(tmp_path, True), heartbeat_interval_s=0.05,
                  heartbeat_timeout_s=0.2, heartbeat_misses=2, startup_timeout_s=5)
     ctx = zmq.asyncio.Context()
     main, pings = ctx.socket(zmq.ROUTER), ctx.socket(zmq.ROUTER)
