@@ -12,6 +12,11 @@
 // span or window it falls in, so a rank's strip computes each pixel exactly as
 // the whole image does.
 //
+// Where a slice composites few pixels a row (an opaque surface: most of a row is
+// opaque already), the lines' scratch, bits and clearing cost more than the
+// pixels: such slices take their rows straight from the voxel runs instead
+// (composite_row_direct), with the same arithmetic per pixel.
+//
 // Variants by voxel record (shaded or not) and channel count (grey 2, colour
 // 4) are one template, instantiated four times; nothing is copy-pasted.
 #include "render/slice_compositing.h"
@@ -505,6 +510,198 @@ __attribute__((always_inline)) inline void composite_row(float* row, uint64_t* o
     composite_row_call<C, Op, kUsesA, kReach>(row, open, width, a, b, blk, skipped, written_lo, written_hi);
 }
 
+// Rows straight from the voxel runs (the sparse case: an opaque surface; y36 composites 5.6
+// pixels a row). Each open pixel a run reaches reads its four taps from the runs themselves,
+// through one cursor per line, with no scratch line, bits or clearing; a tap outside every run
+// is the transparent record (zero, as an unfetched slot of the lines above). The sample is the
+// same chain of fused multiply-adds as BlockCompositor's, lane by lane, so each pixel gets the
+// bits the block path gives it, and the two paths can be mixed slice by slice.
+#if defined(__AVX2__) && defined(__FMA__)
+#define SW_DIRECT_ROWS 1
+// A slice whose rows composited at most this many pixels each (samples of non-zero alpha) hands
+// the next slice to the direct rows. y36 in callgrind: 11.62 M instructions a view with none,
+// 11.02 M at 4, 11.07 M at 8, 11.14 M at 16; mrbrain 512 (ERT 0.95): +0.1%, +0.4%, +0.7%.
+constexpr uint64_t kDirectPixels = 8;
+
+// One line's runs, one at a time in slots (slot s of the line feeds pixels s - 1 and s): a run
+// of slots [bs, es) reaches pixels [bs - 1, es - 1), and es - 1 too when fu > 0 (kReach). Runs
+// that abut (none from encode_rle, whose runs are apart by kRunGapMerge at least) and whose
+// records follow each other are taken as one.
+template <class Voxel, bool kReach>
+struct RunCursor {
+  const Run* r;                   // the current run
+  const Run* end;
+  int bs = INT_MAX, es = INT_MAX;  // its slots (INT_MAX: no run left)
+  const Voxel* vx = nullptr;      // record of slot s in it: vx + s
+
+  RunCursor(const Run* r_, const Run* end_, int soi, const Voxel* voxels) : r(r_), end(end_) { load(soi, voxels); }
+  inline void load(int soi, const Voxel* voxels) {
+    if (r < end) {
+      bs = r->begin + soi;
+      vx = voxels + (ptrdiff_t(r->data) - r->begin - soi);
+      while (r + 1 < end && r[1].begin == r->end && r[1].data == r->data + uint32_t(r->end - r->begin)) ++r;
+      es = r->end + soi;
+    } else {
+      bs = es = INT_MAX;
+    }
+  }
+  inline int first_pixel() const { return bs - 1; }
+  inline int pixel_end() const { return es - (kReach ? 0 : 1); }
+  // On to the first run whose pixels end past x.
+  inline void pass(int x, int soi, const Voxel* voxels) {
+    while (pixel_end() <= x) ++r, load(soi, voxels);
+  }
+  // The records of slots x and x + 1, or `zero` outside the run (x below pixel_end()).
+  inline const Voxel* left(int x, const Voxel* zero) const { return x >= bs ? vx + x : zero; }
+  inline const Voxel* right(int x, const Voxel* zero) const {
+    return unsigned(x + 1) - unsigned(bs) < unsigned(es) - unsigned(bs) ? vx + x + 1 : zero;
+  }
+};
+
+// One record's premultiplied, corrected sample in the low C lanes: what VoxelFetch::stretch writes.
+template <class Voxel, int C>
+inline __m128 tap_sample(const VoxelFetch<Voxel, C>& fetch, const Voxel* v) {
+  if constexpr (std::is_same_v<Voxel, VoxelShaded> && C == 2) {
+    const float* e = fetch.table + size_t(v->cls) * 2;
+    const float* sh = fetch.shade + size_t(v->normal) * 2;
+    const float a = e[1];
+    return _mm_unpacklo_ps(_mm_set_ss(std::fma(e[0], sh[0], sh[1] * a)), _mm_set_ss(a));
+  } else {
+    alignas(16) float t[4] = {};
+    store_sample<C>(t, fetch(*v));
+    return _mm_load_ps(t);
+  }
+}
+
+template <int C>
+inline __m128 load_pixel(const float* p) {
+  if constexpr (C == 2) return _mm_castpd_ps(_mm_load_sd(reinterpret_cast<const double*>(p)));
+  else return _mm_loadu_ps(p);
+}
+template <int C>
+inline void store_pixel(float* p, __m128 x) {
+  if constexpr (C == 2) _mm_store_sd(reinterpret_cast<double*>(p), _mm_castps_pd(x));
+  else _mm_storeu_ps(p, x);
+}
+// The alpha (lane C - 1) in lane 0.
+template <int C>
+inline __m128 alpha_lane(__m128 x) {
+  if constexpr (C == 2) return _mm_movehdup_ps(x);
+  else return _mm_shuffle_ps(x, x, 0xff);
+}
+
+// Whether a row holds an open pixel in [x0, x1) (0 <= x0 < x1 <= width).
+inline bool any_open(const uint64_t* open, int x0, int x1) {
+  const int w0 = x0 >> 6, w1 = (x1 - 1) >> 6;
+  uint64_t acc = open[w0] & (~uint64_t(0) << (x0 & 63));
+  for (int w = w0 + 1; w <= w1; ++w) {
+    if (acc) return true;
+    acc = open[w];
+  }
+  return (acc & (~uint64_t(0) >> (63 - ((x1 - 1) & 63)))) != 0;
+}
+
+// Composites row v from the runs of its lines A ([a, a_end), weight fv; unused when !kUsesA)
+// and B ([b, b_end)): the open pixels the runs reach, each once, pixel x reading slots x (left,
+// weight fu) and x + 1. Returns the pixels composited with a non-zero sample alpha.
+template <class Voxel, int C, SampleOp Op, bool kUsesA, bool kReach>
+uint64_t composite_row_direct(float* row, uint64_t* open, int width, const Run* a, const Run* a_end, const Run* b,
+                              const Run* b_end, int soi, const Voxel* voxels, const Voxel* zero,
+                              const VoxelFetch<Voxel, C>& fetch, const BlockCompositor<C, Op>& wt, uint64_t* skipped,
+                              int32_t* written_lo, int32_t* written_hi) {
+  if (!kUsesA) a_end = a;
+  // The pixels the lines' runs reach lie in [x_lo, x_hi): nothing to do when none of them is open.
+  int x_lo = INT_MAX, x_hi = INT_MIN;
+  if (a < a_end) x_lo = a->begin, x_hi = a_end[-1].end;
+  if (b < b_end) x_lo = std::min(x_lo, b->begin), x_hi = std::max(x_hi, b_end[-1].end);
+  x_lo = std::max(x_lo + soi - 1, 0);
+  x_hi = std::min(x_hi + soi - (kReach ? 0 : 1), width);
+  if (x_lo >= x_hi || !any_open(open, x_lo, x_hi)) return 0;
+  RunCursor<Voxel, kReach> ca(a, a_end, soi, voxels), cb(b, b_end, soi, voxels);
+  const __m128 wal = _mm_set1_ps(wt.w_al), war = _mm_set1_ps(wt.w_ar);
+  const __m128 wbl = _mm_set1_ps(wt.w_bl), wbr = _mm_set1_ps(wt.w_br);
+  const __m128 one = _mm_set1_ps(1.0f), ertv = _mm_set_ss(wt.ert), zerov = _mm_setzero_ps();
+  uint64_t composited = 0, hidden = 0;
+  int lo = INT_MAX, hi = INT_MIN;  // pixels written
+  __m128 a_next = zerov, b_next = zerov;  // right taps of pixel `prev`
+  int prev = INT_MIN;
+  int p0 = next_set_bit(open, x_lo);  // the first open pixel not yet taken
+  while (p0 < x_hi) {
+    // The runs whose pixels end past p0: the next open pixel they reach, or the span they reach from p0.
+    if (kUsesA) ca.pass(p0, soi, voxels);
+    cb.pass(p0, soi, voxels);
+    const int start = std::min(ca.first_pixel(), cb.first_pixel());
+    if (start > p0) {
+      if (start >= x_hi) break;
+      p0 = next_set_bit(open, start);
+      continue;
+    }
+    const int p1 = std::min(std::max(ca.first_pixel() <= p0 ? ca.pixel_end() : p0,
+                                     cb.first_pixel() <= p0 ? cb.pixel_end() : p0), x_hi);
+    if (lo == INT_MAX) lo = p0;
+    hi = p1;
+    for (int w = p0 >> 6; w <= (p1 - 1) >> 6; ++w) {
+      const int x0 = std::max(p0, 64 * w), x1 = std::min(p1, 64 * w + 64);
+      const uint64_t m = (~uint64_t(0) << (x0 & 63)) & (~uint64_t(0) >> (63 - ((x1 - 1) & 63)));
+      const uint64_t o = open[w];
+      hidden += uint64_t(__builtin_popcountll(m & ~o));
+      uint64_t todo = m & o, opaque = 0;
+      while (todo) {
+        const int bit = __builtin_ctzll(todo);
+        todo &= todo - 1;
+        const int x = 64 * w + bit;
+        if (kUsesA && x >= ca.pixel_end()) ca.pass(x, soi, voxels);
+        if (x >= cb.pixel_end()) cb.pass(x, soi, voxels);
+        __m128 al = zerov, bl = zerov, ar = zerov;
+        if (kReach) {
+          if (x == prev + 1) {
+            al = a_next, bl = b_next;
+          } else {
+            if (kUsesA) al = tap_sample<Voxel, C>(fetch, ca.left(x, zero));
+            bl = tap_sample<Voxel, C>(fetch, cb.left(x, zero));
+          }
+        }
+        if (kUsesA) ar = tap_sample<Voxel, C>(fetch, ca.right(x, zero));
+        const __m128 br = tap_sample<Voxel, C>(fetch, cb.right(x, zero));
+        if (kReach) a_next = ar, b_next = br, prev = x;
+        __m128 smp;
+        if constexpr (kUsesA) {
+          smp = _mm_mul_ps(war, ar);
+          if constexpr (kReach) smp = _mm_fmadd_ps(wal, al, smp);
+          if constexpr (kReach) smp = _mm_fmadd_ps(wbl, bl, smp);
+          smp = _mm_fmadd_ps(wbr, br, smp);
+        } else if constexpr (kReach) {
+          smp = _mm_fmadd_ps(wbr, br, _mm_mul_ps(wbl, bl));
+        } else {
+          smp = _mm_mul_ps(wbr, br);
+        }
+        float* const px = row + size_t(x) * C;
+        const __m128 acc = load_pixel<C>(px);
+        __m128 blended;
+        if constexpr (Op == SampleOp::over) {
+          const __m128 ia = C == 2 ? _mm_movehdup_ps(acc) : _mm_shuffle_ps(acc, acc, 0xff);
+          blended = _mm_fmadd_ps(_mm_sub_ps(one, ia), smp, acc);
+        } else if constexpr (Op == SampleOp::max) {
+          blended = _mm_blendv_ps(acc, smp, _mm_cmp_ps(acc, smp, _CMP_LT_OQ));
+        } else {
+          blended = _mm_add_ps(acc, smp);
+        }
+        store_pixel<C>(px, blended);
+        composited += unsigned(_mm_comigt_ss(alpha_lane<C>(smp), zerov));
+        opaque |= uint64_t(unsigned(_mm_comige_ss(alpha_lane<C>(blended), ertv))) << bit;
+      }
+      open[w] = o & ~opaque;
+    }
+    p0 = next_set_bit(open, p1);
+  }
+  *skipped += hidden;
+  if (written_lo && lo < hi) {
+    *written_lo = std::min(*written_lo, lo);
+    *written_hi = std::max(*written_hi, hi);
+  }
+  return composited;
+}
+#endif
 
 template <class Voxel, int C, SampleOp Op>
 void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, const FrameTables& tables, float ert,
@@ -545,6 +742,16 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
 
   BlockCompositor<C, Op> blk{};
   blk.ert = ert;
+  uint64_t direct_composited = 0;  // pixels composited by rows taken straight from the runs
+#ifdef SW_DIRECT_ROWS
+  // A slice's rows go straight from the runs when the slice before it composited few pixels a row;
+  // shaded records only: unshaded ones (mrbrain, grey) ran 5% slower with them (CPU time, 512, ERT 0.95).
+  constexpr bool kDirect = std::is_same_v<Voxel, VoxelShaded>;
+  bool direct = kDirect;
+  Voxel zero_record{};
+  zero_record.cls = tables.transparent_class;
+  if constexpr (std::is_same_v<Voxel, VoxelShaded>) zero_record.normal = kNoNormal;
+#endif
   k_begin = std::max(k_begin, rle.k_begin);
   k_end = std::min(k_end, rle.k_end);
   for (int n = 0; n < f.nk; ++n) {
@@ -582,6 +789,42 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
       const uint64_t* o1 = open_row(as_a ? w + 1 : w);
       fetch_line(rle, size_t(slice_runs + j - rle.line_runs.data()), fetch, slot_of_i, width, o0, o1, into);
     };
+#ifdef SW_DIRECT_ROWS
+    if (direct) {
+      const Run* const runs = rle.runs.data();
+      uint64_t rows = 0, pixels = 0;
+      for (int v = row_lo; v < row_hi; ++v) {
+        const int jb = v - jo, ja = jb - 1;
+        const Run *b0 = runs, *b1 = runs, *a0 = runs, *a1 = runs;
+        if (jb >= j0 && jb < j1) b0 = runs + slice_runs[jb], b1 = runs + slice_runs[jb + 1];
+        if (fv > 0 && ja >= j0 && ja < j1) a0 = runs + slice_runs[ja], a1 = runs + slice_runs[ja + 1];
+        if (b0 == b1 && a0 == a1) continue;
+        uint64_t* const open = open_row(v);
+        float* const row = img.row(v - v_lo);
+        int32_t* const lo = written_lo ? written_lo + (v - v_lo) : nullptr;
+        int32_t* const hi = written_hi ? written_hi + (v - v_lo) : nullptr;
+        const Voxel* const vox = rle.voxels.data();
+        if (fv > 0 && reach)
+          pixels += composite_row_direct<Voxel, C, Op, true, true>(row, open, width, a0, a1, b0, b1, slot_of_i, vox,
+                                                                    &zero_record, fetch, blk, &skipped, lo, hi);
+        else if (fv > 0)
+          pixels += composite_row_direct<Voxel, C, Op, true, false>(row, open, width, a0, a1, b0, b1, slot_of_i, vox,
+                                                                     &zero_record, fetch, blk, &skipped, lo, hi);
+        else if (reach)
+          pixels += composite_row_direct<Voxel, C, Op, false, true>(row, open, width, a0, a1, b0, b1, slot_of_i, vox,
+                                                                     &zero_record, fetch, blk, &skipped, lo, hi);
+        else
+          pixels += composite_row_direct<Voxel, C, Op, false, false>(row, open, width, a0, a1, b0, b1, slot_of_i, vox,
+                                                                      &zero_record, fetch, blk, &skipped, lo, hi);
+        ++rows;
+      }
+      direct_composited += pixels;
+      direct = kDirect && pixels <= kDirectPixels * rows;
+      continue;
+    }
+    const uint64_t composited_before = blk.composited_count();
+    uint64_t rows = 0;
+#endif
     // Three lines in flight: A and B of row v, and B of row v + 1, fetched
     // one row ahead so its stores have drained before the blend reads them.
     FetchedLine* a = &lines[0];  // line v-jo-1
@@ -600,6 +843,9 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
         else if (fv > 0) composite_row<C, Op, true, false>(row, open, width, a, *b, blk, &skipped, lo, hi);
         else if (reach) composite_row<C, Op, false, true>(row, open, width, a, *b, blk, &skipped, lo, hi);
         else composite_row<C, Op, false, false>(row, open, width, a, *b, blk, &skipped, lo, hi);
+#ifdef SW_DIRECT_ROWS
+        ++rows;
+#endif
       }
       if (a->word_hi >= 0) clear_line<C>(a);
       FetchedLine* done = a;
@@ -609,9 +855,12 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
     }
     clear_line<C>(a);
     clear_line<C>(b);
+#ifdef SW_DIRECT_ROWS
+    direct = kDirect && blk.composited_count() - composited_before <= kDirectPixels * rows;
+#endif
   }
   if (stats) {
-    stats->voxels_composited += blk.composited_count();
+    stats->voxels_composited += blk.composited_count() + direct_composited;
     stats->opaque_skipped += skipped;
   }
 }
