@@ -747,7 +747,8 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
   // A slice's rows go straight from the runs when the slice before it composited few pixels a row;
   // shaded records only: unshaded ones (mrbrain, grey) ran 5% slower with them (CPU time, 512, ERT 0.95).
   constexpr bool kDirect = std::is_same_v<Voxel, VoxelShaded>;
-  bool direct = kDirect;
+  const int force = stats ? stats->direct_rows : -1;
+  bool direct = kDirect && force != 0;
   Voxel zero_record{};
   zero_record.cls = tables.transparent_class;
   if constexpr (std::is_same_v<Voxel, VoxelShaded>) zero_record.normal = kNoNormal;
@@ -819,7 +820,7 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
         ++rows;
       }
       direct_composited += pixels;
-      direct = kDirect && pixels <= kDirectPixels * rows;
+      direct = kDirect && (force == 1 || (force == -1 && pixels <= kDirectPixels * rows));
       continue;
     }
     const uint64_t composited_before = blk.composited_count();
@@ -856,7 +857,8 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
     clear_line<C>(a);
     clear_line<C>(b);
 #ifdef SW_DIRECT_ROWS
-    direct = kDirect && blk.composited_count() - composited_before <= kDirectPixels * rows;
+    const uint64_t pixels = blk.composited_count() - composited_before;
+    direct = kDirect && (force == 1 || (force == -1 && pixels <= kDirectPixels * rows));
 #endif
   }
   if (stats) {

@@ -27,6 +27,8 @@ struct CompositeStats {
   uint64_t opaque_skipped = 0;      // pixel visits saved by opaque-pixel links
   RowSpans* written = nullptr;       // when set (sized to the image's rows): grown to hold every pixel the
                                     // call writes (outside it the image is as it was)
+  int direct_rows = -1;             // in: slices whose rows go straight from the runs (shaded records):
+                                    // -1 chosen per slice, 0 none, 1 all (tests: both give the same bits)
 };
 
 // Composites the slices k in [k_begin, k_end) of `rle` (in front-to-back
