@@ -18,13 +18,15 @@
 namespace sw {
 
 // Scratch the exchange reuses from one repartition to the next.
+// Each destination's voxels are packed straight into `send` and each source's are read in
+// place from `recv` (update_store(VoxelStream)): an axis switch moves 15-24 MiB at P = 2,
+// and the per-destination vectors and per-source copies were two more passes over all of it.
 struct ExchangeBuffers {
-  std::vector<std::vector<uint32_t>> out;       // per destination rank: voxels to send
-  std::vector<size_t> send_counts;              // bytes per destination
-  std::vector<uint8_t> send;                    // the blocks back to back
-  std::vector<uint8_t> recv;                    // received blocks
-  std::vector<size_t> recv_counts;              // bytes per source
-  std::vector<std::vector<uint32_t>> received;  // per source rank: voxels received
+  std::vector<size_t> send_counts;   // bytes per destination
+  std::vector<uint32_t> send;        // the destinations' voxels back to back
+  std::vector<uint8_t> recv;         // received blocks
+  std::vector<size_t> recv_counts;   // bytes per source
+  std::vector<VoxelStream> received; // per source rank: its block of recv
 };
 
 // What one exchange did on this rank.

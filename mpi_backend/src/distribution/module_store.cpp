@@ -3,6 +3,7 @@
 
 #include <algorithm>
 #include <climits>
+#include <cstring>
 #include <stdexcept>
 
 namespace sw {
@@ -230,6 +231,10 @@ void append_home_line(const HomeSlab& home, int axis_k, const int* p, int n, siz
 
 void pack_for_rank(const HomeSlab& home, const StoreLayout& new_d, const StoreLayout& old_d, std::vector<uint32_t>* out) {
   out->clear();
+  append_for_rank(home, new_d, old_d, out);
+}
+
+void append_for_rank(const HomeSlab& home, const StoreLayout& new_d, const StoreLayout& old_d, std::vector<uint32_t>* out) {
   if (home.range.size() == 0) return;
   // The receiver takes, in walk order, every voxel that is neither in its own
   // slab nor in its previous store from the slab's owner. Voxels of the
@@ -257,6 +262,14 @@ void pack_for_rank(const HomeSlab& home, const StoreLayout& new_d, const StoreLa
 
 void update_store(ModuleStore& store, const StoreLayout& layout, const HomeSlab& home, int ranks,
                   const std::vector<std::vector<uint32_t>>& received) {
+  std::vector<VoxelStream> streams(received.size());
+  for (size_t r = 0; r < received.size(); ++r)
+    streams[r] = {reinterpret_cast<const uint8_t*>(received[r].data()), received[r].size()};
+  update_store(store, layout, home, ranks, streams);
+}
+
+void update_store(ModuleStore& store, const StoreLayout& layout, const HomeSlab& home, int ranks,
+                  const std::vector<VoxelStream>& received) {
   const StoreLayout& pl = store.layout;
   std::vector<std::vector<uint32_t>> next(layout.rects.size());
   std::vector<size_t> cursor(ranks, 0);  // next unread voxel of each sender's stream
@@ -297,19 +310,19 @@ void update_store(ModuleStore& store, const StoreLayout& layout, const HomeSlab&
       const size_t base = size_t(p[pl.axis_j] - r.j0) * (r.i1 - r.i0) + (p[pl.axis_i] - r.i0);  // same axes: contiguous
       std::copy_n(store.slices[kp - pl.k_begin].begin() + base, n, dst + o);
     } else {
-      const std::vector<uint32_t>& stream = received[owner];
-      if (cursor[owner] + n > stream.size())
+      const VoxelStream& stream = received[owner];
+      if (cursor[owner] + n > stream.voxels)
         throw std::runtime_error("module exchange: rank " + std::to_string(owner) + " sent too few voxels");
-      std::copy_n(stream.begin() + cursor[owner], n, dst + o);
+      std::memcpy(dst + o, stream.bytes + cursor[owner] * sizeof(uint32_t), size_t(n) * sizeof(uint32_t));
       cursor[owner] += n;
     }
     o += n;
   },
   [&](int k) { next[k - layout.k_begin] = std::move(store.slices[k - pl.k_begin]); });
   for (int r = 0; r < ranks; ++r)
-    if (cursor[r] != received[r].size())
+    if (cursor[r] != received[r].voxels)
       throw std::runtime_error("module exchange: rank " + std::to_string(r) + " sent " +
-                               std::to_string(received[r].size()) + " voxels, " + std::to_string(cursor[r]) +
+                               std::to_string(received[r].voxels) + " voxels, " + std::to_string(cursor[r]) +
                                " expected");
   // Slices with empty rectangles (or empty lines) got no piece: size them (empty).
   for (size_t n = 0; n < next.size(); ++n) next[n].resize(layout.rects[n].voxels());

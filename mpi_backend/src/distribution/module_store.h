@@ -86,11 +86,22 @@ inline uint32_t pack_voxel(uint16_t cls, uint16_t normal) { return uint32_t(cls)
 // not already hold under `old_d`, in new_d's walk order (slices whose rectangle
 // is unchanged are skipped: they need nothing).
 void pack_for_rank(const HomeSlab& home, const StoreLayout& new_d, const StoreLayout& old_d, std::vector<uint32_t>* out);
+// The same stream appended to `out` (the exchange packs every destination into one buffer).
+void append_for_rank(const HomeSlab& home, const StoreLayout& new_d, const StoreLayout& old_d, std::vector<uint32_t>* out);
+
+// One sender's stream as received: `voxels` records at `bytes` (any alignment: read with memcpy).
+struct VoxelStream {
+  const uint8_t* bytes = nullptr;
+  size_t voxels = 0;
+};
 
 // Receiver side: `store` becomes `layout`'s, from the home slab, its previous
 // slices and the streams received from each rank (indexed by sender). A slice
 // whose rectangle is unchanged keeps its array (no copy).
 void update_store(ModuleStore& store, const StoreLayout& layout, const HomeSlab& home, int ranks,
                   const std::vector<std::vector<uint32_t>>& received);
+// The same, reading each sender's stream in place (the exchange's receive buffer: no copy out of it).
+void update_store(ModuleStore& store, const StoreLayout& layout, const HomeSlab& home, int ranks,
+                  const std::vector<VoxelStream>& received);
 
 }  // namespace sw
