@@ -141,6 +141,7 @@ struct Settings {
   std::string json_path;
   std::string tf;           // --diagnose only: transfer function (preset or JSON file) instead of the data set's preset
   bool hybrid_only = false;  // --diagnose-hybrid: --diagnose-post's slice_samples 2 hybrid emulations only
+  bool min_time = false;          // --min-time: a view's time is its fastest repeat, not the median (A/B on a busy host)
   std::vector<std::string> rows;  // --rows: only the serial rows with these labels (an A/B; no JSON
                                   // unless --json is given)
 };
@@ -351,7 +352,7 @@ json run_dataset(const Settings& s, const std::string& name) {
       }
     for (SerialConfig& sc : serial) {
       ConfigResult& c = sc.result;
-      c.ms.push_back(median(sc.t));
+      c.ms.push_back(s.min_time ? *std::min_element(sc.t.begin(), sc.t.end()) : median(sc.t));
       ErrorSum e;
       e.add(sc.img, refs[v]);
       c.rmse_view.push_back(e.rmse());
@@ -1196,6 +1197,9 @@ int main(int argc, char** argv) {
   app.add_option("--rows", s.rows,
                  "A/B: only the serial rows with these labels (as printed; repeat the option per row), no ray caster "
                  "or engine rows, no JSON unless --json is given");
+  app.add_flag("--min-time", s.min_time,
+               "a view's time is its fastest repeat instead of the median (A/B of a code change on a busy host: other "
+               "processes only ever add time)");
   CLI11_PARSE(app, argc, argv);
   const bool write_json = s.rows.empty() || json_opt->count() > 0;
   std::setvbuf(stdout, nullptr, _IOLBF, 0);  // progress lines as they come, also into a file
