@@ -323,7 +323,10 @@ void build_frame_tables(const ClassificationTable& t, double d, const Mat3& worl
     out->rgba[4 * c + 3] = a;
   }
   out->shade.clear();
+  out->lit = false;
   if (!t.shaded) return;
+  out->lit = true;
+  out->world_from_physical = world_from_physical;
   // Blinn-Phong, two-sided (a volume's iso-surfaces have no inside):
   //   diffuse factor = k_a + k_d * sum_l I_l |N.L_l|,  specular = k_s * sum_l I_l |N.H_l|^shininess
   // with N the voxel normal turned into eye space, V = +z (towards the viewer).

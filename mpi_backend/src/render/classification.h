@@ -160,6 +160,11 @@ struct FrameTables {
   std::vector<float> grey;                 // per class: {L*alpha_d, alpha_d}
   std::vector<float> rgba;                 // per class: {r*alpha_d, g*alpha_d, b*alpha_d, alpha_d}
   std::vector<float> shade;                // per normal code (kNormalCount+1): {diffuse factor, specular term}
+  // What `shade` was made from, when build_frame_tables lit it (shaded tables only; otherwise `lit` is false):
+  // the rotation it turned the normals by, so a renderer that has a sample's own gradient
+  // (composite_slices_post) can light it by the same model without the table.
+  bool lit = false;
+  Mat3 world_from_physical;
 };
 
 // Opacity corrected for a sample of length d (in reference lengths).

@@ -11,6 +11,7 @@
 #include "render/post_classification.h"
 
 #include <algorithm>
+#include <climits>
 #include <cmath>
 #include <limits>
 #include <stdexcept>
@@ -74,6 +75,34 @@ void build_post_tables(const ClassificationTable& t, const FrameTables& frame, f
     for (int ch = 0; ch < C; ++ch) dst[ch] = class_entry(lo, ch) + w * (class_entry(hi, ch) - class_entry(lo, ch));
   }
   std::copy_n(out->entry.end() - 2 * C, C, out->entry.end() - C);  // the repeated last entry
+  // Direct lighting: build_frame_tables' lights turned into physical space (eye = M physical, M orthonormal).
+  out->direct = false;
+  out->lights.clear();
+  const Shading& sh = t.shading;
+  const auto& m = frame.world_from_physical.m;
+  bool orthonormal = true;
+  for (int a = 0; a < 3; ++a)
+    for (int b = 0; b < 3; ++b) {
+      const double d = m[0][a] * m[0][b] + m[1][a] * m[1][b] + m[2][a] * m[2][b];
+      orthonormal &= std::fabs(d - (a == b ? 1.0 : 0.0)) < 1e-9;
+    }
+  const double e = sh.shininess;
+  if (frame.lit && out->shade && orthonormal && e == std::floor(e) && e >= 0 && e <= 1024) {
+    out->direct = true;
+    out->ambient = float(sh.ambient);
+    out->power = unsigned(e);
+    auto to_physical = [&](Vec3 v, float* o) {  // M^T v
+      for (int a = 0; a < 3; ++a) o[a] = float(m[0][a] * v.x + m[1][a] * v.y + m[2][a] * v.z);
+    };
+    for (const Light& li : sh.lights) {
+      const Vec3 l = normalize(li.direction);
+      PostTables::Light pl;
+      to_physical(l, pl.l);
+      to_physical(normalize(l + Vec3{0, 0, 1}), pl.h);
+      pl.kd = float(sh.diffuse * li.intensity), pl.ks = float(sh.specular * li.intensity);
+      out->lights.push_back(pl);
+    }
+  }
 }
 
 const float* normal_directions() {
@@ -238,6 +267,28 @@ inline void shade_bilinear(const float* shade, float x, float y, float z, float*
   *sp = w00 * r0[1] + w01 * r0[3] + w10 * r1[1] + w11 * r1[3];
 }
 
+// PostTables::direct's lighting of gradient (x, y, z); unlit (1, 0) when it is zero. composite_block8
+// computes the same steps in 8 lanes.
+inline void shade_direct(const PostTables& t, float x, float y, float z, float* d, float* sp) {
+  const float len2 = x * x + y * y + z * z;
+  if (!(len2 > 0.0f) || !(len2 < std::numeric_limits<float>::infinity())) {
+    *d = 1.0f, *sp = 0.0f;
+    return;
+  }
+  const float inv = 1.0f / std::sqrt(len2);
+  float diffuse = t.ambient, specular = 0.0f;
+  for (const PostTables::Light& l : t.lights) {
+    diffuse += l.kd * (std::fabs(x * l.l[0] + y * l.l[1] + z * l.l[2]) * inv);
+    float base = std::fabs(x * l.h[0] + y * l.h[1] + z * l.h[2]) * inv, power = 1.0f;
+    for (unsigned n = t.power; n; n >>= 1) {
+      if (n & 1) power *= base;
+      base *= base;
+    }
+    specular += l.ks * power;
+  }
+  *d = diffuse, *sp = specular;
+}
+
 // A slot's 4 lanes (a: its position; P: the lane stride of planes).
 template <bool Planes>
 inline v4 slot_lanes(const float* a, size_t P) {
@@ -275,7 +326,8 @@ inline bool composite_pixel(float* px, const float* a, const float* b, size_t P,
   if (!(alpha > 0.0f)) return false;
   float diffuse = s[1], specular = s[2];
   if constexpr (Magnitudes) {  // lanes 1-3 hold sum w m n: the interpolated gradient (negated), lit by its code
-    shade_bilinear(t.shade, s[1], s[2], s[3], &diffuse, &specular);
+    if (t.direct) shade_direct(t, s[1], s[2], s[3], &diffuse, &specular);
+    else shade_bilinear(t.shade, s[1], s[2], s[3], &diffuse, &specular);
   }
   sample_t<C> lit = e * diffuse + specular * alpha;  // colour * alpha * diffuse + alpha * specular (interpolated)
   lit[C - 1] = alpha;
@@ -300,11 +352,56 @@ inline void load_transposed(const float* base, const int32_t at[8], __m256 out[4
   out[3] = _mm256_shuffle_ps(t1, t3, _MM_SHUFFLE(3, 2, 3, 2));
 }
 
+// put_under<4> of 8 samples (channel c of pixel x + l in lane l of c_) under pixels x .. x + 7 of a row
+// (`width` pixels), for the lanes set in `visible`; the others keep their values. The pixels' 32 floats are
+// taken as 4 pairs, each blended by the same fma as put_under and written back whole (a pair past the row's
+// end: its first pixel alone); masked stores are slow on this host's Zen 3. Pixels that reach `ert` are
+// closed in `open`, in one mask, without a branch per lane.
+inline void put_under8(float* row, int x, int width, int visible, __m256 r, __m256 g, __m256 b, __m256 a, float ert,
+                       uint64_t* open) {
+  // Channel-major to pixel-major: q[p] holds pixels 2p, 2p + 1 ({r, g, b, a} each).
+  const __m256 t0 = _mm256_unpacklo_ps(r, g), t1 = _mm256_unpackhi_ps(r, g);
+  const __m256 t2 = _mm256_unpacklo_ps(b, a), t3 = _mm256_unpackhi_ps(b, a);
+  const __m256 u0 = _mm256_shuffle_ps(t0, t2, _MM_SHUFFLE(1, 0, 1, 0)), u1 = _mm256_shuffle_ps(t0, t2, _MM_SHUFFLE(3, 2, 3, 2));
+  const __m256 u2 = _mm256_shuffle_ps(t1, t3, _MM_SHUFFLE(1, 0, 1, 0)), u3 = _mm256_shuffle_ps(t1, t3, _MM_SHUFFLE(3, 2, 3, 2));
+  const __m256 q[4] = {_mm256_permute2f128_ps(u0, u1, 0x20), _mm256_permute2f128_ps(u2, u3, 0x20),
+                       _mm256_permute2f128_ps(u0, u1, 0x31), _mm256_permute2f128_ps(u2, u3, 0x31)};
+  const __m256 one = _mm256_set1_ps(1.0f), ertv = _mm256_set1_ps(ert);
+  uint32_t closed = 0;
+  float* const base = row + size_t(x) * 4;
+  for (int p = 0; p < 4; ++p) {
+    const uint32_t two = uint32_t(visible >> (2 * p)) & 3u;
+    if (!two) continue;
+    float* pix = base + 8 * p;
+    uint32_t ge;
+    if (x + 2 * p + 2 <= width) {
+      const __m256 m = _mm256_castsi256_ps(_mm256_setr_epi32(-int(two & 1), -int(two & 1), -int(two & 1), -int(two & 1),
+                                                             -int(two >> 1), -int(two >> 1), -int(two >> 1), -int(two >> 1)));
+      const __m256 acc = _mm256_loadu_ps(pix);
+      const __m256 res = _mm256_fmadd_ps(_mm256_sub_ps(one, _mm256_permute_ps(acc, _MM_SHUFFLE(3, 3, 3, 3))), q[p], acc);
+      _mm256_storeu_ps(pix, _mm256_blendv_ps(acc, res, m));
+      ge = uint32_t(_mm256_movemask_ps(_mm256_cmp_ps(res, ertv, _CMP_GE_OQ)));
+    } else {  // pixel x + 2p is the row's last: it alone (two is 1)
+      const __m128 acc = _mm_loadu_ps(pix);
+      const __m128 res = _mm_fmadd_ps(_mm_sub_ps(_mm256_castps256_ps128(one), _mm_permute_ps(acc, _MM_SHUFFLE(3, 3, 3, 3))),
+                                      _mm256_castps256_ps128(q[p]), acc);
+      _mm_storeu_ps(pix, res);
+      ge = uint32_t(_mm_movemask_ps(_mm_cmp_ps(res, _mm256_castps256_ps128(ertv), _CMP_GE_OQ)));
+    }
+    closed |= (((ge >> 3) & 1u) | ((ge >> 6) & 2u)) << (2 * p);
+  }
+  closed &= uint32_t(visible);
+  if (!closed) return;
+  const int word = x >> 6, bit = x & 63;
+  open[word] &= ~(uint64_t(closed) << bit);
+  if (bit > 56) open[word + 1] &= ~(uint64_t(closed) >> (64 - bit));
+}
+
 // composite_pixel<4, true> for pixels x .. x + 7 of a row, lane by lane the same steps (the classification
 // and the lighting in 8 lanes, the tables read by 128-bit loads, then each visible lane put under its pixel):
 // lanes whose bit is set in `lanes` (open and inside the span). Invalid lanes read no table (their indices
-// are taken as 0). Pixels that reach `ert` are closed in `open`. Returns the lanes composited.
-inline int composite_block8(float* row, int x, uint32_t lanes, const float* sa, const float* sb, size_t P,
+// are taken as 0). Pixels that reach `ert` are closed in `open`. Returns the lanes composited (bit l: pixel x + l).
+inline uint32_t composite_block8(float* row, int x, int width, uint32_t lanes, const float* sa, const float* sb, size_t P,
                             const float w[4], const PostTables& t, float ert, uint64_t* open) {
   const __m256 w0 = _mm256_set1_ps(w[0]), w1 = _mm256_set1_ps(w[1]), w2 = _mm256_set1_ps(w[2]),
                w3 = _mm256_set1_ps(w[3]);
@@ -337,8 +434,34 @@ inline int composite_block8(float* row, int x, uint32_t lanes, const float* sa, 
   valid = _mm256_and_ps(valid, _mm256_cmp_ps(alpha, zero, _CMP_GT_OQ));
   const int visible = _mm256_movemask_ps(valid);
   if (visible == 0) return 0;
-  // shade_bilinear in 8 lanes.
   const __m256 gx = lane(1), gy = lane(2), gz = lane(3);
+  if (t.direct) {  // shade_direct in 8 lanes
+    const __m256 len2 = _mm256_fmadd_ps(gz, gz, _mm256_fmadd_ps(gy, gy, _mm256_mul_ps(gx, gx)));
+    const __m256 lit_ok = _mm256_and_ps(_mm256_cmp_ps(len2, zero, _CMP_GT_OQ),
+                                        _mm256_cmp_ps(len2, _mm256_set1_ps(std::numeric_limits<float>::infinity()), _CMP_LT_OQ));
+    const __m256 inv = _mm256_div_ps(one, _mm256_sqrt_ps(_mm256_blendv_ps(one, len2, lit_ok)));
+    const __m256 sign = _mm256_set1_ps(-0.0f);
+    __m256 diffuse = _mm256_set1_ps(t.ambient), specular = zero;
+    for (const PostTables::Light& l : t.lights) {
+      auto dot = [&](const float* v) {
+        const __m256 d = _mm256_fmadd_ps(gz, _mm256_set1_ps(v[2]), _mm256_fmadd_ps(gy, _mm256_set1_ps(v[1]), _mm256_mul_ps(gx, _mm256_set1_ps(v[0]))));
+        return _mm256_mul_ps(_mm256_andnot_ps(sign, d), inv);
+      };
+      diffuse = _mm256_fmadd_ps(_mm256_set1_ps(l.kd), dot(l.l), diffuse);
+      __m256 base = dot(l.h), power = one;
+      for (unsigned n = t.power; n; n >>= 1) {
+        if (n & 1) power = _mm256_mul_ps(power, base);
+        base = _mm256_mul_ps(base, base);
+      }
+      specular = _mm256_fmadd_ps(_mm256_set1_ps(l.ks), power, specular);
+    }
+    diffuse = _mm256_blendv_ps(one, diffuse, lit_ok), specular = _mm256_and_ps(lit_ok, specular);
+    const __m256 sa_ = _mm256_mul_ps(specular, alpha);
+    put_under8(row, x, width, visible, _mm256_fmadd_ps(entry(0), diffuse, sa_), _mm256_fmadd_ps(entry(1), diffuse, sa_),
+               _mm256_fmadd_ps(entry(2), diffuse, sa_), alpha, ert, open);
+    return uint32_t(visible);
+  }
+  // shade_bilinear in 8 lanes.
   const __m256 sign = _mm256_set1_ps(-0.0f);
   auto fabs8 = [&](__m256 v) { return _mm256_andnot_ps(sign, v); };
   const __m256 l1 = _mm256_add_ps(_mm256_add_ps(fabs8(gx), fabs8(gy)), fabs8(gz));
@@ -378,16 +501,9 @@ inline int composite_block8(float* row, int x, uint32_t lanes, const float* sa, 
   const __m256 diffuse = _mm256_blendv_ps(_mm256_set1_ps(S[size_t(kNoNormal) * 2]), term(0), lit_ok);
   const __m256 specular = _mm256_blendv_ps(_mm256_set1_ps(S[size_t(kNoNormal) * 2 + 1]), term(1), lit_ok);
   const __m256 sa_ = _mm256_mul_ps(specular, alpha);
-  alignas(32) float lit[4][8];
-  for (int ch = 0; ch < 3; ++ch) _mm256_store_ps(lit[ch], _mm256_fmadd_ps(entry(ch), diffuse, sa_));
-  _mm256_store_ps(lit[3], alpha);
-  for (uint32_t m = uint32_t(visible); m; m &= m - 1) {
-    const int l = __builtin_ctz(m);
-    float* pix = row + size_t(x + l) * 4;
-    put_under<4>(pix, v4{lit[0][l], lit[1][l], lit[2][l], lit[3][l]});
-    if (pix[3] >= ert) open[(x + l) >> 6] &= ~(uint64_t(1) << ((x + l) & 63));
-  }
-  return __builtin_popcount(uint32_t(visible));
+  put_under8(row, x, width, visible, _mm256_fmadd_ps(entry(0), diffuse, sa_), _mm256_fmadd_ps(entry(1), diffuse, sa_),
+             _mm256_fmadd_ps(entry(2), diffuse, sa_), alpha, ert, open);
+  return uint32_t(visible);
 }
 #else
 constexpr bool kBlock8 = false;
@@ -408,6 +524,7 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
   }
   const size_t P = lines[0].lane, S = lines[0].slot;
   uint64_t composited = 0, skipped = 0;
+  RowSpans* const written = stats ? stats->written : nullptr;  // grown to every pixel composited (CompositeStats)
   std::vector<Span> spans;
   k_begin = std::max(k_begin, rle.k_begin);
   k_end = std::min(k_end, rle.k_end);
@@ -451,6 +568,7 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
       const float* sb = b->slots.data();
       const float wa[4] = {a ? w[0] : 0.0f, a ? w[1] : 0.0f, w[2], w[3]};
       float* row = img.row(y);
+      const uint64_t before = composited;  // a sample composited in this row: its spans' pixels may be written
       int done = 0;  // pixels before this are visited
       for (const Span& sp : spans) {
         int x = std::max(sp.begin, done);
@@ -463,7 +581,7 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
             if (!t.one_pixel) {
               uint32_t lanes = uint32_t(bits_at(open, x)) & 0xffu;  // pixels x .. x + 7 open
               if (e - x < 8) lanes &= (1u << (e - x)) - 1;
-              composited += uint64_t(composite_block8(row, x, lanes, sa, sb, P, wa, t, ert, open));
+              composited += uint64_t(__builtin_popcount(composite_block8(row, x, width, lanes, sa, sb, P, wa, t, ert, open)));
               x += 8;
               continue;
             }
@@ -478,6 +596,9 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
         }
         done = std::max(done, e);
       }
+      if (written && composited > before)  // spans sorted by begin; done: the largest end
+        written->lo[size_t(y)] = std::min(written->lo[size_t(y)], spans.front().begin),
+        written->hi[size_t(y)] = std::max(written->hi[size_t(y)], done);
     }
   }
   for (PostLine& l : lines) l.clear();

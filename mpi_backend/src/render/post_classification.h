@@ -46,7 +46,7 @@ namespace sw {
 
 // RenderOptions::classification (swrender --classification; not a request setting: serial only, and it
 // misses issue 13's time bound; docs/quality.md: cthead 5.01 -> 3.995 at slice_samples 2 and ERT 0.99, with the
-// gradients' magnitudes, at about 5x the default's time).
+// gradients' magnitudes, at about 3.5x the default's time with direct lighting in the 8-pixel loop).
 enum class Classification { pre, post };
 
 // Whether `table` can be post-classified for blend mode `m`: composite, one class per value (no gradient bins).
@@ -64,6 +64,20 @@ struct PostTables {
   int count = 1;                   // entries over positions [0, value classes - 1], evenly spaced
   float scale = 1;                 // entry index per unit of position
   const float* shade = nullptr;    // FrameTables::shade (per normal: diffuse factor, specular term), or null
+  // Direct lighting (with the gradients' magnitudes): the sample's interpolated gradient g lit by the model
+  // of build_frame_tables itself instead of the table's codes, in float,
+  //     diffuse = k_a + sum k_d I |g.L| / |g|,  specular = sum k_s I (|g.H| / |g|)^power,
+  // with L and H turned into the gradients' (physical) space by the view's rotation (unlit when g = 0).
+  // Set by build_post_tables when the frame was lit (FrameTables::lit) with a whole exponent of at most
+  // 1024 and an orthonormal rotation; otherwise (direct false) the table's codes, bilinearly.
+  struct Light {
+    float l[3], h[3];  // unit directions in physical space
+    float kd, ks;      // k_d I, k_s I
+  };
+  bool direct = false;
+  float ambient = 0;
+  unsigned power = 0;
+  std::vector<Light> lights;
   // Tests only: every pixel by the one-pixel loop, also where (colour, gradients' magnitudes, an AVX2 build)
   // the loop otherwise takes 8 neighbouring pixels a step (the same steps per pixel, in 8 lanes).
   bool one_pixel = false;
@@ -101,7 +115,8 @@ template <class Voxel>
 std::vector<float> encoding_magnitudes(const RleVolume<Voxel>& rle, const std::vector<float>& per_voxel);
 
 // Composites slices [k_begin, k_end) of an encoding made with post_visibility into `image` (2 or 4
-// channels, as tables.channels), front to back, post-classified; arguments as composite_slices.
+// channels, as tables.channels), front to back, post-classified; arguments as composite_slices (also
+// stats->written: grown to hold every pixel written, as the spans the fetched lines reach in each row composited).
 // magnitudes (shaded records with shading tables only; null: not used): encoding_magnitudes of rle.
 // The taps' gradients are then interpolated as vectors, m_t n_t (n_t the direction of the tap's normal
 // code, m_t its gradient's magnitude), and the sample is lit by the code of their sum,

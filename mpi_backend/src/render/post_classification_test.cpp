@@ -185,7 +185,7 @@ TEST(PostClassification, GradientMagnitudesWeightTheNormals) {
     build_post_tables(table, frame, 0.0f, 4, &pt);
     auto render = [&](const float* mag, const FrameTables* unlit) {
       PostTables t = pt;
-      if (unlit) t.shade = unlit->shade.data();
+      if (unlit) t.shade = unlit->shade.data(), t.direct = false;  // lit by the (unlit) table's codes
       IntermediateImage inter;
       inter.reset(0, 0, f.inter_width, f.inter_height, 4);
       composite_slices_post(rle, f, t, 1.0f, 0, f.nk, inter, nullptr, mag);
@@ -211,6 +211,19 @@ TEST(PostClassification, GradientMagnitudesWeightTheNormals) {
     double d_zero = 0;  // without magnitudes the diffuse factor is the weights' sum, 1 to rounding
     for (size_t n = 0; n < flat.size(); ++n) d_zero = std::max(d_zero, double(std::fabs(flat[n] - zero_m[n])));
     EXPECT_LT(d_zero, 1e-5) << "zero magnitudes: unlit";
+    // Direct lighting (the model of build_frame_tables at the sample's own gradient) against the table's
+    // codes interpolated bilinearly: the same shading to the codes' quantisation, not the same numbers.
+    ASSERT_TRUE(pt.direct) << "a lit frame with a whole exponent lights directly";
+    PostTables by_codes = pt;
+    by_codes.direct = false;
+    IntermediateImage inter;
+    inter.reset(0, 0, f.inter_width, f.inter_height, 4);
+    composite_slices_post(rle, f, by_codes, 1.0f, 0, f.nk, inter, nullptr, own.data());
+    double d_codes = 0;
+    for (size_t n = 0; n < weighted.size(); ++n)
+      d_codes = std::max(d_codes, double(std::fabs(weighted[n] - inter.pixels[n])));
+    EXPECT_GT(d_codes, 0.0) << "direct lighting is not the table";
+    EXPECT_LT(d_codes, 0.02) << "direct lighting is the table's model";
   }
 }
 
