@@ -150,9 +150,9 @@ class RendererImpl {
     }
     const bool two_channels = projection || (table.grey && opt.leave_out.grey_channels);
     const bool post = opt.classification == Classification::post && post_classification_applies(table, opt.blend);
-    // The pre-classified composite says which pixels it wrote (CompositeStats::written): the next
-    // frame clears only those, and the warp reads only those.
-    const bool tracked = !post && !projection;
+    // The composite (pre- or post-classified) says which pixels it wrote (CompositeStats::written): the
+    // next frame clears only those, and the warp reads only those.
+    const bool tracked = !projection;
     inter.reset_zero_outside(0, 0, f.inter_width, f.inter_height, two_channels ? 2 : 4, inter_dirty);
     if (tracked) inter_dirty.none(inter.height);
     else inter_dirty.all(inter.height, inter.width);
