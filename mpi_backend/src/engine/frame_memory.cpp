@@ -8,14 +8,14 @@ namespace sw {
 
 namespace {
 
-template <class T>
-size_t capacity_bytes(const std::vector<T>& v) {
+template <class T, class A>
+size_t capacity_bytes(const std::vector<T, A>& v) {
   return v.capacity() * sizeof(T);
 }
 
-template <class T>
-void free_vector(std::vector<T>& v) {
-  std::vector<T>().swap(v);  // clear() keeps the capacity
+template <class T, class A>
+void free_vector(std::vector<T, A>& v) {
+  std::vector<T, A>().swap(v);  // clear() keeps the capacity
 }
 
 }  // namespace

@@ -2,19 +2,45 @@
 #pragma once
 
 #include <cstdint>
+#include <new>
+#include <utility>
 #include <vector>
 
 #include "geom/vec.h"
 
 namespace sw {
 
+// std::allocator, but a vector's resize or size constructor without a value leaves the
+// new elements uninitialized (default-initialized) instead of zeroing them.
+template <class T>
+struct DefaultInitAllocator : std::allocator<T> {
+  template <class U>
+  struct rebind {
+    using other = DefaultInitAllocator<U>;
+  };
+  DefaultInitAllocator() = default;
+  template <class U>
+  DefaultInitAllocator(const DefaultInitAllocator<U>&) noexcept {}
+  template <class U>
+  void construct(U* p) noexcept {
+    ::new (static_cast<void*>(p)) U;
+  }
+  template <class U, class... Args>
+  void construct(U* p, Args&&... args) {
+    ::new (static_cast<void*>(p)) U(std::forward<Args>(args)...);
+  }
+};
+
 // Image Definition: row 0 at the top, 4 floats per pixel (r*a, g*a, b*a, a).
 struct Image {
   int width = 0, height = 0;   // pixels
-  std::vector<float> rgba;     // width*height*4, premultiplied, each in [0, 1]
+  std::vector<float, DefaultInitAllocator<float>> rgba;  // width*height*4, premultiplied, each in [0, 1]
 
+  struct Uninitialized {};
   Image() = default;
   Image(int w, int h) : width(w), height(h), rgba(size_t(w) * h * 4, 0.0f) {}
+  // Pixels unspecified: for a writer that sets every one (warp_whole_image), without the zero fill.
+  Image(int w, int h, Uninitialized) : width(w), height(h), rgba(size_t(w) * h * 4) {}
   float* pixel(int c, int r) { return &rgba[(size_t(r) * width + c) * 4]; }
   const float* pixel(int c, int r) const { return &rgba[(size_t(r) * width + c) * 4]; }
 };

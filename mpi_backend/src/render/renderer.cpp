@@ -187,9 +187,8 @@ class RendererImpl {
     st->pixels_skipped_opaque = cs.opaque_skipped;
 
     t0 = std::chrono::steady_clock::now();
-    Image out(view.width, view.height);
-    warp_intermediate(projection ? classified : inter, f, WarpOwnership{}, out, 0, INT_MAX,
-                      tracked ? &inter_dirty : nullptr);
+    Image out(view.width, view.height, Image::Uninitialized{});  // every pixel written by the warp
+    warp_whole_image(projection ? classified : inter, f, out, tracked ? &inter_dirty : nullptr);
     if (opt.background) composite_over_background(out, *opt.background);
     st->warp_ms = ms_since(t0);
     return out;

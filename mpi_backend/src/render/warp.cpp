@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <type_traits>
 #include <utility>
 
 namespace sw {
@@ -38,6 +39,42 @@ struct ImageRows {
   float* row(int r, int c0, int /*c1*/) { return out.pixel(c0, r); }
   void done() {}
 };
+
+// n pixels (4 floats each) set to +0. A store loop, not memset: the rows' pieces are a
+// few KiB, where glibc's memset takes rep stosb (callgrind counts that a byte at a time).
+__attribute__((optimize("no-tree-loop-distribute-patterns"))) void zero_pixels(float* p, size_t n) {
+#if defined(__AVX__)
+  const __m256 z = _mm256_setzero_ps();
+  size_t i = 0;
+  for (; i + 2 <= n; i += 2) _mm256_storeu_ps(p + 4 * i, z);
+  if (i < n) _mm_storeu_ps(p + 4 * i, _mm_setzero_ps());
+#else
+  std::memset(p, 0, n * 4 * sizeof(float));
+#endif
+}
+
+// The sink of warp_whole_image: every pixel of every row written, the ones the warp
+// does not compute set to zero.
+struct WholeImageRows {
+  static constexpr bool kWritesEverySpanPixel = true;
+  Image& out;
+  float* row(int r, int c0, int c1) {
+    float* p = out.pixel(0, r);
+    zero_pixels(p, size_t(c0));
+    zero_pixels(p + size_t(c1) * 4, size_t(out.width - c1));
+    return p + size_t(c0) * 4;
+  }
+  void zero_rows(int r0, int r1) {
+    if (r1 > r0) zero_pixels(out.pixel(0, r0), size_t(r1 - r0) * out.width);
+  }
+  void done() {}
+};
+
+template <class Rows>
+constexpr bool fills_image() {
+  if constexpr (std::is_same_v<std::decay_t<Rows>, WholeImageRows>) return true;
+  else return false;
+}
 
 struct SpanRows {
   static constexpr bool kWritesEverySpanPixel = true;
@@ -337,7 +374,10 @@ void warp_impl(const IntermediateImage& inter, const ViewFactorization& f, const
   if (content) {
     while (y_first < h && content->lo[y_first] >= content->hi[y_first]) ++y_first;
     while (y_last >= y_first && content->lo[y_last] >= content->hi[y_last]) --y_last;
-    if (y_first > y_last) return;  // all zero
+    if (y_first > y_last) {  // all zero
+      if constexpr (fills_image<Rows>()) dest.zero_rows(0, height);
+      return;
+    }
   }
   const bool owns_all = own.begin == INT_MIN && own.end == INT_MAX;
   // Offsets of the vector kernel are int32.
@@ -360,7 +400,10 @@ void warp_impl(const IntermediateImage& inter, const ViewFactorization& f, const
       int32_t xa = INT32_MAX, xb = INT32_MIN;
       for (int y = ya; y <= yb; ++y) xa = std::min(xa, content->lo[y]), xb = std::max(xb, content->hi[y]);
       xa = std::max(xa, 0), xb = std::min(xb, int32_t(w));
-      if (xa >= xb) continue;
+      if (xa >= xb) {
+        if constexpr (fills_image<Rows>()) dest.zero_rows(r, r + 1);
+        continue;
+      }
       column_range(ifi.a, ifi.a * 0.5 + u_row, u_lo + xa, u_lo + xb, width, &c0, &c1);
       column_range(ifi.c, ifi.c * 0.5 + v_row, v_lo + ya, v_lo + yb + 1, width, &c0, &c1);
     }
@@ -368,7 +411,10 @@ void warp_impl(const IntermediateImage& inter, const ViewFactorization& f, const
       const bool along_u = own.axis == 0;
       columns_with_floor_in(along_u ? ifi.a : ifi.c, along_u ? u_row : v_row, own.begin, own.end, &c0, &c1);
     }
-    if (c0 >= c1) continue;
+    if (c0 >= c1) {
+      if constexpr (fills_image<Rows>()) dest.zero_rows(r, r + 1);
+      continue;
+    }
     float* o = dest.row(r, c0, c1);
     // The interior: columns whose four taps all lie inside the window, floor(u) in
     // [u0, u0 + w - 1) and floor(v) in [v0, v0 + h - 1); the rest take the tap tests.
@@ -395,6 +441,13 @@ void warp_intermediate(const IntermediateImage& inter, const ViewFactorization& 
     warp_impl<2>(inter, f, own, ImageRows{out}, row_begin, row_end, out.width, out.height, content);
   else
     warp_impl<4>(inter, f, own, ImageRows{out}, row_begin, row_end, out.width, out.height, content);
+}
+
+void warp_whole_image(const IntermediateImage& inter, const ViewFactorization& f, Image& out, const RowSpans* content) {
+  if (inter.channels == 2)
+    warp_impl<2>(inter, f, WarpOwnership{}, WholeImageRows{out}, 0, out.height, out.width, out.height, content);
+  else
+    warp_impl<4>(inter, f, WarpOwnership{}, WholeImageRows{out}, 0, out.height, out.width, out.height, content);
 }
 
 void warp_owned_spans(const IntermediateImage& inter, const ViewFactorization& f, const WarpOwnership& own, int width,

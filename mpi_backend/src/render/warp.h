@@ -45,6 +45,10 @@ struct WarpSpan {
 // final pixels with no tap in it would be zero and are not written (`out` holds zeros there).
 void warp_intermediate(const IntermediateImage& inter, const ViewFactorization& f, const WarpOwnership& own,
                        Image& out, int row_begin = 0, int row_end = INT_MAX, const RowSpans* content = nullptr);
+// The same image written whole: every pixel of `out` is set (zero where no tap has content), so
+// `out` may come unfilled (Image::Uninitialized); whole ownership, every row.
+void warp_whole_image(const IntermediateImage& inter, const ViewFactorization& f, Image& out,
+                      const RowSpans* content = nullptr);
 // The same pixels, appended to `out` as spans (WarpSpan + pixels) of a width x height
 // final image: what a rank sends of its share, without a full-size image to clear.
 // The owned pixels of a row are one interval of columns (floor(u) is monotone along a row).

@@ -4,9 +4,11 @@
 
 #include <gtest/gtest.h>
 
+#include <climits>
 #include <cmath>
 #include <cstring>
 #include <random>
+#include <utility>
 
 namespace sw {
 namespace {
@@ -119,6 +121,53 @@ TEST(Warp, EqualsThePerPixelFormulaBitForBit) {
       }
     }
   EXPECT_GT(interior_rows, trials * 5);  // the vector interior ran, not only the scalar ends
+}
+
+// warp_whole_image sets every pixel (a sentinel-filled image comes out with none left) to
+// warp_intermediate's bits over a zeroed image: whole window, random content spans (the
+// window zeroed outside them, as the contract wants) and no content at all.
+TEST(Warp, WholeImageWritesEveryPixelAsTheWarpOverZeros) {
+  std::mt19937 rng(31);
+  int zero_rows_seen = 0, partial_rows = 0;
+  for (int channels : {2, 4})
+    for (int n = 0; n < 90; ++n) {
+      IntermediateImage in = random_window(rng, channels);
+      const int width = 13 + n * 29 % 200, height = 7 + n % 41;
+      ViewFactorization f;
+      f.image_from_intermediate = random_image_from_intermediate(rng, in, width, height);
+      RowSpans spans;
+      const int mode = n % 3;  // 0: no content given, 1: random spans, 2: nothing written
+      if (mode == 1) {
+        std::uniform_int_distribution<int> col(-3, in.width + 3), keep(0, 3);
+        spans.none(in.height);
+        for (int y = 0; y < in.height; ++y) {
+          if (keep(rng) == 0) continue;  // an empty row
+          int a = col(rng), b = col(rng);
+          if (a > b) std::swap(a, b);
+          spans.lo[y] = a, spans.hi[y] = b;
+        }
+      } else if (mode == 2) {
+        spans.none(in.height);
+      }
+      if (mode != 0)
+        for (int y = 0; y < in.height; ++y)
+          for (int x = 0; x < in.width; ++x)
+            if (x < spans.lo[y] || x >= spans.hi[y])
+              for (int ch = 0; ch < channels; ++ch) in.row(y)[size_t(x) * channels + ch] = 0.0f;
+      const RowSpans* content = mode == 0 ? nullptr : &spans;
+      Image want(width, height), got = sentinel_image(width, height);
+      warp_intermediate(in, f, WarpOwnership{}, want, 0, INT_MAX, content);
+      warp_whole_image(in, f, got, content);
+      ASSERT_TRUE(same_bits(want, got)) << "channels " << channels << " trial " << n << " mode " << mode;
+      for (int r = 0; r < height; ++r) {
+        int nonzero = 0;
+        for (int c = 0; c < width; ++c) nonzero += want.pixel(c, r)[3] != 0.0f;
+        zero_rows_seen += nonzero == 0;
+        partial_rows += nonzero > 0 && nonzero < width;
+      }
+    }
+  EXPECT_GT(zero_rows_seen, 100);  // whole rows the warp zeroes
+  EXPECT_GT(partial_rows, 100);    // rows zeroed at their ends only
 }
 
 TEST(Warp, SpansCarryTheImagePixelsAndNothingElse) {
