@@ -12,6 +12,7 @@
 #include <vector>
 #include <memory>
 
+#include "composite_by_hand.h"
 #include "phantoms.h"
 #include "protocol/request_schema.h"
 #include "reference/reference_raycast.h"
@@ -85,7 +86,9 @@ TEST(InterpolatedSlices, NewSlicesLieOnTheLinearFieldAndKeepTheCentre) {
           b[axis] = t ? lo + 1 : lo;
           const double va = v.at(a[0], a[1], a[2]), vb = v.at(b[0], b[1], b[2]);
           ASSERT_NEAR(w.at(x, y, z), va + (vb - va) * t / 3.0, 1e-4) << "axis " << axis;
-          if (t == 0) ASSERT_EQ(w.at(x, y, z), v.at(a[0], a[1], a[2])) << "voxel slices are kept exactly";
+          if (t == 0) {
+            ASSERT_EQ(w.at(x, y, z), v.at(a[0], a[1], a[2])) << "voxel slices are kept exactly";
+          }
         }
   }
 }
@@ -297,23 +300,9 @@ TEST(GradientMagnitudes, AreTheLengthsOfTheCentralDifferencesAndOfTheirInterpola
 // Shear-warp of `vol` with the given normal codes (the serial pipeline by hand), 64x64.
 Image render_with_normals(const Volume& vol, const TransferFunction& tf, const View& view,
                           const std::vector<uint16_t>& normals) {
-  const ClassQuantizer q = make_quantizer(vol, tf, 0);
-  const std::vector<uint16_t> classes = quantize_volume(vol, q);
-  const ClassificationTable table = build_classification_table(tf, vol, q, true);
-  const ViewFactorization f = factorize(image_from_voxel(view, vol.dims, vol.spacing), vol.dims, vol.spacing);
-  EncodeInput in;
-  in.classes = classes.data();
-  in.normals = normals.data();
-  in.dims = vol.dims;
-  in.alpha = &table.alpha;
-  in.axis_k = f.axis_k;
-  FrameTables frame;
-  build_frame_tables(table, f.sample_length, view.world_from_volume_rotation(), &frame);
-  IntermediateImage inter;
-  inter.reset(0, 0, f.inter_width, f.inter_height, 4);
-  composite_slices(encode_rle<VoxelShaded>(in), f, frame, 1.0f, 0, f.nk, inter, nullptr);
+  const test::ComposedByHand c = test::composite_by_hand(vol, tf, view, normals, 0.0f, 1.0f);
   Image out(view.width, view.height);
-  warp_intermediate(inter, f, WarpOwnership{}, out);
+  warp_intermediate(c.inter, c.f, WarpOwnership{}, out);
   return out;
 }
 
