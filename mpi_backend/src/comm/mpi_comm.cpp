@@ -48,6 +48,13 @@ constexpr int kQuietSpinUs = 30;
 constexpr int kQuietFirstSleepUs = 10;
 constexpr int kQuietMaxSleepUs = 80;
 
+// Whether every rank of MPI_COMM_WORLD shares this rank's host (MpiComm::world() sets it once). The quiet
+// waits are for ranks that share cores with each other and the server. Across hosts they cost latency:
+// Open MPI's TCP transport is progressed by its event loop, which MPI_Test-based waits trip far less often
+// than its own blocking waits do (MPI ping-pong over TCP, `bench/pingpong.cpp`, this host: 0-byte T_s
+// 11-12 us with blocking waits, 145 us with the quiet ones). So across hosts every wait is MPI's own.
+bool g_one_host = true;
+
 template <class Done>
 void quietly(Done done) {
   if (done()) return;
@@ -64,8 +71,9 @@ void quietly(Done done) {
   }
 }
 
-// MPI_Wait, quietly.
+// MPI_Wait, quietly on one host.
 void wait(MPI_Request* request, const char* what) {
+  if (!g_one_host) return check(MPI_Wait(request, MPI_STATUS_IGNORE), what);
   quietly([&] {
     int finished = 0;
     check(MPI_Test(request, &finished, MPI_STATUS_IGNORE), what);
@@ -153,11 +161,15 @@ struct MpiComm::Impl {
     while (true) {
       MPI_Message msg;
       MPI_Status st;
-      quietly([&] {
-        int found = 0;
-        check(MPI_Improbe(src, tag, c, &found, &msg, &st), "Improbe");
-        return found != 0;
-      });
+      if (!g_one_host) {
+        check(MPI_Mprobe(src, tag, c, &msg, &st), "Mprobe");
+      } else {
+        quietly([&] {
+          int found = 0;
+          check(MPI_Improbe(src, tag, c, &found, &msg, &st), "Improbe");
+          return found != 0;
+        });
+      }
       int len = 0;
       check(MPI_Get_count(&st, MPI_BYTE, &len), "Get_count");
       const size_t at = out.size();
@@ -188,6 +200,16 @@ MpiComm::MpiComm(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
 MpiComm::~MpiComm() = default;
 
 std::unique_ptr<MpiComm> MpiComm::world() {
+  MPI_Comm node;  // the ranks that share this rank's memory (its host)
+  check(MPI_Comm_split_type(MPI_COMM_WORLD, MPI_COMM_TYPE_SHARED, 0, MPI_INFO_NULL, &node), "Comm_split_type");
+  int on_host = 0, in_world = 0;
+  check(MPI_Comm_size(node, &on_host), "Comm_size");
+  check(MPI_Comm_size(MPI_COMM_WORLD, &in_world), "Comm_size");
+  MPI_Comm_free(&node);
+  // Every rank knows: a rank alone on its host would otherwise wait quietly for ranks that wait loudly.
+  int one_host = on_host == in_world ? 1 : 0;
+  check(MPI_Allreduce(MPI_IN_PLACE, &one_host, 1, MPI_INT, MPI_MIN, MPI_COMM_WORLD), "Allreduce");
+  g_one_host = one_host != 0;
   MPI_Comm c;
   check(MPI_Comm_dup(MPI_COMM_WORLD, &c), "Comm_dup");
   return std::unique_ptr<MpiComm>(new MpiComm(std::make_unique<Impl>(c)));
