@@ -192,12 +192,11 @@ void ZmqRequestSource::receive(std::string& header, Envelope& from) {
       frames.clear();
       while (frames.empty()) (void)zmq::recv_multipart(router_, std::back_inserter(frames));
       receiving_.store(false, std::memory_order_release);
-      const size_t d = delimiter(frames);
-      // A request waited for: the other ranks wake while this thread screens it (not for a ping or a refusal).
-      const bool request = framing_error(frames.size(), d).empty() &&
-                           !(may_be_ping(frames[d + 1]) && immediate_reply(frames[d + 1].to_string(), ranks_));
-      if (request && early_) early_->wake_early();
-      if (take_direct(frames, header, from)) return;
+      if (answer_out_of_turn(router_, frames, ranks_, ring_, false)) continue;  // a ping or a refusal, answered
+      // A request waited for: the other ranks wake while this thread screens it.
+      if (early_) early_->wake_early();
+      unpack(frames, header, from);
+      return;
     }
   }
   receiving_.store(true, std::memory_order_release);
