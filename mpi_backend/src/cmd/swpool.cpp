@@ -33,6 +33,7 @@ int main(int argc, char** argv) {
   sw::MpiSession mpi(&argc, &argv);
   CLI::App app{"swpool: persistent shear-warp rank pool; rank 0 serves the wire protocol (proto/README.md) over ZeroMQ"};
   sw::PoolOptions opt;
+  opt.batch_rounds = 2;  // swpool's default (PoolOptions: 1)
   std::string endpoint = "ipc:///tmp/shearwater-pool.sock";  // ZeroMQ endpoint rank 0 binds
   sw::EngineSettings settings;
   std::vector<std::string> dirs;
@@ -64,6 +65,11 @@ int main(int argc, char** argv) {
   app.add_option("--frame-batches", frame_batches,
                  "while several render requests wait, render one per rank at once (each rank alone, the serial "
                  "image) instead of each with every rank: more frames per second under many clients")
+      ->capture_default_str();
+  app.add_option("--batch-rounds", opt.batch_rounds,
+                 "frames per rank a frame-parallel batch may hold: with more requests waiting than ranks, each rank "
+                 "renders up to this many in a row and sends each on as it is done (the ranks meet once per batch)")
+      ->check(CLI::Range(1, 16))
       ->capture_default_str();
   int wake_spin_us = 0;
   app.add_option("--wake-spin-us", wake_spin_us,

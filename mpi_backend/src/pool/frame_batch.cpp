@@ -144,7 +144,7 @@ BatchReplies::Slot* BatchReplies::connect(int rank) {
   return slots_[peer];
 }
 
-void BatchReplies::send_to_root(const Reply& reply) {
+void BatchReplies::send_to_root(const Reply& reply, bool wait_taken) {
   Slot* slot = connect(0);
   if (!slot) {
     send_reply_to_root(comm_, reply);
@@ -170,13 +170,18 @@ void BatchReplies::send_to_root(const Reply& reply) {
     send_reply_to_root(comm_, reply);
   } else if (by_mpi == 1) {
     comm_.send(reply.payload.data(), reply.payload.size(), 0, kTagReplyPayload);
-  } else {
+  } else if (wait_taken) {
     // Asleep until rank 0 has taken it. Rank 0 broadcasts the next batch only after that (it answers its own
     // frame, then takes the others' replies), so a rank that returned now would wait for that broadcast in the
     // wake signal's spin (futex_wake_signal.h: 2 ms once a request has arrived, as under many clients), on the
     // cores rank 0, the server and the clients share: a fifth of rank 1's CPU at 8 clients (perf).
     while (__atomic_load_n(&slot->full, __ATOMIC_ACQUIRE) != 0) futex_wait(&slot->full, 1);
   }
+}
+
+bool BatchReplies::ready_from(int rank) const {
+  if (!asked_.at(rank) || !slots_[rank]) return false;  // connect() would wait for rank q's first send_to_root
+  return __atomic_load_n(&slots_[rank]->full, __ATOMIC_ACQUIRE) != 0;
 }
 
 Reply BatchReplies::receive_from(int rank) {

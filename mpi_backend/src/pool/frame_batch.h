@@ -61,8 +61,14 @@ class BatchReplies {
   BatchReplies(const BatchReplies&) = delete;
   BatchReplies& operator=(const BatchReplies&) = delete;
 
-  void send_to_root(const Reply& reply);  // rank q > 0: its reply of the batch
+  // Rank q > 0: its reply of the batch. wait_taken: sleep until rank 0 has taken it (its last frame of a batch:
+  // nothing to do before the next broadcast); false when it renders another frame of the batch first (its next
+  // send_to_root waits for the slot).
+  void send_to_root(const Reply& reply, bool wait_taken = true);
   Reply receive_from(int rank);           // rank 0: rank q's reply (waits for it without spinning on one host)
+  // Rank 0: rank q's next reply is in its shared slot now (receive_from will not wait). False while the slot is
+  // not set up yet or the replies go through MPI: receive_from then waits as before.
+  bool ready_from(int rank) const;
   bool shared_with(int rank) const;       // rank 0 or q: their replies go through shared memory (after the first)
 
  private:

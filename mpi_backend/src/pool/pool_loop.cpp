@@ -1,8 +1,10 @@
 // pool_loop.cpp: the serve loop: rank 0 screens each request; the pool handles it together, or a batch one per rank.
 #include "pool/pool_loop.h"
 
+#include <algorithm>
 #include <chrono>
 #include <deque>
+#include <optional>
 #include <stdexcept>
 
 #include "pool/frame_batch.h"
@@ -73,16 +75,18 @@ size_t gather_batch(Communicator& comm, RequestSource& source, const PoolOptions
     screen(comm, source, opt, header, from, waiting);
   }
   const size_t ranks = static_cast<size_t>(comm.size());
+  const size_t most = ranks * static_cast<size_t>(std::max(1, opt.batch_rounds));  // a batch's frames at most
   size_t alone = 0;  // leading waiting requests that may go alone
   auto count_alone = [&] {
-    while (opt.renders_alone && alone < waiting.size() && alone < ranks && opt.renders_alone(waiting[alone].request))
+    while (opt.renders_alone && alone < waiting.size() && alone < most && opt.renders_alone(waiting[alone].request))
       ++alone;
   };
   count_alone();
-  while (alone == waiting.size() && waiting.size() < ranks && source.try_receive(header, from)) {
+  while (alone == waiting.size() && waiting.size() < most && source.try_receive(header, from)) {
     screen(comm, source, opt, header, from, waiting);
     count_alone();
   }
+  if (alone > ranks) return alone / ranks * ranks;  // whole rounds: a short last round would idle ranks
   return alone >= 2 ? alone : 1;
 }
 
@@ -96,20 +100,44 @@ void answer(RequestSource& source, const PoolOptions& opt, const WaitingRequest&
   source.reply(w.from, reply.header, std::move(reply.payload));
 }
 
-// Every rank renders its own request of the batch; rank 0 answers them all, its own first.
+// Every rank renders its own requests of the batch, one per round of P (rank q: q, q + P, ...), and sends each on
+// as it is done; rank 0 answers them all in arrival order, each as soon as it and every earlier one are in.
 void serve_batch(Communicator& comm, const std::vector<Request>& batch, const PoolOptions& opt, RequestSource* source,
                  const std::deque<WaitingRequest>& waiting, BatchReplies& replies) {
-  Reply mine = opt.handle_alone(batch);
-  const int me = comm.rank();
-  if (me != 0) {
-    if (me < static_cast<int>(batch.size())) replies.send_to_root(mine);
-    return;
+  const size_t P = static_cast<size_t>(comm.size());
+  const size_t me = static_cast<size_t>(comm.rank());
+  const size_t n = batch.size();
+  std::vector<std::optional<Reply>> own;  // rank 0: its replies not yet sent, by batch index
+  size_t next = 0;                        // rank 0: the next index to answer
+  // Rank 0: answers in order what is in: its own replies, and the others' already in their slots (`wait`: all).
+  auto answer_ready = [&](size_t upto, bool wait) {
+    for (; next < upto; ++next) {
+      const int q = static_cast<int>(next % P);
+      if (q == 0) {
+        if (!own[next]) return;  // not rendered yet
+        answer(*source, opt, waiting[next], *own[next]);
+        own[next].reset();
+        continue;
+      }
+      if (!wait && !replies.ready_from(q)) return;
+      Reply theirs = replies.receive_from(q);
+      answer(*source, opt, waiting[next], theirs);
+    }
+  };
+  if (me == 0) own.resize(n);
+  for (size_t first = 0; first < n; first += P) {
+    const std::vector<Request> round(batch.begin() + static_cast<long>(first),
+                                     batch.begin() + static_cast<long>(std::min(n, first + P)));
+    Reply mine = opt.handle_alone(round);
+    if (me != 0) {
+      const bool last = first + P + me >= n;  // no frame of mine in a later round
+      if (me < round.size()) replies.send_to_root(mine, last);
+      continue;
+    }
+    own[first] = std::move(mine);
+    answer_ready(first + 1, false);  // its own, once the earlier ones are in
   }
-  answer(*source, opt, waiting[0], mine);
-  for (int q = 1; q < static_cast<int>(batch.size()); ++q) {
-    Reply theirs = replies.receive_from(q);
-    answer(*source, opt, waiting[q], theirs);
-  }
+  if (me == 0) answer_ready(n, true);
 }
 
 }  // namespace

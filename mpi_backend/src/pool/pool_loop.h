@@ -26,6 +26,10 @@ struct PoolOptions {
   // rank calls handle_alone with the batch (Engine::renders_alone, Engine::handle_alone).
   std::function<bool(const Request&)> renders_alone;
   std::function<Reply(const std::vector<Request>&)> handle_alone;
+  // Frames per rank a batch may hold (at least 1): with more requests waiting than ranks, a batch of
+  // batch_rounds * P (whole rounds only) goes in rounds of P, each rank rendering one frame per round and
+  // sending it on without waiting for the others; the ranks meet once per batch instead of once per round.
+  int batch_rounds = 1;
   // Error estimates (engine/error_estimate.h; null: none), both on rank 0 only. resolve: as a
   // request is screened; may change it and its header text (which the other ranks parse, so every
   // rank renders what it says) and returns a note. annotate: adds fields to each reply, with the note.

@@ -17,6 +17,7 @@
 #include <exception>
 #include <functional>
 #include <mutex>
+#include <atomic>
 #include <stdexcept>
 #include <thread>
 
@@ -187,6 +188,8 @@ struct PoolRun {
 
   bool batches = false;                       // frame-parallel batches of renders whose id starts with "alone"
   HandlerLog alone_log{P};                    // handle_alone calls: per rank, the request it rendered
+  int batch_rounds = 1;                       // PoolOptions::batch_rounds
+  std::function<void(int rank, const std::string& id)> before_alone;  // runs in handle_alone before it answers
 
   PoolRun(int ranks, bool wake) : P(ranks), with_wake(wake) {}
   ~PoolRun() {
@@ -216,6 +219,7 @@ struct PoolRun {
     PoolOptions opt;
     opt.catalog = &catalog;
     if (with_wake) opt.idle.wake = &wake;
+    opt.batch_rounds = batch_rounds;
     // Stands in for Engine::handle: every rank answers, only rank 0's reply is sent.
     auto handle = [&](const Request& r) {
       if (idle_cpu[rank] < 0) idle_cpu[rank] = thread_cpu_seconds() - cpu_at_start;  // read after log.add
@@ -234,6 +238,7 @@ struct PoolRun {
         Reply reply;
         if (rank >= static_cast<int>(batch.size())) return reply;
         const std::string id = id_text(batch[rank].id);
+        if (before_alone) before_alone(rank, id);
         alone_log.add(rank, id + "/" + std::to_string(batch.size()));
         reply.header = ok_reply(batch[rank].id, batch[rank].type);
         reply.header["answered_by"] = rank;
@@ -422,6 +427,56 @@ TEST(PoolLoop, WaitingRendersGoOnePerRankInArrivalOrder) {
     }
     for (size_t n = 0; n < ids.size(); ++n) EXPECT_EQ(answers[n].header["answered_by"], by[n]) << ids[n];
   });
+}
+
+TEST(PoolLoop, BatchRoundsGiveEachRankSeveralFramesInWholeRounds) {
+  for_every_pool([](int P, bool with_wake) {
+    if (P < 2) return;  // a pool of one never batches
+    PoolRun pool(P, with_wake);
+    pool.batches = true;
+    pool.batch_rounds = 2;
+    // 2P + P + 1 renders that may go alone, then shutdown: a batch of 2P (two rounds), then P + 1 waiting, of
+    // which one whole round goes (P), then the last one alone goes with every rank.
+    std::vector<std::string> ids;
+    for (int n = 0; n < 3 * P + 1; ++n) ids.push_back("alone-" + std::to_string(n));
+    ids.push_back("z");
+    for (const std::string& id : ids) pool.clients.send("client-" + id, id == "z" ? request("shutdown", id) : render(id));
+    pool.start();
+    pool.join();
+    const auto answers = pool.clients.answers();
+    ASSERT_EQ(answers.size(), ids.size());
+    for (size_t n = 0; n < ids.size(); ++n) EXPECT_EQ(answers[n].header["id"], ids[n]);  // arrival order
+    for (int q = 0; q < P; ++q) {
+      // Rounds of P: rank q renders q and P + q of the first batch, 2P + q of the second.
+      const std::vector<std::string> expect = {ids[q] + "/" + std::to_string(P), ids[P + q] + "/" + std::to_string(P),
+                                               ids[2 * P + q] + "/" + std::to_string(P)};
+      EXPECT_EQ(pool.alone_log.of(q), expect) << "rank " << q;
+      EXPECT_EQ(pool.log.of(q), (std::vector<std::string>{ids[3 * P], "z"})) << "rank " << q;
+    }
+    for (size_t n = 0; n < 3 * static_cast<size_t>(P); ++n) EXPECT_EQ(answers[n].header["answered_by"], int(n % P));
+  });
+}
+
+TEST(PoolLoop, BatchRoundsSendEachFrameOnWhileTheOthersRender) {
+  // Rank 1's second frame of a two-round batch waits for the first round's answers: they must go out while it
+  // renders (rank 1 sends its first frame on without waiting, rank 0 answers it between its own frames), not at
+  // the batch's end.
+  PoolRun pool(2, true);
+  pool.batches = true;
+  pool.batch_rounds = 2;
+  std::atomic<bool> seen_first_round{false};
+  pool.before_alone = [&](int rank, const std::string& id) {
+    if (rank == 1 && id == "alone-3") seen_first_round = pool.clients.wait_for_answers(2).size() >= 2;
+  };
+  const std::vector<std::string> ids = {"alone-0", "alone-1", "alone-2", "alone-3", "z"};
+  for (const std::string& id : ids) pool.clients.send("client-" + id, id == "z" ? request("shutdown", id) : render(id));
+  pool.start();
+  pool.join();
+  EXPECT_TRUE(seen_first_round);
+  const auto answers = pool.clients.answers();
+  ASSERT_EQ(answers.size(), ids.size());
+  for (size_t n = 0; n < ids.size(); ++n) EXPECT_EQ(answers[n].header["id"], ids[n]);
+  EXPECT_EQ(pool.alone_log.of(1), (std::vector<std::string>{"alone-1/2", "alone-3/2"}));
 }
 
 TEST(PoolLoop, IdleRanksSleepUntilARequestArrives) {
