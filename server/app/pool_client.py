@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import zmq
-from pydantic_core import from_json
+from pydantic_core import from_json, to_json
 
 from app.names import RequestType
 
@@ -50,6 +50,17 @@ _SNDMORE_NOBLOCK = int(zmq.SNDMORE) | _NOBLOCK
 def header(kind: RequestType, **fields: Any) -> dict[str, Any]:
     """A request header of protocol v1: {"v": 1, "type": kind, ...fields}."""
     return {"v": PROTOCOL_VERSION, "type": kind, **fields}
+
+
+def encode_header(header: dict[str, Any]) -> bytes:
+    """A request header's JSON text, as json.dumps(header, allow_nan=False) gives it (the same values; compact). pydantic-
+    core's serializer takes a third of json.dumps' time on a render header; it writes NaN and Infinity as bare
+    words, which JSON has not: a text with either goes through json.dumps, which refuses a non-finite float (ValueError)
+    and lets those words inside strings pass."""
+    text = to_json(header)
+    if b"NaN" in text or b"Infinity" in text:
+        return json.dumps(header, allow_nan=False, separators=(",", ":")).encode()
+    return text
 
 
 class PoolError(Exception):
@@ -301,7 +312,7 @@ class PoolClient:
                              future=self._loop.create_future())
         queue = self._pings if entry.kind == "ping" else self._pending
         queue[request_id] = entry
-        frames = [b"", json.dumps(header, allow_nan=False).encode()]
+        frames = [b"", encode_header(header)]
         sent = False
         try:
             # asyncio.timeout around the send and the future itself, not wait_for(shield(...)): one timer for the

@@ -9,7 +9,7 @@ import threading
 import pytest
 import zmq
 
-from app.pool_client import PoolClient, PoolReplyError, PoolUnavailable, header
+from app.pool_client import PoolClient, PoolReplyError, PoolUnavailable, encode_header, header
 
 IMAGE = bytes(range(256)) * 256  # 64 KiB: above pyzmq's copy threshold, so it arrives as a view
 
@@ -106,3 +106,15 @@ async def test_a_closed_client_stops_reading_and_fails_its_waiters(pool_peer):
     assert not loop.remove_reader(fd)  # nothing left watching the closed socket's descriptor
     with pytest.raises(PoolUnavailable):
         await client.request(header("ping"), timeout_s=1, budget_s=1)
+
+
+def test_encode_header_gives_json_dumps_values_and_refuses_non_finite_numbers():
+    h = header("render", id="g1-7", dataset="cthead", view={"azimuth": 33.5, "elevation": -1e-7, "zoom": 1.0},
+               width=256, grid=None, background=[0.0, 0.25, 1.0], transfer_function="ct-bone é")
+    for named in ("ct-bone é", "named NaN or Infinity"):  # the serializer's text; the words in a string (json.dumps')
+        h["transfer_function"] = named
+        text = encode_header(h)
+        assert isinstance(text, bytes) and json.loads(text) == h == json.loads(json.dumps(h, allow_nan=False))
+    for bad in (float("nan"), float("inf"), -float("inf")):
+        with pytest.raises(ValueError):
+            encode_header(header("render", id="x", view={"azimuth": bad}))
