@@ -20,10 +20,11 @@ struct ComposedByHand {
   CompositeStats stats;
 };
 
-// Shaded records with the given normal codes; `stats.direct_rows` as given (-1: the compositor's choice).
+// Shaded records with the given normal codes; `stats.direct_rows` as given (-1: the compositor's choice),
+// `stats.direct_pairs` too.
 inline ComposedByHand composite_by_hand(const Volume& vol, const TransferFunction& tf, const View& view,
                                         const std::vector<uint16_t>& normals, float min_opacity, float ert,
-                                        int direct_rows = -1) {
+                                        int direct_rows = -1, bool direct_pairs = true) {
   const ClassQuantizer q = make_quantizer(vol, tf, 0);
   const std::vector<uint16_t> classes = quantize_volume(vol, q);
   const ClassificationTable table = build_classification_table(tf, vol, q, true);
@@ -40,6 +41,7 @@ inline ComposedByHand composite_by_hand(const Volume& vol, const TransferFunctio
   build_frame_tables(table, out.f.sample_length, view.world_from_volume_rotation(), &frame);
   out.inter.reset(0, 0, out.f.inter_width, out.f.inter_height, table.grey ? 2 : 4);
   out.stats.direct_rows = direct_rows;
+  out.stats.direct_pairs = direct_pairs;
   composite_slices(encode_rle<VoxelShaded>(in), out.f, frame, ert, 0, out.f.nk, out.inter, &out.stats);
   return out;
 }

@@ -573,6 +573,28 @@ inline __m128 tap_sample(const VoxelFetch<Voxel, C>& fetch, const Voxel* v) {
   }
 }
 
+// Grey shaded records' samples from the class table `tbl` and shade table `shd`: each record's
+// two lanes are what tap_sample gives it (the lit lane is fma(L, diffuse, specular * alpha), lane
+// by lane). tap_one: {S, a} in lanes 0-1; tap_pair: {S0, a0, S1, a1}.
+inline __m128 tap_lanes(__m128 e, __m128 sh) {
+  const __m128 lit = _mm_fmadd_ps(e, _mm_moveldup_ps(sh), _mm_mul_ps(_mm_movehdup_ps(sh), _mm_movehdup_ps(e)));
+  return _mm_blend_ps(lit, e, 0xa);  // alphas unchanged
+}
+inline __m128 load2(const float* p) { return _mm_castpd_ps(_mm_load_sd(reinterpret_cast<const double*>(p))); }
+inline __m128 load2_high(__m128 lo, const float* p) { return _mm_loadh_pi(lo, reinterpret_cast<const __m64*>(p)); }
+inline __m128 tap_one(const float* tbl, const float* shd, const VoxelShaded* v) {
+  return tap_lanes(load2(tbl + size_t(v->cls) * 2), load2(shd + size_t(v->normal) * 2));
+}
+inline __m128 tap_pair(const float* tbl, const float* shd, const VoxelShaded* v0, const VoxelShaded* v1) {
+  return tap_lanes(load2_high(load2(tbl + size_t(v0->cls) * 2), tbl + size_t(v1->cls) * 2),
+                   load2_high(load2(shd + size_t(v0->normal) * 2), shd + size_t(v1->normal) * 2));
+}
+template <class Voxel, int C>
+inline const float* shade_of(const VoxelFetch<Voxel, C>& fetch) {
+  if constexpr (std::is_same_v<Voxel, VoxelShaded>) return fetch.shade;
+  else return nullptr;
+}
+
 template <int C>
 inline __m128 load_pixel(const float* p) {
   if constexpr (C == 2) return _mm_castpd_ps(_mm_load_sd(reinterpret_cast<const double*>(p)));
@@ -601,26 +623,42 @@ inline bool any_open(const uint64_t* open, int x0, int x1) {
   return (acc & (~uint64_t(0) >> (63 - ((x1 - 1) & 63)))) != 0;
 }
 
-// Composites row v from the runs of its lines A ([a, a_end), weight fv; unused when !kUsesA)
-// and B ([b, b_end)): the open pixels the runs reach, each once, pixel x reading slots x (left,
-// weight fu) and x + 1. Returns the pixels composited with a non-zero sample alpha.
-template <class Voxel, int C, SampleOp Op, bool kUsesA, bool kReach>
-uint64_t composite_row_direct(float* row, uint64_t* open, int width, const Run* a, const Run* a_end, const Run* b,
-                              const Run* b_end, int soi, const Voxel* voxels, const Voxel* zero,
-                              const VoxelFetch<Voxel, C>& fetch, const BlockCompositor<C, Op>& wt, uint64_t* skipped,
-                              int32_t* written_lo, int32_t* written_hi) {
-  if (!kUsesA) a_end = a;
-  // The pixels the lines' runs reach lie in [x_lo, x_hi): nothing to do when none of them is open.
+// The pixels [*x_lo, *x_hi) the lines' runs reach: false when none of them is open (the row has
+// nothing to do). Inlined into the slice loop: about a third of y36's direct rows stop here.
+template <bool kUsesA, bool kReach>
+__attribute__((always_inline)) inline bool direct_row_reach(const uint64_t* open, int width, const Run* a,
+                                                            const Run* a_end, const Run* b, const Run* b_end,
+                                                            int soi, int* x_lo_out, int* x_hi_out) {
   int x_lo = INT_MAX, x_hi = INT_MIN;
-  if (a < a_end) x_lo = a->begin, x_hi = a_end[-1].end;
+  if (kUsesA && a < a_end) x_lo = a->begin, x_hi = a_end[-1].end;
   if (b < b_end) x_lo = std::min(x_lo, b->begin), x_hi = std::max(x_hi, b_end[-1].end);
   x_lo = std::max(x_lo + soi - 1, 0);
   x_hi = std::min(x_hi + soi - (kReach ? 0 : 1), width);
-  if (x_lo >= x_hi || !any_open(open, x_lo, x_hi)) return 0;
+  *x_lo_out = x_lo, *x_hi_out = x_hi;
+  return x_lo < x_hi && any_open(open, x_lo, x_hi);
+}
+
+// Composites row v from the runs of its lines A ([a, a_end), weight fv; unused when !kUsesA)
+// and B ([b, b_end)): the open pixels the runs reach (in [x_lo, x_hi), direct_row_reach), each
+// once, pixel x reading slots x (left, weight fu) and x + 1. Returns the pixels composited with a
+// non-zero sample alpha.
+template <class Voxel, int C, SampleOp Op, bool kUsesA, bool kReach, bool kOneByOne>
+uint64_t composite_row_direct(float* row, uint64_t* open, int width, const Run* a, const Run* a_end, const Run* b,
+                              const Run* b_end, int soi, const Voxel* voxels, const Voxel* zero,
+                              const VoxelFetch<Voxel, C>& fetch, const BlockCompositor<C, Op>& wt, uint64_t* skipped,
+                              int32_t* written_lo, int32_t* written_hi, int x_lo, int x_hi) {
+  if (!kUsesA) a_end = a;
   RunCursor<Voxel, kReach> ca(a, a_end, soi, voxels), cb(b, b_end, soi, voxels);
   const __m128 wal = _mm_set1_ps(wt.w_al), war = _mm_set1_ps(wt.w_ar);
   const __m128 wbl = _mm_set1_ps(wt.w_bl), wbr = _mm_set1_ps(wt.w_br);
   const __m128 one = _mm_set1_ps(1.0f), ertv = _mm_set_ss(wt.ert), zerov = _mm_setzero_ps();
+  // Grey shaded rows take two neighbouring open pixels at a time (y36: most pixels have an open
+  // neighbour) unless kOneByOne (CompositeStats::direct_pairs 0: the tests compare both).
+  constexpr bool kPairs = !kOneByOne && C == 2 && Op == SampleOp::over && std::is_same_v<Voxel, VoxelShaded>;
+  const __m128 ert4 = _mm_set1_ps(wt.ert);
+  const float* const tbl = fetch.table;  // in locals: the pixel stores cannot alias them
+  const float* const shd = shade_of(fetch);
+  (void)ert4, (void)tbl, (void)shd;
   uint64_t composited = 0, hidden = 0;
   int lo = INT_MAX, hi = INT_MIN;  // pixels written
   __m128 a_next = zerov, b_next = zerov;  // right taps of pixel `prev`
@@ -652,6 +690,49 @@ uint64_t composite_row_direct(float* row, uint64_t* open, int width, const Run* 
         const int x = 64 * w + bit;
         if (kUsesA && x >= ca.pixel_end()) ca.pass(x, soi, voxels);
         if (x >= cb.pixel_end()) cb.pass(x, soi, voxels);
+        if constexpr (kPairs) {
+          // Pixels x and x + 1 both open, in the same runs: one vector for both, lane by lane the
+          // pixels' own chains (the taps of tap_pair, the same fma order, the same over).
+          if (((todo >> bit) & 2) != 0 && x + 1 < cb.pixel_end() && (!kUsesA || x + 1 < ca.pixel_end())) {
+            todo &= todo - 1;
+            __m128 al = zerov, bl = zerov, ar = zerov;
+            if (kUsesA) ar = tap_pair(tbl, shd, ca.right(x, zero), ca.right(x + 1, zero));
+            const __m128 br = tap_pair(tbl, shd, cb.right(x, zero), cb.right(x + 1, zero));
+            if (kReach) {
+              // Pixel x + 1's left taps are pixel x's right ones (slot x + 1).
+              __m128 al0 = zerov, bl0 = zerov;
+              if (x == prev + 1) {
+                al0 = a_next, bl0 = b_next;
+              } else {
+                if (kUsesA) al0 = tap_one(tbl, shd, ca.left(x, zero));
+                bl0 = tap_one(tbl, shd, cb.left(x, zero));
+              }
+              if (kUsesA) al = _mm_movelh_ps(al0, ar);
+              bl = _mm_movelh_ps(bl0, br);
+              a_next = _mm_movehl_ps(ar, ar), b_next = _mm_movehl_ps(br, br), prev = x + 1;
+            }
+            __m128 smp;
+            if constexpr (kUsesA) {
+              smp = _mm_mul_ps(war, ar);
+              if constexpr (kReach) smp = _mm_fmadd_ps(wal, al, smp);
+              if constexpr (kReach) smp = _mm_fmadd_ps(wbl, bl, smp);
+              smp = _mm_fmadd_ps(wbr, br, smp);
+            } else if constexpr (kReach) {
+              smp = _mm_fmadd_ps(wbr, br, _mm_mul_ps(wbl, bl));
+            } else {
+              smp = _mm_mul_ps(wbr, br);
+            }
+            float* const px = row + size_t(x) * C;
+            const __m128 acc = _mm_loadu_ps(px);
+            const __m128 blended = _mm_fmadd_ps(_mm_sub_ps(one, _mm_movehdup_ps(acc)), smp, acc);
+            _mm_storeu_ps(px, blended);
+            const unsigned lit = unsigned(_mm_movemask_ps(_mm_cmp_ps(smp, zerov, _CMP_GT_OQ))) & 0xau;
+            const unsigned full = unsigned(_mm_movemask_ps(_mm_cmp_ps(blended, ert4, _CMP_GE_OQ)));
+            composited += unsigned(__builtin_popcount(lit));
+            opaque |= uint64_t(((full >> 1) & 1u) | ((full >> 2) & 2u)) << bit;
+            continue;
+          }
+        }
         __m128 al = zerov, bl = zerov, ar = zerov;
         if (kReach) {
           if (x == prev + 1) {
@@ -748,6 +829,7 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
   // shaded records only: unshaded ones (mrbrain, grey) ran 5% slower with them (CPU time, 512, ERT 0.95).
   constexpr bool kDirect = std::is_same_v<Voxel, VoxelShaded>;
   const int force = stats ? stats->direct_rows : -1;
+  const bool pairs = !stats || stats->direct_pairs;
   bool direct = kDirect && force != 0;
   Voxel zero_record{};
   zero_record.cls = tables.transparent_class;
@@ -793,6 +875,22 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
 #ifdef SW_DIRECT_ROWS
     if (direct) {
       const Run* const runs = rle.runs.data();
+      // One row of this slice straight from its lines' runs [a0, a1) (A) and [b0, b1) (B).
+      auto direct_row = [&](auto one_by_one, float* row, uint64_t* open, const Run* a0, const Run* a1, const Run* b0,
+                            const Run* b1, const Voxel* vox, int32_t* lo, int32_t* hi) -> uint64_t {
+        constexpr bool k1 = decltype(one_by_one)::value;
+        auto one = [&](auto uses_a, auto reaches) -> uint64_t {
+          constexpr bool kA = decltype(uses_a)::value, kR = decltype(reaches)::value;
+          int x_lo, x_hi;
+          if (!direct_row_reach<kA, kR>(open, width, a0, a1, b0, b1, slot_of_i, &x_lo, &x_hi)) return 0;
+          return composite_row_direct<Voxel, C, Op, kA, kR, k1>(row, open, width, a0, a1, b0, b1, slot_of_i, vox,
+                                                                &zero_record, fetch, blk, &skipped, lo, hi, x_lo, x_hi);
+        };
+        if (fv > 0 && reach) return one(std::true_type{}, std::true_type{});
+        if (fv > 0) return one(std::true_type{}, std::false_type{});
+        if (reach) return one(std::false_type{}, std::true_type{});
+        return one(std::false_type{}, std::false_type{});
+      };
       uint64_t rows = 0, pixels = 0;
       for (int v = row_lo; v < row_hi; ++v) {
         const int jb = v - jo, ja = jb - 1;
@@ -805,18 +903,10 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
         int32_t* const lo = written_lo ? written_lo + (v - v_lo) : nullptr;
         int32_t* const hi = written_hi ? written_hi + (v - v_lo) : nullptr;
         const Voxel* const vox = rle.voxels.data();
-        if (fv > 0 && reach)
-          pixels += composite_row_direct<Voxel, C, Op, true, true>(row, open, width, a0, a1, b0, b1, slot_of_i, vox,
-                                                                    &zero_record, fetch, blk, &skipped, lo, hi);
-        else if (fv > 0)
-          pixels += composite_row_direct<Voxel, C, Op, true, false>(row, open, width, a0, a1, b0, b1, slot_of_i, vox,
-                                                                     &zero_record, fetch, blk, &skipped, lo, hi);
-        else if (reach)
-          pixels += composite_row_direct<Voxel, C, Op, false, true>(row, open, width, a0, a1, b0, b1, slot_of_i, vox,
-                                                                     &zero_record, fetch, blk, &skipped, lo, hi);
+        if (pairs)
+          pixels += direct_row(std::false_type{}, row, open, a0, a1, b0, b1, vox, lo, hi);
         else
-          pixels += composite_row_direct<Voxel, C, Op, false, false>(row, open, width, a0, a1, b0, b1, slot_of_i, vox,
-                                                                      &zero_record, fetch, blk, &skipped, lo, hi);
+          pixels += direct_row(std::true_type{}, row, open, a0, a1, b0, b1, vox, lo, hi);
         ++rows;
       }
       direct_composited += pixels;

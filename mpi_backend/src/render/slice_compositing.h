@@ -29,6 +29,8 @@ struct CompositeStats {
                                     // call writes (outside it the image is as it was)
   int direct_rows = -1;             // in: slices whose rows go straight from the runs (shaded records):
                                     // -1 chosen per slice, 0 none, 1 all (tests: both give the same bits)
+  bool direct_pairs = true;         // in: direct rows of grey shaded records take two neighbouring open pixels
+                                    // in one vector (false: one at a time; tests: both give the same bits)
 };
 
 // Composites the slices k in [k_begin, k_end) of `rle` (in front-to-back

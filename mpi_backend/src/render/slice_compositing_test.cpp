@@ -42,5 +42,42 @@ TEST(SliceCompositing, DirectRowsGiveTheBlocksBits) {
   EXPECT_EQ(views, 5 * 2 * (2 + 4));  // both a grey and a colour transfer function
 }
 
+// Direct rows of grey shaded records take two neighbouring open pixels in one vector; one at a
+// time (direct_pairs false) and the blocks must give the same bits. Views with fu = 0 and fu > 0
+// (the left taps carried from pixel to pixel), ERT on and off.
+TEST(SliceCompositing, DirectPairsGiveTheSinglePixelsBits) {
+  const Volume vol = test::make_blobs(40, 36, 30);
+  const std::vector<uint16_t> normals = compute_normals(vol);
+  const TransferFunction tf = test::step_tf(90, 0.9, true);
+  int grey_views = 0;
+  for (float ert : {0.95f, 1.0f})
+    for (double el : {0.0, 25.0})
+      for (double az : {0.0, 17.0, 63.0, 90.0, 135.0, 250.0}) {
+        View view;
+        view.azimuth = az;
+        view.elevation = el;
+        view.width = view.height = 64;
+        const test::ComposedByHand blocks = test::composite_by_hand(vol, tf, view, normals, 0.05f, ert, 0),
+                                   pairs = test::composite_by_hand(vol, tf, view, normals, 0.05f, ert, 1, true),
+                                   single = test::composite_by_hand(vol, tf, view, normals, 0.05f, ert, 1, false);
+        ASSERT_EQ(pairs.inter.pixels.size(), single.inter.pixels.size());
+        ASSERT_EQ(pairs.inter.pixels.size(), blocks.inter.pixels.size());
+        EXPECT_EQ(std::memcmp(pairs.inter.pixels.data(), single.inter.pixels.data(),
+                              pairs.inter.pixels.size() * sizeof(float)), 0)
+            << "az " << az << " el " << el << " ert " << ert;
+        EXPECT_EQ(std::memcmp(pairs.inter.pixels.data(), blocks.inter.pixels.data(),
+                              pairs.inter.pixels.size() * sizeof(float)), 0)
+            << "az " << az << " el " << el << " ert " << ert;
+        EXPECT_EQ(pairs.inter.open_bits, single.inter.open_bits);
+        EXPECT_EQ(pairs.inter.open_bits, blocks.inter.open_bits);
+        EXPECT_EQ(pairs.stats.voxels_composited, single.stats.voxels_composited);
+        EXPECT_EQ(pairs.stats.voxels_composited, blocks.stats.voxels_composited);
+        EXPECT_EQ(pairs.stats.opaque_skipped, single.stats.opaque_skipped);
+        EXPECT_GT(pairs.stats.voxels_composited, 0u);
+        grey_views += pairs.inter.channels == 2;
+      }
+  EXPECT_EQ(grey_views, 2 * 2 * 6);  // the pair path is grey only
+}
+
 }  // namespace
 }  // namespace sw
