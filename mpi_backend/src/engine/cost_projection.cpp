@@ -138,6 +138,7 @@ void add_slices_checked(const RleVolume<Voxel>& r, std::array<int, 3> dims, uint
 
 void add_cost_projection_slices(const AnyRle& encoding, std::array<int, 3> dims, uint16_t transparent_cls,
                                 int k_begin, int k_end, CostProjections* c) {
+  c->id = 0;  // the counts change: no longer the ones an id named
   if (const auto* u = std::get_if<RleVolume<VoxelUnshaded>>(&encoding))
     add_slices_checked(*u, dims, transparent_cls, k_begin, k_end, c);
   else if (const auto* s = std::get_if<RleVolume<VoxelShaded>>(&encoding))

@@ -57,10 +57,35 @@ void collectively(Communicator& comm, const char* code, Fn fn) {
 }
 
 // What a classification is built from: the TF, shading, the transparency threshold, the crop and clip.
+// The TF's every field as its bytes (sizes before each list, so no two TFs share a key): the JSON
+// form dumped every frame was 1.2-1.4% of both ranks' samples at P = 2 (perf, cthead 512 orbit).
+// A field added to TransferFunction must be added here.
 std::string classification_key_of(const Request& r) {
+  std::string key;
+  key.reserve(256);
+  auto put = [&key](const auto& x) {
+    static_assert(std::is_trivially_copyable_v<std::decay_t<decltype(x)>>);
+    key.append(reinterpret_cast<const char*>(&x), sizeof x);
+  };
+  auto put_vec3 = [&](const Vec3& v) { put(v.x), put(v.y), put(v.z); };
+  const TransferFunction& tf = r.tf;
+  put(tf.name.size());
+  key += tf.name;
+  put(static_cast<int>(tf.domain));
+  put(tf.opacity.size());
+  for (const OpacityPoint& p : tf.opacity) put(p.value), put(p.alpha);
+  put(tf.color.size());
+  for (const ColorPoint& p : tf.color) put(p.value), put_vec3(p.rgb);
+  put(tf.gradient_opacity.size());
+  for (const GradientOpacityPoint& p : tf.gradient_opacity) put(p.value), put(p.factor);
+  const Shading& s = tf.shading;
+  put(s.enabled), put(s.ambient), put(s.diffuse), put(s.specular), put(s.shininess);
+  put(s.lights.size());
+  for (const Light& l : s.lights) put_vec3(l.direction), put(l.intensity);
   const bool shaded = r.shading.value_or(r.tf.shading.enabled);
-  return transfer_function_to_json(r.tf).dump() + (shaded ? "|s" : "|u") + std::to_string(r.min_opacity) + "|" +
-         region_key(r.crop, r.clip_planes);
+  key += shaded ? "|s" : "|u";
+  put(r.min_opacity);
+  return key + "|" + region_key(r.crop, r.clip_planes);
 }
 
 }  // namespace
@@ -610,6 +635,7 @@ Partition Engine::plan_partition(Dataset& d, const Request& r, const ViewFactori
           d.axis_cost[f.axis_k] = d.cost;
           d.axis_cost_version[f.axis_k] = d.table_version;
         }
+        d.cost.id = new_cost_projections_id();  // the cuts' tables are kept by it (column_cost.h)
         d.cost_valid = true;
         d.cost_axis = f.axis_k;
         d.cost_version = d.table_version;
@@ -617,6 +643,7 @@ Partition Engine::plan_partition(Dataset& d, const Request& r, const ViewFactori
     } else if (!d.cost_valid || d.cost_axis >= 0) {
       d.cost = gather_cost_projections(comm_, d.home, d.encoding_key.alpha, d.encoding_key.min_opacity,
                                        &d.table.region);
+      d.cost.id = new_cost_projections_id();
       d.cost_valid = true;
       d.cost_axis = -1;
     }

@@ -2,6 +2,7 @@
 #include "partition/column_cost.h"
 
 #include <algorithm>
+#include <atomic>
 #include <stdexcept>
 #include <string>
 
@@ -47,6 +48,11 @@ CostProjections cost_projections(const std::vector<uint8_t>& mask, std::array<in
       p.total += row_sum;
     }
   return p;
+}
+
+uint64_t new_cost_projections_id() {
+  static std::atomic<uint64_t> next{0};
+  return ++next;
 }
 
 int64_t ColumnCost::sum(int k, Range lines) const {
@@ -120,6 +126,7 @@ std::shared_ptr<const ColumnCost> shared_column_cost_for(const ViewFactorization
     std::array<int, 4> key{};            // k axis, line axis, n_cut, nk (uniform: -1, n_other, n_cut, nk)
     std::array<int, 3> dims{};           // the projections' dims (uniform: zeros)
     std::vector<int64_t> source;         // the projection the table was built from (uniform: empty)
+    uint64_t id = 0;                     // the projections' id (0: none)
     std::shared_ptr<const ColumnCost> table;
     uint64_t used = 0;                   // last use (replacement: the least recent)
   };
@@ -132,7 +139,8 @@ std::shared_ptr<const ColumnCost> shared_column_cost_for(const ViewFactorization
                              : std::array<int, 4>{-1, n_other, n_cut, f.nk};
   const std::vector<int64_t>* source = p ? &p->along[3 - f.axis_k - line_axis] : nullptr;
   for (Entry& e : cache)
-    if (e.key == key && (!p || (e.dims == p->dims && e.source == *source))) {
+    if (e.key == key && (!p || (e.dims == p->dims && ((p->id != 0 && e.id == p->id) || e.source == *source)))) {
+      if (p) e.id = p->id;  // the same counts under this id
       e.used = ++clock;
       return e.table;
     }
@@ -141,6 +149,7 @@ std::shared_ptr<const ColumnCost> shared_column_cost_for(const ViewFactorization
   Entry& e = *std::min_element(cache.begin(), cache.end(), [](const Entry& a, const Entry& b) { return a.used < b.used; });
   e.key = key;
   e.dims = p ? p->dims : std::array<int, 3>{};
+  e.id = p ? p->id : 0;
   if (p) e.source.assign(source->begin(), source->end());
   else e.source.clear();
   e.table = table;

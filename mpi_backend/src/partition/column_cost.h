@@ -23,10 +23,15 @@ struct CostProjections {
   std::array<std::vector<int64_t>, 3> along;    // along[a]: sum over axis a, indexed by the other two
                                                 //   (lower axis fastest): along[0] = [z][y], along[1] = [z][x], along[2] = [y][x]
   int64_t total = 0;                            // non-transparent voxels in the volume
+  uint64_t id = 0;                              // nonzero: names these counts (new_cost_projections_id()), and
+                                                //   whoever changes them sets a new one or 0; 0: compared whole
 
   // Non-transparent voxels on the line (axis `line_axis` fixed at l) of slice k (axis `k_axis` fixed at k).
   int64_t line(int k_axis, int k, int line_axis, int l) const;
 };
+
+// A process-wide unique nonzero id for CostProjections::id.
+uint64_t new_cost_projections_id();
 
 // Builds the projections from a mask (x fastest, 1 = non-transparent).
 CostProjections cost_projections(const std::vector<uint8_t>& nontransparent, std::array<int, 3> dims);
@@ -57,6 +62,9 @@ ColumnCost column_cost_for(const ViewFactorization& f, CutAxis axis, const CostP
 // tables it made are reused while their inputs (axes, sizes and the projection's counts, compared
 // whole) are the same. The pool's every frame cut on the same projections and built the same table
 // (256 x 256 counts and prefixes: 1 MiB allocated and written, both ranks, every frame).
+// Projections with a nonzero id match a table made from the same id without the comparison of
+// their counts (CThead's 256 x 113 counts compared every frame were a third of the pool's plan
+// stage at P = 2 once the column sums were cheap).
 std::shared_ptr<const ColumnCost> shared_column_cost_for(const ViewFactorization& f, CutAxis axis,
                                                          const CostProjections* p);
 

@@ -1,5 +1,6 @@
 // column_cost_test.cpp: mask projections and the per-view nk x n_cut cost table against brute force.
 #include "partition/column_cost.h"
+#include "partition/cut_frame.h"
 
 #include <gtest/gtest.h>
 
@@ -93,6 +94,63 @@ TEST(ColumnCost, SharedTableFollowsTheCountsAndIsKeptWhileTheyHold) {
     std::shared_ptr<const ColumnCost> u = shared_column_cost_for(f, axis, nullptr);
     EXPECT_TRUE(same(*u, column_cost_for(f, axis, nullptr)));
     EXPECT_EQ(shared_column_cost_for(f, axis, nullptr), u);
+  }
+}
+
+// Projections with an id are matched by it: the counts are not compared (the caller promises a new id
+// or 0 when they change), so counts changed under the same id keep the table; with id 0, or another
+// id, they are compared whole again, and equal counts under a new id still find the table.
+TEST(ColumnCost, SharedTableMatchesProjectionsByTheirId) {
+  std::array<int, 3> d{7, 5, 4};
+  CostProjections p = cost_projections(random_mask(d, 7), d);
+  p.id = new_cost_projections_id();
+  EXPECT_NE(p.id, 0u);
+  EXPECT_NE(new_cost_projections_id(), p.id);
+  ViewFactorization f = test::sheared_factorization(7, 5, 4, 0.2, 0.1);
+  for (CutAxis axis : {CutAxis::u, CutAxis::v}) {
+    SCOPED_TRACE(axis == CutAxis::u ? "cut u" : "cut v");
+    std::shared_ptr<const ColumnCost> a = shared_column_cost_for(f, axis, &p);
+    CostProjections changed = p;
+    const int summed = 3 - f.axis_k - (axis == CutAxis::u ? f.axis_i : f.axis_j);
+    changed.along[summed][2] += 5;
+    EXPECT_EQ(shared_column_cost_for(f, axis, &changed), a) << "the same id: the table it named";
+    changed.id = 0;
+    std::shared_ptr<const ColumnCost> b = shared_column_cost_for(f, axis, &changed);
+    EXPECT_NE(b, a) << "id 0: the counts are compared";
+    EXPECT_EQ(b->count, column_cost_for(f, axis, &changed).count);
+    CostProjections renamed = p;
+    renamed.id = new_cost_projections_id();
+    EXPECT_EQ(shared_column_cost_for(f, axis, &renamed), a) << "a new id over the same counts";
+  }
+}
+
+// column_costs (the balanced cuts' per-column weights) is the ownership rule line by line,
+// column_of included: lines whose l + io(k) falls below 0 or past the last column pile onto the end
+// columns, whole slices too, for any slab of slices. The frame's offsets are set by hand to reach
+// every case (the contiguous middle, both clamps, a slice entirely off either side).
+TEST(ColumnCost, ColumnCostsFollowTheOwnershipRuleLineByLine) {
+  std::mt19937 rng(11);
+  for (int n_cut : {1, 5, 17, 64}) {
+    const int nk = 9;
+    CutFrame fr;
+    fr.n_cut = n_cut;
+    fr.n_other = 3;
+    fr.nk = nk;
+    fr.extent = n_cut + 4;
+    const int offsets[nk] = {0, 2, 4, -1, -3, fr.extent - 2, -n_cut - 2, fr.extent + 3, 1};
+    fr.io.assign(offsets, offsets + nk);
+    fr.jo.assign(nk, 0);
+    std::vector<int64_t> counts(size_t(nk) * n_cut);
+    for (int64_t& c : counts) c = int64_t(rng() % 1000);
+    const ColumnCost cost = make_column_cost(nk, n_cut, counts);
+    for (Range slices : {Range{0, nk}, Range{2, 7}, Range{5, 5}, Range{6, 8}}) {
+      SCOPED_TRACE("n_cut " + std::to_string(n_cut) + ", slices [" + std::to_string(slices.lo) + ", " +
+                   std::to_string(slices.hi) + ")");
+      std::vector<int64_t> want(fr.extent, 0);
+      for (int k = slices.lo; k < slices.hi; ++k)
+        for (int l = 0; l < n_cut; ++l) want[fr.column_of(k, l)] += cost.at(k, l);
+      EXPECT_EQ(column_costs(fr, cost, slices), want);
+    }
   }
 }
 

@@ -82,10 +82,24 @@ std::vector<int64_t> column_voxels(const CutFrame& fr, Range slices) {
 
 std::vector<int64_t> column_costs(const CutFrame& fr, const ColumnCost& cost, Range slices) {
   std::vector<int64_t> c(fr.extent, 0);
-  for (int k = slices.lo; k < slices.hi; ++k)
-    for (int l = 0; l < fr.n_cut; ++l) {
-      c[fr.column_of(k, l)] += cost.at(k, l);  // ownership rule: line l of slice k lives in column l + io(k)
-    }
+  if (fr.extent <= 0 || fr.n_cut <= 0) return c;
+  // Ownership rule: line l of slice k lives in column column_of(k, l) = clamp(l + io(k), 0, extent - 1).
+  // The lines that land inside the image are one run of columns, added as a contiguous row (the
+  // compiler's vector lanes); the clamped ones at either end are a prefix sum each. The per-line
+  // clamp and scatter were half of the pool's plan stage at P = 2 (perf, cthead 512 1-degree orbit).
+  int64_t* out = c.data();
+  for (int k = slices.lo; k < slices.hi; ++k) {
+    const int io = fr.io[k];
+    const int lo = std::clamp(-io, 0, fr.n_cut);               // lines [0, lo) clamp to column 0
+    const int hi = std::clamp(fr.extent - io, lo, fr.n_cut);   // lines [hi, n_cut) clamp to column extent - 1
+    const int64_t* row = &cost.count[size_t(k) * fr.n_cut];
+    const int64_t* pre = &cost.prefix[size_t(k) * (fr.n_cut + 1)];
+    out[0] += pre[lo];
+    int64_t* __restrict dst = out + (lo + io);  // line l in [lo, hi) lands on column l + io
+    const int64_t* __restrict src = row + lo;
+    for (int n = 0; n < hi - lo; ++n) dst[n] += src[n];
+    out[fr.extent - 1] += pre[fr.n_cut] - pre[hi];
+  }
   return c;
 }
 
