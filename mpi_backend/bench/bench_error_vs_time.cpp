@@ -142,6 +142,7 @@ struct Settings {
   std::string tf;           // --diagnose only: transfer function (preset or JSON file) instead of the data set's preset
   bool hybrid_only = false;  // --diagnose-hybrid: --diagnose-post's slice_samples 2 hybrid emulations only
   bool min_time = false;          // --min-time: a view's time is its fastest repeat, not the median (A/B on a busy host)
+  bool error_classes = false;     // --error-classes: each serial row's squared error split by pixel class
   std::vector<std::string> rows;  // --rows: only the serial rows with these labels (an A/B; no JSON
                                   // unless --json is given)
 };
@@ -206,6 +207,24 @@ void print_row(const ConfigResult& c) {
   std::fflush(stdout);
 }
 
+// --error-classes: where a row's error sits. Each pixel by its alpha in the image (a) and the reference (r):
+// "opaque" both at least 0.98 (the surface's shading and colour), "coverage" |a - r| above 0.02 (silhouettes,
+// thin bone, the depth at which a ray turns opaque), "background" both below 0.02, "other" the rest
+// (semi-transparent in both, alike).
+const char* const kErrorClassNames[4] = {"opaque", "coverage", "background", "other"};
+void add_error_classes(const sw::Image& img, const sw::Image& ref, double se[4], double n[4]) {
+  for (size_t p = 0; p + 3 < ref.rgba.size(); p += 4) {
+    const float a = std::clamp(img.rgba[p + 3], 0.0f, 1.0f), r = std::clamp(ref.rgba[p + 3], 0.0f, 1.0f);
+    const int k = a >= 0.98f && r >= 0.98f ? 0 : std::fabs(a - r) > 0.02f ? 1 : a < 0.02f && r < 0.02f ? 2 : 3;
+    for (int c = 0; c < 3; ++c) {
+      const double d =
+          255.0 * (double(std::clamp(img.rgba[p + c], 0.0f, 1.0f)) - double(std::clamp(ref.rgba[p + c], 0.0f, 1.0f)));
+      se[k] += d * d;
+    }
+    n[k] += 1;
+  }
+}
+
 json run_dataset(const Settings& s, const std::string& name) {
   const std::string path = (fs::path(s.data_dir) / (name + ".json")).string();
   auto t_load = Clock::now();
@@ -254,6 +273,7 @@ json run_dataset(const Settings& s, const std::string& name) {
     bool half = false;   // interactive: half size, upsampled
     std::vector<double> t;
     sw::Image img;
+    double class_se[4] = {}, class_n[4] = {};  // --error-classes: squared error and pixels by class
   };
   const std::vector<double> min_ops = {0.0, 0.01, 0.05};
   std::vector<std::unique_ptr<sw::Renderer>> renderers;
@@ -357,6 +377,7 @@ json run_dataset(const Settings& s, const std::string& name) {
       e.add(sc.img, refs[v]);
       c.rmse_view.push_back(e.rmse());
       c.error.add(sc.img, refs[v]);
+      if (s.error_classes) add_error_classes(sc.img, refs[v], sc.class_se, sc.class_n);
       if (!sc.half && sc.opt.ert_threshold == 1.0f && sc.opt.min_opacity == 0.0f) {
         const bool post = sc.opt.classification == sw::Classification::post;
         if (sc.opt.slice_samples == 1 && !post) serial_exact[v] = sc.img;
@@ -389,6 +410,15 @@ json run_dataset(const Settings& s, const std::string& name) {
   std::vector<ConfigResult> results;
   for (SerialConfig& sc : serial) {
     print_row(sc.result);
+    if (s.error_classes) {
+      double se = 0, n = 0;
+      for (int k = 0; k < 4; ++k) se += sc.class_se[k], n += sc.class_n[k];
+      std::printf("    squared error by pixel class (share of the pooled SE, pixels, RMSE within):");
+      for (int k = 0; k < 4; ++k)
+        std::printf(" %s %.1f%% %.1f%% %.2f;", kErrorClassNames[k], 100 * sc.class_se[k] / se, 100 * sc.class_n[k] / n,
+                    sc.class_n[k] > 0 ? std::sqrt(sc.class_se[k] / (3 * sc.class_n[k])) : 0.0);
+      std::printf("\n");
+    }
     results.push_back(std::move(sc.result));
   }
 
@@ -1197,6 +1227,8 @@ int main(int argc, char** argv) {
   app.add_option("--rows", s.rows,
                  "A/B: only the serial rows with these labels (as printed; repeat the option per row), no ray caster "
                  "or engine rows, no JSON unless --json is given");
+  app.add_flag("--error-classes", s.error_classes,
+               "print each serial row's squared error split by pixel class (opaque surface, coverage, background)");
   app.add_flag("--min-time", s.min_time,
                "a view's time is its fastest repeat instead of the median (A/B of a code change on a busy host: other "
                "processes only ever add time)");
