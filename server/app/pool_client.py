@@ -101,6 +101,8 @@ class ReplyRingLayout:
 class ReplyRing:
     """This client's mapping of a pool's reply ring, attached under its routing id."""
 
+    BLOCK_QUANTUM = 64 * 1024  # take()'s view types: lengths rounded up to this
+
     def __init__(self, mm: mmap.mmap, routing_id: bytes, entry: int):
         L = ReplyRingLayout
         self._mm = mm
@@ -166,10 +168,14 @@ class ReplyRing:
             return None
         # A fresh 1 MiB bytes object per reply cost 0.1-0.8 ms here (its pages faulted in anew): a view instead.
         # The ctypes array is what the views hold; its finalizer, once they are all gone, releases the slot.
-        block = (ctypes.c_ubyte * length).from_buffer(self._mm, offset)
+        # Its type is one of few (the length rounded up to BLOCK_QUANTUM, or to the mapping's end), the view cut
+        # to the length: ctypes makes, and keeps for good, a new array type per length, and every encoded frame
+        # has a length of its own (33 us a take here, against 5 us with a type made already).
+        room = min(-(-length // self.BLOCK_QUANTUM) * self.BLOCK_QUANTUM, self.size - offset)
+        block = (ctypes.c_ubyte * room).from_buffer(self._mm, offset)
         self.held += 1
         weakref.finalize(block, self._release, written + 4, seq)
-        return memoryview(block).cast("B")
+        return memoryview(block).cast("B")[:length]
 
     def _release(self, released_word: int, seq: int) -> None:
         self._words[released_word] = seq  # rank 0 may write the slot again

@@ -155,6 +155,32 @@ async def test_after_a_ping_the_image_comes_through_the_ring_and_its_slot_is_rel
     assert not peer.attached(client.routing_id)  # the last view gone: detached and unmapped
 
 
+async def test_ring_views_of_different_lengths_share_a_few_block_types_and_hold_their_slot(ring_peer):
+    ctx, make = ring_peer
+    peer = make()
+    client = await pinged_client(ctx, peer)
+    kinds = set()
+    try:
+        for n in (65536, 65535, 1000, 1, 40001):  # every encoded frame has a length of its own
+            peer.image_bytes = n
+            reply = await render(client)
+            payload = reply.payload
+            del reply
+            assert isinstance(payload, memoryview) and len(payload) == n and payload.nbytes == n
+            assert payload == (IMAGE * 4)[:n]
+            kinds.add(type(payload.obj))  # the ctypes block the view holds
+            held = payload[10:20]  # a view of the view still holds the slot
+            del payload
+            await asyncio.sleep(0)
+            assert peer.released(0) != peer.written(0) == peer.seq
+            del held
+            await asyncio.sleep(0)
+            assert peer.released(0) == peer.written(0) == peer.seq
+        assert len(kinds) == 1  # one type (64 KiB) for all five lengths, not a type per length
+    finally:
+        client.close(PoolUnavailable("done"))
+
+
 async def test_an_image_larger_than_a_slot_comes_as_bytes(ring_peer):
     ctx, make = ring_peer
     peer = make()
