@@ -49,6 +49,7 @@ class DatasetCatalog:
         self.settings = settings
         self._cache: tuple[float, dict[str, DatasetInfo]] | None = None
         self._files: dict[str, Path] = {}  # name -> the sidecar or .nrrd file the last scan found
+        self._seen: dict[str, float] = {}  # name -> when exists() last saw its file (monotonic)
 
     def scan(self) -> dict[str, DatasetInfo]:
         """name -> info over every data folder; the first folder that has a name wins (as for the pool)."""
@@ -100,14 +101,25 @@ class DatasetCatalog:
 
     async def exists(self, name: str) -> bool:
         """Whether `name` is a data set, for the per-render check: a name the last scan found whose file
-        is still there, without a rescan; anything else goes through find()."""
+        is still there, without a rescan; anything else goes through find(). A file seen there within CACHE_S
+        (as long as a scan is reused) is not looked at again: a stat per render was 2% of the server's time at
+        8 clients (py-spy)."""
+        now = time.monotonic()
+        if now - self._seen.get(name, -CACHE_S) < CACHE_S:
+            return True
         path = self._files.get(name)
         if path is not None and path.is_file():
+            self._seen[name] = now
             return True
-        return await self.find(name) is not None
+        self._seen.pop(name, None)
+        if await self.find(name) is None:
+            return False
+        self._seen[name] = now  # a scan found its file just now
+        return True
 
     def invalidate(self) -> None:
         self._cache = None
+        self._seen.clear()
 
 
 def _ints(value) -> list[int] | None:
