@@ -782,6 +782,50 @@ uint64_t composite_row_direct(float* row, uint64_t* open, int width, const Run* 
   }
   return composited;
 }
+
+// What a slice's direct rows share (composite_impl's locals).
+template <class Voxel, int C, SampleOp Op>
+struct DirectSlice {
+  const Run* runs;
+  const uint32_t* slice_runs;  // line j's runs: runs + slice_runs[j] .. runs + slice_runs[j + 1] (j in [j0, j1))
+  const Voxel* voxels;
+  const Voxel* zero;
+  const VoxelFetch<Voxel, C>* fetch;
+  const BlockCompositor<C, Op>* weights;
+  IntermediateImage* img;
+  int32_t *written_lo, *written_hi;  // nullptr: not kept
+  uint64_t* skipped;
+  int j0, j1, jo, v_lo, width, soi;
+  size_t row_words;
+};
+
+// Rows [row_lo, row_hi) of one slice straight from the runs, one variant for the whole slice.
+// Returns the pixels composited; *rows_out grows by the rows with a run in either line.
+template <class Voxel, int C, SampleOp Op, bool kUsesA, bool kReach, bool kOneByOne>
+__attribute__((noinline)) uint64_t direct_slice(const DirectSlice<Voxel, C, Op>& s, int row_lo, int row_hi,
+                                                uint64_t* rows_out) {
+  const Run* const runs = s.runs;
+  uint64_t rows = 0, pixels = 0;
+  for (int v = row_lo; v < row_hi; ++v) {
+    const int jb = v - s.jo, ja = jb - 1;
+    const Run *b0 = runs, *b1 = runs, *a0 = runs, *a1 = runs;
+    if (jb >= s.j0 && jb < s.j1) b0 = runs + s.slice_runs[jb], b1 = runs + s.slice_runs[jb + 1];
+    if (kUsesA && ja >= s.j0 && ja < s.j1) a0 = runs + s.slice_runs[ja], a1 = runs + s.slice_runs[ja + 1];
+    if (b0 == b1 && a0 == a1) continue;
+    ++rows;
+    uint64_t* const open = s.img->open_bits.data() + size_t(v - s.v_lo) * s.row_words;
+    int x_lo, x_hi;
+    if (!direct_row_reach<kUsesA, kReach>(open, s.width, a0, a1, b0, b1, s.soi, &x_lo, &x_hi)) continue;
+    float* const row = s.img->row(v - s.v_lo);
+    int32_t* const lo = s.written_lo ? s.written_lo + (v - s.v_lo) : nullptr;
+    int32_t* const hi = s.written_hi ? s.written_hi + (v - s.v_lo) : nullptr;
+    pixels += composite_row_direct<Voxel, C, Op, kUsesA, kReach, kOneByOne>(
+        row, open, s.width, a0, a1, b0, b1, s.soi, s.voxels, s.zero, *s.fetch, *s.weights, s.skipped, lo, hi, x_lo,
+        x_hi);
+  }
+  *rows_out += rows;
+  return pixels;
+}
 #endif
 
 template <class Voxel, int C, SampleOp Op>
@@ -874,41 +918,20 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
     };
 #ifdef SW_DIRECT_ROWS
     if (direct) {
-      const Run* const runs = rle.runs.data();
-      // One row of this slice straight from its lines' runs [a0, a1) (A) and [b0, b1) (B).
-      auto direct_row = [&](auto one_by_one, float* row, uint64_t* open, const Run* a0, const Run* a1, const Run* b0,
-                            const Run* b1, const Voxel* vox, int32_t* lo, int32_t* hi) -> uint64_t {
-        constexpr bool k1 = decltype(one_by_one)::value;
-        auto one = [&](auto uses_a, auto reaches) -> uint64_t {
-          constexpr bool kA = decltype(uses_a)::value, kR = decltype(reaches)::value;
-          int x_lo, x_hi;
-          if (!direct_row_reach<kA, kR>(open, width, a0, a1, b0, b1, slot_of_i, &x_lo, &x_hi)) return 0;
-          return composite_row_direct<Voxel, C, Op, kA, kR, k1>(row, open, width, a0, a1, b0, b1, slot_of_i, vox,
-                                                                &zero_record, fetch, blk, &skipped, lo, hi, x_lo, x_hi);
-        };
-        if (fv > 0 && reach) return one(std::true_type{}, std::true_type{});
-        if (fv > 0) return one(std::true_type{}, std::false_type{});
-        if (reach) return one(std::false_type{}, std::true_type{});
-        return one(std::false_type{}, std::false_type{});
-      };
+      // The slice's rows in one loop per variant (A used, fu > 0, pairs), chosen once a slice.
+      DirectSlice<Voxel, C, Op> ds{rle.runs.data(), slice_runs, rle.voxels.data(), &zero_record, &fetch, &blk,
+                                   &img, written_lo, written_hi, &skipped, j0, j1, jo, v_lo, width, slot_of_i,
+                                   row_words};
       uint64_t rows = 0, pixels = 0;
-      for (int v = row_lo; v < row_hi; ++v) {
-        const int jb = v - jo, ja = jb - 1;
-        const Run *b0 = runs, *b1 = runs, *a0 = runs, *a1 = runs;
-        if (jb >= j0 && jb < j1) b0 = runs + slice_runs[jb], b1 = runs + slice_runs[jb + 1];
-        if (fv > 0 && ja >= j0 && ja < j1) a0 = runs + slice_runs[ja], a1 = runs + slice_runs[ja + 1];
-        if (b0 == b1 && a0 == a1) continue;
-        uint64_t* const open = open_row(v);
-        float* const row = img.row(v - v_lo);
-        int32_t* const lo = written_lo ? written_lo + (v - v_lo) : nullptr;
-        int32_t* const hi = written_hi ? written_hi + (v - v_lo) : nullptr;
-        const Voxel* const vox = rle.voxels.data();
-        if (pairs)
-          pixels += direct_row(std::false_type{}, row, open, a0, a1, b0, b1, vox, lo, hi);
-        else
-          pixels += direct_row(std::true_type{}, row, open, a0, a1, b0, b1, vox, lo, hi);
-        ++rows;
-      }
+      auto run = [&](auto uses_a, auto reaches) {
+        constexpr bool kA = decltype(uses_a)::value, kR = decltype(reaches)::value;
+        pixels = pairs ? direct_slice<Voxel, C, Op, kA, kR, false>(ds, row_lo, row_hi, &rows)
+                       : direct_slice<Voxel, C, Op, kA, kR, true>(ds, row_lo, row_hi, &rows);
+      };
+      if (fv > 0 && reach) run(std::true_type{}, std::true_type{});
+      else if (fv > 0) run(std::true_type{}, std::false_type{});
+      else if (reach) run(std::false_type{}, std::true_type{});
+      else run(std::false_type{}, std::false_type{});
       direct_composited += pixels;
       direct = kDirect && (force == 1 || (force == -1 && pixels <= kDirectPixels * rows));
       continue;
