@@ -23,7 +23,7 @@ namespace sw {
 // and the per-destination vectors and per-source copies were two more passes over all of it.
 struct ExchangeBuffers {
   std::vector<size_t> send_counts;   // bytes per destination
-  std::vector<uint32_t> send;        // the destinations' voxels back to back
+  StoreSlice send;                   // the destinations' voxels back to back (grown without zero-filling)
   std::vector<uint8_t> recv;         // received blocks
   std::vector<size_t> recv_counts;   // bytes per source
   std::vector<VoxelStream> received; // per source rank: its block of recv

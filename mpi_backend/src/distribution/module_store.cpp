@@ -123,13 +123,38 @@ LineSource ModuleStore::line_source() const {
     d.stride = 2;
     d.i_begin = r.i0;
     d.i_end = r.i1;
+    const std::vector<uint32_t>& segs = segments[k - layout.k_begin];
+    const int per_row = segments_per_row(r);
+    if (segs.size() == size_t(per_row) * (r.j1 - r.j0))  // virtual origin: segment 0 of the line
+      d.segments = segs.data() + size_t(j - r.j0) * per_row - (r.i0 >> kSegmentShift);
     return d;
   };
+}
+
+void summarize_slice(const SliceRect& r, const uint32_t* v, std::vector<uint32_t>* out) {
+  const int per_row = segments_per_row(r), rows = r.j1 > r.j0 ? r.j1 - r.j0 : 0, w = r.i1 - r.i0;
+  out->resize(size_t(per_row) * rows);
+  const int s0 = r.i0 >> kSegmentShift;
+  for (int j = 0; j < rows; ++j) {
+    const uint32_t* line = v + size_t(j) * w;  // voxel r.i0 of the row
+    uint32_t* seg = out->data() + size_t(j) * per_row;
+    for (int s = 0; s < per_row; ++s) {
+      const int a = std::max(r.i0, (s0 + s) << kSegmentShift), b = std::min(r.i1, (s0 + s + 1) << kSegmentShift);
+      uint32_t lo = 0xffff, hi = 0;
+      for (int i = a; i < b; ++i) {
+        const uint32_t c = line[i - r.i0] & 0xffff;
+        lo = std::min(lo, c);
+        hi = std::max(hi, c);
+      }
+      seg[s] = lo | (hi << 16);
+    }
+  }
 }
 
 size_t ModuleStore::bytes() const {
   size_t n = 0;
   for (const auto& v : slices) n += v.capacity();  // held, not only used (arrays are reused)
+  for (const auto& v : segments) n += v.capacity();
   return n * sizeof(uint32_t);
 }
 
@@ -221,20 +246,15 @@ void copy_home_line(const HomeSlab& home, int axis_k, const int* p, int n, size_
   for (int t = 0; t < n; ++t) dst[t] = pack_voxel(home.classes[h0 + t * si], home.normals[h0 + t * si]);
 }
 
-void append_home_line(const HomeSlab& home, int axis_k, const int* p, int n, size_t si, std::vector<uint32_t>* out) {
+template <class Buffer>
+void append_home_line(const HomeSlab& home, int axis_k, const int* p, int n, size_t si, Buffer* out) {
   const size_t at = out->size();
   out->resize(at + n);
   copy_home_line(home, axis_k, p, n, si, out->data() + at);
 }
 
-}  // namespace
-
-void pack_for_rank(const HomeSlab& home, const StoreLayout& new_d, const StoreLayout& old_d, std::vector<uint32_t>* out) {
-  out->clear();
-  append_for_rank(home, new_d, old_d, out);
-}
-
-void append_for_rank(const HomeSlab& home, const StoreLayout& new_d, const StoreLayout& old_d, std::vector<uint32_t>* out) {
+template <class Buffer>
+void append_stream(const HomeSlab& home, const StoreLayout& new_d, const StoreLayout& old_d, Buffer* out) {
   if (home.range.size() == 0) return;
   // The receiver takes, in walk order, every voxel that is neither in its own
   // slab nor in its previous store from the slab's owner. Voxels of the
@@ -260,6 +280,20 @@ void append_for_rank(const HomeSlab& home, const StoreLayout& new_d, const Store
                  [](int) {});
 }
 
+}  // namespace
+
+void pack_for_rank(const HomeSlab& home, const StoreLayout& new_d, const StoreLayout& old_d, std::vector<uint32_t>* out) {
+  out->clear();
+  append_for_rank(home, new_d, old_d, out);
+}
+
+void append_for_rank(const HomeSlab& home, const StoreLayout& new_d, const StoreLayout& old_d, std::vector<uint32_t>* out) {
+  append_stream(home, new_d, old_d, out);
+}
+void append_for_rank(const HomeSlab& home, const StoreLayout& new_d, const StoreLayout& old_d, StoreSlice* out) {
+  append_stream(home, new_d, old_d, out);
+}
+
 void update_store(ModuleStore& store, const StoreLayout& layout, const HomeSlab& home, int ranks,
                   const std::vector<std::vector<uint32_t>>& received) {
   std::vector<VoxelStream> streams(received.size());
@@ -271,28 +305,52 @@ void update_store(ModuleStore& store, const StoreLayout& layout, const HomeSlab&
 void update_store(ModuleStore& store, const StoreLayout& layout, const HomeSlab& home, int ranks,
                   const std::vector<VoxelStream>& received) {
   const StoreLayout& pl = store.layout;
-  std::vector<std::vector<uint32_t>> next(layout.rects.size());
+  std::vector<StoreSlice> next(layout.rects.size());
+  std::vector<std::vector<uint32_t>> next_segments(layout.rects.size());
+  std::vector<uint8_t> kept(layout.rects.size(), 0);  // slice moved over whole, with its summaries
   std::vector<size_t> cursor(ranks, 0);  // next unread voxel of each sender's stream
   const int nz = home.dims[2];
   const size_t si = home_stride(home, layout.axis_i);
   // Arrays of previous slices no longer read, reused for the new ones: after an axis
   // change every one (no piece comes from them), else a changed slice's once it is built.
   // Fresh arrays of a 20 MiB store were page faults and zeroing on the switch frame.
-  std::vector<std::vector<uint32_t>> spare;
+  std::vector<StoreSlice> spare;
   const bool same_axes = pl.axis_k == layout.axis_k && pl.axis_i == layout.axis_i;
   if (!same_axes) spare = std::move(store.slices);
   int at_k = INT_MIN;     // slice being written
   uint32_t* dst = nullptr;
   size_t o = 0;
-  auto done_with = [&](int k) {  // previous slice k is read no more
+  // Summaries of the slices built here, each as soon as it is whole (its voxels are still
+  // in cache: a pass over the whole store after it was built cost 1-3 ms more on a switch).
+  std::vector<std::vector<uint32_t>> spare_segments;  // as `spare`, for the summaries
+  if (!same_axes) spare_segments = std::move(store.segments);
+  auto summarize = [&](size_t n) {
+    if (next_segments[n].capacity() == 0) {
+      while (!spare_segments.empty() && spare_segments.back().capacity() == 0) spare_segments.pop_back();
+      if (!spare_segments.empty()) {
+        next_segments[n] = std::move(spare_segments.back());
+        spare_segments.pop_back();
+      }
+    }
+    summarize_slice(layout.rects[n], next[n].data(), &next_segments[n]);
+  };
+  std::vector<uint8_t> summarized(layout.rects.size(), 0);
+  auto done_with = [&](int k) {  // previous slice k is read no more; new slice k is whole
     if (same_axes && k >= pl.k_begin && k < pl.k_end && store.slices[k - pl.k_begin].capacity())
       spare.push_back(std::move(store.slices[k - pl.k_begin]));
+    if (same_axes && k >= pl.k_begin && k < pl.k_end && size_t(k - pl.k_begin) < store.segments.size() &&
+        store.segments[k - pl.k_begin].capacity())
+      spare_segments.push_back(std::move(store.segments[k - pl.k_begin]));
+    if (k >= layout.k_begin && k < layout.k_end && !kept[k - layout.k_begin]) {
+      summarize(size_t(k - layout.k_begin));
+      summarized[k - layout.k_begin] = 1;
+    }
   };
   for_each_piece(layout, pl, home.range, nz, ranks, [&](const int* p, int, int k, int i0, int i1, Source src, int owner) {
     if (k != at_k) {
       if (at_k != INT_MIN) done_with(at_k);
       at_k = k;
-      std::vector<uint32_t>& v = next[k - layout.k_begin];
+      StoreSlice& v = next[k - layout.k_begin];
       if (!spare.empty()) {
         v = std::move(spare.back());
         spare.pop_back();
@@ -318,15 +376,28 @@ void update_store(ModuleStore& store, const StoreLayout& layout, const HomeSlab&
     }
     o += n;
   },
-  [&](int k) { next[k - layout.k_begin] = std::move(store.slices[k - pl.k_begin]); });
+  [&](int k) {
+    next[k - layout.k_begin] = std::move(store.slices[k - pl.k_begin]);
+    if (size_t(k - pl.k_begin) < store.segments.size())
+      next_segments[k - layout.k_begin] = std::move(store.segments[k - pl.k_begin]);
+    kept[k - layout.k_begin] = 1;
+  });
   for (int r = 0; r < ranks; ++r)
     if (cursor[r] != received[r].voxels)
       throw std::runtime_error("module exchange: rank " + std::to_string(r) + " sent " +
                                std::to_string(received[r].voxels) + " voxels, " + std::to_string(cursor[r]) +
                                " expected");
   // Slices with empty rectangles (or empty lines) got no piece: size them (empty).
+  if (at_k != INT_MIN) done_with(at_k);
   for (size_t n = 0; n < next.size(); ++n) next[n].resize(layout.rects[n].voxels());
+  // The rest: slices that got no piece (empty), and kept ones that had no summaries.
+  for (size_t n = 0; n < next.size(); ++n) {
+    const bool whole = next_segments[n].size() == size_t(segments_per_row(layout.rects[n])) *
+                                                      std::max(0, layout.rects[n].j1 - layout.rects[n].j0);
+    if (!summarized[n] && !(kept[n] && whole)) summarize(n);
+  }
   store.slices = std::move(next);
+  store.segments = std::move(next_segments);
   store.layout = layout;
 }
 

@@ -20,6 +20,8 @@
 
 #include <array>
 #include <cstdint>
+#include <memory>
+#include <utility>
 #include <vector>
 
 #include "distribution/home_slab.h"
@@ -65,10 +67,39 @@ bool covers(const StoreLayout& stored, const StoreLayout& needed);
 StoreLayout next_layout(const StoreLayout& stored, const Module& m, const Partition& p, const ViewFactorization& f,
                         int margin, const VoxelRegion* crop = nullptr);
 
+// An allocator whose resize leaves new elements uninitialised: a store's slice arrays are
+// written whole by the exchange right after they are sized, and zero-filling 15-24 MiB
+// first (an axis switch at P = 2) was a pass over all of it for nothing.
+template <class T>
+struct UninitAllocator : std::allocator<T> {
+  template <class U>
+  struct rebind {
+    using other = UninitAllocator<U>;
+  };
+  UninitAllocator() = default;
+  template <class U>
+  UninitAllocator(const UninitAllocator<U>&) {}
+  template <class U>
+  void construct(U* p) noexcept {
+    ::new (static_cast<void*>(p)) U;  // default-initialised: no zero
+  }
+  template <class U, class... A>
+  void construct(U* p, A&&... a) {
+    ::new (static_cast<void*>(p)) U(std::forward<A>(a)...);
+  }
+};
+using StoreSlice = std::vector<uint32_t, UninitAllocator<uint32_t>>;
+
 // ModuleStore Definition
 struct ModuleStore {
   StoreLayout layout;                          // what is stored
-  std::vector<std::vector<uint32_t>> slices;   // per slice k - k_begin: class | normal << 16, j rows, i fastest
+  std::vector<StoreSlice> slices;              // per slice k - k_begin: class | normal << 16, j rows, i fastest
+  // Per slice, per row j: the class min | max << 16 of each kSegment voxels (rle.h
+  // LineData::segments), global segments i0 >> kSegmentShift .. (i1 - 1) >> kSegmentShift
+  // of the stored voxels only. The encoder skips a segment with no visible class without
+  // reading it: an axis switch's module encoding read every stored voxel (3-4 M at P = 2
+  // on CThead 256, 6-8 ms) where a few percent are visible.
+  std::vector<std::vector<uint32_t>> segments;
 
   size_t bytes() const;
   // Voxel (i, j) of slice k, which must be stored.
@@ -76,9 +107,16 @@ struct ModuleStore {
     const SliceRect& r = layout.rects[k - layout.k_begin];
     return slices[k - layout.k_begin][size_t(j - r.j0) * (r.i1 - r.i0) + (i - r.i0)];
   }
-  // RLE line source over this store (render/rle.h).
+  // RLE line source over this store (render/rle.h), with the segment summaries.
   LineSource line_source() const;
 };
+
+// Segments per row of rectangle r (ModuleStore::segments).
+inline int segments_per_row(const SliceRect& r) {
+  return r.i1 > r.i0 ? ((r.i1 - 1) >> kSegmentShift) - (r.i0 >> kSegmentShift) + 1 : 0;
+}
+// The segment summaries of one slice's voxels `v` (rectangle r) into `out`.
+void summarize_slice(const SliceRect& r, const uint32_t* v, std::vector<uint32_t>* out);
 
 inline uint32_t pack_voxel(uint16_t cls, uint16_t normal) { return uint32_t(cls) | (uint32_t(normal) << 16); }
 
@@ -88,6 +126,8 @@ inline uint32_t pack_voxel(uint16_t cls, uint16_t normal) { return uint32_t(cls)
 void pack_for_rank(const HomeSlab& home, const StoreLayout& new_d, const StoreLayout& old_d, std::vector<uint32_t>* out);
 // The same stream appended to `out` (the exchange packs every destination into one buffer).
 void append_for_rank(const HomeSlab& home, const StoreLayout& new_d, const StoreLayout& old_d, std::vector<uint32_t>* out);
+// The same into a buffer whose growth is not zero-filled (the exchange's send buffer).
+void append_for_rank(const HomeSlab& home, const StoreLayout& new_d, const StoreLayout& old_d, StoreSlice* out);
 
 // One sender's stream as received: `voxels` records at `bytes` (any alignment: read with memcpy).
 struct VoxelStream {

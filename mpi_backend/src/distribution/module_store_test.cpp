@@ -72,7 +72,55 @@ void expect_stores_match(const Truth& t, const std::vector<ModuleStore>& stores)
           size_t n = t.vol.index(p[0], p[1], p[2]);
           ASSERT_EQ(s.at(k, j, i), pack_voxel(t.classes[n], t.normals[n])) << "voxel " << p[0] << "," << p[1] << "," << p[2];
         }
+      // The line source's segment summaries: exactly the class min | max << 16 of each
+      // segment's stored voxels (a narrower one would make the encoder skip visible voxels).
+      const LineSource src = s.line_source();
+      for (int j = r.j0; j < r.j1; ++j) {
+        const LineData d = src(j, k);
+        ASSERT_NE(d.segments, nullptr) << "slice " << k << " line " << j << " has no summaries";
+        for (int seg = r.i0 >> kSegmentShift; seg <= (r.i1 - 1) >> kSegmentShift; ++seg) {
+          uint32_t lo = 0xffff, hi = 0;
+          for (int i = std::max(r.i0, seg << kSegmentShift); i < std::min(r.i1, (seg + 1) << kSegmentShift); ++i) {
+            lo = std::min<uint32_t>(lo, s.at(k, j, i) & 0xffff);
+            hi = std::max<uint32_t>(hi, s.at(k, j, i) & 0xffff);
+          }
+          ASSERT_EQ(d.segments[seg], lo | (hi << 16)) << "slice " << k << " line " << j << " segment " << seg;
+        }
+      }
     }
+  }
+}
+
+// The store's encoding with its segment summaries equals the one that reads every voxel,
+// bit for bit, for a classification that leaves most classes transparent.
+void expect_encodings_match(const std::vector<ModuleStore>& stores, std::array<int, 3> dims) {
+  std::vector<float> alpha(1 << 16, 0.0f);
+  for (size_t c = 0; c < alpha.size(); c += 7) alpha[c] = 0.5f;  // sparse visible classes
+  for (const ModuleStore& s : stores) {
+    if (s.layout.voxels() == 0) continue;
+    EncodeInput in;
+    in.dims = dims;
+    in.alpha = &alpha;
+    in.axis_k = s.layout.axis_k;
+    in.k_begin = s.layout.k_begin;
+    in.k_end = s.layout.k_end;
+    in.line_source = s.line_source();
+    const RleVolume<VoxelShaded> fast = encode_rle<VoxelShaded>(in);
+    in.line_source = [src = s.line_source()](int j, int k) {
+      LineData d = src(j, k);
+      d.segments = nullptr;
+      return d;
+    };
+    const RleVolume<VoxelShaded> full = encode_rle<VoxelShaded>(in);
+    ASSERT_EQ(fast.line_runs, full.line_runs);
+    ASSERT_EQ(fast.runs.size(), full.runs.size());
+    ASSERT_GT(full.voxels.size(), 0u) << "the classification must keep some voxels";
+    for (size_t n = 0; n < full.runs.size(); ++n)
+      ASSERT_TRUE(fast.runs[n].begin == full.runs[n].begin && fast.runs[n].end == full.runs[n].end &&
+                  fast.runs[n].data == full.runs[n].data);
+    ASSERT_EQ(fast.voxels.size(), full.voxels.size());
+    for (size_t n = 0; n < full.voxels.size(); ++n)
+      ASSERT_TRUE(fast.voxels[n].cls == full.voxels[n].cls && fast.voxels[n].normal == full.voxels[n].normal);
   }
 }
 
@@ -127,6 +175,7 @@ TEST(ModuleStore, ExchangeBuildsExactModulesAndMovesOnlyChanges) {
       for (int r = 0; r < P; ++r) same = same && next[r] == stores[r].layout;
       size_t moved = exchange(homes, stores, next);
       expect_stores_match(t, stores);
+      expect_encodings_match(stores, t.vol.dims);
       if (same) EXPECT_EQ(moved, 0u) << "an unchanged partition moved voxels";
       size_t needed_elsewhere = 0;  // upper bound: every needed voxel not at home
       for (int r = 0; r < P; ++r) needed_elsewhere += next[r].voxels();
@@ -183,6 +232,7 @@ TEST(ModuleStore, SmallViewStepsMoveOnlyTheSlicesWhoseLinesLeftTheStore) {
       const bool first = stores[0].layout.voxels() == 0;
       size_t moved = exchange(homes, stores, next);
       expect_stores_match(t, stores);
+      expect_encodings_match(stores, t.vol.dims);
       EXPECT_LE(moved, changed) << "only slices that changed move";
       if (!first) {
         moved_steps += moved;
