@@ -47,6 +47,13 @@ RleVolume<Voxel> encode_rle(const EncodeInput& in, const ReuseLines<Voxel>& reus
   // range [lo, hi] holds a visible class iff visible_before[hi + 1] > visible_before[lo].
   std::vector<uint32_t> visible_before(alpha.size() + 1, 0);
   for (size_t n = 0; n < alpha.size(); ++n) visible_before[n + 1] = visible_before[n] + (alpha[n] > min_opacity);
+  // visible[c]: class c is not transparent (a byte per class: the scans below test every
+  // voxel of a segment that may hold a visible class, and a float compare per voxel
+  // against the threshold reloaded from memory was most of an encoding's time).
+  std::vector<uint8_t> visible(alpha.size() + 1, 0);  // + the transparent class, never visible
+  for (size_t n = 0; n < alpha.size(); ++n) visible[n] = alpha[n] > min_opacity;
+  const uint8_t* const vis = visible.data();
+  const bool footprint = in.keep_footprint;
   auto segment_visible = [&](uint32_t minmax) {
     const uint32_t lo = minmax & 0xffff, hi = std::min<uint32_t>(minmax >> 16, uint32_t(alpha.size()) - 1);
     return lo > hi || visible_before[hi + 1] > visible_before[lo];
@@ -128,14 +135,14 @@ RleVolume<Voxel> encode_rle(const EncodeInput& in, const ReuseLines<Voxel>& reus
         continue;
       }
       const ptrdiff_t st = line.stride;
-      if (in.keep_footprint) {
+      if (footprint) {
         mark_footprints(j, k, i0, i1);
         line.segments = nullptr;  // a segment's class range says nothing of its neighbours
       }
+      const uint16_t* const cls = line.cls;
+      const uint8_t* const kept = footprint ? keep.data() - i0 : nullptr;  // kept[i]: voxel i is kept
       // Transparent voxel i: by its class, or outside every visible footprint.
-      auto hidden = [&](int i) {
-        return in.keep_footprint ? keep[i - i0] == 0 : alpha[line.cls[i * st]] <= min_opacity;
-      };
+      auto hidden = [cls, st, vis, kept, footprint](int i) { return footprint ? kept[i] == 0 : vis[cls[i * st]] == 0; };
       int i = i0;
       while (i < i1) {
         // Skip a transparent run: whole segments by their class range, then voxel by voxel.
@@ -145,13 +152,20 @@ RleVolume<Voxel> encode_rle(const EncodeInput& in, const ReuseLines<Voxel>& reus
             continue;
           }
           const int stop = line.segments ? std::min(i1, ((i >> kSegmentShift) + 1) << kSegmentShift) : i1;
-          while (i < stop && hidden(i)) ++i;
+          if (footprint) {
+            while (i < stop && kept[i] == 0) ++i;
+          } else {
+            while (i + 4 <= stop && (vis[cls[i * st]] | vis[cls[(i + 1) * st]] | vis[cls[(i + 2) * st]] |
+                                     vis[cls[(i + 3) * st]]) == 0)
+              i += 4;
+            while (i < stop && vis[cls[i * st]] == 0) ++i;
+          }
           if (i < stop) break;
         }
         if (i >= i1) break;
         Run run{i, i, static_cast<uint32_t>(r.voxels.size())};
         while (i < i1) {
-          const uint16_t c = line.cls[i * st];
+          const uint16_t c = cls[i * st];
           if (hidden(i)) {
             // A short transparent gap stays inside the run as the table's
             // transparent class (it fetches as zero and blends nothing): a
