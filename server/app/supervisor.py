@@ -84,6 +84,8 @@ def pool_command(settings: Settings, ranks: int, instance: PoolInstance | None =
         cmd += ["--cache-dir", str(settings.pool_cache_dir)]
     cmd += ["--residency", settings.residency]
     cmd += ["--frame-batches", "true" if settings.frame_batches else "false"]
+    if settings.batch_rounds is not None:  # only when set: a swpool older than the option keeps working
+        cmd += ["--batch-rounds", str(settings.batch_rounds)]
     cmd += ["--estimate", "true" if settings.estimate else "false"]
     return cmd
 

@@ -300,3 +300,15 @@ async def test_a_render_the_pool_never_answers_ends_504_on_the_supervisors_own_t
     assert e.value.status_code == 504 and time.monotonic() - t0 < 0.6
     sup._client.close(PoolUnavailable("done"))
     ctx.term()
+
+
+def test_pool_command_passes_batch_rounds_only_when_set(tmp_path, monkeypatch):
+    assert "--batch-rounds" not in pool_command(settings(tmp_path), 2)  # swpool's default; an older swpool still starts
+    cmd = pool_command(settings(tmp_path, batch_rounds=3), 2)
+    assert cmd[cmd.index("--batch-rounds") + 1] == "3"
+    monkeypatch.setenv("SHEARWATER_BATCH_ROUNDS", "4")
+    cmd = pool_command(Settings(ranks=1, data_dirs=[tmp_path / "d"], upload_dir=tmp_path / "u",
+                                pool_endpoint=f"ipc://{tmp_path}/pool.sock"), 2)
+    assert cmd[cmd.index("--batch-rounds") + 1] == "4"
+    with pytest.raises(ValueError):
+        settings(tmp_path, batch_rounds=0)
