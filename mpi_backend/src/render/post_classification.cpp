@@ -556,6 +556,26 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
         skipped += width;
         continue;
       }
+      // The pixels the two lines' runs reach (a run of voxels [b, e): slots [b + soi, e + soi), pixels from one
+      // before): with none of them open, the fetches would find nothing to fetch (fetch_line's need is 0) and
+      // the row nothing to composite, so neither line is fetched for it. A line skipped here is fetched for the
+      // next row that needs it, from the same open bits (this row's are untouched).
+      {
+        int i_lo = INT_MAX, i_hi = INT_MIN;
+        auto reach = [&](int j) {
+          if (!rle.has_line(j, k)) return;
+          const size_t li = rle.line_index(j, k);
+          const uint32_t r0 = rle.line_runs[li], r1 = rle.line_runs[li + 1];
+          if (r0 == r1) return;
+          i_lo = std::min(i_lo, rle.runs[r0].begin), i_hi = std::max(i_hi, rle.runs[r1 - 1].end);
+        };
+        reach(v - jo);
+        if (fv > 0) reach(v - jo - 1);
+        if (i_lo >= i_hi) continue;
+        const int soi = io - u_lo + 1;
+        const int x_lo = std::max(i_lo + soi - 1, 0), x_hi = std::min(i_hi + soi, width);
+        if (x_lo >= x_hi || next_set_bit(open, x_lo) >= x_hi) continue;
+      }
       PostLine* a = fv > 0 ? line(v - jo - 1, nullptr) : nullptr;  // B of the row before, when it was fetched
       PostLine* b = line(v - jo, a);
       spans.clear();
