@@ -33,7 +33,6 @@ int main(int argc, char** argv) {
   sw::MpiSession mpi(&argc, &argv);
   CLI::App app{"swpool: persistent shear-warp rank pool; rank 0 serves the wire protocol (proto/README.md) over ZeroMQ"};
   sw::PoolOptions opt;
-  opt.batch_rounds = 2;  // swpool's default (PoolOptions: 1)
   std::string endpoint = "ipc:///tmp/shearwater-pool.sock";  // ZeroMQ endpoint rank 0 binds
   sw::EngineSettings settings;
   std::vector<std::string> dirs;
@@ -68,7 +67,8 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   app.add_option("--batch-rounds", opt.batch_rounds,
                  "frames per rank a frame-parallel batch may hold: with more requests waiting than ranks, each rank "
-                 "renders up to this many in a row and sends each on as it is done (the ranks meet once per batch)")
+                 "renders up to this many in a row and sends each on as it is done (the ranks meet once per batch). 1: one "
+                 "frame per rank (on a quiet host 2 gave 0.99x the frames/s of 1 at 8 clients, 4 gave 0.96x of 2)")
       ->check(CLI::Range(1, 16))
       ->capture_default_str();
   int wake_spin_us = 0;
