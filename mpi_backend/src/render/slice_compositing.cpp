@@ -519,9 +519,10 @@ __attribute__((always_inline)) inline void composite_row(float* row, uint64_t* o
 #if defined(__AVX2__) && defined(__FMA__)
 #define SW_DIRECT_ROWS 1
 // A slice whose rows composited at most this many pixels each (samples of non-zero alpha) hands
-// the next slice to the direct rows. y36 in callgrind: 11.62 M instructions a view with none,
-// 11.02 M at 4, 11.07 M at 8, 11.14 M at 16; mrbrain 512 (ERT 0.95): +0.1%, +0.4%, +0.7%.
-constexpr uint64_t kDirectPixels = 8;
+// the next slice to the direct rows. y36 in callgrind, with the pairs and per-slice row loops:
+// 9.16 M instructions a view at 8, 9.02 M at 16, 9.03 M at 32 and above; CPU time 35.4 -> 33.9 ms
+// for 36 views at 16 (before them, 8 was best: 11.02 M at 4, 11.07 M at 8, 11.14 M at 16).
+constexpr uint64_t kDirectPixels = 16;
 
 // One line's runs, one at a time in slots (slot s of the line feeds pixels s - 1 and s): a run
 // of slots [bs, es) reaches pixels [bs - 1, es - 1), and es - 1 too when fu > 0 (kReach). Runs
