@@ -380,7 +380,8 @@ TEST(Compositor, SecondFrameReusesEncodingAndBuffers) {
 // content at all, nothing is warped (the spans are read, not ignored).
 TEST(Compositor, MergeWarpsOnlyThePartialsContent) {
   const Scene& scene = *phantom_scenes()[2];
-  const Vec3 background{0.2, 0.3, 0.4};
+  // A coloured background (its frame filled pixel by pixel), white and none (filled byte by byte).
+  const Vec3 coloured{0.2, 0.3, 0.4}, white{1, 1, 1};
   std::atomic<int> content_pixels{0};  // non-zero partial pixels the spans were made of (every rank)
   for (const char* method : {"1d-balanced", "1d", "sheared"})
     for (int P : {1, 2, 3}) {
@@ -400,10 +401,13 @@ TEST(Compositor, MergeWarpsOnlyThePartialsContent) {
                 tight.hi[y] = std::max(tight.hi[y], x + 1);
               }
         CompositeStrategy merge = CompositeStrategy::create("merge_gatherv");
-        for (bool rgba8 : {false, true}) {
-          SCOPED_TRACE(std::string(method) + " P=" + std::to_string(P) + (rgba8 ? " rgba8" : " float"));
+        for (int mode = 0; mode < 4; ++mode) {
+          const bool rgba8 = mode > 0;
+          const Vec3* background = mode == 1 ? &coloured : mode == 2 ? &white : nullptr;
+          SCOPED_TRACE(std::string(method) + " P=" + std::to_string(P) + (rgba8 ? " rgba8" : " float") +
+                       " background " + std::to_string(mode));
           st.ctx.want_rgba8 = rgba8;
-          st.ctx.background = rgba8 ? &background : nullptr;
+          st.ctx.background = background;
           Image want_image, got_image, none_image;
           std::vector<uint8_t> want8, got8, none8;
           for (const RowSpans* content : std::vector<const RowSpans*>{nullptr, &tight, &none}) {
@@ -421,7 +425,7 @@ TEST(Compositor, MergeWarpsOnlyThePartialsContent) {
             EXPECT_NE(none8, want8);
             uint8_t fill[4];
             const float zero[4] = {0, 0, 0, 0};
-            rgba8_from_pixels(zero, 1, &background, fill);
+            rgba8_from_pixels(zero, 1, background, fill);
             for (size_t n = 0; n < none8.size(); ++n) ASSERT_EQ(none8[n], fill[n % 4]) << "byte " << n;
           } else {
             EXPECT_TRUE(test::bit_equal(got_image, want_image));

@@ -355,6 +355,10 @@ void start_rgba8_frame(CompositeContext& ctx) {
   // the per-pixel loop of 4-byte copies was not vectorized (0.9% of swpool's samples, a
   // fifth of the warp's, in a perf of the 512 static rows).
   uint8_t* px = ctx.rgba8.data();
+  if (fill[0] == fill[1] && fill[1] == fill[2] && fill[2] == fill[3]) {  // no background (zeros), or white:
+    std::memset(px, fill[0], bytes);                                     // writes only (1 MiB: 18 against 26 us)
+    return;
+  }
   if (bytes) std::memcpy(px, fill, 4);
   for (size_t done = 4; done < bytes; done *= 2) std::memcpy(px + done, px, std::min(done, bytes - done));
 }
