@@ -27,6 +27,7 @@
 #include "distribution/home_slab.h"
 #include "partition/partition.h"
 #include "render/crop_clip.h"
+#include "render/default_init_allocator.h"
 #include "render/rle.h"
 
 namespace sw {
@@ -67,28 +68,9 @@ bool covers(const StoreLayout& stored, const StoreLayout& needed);
 StoreLayout next_layout(const StoreLayout& stored, const Module& m, const Partition& p, const ViewFactorization& f,
                         int margin, const VoxelRegion* crop = nullptr);
 
-// An allocator whose resize leaves new elements uninitialised: a store's slice arrays are
-// written whole by the exchange right after they are sized, and zero-filling 15-24 MiB
-// first (an axis switch at P = 2) was a pass over all of it for nothing.
-template <class T>
-struct UninitAllocator : std::allocator<T> {
-  template <class U>
-  struct rebind {
-    using other = UninitAllocator<U>;
-  };
-  UninitAllocator() = default;
-  template <class U>
-  UninitAllocator(const UninitAllocator<U>&) {}
-  template <class U>
-  void construct(U* p) noexcept {
-    ::new (static_cast<void*>(p)) U;  // default-initialised: no zero
-  }
-  template <class U, class... A>
-  void construct(U* p, A&&... a) {
-    ::new (static_cast<void*>(p)) U(std::forward<A>(a)...);
-  }
-};
-using StoreSlice = std::vector<uint32_t, UninitAllocator<uint32_t>>;
+// A store's slice arrays are written whole by the exchange right after they are sized, and
+// zero-filling 15-24 MiB first (an axis switch at P = 2) was a pass over all of it for nothing.
+using StoreSlice = std::vector<uint32_t, DefaultInitAllocator<uint32_t>>;
 
 // ModuleStore Definition
 struct ModuleStore {

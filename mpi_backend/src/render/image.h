@@ -2,34 +2,12 @@
 #pragma once
 
 #include <cstdint>
-#include <new>
-#include <utility>
 #include <vector>
 
 #include "geom/vec.h"
+#include "render/default_init_allocator.h"
 
 namespace sw {
-
-// std::allocator, but a vector's resize or size constructor without a value leaves the
-// new elements uninitialized (default-initialized) instead of zeroing them.
-template <class T>
-struct DefaultInitAllocator : std::allocator<T> {
-  template <class U>
-  struct rebind {
-    using other = DefaultInitAllocator<U>;
-  };
-  DefaultInitAllocator() = default;
-  template <class U>
-  DefaultInitAllocator(const DefaultInitAllocator<U>&) noexcept {}
-  template <class U>
-  void construct(U* p) noexcept {
-    ::new (static_cast<void*>(p)) U;
-  }
-  template <class U, class... Args>
-  void construct(U* p, Args&&... args) {
-    ::new (static_cast<void*>(p)) U(std::forward<Args>(args)...);
-  }
-};
 
 // Image Definition: row 0 at the top, 4 floats per pixel (r*a, g*a, b*a, a).
 struct Image {
