@@ -472,8 +472,12 @@ TEST(Compositor, MergeCarriesEachRanksBytesToRankZeroWithItsPixels) {
             for (int q = 1; q < P; ++q)
               EXPECT_EQ(st.ctx.carried[q], std::vector<uint8_t>(size_t(q + 1), uint8_t(100 + q))) << "rank " << q;
           }
-          if (me == 0 && rgba8) EXPECT_EQ(st.ctx.rgba8, plain8);
-          if (me == 0 && !rgba8) EXPECT_TRUE(test::bit_equal(st.ctx.image, plain));
+          if (me == 0 && rgba8) {
+            EXPECT_EQ(st.ctx.rgba8, plain8);
+          }
+          if (me == 0 && !rgba8) {
+            EXPECT_TRUE(test::bit_equal(st.ctx.image, plain));
+          }
         }
         st.ctx.append_carry = nullptr;
       });

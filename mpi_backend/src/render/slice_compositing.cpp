@@ -613,6 +613,23 @@ inline __m128 alpha_lane(__m128 x) {
   else return _mm_shuffle_ps(x, x, 0xff);
 }
 
+// The sample from its four taps (lines A and B, slots x and x + 1) in the one fma order every
+// path keeps, so the direct rows, their pairs and the blocks give the same bits.
+template <bool kUsesA, bool kReach>
+inline __m128 weigh_taps(__m128 wal, __m128 war, __m128 wbl, __m128 wbr, __m128 al, __m128 ar, __m128 bl,
+                         __m128 br) {
+  if constexpr (kUsesA) {
+    __m128 s = _mm_mul_ps(war, ar);
+    if constexpr (kReach) s = _mm_fmadd_ps(wal, al, s);
+    if constexpr (kReach) s = _mm_fmadd_ps(wbl, bl, s);
+    return _mm_fmadd_ps(wbr, br, s);
+  } else if constexpr (kReach) {
+    return _mm_fmadd_ps(wbr, br, _mm_mul_ps(wbl, bl));
+  } else {
+    return _mm_mul_ps(wbr, br);
+  }
+}
+
 // Whether a row holds an open pixel in [x0, x1) (0 <= x0 < x1 <= width).
 inline bool any_open(const uint64_t* open, int x0, int x1) {
   const int w0 = x0 >> 6, w1 = (x1 - 1) >> 6;
@@ -712,17 +729,7 @@ uint64_t composite_row_direct(float* row, uint64_t* open, int width, const Run* 
               bl = _mm_movelh_ps(bl0, br);
               a_next = _mm_movehl_ps(ar, ar), b_next = _mm_movehl_ps(br, br), prev = x + 1;
             }
-            __m128 smp;
-            if constexpr (kUsesA) {
-              smp = _mm_mul_ps(war, ar);
-              if constexpr (kReach) smp = _mm_fmadd_ps(wal, al, smp);
-              if constexpr (kReach) smp = _mm_fmadd_ps(wbl, bl, smp);
-              smp = _mm_fmadd_ps(wbr, br, smp);
-            } else if constexpr (kReach) {
-              smp = _mm_fmadd_ps(wbr, br, _mm_mul_ps(wbl, bl));
-            } else {
-              smp = _mm_mul_ps(wbr, br);
-            }
+            const __m128 smp = weigh_taps<kUsesA, kReach>(wal, war, wbl, wbr, al, ar, bl, br);
             float* const px = row + size_t(x) * C;
             const __m128 acc = _mm_loadu_ps(px);
             const __m128 blended = _mm_fmadd_ps(_mm_sub_ps(one, _mm_movehdup_ps(acc)), smp, acc);
@@ -746,17 +753,7 @@ uint64_t composite_row_direct(float* row, uint64_t* open, int width, const Run* 
         if (kUsesA) ar = tap_sample<Voxel, C>(fetch, ca.right(x, zero));
         const __m128 br = tap_sample<Voxel, C>(fetch, cb.right(x, zero));
         if (kReach) a_next = ar, b_next = br, prev = x;
-        __m128 smp;
-        if constexpr (kUsesA) {
-          smp = _mm_mul_ps(war, ar);
-          if constexpr (kReach) smp = _mm_fmadd_ps(wal, al, smp);
-          if constexpr (kReach) smp = _mm_fmadd_ps(wbl, bl, smp);
-          smp = _mm_fmadd_ps(wbr, br, smp);
-        } else if constexpr (kReach) {
-          smp = _mm_fmadd_ps(wbr, br, _mm_mul_ps(wbl, bl));
-        } else {
-          smp = _mm_mul_ps(wbr, br);
-        }
+        const __m128 smp = weigh_taps<kUsesA, kReach>(wal, war, wbl, wbr, al, ar, bl, br);
         float* const px = row + size_t(x) * C;
         const __m128 acc = load_pixel<C>(px);
         __m128 blended;

@@ -39,7 +39,7 @@ void reference_warp(const IntermediateImage& in, const Affine2& ifi, Image& out,
       auto tap = [&](int x, int y, int ch) {
         return x < 0 || y < 0 || x >= in.width || y >= in.height ? 0.0f : in.row(y)[size_t(x) * C + ch];
       };
-      float acc[4];
+      float acc[4] = {};  // C of them written; the zeros keep GCC from warning
       for (int ch = 0; ch < C; ++ch) {
         const float top = fused(1 - tx, tap(x0, y0, ch), tx * tap(x0 + 1, y0, ch));
         const float bottom = fused(1 - tx, tap(x0, y0 + 1, ch), tx * tap(x0 + 1, y0 + 1, ch));
