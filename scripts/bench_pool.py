@@ -351,7 +351,7 @@ def volume_info(data_dir, name):
 # ---------------------------------------------------------------- main
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--swpool", default=os.path.join(ROOT, "build-bench/bin/swpool"))
+    ap.add_argument("--swpool", default=os.path.join(ROOT, "build/bin/swpool"))
     ap.add_argument("--data-dir", default="/work/shared/data")
     ap.add_argument("--ranks", default="1,2,4,8")
     ap.add_argument("--sizes", default="256,512")
