@@ -557,6 +557,18 @@ struct RunCursor {
   inline const Voxel* right(int x, const Voxel* zero) const {
     return unsigned(x + 1) - unsigned(bs) < unsigned(es) - unsigned(bs) ? vx + x + 1 : zero;
   }
+  // right(x) for x below pixel_end() (so slot x + 1 is below es unless kReach).
+  inline const Voxel* right_in(int x, const Voxel* zero) const {
+    return x + 1 >= bs && (!kReach || x + 1 < es) ? vx + x + 1 : zero;
+  }
+  // right(x) and right(x + 1) for x + 1 below pixel_end(): mostly both slots in the run.
+  inline void right_pair(int x, const Voxel* zero, const Voxel** r0, const Voxel** r1) const {
+    if (__builtin_expect(x + 1 >= bs && (!kReach || x + 2 < es), 1)) {
+      *r0 = vx + x + 1, *r1 = vx + x + 2;
+    } else {
+      *r0 = right_in(x, zero), *r1 = right(x + 1, zero);
+    }
+  }
 };
 
 // One record's premultiplied, corrected sample in the low C lanes: what VoxelFetch::stretch writes.
@@ -696,9 +708,11 @@ uint64_t composite_row_direct(float* row, uint64_t* open, int width, const Run* 
                                      cb.first_pixel() <= p0 ? cb.pixel_end() : p0), x_hi);
     if (lo == INT_MAX) lo = p0;
     hi = p1;
-    for (int w = p0 >> 6; w <= (p1 - 1) >> 6; ++w) {
-      const int x0 = std::max(p0, 64 * w), x1 = std::min(p1, 64 * w + 64);
-      const uint64_t m = (~uint64_t(0) << (x0 & 63)) & (~uint64_t(0) >> (63 - ((x1 - 1) & 63)));
+    // Words p0 >> 6 .. (p1 - 1) >> 6, each masked to the span [p0, p1).
+    const int w_last = (p1 - 1) >> 6;
+    uint64_t m = ~uint64_t(0) << (p0 & 63);
+    for (int w = p0 >> 6;; ++w, m = ~uint64_t(0)) {
+      if (w == w_last) m &= ~uint64_t(0) >> (63 - ((p1 - 1) & 63));
       const uint64_t o = open[w];
       hidden += uint64_t(__builtin_popcountll(m & ~o));
       uint64_t todo = m & o, opaque = 0;
@@ -714,8 +728,11 @@ uint64_t composite_row_direct(float* row, uint64_t* open, int width, const Run* 
           if (((todo >> bit) & 2) != 0 && x + 1 < cb.pixel_end() && (!kUsesA || x + 1 < ca.pixel_end())) {
             todo &= todo - 1;
             __m128 al = zerov, bl = zerov, ar = zerov;
-            if (kUsesA) ar = tap_pair(tbl, shd, ca.right(x, zero), ca.right(x + 1, zero));
-            const __m128 br = tap_pair(tbl, shd, cb.right(x, zero), cb.right(x + 1, zero));
+            const Voxel *ar0 = zero, *ar1 = zero, *br0, *br1;
+            if (kUsesA) ca.right_pair(x, zero, &ar0, &ar1);
+            cb.right_pair(x, zero, &br0, &br1);
+            if (kUsesA) ar = tap_pair(tbl, shd, ar0, ar1);
+            const __m128 br = tap_pair(tbl, shd, br0, br1);
             if (kReach) {
               // Pixel x + 1's left taps are pixel x's right ones (slot x + 1).
               __m128 al0 = zerov, bl0 = zerov;
@@ -750,8 +767,8 @@ uint64_t composite_row_direct(float* row, uint64_t* open, int width, const Run* 
             bl = tap_sample<Voxel, C>(fetch, cb.left(x, zero));
           }
         }
-        if (kUsesA) ar = tap_sample<Voxel, C>(fetch, ca.right(x, zero));
-        const __m128 br = tap_sample<Voxel, C>(fetch, cb.right(x, zero));
+        if (kUsesA) ar = tap_sample<Voxel, C>(fetch, ca.right_in(x, zero));
+        const __m128 br = tap_sample<Voxel, C>(fetch, cb.right_in(x, zero));
         if (kReach) a_next = ar, b_next = br, prev = x;
         const __m128 smp = weigh_taps<kUsesA, kReach>(wal, war, wbl, wbr, al, ar, bl, br);
         float* const px = row + size_t(x) * C;
@@ -770,6 +787,7 @@ uint64_t composite_row_direct(float* row, uint64_t* open, int width, const Run* 
         opaque |= uint64_t(unsigned(_mm_comige_ss(alpha_lane<C>(blended), ertv))) << bit;
       }
       open[w] = o & ~opaque;
+      if (w == w_last) break;
     }
     p0 = next_set_bit(open, p1);
   }
@@ -803,12 +821,23 @@ template <class Voxel, int C, SampleOp Op, bool kUsesA, bool kReach, bool kOneBy
 __attribute__((noinline)) uint64_t direct_slice(const DirectSlice<Voxel, C, Op>& s, int row_lo, int row_hi,
                                                 uint64_t* rows_out) {
   const Run* const runs = s.runs;
+  const uint32_t* const sr = s.slice_runs;
   uint64_t rows = 0, pixels = 0;
-  for (int v = row_lo; v < row_hi; ++v) {
-    const int jb = v - s.jo, ja = jb - 1;
-    const Run *b0 = runs, *b1 = runs, *a0 = runs, *a1 = runs;
-    if (jb >= s.j0 && jb < s.j1) b0 = runs + s.slice_runs[jb], b1 = runs + s.slice_runs[jb + 1];
-    if (kUsesA && ja >= s.j0 && ja < s.j1) a0 = runs + s.slice_runs[ja], a1 = runs + s.slice_runs[ja + 1];
+  // Row v reads lines B = v - jo and A = B - 1 (row v - 1's B). The caller's rows keep
+  // j0 <= B <= j1 (B = j1 only in the last row, when fv > 0), so A < j1 always and
+  // B >= j0 always: one test a line, and each line's run range loaded once.
+  int jb = row_lo - s.jo;
+  uint32_t b_first = sr[jb];  // jb <= j1: sr[j1] is line j1 - 1's end
+  const Run *next_a0 = runs, *next_a1 = runs;
+  if (kUsesA && jb - 1 >= s.j0) next_a0 = runs + sr[jb - 1], next_a1 = runs + b_first;
+  for (int v = row_lo; v < row_hi; ++v, ++jb) {
+    const Run *a0 = next_a0, *a1 = next_a1, *b0 = runs, *b1 = runs;
+    if (jb < s.j1) {
+      const uint32_t b_end = sr[jb + 1];
+      b0 = runs + b_first, b1 = runs + b_end;
+      b_first = b_end;
+    }
+    if (kUsesA) next_a0 = b0, next_a1 = b1;
     if (b0 == b1 && a0 == a1) continue;
     ++rows;
     uint64_t* const open = s.img->open_bits.data() + size_t(v - s.v_lo) * s.row_words;
