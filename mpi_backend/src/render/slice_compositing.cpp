@@ -532,38 +532,40 @@ template <class Voxel, bool kReach>
 struct RunCursor {
   const Run* r;                   // the current run
   const Run* end;
-  int bs = INT_MAX, es = INT_MAX;  // its slots (INT_MAX: no run left)
+  // Its pixels [fp, pe): fp = bs - 1 and pe = es - 1 (es when kReach) for its slots [bs, es);
+  // no run left: INT_MAX - 1 and INT_MAX - (kReach ? 0 : 1).
+  int fp = INT_MAX - 1, pe = INT_MAX - (kReach ? 0 : 1);
   const Voxel* vx = nullptr;      // record of slot s in it: vx + s
 
   RunCursor(const Run* r_, const Run* end_, int soi, const Voxel* voxels) : r(r_), end(end_) { load(soi, voxels); }
   inline void load(int soi, const Voxel* voxels) {
     if (r < end) {
-      bs = r->begin + soi;
+      fp = r->begin + soi - 1;
       vx = voxels + (ptrdiff_t(r->data) - r->begin - soi);
       while (r + 1 < end && r[1].begin == r->end && r[1].data == r->data + uint32_t(r->end - r->begin)) ++r;
-      es = r->end + soi;
+      pe = r->end + soi - (kReach ? 0 : 1);
     } else {
-      bs = es = INT_MAX;
+      fp = INT_MAX - 1, pe = INT_MAX - (kReach ? 0 : 1);
     }
   }
-  inline int first_pixel() const { return bs - 1; }
-  inline int pixel_end() const { return es - (kReach ? 0 : 1); }
+  inline int first_pixel() const { return fp; }
+  inline int pixel_end() const { return pe; }
   // On to the first run whose pixels end past x.
   inline void pass(int x, int soi, const Voxel* voxels) {
-    while (pixel_end() <= x) ++r, load(soi, voxels);
+    while (pe <= x) ++r, load(soi, voxels);
   }
   // The records of slots x and x + 1, or `zero` outside the run (x below pixel_end()).
-  inline const Voxel* left(int x, const Voxel* zero) const { return x >= bs ? vx + x : zero; }
+  inline const Voxel* left(int x, const Voxel* zero) const { return x > fp ? vx + x : zero; }
   inline const Voxel* right(int x, const Voxel* zero) const {
-    return unsigned(x + 1) - unsigned(bs) < unsigned(es) - unsigned(bs) ? vx + x + 1 : zero;
+    return x >= fp && x + 1 < pe + (kReach ? 0 : 1) ? vx + x + 1 : zero;
   }
   // right(x) for x below pixel_end() (so slot x + 1 is below es unless kReach).
   inline const Voxel* right_in(int x, const Voxel* zero) const {
-    return x + 1 >= bs && (!kReach || x + 1 < es) ? vx + x + 1 : zero;
+    return x >= fp && (!kReach || x + 1 < pe) ? vx + x + 1 : zero;
   }
   // right(x) and right(x + 1) for x + 1 below pixel_end(): mostly both slots in the run.
   inline void right_pair(int x, const Voxel* zero, const Voxel** r0, const Voxel** r1) const {
-    if (__builtin_expect(x + 1 >= bs && (!kReach || x + 2 < es), 1)) {
+    if (__builtin_expect(x >= fp && (!kReach || x + 2 < pe), 1)) {
       *r0 = vx + x + 1, *r1 = vx + x + 2;
     } else {
       *r0 = right_in(x, zero), *r1 = right(x + 1, zero);
@@ -751,10 +753,12 @@ uint64_t composite_row_direct(float* row, uint64_t* open, int width, const Run* 
             const __m128 acc = _mm_loadu_ps(px);
             const __m128 blended = _mm_fmadd_ps(_mm_sub_ps(one, _mm_movehdup_ps(acc)), smp, acc);
             _mm_storeu_ps(px, blended);
-            const unsigned lit = unsigned(_mm_movemask_ps(_mm_cmp_ps(smp, zerov, _CMP_GT_OQ))) & 0xau;
-            const unsigned full = unsigned(_mm_movemask_ps(_mm_cmp_ps(blended, ert4, _CMP_GE_OQ)));
+            // The alpha lanes 1 and 3 are the sign halves of the two doubles: movemask_pd gives
+            // pixel x's bit in bit 0 and pixel x + 1's in bit 1.
+            const unsigned lit = unsigned(_mm_movemask_pd(_mm_castps_pd(_mm_cmp_ps(smp, zerov, _CMP_GT_OQ))));
+            const unsigned full = unsigned(_mm_movemask_pd(_mm_castps_pd(_mm_cmp_ps(blended, ert4, _CMP_GE_OQ))));
             composited += unsigned(__builtin_popcount(lit));
-            opaque |= uint64_t(((full >> 1) & 1u) | ((full >> 2) & 2u)) << bit;
+            opaque |= uint64_t(full) << bit;
             continue;
           }
         }
