@@ -644,41 +644,44 @@ inline __m128 weigh_taps(__m128 wal, __m128 war, __m128 wbl, __m128 wbr, __m128 
   }
 }
 
-// Whether a row holds an open pixel in [x0, x1) (0 <= x0 < x1 <= width).
-inline bool any_open(const uint64_t* open, int x0, int x1) {
-  const int w0 = x0 >> 6, w1 = (x1 - 1) >> 6;
-  uint64_t acc = open[w0] & (~uint64_t(0) << (x0 & 63));
-  for (int w = w0 + 1; w <= w1; ++w) {
-    if (acc) return true;
-    acc = open[w];
+// A row's first open pixel in [x0, x1), or x1 when there is none (0 <= x0 < x1 <= width).
+inline int first_open(const uint64_t* open, int x0, int x1) {
+  int w = x0 >> 6;
+  const int w1 = (x1 - 1) >> 6;
+  uint64_t word = open[w] & (~uint64_t(0) << (x0 & 63));
+  while (word == 0) {
+    if (w == w1) return x1;
+    word = open[++w];
   }
-  return (acc & (~uint64_t(0) >> (63 - ((x1 - 1) & 63)))) != 0;
+  return std::min(64 * w + __builtin_ctzll(word), x1);
 }
 
-// The pixels [*x_lo, *x_hi) the lines' runs reach: false when none of them is open (the row has
-// nothing to do). Inlined into the slice loop: about a third of y36's direct rows stop here.
+// The pixels [*p0_out, *x_hi_out) the lines' runs reach from the first open one: false when
+// none of them is open (the row has nothing to do). Inlined into the slice loop: about a third
+// of y36's direct rows stop here.
 template <bool kUsesA, bool kReach>
 __attribute__((always_inline)) inline bool direct_row_reach(const uint64_t* open, int width, const Run* a,
                                                             const Run* a_end, const Run* b, const Run* b_end,
-                                                            int soi, int* x_lo_out, int* x_hi_out) {
+                                                            int soi, int* p0_out, int* x_hi_out) {
   int x_lo = INT_MAX, x_hi = INT_MIN;
   if (kUsesA && a < a_end) x_lo = a->begin, x_hi = a_end[-1].end;
   if (b < b_end) x_lo = std::min(x_lo, b->begin), x_hi = std::max(x_hi, b_end[-1].end);
   x_lo = std::max(x_lo + soi - 1, 0);
   x_hi = std::min(x_hi + soi - (kReach ? 0 : 1), width);
-  *x_lo_out = x_lo, *x_hi_out = x_hi;
-  return x_lo < x_hi && any_open(open, x_lo, x_hi);
+  if (x_lo >= x_hi) return false;
+  *p0_out = first_open(open, x_lo, x_hi), *x_hi_out = x_hi;
+  return *p0_out < x_hi;
 }
 
 // Composites row v from the runs of its lines A ([a, a_end), weight fv; unused when !kUsesA)
-// and B ([b, b_end)): the open pixels the runs reach (in [x_lo, x_hi), direct_row_reach), each
+// and B ([b, b_end)): the open pixels the runs reach (in [p_first, x_hi), p_first open: direct_row_reach), each
 // once, pixel x reading slots x (left, weight fu) and x + 1. Returns the pixels composited with a
 // non-zero sample alpha.
 template <class Voxel, int C, SampleOp Op, bool kUsesA, bool kReach, bool kOneByOne>
 uint64_t composite_row_direct(float* row, uint64_t* open, int width, const Run* a, const Run* a_end, const Run* b,
                               const Run* b_end, int soi, const Voxel* voxels, const Voxel* zero,
                               const VoxelFetch<Voxel, C>& fetch, const BlockCompositor<C, Op>& wt, uint64_t* skipped,
-                              int32_t* written_lo, int32_t* written_hi, int x_lo, int x_hi) {
+                              int32_t* written_lo, int32_t* written_hi, int p_first, int x_hi) {
   if (!kUsesA) a_end = a;
   RunCursor<Voxel, kReach> ca(a, a_end, soi, voxels), cb(b, b_end, soi, voxels);
   const __m128 wal = _mm_set1_ps(wt.w_al), war = _mm_set1_ps(wt.w_ar);
@@ -695,7 +698,7 @@ uint64_t composite_row_direct(float* row, uint64_t* open, int width, const Run* 
   int lo = INT_MAX, hi = INT_MIN;  // pixels written
   __m128 a_next = zerov, b_next = zerov;  // right taps of pixel `prev`
   int prev = INT_MIN;
-  int p0 = next_set_bit(open, x_lo);  // the first open pixel not yet taken
+  int p0 = p_first;  // the first open pixel not yet taken
   while (p0 < x_hi) {
     // The runs whose pixels end past p0: the next open pixel they reach, or the span they reach from p0.
     if (kUsesA) ca.pass(p0, soi, voxels);
@@ -845,13 +848,13 @@ __attribute__((noinline)) uint64_t direct_slice(const DirectSlice<Voxel, C, Op>&
     if (b0 == b1 && a0 == a1) continue;
     ++rows;
     uint64_t* const open = s.img->open_bits.data() + size_t(v - s.v_lo) * s.row_words;
-    int x_lo, x_hi;
-    if (!direct_row_reach<kUsesA, kReach>(open, s.width, a0, a1, b0, b1, s.soi, &x_lo, &x_hi)) continue;
+    int p_first, x_hi;
+    if (!direct_row_reach<kUsesA, kReach>(open, s.width, a0, a1, b0, b1, s.soi, &p_first, &x_hi)) continue;
     float* const row = s.img->row(v - s.v_lo);
     int32_t* const lo = s.written_lo ? s.written_lo + (v - s.v_lo) : nullptr;
     int32_t* const hi = s.written_hi ? s.written_hi + (v - s.v_lo) : nullptr;
     pixels += composite_row_direct<Voxel, C, Op, kUsesA, kReach, kOneByOne>(
-        row, open, s.width, a0, a1, b0, b1, s.soi, s.voxels, s.zero, *s.fetch, *s.weights, s.skipped, lo, hi, x_lo,
+        row, open, s.width, a0, a1, b0, b1, s.soi, s.voxels, s.zero, *s.fetch, *s.weights, s.skipped, lo, hi, p_first,
         x_hi);
   }
   *rows_out += rows;
