@@ -565,11 +565,8 @@ struct RunCursor {
   }
   // right(x) and right(x + 1) for x + 1 below pixel_end(): mostly both slots in the run.
   inline void right_pair(int x, const Voxel* zero, const Voxel** r0, const Voxel** r1) const {
-    if (__builtin_expect(x >= fp && (!kReach || x + 2 < pe), 1)) {
-      *r0 = vx + x + 1, *r1 = vx + x + 2;
-    } else {
-      *r0 = right_in(x, zero), *r1 = right(x + 1, zero);
-    }
+    *r0 = x >= fp ? vx + x + 1 : zero;
+    *r1 = x + 1 >= fp && (!kReach || x + 2 < pe) ? vx + x + 2 : zero;
   }
 };
 
