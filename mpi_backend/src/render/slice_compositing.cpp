@@ -779,8 +779,7 @@ uint64_t composite_row_direct(float* row, uint64_t* open, int width, const Run* 
         const __m128 acc = load_pixel<C>(px);
         __m128 blended;
         if constexpr (Op == SampleOp::over) {
-          const __m128 ia = C == 2 ? _mm_movehdup_ps(acc) : _mm_shuffle_ps(acc, acc, 0xff);
-          blended = _mm_fmadd_ps(_mm_sub_ps(one, ia), smp, acc);
+          blended = _mm_fmadd_ps(_mm_sub_ps(one, alpha_lane<C>(acc)), smp, acc);
         } else if constexpr (Op == SampleOp::max) {
           blended = _mm_blendv_ps(acc, smp, _mm_cmp_ps(acc, smp, _CMP_LT_OQ));
         } else {
