@@ -176,7 +176,7 @@ TEST(ModuleStore, ExchangeBuildsExactModulesAndMovesOnlyChanges) {
       size_t moved = exchange(homes, stores, next);
       expect_stores_match(t, stores);
       expect_encodings_match(stores, t.vol.dims);
-      if (same) EXPECT_EQ(moved, 0u) << "an unchanged partition moved voxels";
+      if (same) { EXPECT_EQ(moved, 0u) << "an unchanged partition moved voxels"; }
       size_t needed_elsewhere = 0;  // upper bound: every needed voxel not at home
       for (int r = 0; r < P; ++r) needed_elsewhere += next[r].voxels();
       EXPECT_LE(moved, needed_elsewhere);
@@ -241,7 +241,7 @@ TEST(ModuleStore, SmallViewStepsMoveOnlyTheSlicesWhoseLinesLeftTheStore) {
       }
     }
     EXPECT_GT(changed_steps, 0) << "the orbit must leave the margins somewhere";
-    if (start == 60) EXPECT_GT(moved_steps, 0u) << "leaving them moves voxels";
+    if (start == 60) { EXPECT_GT(moved_steps, 0u) << "leaving them moves voxels"; }
     std::printf("[ exchange ] P=%d: %d of %zu steps changed slices, %zu voxels moved over steps storing %zu\n", P,
                 changed_steps, orbit.size() - 1, moved_steps, whole_modules);
     // Over the steps, far less than the modules the steps store (a full rebuild would move about half of them).

@@ -58,7 +58,7 @@ TEST(EngineBatch, EveryRankRendersItsRequestAsThePoolWould) {
       json larger = render(300);
       larger["width"] = 160;
       Reply after = engine.handle(parse_request(larger, P));
-      if (comm.rank() == 0) EXPECT_EQ(after.header["ok"], true) << after.header.dump();
+      if (comm.rank() == 0) { EXPECT_EQ(after.header["ok"], true) << after.header.dump(); }
     });
     for (size_t n = 0; n < views.size(); ++n) {
       SCOPED_TRACE("request " + std::to_string(n));
@@ -79,7 +79,7 @@ TEST(EngineBatch, OnlyReadyDefaultRendersGoAlone) {
   run_loopback(2, [&](Communicator& comm) {
     Engine engine(comm, cthead_settings());
     const Request first = parse_request(render(10), 2);
-    if (comm.rank() == 0) EXPECT_FALSE(engine.renders_alone(first)) << "not resident yet";
+    if (comm.rank() == 0) { EXPECT_FALSE(engine.renders_alone(first)) << "not resident yet"; }
     engine.handle(first);  // loads, classifies, encodes the axis of its view only
     if (comm.rank() == 0) {
       EXPECT_TRUE(engine.renders_alone(parse_request(render(20), 2))) << "the same principal axis";
@@ -110,7 +110,7 @@ TEST(EngineBatch, DistributedResidencyNeverGoesAlone) {
     Engine engine(comm, cthead_settings(Residency::distributed));
     const Request r = parse_request(render(10), 2);
     engine.handle(r);
-    if (comm.rank() == 0) EXPECT_FALSE(engine.renders_alone(r)) << "a rank holds only its slab and module";
+    if (comm.rank() == 0) { EXPECT_FALSE(engine.renders_alone(r)) << "a rank holds only its slab and module"; }
   });
 }
 

@@ -221,7 +221,9 @@ TEST(Engine, OneDegreeOrbitAcrossAnAxisSwitchAndTransferFunctionEditsEqualSerial
         RenderOptions ro;
         ro.ert_threshold = 0.95f;
         EXPECT_EQ(max_diff(frames[n].payload, encode_image(serial.render(v, ro), ImageFormat::raw_float)), 0.0);
-        if (mode.residency == Residency::replicated) EXPECT_EQ(frames[n].header["bytes_moved"].get<int64_t>(), 0);
+        if (mode.residency == Residency::replicated) {
+          EXPECT_EQ(frames[n].header["bytes_moved"].get<int64_t>(), 0);
+        }
       }
       EXPECT_NE(frames.front().header["partition"]["principal_axis"], frames.back().header["partition"]["principal_axis"])
           << "the orbit must cross a principal-axis switch";
@@ -625,9 +627,10 @@ TEST(Engine, SliceSamplesEqualSerialForEveryMethodAndResidency) {
             const double d = max_diff(frames[n].payload, want);
             if (merge) EXPECT_EQ(d, 0.0) << "merge methods must be bitwise equal";
             else EXPECT_LE(d, 1e-5);
-            if (P == 1 && residency.residency == Residency::distributed && method == "1d")
+            if (P == 1 && residency.residency == Residency::distributed && method == "1d") {
               EXPECT_GT(max_diff(want, encode_image(serial.render(v, RenderOptions{}), ImageFormat::raw_float)), 1e-3)
                   << "interpolated slices change the image";
+            }
           }
         }
       }

@@ -98,7 +98,7 @@ TEST(ViewWork, ScanlineBoundsAreEachSlicesFirstAndPastItsLastScanlineWithARun) {
           EXPECT_EQ(w.j_hi[k], hi) << "az " << az << " el " << el << " k " << k;
         }
       }
-      if (f.axis_k == 2) EXPECT_GE(empty, 1) << "slice z = 4 is empty";
+      if (f.axis_k == 2) { EXPECT_GE(empty, 1) << "slice z = 4 is empty"; }
     }
   }
 }

@@ -38,12 +38,14 @@ TEST(Protocol, VectorsParseAsExpected) {
       Request r = parse_request(vec["request"].dump(), kRanks);
       if (r.type == RequestType::render || r.type == RequestType::load) catalog.resolve(r.dataset);
       ASSERT_TRUE(expect["ok"].get<bool>()) << "accepted a request the vector rejects";
-      if (expect.contains("type")) EXPECT_EQ(request_type_name(r.type), expect["type"].get<std::string>());
-      if (expect.contains("width")) EXPECT_EQ(r.view.width, expect["width"].get<int>());
-      if (expect.contains("height")) EXPECT_EQ(r.view.height, expect["height"].get<int>());
-      if (expect.contains("format")) EXPECT_EQ(format_wire_name(r.format), expect["format"].get<std::string>());
-      if (expect.contains("content_type")) EXPECT_EQ(mime_type(r.format), expect["content_type"].get<std::string>());
-      if (expect.contains("id")) EXPECT_EQ(r.id, expect["id"]);
+      if (expect.contains("type")) { EXPECT_EQ(request_type_name(r.type), expect["type"].get<std::string>()); }
+      if (expect.contains("width")) { EXPECT_EQ(r.view.width, expect["width"].get<int>()); }
+      if (expect.contains("height")) { EXPECT_EQ(r.view.height, expect["height"].get<int>()); }
+      if (expect.contains("format")) { EXPECT_EQ(format_wire_name(r.format), expect["format"].get<std::string>()); }
+      if (expect.contains("content_type")) {
+        EXPECT_EQ(mime_type(r.format), expect["content_type"].get<std::string>());
+      }
+      if (expect.contains("id")) { EXPECT_EQ(r.id, expect["id"]); }
     } catch (const ProtocolError& e) {
       ASSERT_FALSE(expect["ok"].get<bool>()) << "rejected a valid request: " << e.what();
       const json& err = expect["error"];
