@@ -737,13 +737,17 @@ def write_report(bench: dict, net_data: dict, balanced: dict) -> None:
     if launch.exists():
         lj = json.loads(launch.read_text())
         sample = {"cthead": "head_medium"}.get(lj.get("dataset"), lj.get("dataset"))
+        # Only frames classified as the model's sample compare with it (link.json before 2026-12-24 has no
+        # transfer_function: its frames were linear-grey, every voxel composited, against a ct-bone sample).
+        same_tf = sample in res.samples and lj.get("transfer_function") == res.samples[sample]["preset"]
         for cond, c in lj["conditions"].items():
             # The model at the link's rate: veth's T_s, and T_p = 8 / rate when tbf makes the link slower.
-            net = link_network(res, cond)
-            m = res.frame(sample, lj.get("method", "1d"), int(lj["ranks"]), net) if sample in res.samples else None
+            net = "loopback-shm" if cond == "one host" else link_network(res, cond)  # two_hosts.ONE_HOST
+            m = res.frame(sample, lj.get("method", "1d"), int(lj["ranks"]), net) if same_tf else None
             lo = sum(c[k]["min"] for k in ("render", "warp", "composite"))
             med = sum(c[k]["median"] for k in ("render", "warp", "composite"))
-            meas_rows.append([f"results/multihost/link.json: {cond}, {lj['dataset']}", lj["ranks"], f"{lo:.3f}",
+            meas_rows.append([f"results/multihost/link.json: {cond}, {lj['dataset']} "
+                              f"{lj.get('transfer_function', 'linear-grey')}", lj["ranks"], f"{lo:.3f}",
                               f"{med:.3f}", "-", f"{m['total']:.3f} ({net}, {sample})" if m else "-",
                               f"{lo / m['total']:.2f}" if m else "-", f"{med / m['total']:.2f}" if m else "-"])
     traffic_rows = []

@@ -46,6 +46,11 @@ RANK0_HOST = "swhostB"                               # listed first in the hostf
 METHODS = [("sheared", None), ("1d", None), ("1d-balanced", None), ("2d", "Pv=1")]
 SWPOOL = Path(os.environ.get("SHEARWATER_SWPOOL") or REPO / "build/bin/swpool").resolve()
 CLONE_NEWNET = 0x40000000
+# The link measurement's classification: the scaling model's cthead sample (head_medium) is classified with
+# ct-bone, and scripts/scaling_report.py sets these frames beside it. Until 2026-12-24 they were linear-grey (every
+# voxel composited: a render stage of about 9 ms at P = 2 on one host as on two), read as 4.1-5.0x the model.
+LINK_TRANSFER_FUNCTION = "ct-bone"
+ONE_HOST = "one host"  # the link measurement's baseline: the same frames from a pool on one host, no link
 LINK_RATES = {"unshaped": None, "10GbE": "10gbit", "1GbE": "1gbit"}  # tc tbf rates
 RATE_BITS_PER_S = {"10gbit": 10e9, "1gbit": 1e9}
 RESULTS = REPO / "results/multihost"
@@ -256,9 +261,14 @@ def orbit(frames: int) -> list[dict]:
     return [{"azimuth": 360.0 * k / frames, "elevation": 20.0} for k in range(frames)]
 
 
-def render_body(method: str, grid: str | None, ranks: int, view: dict, size: int) -> dict:
+def render_body(method: str, grid: str | None, ranks: int, view: dict, size: int,
+                transfer_function: str | None = None) -> dict:
+    """A still, exact render; without `transfer_function` the request's default (linear-grey: every voxel
+    composited, so the orbits compare the most compositing traffic)."""
     body = {"dataset": "cthead", "width": size, "height": size, "format": "raw", "method": method, "view": view,
             "quality": {"ert": 1.0, "min_opacity": 0, "mode": "still"}}
+    if transfer_function:
+        body["transfer_function"] = transfer_function
     if grid == "Pv=1":
         body["grid"] = [1, ranks]
     return body
@@ -317,22 +327,27 @@ STAGES = ("render", "warp", "composite", "repartition", "encode", "total", "pool
 
 
 def measure_link(ranks: int, frames: int, size: int, rounds: int, data_dir: Path, workdir: Path) -> dict:
-    """Per-stage medians and bytes per frame across the link, unshaped and at 10 GbE and 1 GbE (tbf), interleaved."""
+    """Per-stage medians and bytes per frame across the link, unshaped and at 10 GbE and 1 GbE (tbf), and the same
+    frames from a pool of as many ranks on one host (ONE_HOST), all interleaved round by round."""
+    conditions = [*LINK_RATES, ONE_HOST]
     samples: dict[str, dict[str, list[float]]] = {c: {s: [] for s in (*STAGES, "round_trip_ms", "link_bytes",
-                                                                        "bytes_sent")} for c in LINK_RATES}
-    service = start_service(workdir, ranks, True, data_dir)
+                                                                        "bytes_sent")} for c in conditions}
+    services = {"two": start_service(workdir, ranks, True, data_dir)}
     try:
+        services["one"] = start_service(workdir, ranks, False, data_dir)
         views = orbit(frames)
-        for method, grid in METHODS[:2]:  # warm: encodings for every axis made before timing
-            for view in views:
-                render(service, render_body(method, grid, ranks, view, size))
+        for service in services.values():
+            for method, grid in METHODS[:2]:  # warm: encodings for every axis made before timing
+                for view in views:
+                    render(service, render_body(method, grid, ranks, view, size, LINK_TRANSFER_FUNCTION))
         for _ in range(rounds):
-            for cond, rate in LINK_RATES.items():
-                shape_link(rate)
+            for cond in conditions:
+                service = services["one" if cond == ONE_HOST else "two"]
+                shape_link(LINK_RATES.get(cond))
                 for view in views:
                     before = link_bytes()
                     t0 = time.perf_counter()
-                    _, meta = render(service, render_body("1d", None, ranks, view, size))
+                    _, meta = render(service, render_body("1d", None, ranks, view, size, LINK_TRANSFER_FUNCTION))
                     samples[cond]["round_trip_ms"].append((time.perf_counter() - t0) * 1000)
                     samples[cond]["link_bytes"].append(link_bytes() - before)
                     samples[cond]["bytes_sent"].append(sum(r.get("bytes_sent", 0) for r in meta["ranks"]))
@@ -340,9 +355,10 @@ def measure_link(ranks: int, frames: int, size: int, rounds: int, data_dir: Path
                         samples[cond][s].append(meta["timings_ms"].get(s) or 0.0)
         shape_link(None)
     finally:
-        service.stop()
+        for service in services.values():
+            service.stop()
     return {"ranks": ranks, "frames_per_orbit": frames, "rounds": rounds, "size": size, "method": "1d",
-            "format": "raw", "dataset": "cthead",
+            "format": "raw", "dataset": "cthead", "transfer_function": LINK_TRANSFER_FUNCTION,
             "conditions": {c: {k: {"median": statistics.median(v), "min": min(v), "max": max(v)}
                                for k, v in d.items()} for c, d in samples.items()}}
 
@@ -353,7 +369,8 @@ def write_link_results(result: dict, command: str) -> None:
     cols = ("round_trip_ms", "total", "render", "warp", "composite", "encode", "link_bytes", "bytes_sent")
     lines = [f"# What the link costs: {result['ranks']} ranks on two hosts (network namespaces joined by a veth pair)",
              "",
-             f"`{command}` on this 2-core machine: cthead {result['size']}x{result['size']} raw, method 1d, rank 0 "
+             f"`{command}` on this 2-core machine: cthead {result['size']}x{result['size']} raw, transfer function "
+             f"`{result['transfer_function']}`, ERT 1, method 1d, rank 0 "
              f"on the far host (the server reaches it over TCP with CURVE), an orbit of {result['frames_per_orbit']} "
              f"views, {result['rounds']} rounds with the conditions interleaved; medians, with min-max.",
              "Times in ms (`total`: the request in the pool; `round_trip_ms`: POST /render as the client sees it); "
@@ -366,7 +383,7 @@ def write_link_results(result: dict, command: str) -> None:
              "| link | " + " | ".join(cols) + " | wire_ms |",
              "|---|" + "---|" * (len(cols) + 1)]
     for cond, d in result["conditions"].items():
-        rate = RATE_BITS_PER_S.get(LINK_RATES[cond] or "")
+        rate = RATE_BITS_PER_S.get(LINK_RATES.get(cond) or "")
         wire = f"{d['link_bytes']['median'] * 8 / rate * 1000:.2f}" if rate else "-"
         cells = []
         for c in cols:
