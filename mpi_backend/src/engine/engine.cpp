@@ -151,6 +151,7 @@ struct Engine::Dataset {
   std::array<uint64_t, 3> axis_cost_version{};  //   projections of its slices so far, for this classification
   Vec3 last_view_dir;                     // unit viewing direction (voxel space) of the last collective frame
   bool has_last_view = false;             //   (render_module(): which axis the view turns to)
+  int last_axis_k = -1;                   //   and its principal axis (-1: none yet)
   CostProjections cost;                   // non-transparent projections (for balanced cuts)
   bool cost_valid = false;                // cost matches classification_key
   uint64_t cost_version = 0;              // the classification `cost` was made for
@@ -783,8 +784,13 @@ void Engine::encode_replica_axes(Dataset& d, const ViewFactorization& f, Frame& 
     fr.stats.reencoded = 1;
   }
   if (comm_.is_alone()) return;
+  const bool turned = d.last_axis_k >= 0 && d.last_axis_k != f.axis_k;  // to another principal axis
   const std::array<int, 2> order = axes_ahead(d, f);  // remembers this collective frame's view too
-  if (fr.new_classification) return;
+  // No part on a frame that turns to another axis either: it pays for that axis already (the first
+  // cuts on it, records not in cache), and a part on top made the worst frame of the 1-degree orbits'
+  // first pass at P = 2 (bench_parallel on 355bd76, cthead 256: the frame at the switch to x, 11.6 ms
+  // against a 3.1 ms median, with a y part in it). The part goes to the next frame.
+  if (fr.new_classification || turned) return;
   for (int axis : order) {
     if (d.replica->encoding(axis, d.table_version)) continue;
     auto te = Clock::now();
@@ -809,6 +815,7 @@ std::array<int, 2> Engine::axes_ahead(Dataset& d, const ViewFactorization& f) {
   if (lean(second) > lean(first)) std::swap(first, second);
   d.last_view_dir = dir;
   d.has_last_view = true;
+  d.last_axis_k = f.axis_k;
   return {first, second};
 }
 

@@ -305,6 +305,61 @@ TEST(Engine, EveryRanksFiguresReachTheReplyWithItsPixels) {
     }
 }
 
+// Replicated, P > 1: after a classification's first frame the other two axes are encoded a part
+// a frame; a frame that turns to another (ready) axis does no part, and the part goes to the next
+// frame: the last axis is whole one frame later than when the view stays, and the pixels are those
+// of the serial renderer throughout.
+TEST(Engine, AFrameThatTurnsToAnotherAxisEncodesNoPart) {
+  Volume vol = test::make_blobs(45, 39, 33, {1, 1.2, 1.5});
+  vol.value_range = {0, 255};
+  const std::string dir = write_phantom(vol, "turn");
+  Renderer serial(std::make_shared<Volume>(load_volume(dir + "/turn.json")));
+  const TransferFunction tf = test::ramp_tf(true, true);
+  serial.set_transfer_function(tf);
+  auto request = [&](std::array<double, 2> az_el) {
+    return json{{"v", 1},        {"type", "render"},
+                {"dataset", "turn"}, {"view", {{"azimuth", az_el[0]}, {"elevation", az_el[1]}}},
+                {"width", 40},   {"height", 36},
+                {"transfer_function", tf_json(tf)}, {"method", "1d-balanced"}, {"format", "float"}};
+  };
+  auto ready = [](const Frame& fr) { return fr.header["ranks"][0]["axes_ready"].get<std::string>(); };
+  auto encoded_ms = [](const Frame& fr, int q) { return fr.header["ranks"][q]["encode_rle_ms"].get<double>(); };
+  const std::array<double, 2> stay = {0, 15};  // along z, leaning to y: y is encoded first, then x
+  for (int P : {2, 3}) {
+    SCOPED_TRACE("P=" + std::to_string(P));
+    const std::vector<json> still(80, request(stay));
+    const std::vector<Frame> a = run_engine(P, dir, still, {Residency::replicated});
+    size_t first = 0, all = 0;  // frames at which two, then three axes are whole
+    for (size_t n = 0; n < a.size(); ++n) {
+      ASSERT_TRUE(a[n].header["ok"].get<bool>()) << a[n].header.dump();
+      if (!first && ready(a[n]).size() == 2) first = n;
+      if (!all && ready(a[n]).size() == 3) all = n;
+    }
+    ASSERT_GT(first, 0u);
+    ASSERT_GT(all, first + 1) << "the last axis needs more than one part";
+    const std::string done = ready(a[first]);
+    ASSERT_NE(done.find('y'), std::string::npos) << "y ahead of x for a view leaning to y: " << done;
+    // Turn to y (looking down) right after y is whole, and stay there.
+    const std::array<double, 2> down = {0, 75};
+    std::vector<json> turning = still;
+    for (size_t n = first + 1; n < turning.size(); ++n) turning[n] = request(down);
+    const std::vector<Frame> b = run_engine(P, dir, turning, {Residency::replicated});
+    const Frame& turn = b[first + 1];
+    ASSERT_TRUE(turn.header["ok"].get<bool>()) << turn.header.dump();
+    EXPECT_EQ(turn.header["partition"]["principal_axis"], "y");
+    for (int q = 0; q < P; ++q) {
+      EXPECT_EQ(encoded_ms(turn, q), 0.0) << "rank " << q << ": a part on the frame that turned";
+      EXPECT_GT(encoded_ms(b[first + 2], q), 0.0) << "rank " << q << ": the part, one frame on";
+    }
+    EXPECT_EQ(ready(b[all]).size(), 2u) << "the last axis one part behind";
+    EXPECT_EQ(ready(b[all + 1]).size(), 3u);
+    for (size_t n = first; n < first + 4; ++n) {
+      const Image want = serial.render(test_view(n <= first ? stay : down), RenderOptions{});
+      EXPECT_EQ(max_diff(b[n].payload, encode_image(want, ImageFormat::raw_float)), 0.0) << "frame " << n;
+    }
+  }
+}
+
 // 8-bit replies are assembled from pixels each rank converted itself (background
 // included): the bytes equal the serial renderer's encoding, whatever the method.
 TEST(Engine, EightBitRepliesEqualSerialEncodingWithAndWithoutBackground) {
