@@ -71,6 +71,10 @@ TARGET_RATIO = {256: 1.5, 512: 1.7}       # fps P=2 / P=1 over every orbit row
 TARGET_STATIC_512 = 1.7                   # static 512x512 frame, P=2 / P=1
 TARGET_HITCH = 2.0                        # 1-degree orbit at P=2: no frame after the first above 2x the median
 TARGET_TF_MS = 30.0                       # inline TF edit at 256x256, P=1 median
+# The distributed residency's own targets (issue 8, "Distributed memory stays real"): these instead of the
+# ones above (which are the replicated residency's); bytes moved per frame are reported, not a number to meet.
+TARGET_RATIO_DISTRIBUTED = 1.2            # fps P=2 / P=1 over every orbit row
+TARGET_AXIS_SWITCH = 3.0                  # at P=2, a frame that switches principal axis: at most 3x the median
 
 
 def log(*parts: Any) -> None:
@@ -643,16 +647,46 @@ def summarize(res: dict) -> None:
         for P, s in per_p.items():
             if p1 and P != 1:
                 entry["ratio"][P] = s["fps"] / p1["fps"]
-        entry["checks"] = checks(entry)
+            if key in res["pools"][P]["metadata_runs"]:
+                s["axis_switches"] = axis_switches(res["pools"][P]["runs"][key], res["pools"][P]["metadata_runs"][key])
+        entry["checks"] = checks(entry, distributed=res["settings"].get("residency") == "distributed")
         out.append(entry)
     res["summary"] = out
 
 
-def checks(entry: dict) -> dict[str, dict]:
-    """Issue 8's targets that apply to this row: {name: {target, value, ok}}."""
+def axis_switches(runs: list[dict], metadata_runs: list[dict]) -> dict | None:
+    """The frames of the timed rounds whose principal axis differs from the frame before's (the axes from the
+    metadata round, which renders the same views), against their round's median: the worst of them."""
+    axes = [str((f.get("partition") or {}).get("principal_axis")) for f in metadata_runs[0]["frames"]]
+    at = [i for i in range(1, len(axes)) if axes[i] != axes[i - 1]]
+    worst = None
+    for k, r in enumerate(runs):
+        med = median([f["wall_ms"] for f in r["frames"]])
+        for i in at:
+            if i < len(r["frames"]):
+                f = r["frames"][i]
+                if worst is None or f["wall_ms"] / med > worst["ratio_to_median"]:
+                    worst = {"round": k, "index": i, "axes": f"{axes[i - 1]} -> {axes[i]}", "wall_ms": f["wall_ms"],
+                             "orbit_median_ms": med, "ratio_to_median": f["wall_ms"] / med, "pool": f["pool"]}
+    return {"count": len(at), "worst": worst} if at else None
+
+
+def checks(entry: dict, distributed: bool = False) -> dict[str, dict]:
+    """Issue 8's targets that apply to this row: {name: {target, value, ok}}; `distributed`: the distributed
+    residency's targets (fps P = 2 / P = 1 and the axis switch) instead of the replicated ones."""
     r2 = entry["ratio"].get(2)
     p1, p2 = entry["per_p"].get(1), entry["per_p"].get(2)
     c: dict[str, dict] = {}
+    if distributed:
+        if entry["kind"] == "orbit" and r2 is not None:
+            c["fps P2/P1"] = {"target": f">= {TARGET_RATIO_DISTRIBUTED}", "value": r2,
+                              "ok": r2 >= TARGET_RATIO_DISTRIBUTED}
+        sw = p2 and p2.get("axis_switches")
+        if entry["kind"] == "orbit" and sw and sw["worst"]:
+            w = sw["worst"]["ratio_to_median"]
+            c["axis switch P2"] = {"target": f"<= {TARGET_AXIS_SWITCH}x median", "value": w,
+                                   "ok": w <= TARGET_AXIS_SWITCH}
+        return c
     if entry["kind"] == "orbit" and r2 is not None:
         c["fps P2/P1"] = {"target": f">= {TARGET_RATIO.get(entry['size'], 1.5)}", "value": r2,
                           "ok": r2 >= TARGET_RATIO.get(entry["size"], 1.5)}
@@ -715,15 +749,28 @@ def write_report(res: dict, out: Path) -> None:
          + (f"**P = {', '.join(map(str, over_p))} oversubscribed** ({m['cores']} cores): in its own table. " if over_p else "")
          + "The machine is shared (load average above): treat figures as indicative.\n"]
 
-    L.append("## Targets (issue 8)\n")
-    L.append(f"- fps over the whole orbit, P = 2 / P = 1: >= {TARGET_RATIO[512]} at 512x512, "
-             f">= {TARGET_RATIO[256]} at 256x256, every orbit row")
-    L.append(f"- no hitch: 1-degree orbit at P = 2, no frame after the first above {TARGET_HITCH}x the orbit's median")
-    L.append(f"- static 512x512 frame: P = 2 / P = 1 >= {TARGET_STATIC_512}")
-    L.append(f"- transfer-function edit at 256x256: P = 1 median <= {TARGET_TF_MS} ms, P = 2 faster than P = 1")
-    L.append(f"- P = 1 has no first-frame-per-axis stall after a load: in the first pass of the 1-degree orbit, after "
-             f"frame 0 (the transfer function's first frame: classification and first encoding, shown in the first-pass "
-             f"table), no frame above {TARGET_HITCH}x its median (this benchmark's reading of the target)\n")
+    distributed = st.get("residency") == "distributed"
+    if distributed:
+        L.append("## Targets (issue 8, the distributed residency)\n")
+        L.append(f"- fps over the whole orbit, P = 2 / P = 1: >= {TARGET_RATIO_DISTRIBUTED}, every orbit row")
+        L.append(f"- an axis switch costs at most {TARGET_AXIS_SWITCH}x the median frame: at P = 2, every frame whose "
+                 "principal axis differs from the frame before's (the axes from the metadata round), against its "
+                 "round's median, in every timed round")
+        L.append("- small view steps move only the lines that enter a module: bytes moved per frame, in the stage "
+                 "table (reported, not a number to meet). The replicated residency's hitch, static and "
+                 "transfer-function targets do not apply (their figures are in the tables)\n")
+    else:
+        L.append("## Targets (issue 8)\n")
+        L.append(f"- fps over the whole orbit, P = 2 / P = 1: >= {TARGET_RATIO[512]} at 512x512, "
+                 f">= {TARGET_RATIO[256]} at 256x256, every orbit row")
+        L.append(f"- no hitch: 1-degree orbit at P = 2, no frame after the first above {TARGET_HITCH}x the orbit's "
+                 "median")
+        L.append(f"- static 512x512 frame: P = 2 / P = 1 >= {TARGET_STATIC_512}")
+        L.append(f"- transfer-function edit at 256x256: P = 1 median <= {TARGET_TF_MS} ms, P = 2 faster than P = 1")
+        L.append(f"- P = 1 has no first-frame-per-axis stall after a load: in the first pass of the 1-degree orbit, "
+                 f"after frame 0 (the transfer function's first frame: classification and first encoding, shown in the "
+                 f"first-pass table), no frame above {TARGET_HITCH}x its median (this benchmark's reading of the "
+                 "target)\n")
     summary = res["summary"]
     failed = [(e, name, c) for e in summary for name, c in e["checks"].items() if not c["ok"]]
     met = sum(1 for e in summary for c in e["checks"].values() if c["ok"])
@@ -731,10 +778,20 @@ def write_report(res: dict, out: Path) -> None:
     for e, name, c in failed:
         L.append(f"- {e['key']}: {name} = {c['value']:.2f} (target {c['target']})")
     ratio_rows = [e for e in summary if e["kind"] == "orbit" and 2 in _int_keys(e["ratio"])]
+
+    def ratio_target(e: dict) -> float:
+        return TARGET_RATIO_DISTRIBUTED if distributed else TARGET_RATIO.get(e["size"], 1.5)
+
     if ratio_rows:
-        worst = min(ratio_rows, key=lambda e: _int_keys(e["ratio"])[2] / TARGET_RATIO.get(e["size"], 1.5))
+        worst = min(ratio_rows, key=lambda e: _int_keys(e["ratio"])[2] / ratio_target(e))
         L.append(f"\nWorst orbit row: **{worst['key']}**, P = 2 / P = 1 = {_int_keys(worst['ratio'])[2]:.2f} "
-                 f"(target {TARGET_RATIO.get(worst['size'], 1.5)}).")
+                 f"(target {ratio_target(worst)}).")
+    switch_rows = [(e, e["per_p"][2]["axis_switches"]["worst"]) for e in summary
+                   if 2 in e["per_p"] and (e["per_p"][2].get("axis_switches") or {}).get("worst")]
+    if switch_rows:
+        L.append("\nAxis switches at P = 2 (the worst per row, all timed rounds): "
+                 + "; ".join(f"{e['key']} #{w['index']} {w['axes']} {w['wall_ms']:.1f} ms = "
+                             f"{w['ratio_to_median']:.1f}x" for e, w in switch_rows) + ".")
     L.append("")
 
     def table(ps: list[int], title: str) -> None:

@@ -4,6 +4,7 @@
 # the report files), not of its figures: those are measured, not asserted.
 from __future__ import annotations
 
+import importlib.util
 import json
 import subprocess
 import sys
@@ -123,3 +124,33 @@ def test_raw_client_reads_keep_alive_replies_and_reconnects(tmp_path):
         c.close()
     finally:
         server.shutdown()
+
+
+def test_axis_switches_and_the_distributed_targets():
+    """axis_switches finds the frames whose principal axis (from the metadata round) changes, in every timed
+    round, against that round's median; checks() applies the distributed residency's targets (fps P2/P1 >= 1.2,
+    axis switch <= 3x) instead of the replicated ones when asked."""
+    spec = importlib.util.spec_from_file_location("bench_parallel", REPO / "scripts/bench_parallel.py")
+    bp = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault("bench_parallel", bp)  # its dataclasses look their module up
+    spec.loader.exec_module(bp)
+
+    def frames(walls):
+        return {"frames": [{"wall_ms": w, "pool": {}} for w in walls]}
+
+    meta = [{"frames": [{"partition": {"principal_axis": a}} for a in "zzzxxx"]}]
+    runs = [frames([2, 2, 2, 5, 2, 2]), frames([2, 2, 2, 9, 2, 2])]
+    sw = bp.axis_switches(runs, meta)
+    assert sw["count"] == 1
+    assert sw["worst"]["index"] == 3 and sw["worst"]["round"] == 1 and sw["worst"]["axes"] == "z -> x"
+    assert sw["worst"]["ratio_to_median"] == pytest.approx(9 / 2)
+    assert bp.axis_switches(runs, [{"frames": [{"partition": {"principal_axis": "z"}}] * 6}]) is None
+
+    p1 = {"fps": 100.0, "median_ms": 2.0, "first_pass": {"ratio_to_median_after_first": 1.0}}
+    p2 = {"fps": 130.0, "median_ms": 2.0, "worst_after_first": {"ratio_to_median": 2.5}, "axis_switches": sw}
+    entry = {"kind": "orbit", "name": "drag1", "size": 256, "per_p": {1: p1, 2: p2}, "ratio": {2: 1.3}}
+    dist = bp.checks(entry, distributed=True)
+    assert set(dist) == {"fps P2/P1", "axis switch P2"}
+    assert dist["fps P2/P1"]["ok"] and not dist["axis switch P2"]["ok"]
+    repl = bp.checks(entry)
+    assert {"fps P2/P1", "hitch P2", "axis stall P1"} <= set(repl) and not repl["fps P2/P1"]["ok"]
