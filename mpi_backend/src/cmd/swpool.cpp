@@ -71,6 +71,12 @@ int main(int argc, char** argv) {
                  "frame per rank (on a quiet host 2 gave 0.99x the frames/s of 1 at 8 clients, 4 gave 0.96x of 2)")
       ->check(CLI::Range(1, 16))
       ->capture_default_str();
+  bool claim_frames = true;
+  app.add_option("--claim-frames", claim_frames,
+                 "in a frame-parallel batch each rank takes the next frame when it is done with its last (one host), "
+                 "instead of a fixed share (rank q: frames q, q + P, ...): a rank whose core other work shares "
+                 "renders fewer, and a batch may hold any number of frames up to --batch-rounds x P")
+      ->capture_default_str();
   int wake_spin_us = 0;
   app.add_option("--wake-spin-us", wake_spin_us,
                  "after a request, ranks other than 0 spin this long for the next one before sleeping "
@@ -119,6 +125,10 @@ int main(int argc, char** argv) {
     if (frame_batches) {
       opt.renders_alone = [&engine](const sw::Request& r) { return engine.renders_alone(r); };
       opt.handle_alone = [&engine](const std::vector<sw::Request>& batch) { return engine.handle_alone(batch); };
+      if (claim_frames) {
+        opt.note_alone = [&engine](const std::vector<sw::Request>& batch) { engine.note_alone(batch); };
+        opt.render_claimed = [&engine](const sw::Request& r, size_t frames) { return engine.render_alone(r, frames); };
+      }
     }
     std::unique_ptr<sw::ErrorEstimator> estimator;  // rank 0's
     if (estimate && comm->rank() == 0) {

@@ -471,6 +471,13 @@ bool Engine::renders_alone(const Request& r) const {
 }
 
 Reply Engine::handle_alone(const std::vector<Request>& batch) {
+  note_alone(batch);
+  const int me = comm_.rank();
+  if (me >= static_cast<int>(batch.size())) return {};
+  return render_alone(batch[me], batch.size());
+}
+
+void Engine::note_alone(const std::vector<Request>& batch) {
   // Every rank's LRU clock and buffer admissions move alike, as if each rank had
   // rendered every frame of the batch alone: the next collective decisions agree.
   for (const Request& r : batch) {
@@ -479,11 +486,13 @@ Reply Engine::handle_alone(const std::vector<Request>& batch) {
     d.buffers_admitted = std::max(
         d.buffers_admitted, frame_buffer_estimate(r.view.width, r.view.height, r.format, d.header.dims, 1));
   }
-  const int me = comm_.rank();
-  if (me >= static_cast<int>(batch.size())) return {};
+}
+
+Reply Engine::render_alone(const Request& r, size_t frames) {
+  const int me = comm_.rank();  // the pool's rank (alone, the communicator says 0)
   SwitchableComm::AloneScope alone(comm_);
-  Reply out = handle(batch[me]);
-  if (out.header.value("ok", false)) out.header["batch"] = {{"frames", batch.size()}, {"slot", me}};
+  Reply out = handle(r);
+  if (out.header.value("ok", false)) out.header["batch"] = {{"frames", frames}, {"slot", me}};
   return out;
 }
 

@@ -78,6 +78,12 @@ class Engine {
   // renders batch[q] by itself and returns its reply (ranks past the batch an
   // empty one). Not collective: no rank waits for another.
   Reply handle_alone(const std::vector<Request>& batch);
+  // handle_alone in two steps, for a pool whose ranks take a batch's frames as they come free
+  // (PoolOptions::render_claimed): note_alone, every rank once per batch, before any frame of it (the
+  // bookkeeping of every frame, alike on every rank); render_alone, one frame rendered by this rank alone
+  // (its reply says `batch`: {frames, slot: this rank}).
+  void note_alone(const std::vector<Request>& batch);
+  Reply render_alone(const Request& request, size_t frames);
 
   int rank() const;
   int ranks() const;

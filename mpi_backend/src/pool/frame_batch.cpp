@@ -5,6 +5,7 @@
 
 #include <fcntl.h>
 #include <sys/mman.h>
+#include <sched.h>
 #include <unistd.h>
 
 #include <atomic>
@@ -79,7 +80,7 @@ Reply receive_reply_from(Communicator& comm, int rank) {
 
 // BatchReplies Public Methods
 
-// The shared page: a futex word, the reply's sizes, then its header text and payload.
+// One entry of a peer's slot: a futex word, the reply's sizes, then its header text and payload.
 struct BatchReplies::Slot {
   uint32_t full;                // 0: empty (rank q may write), 1: a reply is in (rank 0 may read)
   uint32_t payload_by_mpi;      // 1: the payload did not fit and follows through MPI
@@ -89,11 +90,18 @@ struct BatchReplies::Slot {
 };
 
 BatchReplies::BatchReplies(Communicator& comm, size_t slot_bytes)
-    : comm_(comm), slot_bytes_(slot_bytes), slots_(comm.size(), nullptr), asked_(comm.size(), false) {}
+    : comm_(comm), slot_bytes_(slot_bytes), slots_(comm.size(), nullptr), asked_(comm.size(), false),
+      seq_(comm.size(), 0) {}
 
 BatchReplies::~BatchReplies() {
   for (Slot* s : slots_)
-    if (s) ::munmap(s, offsetof(Slot, data) + slot_bytes_);
+    if (s) ::munmap(s, kEntries * stride());
+}
+
+size_t BatchReplies::stride() const { return (offsetof(Slot, data) + slot_bytes_ + 63) / 64 * 64; }
+
+BatchReplies::Slot* BatchReplies::entry(int peer, uint64_t seq) const {
+  return reinterpret_cast<Slot*>(reinterpret_cast<unsigned char*>(slots_[peer]) + (seq % kEntries) * stride());
 }
 
 bool BatchReplies::shared_with(int rank) const { return slots_.at(comm_.rank() == 0 ? rank : 0) != nullptr; }
@@ -102,7 +110,7 @@ BatchReplies::Slot* BatchReplies::connect(int rank) {
   const int peer = comm_.rank() == 0 ? rank : 0;
   if (asked_.at(peer)) return slots_[peer];
   asked_[peer] = true;
-  const size_t bytes = offsetof(Slot, data) + slot_bytes_;
+  const size_t bytes = kEntries * stride();
   if (comm_.rank() == 0) {
     // A name no other pool or test uses: pid, this object, the peer.
     const std::string name = "/sw-replies-" + std::to_string(::getpid()) + "-" +
@@ -145,12 +153,12 @@ BatchReplies::Slot* BatchReplies::connect(int rank) {
 }
 
 void BatchReplies::send_to_root(const Reply& reply, bool wait_taken) {
-  Slot* slot = connect(0);
-  if (!slot) {
+  if (!connect(0)) {
     send_reply_to_root(comm_, reply);
     return;
   }
-  // Empty already: rank 0 took the last reply before it broadcast this batch (the wait is for safety).
+  // The entries go round: this one is free once rank 0 has taken the reply kEntries before it.
+  Slot* slot = entry(0, seq_[0]++);
   while (__atomic_load_n(&slot->full, __ATOMIC_ACQUIRE) != 0) futex_wait(&slot->full, 1);
   const std::string h = reply.header.dump();
   const bool fits = h.size() + reply.payload.size() <= slot_bytes_;
@@ -175,18 +183,32 @@ void BatchReplies::send_to_root(const Reply& reply, bool wait_taken) {
     // frame, then takes the others' replies), so a rank that returned now would wait for that broadcast in the
     // wake signal's spin (futex_wake_signal.h: 2 ms once a request has arrived, as under many clients), on the
     // cores rank 0, the server and the clients share: a fifth of rank 1's CPU at 8 clients (perf).
-    while (__atomic_load_n(&slot->full, __ATOMIC_ACQUIRE) != 0) futex_wait(&slot->full, 1);
+    this->wait_taken();
   }
+}
+
+void BatchReplies::connect_all() {
+  if (comm_.rank() != 0) {
+    connect(0);
+    return;
+  }
+  for (int q = 1; q < comm_.size(); ++q) connect(q);
+}
+
+void BatchReplies::wait_taken() {
+  if (comm_.rank() == 0 || !slots_[0] || seq_[0] == 0) return;
+  Slot* last = entry(0, seq_[0] - 1);  // rank 0 takes them in order: the last one taken means all are
+  while (__atomic_load_n(&last->full, __ATOMIC_ACQUIRE) != 0) futex_wait(&last->full, 1);
 }
 
 bool BatchReplies::ready_from(int rank) const {
   if (!asked_.at(rank) || !slots_[rank]) return false;  // connect() would wait for rank q's first send_to_root
-  return __atomic_load_n(&slots_[rank]->full, __ATOMIC_ACQUIRE) != 0;
+  return __atomic_load_n(&entry(rank, seq_[rank])->full, __ATOMIC_ACQUIRE) != 0;
 }
 
 Reply BatchReplies::receive_from(int rank) {
-  Slot* slot = connect(rank);
-  if (!slot) return receive_reply_from(comm_, rank);
+  if (!connect(rank)) return receive_reply_from(comm_, rank);
+  Slot* slot = entry(rank, seq_[rank]++);
   while (__atomic_load_n(&slot->full, __ATOMIC_ACQUIRE) == 0) futex_wait(&slot->full, 0);  // asleep until in
   Reply out;
   const uint32_t by_mpi = slot->payload_by_mpi;
@@ -198,10 +220,86 @@ Reply BatchReplies::receive_from(int rank) {
   const unsigned char* at = slot->data;
   out.header = nlohmann::json::parse(at, at + slot->header_bytes);
   if (!by_mpi) out.payload.assign(at + slot->header_bytes, at + slot->header_bytes + slot->payload_bytes);
-  __atomic_store_n(&slot->full, 0, __ATOMIC_RELEASE);  // rank q may write its next reply
+  __atomic_store_n(&slot->full, 0, __ATOMIC_RELEASE);  // rank q may write a reply here again
   futex_wake_all(&slot->full);
   if (by_mpi) comm_.recv(out.payload, rank, kTagReplyPayload);
   return out;
+}
+
+// FrameClaims Public Methods
+
+// The shared page: the claim counter (claims made in every batch so far), then who took each frame
+// (rank + 1; 0: not written yet), by claim number modulo kMaxFrames.
+struct FrameClaims::Page {
+  uint64_t next;
+  unsigned char pad[56];  // the counter alone on its cache line
+  int32_t by[kMaxFrames];
+};
+
+FrameClaims::FrameClaims(Communicator& comm) : comm_(comm) {
+  if (comm.size() < 2 || !comm.same_host()) return;
+  const bool root = comm.rank() == 0;
+  std::string name;  // rank 0's, unique per pool and object
+  if (root) name = "/sw-claims-" + std::to_string(::getpid()) + "-" + std::to_string(reinterpret_cast<uintptr_t>(this));
+  std::vector<uint8_t> wire(name.begin(), name.end());
+  comm.broadcast(wire, 0);
+  name.assign(wire.begin(), wire.end());
+  int fd = -1;
+  if (root) {
+    fd = ::shm_open(name.c_str(), O_CREAT | O_EXCL | O_RDWR, 0600);
+    if (fd >= 0 && ::ftruncate(fd, sizeof(Page)) != 0) {
+      ::close(fd);
+      fd = -1;
+    }
+  }
+  comm.barrier();  // the object exists before the others open it
+  if (!root) fd = ::shm_open(name.c_str(), O_RDWR, 0600);
+  void* page = fd >= 0 ? ::mmap(nullptr, sizeof(Page), PROT_READ | PROT_WRITE, MAP_SHARED, fd, 0) : MAP_FAILED;
+  if (fd >= 0) ::close(fd);
+  const int64_t failed = comm.allreduce(int64_t(page == MAP_FAILED ? 1 : 0), ReduceOp::max);
+  comm.barrier();  // every rank has mapped it (or failed): the name is no longer needed
+  if (root) ::shm_unlink(name.c_str());
+  if (failed) {  // every rank keeps to the fixed share
+    if (page != MAP_FAILED) ::munmap(page, sizeof(Page));
+    return;
+  }
+  page_ = static_cast<Page*>(page);  // a new object is zero-filled: no claim yet, nobody written
+}
+
+FrameClaims::~FrameClaims() {
+  if (page_) ::munmap(page_, sizeof(Page));
+}
+
+void FrameClaims::start(size_t frames) {
+  if (frames > kMaxFrames) throw std::invalid_argument("frame claims: a batch of more than kMaxFrames frames");
+  base_ += frames_;
+  frames_ = frames;
+}
+
+size_t FrameClaims::claim() {
+  // A claim only moves the counter within this batch, so a rank late to find the batch taken never takes a
+  // number of the next one (whose base every rank computes alike).
+  const uint64_t end = base_ + frames_;
+  uint64_t c = __atomic_load_n(&page_->next, __ATOMIC_ACQUIRE);
+  while (c < end) {
+    if (__atomic_compare_exchange_n(&page_->next, &c, c + 1, true, __ATOMIC_ACQ_REL, __ATOMIC_ACQUIRE)) {
+      __atomic_store_n(&page_->by[c % kMaxFrames], comm_.rank() + 1, __ATOMIC_RELEASE);
+      return static_cast<size_t>(c - base_);
+    }
+  }
+  return kNone;
+}
+
+int FrameClaims::claimed_by(size_t k, bool wait) {
+  int32_t* at = &page_->by[(base_ + k) % kMaxFrames];
+  int32_t by = __atomic_load_n(at, __ATOMIC_ACQUIRE);
+  while (by == 0 && wait) {  // claimed (rank 0's own claims ran out) but not written yet: a moment
+    ::sched_yield();
+    by = __atomic_load_n(at, __ATOMIC_ACQUIRE);
+  }
+  if (by == 0) return -1;
+  __atomic_store_n(at, 0, __ATOMIC_RELEASE);  // read once (rank 0 asks for each frame until it is answered)
+  return by - 1;
 }
 
 }  // namespace sw

@@ -57,6 +57,7 @@ class BatchReplies {
   // Not collective; a slot is set up with a rank at its first reply. slot_bytes: a slot's room for
   // header and payload (address space; the pages a reply does not touch cost nothing).
   explicit BatchReplies(Communicator& comm, size_t slot_bytes = size_t(8) << 20);
+  static constexpr size_t kEntries = 4;  // replies a rank q may have in its slot before rank 0 takes one
   ~BatchReplies();
   BatchReplies(const BatchReplies&) = delete;
   BatchReplies& operator=(const BatchReplies&) = delete;
@@ -65,6 +66,11 @@ class BatchReplies {
   // nothing to do before the next broadcast); false when it renders another frame of the batch first (its next
   // send_to_root waits for the slot).
   void send_to_root(const Reply& reply, bool wait_taken = true);
+  void wait_taken();                      // rank q > 0: until rank 0 has taken every reply it sent
+  // Every rank together: every slot set up now (rank 0 with each q), not at a rank's first reply. With frames
+  // claimed, rank 0 looks into the slots between its own frames, and a slot not yet set up would hold rank q's
+  // first reply (and q) until rank 0's last frame of the batch.
+  void connect_all();
   Reply receive_from(int rank);           // rank 0: rank q's reply (waits for it without spinning on one host)
   // Rank 0: rank q's next reply is in its shared slot now (receive_from will not wait). False while the slot is
   // not set up yet or the replies go through MPI: receive_from then waits as before.
@@ -72,12 +78,48 @@ class BatchReplies {
   bool shared_with(int rank) const;       // rank 0 or q: their replies go through shared memory (after the first)
 
  private:
-  struct Slot;                            // the shared page's layout (frame_batch.cpp)
+  struct Slot;                            // one entry's layout (frame_batch.cpp); a peer's slot is kEntries of them
   Slot* connect(int rank);                // the slot with `rank` (set up at first use; null: MPI)
+  Slot* entry(int peer, uint64_t seq) const;  // the entry of the peer's seq-th reply
+  size_t stride() const;                  // bytes from one entry to the next
   Communicator& comm_;
-  size_t slot_bytes_;                     // data room per slot
+  size_t slot_bytes_;                     // data room per entry
   std::vector<Slot*> slots_;              // by peer rank (rank 0: every q; rank q: index 0); null: MPI
   std::vector<bool> asked_;               // by peer rank: set up already (slot or MPI)
+  std::vector<uint64_t> seq_;             // by peer rank: replies written (rank q) or taken (rank 0) so far
+};
+
+// FrameClaims Definition: a batch's frames taken by the ranks as they come free (one host).
+//
+// With a fixed share (rank q renders frames q, q + P, ...) the ranks meet at every batch's end, and
+// the rank whose core is shared with other work (rank 0's with the server and its clients: the
+// server's wake-ups land on the core of the rank 0 thread that woke it) holds the others up: at 8
+// clients the other core was idle 14% of the time, half of that while rank 0 still rendered (perf
+// sched). With claims every rank takes the batch's next frame when it is done with its last (a
+// counter in shared memory), so a rank slowed down renders fewer of them; rank 0 reads who took
+// each frame and answers them in arrival order.
+class FrameClaims {
+ public:
+  // Collective. usable() only when every rank shares rank 0's host and the page could be made.
+  explicit FrameClaims(Communicator& comm);
+  ~FrameClaims();
+  FrameClaims(const FrameClaims&) = delete;
+  FrameClaims& operator=(const FrameClaims&) = delete;
+  bool usable() const { return page_ != nullptr; }
+  static constexpr size_t kMaxFrames = 4096;   // frames of one batch at most
+  static constexpr size_t kNone = size_t(-1);  // claim(): no frame left
+  // Every rank, in the same order: the next batch has `frames` frames (the counter starts past the last batch's).
+  void start(size_t frames);
+  size_t claim();                          // this rank's next frame of the batch (kNone: all taken)
+  // Rank 0: the rank that took frame k of the current batch; -1 while not known yet (wait: until it is).
+  int claimed_by(size_t k, bool wait);
+
+ private:
+  struct Page;                             // frame_batch.cpp
+  Communicator& comm_;
+  Page* page_ = nullptr;
+  uint64_t base_ = 0;                      // the current batch's first claim number (every rank alike)
+  size_t frames_ = 0;                      // its frames
 };
 
 }  // namespace sw

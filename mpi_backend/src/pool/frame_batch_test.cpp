@@ -5,7 +5,10 @@
 #include <time.h>
 
 #include <chrono>
+#include <iterator>
+#include <mutex>
 #include <thread>
+#include <vector>
 
 #include "comm/loopback_comm.h"
 
@@ -157,6 +160,65 @@ TEST(FrameBatch, RankQSleepsUntilRankZeroTookItsReply) {
         EXPECT_GE(waited_ms, 250.0) << "rank 1 went on before rank 0 took its reply";
         EXPECT_LT(cpu_ms, 30.0) << "rank 1 spun while it waited " << waited_ms << " ms";
       }
+    }
+  });
+}
+
+// A rank q may send up to kEntries replies before rank 0 takes one (it does not wait for rank 0 between its
+// frames of a batch); rank 0 then takes them whole and in the order they were sent, also across the ring's wrap.
+TEST(FrameBatch, RankQSendsSeveralRepliesBeforeRankZeroTakesOne) {
+  constexpr size_t K = BatchReplies::kEntries;
+  run_loopback(2, [&](Communicator& comm) {
+    BatchReplies replies(comm, 1 << 16);
+    for (int round = 0; round < 3; ++round) {
+      comm.barrier();
+      if (comm.rank() == 1) {
+        const auto t0 = std::chrono::steady_clock::now();
+        for (size_t n = 0; n < K; ++n) replies.send_to_root(reply_of(1, int(round * K + n), 3000 + n), false);
+        const double ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+        if (round > 0) EXPECT_LT(ms, 150.0) << "rank 1 waited for rank 0 while the ring had room";
+        replies.wait_taken();
+        comm.barrier();
+        continue;
+      }
+      if (round > 0) std::this_thread::sleep_for(std::chrono::milliseconds(300));  // rank 1 sends all K meanwhile
+      for (size_t n = 0; n < K; ++n) {
+        if (round > 0) EXPECT_TRUE(replies.ready_from(1)) << "reply " << n << " not in the ring";
+        Reply got = replies.receive_from(1);
+        EXPECT_EQ(got.header["frame"], int(round * K + n));
+        EXPECT_EQ(got.payload, reply_of(1, int(round * K + n), 3000 + n).payload);
+      }
+      EXPECT_FALSE(replies.ready_from(1));
+      comm.barrier();
+    }
+  });
+}
+
+// Ranks claiming a batch's frames at once take each frame exactly once, rank 0 reads who took each, and a
+// claim made after a batch is taken never takes a frame of the next batch (every rank starts it alike).
+TEST(FrameBatch, ClaimsTakeEachFrameOnceAndStayInTheirBatch) {
+  constexpr int P = 3;
+  const size_t sizes[] = {2, 7, 1, 40, 5, 3};
+  std::mutex mu;
+  std::vector<std::vector<int>> taken_by(std::size(sizes));  // per batch: who took each frame (the claimers' view)
+  for (size_t b = 0; b < std::size(sizes); ++b) taken_by[b].assign(sizes[b], -1);
+  run_loopback(P, [&](Communicator& comm) {
+    FrameClaims claims(comm);
+    ASSERT_TRUE(claims.usable());
+    for (size_t b = 0; b < std::size(sizes); ++b) {
+      comm.barrier();
+      claims.start(sizes[b]);
+      for (size_t k; (k = claims.claim()) != FrameClaims::kNone;) {
+        ASSERT_LT(k, sizes[b]);
+        std::lock_guard<std::mutex> lock(mu);
+        EXPECT_EQ(taken_by[b][k], -1) << "frame " << k << " of batch " << b << " taken twice";
+        taken_by[b][k] = comm.rank();
+        if (comm.rank() == 1) std::this_thread::yield();
+      }
+      EXPECT_EQ(claims.claim(), FrameClaims::kNone);  // late claims find nothing, and take nothing of the next
+      comm.barrier();  // every frame taken
+      if (comm.rank() == 0)
+        for (size_t k = 0; k < sizes[b]; ++k) EXPECT_EQ(claims.claimed_by(k, true), taken_by[b][k]) << b << "/" << k;
     }
   });
 }

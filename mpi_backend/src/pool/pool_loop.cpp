@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <chrono>
 #include <deque>
+#include <memory>
 #include <optional>
 #include <stdexcept>
 
@@ -63,7 +64,7 @@ void screen(Communicator& comm, RequestSource& source, const PoolOptions& opt, c
 // (an empty batch) instead of going idle while the other ranks were woken early for
 // a request rank 0 then answered itself (comm/idle_wait.h): they leave the broadcast.
 size_t gather_batch(Communicator& comm, RequestSource& source, const PoolOptions& opt,
-                    std::deque<WaitingRequest>& waiting) {
+                    std::deque<WaitingRequest>& waiting, bool claims) {
   std::string header;  // the request as received
   Envelope from;       // who asked
   while (waiting.empty()) {
@@ -86,7 +87,7 @@ size_t gather_batch(Communicator& comm, RequestSource& source, const PoolOptions
     screen(comm, source, opt, header, from, waiting);
     count_alone();
   }
-  if (alone > ranks) return alone / ranks * ranks;  // whole rounds: a short last round would idle ranks
+  if (alone > ranks && !claims) return alone / ranks * ranks;  // whole rounds: a short last round would idle ranks
   return alone >= 2 ? alone : 1;
 }
 
@@ -98,6 +99,52 @@ void answer(RequestSource& source, const PoolOptions& opt, const WaitingRequest&
   if (reply.header.contains("timings_ms"))
     reply.header["timings_ms"]["pool"] = std::chrono::duration<double, std::milli>(Clock::now() - w.received).count();
   source.reply(w.from, reply.header, std::move(reply.payload));
+}
+
+// Every rank takes the batch's next frame when it is done with its last (FrameClaims) and sends it on; rank 0
+// answers them all in arrival order between its own frames, each as soon as it and every earlier one are in.
+void serve_claimed_batch(Communicator& comm, const std::vector<Request>& batch, const PoolOptions& opt,
+                         RequestSource* source, const std::deque<WaitingRequest>& waiting, BatchReplies& replies,
+                         FrameClaims& claims) {
+  const bool root = comm.rank() == 0;
+  const size_t n = batch.size();
+  opt.note_alone(batch);
+  claims.start(n);
+  replies.connect_all();  // the first batch's slots (after that, nothing)
+  std::vector<std::optional<Reply>> own;  // rank 0: its replies not yet sent, by batch index
+  std::vector<int> who;                   // rank 0: who took each frame (-1: not known yet)
+  size_t next = 0;                        // rank 0: the next index to answer
+  auto answer_ready = [&](bool wait) {
+    for (; next < n; ++next) {
+      if (who[next] < 0) who[next] = claims.claimed_by(next, wait);
+      const int q = who[next];
+      if (q < 0) return;  // not taken yet
+      if (q == 0) {
+        if (!own[next]) return;  // rank 0 renders it now (or is about to)
+        answer(*source, opt, waiting[next], *own[next]);
+        own[next].reset();
+        continue;
+      }
+      if (!wait && !replies.ready_from(q)) return;
+      Reply theirs = replies.receive_from(q);  // q's replies come in the order it took them
+      answer(*source, opt, waiting[next], theirs);
+    }
+  };
+  if (root) {
+    own.resize(n);
+    who.assign(n, -1);
+  }
+  for (size_t k; (k = claims.claim()) != FrameClaims::kNone;) {
+    Reply mine = opt.render_claimed(batch[k], n);
+    if (!root) {
+      replies.send_to_root(mine, false);
+      continue;
+    }
+    own[k] = std::move(mine);
+    answer_ready(false);
+  }
+  if (root) answer_ready(true);
+  else replies.wait_taken();  // asleep, not in the wake signal's spin, until rank 0 has them all (send_to_root)
 }
 
 // Every rank renders its own requests of the batch, one per round of P (rank q: q, q + P, ...), and sends each on
@@ -149,9 +196,12 @@ void serve_requests(Communicator& comm, const RequestHandler& handle, RequestSou
   std::vector<uint8_t> wire;           // the next batch's headers, broadcast from rank 0
   std::vector<Request> batch;          // the same, parsed
   BatchReplies replies(comm);          // the batches' replies to rank 0 (pool/frame_batch.h)
+  std::unique_ptr<FrameClaims> claims;  // frames taken as ranks come free (null or unusable: the fixed share)
+  if (opt.note_alone && opt.render_claimed && opt.renders_alone) claims = std::make_unique<FrameClaims>(comm);
+  const bool claiming = claims && claims->usable();
   while (true) {
     if (root) {
-      encode_batch(waiting, gather_batch(comm, *source, opt, waiting), wire);
+      encode_batch(waiting, gather_batch(comm, *source, opt, waiting, claiming), wire);
     }
     comm.broadcast_idle(wire, 0, opt.idle);
     batch.clear();
@@ -161,6 +211,8 @@ void serve_requests(Communicator& comm, const RequestHandler& handle, RequestSou
     if (batch.size() == 1) {
       Reply reply = handle(batch[0]);
       if (root) answer(*source, opt, waiting.front(), reply);
+    } else if (claiming) {
+      serve_claimed_batch(comm, batch, opt, source, waiting, replies, *claims);
     } else {
       serve_batch(comm, batch, opt, source, waiting, replies);
     }

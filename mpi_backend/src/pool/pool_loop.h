@@ -30,6 +30,13 @@ struct PoolOptions {
   // batch_rounds * P (whole rounds only) goes in rounds of P, each rank rendering one frame per round and
   // sending it on without waiting for the others; the ranks meet once per batch instead of once per round.
   int batch_rounds = 1;
+  // Frames taken as ranks come free (pool/frame_batch.h, FrameClaims; both set, every rank on one host;
+  // else the fixed share above): a batch holds up to batch_rounds * P frames, not only whole rounds, and
+  // each rank renders the batch's next frame when it is done with its last. note_alone: every rank, once
+  // per batch before its frames (Engine::note_alone); render_claimed: one frame of a batch of `frames`
+  // rendered by this rank alone (Engine::render_alone).
+  std::function<void(const std::vector<Request>&)> note_alone;
+  std::function<Reply(const Request&, size_t frames)> render_claimed;
   // Error estimates (engine/error_estimate.h; null: none), both on rank 0 only. resolve: as a
   // request is screened; may change it and its header text (which the other ranks parse, so every
   // rank renders what it says) and returns a note. annotate: adds fields to each reply, with the note.

@@ -19,6 +19,7 @@
 #include <mutex>
 #include <atomic>
 #include <stdexcept>
+#include <set>
 #include <thread>
 
 #include "comm/loopback_comm.h"
@@ -190,6 +191,8 @@ struct PoolRun {
   HandlerLog alone_log{P};                    // handle_alone calls: per rank, the request it rendered
   int batch_rounds = 1;                       // PoolOptions::batch_rounds
   std::function<void(int rank, const std::string& id)> before_alone;  // runs in handle_alone before it answers
+  bool claims = false;                        // frames taken as ranks come free (note_alone + render_claimed)
+  HandlerLog noted_log{P};                    // note_alone calls: per rank, each batch's ids joined by ","
 
   PoolRun(int ranks, bool wake) : P(ranks), with_wake(wake) {}
   ~PoolRun() {
@@ -241,6 +244,24 @@ struct PoolRun {
         if (before_alone) before_alone(rank, id);
         alone_log.add(rank, id + "/" + std::to_string(batch.size()));
         reply.header = ok_reply(batch[rank].id, batch[rank].type);
+        reply.header["answered_by"] = rank;
+        reply.payload.assign(id.begin(), id.end());
+        return reply;
+      };
+    }
+    // Stand in for Engine::note_alone / render_alone: every rank notes each batch; a rank renders what it took.
+    if (batches && claims) {
+      opt.note_alone = [&](const std::vector<Request>& batch) {
+        std::string all;
+        for (const Request& r : batch) all += (all.empty() ? "" : ",") + id_text(r.id);
+        noted_log.add(rank, all);
+      };
+      opt.render_claimed = [&](const Request& r, size_t frames) {
+        const std::string id = id_text(r.id);
+        if (before_alone) before_alone(rank, id);
+        alone_log.add(rank, id + "/" + std::to_string(frames));
+        Reply reply;
+        reply.header = ok_reply(r.id, r.type);
         reply.header["answered_by"] = rank;
         reply.payload.assign(id.begin(), id.end());
         return reply;
@@ -477,6 +498,54 @@ TEST(PoolLoop, BatchRoundsSendEachFrameOnWhileTheOthersRender) {
   ASSERT_EQ(answers.size(), ids.size());
   for (size_t n = 0; n < ids.size(); ++n) EXPECT_EQ(answers[n].header["id"], ids[n]);
   EXPECT_EQ(pool.alone_log.of(1), (std::vector<std::string>{"alone-1/2", "alone-3/2"}));
+}
+
+TEST(PoolLoop, ClaimedFramesGoToTheRankThatIsFreeAndAreAnsweredInOrder) {
+  // Rank 0 is slowed down (20 ms a frame, as when other work shares its core); the others take the batch's next
+  // frame as they come free, so they render more of it. Every frame is rendered once, every rank notes every batch
+  // alike, the answers keep arrival order and say who rendered them, and a batch need not be whole rounds.
+  for_every_pool([](int P, bool with_wake) {
+    if (P < 2) return;  // a pool of one never batches
+    PoolRun pool(P, with_wake);
+    pool.batches = pool.claims = true;
+    pool.batch_rounds = 4;
+    pool.before_alone = [](int rank, const std::string&) {
+      std::this_thread::sleep_for(rank == 0 ? std::chrono::milliseconds(20) : std::chrono::milliseconds(1));
+    };
+    const int frames = 4 * P + 1;  // one batch of 4P + 1 is not allowed (4P at most): 4P, then 1 with every rank
+    std::vector<std::string> ids;
+    for (int n = 0; n < frames; ++n) ids.push_back("alone-" + std::to_string(n));
+    ids.push_back("z");
+    for (const std::string& id : ids) pool.clients.send("client-" + id, id == "z" ? request("shutdown", id) : render(id));
+    pool.start();
+    pool.join();
+    const auto answers = pool.clients.answers();
+    ASSERT_EQ(answers.size(), ids.size());
+    std::vector<int> rendered(P, 0);
+    std::multiset<std::string> all;
+    for (int q = 0; q < P; ++q) {
+      for (const std::string& f : pool.alone_log.of(q)) all.insert(f);
+      rendered[q] = static_cast<int>(pool.alone_log.of(q).size());
+      std::string batch;
+      for (int n = 0; n < 4 * P; ++n) batch += (n ? "," : "") + ids[n];
+      EXPECT_EQ(pool.noted_log.of(q), std::vector<std::string>{batch}) << "rank " << q;
+      EXPECT_EQ(pool.log.of(q), (std::vector<std::string>{ids[4 * P], "z"})) << "rank " << q;
+    }
+    std::multiset<std::string> want;
+    for (int n = 0; n < 4 * P; ++n) want.insert(ids[n] + "/" + std::to_string(4 * P));
+    EXPECT_EQ(all, want);  // each frame of the batch once
+    for (size_t n = 0; n < ids.size(); ++n) {
+      EXPECT_EQ(answers[n].header["id"], ids[n]);  // arrival order
+      EXPECT_EQ(std::string(answers[n].payload.begin(), answers[n].payload.end()), ids[n]);
+    }
+    // The fixed share would give rank 0 four frames; at 20 against 1 ms a frame it takes one or two.
+    EXPECT_LE(rendered[0], 2) << "rank 0 rendered " << rendered[0] << " of " << 4 * P;
+    for (size_t n = 0; n < 4 * static_cast<size_t>(P); ++n) {
+      const int by = answers[n].header["answered_by"];
+      const auto& log = pool.alone_log.of(by);
+      EXPECT_NE(std::find(log.begin(), log.end(), ids[n] + "/" + std::to_string(4 * P)), log.end()) << ids[n];
+    }
+  });
 }
 
 TEST(PoolLoop, IdleRanksSleepUntilARequestArrives) {
