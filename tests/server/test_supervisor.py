@@ -303,7 +303,7 @@ async def test_a_render_the_pool_never_answers_ends_504_on_the_supervisors_own_t
 
 
 def test_pool_command_passes_batch_rounds_only_when_set(tmp_path, monkeypatch):
-    assert "--batch-rounds" not in pool_command(settings(tmp_path), 2)  # swpool's default (1); an older swpool still starts
+    assert "--batch-rounds" not in pool_command(settings(tmp_path), 2)  # swpool's default (4); an older swpool still starts
     cmd = pool_command(settings(tmp_path, batch_rounds=3), 2)
     assert cmd[cmd.index("--batch-rounds") + 1] == "3"
     monkeypatch.setenv("SHEARWATER_BATCH_ROUNDS", "4")

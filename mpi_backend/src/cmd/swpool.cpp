@@ -65,10 +65,12 @@ int main(int argc, char** argv) {
                  "while several render requests wait, render one per rank at once (each rank alone, the serial "
                  "image) instead of each with every rank: more frames per second under many clients")
       ->capture_default_str();
+  opt.batch_rounds = 4;
   app.add_option("--batch-rounds", opt.batch_rounds,
-                 "frames per rank a frame-parallel batch may hold: with more requests waiting than ranks, each rank "
-                 "renders up to this many in a row and sends each on as it is done (the ranks meet once per batch). 1: one "
-                 "frame per rank (on a quiet host 2 gave 0.99x the frames/s of 1 at 8 clients, 4 gave 0.96x of 2)")
+                 "frames per rank a frame-parallel batch may hold: with more requests waiting than ranks, a batch takes "
+                 "up to this many x P of them and the ranks meet once per batch (with --claim-frames each rank takes the "
+                 "next frame when it is done; without, rank q renders q, q + P, ... in whole rounds). 4: at 8 clients "
+                 "(P = 2, cthead 256) 4 with claims gave 1.24x the frames/s of 1 without them, and 1.07x of 4 without")
       ->check(CLI::Range(1, 16))
       ->capture_default_str();
   bool claim_frames = true;

@@ -100,7 +100,7 @@ class Settings(BaseSettings):
     # pixels; more frames per second under many clients, each frame at one rank's speed).
     frame_batches: bool = True
     # swpool --batch-rounds: frames per rank a batch may hold while more renders wait than there are ranks (each rank
-    # renders them in a row and sends each on; the ranks meet once per batch). None: swpool's own default (1).
+    # renders them in a row and sends each on; the ranks meet once per batch). None: swpool's own default (4).
     batch_rounds: int | None = Field(None, ge=1, le=16)
     # swpool --ping-endpoint (a managed pool on an ipc:// endpoint): rank 0's main thread owns the requests'
     # socket itself, with no hop through its socket thread per request, and the heartbeat's pings go to a
