@@ -91,19 +91,6 @@ struct VoxelFetch<VoxelUnshaded, C> {
   }
 };
 
-#if defined(__FMA__)
-// A colour shaded record's sample as operator() below computes it, lit = fma(colour, diffuse,
-// specular * alpha) and the alpha unchanged, in one register: the shade pair's two terms are
-// broadcast from memory (the generic form moved them through a general register and the stack).
-inline __m128 colour_tap(const float* table, const float* shade, const VoxelShaded& v) {
-  const float* const e = table + size_t(v.cls) * 4;
-  const float* const sh = shade + size_t(v.normal) * 2;
-  const __m128 ev = _mm_loadu_ps(e);
-  const __m128 lit = _mm_fmadd_ps(ev, _mm_broadcast_ss(sh), _mm_mul_ps(_mm_broadcast_ss(sh + 1), _mm_broadcast_ss(e + 3)));
-  return _mm_blend_ps(lit, ev, 0x8);
-}
-#endif
-
 template <int C>
 struct VoxelFetch<VoxelShaded, C> {
   const float* table;  // per class: C floats
@@ -162,7 +149,7 @@ struct VoxelFetch<VoxelShaded, C> {
         dst[1] = a;
       }
     } else {
-      for (; n > 0; --n, ++v, dst += C) _mm_storeu_ps(dst, colour_tap(table, shade, *v));
+      for (; n > 0; --n, ++v, dst += C) store_sample<C>(dst, (*this)(*v));
     }
 #else
     for (; n > 0; --n, ++v, dst += C) store_sample<C>(dst, (*this)(*v));
@@ -591,8 +578,6 @@ inline __m128 tap_sample(const VoxelFetch<Voxel, C>& fetch, const Voxel* v) {
     const float* sh = fetch.shade + size_t(v->normal) * 2;
     const float a = e[1];
     return _mm_unpacklo_ps(_mm_set_ss(std::fma(e[0], sh[0], sh[1] * a)), _mm_set_ss(a));
-  } else if constexpr (std::is_same_v<Voxel, VoxelShaded> && C == 4) {
-    return colour_tap(fetch.table, fetch.shade, *v);
   } else {
     alignas(16) float t[4] = {};
     store_sample<C>(t, fetch(*v));
