@@ -228,13 +228,30 @@ Reply BatchReplies::receive_from(int rank) {
 
 // FrameClaims Public Methods
 
-// The shared page: the claim counter (claims made in every batch so far), then who took each frame
-// (rank + 1; 0: not written yet), by claim number modulo kMaxFrames.
+// The shared page. The claim counter and the frames published carry the batch's number in their high 32
+// bits, so a claim never takes a frame of another batch (a compare-and-swap of both at once). version is the
+// futex the ranks without a frame sleep on (moved by every start, add and close); closed is the number of the
+// last closed batch; left counts the ranks q done with the batch. Then who took each frame (rank + 1; 0: not
+// written yet) and the added frames' headers.
 struct FrameClaims::Page {
   uint64_t next;
-  unsigned char pad[56];  // the counter alone on its cache line
+  unsigned char pad0[56];  // the counter alone on its cache line
+  uint64_t published;
+  uint32_t version;
+  uint32_t closed;
+  uint32_t left;
+  unsigned char pad1[44];
   int32_t by[kMaxFrames];
+  uint32_t text_at[kMaxFrames];
+  uint32_t text_bytes[kMaxFrames];
+  char text[kTextBytes];
 };
+
+namespace {
+constexpr uint64_t tagged(uint32_t batch, uint64_t count) { return (uint64_t(batch) << 32) | count; }
+constexpr uint32_t batch_of(uint64_t v) { return uint32_t(v >> 32); }
+constexpr uint64_t count_of(uint64_t v) { return v & 0xffffffffu; }
+}  // namespace
 
 FrameClaims::FrameClaims(Communicator& comm) : comm_(comm) {
   if (comm.size() < 2 || !comm.same_host()) return;
@@ -263,7 +280,7 @@ FrameClaims::FrameClaims(Communicator& comm) : comm_(comm) {
     if (page != MAP_FAILED) ::munmap(page, sizeof(Page));
     return;
   }
-  page_ = static_cast<Page*>(page);  // a new object is zero-filled: no claim yet, nobody written
+  page_ = static_cast<Page*>(page);  // a new object is zero-filled: batch 0, nothing published, nobody written
 }
 
 FrameClaims::~FrameClaims() {
@@ -272,33 +289,86 @@ FrameClaims::~FrameClaims() {
 
 void FrameClaims::start(size_t frames) {
   if (frames > kMaxFrames) throw std::invalid_argument("frame claims: a batch of more than kMaxFrames frames");
-  base_ += frames_;
-  frames_ = frames;
+  ++batch_;
+  first_ = frames;
+  if (comm_.rank() != 0) return;  // the others wait in claim() until rank 0 has started it
+  text_used_ = 0;
+  __atomic_store_n(&page_->left, 0u, __ATOMIC_RELAXED);
+  __atomic_store_n(&page_->next, tagged(batch_, 0), __ATOMIC_RELEASE);
+  __atomic_store_n(&page_->published, tagged(batch_, frames), __ATOMIC_RELEASE);
+  __atomic_fetch_add(&page_->version, 1u, __ATOMIC_ACQ_REL);
+  futex_wake_all(&page_->version);
 }
 
 size_t FrameClaims::claim() {
-  // A claim only moves the counter within this batch, so a rank late to find the batch taken never takes a
-  // number of the next one (whose base every rank computes alike).
-  const uint64_t end = base_ + frames_;
-  uint64_t c = __atomic_load_n(&page_->next, __ATOMIC_ACQUIRE);
-  while (c < end) {
-    if (__atomic_compare_exchange_n(&page_->next, &c, c + 1, true, __ATOMIC_ACQ_REL, __ATOMIC_ACQUIRE)) {
-      __atomic_store_n(&page_->by[c % kMaxFrames], comm_.rank() + 1, __ATOMIC_RELEASE);
-      return static_cast<size_t>(c - base_);
+  const bool root = comm_.rank() == 0;
+  while (true) {
+    const uint32_t v = __atomic_load_n(&page_->version, __ATOMIC_ACQUIRE);  // before the checks: no lost wake-up
+    const uint64_t pub = __atomic_load_n(&page_->published, __ATOMIC_ACQUIRE);
+    if (batch_of(pub) == batch_) {
+      uint64_t c = __atomic_load_n(&page_->next, __ATOMIC_ACQUIRE);
+      if (batch_of(c) == batch_ && count_of(c) < count_of(pub)) {
+        if (__atomic_compare_exchange_n(&page_->next, &c, c + 1, false, __ATOMIC_ACQ_REL, __ATOMIC_ACQUIRE)) {
+          __atomic_store_n(&page_->by[count_of(c)], comm_.rank() + 1, __ATOMIC_RELEASE);
+          return static_cast<size_t>(count_of(c));
+        }
+        continue;  // another rank took it: look again
+      }
+      if (__atomic_load_n(&page_->closed, __ATOMIC_ACQUIRE) == batch_) return kNone;
+      if (root) return kRunDry;
     }
+    futex_wait(&page_->version, v);  // not started yet, or every frame taken and more may come
   }
-  return kNone;
+}
+
+bool FrameClaims::add(const std::string& header) {
+  const uint64_t k = count_of(__atomic_load_n(&page_->published, __ATOMIC_ACQUIRE));
+  if (k >= kMaxFrames || text_used_ + header.size() > kTextBytes) return false;
+  std::memcpy(page_->text + text_used_, header.data(), header.size());
+  page_->text_at[k] = static_cast<uint32_t>(text_used_);
+  page_->text_bytes[k] = static_cast<uint32_t>(header.size());
+  text_used_ += header.size();
+  __atomic_store_n(&page_->published, tagged(batch_, k + 1), __ATOMIC_RELEASE);
+  __atomic_fetch_add(&page_->version, 1u, __ATOMIC_ACQ_REL);
+  futex_wake_all(&page_->version);
+  return true;
+}
+
+void FrameClaims::close() {
+  __atomic_store_n(&page_->closed, batch_, __ATOMIC_RELEASE);
+  __atomic_fetch_add(&page_->version, 1u, __ATOMIC_ACQ_REL);
+  futex_wake_all(&page_->version);
+}
+
+size_t FrameClaims::frames() const {
+  const uint64_t pub = __atomic_load_n(&page_->published, __ATOMIC_ACQUIRE);
+  return batch_of(pub) == batch_ ? static_cast<size_t>(count_of(pub)) : first_;
+}
+
+std::string FrameClaims::header(size_t k) const {
+  if (k < first_ || k >= frames()) throw std::out_of_range("frame claims: no added frame " + std::to_string(k));
+  return std::string(page_->text + page_->text_at[k], page_->text_bytes[k]);
+}
+
+void FrameClaims::leave() {
+  if (comm_.rank() != 0) {
+    __atomic_fetch_add(&page_->left, 1u, __ATOMIC_ACQ_REL);
+    futex_wake_all(&page_->left);
+    return;
+  }
+  const uint32_t others = static_cast<uint32_t>(comm_.size() - 1);
+  for (uint32_t l; (l = __atomic_load_n(&page_->left, __ATOMIC_ACQUIRE)) < others;) futex_wait(&page_->left, l);
 }
 
 int FrameClaims::claimed_by(size_t k, bool wait) {
-  int32_t* at = &page_->by[(base_ + k) % kMaxFrames];
+  int32_t* at = &page_->by[k];
   int32_t by = __atomic_load_n(at, __ATOMIC_ACQUIRE);
-  while (by == 0 && wait) {  // claimed (rank 0's own claims ran out) but not written yet: a moment
+  while (by == 0 && wait) {  // claimed (the batch is closed and every frame taken) but not written yet: a moment
     ::sched_yield();
     by = __atomic_load_n(at, __ATOMIC_ACQUIRE);
   }
   if (by == 0) return -1;
-  __atomic_store_n(at, 0, __ATOMIC_RELEASE);  // read once (rank 0 asks for each frame until it is answered)
+  __atomic_store_n(at, 0, __ATOMIC_RELEASE);  // read once (rank 0 keeps it), so the next batch finds it 0
   return by - 1;
 }
 

@@ -106,11 +106,23 @@ class FrameClaims {
   FrameClaims(const FrameClaims&) = delete;
   FrameClaims& operator=(const FrameClaims&) = delete;
   bool usable() const { return page_ != nullptr; }
-  static constexpr size_t kMaxFrames = 4096;   // frames of one batch at most
-  static constexpr size_t kNone = size_t(-1);  // claim(): no frame left
-  // Every rank, in the same order: the next batch has `frames` frames (the counter starts past the last batch's).
+  static constexpr size_t kMaxFrames = 4096;       // frames of one batch at most
+  static constexpr size_t kTextBytes = 4 << 20;    // room for the headers of frames added to a running batch
+  static constexpr size_t kNone = size_t(-1);      // claim(): the batch is closed and every frame taken
+  static constexpr size_t kRunDry = size_t(-2);    // claim() on rank 0: every frame added so far is taken
+  // Every rank, in the same order, after the batch's broadcast: the next batch starts with `frames` frames.
   void start(size_t frames);
-  size_t claim();                          // this rank's next frame of the batch (kNone: all taken)
+  // This rank's next frame of the batch. Ranks q > 0 wait (asleep) while every frame is taken and rank 0 may
+  // still add some; rank 0 never waits: kRunDry, then it adds (add) or closes (close).
+  size_t claim();
+  // Rank 0, while the batch runs: one more frame (its header as broadcast); false when it does not fit.
+  bool add(const std::string& header);
+  void close();                            // rank 0: no frame will be added (claims then return kNone)
+  size_t frames() const;                   // frames in the batch so far (added ones included)
+  std::string header(size_t k) const;      // an added frame's header (k at least the start's frames)
+  // Rank q > 0: done with the batch (read every added header). Rank 0: waits until every rank q is, so that the
+  // next batch may reuse the page.
+  void leave();
   // Rank 0: the rank that took frame k of the current batch; -1 while not known yet (wait: until it is).
   int claimed_by(size_t k, bool wait);
 
@@ -118,8 +130,9 @@ class FrameClaims {
   struct Page;                             // frame_batch.cpp
   Communicator& comm_;
   Page* page_ = nullptr;
-  uint64_t base_ = 0;                      // the current batch's first claim number (every rank alike)
-  size_t frames_ = 0;                      // its frames
+  uint32_t batch_ = 0;                     // the current batch's number (every rank alike; 0: none yet)
+  size_t first_ = 0;                       // its frames at the start (the broadcast's)
+  size_t text_used_ = 0;                   // rank 0: bytes of added headers written in this batch
 };
 
 }  // namespace sw

@@ -194,31 +194,47 @@ TEST(FrameBatch, RankQSendsSeveralRepliesBeforeRankZeroTakesOne) {
   });
 }
 
-// Ranks claiming a batch's frames at once take each frame exactly once, rank 0 reads who took each, and a
-// claim made after a batch is taken never takes a frame of the next batch (every rank starts it alike).
+// Ranks claiming a batch's frames at once take each frame exactly once, also the frames rank 0 adds while the
+// batch runs (the others read their headers); rank 0 reads who took each, and a claim made after a batch is
+// closed never takes a frame of the next one.
 TEST(FrameBatch, ClaimsTakeEachFrameOnceAndStayInTheirBatch) {
   constexpr int P = 3;
+  constexpr size_t kAdded = 3;  // frames rank 0 adds to each batch when it first runs dry
   const size_t sizes[] = {2, 7, 1, 40, 5, 3};
   std::mutex mu;
   std::vector<std::vector<int>> taken_by(std::size(sizes));  // per batch: who took each frame (the claimers' view)
-  for (size_t b = 0; b < std::size(sizes); ++b) taken_by[b].assign(sizes[b], -1);
+  for (size_t b = 0; b < std::size(sizes); ++b) taken_by[b].assign(sizes[b] + kAdded, -1);
+  auto added = [](size_t b, size_t i) { return "batch " + std::to_string(b) + " added " + std::to_string(i); };
   run_loopback(P, [&](Communicator& comm) {
     FrameClaims claims(comm);
     ASSERT_TRUE(claims.usable());
     for (size_t b = 0; b < std::size(sizes); ++b) {
-      comm.barrier();
+      comm.barrier();  // as the batch's broadcast would
       claims.start(sizes[b]);
+      bool added_yet = false;
       for (size_t k; (k = claims.claim()) != FrameClaims::kNone;) {
-        ASSERT_LT(k, sizes[b]);
+        if (k == FrameClaims::kRunDry) {
+          ASSERT_EQ(comm.rank(), 0);
+          if (!added_yet)
+            for (size_t i = 0; i < kAdded; ++i) ASSERT_TRUE(claims.add(added(b, i)));
+          else
+            claims.close();
+          added_yet = true;
+          continue;
+        }
+        ASSERT_LT(k, sizes[b] + kAdded);
+        if (k >= sizes[b]) EXPECT_EQ(claims.header(k), added(b, k - sizes[b]));
         std::lock_guard<std::mutex> lock(mu);
         EXPECT_EQ(taken_by[b][k], -1) << "frame " << k << " of batch " << b << " taken twice";
         taken_by[b][k] = comm.rank();
-        if (comm.rank() == 1) std::this_thread::yield();
       }
       EXPECT_EQ(claims.claim(), FrameClaims::kNone);  // late claims find nothing, and take nothing of the next
-      comm.barrier();  // every frame taken
+      EXPECT_EQ(claims.frames(), sizes[b] + kAdded);
+      comm.barrier();  // every rank has logged its frames
       if (comm.rank() == 0)
-        for (size_t k = 0; k < sizes[b]; ++k) EXPECT_EQ(claims.claimed_by(k, true), taken_by[b][k]) << b << "/" << k;
+        for (size_t k = 0; k < sizes[b] + kAdded; ++k)
+          EXPECT_EQ(claims.claimed_by(k, true), taken_by[b][k]) << b << "/" << k;
+      claims.leave();
     }
   });
 }

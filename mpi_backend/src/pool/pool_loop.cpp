@@ -103,19 +103,24 @@ void answer(RequestSource& source, const PoolOptions& opt, const WaitingRequest&
 
 // Every rank takes the batch's next frame when it is done with its last (FrameClaims) and sends it on; rank 0
 // answers them all in arrival order between its own frames, each as soon as it and every earlier one are in.
-void serve_claimed_batch(Communicator& comm, const std::vector<Request>& batch, const PoolOptions& opt,
-                         RequestSource* source, const std::deque<WaitingRequest>& waiting, BatchReplies& replies,
-                         FrameClaims& claims) {
+// While the batch runs, rank 0 adds the renders that arrived meanwhile (between its own frames), so a rank that
+// is done does not wait for the batch's last frame and the next broadcast; it closes the batch when nothing more
+// may go alone. Every rank then notes the added frames too (opt.note_alone, in order). Returns the batch's frames.
+size_t serve_claimed_batch(Communicator& comm, const std::vector<Request>& batch, const PoolOptions& opt,
+                           RequestSource* source, std::deque<WaitingRequest>& waiting, BatchReplies& replies,
+                           FrameClaims& claims) {
   const bool root = comm.rank() == 0;
-  const size_t n = batch.size();
+  const size_t n0 = batch.size();
   opt.note_alone(batch);
-  claims.start(n);
+  claims.start(n0);
   replies.connect_all();  // the first batch's slots (after that, nothing)
   std::vector<std::optional<Reply>> own;  // rank 0: its replies not yet sent, by batch index
   std::vector<int> who;                   // rank 0: who took each frame (-1: not known yet)
   size_t next = 0;                        // rank 0: the next index to answer
+  size_t added = n0;                      // rank 0: frames in the batch (the broadcast's and those added)
+  bool closing = false;                   // rank 0: a request that may not go alone waits: add nothing more
   auto answer_ready = [&](bool wait) {
-    for (; next < n; ++next) {
+    for (; next < added; ++next) {
       if (who[next] < 0) who[next] = claims.claimed_by(next, wait);
       const int q = who[next];
       if (q < 0) return;  // not taken yet
@@ -130,21 +135,65 @@ void serve_claimed_batch(Communicator& comm, const std::vector<Request>& batch, 
       answer(*source, opt, waiting[next], theirs);
     }
   };
+  // Rank 0: what arrived meanwhile, screened; the renders that may go alone added to the batch. True: some were.
+  auto add_arrived = [&] {
+    std::string header;
+    Envelope from;
+    while (source->try_receive(header, from)) screen(comm, *source, opt, header, from, waiting);
+    const size_t before = added;
+    while (!closing && added < waiting.size()) {
+      if (!opt.renders_alone(waiting[added].request) || !claims.add(waiting[added].header)) {
+        closing = true;  // it goes after this batch, in arrival order
+        break;
+      }
+      ++added;
+      own.emplace_back();
+      who.push_back(-1);
+    }
+    return added > before;
+  };
   if (root) {
-    own.resize(n);
-    who.assign(n, -1);
+    own.resize(n0);
+    who.assign(n0, -1);
   }
-  for (size_t k; (k = claims.claim()) != FrameClaims::kNone;) {
-    Reply mine = opt.render_claimed(batch[k], n);
+  std::vector<Request> later;  // rank q: the added frames' requests, parsed once
+  auto request_of = [&](size_t k) -> const Request& {
+    if (k < n0) return batch[k];
+    if (root) return waiting[k].request;
+    while (later.size() <= k - n0) later.push_back(parse_request(claims.header(n0 + later.size()), comm.size()));
+    return later[k - n0];
+  };
+  while (true) {
+    const size_t k = claims.claim();
+    if (k == FrameClaims::kNone) break;
+    if (k == FrameClaims::kRunDry) {  // rank 0 only
+      if (!add_arrived()) claims.close();
+      continue;
+    }
+    Reply mine = opt.render_claimed(request_of(k), std::max<size_t>(claims.frames(), 2));
     if (!root) {
       replies.send_to_root(mine, false);
       continue;
     }
     own[k] = std::move(mine);
     answer_ready(false);
+    add_arrived();
   }
-  if (root) answer_ready(true);
-  else replies.wait_taken();  // asleep, not in the wake signal's spin, until rank 0 has them all (send_to_root)
+  const size_t frames = claims.frames();
+  if (root) {
+    answer_ready(true);
+    claims.leave();  // every rank has read the added headers: the next batch may write its own
+  } else {
+    if (frames > n0) request_of(frames - 1);  // every added header read before leaving
+    claims.leave();
+    replies.wait_taken();  // asleep, not in the wake signal's spin, until rank 0 has them all (send_to_root)
+  }
+  if (frames > n0) {
+    std::vector<Request> rest;
+    for (size_t k = n0; k < frames; ++k) rest.push_back(request_of(k));
+    opt.note_alone(rest);
+  }
+  return frames;
 }
 
 // Every rank renders its own requests of the batch, one per round of P (rank q: q, q + P, ...), and sends each on
@@ -212,7 +261,8 @@ void serve_requests(Communicator& comm, const RequestHandler& handle, RequestSou
       Reply reply = handle(batch[0]);
       if (root) answer(*source, opt, waiting.front(), reply);
     } else if (claiming) {
-      serve_claimed_batch(comm, batch, opt, source, waiting, replies, *claims);
+      const size_t frames = serve_claimed_batch(comm, batch, opt, source, waiting, replies, *claims);
+      if (root) waiting.erase(waiting.begin(), waiting.begin() + static_cast<long>(frames - batch.size()));  // added
     } else {
       serve_batch(comm, batch, opt, source, waiting, replies);
     }

@@ -259,7 +259,8 @@ struct PoolRun {
       opt.render_claimed = [&](const Request& r, size_t frames) {
         const std::string id = id_text(r.id);
         if (before_alone) before_alone(rank, id);
-        alone_log.add(rank, id + "/" + std::to_string(frames));
+        EXPECT_GE(frames, 2u);
+        alone_log.add(rank, id);  // the batch's frames so far (frames) grow while it runs: not logged
         Reply reply;
         reply.header = ok_reply(r.id, r.type);
         reply.header["answered_by"] = rank;
@@ -502,8 +503,10 @@ TEST(PoolLoop, BatchRoundsSendEachFrameOnWhileTheOthersRender) {
 
 TEST(PoolLoop, ClaimedFramesGoToTheRankThatIsFreeAndAreAnsweredInOrder) {
   // Rank 0 is slowed down (20 ms a frame, as when other work shares its core); the others take the batch's next
-  // frame as they come free, so they render more of it. Every frame is rendered once, every rank notes every batch
-  // alike, the answers keep arrival order and say who rendered them, and a batch need not be whole rounds.
+  // frame as they come free, so they render more of it. A batch of 4P (batch_rounds 4) starts; the render waiting
+  // behind it is added while it runs, and the shutdown behind that (which may not go alone) closes it. Every frame
+  // is rendered once, every rank notes the start's frames and then the added one alike, the answers keep arrival
+  // order and say who rendered them.
   for_every_pool([](int P, bool with_wake) {
     if (P < 2) return;  // a pool of one never batches
     PoolRun pool(P, with_wake);
@@ -512,7 +515,7 @@ TEST(PoolLoop, ClaimedFramesGoToTheRankThatIsFreeAndAreAnsweredInOrder) {
     pool.before_alone = [](int rank, const std::string&) {
       std::this_thread::sleep_for(rank == 0 ? std::chrono::milliseconds(20) : std::chrono::milliseconds(1));
     };
-    const int frames = 4 * P + 1;  // one batch of 4P + 1 is not allowed (4P at most): 4P, then 1 with every rank
+    const int frames = 4 * P + 1;
     std::vector<std::string> ids;
     for (int n = 0; n < frames; ++n) ids.push_back("alone-" + std::to_string(n));
     ids.push_back("z");
@@ -523,29 +526,58 @@ TEST(PoolLoop, ClaimedFramesGoToTheRankThatIsFreeAndAreAnsweredInOrder) {
     ASSERT_EQ(answers.size(), ids.size());
     std::vector<int> rendered(P, 0);
     std::multiset<std::string> all;
+    std::string start;
+    for (int n = 0; n < 4 * P; ++n) start += (n ? "," : "") + ids[n];
     for (int q = 0; q < P; ++q) {
       for (const std::string& f : pool.alone_log.of(q)) all.insert(f);
       rendered[q] = static_cast<int>(pool.alone_log.of(q).size());
-      std::string batch;
-      for (int n = 0; n < 4 * P; ++n) batch += (n ? "," : "") + ids[n];
-      EXPECT_EQ(pool.noted_log.of(q), std::vector<std::string>{batch}) << "rank " << q;
-      EXPECT_EQ(pool.log.of(q), (std::vector<std::string>{ids[4 * P], "z"})) << "rank " << q;
+      EXPECT_EQ(pool.noted_log.of(q), (std::vector<std::string>{start, ids[4 * P]})) << "rank " << q;
+      EXPECT_EQ(pool.log.of(q), (std::vector<std::string>{"z"})) << "rank " << q;  // nothing else with every rank
     }
-    std::multiset<std::string> want;
-    for (int n = 0; n < 4 * P; ++n) want.insert(ids[n] + "/" + std::to_string(4 * P));
-    EXPECT_EQ(all, want);  // each frame of the batch once
+    EXPECT_EQ(all, std::multiset<std::string>(ids.begin(), ids.end() - 1));  // each frame once, the added one too
     for (size_t n = 0; n < ids.size(); ++n) {
       EXPECT_EQ(answers[n].header["id"], ids[n]);  // arrival order
       EXPECT_EQ(std::string(answers[n].payload.begin(), answers[n].payload.end()), ids[n]);
     }
     // The fixed share would give rank 0 four frames; at 20 against 1 ms a frame it takes one or two.
-    EXPECT_LE(rendered[0], 2) << "rank 0 rendered " << rendered[0] << " of " << 4 * P;
-    for (size_t n = 0; n < 4 * static_cast<size_t>(P); ++n) {
+    EXPECT_LE(rendered[0], 2) << "rank 0 rendered " << rendered[0] << " of " << frames;
+    for (size_t n = 0; n + 1 < ids.size(); ++n) {
       const int by = answers[n].header["answered_by"];
       const auto& log = pool.alone_log.of(by);
-      EXPECT_NE(std::find(log.begin(), log.end(), ids[n] + "/" + std::to_string(4 * P)), log.end()) << ids[n];
+      EXPECT_NE(std::find(log.begin(), log.end(), ids[n]), log.end()) << ids[n];
     }
   });
+}
+
+TEST(PoolLoop, ClaimedBatchTakesRendersThatArriveWhileItRuns) {
+  // Renders sent while a batch runs (here: once rank 1 has rendered its first frame) join it: rank 1 goes on to
+  // them without a broadcast in between, and only the shutdown is handled by every rank together.
+  PoolRun pool(2, true);
+  pool.batches = pool.claims = true;
+  pool.batch_rounds = 1;  // the batch starts with 2 frames
+  std::atomic<bool> sent{false};
+  pool.before_alone = [&](int rank, const std::string& id) {
+    if (rank == 0) std::this_thread::sleep_for(std::chrono::milliseconds(30));  // rank 0's core is busy elsewhere
+    if (rank == 1 && !sent.exchange(true))
+      for (int n = 2; n < 6; ++n) pool.clients.send("client-" + std::to_string(n), render("alone-" + std::to_string(n)));
+    (void)id;
+  };
+  pool.clients.send("client-0", render("alone-0"));
+  pool.clients.send("client-1", render("alone-1"));
+  pool.start();
+  const auto six = pool.clients.wait_for_answers(6);
+  pool.clients.send("client-z", request("shutdown", "z"));
+  pool.join();
+  ASSERT_EQ(six.size(), 6u);
+  for (int n = 0; n < 6; ++n) EXPECT_EQ(six[n].header["id"], "alone-" + std::to_string(n));
+  const auto noted = pool.noted_log.of(1);
+  ASSERT_FALSE(noted.empty());
+  EXPECT_EQ(noted[0], "alone-0,alone-1");
+  EXPECT_GE(noted.size(), 2u) << "nothing was added to the running batch";
+  EXPECT_GE(pool.alone_log.of(1).size(), 3u) << "rank 1 did not go on to the renders that arrived";
+  EXPECT_EQ(pool.log.of(1), (std::vector<std::string>{"z"}));
+  EXPECT_EQ(pool.noted_log.of(0), noted);
+  EXPECT_EQ(pool.board.broadcasts, 2) << "the renders that arrived went in a batch of their own";  // batch, shutdown
 }
 
 TEST(PoolLoop, IdleRanksSleepUntilARequestArrives) {
