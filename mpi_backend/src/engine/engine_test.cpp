@@ -7,7 +7,11 @@
 #include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <map>
 #include <mutex>
+
+#include <spng.h>
+#include <webp/decode.h>
 
 #include "comm/loopback_comm.h"
 #include "engine/frame_memory.h"
@@ -360,6 +364,33 @@ TEST(Engine, AFrameThatTurnsToAnotherAxisEncodesNoPart) {
   }
 }
 
+// A reply's straight-alpha RGBA8 pixels: raw as sent, PNG and WebP decoded (w x h checked).
+std::vector<uint8_t> decode_rgba8(const std::vector<unsigned char>& payload, ImageFormat f, int w, int h) {
+  if (f == ImageFormat::raw_rgba8) return {payload.begin(), payload.end()};
+  int dw = 0, dh = 0;
+  std::vector<uint8_t> out;
+  if (f == ImageFormat::webp) {
+    if (uint8_t* p = WebPDecodeRGBA(payload.data(), payload.size(), &dw, &dh)) {
+      out.assign(p, p + size_t(dw) * dh * 4);
+      WebPFree(p);
+    }
+  } else {
+    spng_ctx* ctx = spng_ctx_new(0);
+    spng_ihdr ihdr{};
+    size_t size = 0;
+    if (spng_set_png_buffer(ctx, payload.data(), payload.size()) == 0 && spng_get_ihdr(ctx, &ihdr) == 0 &&
+        spng_decoded_image_size(ctx, SPNG_FMT_RGBA8, &size) == 0) {
+      out.resize(size);
+      if (spng_decode_image(ctx, out.data(), out.size(), SPNG_FMT_RGBA8, 0) != 0) out.clear();
+      dw = int(ihdr.width), dh = int(ihdr.height);
+    }
+    spng_ctx_free(ctx);
+  }
+  EXPECT_EQ(dw, w);
+  EXPECT_EQ(dh, h);
+  return out;
+}
+
 // 8-bit replies are assembled from pixels each rank converted itself (background
 // included): the bytes equal the serial renderer's encoding, whatever the method.
 TEST(Engine, EightBitRepliesEqualSerialEncodingWithAndWithoutBackground) {
@@ -370,6 +401,8 @@ TEST(Engine, EightBitRepliesEqualSerialEncodingWithAndWithoutBackground) {
   TransferFunction tf = test::ramp_tf(true, true);
   Renderer serial(std::make_shared<Volume>(loaded));
   serial.set_transfer_function(tf);
+  std::map<std::string, int> checked;  // frames compared with serial, per format
+  double worst_webp = 99;              // lowest WebP PSNR over black (non-merge methods)
   for (const char* format : {"raw", "png", "webp"}) {
     for (const bool bg : {false, true}) {
       for (const std::string method : {"1d-balanced", "sheared", "2d", "slice", "volume"}) {
@@ -394,20 +427,41 @@ TEST(Engine, EightBitRepliesEqualSerialEncodingWithAndWithoutBackground) {
             const ImageFormat f = std::string(format) == "raw" ? ImageFormat::raw_rgba8
                                   : std::string(format) == "png" ? ImageFormat::png : ImageFormat::webp;
             const bool merge = method == "1d-balanced" || method == "sheared";
-            if (merge || f == ImageFormat::raw_rgba8) {
-              // Merge methods are bitwise serial; for the others compare the 8-bit pixels within one step.
-              const std::vector<unsigned char> want = encode_image(serial.render(v, ro), f);
-              if (merge) EXPECT_EQ(frames[n].payload, want);
-              else {
-                ASSERT_EQ(frames[n].payload.size(), want.size());
-                for (size_t b = 0; b < want.size(); ++b) ASSERT_LE(std::abs(int(frames[n].payload[b]) - int(want[b])), 1);
+            const Image serial_image = serial.render(v, ro);
+            // Merge methods are bitwise serial in every format. For the others the decoded 8-bit pixels
+            // are within one step of serial's (raw, PNG: lossless); lossy WebP's alpha within one step
+            // and its colour over black within a PSNR bound of serial's.
+            if (merge) {
+              EXPECT_EQ(frames[n].payload, encode_image(serial_image, f));
+              ++checked[format];
+              continue;
+            }
+            const std::vector<uint8_t> want = encode_image(serial_image, ImageFormat::raw_rgba8);
+            const std::vector<uint8_t> got = decode_rgba8(frames[n].payload, f, 45, 38);
+            ASSERT_EQ(got.size(), want.size());
+            double se = 0;
+            for (size_t b = 0; b < want.size(); ++b) {
+              if (f != ImageFormat::webp || b % 4 == 3) {
+                ASSERT_LE(std::abs(int(got[b]) - int(want[b])), 1) << "byte " << b;
+              } else {
+                const double d = (double(got[b]) * got[b | 3] - double(want[b]) * want[b | 3]) / 255;
+                se += d * d;
               }
             }
+            if (f == ImageFormat::webp) {
+              const double psnr = se == 0 ? 99 : 10 * std::log10(255.0 * 255 / (se / (want.size() / 4 * 3)));
+              EXPECT_GE(psnr, 32.0);  // measured 37.2 dB at worst
+              worst_webp = std::min(worst_webp, psnr);
+            }
+            ++checked[format];
           }
         }
       }
     }
   }
+  // 2 backgrounds x 5 methods x 4 rank counts x 2 views, every one compared in every format.
+  EXPECT_EQ(checked, (std::map<std::string, int>{{"raw", 80}, {"png", 80}, {"webp", 80}}));
+  std::printf("worst non-merge WebP PSNR over black against serial: %.1f dB\n", worst_webp);
 }
 
 TEST(Engine, ReplicatedResidencyMovesNoVoxelsAndReportsResidentBytes) {
