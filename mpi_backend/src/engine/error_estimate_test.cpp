@@ -131,6 +131,32 @@ TEST(ErrorEstimator, MaxRmsePicksASettingWhoseMeasuredErrorIsWithinTheBound) {
     if (c.cpu_ms < picked->cpu_ms) {
       EXPECT_GT(expected_rmse(c, at_pick.coverage), bound) << c.setting.to_json();
     }
+  // Twice the exact error is met by the fastest candidate itself (nothing is cheaper), so a second
+  // bound halfway between the lowest estimate and the fastest candidate's: the fastest misses it, and
+  // the pick must be slower, with every cheaper candidate over the bound.
+  const SettingCalibration* fastest = &cal->settings.front();
+  double lowest = expected_rmse(*fastest, at_pick.coverage);
+  for (const SettingCalibration& c : cal->settings) {
+    if (c.cpu_ms < fastest->cpu_ms) fastest = &c;
+    lowest = std::min(lowest, expected_rmse(c, at_pick.coverage));
+  }
+  ASSERT_LT(lowest, expected_rmse(*fastest, at_pick.coverage)) << "the fastest setting is the most accurate";
+  const double tight = (lowest + expected_rmse(*fastest, at_pick.coverage)) / 2;
+  std::string tight_header = render_header(70, {{"max_rmse", tight}}).dump();
+  Request t = parse_request(tight_header, 1);
+  EXPECT_EQ(est.resolve(t, tight_header), "met");
+  const SettingCalibration* tight_pick = cal->nearest(setting_of(t));
+  ASSERT_TRUE(tight_pick);
+  EXPECT_LE(expected_rmse(*tight_pick, at_pick.coverage), tight) << setting_of(t).to_json();
+  int cheaper = 0;  // candidates cheaper than the tight pick: each must miss the bound
+  for (const SettingCalibration& c : cal->settings)
+    if (c.cpu_ms < tight_pick->cpu_ms) {
+      ++cheaper;
+      EXPECT_GT(expected_rmse(c, at_pick.coverage), tight) << c.setting.to_json();
+    }
+  EXPECT_GT(cheaper, 0) << "the fastest candidate misses the tight bound, so something cheaper than the pick exists";
+  std::printf("tight bound %.3f: pick %s, %d cheaper candidates over it\n", tight, setting_of(t).to_json().dump().c_str(),
+              cheaper);
   json reply = ok_render_reply();
   est.annotate(r, note, reply);
   EXPECT_EQ(reply["quality_choice"], "met");
