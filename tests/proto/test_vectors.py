@@ -129,8 +129,7 @@ RENDER_VECTORS = [v for v in VECTORS if v["request"].get("type") == "render"]
 def test_render_model_agrees(vector):
     expect = vector["expect"]
     body = render_fields(vector["request"])
-    if vector["name"] in HEADER_ONLY:
-        return  # test_header_fields_are_the_servers
+    header_field = HEADER_ONLY.get(vector["name"])  # an error in v, type or id alone: the server writes those
     try:  # as the server takes a body: the nesting limit on the text (app/json_depth.py), then the model
         json_depth.check_depth(json.dumps(body))
     except json_depth.JsonTooDeep as e:
@@ -146,15 +145,20 @@ def test_render_model_agrees(vector):
         assert err.field == expect["error"]["field"], err.message
         assert expect["error"]["message_contains"] in err.message, err.message
         return
-    if not expect["ok"]:
+    if not expect["ok"] and header_field is None:
         # Accepted by the model on purpose: the route checks these (next test), the pool too.
         assert vector["name"] in ("error_unknown_dataset", "error_unknown_preset", "error_grid_mismatch"), \
             f"{vector['name']} should be rejected by the model"
         return
+    # The header the server sends is schema-valid and carries the vector's fields; for a header-only error
+    # vector (test_header_fields_are_the_servers) the bad field is the server's own instead.
     wire = parsed.to_wire("t")
     jsonschema.validate(wire, REQUEST)
     for key, value in vector["request"].items():
-        assert wire[key] == value, key
+        if key == header_field:
+            assert wire[key] != value, key
+        else:
+            assert wire[key] == value, key
 
 
 @pytest.mark.parametrize("name,status", [("error_unknown_dataset", 404), ("error_unknown_preset", 404),
@@ -184,6 +188,9 @@ def test_header_fields_are_the_servers(name, field):
 
 
 def test_ping_and_status_vectors_match_the_server_headers():
+    checked = set()
     for v in VECTORS:
         if v["expect"]["ok"] and v["request"]["type"] in ("ping", "status"):
             assert {k: val for k, val in v["request"].items() if k != "id"} == header(v["request"]["type"])
+            checked.add(v["request"]["type"])
+    assert checked == {"ping", "status"}
