@@ -77,7 +77,8 @@ int main(int argc, char** argv) {
   app.add_option("--claim-frames", claim_frames,
                  "in a frame-parallel batch each rank takes the next frame when it is done with its last (one host), "
                  "instead of a fixed share (rank q: frames q, q + P, ...): a rank whose core other work shares "
-                 "renders fewer, and a batch may hold any number of frames up to --batch-rounds x P")
+                 "renders fewer; a batch starts with up to --batch-rounds x P frames and takes the renders that "
+                 "arrive while it runs")
       ->capture_default_str();
   int wake_spin_us = 0;
   app.add_option("--wake-spin-us", wake_spin_us,
