@@ -294,7 +294,7 @@ TEST(ImageIo, WebpLosslessRoundTripIsExact) {
 
 // Lossy WebP (the wire's webp): alpha exact; the decoded image over black within a bound of the image
 // over black, measured at quality 80: PSNR >= 32 dB on the smooth images (measured 42.2 dB on the CThead
-// frame, 44.6 gradient, 51.0 disc).
+// frame, 44.6 gradient, 51.0 disc), >= 15 dB on the rough ones (measured 18.0 noise, 23.9 the 3-row gradient).
 TEST(ImageIo, WebpLossyKeepsAlphaExactly) {
   for (const Named& n : images()) {
     const std::vector<uint8_t> want = to_rgba8(n.img);
@@ -309,9 +309,7 @@ TEST(ImageIo, WebpLossyKeepsAlphaExactly) {
     }
     EXPECT_EQ(first_difference(ga, wa), -1) << n.name;
     const double p = psnr(over, over_black_rgb(n.img));
-    if (smooth(n)) {
-      EXPECT_GE(p, 32.0) << n.name;
-    }
+    EXPECT_GE(p, smooth(n) ? 32.0 : 15.0) << n.name;
     if (std::getenv("SW_PRINT_PSNR")) std::printf("webp %-16s q80 over black %.1f dB\n", n.name.c_str(), p);
   }
 }
