@@ -4,6 +4,8 @@
 #include <gtest/gtest.h>
 
 #include <cstring>
+#include <map>
+#include <string>
 
 #include "mpi/parallel_scene.h"
 #include "phantoms.h"
@@ -114,6 +116,7 @@ TEST(ModuleRender, CacheReusesTheEncodingUntilSomethingChanges) {
 // the extra lines change no pixel.
 TEST(ModuleRender, MarginLetsNearbyViewsReuseTheEncoding) {
   Scene& scene = blobs_scene();
+  std::map<std::string, int> reused;  // per method: ranks whose module kept its slices (the encoding must stay)
   for (const char* method : {"sheared", "volume", "2d", "slice"}) {
     Frame a = test::make_frame(scene, oblique(35, 25), method, 3);
     Frame b = test::make_frame(scene, oblique(35.4, 25.3), method, 3);
@@ -129,12 +132,15 @@ TEST(ModuleRender, MarginLetsNearbyViewsReuseTheEncoding) {
       cached.render(b.f, b.partition, r, scene.voxels(), scene.table, 1, b.tables, o, out, &st);
       if (!b.partition.modules[r].empty && a.partition.modules[r].slices == b.partition.modules[r].slices) {
         EXPECT_FALSE(st.encoded) << method << " rank " << r;
+        ++reused[method];
       }
       o.halo_margin = 0;
       fresh.render(b.f, b.partition, r, scene.voxels(), scene.table, 1, b.tables, o, ref, &st);
       EXPECT_TRUE(same_partial(out, ref)) << method << " rank " << r;
     }
   }
+  // Every rank of every method keeps its slices over this small step: each reuse was checked.
+  EXPECT_EQ(reused, (std::map<std::string, int>{{"2d", 3}, {"sheared", 3}, {"slice", 3}, {"volume", 3}}));
 }
 
 // A rank that stores only its module's lines (LineSource) renders the same partial image.
