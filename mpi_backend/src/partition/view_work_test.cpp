@@ -63,13 +63,14 @@ TEST(ViewWork, RunsAreTheLinesRunsAndSamplesCoverTheFootprint) {
 }
 
 TEST(ViewWork, ScanlineBoundsAreEachSlicesFirstAndPastItsLastScanlineWithARun) {
-  // A sparse volume (about 1 voxel in 25 non-transparent) with one slice left empty along each axis.
+  // A sparse volume (about 1 voxel in 25 non-transparent) with slice z = 4 left empty.
   const std::array<int, 3> d{10, 9, 8};
   std::mt19937 rng(3);
   std::vector<uint16_t> cls(size_t(d[0]) * d[1] * d[2]);
   for (auto& c : cls) c = rng() % 25 == 0 ? 1 : 0;
   for (int y = 0; y < d[1]; ++y)
     for (int x = 0; x < d[0]; ++x) cls[(size_t(4) * d[1] + y) * d[0] + x] = 0;  // z = 4 empty
+  int z_views = 0;  // views along z: the ones whose slices include the empty one
   for (double az : {15.0, 100.0}) {
     for (double el : {5.0, 80.0}) {
       View v;
@@ -77,6 +78,7 @@ TEST(ViewWork, ScanlineBoundsAreEachSlicesFirstAndPastItsLastScanlineWithARun) {
       v.elevation = el;
       const ViewFactorization f = test::view_factorization(v, d, Vec3{1, 1, 1});
       const ViewWork w = estimate_view_work(cls.data(), d, {0.0f, 0.4f}, f, 0.95f, 0.0f);
+      z_views += f.axis_k == 2;
       ASSERT_EQ(w.j_lo.size(), size_t(f.nk));
       ASSERT_EQ(w.j_hi.size(), size_t(f.nk));
       int empty = 0;
@@ -101,6 +103,7 @@ TEST(ViewWork, ScanlineBoundsAreEachSlicesFirstAndPastItsLastScanlineWithARun) {
       if (f.axis_k == 2) { EXPECT_GE(empty, 1) << "slice z = 4 is empty"; }
     }
   }
+  EXPECT_GE(z_views, 1) << "no view along z: the empty slice was never walked";
 }
 
 TEST(ViewWork, WithoutShearSamplesAreTheNonTransparentVoxelsOfEachLine) {
