@@ -96,8 +96,10 @@ void expect_stores_match(const Truth& t, const std::vector<ModuleStore>& stores)
 void expect_encodings_match(const std::vector<ModuleStore>& stores, std::array<int, 3> dims) {
   std::vector<float> alpha(1 << 16, 0.0f);
   for (size_t c = 0; c < alpha.size(); c += 7) alpha[c] = 0.5f;  // sparse visible classes
+  int checked = 0;  // stores holding voxels, compared
   for (const ModuleStore& s : stores) {
     if (s.layout.voxels() == 0) continue;
+    ++checked;
     EncodeInput in;
     in.dims = dims;
     in.alpha = &alpha;
@@ -122,6 +124,7 @@ void expect_encodings_match(const std::vector<ModuleStore>& stores, std::array<i
     for (size_t n = 0; n < full.voxels.size(); ++n)
       ASSERT_TRUE(fast.voxels[n].cls == full.voxels[n].cls && fast.voxels[n].normal == full.voxels[n].normal);
   }
+  EXPECT_GT(checked, 0) << "every store is empty: no encoding compared";
 }
 
 std::vector<StoreLayout> layouts(const std::string& method, const View& v, const Volume& vol, int P) {
@@ -160,6 +163,7 @@ TEST(ModuleStore, ExchangeBuildsExactModulesAndMovesOnlyChanges) {
       for (HomeSlab& h : homes) build_axis_orders(h);
     std::vector<ModuleStore> stores(P);
     for (auto& s : stores) s.layout.axis_k = 2;
+    int unchanged = 0;  // steps whose partition is the last one's (they must move nothing)
     // An orbit that crosses principal axes and methods.
     struct Step {
       double az, el;
@@ -176,11 +180,15 @@ TEST(ModuleStore, ExchangeBuildsExactModulesAndMovesOnlyChanges) {
       size_t moved = exchange(homes, stores, next);
       expect_stores_match(t, stores);
       expect_encodings_match(stores, t.vol.dims);
-      if (same) { EXPECT_EQ(moved, 0u) << "an unchanged partition moved voxels"; }
+      if (same) {
+        EXPECT_EQ(moved, 0u) << "an unchanged partition moved voxels";
+        ++unchanged;
+      }
       size_t needed_elsewhere = 0;  // upper bound: every needed voxel not at home
       for (int r = 0; r < P; ++r) needed_elsewhere += next[r].voxels();
       EXPECT_LE(moved, needed_elsewhere);
     }
+    EXPECT_GE(unchanged, 1) << "the repeated first view must keep its partition";
    }
   }
 }
