@@ -4,6 +4,8 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <map>
+#include <string>
 
 #include "phantoms.h"
 #include "io/volume_io.h"
@@ -225,9 +227,12 @@ TEST(Renderer, OrientationOfAsymmetricPhantom) {
   EXPECT_GT(dx, 15);
 }
 
-// Early termination at t changes no channel by more than 1 - t (full scale 1).
+// Early termination at t changes no channel by more than 1 - t (full scale 1), and it does terminate:
+// fewer voxels composited on every view of the opaque presets (errors up to 0.198 at t = 0.8 measured),
+// on some views of linear-grey (2 of 12: its rays rarely reach alpha 0.8).
 TEST(Renderer, EarlyTerminationErrorBounded) {
   auto vol = share(load_volume(test::bundled_dataset()));
+  std::map<std::string, int> engaged;  // per preset: (view, t) cases that composited fewer voxels than exact
   for (const char* name : {"ct-skin", "linear-grey", "ct-bone"}) {
     Renderer r(vol);
     r.set_transfer_function(preset(name));
@@ -236,16 +241,21 @@ TEST(Renderer, EarlyTerminationErrorBounded) {
       v.azimuth = az;
       v.elevation = 20;
       v.width = v.height = 128;
-      Image exact = r.render(v, RenderOptions{});
+      RenderStats st_exact;
+      Image exact = r.render(v, RenderOptions{}, &st_exact);
       for (float t : {0.99f, 0.95f, 0.8f}) {
         RenderOptions o;
         o.ert_threshold = t;
-        RenderStats st_exact, st;
+        RenderStats st;
         Image approx = r.render(v, o, &st);
         EXPECT_LE(max_abs_diff(exact, approx), 1.0 - t + 1e-6) << name << " az " << az << " t " << t;
+        engaged[name] += st.voxels_composited < st_exact.voxels_composited;
       }
     }
   }
+  EXPECT_EQ(engaged["ct-skin"], 12);
+  EXPECT_EQ(engaged["ct-bone"], 12);
+  EXPECT_GE(engaged["linear-grey"], 1);
 }
 
 // Every whole degree of azimuth and elevation (so exactly 45 and 90 too):
