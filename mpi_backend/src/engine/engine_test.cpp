@@ -9,6 +9,7 @@
 #include <fstream>
 #include <map>
 #include <mutex>
+#include <set>
 
 #include <spng.h>
 #include <webp/decode.h>
@@ -477,6 +478,7 @@ TEST(Engine, ReplicatedResidencyMovesNoVoxelsAndReportsResidentBytes) {
     EXPECT_EQ(x.header["residency"], "replicated") << "a small data set under a large limit is replicated";
     EXPECT_FALSE(x.header["repartitioned"].get<bool>());
     EXPECT_EQ(x.header["bytes_moved"].get<int64_t>(), 0);
+    ASSERT_EQ(x.header["ranks"].size(), 3u) << x.header.dump();
     for (const json& r : x.header["ranks"]) EXPECT_GE(r["resident_bytes"].get<int64_t>(), int64_t(3 * 24 * 20 * 16 * 4));
   }
   EXPECT_EQ(f[2].payload, f[0].payload);
@@ -629,10 +631,13 @@ TEST(Engine, AFrameOverTheMemoryLimitIsRefusedAndBuffersAreReleased) {
   // recently used data set gives its buffers back and keeps its voxels.
   ASSERT_TRUE(f[4].header["ok"].get<bool>()) << f[4].header.dump();
   ASSERT_EQ(f[5].header["datasets"].size(), 2u) << f[5].header.dump();
+  std::set<std::string> listed;
   for (const json& d : f[5].header["datasets"]) {
+    listed.insert(d["name"].get<std::string>());
     if (d["name"] == "frames") EXPECT_EQ(d["buffer_bytes"].get<int64_t>(), 0);
     else EXPECT_GE(d["buffer_bytes"].get<int64_t>(), int64_t(256) * 256 * 16);
   }
+  EXPECT_EQ(listed, (std::set<std::string>{"frames", "other"}));
   // A frame 64 times smaller than the buffers held gives them back before it runs.
   ASSERT_TRUE(f[6].header["ok"].get<bool>());
   f = run_engine(2, dir, {render("frames", 256), render("frames", 32), status}, {Residency::replicated, limit});
