@@ -2,6 +2,7 @@
 #include "pool/frame_batch.h"
 
 #include "pool/shared_futex.h"
+#include "pool/shared_page.h"
 
 #include <fcntl.h>
 #include <sys/mman.h>
@@ -255,37 +256,16 @@ constexpr uint64_t count_of(uint64_t v) { return v & 0xffffffffu; }
 
 FrameClaims::FrameClaims(Communicator& comm) : comm_(comm) {
   if (comm.size() < 2 || !comm.same_host()) return;
-  const bool root = comm.rank() == 0;
-  std::string name;  // rank 0's, unique per pool and object
-  if (root) name = "/sw-claims-" + std::to_string(::getpid()) + "-" + std::to_string(reinterpret_cast<uintptr_t>(this));
-  std::vector<uint8_t> wire(name.begin(), name.end());
-  comm.broadcast(wire, 0);
-  name.assign(wire.begin(), wire.end());
-  int fd = -1;
-  if (root) {
-    fd = ::shm_open(name.c_str(), O_CREAT | O_EXCL | O_RDWR, 0600);
-    if (fd >= 0 && ::ftruncate(fd, sizeof(Page)) != 0) {
-      ::close(fd);
-      fd = -1;
-    }
-  }
-  comm.barrier();  // the object exists before the others open it
-  if (!root) fd = ::shm_open(name.c_str(), O_RDWR, 0600);
-  void* page = fd >= 0 ? ::mmap(nullptr, sizeof(Page), PROT_READ | PROT_WRITE, MAP_SHARED, fd, 0) : MAP_FAILED;
-  if (fd >= 0) ::close(fd);
-  const int64_t failed = comm.allreduce(int64_t(page == MAP_FAILED ? 1 : 0), ReduceOp::max);
-  comm.barrier();  // every rank has mapped it (or failed): the name is no longer needed
-  if (root) ::shm_unlink(name.c_str());
-  if (failed) {  // every rank keeps to the fixed share
-    if (page != MAP_FAILED) ::munmap(page, sizeof(Page));
-    return;
-  }
-  page_ = static_cast<Page*>(page);  // a new object is zero-filled: batch 0, nothing published, nobody written
+  // Rank 0's name, unique per pool and object. Not mapped on some rank: every rank keeps to the fixed share.
+  const std::string name = comm.rank() == 0 ? "/sw-claims-" + std::to_string(::getpid()) + "-" +
+                                                  std::to_string(reinterpret_cast<uintptr_t>(this))
+                                            : "";
+  mapping_ = map_shared_page(comm, name, sizeof(Page));
+  // A new object is zero-filled: batch 0, nothing published, nobody written.
+  page_ = static_cast<Page*>(mapping_.data());
 }
 
-FrameClaims::~FrameClaims() {
-  if (page_) ::munmap(page_, sizeof(Page));
-}
+FrameClaims::~FrameClaims() = default;
 
 void FrameClaims::start(size_t frames) {
   if (frames > kMaxFrames) throw std::invalid_argument("frame claims: a batch of more than kMaxFrames frames");

@@ -19,6 +19,7 @@
 #include "comm/communicator.h"
 #include "engine/engine.h"
 #include "pool/request_source.h"
+#include "pool/shared_page.h"
 #include "protocol/protocol.h"
 
 namespace sw {
@@ -129,7 +130,8 @@ class FrameClaims {
  private:
   struct Page;                             // frame_batch.cpp
   Communicator& comm_;
-  Page* page_ = nullptr;
+  SharedPage mapping_;                     // the page (unmapped with the claims)
+  Page* page_ = nullptr;                   // its data
   uint32_t batch_ = 0;                     // the current batch's number (every rank alike; 0: none yet)
   size_t first_ = 0;                       // its frames at the start (the broadcast's)
   size_t text_used_ = 0;                   // rank 0: bytes of added headers written in this batch

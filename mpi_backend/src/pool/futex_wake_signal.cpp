@@ -3,17 +3,12 @@
 
 #include "pool/shared_futex.h"
 
-#include <fcntl.h>
-#include <sys/mman.h>
 #include <unistd.h>
 
-#include <cerrno>
 #include <chrono>
 #include <climits>
-#include <cstring>
 #include <stdexcept>
 #include <string>
-#include <vector>
 
 #if defined(__x86_64__)
 #include <immintrin.h>
@@ -35,10 +30,9 @@ inline void cpu_relax() {
 // seen_ starts at 0, the fresh page's value, never at a read of the counter: rank 0 may leave
 // make_futex_wake_signal's last barrier and wake() before another rank constructs its signal,
 // and a rank that read 2 here would wait for a second wake-up that never comes (CI hung so).
-FutexWakeSignal::FutexWakeSignal(uint32_t* counter, void* mapping, int spin_us)
-    : counter_(counter), mapping_(mapping), seen_(0), spin_us_(spin_us) {}
+FutexWakeSignal::FutexWakeSignal(uint32_t* counter, SharedPage mapping, int spin_us)
+    : mapping_(std::move(mapping)), counter_(counter), seen_(0), spin_us_(spin_us) {}
 
-FutexWakeSignal::~FutexWakeSignal() { ::munmap(mapping_, sizeof(uint32_t)); }
 
 // The counter moves by two per broadcast: +1 "get ready" (wake_early: a request has arrived and
 // rank 0 is screening it) and +1 "go" (wake: the broadcast follows), or +2 at once without an
@@ -86,36 +80,14 @@ void FutexWakeSignal::wait() {
 
 std::unique_ptr<WakeSignal> make_futex_wake_signal(Communicator& comm, int spin_us) {
   if (comm.size() == 1 || !comm.same_host()) return nullptr;
-  const bool root = comm.rank() == 0;
-  std::string name;  // rank 0's, unique per pool
-  if (root) name = "/shearwater-wake-" + std::to_string(::getpid());
-  std::vector<uint8_t> wire(name.begin(), name.end());
-  comm.broadcast(wire, 0);
-  name.assign(wire.begin(), wire.end());
-  int fd = -1;
-  if (root) {
-    fd = ::shm_open(name.c_str(), O_CREAT | O_EXCL | O_RDWR, 0600);
-    if (fd >= 0 && ::ftruncate(fd, sizeof(uint32_t)) != 0) {
-      ::close(fd);
-      fd = -1;
-    }
-  }
-  comm.barrier();  // the object exists before the others open it
-  if (!root) fd = ::shm_open(name.c_str(), O_RDWR, 0600);
-  const int error = fd < 0 ? errno : 0;
-  void* page = fd >= 0 ? ::mmap(nullptr, sizeof(uint32_t), PROT_READ | PROT_WRITE, MAP_SHARED, fd, 0) : MAP_FAILED;
-  if (fd >= 0) ::close(fd);
-  int64_t failed = page == MAP_FAILED ? 1 : 0;
-  failed = comm.allreduce(failed, ReduceOp::max);
-  comm.barrier();  // every rank has mapped it (or failed): the name is no longer needed
-  if (root) ::shm_unlink(name.c_str());
-  comm.barrier();  // and it is gone when any rank returns
-  if (failed) {
-    if (page != MAP_FAILED) ::munmap(page, sizeof(uint32_t));
-    throw std::runtime_error("wake signal: shared memory " + name + " could not be mapped on some rank" +
-                             (error ? std::string(": ") + std::strerror(error) : std::string()));
-  }
-  return std::make_unique<FutexWakeSignal>(static_cast<uint32_t*>(page), page, spin_us);
+  const std::string name = comm.rank() == 0 ? "/shearwater-wake-" + std::to_string(::getpid()) : "";
+  std::string error;
+  SharedPage page = map_shared_page(comm, name, sizeof(uint32_t), &error);
+  if (!page.data())
+    throw std::runtime_error("wake signal: its shared memory could not be mapped on some rank" +
+                             (error.empty() ? std::string() : ": " + error));
+  auto* counter = static_cast<uint32_t*>(page.data());
+  return std::make_unique<FutexWakeSignal>(counter, std::move(page), spin_us);
 }
 
 }  // namespace sw

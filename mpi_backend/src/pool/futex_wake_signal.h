@@ -20,14 +20,15 @@
 
 #include "comm/communicator.h"
 #include "comm/idle_wait.h"
+#include "pool/shared_page.h"
 
 namespace sw {
 
 // FutexWakeSignal Definition: a wake counter shared by the ranks of one host.
 class FutexWakeSignal final : public WakeSignal {
  public:
-  FutexWakeSignal(uint32_t* counter, void* mapping, int spin_us);  // *counter is 0: the page is new
-  ~FutexWakeSignal() override;  // unmaps
+  // `counter` in a shared page, 0 when the page is new; `mapping` the page this rank maps (unmapped with the signal).
+  FutexWakeSignal(uint32_t* counter, SharedPage mapping, int spin_us);
   void wake() override;         // rank 0: the next broadcast's go (after wake_early's "get ready", or both at once)
   void wait() override;         // others: until the counter reaches the next go (spinning briefly once it is ready)
   // Rank 0, any thread: "get ready" for the next broadcast now (once: a second call before wake() does nothing).
@@ -37,9 +38,9 @@ class FutexWakeSignal final : public WakeSignal {
 
  private:
   void raise(uint32_t steps);   // the counter forward, then wake the sleepers
+  SharedPage mapping_;          // the shared page
   uint32_t* counter_;           // the shared wake-up count
   std::atomic<bool> early_{false};  // rank 0: wake_early raised the next broadcast's wake-up already
-  void* mapping_;               // the shared page
   uint32_t seen_ = 0;           // the counter's value at the last go this rank consumed (two per broadcast)
   int spin_us_;                 // spin this long before sleeping
 };

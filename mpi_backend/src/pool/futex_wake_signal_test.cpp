@@ -41,8 +41,8 @@ struct TwoSignals {
   std::unique_ptr<FutexWakeSignal> root, waiter;
   TwoSignals() {
     if (root_page == MAP_FAILED || waiter_page == MAP_FAILED) throw std::runtime_error("mmap failed");
-    root = std::make_unique<FutexWakeSignal>(counter, root_page, 0);
-    waiter = std::make_unique<FutexWakeSignal>(counter, waiter_page, 0);
+    root = std::make_unique<FutexWakeSignal>(counter, SharedPage(root_page, sizeof(uint32_t)), 0);
+    waiter = std::make_unique<FutexWakeSignal>(counter, SharedPage(waiter_page, sizeof(uint32_t)), 0);
   }
 };
 
@@ -78,10 +78,10 @@ TEST(FutexWakeSignal, AWakeBeforeAWaiterIsMadeIsNotLost) {
   };
   void* root_page = page();
   auto* counter = static_cast<uint32_t*>(root_page);
-  FutexWakeSignal root(counter, root_page, 0);
+  FutexWakeSignal root(counter, SharedPage(root_page, sizeof(uint32_t)), 0);
   root.wake();  // before the waiter exists
   void* waiter_page = page();  // the waiter's own mapping, unmapped by its destructor; its word is unused
-  FutexWakeSignal waiter(counter, waiter_page, 0);
+  FutexWakeSignal waiter(counter, SharedPage(waiter_page, sizeof(uint32_t)), 0);
   auto waited = std::async(std::launch::async, [&] { waiter.wait(); });
   const bool returned = waited.wait_for(std::chrono::seconds(2)) == std::future_status::ready;
   if (!returned) {
