@@ -581,10 +581,9 @@ TEST(VolumeIoData, BundledCtheadIsTheSharedFile) {
   EXPECT_EQ(v.dtype, ScalarType::u16);
   EXPECT_EQ(v.value_range[1], 3272);
   std::string shared = test::shared_data() + "/cthead.u16.raw.gz";  // the original
-  if (fs::exists(shared)) {
-    EXPECT_TRUE(read_file(shared) == read_file(test::source_dir() + "/data/cthead.u16.raw.gz"))
-        << "data/cthead.u16.raw.gz differs from " << shared;
-  }
+  ASSERT_TRUE(fs::exists(shared)) << shared << " is missing (SharedNucleonAndEngine needs the shared folder too)";
+  EXPECT_TRUE(read_file(shared) == read_file(test::source_dir() + "/data/cthead.u16.raw.gz"))
+      << "data/cthead.u16.raw.gz differs from " << shared;
 }
 
 }  // namespace
