@@ -405,6 +405,18 @@ nlohmann::json render(const std::string& id) {
   return r;
 }
 
+// Sends `n` renders that may go alone (ids alone-0 ...) and a shutdown (id z), each from its own client, runs
+// the pool to its end and returns the ids in the order sent.
+std::vector<std::string> serve_alone_renders(PoolRun& pool, int n) {
+  std::vector<std::string> ids;
+  for (int k = 0; k < n; ++k) ids.push_back("alone-" + std::to_string(k));
+  ids.push_back("z");
+  for (const std::string& id : ids) pool.clients.send("client-" + id, id == "z" ? request("shutdown", id) : render(id));
+  pool.start();
+  pool.join();
+  return ids;
+}
+
 TEST(PoolLoop, WaitingRendersGoOnePerRankInArrivalOrder) {
   for_every_pool([](int P, bool with_wake) {
     PoolRun pool(P, with_wake);
@@ -459,12 +471,7 @@ TEST(PoolLoop, BatchRoundsGiveEachRankSeveralFramesInWholeRounds) {
     pool.batch_rounds = 2;
     // 2P + P + 1 renders that may go alone, then shutdown: a batch of 2P (two rounds), then P + 1 waiting, of
     // which one whole round goes (P), then the last one alone goes with every rank.
-    std::vector<std::string> ids;
-    for (int n = 0; n < 3 * P + 1; ++n) ids.push_back("alone-" + std::to_string(n));
-    ids.push_back("z");
-    for (const std::string& id : ids) pool.clients.send("client-" + id, id == "z" ? request("shutdown", id) : render(id));
-    pool.start();
-    pool.join();
+    const std::vector<std::string> ids = serve_alone_renders(pool, 3 * P + 1);
     const auto answers = pool.clients.answers();
     ASSERT_EQ(answers.size(), ids.size());
     for (size_t n = 0; n < ids.size(); ++n) EXPECT_EQ(answers[n].header["id"], ids[n]);  // arrival order
@@ -516,12 +523,7 @@ TEST(PoolLoop, ClaimedFramesGoToTheRankThatIsFreeAndAreAnsweredInOrder) {
       std::this_thread::sleep_for(rank == 0 ? std::chrono::milliseconds(20) : std::chrono::milliseconds(1));
     };
     const int frames = 4 * P + 1;
-    std::vector<std::string> ids;
-    for (int n = 0; n < frames; ++n) ids.push_back("alone-" + std::to_string(n));
-    ids.push_back("z");
-    for (const std::string& id : ids) pool.clients.send("client-" + id, id == "z" ? request("shutdown", id) : render(id));
-    pool.start();
-    pool.join();
+    const std::vector<std::string> ids = serve_alone_renders(pool, frames);
     const auto answers = pool.clients.answers();
     ASSERT_EQ(answers.size(), ids.size());
     std::vector<int> rendered(P, 0);
