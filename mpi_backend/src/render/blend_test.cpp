@@ -44,7 +44,7 @@ TransferFunction window_tf() {
 // For minip: only low values visible (transparent above 40), so the bright air is skipped.
 TransferFunction low_tf() {
   TransferFunction tf = window_tf();
-  tf.opacity = {{0, 0.5}, {40, 0.8}, {40.5, 0.0}};
+  tf.opacity = {{0, 0.5}, {160, 0.8}, {160.5, 0.0}};  // the blobs' cores, inverted (255 - at least 95)
   return tf;
 }
 
@@ -229,6 +229,9 @@ TEST(Blend, SkippedVoxelsChangeNothingBitForBit) {
       Image want(view.width, view.height);
       warp_intermediate(colours, f, WarpOwnership{}, want);
       EXPECT_EQ(got.rgba, want.rgba);
+      int visible = 0;  // an empty image would equal any other empty one
+      for (size_t q = 3; q < got.rgba.size(); q += 4) visible += got.rgba[q] > 0.05f;
+      EXPECT_GE(visible, 30) << "the mode must show the blobs (measured 62-159 pixels)";
     }
   }
 }
