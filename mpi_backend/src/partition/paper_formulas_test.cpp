@@ -206,14 +206,18 @@ TEST(PaperFormulas, Eq3AsPrintedIsWrong) {
   EXPECT_NEAR(corrected, ex[4], 1e-9 * kN) << "M_{P-k-2}, the mirror";
   EXPECT_NEAR(d[3], corrected, kDiscreteTol);
   // Corrected Eq. 3 holds wherever Case 1 has pentagons (P >= 2k+4), and the hexagon form for P = 2k+3.
+  int pentagons = 0, hexagons = 0;  // (P, tan) cases checked of each form
   for (int P2 = 3; P2 <= 64; ++P2)
     for (double t2 = 0.02; t2 < 1.0; t2 += 0.02) {
       if (classify_case(t2, P2) != PartitionCase::steep) continue;
       int k = paper::trapezoid_k(P2, t2);
       if (P2 < 2 * k + 3) continue;
+      (P2 == 2 * k + 3 ? hexagons : pentagons) += 1;
       std::vector<double> e2 = paper::widths_1d_exact(kN, P2, t2);
       EXPECT_NEAR(paper::eq3_corrected(kN, P2, t2), e2[k + 1], 1e-9 * kN) << "P " << P2 << " t " << t2;
     }
+  EXPECT_GT(pentagons, 0);  // 2672 today
+  EXPECT_GT(hexagons, 0);   // 70 today
 }
 
 TEST(PaperFormulas, Eq3HexagonWhenOneMiddleModule) {
