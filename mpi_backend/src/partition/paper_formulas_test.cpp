@@ -405,11 +405,8 @@ TEST(PaperFormulas, BoundaryTanToZero) {
     for (double t : {1e-3, 1e-9}) {
       std::vector<double> w = paper::widths_1d_printed(kN, P, t);
       EXPECT_EQ(classify_case(t, P), PartitionCase::shallow);
-      for (double x : w) {
-        if (P > 1) {
-          EXPECT_NEAR(x, kN / P, kN * t);
-        }
-      }
+      ASSERT_EQ(w.size(), size_t(P));
+      for (double x : w) EXPECT_NEAR(x, kN / P, kN * t) << "P " << P;  // P = 1: Eq. 7's n (1 + t/2)
     }
     // No shear at all: 1d strips are equal widths of the n-column image (plus its halo column).
     std::vector<int> d = discrete_widths_1d(P, 0.0);
