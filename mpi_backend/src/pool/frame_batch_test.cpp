@@ -176,14 +176,14 @@ TEST(FrameBatch, RankQSendsSeveralRepliesBeforeRankZeroTakesOne) {
         const auto t0 = std::chrono::steady_clock::now();
         for (size_t n = 0; n < K; ++n) replies.send_to_root(reply_of(1, int(round * K + n), 3000 + n), false);
         const double ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
-        if (round > 0) EXPECT_LT(ms, 150.0) << "rank 1 waited for rank 0 while the ring had room";
+        if (round > 0) { EXPECT_LT(ms, 150.0) << "rank 1 waited for rank 0 while the ring had room"; }
         replies.wait_taken();
         comm.barrier();
         continue;
       }
       if (round > 0) std::this_thread::sleep_for(std::chrono::milliseconds(300));  // rank 1 sends all K meanwhile
       for (size_t n = 0; n < K; ++n) {
-        if (round > 0) EXPECT_TRUE(replies.ready_from(1)) << "reply " << n << " not in the ring";
+        if (round > 0) { EXPECT_TRUE(replies.ready_from(1)) << "reply " << n << " not in the ring"; }
         Reply got = replies.receive_from(1);
         EXPECT_EQ(got.header["frame"], int(round * K + n));
         EXPECT_EQ(got.payload, reply_of(1, int(round * K + n), 3000 + n).payload);
@@ -223,7 +223,7 @@ TEST(FrameBatch, ClaimsTakeEachFrameOnceAndStayInTheirBatch) {
           continue;
         }
         ASSERT_LT(k, sizes[b] + kAdded);
-        if (k >= sizes[b]) EXPECT_EQ(claims.header(k), added(b, k - sizes[b]));
+        if (k >= sizes[b]) { EXPECT_EQ(claims.header(k), added(b, k - sizes[b])); }
         std::lock_guard<std::mutex> lock(mu);
         EXPECT_EQ(taken_by[b][k], -1) << "frame " << k << " of batch " << b << " taken twice";
         taken_by[b][k] = comm.rank();
@@ -231,9 +231,10 @@ TEST(FrameBatch, ClaimsTakeEachFrameOnceAndStayInTheirBatch) {
       EXPECT_EQ(claims.claim(), FrameClaims::kNone);  // late claims find nothing, and take nothing of the next
       EXPECT_EQ(claims.frames(), sizes[b] + kAdded);
       comm.barrier();  // every rank has logged its frames
-      if (comm.rank() == 0)
+      if (comm.rank() == 0) {
         for (size_t k = 0; k < sizes[b] + kAdded; ++k)
           EXPECT_EQ(claims.claimed_by(k, true), taken_by[b][k]) << b << "/" << k;
+      }
       claims.leave();
     }
   });

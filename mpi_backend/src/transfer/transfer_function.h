@@ -47,7 +47,7 @@ struct Shading {
   double diffuse = 0.75;       // k_d
   double specular = 0.2;       // k_s
   double shininess = 20;       // Blinn-Phong exponent
-  std::vector<Light> lights{Light{}};
+  std::vector<Light> lights = std::vector<Light>(1);  // one default light ({Light{}}: GCC 12 false warning)
 };
 
 enum class TfDomain { normalized, absolute };
