@@ -150,8 +150,8 @@ struct Engine::Dataset {
   std::array<CostProjections, 3> axis_cost;  // replicated, P > 1: per axis encoded a part at a time, the
   std::array<uint64_t, 3> axis_cost_version{};  //   projections of its slices so far, for this classification
   Vec3 last_view_dir;                     // unit viewing direction (voxel space) of the last collective frame
-  bool has_last_view = false;             //   (render_module(): which axis the view turns to)
-  int last_axis_k = -1;                   //   and its principal axis (-1: none yet)
+  int last_axis_k = -1;                   //   and its principal axis (-1: no such frame yet; render_module():
+                                          //   which axis the view turns to)
   CostProjections cost;                   // non-transparent projections (for balanced cuts)
   bool cost_valid = false;                // cost matches classification_key
   uint64_t cost_version = 0;              // the classification `cost` was made for
@@ -817,13 +817,12 @@ void Engine::encode_replica_axes(Dataset& d, const ViewFactorization& f, Frame& 
 std::array<int, 2> Engine::axes_ahead(Dataset& d, const ViewFactorization& f) {
   const Vec3 dir = normalize(f.view_dir_voxel);
   auto lean = [&](int a) {
-    const double turn = d.has_last_view ? dir[a] - d.last_view_dir[a] : 0.0;
+    const double turn = d.last_axis_k >= 0 ? dir[a] - d.last_view_dir[a] : 0.0;
     return std::abs(dir[a] + 16 * turn);
   };
   int first = (f.axis_k + 1) % 3, second = (f.axis_k + 2) % 3;
   if (lean(second) > lean(first)) std::swap(first, second);
   d.last_view_dir = dir;
-  d.has_last_view = true;
   d.last_axis_k = f.axis_k;
   return {first, second};
 }

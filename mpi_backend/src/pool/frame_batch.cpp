@@ -267,6 +267,12 @@ FrameClaims::FrameClaims(Communicator& comm) : comm_(comm) {
 
 FrameClaims::~FrameClaims() = default;
 
+// The page changed (a batch started, a frame added, the batch closed): the ranks asleep in claim() look again.
+void FrameClaims::wake_claimers() {
+  __atomic_fetch_add(&page_->version, 1u, __ATOMIC_ACQ_REL);
+  futex_wake_all(&page_->version);
+}
+
 void FrameClaims::start(size_t frames) {
   if (frames > kMaxFrames) throw std::invalid_argument("frame claims: a batch of more than kMaxFrames frames");
   ++batch_;
@@ -276,8 +282,7 @@ void FrameClaims::start(size_t frames) {
   __atomic_store_n(&page_->left, 0u, __ATOMIC_RELAXED);
   __atomic_store_n(&page_->next, tagged(batch_, 0), __ATOMIC_RELEASE);
   __atomic_store_n(&page_->published, tagged(batch_, frames), __ATOMIC_RELEASE);
-  __atomic_fetch_add(&page_->version, 1u, __ATOMIC_ACQ_REL);
-  futex_wake_all(&page_->version);
+  wake_claimers();
 }
 
 size_t FrameClaims::claim() {
@@ -309,15 +314,13 @@ bool FrameClaims::add(const std::string& header) {
   page_->text_bytes[k] = static_cast<uint32_t>(header.size());
   text_used_ += header.size();
   __atomic_store_n(&page_->published, tagged(batch_, k + 1), __ATOMIC_RELEASE);
-  __atomic_fetch_add(&page_->version, 1u, __ATOMIC_ACQ_REL);
-  futex_wake_all(&page_->version);
+  wake_claimers();
   return true;
 }
 
 void FrameClaims::close() {
   __atomic_store_n(&page_->closed, batch_, __ATOMIC_RELEASE);
-  __atomic_fetch_add(&page_->version, 1u, __ATOMIC_ACQ_REL);
-  futex_wake_all(&page_->version);
+  wake_claimers();
 }
 
 size_t FrameClaims::frames() const {

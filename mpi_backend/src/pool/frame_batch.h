@@ -129,6 +129,7 @@ class FrameClaims {
 
  private:
   struct Page;                             // frame_batch.cpp
+  void wake_claimers();                    // rank 0: after a change to the page
   Communicator& comm_;
   SharedPage mapping_;                     // the page (unmapped with the claims)
   Page* page_ = nullptr;                   // its data

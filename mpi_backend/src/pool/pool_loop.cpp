@@ -101,6 +101,36 @@ void answer(RequestSource& source, const PoolOptions& opt, const WaitingRequest&
   source.reply(w.from, reply.header, std::move(reply.payload));
 }
 
+// Rank 0's answers to a batch's frames, in arrival order: its own replies once it has rendered them, the other
+// ranks' from their reply slots, each as soon as it and every earlier one are in.
+struct BatchAnswers {
+  RequestSource* source;                  // rank 0's (null on the others, which answer nothing)
+  const PoolOptions& opt;
+  const std::deque<WaitingRequest>& waiting;
+  BatchReplies& replies;
+  std::vector<std::optional<Reply>> own;  // rank 0's own replies not yet sent, by batch index
+  size_t next = 0;                        // the next index to answer
+
+  // Answers frames next .. upto - 1 while they are in; rank_of(k, wait): who renders frame k (-1: not known
+  // yet). `wait`: for the other ranks' replies (the batch's end) instead of stopping at one not in yet.
+  template <class RankOf>
+  void answer_ready(size_t upto, bool wait, RankOf rank_of) {
+    for (; next < upto; ++next) {
+      const int q = rank_of(next, wait);
+      if (q < 0) return;  // not taken yet
+      if (q == 0) {
+        if (!own[next]) return;  // rank 0 renders it now (or is about to)
+        answer(*source, opt, waiting[next], *own[next]);
+        own[next].reset();
+        continue;
+      }
+      if (!wait && !replies.ready_from(q)) return;
+      Reply theirs = replies.receive_from(q);  // q's replies come in the order it rendered them
+      answer(*source, opt, waiting[next], theirs);
+    }
+  }
+};
+
 // Every rank takes the batch's next frame when it is done with its last (FrameClaims) and sends it on; rank 0
 // answers them all in arrival order between its own frames, each as soon as it and every earlier one are in.
 // While the batch runs, rank 0 adds the renders that arrived meanwhile (between its own frames), so a rank that
@@ -114,26 +144,15 @@ size_t serve_claimed_batch(Communicator& comm, const std::vector<Request>& batch
   opt.note_alone(batch);
   claims.start(n0);
   replies.connect_all();  // the first batch's slots (after that, nothing)
-  std::vector<std::optional<Reply>> own;  // rank 0: its replies not yet sent, by batch index
+  BatchAnswers answers{source, opt, waiting, replies, {}, 0};  // used on rank 0
   std::vector<int> who;                   // rank 0: who took each frame (-1: not known yet)
-  size_t next = 0;                        // rank 0: the next index to answer
   size_t added = n0;                      // rank 0: frames in the batch (the broadcast's and those added)
   bool closing = false;                   // rank 0: a request that may not go alone waits: add nothing more
   auto answer_ready = [&](bool wait) {
-    for (; next < added; ++next) {
-      if (who[next] < 0) who[next] = claims.claimed_by(next, wait);
-      const int q = who[next];
-      if (q < 0) return;  // not taken yet
-      if (q == 0) {
-        if (!own[next]) return;  // rank 0 renders it now (or is about to)
-        answer(*source, opt, waiting[next], *own[next]);
-        own[next].reset();
-        continue;
-      }
-      if (!wait && !replies.ready_from(q)) return;
-      Reply theirs = replies.receive_from(q);  // q's replies come in the order it took them
-      answer(*source, opt, waiting[next], theirs);
-    }
+    answers.answer_ready(added, wait, [&](size_t k, bool w) {
+      if (who[k] < 0) who[k] = claims.claimed_by(k, w);
+      return who[k];
+    });
   };
   // Rank 0: what arrived meanwhile, screened; the renders that may go alone added to the batch. True: some were.
   auto add_arrived = [&] {
@@ -147,13 +166,13 @@ size_t serve_claimed_batch(Communicator& comm, const std::vector<Request>& batch
         break;
       }
       ++added;
-      own.emplace_back();
+      answers.own.emplace_back();
       who.push_back(-1);
     }
     return added > before;
   };
   if (root) {
-    own.resize(n0);
+    answers.own.resize(n0);
     who.assign(n0, -1);
   }
   std::vector<Request> later;  // rank q: the added frames' requests, parsed once
@@ -175,7 +194,7 @@ size_t serve_claimed_batch(Communicator& comm, const std::vector<Request>& batch
       replies.send_to_root(mine, false);
       continue;
     }
-    own[k] = std::move(mine);
+    answers.own[k] = std::move(mine);
     answer_ready(false);
     add_arrived();
   }
@@ -203,24 +222,9 @@ void serve_batch(Communicator& comm, const std::vector<Request>& batch, const Po
   const size_t P = static_cast<size_t>(comm.size());
   const size_t me = static_cast<size_t>(comm.rank());
   const size_t n = batch.size();
-  std::vector<std::optional<Reply>> own;  // rank 0: its replies not yet sent, by batch index
-  size_t next = 0;                        // rank 0: the next index to answer
-  // Rank 0: answers in order what is in: its own replies, and the others' already in their slots (`wait`: all).
-  auto answer_ready = [&](size_t upto, bool wait) {
-    for (; next < upto; ++next) {
-      const int q = static_cast<int>(next % P);
-      if (q == 0) {
-        if (!own[next]) return;  // not rendered yet
-        answer(*source, opt, waiting[next], *own[next]);
-        own[next].reset();
-        continue;
-      }
-      if (!wait && !replies.ready_from(q)) return;
-      Reply theirs = replies.receive_from(q);
-      answer(*source, opt, waiting[next], theirs);
-    }
-  };
-  if (me == 0) own.resize(n);
+  BatchAnswers answers{source, opt, waiting, replies, {}, 0};  // used on rank 0
+  auto fixed_share = [P](size_t k, bool) { return static_cast<int>(k % P); };  // rank q: q, q + P, ...
+  if (me == 0) answers.own.resize(n);
   for (size_t first = 0; first < n; first += P) {
     const std::vector<Request> round(batch.begin() + static_cast<long>(first),
                                      batch.begin() + static_cast<long>(std::min(n, first + P)));
@@ -230,10 +234,10 @@ void serve_batch(Communicator& comm, const std::vector<Request>& batch, const Po
       if (me < round.size()) replies.send_to_root(mine, last);
       continue;
     }
-    own[first] = std::move(mine);
-    answer_ready(first + 1, false);  // its own, once the earlier ones are in
+    answers.own[first] = std::move(mine);
+    answers.answer_ready(first + 1, false, fixed_share);  // its own, once the earlier ones are in
   }
-  if (me == 0) answer_ready(n, true);
+  if (me == 0) answers.answer_ready(n, true, fixed_share);
 }
 
 }  // namespace

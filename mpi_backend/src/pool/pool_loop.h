@@ -33,9 +33,9 @@ struct PoolOptions {
   // Frames taken as ranks come free (pool/frame_batch.h, FrameClaims; both set, every rank on one host;
   // else the fixed share above): a batch starts with up to batch_rounds * P frames, not only whole rounds,
   // each rank renders the batch's next frame when it is done with its last, and rank 0 adds the renders that
-  // arrive while the batch runs (between its own frames) until one that may not go alone waits or none is left. note_alone: every rank, once
-  // per batch before its frames (Engine::note_alone); render_claimed: one frame of a batch of `frames`
-  // rendered by this rank alone (Engine::render_alone).
+  // arrive while the batch runs (between its own frames) until one that may not go alone waits or none is
+  // left. note_alone: every rank, once per batch before its frames (Engine::note_alone); render_claimed: one
+  // frame of a batch of `frames` rendered by this rank alone (Engine::render_alone).
   std::function<void(const std::vector<Request>&)> note_alone;
   std::function<Reply(const Request&, size_t frames)> render_claimed;
   // Error estimates (engine/error_estimate.h; null: none), both on rank 0 only. resolve: as a
