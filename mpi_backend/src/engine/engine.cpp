@@ -177,7 +177,11 @@ struct Engine::Dataset {
   CompositeContext compositing;           // compositor inputs, outputs and scratch (buffers reused)
   Image final_image;                      // rank 0: the final image with its background (buffers reused)
   std::vector<RankFrameStats> all_stats;  // rank 0: every rank's figures (buffers reused)
-  std::vector<double> strip_shares;       // 1d-balanced: cost share per strip from the ranks' measured speeds
+  // 1d-balanced: cost share per strip from the ranks' measured speeds, per principal axis (empty: equal
+  // shares). A strip's time per non-transparent voxel follows the view (what lies in front, where rays
+  // terminate): shares learned on one axis cut another badly (cthead 256 1-degree orbit at P = 2: z's
+  // 0.33 / 0.67 on the first x frame gave rank 1 3.0 ms against rank 0's 0.9; x settles near 0.58 / 0.42).
+  std::array<std::vector<double>, 3> strip_shares;
   std::vector<double> layout_shares;      //   distributed: the shares the stores were last laid out for
   bool urgent_rebalance = false;          //   the ranks' times differ by more than kUrgentImbalance
   int imbalanced_frames = 0;              //   rank 0: measured frames in a row that did
@@ -600,7 +604,7 @@ Partition Engine::plan_partition(Dataset& d, const Request& r, const ViewFactori
   PartitionOptions popt;
   popt.ranks = comm_.size();
   popt.grid = r.grid;
-  popt.strip_shares = d.strip_shares;
+  popt.strip_shares = d.strip_shares[f.axis_k];
   *method = r.method == kAutoMethod ? auto_method(comm_.size(), f.nj) : r.method;
   // One rank has one module whatever the cuts: the cost projection would buy nothing.
   if (method->find("balanced") != std::string::npos && comm_.size() > 1) {
@@ -715,7 +719,8 @@ void Engine::place_modules(Dataset& d, const Partition& part, const ViewFactoriz
   // depend on which store holds it, and it re-encodes by itself the slices whose
   // needs left its lines (render_module(): it keeps only lines the store holds).
   if (x.repartitioned && part.method == "1d-balanced")  // the shares this partition was cut with
-    d.layout_shares = d.strip_shares.empty() ? std::vector<double>(comm_.size(), 1.0 / comm_.size()) : d.strip_shares;
+    d.layout_shares = d.strip_shares[f.axis_k].empty() ? std::vector<double>(comm_.size(), 1.0 / comm_.size())
+                                                       : d.strip_shares[f.axis_k];
   else if (x.repartitioned) d.layout_shares.clear();
   fr.stats.repartitioned = x.repartitioned;
   fr.stats.bytes_moved = static_cast<int64_t>(x.bytes_sent);
@@ -938,12 +943,13 @@ std::vector<double> next_strip_shares(std::vector<double> shares, const std::vec
 // the shares move halfway towards the speed shares each frame. Rank 0 decides
 // and broadcasts (it does not wait for the others to receive), so every rank
 // cuts the same strips.
-void Engine::rebalance_strips(Dataset& d, const Partition& part) {
+void Engine::rebalance_strips(Dataset& d, const Partition& part, int axis_k) {
   const int P = comm_.size();
   if (P == 1 || part.method != "1d-balanced") return;
+  std::vector<double>& axis_shares = d.strip_shares[axis_k];
   std::vector<uint8_t> wire;
   if (comm_.rank() == 0) {
-    std::vector<double> shares = d.strip_shares.size() == size_t(P) ? d.strip_shares : std::vector<double>(P, 1.0 / P);
+    std::vector<double> shares = axis_shares.size() == size_t(P) ? axis_shares : std::vector<double>(P, 1.0 / P);
     std::vector<double> speed(P, 0), fixed(P, 0);
     bool measured = true;
     double slowest = 0, mean = 0;  // compositing times
@@ -988,10 +994,10 @@ void Engine::rebalance_strips(Dataset& d, const Partition& part) {
     std::memcpy(wire.data(), shares.data(), wire.size());
   }
   comm_.broadcast(wire, 0);
-  d.strip_shares.resize(P + 1);
-  std::memcpy(d.strip_shares.data(), wire.data(), wire.size());
-  d.urgent_rebalance = d.strip_shares[P] != 0.0;
-  d.strip_shares.resize(P);
+  axis_shares.resize(P + 1);
+  std::memcpy(axis_shares.data(), wire.data(), wire.size());
+  d.urgent_rebalance = axis_shares[P] != 0.0;
+  axis_shares.resize(P);
 }
 
 // Stage 6: every rank's figures to rank 0 (with the pixels, or a gather), which encodes the image and
@@ -1025,7 +1031,7 @@ Reply Engine::reply(Dataset& d, const Request& r, const Partition& part, const V
     }
   }
   Reply out;
-  rebalance_strips(d, part);
+  rebalance_strips(d, part, f.axis_k);
   if (comm_.rank() != 0) return out;
   auto t_enc = Clock::now();
   if (ctx.rgba8_ready) {  // the ranks converted their own pixels (background included)

@@ -107,7 +107,8 @@ class Engine {
   void composite_frame(Dataset& d, const Request& r, const Partition& part, const ViewFactorization& f, Frame& fr);
   Reply reply(Dataset& d, const Request& r, const Partition& part, const ViewFactorization& f, Frame& fr);
   void finish_stats(const Dataset& d, RankFrameStats& s) const;  // resident bytes and axes ready
-  void rebalance_strips(Dataset& d, const Partition& part);  // within reply: the next frame's 1d-balanced cuts
+  void rebalance_strips(Dataset& d, const Partition& part, int axis_k);  // within reply: the next frame's
+                                                                         // 1d-balanced cuts on this axis
   Reply status(const Request& r);
   // Gives back buffers, then data sets, least recently used first, until the largest rank's
   // usage (with `keep_buffers` more for `keep`) fits the memory limit.
