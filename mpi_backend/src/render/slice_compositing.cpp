@@ -1006,6 +1006,7 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
   }
   if (stats) {
     stats->voxels_composited += blk.composited_count() + direct_composited;
+    stats->direct_composited += direct_composited;
     stats->opaque_skipped += skipped;
   }
 }
@@ -1040,5 +1041,13 @@ template void composite_slices(const RleVolume<VoxelUnshaded>&, const ViewFactor
                                int, int, IntermediateImage&, CompositeStats*, BlendMode);
 template void composite_slices(const RleVolume<VoxelShaded>&, const ViewFactorization&, const FrameTables&, float,
                                int, int, IntermediateImage&, CompositeStats*, BlendMode);
+
+bool composite_has_direct_rows() {
+#ifdef SW_DIRECT_ROWS
+  return true;
+#else
+  return false;
+#endif
+}
 
 }  // namespace sw

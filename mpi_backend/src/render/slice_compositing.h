@@ -31,7 +31,12 @@ struct CompositeStats {
                                     // -1 chosen per slice, 0 none, 1 all (tests: both give the same bits)
   bool direct_pairs = true;         // in: direct rows of grey shaded records take two neighbouring open pixels
                                     // in one vector (false: one at a time; tests: both give the same bits)
+  uint64_t direct_composited = 0;   // out: of voxels_composited, those blended by direct rows (tests: which
+                                    // path ran; always 0 without composite_has_direct_rows())
 };
+
+// Whether this build composites rows straight from the runs (AVX2 and FMA: not a SW_PORTABLE build).
+bool composite_has_direct_rows();
 
 // Composites the slices k in [k_begin, k_end) of `rle` (in front-to-back
 // order) into `image`, writing only inside the image's window. `image`
