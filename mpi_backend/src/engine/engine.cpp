@@ -640,16 +640,17 @@ Partition Engine::plan_partition(Dataset& d, const Request& r, const ViewFactori
         fr.stats.reencoded = 1;
       }
       if ((!d.cost_valid || d.cost_axis != f.axis_k) && !(fr.new_classification && previous)) {
-        // An axis encoded a part at a time has its projections made with its parts (render_module()).
-        if (d.axis_cost_version[f.axis_k] == d.table_version) {
-          d.cost = d.axis_cost[f.axis_k];
-        } else {  // kept for a turn back to this axis
-          d.cost = cost_projections_from_encoding(*whole, d.header.dims,
-                                                  static_cast<uint16_t>(d.encoding_key.alpha.size()));
-          d.axis_cost[f.axis_k] = d.cost;
+        // An axis encoded a part at a time has its projections made with its parts (render_module()),
+        // and its cuts' table with its last part (encode_axis_part()). Each axis's projections keep
+        // their id while their counts stand: the cuts' tables are kept by it (column_cost.h), so a
+        // turn to an axis, or back, finds its table without comparing the counts whole.
+        if (d.axis_cost_version[f.axis_k] != d.table_version || d.axis_cost[f.axis_k].id == 0) {
+          d.axis_cost[f.axis_k] = cost_projections_from_encoding(*whole, d.header.dims,
+                                                                 static_cast<uint16_t>(d.encoding_key.alpha.size()));
+          d.axis_cost[f.axis_k].id = new_cost_projections_id();
           d.axis_cost_version[f.axis_k] = d.table_version;
         }
-        d.cost.id = new_cost_projections_id();  // the cuts' tables are kept by it (column_cost.h)
+        d.cost = d.axis_cost[f.axis_k];  // with its id
         d.cost_valid = true;
         d.cost_axis = f.axis_k;
         d.cost_version = d.table_version;
@@ -856,10 +857,25 @@ void Engine::encode_axis_part(Dataset& d, int axis_in_use, int axis) {
     const int done = d.replica->encoded_slices(axis, d.table_version);
     if (from == 0) for (auto& a : d.axis_cost[axis].along) a.clear();  // sized again below
     if (from == 0 || d.axis_cost[axis].along[(axis + 1) % 3].size()) {
+      CostProjections& c = d.axis_cost[axis];
       add_cost_projection_slices(*d.replica->encoded_part(axis, d.table_version), d.header.dims,
-                                 static_cast<uint16_t>(d.encoding_key.alpha.size()), from, done,
-                                 &d.axis_cost[axis]);
-      if (ready) d.axis_cost_version[axis] = d.table_version;
+                                 static_cast<uint16_t>(d.encoding_key.alpha.size()), from, done, &c);
+      c.id = 0;  // counts changed
+      if (ready) {
+        d.axis_cost_version[axis] = d.table_version;
+        c.id = new_cost_projections_id();
+        // The table a frame turning to this axis cuts on (plan_partition(): replicated, across v),
+        // built now, in a frame that keeps its axis, instead of in the turning frame's plan (cthead
+        // 256's first switch to x: make_partition 0.7 ms against 0.1 ms with the table kept).
+        ViewFactorization g;
+        g.axis_k = axis;
+        g.axis_i = (axis + 1) % 3;
+        g.axis_j = (axis + 2) % 3;
+        g.ni = d.header.dims[g.axis_i];
+        g.nj = d.header.dims[g.axis_j];
+        g.nk = d.header.dims[axis];
+        shared_column_cost_for(g, CutAxis::v, &c);
+      }
     }
   }
 }

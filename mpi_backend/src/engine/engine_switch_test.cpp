@@ -4,7 +4,10 @@
 
 #include <gtest/gtest.h>
 
+#include <mutex>
+
 #include "comm/loopback_comm.h"
+#include "partition/column_cost.h"
 #include "test_paths.h"
 
 namespace sw {
@@ -68,6 +71,48 @@ TEST(EngineSwitch, AnAxisFirstFrameIsCutWithEqualSharesWhateverAnotherAxisLearne
     const std::vector<Reply> fresh_x = run(P, {x_view});
     EXPECT_EQ(module_voxels(turn), module_voxels(fresh_x[0]));
     EXPECT_TRUE(turn.payload == fresh_x[0].payload);  // any cuts, the same pixels
+  }
+}
+
+// A turn to an axis whose encoding was made a part at a time cuts on a table built with its last
+// part, and a turn back finds its axis's table by the projections' id: neither frame's plan builds
+// a cut table or compares the counts whole (cthead 256's first switch to x: the table's build was
+// most of a 1.3 ms plan).
+TEST(EngineSwitch, ATurnToAWholeAxisAndBackBuildsNoCutTable) {
+  std::vector<double> orbit;
+  for (int n = 0; n < 40; ++n) orbit.push_back(0.5 * n);  // along z: x and y encoded a part a frame
+  const size_t turn = orbit.size(), back = turn + 1;
+  orbit.push_back(40);    // x
+  orbit.push_back(19.5);  // z again
+  for (int P : {2, 3}) {
+    SCOPED_TRACE("P=" + std::to_string(P));
+    std::vector<Reply> replies(orbit.size());
+    std::vector<std::vector<ColumnCostCacheStats>> during(orbit.size(), std::vector<ColumnCostCacheStats>(P));
+    std::mutex mu;
+    run_loopback(P, [&](Communicator& comm) {
+      Engine engine(comm, cthead_settings());
+      for (size_t n = 0; n < orbit.size(); ++n) {
+        const ColumnCostCacheStats before = column_cost_cache_stats();  // this rank's thread
+        Reply r = engine.handle(parse_request(render(orbit[n]), P));
+        const ColumnCostCacheStats after = column_cost_cache_stats();
+        std::lock_guard<std::mutex> lock(mu);
+        during[n][comm.rank()] = {after.built - before.built, after.compared - before.compared};
+        if (comm.rank() == 0) replies[n] = std::move(r);
+      }
+    });
+    for (const Reply& r : replies) ASSERT_EQ(r.header["ok"], true) << r.header.dump();
+    ASSERT_EQ(replies[turn - 1].header["ranks"][0]["axes_ready"], "xyz") << "every axis whole before the turn";
+    ASSERT_EQ(replies[turn].header["partition"]["principal_axis"], "x");
+    ASSERT_EQ(replies[back].header["partition"]["principal_axis"], "z");
+    ASSERT_EQ(replies[turn].header["partition"]["method"], "1d-balanced");
+    for (int q = 0; q < P; ++q) {
+      SCOPED_TRACE("rank " + std::to_string(q));
+      EXPECT_GE(during[0][q].built, 1u) << "the first frame cuts on a table it builds: the counter counts";
+      EXPECT_EQ(during[turn][q].built, 0u) << "the turn to x built a cut table";
+      EXPECT_EQ(during[turn][q].compared, 0u);
+      EXPECT_EQ(during[back][q].built, 0u) << "the turn back to z built a cut table";
+      EXPECT_EQ(during[back][q].compared, 0u) << "the turn back to z compared the counts whole";
+    }
   }
 }
 

@@ -120,6 +120,12 @@ ColumnCost column_cost_for(const ViewFactorization& f, CutAxis axis, const CostP
   return column_cost(*p, f.axis_k, line_axis);
 }
 
+namespace {
+thread_local ColumnCostCacheStats cache_stats;
+}  // namespace
+
+const ColumnCostCacheStats& column_cost_cache_stats() { return cache_stats; }
+
 std::shared_ptr<const ColumnCost> shared_column_cost_for(const ViewFactorization& f, CutAxis axis,
                                                          const CostProjections* p) {
   struct Entry {
@@ -140,11 +146,13 @@ std::shared_ptr<const ColumnCost> shared_column_cost_for(const ViewFactorization
   const std::vector<int64_t>* source = p ? &p->along[3 - f.axis_k - line_axis] : nullptr;
   for (Entry& e : cache)
     if (e.key == key && (!p || (e.dims == p->dims && ((p->id != 0 && e.id == p->id) || e.source == *source)))) {
+      if (p && !(p->id != 0 && e.id == p->id)) ++cache_stats.compared;
       if (p) e.id = p->id;  // the same counts under this id
       e.used = ++clock;
       return e.table;
     }
   auto table = std::make_shared<const ColumnCost>(column_cost_for(f, axis, p));  // checks the dims
+  ++cache_stats.built;
   if (cache.size() < kEntries) cache.emplace_back();
   Entry& e = *std::min_element(cache.begin(), cache.end(), [](const Entry& a, const Entry& b) { return a.used < b.used; });
   e.key = key;

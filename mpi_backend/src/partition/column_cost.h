@@ -67,5 +67,12 @@ ColumnCost column_cost_for(const ViewFactorization& f, CutAxis axis, const CostP
 // stage at P = 2 once the column sums were cheap).
 std::shared_ptr<const ColumnCost> shared_column_cost_for(const ViewFactorization& f, CutAxis axis,
                                                          const CostProjections* p);
+// What this thread's shared_column_cost_for calls did so far: tables built, and tables found by
+// comparing the projection's counts whole (no id, or another id for the same counts).
+struct ColumnCostCacheStats {
+  uint64_t built = 0;
+  uint64_t compared = 0;
+};
+const ColumnCostCacheStats& column_cost_cache_stats();
 
 }  // namespace sw
