@@ -152,11 +152,14 @@ struct Engine::Dataset {
   Vec3 last_view_dir;                     // unit viewing direction (voxel space) of the last collective frame
   int last_axis_k = -1;                   //   and its principal axis (-1: no such frame yet; render_module():
                                           //   which axis the view turns to)
-  CostProjections cost;                   // non-transparent projections (for balanced cuts)
-  bool cost_valid = false;                // cost matches classification_key
-  uint64_t cost_version = 0;              // the classification `cost` was made for
-  int cost_axis = -1;                     // the principal axis whose two projections `cost` holds
-                                          // (from its encoding), or -1: all three (from the home slabs)
+  CostProjections cost;                   // non-transparent projections from the home slabs (all three)
+  bool cost_valid = false;                // cost_in_use() matches classification_key
+  uint64_t cost_version = 0;              // the classification cost_in_use() was made for
+  int cost_axis = -1;                     // the principal axis whose projections the cuts use, axis_cost[cost_axis]
+                                          // (from its encoding), or -1: `cost` (from the home slabs)
+  // Not a copy: the turn to another axis copied its 0.5-0.8 MiB of projections, into a vector
+  // that often had to grow (cthead 256 at P = 2: 128 page faults on rank 1's switch frame).
+  const CostProjections& cost_in_use() const { return cost_axis >= 0 ? axis_cost[cost_axis] : cost; }
   ModuleRenderer renderer;                // module encoding: distributed residency, volume blocks, or
                                           // while the replica's encoding of a new axis is not ready
   uint64_t table_version = 0;             // bumped with every classification change
@@ -623,7 +626,7 @@ Partition Engine::plan_partition(Dataset& d, const Request& r, const ViewFactori
       // in them: the 1.3 ms pass and the ranks' uneven halves (CThead x: 3.2 against 1.7 ms
       // of encoding) were on that frame's path at P = 2.
       // (For 8 classifications at most: then the cost is made again.)
-      const bool previous = d.cost_axis == f.axis_k && !d.cost.along[(f.axis_k + 1) % 3].empty() &&
+      const bool previous = d.cost_axis == f.axis_k && !d.cost_in_use().along[(f.axis_k + 1) % 3].empty() &&
                             d.table_version - d.cost_version < 8;
       const AnyRle* whole = d.replica->encoding(f.axis_k, d.table_version);
       if (!whole) {
@@ -632,7 +635,7 @@ Partition Engine::plan_partition(Dataset& d, const Request& r, const ViewFactori
           const int nk = f.nk, nj = f.nj;
           work.assign(nk, double(f.ni) * nj / 16);
           for (int k = 0; k < nk; ++k)
-            for (int j = 0; j < nj; ++j) work[k] += double(d.cost.line(f.axis_k, k, f.axis_j, j));
+            for (int j = 0; j < nj; ++j) work[k] += double(d.cost_in_use().line(f.axis_k, k, f.axis_j, j));
         }
         auto te = Clock::now();
         whole = &d.replica->encode_together(comm_, f.axis_k, d.encoding_key, previous ? &work : nullptr);
@@ -650,8 +653,7 @@ Partition Engine::plan_partition(Dataset& d, const Request& r, const ViewFactori
           d.axis_cost[f.axis_k].id = new_cost_projections_id();
           d.axis_cost_version[f.axis_k] = d.table_version;
         }
-        d.cost = d.axis_cost[f.axis_k];  // with its id
-        d.cost_valid = true;
+        d.cost_valid = true;  // cost_in_use(): axis_cost[f.axis_k], with its id
         d.cost_axis = f.axis_k;
         d.cost_version = d.table_version;
       }
@@ -662,7 +664,7 @@ Partition Engine::plan_partition(Dataset& d, const Request& r, const ViewFactori
       d.cost_valid = true;
       d.cost_axis = -1;
     }
-    popt.cost = &d.cost;
+    popt.cost = &d.cost_in_use();
     // The pool cuts on the non-transparent count, on the paper's cut axis (the larger shear), with the
     // ranks' measured speeds as strip shares: the time model (time_cost.h) has no early-termination
     // estimate for a pool frame, and its cuts left rank 0 60% of the composited samples at ERT 0.95
@@ -855,6 +857,7 @@ void Engine::encode_axis_part(Dataset& d, int axis_in_use, int axis) {
   if (comm_.size() > 1 && !d.encoding_key.keep_footprint) {
     if (d.axis_cost_version[axis] != d.table_version) d.axis_cost_version[axis] = 0;
     const int done = d.replica->encoded_slices(axis, d.table_version);
+    if (from == 0 && axis == d.cost_axis) d.cost_valid = false, d.cost_axis = -1;  // not the cuts' any more
     if (from == 0) for (auto& a : d.axis_cost[axis].along) a.clear();  // sized again below
     if (from == 0 || d.axis_cost[axis].along[(axis + 1) % 3].size()) {
       CostProjections& c = d.axis_cost[axis];
