@@ -149,6 +149,8 @@ struct Engine::Dataset {
   uint64_t part_work_version = 0;         //   estimate (render_module()'s parts), for this classification
   std::array<CostProjections, 3> axis_cost;  // replicated, P > 1: per axis encoded a part at a time, the
   std::array<uint64_t, 3> axis_cost_version{};  //   projections of its slices so far, for this classification
+  std::array<std::shared_ptr<const ColumnCost>, 3> axis_table;  //   and the cut table (across v) of each
+                                          //   axis's projections, held: other data sets' cuts do not drop it
   Vec3 last_view_dir;                     // unit viewing direction (voxel space) of the last collective frame
   int last_axis_k = -1;                   //   and its principal axis (-1: no such frame yet; render_module():
                                           //   which axis the view turns to)
@@ -682,6 +684,11 @@ Partition Engine::plan_partition(Dataset& d, const Request& r, const ViewFactori
   }
   try {
     Partition part = make_partition(*method, f, popt);
+    if (*method == "1d-balanced" && popt.cost && d.cost_axis == f.axis_k && popt.cut_axis == CutAxis::v) {
+      std::shared_ptr<const ColumnCost>& t = d.axis_table[f.axis_k];  // the table just cut on (found by id)
+      const std::shared_ptr<const ColumnCost> used = shared_column_cost_for(f, CutAxis::v, popt.cost);
+      if (t != used) t = used;
+    }
     // Distributed, hysteresis on the cut: shares that moved since the stores were laid out
     // (rebalance_strips) would move voxels; while the ranks' times differ by less than
     // kUrgentImbalance, the cuts of those shares are kept when the stores hold them and the
@@ -858,6 +865,7 @@ void Engine::encode_axis_part(Dataset& d, int axis_in_use, int axis) {
     if (d.axis_cost_version[axis] != d.table_version) d.axis_cost_version[axis] = 0;
     const int done = d.replica->encoded_slices(axis, d.table_version);
     if (from == 0 && axis == d.cost_axis) d.cost_valid = false, d.cost_axis = -1;  // not the cuts' any more
+    if (from == 0) d.axis_table[axis].reset();  // the last classification's
     if (from == 0) for (auto& a : d.axis_cost[axis].along) a.clear();  // sized again below
     if (from == 0 || d.axis_cost[axis].along[(axis + 1) % 3].size()) {
       CostProjections& c = d.axis_cost[axis];
@@ -877,7 +885,7 @@ void Engine::encode_axis_part(Dataset& d, int axis_in_use, int axis) {
         g.ni = d.header.dims[g.axis_i];
         g.nj = d.header.dims[g.axis_j];
         g.nk = d.header.dims[axis];
-        shared_column_cost_for(g, CutAxis::v, &c);
+        d.axis_table[axis] = shared_column_cost_for(g, CutAxis::v, &c);
       }
     }
   }

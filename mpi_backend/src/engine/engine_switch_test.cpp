@@ -15,11 +15,11 @@ namespace {
 
 using nlohmann::json;
 
-json render(double azimuth) {
+json render(double azimuth, double elevation = 15, int slice_samples = 1) {
   return {{"v", 1},           {"type", "render"}, {"id", azimuth}, {"dataset", "cthead"},
-          {"view", {{"azimuth", azimuth}, {"elevation", 15}}},    {"width", 96},
-          {"height", 80},     {"transfer_function", "ct-bone"},    {"quality", {{"ert", 0.95}}},
-          {"format", "raw"}};
+          {"view", {{"azimuth", azimuth}, {"elevation", elevation}}},    {"width", 96},
+          {"height", 80},     {"transfer_function", "ct-bone"},
+          {"quality", {{"ert", 0.95}, {"slice_samples", slice_samples}}}, {"format", "raw"}};
 }
 
 EngineSettings cthead_settings() {
@@ -77,13 +77,17 @@ TEST(EngineSwitch, AnAxisFirstFrameIsCutWithEqualSharesWhateverAnotherAxisLearne
 // A turn to an axis whose encoding was made a part at a time cuts on a table built with its last
 // part, and a turn back finds its axis's table by the projections' id: neither frame's plan builds
 // a cut table or compares the counts whole (cthead 256's first switch to x: the table's build was
-// most of a 1.3 ms plan).
+// most of a 1.3 ms plan). Another data set's cuts on its three axes in between (more tables than
+// the cache keeps) do not change that: the data set holds its tables.
 TEST(EngineSwitch, ATurnToAWholeAxisAndBackBuildsNoCutTable) {
-  std::vector<double> orbit;
-  for (int n = 0; n < 40; ++n) orbit.push_back(0.5 * n);  // along z: x and y encoded a part a frame
+  std::vector<json> orbit;
+  for (int n = 0; n < 40; ++n) orbit.push_back(render(0.5 * n));  // along z: x and y encoded a part a frame
+  const size_t other = orbit.size();
+  for (std::array<double, 2> v : {std::array<double, 2>{0, 15}, {90, 0}, {0, 85}})
+    orbit.push_back(render(v[0], v[1], 2));  // the other data set (cthead@slice_samples=2) on z, x, y
   const size_t turn = orbit.size(), back = turn + 1;
-  orbit.push_back(40);    // x
-  orbit.push_back(19.5);  // z again
+  orbit.push_back(render(40));    // x
+  orbit.push_back(render(19.5));  // z again
   for (int P : {2, 3}) {
     SCOPED_TRACE("P=" + std::to_string(P));
     std::vector<Reply> replies(orbit.size());
@@ -93,7 +97,7 @@ TEST(EngineSwitch, ATurnToAWholeAxisAndBackBuildsNoCutTable) {
       Engine engine(comm, cthead_settings());
       for (size_t n = 0; n < orbit.size(); ++n) {
         const ColumnCostCacheStats before = column_cost_cache_stats();  // this rank's thread
-        Reply r = engine.handle(parse_request(render(orbit[n]), P));
+        Reply r = engine.handle(parse_request(orbit[n], P));
         const ColumnCostCacheStats after = column_cost_cache_stats();
         std::lock_guard<std::mutex> lock(mu);
         during[n][comm.rank()] = {after.built - before.built, after.compared - before.compared};
@@ -101,7 +105,12 @@ TEST(EngineSwitch, ATurnToAWholeAxisAndBackBuildsNoCutTable) {
       }
     });
     for (const Reply& r : replies) ASSERT_EQ(r.header["ok"], true) << r.header.dump();
-    ASSERT_EQ(replies[turn - 1].header["ranks"][0]["axes_ready"], "xyz") << "every axis whole before the turn";
+    ASSERT_EQ(replies[other - 1].header["ranks"][0]["axes_ready"], "xyz") << "every axis whole before the turn";
+    for (size_t n = other; n < turn; ++n) {
+      ASSERT_EQ(replies[n].header["partition"]["method"], "1d-balanced");
+      ASSERT_EQ(replies[n].header["partition"]["principal_axis"], std::string(1, "zxy"[n - other]));
+      for (int q = 0; q < P; ++q) ASSERT_GE(during[n][q].built, 1u) << "the other data set's table, axis " << n - other;
+    }
     ASSERT_EQ(replies[turn].header["partition"]["principal_axis"], "x");
     ASSERT_EQ(replies[back].header["partition"]["principal_axis"], "z");
     ASSERT_EQ(replies[turn].header["partition"]["method"], "1d-balanced");

@@ -139,6 +139,16 @@ std::shared_ptr<const ColumnCost> shared_column_cost_for(const ViewFactorization
   constexpr size_t kEntries = 3;         // both cut axes of a view, and one more
   thread_local std::vector<Entry> cache;
   thread_local uint64_t clock = 0;
+  // Tables pushed out of the cache that their caller still holds (a data set keeps its axes' tables,
+  // the engine's Dataset::axis_table): found again by their projections' id while someone holds them.
+  // The pool cut four data sets' orbits one after another, and three entries kept none of the last.
+  struct Held {
+    std::array<int, 4> key{};
+    std::array<int, 3> dims{};
+    uint64_t id = 0;
+    std::weak_ptr<const ColumnCost> table;
+  };
+  thread_local std::vector<Held> held;
   const int line_axis = axis == CutAxis::u ? f.axis_i : f.axis_j;
   const int n_cut = axis == CutAxis::u ? f.ni : f.nj, n_other = axis == CutAxis::u ? f.nj : f.ni;
   std::array<int, 4> key = p ? std::array<int, 4>{f.axis_k, line_axis, n_cut, f.nk}
@@ -151,14 +161,24 @@ std::shared_ptr<const ColumnCost> shared_column_cost_for(const ViewFactorization
       e.used = ++clock;
       return e.table;
     }
-  auto table = std::make_shared<const ColumnCost>(column_cost_for(f, axis, p));  // checks the dims
-  ++cache_stats.built;
+  std::shared_ptr<const ColumnCost> table;
+  held.erase(std::remove_if(held.begin(), held.end(), [](const Held& h) { return h.table.expired(); }), held.end());
+  for (auto h = held.begin(); p && p->id != 0 && h != held.end(); ++h)
+    if (h->key == key && h->dims == p->dims && h->id == p->id && (table = h->table.lock())) {
+      held.erase(h);
+      break;
+    }
+  if (!table) {
+    table = std::make_shared<const ColumnCost>(column_cost_for(f, axis, p));  // checks the dims
+    ++cache_stats.built;
+  }
   if (cache.size() < kEntries) cache.emplace_back();
   Entry& e = *std::min_element(cache.begin(), cache.end(), [](const Entry& a, const Entry& b) { return a.used < b.used; });
+  if (e.table && e.id != 0 && e.table.use_count() > 1) held.push_back({e.key, e.dims, e.id, e.table});
   e.key = key;
   e.dims = p ? p->dims : std::array<int, 3>{};
   e.id = p ? p->id : 0;
-  if (p) e.source.assign(source->begin(), source->end());
+  if (p) e.source.assign(source->begin(), source->end());  // (a table found held: its counts copied again)
   else e.source.clear();
   e.table = table;
   e.used = ++clock;

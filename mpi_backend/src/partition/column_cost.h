@@ -67,6 +67,8 @@ ColumnCost column_cost_for(const ViewFactorization& f, CutAxis axis, const CostP
 // stage at P = 2 once the column sums were cheap).
 std::shared_ptr<const ColumnCost> shared_column_cost_for(const ViewFactorization& f, CutAxis axis,
                                                          const CostProjections* p);
+// A table pushed out of the last few but still held by a caller (a shared_ptr it kept) is found again by
+// the projections' id, without a build or a comparison.
 // What this thread's shared_column_cost_for calls did so far: tables built, and tables found by
 // comparing the projection's counts whole (no id, or another id for the same counts).
 struct ColumnCostCacheStats {
