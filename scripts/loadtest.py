@@ -944,6 +944,26 @@ def run(coro: Any, loop: str = "uvloop") -> Any:
     return asyncio.run(coro)
 
 
+WARM_CLIENTS, WARM_SECONDS, WARM_PAUSE_S = 8, 1.5, 6.0
+
+
+def warm_service(url: str, *, seconds: float = WARM_SECONDS, pause_s: float = WARM_PAUSE_S) -> dict[str, Any]:
+    """Readies a freshly started service for measured runs, as loadtest_ab.py always did: a short load of
+    WARM_CLIENTS REST clients from their own angles (the data set loaded, every principal axis encoded, the
+    batches' reply slots made), then an idle pause, in which rank 0 calibrates the quality settings (it
+    calibrates only while no request waits). Without it the first case ran beside the calibration: the suite's
+    one REST client got 203 frames/s (1.2 ms of server and 6.0 ms of rank CPU a frame) where a warm one gets
+    260-280 (0.7 and 4.5 ms), which made 8 clients look 1.69x one. Returns the warm-up's result; raises when
+    it had errors or no frame."""
+    args = parse_args(["--url", url, "--rest", str(WARM_CLIENTS), "--ws", "0", "--seconds", f"{seconds:g}",
+                       "--dataset", "cthead", "--size", "256x256", "--format", "png"])
+    res = run(run_load(args), args.loop)
+    if res["errors"]["total"] or not res["total"]["frames"]:
+        raise RuntimeError(f"the warm-up load of {url} failed: {res['total']['frames']} frames, errors {res['errors']}")
+    time.sleep(pause_s)
+    return res
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     res = run(run_load(args), args.loop)

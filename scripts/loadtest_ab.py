@@ -95,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.add_argument(f"--{side}-swpool", type=Path, default=None, help="default: build/bin/swpool")
         ap.add_argument(f"--{side}-env", action="append", default=[], metavar="KEY=VALUE", help="more SHEARWATER_* settings")
     ap.add_argument("--estimate", action="store_true", help="error estimates on in both (the service's default)")
-    ap.add_argument("--warm-pause", type=float, default=6.0, help="seconds idle after the warm-up orbit")
+    ap.add_argument("--warm-pause", type=float, default=loadtest.WARM_PAUSE_S, help="seconds idle after the warm-up load")
     ap.add_argument("--json", type=Path, default=None)
     a = ap.parse_args(argv)
     cases = [c for c in a.cases.split(",") if c]
@@ -109,9 +109,8 @@ def main(argv: list[str] | None = None) -> int:
             launch = launch_args(getattr(a, f"{side}_server_dir"), getattr(a, f"{side}_swpool"), a.estimate)
             services[side] = Service(2, launch, work, name=f"ab-{side}", env_extra=env_pairs(getattr(a, f"{side}_env")))
             services[side].wait_up(time.monotonic() + 60)
-        for side in ("a", "b"):  # warm: load, encodings, batches' slots, a calibration (when on) in the pause
-            one(f"http://127.0.0.1:{services[side].port}", "rest8", 1.5)
-        time.sleep(a.warm_pause)
+        for n, side in enumerate(("a", "b")):  # warm: load, encodings, batches' slots, a calibration in the pause
+            loadtest.warm_service(f"http://127.0.0.1:{services[side].port}", pause_s=a.warm_pause if n else 0.0)
         for n in range(a.rounds):
             got = {}
             for case in cases:

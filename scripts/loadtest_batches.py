@@ -2,8 +2,8 @@
 """loadtest_batches.py: frame-parallel batches on and off, side by side, with scripts/loadtest.py.
 
 Starts two services at P = 2 on free ports (swpool --frame-batches true and false: settings.frame_batches),
-then runs the same load-test cases against both, interleaved, for several rounds: 1 and 8 REST clients
-orbiting and 64 REST clients retrying 429/503 at once (cthead 256x256 png, 10 s each). Writes
+warms both (loadtest.warm_service), then runs the same load-test cases against both, interleaved, for
+several rounds: 1 and 8 REST clients orbiting and 64 REST clients retrying 429/503 at once (cthead 256x256 png, 10 s each). Writes
 results/loadtest/batches.{md,json}: per round and case the total frames/s, and the medians over rounds of
 issue 9's ratios (8 clients against 1; 64 retrying against 8). One round's figures move a lot on a shared
 machine; the medians of same-round ratios are what to quote.
@@ -57,6 +57,8 @@ def main() -> int:
             services[mode] = Service(2, launch, work, name=f"batches-{mode}",
                                      env_extra={"SHEARWATER_FRAME_BATCHES": "true" if mode == "on" else "false"})
             services[mode].wait_up(time.monotonic() + 60)
+        for n, mode in enumerate(("on", "off")):  # as loadtest_ab.py: both calibrate in the one pause
+            loadtest.warm_service(f"http://127.0.0.1:{services[mode].port}", pause_s=loadtest.WARM_PAUSE_S if n else 0.0)
         for n in range(a.rounds):
             got = {}
             for case in CASES:

@@ -2,7 +2,8 @@
 """loadtest_suite.py: issue 9's load-test runs, one after the other, against one service it starts itself.
 
 Starts the service as a new user would (`python -m app`, P = 2 by default, the server's own settings,
-error estimates on) on a free port, then runs scripts/loadtest.py for each case below (cthead
+error estimates on) on a free port, warms it (loadtest.warm_service: a short 8-client load, then an idle
+pause for rank 0's calibration, so that the first case does not run beside it), then runs scripts/loadtest.py for each case below (cthead
 256x256 png, 10 s each): 1/2/4/8/16 REST clients, 64 REST clients ignoring Retry-After, 1/4/16
 WebSocket clients dragging, and one WebSocket client dragging a 512x512 view at 60 and at 120 updates/s.
 Writes OUT/NAME.json and OUT/NAME.png per case, then scripts/loadtest_report.py writes OUT/README.md
@@ -50,6 +51,9 @@ def main() -> int:
     ap.add_argument("--swpool", type=Path, default=None, help="default: build/bin/swpool")
     ap.add_argument("--server-dir", type=Path, default=None, help="PYTHONPATH of the server (default server/)")
     ap.add_argument("--pause", type=float, default=2.0, help="seconds between cases")
+    ap.add_argument("--warm-pause", type=float, default=loadtest.WARM_PAUSE_S,
+                    help="seconds idle after the warm-up load, before the first case (loadtest.warm_service); "
+                         "negative: no warm-up")
     ap.add_argument("--no-report", action="store_true", help="do not run loadtest_report.py")
     ap.add_argument("--keep-logs", action="store_true", help="keep the service's folder (its server log) and say where")
     a = ap.parse_args()
@@ -68,6 +72,10 @@ def main() -> int:
     try:
         svc.wait_up(time.monotonic() + 60)
         url = f"http://127.0.0.1:{svc.port}"
+        if a.warm_pause >= 0:
+            print(f"== warm-up: {loadtest.WARM_CLIENTS} REST clients for {loadtest.WARM_SECONDS:g} s, "
+                  f"then {a.warm_pause:g} s idle (not recorded)", flush=True)
+            loadtest.warm_service(url, pause_s=a.warm_pause)
         a.out.mkdir(parents=True, exist_ok=True)
         for n, case in enumerate(cases):
             if n:

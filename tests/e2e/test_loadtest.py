@@ -121,6 +121,19 @@ def test_httpx_client_still_works(service, tmp_path):
     assert res["args"]["client"] == "httpx" and res["total"]["frames"] > 0 and res["errors"]["total"] == 0
 
 
+def test_warm_service_loads_every_client_and_refuses_a_dead_url(service):
+    """loadtest.warm_service (the suite's, the batches' and the A/B script's warm-up): every warm-up client
+    renders, nothing fails; a URL with no service behind it is an error, not a silent cold run."""
+    sys.path.insert(0, str(REPO / "scripts"))
+    import loadtest
+    res = loadtest.warm_service(service.url, seconds=1.0, pause_s=0.0)
+    assert res["total"]["clients"] == loadtest.WARM_CLIENTS
+    assert min(c["frames"] for c in res["clients"]) >= 1
+    assert res["errors"]["total"] == 0
+    with pytest.raises(SystemExit, match="no service at"):
+        loadtest.warm_service("http://127.0.0.1:9", seconds=0.5, pause_s=0.0)
+
+
 def test_clients_waiting_together_are_served_in_batches_by_every_rank(service, tmp_path):
     """4 REST clients keep requests waiting: the pool serves them in frame-parallel batches, one frame per rank,
     and the load test counts them (the Server-Timing `batch` entry); the ranks wait inside MPI yielding their
