@@ -756,6 +756,13 @@ void Engine::render_module(Dataset& d, const Request& r, const Partition& part, 
     else build_frame_tables(d.table, f.sample_length, key.rotation, &d.frame);
     d.frame_key = key;
   }
+  // The partial image sized once for any view of the data set (its intermediate image is at most
+  // frame_buffer_estimate()'s side x side), so that no later frame, an axis switch included, grows it.
+  {
+    std::array<int, 3> n = d.header.dims;
+    std::sort(n.begin(), n.end());
+    d.partial.prepare(n[2] + n[1] + 2, n[2] + n[1] + 2, 4);
+  }
   ModuleRenderStats mst;
   const AnyRle* whole = nullptr;
   if (d.replicated() && renders_from_whole_encoding(part)) {

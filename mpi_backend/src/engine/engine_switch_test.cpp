@@ -5,6 +5,7 @@
 #include <gtest/gtest.h>
 
 #include <mutex>
+#include <set>
 
 #include "comm/loopback_comm.h"
 #include "partition/column_cost.h"
@@ -122,6 +123,44 @@ TEST(EngineSwitch, ATurnToAWholeAxisAndBackBuildsNoCutTable) {
       EXPECT_EQ(during[back][q].built, 0u) << "the turn back to z built a cut table";
       EXPECT_EQ(during[back][q].compared, 0u) << "the turn back to z compared the counts whole";
     }
+  }
+}
+
+// Every rank's partial image is sized by the first frame of a data set for any view: the frames after
+// it, axis switches included, do not grow it (a buffer that grows on a switch frame is allocated anew
+// and page-faulted in on that frame: the partial image at cthead 256's first switch to x).
+TEST(EngineSwitch, NoBufferGrowsAfterTheFirstFrame) {
+  std::vector<json> orbit;
+  const json status = {{"v", 1}, {"type", "status"}};
+  orbit.push_back(render(0));
+  orbit.push_back(status);
+  for (int az = 1; az < 90; ++az) orbit.push_back(render(az));                    // z, then x
+  for (int el = 20; el <= 85; el += 5) orbit.push_back(render(89, el));           // to y
+  for (int az = 89; az >= 0; az -= 4) orbit.push_back(render(az, -15));          // x, z below
+  orbit.push_back(status);
+  for (int P : {1, 2, 3}) {
+    SCOPED_TRACE("P=" + std::to_string(P));
+    std::vector<Reply> replies(orbit.size());
+    run_loopback(P, [&](Communicator& comm) {
+      Engine engine(comm, cthead_settings());
+      for (size_t n = 0; n < orbit.size(); ++n) {
+        Reply r = engine.handle(parse_request(orbit[n], P));
+        if (comm.rank() == 0) replies[n] = std::move(r);
+      }
+    });
+    std::set<std::string> axes;
+    for (size_t n = 0; n + 1 < orbit.size(); ++n) {
+      ASSERT_EQ(replies[n].header["ok"], true) << replies[n].header.dump();
+      if (n != 1) axes.insert(replies[n].header["partition"]["principal_axis"].get<std::string>());
+    }
+    EXPECT_EQ(axes.size(), 3u) << "the orbit crosses every principal axis";
+    const int64_t first = replies[1].header["datasets"][0]["buffer_bytes"].get<int64_t>();
+    const int64_t last = replies.back().header["datasets"][0]["buffer_bytes"].get<int64_t>();
+    EXPECT_GT(first, 0);
+    // The partial image (hundreds of KiB a switch before) grows no more; the compositors' own send and
+    // receive vectors may still grow by a few KiB as the strips' pixel counts change (3.6 KiB here).
+    EXPECT_GE(last, first);
+    EXPECT_LT(last - first, 64 * 1024) << "buffers grew after the first frame (largest rank's bytes)";
   }
 }
 

@@ -72,6 +72,21 @@ struct IntermediateImage {
     pixels.resize(size_t(w) * h * ch, 0.0f);
     reset_open_bits();
   }
+  // Room for a w x h window of ch channels, with its pages written once (zeros), the image itself
+  // unchanged: a later reset or reset_zero_outside within it allocates nothing and faults no page in.
+  // (A partial image that grew on the frame turning to another axis was allocated anew and faulted
+  // in on that frame.)
+  void prepare(int w, int h, int ch) {
+    touch(pixels, size_t(w) * h * ch);
+    touch(open_bits, size_t((w + 64) / 64 + 1) * h);
+  }
+  template <class V>
+  static void touch(V& v, size_t n) {
+    if (v.capacity() >= n) return;
+    const size_t size = v.size();
+    v.resize(n);  // the old elements copied, the new ones zeroed
+    v.resize(size);
+  }
   // Every pixel open, up to the sentinel.
   void reset_open_bits() {
     const int nw = open_words();
