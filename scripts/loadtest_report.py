@@ -220,8 +220,9 @@ def write_readme(d: Path, runs: list[tuple[str, dict]]) -> None:
         "",
         f"Measured at commit{'s' if len(commits(runs)) > 1 else ''} {', '.join(commits(runs))}. "
         "`scripts/loadtest_suite.py` ran them all (it starts one service, `python -m app` at P = 2 with the "
-        "server's own settings, on a free port, then runs these one after the other, each with `--url` of the "
-        "service):",
+        "server's own settings, on a free port, warms it with 8 REST clients for 1.5 s and 6 s idle for rank 0's "
+        "calibration (`loadtest.warm_service`, not recorded), then runs these one after the other, each with "
+        "`--url` of the service):",
         "",
         "```sh",
     ]
