@@ -18,7 +18,9 @@ Rows (data sets cthead `ct-bone`, engine `engine`, mrbrain `mr-brain`; sizes 256
           point moved each time; unique per round, so no classification cache can answer)
 
 Per frame: client wall time, the Server-Timing header (pool stages repartition, render, warp,
-composite, encode, total; server queue, pool, server). The timed rounds read headers only; one
+composite, encode, total; server queue, pool, server), and when it was sent (`t_mono_us`, CLOCK_MONOTONIC in microseconds:
+a `perf sched record -k CLOCK_MONOTONIC -a` beside the run puts each frame on the scheduler's trace; the
+worst frames carry it too). The timed rounds read headers only; one
 extra round (`--metadata-rounds`, run last) asks `?metadata=true` for repartitioned, bytes_moved and
 the per-rank figures, and its wall times against the timed rounds' show what metadata costs.
 The first frame of every sequence counts in the whole-sequence fps but not in the "after the first
@@ -346,6 +348,9 @@ class Client:
 
     def render(self, body: bytes, metadata: bool) -> dict:
         c0 = time.thread_time_ns()
+        # When, on the clock `perf sched record -k CLOCK_MONOTONIC` stamps; in us, an int, which the JSON's
+        # rounding to 4 significant digits leaves whole.
+        sent = time.clock_gettime_ns(time.CLOCK_MONOTONIC) // 1000
         t0 = time.perf_counter()
         status, server_timing, data = self._exchange("/render?metadata=true" if metadata else "/render", body)
         wall = (time.perf_counter() - t0) * 1e3
@@ -353,7 +358,7 @@ class Client:
         if status != 200:
             raise RuntimeError(f"POST /render {status}: {bytes(data[:300])!r}")
         timing = parse_server_timing(server_timing)
-        frame: dict[str, Any] = {"wall_ms": wall, "pool": {s: timing.get(s) for s in POOL_STAGES},
+        frame: dict[str, Any] = {"t_mono_us": sent, "wall_ms": wall, "pool": {s: timing.get(s) for s in POOL_STAGES},
                                  "server": {s: timing.get(s) for s in SERVER_STAGES},
                                  "client_cpu_ms": self.client_cpu_ms[-1]}
         if metadata:
@@ -480,7 +485,7 @@ def summarize_runs(runs: list[dict]) -> dict:
         if worst is None or f["wall_ms"] / med > worst["ratio_to_median"]:
             worst = {"round": k, "index": i, "azimuth": f["azimuth"], "elevation": f["elevation"],
                      "wall_ms": f["wall_ms"], "orbit_median_ms": med, "ratio_to_median": f["wall_ms"] / med,
-                     "pool": f["pool"], "server": f["server"]}
+                     "pool": f["pool"], "server": f["server"], "t_mono_us": f.get("t_mono_us")}
     first = [r["frames"][0]["wall_ms"] for r in runs]
     cold = runs[0]["frames"]  # the first pass after the load: where a per-axis build on demand would show
     cold_i = max(range(len(cold)), key=lambda i: cold[i]["wall_ms"])

@@ -41,11 +41,16 @@ def test_quick_run_writes_every_row_at_every_p(tmp_path):
             assert len(frames) == len(row["views"])
             for f in frames:  # every frame carries the Server-Timing figures
                 assert f["wall_ms"] > 0 and f["pool"]["total"] is not None and f["server"]["server"] is not None
+            # ... and when it was sent on CLOCK_MONOTONIC (perf record -k CLOCK_MONOTONIC), in order
+            sent = [f["t_mono_us"] for f in frames]
+            assert all(isinstance(t, int) for t in sent) and sent == sorted(sent)
+            assert sent[-1] - sent[0] >= 1000 * sum(f["wall_ms"] for f in frames[:-1]) * 0.999
         meta = pool["metadata_runs"]["cthead/256/drag1"][0]["frames"]
         assert all("repartitioned" in f and "bytes_moved" in f and len(f["ranks"]) == int(p) for f in meta)
     for entry in res["summary"]:
         assert {"1", "2"} <= set(entry["per_p"]) and "2" in entry["ratio"]
         assert entry["per_p"]["2"]["fps"] > 0 and entry["per_p"]["2"]["worst_after_first"] is not None
+        assert entry["per_p"]["2"]["worst_after_first"]["t_mono_us"] > 0
     assert "fps P2/P1" in next(e for e in res["summary"] if e["name"] == "drag1")["checks"]
     md = (tmp_path / "parallel.md").read_text()
     assert "Targets (issue 8)" in md and "cthead/256/drag1" in md
