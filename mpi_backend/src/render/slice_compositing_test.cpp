@@ -16,13 +16,12 @@
 namespace sw {
 namespace {
 
-// A build without direct rows (SW_PORTABLE: no AVX2 and FMA) has only the block path: the comparisons
-// below would compare it with itself.
-#define SKIP_WITHOUT_DIRECT_ROWS()                                                        \
-  if (!composite_has_direct_rows()) GTEST_SKIP() << "this build has no direct rows (AVX2 and FMA)"
+// The samples a run forced onto the direct rows (direct_rows 1) must have blended there: all of them,
+// or none in a build without direct rows (SW_PORTABLE: no AVX2 and FMA), where the request falls back to
+// the block path and the comparisons below then check that fallback's bits.
+uint64_t forced_direct(const CompositeStats& s) { return composite_has_direct_rows() ? s.voxels_composited : 0; }
 
 TEST(SliceCompositing, DirectRowsGiveTheBlocksBits) {
-  SKIP_WITHOUT_DIRECT_ROWS();
   const Volume vol = test::make_blobs(40, 36, 30);
   const std::vector<uint16_t> normals = compute_normals(vol);
   const TransferFunction tfs[2] = {test::step_tf(90, 0.9, true), test::ramp_tf(true, true)};
@@ -43,8 +42,8 @@ TEST(SliceCompositing, DirectRowsGiveTheBlocksBits) {
         EXPECT_EQ(blocks.inter.open_bits, direct.inter.open_bits);
         EXPECT_EQ(blocks.stats.voxels_composited, direct.stats.voxels_composited);
         EXPECT_GT(blocks.stats.voxels_composited, 0u);
-        // Which path ran: every sample of one went through the direct rows, none of the other.
-        EXPECT_EQ(direct.stats.direct_composited, direct.stats.voxels_composited);
+        // Which path ran: every sample of the forced run went through the direct rows, none of the other.
+        EXPECT_EQ(direct.stats.direct_composited, forced_direct(direct.stats));
         EXPECT_EQ(blocks.stats.direct_composited, 0u);
         views += blocks.inter.channels;
       }
@@ -55,7 +54,6 @@ TEST(SliceCompositing, DirectRowsGiveTheBlocksBits) {
 // time (direct_pairs false) and the blocks must give the same bits. Views with fu = 0 and fu > 0
 // (the left taps carried from pixel to pixel), ERT on and off.
 TEST(SliceCompositing, DirectPairsGiveTheSinglePixelsBits) {
-  SKIP_WITHOUT_DIRECT_ROWS();
   const Volume vol = test::make_blobs(40, 36, 30);
   const std::vector<uint16_t> normals = compute_normals(vol);
   const TransferFunction tf = test::step_tf(90, 0.9, true);
@@ -84,8 +82,8 @@ TEST(SliceCompositing, DirectPairsGiveTheSinglePixelsBits) {
         EXPECT_EQ(pairs.stats.voxels_composited, blocks.stats.voxels_composited);
         EXPECT_EQ(pairs.stats.opaque_skipped, single.stats.opaque_skipped);
         EXPECT_GT(pairs.stats.voxels_composited, 0u);
-        EXPECT_EQ(pairs.stats.direct_composited, pairs.stats.voxels_composited);
-        EXPECT_EQ(single.stats.direct_composited, single.stats.voxels_composited);
+        EXPECT_EQ(pairs.stats.direct_composited, forced_direct(pairs.stats));
+        EXPECT_EQ(single.stats.direct_composited, forced_direct(single.stats));
         EXPECT_EQ(blocks.stats.direct_composited, 0u);
         grey_views += pairs.inter.channels == 2;
       }
