@@ -29,7 +29,8 @@ from bench_parallel import Service, parse_args as bench_parallel_args  # noqa: E
 
 CASES = {"rest1": ["--rest", "1"], "rest2": ["--rest", "2"], "rest4": ["--rest", "4"], "rest8": ["--rest", "8"],
          "rest16": ["--rest", "16"], "ws1": ["--rest", "0", "--ws", "1"],  # one viewer dragging at 60 Hz
-         "ws1-512": ["--rest", "0", "--ws", "1", "--size", "512x512"]}
+         "ws1-512": ["--rest", "0", "--ws", "1", "--size", "512x512"],
+         "ws4": ["--rest", "0", "--ws", "4"], "ws16": ["--rest", "0", "--ws", "16"]}
 
 
 def one(url: str, case: str, seconds: float) -> dict:

@@ -24,7 +24,8 @@ def main() -> int:
           f"{', '.join(str(d) for d in settings.pool_data_dirs)})", flush=True)
     # loop and http stay "auto": uvicorn[standard] brings uvloop and httptools, and "auto" picks them.
     uvicorn.run("app.main:app", host=settings.host, port=settings.port, log_level=settings.log_level,
-                access_log=settings.access_log, ws_max_size=settings.ws_max_message_bytes)
+                access_log=settings.access_log, ws_max_size=settings.ws_max_message_bytes,
+                ws_per_message_deflate=settings.ws_per_message_deflate)
     return 0
 
 

@@ -53,6 +53,17 @@ def pixels(data: bytes) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(data)).convert("RGBA"))
 
 
+def test_frames_are_not_deflated_again(service):
+    """websockets' client offers permessage-deflate; the service declines it (settings.ws_per_message_deflate is
+    off): its frames are PNG or JPEG already. The frame still arrives whole."""
+    with connect(ws_url(service), max_size=None) as ws:
+        assert "permessage-deflate" in (ws.request.headers.get("Sec-WebSocket-Extensions") or "")
+        assert ws.response.headers.get("Sec-WebSocket-Extensions") is None
+        ws.send(update(30))
+        header, image = frame_for(ws, 30)
+        assert image[:8] == b"\x89PNG\r\n\x1a\n" and pixels(image).shape == (96, 96, 4)
+
+
 def test_two_clients_keep_independent_views(service):
     with connect(ws_url(service), max_size=None) as a, connect(ws_url(service), max_size=None) as b:
         a.send(update(10))

@@ -89,3 +89,21 @@ def test_upload_dir_inside_the_repo_is_git_ignored(tmp_path):
     outside = tmp_path / "up"
     prepare_upload_dir(Settings(upload_dir=outside))
     assert outside.is_dir() and not (outside / ".gitignore").exists()
+
+
+@pytest.mark.parametrize("value, expected", [(None, False), ("true", True), ("false", False)])
+def test_websocket_deflate_is_off_unless_asked_for(monkeypatch, tmp_path, value, expected):
+    """`python -m app` hands settings.ws_per_message_deflate to uvicorn, whose own default is on: frames are PNG or
+    JPEG already, so deflating them again costs the event loop 0.3-1.4 ms per frame (settings.py)."""
+    import app.__main__ as entry
+
+    monkeypatch.chdir(tmp_path)  # no config file of the repository's
+    monkeypatch.setenv("SHEARWATER_RUNTIME_DIR", str(tmp_path))
+    if value is None:
+        monkeypatch.delenv("SHEARWATER_WS_PER_MESSAGE_DEFLATE", raising=False)
+    else:
+        monkeypatch.setenv("SHEARWATER_WS_PER_MESSAGE_DEFLATE", value)
+    seen = {}
+    monkeypatch.setattr(entry.uvicorn, "run", lambda app, **kw: seen.update(kw, app=app))
+    assert entry.main() == 0
+    assert seen["app"] == "app.main:app" and seen["ws_per_message_deflate"] is expected

@@ -152,6 +152,10 @@ class Settings(BaseSettings):
     ws_interactive_ert: float = Field(0.95, gt=0, le=1)   # early ray termination while the view moves
     ws_max_message_bytes: int = Field(64 * 1024, ge=1)    # largest client message
     ws_max_clients: int = Field(64, ge=1)
+    # permessage-deflate (RFC 7692) off by default: frames are PNG / JPEG already, so deflating them again saves
+    # 23-36% of their bytes at 0.3 ms (256x256 JPEG) to 1.4 ms (256x256 PNG) per frame on the event loop's one
+    # thread, which every client shares (measured: README, this setting's row). On for slow links, at that CPU cost.
+    ws_per_message_deflate: bool = False
 
     @classmethod
     def settings_customise_sources(
