@@ -117,6 +117,9 @@ def test_bad_update_is_an_error_naming_the_field_and_the_session_lives(client):
         ws.send_text(json.dumps({"type": "view", "view": {"azimuth": "NaN"}}))
         msg = json.loads(ws.receive_text())  # no frame in between: nothing changed
         assert msg["type"] == "error" and msg["status"] == 422 and msg["error"]["field"] == "view.azimuth"
+        ws.send_text(json.dumps({"type": "view", "view": None}))  # was an AttributeError that ended the session
+        msg = json.loads(ws.receive_text())
+        assert msg["type"] == "error" and msg["status"] == 422 and msg["error"]["field"] == "view"
         ws.send_text("{not json")
         msg = json.loads(ws.receive_text())
         assert msg["status"] == 400
