@@ -35,14 +35,15 @@ log = logging.getLogger("shearwater.stream")
 RETRY_S = 0.25  # re-try period while the pool is unavailable
 
 
-_DRAG_FIELDS = frozenset({"type", "moving", "client_seq", "view"})  # what a dragging client sends
+_DRAG_FIELDS = frozenset({"type", "moving", "client_seq", "view"})  # what moves while a client drags
 
 
 def merged_state(state: RenderRequest, update: StreamUpdate) -> RenderRequest:
     """`state` with the fields `update` sets applied (a view merged field by field); raises ValidationError
     (against RenderRequest) when the result is not a valid request."""
-    if update.model_fields_set <= _DRAG_FIELDS and update.view is not None:
-        return _with_view(state, update.view)
+    if update.view is not None and all(getattr(update, name) == getattr(state, name)
+                                       for name in update.model_fields_set - _DRAG_FIELDS):
+        return _with_view(state, update.view)  # a drag: the viewer and the load test send every field each time
     return _merge_all(state, update)
 
 
@@ -67,8 +68,9 @@ def _merge_all(state: RenderRequest, update: StreamUpdate) -> RenderRequest:
 def _with_view(state: RenderRequest, view: ViewModel) -> RenderRequest:
     """The drag (every update of a moving view, up to 60 a second per client): only the view changes. Each of
     its fields was validated in `view` and each of the others in `state`, and RenderRequest has no validator
-    across fields, so copying them together is the request the general merge validates, at 40% of its cost
-    (it dumped and validated the whole request, an inline transfer function too)."""
+    across fields, so copying them together is the request the general merge validates, at about half its cost
+    (the viewer's drag message: 31 against 54 us; it dumped and validated the whole request, an inline transfer
+    function too)."""
     return state.model_copy(update={"view": state.view.model_copy(update=view.model_dump(exclude_unset=True))})
 
 
