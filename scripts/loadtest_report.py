@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import statistics
 import math
 import sys
 from pathlib import Path
@@ -117,9 +118,26 @@ def extremes(runs: list[tuple[str, dict]], kind: str) -> list[str]:
     return out
 
 
-def targets(runs: list[tuple[str, dict]]) -> list[str]:
+def ratio_rounds_text(rounds: dict) -> str:
+    """The 8-against-1 targets over loadtest_suite.py's interleaved rounds (rounds.json): medians, every round."""
+    rs = rounds["rounds"]
+    ratio = statistics.median(r["rest8_over_rest1"] for r in rs)
+    p95 = statistics.median(r["p95_8_over_p50_1"] for r in rs)
+    errors = sum(r["rest8"]["errors"] + r["rest1"]["errors"] for r in rs)
+    listed = lambda key, fmt: ", ".join(format(r[key], fmt) for r in rs)  # noqa: E731
+    return (f"- 8 REST clients against 1, {len(rs)} interleaved rounds after the rows (`rounds.json`; one and eight "
+            f"clients alternating, {rounds['seconds']:g} s each): median {ratio:.2f}x the total frames/s (rounds "
+            f"{listed('rest8_over_rest1', '.2f')}; worst {min(r['rest8_over_rest1'] for r in rs):.2f}x; target at "
+            f"least 1.5x: {'met' if ratio >= 1.5 else 'not met'} by the median, "
+            f"{sum(r['rest8_over_rest1'] >= 1.5 for r in rs)} of {len(rs)} rounds); 8-client p95 against the "
+            f"one-client p50 median {p95:.1f}x (rounds {listed('p95_8_over_p50_1', '.1f')}; target within 8x: "
+            f"{'met' if p95 <= 8 else 'not met'}); errors {errors}.")
+
+
+def targets(runs: list[tuple[str, dict]], rounds: dict | None = None) -> list[str]:
     """Issue 9's load-test targets, where these runs measure them (REST 1 vs 8, REST 64 retrying at once,
-    WS 16, one WS client at 512x512)."""
+    WS 16, one WS client at 512x512); with `rounds` (loadtest_suite.py's rounds.json) the 8-against-1 ratio
+    over interleaved rounds too."""
     by = {(r["args"]["rest"], r["args"]["ws"], r["args"]["size"], r["args"]["retry_after"]): r for _, r in runs}
     size = "256x256"
     out = []
@@ -128,10 +146,12 @@ def targets(runs: list[tuple[str, dict]]) -> list[str]:
         ratio = eight["total"]["fps"] / one["total"]["fps"]
         p95_8 = eight["total"]["latency_ms"]["p95"]
         p50_1 = one["total"]["latency_ms"]["p50"]
-        out.append(f"- 8 REST clients against 1: {ratio:.2f}x the total frames/s (target at least 1.5x: "
-                   f"{'met' if ratio >= 1.5 else 'not met'}); p95 at 8 clients {f1(p95_8)} ms = "
+        out.append(f"- 8 REST clients against 1, the rows above (one run each): {ratio:.2f}x the total frames/s "
+                   f"(target at least 1.5x: {'met' if ratio >= 1.5 else 'not met'}); p95 at 8 clients {f1(p95_8)} ms = "
                    f"{p95_8 / p50_1:.1f}x the one-client p50 {f1(p50_1)} ms (target within 8x: "
                    f"{'met' if p95_8 <= 8 * p50_1 else 'not met'}); errors {eight['errors']['total']}.")
+    if rounds:
+        out.append(ratio_rounds_text(rounds))
     storm = by.get((64, 0, size, "ignore"))
     if storm and eight:
         ratio = storm["total"]["fps"] / eight["total"]["fps"]
@@ -202,6 +222,11 @@ def commits(runs: list[tuple[str, dict]]) -> list[str]:
     return seen
 
 
+def load_rounds(d: Path) -> dict | None:
+    p = d / "rounds.json"
+    return json.loads(p.read_text()) if p.exists() else None
+
+
 def write_readme(d: Path, runs: list[tuple[str, dict]]) -> None:
     first = runs[0][1]
     a = first["args"]
@@ -229,7 +254,7 @@ def write_readme(d: Path, runs: list[tuple[str, dict]]) -> None:
     for n, r in runs:
         lines.append(f".venv/bin/python scripts/loadtest.py {' '.join(strip_url(r['argv']))}")
     lines += ["```", "", "Best and worst:", "", *sum((extremes(runs, k) for k in ("rest", "ws", "mixed")), []), "",
-              "Against issue 9's targets:", "", *targets(runs), "",
+              "Against issue 9's targets:", "", *targets(runs, load_rounds(d)), "",
               "Columns: latency is end to end at the client (REST: request to body; WebSocket: the update a frame "
               "shows, by its client_seq, sent to the frame received). queue / render / encode / server overhead "
               "(server minus the pool round trip) are medians of the frames' own timings (Server-Timing, or the "

@@ -6,14 +6,18 @@ error estimates on) on a free port, warms it (loadtest.warm_service: a short 8-c
 pause for rank 0's calibration, so that the first case does not run beside it), then runs scripts/loadtest.py for each case below (cthead
 256x256 png, 10 s each): 1/2/4/8/16 REST clients, 64 REST clients ignoring Retry-After, 1/4/16
 WebSocket clients dragging, and one WebSocket client dragging a 512x512 view at 60 and at 120 updates/s.
-Writes OUT/NAME.json and OUT/NAME.png per case, then scripts/loadtest_report.py writes OUT/README.md
-and OUT/loadtest.png. Take the benchmark lock around it: flock /work/helpers/bench.lock ...
+Writes OUT/NAME.json and OUT/NAME.png per case. Then, for issue 9's 8-against-1 ratio, --ratio-rounds
+more rounds of one and of eight REST clients (the order alternating between rounds, each as long as a case)
+into OUT/rounds.json: one row each is a single pair of runs on a shared machine, the median of interleaved
+rounds is the figure. Then scripts/loadtest_report.py writes OUT/README.md and OUT/loadtest.png. Take the
+benchmark lock around it: flock /work/helpers/bench.lock ...
 Usage: .venv/bin/python scripts/loadtest_suite.py [--out results/loadtest] [--seconds 10] [--cases rest1,rest8]
-       [--ranks 2] [--swpool build/bin/swpool] [--server-dir server]
+       [--ratio-rounds 3] [--ranks 2] [--swpool build/bin/swpool] [--server-dir server]
 """
 from __future__ import annotations
 
 import argparse
+import json
 import shutil
 import subprocess
 import sys
@@ -42,6 +46,30 @@ CASES = {
 }
 
 
+RATIO_CASES = ("rest1", "rest8")  # issue 9: eight clients' total frames/s against one client's
+
+
+def ratio_rounds(url: str, rounds: int, seconds: float) -> dict:
+    """`rounds` rounds of RATIO_CASES (the order alternating), each run's totals; the ratio per round."""
+    out = []
+    for n in range(rounds):
+        got = {}
+        for case in (RATIO_CASES if n % 2 == 0 else RATIO_CASES[::-1]):
+            args = loadtest.parse_args(["--url", url, "--seconds", f"{seconds:g}", *COMMON, *CASES[case]])
+            res = loadtest.run(loadtest.run_load(args), args.loop)
+            got[case] = {"fps": res["total"]["fps"], "p50_ms": res["total"]["latency_ms"]["p50"],
+                         "p95_ms": res["total"]["latency_ms"]["p95"], "errors": res["errors"]["total"],
+                         "others_cores": (res.get("cpu") or {}).get("others_cores"),
+                         "loadavg_before": res["machine"]["loadavg_before"][0]}
+            print(f"ratio round {n} {case}: {got[case]['fps']:.1f} frames/s, p95 {got[case]['p95_ms']:.1f} ms, "
+                  f"errors {got[case]['errors']}", flush=True)
+        got["rest8_over_rest1"] = got["rest8"]["fps"] / got["rest1"]["fps"]
+        got["p95_8_over_p50_1"] = got["rest8"]["p95_ms"] / got["rest1"]["p50_ms"]
+        out.append(got)
+    return {"tool": "scripts/loadtest_suite.py", "what": "rest8 against rest1, interleaved rounds",
+            "git_commit": loadtest.git_commit(), "seconds": seconds, "rounds": out}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=ROOT / "results/loadtest")
@@ -51,6 +79,8 @@ def main() -> int:
     ap.add_argument("--swpool", type=Path, default=None, help="default: build/bin/swpool")
     ap.add_argument("--server-dir", type=Path, default=None, help="PYTHONPATH of the server (default server/)")
     ap.add_argument("--pause", type=float, default=2.0, help="seconds between cases")
+    ap.add_argument("--ratio-rounds", type=int, default=3,
+                    help="interleaved rounds of rest1 and rest8 after the cases, into OUT/rounds.json (0: none)")
     ap.add_argument("--warm-pause", type=float, default=loadtest.WARM_PAUSE_S,
                     help="seconds idle after the warm-up load, before the first case (loadtest.warm_service); "
                          "negative: no warm-up")
@@ -84,6 +114,10 @@ def main() -> int:
                     "--json", str(a.out / f"{case}.json"), "--plot", str(a.out / f"{case}.png")]
             print(f"== {case}: scripts/loadtest.py {' '.join(argv)}", flush=True)
             loadtest.main(argv)
+        if a.ratio_rounds > 0:
+            print(f"== {a.ratio_rounds} interleaved rounds of {' and '.join(RATIO_CASES)}", flush=True)
+            rounds = ratio_rounds(url, a.ratio_rounds, a.seconds)
+            (a.out / "rounds.json").write_text(json.dumps(rounds, indent=1))
     finally:
         svc.stop()
         if a.keep_logs:
