@@ -203,17 +203,17 @@ void fetch_line(const RleVolume<Voxel>& rle, int j, int k, const PostTables& t, 
     if (i0 >= i1) continue;
     const int s0 = i0 + slot_of_i, s1 = i1 + slot_of_i;
     const Voxel* vx = rle.voxels.data() + r.data + (i0 - r.begin) - s0;  // voxel of slot s: vx[s]
-    bool any = false;
+    int first = INT_MAX, last = -1;  // the first and last slot stored
     for (int p = s0; p < s1; p += 64) {
       // Slot s feeds pixels s - 1 and s: needed while one of them is open in a row the line serves.
       const uint64_t open = open_bits(o0, p) | open_bits(o1, p);  // pixels p .. p + 63
       uint64_t need = open | (p > 0 ? open_bits(o0, p - 1) | open_bits(o1, p - 1) : open << 1);
       if (s1 - p < 64) need &= (uint64_t(1) << (s1 - p)) - 1;
-      any |= need != 0;
       for (; need; need &= need - 1) {
         const int s = p + __builtin_ctzll(need);
         const float pos = t.position[vx[s].cls];
         if (pos < 0) continue;  // a gap inside the run: not stored
+        first = std::min(first, s), last = s;
         float* dst = out->slots.data() + size_t(s) * out->slot;
         const size_t P = out->lane;
         dst[0] = pos;
@@ -230,11 +230,15 @@ void fetch_line(const RleVolume<Voxel>& rle, int j, int k, const PostTables& t, 
         }
       }
     }
-    if (!any) continue;  // behind opaque pixels in both rows
-    if (!out->written.empty() && out->written.back().end == s0) out->written.back().end = s1;
-    else out->written.push_back({s0, s1});
+    // Nothing stored (behind opaque pixels in both rows, or gaps only): nothing to reset and no pixel to visit.
+    // Otherwise the slots written, [first, last], are the ones the line's clear resets (the others still hold
+    // the reset values), and the pixels to visit are those reading one of them: a pixel composites only when
+    // each tap of non-zero weight is stored, so one reading no stored slot of either line stays as it is.
+    if (last < 0) continue;
+    if (!out->written.empty() && out->written.back().end >= first) out->written.back().end = last + 1;
+    else out->written.push_back({first, last + 1});
     // Pixel x reads slots x and x + 1.
-    const int b = std::max(s0 - 1, 0), e = std::min(s1, width);
+    const int b = std::max(first - 1, 0), e = std::min(last + 1, width);
     if (b >= e) continue;
     if (!out->pixels.empty() && out->pixels.back().end >= b) out->pixels.back().end = std::max(out->pixels.back().end, e);
     else out->pixels.push_back({b, e});
@@ -578,11 +582,18 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
       }
       PostLine* a = fv > 0 ? line(v - jo - 1, nullptr) : nullptr;  // B of the row before, when it was fetched
       PostLine* b = line(v - jo, a);
+      // The two lines' pixel spans (each in order, disjoint), merged in order of begin into their union.
       spans.clear();
-      if (a) spans.insert(spans.end(), a->pixels.begin(), a->pixels.end());
-      spans.insert(spans.end(), b->pixels.begin(), b->pixels.end());
+      {
+        const Span *p = a ? a->pixels.data() : nullptr, *pe = a ? p + a->pixels.size() : nullptr;
+        const Span *q = b->pixels.data(), *qe = q + b->pixels.size();
+        while (p != pe || q != qe) {
+          const Span next = q == qe || (p != pe && p->begin < q->begin) ? *p++ : *q++;
+          if (!spans.empty() && spans.back().end >= next.begin) spans.back().end = std::max(spans.back().end, next.end);
+          else spans.push_back(next);
+        }
+      }
       if (spans.empty()) continue;
-      std::sort(spans.begin(), spans.end(), [](Span p, Span q) { return p.begin < q.begin; });
       // A line not fetched reads as the zero slots of an empty buffer: weight fv = 0 then.
       const float* sa = a ? a->slots.data() : b->slots.data();
       const float* sb = b->slots.data();
