@@ -123,6 +123,23 @@ struct Span {
   int begin, end;  // [begin, end)
 };
 
+// SpanList Definition: spans in a buffer that only grows (the fast path of push is a store; std::vector's
+// push_back was an out-of-line call here).
+struct SpanList {
+  std::vector<Span> buf;
+  size_t n = 0;
+  bool empty() const { return n == 0; }
+  Span& back() { return buf[n - 1]; }
+  const Span* begin() const { return buf.data(); }
+  const Span* end() const { return buf.data() + n; }
+  size_t size() const { return n; }
+  void clear() { n = 0; }
+  void push(Span s) {
+    if (n == buf.size()) buf.resize(2 * n + 16);
+    buf[n++] = s;
+  }
+};
+
 constexpr float kMissing = -3e38f;  // a slot's position when no voxel is stored there: any weight of it
                                    // takes the sample's position below zero, i.e. "a tap is missing"
 
@@ -139,8 +156,8 @@ struct PostLine {
   size_t plane = 0;
   size_t slot = 4, lane = 1;  // strides of the layout (floats)
   std::vector<float> slots;
-  std::vector<Span> written;
-  std::vector<Span> pixels;
+  SpanList written;
+  SpanList pixels;
   void reset_slots(size_t from, size_t to) {
     if (slot == 1) {
       std::fill(slots.begin() + from, slots.begin() + to, kMissing);
@@ -186,6 +203,8 @@ struct PostLine {
 
 // 64 bits of a row's open bits from bit p on (bits_at); null: none open.
 inline uint64_t open_bits(const uint64_t* w, int p) { return w ? bits_at(w, p) : 0; }
+// Bit p alone (0 or 1); null: 0.
+inline uint64_t open_bit(const uint64_t* w, int p) { return w ? (w[p >> 6] >> (p & 63)) & 1u : 0u; }
 
 // Fetches line (j, k) into `out` (reset): the slots pixels open in row o0 or o1 (null: none) read.
 template <class Voxel>
@@ -197,34 +216,40 @@ void fetch_line(const RleVolume<Voxel>& rle, int j, int k, const PostTables& t, 
   const int slot_of_i = io - u_lo + 1;  // slot = i + slot_of_i, slots [0, width]
   const float* const dirs = mag ? normal_directions() : nullptr;  // once per line, not per sample
   if constexpr (std::is_same_v<Voxel, VoxelShaded>) out->stale_lanes |= t.shade != nullptr;
+  // Held in locals: the stores into the slots could alias the members, which the loop would then reload per slot.
+  float* const slots = out->slots.data();
+  const size_t slot = out->slot, P = out->lane;
+  const float* const position = t.position.data();
+  const float* const shade = t.shade;
   for (uint32_t n = rle.line_runs[li]; n < rle.line_runs[li + 1]; ++n) {
     const Run& r = rle.runs[n];
     const int i0 = std::max(r.begin, -slot_of_i), i1 = std::min(r.end, width + 1 - slot_of_i);
     if (i0 >= i1) continue;
     const int s0 = i0 + slot_of_i, s1 = i1 + slot_of_i;
     const Voxel* vx = rle.voxels.data() + r.data + (i0 - r.begin) - s0;  // voxel of slot s: vx[s]
+    const float* mg = mag ? mag + (vx - rle.voxels.data()) : nullptr;    // its magnitude: mg[s]
     int first = INT_MAX, last = -1;  // the first and last slot stored
     for (int p = s0; p < s1; p += 64) {
       // Slot s feeds pixels s - 1 and s: needed while one of them is open in a row the line serves.
       const uint64_t open = open_bits(o0, p) | open_bits(o1, p);  // pixels p .. p + 63
-      uint64_t need = open | (p > 0 ? open_bits(o0, p - 1) | open_bits(o1, p - 1) : open << 1);
+      // Pixels p - 1 .. p + 62: open shifted up a bit, pixel p - 1's bit below (none before pixel 0).
+      uint64_t need = open | (open << 1) | (p > 0 ? open_bit(o0, p - 1) | open_bit(o1, p - 1) : 0u);
       if (s1 - p < 64) need &= (uint64_t(1) << (s1 - p)) - 1;
       for (; need; need &= need - 1) {
         const int s = p + __builtin_ctzll(need);
-        const float pos = t.position[vx[s].cls];
+        const float pos = position[vx[s].cls];
         if (pos < 0) continue;  // a gap inside the run: not stored
         first = std::min(first, s), last = s;
-        float* dst = out->slots.data() + size_t(s) * out->slot;
-        const size_t P = out->lane;
+        float* dst = slots + size_t(s) * slot;
         dst[0] = pos;
         if constexpr (std::is_same_v<Voxel, VoxelShaded>) {
-          if (t.shade) {
-            if (mag) {  // the gradient m n (its code's direction n, its magnitude m), blended as a vector
-              const float m = mag[(vx + s) - rle.voxels.data()];
+          if (shade) {
+            if (mg) {  // the gradient m n (its code's direction n, its magnitude m), blended as a vector
+              const float m = mg[s];
               const float* n = dirs + size_t(vx[s].normal) * 3;
               dst[P] = m * n[0], dst[2 * P] = m * n[1], dst[3 * P] = m * n[2];
             } else {
-              dst[P] = t.shade[size_t(vx[s].normal) * 2], dst[2 * P] = t.shade[size_t(vx[s].normal) * 2 + 1];
+              dst[P] = shade[size_t(vx[s].normal) * 2], dst[2 * P] = shade[size_t(vx[s].normal) * 2 + 1];
             }
           }
         }
@@ -236,12 +261,12 @@ void fetch_line(const RleVolume<Voxel>& rle, int j, int k, const PostTables& t, 
     // each tap of non-zero weight is stored, so one reading no stored slot of either line stays as it is.
     if (last < 0) continue;
     if (!out->written.empty() && out->written.back().end >= first) out->written.back().end = last + 1;
-    else out->written.push_back({first, last + 1});
+    else out->written.push({first, last + 1});
     // Pixel x reads slots x and x + 1.
     const int b = std::max(first - 1, 0), e = std::min(last + 1, width);
     if (b >= e) continue;
     if (!out->pixels.empty() && out->pixels.back().end >= b) out->pixels.back().end = std::max(out->pixels.back().end, e);
-    else out->pixels.push_back({b, e});
+    else out->pixels.push({b, e});
   }
 }
 
@@ -529,7 +554,7 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
   const size_t P = lines[0].lane, S = lines[0].slot;
   uint64_t composited = 0, skipped = 0;
   RowSpans* const written = stats ? stats->written : nullptr;  // grown to every pixel composited (CompositeStats)
-  std::vector<Span> spans;
+  SpanList spans;  // a row's
   k_begin = std::max(k_begin, rle.k_begin);
   k_end = std::min(k_end, rle.k_end);
   for (int n = 0; n < f.nk; ++n) {
@@ -585,12 +610,12 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
       // The two lines' pixel spans (each in order, disjoint), merged in order of begin into their union.
       spans.clear();
       {
-        const Span *p = a ? a->pixels.data() : nullptr, *pe = a ? p + a->pixels.size() : nullptr;
-        const Span *q = b->pixels.data(), *qe = q + b->pixels.size();
+        const Span *p = a ? a->pixels.begin() : nullptr, *pe = a ? a->pixels.end() : nullptr;
+        const Span *q = b->pixels.begin(), *qe = b->pixels.end();
         while (p != pe || q != qe) {
           const Span next = q == qe || (p != pe && p->begin < q->begin) ? *p++ : *q++;
           if (!spans.empty() && spans.back().end >= next.begin) spans.back().end = std::max(spans.back().end, next.end);
-          else spans.push_back(next);
+          else spans.push(next);
         }
       }
       if (spans.empty()) continue;
@@ -628,7 +653,7 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
         done = std::max(done, e);
       }
       if (written && composited > before)  // spans sorted by begin; done: the largest end
-        written->lo[size_t(y)] = std::min(written->lo[size_t(y)], spans.front().begin),
+        written->lo[size_t(y)] = std::min(written->lo[size_t(y)], spans.begin()->begin),
         written->hi[size_t(y)] = std::max(written->hi[size_t(y)], done);
     }
   }
