@@ -565,6 +565,10 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
     const float fu = sh.fu, fv = sh.fv;
     // The weights of slice_compositing: A = line v-jo-1 (fv), B = line v-jo (1-fv); left tap i-1 (fu).
     const float w[4] = {fv * fu, fv * (1 - fu), (1 - fv) * fu, (1 - fv) * (1 - fu)};
+    // A pixel composites only when each tap of non-zero weight is stored: with weight on line A (B), one of its
+    // two taps there is stored, so the pixel is in that line's pixel spans. Rows and pixels outside them are
+    // not visited (and a row none can reach fetches neither line).
+    const bool need_a = fv > 0 && (w[0] != 0.0f || w[1] != 0.0f), need_b = w[2] != 0.0f || w[3] != 0.0f;
     const int row_lo = std::max(v_lo, rle.j_begin + jo), row_hi = std::min(v_hi, rle.j_end + jo + (fv > 0 ? 1 : 0));
     for (PostLine& l : lines) l.clear();
     // The line j, fetched (one of the two buffers, never `keep`'s).
@@ -578,6 +582,7 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
       fetch_line(rle, j, k, t, io, u_lo, width, open_of(j + jo), fv > 0 ? open_of(j + jo + 1) : nullptr, mag, l);
       return l;
     };
+    int reach_j = INT_MIN, reach_lo = INT_MAX, reach_hi = INT_MIN;  // reach's last line
     for (int v = row_lo; v < row_hi; ++v) {
       const int y = v - v_lo;
       uint64_t* open = img.open_row(y);
@@ -590,32 +595,62 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
       // the row nothing to composite, so neither line is fetched for it. A line skipped here is fetched for the
       // next row that needs it, from the same open bits (this row's are untouched).
       {
-        int i_lo = INT_MAX, i_hi = INT_MIN;
-        auto reach = [&](int j) {
-          if (!rle.has_line(j, k)) return;
-          const size_t li = rle.line_index(j, k);
-          const uint32_t r0 = rle.line_runs[li], r1 = rle.line_runs[li + 1];
-          if (r0 == r1) return;
-          i_lo = std::min(i_lo, rle.runs[r0].begin), i_hi = std::max(i_hi, rle.runs[r1 - 1].end);
+        // Line j's voxels [lo, hi) (lo >= hi: none); the last line asked is kept, as the next row's A is this row's B.
+        auto reach = [&](int j, int* lo, int* hi) {
+          if (j == reach_j) {
+            *lo = reach_lo, *hi = reach_hi;
+            return;
+          }
+          *lo = INT_MAX, *hi = INT_MIN;
+          if (rle.has_line(j, k)) {
+            const size_t li = rle.line_index(j, k);
+            const uint32_t r0 = rle.line_runs[li], r1 = rle.line_runs[li + 1];
+            if (r0 != r1) *lo = rle.runs[r0].begin, *hi = rle.runs[r1 - 1].end;
+          }
+          reach_j = j, reach_lo = *lo, reach_hi = *hi;
         };
-        reach(v - jo);
-        if (fv > 0) reach(v - jo - 1);
-        if (i_lo >= i_hi) continue;
+        int a_lo = INT_MAX, a_hi = INT_MIN, b_lo, b_hi;
+        if (fv > 0) reach(v - jo - 1, &a_lo, &a_hi);
+        reach(v - jo, &b_lo, &b_hi);
         const int soi = io - u_lo + 1;
-        const int x_lo = std::max(i_lo + soi - 1, 0), x_hi = std::min(i_hi + soi, width);
+        int x_lo, x_hi;  // pixels [x_lo, x_hi) may composite
+        if (need_a && need_b) {  // each line must reach the pixel
+          if (a_lo >= a_hi || b_lo >= b_hi) continue;
+          x_lo = std::max(a_lo, b_lo) + soi - 1, x_hi = std::min(a_hi, b_hi) + soi;
+        } else if (need_b) {
+          if (b_lo >= b_hi) continue;
+          x_lo = b_lo + soi - 1, x_hi = b_hi + soi;
+        } else {
+          const int i_lo = std::min(a_lo, b_lo), i_hi = std::max(a_hi, b_hi);
+          if (i_lo >= i_hi) continue;
+          x_lo = i_lo + soi - 1, x_hi = i_hi + soi;
+        }
+        x_lo = std::max(x_lo, 0), x_hi = std::min(x_hi, width);
         if (x_lo >= x_hi || next_set_bit(open, x_lo) >= x_hi) continue;
       }
       PostLine* a = fv > 0 ? line(v - jo - 1, nullptr) : nullptr;  // B of the row before, when it was fetched
       PostLine* b = line(v - jo, a);
-      // The two lines' pixel spans (each in order, disjoint), merged in order of begin into their union.
+      // The pixels to visit, from the two lines' pixel spans (each in order and disjoint): those of each line
+      // whose taps have weight, i.e. the intersection when both lines have (the union when neither has).
       spans.clear();
       {
         const Span *p = a ? a->pixels.begin() : nullptr, *pe = a ? a->pixels.end() : nullptr;
         const Span *q = b->pixels.begin(), *qe = b->pixels.end();
-        while (p != pe || q != qe) {
-          const Span next = q == qe || (p != pe && p->begin < q->begin) ? *p++ : *q++;
-          if (!spans.empty() && spans.back().end >= next.begin) spans.back().end = std::max(spans.back().end, next.end);
-          else spans.push(next);
+        if (need_a && need_b) {
+          while (p != pe && q != qe) {
+            const int lo = std::max(p->begin, q->begin), hi = std::min(p->end, q->end);
+            if (lo < hi) spans.push({lo, hi});
+            if (p->end < q->end) ++p;
+            else ++q;
+          }
+        } else if (need_b) {
+          for (; q != qe; ++q) spans.push(*q);
+        } else {
+          while (p != pe || q != qe) {
+            const Span next = q == qe || (p != pe && p->begin < q->begin) ? *p++ : *q++;
+            if (!spans.empty() && spans.back().end >= next.begin) spans.back().end = std::max(spans.back().end, next.end);
+            else spans.push(next);
+          }
         }
       }
       if (spans.empty()) continue;
