@@ -199,7 +199,18 @@ struct Engine::Dataset {
     return home.bytes() + store.bytes() + renderer.rle_bytes() + (replica ? replica->bytes() : 0);
   }
   size_t buffer_bytes() const { return held_bytes(partial) + held_bytes(compositing) + held_bytes(final_image); }
-  size_t bytes() const { return data_bytes() + buffer_bytes(); }
+  // The cuts' inputs: the projections (the home slabs' and each axis's), the axes' cut tables and part
+  // work. Not in data_bytes(), which admits frames and placements as before: cthead 256 at P = 2 holds
+  // 2.8 MiB of them per rank with two axes encoded, 3.8 MiB with all three (of 131 MiB resident), which
+  // resident_bytes had left out.
+  size_t planning_bytes() const {
+    size_t n = held_bytes(cost);
+    for (int a = 0; a < 3; ++a)
+      n += held_bytes(axis_cost[a]) + (axis_table[a] ? held_bytes(*axis_table[a]) : 0) +
+           part_work[a].capacity() * sizeof(double);
+    return n;
+  }
+  size_t bytes() const { return data_bytes() + buffer_bytes() + planning_bytes(); }
   void release_buffers() {
     release(partial);
     partial_written = RowSpans{};
@@ -1038,6 +1049,7 @@ void Engine::rebalance_strips(Dataset& d, const Partition& part, int axis_k) {
 // builds the header.
 void Engine::finish_stats(const Dataset& d, RankFrameStats& s) const {
   s.resident_bytes = static_cast<int64_t>(d.bytes());
+  s.planning_bytes = static_cast<int64_t>(d.planning_bytes());
   if (d.replica)
     for (int a = 0; a < 3; ++a) s.axes_ready |= d.replica->encoding(a, d.table_version) ? 1 << a : 0;
 }

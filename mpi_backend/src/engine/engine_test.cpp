@@ -484,6 +484,30 @@ TEST(Engine, ReplicatedResidencyMovesNoVoxelsAndReportsResidentBytes) {
   EXPECT_EQ(f[2].payload, f[0].payload);
 }
 
+TEST(Engine, ResidentBytesCountTheCutsProjectionsAndTables) {
+  Volume vol = test::make_blobs(24, 20, 16);
+  const std::string dir = write_phantom(vol, "plan");
+  json base = {{"v", 1}, {"type", "render"}, {"dataset", "plan"}, {"view", {{"azimuth", 10}}}, {"width", 32},
+               {"height", 32}, {"transfer_function", "linear-grey"}, {"method", "1d-balanced"}, {"format", "raw"}};
+  json turned = base;
+  turned["view"]["azimuth"] = 100;  // principal axis x
+  std::vector<Frame> f = run_engine(3, dir, {base, base, turned, turned, base}, {Residency::automatic});
+  // The balanced cuts keep projections of the non-transparent voxels (int64 counts: at least 20 x 16 +
+  // 24 x 16 + 24 x 20 of them for the whole volume) and cut tables: resident, beside the replica's voxels.
+  const int64_t projections = int64_t(sizeof(int64_t)) * (20 * 16 + 24 * 16 + 24 * 20);
+  for (const Frame& x : f) {
+    ASSERT_TRUE(x.header["ok"].get<bool>()) << x.header.dump();
+    for (const json& r : x.header["ranks"]) {
+      EXPECT_GE(r["planning_bytes"].get<int64_t>(), projections) << r.dump();
+      EXPECT_GE(r["resident_bytes"].get<int64_t>(), int64_t(3 * 24 * 20 * 16 * 4) + r["planning_bytes"].get<int64_t>());
+    }
+  }
+  // Turned to x, each rank holds x's projections and cut table as well: more than on the first frame.
+  for (size_t q = 0; q < 3; ++q)
+    EXPECT_GT(f[4].header["ranks"][q]["planning_bytes"].get<int64_t>(), f[0].header["ranks"][q]["planning_bytes"].get<int64_t>())
+        << "rank " << q;
+}
+
 TEST(Engine, ResidencyFollowsTheMemoryLimitAndTooLargeIsAClearError) {
   const std::string dir = write_phantom(test::make_blobs(20, 18, 16), "budget");
   json render = {{"v", 1}, {"type", "render"}, {"dataset", "budget"}, {"width", 16}, {"height", 16}, {"format", "raw"}};

@@ -70,6 +70,14 @@ static void build_prefix(ColumnCost* c) {
   }
 }
 
+size_t held_bytes(const ColumnCost& t) { return (t.count.capacity() + t.prefix.capacity()) * sizeof(int64_t); }
+
+size_t held_bytes(const CostProjections& p) {
+  size_t n = 0;
+  for (const auto& a : p.along) n += a.capacity() * sizeof(int64_t);
+  return n;
+}
+
 ColumnCost make_column_cost(int nk, int n_cut, std::vector<int64_t> count) {
   if (nk < 0 || n_cut < 0 || count.size() != size_t(nk) * n_cut)
     throw std::invalid_argument("make_column_cost: " + std::to_string(count.size()) + " counts for " +

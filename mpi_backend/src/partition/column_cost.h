@@ -71,6 +71,11 @@ std::shared_ptr<const ColumnCost> shared_column_cost_for(const ViewFactorization
 // the projections' id, without a build or a comparison.
 // What this thread's shared_column_cost_for calls did so far: tables built, and tables found by
 // comparing the projection's counts whole (no id, or another id for the same counts).
+// Bytes a table or projections hold (their vectors' capacities): what a rank keeps to plan its cuts,
+// counted in its resident bytes (cthead 256 x 256 x 113 at P = 2: 2.8-3.8 MiB per rank; the counts are int64).
+size_t held_bytes(const ColumnCost& t);
+size_t held_bytes(const CostProjections& p);
+
 struct ColumnCostCacheStats {
   uint64_t built = 0;
   uint64_t compared = 0;

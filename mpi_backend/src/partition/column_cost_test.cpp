@@ -54,6 +54,17 @@ TEST(ColumnCost, ProjectionsMatchBruteForce) {
     }
 }
 
+TEST(ColumnCost, HeldBytesCountTheTablesAndProjections) {
+  const std::array<int, 3> d{7, 5, 4};
+  const CostProjections p = cost_projections(random_mask(d, 3), d);
+  EXPECT_GE(held_bytes(p), sizeof(int64_t) * (5 * 4 + 7 * 4 + 7 * 5));
+  EXPECT_LE(held_bytes(p), 2 * sizeof(int64_t) * (5 * 4 + 7 * 4 + 7 * 5));
+  const ColumnCost t = column_cost(p, 2, 1);  // slices along z, lines along y: 4 x 5 counts, 4 x 6 prefixes
+  EXPECT_GE(held_bytes(t), sizeof(int64_t) * (4 * 5 + 4 * 6));
+  EXPECT_EQ(held_bytes(CostProjections{}), 0u);
+  EXPECT_EQ(held_bytes(ColumnCost{}), 0u);
+}
+
 TEST(ColumnCost, UniformAndMismatch) {
   ColumnCost u = uniform_column_cost(3, 4, 9);
   EXPECT_EQ(u.sum(2, Range{0, 4}), 36);

@@ -34,6 +34,7 @@ nlohmann::json render_reply(const Request& r, const Partition& part, const ViewF
                         {"repartition_ms", s.repartition_ms}, {"voxels", s.voxels},
                         {"voxels_composited", s.voxels_composited}, {"bytes_sent", s.bytes_sent},
                         {"bytes_moved", s.bytes_moved}, {"resident_bytes", s.resident_bytes},
+                        {"planning_bytes", s.planning_bytes},
                         {"axes_ready", std::string(s.axes_ready & 1 ? "x" : "") + (s.axes_ready & 2 ? "y" : "") +
                                            (s.axes_ready & 4 ? "z" : "")}});
     worst.classify_ms = std::max(worst.classify_ms, s.classify_ms);

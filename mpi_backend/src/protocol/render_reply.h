@@ -34,6 +34,7 @@ struct RankFrameStats {
   int64_t bytes_sent = 0;         // payload bytes sent to other ranks in this frame
   int64_t bytes_moved = 0;        // of which voxel bytes moved by a repartition
   int64_t resident_bytes = 0;     // everything this rank keeps for the data set
+  int64_t planning_bytes = 0;     // of which the cuts' projections and tables
   int32_t repartitioned = 0;      // 1: the module stores were rebuilt (distributed)
   int32_t reencoded = 0;          // 1: the frame waited for a run-length encoding
   int32_t axes_ready = 0;         // replicated: bit a set when principal axis a's encoding is ready (this rank)
