@@ -1,8 +1,14 @@
 // mpi_comm.cpp: the Communicator over MPI; the only file of the project that calls MPI.
 #include "comm/mpi_comm.h"
 
+#include <linux/futex.h>
 #include <mpi.h>
 #include <sys/prctl.h>
+#include <sys/syscall.h>
+#include <unistd.h>
+
+#include <cerrno>
+#include <ctime>
 
 #include <algorithm>
 #include <chrono>
@@ -47,6 +53,12 @@ constexpr int kTagLarge = 1;  // chunked collective fallbacks, on the internal c
 constexpr int kQuietSpinUs = 30;
 constexpr int kQuietFirstSleepUs = 10;
 constexpr int kQuietMaxSleepUs = 80;
+// With peer wake-ups (below), a wait that has lasted kQuietLongAfterUs sleeps up to kQuietLongSleepUs: its
+// end comes with a peer's nudge, and each timed wake-up costs CPU (about 25 us of it per sleep on the KVM
+// host of 2026-12-24: 2264 sleeps of 80 us in 250 ms used 51 ms; a rank waiting for a slow peer then burnt
+// a quarter of a core the others needed).
+constexpr int kQuietLongAfterUs = 1000;
+constexpr int kQuietLongSleepUs = 320;
 
 // Whether every rank of MPI_COMM_WORLD shares this rank's host (MpiComm::world() sets it once). The quiet
 // waits are for ranks that share cores with each other and the server. Across hosts they cost latency:
@@ -54,6 +66,49 @@ constexpr int kQuietMaxSleepUs = 80;
 // than its own blocking waits do (MPI ping-pong over TCP, `bench/pingpong.cpp`, this host: 0-byte T_s
 // 11-12 us with blocking waits, 145 us with the quiet ones). So across hosts every wait is MPI's own.
 bool g_one_host = true;
+
+// Peer wake-ups of the quiet waits (one host). A rank in the sleeping part of a quiet wait sleeps on a futex
+// word of its own (its WakeSlot, in memory every rank of the host maps: an MPI shared-memory window) for at
+// most the sleep it would have taken; a rank that has just posted or completed an operation (nudge_peers)
+// bumps the word of every rank flagged asleep and wakes it. A wait so ends one futex wake-up after the
+// operation that ends it, not up to a sleep after it, and a long wait can sleep longer (kQuietLongSleepUs),
+// which costs it a third of the timed wake-ups. A step that a peer takes inside an MPI_Test of its own wait
+// (a rendezvous's acknowledgement, a collective's next round) posts and completes nothing there, so it wakes
+// no one: the timed sleep is the fallback, and correctness never depends on a wake-up. Measured against the
+// sleeps alone (docs/parallel.md, 2026-12-24): no change at P = 2 beyond the host's noise, P = 4 on 2 cores
+// (oversubscribed) faster on 3 of 4 cthead rows.
+struct alignas(64) WakeSlot {
+  uint32_t seq;       // bumped by each nudge while the rank sleeps (the futex word)
+  uint32_t sleeping;  // 1 while the rank is in the sleeping part of a quiet wait
+};
+WakeSlot* g_slots = nullptr;  // one per rank of MPI_COMM_WORLD (every rank is on this host), or null
+int g_slot_count = 0;
+int g_my_slot = -1;
+MPI_Win g_slots_window = MPI_WIN_NULL;
+uint64_t g_woken_by_peer = 0;  // sleeps a nudge ended (MpiComm::wakes_by_peers)
+
+// Wakes every other rank of the host asleep in a quiet wait (what this rank just posted or completed may be
+// what it waits for). A rank that sleeps is flagged before it tests its request; the fence orders this
+// rank's MPI stores before its read of the flag, so either the sleeper's test sees them or the sleeper is
+// woken.
+void nudge_peers() {
+  if (!g_slots) return;
+  __atomic_thread_fence(__ATOMIC_SEQ_CST);
+  for (int r = 0; r < g_slot_count; ++r) {
+    if (r == g_my_slot || !__atomic_load_n(&g_slots[r].sleeping, __ATOMIC_RELAXED)) continue;
+    __atomic_fetch_add(&g_slots[r].seq, 1u, __ATOMIC_RELEASE);
+    ::syscall(SYS_futex, &g_slots[r].seq, FUTEX_WAKE, 1, nullptr, nullptr, 0);
+  }
+}
+
+// Sleeps `us` microseconds, or until a peer's nudge moves this rank's word from `seen` (which the caller read
+// before it last tested its request).
+void sleep_or_nudge(int us, uint32_t seen) {
+  if (!g_slots) return std::this_thread::sleep_for(std::chrono::microseconds(us));
+  const timespec limit{0, long(us) * 1000};
+  const long r = ::syscall(SYS_futex, &g_slots[g_my_slot].seq, FUTEX_WAIT, seen, &limit, nullptr, 0);
+  if (r == 0 || errno == EAGAIN) ++g_woken_by_peer;
+}
 
 template <class Done>
 void quietly(Done done) {
@@ -65,20 +120,57 @@ void quietly(Done done) {
   // The kernel's default timer slack (50 us) would stretch every short sleep: 1 us for this thread.
   thread_local const bool slack = ::prctl(PR_SET_TIMERSLACK, 1000UL, 0, 0, 0) == 0;
   (void)slack;
-  for (int us = kQuietFirstSleepUs;; us = std::min(2 * us, kQuietMaxSleepUs)) {
-    std::this_thread::sleep_for(std::chrono::microseconds(us));
-    if (done()) return;
+  uint32_t* const sleeping = g_slots ? &g_slots[g_my_slot].sleeping : nullptr;
+  uint32_t* const seq = g_slots ? &g_slots[g_my_slot].seq : nullptr;
+  if (sleeping) __atomic_store_n(sleeping, 1u, __ATOMIC_SEQ_CST);
+  const Clock::time_point long_from = spin_until + std::chrono::microseconds(kQuietLongAfterUs);
+  for (int us = kQuietFirstSleepUs;;
+       us = std::min(2 * us, sleeping && Clock::now() > long_from ? kQuietLongSleepUs : kQuietMaxSleepUs)) {
+    // The word is read before the test: a nudge after the test moves it, and the futex then does not sleep.
+    const uint32_t seen = seq ? __atomic_load_n(seq, __ATOMIC_ACQUIRE) : 0;
+    if (done()) break;
+    sleep_or_nudge(us, seen);
   }
+  if (sleeping) __atomic_store_n(sleeping, 0u, __ATOMIC_RELAXED);
+}
+
+// The wake slots in a window of shared memory over the host's ranks (rank 0 of `node` holds it, zeroed);
+// without them (the window could not be made on some rank) the quiet waits only sleep.
+void map_wake_slots(MPI_Comm node) {
+  int rank = 0, size = 1;
+  check(MPI_Comm_rank(node, &rank), "Comm_rank");
+  check(MPI_Comm_size(node, &size), "Comm_size");
+  check(MPI_Comm_set_errhandler(node, MPI_ERRORS_RETURN), "Comm_set_errhandler");
+  void* mine = nullptr;
+  MPI_Win window = MPI_WIN_NULL;
+  const MPI_Aint bytes = rank == 0 ? MPI_Aint(sizeof(WakeSlot)) * size : 0;
+  int ok = MPI_Win_allocate_shared(bytes, 1, MPI_INFO_NULL, node, &mine, &window) == MPI_SUCCESS;
+  void* slots = nullptr;
+  if (ok) {
+    MPI_Aint at_root = 0;
+    int unit = 0;
+    ok = MPI_Win_shared_query(window, 0, &at_root, &unit, &slots) == MPI_SUCCESS &&
+         at_root >= MPI_Aint(sizeof(WakeSlot)) * size;
+  }
+  if (ok && rank == 0) std::memset(slots, 0, sizeof(WakeSlot) * size);
+  check(MPI_Allreduce(MPI_IN_PLACE, &ok, 1, MPI_INT, MPI_MIN, node), "Allreduce");  // also: zeroed before use
+  if (!ok) return;
+  g_slots = static_cast<WakeSlot*>(slots);
+  g_slot_count = size;
+  g_my_slot = rank;
+  g_slots_window = window;
 }
 
 // MPI_Wait, quietly on one host.
 void wait(MPI_Request* request, const char* what) {
   if (!g_one_host) return check(MPI_Wait(request, MPI_STATUS_IGNORE), what);
+  nudge_peers();  // the operation just posted
   quietly([&] {
     int finished = 0;
     check(MPI_Test(request, &finished, MPI_STATUS_IGNORE), what);
     return finished != 0;
   });
+  nudge_peers();  // its completion (this rank's part of it may be what a peer waits for)
 }
 
 }  // namespace
@@ -193,7 +285,12 @@ MpiSession::MpiSession(int* argc, char*** argv) {
 MpiSession::~MpiSession() {
   int finalized = 0;
   MPI_Finalized(&finalized);
-  if (!finalized) MPI_Finalize();
+  if (finalized) return;
+  if (g_slots_window != MPI_WIN_NULL) {  // collective over the host's ranks, as the Finalize after it
+    g_slots = nullptr;
+    MPI_Win_free(&g_slots_window);
+  }
+  MPI_Finalize();
 }
 
 MpiComm::MpiComm(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
@@ -205,11 +302,12 @@ std::unique_ptr<MpiComm> MpiComm::world() {
   int on_host = 0, in_world = 0;
   check(MPI_Comm_size(node, &on_host), "Comm_size");
   check(MPI_Comm_size(MPI_COMM_WORLD, &in_world), "Comm_size");
-  MPI_Comm_free(&node);
   // Every rank knows: a rank alone on its host would otherwise wait quietly for ranks that wait loudly.
   int one_host = on_host == in_world ? 1 : 0;
   check(MPI_Allreduce(MPI_IN_PLACE, &one_host, 1, MPI_INT, MPI_MIN, MPI_COMM_WORLD), "Allreduce");
   g_one_host = one_host != 0;
+  if (g_one_host && in_world > 1 && !g_slots) map_wake_slots(node);
+  MPI_Comm_free(&node);
   MPI_Comm c;
   check(MPI_Comm_dup(MPI_COMM_WORLD, &c), "Comm_dup");
   return std::unique_ptr<MpiComm>(new MpiComm(std::make_unique<Impl>(c)));
@@ -220,6 +318,8 @@ std::unique_ptr<MpiComm> MpiComm::duplicate(const void* mpi_comm) {
   check(MPI_Comm_dup(*static_cast<const MPI_Comm*>(mpi_comm), &c), "Comm_dup");
   return std::unique_ptr<MpiComm>(new MpiComm(std::make_unique<Impl>(c)));
 }
+
+uint64_t MpiComm::wakes_by_peers() { return g_woken_by_peer; }
 
 void MpiComm::set_message_limit(size_t bytes) { impl_->chunk = std::max<size_t>(bytes, 1); }
 

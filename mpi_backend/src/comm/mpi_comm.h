@@ -62,6 +62,9 @@ class MpiComm final : public Communicator {
   // must set the same value; tests lower it to exercise the chunked paths.
   void set_message_limit(size_t bytes);
 
+  // Quiet waits (on one host) that another rank's nudge ended before their sleep ran out, in this process so far.
+  static uint64_t wakes_by_peers();
+
   struct Impl;  // mpi_comm.cpp
 
  private:
