@@ -75,8 +75,8 @@ bool g_one_host = true;
 // which costs it a third of the timed wake-ups. A step that a peer takes inside an MPI_Test of its own wait
 // (a rendezvous's acknowledgement, a collective's next round) posts and completes nothing there, so it wakes
 // no one: the timed sleep is the fallback, and correctness never depends on a wake-up. Measured against the
-// sleeps alone (docs/parallel.md, 2026-12-24): no change at P = 2 beyond the host's noise, P = 4 on 2 cores
-// (oversubscribed) faster on 3 of 4 cthead rows.
+// sleeps alone (docs/parallel.md, 2026-12-24; two pools, frames interleaved): pool time per frame within 2%
+// at P = 2 and 5% at P = 4; a 250 ms wait's CPU 52-64 -> 22-25 ms; loopback-TCP ping-pong 132.7 -> 6.9 us.
 struct alignas(64) WakeSlot {
   uint32_t seq;       // bumped by each nudge while the rank sleeps (the futex word)
   uint32_t sleeping;  // 1 while the rank is in the sleeping part of a quiet wait

@@ -1,0 +1,93 @@
+#!/usr/bin/env python3
+"""pool_ab.py: two swpool builds as two pools of P ranks side by side, every frame sent to both in turn.
+
+On this shared 2-core host the speed moves by up to 2x within minutes, so a benchmark run of build A and then
+one of build B compares the host's hours, not the builds (bench_pool.py and bench_parallel.py A/B runs showed
+differences of up to 40% either way that this does not). Here each view goes to A and then to B (the order
+alternating frame by frame), through the pool's own socket (bench_pool.Pool: no server), and the medians of
+the pool's own total (timings_ms.total), its composite stage and the client round trip are compared per case.
+Only one pool works at a time; the other's ranks sleep on their futex. Take the benchmark lock around it.
+Usage: .venv/bin/python scripts/pool_ab.py --a-swpool BIN --b-swpool BIN [--ranks 2] [--rounds 3]
+       [--views 36] [--size 256] [--cases engine:slice,mrbrain:1d-balanced,...] [--json OUT.json]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "scripts"))
+import bench_pool  # noqa: E402  (its Pool launcher and render header)
+
+from bench_parallel import PRESETS  # noqa: E402  (data set -> its transfer-function preset)
+DEFAULT_CASES = ("engine:slice,mrbrain:slice,mrbrain:sheared,mrbrain:1d-balanced,engine:1d-balanced,"
+                 "cthead:1d-balanced")
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--a-swpool", required=True, help="build A's swpool (the binary must be named swpool)")
+    ap.add_argument("--b-swpool", required=True, help="build B's swpool")
+    ap.add_argument("--ranks", type=int, default=2)
+    ap.add_argument("--rounds", type=int, default=3, help="passes over each case's orbit")
+    ap.add_argument("--views", type=int, default=36, help="views of the orbit (the first of the first pass is not timed)")
+    ap.add_argument("--size", type=int, default=256)
+    ap.add_argument("--elevation", type=float, default=20)
+    ap.add_argument("--ert", type=float, default=0.95)
+    ap.add_argument("--cases", default=DEFAULT_CASES, help="comma list of DATASET:METHOD")
+    ap.add_argument("--data-dir", default="/work/shared/data")
+    ap.add_argument("--json", type=Path, default=None)
+    return ap.parse_args(argv)
+
+
+def run_case(pools: dict, dataset: str, method: str, args: argparse.Namespace) -> dict:
+    """Medians per build over every timed frame of one case, and B / A."""
+    seen = {k: {"total": [], "composite": [], "round_trip": []} for k in pools}
+    for rnd in range(args.rounds):
+        for i in range(args.views):
+            header = bench_pool.render_header(dataset, PRESETS[dataset], 360.0 * i / args.views, args.elevation,
+                                              args.size, method, "raw", args.ert)
+            order = list(pools) if (i + rnd) % 2 == 0 else list(pools)[::-1]
+            for k in order:
+                reply, _, rt = pools[k].request(header)
+                if rnd == 0 and i == 0:
+                    continue  # the case's first frame plans and encodes
+                seen[k]["total"].append(reply["timings_ms"]["total"])
+                seen[k]["composite"].append(reply["timings_ms"].get("composite", 0.0))
+                seen[k]["round_trip"].append(rt)
+    med = {k: {m: statistics.median(v) for m, v in s.items()} for k, s in seen.items()}
+    return {"dataset": dataset, "method": method, "frames": len(seen["a"]["total"]), "median_ms": med,
+            "b_over_a": {m: med["b"][m] / med["a"][m] if med["a"][m] else None for m in med["a"]}}
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    cases = [c.split(":", 1) for c in args.cases.split(",") if c]
+    pools = {"a": bench_pool.Pool(args.a_swpool, args.data_dir, args.ranks),
+             "b": bench_pool.Pool(args.b_swpool, args.data_dir, args.ranks)}
+    out = {"ranks": args.ranks, "size": args.size, "rounds": args.rounds, "views": args.views,
+           "a": args.a_swpool, "b": args.b_swpool, "cases": []}
+    try:
+        for pool in pools.values():
+            for dataset in sorted({d for d, _ in cases}):
+                pool.request({"type": "load", "dataset": dataset})
+        for dataset, method in cases:
+            res = run_case(pools, dataset, method, args)
+            out["cases"].append(res)
+            a, b, r = res["median_ms"]["a"], res["median_ms"]["b"], res["b_over_a"]
+            print(f"P={args.ranks} {dataset:8s} {method:12s} total A {a['total']:.2f} B {b['total']:.2f} ms "
+                  f"(B/A {r['total']:.3f}); composite A {a['composite']:.2f} B {b['composite']:.2f}; "
+                  f"round trip A {a['round_trip']:.2f} B {b['round_trip']:.2f} ms", flush=True)
+    finally:
+        for pool in pools.values():
+            pool.stop()
+    if args.json:
+        args.json.write_text(json.dumps(out, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
