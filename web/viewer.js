@@ -75,9 +75,12 @@ function connect() {
   ws.binaryType = "arraybuffer";
   ws.onopen = () => { reconnectDelay = 250; showMessage(""); if (state.dataset) sendNow(false); };
   ws.onmessage = (ev) => (typeof ev.data === "string" ? onText(JSON.parse(ev.data)) : onFrame(ev.data));
-  ws.onclose = () => {
-    showMessage("connection lost; reconnecting", true);
-    setTimeout(connect, reconnectDelay);
+  ws.onclose = (ev) => {
+    // 1013: the server has as many viewers as it takes (its reason says so); ask again in a while, not at
+    // once (the refused connection opened first, which reset the delay).
+    const full = ev.code === 1013;
+    showMessage(full ? `${ev.reason || "too many viewers"}; retrying in 5 s` : "connection lost; reconnecting", true);
+    setTimeout(connect, full ? 5000 : reconnectDelay);
     reconnectDelay = Math.min(4000, reconnectDelay * 2);
   };
 }

@@ -14,7 +14,10 @@ import httpx
 import numpy as np
 import pytest
 from PIL import Image
+from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
+
+from tests.e2e.conftest import start_service, stop_service
 
 pytestmark = pytest.mark.e2e
 
@@ -62,6 +65,23 @@ def test_frames_are_not_deflated_again(service):
         ws.send(update(30))
         header, image = frame_for(ws, 30)
         assert image[:8] == b"\x89PNG\r\n\x1a\n" and pixels(image).shape == (96, 96, 4)
+
+
+def test_a_viewer_over_the_limit_gets_the_reason_in_its_close(tmp_path):
+    """Through uvicorn, a close before the accept would be an HTTP 403 with no reason: the refused viewer's
+    handshake completes, and its close says 1013 and why."""
+    svc = start_service(tmp_path, SHEARWATER_WS_MAX_CLIENTS=1)
+    try:
+        with connect(ws_url(svc), max_size=None) as first:
+            first.send(update(40))
+            frame_for(first, 40)
+            with connect(ws_url(svc)) as second:
+                with pytest.raises(ConnectionClosed) as refused:
+                    second.recv(timeout=10)
+            assert refused.value.rcvd is not None and refused.value.rcvd.code == 1013
+            assert refused.value.rcvd.reason == "too many viewers: ws_max_clients is 1; try again later"
+    finally:
+        stop_service(svc)
 
 
 def test_two_clients_keep_independent_views(service):

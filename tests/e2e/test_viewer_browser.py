@@ -413,3 +413,21 @@ def test_a_frame_decoded_late_never_replaces_the_still_frame_after_it(service, b
     assert canvas_pixels(page) == moved != still
     assert not page.errors, page.errors
     page.close()
+
+
+def test_a_viewer_over_the_limit_says_why_and_comes_in_when_a_place_frees(tmp_path, browser):
+    svc = start_service(tmp_path, SHEARWATER_WS_MAX_CLIENTS=1)
+    try:
+        first = open_viewer(browser, svc.url)
+        second = browser.new_page(viewport={"width": 1100, "height": 900})
+        second.goto(svc.url)
+        second.wait_for_function("document.getElementById('message').textContent.includes('too many viewers')",
+                                 timeout=10000)
+        assert second.locator("#message").inner_text() == (
+            "too many viewers: ws_max_clients is 1; try again later; retrying in 5 s")
+        first.close()                                        # its place frees: the second comes in on its retry
+        second.wait_for_function("!document.getElementById('message').classList.contains('error')", timeout=15000)
+        wait_still(second, timeout=20000)
+        second.close()
+    finally:
+        stop_service(svc)

@@ -9,6 +9,7 @@ import time
 import pytest
 
 from PIL import Image
+from starlette.websockets import WebSocketDisconnect
 
 from tests.conftest import FakePool
 
@@ -166,3 +167,20 @@ def test_binary_messages_are_refused_and_the_session_lives(client):
         ws.send_text(view(9))
         h, _ = next_frame(ws)
         assert h["view"]["azimuth"] == 9
+
+
+def test_a_viewer_over_the_limit_is_told_why_and_its_place_comes_back(make_client, fake_pool):
+    client = make_client(fake_pool, ws_max_clients=1)
+    with client.websocket_connect("/ws") as first:
+        first.send_text(view(10))
+        assert next_frame(first)[0]["view"]["azimuth"] == 10
+        with client.websocket_connect("/ws") as second:            # accepted, so that the close can say why
+            with pytest.raises(WebSocketDisconnect) as refused:
+                second.receive_text()
+        assert refused.value.code == 1013
+        assert refused.value.reason == "too many viewers: ws_max_clients is 1; try again later"
+        first.send_text(view(11))                                  # the viewer inside is not disturbed
+        assert next_frame(first)[0]["view"]["azimuth"] == 11
+    with client.websocket_connect("/ws") as again:                 # its place is free once it has gone
+        again.send_text(view(12))
+        assert next_frame(again)[0]["view"]["azimuth"] == 12

@@ -11,8 +11,12 @@ router = APIRouter(tags=["render"])
 
 @router.websocket("/ws")
 async def stream(ws: WebSocket, services: ServicesDep, pool: PoolDep) -> None:
-    if len(services.streams) >= services.settings.ws_max_clients:
-        await ws.close(code=1013, reason="too many viewers; try again later")
+    limit = services.settings.ws_max_clients
+    if len(services.streams) >= limit:
+        # Accepted, then closed, so that the viewer learns why: a close before the accept is an HTTP 403 to
+        # the handshake (ASGI), which carries no reason. 1013: try again later.
+        await ws.accept()
+        await ws.close(code=1013, reason=f"too many viewers: ws_max_clients is {limit}; try again later")
         return
     await ws.accept()
     session = StreamSession(ws, services, pool)
