@@ -1,8 +1,11 @@
-# test_loadtest.py: scripts/loadtest.py for a short bounded run (2 REST + 2 WebSocket clients, about 5 s)
-# against the real service and pool (tests/e2e/conftest.py's `service`).
+# test_loadtest.py: scripts/loadtest.py for short bounded runs against the real service and pool
+# (tests/e2e/conftest.py's `service`, or one of its own): 2 REST + 2 WebSocket clients for about 5 s; 6
+# viewers dragging together; 12 REST clients against a queue of 2.
 #
-# A test of the script's plumbing and of what it reports (frames, zero errors, every field issue 9
-# names), not of the figures: those are measured (results/loadtest/), not asserted.
+# Tests of the script's plumbing and of what it reports (frames, zero errors, every field issue 9 names),
+# and of issue 9's rules with the real pool (every viewer at least half the median's frames and its still
+# frame within 1 s; refusals 503 + Retry-After while frames are served); the speed figures are measured
+# (results/loadtest/), not asserted.
 from __future__ import annotations
 
 import json
@@ -14,6 +17,7 @@ from pathlib import Path
 import pytest
 
 from tests.conftest import REPO
+from tests.e2e.conftest import start_service, stop_service
 
 pytestmark = pytest.mark.e2e
 
@@ -152,3 +156,42 @@ def test_clients_waiting_together_are_served_in_batches_by_every_rank(service, t
     for pid in service.rank_pids():
         env = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
         assert b"OMPI_MCA_mpi_yield_when_idle=1" in env, pid
+
+
+def run_loadtest(url: str, out: Path, *args: str, seconds: int = 3) -> dict:
+    cmd = [sys.executable, str(REPO / "scripts/loadtest.py"), "--url", url, "--seconds", str(seconds),
+           "--size", "128x128", "--json", str(out), *args]
+    run = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr[-3000:]
+    return json.loads(out.read_text())
+
+
+def test_websocket_viewers_dragging_together_share_the_frames_and_each_gets_its_still(service, tmp_path):
+    """Issue 9's fairness and rest rules with the real pool: 6 viewers dragging at once each get at least half
+    the median viewer's frames, and each its still frame within 1 s of resting."""
+    res = run_loadtest(service.url, tmp_path / "ws.json", "--rest", "0", "--ws", "6", "--ws-hz", "60")
+    viewers = [c for c in res["clients"] if c["kind"] == "ws"]
+    assert len(viewers) == 6 and all(c["connected"] for c in viewers), viewers
+    frames = sorted(c["frames"] for c in viewers)
+    median = frames[len(frames) // 2]
+    assert frames[0] >= 0.5 * median > 0, frames
+    assert all(c["still_received"] and 0 < c["rest_to_still_ms"] <= 1000 for c in viewers), \
+        [(c["still_received"], c["rest_to_still_ms"]) for c in viewers]
+    assert res["errors"]["total"] == 0, res["errors"]
+
+
+def test_clients_beyond_the_queue_get_503_with_retry_after_and_the_others_are_served(tmp_path):
+    """The 429/503 path with the real pool: 12 REST clients that ignore Retry-After against a queue of 2
+    are refused with 503 + Retry-After (held busy_answer_delay_s, not answered at once), while frames keep
+    being served; no other error."""
+    svc = start_service(tmp_path, SHEARWATER_MAX_QUEUE_DEPTH="2", SHEARWATER_BUSY_ANSWER_DELAY_S="0.05")
+    try:
+        res = run_loadtest(svc.url, tmp_path / "busy.json", "--rest", "12", "--ws", "0", "--retry-after", "ignore")
+    finally:
+        stop_service(svc)
+    refused = res["refusals"]
+    assert refused["count"] > 0 and refused["with_retry_after"] == refused["count"], refused
+    assert refused["latency_ms"]["p50"] >= 50, refused       # held, not answered at once
+    assert res["total"]["frames"] > 0 and min(c["frames"] for c in res["clients"]) > 0, res["total"]
+    assert [e["status"] for e in res["errors"]["by_status_code"]] == ["503"], res["errors"]
+    assert res["errors"]["by_status_code"][0]["count"] == refused["count"]
