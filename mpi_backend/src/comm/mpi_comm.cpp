@@ -120,18 +120,22 @@ void quietly(Done done) {
   // The kernel's default timer slack (50 us) would stretch every short sleep: 1 us for this thread.
   thread_local const bool slack = ::prctl(PR_SET_TIMERSLACK, 1000UL, 0, 0, 0) == 0;
   (void)slack;
-  uint32_t* const sleeping = g_slots ? &g_slots[g_my_slot].sleeping : nullptr;
-  uint32_t* const seq = g_slots ? &g_slots[g_my_slot].seq : nullptr;
-  if (sleeping) __atomic_store_n(sleeping, 1u, __ATOMIC_SEQ_CST);
+  // Flagged asleep for the sleeping part, and unflagged however it ends (a done() that throws too: a flag
+  // left up would draw a futex wake-up from every peer operation from then on).
+  struct Asleep {
+    WakeSlot* const slot;  // this rank's, or null without wake slots
+    explicit Asleep(WakeSlot* s) : slot(s) { if (slot) __atomic_store_n(&slot->sleeping, 1u, __ATOMIC_SEQ_CST); }
+    ~Asleep() { if (slot) __atomic_store_n(&slot->sleeping, 0u, __ATOMIC_RELAXED); }
+  } asleep(g_slots ? &g_slots[g_my_slot] : nullptr);
   const Clock::time_point long_from = spin_until + std::chrono::microseconds(kQuietLongAfterUs);
-  for (int us = kQuietFirstSleepUs;;
-       us = std::min(2 * us, sleeping && Clock::now() > long_from ? kQuietLongSleepUs : kQuietMaxSleepUs)) {
+  for (int us = kQuietFirstSleepUs;;) {
     // The word is read before the test: a nudge after the test moves it, and the futex then does not sleep.
-    const uint32_t seen = seq ? __atomic_load_n(seq, __ATOMIC_ACQUIRE) : 0;
-    if (done()) break;
+    const uint32_t seen = asleep.slot ? __atomic_load_n(&asleep.slot->seq, __ATOMIC_ACQUIRE) : 0;
+    if (done()) return;
     sleep_or_nudge(us, seen);
+    const int cap = asleep.slot && Clock::now() > long_from ? kQuietLongSleepUs : kQuietMaxSleepUs;
+    us = std::min(2 * us, cap);
   }
-  if (sleeping) __atomic_store_n(sleeping, 0u, __ATOMIC_RELAXED);
 }
 
 // The wake slots in a window of shared memory over the host's ranks (rank 0 of `node` holds it, zeroed);
