@@ -2,7 +2,9 @@
 # pool restarted as stuck. A render's budget was a flat render_timeout_s; the first frame of a 254 KiB gzip upload
 # (512x512x1024) needed 19 s of repartition after its 57 s load, ran past 30 s on a busy host, and every client got
 # 503 while the pool restarted. Here the same thing, scaled down: render_timeout_s 0.15 s and a 256^3 noise volume whose
-# load takes a few seconds and whose first frame more than 0.15 s (419 ms on a quiet 2-core host, more under load). The real service and the real pool.
+# load takes a few seconds and whose first frame more than 0.1 s. The real service and the real pool. The volume is sized
+# for a margin: 256^3's first frame took 419 ms on a quiet 2-core host in 2ac85d2's run, then 136 ms once the engine
+# encoded only the axis in use (a clean-clone CI run failed the precondition below); 320^3 has twice its voxels.
 from __future__ import annotations
 
 import json
@@ -14,8 +16,8 @@ from tests.e2e.conftest import SWPOOL, start_service, stop_service
 
 pytestmark = pytest.mark.e2e
 
-N = 256  # voxels per side: 16 MiB of uint8 noise, every voxel visible (nothing skipped)
-RENDER_TIMEOUT_S = 0.15  # the flat budget the first frame must outlast
+N = 320  # voxels per side: 31 MiB of uint8 noise, every voxel visible (nothing skipped)
+RENDER_TIMEOUT_S = 0.1  # the flat budget the first frame must outlast (it took 192-197 ms here on 320^3)
 
 
 @pytest.fixture(scope="module")
@@ -48,4 +50,4 @@ def test_the_first_frames_of_a_slow_upload_do_not_restart_the_pool(tight_budget)
     assert health["pool"]["generation"] == generation and health["pool"]["restarts"] == 0, (health["pool"], timings)
     first_total = float(timings[0].split("total;dur=")[1].split(",")[0])
     assert first_total > RENDER_TIMEOUT_S * 1000, \
-        f"the first frame took {first_total:.0f} ms in the pool: within the flat budget, so it shows nothing"
+        f"the first frame took {first_total:.0f} ms in the pool: within the flat budget, so it shows nothing ({timings})"
