@@ -12,7 +12,7 @@
 // 2. Waits hold no core: while the last rank is 250 ms late, every other rank
 //    waiting for it in a broadcast, gatherv, allreduce, barrier or receive
 //    uses under a fifth of its wall time in CPU (Open MPI's own waits poll), and
-//    on one host the late rank's wake-up ends at least one of its sleeps.
+//    on one host the late rank's wake-up ends at least one of its sleeps (in one of three tries).
 // 3. Every partition method with every strategy that supports it renders a
 //    phantom at P = size; rank 0 compares with the serial renderer (bit for bit
 //    for the merge methods, 1e-6 otherwise).
@@ -157,29 +157,43 @@ int quiet_wait_check(Communicator& c) {
   const bool same_host = c.same_host();  // the quiet waits and their wake-ups are for ranks of one host
   // Whether this rank waits for the late one in `what` (the receive: only rank 0 does).
   auto waits = [&](const char* what) { return me != late && (std::string(what) != "recv" || me == 0); };
+  // The wake-up is looked for in up to kAttempts waits: on a loaded host the waiter may be off its core,
+  // between two sleeps, when the late rank posts (CI failed it once while a build ran beside it). Every rank
+  // runs the same attempts: whether to try again is agreed by an allreduce after each, outside the timing.
+  constexpr int kAttempts = 3;
   auto timed = [&](const char* what, auto&& call) {
-    c.barrier();
-    const auto w0 = std::chrono::steady_clock::now();
-    const double c0 = thread_cpu_s();
-    const uint64_t woken0 = MpiComm::wakes_by_peers();
-    if (me == late) std::this_thread::sleep_for(std::chrono::milliseconds(250));
-    call();
-    const uint64_t woken = MpiComm::wakes_by_peers() - woken0;
-    const double cpu = thread_cpu_s() - c0;
-    const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - w0).count();
-    if (me != late && wall < 0.2) {
-      ++failures;
-      std::fprintf(stderr, "mpi_comm_check rank %d/%d: %s returned after %.3f s, before the late rank came\n", me, P,
-                   what, wall);
-    } else if (me != late && cpu > 0.2 * wall) {
-      ++failures;
-      std::fprintf(stderr, "mpi_comm_check rank %d/%d: waiting in %s used %.0f ms of CPU in %.0f ms\n", me, P, what,
-                   1e3 * cpu, 1e3 * wall);
-    } else if (same_host && waits(what) && woken == 0) {
-      // The late rank's post wakes a sleeper at once (mpi_comm.cpp nudge_peers), not at its sleep's end.
-      ++failures;
-      std::fprintf(stderr, "mpi_comm_check rank %d/%d: no wait in %s was ended by the late rank's wake-up\n", me, P,
-                   what);
+    for (int attempt = 1;; ++attempt) {
+      c.barrier();
+      const auto w0 = std::chrono::steady_clock::now();
+      const double c0 = thread_cpu_s();
+      const uint64_t woken0 = MpiComm::wakes_by_peers();
+      if (me == late) std::this_thread::sleep_for(std::chrono::milliseconds(250));
+      call();
+      const uint64_t woken = MpiComm::wakes_by_peers() - woken0;
+      const double cpu = thread_cpu_s() - c0;
+      const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - w0).count();
+      bool unwoken = false;
+      if (me != late && wall < 0.2) {
+        ++failures;
+        std::fprintf(stderr, "mpi_comm_check rank %d/%d: %s returned after %.3f s, before the late rank came\n", me,
+                     P, what, wall);
+      } else if (me != late && cpu > 0.2 * wall) {
+        ++failures;
+        std::fprintf(stderr, "mpi_comm_check rank %d/%d: waiting in %s used %.0f ms of CPU in %.0f ms\n", me, P,
+                     what, 1e3 * cpu, 1e3 * wall);
+      } else if (same_host && waits(what) && woken == 0) {
+        unwoken = true;  // the late rank's post wakes a sleeper at once (mpi_comm.cpp nudge_peers), not its sleep's end
+      }
+      const bool again = c.allreduce(int64_t(unwoken), ReduceOp::max) > 0;
+      if (!again) return;
+      if (attempt == kAttempts) {
+        if (unwoken) {
+          ++failures;
+          std::fprintf(stderr, "mpi_comm_check rank %d/%d: no wait in %s was ended by the late rank's wake-up (%d tries)\n",
+                       me, P, what, kAttempts);
+        }
+        return;
+      }
     }
   };
   std::vector<uint8_t> bytes = pattern(me, 2, 100000), got;
