@@ -137,9 +137,49 @@ struct Engine::Dataset {
   double gradient_max = -1;               // largest gradient magnitude over the volume (-1: not yet needed)
   HomeSlab home;                          // this rank's z-slab: classes + normals
   std::unique_ptr<VolumeReplica> replica; // replicated residency: the whole volume and its encodings
-  ModuleStore store;                      // distributed residency: this rank's current module voxels
-  std::vector<StoreLayout> layouts;       // distributed residency: every rank's current module layout
+  // Distributed residency, per principal axis: what this rank stores for that axis's module, every
+  // rank's layout of it, its encoding and the strip shares it was laid out for. The axis in use always;
+  // the others while the memory limit holds them (trim_axis_modules()): a turn back to an axis whose
+  // stores still cover its modules then moves and encodes nothing. With one store, every turn moved
+  // the module anew: cthead 256 at P = 2, 1-degree orbit, z -> x 15.5 MiB in 15.6 ms and the way back
+  // 19.9 MiB, 13-14x the median frame.
+  struct AxisModules {
+    ModuleStore store;                    // this rank's voxels of the axis's module
+    std::vector<StoreLayout> layouts;     // every rank's layout (empty layouts: nothing stored)
+    ModuleRenderer renderer;              // the module's encoding
+    std::vector<double> layout_shares;    // 1d-balanced: the shares the stores were last laid out for
+    uint64_t last_used = 0;               // the engine's clock at the axis's last frame (alike on every rank)
+    size_t bytes() const { return store.bytes() + renderer.rle_bytes(); }
+    bool holds() const { return last_used > 0; }
+    void reset(int ranks) {
+      store = ModuleStore{};
+      layouts.assign(ranks, StoreLayout{});
+      renderer.invalidate();
+      layout_shares.clear();
+      last_used = 0;
+    }
+  };
+  std::array<AxisModules, 3> axis_modules;
   ExchangeBuffers exchange;               // distributed residency: exchange scratch
+  void reset_modules(int ranks) {
+    for (AxisModules& a : axis_modules) a.reset(ranks);
+  }
+  // Drops every axis's modules but the most recently used one's; true when some were held (alike on
+  // every rank: the axes' clocks are).
+  bool drop_idle_axis_modules(int ranks) {
+    int latest = 0;
+    for (int k = 1; k < 3; ++k)
+      if (axis_modules[k].last_used > axis_modules[latest].last_used) latest = k;
+    bool dropped = false;
+    for (int k = 0; k < 3; ++k)
+      if (k != latest && axis_modules[k].holds()) axis_modules[k].reset(ranks), dropped = true;
+    return dropped;
+  }
+  size_t module_bytes() const {
+    size_t n = 0;
+    for (const AxisModules& a : axis_modules) n += a.bytes();
+    return n;
+  }
   // Classification state.
   std::string classification_key;         // TF + shading + min opacity it was built for
   ClassificationTable table;              // classes -> opacity, colour
@@ -162,8 +202,8 @@ struct Engine::Dataset {
   // Not a copy: the turn to another axis copied its 0.5-0.8 MiB of projections, into a vector
   // that often had to grow (cthead 256 at P = 2: 128 page faults on rank 1's switch frame).
   const CostProjections& cost_in_use() const { return cost_axis >= 0 ? axis_cost[cost_axis] : cost; }
-  ModuleRenderer renderer;                // module encoding: distributed residency, volume blocks, or
-                                          // while the replica's encoding of a new axis is not ready
+  ModuleRenderer renderer;                // replicated: module encoding for volume blocks, or while the
+                                          // replica's encoding of a new axis is not ready
   uint64_t table_version = 0;             // bumped with every classification change
   FrameTables frame;                      // per-view tables (buffers reused)
   struct FrameKey {                       //   what `frame` was built for (render_module())
@@ -187,7 +227,6 @@ struct Engine::Dataset {
   // terminate): shares learned on one axis cut another badly (cthead 256 1-degree orbit at P = 2: z's
   // 0.33 / 0.67 on the first x frame gave rank 1 3.0 ms against rank 0's 0.9; x settles near 0.58 / 0.42).
   std::array<std::vector<double>, 3> strip_shares;
-  std::vector<double> layout_shares;      //   distributed: the shares the stores were last laid out for
   bool urgent_rebalance = false;          //   the ranks' times differ by more than kUrgentImbalance
   int imbalanced_frames = 0;              //   rank 0: measured frames in a row that did
   uint64_t last_used = 0;                 // LRU clock
@@ -196,7 +235,7 @@ struct Engine::Dataset {
   double load_ms = 0;                     // time the load took
   bool replicated() const { return replica != nullptr; }
   size_t data_bytes() const {
-    return home.bytes() + store.bytes() + renderer.rle_bytes() + (replica ? replica->bytes() : 0);
+    return home.bytes() + module_bytes() + renderer.rle_bytes() + (replica ? replica->bytes() : 0);
   }
   size_t buffer_bytes() const { return held_bytes(partial) + held_bytes(compositing) + held_bytes(final_image); }
   // The cuts' inputs: the projections (the home slabs' and each axis's), the axes' cut tables and part
@@ -384,7 +423,7 @@ Engine::Dataset& Engine::resident(const std::string& name, int slice_samples) {
     ds->home.range = range;
     ds->home.dims = ds->info.dims;
   }
-  ds->layouts.assign(P, StoreLayout{});
+  ds->reset_modules(P);
   place_dataset(comm_, settings_, *ds);
   ds->load_ms = ms_since(t0);
   ds->last_used = ++clock_;
@@ -407,7 +446,7 @@ void Engine::evict_over_limit(const std::string& keep, size_t keep_buffers) {
       if (it->first != keep && (lru == datasets_.end() || it->second->last_used < lru->second->last_used)) lru = it;
     if (lru == datasets_.end()) return;
     if (lru->second->buffers_admitted > 0) lru->second->release_buffers();
-    else datasets_.erase(lru);
+    else if (!lru->second->drop_idle_axis_modules(comm_.size())) datasets_.erase(lru);  // its turns' room first
   }
 }
 
@@ -421,7 +460,9 @@ void Engine::admit_buffers(Dataset& d, const Request& r) {
   if (need * 16 < d.buffers_admitted) d.release_buffers();
   if (need <= d.buffers_admitted) return;  // the buffers held cover it: nothing to agree on
   const size_t limit = settings_.memory_limit_bytes;
-  const size_t data = static_cast<size_t>(comm_.allreduce(static_cast<int64_t>(d.data_bytes()), ReduceOp::max));
+  size_t data = static_cast<size_t>(comm_.allreduce(static_cast<int64_t>(d.data_bytes()), ReduceOp::max));
+  if (data + need > limit && d.drop_idle_axis_modules(comm_.size()))  // room kept for turns gives way to a frame
+    data = static_cast<size_t>(comm_.allreduce(static_cast<int64_t>(d.data_bytes()), ReduceOp::max));
   if (data + need > limit)
     throw ProtocolError("too_large", "width",
                         "a " + std::to_string(r.view.width) + "x" + std::to_string(r.view.height) + " " +
@@ -594,8 +635,7 @@ void Engine::update_classification(Dataset& d, const Request& r) {
       d.replica = std::make_unique<VolumeReplica>(comm_, d.home);
     } else {
       build_axis_orders(d.home);
-      d.layouts.assign(comm_.size(), StoreLayout{});  // every module is sent again
-      d.store = ModuleStore{};
+      d.reset_modules(comm_.size());  // every module is sent again
     }
     d.renderer.invalidate();
   }
@@ -705,9 +745,10 @@ Partition Engine::plan_partition(Dataset& d, const Request& r, const ViewFactori
     // kUrgentImbalance, the cuts of those shares are kept when the stores hold them and the
     // new ones' are not (a view that does not move then moves nothing: measured, following
     // the shares moved 0.7-1.7 MiB on 3-7 of 20 static frames of CThead 256 at P = 2).
-    if (!d.replicated() && comm_.size() > 1 && !d.urgent_rebalance && !d.layout_shares.empty() &&
-        popt.strip_shares != d.layout_shares && !stores_cover(d, part, f)) {
-      popt.strip_shares = d.layout_shares;
+    const std::vector<double>& laid_out = d.axis_modules[f.axis_k].layout_shares;
+    if (!d.replicated() && comm_.size() > 1 && !d.urgent_rebalance && !laid_out.empty() &&
+        popt.strip_shares != laid_out && !stores_cover(d, part, f)) {
+      popt.strip_shares = laid_out;
       Partition kept = make_partition(*method, f, popt);
       if (stores_cover(d, kept, f)) return kept;
     }
@@ -719,9 +760,10 @@ Partition Engine::plan_partition(Dataset& d, const Request& r, const ViewFactori
 
 // True when every rank's store holds what its module of `part` needs (distributed).
 bool Engine::stores_cover(const Dataset& d, const Partition& part, const ViewFactorization& f) const {
-  if (d.layouts.size() != part.modules.size()) return false;
+  const std::vector<StoreLayout>& layouts = d.axis_modules[f.axis_k].layouts;
+  if (layouts.size() != part.modules.size()) return false;
   for (size_t q = 0; q < part.modules.size(); ++q)
-    if (!covers(d.layouts[q], layout_of(part.modules[q], part, f, 0, &d.table.region))) return false;
+    if (!covers(layouts[q], layout_of(part.modules[q], part, f, 0, &d.table.region))) return false;
   return true;
 }
 
@@ -730,22 +772,43 @@ bool Engine::stores_cover(const Dataset& d, const Partition& part, const ViewFac
 void Engine::place_modules(Dataset& d, const Partition& part, const ViewFactorization& f, Frame& fr) {
   if (d.replicated()) return;
   auto t0 = Clock::now();
-  if (!settings_.leave_out.unchanged_modules) {  // benchmark and tests: every module is sent again
-    d.layouts.assign(comm_.size(), StoreLayout{});
-    d.store = ModuleStore{};
-  }
+  if (!settings_.leave_out.unchanged_modules) d.reset_modules(comm_.size());  // benchmark and tests: all sent again
+  Dataset::AxisModules& a = d.axis_modules[f.axis_k];
+  a.last_used = clock_;
   const ExchangeResult x = exchange_modules(comm_, d.home, part, f, store_margin(d.header.dims, comm_.size()),
-                                            d.layouts, d.store, d.exchange, &d.table.region);  // cropped: never moved
+                                            a.layouts, a.store, d.exchange, &d.table.region);  // cropped: never moved
   // The module renderer's encoding stays valid: a voxel's class and normal do not
   // depend on which store holds it, and it re-encodes by itself the slices whose
   // needs left its lines (render_module(): it keeps only lines the store holds).
   if (x.repartitioned && part.method == "1d-balanced")  // the shares this partition was cut with
-    d.layout_shares = d.strip_shares[f.axis_k].empty() ? std::vector<double>(comm_.size(), 1.0 / comm_.size())
+    a.layout_shares = d.strip_shares[f.axis_k].empty() ? std::vector<double>(comm_.size(), 1.0 / comm_.size())
                                                        : d.strip_shares[f.axis_k];
-  else if (x.repartitioned) d.layout_shares.clear();
+  else if (x.repartitioned) a.layout_shares.clear();
   fr.stats.repartitioned = x.repartitioned;
   fr.stats.bytes_moved = static_cast<int64_t>(x.bytes_sent);
   fr.stats.repartition_ms = ms_since(t0);
+}
+
+// Distributed: drops the other axes' modules, least recently used first, while the largest rank's
+// usage is above the memory limit: this data set's voxels, planning inputs and buffers (at least what
+// its frames were admitted with, admit_buffers()), and every other data set's bytes (evict_over_limit()).
+// Decided on the largest rank, so every rank drops the same axes and their layouts stay every rank's
+// knowledge.
+void Engine::trim_axis_modules(Dataset& d, int axis_in_use) {
+  while (true) {
+    int lru = -1;
+    for (int k = 0; k < 3; ++k)
+      if (k != axis_in_use && d.axis_modules[k].holds() &&
+          (lru < 0 || d.axis_modules[k].last_used < d.axis_modules[lru].last_used))
+        lru = k;
+    if (lru < 0) return;
+    int64_t mine = static_cast<int64_t>(d.data_bytes() + std::max(d.buffers_admitted, d.buffer_bytes()) +
+                                        d.planning_bytes());
+    for (const auto& [name, e] : datasets_)
+      if (e.get() != &d) mine += static_cast<int64_t>(e->bytes());
+    if (comm_.allreduce(mine, ReduceOp::max) <= static_cast<int64_t>(settings_.memory_limit_bytes)) return;
+    d.axis_modules[lru].reset(comm_.size());
+  }
 }
 
 // Stage 4: this rank's module into its partial intermediate image.
@@ -786,16 +849,21 @@ void Engine::render_module(Dataset& d, const Request& r, const Partition& part, 
     d.partial_written = RowSpans{};  // the module renderer does not say what it writes: the next frame clears all
     ModuleVoxels voxels;
     voxels.dims = d.header.dims;
-    voxels.line_source = d.replicated() ? d.replica->line_source(f.axis_k) : d.store.line_source();
+    const ModuleStore& store = d.axis_modules[f.axis_k].store;  // (distributed)
+    voxels.line_source = d.replicated() ? d.replica->line_source(f.axis_k) : store.line_source();
     if (!d.replicated())
-      voxels.stored_lines = [&l = d.store.layout, cut_u = part.cut_axis == CutAxis::u](int k) {
+      voxels.stored_lines = [&l = store.layout, cut_u = part.cut_axis == CutAxis::u](int k) {
         if (k < l.k_begin || k >= l.k_end) return Range{};
         const SliceRect& s = l.rects[k - l.k_begin];
         return s.voxels() == 0 ? Range{} : cut_u ? Range{s.i0, s.i1} : Range{s.j0, s.j1};
       };
-    d.renderer.render(f, part, comm_.rank(), voxels, d.table, d.table_version, d.frame, mopt, d.partial, &mst);
+    ModuleRenderer& renderer = d.replicated() ? d.renderer : d.axis_modules[f.axis_k].renderer;
+    renderer.render(f, part, comm_.rank(), voxels, d.table, d.table_version, d.frame, mopt, d.partial, &mst);
     fr.stats.encode_rle_ms += mst.encode_ms;
     fr.stats.reencoded = fr.stats.reencoded || mst.encoded;
+    // Once the module's encoding is built: a frame that moved voxels or classified again may have grown
+    // what this axis holds beside the others' (both collective, so every rank takes part).
+    if (!d.replicated() && (fr.stats.repartitioned || fr.new_classification)) trim_axis_modules(d, f.axis_k);
   }
   fr.stats.render_ms = ms_since(t0);
   fr.stats.voxels = part.modules[comm_.rank()].voxel_count;

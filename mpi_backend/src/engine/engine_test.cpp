@@ -551,6 +551,70 @@ TEST(Engine, SameCaseMovesNothingAndErrorsKeepServing) {
   EXPECT_EQ(f[4].payload, f[0].payload) << "back to the first view after an axis change";
 }
 
+// The distributed residency keeps each principal axis's modules while the memory limit holds them:
+// a turn back to an axis moves and encodes nothing, and gives the same pixels. Under a limit that
+// holds one axis's modules only, the turn back moves them again and no rank goes over the limit.
+TEST(Engine, ATurnBackToAnAxisMovesNothingWhileTheMemoryLimitHoldsItsModules) {
+  Volume vol = test::make_blobs(96, 88, 96, {1, 1, 2});  // modules large beside the frame's buffers
+  vol.value_range = {0, 255};
+  const std::string dir = write_phantom(vol, "turn");
+  auto view = [](double azimuth) {  // the spacing puts the z-to-x switch at 26.6 degrees
+    return json{{"v", 1}, {"type", "render"}, {"dataset", "turn"}, {"view", {{"azimuth", azimuth}, {"elevation", 12}}},
+                {"width", 48}, {"height", 40}, {"transfer_function", tf_json(test::ramp_tf(true, true))},
+                {"method", "1d-balanced"}, {"quality", {{"ert", 0.95}}}, {"format", "float"}};
+  };
+  const std::vector<json> reqs = {view(20), view(34), view(20), view(34), json{{"v", 1}, {"type", "status"}}};
+  auto largest_resident = [](const Frame& fr) {
+    int64_t m = 0;
+    for (const json& rank : fr.header["ranks"]) m = std::max(m, rank["resident_bytes"].get<int64_t>());
+    return m;
+  };
+  for (int P : {2, 3}) {
+    SCOPED_TRACE("P=" + std::to_string(P));
+    std::vector<Frame> f = run_engine(P, dir, reqs, {Residency::distributed});
+    for (const Frame& fr : f) ASSERT_TRUE(fr.header["ok"].get<bool>()) << fr.header.dump();
+    ASSERT_EQ(f[4].header["datasets"].size(), 1u);
+    ASSERT_EQ(f[0].header["partition"]["principal_axis"], "z");
+    ASSERT_EQ(f[1].header["partition"]["principal_axis"], "x");
+    EXPECT_GT(f[1].header["bytes_moved"].get<int64_t>(), 0) << "the first turn to x moves its modules";
+    for (size_t n : {size_t(2), size_t(3)}) {
+      EXPECT_FALSE(f[n].header["repartitioned"].get<bool>()) << "frame " << n << ": " << f[n].header.dump();
+      EXPECT_EQ(f[n].header["bytes_moved"].get<int64_t>(), 0) << "frame " << n;
+      for (const json& rank : f[n].header["ranks"]) EXPECT_EQ(rank["encode_rle_ms"].get<double>(), 0.0) << "frame " << n;
+      EXPECT_EQ(max_diff(f[n].payload, f[n - 2].payload), 0.0) << "frame " << n << " against the same view before";
+    }
+    const int64_t one_axis = largest_resident(f[0]), two_axes = largest_resident(f[1]);
+    EXPECT_GT(two_axes, one_axis) << "both axes' modules held";
+    // A limit between one axis's modules and two: the other axis's are dropped after each turn. The engine
+    // counts a frame's buffers as at least its estimate (admit_buffers()); the status reports those held.
+    const int64_t estimate = int64_t(frame_buffer_estimate(48, 40, ImageFormat::raw_float, vol.dims, P));
+    const int64_t buffers = f[4].header["datasets"][0]["buffer_bytes"].get<int64_t>();
+    const int64_t limit = one_axis + estimate + (two_axes - one_axis) / 2;
+    ASSERT_GT((two_axes - one_axis) / 2, std::min(estimate, buffers)) << "the modules must weigh more than the buffers";
+    std::vector<Frame> tight = run_engine(P, dir, reqs, {Residency::distributed, size_t(limit)});
+    for (size_t n = 0; n < 4; ++n) {
+      ASSERT_TRUE(tight[n].header["ok"].get<bool>()) << tight[n].header.dump();
+      EXPECT_LE(largest_resident(tight[n]), limit) << "frame " << n;
+      EXPECT_EQ(max_diff(tight[n].payload, f[n].payload), 0.0) << "frame " << n << ": the same pixels as with room";
+      if (n > 0) EXPECT_GT(tight[n].header["bytes_moved"].get<int64_t>(), 0) << "frame " << n << ": moved again";
+    }
+    // A limit that holds both axes' modules beside the small frames but not beside a large frame's buffers:
+    // the large frame is admitted once the other axis's modules give way (not refused as too large).
+    json large = view(34);
+    large["width"] = 400;
+    large["height"] = 400;
+    const int64_t large_estimate = int64_t(frame_buffer_estimate(400, 400, ImageFormat::raw_float, vol.dims, P));
+    int64_t planning = 0;
+    for (const json& rank : f[1].header["ranks"]) planning = std::max(planning, rank["planning_bytes"].get<int64_t>());
+    const int64_t roomy = two_axes + large_estimate - (two_axes - one_axis) / 2;
+    ASSERT_GT((two_axes - one_axis) / 2, buffers + planning) << "the modules must weigh more than the buffers";
+    std::vector<Frame> g = run_engine(P, dir, {view(20), view(34), view(20), large}, {Residency::distributed, size_t(roomy)});
+    for (const Frame& fr : g) ASSERT_TRUE(fr.header["ok"].get<bool>()) << fr.header.dump();
+    EXPECT_EQ(g[2].header["bytes_moved"].get<int64_t>(), 0) << "both axes held beside the small frames";
+    EXPECT_GT(g[3].header["bytes_moved"].get<int64_t>(), 0) << "x's modules gave way to the large frame's buffers";
+  }
+}
+
 TEST(Engine, LeastRecentlyUsedDatasetIsEvictedOverTheMemoryLimit) {
   const std::string dir = write_phantom(test::make_blobs(20, 18, 16), "first");
   write_phantom(test::make_blobs(22, 18, 14), "second");
