@@ -117,14 +117,15 @@ def mem_status(pid):
 
 # ---------------------------------------------------------------- the pool
 class Pool:
-    def __init__(self, swpool, data_dir, ranks, idle_sleep_us=None):
+    def __init__(self, swpool, data_dir, ranks, idle_sleep_us=None, extra_args=(), tag=""):
         self.ranks = ranks
-        self.endpoint = f"ipc:///tmp/sw-bench-{ranks}.sock"
+        self.endpoint = f"ipc:///tmp/sw-bench-{ranks}{tag}.sock"  # tag: two pools of the same P side by side
         env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
         cmd = ["mpirun", "-np", str(ranks), "--oversubscribe", "--mca", "pml", "ob1", "--mca", "btl", "self,vader",
                swpool, "--endpoint", self.endpoint, "--data-dir", data_dir]
         if idle_sleep_us:
             cmd += ["--idle-sleep-us", str(idle_sleep_us)]
+        cmd += list(extra_args)
         self.cmd = cmd
         t0 = time.perf_counter()
         self.proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)

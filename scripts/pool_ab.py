@@ -8,7 +8,8 @@ alternating frame by frame), through the pool's own socket (bench_pool.Pool: no 
 the pool's own total (timings_ms.total), its composite stage and the client round trip are compared per case.
 Only one pool works at a time; the other's ranks sleep on their futex. Take the benchmark lock around it.
 Usage: .venv/bin/python scripts/pool_ab.py --a-swpool BIN --b-swpool BIN [--ranks 2] [--rounds 3]
-       [--views 36] [--size 256] [--cases engine:slice,mrbrain:1d-balanced,...] [--json OUT.json]
+       [--views 36] [--size 256] [--cases engine:slice,mrbrain:1d-balanced,...] [--residency distributed]
+       [--json OUT.json]
 """
 from __future__ import annotations
 
@@ -39,6 +40,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--ert", type=float, default=0.95)
     ap.add_argument("--cases", default=DEFAULT_CASES, help="comma list of DATASET:METHOD")
     ap.add_argument("--data-dir", default="/work/shared/data")
+    ap.add_argument("--residency", default=None, choices=["auto", "replicated", "distributed"],
+                    help="swpool --residency of both pools (default: swpool's)")
     ap.add_argument("--json", type=Path, default=None)
     return ap.parse_args(argv)
 
@@ -46,6 +49,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def run_case(pools: dict, dataset: str, method: str, args: argparse.Namespace) -> dict:
     """Medians per build over every timed frame of one case, and B / A."""
     seen = {k: {"total": [], "composite": [], "round_trip": []} for k in pools}
+    moved = {k: 0 for k in pools}  # bytes the timed frames moved between ranks (distributed residency)
     for rnd in range(args.rounds):
         for i in range(args.views):
             header = bench_pool.render_header(dataset, PRESETS[dataset], 360.0 * i / args.views, args.elevation,
@@ -58,17 +62,25 @@ def run_case(pools: dict, dataset: str, method: str, args: argparse.Namespace) -
                 seen[k]["total"].append(reply["timings_ms"]["total"])
                 seen[k]["composite"].append(reply["timings_ms"].get("composite", 0.0))
                 seen[k]["round_trip"].append(rt)
+                moved[k] += reply.get("bytes_moved", 0)
     med = {k: {m: statistics.median(v) for m, v in s.items()} for k, s in seen.items()}
+    # The orbit's whole time (its repartitions included) beside the medians, which a few slow frames leave alone.
+    total = {k: {"total": sum(s["total"]), "round_trip": sum(s["round_trip"])} for k, s in seen.items()}
     return {"dataset": dataset, "method": method, "frames": len(seen["a"]["total"]), "median_ms": med,
-            "b_over_a": {m: med["b"][m] / med["a"][m] if med["a"][m] else None for m in med["a"]}}
+            "b_over_a": {m: med["b"][m] / med["a"][m] if med["a"][m] else None for m in med["a"]},
+            "sum_ms": total, "sum_b_over_a": {m: total["b"][m] / total["a"][m] for m in total["a"]},
+            "bytes_moved": moved}
 
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     cases = [c.split(":", 1) for c in args.cases.split(",") if c]
-    pools = {"a": bench_pool.Pool(args.a_swpool, args.data_dir, args.ranks),
-             "b": bench_pool.Pool(args.b_swpool, args.data_dir, args.ranks)}
+    extra = ["--residency", args.residency] if args.residency else []
+    # Each pool its own endpoint: a second bind of one ipc path takes the path from the first pool.
+    pools = {"a": bench_pool.Pool(args.a_swpool, args.data_dir, args.ranks, extra_args=extra, tag="-a"),
+             "b": bench_pool.Pool(args.b_swpool, args.data_dir, args.ranks, extra_args=extra, tag="-b")}
     out = {"ranks": args.ranks, "size": args.size, "rounds": args.rounds, "views": args.views,
+           "elevation": args.elevation, "residency": args.residency,
            "a": args.a_swpool, "b": args.b_swpool, "cases": []}
     try:
         for pool in pools.values():
@@ -80,7 +92,9 @@ def main(argv: list[str] | None = None) -> int:
             a, b, r = res["median_ms"]["a"], res["median_ms"]["b"], res["b_over_a"]
             print(f"P={args.ranks} {dataset:8s} {method:12s} total A {a['total']:.2f} B {b['total']:.2f} ms "
                   f"(B/A {r['total']:.3f}); composite A {a['composite']:.2f} B {b['composite']:.2f}; "
-                  f"round trip A {a['round_trip']:.2f} B {b['round_trip']:.2f} ms", flush=True)
+                  f"round trip A {a['round_trip']:.2f} B {b['round_trip']:.2f} ms; orbit sum B/A "
+                  f"{res['sum_b_over_a']['total']:.3f}; MiB moved A {res['bytes_moved']['a'] / 2**20:.0f} "
+                  f"B {res['bytes_moved']['b'] / 2**20:.0f}", flush=True)
     finally:
         for pool in pools.values():
             pool.stop()
