@@ -774,6 +774,11 @@ void Engine::place_modules(Dataset& d, const Partition& part, const ViewFactoriz
   auto t0 = Clock::now();
   if (!settings_.leave_out.unchanged_modules) d.reset_modules(comm_.size());  // benchmark and tests: all sent again
   Dataset::AxisModules& a = d.axis_modules[f.axis_k];
+  if (!a.holds()) {  // a module comes in whole: make room for it first, as large as the largest held
+    size_t largest = 0;
+    for (const Dataset::AxisModules& held : d.axis_modules) largest = std::max(largest, held.bytes());
+    trim_axis_modules(d, f.axis_k, largest);
+  }
   a.last_used = clock_;
   const ExchangeResult x = exchange_modules(comm_, d.home, part, f, store_margin(d.header.dims, comm_.size()),
                                             a.layouts, a.store, d.exchange, &d.table.region);  // cropped: never moved
@@ -793,8 +798,8 @@ void Engine::place_modules(Dataset& d, const Partition& part, const ViewFactoriz
 // usage is above the memory limit: this data set's voxels, planning inputs and buffers (at least what
 // its frames were admitted with, admit_buffers()), and every other data set's bytes (evict_over_limit()).
 // Decided on the largest rank, so every rank drops the same axes and their layouts stay every rank's
-// knowledge.
-void Engine::trim_axis_modules(Dataset& d, int axis_in_use) {
+// knowledge. `incoming`: bytes about to be added (a module that comes in whole).
+void Engine::trim_axis_modules(Dataset& d, int axis_in_use, size_t incoming) {
   while (true) {
     int lru = -1;
     for (int k = 0; k < 3; ++k)
@@ -802,7 +807,7 @@ void Engine::trim_axis_modules(Dataset& d, int axis_in_use) {
           (lru < 0 || d.axis_modules[k].last_used < d.axis_modules[lru].last_used))
         lru = k;
     if (lru < 0) return;
-    int64_t mine = static_cast<int64_t>(d.data_bytes() + std::max(d.buffers_admitted, d.buffer_bytes()) +
+    int64_t mine = static_cast<int64_t>(incoming + d.data_bytes() + std::max(d.buffers_admitted, d.buffer_bytes()) +
                                         d.planning_bytes());
     for (const auto& [name, e] : datasets_)
       if (e.get() != &d) mine += static_cast<int64_t>(e->bytes());

@@ -100,7 +100,7 @@ class Engine {
   Partition plan_partition(Dataset& d, const Request& r, const ViewFactorization& f, Frame& fr, std::string* method);
   void place_modules(Dataset& d, const Partition& part, const ViewFactorization& f, Frame& fr);
   bool stores_cover(const Dataset& d, const Partition& part, const ViewFactorization& f) const;
-  void trim_axis_modules(Dataset& d, int axis_in_use);
+  void trim_axis_modules(Dataset& d, int axis_in_use, size_t incoming = 0);
   void render_module(Dataset& d, const Request& r, const Partition& part, const ViewFactorization& f, Frame& fr);
   void encode_replica_axes(Dataset& d, const ViewFactorization& f, Frame& fr);  // render_module's encodings
   std::array<int, 2> axes_ahead(Dataset& d, const ViewFactorization& f);        // the other axes, next first

@@ -596,7 +596,9 @@ TEST(Engine, ATurnBackToAnAxisMovesNothingWhileTheMemoryLimitHoldsItsModules) {
       ASSERT_TRUE(tight[n].header["ok"].get<bool>()) << tight[n].header.dump();
       EXPECT_LE(largest_resident(tight[n]), limit) << "frame " << n;
       EXPECT_EQ(max_diff(tight[n].payload, f[n].payload), 0.0) << "frame " << n << ": the same pixels as with room";
-      if (n > 0) EXPECT_GT(tight[n].header["bytes_moved"].get<int64_t>(), 0) << "frame " << n << ": moved again";
+      if (n > 0) {
+        EXPECT_GT(tight[n].header["bytes_moved"].get<int64_t>(), 0) << "frame " << n << ": moved again";
+      }
     }
     // A limit that holds both axes' modules beside the small frames but not beside a large frame's buffers:
     // the large frame is admitted once the other axis's modules give way (not refused as too large).
