@@ -1,13 +1,14 @@
 // module_exchange.cpp: deciding a repartition, packing, one alltoallv, assembling the new store.
 #include "distribution/module_exchange.h"
 
+#include <utility>
 
 namespace sw {
 
 ExchangeResult exchange_modules(Communicator& comm, const HomeSlab& home, const Partition& part,
                                 const ViewFactorization& f, int margin, std::vector<StoreLayout>& layouts,
                                 ModuleStore& store, ExchangeBuffers& b, const VoxelRegion* crop) {
-  const int P = comm.size(), me = comm.rank();
+  const int P = comm.size();
   ExchangeResult res;
   // Every rank derives every layout (partitions are deterministic), so all agree without a message.
   for (int q = 0; q < P && !res.repartitioned; ++q)
@@ -17,13 +18,21 @@ ExchangeResult exchange_modules(Communicator& comm, const HomeSlab& home, const 
   next.reserve(P);
   for (int q = 0; q < P; ++q) next.push_back(next_layout(layouts[q], part.modules[q], part, f, margin, crop));
 
+  res.bytes_sent = move_to_layouts(comm, home, std::move(next), layouts, store, b);
+  return res;
+}
+
+uint64_t move_to_layouts(Communicator& comm, const HomeSlab& home, std::vector<StoreLayout> next,
+                         std::vector<StoreLayout>& layouts, ModuleStore& store, ExchangeBuffers& b) {
+  const int P = comm.size(), me = comm.rank();
+  uint64_t sent = 0;
   b.send_counts.assign(P, 0);
   b.send.clear();
   for (int q = 0; q < P; ++q) {
     const size_t at = b.send.size();
     if (q != me) append_for_rank(home, next[q], layouts[q], &b.send);
     b.send_counts[q] = (b.send.size() - at) * sizeof(uint32_t);
-    res.bytes_sent += b.send_counts[q];
+    sent += b.send_counts[q];
   }
   comm.alltoallv(b.send.data(), b.send_counts, b.recv, b.recv_counts);
   b.received.resize(P);
@@ -34,7 +43,7 @@ ExchangeResult exchange_modules(Communicator& comm, const HomeSlab& home, const 
   }
   update_store(store, next[me], home, P, b.received);
   layouts = std::move(next);
-  return res;
+  return sent;
 }
 
 }  // namespace sw

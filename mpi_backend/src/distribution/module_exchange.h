@@ -42,4 +42,10 @@ ExchangeResult exchange_modules(Communicator& comm, const HomeSlab& home, const 
                                 const ViewFactorization& f, int margin, std::vector<StoreLayout>& layouts,
                                 ModuleStore& store, ExchangeBuffers& scratch, const VoxelRegion* crop = nullptr);
 
+// Collective. Every rank's store becomes next[its rank]'s, moving only the voxels whose holder changes
+// (exchange_modules' second half, for layouts chosen by the caller: a part of an axis's modules ahead
+// of the turn to it). `layouts` (every rank's current) becomes `next`. Returns the voxel bytes this rank sent.
+uint64_t move_to_layouts(Communicator& comm, const HomeSlab& home, std::vector<StoreLayout> next,
+                         std::vector<StoreLayout>& layouts, ModuleStore& store, ExchangeBuffers& scratch);
+
 }  // namespace sw

@@ -109,6 +109,31 @@ StoreLayout next_layout(const StoreLayout& stored, const Module& m, const Partit
   return wide;
 }
 
+SliceRect rect_at(const StoreLayout& l, int k) {
+  return k >= l.k_begin && k < l.k_end ? l.rects[k - l.k_begin] : SliceRect{};
+}
+
+bool same_rect(const SliceRect& a, const SliceRect& b) {
+  if (a.voxels() == 0 || b.voxels() == 0) return a.voxels() == b.voxels();
+  return a.i0 == b.i0 && a.i1 == b.i1 && a.j0 == b.j0 && a.j1 == b.j1;
+}
+
+StoreLayout splice_layout(const StoreLayout& before, const StoreLayout& after, int k_end) {
+  const bool same_axes = before.axis_k == after.axis_k && before.axis_i == after.axis_i;
+  StoreLayout s;
+  s.axis_k = after.axis_k, s.axis_i = after.axis_i, s.axis_j = after.axis_j;
+  auto rect = [&](int k) { return k < k_end ? rect_at(after, k) : same_axes ? rect_at(before, k) : SliceRect{}; };
+  int lo = std::min(after.k_begin, same_axes ? before.k_begin : after.k_begin);
+  int hi = std::max(after.k_end, same_axes ? before.k_end : after.k_end);
+  while (lo < hi && rect(lo).voxels() == 0) ++lo;
+  while (hi > lo && rect(hi - 1).voxels() == 0) --hi;
+  if (lo >= hi) return s;  // nothing stored: k_begin = k_end = 0
+  s.k_begin = lo, s.k_end = hi;
+  s.rects.resize(size_t(hi - lo));
+  for (int k = lo; k < hi; ++k) s.rects[k - lo] = rect(k);
+  return s;
+}
+
 LineSource ModuleStore::line_source() const {
   return [this](int j, int k) {
     LineData d;
@@ -159,10 +184,6 @@ size_t ModuleStore::bytes() const {
 }
 
 namespace {
-
-bool same_rect(const SliceRect& a, const SliceRect& b) {
-  return (a.voxels() == 0 && b.voxels() == 0) || (a.i0 == b.i0 && a.i1 == b.i1 && a.j0 == b.j0 && a.j1 == b.j1);
-}
 
 // Where a piece of a receiver's line comes from.
 enum class Source { home, previous, remote };

@@ -68,6 +68,16 @@ bool covers(const StoreLayout& stored, const StoreLayout& needed);
 StoreLayout next_layout(const StoreLayout& stored, const Module& m, const Partition& p, const ViewFactorization& f,
                         int margin, const VoxelRegion* crop = nullptr);
 
+// Slice k's rectangle in `l` (empty outside its slices).
+SliceRect rect_at(const StoreLayout& l, int k);
+// True when a and b store the same voxels of a slice (two empty rectangles are the same).
+bool same_rect(const SliceRect& a, const SliceRect& b);
+// `after`'s rectangles for the slices below k_end and `before`'s from k_end on (`before`'s only when it
+// has after's axes): a layout reached a part at a time, a range of slices per exchange, each exchange
+// moving only the part's slices (Engine::place_modules_ahead: the modules of the axis a view turns to,
+// ahead of the turn). Slices at either end that store nothing are left out.
+StoreLayout splice_layout(const StoreLayout& before, const StoreLayout& after, int k_end);
+
 // A store's slice arrays are written whole by the exchange right after they are sized, and
 // zero-filling 15-24 MiB first (an axis switch at P = 2) was a pass over all of it for nothing.
 using StoreSlice = std::vector<uint32_t, DefaultInitAllocator<uint32_t>>;

@@ -257,5 +257,67 @@ TEST(ModuleStore, SmallViewStepsMoveOnlyTheSlicesWhoseLinesLeftTheStore) {
   }
 }
 
+// An axis's modules reached a part at a time (splice_layout, as the engine moves them ahead of a turn):
+// each part moves no more than its own slices' voxels, the stores are exact after every part, and the
+// last part leaves the layouts one exchange would have made.
+TEST(ModuleStore, AModuleStoreBuiltInPartsEndsAsOneExchangeBuildsIt) {
+  Truth t = make_truth({30, 26, 22});
+  const int margin = 2;
+  for (int P : {1, 2, 3}) {
+    SCOPED_TRACE("P=" + std::to_string(P));
+    std::vector<HomeSlab> homes = make_homes(t, P);
+    for (HomeSlab& h : homes) build_axis_orders(h);
+    View v;
+    v.azimuth = 70;  // x principal: the home slabs are z-slabs, so most voxels come from other ranks
+    v.elevation = 10;
+    const ViewFactorization f = factorize(image_from_voxel(v, t.vol.dims, t.vol.spacing), t.vol.dims, t.vol.spacing);
+    ASSERT_EQ(f.axis_k, 0);
+    PartitionOptions o;
+    o.ranks = P;
+    const Partition part = make_partition("1d", f, o);
+    std::vector<ModuleStore> stores(P);
+    std::vector<StoreLayout> want;
+    for (int q = 0; q < P; ++q) want.push_back(next_layout(stores[q].layout, part.modules[q], part, f, margin));
+    int parts = 0;
+    for (int k_end = 4;; k_end += 4) {
+      std::vector<StoreLayout> next;
+      size_t part_voxels = 0;
+      for (int q = 0; q < P; ++q) {
+        next.push_back(splice_layout(stores[q].layout, want[q], k_end));
+        for (int k = k_end - 4; k < k_end; ++k) part_voxels += rect_at(want[q], k).voxels();
+        for (int k = k_end; k < f.nk; ++k) ASSERT_EQ(rect_at(next[q], k).voxels(), 0u) << "slice " << k << " too early";
+        for (int k = 0; k < std::min(k_end, f.nk); ++k)
+          ASSERT_TRUE(same_rect(rect_at(next[q], k), rect_at(want[q], k))) << "slice " << k;
+      }
+      const size_t moved = exchange(homes, stores, next);
+      ++parts;
+      expect_stores_match(t, stores);
+      EXPECT_LE(moved, part_voxels) << "a part moves its own slices only";
+      if (P > 1 && part_voxels > 0) { EXPECT_GT(moved, 0u) << "x slices of z-slabs come from other ranks"; }
+      if (k_end >= f.nk) break;
+    }
+    EXPECT_GE(parts, 7);
+    for (int q = 0; q < P; ++q) {
+      for (int k = 0; k < f.nk; ++k) EXPECT_TRUE(same_rect(rect_at(stores[q].layout, k), rect_at(want[q], k)));
+      EXPECT_EQ(stores[q].layout.voxels(), want[q].voxels());
+      EXPECT_TRUE(covers(stores[q].layout, layout_of(part.modules[q], part, f))) << "rank " << q;
+    }
+  }
+  // A store of the same axes keeps its own rectangles from k_end on; one of other axes keeps none.
+  StoreLayout before, after;
+  before.axis_k = after.axis_k = 0, before.axis_i = after.axis_i = 1, before.axis_j = after.axis_j = 2;
+  before.k_begin = 0, before.k_end = 10, before.rects.assign(10, SliceRect{0, 5, 0, 5});
+  after.k_begin = 2, after.k_end = 12, after.rects.assign(10, SliceRect{1, 6, 2, 7});
+  const StoreLayout s = splice_layout(before, after, 6);
+  EXPECT_EQ(s.k_begin, 2);  // slices 0 and 1 are below k_end: after's, which stores nothing there
+  EXPECT_EQ(s.k_end, 10);
+  EXPECT_TRUE(same_rect(rect_at(s, 5), SliceRect{1, 6, 2, 7}));
+  EXPECT_TRUE(same_rect(rect_at(s, 6), SliceRect{0, 5, 0, 5}));
+  before.axis_k = 2, before.axis_i = 0, before.axis_j = 1;
+  const StoreLayout other = splice_layout(before, after, 6);
+  EXPECT_EQ(other.k_begin, 2);
+  EXPECT_EQ(other.k_end, 6);
+}
+
 }  // namespace
 }  // namespace sw

@@ -3,6 +3,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <climits>
 #include <cmath>
 #include <cstring>
 #include <stdexcept>
@@ -23,6 +24,7 @@
 #include "io/image_io.h"
 #include "engine/module_render.h"
 #include "view/factorization.h"
+#include "view/turn_ahead.h"
 
 namespace sw {
 
@@ -95,6 +97,18 @@ std::string classification_key_of(const Request& r) {
 // its median at P = 1; both axes are still whole 32 frames (degrees) into an orbit.
 constexpr int kAxisParts = 16;
 
+// Distributed residency, a view that keeps turning (place_modules_ahead()): how many frames ahead a turn
+// to another principal axis is prepared for, and the largest share of that axis's modules one frame
+// moves (the part is the rest over the frames left, at least 1/kAxisParts of them). Not sooner than the
+// parts need (kAxisParts of them, and two frames to spare).
+constexpr int kAheadFrames = kAxisParts + 4;
+constexpr int kAheadLargestPart = 4;
+// ... and only for views that turn by at most this many degrees a frame (a user dragging; a rotation
+// the client plays). At 10 degrees a frame the next turn is never more than 9 frames on, each of them
+// took a part, and the parts cost more than the turn they spared: pool_ab, 36 views at P = 2, orbit
+// time 1.14x-1.22x, median frame 1.4x-1.9x the build that moves the modules at the turn.
+constexpr double kAheadLargestStep = 3.0;
+
 // Distributed residency, 1d-balanced: new strip shares move voxels only when the slowest
 // rank's time is above this times the mean (plan_partition()'s hysteresis on the cut).
 constexpr double kUrgentImbalance = 1.3;
@@ -149,6 +163,10 @@ struct Engine::Dataset {
     ModuleRenderer renderer;              // the module's encoding
     std::vector<double> layout_shares;    // 1d-balanced: the shares the stores were last laid out for
     uint64_t last_used = 0;               // the engine's clock at the axis's last frame (alike on every rank)
+    bool stored_ahead = false;            // place_modules_ahead(): stored for the turn it foresaw (alike on
+                                          // every rank), then encoded a part a frame, for
+    Partition ahead;                      //   that turn's partition
+    ViewFactorization ahead_view;         //   and view
     size_t bytes() const { return store.bytes() + renderer.rle_bytes(); }
     bool holds() const { return last_used > 0; }
     void reset(int ranks) {
@@ -157,6 +175,7 @@ struct Engine::Dataset {
       renderer.invalidate();
       layout_shares.clear();
       last_used = 0;
+      stored_ahead = false;
     }
   };
   std::array<AxisModules, 3> axis_modules;
@@ -194,6 +213,7 @@ struct Engine::Dataset {
   Vec3 last_view_dir;                     // unit viewing direction (voxel space) of the last collective frame
   int last_axis_k = -1;                   //   and its principal axis (-1: no such frame yet; render_module():
                                           //   which axis the view turns to)
+  Mat3 last_rotation;                     //   and its rotation (distributed: place_modules_ahead())
   CostProjections cost;                   // non-transparent projections from the home slabs (all three)
   bool cost_valid = false;                // cost_in_use() matches classification_key
   uint64_t cost_version = 0;              // the classification cost_in_use() was made for
@@ -598,6 +618,7 @@ Reply Engine::render(const Request& r) {
   fr.stats.plan_ms = ms_since(t0);
   place_modules(d, part, f, fr);
   render_module(d, r, part, f, fr);
+  place_modules_ahead(d, r, f, fr);
   composite_frame(d, r, part, f, fr);
   fr.stats.bytes_sent = static_cast<int64_t>(comm_.bytes_sent() - bytes_before);
   fr.method = std::move(method);
@@ -654,13 +675,35 @@ void Engine::update_classification(Dataset& d, const Request& r) {
   d.encoding_key.shaded = d.encoding_key.shaded && !is_projection(r.blend);
 }
 
-// Stage 2: the partition (with the cost projection for the work-balanced methods).
-Partition Engine::plan_partition(Dataset& d, const Request& r, const ViewFactorization& f, Frame& fr,
-                                 std::string* method) {
+// The options plan_partition() cuts view factorization f with, once the cost projections are in place.
+PartitionOptions Engine::partition_options(const Dataset& d, const Request& r, const ViewFactorization& f,
+                                           const std::string& method) const {
   PartitionOptions popt;
   popt.ranks = comm_.size();
   popt.grid = r.grid;
   popt.strip_shares = d.strip_shares[f.axis_k];
+  if (method.find("balanced") == std::string::npos || comm_.size() == 1) return popt;
+  popt.cost = &d.cost_in_use();
+  // The pool cuts on the non-transparent count, on the paper's cut axis (the larger shear), with the
+  // ranks' measured speeds as strip shares: the time model (time_cost.h) has no early-termination
+  // estimate for a pool frame, and its cuts left rank 0 60% of the composited samples at ERT 0.95
+  // (cthead 256, P = 2: render 2.5 against 1.5 ms, the plan stage 0.8-2.3 ms instead of 0.2, and a
+  // cut across the other axis 1.6-3.8 ms of compositing). bench_scaling measures the time model.
+  popt.time_model = false;
+  // The cut axis. Replicated, across v: each rank then composites whole rows (voxel lines j) of
+  // its strip. Cut across u, both ranks walk every line and row of every slice for half its
+  // pixels, and the render's cost is in its lines and rows (a line fetch and a row composite
+  // cost some 300 instructions each, against about 13 a voxel): engine 512 static at P = 2
+  // rendered 3.55 + 2.96 ms against P = 1's 4.62 with cuts across u (its larger shear),
+  // 2.61 + 2.76 across v. Distributed keeps the paper's axis (the larger shear), which the
+  // module stores and their margins were measured with.
+  popt.cut_axis = d.replicated() ? CutAxis::v : default_cut_axis(f);
+  return popt;
+}
+
+// Stage 2: the partition (with the cost projection for the work-balanced methods).
+Partition Engine::plan_partition(Dataset& d, const Request& r, const ViewFactorization& f, Frame& fr,
+                                 std::string* method) {
   *method = r.method == kAutoMethod ? auto_method(comm_.size(), f.nj) : r.method;
   // One rank has one module whatever the cuts: the cost projection would buy nothing.
   if (method->find("balanced") != std::string::npos && comm_.size() > 1) {
@@ -717,22 +760,8 @@ Partition Engine::plan_partition(Dataset& d, const Request& r, const ViewFactori
       d.cost_valid = true;
       d.cost_axis = -1;
     }
-    popt.cost = &d.cost_in_use();
-    // The pool cuts on the non-transparent count, on the paper's cut axis (the larger shear), with the
-    // ranks' measured speeds as strip shares: the time model (time_cost.h) has no early-termination
-    // estimate for a pool frame, and its cuts left rank 0 60% of the composited samples at ERT 0.95
-    // (cthead 256, P = 2: render 2.5 against 1.5 ms, the plan stage 0.8-2.3 ms instead of 0.2, and a
-    // cut across the other axis 1.6-3.8 ms of compositing). bench_scaling measures the time model.
-    popt.time_model = false;
-    // The cut axis. Replicated, across v: each rank then composites whole rows (voxel lines j) of
-    // its strip. Cut across u, both ranks walk every line and row of every slice for half its
-    // pixels, and the render's cost is in its lines and rows (a line fetch and a row composite
-    // cost some 300 instructions each, against about 13 a voxel): engine 512 static at P = 2
-    // rendered 3.55 + 2.96 ms against P = 1's 4.62 with cuts across u (its larger shear),
-    // 2.61 + 2.76 across v. Distributed keeps the paper's axis (the larger shear), which the
-    // module stores and their margins were measured with.
-    if (!popt.cut_axis) popt.cut_axis = d.replicated() ? CutAxis::v : default_cut_axis(f);
   }
+  PartitionOptions popt = partition_options(d, r, f, *method);
   try {
     Partition part = make_partition(*method, f, popt);
     if (*method == "1d-balanced" && popt.cost && d.cost_axis == f.axis_k && popt.cut_axis == CutAxis::v) {
@@ -789,6 +818,7 @@ void Engine::place_modules(Dataset& d, const Partition& part, const ViewFactoriz
     a.layout_shares = d.strip_shares[f.axis_k].empty() ? std::vector<double>(comm_.size(), 1.0 / comm_.size())
                                                        : d.strip_shares[f.axis_k];
   else if (x.repartitioned) a.layout_shares.clear();
+  if (x.repartitioned) a.stored_ahead = false;
   fr.stats.repartitioned = x.repartitioned;
   fr.stats.bytes_moved = static_cast<int64_t>(x.bytes_sent);
   fr.stats.repartition_ms = ms_since(t0);
@@ -807,24 +837,51 @@ void Engine::trim_axis_modules(Dataset& d, int axis_in_use, size_t incoming) {
           (lru < 0 || d.axis_modules[k].last_used < d.axis_modules[lru].last_used))
         lru = k;
     if (lru < 0) return;
-    int64_t mine = static_cast<int64_t>(incoming + d.data_bytes() + std::max(d.buffers_admitted, d.buffer_bytes()) +
-                                        d.planning_bytes());
-    for (const auto& [name, e] : datasets_)
-      if (e.get() != &d) mine += static_cast<int64_t>(e->bytes());
-    if (comm_.allreduce(mine, ReduceOp::max) <= static_cast<int64_t>(settings_.memory_limit_bytes)) return;
+    if (comm_.allreduce(usage_with(d, incoming), ReduceOp::max) <= static_cast<int64_t>(settings_.memory_limit_bytes))
+      return;
     d.axis_modules[lru].reset(comm_.size());
   }
 }
 
-// Stage 4: this rank's module into its partial intermediate image.
-void Engine::render_module(Dataset& d, const Request& r, const Partition& part, const ViewFactorization& f,
-                           Frame& fr) {
+int64_t Engine::usage_with(const Dataset& d, size_t incoming) const {
+  int64_t mine = static_cast<int64_t>(incoming + d.data_bytes() + std::max(d.buffers_admitted, d.buffer_bytes()) +
+                                      d.planning_bytes());
+  for (const auto& [name, e] : datasets_)
+    if (e.get() != &d) mine += static_cast<int64_t>(e->bytes());
+  return mine;
+}
+
+ModuleRenderOptions Engine::module_options(const Dataset& d, const Request& r, const Frame& fr) const {
   ModuleRenderOptions mopt;
   mopt.ert_threshold = r.ert;
   mopt.min_opacity = r.min_opacity;
   mopt.shading = fr.shaded;
   mopt.blend = r.blend;
   mopt.halo_margin = store_margin(d.header.dims, comm_.size());  // encode what is stored: it survives the same steps
+  return mopt;
+}
+
+ModuleVoxels Engine::module_voxels(const Dataset& d, const Partition& part, int axis_k) const {
+  ModuleVoxels voxels;
+  voxels.dims = d.header.dims;
+  if (d.replicated()) {
+    voxels.line_source = d.replica->line_source(axis_k);
+    return voxels;
+  }
+  const ModuleStore& store = d.axis_modules[axis_k].store;
+  voxels.line_source = store.line_source();
+  voxels.stored_lines = [&l = store.layout, cut_u = part.cut_axis == CutAxis::u](int k) {
+    if (k < l.k_begin || k >= l.k_end) return Range{};
+    const SliceRect& s = l.rects[k - l.k_begin];
+    return s.voxels() == 0 ? Range{} : cut_u ? Range{s.i0, s.i1} : Range{s.j0, s.j1};
+  };
+  return voxels;
+}
+
+// Stage 4: this rank's module into its partial intermediate image.
+void Engine::render_module(Dataset& d, const Request& r, const Partition& part, const ViewFactorization& f,
+                           Frame& fr) {
+  const ModuleRenderOptions mopt = module_options(d, r, fr);
   auto t0 = Clock::now();
   // The per-view tables follow the classification, the blend mode, the sample length and the
   // rotation only: a view that does not move keeps them (every rank rebuilt them every frame:
@@ -852,16 +909,7 @@ void Engine::render_module(Dataset& d, const Request& r, const Partition& part, 
     render_module_from(*whole, f, part, comm_.rank(), d.table, d.frame, mopt, d.partial, &mst, &d.partial_written);
   } else {
     d.partial_written = RowSpans{};  // the module renderer does not say what it writes: the next frame clears all
-    ModuleVoxels voxels;
-    voxels.dims = d.header.dims;
-    const ModuleStore& store = d.axis_modules[f.axis_k].store;  // (distributed)
-    voxels.line_source = d.replicated() ? d.replica->line_source(f.axis_k) : store.line_source();
-    if (!d.replicated())
-      voxels.stored_lines = [&l = store.layout, cut_u = part.cut_axis == CutAxis::u](int k) {
-        if (k < l.k_begin || k >= l.k_end) return Range{};
-        const SliceRect& s = l.rects[k - l.k_begin];
-        return s.voxels() == 0 ? Range{} : cut_u ? Range{s.i0, s.i1} : Range{s.j0, s.j1};
-      };
+    const ModuleVoxels voxels = module_voxels(d, part, f.axis_k);
     ModuleRenderer& renderer = d.replicated() ? d.renderer : d.axis_modules[f.axis_k].renderer;
     renderer.render(f, part, comm_.rank(), voxels, d.table, d.table_version, d.frame, mopt, d.partial, &mst);
     fr.stats.encode_rle_ms += mst.encode_ms;
@@ -873,6 +921,122 @@ void Engine::render_module(Dataset& d, const Request& r, const Partition& part, 
   fr.stats.render_ms = ms_since(t0);
   fr.stats.voxels = part.modules[comm_.rank()].voxel_count;
   fr.stats.voxels_composited = static_cast<int64_t>(mst.voxels_composited);
+}
+
+// Stage 4b (distributed): the modules of the principal axis the view turns to next, a part a frame.
+// A view that keeps turning as it did since the last frame (view/turn_ahead.h), by at most
+// kAheadLargestStep degrees a frame, turns to another axis `turn.frames` frames on; that frame's partition
+// (the method, options and strip shares its plan will have) gives every rank's layout of that axis's
+// modules. Each frame then moves the next part of them (a range of slices: splice_layout) and encodes
+// what the parts have stored (ModuleRenderer::prepare_part), so that the frame which turns finds them
+// stored and encoded (cthead 256 at P = 2, 1-degree orbit: the first turn to x moved 15.5 MiB in 17.6 ms
+// and encoded 9 ms on its path). Only while the memory limit holds them beside everything else (decided
+// on the largest rank): ahead of a turn nothing gives way, and with no room the turn moves them, as
+// before. Not on a frame that turned or classified again (it has paid enough), nor for a view that does
+// not move. (Frames whose own modules moved take a part too: at P = 2 a 1-degree orbit moves some lines
+// of the axis in use on a third of its frames, most of them within a rank, and skipping those left the
+// modules ahead unfinished at the turn.) Every rank decides alike: the views, the partitions and every
+// rank's layouts are every rank's knowledge; only the encoding is each rank's own.
+void Engine::place_modules_ahead(Dataset& d, const Request& r, const ViewFactorization& f, Frame& fr) {
+  if (d.replicated() || comm_.is_alone()) return;
+  const bool turned = d.last_axis_k != f.axis_k;
+  const Mat3 before = d.last_rotation;
+  d.last_rotation = r.view.world_from_volume_rotation();
+  d.last_axis_k = f.axis_k;
+  if (turned || fr.new_classification)
+    for (Dataset::AxisModules& m : d.axis_modules) m.stored_ahead = false;  // for another turn, or classes
+  if (!settings_.modules_ahead || turned || fr.new_classification || !settings_.leave_out.unchanged_modules) return;
+  const TurnAhead turn = turn_ahead(r.view, before, d.header.dims, d.header.spacing, kAheadFrames);
+  if (turn.frames == 0 || turn.step_degrees > kAheadLargestStep) return;
+  const ViewFactorization g =
+      factorize(image_from_voxel(turn.view, d.header.dims, d.header.spacing), d.header.dims, d.header.spacing);
+  Dataset::AxisModules& a = d.axis_modules[g.axis_k];
+  if (a.layouts.size() != size_t(comm_.size())) return;
+  // Pace: the rest over the frames left, done two frames before the turn when the frames allow (a frame
+  // that does not take its part, or the turn foreseen a frame late, still leaves them whole in time).
+  const int frames_left = std::max(1, turn.frames - 2);
+  AheadPart part;  // the encoding's, in slices, within [1/kAxisParts, 1/kAheadLargestPart] of the module's
+  part.slices = std::clamp((g.nk + frames_left - 1) / frames_left, g.nk / kAxisParts + 1, g.nk / kAheadLargestPart + 1);
+  // Once stored (decided alike on every rank), the partition and the stores stay as they are until the
+  // turn, and only the encoding goes on, on each rank by itself.
+  if (!a.stored_ahead) {
+    const std::string method = r.method == kAutoMethod ? auto_method(comm_.size(), g.nj) : r.method;
+    try {
+      a.ahead = make_partition(method, g, partition_options(d, r, g, method));
+    } catch (const std::invalid_argument&) {
+      return;  // (a grid that does not fit that axis: its frame refuses it)
+    }
+    a.ahead_view = g;
+    if (!move_part_ahead(d, g.axis_k, frames_left, fr, &part)) return;  // no room
+  }
+  double ms = 0;
+  try {  // this rank's alone: a failure here must not leave the others in the frame's next collective
+    a.renderer.prepare_part(a.ahead_view, a.ahead, comm_.rank(), module_voxels(d, a.ahead, g.axis_k), d.table,
+                            d.table_version, module_options(d, r, fr), part.stored_below, part.slices, &ms);
+  } catch (const std::exception&) {
+    a.renderer.invalidate();  // the turn encodes them, as without the parts
+  }
+  fr.stats.encode_rle_ms += ms;
+  fr.stats.render_ms += ms;
+}
+
+// place_modules_ahead()'s exchange: the next part of `axis`'s modules towards the layouts of its
+// `ahead` partition (collective). Sets stored_ahead when the stores hold them already; returns false,
+// moving nothing, when the memory limit cannot hold them beside everything else.
+bool Engine::move_part_ahead(Dataset& d, int axis, int frames_left, Frame& fr, AheadPart* part) {
+  Dataset::AxisModules& a = d.axis_modules[axis];
+  const int P = comm_.size(), me = comm_.rank();
+  const Partition& ahead = a.ahead;
+  const ViewFactorization& h = a.ahead_view;
+  const VoxelRegion* region = &d.table.region;
+  std::vector<StoreLayout> want;
+  bool covered = true;
+  for (int q = 0; q < P; ++q) {
+    covered = covered && covers(a.layouts[q], layout_of(ahead.modules[q], ahead, h, 0, region));
+    want.push_back(next_layout(a.layouts[q], ahead.modules[q], ahead, h, store_margin(d.header.dims, P), region));
+  }
+  a.stored_ahead = covered;
+  if (covered) return true;
+  const size_t incoming = want[me].voxels() * sizeof(uint32_t) + d.axis_modules[d.last_axis_k].renderer.rle_bytes();
+  if (comm_.allreduce(usage_with(d, incoming), ReduceOp::max) > static_cast<int64_t>(settings_.memory_limit_bytes))
+    return false;
+  // This frame's part: the slices from the first whose layout changes on some rank, as many as hold the
+  // rest's voxels (over every rank) shared over the frames left, within [1/kAxisParts, 1/kAheadLargestPart]
+  // of the modules' voxels; slices that do not change come along free.
+  int lo = INT_MAX, hi = INT_MIN;
+  for (const StoreLayout& w : want)
+    if (w.k_begin < w.k_end) lo = std::min(lo, w.k_begin), hi = std::max(hi, w.k_end);
+  if (lo >= hi) return true;  // no module stores anything
+  std::vector<size_t> changed(size_t(hi - lo), 0);
+  size_t total = 0, rest = 0;
+  int first = hi;
+  for (int k = lo; k < hi; ++k) {
+    size_t voxels = 0;
+    bool changes = false;
+    for (int q = 0; q < P; ++q) {
+      voxels += rect_at(want[q], k).voxels();
+      changes = changes || !same_rect(rect_at(a.layouts[q], k), rect_at(want[q], k));
+    }
+    total += voxels;
+    if (changes) changed[k - lo] = voxels, rest += voxels, first = std::min(first, k);
+  }
+  const size_t most = std::clamp(rest / size_t(frames_left), total / kAxisParts + 1, total / kAheadLargestPart + 1);
+  int k_end = first;
+  for (size_t sum = 0; k_end < hi && (k_end == first || sum + changed[k_end - lo] <= most); ++k_end)
+    sum += changed[k_end - lo];
+  std::vector<StoreLayout> next;
+  for (int q = 0; q < P; ++q) next.push_back(splice_layout(a.layouts[q], want[q], k_end));
+  auto t0 = Clock::now();
+  fr.stats.bytes_moved +=
+      static_cast<int64_t>(move_to_layouts(comm_, d.home, std::move(next), a.layouts, a.store, d.exchange));
+  fr.stats.repartition_ms += ms_since(t0);
+  a.last_used = clock_;
+  a.layout_shares.clear();  // the shares the stores were laid out for (plan_partition()'s hysteresis)
+  if (ahead.method == "1d-balanced")
+    a.layout_shares = d.strip_shares[h.axis_k].empty() ? std::vector<double>(P, 1.0 / P) : d.strip_shares[h.axis_k];
+  part->stored_below = k_end;
+  part->slices = std::max(part->slices, k_end - first);
+  return true;
 }
 
 // Stage 4a (replicated): the encodings the module render reads. The axis in use, if the plan

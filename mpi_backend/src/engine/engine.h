@@ -7,6 +7,7 @@
 #pragma once
 
 #include <array>
+#include <climits>
 #include <cstdint>
 #include <map>
 #include <memory>
@@ -18,6 +19,7 @@
 #include "comm/communicator.h"
 #include "comm/switchable_comm.h"
 #include "distribution/module_store.h"
+#include "engine/module_render.h"
 #include "protocol/dataset_catalog.h"
 #include "protocol/protocol.h"
 
@@ -50,6 +52,10 @@ struct EngineSettings {
                                                     // budget that decides the residency under `automatic`
   Residency residency = Residency::automatic;       // request-independent: fixed when a data set loads
   EngineLeaveOut leave_out;                         // benchmark and tests only (all skips on by default)
+  // Distributed residency: a view that keeps turning has the modules of the principal axis it turns to
+  // next moved and encoded a part a frame before the turn, while the memory limit holds them beside the
+  // rest (Engine::place_modules_ahead). false (benchmarks and tests): each axis's modules move at its turn.
+  bool modules_ahead = true;
 };
 
 // Reply Definition: header (rank 0 only) and the image bytes.
@@ -102,6 +108,18 @@ class Engine {
   bool stores_cover(const Dataset& d, const Partition& part, const ViewFactorization& f) const;
   void trim_axis_modules(Dataset& d, int axis_in_use, size_t incoming = 0);
   void render_module(Dataset& d, const Request& r, const Partition& part, const ViewFactorization& f, Frame& fr);
+  void place_modules_ahead(Dataset& d, const Request& r, const ViewFactorization& f, Frame& fr);  // after it
+  struct AheadPart {
+    int stored_below = INT_MAX;  // the slices below this are stored as the modules ahead want them
+    int slices = 1;              // slices to encode this frame, at most
+  };
+  bool move_part_ahead(Dataset& d, int axis, int frames_left, Frame& fr, AheadPart* part);  // its exchange
+  PartitionOptions partition_options(const Dataset& d, const Request& r, const ViewFactorization& f,
+                                     const std::string& method) const;
+  ModuleRenderOptions module_options(const Dataset& d, const Request& r, const Frame& fr) const;
+  ModuleVoxels module_voxels(const Dataset& d, const Partition& part, int axis_k) const;  // render_module's input
+  // This rank's bytes beside `incoming` more for `d` (its frames' buffers at least as admitted), all data sets.
+  int64_t usage_with(const Dataset& d, size_t incoming) const;
   void encode_replica_axes(Dataset& d, const ViewFactorization& f, Frame& fr);  // render_module's encodings
   std::array<int, 2> axes_ahead(Dataset& d, const ViewFactorization& f);        // the other axes, next first
   void encode_axis_part(Dataset& d, int axis_in_use, int axis);                 // one part of a lazy axis

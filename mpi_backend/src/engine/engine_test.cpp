@@ -47,6 +47,7 @@ struct Frame {
 struct RunOptions {
   Residency residency = Residency::automatic;  // where the voxels live
   size_t memory_limit = size_t(1) << 33;       // per rank
+  bool modules_ahead = true;                   // EngineSettings::modules_ahead
 };
 
 // Runs the requests on P loopback ranks; returns rank 0's replies.
@@ -57,6 +58,7 @@ std::vector<Frame> run_engine(int P, const std::string& dir, const std::vector<j
     s.catalog.dirs = {dir};
     s.memory_limit_bytes = o.memory_limit;
     s.residency = o.residency;
+    s.modules_ahead = o.modules_ahead;
     Engine engine(comm, s);
     for (size_t n = 0; n < requests.size(); ++n) {
       Reply r = engine.handle(parse_request(requests[n], P));
@@ -614,6 +616,60 @@ TEST(Engine, ATurnBackToAnAxisMovesNothingWhileTheMemoryLimitHoldsItsModules) {
     for (const Frame& fr : g) ASSERT_TRUE(fr.header["ok"].get<bool>()) << fr.header.dump();
     EXPECT_EQ(g[2].header["bytes_moved"].get<int64_t>(), 0) << "both axes held beside the small frames";
     EXPECT_GT(g[3].header["bytes_moved"].get<int64_t>(), 0) << "x's modules gave way to the large frame's buffers";
+  }
+}
+
+// Distributed, a view that keeps turning: the modules of the axis it turns to next move and encode a part a
+// frame before the turn (Engine::place_modules_ahead), so the frame that turns moves and encodes nothing,
+// and every frame's pixels are those of the engine that moves them at the turn. Under a limit that cannot
+// hold both axes' modules nothing moves ahead, and the turn moves them.
+TEST(Engine, ATurnForeseenFindsTheNextAxisModulesInPlace) {
+  Volume vol = test::make_blobs(96, 88, 96, {1, 1, 2});
+  vol.value_range = {0, 255};
+  const std::string dir = write_phantom(vol, "ahead");
+  auto view = [](double azimuth) {  // the spacing puts the z-to-x switch at 26.6 degrees
+    return json{{"v", 1}, {"type", "render"}, {"dataset", "ahead"}, {"view", {{"azimuth", azimuth}, {"elevation", 12}}},
+                {"width", 48}, {"height", 40}, {"transfer_function", tf_json(test::ramp_tf(true, true))},
+                {"method", "1d-balanced"}, {"quality", {{"ert", 0.95}}}, {"format", "float"}};
+  };
+  std::vector<json> orbit;
+  for (int az = 6; az <= 32; ++az) orbit.push_back(view(az));  // 1 degree a frame: x from 27 on
+  const size_t turn = 27 - 6;
+  for (int P : {1, 2, 3}) {
+    SCOPED_TRACE("P=" + std::to_string(P));
+    const std::vector<Frame> ahead = run_engine(P, dir, orbit, {Residency::distributed});
+    const std::vector<Frame> at_turn = run_engine(P, dir, orbit, {Residency::distributed, size_t(1) << 33, false});
+    int64_t moved_before = 0;
+    for (size_t n = 0; n < orbit.size(); ++n) {
+      ASSERT_TRUE(ahead[n].header["ok"].get<bool>()) << ahead[n].header.dump();
+      ASSERT_TRUE(at_turn[n].header["ok"].get<bool>()) << at_turn[n].header.dump();
+      EXPECT_EQ(ahead[n].header["partition"]["principal_axis"], n < turn ? "z" : "x") << "frame " << n;
+      EXPECT_EQ(max_diff(ahead[n].payload, at_turn[n].payload), 0.0) << "frame " << n << ": the same pixels";
+      if (n > 0 && n < turn) moved_before += ahead[n].header["bytes_moved"].get<int64_t>();
+    }
+    EXPECT_GT(at_turn[turn].header["bytes_moved"].get<int64_t>() + (P == 1 ? 1 : 0), 0) << "moved at the turn";
+    EXPECT_TRUE(at_turn[turn].header["repartitioned"].get<bool>());
+    if (P > 1) { EXPECT_GT(moved_before, 0) << "x's modules move before the turn"; }
+    EXPECT_FALSE(ahead[turn].header["repartitioned"].get<bool>()) << ahead[turn].header.dump();
+    EXPECT_EQ(ahead[turn].header["bytes_moved"].get<int64_t>(), 0);
+    for (const json& rank : ahead[turn].header["ranks"])
+      EXPECT_EQ(rank["encode_rle_ms"].get<double>(), 0.0) << "the turn encodes nothing: " << rank.dump();
+    // A limit that holds z's modules and the frame beside them, but not x's as well: nothing moves ahead.
+    int64_t one_axis = 0, with_ahead = 0;
+    for (size_t n = 0; n < turn; ++n)
+      for (const json& rank : at_turn[n].header["ranks"]) one_axis = std::max(one_axis, rank["resident_bytes"].get<int64_t>());
+    for (const json& rank : ahead[turn - 1].header["ranks"]) with_ahead = std::max(with_ahead, rank["resident_bytes"].get<int64_t>());
+    const int64_t estimate = int64_t(frame_buffer_estimate(48, 40, ImageFormat::raw_float, vol.dims, P));
+    ASSERT_GT(with_ahead, one_axis) << "x's modules held beside z's";
+    const std::vector<Frame> tight = run_engine(P, dir, orbit, {Residency::distributed, size_t(one_axis + estimate)});
+    for (size_t n = 0; n < orbit.size(); ++n) {
+      ASSERT_TRUE(tight[n].header["ok"].get<bool>()) << tight[n].header.dump();
+      EXPECT_EQ(max_diff(tight[n].payload, at_turn[n].payload), 0.0) << "frame " << n;
+      if (!tight[n].header["repartitioned"].get<bool>()) {  // only the modules in use move, when they do
+        EXPECT_EQ(tight[n].header["bytes_moved"].get<int64_t>(), 0) << "frame " << n;
+      }
+    }
+    EXPECT_TRUE(tight[turn].header["repartitioned"].get<bool>()) << "the turn moves them";
   }
 }
 

@@ -49,30 +49,35 @@ void for_pixels(const IntermediateImage& img, bool cut_u, Range cut, Range other
 void ModuleRenderer::invalidate() {
   key_ = Key{};
   rle_ = std::monostate{};
+  pending_key_ = Key{};
+  pending_ = std::monostate{};
+  pending_end_ = 0;
 }
 
 size_t ModuleRenderer::rle_bytes() const {
-  if (auto* a = std::get_if<RleVolume<VoxelUnshaded>>(&rle_)) return a->bytes();
-  if (auto* b = std::get_if<RleVolume<VoxelShaded>>(&rle_)) return b->bytes();
-  return 0;
+  size_t n = 0;
+  for (const auto* e : {&rle_, &pending_}) {  // the encoding under construction too
+    if (auto* a = std::get_if<RleVolume<VoxelUnshaded>>(e)) n += a->bytes();
+    if (auto* b = std::get_if<RleVolume<VoxelShaded>>(e)) n += b->bytes();
+  }
+  return n;
 }
 
-bool ModuleRenderer::covers(const ViewFactorization& f, const Partition& part, const Module& m,
-                            uint64_t table_version, const ModuleRenderOptions& o) const {
-  if (key_.axis_k != f.axis_k || key_.cut != part.cut_axis || key_.table_version != table_version ||
-      key_.min_opacity != o.min_opacity || key_.shaded != o.shading || key_.blend != o.blend)
+// Whether `key` holds module m's slices below k_end (all of them: k_end = m.slices.hi).
+bool ModuleRenderer::covers(const Key& key, const ViewFactorization& f, const Partition& part, const Module& m,
+                            uint64_t table_version, const ModuleRenderOptions& o, int k_end) {
+  if (key.axis_k != f.axis_k || key.cut != part.cut_axis || key.table_version != table_version ||
+      key.min_opacity != o.min_opacity || key.shaded != o.shading || key.blend != o.blend)
     return false;
-  if (!contains_range(key_.slices, m.slices)) return false;
-  for (int k = m.slices.lo; k < m.slices.hi; ++k)
-    if (!contains_range(key_.lines[k - key_.slices.lo], m.needed_at(k))) return false;
+  if (!contains_range(key.slices, m.slices)) return false;
+  for (int k = m.slices.lo; k < std::min(k_end, m.slices.hi); ++k)
+    if (!contains_range(key.lines[k - key.slices.lo], m.needed_at(k))) return false;
   return true;
 }
 
-void ModuleRenderer::encode(const ViewFactorization& f, const Partition& part, const Module& m,
-                            const ModuleVoxels& voxels, const ClassificationTable& table, uint64_t table_version,
-                            const ModuleRenderOptions& o) {
-  const bool cut_u = part.cut_axis == CutAxis::u;
-  const int n_cut = cut_u ? f.ni : f.nj;  // voxel lines per slice along the cut axis
+// The key of an encoding of module m (its lines per slice empty, to be filled).
+ModuleRenderer::Key ModuleRenderer::key_for(const ViewFactorization& f, const Partition& part, const Module& m,
+                                            uint64_t table_version, const ModuleRenderOptions& o) {
   Key key;
   key.axis_k = f.axis_k;
   key.cut = part.cut_axis;
@@ -81,7 +86,78 @@ void ModuleRenderer::encode(const ViewFactorization& f, const Partition& part, c
   key.min_opacity = o.min_opacity;
   key.shaded = o.shading;
   key.blend = o.blend;
-  key.lines.resize(m.slices.size());
+  key.lines.assign(m.slices.size(), Range{});
+  return key;
+}
+
+void ModuleRenderer::check_inputs(const ViewFactorization& f, const Partition& part, int rank,
+                                  const ModuleVoxels& voxels, const ModuleRenderOptions& options) {
+  if (rank < 0 || rank >= part.ranks())
+    throw std::invalid_argument("render_module: rank " + std::to_string(rank) + " outside the partition's " +
+                                std::to_string(part.ranks()) + " modules");
+  if (voxels.dims[f.axis_i] != f.ni || voxels.dims[f.axis_j] != f.nj || voxels.dims[f.axis_k] != f.nk)
+    throw std::invalid_argument("render_module: voxel dims do not match the view factorization");
+  if (!voxels.line_source && !voxels.classes) throw std::invalid_argument("render_module: no voxels given");
+  if (options.shading && !voxels.line_source && !voxels.normals)
+    throw std::invalid_argument("render_module: shading needs normals");
+}
+
+namespace {
+
+// The lines a new encoding of module m keeps in slice k: its needs, the halo margin either side,
+// never a line the source does not hold.
+Range fresh_lines(const Module& m, int k, int n_cut, int halo, const ModuleVoxels& voxels) {
+  const Range need = m.needed_at(k);
+  Range r = need.empty() ? Range{} : intersect(Range{need.lo - halo, need.hi + halo}, Range{0, n_cut});
+  if (voxels.stored_lines && !r.empty()) r = intersect(r, voxels.stored_lines(k));
+  return r;
+}
+
+// The encoder's input for slices [k0, k1) of a module whose lines per slice are lines[k - first]
+// (cut u: i ranges of every line j; cut v: the lines j kept, within [j_span.lo, j_span.hi)).
+EncodeInput module_input(const ViewFactorization& f, const Partition& part, const ModuleVoxels& voxels,
+                         const ClassificationTable& table, const VoxelVisibility& visible, int k0, int k1,
+                         const std::vector<Range>* lines, int first, Range j_span) {
+  EncodeInput in;
+  in.classes = voxels.classes;
+  in.normals = voxels.normals;
+  in.dims = voxels.dims;
+  in.alpha = &visible.alpha;
+  in.min_opacity = visible.min_opacity;
+  in.keep_footprint = visible.keep_footprint;
+  in.axis_k = f.axis_k;
+  in.k_begin = k0;
+  in.k_end = k1;
+  in.line_source = voxels.line_source;
+  in.region = &table.region;
+  if (part.cut_axis == CutAxis::u) {
+    // Lines are i: keep [lo, hi) of every line j of slice k.
+    in.j_begin = 0;
+    in.j_end = f.nj;
+    in.line_range = [lines, first](int, int k, int* a, int* b) {
+      const Range r = (*lines)[k - first];
+      *a = r.empty() ? 0 : r.lo;
+      *b = r.empty() ? 0 : r.hi;
+    };
+  } else {
+    // Lines are j: keep whole lines j in [lo, hi) of slice k.
+    in.j_begin = j_span.empty() ? 0 : j_span.lo;
+    in.j_end = j_span.empty() ? 0 : j_span.hi;
+    in.line_range = [lines, first](int j, int k, int* a, int* b) {
+      if (!(*lines)[k - first].contains(j)) *a = *b = 0;
+    };
+  }
+  return in;
+}
+
+}  // namespace
+
+void ModuleRenderer::encode(const ViewFactorization& f, const Partition& part, const Module& m,
+                            const ModuleVoxels& voxels, const ClassificationTable& table, uint64_t table_version,
+                            const ModuleRenderOptions& o) {
+  const bool cut_u = part.cut_axis == CutAxis::u;
+  const int n_cut = cut_u ? f.ni : f.nj;  // voxel lines per slice along the cut axis
+  Key key = key_for(f, part, m, table_version, o);
   const VoxelVisibility visible = blend_visibility(o.blend, table, o.min_opacity);
   // Lines the cached encoding holds identically (same axis, cut, classification and
   // line range) are copied from it: after a repartition only the lines that entered
@@ -92,8 +168,8 @@ void ModuleRenderer::encode(const ViewFactorization& f, const Partition& part, c
                           !visible.keep_footprint;
   Range j_span{INT_MAX, INT_MIN};  // lines j stored (cut v)
   for (int k = m.slices.lo; k < m.slices.hi; ++k) {
-    Range need = m.needed_at(k);
-    Range r = need.empty() ? Range{} : intersect(Range{need.lo - o.halo_margin, need.hi + o.halo_margin}, Range{0, n_cut});
+    const Range need = m.needed_at(k);
+    Range r = fresh_lines(m, k, n_cut, o.halo_margin, voxels);
     const bool cached = comparable && key_.slices.contains(k);
     if (cached && contains_range(key_.lines[k - key_.slices.lo], need)) {
       r = key_.lines[k - key_.slices.lo];  // the cached lines still hold its needs: kept, runs copied below
@@ -105,44 +181,12 @@ void ModuleRenderer::encode(const ViewFactorization& f, const Partition& part, c
       // moved. Not for a whole new encoding (a new transfer function): the stored lines are
       // up to twice the needed ones, and a TF editor's frames encoded 13 ms more at P = 2.
       r = intersect(voxels.stored_lines(k), Range{0, n_cut});
-    } else if (voxels.stored_lines && !r.empty()) {
-      r = intersect(r, voxels.stored_lines(k));  // never a line the source does not hold
     }
     key.lines[k - m.slices.lo] = r;
     if (!r.empty()) j_span = Range{std::min(j_span.lo, r.lo), std::max(j_span.hi, r.hi)};
   }
-
-  EncodeInput in;
-  in.classes = voxels.classes;
-  in.normals = voxels.normals;
-  in.dims = voxels.dims;
-  in.alpha = &visible.alpha;
-  in.min_opacity = visible.min_opacity;
-  in.keep_footprint = visible.keep_footprint;
-  in.axis_k = f.axis_k;
-  in.k_begin = m.slices.lo;
-  in.k_end = m.slices.hi;
-  in.line_source = voxels.line_source;
-  in.region = &table.region;
-  const std::vector<Range>& lines = key.lines;  // captured by the line filter below
-  const int k0 = m.slices.lo;
-  if (cut_u) {
-    // Lines are i: keep [lo, hi) of every line j of slice k.
-    in.j_begin = 0;
-    in.j_end = f.nj;
-    in.line_range = [&lines, k0](int, int k, int* a, int* b) {
-      const Range r = lines[k - k0];
-      *a = r.empty() ? 0 : r.lo;
-      *b = r.empty() ? 0 : r.hi;
-    };
-  } else {
-    // Lines are j: keep whole lines j in [lo, hi) of slice k.
-    in.j_begin = j_span.empty() ? 0 : j_span.lo;
-    in.j_end = j_span.empty() ? 0 : j_span.hi;
-    in.line_range = [&lines, k0](int j, int k, int* a, int* b) {
-      if (!lines[k - k0].contains(j)) *a = *b = 0;
-    };
-  }
+  const EncodeInput in = module_input(f, part, voxels, table, visible, m.slices.lo, m.slices.hi, &key.lines,
+                                      m.slices.lo, j_span);
   const Key& old = key_;
   auto same = [&old, &key, cut_u](int j, int k) {
     if (!old.slices.contains(k)) return false;
@@ -265,30 +309,93 @@ void render_module_from(const AnyRle& whole, const ViewFactorization& f, const P
   if (stats) *stats = local;
 }
 
+bool ModuleRenderer::prepare(const ViewFactorization& f, const Partition& part, int rank, const ModuleVoxels& voxels,
+                             const ClassificationTable& table, uint64_t table_version,
+                             const ModuleRenderOptions& options, double* encode_ms) {
+  if (encode_ms) *encode_ms = 0;
+  check_inputs(f, part, rank, voxels, options);
+  const Module& m = part.modules[rank];
+  if (m.empty || m.region_u.empty() || m.region_v.empty() || covers(f, part, m, table_version, options)) return false;
+  auto t0 = std::chrono::steady_clock::now();
+  encode(f, part, m, voxels, table, table_version, options);
+  if (encode_ms) *encode_ms = ms_since(t0);
+  return true;
+}
+
+int ModuleRenderer::prepare_part(const ViewFactorization& f, const Partition& part, int rank,
+                                 const ModuleVoxels& voxels, const ClassificationTable& table, uint64_t table_version,
+                                 const ModuleRenderOptions& o, int k_stored, int max_slices, double* encode_ms) {
+  if (encode_ms) *encode_ms = 0;
+  check_inputs(f, part, rank, voxels, o);
+  const Module& m = part.modules[rank];
+  if (m.empty || m.region_u.empty() || m.region_v.empty() || covers(f, part, m, table_version, o)) {
+    pending_ = std::monostate{}, pending_key_ = Key{}, pending_end_ = 0;
+    return 0;
+  }
+  const bool cut_u = part.cut_axis == CutAxis::u;
+  const int n_cut = cut_u ? f.ni : f.nj;
+  // Still the same construction: this module's key so far, its needs inside the lines encoded.
+  Key& key = pending_key_;
+  const bool same = key.slices == m.slices && pending_end_ >= m.slices.lo &&
+                    covers(key, f, part, m, table_version, o, pending_end_);
+  if (!same) {
+    key = key_for(f, part, m, table_version, o);
+    pending_ = std::monostate{};
+    pending_end_ = m.slices.lo;
+    // Appended parts must cover the same lines: (cut v) every line the module's slices may keep.
+    pending_span_ = Range{0, n_cut};
+    if (!cut_u) {
+      pending_span_ = Range{INT_MAX, INT_MIN};
+      for (int k = m.slices.lo; k < m.slices.hi; ++k) {
+        const Range need = m.needed_at(k);
+        if (need.empty()) continue;
+        const Range r = intersect(Range{need.lo - o.halo_margin, need.hi + o.halo_margin}, Range{0, n_cut});
+        if (!r.empty()) pending_span_ = Range{std::min(pending_span_.lo, r.lo), std::max(pending_span_.hi, r.hi)};
+      }
+      if (pending_span_.empty()) pending_span_ = Range{0, 0};
+    }
+  }
+  const int k0 = pending_end_, k1 = std::min({k_stored, k0 + std::max(1, max_slices), m.slices.hi});
+  if (k1 > k0) {
+    auto t0 = std::chrono::steady_clock::now();
+    // The lines of the span the construction started with (a later module's that leave it: the turn's
+    // frame finds them missing and encodes them, as without the parts).
+    const Range j_span = pending_span_;
+    for (int k = k0; k < k1; ++k) {
+      const Range r = fresh_lines(m, k, n_cut, o.halo_margin, voxels);
+      key.lines[k - m.slices.lo] = cut_u ? r : intersect(r, j_span);
+    }
+    const VoxelVisibility visible = blend_visibility(o.blend, table, o.min_opacity);
+    const EncodeInput in = module_input(f, part, voxels, table, visible, k0, k1, &key.lines, m.slices.lo, j_span);
+    auto append = [&](auto kind) {
+      using V = decltype(kind);
+      if (!std::holds_alternative<RleVolume<V>>(pending_)) pending_ = RleVolume<V>{};
+      const RleVolume<V> next = encode_rle<V>(in);
+      append_slices(std::get<RleVolume<V>>(pending_), next);
+    };
+    if (o.shading) append(VoxelShaded{});
+    else append(VoxelUnshaded{});
+    pending_end_ = k1;
+    if (encode_ms) *encode_ms = ms_since(t0);
+  }
+  if (pending_end_ < m.slices.hi) return m.slices.hi - pending_end_;
+  rle_ = std::move(pending_);
+  key_ = std::move(key);
+  pending_ = std::monostate{}, pending_key_ = Key{}, pending_end_ = 0;
+  return 0;
+}
+
 void ModuleRenderer::render(const ViewFactorization& f, const Partition& part, int rank, const ModuleVoxels& voxels,
                             const ClassificationTable& table, uint64_t table_version, const FrameTables& frame,
                             const ModuleRenderOptions& options, IntermediateImage& out, ModuleRenderStats* stats) {
-  if (rank < 0 || rank >= part.ranks())
-    throw std::invalid_argument("render_module: rank " + std::to_string(rank) + " outside the partition's " +
-                                std::to_string(part.ranks()) + " modules");
-  if (voxels.dims[f.axis_i] != f.ni || voxels.dims[f.axis_j] != f.nj || voxels.dims[f.axis_k] != f.nk)
-    throw std::invalid_argument("render_module: voxel dims do not match the view factorization");
-  if (!voxels.line_source && !voxels.classes) throw std::invalid_argument("render_module: no voxels given");
-  if (options.shading && !voxels.line_source && !voxels.normals)
-    throw std::invalid_argument("render_module: shading needs normals");
+  ModuleRenderStats local;
+  local.encoded = prepare(f, part, rank, voxels, table, table_version, options, &local.encode_ms);
   const Module& m = part.modules[rank];
   const int C = module_channels(table, options);
-  ModuleRenderStats local;
   if (m.empty || m.region_u.empty() || m.region_v.empty()) {
     out.reset(0, 0, 0, 0, C);  // no voxels, no pixels: no work
   } else {
     out.reset(m.region_u.lo, m.region_v.lo, m.region_u.size(), m.region_v.size(), C);
-    if (!covers(f, part, m, table_version, options)) {
-      auto t0 = std::chrono::steady_clock::now();
-      encode(f, part, m, voxels, table, table_version, options);
-      local.encode_ms = ms_since(t0);
-      local.encoded = true;
-    }
     auto t0 = std::chrono::steady_clock::now();
     if (options.shading)
       composite(std::get<RleVolume<VoxelShaded>>(rle_), f, part, m, frame, options, out, &local);

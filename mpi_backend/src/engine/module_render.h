@@ -107,10 +107,27 @@ class ModuleRenderer {
               const ClassificationTable& table, uint64_t table_version, const FrameTables& frame,
               const ModuleRenderOptions& options, IntermediateImage& out, ModuleRenderStats* stats = nullptr);
 
+  // The encoding render() would make first, and no compositing. Returns whether it encoded (the cache
+  // did not hold the module), with the time in *encode_ms.
+  bool prepare(const ViewFactorization& f, const Partition& part, int rank, const ModuleVoxels& voxels,
+               const ClassificationTable& table, uint64_t table_version, const ModuleRenderOptions& options,
+               double* encode_ms = nullptr);
+  // The same encoding made a part at a time, for the modules of an axis the view has not turned to yet
+  // (Engine::place_modules_ahead: the frame which turns then finds them encoded, and no frame before it
+  // encodes them whole). Each call encodes the next slices of the module, in order, at most
+  // `max_slices` of them and none at or past `k_stored` (the voxels must be stored before that), into an
+  // encoding under construction; the cache becomes it when its last slice is in (it stays as it was
+  // until then). A call for another module, axis or classification, or one whose needs left the lines
+  // encoded so far, starts it again. Returns the module's slices still to encode (0: the cache holds the
+  // module), with the time in *encode_ms.
+  int prepare_part(const ViewFactorization& f, const Partition& part, int rank, const ModuleVoxels& voxels,
+                   const ClassificationTable& table, uint64_t table_version, const ModuleRenderOptions& options,
+                   int k_stored, int max_slices, double* encode_ms = nullptr);
+
   // Drops the cached encoding (e.g. when the voxels themselves changed).
   void invalidate();
 
-  // The cached encoding's size in bytes (0 when none).
+  // The cached encoding's size in bytes, and the one under construction's (0 when none).
   size_t rle_bytes() const;
 
  private:
@@ -125,8 +142,16 @@ class ModuleRenderer {
     bool shaded = false;               // VoxelShaded records
     BlendMode blend = BlendMode::composite;  // which voxels it keeps (blend_visibility)
   };
+  static bool covers(const Key& key, const ViewFactorization& f, const Partition& part, const Module& m,
+                     uint64_t table_version, const ModuleRenderOptions& o, int k_end);
   bool covers(const ViewFactorization& f, const Partition& part, const Module& m, uint64_t table_version,
-              const ModuleRenderOptions& o) const;
+              const ModuleRenderOptions& o) const {
+    return covers(key_, f, part, m, table_version, o, m.slices.hi);
+  }
+  static Key key_for(const ViewFactorization& f, const Partition& part, const Module& m, uint64_t table_version,
+                     const ModuleRenderOptions& o);
+  static void check_inputs(const ViewFactorization& f, const Partition& part, int rank, const ModuleVoxels& voxels,
+                           const ModuleRenderOptions& options);
   void encode(const ViewFactorization& f, const Partition& part, const Module& m, const ModuleVoxels& voxels,
               const ClassificationTable& table, uint64_t table_version, const ModuleRenderOptions& o);
   template <class Voxel>
@@ -136,6 +161,10 @@ class ModuleRenderer {
 
   Key key_;                                                                    // coverage of rle_
   std::variant<std::monostate, RleVolume<VoxelUnshaded>, RleVolume<VoxelShaded>> rle_;  // the cached encoding
+  Key pending_key_;                                                            // prepare_part(): what the encoding
+  std::variant<std::monostate, RleVolume<VoxelUnshaded>, RleVolume<VoxelShaded>> pending_;  //   under construction
+  int pending_end_ = 0;                                                        //   covers, its slices so far
+  Range pending_span_;                                                         //   and (cut v) its lines j
   std::vector<float> saved_;                                                   // volume blocks: pixels put back after a slice
 };
 

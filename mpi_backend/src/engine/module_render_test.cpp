@@ -3,6 +3,7 @@
 
 #include <gtest/gtest.h>
 
+#include <climits>
 #include <cstring>
 #include <map>
 #include <string>
@@ -141,6 +142,50 @@ TEST(ModuleRender, MarginLetsNearbyViewsReuseTheEncoding) {
   }
   // Every rank of every method keeps its slices over this small step: each reuse was checked.
   EXPECT_EQ(reused, (std::map<std::string, int>{{"2d", 3}, {"sheared", 3}, {"slice", 3}, {"volume", 3}}));
+}
+
+// An encoding made a part at a time (prepare_part: the modules of an axis the view turns to next) renders
+// the pixels of one made whole, and the frame that renders with it encodes nothing; parts never read a
+// slice at or past the stored ones; another module starts the construction again.
+TEST(ModuleRender, AnEncodingMadeAPartAtATimeRendersAsOneMadeWhole) {
+  Scene& scene = blobs_scene();
+  for (const char* method : {"1d", "2d", "volume", "sheared"}) {
+    Frame fr = test::make_frame(scene, oblique(), method, 3);
+    for (int r = 0; r < 3; ++r) {
+      SCOPED_TRACE(std::string(method) + " rank " + std::to_string(r));
+      const Module& m = fr.partition.modules[r];
+      ModuleRenderOptions o;
+      o.shading = true;
+      o.halo_margin = 2;
+      ModuleRenderer whole, parts;
+      IntermediateImage ref, out;
+      ModuleRenderStats st;
+      whole.render(fr.f, fr.partition, r, scene.voxels(), scene.table, 3, fr.tables, o, ref, &st);
+      if (m.empty) {
+        EXPECT_EQ(parts.prepare_part(fr.f, fr.partition, r, scene.voxels(), scene.table, 3, o, INT_MAX, 1), 0);
+        continue;
+      }
+      const ModuleVoxels voxels = scene.voxels();
+      int stored = m.slices.lo + 2;  // the parts may encode the slices below this only
+      int left = m.slices.size(), calls = 0;
+      while (left > 0) {
+        const int before = left;
+        left = parts.prepare_part(fr.f, fr.partition, r, voxels, scene.table, 3, o, stored, 3);
+        ++calls;
+        EXPECT_GE(left, m.slices.hi - stored) << "no slice at or past the stored ones";
+        EXPECT_LT(left, before);
+        stored = std::min(m.slices.hi, stored + 3);
+        ASSERT_LT(calls, 1000);
+      }
+      EXPECT_GT(calls, 1);
+      parts.render(fr.f, fr.partition, r, voxels, scene.table, 3, fr.tables, o, out, &st);
+      EXPECT_FALSE(st.encoded) << "the parts left the whole module encoded";
+      EXPECT_TRUE(same_partial(out, ref));
+      EXPECT_EQ(parts.prepare_part(fr.f, fr.partition, r, voxels, scene.table, 3, o, INT_MAX, 1), 0);
+      // Another classification: the cache no longer holds it, and a construction starts again.
+      EXPECT_GT(parts.prepare_part(fr.f, fr.partition, r, voxels, scene.table, 4, o, INT_MAX, 1), 0);
+    }
+  }
 }
 
 // A rank that stores only its module's lines (LineSource) renders the same partial image.

@@ -1,0 +1,37 @@
+// turn_ahead.cpp: the turn per frame applied again, frame by frame, until the principal axis changes.
+#include "view/turn_ahead.h"
+
+#include <algorithm>
+#include <cmath>
+
+#include "view/factorization.h"
+
+namespace sw {
+
+TurnAhead turn_ahead(const View& now, const Mat3& previous, std::array<int, 3> dims, Vec3 spacing, int horizon) {
+  TurnAhead t;
+  const Mat3 r_now = now.world_from_volume_rotation();
+  const Mat3 d = r_now * transpose(previous);  // the turn per frame
+  // Its angle: trace(D) = 1 + 2 cos(angle).
+  const double c = std::clamp((d.m[0][0] + d.m[1][1] + d.m[2][2] - 1.0) / 2.0, -1.0, 1.0);
+  t.step_degrees = std::acos(c) * 180.0 / 3.14159265358979323846;
+  double moved = 0;
+  for (int r = 0; r < 3; ++r)
+    for (int c = 0; c < 3; ++c) moved = std::max(moved, std::fabs(d.m[r][c] - (r == c ? 1.0 : 0.0)));
+  if (!(moved > 1e-12)) return t;  // not turning (or not finite)
+  const int axis = factorize(image_from_voxel(now, dims, spacing), dims, spacing).axis_k;
+  View ahead = now;
+  Mat3 r = r_now;
+  for (int n = 1; n <= horizon; ++n) {
+    r = d * r;
+    ahead.rotation = r;
+    if (factorize(image_from_voxel(ahead, dims, spacing), dims, spacing).axis_k != axis) {
+      t.frames = n;
+      t.view = ahead;
+      return t;
+    }
+  }
+  return t;
+}
+
+}  // namespace sw
