@@ -66,9 +66,13 @@ def run_case(pools: dict, dataset: str, method: str, args: argparse.Namespace) -
     med = {k: {m: statistics.median(v) for m, v in s.items()} for k, s in seen.items()}
     # The orbit's whole time (its repartitions included) beside the medians, which a few slow frames leave alone.
     total = {k: {"total": sum(s["total"]), "round_trip": sum(s["round_trip"])} for k, s in seen.items()}
+    # And its slowest frames: what a change that spreads a frame's work over others (or gathers it) moves.
+    worst = {k: {"max": max(s["total"]), "p95": sorted(s["total"])[int(0.95 * (len(s["total"]) - 1))]}
+             for k, s in seen.items()}
     return {"dataset": dataset, "method": method, "frames": len(seen["a"]["total"]), "median_ms": med,
             "b_over_a": {m: med["b"][m] / med["a"][m] if med["a"][m] else None for m in med["a"]},
             "sum_ms": total, "sum_b_over_a": {m: total["b"][m] / total["a"][m] for m in total["a"]},
+            "worst_total_ms": worst,
             "bytes_moved": moved}
 
 
@@ -93,7 +97,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"P={args.ranks} {dataset:8s} {method:12s} total A {a['total']:.2f} B {b['total']:.2f} ms "
                   f"(B/A {r['total']:.3f}); composite A {a['composite']:.2f} B {b['composite']:.2f}; "
                   f"round trip A {a['round_trip']:.2f} B {b['round_trip']:.2f} ms; orbit sum B/A "
-                  f"{res['sum_b_over_a']['total']:.3f}; MiB moved A {res['bytes_moved']['a'] / 2**20:.0f} "
+                  f"{res['sum_b_over_a']['total']:.3f}; p95 A {res['worst_total_ms']['a']['p95']:.1f} "
+                  f"B {res['worst_total_ms']['b']['p95']:.1f}, max A {res['worst_total_ms']['a']['max']:.1f} "
+                  f"B {res['worst_total_ms']['b']['max']:.1f} ms; MiB moved A {res['bytes_moved']['a'] / 2**20:.0f} "
                   f"B {res['bytes_moved']['b'] / 2**20:.0f}", flush=True)
     finally:
         for pool in pools.values():
