@@ -52,9 +52,10 @@ struct EngineSettings {
                                                     // budget that decides the residency under `automatic`
   Residency residency = Residency::automatic;       // request-independent: fixed when a data set loads
   EngineLeaveOut leave_out;                         // benchmark and tests only (all skips on by default)
-  // Distributed residency: a view that keeps turning has the modules of the principal axis it turns to
-  // next moved and encoded a part a frame before the turn, while the memory limit holds them beside the
-  // rest (Engine::place_modules_ahead). false (benchmarks and tests): each axis's modules move at its turn.
+  // Distributed residency: a view that keeps turning (by at most 3 degrees a frame) has the modules of the
+  // principal axis it turns to next moved and encoded a part a frame before the turn, while the memory
+  // limit holds them beside the rest (Engine::place_modules_ahead: it spreads the turn's work, at P = 2
+  // for 6-11% more in all; docs/parallel.md). false (tests, A/B runs): each axis's modules move at its turn.
   bool modules_ahead = true;
 };
 
