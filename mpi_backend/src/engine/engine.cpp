@@ -247,6 +247,12 @@ struct Engine::Dataset {
   // terminate): shares learned on one axis cut another badly (cthead 256 1-degree orbit at P = 2: z's
   // 0.33 / 0.67 on the first x frame gave rank 1 3.0 ms against rank 0's 0.9; x settles near 0.58 / 0.42).
   std::array<std::vector<double>, 3> strip_shares;
+  // The shares stores laid out for a partition of `method` on `axis` record (AxisModules::layout_shares):
+  // 1d-balanced's (equal ones until measured), none for other methods.
+  std::vector<double> shares_laid_out(const std::string& method, int axis, int ranks) const {
+    if (method != "1d-balanced") return {};
+    return strip_shares[axis].empty() ? std::vector<double>(ranks, 1.0 / ranks) : strip_shares[axis];
+  }
   bool urgent_rebalance = false;          //   the ranks' times differ by more than kUrgentImbalance
   int imbalanced_frames = 0;              //   rank 0: measured frames in a row that did
   uint64_t last_used = 0;                 // LRU clock
@@ -814,11 +820,10 @@ void Engine::place_modules(Dataset& d, const Partition& part, const ViewFactoriz
   // The module renderer's encoding stays valid: a voxel's class and normal do not
   // depend on which store holds it, and it re-encodes by itself the slices whose
   // needs left its lines (render_module(): it keeps only lines the store holds).
-  if (x.repartitioned && part.method == "1d-balanced")  // the shares this partition was cut with
-    a.layout_shares = d.strip_shares[f.axis_k].empty() ? std::vector<double>(comm_.size(), 1.0 / comm_.size())
-                                                       : d.strip_shares[f.axis_k];
-  else if (x.repartitioned) a.layout_shares.clear();
-  if (x.repartitioned) a.stored_ahead = false;
+  if (x.repartitioned) {
+    a.layout_shares = d.shares_laid_out(part.method, f.axis_k, comm_.size());  // the shares it was cut with
+    a.stored_ahead = false;
+  }
   fr.stats.repartitioned = x.repartitioned;
   fr.stats.bytes_moved = static_cast<int64_t>(x.bytes_sent);
   fr.stats.repartition_ms = ms_since(t0);
@@ -951,7 +956,6 @@ void Engine::place_modules_ahead(Dataset& d, const Request& r, const ViewFactori
   const ViewFactorization g =
       factorize(image_from_voxel(turn.view, d.header.dims, d.header.spacing), d.header.dims, d.header.spacing);
   Dataset::AxisModules& a = d.axis_modules[g.axis_k];
-  if (a.layouts.size() != size_t(comm_.size())) return;
   // Pace: the rest over the frames left, done two frames before the turn when the frames allow (a frame
   // that does not take its part, or the turn foreseen a frame late, still leaves them whole in time).
   const int frames_left = std::max(1, turn.frames - 2);
@@ -1031,9 +1035,7 @@ bool Engine::move_part_ahead(Dataset& d, int axis, int frames_left, Frame& fr, A
       static_cast<int64_t>(move_to_layouts(comm_, d.home, std::move(next), a.layouts, a.store, d.exchange));
   fr.stats.repartition_ms += ms_since(t0);
   a.last_used = clock_;
-  a.layout_shares.clear();  // the shares the stores were laid out for (plan_partition()'s hysteresis)
-  if (ahead.method == "1d-balanced")
-    a.layout_shares = d.strip_shares[h.axis_k].empty() ? std::vector<double>(P, 1.0 / P) : d.strip_shares[h.axis_k];
+  a.layout_shares = d.shares_laid_out(ahead.method, axis, P);  // (plan_partition()'s hysteresis)
   part->stored_below = k_end;
   part->slices = std::max(part->slices, k_end - first);
   return true;

@@ -553,18 +553,26 @@ TEST(Engine, SameCaseMovesNothingAndErrorsKeepServing) {
   EXPECT_EQ(f[4].payload, f[0].payload) << "back to the first view after an axis change";
 }
 
+// The turn tests' phantom (1:1:2 voxels, modules large beside a frame's buffers) written as `name`, and a
+// 48x40 1d-balanced render of it at an azimuth (the spacing puts the z-to-x switch at 26.6 degrees).
+std::string write_turn_phantom(const std::string& name) {
+  Volume vol = test::make_blobs(96, 88, 96, {1, 1, 2});
+  vol.value_range = {0, 255};
+  return write_phantom(vol, name);
+}
+json turn_view(const std::string& name, double azimuth) {
+  return json{{"v", 1}, {"type", "render"}, {"dataset", name}, {"view", {{"azimuth", azimuth}, {"elevation", 12}}},
+              {"width", 48}, {"height", 40}, {"transfer_function", tf_json(test::ramp_tf(true, true))},
+              {"method", "1d-balanced"}, {"quality", {{"ert", 0.95}}}, {"format", "float"}};
+}
+
 // The distributed residency keeps each principal axis's modules while the memory limit holds them:
 // a turn back to an axis moves and encodes nothing, and gives the same pixels. Under a limit that
 // holds one axis's modules only, the turn back moves them again and no rank goes over the limit.
 TEST(Engine, ATurnBackToAnAxisMovesNothingWhileTheMemoryLimitHoldsItsModules) {
-  Volume vol = test::make_blobs(96, 88, 96, {1, 1, 2});  // modules large beside the frame's buffers
-  vol.value_range = {0, 255};
-  const std::string dir = write_phantom(vol, "turn");
-  auto view = [](double azimuth) {  // the spacing puts the z-to-x switch at 26.6 degrees
-    return json{{"v", 1}, {"type", "render"}, {"dataset", "turn"}, {"view", {{"azimuth", azimuth}, {"elevation", 12}}},
-                {"width", 48}, {"height", 40}, {"transfer_function", tf_json(test::ramp_tf(true, true))},
-                {"method", "1d-balanced"}, {"quality", {{"ert", 0.95}}}, {"format", "float"}};
-  };
+  const std::string dir = write_turn_phantom("turn");
+  const std::array<int, 3> dims{96, 88, 96};
+  auto view = [](double azimuth) { return turn_view("turn", azimuth); };
   const std::vector<json> reqs = {view(20), view(34), view(20), view(34), json{{"v", 1}, {"type", "status"}}};
   auto largest_resident = [](const Frame& fr) {
     int64_t m = 0;
@@ -589,7 +597,7 @@ TEST(Engine, ATurnBackToAnAxisMovesNothingWhileTheMemoryLimitHoldsItsModules) {
     EXPECT_GT(two_axes, one_axis) << "both axes' modules held";
     // A limit between one axis's modules and two: the other axis's are dropped after each turn. The engine
     // counts a frame's buffers as at least its estimate (admit_buffers()); the status reports those held.
-    const int64_t estimate = int64_t(frame_buffer_estimate(48, 40, ImageFormat::raw_float, vol.dims, P));
+    const int64_t estimate = int64_t(frame_buffer_estimate(48, 40, ImageFormat::raw_float, dims, P));
     const int64_t buffers = f[4].header["datasets"][0]["buffer_bytes"].get<int64_t>();
     const int64_t limit = one_axis + estimate + (two_axes - one_axis) / 2;
     ASSERT_GT((two_axes - one_axis) / 2, std::min(estimate, buffers)) << "the modules must weigh more than the buffers";
@@ -607,7 +615,7 @@ TEST(Engine, ATurnBackToAnAxisMovesNothingWhileTheMemoryLimitHoldsItsModules) {
     json large = view(34);
     large["width"] = 400;
     large["height"] = 400;
-    const int64_t large_estimate = int64_t(frame_buffer_estimate(400, 400, ImageFormat::raw_float, vol.dims, P));
+    const int64_t large_estimate = int64_t(frame_buffer_estimate(400, 400, ImageFormat::raw_float, dims, P));
     int64_t planning = 0;
     for (const json& rank : f[1].header["ranks"]) planning = std::max(planning, rank["planning_bytes"].get<int64_t>());
     const int64_t roomy = two_axes + large_estimate - (two_axes - one_axis) / 2;
@@ -624,14 +632,9 @@ TEST(Engine, ATurnBackToAnAxisMovesNothingWhileTheMemoryLimitHoldsItsModules) {
 // and every frame's pixels are those of the engine that moves them at the turn. Under a limit that cannot
 // hold both axes' modules nothing moves ahead, and the turn moves them.
 TEST(Engine, ATurnForeseenFindsTheNextAxisModulesInPlace) {
-  Volume vol = test::make_blobs(96, 88, 96, {1, 1, 2});
-  vol.value_range = {0, 255};
-  const std::string dir = write_phantom(vol, "ahead");
-  auto view = [](double azimuth) {  // the spacing puts the z-to-x switch at 26.6 degrees
-    return json{{"v", 1}, {"type", "render"}, {"dataset", "ahead"}, {"view", {{"azimuth", azimuth}, {"elevation", 12}}},
-                {"width", 48}, {"height", 40}, {"transfer_function", tf_json(test::ramp_tf(true, true))},
-                {"method", "1d-balanced"}, {"quality", {{"ert", 0.95}}}, {"format", "float"}};
-  };
+  const std::string dir = write_turn_phantom("ahead");
+  const std::array<int, 3> dims{96, 88, 96};
+  auto view = [](double azimuth) { return turn_view("ahead", azimuth); };
   std::vector<json> orbit;
   for (int az = 6; az <= 32; ++az) orbit.push_back(view(az));  // 1 degree a frame: x from 27 on
   const size_t turn = 27 - 6;
@@ -659,7 +662,7 @@ TEST(Engine, ATurnForeseenFindsTheNextAxisModulesInPlace) {
     for (size_t n = 0; n < turn; ++n)
       for (const json& rank : at_turn[n].header["ranks"]) one_axis = std::max(one_axis, rank["resident_bytes"].get<int64_t>());
     for (const json& rank : ahead[turn - 1].header["ranks"]) with_ahead = std::max(with_ahead, rank["resident_bytes"].get<int64_t>());
-    const int64_t estimate = int64_t(frame_buffer_estimate(48, 40, ImageFormat::raw_float, vol.dims, P));
+    const int64_t estimate = int64_t(frame_buffer_estimate(48, 40, ImageFormat::raw_float, dims, P));
     ASSERT_GT(with_ahead, one_axis) << "x's modules held beside z's";
     const std::vector<Frame> tight = run_engine(P, dir, orbit, {Residency::distributed, size_t(one_axis + estimate)});
     for (size_t n = 0; n < orbit.size(); ++n) {

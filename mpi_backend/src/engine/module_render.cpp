@@ -104,11 +104,15 @@ void ModuleRenderer::check_inputs(const ViewFactorization& f, const Partition& p
 
 namespace {
 
-// The lines a new encoding of module m keeps in slice k: its needs, the halo margin either side,
-// never a line the source does not hold.
-Range fresh_lines(const Module& m, int k, int n_cut, int halo, const ModuleVoxels& voxels) {
+// Module m's needs in slice k with the halo margin either side, within the slice's n_cut lines.
+Range halo_lines(const Module& m, int k, int n_cut, int halo) {
   const Range need = m.needed_at(k);
-  Range r = need.empty() ? Range{} : intersect(Range{need.lo - halo, need.hi + halo}, Range{0, n_cut});
+  return need.empty() ? Range{} : intersect(Range{need.lo - halo, need.hi + halo}, Range{0, n_cut});
+}
+
+// The lines a new encoding of module m keeps in slice k: halo_lines, never a line the source does not hold.
+Range fresh_lines(const Module& m, int k, int n_cut, int halo, const ModuleVoxels& voxels) {
+  Range r = halo_lines(m, k, n_cut, halo);
   if (voxels.stored_lines && !r.empty()) r = intersect(r, voxels.stored_lines(k));
   return r;
 }
@@ -347,9 +351,7 @@ int ModuleRenderer::prepare_part(const ViewFactorization& f, const Partition& pa
     if (!cut_u) {
       pending_span_ = Range{INT_MAX, INT_MIN};
       for (int k = m.slices.lo; k < m.slices.hi; ++k) {
-        const Range need = m.needed_at(k);
-        if (need.empty()) continue;
-        const Range r = intersect(Range{need.lo - o.halo_margin, need.hi + o.halo_margin}, Range{0, n_cut});
+        const Range r = halo_lines(m, k, n_cut, o.halo_margin);
         if (!r.empty()) pending_span_ = Range{std::min(pending_span_.lo, r.lo), std::max(pending_span_.hi, r.hi)};
       }
       if (pending_span_.empty()) pending_span_ = Range{0, 0};

@@ -14,15 +14,19 @@ int principal_axis(Vec3 d) {
   return 2;  // unreachable for a finite, non-zero direction
 }
 
+Vec3 view_dir_voxel(const Mat3& L) {
+  // The voxel-space direction that keeps (c, r) fixed: L_row0 . d = L_row1 . d = 0, so
+  // d = row0 x row1 (no inversion), oriented towards the camera (depth grows along d).
+  Vec3 d = cross(L.row(0), L.row(1));
+  if (dot(L.row(2), d) < 0) d = -1.0 * d;
+  return d;
+}
+
 ViewFactorization factorize(const Affine3& ifv, std::array<int, 3> dims, Vec3 spacing) {
   ViewFactorization f;
   f.image_from_voxel = ifv;
   const Mat3& L = ifv.linear;
-  // The viewing direction d is the voxel-space direction that keeps (c, r)
-  // fixed: L_row0 . d = L_row1 . d = 0, so d = row0 x row1 (no inversion).
-  Vec3 d = cross(L.row(0), L.row(1));
-  // Orient d towards the camera (depth grows along d).
-  if (dot(L.row(2), d) < 0) d = -1.0 * d;
+  const Vec3 d = view_dir_voxel(L);
   f.view_dir_voxel = d;
 
   int k = principal_axis(d);

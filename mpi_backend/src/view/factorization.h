@@ -58,6 +58,10 @@ struct ViewFactorization {
 // equal in exact arithmetic but differ by round-off pick the same axis.
 int principal_axis(Vec3 view_dir_voxel);
 
+// The viewing direction in voxel space (unnormalized, towards the camera) of image_from_voxel's linear
+// part: the direction that keeps (c, r) fixed (ViewFactorization::view_dir_voxel).
+Vec3 view_dir_voxel(const Mat3& linear);
+
 // Factors image_from_voxel for a volume of dims (x, y, z) and spacing.
 ViewFactorization factorize(const Affine3& image_from_voxel, std::array<int, 3> dims, Vec3 spacing);
 

@@ -19,13 +19,15 @@ TurnAhead turn_ahead(const View& now, const Mat3& previous, std::array<int, 3> d
   for (int r = 0; r < 3; ++r)
     for (int c = 0; c < 3; ++c) moved = std::max(moved, std::fabs(d.m[r][c] - (r == c ? 1.0 : 0.0)));
   if (!(moved > 1e-12)) return t;  // not turning (or not finite)
-  const int axis = factorize(image_from_voxel(now, dims, spacing), dims, spacing).axis_k;
+  // Only the principal axis is needed of each frame on, not its whole factorization.
+  auto axis_of = [&](const View& v) { return principal_axis(view_dir_voxel(image_from_voxel(v, dims, spacing).linear)); };
+  const int axis = axis_of(now);
   View ahead = now;
   Mat3 r = r_now;
   for (int n = 1; n <= horizon; ++n) {
     r = d * r;
     ahead.rotation = r;
-    if (factorize(image_from_voxel(ahead, dims, spacing), dims, spacing).axis_k != axis) {
+    if (axis_of(ahead) != axis) {
       t.frames = n;
       t.view = ahead;
       return t;
