@@ -40,6 +40,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         if settings.pool_autostart:
             supervisor = Supervisor(settings, services.metrics, services.progress)
             supervisor.on_up.append(lambda: _after_pool_start(services, supervisor))
+            supervisor.on_place_freed.append(services.busy_line.place_freed)
             services.pool = supervisor
             supervisor.start()
         # What start-up made (modules, the app, the models: ~90k objects) is kept out of the collector: otherwise a

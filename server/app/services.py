@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from app.catalog import DatasetCatalog
+from app.core.busy_line import BusyLine
 from app.core.metrics import Metrics
 from app.core.reply_memory import ReplyMemory
 from app.core.settings import Settings
@@ -50,6 +51,7 @@ class Services:
     quota: DiskQuota                              # disk of the uploads and the pool's cache
     reply_memory: ReplyMemory                     # server memory of the replies in flight
     conversions: asyncio.Semaphore                # uploads checked and converted at once (settings.max_concurrent_uploads)
+    busy_line: BusyLine                           # the order in which REST renders get the pool queue's places
     pool: Any = None                              # a PoolService: the Supervisor, NoPool, or a test's fake
     streams: set = field(default_factory=set)     # open WebSocket sessions
     pool_restarted_at: float | None = None        # monotonic time of the last POST /pool restart (rate limit)
@@ -61,4 +63,5 @@ class Services:
                    loader=DatasetLoader(progress, settings.load_timeout_s), quota=DiskQuota(settings),
                    reply_memory=ReplyMemory(settings.max_reply_memory_bytes, settings.retry_after_s),
                    conversions=asyncio.Semaphore(settings.max_concurrent_uploads),
+                   busy_line=BusyLine(settings.busy_answer_delay_s, settings.busy_held_max),
                    pool=NoPool(settings))

@@ -29,6 +29,7 @@ from typing import Any, Awaitable, Callable
 
 import zmq
 
+from app.core.busy_line import current_admission
 from app.core.metrics import Metrics
 from app.core.settings import REPO_ROOT, Settings
 from app.errors import scrub
@@ -273,6 +274,7 @@ class Supervisor:
         # New each server start, handed to the pool it spawns: so only when it spawns one (managed).
         self.keys = PoolKeys.generate() if self.managed and wants_curve(settings) else None
         self.on_up: list[Callable[[], Awaitable[None]]] = []  # run (in the background) after every start
+        self.on_place_freed: list[Callable[[], None]] = []     # called when a request leaves the queue
         self._state = "stopped"
         self._ranks: int | None = None
         self._context = zmq.Context()  # plain sockets: PoolClient reads them from the event loop itself
@@ -320,12 +322,14 @@ class Supervisor:
     def retry_after(self) -> int:
         return max(self.settings.retry_after_s, int(math.ceil(self._backoff)))
 
-    def queue_full(self) -> str | None:
-        """Why a render would be refused as busy right now (max_queue_depth reached), or None."""
+    def queue_full(self, extra: int = 0) -> str | None:
+        """Why a render would be refused as busy right now (max_queue_depth reached, counting `extra` places
+        given to renders on their way: core/busy_line.py), or None."""
         client = self._client
-        if self._state != "up" or client is None or client.outstanding < self.settings.max_queue_depth:
+        if self._state != "up" or client is None or client.outstanding + extra < self.settings.max_queue_depth:
             return None
-        return f"{client.outstanding} requests are already waiting for the pool (limit {self.settings.max_queue_depth})"
+        return (f"{client.outstanding + extra} requests are already waiting for the pool "
+                f"(limit {self.settings.max_queue_depth})")
 
     async def request(self, request: dict[str, Any], *, timeout_s: float | None = None,
                       budget_s: float | None = None) -> PoolReply:
@@ -337,10 +341,15 @@ class Supervisor:
         if budget_s is None:
             budget_s = self.budget(request)
         timeout_s = min(timeout_s or self.settings.request_timeout_s, self.settings.request_timeout_s)
+        if (admission := current_admission.get()) is not None:
+            admission.enqueued()  # client.request puts it in the queue before its first await: no gap
         try:
             reply = await client.request(request, timeout_s=timeout_s, budget_s=budget_s)
         except PoolUnavailable as e:
             raise PoolUnavailable(str(e), self.retry_after()) from None
+        finally:
+            for hook in self.on_place_freed:
+                hook()
         dataset = request.get("dataset")
         if isinstance(dataset, str) and client is self._client:  # what this data set costs in this pool
             served = max(0.0, reply.round_trip_ms - reply.queue_ms) / 1000.0

@@ -172,7 +172,7 @@ def test_a_full_queue_is_the_load_shedding_layers_503(make_client, fake_pool):
     client = make_client(fake_pool, busy_answer_delay_s=0)
 
     class Full:
-        def queue_full(self):
+        def queue_full(self, extra=0):
             return "full (limit 1)"
 
     client.app.state.services.pool = Full()

@@ -15,7 +15,7 @@ class FullQueue:
     def __init__(self) -> None:
         self.full = True
 
-    def queue_full(self) -> str | None:
+    def queue_full(self, extra: int = 0) -> str | None:
         return "32 requests are already waiting for the pool (limit 32)" if self.full else None
 
 

@@ -22,6 +22,7 @@ from fastapi.responses import Response
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app.api.deps import PoolDep, ServicesDep, get_pool, get_services
+from app.core.busy_line import client_of, current_admission
 from app.core.guard import GUARD_HEADERS, GuardMiddleware, picked
 from app.core.request_metrics import SCOPE_T0
 from app.core.asgi_body import replaying
@@ -173,13 +174,27 @@ class RenderFastPath:
         host, origin, auth, cookie, content_type, accept, length = picked(scope["headers"], _FAST_SLOTS, _FIRST)
         services = self.services
         limit = services.settings.max_body_bytes
-        is_full = getattr(services.pool, "queue_full", None)  # LoadShedMiddleware's test
         pool = self._pool(scope)
         if (content_type is None or content_type.split(b";", 1)[0].strip().lower() != b"application/json"
                 or pool is None or self.guard.refusal(scope, host, origin, auth, cookie) is not None
-                or (is_full is not None and is_full() is not None) or _over(length, limit)):
+                or _over(length, limit)):
             await self.app(scope, receive, send)
             return
+        is_full = getattr(services.pool, "queue_full", None)  # LoadShedMiddleware's test
+        admission = services.busy_line.enter(is_full, client_of(scope)) if is_full is not None else None
+        if is_full is not None and admission is None:  # no place now: LoadShedMiddleware puts it in the line
+            await self.app(scope, receive, send)
+            return
+        token = current_admission.set(admission)
+        try:
+            await self._serve(scope, receive, send, services, pool, t0, accept, limit)
+        finally:
+            current_admission.reset(token)
+            if admission is not None:
+                admission.release()  # no-op once the supervisor has it in the queue
+
+    async def _serve(self, scope: Scope, receive: Receive, send: Send, services, pool, t0: float,
+                     accept: bytes | None, limit: int) -> None:
         messages, raw = await _read_body(receive, limit)
         try:  # as FastAPI does: json.loads (Starlette's Request.json), then the body model, in Python mode
             if raw is None:
