@@ -157,7 +157,8 @@ def targets(runs: list[tuple[str, dict]], rounds: dict | None = None) -> list[st
         ratio = storm["total"]["fps"] / eight["total"]["fps"]
         out.append(f"- 64 REST clients retrying 429/503 at once: {storm['total']['fps']:.1f} good frames/s = "
                    f"{ratio:.2f}x the 8-client figure (target at least 0.8x: {'met' if ratio >= 0.8 else 'not met'}); "
-                   f"{storm['errors']['total']} refusals answered" + refusal_text(storm) + ".")
+                   f"{storm['errors']['total']} refusals answered" + refusal_text(storm) + "; "
+                   + share_text(storm) + ".")
     ws16 = by.get((0, 16, size, "honour"))
     if ws16:
         per = [c["frames_received"] for c in ws16["clients"] if c["kind"] == "ws"]
@@ -190,6 +191,17 @@ def targets(runs: list[tuple[str, dict]], rounds: dict | None = None) -> list[st
                    f"{f1(drag_fps)} frames/s while dragging; frames behind the newest update p50 / p95 / max "
                    f"{f1(b['p50'], 0)} / {f1(b['p95'], 0)} / {f1(b['max'], 0)} ({verdict}).")
     return out
+
+
+def share_text(r: dict) -> str:
+    """How evenly the clients were served: the fewest frames against the median client's (the busy line,
+    server/app/core/busy_line.py, gives a freed place to the client that has waited longest)."""
+    per = sorted(c["frames"] for c in r["clients"] if c["kind"] == "rest")
+    if not per:
+        return "no REST clients"
+    med = per[len(per) // 2]
+    return (f"frames per client fewest / median / most {per[0]} / {med} / {per[-1]} "
+            f"({per[0] / med if med else 0:.2f}x the median at the fewest)")
 
 
 def refusal_text(r: dict) -> str:
