@@ -196,16 +196,28 @@ def pool_pids(server_pid: int, mpirun_hint: int | None) -> tuple[int | None, lis
     return mpirun, sorted(ranks, key=lambda p: (rank_of(p) is None, rank_of(p) or 0, p))
 
 
-def host_busy_s() -> float | None:
-    """CPU seconds every process on the host has had since boot (/proc/stat: all but idle and iowait)."""
+def host_ticks() -> list[int] | None:
+    """The host's CPU ticks since boot (/proc/stat's first line): user nice system idle iowait irq softirq steal."""
     try:
         f = Path("/proc/stat").read_text().split("\n", 1)[0].split()
     except OSError:
         return None
-    if not f or f[0] != "cpu" or len(f) < 6:
+    if not f or f[0] != "cpu" or len(f) < 9:
         return None
-    ticks = [int(x) for x in f[1:9]]  # user nice system idle iowait irq softirq steal
-    return (sum(ticks) - ticks[3] - ticks[4]) / CLOCK_TICKS
+    return [int(x) for x in f[1:9]]
+
+
+def host_busy_s() -> float | None:
+    """CPU seconds every process on the host has had since boot (all but idle and iowait; steal included)."""
+    ticks = host_ticks()
+    return None if ticks is None else (sum(ticks) - ticks[3] - ticks[4]) / CLOCK_TICKS
+
+
+def host_steal_s() -> float | None:
+    """CPU seconds the hypervisor gave to other machines while this one wanted them (steal), since boot: on a
+    shared virtual machine it is time none of our processes could run, whatever the load average says."""
+    ticks = host_ticks()
+    return None if ticks is None else ticks[7] / CLOCK_TICKS
 
 
 def ours_cpu_s(snap: dict | None) -> float | None:
@@ -252,7 +264,7 @@ def memory_snapshot(server_pid: int | None, mpirun_hint: int | None) -> dict[str
                 "cpu_s": st[1] / CLOCK_TICKS if st else None}
 
     rank_mem = [dict(one(p), rank=rank_of(p)) for p in ranks]
-    return {"t": time.time(), "host_busy_s": host_busy_s(), "server": one(server_pid), "mpirun": one(mpirun) if mpirun else None,
+    return {"t": time.time(), "host_busy_s": host_busy_s(), "host_steal_s": host_steal_s(), "server": one(server_pid), "mpirun": one(mpirun) if mpirun else None,
             "ranks": rank_mem, "pool_rss_bytes": sum(r["rss_bytes"] or 0 for r in rank_mem) if ranks else None}
 
 
@@ -614,6 +626,10 @@ def cpu_use(before: dict | None, after: dict | None, client_cpu_s: float, wall_s
         if out["total_s"] is not None:
             out["others_s"] = max(0.0, out["host_busy_s"] - out["total_s"] - (mpirun_s or 0.0))
             out["others_cores"] = out["others_s"] / wall_s if wall_s else None
+    out["steal_s"] = out["steal_cores"] = None  # of others_s, the hypervisor's (the host's other machines)
+    if before and after and before.get("host_steal_s") is not None and after.get("host_steal_s") is not None:
+        out["steal_s"] = after["host_steal_s"] - before["host_steal_s"]
+        out["steal_cores"] = out["steal_s"] / wall_s if wall_s else None
     per = lambda x: None if x is None or not frames else 1000.0 * x / frames  # noqa: E731
     out["ms_per_frame"] = {"server": per(out["server_s"]), "loadtest": per(client_cpu_s),
                            "ranks": per(sum(x for x in (out["ranks_s"] or []) if x is not None) if out["ranks_s"] else None),
@@ -798,7 +814,8 @@ def print_table(res: dict[str, Any], out=sys.stdout) -> None:
           f"load test {f1(pf['loadtest'], 2)} ms")
         if c.get("others_cores") is not None:
             p(f"other work on the host meanwhile: {f1(c['others_cores'], 2)} cores on average, "
-              f"{f1(c.get('others_cores_max'), 2)} in its busiest 0.25 s (cpu.series has each 0.25 s)")
+              f"{f1(c.get('others_cores_max'), 2)} in its busiest 0.25 s (cpu.series has each 0.25 s)"
+              + (f", of which the hypervisor's steal {f1(c['steal_cores'], 2)} cores" if c.get("steal_cores") is not None else ""))
     m = res["memory"]
     if m["before"] and m["after"]:
         b, af = m["before"], m["after"]

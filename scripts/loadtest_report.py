@@ -90,6 +90,16 @@ def load_range(runs: list[tuple[str, dict]]) -> str:
     return f"{min(xs):.1f}-{max(xs):.1f}" if xs else "?"
 
 
+def steal_text(runs: list[tuple[str, dict]]) -> str:
+    """The hypervisor's steal over the runs (cores the virtual machine wanted and did not get), when measured."""
+    xs = [r["cpu"].get("steal_cores") for _, r in runs if r.get("cpu")]
+    xs = [x for x in xs if x is not None]
+    if not xs:
+        return ""
+    return (f" The hypervisor took {min(xs):.2f}-{max(xs):.2f} of the 2 cores from this virtual machine "
+            "(steal, /proc/stat) during the runs: time no process of ours could run, in no load average.")
+
+
 def extremes(runs: list[tuple[str, dict]], kind: str) -> list[str]:
     mine = [(n, r) for n, r in runs if kind_of(r) == kind]
     if not mine:
@@ -253,7 +263,7 @@ def write_readme(d: Path, runs: list[tuple[str, dict]]) -> None:
         "One round per row on a shared machine: rows move between reruns (the one-client REST row most), so "
         "treat the ratios between rows as indicative. The machine's 1-minute load average during these runs was "
         f"{load_range(runs)} (its 2 cores also ran other work; last column): the service's processes got the CPU "
-        "in the CPU columns, and absolute figures scale with it.",
+        "in the CPU columns, and absolute figures scale with it." + steal_text(runs),
         "",
         f"Measured at commit{'s' if len(commits(runs)) > 1 else ''} {', '.join(commits(runs))}. "
         "`scripts/loadtest_suite.py` ran them all (it starts one service, `python -m app` at P = 2 with the "

@@ -37,3 +37,15 @@ def test_others_are_the_host_busy_time_less_the_services_and_the_load_tests():
     # no host figure (an old snapshot): none claimed
     cpu = loadtest.cpu_use({**before, "host_busy_s": None}, after, client_cpu_s=0.5, wall_s=4.0, frames=1000)
     assert cpu["others_s"] is None and cpu["others_cores"] is None
+
+
+def test_steal_is_the_hypervisors_share_of_the_others():
+    before = {**snap(100.0, 5.0, 1.0, [10.0, 20.0]), "host_steal_s": 50.0}
+    after = {**snap(112.0, 6.0, 1.5, [14.0, 24.0]), "host_steal_s": 51.2}
+    cpu = loadtest.cpu_use(before, after, client_cpu_s=0.5, wall_s=4.0, frames=1000)
+    assert abs(cpu["steal_s"] - 1.2) < 1e-9 and abs(cpu["steal_cores"] - 0.3) < 1e-9
+    assert cpu["steal_s"] <= cpu["others_s"]            # steal counts as the host's busy time, not ours
+    cpu = loadtest.cpu_use(snap(100.0, 5.0, 1.0, [10.0, 20.0]), after, client_cpu_s=0.5, wall_s=4.0, frames=1000)
+    assert cpu["steal_s"] is None and cpu["steal_cores"] is None  # an old snapshot: none claimed
+    s0 = loadtest.host_steal_s()
+    assert s0 is not None and s0 >= 0 and loadtest.host_steal_s() >= s0
