@@ -24,7 +24,8 @@ from fastapi import WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
 
 from app import json_depth
-from app.errors import ApiError, validation_error
+from app.core.busy_line import current_admission
+from app.errors import ApiError, unavailable, validation_error
 from app.models import RenderRequest, StreamUpdate, ViewModel
 from app.presets import preset_for
 from app.render_service import render
@@ -213,8 +214,7 @@ class StreamSession:
         try:
             if req.dataset not in self.services.loader.resident:
                 await self._ensure_loaded(req.dataset)
-            result = await render(req, pool=self.pool, catalog=self.services.catalog, settings=self.settings,
-                                  metrics=self.services.metrics, source="ws", memory=self.services.reply_memory)
+            result = await self._render_in_turn(req)
         except ApiError as e:
             if e.status_code == 503:
                 if not self._unavailable_sent:  # once per outage, not once per retry
@@ -249,6 +249,27 @@ class StreamSession:
             result.release()
         self.seq += 1
         return True
+
+    async def _render_in_turn(self, req: RenderRequest):
+        """render(), after this viewer's turn in the busy line (app/core/busy_line.py) when the pool's queue is
+        full: otherwise REST clients waiting in the line took every freed place and a dragging viewer, asking
+        again every RETRY_S, got a frame only by chance. A 503 (ApiError) when no place came within the hold."""
+        is_full = getattr(self.pool, "queue_full", None)  # the supervisor's; injected pools may lack it
+        if is_full is None:
+            return await self._render(req)
+        admission, busy = await self.services.busy_line.turn(is_full, ("ws", id(self)))
+        if admission is None:
+            raise unavailable(busy, 1)
+        token = current_admission.set(admission)
+        try:
+            return await self._render(req)
+        finally:
+            current_admission.reset(token)
+            admission.release()  # no-op once the supervisor has it in the queue
+
+    async def _render(self, req: RenderRequest):
+        return await render(req, pool=self.pool, catalog=self.services.catalog, settings=self.settings,
+                            metrics=self.services.metrics, source="ws", memory=self.services.reply_memory)
 
     async def _ensure_loaded(self, name: str) -> None:
         loader = self.services.loader

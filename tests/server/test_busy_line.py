@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import asyncio
+import json
 import time
 
 import httpx
@@ -202,3 +203,63 @@ async def test_through_the_app_every_client_gets_frames(tmp_path, fast_path):
     assert min(frames) > 0, (frames, refused)
     assert min(frames) >= 0.6 * max(frames), (frames, refused)
     assert pool.queue.outstanding == 0 and services.busy_line.waiting == 0
+
+
+async def test_a_viewer_dragging_beside_a_rest_storm_gets_its_share(tmp_path):
+    """6 REST clients ignoring Retry-After and one WebSocket viewer dragging (an update every 20 ms) against one
+    place (10 ms a frame), for 1.5 s: the viewer's renders wait in the same line and it gets about a client's
+    share of the frames (before, it asked again every 0.25 s or on its next update and found the place taken)."""
+    app = create_app(test_settings(tmp_path, busy_answer_delay_s=0.1))
+    services = app.state.services
+    pool = QueuedPool(places=1, delay=0.01)
+    pool.on_place_freed.append(services.busy_line.place_freed)
+    services.pool = pool
+    rest_frames, ws_frames, other = [0] * 6, [], []
+    body = {"dataset": "cthead", "width": 16, "height": 16, "format": "raw"}
+    until = time.monotonic() + 1.5
+
+    async def rest(i: int, http: httpx.AsyncClient):
+        while time.monotonic() < until:
+            r = await http.post("/render", json=body)
+            if r.status_code == 200:
+                rest_frames[i] += 1
+            elif r.status_code != 503:
+                other.append((r.status_code, r.text[:200]))
+
+    async def viewer():
+        inbox: asyncio.Queue = asyncio.Queue()
+        accepted = asyncio.Event()
+
+        async def send(message):
+            if message["type"] == "websocket.accept":
+                accepted.set()
+            elif message["type"] == "websocket.send" and message.get("bytes"):
+                ws_frames.append(time.monotonic())
+            elif message["type"] == "websocket.close":
+                other.append(("closed", message))
+
+        scope = {"type": "websocket", "path": "/ws", "raw_path": b"/ws", "query_string": b"", "root_path": "",
+                 "headers": [(b"host", b"testserver")], "scheme": "ws", "server": ("testserver", 80),
+                 "client": ("127.0.0.1", 41000), "subprotocols": [], "asgi": {"version": "3.0"}}
+        await inbox.put({"type": "websocket.connect"})
+        session = asyncio.create_task(app(scope, inbox.get, send))
+        await asyncio.wait_for(accepted.wait(), 5)
+        azimuth = 0
+        while time.monotonic() < until:
+            azimuth += 1
+            update = {"type": "view", "moving": True, "dataset": "cthead", "width": 16, "height": 16,
+                      "view": {"azimuth": azimuth, "elevation": 10}}
+            await inbox.put({"type": "websocket.receive", "text": json.dumps(update)})
+            await asyncio.sleep(0.02)
+        await inbox.put({"type": "websocket.disconnect", "code": 1000})
+        await asyncio.wait_for(session, 5)
+
+    https = [httpx.AsyncClient(transport=httpx.ASGITransport(app=app, client=("127.0.0.1", 40000 + i)),
+                               base_url="http://testserver") for i in range(6)]
+    await asyncio.gather(viewer(), *(rest(i, http) for i, http in enumerate(https)))
+    for http in https:
+        await http.aclose()
+    assert other == []
+    median_rest = sorted(rest_frames)[len(rest_frames) // 2]
+    assert min(rest_frames) > 0 and median_rest > 10, rest_frames
+    assert len(ws_frames) >= 0.5 * median_rest, (len(ws_frames), rest_frames)
