@@ -56,7 +56,7 @@ from typing import Any, Callable
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
-from bench_pool import build_info, children, loadavg, mem_status, proc_stat, rank_of  # noqa: E402
+from bench_pool import build_info, children, cpu_ticks, loadavg, mem_status, proc_stat, rank_of, steal_share  # noqa: E402
 sys.path.insert(0, str(ROOT / "server"))
 from app.names import RESIDENCIES  # noqa: E402
 
@@ -549,7 +549,7 @@ def machine_info() -> dict:
     except OSError:
         pass
     return {"cores": os.cpu_count(), "cpu": model, "platform": platform.platform(),
-            "python": platform.python_version(), "loadavg_start": loadavg()}
+            "python": platform.python_version(), "loadavg_start": loadavg(), "cpu_ticks_start": cpu_ticks()}
 
 
 def git_commit() -> str | None:
@@ -631,6 +631,7 @@ def run(args: argparse.Namespace) -> dict:
         shutil.rmtree(work, ignore_errors=True)
     res["elapsed_s"] = time.perf_counter() - t_all
     res["machine"]["loadavg_end"] = loadavg()
+    res["machine"]["steal_share"] = steal_share(res["machine"]["cpu_ticks_start"], cpu_ticks())
     summarize(res)
     return res
 
@@ -740,7 +741,9 @@ def write_report(res: dict, out: Path) -> None:
          f"{res['started']}, commit {str(res.get('git_commit'))[:10]}"
          f"{' (+' + str(res.get('git_dirty_files')) + ' dirty files)' if res.get('git_dirty_files') else ''}, "
          f"swpool `{res['swpool']}` built {res.get('swpool_built')}; {m['cores']} cores ({m.get('cpu')}); "
-         f"load average {m['loadavg_start'][0]:.2f} at start, {m['loadavg_end'][0]:.2f} at end; "
+         f"load average {m['loadavg_start'][0]:.2f} at start, {m['loadavg_end'][0]:.2f} at end"
+         + (f", the hypervisor's steal {100 * m['steal_share']:.0f}% of the host's CPU time in the run (/proc/stat)"
+            if m.get("steal_share") is not None else "") + "; "
          f"{res['elapsed_s']:.0f} s.\n",
          f"Each P is its own service (`python -m app`, SHEARWATER_RANKS=P) running at the same time; "
          f"POST /render, format {st['format']}, ERT {st['ert']}, method {st['method']}, residency "

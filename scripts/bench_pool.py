@@ -64,6 +64,20 @@ def loadavg():
         return [float(x) for x in f.read().split()[:3]]
 
 
+def cpu_ticks():
+    """(all ticks, steal ticks) of the host since boot (/proc/stat's first line): steal is CPU time the
+    hypervisor gave to other machines while this one wanted it, which no load average shows."""
+    with open("/proc/stat") as f:
+        t = [int(x) for x in f.readline().split()[1:9]]  # user nice system idle iowait irq softirq steal
+    return sum(t), t[7]
+
+
+def steal_share(before, after):
+    """Steal as a share of the host's CPU time (idle included) between two cpu_ticks() readings, or None."""
+    total, steal = after[0] - before[0], after[1] - before[1]
+    return steal / total if total > 0 else None
+
+
 # ---------------------------------------------------------------- /proc helpers
 def proc_stat(pid):
     """(ppid, utime+stime ticks, comm) of pid, or None when it is gone / defunct."""

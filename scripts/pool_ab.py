@@ -91,7 +91,9 @@ def main(argv: list[str] | None = None) -> int:
             for dataset in sorted({d for d, _ in cases}):
                 pool.request({"type": "load", "dataset": dataset})
         for dataset, method in cases:
+            ticks = bench_pool.cpu_ticks()
             res = run_case(pools, dataset, method, args)
+            res["steal_share"] = bench_pool.steal_share(ticks, bench_pool.cpu_ticks())  # both builds alike (interleaved)
             out["cases"].append(res)
             a, b, r = res["median_ms"]["a"], res["median_ms"]["b"], res["b_over_a"]
             print(f"P={args.ranks} {dataset:8s} {method:12s} total A {a['total']:.2f} B {b['total']:.2f} ms "
@@ -100,7 +102,8 @@ def main(argv: list[str] | None = None) -> int:
                   f"{res['sum_b_over_a']['total']:.3f}; p95 A {res['worst_total_ms']['a']['p95']:.1f} "
                   f"B {res['worst_total_ms']['b']['p95']:.1f}, max A {res['worst_total_ms']['a']['max']:.1f} "
                   f"B {res['worst_total_ms']['b']['max']:.1f} ms; MiB moved A {res['bytes_moved']['a'] / 2**20:.0f} "
-                  f"B {res['bytes_moved']['b'] / 2**20:.0f}", flush=True)
+                  f"B {res['bytes_moved']['b'] / 2**20:.0f}; the hypervisor's steal {100 * (res['steal_share'] or 0):.0f}%",
+                  flush=True)
     finally:
         for pool in pools.values():
             pool.stop()

@@ -27,6 +27,8 @@ def test_quick_run_writes_every_row_at_every_p(tmp_path):
     run = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=90)
     assert run.returncode == 0, run.stderr[-3000:]
     res = json.loads((tmp_path / "parallel.json").read_text())
+    assert 0 <= res["machine"]["steal_share"] <= 1  # the hypervisor's share, in the header too
+    assert "the hypervisor's steal" in (tmp_path / "parallel.md").read_text()
     for key in ("machine", "git_commit", "settings", "targets", "rows", "pools", "summary"):
         assert key in res
     assert res["machine"]["loadavg_end"] and res["settings"]["quick"]
