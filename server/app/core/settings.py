@@ -126,10 +126,11 @@ class Settings(BaseSettings):
     stop_timeout_s: float = Field(3.0, gt=0)          # clean shutdown grace before SIGKILL
     restart_backoff_max_s: float = Field(10.0, gt=0)  # restart delay doubles after each failed start, up to this
     retry_after_s: int = Field(2, ge=1)               # Retry-After sent with 503 while the pool (re)starts
-    max_queue_depth: int = Field(32, ge=1)            # requests outstanding at the pool; beyond: 503
-    busy_answer_delay_s: float = Field(0.25, ge=0, le=10)  # a render refused as busy is answered after this (no CPU;
-                                                      # clients retrying at once cannot spin the server: core/shed.py)
-    busy_held_max: int = Field(1024, ge=0)            # refusals held at once; beyond, answered at once
+    max_queue_depth: int = Field(32, ge=1)            # requests outstanding at the pool; beyond, renders wait:
+    busy_answer_delay_s: float = Field(0.25, ge=0, le=10)  # a render waits at most this for a place (no CPU; the
+                                                      # longest-unserved client first: core/busy_line.py), then 503
+                                                      # (clients retrying at once cannot spin the server: core/shed.py)
+    busy_held_max: int = Field(1024, ge=0)            # renders waiting at once; beyond, refused at once
 
     # --- limits
     max_upload_bytes: int = Field(512 * 1024 * 1024, ge=1)  # POST /datasets body, multipart overhead included
