@@ -29,6 +29,13 @@ from bench_parallel import Service, parse_args as bench_parallel_args  # noqa: E
 CASES = {"rest1": ["--rest", "1"], "rest8": ["--rest", "8"], "rest64-ignore": ["--rest", "64", "--retry-after", "ignore"]}
 
 
+def steal_range(rounds: list[dict]) -> str:
+    """The hypervisor's steal over the runs (loadtest's cpu.steal_cores), when they measured it."""
+    xs = [g[k].get("steal_cores") for g in rounds for k in g]
+    xs = [x for x in xs if x is not None]
+    return f"; the hypervisor's steal {min(xs):.2f}-{max(xs):.2f} of the 2 cores" if xs else ""
+
+
 def one(url: str, case: str, seconds: float) -> dict:
     args = loadtest.parse_args(["--url", url, "--ws", "0", "--seconds", str(seconds), "--dataset", "cthead",
                                 "--size", "256x256", "--format", "png", *CASES[case]])
@@ -39,7 +46,8 @@ def one(url: str, case: str, seconds: float) -> dict:
             "p95_ms": res["total"]["latency_ms"]["p95"], "errors": res["errors"]["total"],
             "cpu_ms_per_frame": {"loadtest": per.get("loadtest"), "server": per.get("server"),
                                  "ranks": per.get("by_rank")},
-            "batched_fraction": batches["batched_fraction"], "loadavg_before": res["machine"]["loadavg_before"][0]}
+            "batched_fraction": batches["batched_fraction"], "loadavg_before": res["machine"]["loadavg_before"][0],
+            "steal_cores": res["cpu"].get("steal_cores")}
 
 
 def main() -> int:
@@ -105,7 +113,7 @@ def main() -> int:
     loads = [g[k]["loadavg_before"] for g in rounds for k in g]
     lines += ["", f"CPU per frame served, medians over rounds (ms; the load test, the server, each rank), the frames "
               f"that came from frame-parallel batches, and the host's 1-minute load average before the runs "
-              f"({min(loads):.1f}-{max(loads):.1f}; 2 cores):", "",
+              f"({min(loads):.1f}-{max(loads):.1f}; 2 cores){steal_range(rounds)}:", "",
               "| case | batches | load test | server | rank 0 | rank 1 | from batches |", "|---|---|---|---|---|---|---|"]
 
     def med(xs: list) -> str:
