@@ -56,7 +56,7 @@ from typing import Any, Callable
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
-from bench_pool import build_info, children, cpu_ticks, loadavg, mem_status, proc_stat, rank_of, steal_share  # noqa: E402
+from bench_pool import build_info, children, host_ticks, loadavg, mem_status, proc_stat, rank_of, steal_share  # noqa: E402
 sys.path.insert(0, str(ROOT / "server"))
 from app.names import RESIDENCIES  # noqa: E402
 
@@ -549,7 +549,7 @@ def machine_info() -> dict:
     except OSError:
         pass
     return {"cores": os.cpu_count(), "cpu": model, "platform": platform.platform(),
-            "python": platform.python_version(), "loadavg_start": loadavg(), "cpu_ticks_start": cpu_ticks()}
+            "python": platform.python_version(), "loadavg_start": loadavg(), "host_ticks_start": host_ticks()}
 
 
 def git_commit() -> str | None:
@@ -631,7 +631,7 @@ def run(args: argparse.Namespace) -> dict:
         shutil.rmtree(work, ignore_errors=True)
     res["elapsed_s"] = time.perf_counter() - t_all
     res["machine"]["loadavg_end"] = loadavg()
-    res["machine"]["steal_share"] = steal_share(res["machine"]["cpu_ticks_start"], cpu_ticks())
+    res["machine"]["steal_share"] = steal_share(res["machine"]["host_ticks_start"], host_ticks())
     summarize(res)
     return res
 

@@ -64,18 +64,26 @@ def loadavg():
         return [float(x) for x in f.read().split()[:3]]
 
 
-def cpu_ticks():
-    """(all ticks, steal ticks) of the host since boot (/proc/stat's first line): steal is CPU time the
-    hypervisor gave to other machines while this one wanted it, which no load average shows."""
-    with open("/proc/stat") as f:
-        t = [int(x) for x in f.readline().split()[1:9]]  # user nice system idle iowait irq softirq steal
-    return sum(t), t[7]
+def host_ticks():
+    """The host's CPU ticks since boot (/proc/stat's first line): user nice system idle iowait irq softirq
+    steal, or None. Steal is CPU time the hypervisor gave to other machines while this one wanted it, which no
+    load average shows."""
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+    except OSError:
+        return None
+    if len(fields) < 9 or fields[0] != "cpu":
+        return None
+    return [int(x) for x in fields[1:9]]
 
 
 def steal_share(before, after):
-    """Steal as a share of the host's CPU time (idle included) between two cpu_ticks() readings, or None."""
-    total, steal = after[0] - before[0], after[1] - before[1]
-    return steal / total if total > 0 else None
+    """Steal as a share of the host's CPU time (idle included) between two host_ticks() readings, or None."""
+    if before is None or after is None:
+        return None
+    total = sum(after) - sum(before)
+    return (after[7] - before[7]) / total if total > 0 else None
 
 
 # ---------------------------------------------------------------- /proc helpers

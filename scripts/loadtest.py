@@ -64,7 +64,7 @@ import websockets
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
 from bench_parallel import POOL_STAGES, SERVER_STAGES, parse_server_timing  # noqa: E402
-from bench_pool import children, mem_status, proc_stat, rank_of  # noqa: E402
+from bench_pool import children, host_ticks, mem_status, proc_stat, rank_of  # noqa: E402
 
 PRESETS = {"cthead": "ct-bone", "engine": "engine", "mrbrain": "mr-brain"}  # data set -> its transfer function
 STAGES = POOL_STAGES + SERVER_STAGES + ("overhead",)  # overhead = server - pool: the server's own share
@@ -194,17 +194,6 @@ def pool_pids(server_pid: int, mpirun_hint: int | None) -> tuple[int | None, lis
         return None, []
     ranks = [p for p in children(mpirun) if comm(p) == "swpool"]
     return mpirun, sorted(ranks, key=lambda p: (rank_of(p) is None, rank_of(p) or 0, p))
-
-
-def host_ticks() -> list[int] | None:
-    """The host's CPU ticks since boot (/proc/stat's first line): user nice system idle iowait irq softirq steal."""
-    try:
-        f = Path("/proc/stat").read_text().split("\n", 1)[0].split()
-    except OSError:
-        return None
-    if not f or f[0] != "cpu" or len(f) < 9:
-        return None
-    return [int(x) for x in f[1:9]]
 
 
 def host_busy_s() -> float | None:

@@ -91,9 +91,9 @@ def main(argv: list[str] | None = None) -> int:
             for dataset in sorted({d for d, _ in cases}):
                 pool.request({"type": "load", "dataset": dataset})
         for dataset, method in cases:
-            ticks = bench_pool.cpu_ticks()
+            ticks = bench_pool.host_ticks()
             res = run_case(pools, dataset, method, args)
-            res["steal_share"] = bench_pool.steal_share(ticks, bench_pool.cpu_ticks())  # both builds alike (interleaved)
+            res["steal_share"] = bench_pool.steal_share(ticks, bench_pool.host_ticks())  # both builds alike (interleaved)
             out["cases"].append(res)
             a, b, r = res["median_ms"]["a"], res["median_ms"]["b"], res["b_over_a"]
             print(f"P={args.ranks} {dataset:8s} {method:12s} total A {a['total']:.2f} B {b['total']:.2f} ms "

@@ -24,7 +24,6 @@ from fastapi import WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
 
 from app import json_depth
-from app.core.busy_line import current_admission
 from app.errors import ApiError, unavailable, validation_error
 from app.models import RenderRequest, StreamUpdate, ViewModel
 from app.presets import preset_for
@@ -260,12 +259,8 @@ class StreamSession:
         admission, busy = await self.services.busy_line.turn(is_full, ("ws", id(self)))
         if admission is None:
             raise unavailable(busy, 1)
-        token = current_admission.set(admission)
-        try:
+        with admission:
             return await self._render(req)
-        finally:
-            current_admission.reset(token)
-            admission.release()  # no-op once the supervisor has it in the queue
 
     async def _render(self, req: RenderRequest):
         return await render(req, pool=self.pool, catalog=self.services.catalog, settings=self.settings,

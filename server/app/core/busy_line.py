@@ -32,10 +32,21 @@ QueueFull = Callable[[int], "str | None"]  # Supervisor.queue_full(extra): why t
 
 
 class Admission:
-    """A place in the pool's queue given to one render, held until enqueued() or release()."""
+    """A place in the pool's queue given to one render, held until enqueued() or release().
+
+    `with admission:` around the render makes it the request's `current_admission` and releases it after."""
 
     def __init__(self, line: "BusyLine") -> None:
         self._line: BusyLine | None = line
+        self._token = None
+
+    def __enter__(self) -> "Admission":
+        self._token = current_admission.set(self)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        current_admission.reset(self._token)
+        self.release()  # no-op once the supervisor has it in the queue
 
     def enqueued(self) -> None:
         """The render's request is in the pool's queue: the queue counts it now, the reservation goes."""

@@ -36,9 +36,5 @@ class LoadShedMiddleware:
             self.services.metrics.errors.labels("unavailable").inc()
             await unavailable(busy, 1).response()(scope, receive, send)
             return
-        token = current_admission.set(admission)
-        try:
+        with admission:
             await self.app(scope, receive, send)
-        finally:
-            current_admission.reset(token)
-            admission.release()  # no-op once the supervisor has it in the queue

@@ -22,7 +22,7 @@ from fastapi.responses import Response
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app.api.deps import PoolDep, ServicesDep, get_pool, get_services
-from app.core.busy_line import client_of, current_admission
+from app.core.busy_line import client_of
 from app.core.guard import GUARD_HEADERS, GuardMiddleware, picked
 from app.core.request_metrics import SCOPE_T0
 from app.core.asgi_body import replaying
@@ -181,17 +181,15 @@ class RenderFastPath:
             await self.app(scope, receive, send)
             return
         is_full = getattr(services.pool, "queue_full", None)  # LoadShedMiddleware's test
-        admission = services.busy_line.enter(is_full, client_of(scope)) if is_full is not None else None
-        if is_full is not None and admission is None:  # no place now: LoadShedMiddleware puts it in the line
+        if is_full is None:  # an injected pool without a queue: no line
+            await self._serve(scope, receive, send, services, pool, t0, accept, limit)
+            return
+        admission = services.busy_line.enter(is_full, client_of(scope))
+        if admission is None:  # no place now: LoadShedMiddleware puts it in the line
             await self.app(scope, receive, send)
             return
-        token = current_admission.set(admission)
-        try:
+        with admission:
             await self._serve(scope, receive, send, services, pool, t0, accept, limit)
-        finally:
-            current_admission.reset(token)
-            if admission is not None:
-                admission.release()  # no-op once the supervisor has it in the queue
 
     async def _serve(self, scope: Scope, receive: Receive, send: Send, services, pool, t0: float,
                      accept: bytes | None, limit: int) -> None:
