@@ -190,6 +190,8 @@ class Service:
             env["SHEARWATER_LOG_LEVEL"] = args.log_level
         if args.residency:
             env["SHEARWATER_RESIDENCY"] = args.residency
+        if args.memory_limit_mb:
+            env["SHEARWATER_MEMORY_LIMIT_MB"] = str(args.memory_limit_mb)
         # Each pool's error-estimate worker calibrates while its own pool is idle, that is while the
         # others are measured: off unless asked for (bench_estimate_frames measures its cost alone).
         env["SHEARWATER_ESTIMATE"] = "true" if args.estimate else "false"
@@ -573,7 +575,7 @@ def run(args: argparse.Namespace) -> dict:
         "settings": {"ranks": args.ranks, "rounds": args.rounds, "metadata_rounds": args.metadata_rounds,
                      "datasets": {d: PRESETS[d] for d in args.datasets}, "sizes": args.sizes, "format": args.format,
                      "ert": args.ert, "method": args.method, "quick": args.quick, "residency": args.residency,
-                     "estimate": args.estimate,
+                     "memory_limit_mb": args.memory_limit_mb, "estimate": args.estimate,
                      "data_dirs": [str(d) for d in args.data_dirs], "server_dir": str(args.server_dir),
                      "static_view": STATIC_VIEW, "rows_filter": args.rows,
                      "client": f"{args.client}, one keep-alive connection, TCP_NODELAY",
@@ -747,7 +749,9 @@ def write_report(res: dict, out: Path) -> None:
          f"{res['elapsed_s']:.0f} s.\n",
          f"Each P is its own service (`python -m app`, SHEARWATER_RANKS=P) running at the same time; "
          f"POST /render, format {st['format']}, ERT {st['ert']}, method {st['method']}, residency "
-         f"{st.get('residency') or 'the server default'}, error estimates "
+         f"{st.get('residency') or 'the server default'}, memory limit "
+         f"{str(st['memory_limit_mb']) + ' MiB' if st.get('memory_limit_mb') else 'the pool default'} per rank, "
+         "error estimates "
          f"{'on' if st.get('estimate') else 'off (each pool would calibrate while another is measured)'}, "
          f"one keep-alive connection per sequence, "
          f"{st['rounds']} timed rounds ({st['order']}). fps = frames / sum of client wall times over the whole "
@@ -989,6 +993,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--log-level", default=None, help="SHEARWATER_LOG_LEVEL of the servers (default: theirs)")
     ap.add_argument("--residency", default=None, choices=RESIDENCIES,
                     help="SHEARWATER_RESIDENCY of the pools (default: the server's)")
+    ap.add_argument("--memory-limit-mb", type=int, default=None,
+                    help="SHEARWATER_MEMORY_LIMIT_MB of the pools, per rank (default: the pool's, 8192)")
     ap.add_argument("--estimate", action="store_true",
                     help="keep the pools' error estimates on (off by default: side-by-side pools disturb each other)")
     ap.add_argument("--out-dir", type=Path, default=ROOT / "results/bench")

@@ -1,13 +1,34 @@
 // module_exchange.cpp: deciding a repartition, packing, one alltoallv, assembling the new store.
 #include "distribution/module_exchange.h"
 
+#include <algorithm>
 #include <utility>
 
 namespace sw {
 
+namespace {
+
+// Every rank's `next` grown by what it stores (grown_layout) when the largest growth fits in the room
+// every rank has: all or none, so that every rank decides alike (the layouts are every rank's knowledge,
+// the room an agreed figure).
+void keep_stored_within(const StoreBudget& budget, const std::vector<StoreLayout>& stored,
+                        std::vector<StoreLayout>& next) {
+  std::vector<StoreLayout> grown;
+  grown.reserve(next.size());
+  int64_t largest = 0;  // voxels a rank adds beyond what it stores
+  for (size_t q = 0; q < next.size(); ++q) {
+    grown.push_back(grown_layout(stored[q], next[q]));
+    largest = std::max(largest, int64_t(grown[q].voxels()) - int64_t(stored[q].voxels()));
+  }
+  if (largest * kStoredVoxelBytes <= budget.room()) next = std::move(grown);
+}
+
+}  // namespace
+
 ExchangeResult exchange_modules(Communicator& comm, const HomeSlab& home, const Partition& part,
-                                const ViewFactorization& f, int margin, std::vector<StoreLayout>& layouts,
-                                ModuleStore& store, ExchangeBuffers& b, const VoxelRegion* crop) {
+                                const ViewFactorization& f, const StoreBudget& budget,
+                                std::vector<StoreLayout>& layouts, ModuleStore& store, ExchangeBuffers& b,
+                                const VoxelRegion* crop) {
   const int P = comm.size();
   ExchangeResult res;
   // Every rank derives every layout (partitions are deterministic), so all agree without a message.
@@ -16,7 +37,8 @@ ExchangeResult exchange_modules(Communicator& comm, const HomeSlab& home, const 
   if (!res.repartitioned) return res;
   std::vector<StoreLayout> next;
   next.reserve(P);
-  for (int q = 0; q < P; ++q) next.push_back(next_layout(layouts[q], part.modules[q], part, f, margin, crop));
+  for (int q = 0; q < P; ++q) next.push_back(next_layout(layouts[q], part.modules[q], part, f, budget.margin, crop));
+  if (budget.room) keep_stored_within(budget, layouts, next);
 
   res.bytes_sent = move_to_layouts(comm, home, std::move(next), layouts, store, b);
   return res;

@@ -10,6 +10,7 @@
 #pragma once
 
 #include <cstdint>
+#include <functional>
 #include <vector>
 
 #include "comm/communicator.h"
@@ -35,12 +36,28 @@ struct ExchangeResult {
   uint64_t bytes_sent = 0;     // voxel bytes this rank sent
 };
 
+// What a repartition may store beyond a module's needs. Always `margin` voxel lines either side
+// (next_layout). Beyond that, when `room` is given and says every rank has room for it, each rank keeps
+// what it stored as well (grown_layout): a budget that allows more then holds the lines of every view
+// seen so far, up to a full copy, and an orbit's second pass moves nothing.
+struct StoreBudget {
+  int margin = 0;
+  // Collective, called only by a repartition (every rank calls it alike): the bytes every rank may still
+  // add (the least over ranks). Empty: the stores stay within the margin.
+  std::function<int64_t()> room;
+};
+
+// Resident bytes a stored voxel costs at most: 4 in the store, 4/32 in its segment summary
+// (module_store.h), 4 in its module's run-length encoding (rle.h VoxelShaded) and a share of its runs.
+constexpr int64_t kStoredVoxelBytes = 10;
+
 // Collective. `layouts` holds every rank's current store layout (updated);
 // `store` is this rank's store (rebuilt when a module needs unstored voxels).
 // With `crop`, voxels outside its crop box are neither stored nor moved (layout_of).
 ExchangeResult exchange_modules(Communicator& comm, const HomeSlab& home, const Partition& part,
-                                const ViewFactorization& f, int margin, std::vector<StoreLayout>& layouts,
-                                ModuleStore& store, ExchangeBuffers& scratch, const VoxelRegion* crop = nullptr);
+                                const ViewFactorization& f, const StoreBudget& budget,
+                                std::vector<StoreLayout>& layouts, ModuleStore& store, ExchangeBuffers& scratch,
+                                const VoxelRegion* crop = nullptr);
 
 // Collective. Every rank's store becomes next[its rank]'s, moving only the voxels whose holder changes
 // (exchange_modules' second half, for layouts chosen by the caller: a part of an axis's modules ahead

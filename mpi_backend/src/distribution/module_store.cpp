@@ -109,6 +109,24 @@ StoreLayout next_layout(const StoreLayout& stored, const Module& m, const Partit
   return wide;
 }
 
+StoreLayout grown_layout(const StoreLayout& stored, const StoreLayout& next) {
+  if (stored.voxels() == 0 || stored.axis_k != next.axis_k || stored.axis_i != next.axis_i) return next;
+  if (next.voxels() == 0) return stored;
+  StoreLayout g;
+  g.axis_k = next.axis_k, g.axis_i = next.axis_i, g.axis_j = next.axis_j;
+  g.k_begin = std::min(stored.k_begin, next.k_begin);
+  g.k_end = std::max(stored.k_end, next.k_end);
+  g.rects.resize(size_t(g.k_end - g.k_begin));
+  for (int k = g.k_begin; k < g.k_end; ++k) {
+    const SliceRect s = rect_at(stored, k), n = rect_at(next, k);
+    SliceRect& r = g.rects[k - g.k_begin];
+    if (s.voxels() == 0) r = n;
+    else if (n.voxels() == 0) r = s;
+    else r = {std::min(s.i0, n.i0), std::max(s.i1, n.i1), std::min(s.j0, n.j0), std::max(s.j1, n.j1)};
+  }
+  return g;
+}
+
 SliceRect rect_at(const StoreLayout& l, int k) {
   return k >= l.k_begin && k < l.k_end ? l.rects[k - l.k_begin] : SliceRect{};
 }

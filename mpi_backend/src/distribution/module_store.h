@@ -68,6 +68,12 @@ bool covers(const StoreLayout& stored, const StoreLayout& needed);
 StoreLayout next_layout(const StoreLayout& stored, const Module& m, const Partition& p, const ViewFactorization& f,
                         int margin, const VoxelRegion* crop = nullptr);
 
+// `next` grown by what `stored` holds: per slice, the smallest rectangle holding both (same axes; else
+// `next`). A store laid out so keeps every line it held and only gains the ones `next` adds, so the
+// views an orbit returns to are covered and move nothing; what bounds it is the memory budget
+// (exchange_modules' StoreBudget), not the margin. Holds `next`, hence the module's needs.
+StoreLayout grown_layout(const StoreLayout& stored, const StoreLayout& next);
+
 // Slice k's rectangle in `l` (empty outside its slices).
 SliceRect rect_at(const StoreLayout& l, int k);
 // True when a and b store the same voxels of a slice (two empty rectangles are the same).

@@ -40,6 +40,23 @@ std::vector<HomeSlab> make_homes(const Truth& t, int P) {
   return homes;
 }
 
+// The view at (azimuth, elevation) factorized for t's volume, and its 1-D partition over P ranks.
+struct ViewCase {
+  ViewFactorization f;
+  Partition part;
+};
+ViewCase view_case(const Truth& t, double azimuth, double elevation, int P) {
+  View v;
+  v.azimuth = azimuth;
+  v.elevation = elevation;
+  ViewCase c;
+  c.f = factorize(image_from_voxel(v, t.vol.dims, t.vol.spacing), t.vol.dims, t.vol.spacing);
+  PartitionOptions o;
+  o.ranks = P;
+  c.part = make_partition("1d", c.f, o);
+  return c;
+}
+
 // Runs one exchange among P simulated ranks; returns the voxels moved.
 size_t exchange(const std::vector<HomeSlab>& homes, std::vector<ModuleStore>& stores,
                 const std::vector<StoreLayout>& next) {
@@ -212,13 +229,7 @@ TEST(ModuleStore, SmallViewStepsMoveOnlyTheSlicesWhoseLinesLeftTheStore) {
     for (int a = start + 1; a <= start + 26; ++a) orbit.push_back(a);
     orbit.push_back(start + 26);
     for (double az : orbit) {
-      View v;
-      v.azimuth = az;
-      v.elevation = 8;
-      ViewFactorization f = factorize(image_from_voxel(v, t.vol.dims, t.vol.spacing), t.vol.dims, t.vol.spacing);
-      PartitionOptions o;
-      o.ranks = P;
-      Partition part = make_partition("1d", f, o);
+      const auto [f, part] = view_case(t, az, 8, P);
       std::vector<StoreLayout> next;
       bool covered = true;
       for (int r = 0; r < P; ++r) {
@@ -317,6 +328,64 @@ TEST(ModuleStore, AModuleStoreBuiltInPartsEndsAsOneExchangeBuildsIt) {
   const StoreLayout other = splice_layout(before, after, 6);
   EXPECT_EQ(other.k_begin, 2);
   EXPECT_EQ(other.k_end, 6);
+}
+
+// A store grown by what it held (grown_layout, a budget with room): over an orbit it keeps every line
+// it stored, so it covers every view seen, and the stores stay exact; its second pass moves nothing.
+TEST(ModuleStore, GrownStoresCoverEveryViewSeenAndStayExact) {
+  Truth t = make_truth({40, 34, 30});
+  const int margin = 2;
+  for (int P : {2, 3}) {
+    SCOPED_TRACE("P=" + std::to_string(P));
+    std::vector<HomeSlab> homes = make_homes(t, P);
+    for (HomeSlab& h : homes) build_axis_orders(h);
+    std::vector<ModuleStore> stores(P);
+    std::vector<StoreLayout> seen(size_t(P) * 6);  // rank r, view n of the first pass: r * 6 + n, its needs
+    size_t moved_second = 0;
+    int steps_first = 0;
+    for (int pass = 0; pass < 2; ++pass)
+      for (int az = 4; az <= 24; az += 4) {
+        const auto [f, part] = view_case(t, az, 8, P);
+        std::vector<StoreLayout> next;
+        bool covered = true;
+        for (int r = 0; r < P; ++r) {
+          const StoreLayout need = layout_of(part.modules[r], part, f);
+          if (pass == 0) seen[r * 6 + (az - 4) / 4] = need;
+          covered = covered && covers(stores[r].layout, need);
+          next.push_back(next_layout(stores[r].layout, part.modules[r], part, f, margin));
+          const StoreLayout g = grown_layout(stores[r].layout, next[r]);
+          EXPECT_TRUE(covers(g, next[r])) << "a grown layout holds the next one";
+          EXPECT_TRUE(covers(g, stores[r].layout)) << "and what was stored";
+          next[r] = g;
+        }
+        if (covered) continue;
+        const size_t moved = exchange(homes, stores, next);
+        expect_stores_match(t, stores);
+        expect_encodings_match(stores, t.vol.dims);
+        if (pass == 0) steps_first += stores[0].layout.voxels() > 0;
+        else moved_second += moved;
+      }
+    for (int r = 0; r < P; ++r)
+      for (int n = 0; n < 6; ++n) EXPECT_TRUE(covers(stores[r].layout, seen[r * 6 + n])) << "rank " << r << " view " << n;
+    EXPECT_GT(steps_first, 1) << "the first pass must leave the margins";
+    EXPECT_EQ(moved_second, 0u) << "the second pass finds every view stored";
+  }
+  // Nothing stored, or stored along another principal axis: the next layout itself.
+  StoreLayout a;
+  a.axis_k = 2, a.k_begin = 0, a.k_end = 2, a.rects = {{0, 4, 1, 3}, {0, 4, 3, 5}};
+  StoreLayout b = a;
+  b.axis_k = 0, b.axis_i = 1, b.axis_j = 2;
+  EXPECT_EQ(grown_layout(StoreLayout{}, a), a);
+  EXPECT_EQ(grown_layout(b, a), a);
+  // Slices outside the next layout's keep their rectangles; shared slices take the smallest holding both.
+  StoreLayout c = a;
+  c.k_begin = 1, c.k_end = 3, c.rects = {{0, 4, 4, 7}, {0, 4, 0, 2}};
+  const StoreLayout g = grown_layout(a, c);
+  ASSERT_EQ(g.k_begin, 0);
+  ASSERT_EQ(g.k_end, 3);
+  EXPECT_TRUE(same_rect(g.rects[0], SliceRect{0, 4, 1, 3}));
+  EXPECT_TRUE(same_rect(g.rects[1], SliceRect{0, 4, 3, 7}));
+  EXPECT_TRUE(same_rect(g.rects[2], SliceRect{0, 4, 0, 2}));
 }
 
 }  // namespace

@@ -117,7 +117,8 @@ constexpr double kUrgentImbalance = 1.3;
 // place_modules()): at least 12, and an eighth of a module's share of the lines, so that
 // the hysteresis lasts as many degrees of an orbit at any P (measured on CThead at P = 2:
 // 12 lines repartitioned on 42 of 90 frames of a 1-degree orbit, 32 lines on 36; with the
-// neighbouring slices stored too (layout_of) 15 of 90).
+// neighbouring slices stored too (layout_of) 15 of 90). The least a store keeps: with room in the memory
+// limit it keeps what it held as well (EngineSettings::grow_stores, store_room()).
 int store_margin(std::array<int, 3> dims, int ranks) {
   const int n = std::max({dims[0], dims[1], dims[2]});
   return std::max(12, n / (4 * ranks));
@@ -815,8 +816,10 @@ void Engine::place_modules(Dataset& d, const Partition& part, const ViewFactoriz
     trim_axis_modules(d, f.axis_k, largest);
   }
   a.last_used = clock_;
-  const ExchangeResult x = exchange_modules(comm_, d.home, part, f, store_margin(d.header.dims, comm_.size()),
-                                            a.layouts, a.store, d.exchange, &d.table.region);  // cropped: never moved
+  StoreBudget budget{store_margin(d.header.dims, comm_.size()), {}};
+  if (settings_.grow_stores) budget.room = [&] { return store_room(d, f.axis_k); };
+  const ExchangeResult x =
+      exchange_modules(comm_, d.home, part, f, budget, a.layouts, a.store, d.exchange, &d.table.region);  // cropped: never moved
   // The module renderer's encoding stays valid: a voxel's class and normal do not
   // depend on which store holds it, and it re-encodes by itself the slices whose
   // needs left its lines (render_module(): it keeps only lines the store holds).
@@ -846,6 +849,17 @@ void Engine::trim_axis_modules(Dataset& d, int axis_in_use, size_t incoming) {
       return;
     d.axis_modules[lru].reset(comm_.size());
   }
+}
+
+// Distributed (StoreBudget::room, collective): the bytes every rank may still add to the modules of the
+// axis in use, so that they keep what they store: the memory limit less the largest rank's usage and,
+// per principal axis whose modules are not held, as many bytes as this axis's (growing one axis must not
+// take the room a turn to another needs; trim_axis_modules() would then drop them at every turn).
+int64_t Engine::store_room(const Dataset& d, int axis_in_use) {
+  size_t reserve = 0;
+  for (int k = 0; k < 3; ++k)
+    if (k != axis_in_use && !d.axis_modules[k].holds()) reserve += d.axis_modules[axis_in_use].bytes();
+  return static_cast<int64_t>(settings_.memory_limit_bytes) - comm_.allreduce(usage_with(d, reserve), ReduceOp::max);
 }
 
 int64_t Engine::usage_with(const Dataset& d, size_t incoming) const {

@@ -50,6 +50,7 @@ struct EngineSettings {
   std::string cache_dir = "/tmp/shearwater-cache";  // decompressed gzip payloads
   size_t memory_limit_bytes = size_t(8) << 30;      // resident data per rank before LRU eviction; the
                                                     // budget that decides the residency under `automatic`
+                                                    // and how far distributed stores grow (grow_stores)
   Residency residency = Residency::automatic;       // request-independent: fixed when a data set loads
   EngineLeaveOut leave_out;                         // benchmark and tests only (all skips on by default)
   // Distributed residency: a view that keeps turning (by at most 3 degrees a frame) has the modules of the
@@ -57,6 +58,10 @@ struct EngineSettings {
   // limit holds them beside the rest (Engine::place_modules_ahead: it spreads the turn's work, at P = 2
   // for 6-11% more in all; docs/parallel.md). false (tests, A/B runs): each axis's modules move at its turn.
   bool modules_ahead = true;
+  // Distributed residency: a repartition keeps what the stores held as well while the memory limit has room
+  // for it (exchange_modules' StoreBudget, Engine::store_room), so the views an orbit returns to move nothing.
+  // false (tests, A/B runs): the stores stay within the margin whatever the limit.
+  bool grow_stores = true;
 };
 
 // Reply Definition: header (rank 0 only) and the image bytes.
@@ -121,6 +126,7 @@ class Engine {
   ModuleVoxels module_voxels(const Dataset& d, const Partition& part, int axis_k) const;  // render_module's input
   // This rank's bytes beside `incoming` more for `d` (its frames' buffers at least as admitted), all data sets.
   int64_t usage_with(const Dataset& d, size_t incoming) const;
+  int64_t store_room(const Dataset& d, int axis_in_use);  // collective: what the stores may grow by
   void encode_replica_axes(Dataset& d, const ViewFactorization& f, Frame& fr);  // render_module's encodings
   std::array<int, 2> axes_ahead(Dataset& d, const ViewFactorization& f);        // the other axes, next first
   void encode_axis_part(Dataset& d, int axis_in_use, int axis);                 // one part of a lazy axis

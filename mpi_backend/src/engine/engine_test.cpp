@@ -48,6 +48,7 @@ struct RunOptions {
   Residency residency = Residency::automatic;  // where the voxels live
   size_t memory_limit = size_t(1) << 33;       // per rank
   bool modules_ahead = true;                   // EngineSettings::modules_ahead
+  bool grow_stores = true;                     // EngineSettings::grow_stores
 };
 
 // Runs the requests on P loopback ranks; returns rank 0's replies.
@@ -59,6 +60,7 @@ std::vector<Frame> run_engine(int P, const std::string& dir, const std::vector<j
     s.memory_limit_bytes = o.memory_limit;
     s.residency = o.residency;
     s.modules_ahead = o.modules_ahead;
+    s.grow_stores = o.grow_stores;
     Engine engine(comm, s);
     for (size_t n = 0; n < requests.size(); ++n) {
       Reply r = engine.handle(parse_request(requests[n], P));
@@ -657,10 +659,14 @@ TEST(Engine, ATurnForeseenFindsTheNextAxisModulesInPlace) {
     EXPECT_EQ(ahead[turn].header["bytes_moved"].get<int64_t>(), 0);
     for (const json& rank : ahead[turn].header["ranks"])
       EXPECT_EQ(rank["encode_rle_ms"].get<double>(), 0.0) << "the turn encodes nothing: " << rank.dump();
-    // A limit that holds z's modules and the frame beside them, but not x's as well: nothing moves ahead.
+    // A limit that holds z's modules (within their margin: what they grow by with room is not needed) and the
+    // frame beside them, but not x's as well: nothing moves ahead.
+    const std::vector<Frame> within_margin =
+        run_engine(P, dir, orbit, {Residency::distributed, size_t(1) << 33, false, false});
     int64_t one_axis = 0, with_ahead = 0;
     for (size_t n = 0; n < turn; ++n)
-      for (const json& rank : at_turn[n].header["ranks"]) one_axis = std::max(one_axis, rank["resident_bytes"].get<int64_t>());
+      for (const json& rank : within_margin[n].header["ranks"])
+        one_axis = std::max(one_axis, rank["resident_bytes"].get<int64_t>());
     for (const json& rank : ahead[turn - 1].header["ranks"]) with_ahead = std::max(with_ahead, rank["resident_bytes"].get<int64_t>());
     const int64_t estimate = int64_t(frame_buffer_estimate(48, 40, ImageFormat::raw_float, dims, P));
     ASSERT_GT(with_ahead, one_axis) << "x's modules held beside z's";
@@ -673,6 +679,63 @@ TEST(Engine, ATurnForeseenFindsTheNextAxisModulesInPlace) {
       }
     }
     EXPECT_TRUE(tight[turn].header["repartitioned"].get<bool>()) << "the turn moves them";
+  }
+}
+
+// Distributed, a budget with room: the stores keep what they held (EngineSettings::grow_stores), so an
+// orbit's second pass moves nothing and gives the pixels of stores kept within their margin. A budget
+// without that room keeps them within the margin: the second pass moves lines again, and no rank goes
+// over the limit.
+TEST(Engine, AnOrbitsSecondPassMovesNothingWhileTheMemoryLimitHasRoom) {
+  const std::string dir = write_turn_phantom("again");
+  const std::array<int, 3> dims{96, 88, 96};
+  std::vector<json> orbit;
+  for (int pass = 0; pass < 2; ++pass)
+    for (int az = 0; az <= 24; az += 4) orbit.push_back(turn_view("again", az));  // z principal throughout
+  const size_t second = orbit.size() / 2;
+  auto largest_resident = [](const std::vector<Frame>& frames) {
+    int64_t m = 0;
+    for (const Frame& fr : frames)
+      for (const json& rank : fr.header["ranks"]) m = std::max(m, rank["resident_bytes"].get<int64_t>());
+    return m;
+  };
+  auto moved_from = [](const std::vector<Frame>& frames, size_t n0) {
+    int64_t m = 0;
+    for (size_t n = n0; n < frames.size(); ++n) m += frames[n].header["bytes_moved"].get<int64_t>();
+    return m;
+  };
+  for (int P : {2, 3}) {
+    SCOPED_TRACE("P=" + std::to_string(P));
+    const RunOptions within{Residency::distributed, size_t(1) << 33, false, false};
+    const std::vector<Frame> kept = run_engine(P, dir, orbit, within);
+    const std::vector<Frame> grown = run_engine(P, dir, orbit, {Residency::distributed});
+    for (size_t n = 0; n < orbit.size(); ++n) {
+      ASSERT_TRUE(grown[n].header["ok"].get<bool>()) << grown[n].header.dump();
+      ASSERT_EQ(grown[n].header["partition"]["principal_axis"], "z");
+      EXPECT_EQ(max_diff(grown[n].payload, kept[n].payload), 0.0) << "frame " << n << ": the same pixels";
+      if (n >= second) {
+        EXPECT_FALSE(grown[n].header["repartitioned"].get<bool>()) << "frame " << n << ": " << grown[n].header.dump();
+      }
+    }
+    EXPECT_GT(moved_from(kept, second), 0) << "within the margin, the second pass moves lines again";
+    EXPECT_EQ(moved_from(grown, second), 0) << "with room, it moves nothing";
+    EXPECT_GT(largest_resident(grown), largest_resident(kept)) << "what the room held";
+    // A limit that holds the stores within their margin and the frame, and half of what they grow by. The
+    // engine counts a frame's buffers as at least its estimate (admit_buffers()); the status reports those held.
+    std::vector<json> with_status = orbit;
+    with_status.push_back(json{{"v", 1}, {"type", "status"}});
+    const int64_t buffers = run_engine(P, dir, with_status, within).back().header["datasets"][0]["buffer_bytes"].get<int64_t>();
+    const int64_t estimate = int64_t(frame_buffer_estimate(48, 40, ImageFormat::raw_float, dims, P));
+    const int64_t growth = largest_resident(grown) - largest_resident(kept);
+    const int64_t limit = largest_resident(kept) + std::max<int64_t>(0, estimate - buffers) + growth / 2;
+    ASSERT_GT(growth, 0);
+    const std::vector<Frame> tight = run_engine(P, dir, orbit, {Residency::distributed, size_t(limit)});
+    for (size_t n = 0; n < orbit.size(); ++n) {
+      ASSERT_TRUE(tight[n].header["ok"].get<bool>()) << tight[n].header.dump();
+      EXPECT_EQ(max_diff(tight[n].payload, kept[n].payload), 0.0) << "frame " << n;
+    }
+    EXPECT_LE(largest_resident(tight), limit);
+    EXPECT_GT(moved_from(tight, second), 0) << "no room: the second pass moves lines again";
   }
 }
 
