@@ -16,8 +16,8 @@ struct Truth {
   std::vector<uint16_t> classes, normals;
 };
 
-Truth make_truth(std::array<int, 3> dims) {
-  Truth t{test::make_blobs(dims[0], dims[1], dims[2], {1, 1.3, 0.9}), {}, {}};
+Truth make_truth(std::array<int, 3> dims, Vec3 spacing = {1, 1.3, 0.9}) {
+  Truth t{test::make_blobs(dims[0], dims[1], dims[2], spacing), {}, {}};
   ClassQuantizer q = make_quantizer(t.vol);
   t.classes = quantize_volume(t.vol, q);
   t.normals = compute_normals(t.vol);
@@ -386,6 +386,41 @@ TEST(ModuleStore, GrownStoresCoverEveryViewSeenAndStayExact) {
   EXPECT_TRUE(same_rect(g.rects[0], SliceRect{0, 4, 1, 3}));
   EXPECT_TRUE(same_rect(g.rects[1], SliceRect{0, 4, 3, 7}));
   EXPECT_TRUE(same_rect(g.rects[2], SliceRect{0, 4, 0, 2}));
+}
+
+// The engine keeps one store per principal axis (Engine::AxisModules): over two passes of an orbit in
+// 10-degree steps, each axis's store is laid out again from its own previous layout at every turn back to
+// it, seen from either side; every exchange leaves exact stores, summaries and encodings that cover the
+// modules.
+TEST(ModuleStore, StoresPerPrincipalAxisStayExactOverTenDegreeTurns) {
+  Truth t = make_truth({48, 44, 48}, {1, 1, 2});
+  const int margin = 12;
+  for (int P : {2, 3}) {
+    SCOPED_TRACE("P=" + std::to_string(P));
+    std::vector<HomeSlab> homes = make_homes(t, P);
+    for (HomeSlab& h : homes) build_axis_orders(h);
+    std::vector<std::vector<ModuleStore>> stores(3, std::vector<ModuleStore>(P));
+    int exchanges = 0;
+    for (int pass = 0; pass < 2; ++pass)
+      for (int az = 0; az < 360; az += 10) {
+        SCOPED_TRACE("azimuth " + std::to_string(az));
+        const auto [f, part] = view_case(t, az, 12, P);
+        std::vector<ModuleStore>& axis = stores[f.axis_k];
+        std::vector<StoreLayout> next;
+        bool covered = true;
+        for (int r = 0; r < P; ++r) {
+          next.push_back(next_layout(axis[r].layout, part.modules[r], part, f, margin));
+          covered = covered && covers(axis[r].layout, layout_of(part.modules[r], part, f));
+        }
+        if (covered) continue;
+        exchange(homes, axis, next);
+        ++exchanges;
+        expect_stores_match(t, axis);
+        expect_encodings_match(axis, t.vol.dims);
+        for (int r = 0; r < P; ++r) EXPECT_TRUE(covers(axis[r].layout, layout_of(part.modules[r], part, f)));
+      }
+    EXPECT_GT(exchanges, 4) << "the orbit must leave the stores";
+  }
 }
 
 }  // namespace

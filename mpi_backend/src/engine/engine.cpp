@@ -164,6 +164,7 @@ struct Engine::Dataset {
     ModuleRenderer renderer;              // the module's encoding
     std::vector<double> layout_shares;    // 1d-balanced: the shares the stores were last laid out for
     uint64_t last_used = 0;               // the engine's clock at the axis's last frame (alike on every rank)
+    std::optional<CutAxis> cut;           // the cut its stores were first laid out for (partition_options())
     bool stored_ahead = false;            // place_modules_ahead(): stored for the turn it foresaw (alike on
                                           // every rank), then encoded a part a frame, for
     Partition ahead;                      //   that turn's partition
@@ -176,6 +177,7 @@ struct Engine::Dataset {
       renderer.invalidate();
       layout_shares.clear();
       last_used = 0;
+      cut.reset();
       stored_ahead = false;
     }
   };
@@ -689,6 +691,12 @@ PartitionOptions Engine::partition_options(const Dataset& d, const Request& r, c
   popt.ranks = comm_.size();
   popt.grid = r.grid;
   popt.strip_shares = d.strip_shares[f.axis_k];
+  // Distributed: the cut the axis's stores were laid out for, while they are held. The larger shear
+  // changes sides within an axis as a view turns (a 10-degree orbit: on 2 to 4 of its 36 views), and each
+  // change made the module's stores other shapes (whole lines along the other axis) and its encoding not
+  // comparable: the stores moved and the whole module was encoded again on views that needed nothing new.
+  const Dataset::AxisModules& held = d.axis_modules[f.axis_k];
+  if (!d.replicated() && held.holds() && held.cut) popt.cut_axis = *held.cut;
   if (method.find("balanced") == std::string::npos || comm_.size() == 1) return popt;
   popt.cost = &d.cost_in_use();
   // The pool cuts on the non-transparent count, on the paper's cut axis (the larger shear), with the
@@ -704,7 +712,7 @@ PartitionOptions Engine::partition_options(const Dataset& d, const Request& r, c
   // rendered 3.55 + 2.96 ms against P = 1's 4.62 with cuts across u (its larger shear),
   // 2.61 + 2.76 across v. Distributed keeps the paper's axis (the larger shear), which the
   // module stores and their margins were measured with.
-  popt.cut_axis = d.replicated() ? CutAxis::v : default_cut_axis(f);
+  popt.cut_axis = d.replicated() ? CutAxis::v : popt.cut_axis.value_or(default_cut_axis(f));
   return popt;
 }
 
@@ -816,6 +824,7 @@ void Engine::place_modules(Dataset& d, const Partition& part, const ViewFactoriz
     trim_axis_modules(d, f.axis_k, largest);
   }
   a.last_used = clock_;
+  if (!a.cut) a.cut = part.cut_axis;
   StoreBudget budget{store_margin(d.header.dims, comm_.size()), {}};
   if (settings_.grow_stores) budget.room = [&] { return store_room(d, f.axis_k); };
   const ExchangeResult x =

@@ -161,8 +161,9 @@ TEST(Engine, NextStripSharesEqualTheRanksEnds) {
 }
 
 // Replicated, the balanced strips are cut across v (each rank composites whole rows of its
-// strip) even where the larger shear is along u, the paper's cut axis that the distributed
-// residency keeps; the pixels are the serial renderer's bit for bit either way.
+// strip) even where the larger shear is along u, the paper's cut axis, which the distributed
+// residency takes on an axis's first frame (and keeps while it holds that axis's stores); the
+// pixels are the serial renderer's bit for bit either way.
 TEST(Engine, ReplicatedBalancedStripsAreCutAcrossV) {
   Volume vol = test::make_blobs(29, 23, 19, {1, 1.2, 1.5});
   vol.value_range = {0, 255};
@@ -178,7 +179,8 @@ TEST(Engine, ReplicatedBalancedStripsAreCutAcrossV) {
                     {"format", "float"}});
   for (int P : {2, 3}) {
     std::vector<Frame> rep = run_engine(P, dir, reqs, {Residency::replicated});
-    std::vector<Frame> dis = run_engine(P, dir, reqs, {Residency::distributed});
+    std::vector<Frame> dis;  // each view on an engine of its own: a held axis keeps the cut its stores have
+    for (const json& req : reqs) dis.push_back(run_engine(P, dir, {req}, {Residency::distributed}).front());
     int cut_u = 0;  // views on which the distributed residency (the larger shear) cuts across u
     for (size_t n = 0; n < views.size(); ++n) {
       SCOPED_TRACE("P=" + std::to_string(P) + " az=" + std::to_string(views[n][0]));
@@ -691,7 +693,11 @@ TEST(Engine, AnOrbitsSecondPassMovesNothingWhileTheMemoryLimitHasRoom) {
   const std::array<int, 3> dims{96, 88, 96};
   std::vector<json> orbit;
   for (int pass = 0; pass < 2; ++pass)
-    for (int az = 0; az <= 24; az += 4) orbit.push_back(turn_view("again", az));  // z principal throughout
+    for (int az = -24; az <= 24; az += 6) {  // z principal throughout
+      json r = turn_view("again", az);
+      r["method"] = "1d";  // even cuts: the balanced ones follow measured times, which differ run to run
+      orbit.push_back(r);
+    }
   const size_t second = orbit.size() / 2;
   auto largest_resident = [](const std::vector<Frame>& frames) {
     int64_t m = 0;
@@ -719,16 +725,14 @@ TEST(Engine, AnOrbitsSecondPassMovesNothingWhileTheMemoryLimitHasRoom) {
     }
     EXPECT_GT(moved_from(kept, second), 0) << "within the margin, the second pass moves lines again";
     EXPECT_EQ(moved_from(grown, second), 0) << "with room, it moves nothing";
-    EXPECT_GT(largest_resident(grown), largest_resident(kept)) << "what the room held";
-    // A limit that holds the stores within their margin and the frame, and half of what they grow by. The
-    // engine counts a frame's buffers as at least its estimate (admit_buffers()); the status reports those held.
+    // A limit that holds the stores within their margin and the frame, and not the room for the other axes'
+    // modules that growing needs beside them (Engine::store_room). The engine counts a frame's buffers as at
+    // least its estimate (admit_buffers()); the status reports those held.
     std::vector<json> with_status = orbit;
     with_status.push_back(json{{"v", 1}, {"type", "status"}});
     const int64_t buffers = run_engine(P, dir, with_status, within).back().header["datasets"][0]["buffer_bytes"].get<int64_t>();
     const int64_t estimate = int64_t(frame_buffer_estimate(48, 40, ImageFormat::raw_float, dims, P));
-    const int64_t growth = largest_resident(grown) - largest_resident(kept);
-    const int64_t limit = largest_resident(kept) + std::max<int64_t>(0, estimate - buffers) + growth / 2;
-    ASSERT_GT(growth, 0);
+    const int64_t limit = largest_resident(kept) + std::max<int64_t>(0, estimate - buffers);
     const std::vector<Frame> tight = run_engine(P, dir, orbit, {Residency::distributed, size_t(limit)});
     for (size_t n = 0; n < orbit.size(); ++n) {
       ASSERT_TRUE(tight[n].header["ok"].get<bool>()) << tight[n].header.dump();
@@ -736,6 +740,42 @@ TEST(Engine, AnOrbitsSecondPassMovesNothingWhileTheMemoryLimitHasRoom) {
     }
     EXPECT_LE(largest_resident(tight), limit);
     EXPECT_GT(moved_from(tight, second), 0) << "no room: the second pass moves lines again";
+  }
+}
+
+// Distributed, a budget with room, an orbit in 10-degree steps across both principal axes it meets: once
+// the stores hold every view's lines, so do the encodings (ModuleRenderer::encode keeps the slices a module
+// no longer takes while they are stored, and a slice it encodes again takes every line stored), so the
+// third pass, its axis switches included, encodes nothing; the pixels are those of stores kept within
+// their margin.
+TEST(Engine, AnOrbitsThirdPassEncodesNothingOnceTheStoresHoldIt) {
+  const std::string dir = write_turn_phantom("thrice");
+  std::vector<json> orbit;
+  for (int pass = 0; pass < 3; ++pass)
+    for (int az = 0; az < 360; az += 10) {
+      json r = turn_view("thrice", az);
+      r["method"] = "1d";  // even cuts: the balanced ones follow measured times, which differ run to run
+      orbit.push_back(r);
+    }
+  const size_t third = 2 * orbit.size() / 3;
+  for (int P : {2, 3}) {
+    SCOPED_TRACE("P=" + std::to_string(P));
+    const std::vector<Frame> grown = run_engine(P, dir, orbit, {Residency::distributed});
+    const std::vector<Frame> kept = run_engine(P, dir, orbit, {Residency::distributed, size_t(1) << 33, true, false});
+    const std::vector<Frame> serial = run_engine(1, dir, orbit, {Residency::replicated});
+    std::set<std::string> axes;
+    for (size_t n = 0; n < orbit.size(); ++n) {
+      ASSERT_TRUE(grown[n].header["ok"].get<bool>()) << grown[n].header.dump();
+      EXPECT_EQ(max_diff(grown[n].payload, serial[n].payload), 0.0) << "frame " << n << ": grown against serial";
+      EXPECT_EQ(max_diff(kept[n].payload, serial[n].payload), 0.0) << "frame " << n << ": kept against serial";
+      EXPECT_EQ(max_diff(grown[n].payload, kept[n].payload), 0.0) << "frame " << n << ": the same pixels";
+      if (n < third) continue;
+      axes.insert(grown[n].header["partition"]["principal_axis"].get<std::string>());
+      EXPECT_FALSE(grown[n].header["repartitioned"].get<bool>()) << "frame " << n;
+      for (const json& rank : grown[n].header["ranks"])
+        EXPECT_EQ(rank["encode_rle_ms"].get<double>(), 0.0) << "frame " << n << ": " << grown[n].header["partition"].dump();
+    }
+    EXPECT_EQ(axes.size(), 2u) << "the orbit crosses both axes";
   }
 }
 

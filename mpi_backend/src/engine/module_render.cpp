@@ -170,27 +170,45 @@ void ModuleRenderer::encode(const ViewFactorization& f, const Partition& part, c
   const bool comparable = key_.axis_k == key.axis_k && key_.cut == key.cut && key_.table_version == table_version &&
                           key_.min_opacity == o.min_opacity && key_.shaded == o.shading && key_.blend == o.blend &&
                           !visible.keep_footprint;
+  // A store's encoding (distributed) also keeps the cached slices beside the module's that the module no
+  // longer takes, while the store holds their lines: a view that takes them again then finds them encoded.
+  // Dropped with the module's slices, a 10-degree orbit's axis switch at P = 2 encoded 7-14 ms on every
+  // pass though its store held every line it needed.
+  if (comparable && voxels.stored_lines && !key_.slices.empty()) {
+    key.slices = Range{std::min(m.slices.lo, key_.slices.lo), std::max(m.slices.hi, key_.slices.hi)};
+    key.lines.assign(key.slices.size(), Range{});
+  }
   Range j_span{INT_MAX, INT_MIN};  // lines j stored (cut v)
-  for (int k = m.slices.lo; k < m.slices.hi; ++k) {
-    const Range need = m.needed_at(k);
-    Range r = fresh_lines(m, k, n_cut, o.halo_margin, voxels);
+  for (int k = key.slices.lo; k < key.slices.hi; ++k) {
     const bool cached = comparable && key_.slices.contains(k);
-    if (cached && contains_range(key_.lines[k - key_.slices.lo], need)) {
-      r = key_.lines[k - key_.slices.lo];  // the cached lines still hold its needs: kept, runs copied below
-    } else if (voxels.stored_lines && cached) {
-      // A slice that left its cached lines takes every line the source stores: it then lasts
-      // as long as the store (a distributed store's slices keep their lines while they hold
-      // the module's needs). With the halo margin alone, CThead 256's slices left it every
-      // 3 degrees of an orbit at P = 2, each time an encoding (1.3-1.8 ms) with no voxel
-      // moved. Not for a whole new encoding (a new transfer function): the stored lines are
-      // up to twice the needed ones, and a TF editor's frames encoded 13 ms more at P = 2.
-      r = intersect(voxels.stored_lines(k), Range{0, n_cut});
+    const Range was = cached ? key_.lines[k - key_.slices.lo] : Range{};
+    const Range held = voxels.stored_lines ? intersect(voxels.stored_lines(k), Range{0, n_cut}) : Range{};
+    Range r;
+    if (!m.slices.contains(k)) {
+      if (contains_range(held, was)) r = was;  // outside the module: kept while stored, else dropped
+    } else if (cached && contains_range(was, m.needed_at(k)) && (!voxels.stored_lines || contains_range(held, was))) {
+      // The cached lines still hold its needs, and the source still holds them: kept, runs copied below.
+      // A line the source no longer holds cannot be copied (the encoder reads each line's extent from the
+      // source first): kept in the key, it became an empty line that a later view needing it rendered as
+      // empty (a distributed store whose slice shrank at a repartition; a 10-degree orbit at P = 2 turning
+      // back to an axis gave wrong pixels for four frames, until the slice was encoded again).
+      r = was;
+    } else if (voxels.stored_lines && comparable) {
+      // A slice that left its cached lines, or that the cached encoding did not have, takes every line the
+      // source stores: it then lasts as long as the store (a distributed store's slices keep their lines
+      // while they hold the module's needs, and grow while the memory limit has room). With the halo margin
+      // alone, CThead 256's slices left it every 3 degrees of an orbit at P = 2, each time an encoding
+      // (1.3-1.8 ms) with no voxel moved. Not for a whole new encoding (a new transfer function): the stored
+      // lines are up to twice the needed ones, and a TF editor's frames encoded 13 ms more at P = 2.
+      r = held;
+    } else {
+      r = fresh_lines(m, k, n_cut, o.halo_margin, voxels);
     }
-    key.lines[k - m.slices.lo] = r;
+    key.lines[k - key.slices.lo] = r;
     if (!r.empty()) j_span = Range{std::min(j_span.lo, r.lo), std::max(j_span.hi, r.hi)};
   }
-  const EncodeInput in = module_input(f, part, voxels, table, visible, m.slices.lo, m.slices.hi, &key.lines,
-                                      m.slices.lo, j_span);
+  const EncodeInput in = module_input(f, part, voxels, table, visible, key.slices.lo, key.slices.hi, &key.lines,
+                                      key.slices.lo, j_span);
   const Key& old = key_;
   auto same = [&old, &key, cut_u](int j, int k) {
     if (!old.slices.contains(k)) return false;
