@@ -9,7 +9,7 @@ the pool's own total (timings_ms.total), its composite stage and the client roun
 Only one pool works at a time; the other's ranks sleep on their futex. Take the benchmark lock around it.
 Usage: .venv/bin/python scripts/pool_ab.py --a-swpool BIN --b-swpool BIN [--ranks 2] [--rounds 3]
        [--views 36] [--size 256] [--cases engine:slice,mrbrain:1d-balanced,...] [--residency distributed]
-       [--json OUT.json]
+       [--orbit twoaxis] [--json OUT.json]
 """
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
 import bench_pool  # noqa: E402  (its Pool launcher and render header)
 
-from bench_parallel import PRESETS  # noqa: E402  (data set -> its transfer-function preset)
+from bench_parallel import PRESETS, make_rows  # noqa: E402  (transfer-function presets; the two-axis orbit)
 DEFAULT_CASES = ("engine:slice,mrbrain:slice,mrbrain:sheared,mrbrain:1d-balanced,engine:1d-balanced,"
                  "cthead:1d-balanced")
 
@@ -37,6 +37,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--views", type=int, default=36, help="views of the orbit (the first of the first pass is not timed)")
     ap.add_argument("--size", type=int, default=256)
     ap.add_argument("--elevation", type=float, default=20)
+    ap.add_argument("--orbit", default="azimuth", choices=["azimuth", "twoaxis"],
+                    help="azimuth: --views views about the vertical axis at --elevation; twoaxis: bench_parallel's "
+                         "orbit about two axes at once (60 views, 3 degrees azimuth and 2 elevation a frame)")
     ap.add_argument("--ert", type=float, default=0.95)
     ap.add_argument("--cases", default=DEFAULT_CASES, help="comma list of DATASET:METHOD")
     ap.add_argument("--data-dir", default="/work/shared/data")
@@ -50,13 +53,18 @@ def run_case(pools: dict, dataset: str, method: str, args: argparse.Namespace) -
     """Medians per build over every timed frame of one case, and B / A."""
     seen = {k: {"total": [], "composite": [], "round_trip": []} for k in pools}
     moved = {k: 0 for k in pools}  # bytes the timed frames moved between ranks (distributed residency)
+    passes = {k: [] for k in pools}  # per pass: the sum of the pool's totals (the first pass fills the stores)
+    views = orbit_views(args)
     for rnd in range(args.rounds):
-        for i in range(args.views):
-            header = bench_pool.render_header(dataset, PRESETS[dataset], 360.0 * i / args.views, args.elevation,
-                                              args.size, method, "raw", args.ert)
+        for k in pools:
+            passes[k].append(0.0)
+        for i, (azimuth, elevation) in enumerate(views):
+            header = bench_pool.render_header(dataset, PRESETS[dataset], azimuth, elevation, args.size, method, "raw",
+                                              args.ert)
             order = list(pools) if (i + rnd) % 2 == 0 else list(pools)[::-1]
             for k in order:
                 reply, _, rt = pools[k].request(header)
+                passes[k][-1] += reply["timings_ms"]["total"]
                 if rnd == 0 and i == 0:
                     continue  # the case's first frame plans and encodes
                 seen[k]["total"].append(reply["timings_ms"]["total"])
@@ -72,8 +80,16 @@ def run_case(pools: dict, dataset: str, method: str, args: argparse.Namespace) -
     return {"dataset": dataset, "method": method, "frames": len(seen["a"]["total"]), "median_ms": med,
             "b_over_a": {m: med["b"][m] / med["a"][m] if med["a"][m] else None for m in med["a"]},
             "sum_ms": total, "sum_b_over_a": {m: total["b"][m] / total["a"][m] for m in total["a"]},
-            "worst_total_ms": worst,
+            "worst_total_ms": worst, "pass_sum_ms": passes,
+            "pass_b_over_a": [b / a if a else None for a, b in zip(passes["a"], passes["b"])],
             "bytes_moved": moved}
+
+
+def orbit_views(args: argparse.Namespace) -> list[tuple[float, float]]:
+    """(azimuth, elevation) of each view of the orbit, in order."""
+    if args.orbit == "twoaxis":
+        return [r.views for r in make_rows(["cthead"], [args.size], False, 1) if r.name == "twoaxis"][0]
+    return [(360.0 * i / args.views, args.elevation) for i in range(args.views)]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -83,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
     # Each pool its own endpoint: a second bind of one ipc path takes the path from the first pool.
     pools = {"a": bench_pool.Pool(args.a_swpool, args.data_dir, args.ranks, extra_args=extra, tag="-a"),
              "b": bench_pool.Pool(args.b_swpool, args.data_dir, args.ranks, extra_args=extra, tag="-b")}
-    out = {"ranks": args.ranks, "size": args.size, "rounds": args.rounds, "views": args.views,
+    out = {"ranks": args.ranks, "size": args.size, "rounds": args.rounds, "views": args.views, "orbit": args.orbit,
            "elevation": args.elevation, "residency": args.residency,
            "a": args.a_swpool, "b": args.b_swpool, "cases": []}
     try:
@@ -102,7 +118,9 @@ def main(argv: list[str] | None = None) -> int:
                   f"{res['sum_b_over_a']['total']:.3f}; p95 A {res['worst_total_ms']['a']['p95']:.1f} "
                   f"B {res['worst_total_ms']['b']['p95']:.1f}, max A {res['worst_total_ms']['a']['max']:.1f} "
                   f"B {res['worst_total_ms']['b']['max']:.1f} ms; MiB moved A {res['bytes_moved']['a'] / 2**20:.0f} "
-                  f"B {res['bytes_moved']['b'] / 2**20:.0f}; the hypervisor's steal {100 * (res['steal_share'] or 0):.0f}%",
+                  f"B {res['bytes_moved']['b'] / 2**20:.0f}; passes B/A "
+                  + " ".join(f"{x:.3f}" for x in res["pass_b_over_a"] if x is not None)
+                  + f"; the hypervisor's steal {100 * (res['steal_share'] or 0):.0f}%",
                   flush=True)
     finally:
         for pool in pools.values():

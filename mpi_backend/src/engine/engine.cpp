@@ -106,8 +106,13 @@ constexpr int kAheadLargestPart = 4;
 // ... and only for views that turn by at most this many degrees a frame (a user dragging; a rotation
 // the client plays). At 10 degrees a frame the next turn is never more than 9 frames on, each of them
 // took a part, and the parts cost more than the turn they spared: pool_ab, 36 views at P = 2, orbit
-// time 1.14x-1.22x, median frame 1.4x-1.9x the build that moves the modules at the turn.
-constexpr double kAheadLargestStep = 3.0;
+// time 1.14x-1.22x, median frame 1.4x-1.9x the build that moves the modules at the turn. 4.5 rather than
+// 3: an orbit about two axes at once (3 degrees azimuth and 2 elevation a frame, 3.6 in all) had its first
+// turn to each axis move and encode the module at once (pool_ab --orbit twoaxis, P = 2, 256x256: slowest
+// frame 41.8 / 101.2 / 85.0 ms, cthead / engine / mrbrain); with the parts 27.7 / 51.2 / 60.8 ms, the
+// first pass 1.01x-1.23x as long, the next two 0.86x-1.09x (the stores and encodings then hold the orbit,
+// and a comparable encoding is not rebuilt in parts: ModuleRenderer::prepare_part).
+constexpr double kAheadLargestStep = 4.5;
 
 // Distributed residency, 1d-balanced: new strip shares move voxels only when the slowest
 // rank's time is above this times the mean (plan_partition()'s hysteresis on the cut).

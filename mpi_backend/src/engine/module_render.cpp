@@ -350,7 +350,15 @@ int ModuleRenderer::prepare_part(const ViewFactorization& f, const Partition& pa
   if (encode_ms) *encode_ms = 0;
   check_inputs(f, part, rank, voxels, o);
   const Module& m = part.modules[rank];
-  if (m.empty || m.region_u.empty() || m.region_v.empty() || covers(f, part, m, table_version, o)) {
+  // An encoding of this axis that the turn's frame can bring up to date (encode(): it copies the lines it
+  // holds and encodes those it lacks) is not built again a part at a time: a stored module's encoding holds
+  // the lines of the views seen, and parts rebuilt it whole from the halo lines on every turn of every pass
+  // (the test reads the key's fields: with a key built for it each frame, two vectors, a steady pass's median
+  // frame at P = 2 was 2.42 against 2.31 ms without parts ahead, engine 256; reading the fields, 2.04 / 2.05).
+  const bool updatable = voxels.stored_lines && key_.axis_k == f.axis_k && key_.cut == part.cut_axis &&
+                         key_.table_version == table_version && key_.min_opacity == o.min_opacity &&
+                         key_.shaded == o.shading && key_.blend == o.blend;
+  if (m.empty || m.region_u.empty() || m.region_v.empty() || updatable || covers(f, part, m, table_version, o)) {
     pending_ = std::monostate{}, pending_key_ = Key{}, pending_end_ = 0;
     return 0;
   }

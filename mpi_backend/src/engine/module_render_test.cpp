@@ -188,6 +188,45 @@ TEST(ModuleRender, AnEncodingMadeAPartAtATimeRendersAsOneMadeWhole) {
   }
 }
 
+// A store's module (the source says which lines it stores) whose renderer holds a comparable encoding of
+// the axis is not built again a part at a time: the turn's frame brings that encoding up to date, and its
+// pixels are those of an encoding made whole. Dense voxels, or another classification, still build parts.
+TEST(ModuleRender, PartsAheadLeaveAComparableEncodingToTheTurnsFrame) {
+  Scene& scene = blobs_scene();
+  Frame before = test::make_frame(scene, oblique(35, 25), "1d", 3);
+  Frame turn = test::make_frame(scene, oblique(40, 25), "1d", 3);
+  ASSERT_EQ(before.f.axis_k, turn.f.axis_k);
+  ModuleVoxels stored = scene.voxels();
+  stored.stored_lines = [](int) { return Range{0, INT_MAX}; };  // every line of every slice
+  ModuleRenderOptions o;
+  o.shading = true;
+  int updated = 0;  // ranks whose encoding the turn's frame brought up to date
+  for (int r = 0; r < 3; ++r) {
+    SCOPED_TRACE("rank " + std::to_string(r));
+    if (turn.partition.modules[r].empty) continue;
+    ModuleRenderer mr, whole;
+    IntermediateImage out, ref;
+    ModuleRenderStats st;
+    mr.render(before.f, before.partition, r, stored, scene.table, 3, before.tables, o, out, &st);
+    double ms = -1;
+    EXPECT_EQ(mr.prepare_part(turn.f, turn.partition, r, stored, scene.table, 3, o, INT_MAX, 1, &ms), 0);
+    EXPECT_EQ(ms, 0.0) << "nothing encoded ahead";
+    mr.render(turn.f, turn.partition, r, stored, scene.table, 3, turn.tables, o, out, &st);
+    const bool lacked = st.encoded;  // the earlier encoding lacked lines the turn needs
+    updated += lacked;
+    whole.render(turn.f, turn.partition, r, stored, scene.table, 3, turn.tables, o, ref, &st);
+    EXPECT_TRUE(same_partial(out, ref));
+    EXPECT_GT(mr.prepare_part(turn.f, turn.partition, r, stored, scene.table, 4, o, INT_MAX, 1), 0)
+        << "another classification: parts again";
+    ModuleRenderer dense;
+    dense.render(before.f, before.partition, r, scene.voxels(), scene.table, 3, before.tables, o, out, &st);
+    if (lacked) {  // the same lines encoded (the halo's), the same lack: without a store, parts ahead
+      EXPECT_GT(dense.prepare_part(turn.f, turn.partition, r, scene.voxels(), scene.table, 3, o, INT_MAX, 1), 0);
+    }
+  }
+  EXPECT_GT(updated, 0) << "the turn must need lines the earlier encoding lacks somewhere";
+}
+
 // A rank that stores only its module's lines (LineSource) renders the same partial image.
 TEST(ModuleRender, ModuleLocalVoxelsMatchTheDenseArrays) {
   Scene& scene = blobs_scene();
