@@ -109,9 +109,10 @@ constexpr int kAheadLargestPart = 4;
 // time 1.14x-1.22x, median frame 1.4x-1.9x the build that moves the modules at the turn. 4.5 rather than
 // 3: an orbit about two axes at once (3 degrees azimuth and 2 elevation a frame, 3.6 in all) had its first
 // turn to each axis move and encode the module at once (pool_ab --orbit twoaxis, P = 2, 256x256: slowest
-// frame 41.8 / 101.2 / 85.0 ms, cthead / engine / mrbrain); with the parts 27.7 / 51.2 / 60.8 ms, the
-// first pass 1.01x-1.23x as long, the next two 0.86x-1.09x (the stores and encodings then hold the orbit,
-// and a comparable encoding is not rebuilt in parts: ModuleRenderer::prepare_part).
+// frame 34.6 / 76.7 / 89.8 ms, cthead / engine / mrbrain); with the parts 20.9 / 24.0 / 62.6 ms, the
+// first pass 0.94x-1.20x as long, the next two 0.96x-1.12x, the median frame 1.02x-1.10x (the stores and
+// encodings then hold the orbit, and an encoding that holds most of a module is not rebuilt in parts:
+// ModuleRenderer::prepare_part).
 constexpr double kAheadLargestStep = 4.5;
 
 // Distributed residency, 1d-balanced: new strip shares move voxels only when the slowest

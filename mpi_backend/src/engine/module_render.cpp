@@ -344,20 +344,35 @@ bool ModuleRenderer::prepare(const ViewFactorization& f, const Partition& part, 
   return true;
 }
 
+// At most 1 / kLacksLittle of module m's needed lines are missing from the cached encoding's.
+constexpr int64_t kLacksLittle = 8;
+bool ModuleRenderer::lacks_little(const Module& m) const {
+  int64_t needed = 0, lacking = 0;
+  for (int k = m.slices.lo; k < m.slices.hi; ++k) {
+    const Range n = m.needed_at(k);
+    const Range held = key_.slices.contains(k) ? key_.lines[k - key_.slices.lo] : Range{};
+    needed += n.size();
+    lacking += n.size() - intersect(n, held).size();
+  }
+  return lacking * kLacksLittle <= needed;
+}
+
 int ModuleRenderer::prepare_part(const ViewFactorization& f, const Partition& part, int rank,
                                  const ModuleVoxels& voxels, const ClassificationTable& table, uint64_t table_version,
                                  const ModuleRenderOptions& o, int k_stored, int max_slices, double* encode_ms) {
   if (encode_ms) *encode_ms = 0;
   check_inputs(f, part, rank, voxels, o);
   const Module& m = part.modules[rank];
-  // An encoding of this axis that the turn's frame can bring up to date (encode(): it copies the lines it
-  // holds and encodes those it lacks) is not built again a part at a time: a stored module's encoding holds
-  // the lines of the views seen, and parts rebuilt it whole from the halo lines on every turn of every pass
-  // (the test reads the key's fields: with a key built for it each frame, two vectors, a steady pass's median
-  // frame at P = 2 was 2.42 against 2.31 ms without parts ahead, engine 256; reading the fields, 2.04 / 2.05).
+  // An encoding of this axis that holds most of the module's lines, and that the turn's frame can bring up
+  // to date (encode(): it copies the lines it holds and encodes those it lacks), is not built again a part
+  // at a time: a stored module's encoding holds the lines of the views seen, and parts rebuilt it whole
+  // from the halo lines on every turn of every pass. (The test reads the key's fields: with a key built for
+  // it each frame, two vectors, a steady pass's median frame at P = 2 was 2.42 against 2.31 ms without
+  // parts ahead, engine 256; reading the fields, 2.04 / 2.05.) One that lacks more, the axis seen from its
+  // other side, say, still gets its parts: the turn would encode them all at once.
   const bool updatable = voxels.stored_lines && key_.axis_k == f.axis_k && key_.cut == part.cut_axis &&
                          key_.table_version == table_version && key_.min_opacity == o.min_opacity &&
-                         key_.shaded == o.shading && key_.blend == o.blend;
+                         key_.shaded == o.shading && key_.blend == o.blend && lacks_little(m);
   if (m.empty || m.region_u.empty() || m.region_v.empty() || updatable || covers(f, part, m, table_version, o)) {
     pending_ = std::monostate{}, pending_key_ = Key{}, pending_end_ = 0;
     return 0;

@@ -148,6 +148,7 @@ class ModuleRenderer {
               const ModuleRenderOptions& o) const {
     return covers(key_, f, part, m, table_version, o, m.slices.hi);
   }
+  bool lacks_little(const Module& m) const;  // prepare_part(): the cached encoding holds most of m's lines
   static Key key_for(const ViewFactorization& f, const Partition& part, const Module& m, uint64_t table_version,
                      const ModuleRenderOptions& o);
   static void check_inputs(const ViewFactorization& f, const Partition& part, int rank, const ModuleVoxels& voxels,

@@ -189,8 +189,9 @@ TEST(ModuleRender, AnEncodingMadeAPartAtATimeRendersAsOneMadeWhole) {
 }
 
 // A store's module (the source says which lines it stores) whose renderer holds a comparable encoding of
-// the axis is not built again a part at a time: the turn's frame brings that encoding up to date, and its
-// pixels are those of an encoding made whole. Dense voxels, or another classification, still build parts.
+// the axis with most of its lines is not built again a part at a time: the turn's frame brings that
+// encoding up to date, and its pixels are those of an encoding made whole. Dense voxels, another
+// classification, or an encoding that lacks most of the lines (the axis's other side) still get parts.
 TEST(ModuleRender, PartsAheadLeaveAComparableEncodingToTheTurnsFrame) {
   Scene& scene = blobs_scene();
   Frame before = test::make_frame(scene, oblique(35, 25), "1d", 3);
@@ -225,6 +226,19 @@ TEST(ModuleRender, PartsAheadLeaveAComparableEncodingToTheTurnsFrame) {
     }
   }
   EXPECT_GT(updated, 0) << "the turn must need lines the earlier encoding lacks somewhere";
+  // The same axis seen from its other side: the encoding lacks most of the lines, and the parts are built.
+  Frame other_side = test::make_frame(scene, oblique(-35, 25), "1d", 3);
+  ASSERT_EQ(before.f.axis_k, other_side.f.axis_k);
+  int built = 0;
+  for (int r = 0; r < 3; ++r) {
+    if (other_side.partition.modules[r].empty) continue;
+    ModuleRenderer mr;
+    IntermediateImage out;
+    ModuleRenderStats st;
+    mr.render(before.f, before.partition, r, stored, scene.table, 3, before.tables, o, out, &st);
+    built += mr.prepare_part(other_side.f, other_side.partition, r, stored, scene.table, 3, o, INT_MAX, 1) > 0;
+  }
+  EXPECT_GT(built, 0) << "an encoding that lacks most of a module's lines gets its parts";
 }
 
 // A rank that stores only its module's lines (LineSource) renders the same partial image.
