@@ -203,6 +203,11 @@ struct Engine::Dataset {
       if (k != latest && axis_modules[k].holds()) axis_modules[k].reset(ranks), dropped = true;
     return dropped;
   }
+  bool holds_modules() const {  // alike on every rank (the axes' clocks are)
+    for (const AxisModules& a : axis_modules)
+      if (a.holds()) return true;
+    return false;
+  }
   size_t module_bytes() const {
     size_t n = 0;
     for (const AxisModules& a : axis_modules) n += a.bytes();
@@ -480,8 +485,14 @@ void Engine::evict_over_limit(const std::string& keep, size_t keep_buffers) {
     for (auto it = datasets_.begin(); it != datasets_.end(); ++it)
       if (it->first != keep && (lru == datasets_.end() || it->second->last_used < lru->second->last_used)) lru = it;
     if (lru == datasets_.end()) return;
-    if (lru->second->buffers_admitted > 0) lru->second->release_buffers();
-    else if (!lru->second->drop_idle_axis_modules(comm_.size())) datasets_.erase(lru);  // its turns' room first
+    // Its buffers, then its turns' room (the other axes' modules), then its modules in use (distributed:
+    // they grow into the room the limit leaves, and a data set loaded beside them evicted the first one
+    // whole, where its slab alone would have stayed; its next frame moves its modules again), then all of it.
+    Dataset& d = *lru->second;
+    if (d.buffers_admitted > 0) d.release_buffers();
+    else if (d.drop_idle_axis_modules(comm_.size())) continue;
+    else if (d.holds_modules()) d.reset_modules(comm_.size());
+    else datasets_.erase(lru);
   }
 }
 

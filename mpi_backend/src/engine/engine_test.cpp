@@ -801,6 +801,27 @@ TEST(Engine, LeastRecentlyUsedDatasetIsEvictedOverTheMemoryLimit) {
   // A generous limit keeps both.
   f = run_engine(2, dir, {render("first"), render("second"), status});
   EXPECT_EQ(f[2].header["datasets"].size(), 2u);
+  // Distributed, the least recently used data set's modules give way before its slab: at the smallest
+  // limit that keeps both (found by bisection), the first one stays, and its next frame moves its modules
+  // again, with the same pixels. Evicting it whole instead (its modules kept until then) needs a larger limit.
+  const std::vector<json> both = {render("first"), render("second"), status, render("first")};
+  auto keeps_both = [&](size_t l, std::vector<Frame>* out) {
+    *out = run_engine(2, dir, both, {Residency::distributed, l});
+    return (*out)[1].header["ok"].get<bool>() && (*out)[2].header["datasets"].size() == 2u;
+  };
+  size_t lo = 1000, hi = size_t(1) << 24;  // lo drops the first one (or refuses), hi keeps both
+  std::vector<Frame> g;
+  ASSERT_TRUE(keeps_both(hi, &g));
+  ASSERT_FALSE(keeps_both(lo, &g));
+  while (hi - lo > 1) {
+    const size_t mid = lo + (hi - lo) / 2;
+    (keeps_both(mid, &g) ? hi : lo) = mid;
+  }
+  ASSERT_TRUE(keeps_both(hi, &g));
+  ASSERT_TRUE(g[3].header["ok"].get<bool>()) << g[3].header.dump();
+  EXPECT_TRUE(g[3].header["repartitioned"].get<bool>()) << "its modules gave way and move again";
+  EXPECT_GT(g[3].header["bytes_moved"].get<int64_t>(), 0);
+  EXPECT_EQ(g[3].payload, g[0].payload);
 }
 
 // The per-request buffers (engine/frame_memory.h): the estimate bounds what they hold, for
