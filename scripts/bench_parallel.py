@@ -138,13 +138,17 @@ def edited_tf(edit: int, round_no: int) -> dict:
                         "lights": [{"direction": [-0.36, 0.48, 0.8], "intensity": 1.0}]}}
 
 
-def make_rows(datasets: list[str], sizes: list[int], quick: bool, static_frames: int) -> list[Row]:
+def orbit_views(quick: bool) -> dict[str, list[tuple[float, float]]]:
+    """Each orbit's (azimuth, elevation) views, in order (pool_ab.py --orbit twoaxis renders the same)."""
     if quick:  # a few views of each kind; drag1 still crosses the switch at 45 degrees
-        orbits = {"drag1": [(40.0 + i, 15.0) for i in range(10)], "step10": [(10.0 * i, 15.0) for i in range(5)],
-                  "twoaxis": [(3.0 * i, -30.0 + 2.0 * i) for i in range(5)]}
-    else:
-        orbits = {"drag1": [(float(i), 15.0) for i in range(90)], "step10": [(10.0 * i, 15.0) for i in range(36)],
-                  "twoaxis": [(3.0 * i, -30.0 + 2.0 * i) for i in range(60)]}
+        return {"drag1": [(40.0 + i, 15.0) for i in range(10)], "step10": [(10.0 * i, 15.0) for i in range(5)],
+                "twoaxis": [(3.0 * i, -30.0 + 2.0 * i) for i in range(5)]}
+    return {"drag1": [(float(i), 15.0) for i in range(90)], "step10": [(10.0 * i, 15.0) for i in range(36)],
+            "twoaxis": [(3.0 * i, -30.0 + 2.0 * i) for i in range(60)]}
+
+
+def make_rows(datasets: list[str], sizes: list[int], quick: bool, static_frames: int) -> list[Row]:
+    orbits = orbit_views(quick)
     rows = []
     for ds in datasets:
         for size in sizes:

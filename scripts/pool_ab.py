@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
 import bench_pool  # noqa: E402  (its Pool launcher and render header)
 
-from bench_parallel import PRESETS, make_rows  # noqa: E402  (transfer-function presets; the two-axis orbit)
+from bench_parallel import PRESETS, orbit_views as bench_orbits  # noqa: E402  (TF presets; the two-axis orbit)
 DEFAULT_CASES = ("engine:slice,mrbrain:slice,mrbrain:sheared,mrbrain:1d-balanced,engine:1d-balanced,"
                  "cthead:1d-balanced")
 
@@ -88,7 +88,7 @@ def run_case(pools: dict, dataset: str, method: str, args: argparse.Namespace) -
 def orbit_views(args: argparse.Namespace) -> list[tuple[float, float]]:
     """(azimuth, elevation) of each view of the orbit, in order."""
     if args.orbit == "twoaxis":
-        return [r.views for r in make_rows(["cthead"], [args.size], False, 1) if r.name == "twoaxis"][0]
+        return bench_orbits(quick=False)["twoaxis"]
     return [(360.0 * i / args.views, args.elevation) for i in range(args.views)]
 
 

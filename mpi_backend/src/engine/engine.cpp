@@ -712,8 +712,8 @@ PartitionOptions Engine::partition_options(const Dataset& d, const Request& r, c
   // changes sides within an axis as a view turns (a 10-degree orbit: on 2 to 4 of its 36 views), and each
   // change made the module's stores other shapes (whole lines along the other axis) and its encoding not
   // comparable: the stores moved and the whole module was encoded again on views that needed nothing new.
-  const Dataset::AxisModules& held = d.axis_modules[f.axis_k];
-  if (!d.replicated() && held.holds() && held.cut) popt.cut_axis = *held.cut;
+  const std::optional<CutAxis>& held = d.axis_modules[f.axis_k].cut;  // set while the axis's stores are held
+  if (!d.replicated() && held) popt.cut_axis = *held;
   if (method.find("balanced") == std::string::npos || comm_.size() == 1) return popt;
   popt.cost = &d.cost_in_use();
   // The pool cuts on the non-transparent count, on the paper's cut axis (the larger shear), with the

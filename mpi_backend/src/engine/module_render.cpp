@@ -63,12 +63,17 @@ size_t ModuleRenderer::rle_bytes() const {
   return n;
 }
 
+// Whether `key` was encoded for this axis, cut, classification and options (its lines may differ).
+bool ModuleRenderer::same_options(const Key& key, const ViewFactorization& f, const Partition& part,
+                                  uint64_t table_version, const ModuleRenderOptions& o) {
+  return key.axis_k == f.axis_k && key.cut == part.cut_axis && key.table_version == table_version &&
+         key.min_opacity == o.min_opacity && key.shaded == o.shading && key.blend == o.blend;
+}
+
 // Whether `key` holds module m's slices below k_end (all of them: k_end = m.slices.hi).
 bool ModuleRenderer::covers(const Key& key, const ViewFactorization& f, const Partition& part, const Module& m,
                             uint64_t table_version, const ModuleRenderOptions& o, int k_end) {
-  if (key.axis_k != f.axis_k || key.cut != part.cut_axis || key.table_version != table_version ||
-      key.min_opacity != o.min_opacity || key.shaded != o.shading || key.blend != o.blend)
-    return false;
+  if (!same_options(key, f, part, table_version, o)) return false;
   if (!contains_range(key.slices, m.slices)) return false;
   for (int k = m.slices.lo; k < std::min(k_end, m.slices.hi); ++k)
     if (!contains_range(key.lines[k - key.slices.lo], m.needed_at(k))) return false;
@@ -167,9 +172,7 @@ void ModuleRenderer::encode(const ViewFactorization& f, const Partition& part, c
   // line range) are copied from it: after a repartition only the lines that entered
   // the module are read and encoded. Not with keep_footprint: a line's runs then
   // depend on its neighbour lines, which a module's storage may have gained since.
-  const bool comparable = key_.axis_k == key.axis_k && key_.cut == key.cut && key_.table_version == table_version &&
-                          key_.min_opacity == o.min_opacity && key_.shaded == o.shading && key_.blend == o.blend &&
-                          !visible.keep_footprint;
+  const bool comparable = same_options(key_, f, part, table_version, o) && !visible.keep_footprint;
   // A store's encoding (distributed) also keeps the cached slices beside the module's that the module no
   // longer takes, while the store holds their lines: a view that takes them again then finds them encoded.
   // Dropped with the module's slices, a 10-degree orbit's axis switch at P = 2 encoded 7-14 ms on every
@@ -350,9 +353,9 @@ bool ModuleRenderer::lacks_little(const Module& m) const {
   int64_t needed = 0, lacking = 0;
   for (int k = m.slices.lo; k < m.slices.hi; ++k) {
     const Range n = m.needed_at(k);
-    const Range held = key_.slices.contains(k) ? key_.lines[k - key_.slices.lo] : Range{};
+    const Range cached = key_.slices.contains(k) ? key_.lines[k - key_.slices.lo] : Range{};
     needed += n.size();
-    lacking += n.size() - intersect(n, held).size();
+    lacking += n.size() - intersect(n, cached).size();
   }
   return lacking * kLacksLittle <= needed;
 }
@@ -370,9 +373,7 @@ int ModuleRenderer::prepare_part(const ViewFactorization& f, const Partition& pa
   // it each frame, two vectors, a steady pass's median frame at P = 2 was 2.42 against 2.31 ms without
   // parts ahead, engine 256; reading the fields, 2.04 / 2.05.) One that lacks more, the axis seen from its
   // other side, say, still gets its parts: the turn would encode them all at once.
-  const bool updatable = voxels.stored_lines && key_.axis_k == f.axis_k && key_.cut == part.cut_axis &&
-                         key_.table_version == table_version && key_.min_opacity == o.min_opacity &&
-                         key_.shaded == o.shading && key_.blend == o.blend && lacks_little(m);
+  const bool updatable = voxels.stored_lines && same_options(key_, f, part, table_version, o) && lacks_little(m);
   if (m.empty || m.region_u.empty() || m.region_v.empty() || updatable || covers(f, part, m, table_version, o)) {
     pending_ = std::monostate{}, pending_key_ = Key{}, pending_end_ = 0;
     return 0;

@@ -142,6 +142,8 @@ class ModuleRenderer {
     bool shaded = false;               // VoxelShaded records
     BlendMode blend = BlendMode::composite;  // which voxels it keeps (blend_visibility)
   };
+  static bool same_options(const Key& key, const ViewFactorization& f, const Partition& part, uint64_t table_version,
+                           const ModuleRenderOptions& o);
   static bool covers(const Key& key, const ViewFactorization& f, const Partition& part, const Module& m,
                      uint64_t table_version, const ModuleRenderOptions& o, int k_end);
   bool covers(const ViewFactorization& f, const Partition& part, const Module& m, uint64_t table_version,
