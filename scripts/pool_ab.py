@@ -9,7 +9,7 @@ the pool's own total (timings_ms.total), its composite stage and the client roun
 Only one pool works at a time; the other's ranks sleep on their futex. Take the benchmark lock around it.
 Usage: .venv/bin/python scripts/pool_ab.py --a-swpool BIN --b-swpool BIN [--ranks 2] [--rounds 3]
        [--views 36] [--size 256] [--cases engine:slice,mrbrain:1d-balanced,...] [--residency distributed]
-       [--orbit twoaxis] [--json OUT.json]
+       [--orbit twoaxis] [--a-residency replicated --b-residency distributed] [--json OUT.json]
 """
 from __future__ import annotations
 
@@ -45,6 +45,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--data-dir", default="/work/shared/data")
     ap.add_argument("--residency", default=None, choices=["auto", "replicated", "distributed"],
                     help="swpool --residency of both pools (default: swpool's)")
+    ap.add_argument("--a-residency", default=None, choices=["auto", "replicated", "distributed"],
+                    help="build A's residency instead of --residency (one binary as A and B: the residencies side by side)")
+    ap.add_argument("--b-residency", default=None, choices=["auto", "replicated", "distributed"],
+                    help="build B's residency instead of --residency")
     ap.add_argument("--json", type=Path, default=None)
     return ap.parse_args(argv)
 
@@ -95,12 +99,14 @@ def orbit_views(args: argparse.Namespace) -> list[tuple[float, float]]:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     cases = [c.split(":", 1) for c in args.cases.split(",") if c]
-    extra = ["--residency", args.residency] if args.residency else []
+    residency = {k: getattr(args, f"{k}_residency") or args.residency for k in ("a", "b")}
+    extra = {k: ["--residency", r] if r else [] for k, r in residency.items()}
     # Each pool its own endpoint: a second bind of one ipc path takes the path from the first pool.
-    pools = {"a": bench_pool.Pool(args.a_swpool, args.data_dir, args.ranks, extra_args=extra, tag="-a"),
-             "b": bench_pool.Pool(args.b_swpool, args.data_dir, args.ranks, extra_args=extra, tag="-b")}
+    pools = {"a": bench_pool.Pool(args.a_swpool, args.data_dir, args.ranks, extra_args=extra["a"], tag="-a"),
+             "b": bench_pool.Pool(args.b_swpool, args.data_dir, args.ranks, extra_args=extra["b"], tag="-b")}
     out = {"ranks": args.ranks, "size": args.size, "rounds": args.rounds, "views": args.views, "orbit": args.orbit,
-           "elevation": args.elevation, "residency": args.residency,
+           "elevation": args.elevation, "residency": args.residency, "a_residency": residency["a"],
+           "b_residency": residency["b"],
            "a": args.a_swpool, "b": args.b_swpool, "cases": []}
     try:
         for pool in pools.values():
