@@ -251,8 +251,8 @@ struct Engine::Dataset {
     }
   } frame_key;
   IntermediateImage partial;              // this rank's partial intermediate image (buffers reused)
-  RowSpans partial_written;               // where `partial` may be non-zero (render_module_from's `written`);
-                                          //   no rows: unknown (the module renderer wrote it)
+  RowSpans partial_written;               // where `partial` may be non-zero (render_module_from's and
+                                          //   ModuleRenderer::render's `written`); no rows: unknown
   CompositeContext compositing;           // compositor inputs, outputs and scratch (buffers reused)
   Image final_image;                      // rank 0: the final image with its background (buffers reused)
   std::vector<RankFrameStats> all_stats;  // rank 0: every rank's figures (buffers reused)
@@ -953,10 +953,12 @@ void Engine::render_module(Dataset& d, const Request& r, const Partition& part, 
   if (whole) {
     render_module_from(*whole, f, part, comm_.rank(), d.table, d.frame, mopt, d.partial, &mst, &d.partial_written);
   } else {
-    d.partial_written = RowSpans{};  // the module renderer does not say what it writes: the next frame clears all
     const ModuleVoxels voxels = module_voxels(d, part, f.axis_k);
     ModuleRenderer& renderer = d.replicated() ? d.renderer : d.axis_modules[f.axis_k].renderer;
-    renderer.render(f, part, comm_.rank(), voxels, d.table, d.table_version, d.frame, mopt, d.partial, &mst);
+    // With what it wrote, as render_module_from: distributed, each frame cleared the whole window and
+    // the merge warp walked every pixel of it.
+    renderer.render(f, part, comm_.rank(), voxels, d.table, d.table_version, d.frame, mopt, d.partial, &mst,
+                    &d.partial_written);
     fr.stats.encode_rle_ms += mst.encode_ms;
     fr.stats.reencoded = fr.stats.reencoded || mst.encoded;
     // Once the module's encoding is built: a frame that moved voxels or classified again may have grown

@@ -44,6 +44,22 @@ void for_pixels(const IntermediateImage& img, bool cut_u, Range cut, Range other
     for (int o = other.lo; o < other.hi; ++o) fn(cut_u ? c - img.u0 : o - img.u0, cut_u ? o - img.v0 : c - img.v0);
 }
 
+// Module m's window in `out` (C channels), all zero. With `written` (what the previous call left in it,
+// render_module_from), only there is it cleared, and `written` becomes what this call's composite will
+// grow: nothing yet, or every pixel in a projection mode (its composite does not track what it writes).
+void reset_window(IntermediateImage& out, const Module& m, int C, BlendMode blend, RowSpans* written) {
+  if (!written) {
+    out.reset(m.region_u.lo, m.region_v.lo, m.region_u.size(), m.region_v.size(), C);
+    return;
+  }
+  out.reset_zero_outside(m.region_u.lo, m.region_v.lo, m.region_u.size(), m.region_v.size(), C, *written);
+  if (is_projection(blend)) written->all(out.height, out.width);
+  else written->none(out.height);
+}
+
+// The spans a composite grows in CompositeStats::written: `written` unless a projection fills them whole.
+RowSpans* grown_spans(RowSpans* written, BlendMode blend) { return is_projection(blend) ? nullptr : written; }
+
 }  // namespace
 
 void ModuleRenderer::invalidate() {
@@ -239,8 +255,11 @@ void ModuleRenderer::encode(const ViewFactorization& f, const Partition& part, c
 template <class Voxel>
 void ModuleRenderer::composite(const RleVolume<Voxel>& rle, const ViewFactorization& f, const Partition& part,
                                const Module& m, const FrameTables& frame, const ModuleRenderOptions& o,
-                               IntermediateImage& out, ModuleRenderStats* st) {
+                               IntermediateImage& out, ModuleRenderStats* st, RowSpans* written) {
   CompositeStats cs;
+  // Volume blocks: a pixel put back after a slice holds what this frame composited before (inside the
+  // spans) or zero, so the spans the slices grow still hold every non-zero pixel.
+  cs.written = written;
   const float ert = blend_ert(o.blend, o.ert_threshold, frame.transparent_class);
   if (part.compositing != Compositing::over) {
     // Strips and slabs: every window pixel takes every slice of the module.
@@ -304,17 +323,11 @@ void render_module_from(const AnyRle& whole, const ViewFactorization& f, const P
     out.reset(0, 0, 0, 0, module_channels(table, options));  // no voxels, no pixels: no work
     if (written) written->none(0);
   } else {
-    const int C = module_channels(table, options);
-    if (written) {  // only what the last frame wrote is cleared (at 512x512, P = 1: 5 MiB of floats otherwise)
-      out.reset_zero_outside(m.region_u.lo, m.region_v.lo, m.region_u.size(), m.region_v.size(), C, *written);
-      if (is_projection(options.blend)) written->all(out.height, out.width);
-      else written->none(out.height);
-    } else {
-      out.reset(m.region_u.lo, m.region_v.lo, m.region_u.size(), m.region_v.size(), C);
-    }
+    // Only what the last frame wrote is cleared (at 512x512, P = 1: 5 MiB of floats otherwise).
+    reset_window(out, m, module_channels(table, options), options.blend, written);
     auto t0 = std::chrono::steady_clock::now();
     CompositeStats cs;
-    if (written && !is_projection(options.blend)) cs.written = written;
+    cs.written = grown_spans(written, options.blend);
     std::visit([&](const auto& rle) {
       using R = std::decay_t<decltype(rle)>;
       if constexpr (std::is_same_v<R, std::monostate>) {
@@ -431,20 +444,23 @@ int ModuleRenderer::prepare_part(const ViewFactorization& f, const Partition& pa
 
 void ModuleRenderer::render(const ViewFactorization& f, const Partition& part, int rank, const ModuleVoxels& voxels,
                             const ClassificationTable& table, uint64_t table_version, const FrameTables& frame,
-                            const ModuleRenderOptions& options, IntermediateImage& out, ModuleRenderStats* stats) {
+                            const ModuleRenderOptions& options, IntermediateImage& out, ModuleRenderStats* stats,
+                            RowSpans* written) {
   ModuleRenderStats local;
   local.encoded = prepare(f, part, rank, voxels, table, table_version, options, &local.encode_ms);
   const Module& m = part.modules[rank];
   const int C = module_channels(table, options);
   if (m.empty || m.region_u.empty() || m.region_v.empty()) {
     out.reset(0, 0, 0, 0, C);  // no voxels, no pixels: no work
+    if (written) written->none(0);
   } else {
-    out.reset(m.region_u.lo, m.region_v.lo, m.region_u.size(), m.region_v.size(), C);
+    reset_window(out, m, C, options.blend, written);
+    RowSpans* grown = grown_spans(written, options.blend);
     auto t0 = std::chrono::steady_clock::now();
     if (options.shading)
-      composite(std::get<RleVolume<VoxelShaded>>(rle_), f, part, m, frame, options, out, &local);
+      composite(std::get<RleVolume<VoxelShaded>>(rle_), f, part, m, frame, options, out, &local, grown);
     else
-      composite(std::get<RleVolume<VoxelUnshaded>>(rle_), f, part, m, frame, options, out, &local);
+      composite(std::get<RleVolume<VoxelUnshaded>>(rle_), f, part, m, frame, options, out, &local, grown);
     local.composite_ms = ms_since(t0);
   }
   local.rle_bytes = rle_bytes();

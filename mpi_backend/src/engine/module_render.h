@@ -103,9 +103,12 @@ class ModuleRenderer {
   // (reset to the module's window, 2 channels for a grey table or a projection, else 4).
   // `table_version` identifies the classification table: change it whenever
   // the table (transfer function, shading) changes so the cache re-encodes.
+  // `written`: as render_module_from's (only where the last frame wrote is `out` cleared, and the
+  // spans then hold every pixel this frame wrote).
   void render(const ViewFactorization& f, const Partition& part, int rank, const ModuleVoxels& voxels,
               const ClassificationTable& table, uint64_t table_version, const FrameTables& frame,
-              const ModuleRenderOptions& options, IntermediateImage& out, ModuleRenderStats* stats = nullptr);
+              const ModuleRenderOptions& options, IntermediateImage& out, ModuleRenderStats* stats = nullptr,
+              RowSpans* written = nullptr);
 
   // The encoding render() would make first, and no compositing. Returns whether it encoded (the cache
   // did not hold the module), with the time in *encode_ms.
@@ -160,7 +163,7 @@ class ModuleRenderer {
   template <class Voxel>
   void composite(const RleVolume<Voxel>& rle, const ViewFactorization& f, const Partition& part, const Module& m,
                  const FrameTables& frame, const ModuleRenderOptions& o, IntermediateImage& out,
-                 ModuleRenderStats* st);
+                 ModuleRenderStats* st, RowSpans* written);
 
   Key key_;                                                                    // coverage of rle_
   std::variant<std::monostate, RleVolume<VoxelUnshaded>, RleVolume<VoxelShaded>> rle_;  // the cached encoding

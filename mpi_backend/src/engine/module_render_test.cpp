@@ -296,6 +296,27 @@ TEST(ModuleRender, ModuleLocalVoxelsMatchTheDenseArrays) {
   }
 }
 
+// Every non-zero pixel of `img` lies inside `written`'s span of its row; returns how many there are.
+int visible_inside_spans(const IntermediateImage& img, const RowSpans& written) {
+  EXPECT_EQ(written.lo.size(), size_t(img.height));
+  if (written.lo.size() != size_t(img.height)) return 0;
+  int visible = 0;
+  for (int y = 0; y < img.height; ++y)
+    for (int x = 0; x < img.width; ++x) {
+      const float* px = img.row(y) + size_t(x) * img.channels;
+      bool nz = false;
+      for (int c = 0; c < img.channels; ++c) nz = nz || px[c] != 0.0f;
+      if (!nz) continue;
+      ++visible;
+      EXPECT_TRUE(x >= written.lo[y] && x < written.hi[y]) << "pixel " << x << "," << y << " outside the spans";
+    }
+  return visible;
+}
+
+// Views whose module windows move and change size, across a principal-axis switch.
+const std::vector<std::pair<double, double>> kWrittenViews = {{35, 25}, {37, 26}, {20, 10}, {60, 15},
+                                                              {100, 5}, {102, 40}, {35, 25}};
+
 // The replicated path reuses one partial image from frame to frame, clearing only what the
 // last frame wrote (`written`): over views whose module windows move and change size (and a
 // principal-axis switch), every frame equals a fresh render bit for bit, and the spans it
@@ -317,8 +338,7 @@ TEST(ModuleRender, WrittenSpansClearOnlyWhatTheLastFrameWroteAndHoldEveryVisible
       IntermediateImage reused;
       RowSpans written;  // empty: the first frame clears all
       int visible = 0, frames = 0, axes_seen = 0;
-      for (const auto& [az, el] : std::vector<std::pair<double, double>>{
-               {35, 25}, {37, 26}, {20, 10}, {60, 15}, {100, 5}, {102, 40}, {35, 25}}) {
+      for (const auto& [az, el] : kWrittenViews) {
         Frame fr = test::make_frame(scene, oblique(az, el), "1d-balanced", P);
         axes_seen |= 1 << fr.f.axis_k;
         ModuleRenderOptions o;
@@ -330,16 +350,7 @@ TEST(ModuleRender, WrittenSpansClearOnlyWhatTheLastFrameWroteAndHoldEveryVisible
                            &written);
         SCOPED_TRACE("P=" + std::to_string(P) + " rank " + std::to_string(r) + " az " + std::to_string(az));
         ASSERT_TRUE(same_partial(fresh, reused));
-        ASSERT_EQ(written.lo.size(), size_t(reused.height));
-        for (int y = 0; y < reused.height; ++y)
-          for (int x = 0; x < reused.width; ++x) {
-            const float* px = reused.row(y) + size_t(x) * reused.channels;
-            bool nz = false;
-            for (int c = 0; c < reused.channels; ++c) nz = nz || px[c] != 0.0f;
-            if (!nz) continue;
-            ++visible;
-            ASSERT_TRUE(x >= written.lo[y] && x < written.hi[y]) << "pixel " << x << "," << y << " outside the spans";
-          }
+        visible += visible_inside_spans(reused, written);
         ++frames;
       }
       EXPECT_GT(visible, 0);
@@ -347,6 +358,50 @@ TEST(ModuleRender, WrittenSpansClearOnlyWhatTheLastFrameWroteAndHoldEveryVisible
       EXPECT_GE(__builtin_popcount(axes_seen), 2) << "the views must cross a principal-axis switch";
     }
   }
+}
+
+// The same for the module renderer (the distributed residency, and volume blocks), strips and volume
+// blocks alike (blocks put another block's pixels back after each slice), shaded and in a projection
+// mode (its spans are the whole window): every frame equals a fresh renderer's, and the spans hold
+// every non-zero pixel.
+TEST(ModuleRender, ModuleRendererWrittenSpansClearOnlyWhatTheLastFrameWrote) {
+  Scene& scene = blobs_scene();
+  for (const std::string method : {"1d-balanced", "volume"})
+    for (BlendMode blend : {BlendMode::composite, BlendMode::mip})
+      for (int P : {1, 2, 3}) {
+        if (method == "volume" && P == 1) continue;
+        for (int r = 0; r < P; ++r) {
+          ModuleRenderer kept;
+          IntermediateImage reused;
+          RowSpans written;  // empty: the first frame clears all
+          int visible = 0, frames = 0, axes_seen = 0;
+          for (const auto& [az, el] : kWrittenViews) {
+            Frame fr = test::make_frame(scene, oblique(az, el), method, P);
+            axes_seen |= 1 << fr.f.axis_k;
+            ModuleRenderOptions o;
+            o.shading = blend == BlendMode::composite;
+            o.blend = blend;
+            o.ert_threshold = 0.95f;
+            FrameTables projection;
+            if (blend != BlendMode::composite) build_projection_tables(blend, scene.table, &projection);
+            const FrameTables& tables = blend == BlendMode::composite ? fr.tables : projection;
+            ModuleRenderer fresh_renderer;
+            IntermediateImage fresh;
+            fresh_renderer.render(fr.f, fr.partition, r, scene.voxels(), scene.table, 1, tables, o, fresh);
+            kept.render(fr.f, fr.partition, r, scene.voxels(), scene.table, 1, tables, o, reused, nullptr, &written);
+            SCOPED_TRACE(method + " " + std::string(blend_mode_name(blend)) + " P=" + std::to_string(P) + " rank " +
+                         std::to_string(r) + " az " + std::to_string(az));
+            ASSERT_TRUE(same_partial(fresh, reused));
+            visible += visible_inside_spans(reused, written);
+            ++frames;
+          }
+          EXPECT_EQ(frames, 7);
+          EXPECT_GE(__builtin_popcount(axes_seen), 2) << "the views must cross a principal-axis switch";
+          if (r == 0) {
+            EXPECT_GT(visible, 0);
+          }
+        }
+      }
 }
 
 TEST(ModuleRender, RejectsBadInputs) {
