@@ -6,12 +6,9 @@
 
 namespace sw {
 
-namespace {
-
-// Every rank's `next` grown by what it stores (grown_layout) when the largest growth fits in the room
-// every rank has: all or none, so that every rank decides alike (the layouts are every rank's knowledge,
-// the room an agreed figure).
-void keep_stored_within(const StoreBudget& budget, const std::vector<StoreLayout>& stored,
+// All or none, so that every rank decides alike (the layouts are every rank's knowledge, the room an
+// agreed figure).
+bool keep_stored_within(const StoreBudget& budget, const std::vector<StoreLayout>& stored,
                         std::vector<StoreLayout>& next) {
   std::vector<StoreLayout> grown;
   grown.reserve(next.size());
@@ -20,10 +17,10 @@ void keep_stored_within(const StoreBudget& budget, const std::vector<StoreLayout
     grown.push_back(grown_layout(stored[q], next[q]));
     largest = std::max(largest, int64_t(grown[q].voxels()) - int64_t(stored[q].voxels()));
   }
-  if (largest * kStoredVoxelBytes <= budget.room()) next = std::move(grown);
+  if (largest * kStoredVoxelBytes > budget.room()) return false;
+  next = std::move(grown);
+  return true;
 }
-
-}  // namespace
 
 ExchangeResult exchange_modules(Communicator& comm, const HomeSlab& home, const Partition& part,
                                 const ViewFactorization& f, const StoreBudget& budget,

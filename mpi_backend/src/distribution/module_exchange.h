@@ -51,6 +51,12 @@ struct StoreBudget {
 // (module_store.h), 4 in its module's run-length encoding (rle.h VoxelShaded) and a share of its runs.
 constexpr int64_t kStoredVoxelBytes = 10;
 
+// Collective (budget.room). Every rank's `next` grown by what it stores (grown_layout) when the largest
+// growth fits in the room every rank has; returns whether it did. exchange_modules' growth, and that of
+// the moves ahead of a turn (Engine::move_part_ahead).
+bool keep_stored_within(const StoreBudget& budget, const std::vector<StoreLayout>& stored,
+                        std::vector<StoreLayout>& next);
+
 // Collective. `layouts` holds every rank's current store layout (updated);
 // `store` is this rank's store (rebuilt when a module needs unstored voxels).
 // With `crop`, voxels outside its crop box are neither stored nor moved (layout_of).

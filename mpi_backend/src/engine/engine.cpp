@@ -1043,9 +1043,23 @@ bool Engine::move_part_ahead(Dataset& d, int axis, int frames_left, Frame& fr, A
   }
   a.stored_ahead = covered;
   if (covered) return true;
-  const size_t incoming = want[me].voxels() * sizeof(uint32_t) + d.axis_modules[d.last_axis_k].renderer.rle_bytes();
-  if (comm_.allreduce(usage_with(d, incoming), ReduceOp::max) > static_cast<int64_t>(settings_.memory_limit_bytes))
-    return false;
+  // The stores keep what they hold, as a repartition's do, while the limit has room (next_layout alone
+  // gives back a grown store's lines outside the margin: a 4-degree orbit of CThead 256 at P = 2 then
+  // moved 0.2-0.7 MiB on each of the 11 frames before its turn to z in every pass, the same lines again,
+  // and the turn's frame moved them back). Otherwise, or when the grown stores would not fit beside
+  // everything else, within the margin as before.
+  const std::vector<StoreLayout> within = want;
+  const bool grown = settings_.grow_stores &&
+                     keep_stored_within(StoreBudget{store_margin(d.header.dims, P), [&] { return store_room(d, axis); }},
+                                        a.layouts, want);
+  auto fits = [&](const std::vector<StoreLayout>& w) {  // collective
+    const size_t incoming = w[me].voxels() * sizeof(uint32_t) + d.axis_modules[d.last_axis_k].renderer.rle_bytes();
+    return comm_.allreduce(usage_with(d, incoming), ReduceOp::max) <= static_cast<int64_t>(settings_.memory_limit_bytes);
+  };
+  if (!fits(want)) {
+    if (!grown || !fits(within)) return false;
+    want = within;
+  }
   // This frame's part: the slices from the first whose layout changes on some rank, as many as hold the
   // rest's voxels (over every rank) shared over the frames left, within [1/kAxisParts, 1/kAheadLargestPart]
   // of the modules' voxels; slices that do not change come along free.

@@ -779,6 +779,44 @@ TEST(Engine, AnOrbitsThirdPassEncodesNothingOnceTheStoresHoldIt) {
   }
 }
 
+// Distributed, a budget with room, an orbit in 4-degree steps (slow enough for the modules to move ahead of
+// each turn, place_modules_ahead()): the moves ahead keep what the stores hold, as a repartition's do, so
+// once the stores hold the orbit the third pass moves nothing at all, its turns included; the pixels are
+// the serial renderer's. (With the moves ahead laid out within the margin, each pass gave back the lines
+// the turn's frame had grown the stores by, and moved them again ahead of the next turn.)
+TEST(Engine, AnOrbitsThirdPassMovesNothingAheadOfItsTurns) {
+  const std::string dir = write_turn_phantom("ahead");
+  std::vector<json> orbit;
+  for (int pass = 0; pass < 3; ++pass)
+    for (int az = 0; az < 360; az += 4) {
+      json r = turn_view("ahead", az);
+      r["method"] = "1d";  // even cuts: the balanced ones follow measured times, which differ run to run
+      orbit.push_back(r);
+    }
+  const size_t third = 2 * orbit.size() / 3;
+  const std::vector<Frame> serial = run_engine(1, dir, orbit, {Residency::replicated});
+  for (int P : {2, 3}) {
+    SCOPED_TRACE("P=" + std::to_string(P));
+    const std::vector<Frame> grown = run_engine(P, dir, orbit, {Residency::distributed});
+    std::set<std::string> axes;
+    int64_t moved_first = 0;
+    for (size_t n = 0; n < orbit.size(); ++n) {
+      ASSERT_TRUE(grown[n].header["ok"].get<bool>()) << grown[n].header.dump();
+      EXPECT_EQ(max_diff(grown[n].payload, serial[n].payload), 0.0) << "frame " << n << ": against serial";
+      int64_t moved = 0;
+      for (const json& rank : grown[n].header["ranks"]) moved += rank["bytes_moved"].get<int64_t>();
+      if (n < third) {
+        if (n < orbit.size() / 3) moved_first += moved;
+        continue;
+      }
+      axes.insert(grown[n].header["partition"]["principal_axis"].get<std::string>());
+      EXPECT_EQ(moved, 0) << "frame " << n << " (azimuth " << orbit[n]["view"]["azimuth"] << ")";
+    }
+    EXPECT_GT(moved_first, 0) << "the first pass fills the stores";
+    EXPECT_EQ(axes.size(), 2u) << "the orbit crosses both axes";
+  }
+}
+
 TEST(Engine, LeastRecentlyUsedDatasetIsEvictedOverTheMemoryLimit) {
   const std::string dir = write_phantom(test::make_blobs(20, 18, 16), "first");
   write_phantom(test::make_blobs(22, 18, 14), "second");
