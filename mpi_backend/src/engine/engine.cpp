@@ -1297,16 +1297,15 @@ void Engine::rebalance_strips(Dataset& d, const Partition& part, int axis_k) {
       const RankFrameStats& s = d.all_stats[q];
       const double ms = s.render_ms - s.encode_rle_ms + s.warp_ms;
       const int64_t cost = part.modules[q].nontransparent_count;
-      // Replicated: what rank q spends before its strip's work, which its strip's size does not
-      // change: how long after rank 0 it started (one host, one steady clock), its classification,
-      // plan and encoding. Shares that equal the strips' times alone left rank 0 waiting for the
-      // last rank's pixels by that much (cthead 256 1-degree orbit at P = 2: 0.4 ms of a 2.6 ms
-      // frame in rank 0's composite, with render + warp 1.59 against 1.60 ms).
-      if (d.replicated()) {
-        const bool one_clock = std::memcmp(s.host.data(), d.all_stats[0].host.data(), s.host.size()) == 0;
-        const double lag = one_clock ? std::max(0.0, s.started_ms - d.all_stats[0].started_ms) : 0.0;
-        fixed[q] = lag + s.classify_ms + s.plan_ms + s.repartition_ms + s.encode_rle_ms;
-      }
+      // What rank q spends before its strip's work, which its strip's size does not change: how
+      // long after rank 0 it started (one host, one steady clock), its classification and plan, and
+      // replicated its encoding (distributed, a frame's moves and encodings are that frame's, and
+      // `encoded` below leaves the heavy ones unmeasured). Shares that equal the strips' times alone
+      // left rank 0 waiting for the last rank's pixels by that much (cthead 256 1-degree orbit at
+      // P = 2: 0.4 ms of a 2.6 ms frame in rank 0's composite, with render + warp 1.59 against 1.60 ms).
+      const bool one_clock = std::memcmp(s.host.data(), d.all_stats[0].host.data(), s.host.size()) == 0;
+      const double lag = one_clock ? std::max(0.0, s.started_ms - d.all_stats[0].started_ms) : 0.0;
+      fixed[q] = lag + s.classify_ms + s.plan_ms + (d.replicated() ? s.repartition_ms + s.encode_rle_ms : 0.0);
       // Distributed, most frames that repartition encode a few lines: their render less the
       // encoding is still a measure (else the shares stopped moving: 1.3 M against 6.1 M voxels,
       // 1.6 against 7.8 ms, over 60 frames of CThead 256's 1-degree orbit at P = 2).
@@ -1320,11 +1319,13 @@ void Engine::rebalance_strips(Dataset& d, const Partition& part, int axis_k) {
     // scheduler's, not the cuts'), and following each swing moved voxels on most static frames.
     d.imbalanced_frames = measured && slowest > kUrgentImbalance * mean ? d.imbalanced_frames + 1 : 0;
     const bool urgent = d.imbalanced_frames >= 2;
-    // Distributed, moving a cut moves voxels: only when the ranks' times differ by
-    // more than a tenth (hysteresis; measured, following every frame's times made
-    // 41 of 90 frames of a 1-degree orbit repartition). Replicated, cuts are free.
-    if (!d.replicated()) measured = measured && slowest > 1.1 * mean;
-    if (measured) {  // (fixed is zero distributed: there the speed shares)
+    // Distributed, the shares follow every measured frame, as replicated: moving a cut moves voxels, but
+    // plan_partition() cuts on new shares only where the stores hold what their modules need (or the
+    // imbalance is urgent), and otherwise keeps the cuts the stores were laid out for. (Shares that
+    // moved only when the ranks' times differed by more than a tenth left rank 0 waiting for the other
+    // rank's pixels: pool_ab, 4-degree orbits at P = 2, rank 0's composite stage 0.19-0.32 ms against
+    // 0.05 following every frame, the median frame 3-5% shorter, the MiB moved the same.)
+    if (measured) {
       double cost = 0;
       for (int q = 0; q < P; ++q) cost += double(part.modules[q].nontransparent_count);
       shares = next_strip_shares(std::move(shares), speed, fixed, cost);
