@@ -49,6 +49,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                     help="build A's residency instead of --residency (one binary as A and B: the residencies side by side)")
     ap.add_argument("--b-residency", default=None, choices=["auto", "replicated", "distributed"],
                     help="build B's residency instead of --residency")
+    ap.add_argument("--memory-limit-mb", type=float, default=None, help="swpool --memory-limit-mb of both pools")
     ap.add_argument("--json", type=Path, default=None)
     return ap.parse_args(argv)
 
@@ -100,13 +101,14 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     cases = [c.split(":", 1) for c in args.cases.split(",") if c]
     residency = {k: getattr(args, f"{k}_residency") or args.residency for k in ("a", "b")}
-    extra = {k: ["--residency", r] if r else [] for k, r in residency.items()}
+    limit = ["--memory-limit-mb", str(args.memory_limit_mb)] if args.memory_limit_mb else []
+    extra = {k: (["--residency", r] if r else []) + limit for k, r in residency.items()}
     # Each pool its own endpoint: a second bind of one ipc path takes the path from the first pool.
     pools = {"a": bench_pool.Pool(args.a_swpool, args.data_dir, args.ranks, extra_args=extra["a"], tag="-a"),
              "b": bench_pool.Pool(args.b_swpool, args.data_dir, args.ranks, extra_args=extra["b"], tag="-b")}
     out = {"ranks": args.ranks, "size": args.size, "rounds": args.rounds, "views": args.views, "orbit": args.orbit,
            "elevation": args.elevation, "residency": args.residency, "a_residency": residency["a"],
-           "b_residency": residency["b"],
+           "b_residency": residency["b"], "memory_limit_mb": args.memory_limit_mb,
            "a": args.a_swpool, "b": args.b_swpool, "cases": []}
     try:
         for pool in pools.values():
