@@ -743,6 +743,19 @@ TEST(Engine, AnOrbitsSecondPassMovesNothingWhileTheMemoryLimitHasRoom) {
   }
 }
 
+// Three passes of an orbit of turn_view(name) in `step`-degree steps, with even cuts (the balanced ones
+// follow measured times, which differ run to run).
+std::vector<json> three_passes(const std::string& name, int step) {
+  std::vector<json> orbit;
+  for (int pass = 0; pass < 3; ++pass)
+    for (int az = 0; az < 360; az += step) {
+      json r = turn_view(name, az);
+      r["method"] = "1d";
+      orbit.push_back(r);
+    }
+  return orbit;
+}
+
 // Distributed, a budget with room, an orbit in 10-degree steps across both principal axes it meets: once
 // the stores hold every view's lines, so do the encodings (ModuleRenderer::encode keeps the slices a module
 // no longer takes while they are stored, and a slice it encodes again takes every line stored), so the
@@ -750,13 +763,7 @@ TEST(Engine, AnOrbitsSecondPassMovesNothingWhileTheMemoryLimitHasRoom) {
 // their margin.
 TEST(Engine, AnOrbitsThirdPassEncodesNothingOnceTheStoresHoldIt) {
   const std::string dir = write_turn_phantom("thrice");
-  std::vector<json> orbit;
-  for (int pass = 0; pass < 3; ++pass)
-    for (int az = 0; az < 360; az += 10) {
-      json r = turn_view("thrice", az);
-      r["method"] = "1d";  // even cuts: the balanced ones follow measured times, which differ run to run
-      orbit.push_back(r);
-    }
+  const std::vector<json> orbit = three_passes("thrice", 10);
   const size_t third = 2 * orbit.size() / 3;
   for (int P : {2, 3}) {
     SCOPED_TRACE("P=" + std::to_string(P));
@@ -786,13 +793,7 @@ TEST(Engine, AnOrbitsThirdPassEncodesNothingOnceTheStoresHoldIt) {
 // the turn's frame had grown the stores by, and moved them again ahead of the next turn.)
 TEST(Engine, AnOrbitsThirdPassMovesNothingAheadOfItsTurns) {
   const std::string dir = write_turn_phantom("ahead");
-  std::vector<json> orbit;
-  for (int pass = 0; pass < 3; ++pass)
-    for (int az = 0; az < 360; az += 4) {
-      json r = turn_view("ahead", az);
-      r["method"] = "1d";  // even cuts: the balanced ones follow measured times, which differ run to run
-      orbit.push_back(r);
-    }
+  const std::vector<json> orbit = three_passes("ahead", 4);
   const size_t third = 2 * orbit.size() / 3;
   const std::vector<Frame> serial = run_engine(1, dir, orbit, {Residency::replicated});
   for (int P : {2, 3}) {
