@@ -842,10 +842,8 @@ void Engine::place_modules(Dataset& d, const Partition& part, const ViewFactoriz
   }
   a.last_used = clock_;
   if (!a.cut) a.cut = part.cut_axis;
-  StoreBudget budget{store_margin(d.header.dims, comm_.size()), {}};
-  if (settings_.grow_stores) budget.room = [&] { return store_room(d, f.axis_k); };
-  const ExchangeResult x =
-      exchange_modules(comm_, d.home, part, f, budget, a.layouts, a.store, d.exchange, &d.table.region);  // cropped: never moved
+  const ExchangeResult x = exchange_modules(comm_, d.home, part, f, store_budget(d, f.axis_k), a.layouts, a.store,
+                                            d.exchange, &d.table.region);  // cropped: never moved
   // The module renderer's encoding stays valid: a voxel's class and normal do not
   // depend on which store holds it, and it re-encodes by itself the slices whose
   // needs left its lines (render_module(): it keeps only lines the store holds).
@@ -881,6 +879,15 @@ void Engine::trim_axis_modules(Dataset& d, int axis_in_use, size_t incoming) {
 // axis in use, so that they keep what they store: the memory limit less the largest rank's usage and,
 // per principal axis whose modules are not held, as many bytes as this axis's (growing one axis must not
 // take the room a turn to another needs; trim_axis_modules() would then drop them at every turn).
+// What axis `axis`'s stores may hold beyond their modules' needs: the margin, and while
+// EngineSettings::grow_stores, what they hold as well within store_room(). A repartition's and the moves
+// ahead of a turn alike.
+StoreBudget Engine::store_budget(const Dataset& d, int axis) {
+  StoreBudget budget{store_margin(d.header.dims, comm_.size()), {}};
+  if (settings_.grow_stores) budget.room = [this, &d, axis] { return store_room(d, axis); };
+  return budget;
+}
+
 int64_t Engine::store_room(const Dataset& d, int axis_in_use) {
   size_t reserve = 0;
   for (int k = 0; k < 3; ++k)
@@ -1035,11 +1042,12 @@ bool Engine::move_part_ahead(Dataset& d, int axis, int frames_left, Frame& fr, A
   const Partition& ahead = a.ahead;
   const ViewFactorization& h = a.ahead_view;
   const VoxelRegion* region = &d.table.region;
+  const StoreBudget budget = store_budget(d, axis);
   std::vector<StoreLayout> want;
   bool covered = true;
   for (int q = 0; q < P; ++q) {
     covered = covered && covers(a.layouts[q], layout_of(ahead.modules[q], ahead, h, 0, region));
-    want.push_back(next_layout(a.layouts[q], ahead.modules[q], ahead, h, store_margin(d.header.dims, P), region));
+    want.push_back(next_layout(a.layouts[q], ahead.modules[q], ahead, h, budget.margin, region));
   }
   a.stored_ahead = covered;
   if (covered) return true;
@@ -1049,9 +1057,7 @@ bool Engine::move_part_ahead(Dataset& d, int axis, int frames_left, Frame& fr, A
   // and the turn's frame moved them back). Otherwise, or when the grown stores would not fit beside
   // everything else, within the margin as before.
   const std::vector<StoreLayout> within = want;
-  const bool grown = settings_.grow_stores &&
-                     keep_stored_within(StoreBudget{store_margin(d.header.dims, P), [&] { return store_room(d, axis); }},
-                                        a.layouts, want);
+  const bool grown = budget.room && keep_stored_within(budget, a.layouts, want);
   auto fits = [&](const std::vector<StoreLayout>& w) {  // collective
     const size_t incoming = w[me].voxels() * sizeof(uint32_t) + d.axis_modules[d.last_axis_k].renderer.rle_bytes();
     return comm_.allreduce(usage_with(d, incoming), ReduceOp::max) <= static_cast<int64_t>(settings_.memory_limit_bytes);

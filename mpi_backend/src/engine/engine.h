@@ -18,6 +18,7 @@
 
 #include "comm/communicator.h"
 #include "comm/switchable_comm.h"
+#include "distribution/module_exchange.h"
 #include "distribution/module_store.h"
 #include "engine/module_render.h"
 #include "protocol/dataset_catalog.h"
@@ -53,7 +54,7 @@ struct EngineSettings {
                                                     // and how far distributed stores grow (grow_stores)
   Residency residency = Residency::automatic;       // request-independent: fixed when a data set loads
   EngineLeaveOut leave_out;                         // benchmark and tests only (all skips on by default)
-  // Distributed residency: a view that keeps turning (by at most 3 degrees a frame) has the modules of the
+  // Distributed residency: a view that keeps turning (by at most 4.5 degrees a frame) has the modules of the
   // principal axis it turns to next moved and encoded a part a frame before the turn, while the memory
   // limit holds them beside the rest (Engine::place_modules_ahead: it spreads the turn's work, at P = 2
   // for 6-11% more in all; docs/parallel.md). false (tests, A/B runs): each axis's modules move at its turn.
@@ -126,6 +127,7 @@ class Engine {
   ModuleVoxels module_voxels(const Dataset& d, const Partition& part, int axis_k) const;  // render_module's input
   // This rank's bytes beside `incoming` more for `d` (its frames' buffers at least as admitted), all data sets.
   int64_t usage_with(const Dataset& d, size_t incoming) const;
+  StoreBudget store_budget(const Dataset& d, int axis);    // what a repartition of axis's stores may keep
   int64_t store_room(const Dataset& d, int axis_in_use);  // collective: what the stores may grow by
   void encode_replica_axes(Dataset& d, const ViewFactorization& f, Frame& fr);  // render_module's encodings
   std::array<int, 2> axes_ahead(Dataset& d, const ViewFactorization& f);        // the other axes, next first
