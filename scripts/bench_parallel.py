@@ -545,16 +545,45 @@ def summarize_metadata(runs: list[dict], timed_overhead_ms: float | None) -> dic
 
 
 # ---------------------------------------------------------------- the run
-def machine_info() -> dict:
-    model = None
+VECTOR_FLAGS = ("avx2", "fma", "avx512f", "avx512vl", "avx512bw")  # what -march=native builds the hot loops for
+
+
+def cpu_info() -> dict:
+    """The first CPU's model name, family and model, and which of VECTOR_FLAGS it has (/proc/cpuinfo): the same
+    model name ("AMD EPYC" in a VM) has come with and without AVX-512 here, and the compositor's paths differ."""
+    info: dict = {"cpu": None, "cpu_family": None, "cpu_model": None, "vector_flags": []}
     try:
         for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
+            key, _, value = line.partition(":")
+            key, value = key.strip(), value.strip()
+            if key == "model name":
+                info["cpu"] = value
+            elif key == "cpu family":
+                info["cpu_family"] = int(value)
+            elif key == "model":
+                info["cpu_model"] = int(value)
+            elif key == "flags":
+                have = set(value.split())
+                info["vector_flags"] = [f for f in VECTOR_FLAGS if f in have]
+            elif not line.strip():
+                break  # the first CPU only
+    except (OSError, ValueError):
         pass
-    return {"cores": os.cpu_count(), "cpu": model, "platform": platform.platform(),
+    return info
+
+
+def cpu_label(m: dict) -> str:
+    """'AMD EPYC, family 26 model 2, avx2 fma avx512f ...' from machine_info() (older results: the name alone)."""
+    parts = [str(m.get("cpu"))]
+    if m.get("cpu_family") is not None:
+        parts.append(f"family {m['cpu_family']} model {m.get('cpu_model')}")
+    if "vector_flags" in m:
+        parts.append(" ".join(m["vector_flags"]) or "no AVX2")
+    return ", ".join(parts)
+
+
+def machine_info() -> dict:
+    return {"cores": os.cpu_count(), **cpu_info(), "platform": platform.platform(),
             "python": platform.python_version(), "loadavg_start": loadavg(), "host_ticks_start": host_ticks()}
 
 
@@ -746,7 +775,7 @@ def write_report(res: dict, out: Path) -> None:
          f"`.venv/bin/python scripts/bench_parallel.py{' --quick' if st['quick'] else ''}` (issue 8), "
          f"{res['started']}, commit {str(res.get('git_commit'))[:10]}"
          f"{' (+' + str(res.get('git_dirty_files')) + ' dirty files)' if res.get('git_dirty_files') else ''}, "
-         f"swpool `{res['swpool']}` built {res.get('swpool_built')}; {m['cores']} cores ({m.get('cpu')}); "
+         f"swpool `{res['swpool']}` built {res.get('swpool_built')}; {m['cores']} cores ({cpu_label(m)}); "
          f"load average {m['loadavg_start'][0]:.2f} at start, {m['loadavg_end'][0]:.2f} at end"
          + (f", the hypervisor's steal {100 * m['steal_share']:.0f}% of the host's CPU time in the run (/proc/stat)"
             if m.get("steal_share") is not None else "") + "; "

@@ -32,6 +32,12 @@ def test_quick_run_writes_every_row_at_every_p(tmp_path):
     for key in ("machine", "git_commit", "settings", "targets", "rows", "pools", "summary"):
         assert key in res
     assert res["machine"]["loadavg_end"] and res["settings"]["quick"]
+    # Which vector extensions the host has (the same model name has come with and without AVX-512), as
+    # /proc/cpuinfo's first CPU says, in the JSON and in the header.
+    flags = next(line for line in open("/proc/cpuinfo") if line.startswith("flags")).split(":", 1)[1].split()
+    assert res["machine"]["vector_flags"] == [f for f in ("avx2", "fma", "avx512f", "avx512vl", "avx512bw") if f in flags]
+    assert isinstance(res["machine"]["cpu_family"], int) and f"family {res['machine']['cpu_family']}" in \
+        (tmp_path / "parallel.md").read_text()
     assert set(res["pools"]) == {"1", "2"}
     for p, pool in res["pools"].items():
         assert len(pool["rank_pids"]) == int(p)
@@ -161,3 +167,18 @@ def test_axis_switches_and_the_distributed_targets():
     assert dist["fps P2/P1"]["ok"] and not dist["axis switch P2"]["ok"]
     repl = bp.checks(entry)
     assert {"fps P2/P1", "hitch P2", "axis stall P1"} <= set(repl) and not repl["fps P2/P1"]["ok"]
+
+
+def test_cpu_label_names_the_vector_extensions():
+    """The header's CPU: name, family and model, and the vector extensions found; results written before the
+    fields existed keep their name alone."""
+    spec = importlib.util.spec_from_file_location("bench_parallel", REPO / "scripts/bench_parallel.py")
+    bp = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault("bench_parallel", bp)
+    spec.loader.exec_module(bp)
+    assert bp.cpu_label({"cpu": "AMD EPYC"}) == "AMD EPYC"
+    assert bp.cpu_label({"cpu": "AMD EPYC", "cpu_family": 26, "cpu_model": 2, "vector_flags": ["avx2", "fma"]}) == \
+        "AMD EPYC, family 26 model 2, avx2 fma"
+    assert bp.cpu_label({"cpu": "x", "cpu_family": 6, "cpu_model": 1, "vector_flags": []}) == "x, family 6 model 1, no AVX2"
+    info = bp.cpu_info()
+    assert set(info["vector_flags"]) <= set(bp.VECTOR_FLAGS) and info["cpu_family"] is not None
