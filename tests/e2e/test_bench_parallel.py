@@ -19,6 +19,15 @@ pytestmark = pytest.mark.e2e
 ROWS = {"cthead/256/drag1", "cthead/256/step10", "cthead/256/twoaxis", "cthead/256/static", "cthead/256/tf-edit"}
 
 
+def load_bench_parallel():
+    """scripts/bench_parallel.py as a module (it is a script, not a package)."""
+    spec = importlib.util.spec_from_file_location("bench_parallel", REPO / "scripts/bench_parallel.py")
+    bp = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault("bench_parallel", bp)  # its dataclasses look their module up
+    spec.loader.exec_module(bp)
+    return bp
+
+
 def test_quick_run_writes_every_row_at_every_p(tmp_path):
     if not SWPOOL.exists():
         pytest.fail(f"{SWPOOL} is missing: scripts/test.sh builds it (bash scripts/setup.sh)")
@@ -143,10 +152,7 @@ def test_axis_switches_and_the_distributed_targets():
     """axis_switches finds the frames whose principal axis (from the metadata round) changes, in every timed
     round, against that round's median; checks() applies the distributed residency's targets (fps P2/P1 >= 1.2,
     axis switch <= 3x) instead of the replicated ones when asked."""
-    spec = importlib.util.spec_from_file_location("bench_parallel", REPO / "scripts/bench_parallel.py")
-    bp = importlib.util.module_from_spec(spec)
-    sys.modules.setdefault("bench_parallel", bp)  # its dataclasses look their module up
-    spec.loader.exec_module(bp)
+    bp = load_bench_parallel()
 
     def frames(walls):
         return {"frames": [{"wall_ms": w, "pool": {}} for w in walls]}
@@ -172,10 +178,7 @@ def test_axis_switches_and_the_distributed_targets():
 def test_cpu_label_names_the_vector_extensions():
     """The header's CPU: name, family and model, and the vector extensions found; results written before the
     fields existed keep their name alone."""
-    spec = importlib.util.spec_from_file_location("bench_parallel", REPO / "scripts/bench_parallel.py")
-    bp = importlib.util.module_from_spec(spec)
-    sys.modules.setdefault("bench_parallel", bp)
-    spec.loader.exec_module(bp)
+    bp = load_bench_parallel()
     assert bp.cpu_label({"cpu": "AMD EPYC"}) == "AMD EPYC"
     assert bp.cpu_label({"cpu": "AMD EPYC", "cpu_family": 26, "cpu_model": 2, "vector_flags": ["avx2", "fma"]}) == \
         "AMD EPYC, family 26 model 2, avx2 fma"
