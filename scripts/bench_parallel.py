@@ -530,8 +530,12 @@ def summarize_metadata(runs: list[dict], timed_overhead_ms: float | None) -> dic
                 if isinstance(value, (int, float)) and not isinstance(value, bool):
                     slot.setdefault(key, []).append(value)
     walls = [f["wall_ms"] for f in frames]
+    # Page faults of each frame: its most faulting rank's (ranks[].page_faults, the first touch of new memory).
+    faults = [max((rk.get("page_faults") or 0 for rk in f["ranks"]), default=0)
+              for f in frames if isinstance(f.get("ranks"), list)]
     return {
         "frames": len(frames), "repartitions": len(reps),
+        "page_faults": {"median": median(faults), "max": max(faults, default=0), "sum": sum(faults)} if faults else None,
         "bytes_moved": {"median": median(moved), "max": max(moved, default=0), "sum": sum(moved),
                         "median_when_repartitioned": median([f.get("bytes_moved") or 0 for f in reps])},
         "per_rank_median": {k: {key: median(v) for key, v in d.items()} for k, d in per_rank.items()},
@@ -756,6 +760,11 @@ def f1(x: float | None, nd: int = 1) -> str:
     return "-" if x is None else f"{x:.{nd}f}"
 
 
+def faults_cell(pf: dict | None) -> str:
+    """'median (max, sum)' of page_faults from summarize_metadata; '-' for results from before ranks[].page_faults."""
+    return f"{pf['median']:.0f} ({pf['max']}, {pf['sum']})" if pf else "-"
+
+
 def mib(x: float | None, nd: int = 1) -> str:
     return "-" if x is None else f"{x / 2**20:.{nd}f}"
 
@@ -911,8 +920,9 @@ def write_report(res: dict, out: Path) -> None:
 
     L.append("## Stage medians (ms) and data moved (metadata round)\n")
     L.append("| row | P | " + " | ".join(s.replace("_", " ") for s in POOL_STAGES) + " | repartitions / frames | "
-             "MiB moved median (max, sum) | metadata costs ms |")
-    L.append("|---|---|" + "---|" * len(POOL_STAGES) + "---|---|---|")
+             "MiB moved median (max, sum) | page faults a frame, its most faulting rank: median (max, sum) | "
+             "metadata costs ms |")
+    L.append("|---|---|" + "---|" * len(POOL_STAGES) + "---|---|---|---|")
     for e in summary:
         for P, s in sorted(_int_keys(e["per_p"]).items()):
             md = s["stage_median_ms"]
@@ -920,7 +930,8 @@ def write_report(res: dict, out: Path) -> None:
             L.append(f"| {e['key']} | {P} | " + " | ".join(f1(md[k], 2) for k in POOL_STAGES) + " | "
                      + (f"{meta['repartitions']} / {meta['frames']} | {mib(meta['bytes_moved']['median'], 2)} "
                         f"({mib(meta['bytes_moved']['max'], 2)}, {mib(meta['bytes_moved']['sum'], 2)}) | "
-                        f"{f1(meta['metadata_cost_ms'], 2)} |" if meta else "- | - | - |"))
+                        f"{faults_cell(meta.get('page_faults'))} | "
+                        f"{f1(meta['metadata_cost_ms'], 2)} |" if meta else "- | - | - | - |"))
     L.append("")
 
     L.append("## Pool memory per rank (MiB, VmRSS / VmHWM)\n")

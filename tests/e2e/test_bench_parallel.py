@@ -64,13 +64,18 @@ def test_quick_run_writes_every_row_at_every_p(tmp_path):
             assert sent[-1] - sent[0] >= 1000 * sum(f["wall_ms"] for f in frames[:-1]) * 0.999
         meta = pool["metadata_runs"]["cthead/256/drag1"][0]["frames"]
         assert all("repartitioned" in f and "bytes_moved" in f and len(f["ranks"]) == int(p) for f in meta)
+        assert all(isinstance(rk["page_faults"], int) and rk["page_faults"] >= 0 for f in meta for rk in f["ranks"])
     for entry in res["summary"]:
         assert {"1", "2"} <= set(entry["per_p"]) and "2" in entry["ratio"]
         assert entry["per_p"]["2"]["fps"] > 0 and entry["per_p"]["2"]["worst_after_first"] is not None
         assert entry["per_p"]["2"]["worst_after_first"]["t_mono_us"] > 0
     assert "fps P2/P1" in next(e for e in res["summary"] if e["name"] == "drag1")["checks"]
+    for entry in res["summary"]:  # the metadata round's page faults: its frames' most faulting ranks
+        for s in entry["per_p"].values():
+            pf = s["metadata"]["page_faults"]
+            assert 0 <= pf["median"] <= pf["max"] <= pf["sum"]
     md = (tmp_path / "parallel.md").read_text()
-    assert "Targets (issue 8)" in md and "cthead/256/drag1" in md
+    assert "Targets (issue 8)" in md and "cthead/256/drag1" in md and "page faults a frame" in md
     assert (tmp_path / "parallel.png").stat().st_size > 10_000
 
 

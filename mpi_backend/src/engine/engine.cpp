@@ -302,6 +302,7 @@ struct Engine::Dataset {
 // Frame Definition: what one render's stages hand each other on this rank.
 struct Engine::Frame {
   Clock::time_point started;              // request start
+  int64_t faults_before = 0;              // this thread's minor page faults at the start (RankFrameStats::page_faults)
   bool shaded = false;                    // gradient shading on
   RankFrameStats stats;                   // this rank's figures
   std::string method;                     // the partition method that ran (auto resolved)
@@ -626,6 +627,7 @@ Reply Engine::status(const Request& r) {
 Reply Engine::render(const Request& r) {
   Frame fr;
   fr.started = Clock::now();
+  fr.faults_before = thread_minor_faults();
   fr.stats.started_ms = std::chrono::duration<double, std::milli>(fr.started.time_since_epoch()).count();
   Dataset& d = resident(r.dataset, r.slice_samples);
   admit_buffers(d, r);
@@ -1237,7 +1239,7 @@ void Engine::composite_frame(Dataset& d, const Request& r, const Partition& part
     s.warp_ms = c.warp_ms;
     s.composite_ms = c.composite_ms;
     s.bytes_sent = static_cast<int64_t>(k->engine->comm_.bytes_sent() - k->fr->bytes_before + out.size());  // with its pixels
-    k->engine->finish_stats(*k->d, s);
+    k->engine->finish_stats(*k->d, k->fr->faults_before, s);
     const size_t at = out.size();
     out.resize(at + sizeof s);
     std::memcpy(out.data() + at, &s, sizeof s);
@@ -1349,7 +1351,8 @@ void Engine::rebalance_strips(Dataset& d, const Partition& part, int axis_k) {
 
 // Stage 6: every rank's figures to rank 0 (with the pixels, or a gather), which encodes the image and
 // builds the header.
-void Engine::finish_stats(const Dataset& d, RankFrameStats& s) const {
+void Engine::finish_stats(const Dataset& d, int64_t faults_before, RankFrameStats& s) const {
+  s.page_faults = static_cast<int32_t>(std::clamp<int64_t>(thread_minor_faults() - faults_before, 0, INT32_MAX));
   s.resident_bytes = static_cast<int64_t>(d.bytes());
   s.planning_bytes = static_cast<int64_t>(d.planning_bytes());
   if (d.replica)
@@ -1357,7 +1360,7 @@ void Engine::finish_stats(const Dataset& d, RankFrameStats& s) const {
 }
 
 Reply Engine::reply(Dataset& d, const Request& r, const Partition& part, const ViewFactorization& f, Frame& fr) {
-  finish_stats(d, fr.stats);
+  finish_stats(d, fr.faults_before, fr.stats);
   const int P = comm_.size();
   CompositeContext& ctx = d.compositing;
   if (ctx.carry_delivered) {  // the other ranks' figures came with their pixels

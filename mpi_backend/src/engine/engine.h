@@ -134,7 +134,8 @@ class Engine {
   void encode_axis_part(Dataset& d, int axis_in_use, int axis);                 // one part of a lazy axis
   void composite_frame(Dataset& d, const Request& r, const Partition& part, const ViewFactorization& f, Frame& fr);
   Reply reply(Dataset& d, const Request& r, const Partition& part, const ViewFactorization& f, Frame& fr);
-  void finish_stats(const Dataset& d, RankFrameStats& s) const;  // resident bytes and axes ready
+  // Resident bytes, axes ready, and the page faults since `faults_before` (thread_minor_faults at the start).
+  void finish_stats(const Dataset& d, int64_t faults_before, RankFrameStats& s) const;
   void rebalance_strips(Dataset& d, const Partition& part, int axis_k);  // within reply: the next frame's
                                                                          // 1d-balanced cuts on this axis
   Reply status(const Request& r);

@@ -282,6 +282,34 @@ TEST(Engine, AViewThatDoesNotMoveFollowsTransferFunctionAndBlendChanges) {
 
 // A merge frame's per-rank figures reach rank 0 with each rank's pixels (no gather of their
 // own): every entry is its rank's, with its module's voxels, its times and what it sent.
+// ranks[].page_faults: each rank's main thread's minor faults in the frame. A data set's first frame
+// touches new memory on every rank (its slab, classes, normals and encodings); the same view again touches
+// what the first frame left (the buffers are kept per data set), so it faults far less. Each test runs in a
+// process of its own (gtest_discover_tests), so the first frame's memory cannot come from an earlier test.
+TEST(Engine, PageFaultsCountEachRanksFirstTouchOfNewMemory) {
+  Volume vol = test::make_blobs(96, 80, 64, {1, 1, 1});
+  vol.value_range = {0, 255};
+  const std::string dir = write_phantom(vol, "faults");
+  for (const RunOptions& mode : kResidencies) {
+    SCOPED_TRACE(label(mode));
+    std::vector<json> reqs;
+    for (int n = 0; n < 3; ++n)
+      reqs.push_back({{"v", 1}, {"type", "render"}, {"dataset", "faults"},
+                      {"view", {{"azimuth", 30}, {"elevation", 15}}}, {"width", 64}, {"height", 64},
+                      {"transfer_function", tf_json(test::ramp_tf(true, true))}, {"method", "1d"},
+                      {"format", "raw"}});
+    const std::vector<Frame> frames = run_engine(2, dir, reqs, mode);
+    for (const Frame& fr : frames) ASSERT_TRUE(fr.header["ok"].get<bool>()) << fr.header.dump();
+    for (int q = 0; q < 2; ++q) {
+      const int64_t first = frames[0].header["ranks"][q]["page_faults"].get<int64_t>();
+      const int64_t again = frames[2].header["ranks"][q]["page_faults"].get<int64_t>();
+      // The first frame: at least the rank's classes and normals (2 x 2 bytes a voxel of its half) in 4 KiB pages.
+      EXPECT_GT(first, int64_t(96 * 80 * 64 / 2 * 4 / 4096) / 2) << "rank " << q;
+      EXPECT_LT(again * 10, first) << "rank " << q << ": the third frame of the same view faults a tenth as often";
+    }
+  }
+}
+
 TEST(Engine, EveryRanksFiguresReachTheReplyWithItsPixels) {
   Volume vol = test::make_blobs(29, 23, 19, {1, 1.2, 1.5});
   vol.value_range = {0, 255};

@@ -6,7 +6,10 @@
 #include <filesystem>
 #include <fstream>
 
+#include <sys/mman.h>
+
 #include "protocol/dataset_catalog.h"
+#include "protocol/render_reply.h"
 #include "protocol/request_schema.h"
 #include "test_paths.h"
 
@@ -24,6 +27,21 @@ std::vector<fs::path> vector_files() {
     if (e.path().extension() == ".json") files.push_back(e.path());
   std::sort(files.begin(), files.end());
   return files;
+}
+
+// thread_minor_faults (ranks[].page_faults) counts the first touch of fresh pages: a new anonymous mapping in
+// 4 KiB pages (no huge pages whatever the kernel's THP mode), one byte written in each.
+TEST(RenderReply, ThreadMinorFaultsCountFreshPages) {
+  constexpr size_t kPages = 2048, kPage = 4096;
+  char* p = static_cast<char*>(mmap(nullptr, kPages * kPage, PROT_READ | PROT_WRITE, MAP_PRIVATE | MAP_ANONYMOUS, -1, 0));
+  ASSERT_NE(p, MAP_FAILED);
+  madvise(p, kPages * kPage, MADV_NOHUGEPAGE);
+  const int64_t before = thread_minor_faults();
+  for (size_t n = 0; n < kPages; ++n) p[n * kPage] = char(n);
+  const int64_t touched = thread_minor_faults() - before;
+  munmap(p, kPages * kPage);
+  EXPECT_GE(touched, int64_t(kPages)) << "one fault a fresh page";
+  EXPECT_LT(touched, int64_t(kPages) + 64) << "and little else";
 }
 
 TEST(Protocol, VectorsParseAsExpected) {

@@ -3,6 +3,7 @@
 
 #include <algorithm>
 
+#include <sys/resource.h>
 #include <unistd.h>
 
 namespace sw {
@@ -15,6 +16,14 @@ const HostName& this_host_name() {
     return n;
   }();
   return name;
+}
+
+int64_t thread_minor_faults() {
+#ifdef RUSAGE_THREAD
+  rusage u{};
+  if (::getrusage(RUSAGE_THREAD, &u) == 0) return u.ru_minflt;
+#endif
+  return 0;
 }
 
 nlohmann::json render_reply(const Request& r, const Partition& part, const ViewFactorization& f,
@@ -34,7 +43,7 @@ nlohmann::json render_reply(const Request& r, const Partition& part, const ViewF
                         {"repartition_ms", s.repartition_ms}, {"voxels", s.voxels},
                         {"voxels_composited", s.voxels_composited}, {"bytes_sent", s.bytes_sent},
                         {"bytes_moved", s.bytes_moved}, {"resident_bytes", s.resident_bytes},
-                        {"planning_bytes", s.planning_bytes},
+                        {"planning_bytes", s.planning_bytes}, {"page_faults", s.page_faults},
                         {"axes_ready", std::string(s.axes_ready & 1 ? "x" : "") + (s.axes_ready & 2 ? "y" : "") +
                                            (s.axes_ready & 4 ? "z" : "")}});
     worst.classify_ms = std::max(worst.classify_ms, s.classify_ms);

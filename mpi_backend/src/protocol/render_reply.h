@@ -19,6 +19,9 @@ namespace sw {
 using HostName = std::array<char, 64>;
 const HostName& this_host_name();
 
+// Minor page faults of the calling thread so far (getrusage RUSAGE_THREAD; 0 where it is unavailable).
+int64_t thread_minor_faults();
+
 // RankFrameStats Definition: one rank's figures for one frame, gathered at rank 0 as bytes.
 struct RankFrameStats {
   double started_ms = 0;          // steady-clock time this rank started the request (ms; one host's clock)
@@ -38,7 +41,8 @@ struct RankFrameStats {
   int32_t repartitioned = 0;      // 1: the module stores were rebuilt (distributed)
   int32_t reencoded = 0;          // 1: the frame waited for a run-length encoding
   int32_t axes_ready = 0;         // replicated: bit a set when principal axis a's encoding is ready (this rank)
-  int32_t reserved = 0;           // zero (keeps the struct free of padding)
+  int32_t page_faults = 0;        // minor page faults of this rank's main thread in the frame: first touch of new
+                                  // memory (new encodings and stores; about 1.5 us each on this project's VMs)
   HostName host = this_host_name();  // where this rank runs (ranks[].host): every rank fills its own
 };
 static_assert(std::is_trivially_copyable_v<RankFrameStats>, "gathered as raw bytes");
