@@ -592,10 +592,10 @@ std::string write_turn_phantom(const std::string& name) {
   vol.value_range = {0, 255};
   return write_phantom(vol, name);
 }
-json turn_view(const std::string& name, double azimuth) {
+json turn_view(const std::string& name, double azimuth, const std::string& method = "1d-balanced") {
   return json{{"v", 1}, {"type", "render"}, {"dataset", name}, {"view", {{"azimuth", azimuth}, {"elevation", 12}}},
               {"width", 48}, {"height", 40}, {"transfer_function", tf_json(test::ramp_tf(true, true))},
-              {"method", "1d-balanced"}, {"quality", {{"ert", 0.95}}}, {"format", "float"}};
+              {"method", method}, {"quality", {{"ert", 0.95}}}, {"format", "float"}};
 }
 
 // The distributed residency keeps each principal axis's modules while the memory limit holds them:
@@ -663,10 +663,14 @@ TEST(Engine, ATurnBackToAnAxisMovesNothingWhileTheMemoryLimitHoldsItsModules) {
 // frame before the turn (Engine::place_modules_ahead), so the frame that turns moves and encodes nothing,
 // and every frame's pixels are those of the engine that moves them at the turn. Under a limit that cannot
 // hold both axes' modules nothing moves ahead, and the turn moves them.
+//
+// Method 1d: its cuts follow the view alone. 1d-balanced's follow the ranks' measured times too, and on a loaded
+// host (ctest -j2 beside other work) two frames in a row a third apart in time are an urgent imbalance whose new
+// cuts move voxels between turns (Engine::rebalance_strips): a moves count that depended on the host.
 TEST(Engine, ATurnForeseenFindsTheNextAxisModulesInPlace) {
   const std::string dir = write_turn_phantom("ahead");
   const std::array<int, 3> dims{96, 88, 96};
-  auto view = [](double azimuth) { return turn_view("ahead", azimuth); };
+  auto view = [](double azimuth) { return turn_view("ahead", azimuth, "1d"); };
   std::vector<json> orbit;
   for (int az = 6; az <= 32; ++az) orbit.push_back(view(az));  // 1 degree a frame: x from 27 on
   const size_t turn = 27 - 6;
