@@ -43,6 +43,11 @@ VoxelVisibility post_visibility(const ClassificationTable& t, float min_opacity)
   return v;
 }
 
+float post_position(const ClassificationTable& t, int cls) {
+  if (cls < 0 || size_t(cls) >= t.alpha.size()) return -1.0f;  // the transparent class is not a value
+  return t.value_axis.empty() ? float(cls) : t.value_axis[size_t(cls)];
+}
+
 void build_post_tables(const ClassificationTable& t, const FrameTables& frame, float min_opacity, int channels,
                        PostTables* out) {
   if (channels != 2 && channels != 4) throw std::invalid_argument("build_post_tables: 2 or 4 channels");
@@ -51,8 +56,8 @@ void build_post_tables(const ClassificationTable& t, const FrameTables& frame, f
   out->channels = C;
   out->shade = frame.shade.empty() ? nullptr : frame.shade.data();
   const bool placed = !t.value_axis.empty();
-  out->position.assign(size_t(n) + 1, -1.0f);  // the transparent class is not a value
-  for (int c = 0; c < n; ++c) out->position[c] = placed ? t.value_axis[c] : float(c);
+  out->position.resize(size_t(n) + 1);
+  for (int c = 0; c <= n; ++c) out->position[c] = post_position(t, c);
   const float* src = C == 2 ? frame.grey.data() : frame.rgba.data();  // per class, corrected and premultiplied
   auto class_entry = [&](int c, int ch) { return t.alpha[c] > min_opacity ? src[size_t(c) * C + ch] : 0.0f; };
   // Uniform classes: an entry per class. Placed classes: kMaxClasses entries evenly over the value
@@ -247,7 +252,8 @@ void fetch_line(const RleVolume<Voxel>& rle, int j, int k, const PostTables& t, 
             if (mg) {  // the gradient m n (its code's direction n, its magnitude m), blended as a vector
               const float m = mg[s];
               const float* n = dirs + size_t(vx[s].normal) * 3;
-              dst[P] = m * n[0], dst[2 * P] = m * n[1], dst[3 * P] = m * n[2];
+              dst[P] = gradient_precision(m * n[0]), dst[2 * P] = gradient_precision(m * n[1]),
+              dst[3 * P] = gradient_precision(m * n[2]);
             } else {
               dst[P] = shade[size_t(vx[s].normal) * 2], dst[2 * P] = shade[size_t(vx[s].normal) * 2 + 1];
             }
@@ -426,22 +432,31 @@ inline void put_under8(float* row, int x, int width, int visible, __m256 r, __m2
   if (bit > 56) open[word + 1] &= ~(uint64_t(closed) >> (64 - bit));
 }
 
+// Lane c of the sample sums of 8 neighbouring pixels, as composite_pixel's s: taps A[l], A[l + 1], B[l], B[l + 1]
+// of lane l at a and b (c's plane), weights w0..w3 (broadcast), in composite_pixel's order.
+inline __m256 tap_sums(const float* a, const float* b, __m256 w0, __m256 w1, __m256 w2, __m256 w3) {
+  __m256 s = _mm256_mul_ps(w0, _mm256_loadu_ps(a));
+  s = _mm256_fmadd_ps(w1, _mm256_loadu_ps(a + 1), s);
+  s = _mm256_fmadd_ps(w2, _mm256_loadu_ps(b), s);
+  return _mm256_fmadd_ps(w3, _mm256_loadu_ps(b + 1), s);
+}
+// The same from planes of halves (PostRecords' gradients), each widened exactly.
+inline __m256 load8(const _Float16* p) { return _mm256_cvtph_ps(_mm_loadu_si128(reinterpret_cast<const __m128i*>(p))); }
+inline __m256 tap_sums(const _Float16* a, const _Float16* b, __m256 w0, __m256 w1, __m256 w2, __m256 w3) {
+  __m256 s = _mm256_mul_ps(w0, load8(a));
+  s = _mm256_fmadd_ps(w1, load8(a + 1), s);
+  s = _mm256_fmadd_ps(w2, load8(b), s);
+  return _mm256_fmadd_ps(w3, load8(b + 1), s);
+}
+
 // composite_pixel<4, true> for pixels x .. x + 7 of a row, lane by lane the same steps (the classification
 // and the lighting in 8 lanes, the tables read by 128-bit loads, then each visible lane put under its pixel):
 // lanes whose bit is set in `lanes` (open and inside the span). Invalid lanes read no table (their indices
 // are taken as 0). Pixels that reach `ert` are closed in `open`. Returns the lanes composited (bit l: pixel x + l).
-inline uint32_t composite_block8(float* row, int x, int width, uint32_t lanes, const float* sa, const float* sb, size_t P,
-                            const float w[4], const PostTables& t, float ert, uint64_t* open) {
-  const __m256 w0 = _mm256_set1_ps(w[0]), w1 = _mm256_set1_ps(w[1]), w2 = _mm256_set1_ps(w[2]),
-               w3 = _mm256_set1_ps(w[3]);
-  auto lane = [&](int c) {  // sum w_t tap_t of lane c, as composite_pixel's s
-    const float* a = sa + size_t(c) * P + x;
-    const float* b = sb + size_t(c) * P + x;
-    __m256 s = _mm256_mul_ps(w0, _mm256_loadu_ps(a));
-    s = _mm256_fmadd_ps(w1, _mm256_loadu_ps(a + 1), s);
-    s = _mm256_fmadd_ps(w2, _mm256_loadu_ps(b), s);
-    return _mm256_fmadd_ps(w3, _mm256_loadu_ps(b + 1), s);
-  };
+// `lane(c)`: the sums sum w_t tap_t of lane c (0 position, 1-3 the gradient) of the 8 pixels (tap_sums).
+template <class Sums>
+inline uint32_t composite_block8(float* row, int x, int width, uint32_t lanes, const Sums& lane, const PostTables& t,
+                                 float ert, uint64_t* open) {
   const __m256 zero = _mm256_setzero_ps(), one = _mm256_set1_ps(1.0f);
   const __m256i bit = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
   const __m256 in = _mm256_castsi256_ps(
@@ -533,6 +548,133 @@ inline uint32_t composite_block8(float* row, int x, int width, uint32_t lanes, c
   put_under8(row, x, width, visible, _mm256_fmadd_ps(entry(0), diffuse, sa_), _mm256_fmadd_ps(entry(1), diffuse, sa_),
              _mm256_fmadd_ps(entry(2), diffuse, sa_), alpha, ert, open);
   return uint32_t(visible);
+}
+// Rows straight from the runs (PostRecords): per slice and row, the runs of the row's lines B (v - jo) and A
+// (v - jo - 1, when fv > 0) are walked together, and each stretch of pixels whose taps of non-zero weight lie in
+// one run of each line takes its open pixels 8 at a time through composite_block8, the taps read from the
+// records' planes at the runs' record offsets. Pixel x's taps are voxels x - soi (left, weight fu) and
+// x + 1 - soi (right), so a run of voxels [b, e) holds both for x in [b + soi, e + soi - 1), and the right one
+// alone from b + soi - 1 (when fu = 0, the left tap has no weight). A pixel outside every such stretch has a tap
+// of weight missing, which the slot loop finds as a negative position: transparent (post_classification.h).
+// Inside one, a gap record's position is the missing mark as well. So each pixel gets the sums, in the same
+// order, of the same taps, as from the fetched slots: the same pixels, without the fetch, its slots and spans.
+//
+// A slice is two passes: the blocks (row, first pixel, open lanes, the two lines' record offsets) are listed
+// first, each block's records prefetched as it is listed, and then composited. A pixel is in one block of a
+// slice at most, so the order changes nothing; the records' loads, a frame's cache misses (a slice's
+// surface blocks read records all over the slice), then overlap instead of each block waiting for its own.
+struct RecordBlock {
+  int32_t y, x;      // local row, first pixel
+  uint32_t lanes;    // bit l: pixel x + l open in the stretch
+  ptrdiff_t oa, ob;  // records of pixel x's left taps in lines A and B, less x
+};
+
+void composite_records(const RleVolume<VoxelShaded>& rle, const PostRecords& rec, const ViewFactorization& f,
+                       const PostTables& t, float ert, int k_begin, int k_end, IntermediateImage& img,
+                       CompositeStats* stats) {
+  const FlushSubnormals flush;
+  const int width = img.width;
+  const int u_lo = img.u0, v_lo = img.v0, v_hi = img.v0 + img.height;
+  if (width <= 0 || img.height <= 0) return;
+  RowSpans* const written = stats ? stats->written : nullptr;
+  const float* const position = rec.positions();
+  const _Float16* const gradient[3] = {rec.gradients(0), rec.gradients(1), rec.gradients(2)};
+  const Run* const runs = rle.runs.data();
+  thread_local std::vector<RecordBlock> blocks;  // a slice's (capacity kept across calls)
+  uint64_t composited = 0, skipped = 0;
+  k_begin = std::max(k_begin, rle.k_begin);
+  k_end = std::min(k_end, rle.k_end);
+  for (int n = 0; n < f.nk; ++n) {
+    const int k = f.slice_at(n);  // front to back
+    if (k < k_begin || k >= k_end) continue;
+    const ViewFactorization::Shift sh = f.shift(k);
+    const float fu = sh.fu, fv = sh.fv;
+    const float w[4] = {fv * fu, fv * (1 - fu), (1 - fv) * fu, (1 - fv) * (1 - fu)};  // as composite_impl's
+    const bool uses_a = fv > 0 && (w[0] != 0.0f || w[1] != 0.0f);  // line A has a tap of weight
+    const int soi = sh.io - u_lo + 1, lead = fu > 0 ? 0 : 1;
+    const int row_lo = std::max(v_lo, rle.j_begin + sh.jo);
+    const int row_hi = std::min(v_hi, rle.j_end + sh.jo + (fv > 0 ? 1 : 0));
+    // Line j's runs [*r0, *r1) (empty when it is not stored).
+    auto line_runs = [&](int j, const Run** r0, const Run** r1) {
+      *r0 = *r1 = runs;
+      if (!rle.has_line(j, k)) return;
+      const size_t li = rle.line_index(j, k);
+      *r0 = runs + rle.line_runs[li], *r1 = runs + rle.line_runs[li + 1];
+    };
+    // Pass 1: the slice's blocks, their records prefetched.
+    blocks.clear();
+    for (int v = row_lo; v < row_hi; ++v) {
+      const Run *b, *b_end, *a = nullptr, *a_end = nullptr;
+      line_runs(v - sh.jo, &b, &b_end);
+      if (b == b_end) continue;
+      if (uses_a) {
+        line_runs(v - sh.jo - 1, &a, &a_end);
+        if (a == a_end) continue;
+      }
+      const int y = v - v_lo;
+      const uint64_t* const open = img.open_row(y);
+      int x_lo = b->begin + soi - lead, x_hi = b_end[-1].end + soi - 1;  // the pixels any stretch can hold
+      if (uses_a) x_lo = std::max(x_lo, a->begin + soi - lead), x_hi = std::min(x_hi, a_end[-1].end + soi - 1);
+      x_lo = std::max(x_lo, 0), x_hi = std::min(x_hi, width);
+      if (x_lo >= x_hi) continue;
+      if (next_set_bit(open, x_lo) >= x_hi) {
+        if (next_set_bit(open, 0) >= width) skipped += uint64_t(width);
+        continue;
+      }
+      while (b != b_end && (!uses_a || a != a_end)) {
+        int s0 = b->begin + soi - lead, s1 = b->end + soi - 1;
+        if (uses_a) s0 = std::max(s0, a->begin + soi - lead), s1 = std::min(s1, a->end + soi - 1);
+        s0 = std::max(s0, 0), s1 = std::min(s1, width);
+        // Records of pixel x's left taps: run.data + (x - soi - run.begin); line A's are B's when A has no weight.
+        const ptrdiff_t ob = ptrdiff_t(b->data) - soi - b->begin;
+        const ptrdiff_t oa = uses_a ? ptrdiff_t(a->data) - soi - a->begin : ob;
+        // The stretch's open pixels a word at a time, 8 from each first one (a block stays in its word).
+        for (int wd = s0 >> 6; s0 < s1 && wd <= (s1 - 1) >> 6; ++wd) {
+          uint64_t todo = open[wd];
+          if (wd == s0 >> 6) todo &= ~uint64_t(0) << (s0 & 63);
+          if (wd == (s1 - 1) >> 6) todo &= ~uint64_t(0) >> (63 - ((s1 - 1) & 63));
+          while (todo) {
+            const int bit = __builtin_ctzll(todo);
+            const uint32_t lanes = uint32_t(todo >> bit) & 0xffu;
+            todo &= bit > 56 ? 0 : ~(uint64_t(0xff) << bit);
+            const int x = 64 * wd + bit;
+            blocks.push_back({y, x, lanes, oa, ob});
+            _mm_prefetch(reinterpret_cast<const char*>(position + ob + x), _MM_HINT_T0);
+            _mm_prefetch(reinterpret_cast<const char*>(position + oa + x), _MM_HINT_T0);
+            for (const _Float16* g : gradient) {
+              _mm_prefetch(reinterpret_cast<const char*>(g + ob + x), _MM_HINT_T0);
+              _mm_prefetch(reinterpret_cast<const char*>(g + oa + x), _MM_HINT_T0);
+            }
+          }
+        }
+        if (uses_a && a->end < b->end) ++a;
+        else ++b;
+      }
+    }
+    // Pass 2: the blocks, in the order listed.
+    const __m256 w0 = _mm256_set1_ps(w[0]), w1 = _mm256_set1_ps(w[1]), w2 = _mm256_set1_ps(w[2]),
+                 w3 = _mm256_set1_ps(w[3]);
+    for (const RecordBlock& blk : blocks) {
+      const int x = blk.x;
+      auto sums = [&](int c) {
+        return c == 0 ? tap_sums(position + blk.oa + x, position + blk.ob + x, w0, w1, w2, w3)
+                      : tap_sums(gradient[c - 1] + blk.oa + x, gradient[c - 1] + blk.ob + x, w0, w1, w2, w3);
+      };
+      const uint32_t visible =
+          composite_block8(img.row(blk.y), x, width, blk.lanes, sums, t, ert, img.open_row(blk.y));
+      if (visible) {
+        composited += uint64_t(__builtin_popcount(visible));
+        if (written)
+          written->lo[size_t(blk.y)] = std::min(written->lo[size_t(blk.y)], x + __builtin_ctz(visible)),
+          written->hi[size_t(blk.y)] = std::max(written->hi[size_t(blk.y)], x + 32 - __builtin_clz(visible));
+      }
+    }
+  }
+  if (stats) {
+    stats->voxels_composited += composited;
+    stats->direct_composited += composited;
+    stats->opaque_skipped += skipped;
+  }
 }
 #else
 constexpr bool kBlock8 = false;
@@ -672,7 +814,11 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
             if (!t.one_pixel) {
               uint32_t lanes = uint32_t(bits_at(open, x)) & 0xffu;  // pixels x .. x + 7 open
               if (e - x < 8) lanes &= (1u << (e - x)) - 1;
-              composited += uint64_t(__builtin_popcount(composite_block8(row, x, width, lanes, sa, sb, P, wa, t, ert, open)));
+              auto sums = [&](int c) {
+                return tap_sums(sa + size_t(c) * P + x, sb + size_t(c) * P + x, _mm256_set1_ps(wa[0]),
+                                _mm256_set1_ps(wa[1]), _mm256_set1_ps(wa[2]), _mm256_set1_ps(wa[3]));
+              };
+              composited += uint64_t(__builtin_popcount(composite_block8(row, x, width, lanes, sums, t, ert, open)));
               x += 8;
               continue;
             }
@@ -722,14 +868,45 @@ std::vector<float> encoding_magnitudes(const RleVolume<Voxel>& rle, const std::v
   return out;
 }
 
+PostRecords post_records(const RleVolume<VoxelShaded>& rle, const ClassificationTable& table, const float* magnitudes) {
+  const FlushSubnormals flush;  // as the fetches round theirs: the same halves
+  PostRecords r;
+  r.count = rle.voxels.size();
+  const size_t plane = r.count + 2 * PostRecords::kPad;
+  r.position.assign(plane, 0.0f);
+  r.gradient.assign(3 * plane, _Float16(0.0f));
+  const float* const dirs = normal_directions();
+  float* const p = r.position.data() + PostRecords::kPad;
+  _Float16* const g = r.gradient.data() + PostRecords::kPad;
+  for (size_t n = 0; n < r.count; ++n) {
+    const VoxelShaded& v = rle.voxels[n];
+    const float pos = post_position(table, v.cls);
+    p[n] = pos < 0 ? kMissing : pos;  // a gap record: as a slot the fetch does not store
+    const float m = magnitudes[n];
+    const float* d = dirs + size_t(v.normal) * 3;
+    for (int c = 0; c < 3; ++c) g[size_t(c) * plane + n] = static_cast<_Float16>(m * d[c]);  // fetch_line's m n
+  }
+  return r;
+}
+
 template <class Voxel>
 void composite_slices_post(const RleVolume<Voxel>& rle, const ViewFactorization& f, const PostTables& tables,
                            float ert_threshold, int k_begin, int k_end, IntermediateImage& image,
-                           CompositeStats* stats, const float* magnitudes) {
+                           CompositeStats* stats, const float* magnitudes, const PostRecords* records) {
   if (image.channels != tables.channels)
     throw std::invalid_argument("composite_slices_post: the image's channels are not the tables'");
   if (!std::is_same_v<Voxel, VoxelShaded> || !tables.shade) magnitudes = nullptr;  // nothing to weight
   const int C = image.channels;
+#if defined(__AVX2__) && defined(__FMA__)
+  if constexpr (std::is_same_v<Voxel, VoxelShaded>) {
+    if (records && magnitudes && C == 4 && !tables.one_pixel) {
+      if (records->count != rle.voxels.size())
+        throw std::invalid_argument("composite_slices_post: the records are not this encoding's");
+      composite_records(rle, *records, f, tables, ert_threshold, k_begin, k_end, image, stats);
+      return;
+    }
+  }
+#endif
   if (C == 2 && magnitudes)
     composite_impl<Voxel, 2, true>(rle, f, tables, ert_threshold, k_begin, k_end, image, stats, magnitudes);
   else if (C == 2)
@@ -741,9 +918,11 @@ void composite_slices_post(const RleVolume<Voxel>& rle, const ViewFactorization&
 }
 
 template void composite_slices_post(const RleVolume<VoxelUnshaded>&, const ViewFactorization&, const PostTables&,
-                                    float, int, int, IntermediateImage&, CompositeStats*, const float*);
+                                    float, int, int, IntermediateImage&, CompositeStats*, const float*,
+                                    const PostRecords*);
 template void composite_slices_post(const RleVolume<VoxelShaded>&, const ViewFactorization&, const PostTables&,
-                                    float, int, int, IntermediateImage&, CompositeStats*, const float*);
+                                    float, int, int, IntermediateImage&, CompositeStats*, const float*,
+                                    const PostRecords*);
 template std::vector<float> encoding_magnitudes(const RleVolume<VoxelUnshaded>&, const std::vector<float>&);
 template std::vector<float> encoding_magnitudes(const RleVolume<VoxelShaded>&, const std::vector<float>&);
 

@@ -114,6 +114,35 @@ inline uint16_t encode_normal_fast(float x, float y, float z) {
 template <class Voxel>
 std::vector<float> encoding_magnitudes(const RleVolume<Voxel>& rle, const std::vector<float>& per_voxel);
 
+// A class's position on the value axis (PostTables::position): the class table's placed value, or the class
+// index; -1 for the transparent class (a gap inside a run: not a value).
+float post_position(const ClassificationTable& table, int cls);
+
+// A gradient component as composite_slices_post holds it: rounded to half precision (11 significant bits,
+// relative error at most 2^-11; the lighting's directions move by about 5e-4). Half the bytes of a float
+// for the records the 8-pixel rows read, whose loads are a frame's cache misses; the fetched slots round
+// alike, so every path composites the same sample.
+inline float gradient_precision(float x) { return static_cast<float>(static_cast<_Float16>(x)); }
+
+// PostRecords Definition: a shaded post-classified encoding's records as composite_slices_post's 8-pixel
+// rows read them straight from the runs: per record its value-axis position (post_position; a gap record's
+// is the loop's "missing" mark) and its gradient m n (the direction of its normal code times its magnitude,
+// encoding_magnitudes, in half precision), one plane per lane, so that the same lane of 8 neighbouring
+// records is one load. What the line fetches computed per slot and per frame is then computed once per
+// encoding (the positions depend on the transfer function only, as the encoding does): 10 bytes a record.
+struct PostRecords {
+  static constexpr size_t kPad = 16;  // entries before and after each plane: a block reading past a run's
+                                      // first or last record (with weight 0, or masked) stays inside
+  size_t count = 0;                   // records
+  std::vector<float> position;        // count + 2 kPad
+  std::vector<_Float16> gradient;     // 3 planes (x, y, z) of count + 2 kPad
+  const float* positions() const { return position.data() + kPad; }
+  const _Float16* gradients(int c) const { return gradient.data() + size_t(c) * (count + 2 * kPad) + kPad; }
+  size_t bytes() const { return position.size() * sizeof(float) + gradient.size() * sizeof(_Float16); }
+};
+// magnitudes: encoding_magnitudes of rle (one per record).
+PostRecords post_records(const RleVolume<VoxelShaded>& rle, const ClassificationTable& table, const float* magnitudes);
+
 // Composites slices [k_begin, k_end) of an encoding made with post_visibility into `image` (2 or 4
 // channels, as tables.channels), front to back, post-classified; arguments as composite_slices (also
 // stats->written: grown to hold every pixel written, as the spans the fetched lines reach in each row composited).
@@ -125,17 +154,22 @@ std::vector<float> encoding_magnitudes(const RleVolume<Voxel>& rle, const std::v
 // (large gradient) sets the sample's normal, a tap in the flat inside or outside hardly does.
 // (Weighting the shading terms by m_t instead, sum w m shade / sum w m, measured cthead 4.14-4.15
 // against 4.21 without magnitudes; the vector sum is what the reference does.)
+// records (with magnitudes; null: not used): post_records of rle. Where the 8-pixel loop applies (colour, an
+// AVX2 build, not PostTables::one_pixel), its rows then read each block's taps straight from the records under
+// the runs of the row's two lines, with no line fetched into slots: the same sums in the same order, so the
+// same pixels (a test), at about half the frame time on cthead (docs/quality.md).
 template <class Voxel>
 void composite_slices_post(const RleVolume<Voxel>& rle, const ViewFactorization& f, const PostTables& tables,
                            float ert_threshold, int k_begin, int k_end, IntermediateImage& image,
-                           CompositeStats* stats, const float* magnitudes = nullptr);
+                           CompositeStats* stats, const float* magnitudes = nullptr,
+                           const PostRecords* records = nullptr);
 
 extern template void composite_slices_post(const RleVolume<VoxelUnshaded>&, const ViewFactorization&,
                                            const PostTables&, float, int, int, IntermediateImage&, CompositeStats*,
-                                           const float*);
+                                           const float*, const PostRecords*);
 extern template void composite_slices_post(const RleVolume<VoxelShaded>&, const ViewFactorization&,
                                            const PostTables&, float, int, int, IntermediateImage&, CompositeStats*,
-                                           const float*);
+                                           const float*, const PostRecords*);
 extern template std::vector<float> encoding_magnitudes(const RleVolume<VoxelUnshaded>&, const std::vector<float>&);
 extern template std::vector<float> encoding_magnitudes(const RleVolume<VoxelShaded>&, const std::vector<float>&);
 

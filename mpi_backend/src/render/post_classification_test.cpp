@@ -286,6 +286,84 @@ TEST(PostClassification, BlocksOfEightEqualTheOnePixelLoopAndSlabsTheWhole) {
   EXPECT_GT(visible, lanes / 10) << "the phantom must cover the image";
 }
 
+// The 8-pixel rows straight from the records (PostRecords) give the pixels of the 8-pixel rows from fetched
+// line slots bit for bit, with the same samples counted, and say they ran (CompositeStats::direct_composited):
+// the whole image, a window of columns and rows, two slabs, ERT 1 and 0.95. The records hold each record's
+// value-axis position (gap records: below every sum of positions) and its gradient m n.
+TEST(PostClassification, RowsFromTheRecordsEqualRowsFromFetchedSlots) {
+  if (!composite_has_direct_rows()) GTEST_SKIP() << "a build without AVX2 has no 8-pixel rows";
+  const Volume v = test::make_blobs(41, 37, 19, {1, 1.2, 2});
+  TransferFunction tf = test::ramp_tf(true, true);
+  tf.shading.specular = 0.4;
+  const PostEncoding post(v, tf);
+  const std::vector<float> per_voxel = gradient_magnitudes(v);
+  uint64_t samples = 0;
+  size_t gaps = 0;
+  for (const auto& vs : kViews) {
+    const View view = view_of(vs, 64);
+    const ViewFactorization f = factorize(image_from_voxel(view, v.dims, v.spacing), v.dims, v.spacing);
+    const RleVolume<VoxelShaded> rle = post.encode(f.axis_k);
+    const std::vector<float> mag = encoding_magnitudes(rle, per_voxel);
+    const PostRecords rec = post_records(rle, post.table, mag.data());
+    FrameTables frame;
+    build_frame_tables(post.table, f.sample_length, view.world_from_volume_rotation(), &frame);
+    PostTables pt;
+    build_post_tables(post.table, frame, 0.0f, 4, &pt);
+    ASSERT_EQ(rec.count, rle.voxels.size());
+    for (size_t n = 0; n < rec.count; ++n) {
+      const VoxelShaded& r = rle.voxels[n];
+      const float pos = pt.position[r.cls];
+      if (pos < 0) {
+        ++gaps;
+        EXPECT_LT(rec.positions()[n], -1e38f) << "record " << n;
+      } else {
+        EXPECT_EQ(rec.positions()[n], pos) << "record " << n;
+      }
+      for (int c = 0; c < 3; ++c) {
+        const float g = mag[n] * normal_directions()[size_t(r.normal) * 3 + c];
+        EXPECT_EQ(float(rec.gradients(c)[n]), gradient_precision(g));
+        EXPECT_LE(std::fabs(float(rec.gradients(c)[n]) - g), std::fabs(g) * 0x1p-11f) << "half precision";
+      }
+    }
+    for (const float ert : {1.0f, 0.95f}) {
+      // Window [u0, u0 + w) x [v0, v0 + h), slices split at k_split (< 0: one call).
+      auto render = [&](const PostRecords* records, int u0, int w, int v0, int h, int k_split, CompositeStats* cs) {
+        IntermediateImage inter;
+        inter.reset(u0, v0, w, h, 4);
+        if (k_split < 0) {
+          composite_slices_post(rle, f, pt, ert, 0, f.nk, inter, cs, mag.data(), records);
+        } else {  // the slab holding the front slice first
+          const bool zero_in_front = f.slice_at(0) < k_split;
+          const int ranges[2][2] = {{0, k_split}, {k_split, f.nk}};
+          for (int s = 0; s < 2; ++s) {
+            const int* r = ranges[zero_in_front ? s : 1 - s];
+            composite_slices_post(rle, f, pt, ert, r[0], r[1], inter, cs, mag.data(), records);
+          }
+        }
+        return inter.pixels;
+      };
+      const int W = f.inter_width, H = f.inter_height;
+      CompositeStats from_slots, from_records;
+      const std::vector<float> slots = render(nullptr, 0, W, 0, H, -1, &from_slots);
+      EXPECT_EQ(render(&rec, 0, W, 0, H, -1, &from_records), slots) << "view " << vs.first << ", ERT " << ert;
+      EXPECT_EQ(from_records.voxels_composited, from_slots.voxels_composited);
+      EXPECT_EQ(from_records.direct_composited, from_records.voxels_composited);
+      EXPECT_EQ(from_slots.direct_composited, 0u);
+      samples += from_records.voxels_composited;
+      EXPECT_EQ(render(&rec, 0, W, 0, H, f.nk / 2, nullptr), slots) << "two slabs, view " << vs.first;
+      const int u0 = W / 3, w = W / 2, v0 = H / 4, h = H / 2;
+      const std::vector<float> window = render(&rec, u0, w, v0, h, -1, nullptr);
+      bool same = true;
+      for (int y = 0; y < h; ++y)
+        same &= std::equal(window.begin() + size_t(y) * w * 4, window.begin() + size_t(y + 1) * w * 4,
+                           slots.begin() + (size_t(v0 + y) * W + u0) * 4);
+      EXPECT_TRUE(same) << "a window of columns and rows, view " << vs.first << ", ERT " << ert;
+    }
+  }
+  EXPECT_GT(samples, 1000u) << "the phantom must be composited";
+  EXPECT_GT(gaps, 0u) << "the runs must hold gap records";
+}
+
 // An opaque shaded ball with a sharp edge on 1:1:2 voxels, slice_samples 2: classifying the
 // resampled value cuts the surface where the reference's iso-surface is, instead of spreading each
 // opaque voxel over its footprint; the error against the reference falls.

@@ -51,6 +51,7 @@ class RendererImpl {
     bool post = false;                     // post-classified (post_visibility)
     std::variant<std::monostate, RleVolume<VoxelUnshaded>, RleVolume<VoxelShaded>> rle;
     std::vector<float> magnitudes;         // post, shaded records: encoding_magnitudes (composite_slices_post)
+    PostRecords records;                   // post, shaded records: post_records, for the 8-pixel rows
   };
   CachedRle rle_cache[3];
   FrameTables frame;                       // per-view tables (buffers reused)
@@ -113,11 +114,16 @@ class RendererImpl {
       in.region = &table.region;
       c.rle = encode_rle<Voxel>(in);
       c.magnitudes.clear();
-      if (post && std::is_same_v<Voxel, VoxelShaded>) {
-        if (magnitudes.empty())
-          magnitudes = normals_source ? interpolated_gradient_magnitudes(*normals_source, normals_samples)
-                                      : gradient_magnitudes(*volume);
-        c.magnitudes = encoding_magnitudes(std::get<RleVolume<Voxel>>(c.rle), magnitudes);
+      c.records = {};
+      if constexpr (std::is_same_v<Voxel, VoxelShaded>) {
+        if (post) {
+          if (magnitudes.empty())
+            magnitudes = normals_source ? interpolated_gradient_magnitudes(*normals_source, normals_samples)
+                                        : gradient_magnitudes(*volume);
+          const RleVolume<Voxel>& rle = std::get<RleVolume<Voxel>>(c.rle);
+          c.magnitudes = encoding_magnitudes(rle, magnitudes);
+          c.records = post_records(rle, table, c.magnitudes.data());
+        }
       }
       c.version = table_version;
       c.min_opacity = min_opacity;
@@ -170,7 +176,8 @@ class RendererImpl {
     if (post) build_post_tables(table, frame, opt.min_opacity, inter.channels, &post_tables);
     if (shaded_records && post) {
       const RleVolume<VoxelShaded>& rle = count(ensure_encoded<VoxelShaded>(f.axis_k, keep_above, opt.blend, true, st));
-      composite_slices_post(rle, f, post_tables, ert, 0, f.nk, inter, &cs, rle_cache[f.axis_k].magnitudes.data());
+      const CachedRle& c = rle_cache[f.axis_k];
+      composite_slices_post(rle, f, post_tables, ert, 0, f.nk, inter, &cs, c.magnitudes.data(), &c.records);
     } else if (post)
       composite_slices_post(count(ensure_encoded<VoxelUnshaded>(f.axis_k, keep_above, opt.blend, true, st)), f,
                             post_tables, ert, 0, f.nk, inter, &cs);
