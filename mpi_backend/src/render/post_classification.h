@@ -44,9 +44,9 @@
 
 namespace sw {
 
-// RenderOptions::classification (swrender --classification; not a request setting: serial only, and it
-// misses issue 13's time bound; docs/quality.md: cthead 5.01 -> 3.995 at slice_samples 2 and ERT 0.99, with the
-// gradients' magnitudes, at about 3.5x the default's time with direct lighting in the 8-pixel loop).
+// RenderOptions::classification (swrender --classification; not a request setting: the serial renderer only,
+// the engine's modules do not hold the records; docs/quality.md: cthead 5.01 -> 3.995 at slice_samples 2 and
+// ERT 0.99, with the gradients' magnitudes, at 1.44x the exact default's time with rows from the records).
 enum class Classification { pre, post };
 
 // Whether `table` can be post-classified for blend mode `m`: composite, one class per value (no gradient bins).
