@@ -7,7 +7,9 @@
 // the rows' run spans then blends its four slots with the slice's weights, classifies the sample
 // and composites it: one pixel at a time (composite_pixel), or, for colour with the gradients'
 // magnitudes in an AVX2 build (cthead's ct-bone), 8 neighbouring pixels a step (composite_block8: the
-// same steps in 8 lanes, branch-free up to the visible lanes' `over`).
+// same steps in 8 lanes, branch-free up to the visible lanes' `over`). Given the encoding's PostRecords,
+// those 8-pixel rows read their taps straight from the records under the runs instead, with no line
+// fetched (composite_records; the renderer's path).
 #include "render/post_classification.h"
 
 #include <algorithm>
@@ -582,14 +584,8 @@ void composite_records(const RleVolume<VoxelShaded>& rle, const PostRecords& rec
   const Run* const runs = rle.runs.data();
   thread_local std::vector<RecordBlock> blocks;  // a slice's (capacity kept across calls)
   uint64_t composited = 0, skipped = 0;
-  k_begin = std::max(k_begin, rle.k_begin);
-  k_end = std::min(k_end, rle.k_end);
-  for (int n = 0; n < f.nk; ++n) {
-    const int k = f.slice_at(n);  // front to back
-    if (k < k_begin || k >= k_end) continue;
-    const ViewFactorization::Shift sh = f.shift(k);
+  for_each_slice(rle, f, k_begin, k_end, [&](int k, const ViewFactorization::Shift& sh, const float w[4]) SW_INLINE {
     const float fu = sh.fu, fv = sh.fv;
-    const float w[4] = {fv * fu, fv * (1 - fu), (1 - fv) * fu, (1 - fv) * (1 - fu)};  // as composite_impl's
     const bool uses_a = fv > 0 && (w[0] != 0.0f || w[1] != 0.0f);  // line A has a tap of weight
     const int soi = sh.io - u_lo + 1, lead = fu > 0 ? 0 : 1;
     const int row_lo = std::max(v_lo, rle.j_begin + sh.jo);
@@ -669,7 +665,7 @@ void composite_records(const RleVolume<VoxelShaded>& rle, const PostRecords& rec
           written->hi[size_t(blk.y)] = std::max(written->hi[size_t(blk.y)], x + 32 - __builtin_clz(visible));
       }
     }
-  }
+  });
   if (stats) {
     stats->voxels_composited += composited;
     stats->direct_composited += composited;
@@ -697,16 +693,9 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
   uint64_t composited = 0, skipped = 0;
   RowSpans* const written = stats ? stats->written : nullptr;  // grown to every pixel composited (CompositeStats)
   SpanList spans;  // a row's
-  k_begin = std::max(k_begin, rle.k_begin);
-  k_end = std::min(k_end, rle.k_end);
-  for (int n = 0; n < f.nk; ++n) {
-    const int k = f.slice_at(n);  // front to back
-    if (k < k_begin || k >= k_end) continue;
-    const ViewFactorization::Shift sh = f.shift(k);
+  for_each_slice(rle, f, k_begin, k_end, [&](int k, const ViewFactorization::Shift& sh, const float w[4]) SW_INLINE {
     const int io = sh.io, jo = sh.jo;
-    const float fu = sh.fu, fv = sh.fv;
-    // The weights of slice_compositing: A = line v-jo-1 (fv), B = line v-jo (1-fv); left tap i-1 (fu).
-    const float w[4] = {fv * fu, fv * (1 - fu), (1 - fv) * fu, (1 - fv) * (1 - fu)};
+    const float fv = sh.fv;
     // A pixel composites only when each tap of non-zero weight is stored: with weight on line A (B), one of its
     // two taps there is stored, so the pixel is in that line's pixel spans. Rows and pixels outside them are
     // not visited (and a row none can reach fetches neither line).
@@ -837,7 +826,7 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
         written->lo[size_t(y)] = std::min(written->lo[size_t(y)], spans.begin()->begin),
         written->hi[size_t(y)] = std::max(written->hi[size_t(y)], done);
     }
-  }
+  });
   for (PostLine& l : lines) l.clear();
   if (stats) {
     stats->voxels_composited += composited;

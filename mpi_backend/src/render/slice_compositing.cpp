@@ -909,12 +909,7 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
   zero_record.cls = tables.transparent_class;
   if constexpr (std::is_same_v<Voxel, VoxelShaded>) zero_record.normal = kNoNormal;
 #endif
-  k_begin = std::max(k_begin, rle.k_begin);
-  k_end = std::min(k_end, rle.k_end);
-  for (int n = 0; n < f.nk; ++n) {
-    const int k = f.slice_at(n);  // front to back
-    if (k < k_begin || k >= k_end) continue;
-    const ViewFactorization::Shift sh = f.shift(k);
+  for_each_slice(rle, f, k_begin, k_end, [&](int k, const ViewFactorization::Shift& sh, const float w[4]) SW_INLINE {
     const int io = sh.io, jo = sh.jo;
     const float fu = sh.fu, fv = sh.fv;
     const bool reach = fu > 0;  // pixel x also reads slot x (left tap) with a non-zero weight
@@ -925,12 +920,9 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
     nonempty_lines(rle, k, &j0, &j1);
     const int row_lo = std::max(v_lo, j0 + jo);
     const int row_hi = std::min(v_hi, j1 + jo + (fv > 0 ? 1 : 0));
-    if (row_lo >= row_hi) continue;
+    if (row_lo >= row_hi) return;
     // Bilinear weights: A = line v-jo-1 (weight fv), B = line v-jo (1-fv); l = i-1, r = i.
-    blk.w_al = fv * fu;
-    blk.w_ar = fv * (1 - fu);
-    blk.w_bl = (1 - fv) * fu;
-    blk.w_br = (1 - fv) * (1 - fu);
+    blk.w_al = w[0], blk.w_ar = w[1], blk.w_bl = w[2], blk.w_br = w[3];
     // Line j's runs are line_runs[j] .. line_runs[j + 1] of this slice (j in [j0, j1)).
     const uint32_t* const slice_runs = rle.line_runs.data() + rle.line_index(j0, k) - j0;
     const int slot_of_i = io - u_lo + 1;  // a line's slot s holds voxel i = s - slot_of_i
@@ -964,7 +956,7 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
       else run(std::false_type{}, std::false_type{});
       direct_composited += pixels;
       direct = kDirect && (force == 1 || (force == -1 && pixels <= kDirectPixels * rows));
-      continue;
+      return;
     }
     const uint64_t composited_before = blk.composited_count();
     uint64_t rows = 0;
@@ -1003,7 +995,7 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
     const uint64_t pixels = blk.composited_count() - composited_before;
     direct = kDirect && (force == 1 || (force == -1 && pixels <= kDirectPixels * rows));
 #endif
-  }
+  });
   if (stats) {
     stats->voxels_composited += blk.composited_count() + direct_composited;
     stats->direct_composited += direct_composited;

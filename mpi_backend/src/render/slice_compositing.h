@@ -12,6 +12,7 @@
 // whose alpha reached the early-termination threshold are jumped over.
 #pragma once
 
+#include <algorithm>
 #include <cstdint>
 
 #include "render/blend.h"
@@ -34,6 +35,25 @@ struct CompositeStats {
   uint64_t direct_composited = 0;   // out: of voxels_composited, those blended by direct rows (tests: which
                                     // path ran; always 0 without composite_has_direct_rows())
 };
+
+// Calls slice(k, shift, w) for the slices of [k_begin, k_end) and of the encoding, front to back, with the slice's
+// bilinear weights w of taps A[i-1], A[i], B[i-1], B[i] (slice_compositing's: A = line v-jo-1 with fv, B = line
+// v-jo with 1-fv; left tap i-1 with fu; the weights of slice_compositing.h's sample). Every compositing loop
+// walks the slices through it, its slice inlined (SW_INLINE): the loops' locals stay in registers.
+#define SW_INLINE __attribute__((always_inline))
+template <class Voxel, class Slice>
+SW_INLINE inline void for_each_slice(const RleVolume<Voxel>& rle, const ViewFactorization& f, int k_begin, int k_end, Slice&& slice) {
+  k_begin = std::max(k_begin, rle.k_begin);
+  k_end = std::min(k_end, rle.k_end);
+  for (int n = 0; n < f.nk; ++n) {
+    const int k = f.slice_at(n);  // front to back
+    if (k < k_begin || k >= k_end) continue;
+    const ViewFactorization::Shift sh = f.shift(k);
+    const float fu = sh.fu, fv = sh.fv;
+    const float w[4] = {fv * fu, fv * (1 - fu), (1 - fv) * fu, (1 - fv) * (1 - fu)};
+    slice(k, sh, w);
+  }
+}
 
 // Whether this build composites rows straight from the runs (AVX2 and FMA: not a SW_PORTABLE build).
 bool composite_has_direct_rows();
