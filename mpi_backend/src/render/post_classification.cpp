@@ -394,8 +394,10 @@ inline void load_transposed(const float* base, const int32_t at[8], __m256 out[4
 // taken as 4 pairs, each blended by the same fma as put_under and written back whole (a pair past the row's
 // end: its first pixel alone); masked stores are slow on this host's Zen 3. Pixels that reach `ert` are
 // closed in `open`, in one mask, without a branch per lane.
-inline void put_under8(float* row, int x, int width, int visible, __m256 r, __m256 g, __m256 b, __m256 a, float ert,
-                       uint64_t* open) {
+// Inlined: out of line (as GCC left it once composite_grey8 joined the file) its call spilled the caller's
+// vectors, about 3% of the post frame.
+SW_INLINE inline void put_under8(float* row, int x, int width, int visible, __m256 r, __m256 g, __m256 b, __m256 a,
+                                 float ert, uint64_t* open) {
   // Channel-major to pixel-major: q[p] holds pixels 2p, 2p + 1 ({r, g, b, a} each).
   const __m256 t0 = _mm256_unpacklo_ps(r, g), t1 = _mm256_unpackhi_ps(r, g);
   const __m256 t2 = _mm256_unpacklo_ps(b, a), t3 = _mm256_unpackhi_ps(b, a);
@@ -451,6 +453,23 @@ inline __m256 tap_sums(const _Float16* a, const _Float16* b, __m256 w0, __m256 w
   return _mm256_fmadd_ps(w3, load8(b + 1), s);
 }
 
+// A block's lanes with every tap of weight stored (set in `lanes` and s0 >= 0: *valid), and for each its position
+// on the entries' axis as composite_pixel takes it: entry i below it (at[l] = C i, the entry's first float) and
+// the fraction f past it. Invalid lanes read entry 0. False when no lane is valid.
+template <int C>
+inline bool block_entries(uint32_t lanes, __m256 s0, const PostTables& t, __m256* valid, __m256* f, int32_t at[8]) {
+  const __m256i bit = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
+  const __m256 in = _mm256_castsi256_ps(_mm256_cmpeq_epi32(_mm256_and_si256(_mm256_set1_epi32(int(lanes)), bit), bit));
+  *valid = _mm256_and_ps(in, _mm256_cmp_ps(s0, _mm256_setzero_ps(), _CMP_GE_OQ));
+  if (_mm256_movemask_ps(*valid) == 0) return false;
+  const __m256 p = _mm256_and_ps(*valid, _mm256_min_ps(_mm256_mul_ps(s0, _mm256_set1_ps(t.scale)),
+                                                       _mm256_set1_ps(float(t.count - 1))));
+  const __m256i i = _mm256_cvttps_epi32(p);
+  *f = _mm256_sub_ps(p, _mm256_cvtepi32_ps(i));
+  _mm256_store_si256(reinterpret_cast<__m256i*>(at), _mm256_slli_epi32(i, C == 4 ? 2 : 1));
+  return true;
+}
+
 // composite_pixel<4, true> for pixels x .. x + 7 of a row, lane by lane the same steps (the classification
 // and the lighting in 8 lanes, the tables read by 128-bit loads, then each visible lane put under its pixel):
 // lanes whose bit is set in `lanes` (open and inside the span). Invalid lanes read no table (their indices
@@ -460,18 +479,9 @@ template <class Sums>
 inline uint32_t composite_block8(float* row, int x, int width, uint32_t lanes, const Sums& lane, const PostTables& t,
                                  float ert, uint64_t* open) {
   const __m256 zero = _mm256_setzero_ps(), one = _mm256_set1_ps(1.0f);
-  const __m256i bit = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
-  const __m256 in = _mm256_castsi256_ps(
-      _mm256_cmpeq_epi32(_mm256_and_si256(_mm256_set1_epi32(int(lanes)), bit), bit));
-  const __m256 s0 = lane(0);
-  __m256 valid = _mm256_and_ps(in, _mm256_cmp_ps(s0, zero, _CMP_GE_OQ));  // every tap of weight stored
-  if (_mm256_movemask_ps(valid) == 0) return 0;
-  const __m256 p = _mm256_and_ps(valid, _mm256_min_ps(_mm256_mul_ps(s0, _mm256_set1_ps(t.scale)),
-                                                      _mm256_set1_ps(float(t.count - 1))));
-  const __m256i i = _mm256_cvttps_epi32(p);
-  const __m256 f = _mm256_sub_ps(p, _mm256_cvtepi32_ps(i));
+  __m256 valid, f;
   alignas(32) int32_t at[8];
-  _mm256_store_si256(reinterpret_cast<__m256i*>(at), _mm256_slli_epi32(i, 2));  // entry i's first float
+  if (!block_entries<4>(lanes, lane(0), t, &valid, &f, at)) return 0;
   __m256 lo[4], hi[4];
   load_transposed(t.entry.data(), at, lo);
   load_transposed(t.entry.data() + 4, at, hi);
@@ -551,6 +561,62 @@ inline uint32_t composite_block8(float* row, int x, int width, uint32_t lanes, c
              _mm256_fmadd_ps(entry(2), diffuse, sa_), alpha, ert, open);
   return uint32_t(visible);
 }
+// composite_pixel<2, false> for pixels x .. x + 7 of a row (grey, unlit: the sample's entry {L a, a} at its
+// position s0, the colour times `d`, the unit shading lanes' sum of the slots it stands for), lane by lane the
+// same steps: lanes whose bit is set in `lanes`. Pixels that reach `ert` are closed in `open`. Returns the lanes
+// composited (bit l: pixel x + l).
+inline uint32_t composite_grey8(float* row, int x, int width, uint32_t lanes, __m256 s0, __m256 d, const PostTables& t,
+                                float ert, uint64_t* open) {
+  const __m256 zero = _mm256_setzero_ps(), one = _mm256_set1_ps(1.0f);
+  __m256 valid, f;
+  alignas(32) int32_t at[8];
+  if (!block_entries<2>(lanes, s0, t, &valid, &f, at)) return 0;
+  __m256 e[4];  // L_i, a_i, L_i+1, a_i+1: entries i and i + 1 are 4 floats in a row
+  load_transposed(t.entry.data(), at, e);
+  const __m256 alpha = _mm256_fmadd_ps(_mm256_sub_ps(e[3], e[1]), f, e[1]);  // (e1 - e0) f + e0
+  valid = _mm256_and_ps(valid, _mm256_cmp_ps(alpha, zero, _CMP_GT_OQ));
+  const uint32_t visible = uint32_t(_mm256_movemask_ps(valid));
+  if (visible == 0) return 0;
+  const __m256 lum = _mm256_mul_ps(_mm256_fmadd_ps(_mm256_sub_ps(e[2], e[0]), f, e[0]), d);
+  // Pixel-major: h[0] pixels 0-3, h[1] pixels 4-7 ({L, a} each), under I by fma(1 - I_a, S, I).
+  const __m256 q0 = _mm256_unpacklo_ps(lum, alpha), q1 = _mm256_unpackhi_ps(lum, alpha);
+  const __m256 h[2] = {_mm256_permute2f128_ps(q0, q1, 0x20), _mm256_permute2f128_ps(q0, q1, 0x31)};
+  uint32_t closed = 0;
+  float* const base = row + size_t(x) * 2;
+  if (x + 8 <= width) {
+    const __m256i vis = _mm256_set1_epi32(int(visible));
+    for (int half = 0; half < 2; ++half) {
+      const int b0 = 4 * half;
+      const __m256i bits = _mm256_setr_epi32(1 << b0, 1 << b0, 2 << b0, 2 << b0, 4 << b0, 4 << b0, 8 << b0, 8 << b0);
+      const __m256 m = _mm256_castsi256_ps(_mm256_cmpeq_epi32(_mm256_and_si256(vis, bits), bits));
+      float* const px = base + 8 * half;
+      const __m256 acc = _mm256_loadu_ps(px);
+      const __m256 res = _mm256_fmadd_ps(_mm256_sub_ps(one, _mm256_movehdup_ps(acc)), h[half], acc);
+      _mm256_storeu_ps(px, _mm256_blendv_ps(acc, res, m));
+      const uint32_t ge = uint32_t(_mm256_movemask_ps(_mm256_cmp_ps(res, _mm256_set1_ps(ert), _CMP_GE_OQ)));
+      closed |= (((ge >> 1) & 1u) | ((ge >> 2) & 2u) | ((ge >> 3) & 4u) | ((ge >> 4) & 8u)) << b0;  // alphas: odd lanes
+    }
+  } else {  // the row's last pixels: one at a time, the same fma
+    alignas(32) float s[16];
+    _mm256_store_ps(s, h[0]);
+    _mm256_store_ps(s + 8, h[1]);
+    for (uint32_t v = visible; v; v &= v - 1) {
+      const int l = __builtin_ctz(v);
+      float* const px = base + 2 * l;
+      const float keep = 1.0f - px[1];
+      px[0] = std::fma(keep, s[2 * l], px[0]), px[1] = std::fma(keep, s[2 * l + 1], px[1]);
+      if (px[1] >= ert) closed |= 1u << l;
+    }
+  }
+  closed &= visible;
+  if (closed) {
+    const int word = x >> 6, b = x & 63;
+    open[word] &= ~(uint64_t(closed) << b);
+    if (b > 56) open[word + 1] &= ~(uint64_t(closed) >> (64 - b));
+  }
+  return visible;
+}
+
 // Rows straight from the runs (PostRecords): per slice and row, the runs of the row's lines B (v - jo) and A
 // (v - jo - 1, when fv > 0) are walked together, and each stretch of pixels whose taps of non-zero weight lie in
 // one run of each line takes its open pixels 8 at a time through composite_block8, the taps read from the
@@ -571,7 +637,9 @@ struct RecordBlock {
   ptrdiff_t oa, ob;  // records of pixel x's left taps in lines A and B, less x
 };
 
-void composite_records(const RleVolume<VoxelShaded>& rle, const PostRecords& rec, const ViewFactorization& f,
+// Lit: colour with the gradients' magnitudes (composite_block8); otherwise grey and unlit (composite_grey8).
+template <class Voxel, bool Lit>
+void composite_records(const RleVolume<Voxel>& rle, const PostRecords& rec, const ViewFactorization& f,
                        const PostTables& t, float ert, int k_begin, int k_end, IntermediateImage& img,
                        CompositeStats* stats) {
   const FlushSubnormals flush;
@@ -580,7 +648,8 @@ void composite_records(const RleVolume<VoxelShaded>& rle, const PostRecords& rec
   if (width <= 0 || img.height <= 0) return;
   RowSpans* const written = stats ? stats->written : nullptr;
   const float* const position = rec.positions();
-  const _Float16* const gradient[3] = {rec.gradients(0), rec.gradients(1), rec.gradients(2)};
+  const _Float16* const gradient[3] = {Lit ? rec.gradients(0) : nullptr, Lit ? rec.gradients(1) : nullptr,
+                                       Lit ? rec.gradients(2) : nullptr};
   const Run* const runs = rle.runs.data();
   thread_local std::vector<RecordBlock> blocks;  // a slice's (capacity kept across calls)
   uint64_t composited = 0, skipped = 0;
@@ -637,10 +706,11 @@ void composite_records(const RleVolume<VoxelShaded>& rle, const PostRecords& rec
             blocks.push_back({y, x, lanes, oa, ob});
             _mm_prefetch(reinterpret_cast<const char*>(position + ob + x), _MM_HINT_T0);
             _mm_prefetch(reinterpret_cast<const char*>(position + oa + x), _MM_HINT_T0);
-            for (const _Float16* g : gradient) {
-              _mm_prefetch(reinterpret_cast<const char*>(g + ob + x), _MM_HINT_T0);
-              _mm_prefetch(reinterpret_cast<const char*>(g + oa + x), _MM_HINT_T0);
-            }
+            if constexpr (Lit)
+              for (const _Float16* g : gradient) {
+                _mm_prefetch(reinterpret_cast<const char*>(g + ob + x), _MM_HINT_T0);
+                _mm_prefetch(reinterpret_cast<const char*>(g + oa + x), _MM_HINT_T0);
+              }
           }
         }
         if (uses_a && a->end < b->end) ++a;
@@ -650,14 +720,19 @@ void composite_records(const RleVolume<VoxelShaded>& rle, const PostRecords& rec
     // Pass 2: the blocks, in the order listed.
     const __m256 w0 = _mm256_set1_ps(w[0]), w1 = _mm256_set1_ps(w[1]), w2 = _mm256_set1_ps(w[2]),
                  w3 = _mm256_set1_ps(w[3]);
+    // Unlit: the slots' unit diffuse lanes summed with the weights, as composite_pixel's s[1].
+    const __m256 unlit = _mm256_set1_ps(((w[0] + w[1]) + w[2]) + w[3]);
     for (const RecordBlock& blk : blocks) {
       const int x = blk.x;
       auto sums = [&](int c) {
         return c == 0 ? tap_sums(position + blk.oa + x, position + blk.ob + x, w0, w1, w2, w3)
                       : tap_sums(gradient[c - 1] + blk.oa + x, gradient[c - 1] + blk.ob + x, w0, w1, w2, w3);
       };
-      const uint32_t visible =
-          composite_block8(img.row(blk.y), x, width, blk.lanes, sums, t, ert, img.open_row(blk.y));
+      uint32_t visible;
+      if constexpr (Lit)
+        visible = composite_block8(img.row(blk.y), x, width, blk.lanes, sums, t, ert, img.open_row(blk.y));
+      else
+        visible = composite_grey8(img.row(blk.y), x, width, blk.lanes, sums(0), unlit, t, ert, img.open_row(blk.y));
       if (visible) {
         composited += uint64_t(__builtin_popcount(visible));
         if (written)
@@ -857,23 +932,28 @@ std::vector<float> encoding_magnitudes(const RleVolume<Voxel>& rle, const std::v
   return out;
 }
 
-PostRecords post_records(const RleVolume<VoxelShaded>& rle, const ClassificationTable& table, const float* magnitudes) {
+template <class Voxel>
+PostRecords post_records(const RleVolume<Voxel>& rle, const ClassificationTable& table, const float* magnitudes) {
   const FlushSubnormals flush;  // as the fetches round theirs: the same halves
   PostRecords r;
   r.count = rle.voxels.size();
   const size_t plane = r.count + 2 * PostRecords::kPad;
   r.position.assign(plane, 0.0f);
-  r.gradient.assign(3 * plane, _Float16(0.0f));
-  const float* const dirs = normal_directions();
   float* const p = r.position.data() + PostRecords::kPad;
-  _Float16* const g = r.gradient.data() + PostRecords::kPad;
   for (size_t n = 0; n < r.count; ++n) {
-    const VoxelShaded& v = rle.voxels[n];
-    const float pos = post_position(table, v.cls);
+    const float pos = post_position(table, rle.voxels[n].cls);
     p[n] = pos < 0 ? kMissing : pos;  // a gap record: as a slot the fetch does not store
-    const float m = magnitudes[n];
-    const float* d = dirs + size_t(v.normal) * 3;
-    for (int c = 0; c < 3; ++c) g[size_t(c) * plane + n] = static_cast<_Float16>(m * d[c]);  // fetch_line's m n
+  }
+  if constexpr (std::is_same_v<Voxel, VoxelShaded>) {
+    if (!magnitudes) return r;
+    r.gradient.assign(3 * plane, _Float16(0.0f));
+    const float* const dirs = normal_directions();
+    _Float16* const g = r.gradient.data() + PostRecords::kPad;
+    for (size_t n = 0; n < r.count; ++n) {
+      const float m = magnitudes[n];
+      const float* d = dirs + size_t(rle.voxels[n].normal) * 3;
+      for (int c = 0; c < 3; ++c) g[size_t(c) * plane + n] = static_cast<_Float16>(m * d[c]);  // fetch_line's m n
+    }
   }
   return r;
 }
@@ -887,13 +967,17 @@ void composite_slices_post(const RleVolume<Voxel>& rle, const ViewFactorization&
   if (!std::is_same_v<Voxel, VoxelShaded> || !tables.shade) magnitudes = nullptr;  // nothing to weight
   const int C = image.channels;
 #if defined(__AVX2__) && defined(__FMA__)
-  if constexpr (std::is_same_v<Voxel, VoxelShaded>) {
-    if (records && magnitudes && C == 4 && !tables.one_pixel) {
-      if (records->count != rle.voxels.size())
-        throw std::invalid_argument("composite_slices_post: the records are not this encoding's");
-      composite_records(rle, *records, f, tables, ert_threshold, k_begin, k_end, image, stats);
-      return;
-    }
+  // Rows from the records: colour lit with the gradients' magnitudes, or grey unlit (unshaded records).
+  const bool lit = std::is_same_v<Voxel, VoxelShaded> && magnitudes && C == 4;
+  const bool grey = std::is_same_v<Voxel, VoxelUnshaded> && C == 2;
+  if (records && !tables.one_pixel && (lit || grey)) {
+    if (records->count != rle.voxels.size() || (lit && records->gradient.empty()))
+      throw std::invalid_argument("composite_slices_post: the records are not this encoding's");
+    if constexpr (std::is_same_v<Voxel, VoxelShaded>)
+      composite_records<Voxel, true>(rle, *records, f, tables, ert_threshold, k_begin, k_end, image, stats);
+    else
+      composite_records<Voxel, false>(rle, *records, f, tables, ert_threshold, k_begin, k_end, image, stats);
+    return;
   }
 #endif
   if (C == 2 && magnitudes)
@@ -914,5 +998,7 @@ template void composite_slices_post(const RleVolume<VoxelShaded>&, const ViewFac
                                     const PostRecords*);
 template std::vector<float> encoding_magnitudes(const RleVolume<VoxelUnshaded>&, const std::vector<float>&);
 template std::vector<float> encoding_magnitudes(const RleVolume<VoxelShaded>&, const std::vector<float>&);
+template PostRecords post_records(const RleVolume<VoxelUnshaded>&, const ClassificationTable&, const float*);
+template PostRecords post_records(const RleVolume<VoxelShaded>&, const ClassificationTable&, const float*);
 
 }  // namespace sw

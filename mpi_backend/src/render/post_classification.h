@@ -140,8 +140,11 @@ struct PostRecords {
   const _Float16* gradients(int c) const { return gradient.data() + size_t(c) * (count + 2 * kPad) + kPad; }
   size_t bytes() const { return position.size() * sizeof(float) + gradient.size() * sizeof(_Float16); }
 };
-// magnitudes: encoding_magnitudes of rle (one per record).
-PostRecords post_records(const RleVolume<VoxelShaded>& rle, const ClassificationTable& table, const float* magnitudes);
+// magnitudes: encoding_magnitudes of rle (one per record); unshaded records, or null: positions only (grey, unlit).
+template <class Voxel>
+PostRecords post_records(const RleVolume<Voxel>& rle, const ClassificationTable& table, const float* magnitudes);
+extern template PostRecords post_records(const RleVolume<VoxelUnshaded>&, const ClassificationTable&, const float*);
+extern template PostRecords post_records(const RleVolume<VoxelShaded>&, const ClassificationTable&, const float*);
 
 // Composites slices [k_begin, k_end) of an encoding made with post_visibility into `image` (2 or 4
 // channels, as tables.channels), front to back, post-classified; arguments as composite_slices (also
@@ -154,10 +157,11 @@ PostRecords post_records(const RleVolume<VoxelShaded>& rle, const Classification
 // (large gradient) sets the sample's normal, a tap in the flat inside or outside hardly does.
 // (Weighting the shading terms by m_t instead, sum w m shade / sum w m, measured cthead 4.14-4.15
 // against 4.21 without magnitudes; the vector sum is what the reference does.)
-// records (with magnitudes; null: not used): post_records of rle. Where the 8-pixel loop applies (colour, an
-// AVX2 build, not PostTables::one_pixel), its rows then read each block's taps straight from the records under
-// the runs of the row's two lines, with no line fetched into slots: the same sums in the same order, so the
-// same pixels (a test), at about half the frame time on cthead (docs/quality.md).
+// records (null: not used): post_records of rle. For colour lit with the gradients' magnitudes, and for grey
+// unshaded records, in an AVX2 build (not PostTables::one_pixel), the rows then read 8-pixel blocks' taps straight
+// from the records under the runs of the row's two lines, with no line fetched into slots: the same sums in the
+// same order (tests: colour bitwise the 8-pixel slot loop's pixels, grey the one-pixel loop's), at about half the
+// frame time on cthead (docs/quality.md).
 template <class Voxel>
 void composite_slices_post(const RleVolume<Voxel>& rle, const ViewFactorization& f, const PostTables& tables,
                            float ert_threshold, int k_begin, int k_end, IntermediateImage& image,

@@ -364,6 +364,68 @@ TEST(PostClassification, RowsFromTheRecordsEqualRowsFromFetchedSlots) {
   EXPECT_GT(gaps, 0u) << "the runs must hold gap records";
 }
 
+// Grey unshaded records (positions only: MR's grey ramps): the rows from the records give the pixels of the
+// one-pixel loop over fetched slots, within 1e-6 (the same steps in 8 lanes), the same samples counted, and say
+// they ran; a window of columns and rows equals the whole bit for bit.
+TEST(PostClassification, GreyRowsFromTheRecordsEqualTheOnePixelLoop) {
+  if (!composite_has_direct_rows()) GTEST_SKIP() << "a build without AVX2 has no 8-pixel rows";
+  const Volume v = test::make_blobs(41, 37, 19, {1, 1.2, 2});
+  const TransferFunction tf = test::ramp_tf(false, false);
+  const ClassQuantizer q = make_quantizer(v, tf, 0);
+  const std::vector<uint16_t> classes = quantize_volume(v, q);
+  const ClassificationTable table = build_classification_table(tf, v, q, false);
+  ASSERT_TRUE(table.grey);
+  const VoxelVisibility visible = post_visibility(table, 0.0f);
+  uint64_t samples = 0;
+  for (const auto& vs : kViews) {
+    const View view = view_of(vs, 64);
+    const ViewFactorization f = factorize(image_from_voxel(view, v.dims, v.spacing), v.dims, v.spacing);
+    EncodeInput in;
+    in.classes = classes.data();
+    in.dims = v.dims;
+    in.alpha = &visible.alpha;
+    in.min_opacity = visible.min_opacity;
+    in.keep_footprint = visible.keep_footprint;
+    in.axis_k = f.axis_k;
+    const RleVolume<VoxelUnshaded> rle = encode_rle<VoxelUnshaded>(in);
+    const PostRecords rec = post_records(rle, table, nullptr);
+    ASSERT_EQ(rec.count, rle.voxels.size());
+    EXPECT_TRUE(rec.gradient.empty());
+    FrameTables frame;
+    build_frame_tables(table, f.sample_length, view.world_from_volume_rotation(), &frame);
+    PostTables pt;
+    build_post_tables(table, frame, 0.0f, 2, &pt);
+    for (const float ert : {1.0f, 0.95f}) {
+      auto render = [&](const PostRecords* records, int u0, int w, int v0, int h, CompositeStats* cs) {
+        IntermediateImage inter;
+        inter.reset(u0, v0, w, h, 2);
+        composite_slices_post(rle, f, pt, ert, 0, f.nk, inter, cs, nullptr, records);
+        return inter.pixels;
+      };
+      const int W = f.inter_width, H = f.inter_height;
+      CompositeStats from_slots, from_records;
+      const std::vector<float> one = render(nullptr, 0, W, 0, H, &from_slots);
+      const std::vector<float> blocks = render(&rec, 0, W, 0, H, &from_records);
+      ASSERT_EQ(blocks.size(), one.size());
+      double d = 0;
+      for (size_t n = 0; n < one.size(); ++n) d = std::max(d, double(std::fabs(blocks[n] - one[n])));
+      EXPECT_LT(d, 1e-6) << "view " << vs.first << ", ERT " << ert;
+      EXPECT_EQ(from_records.voxels_composited, from_slots.voxels_composited);
+      EXPECT_EQ(from_records.direct_composited, from_records.voxels_composited);
+      EXPECT_EQ(from_slots.direct_composited, 0u);
+      samples += from_records.voxels_composited;
+      const int u0 = W / 3, w = W / 2, v0 = H / 4, h = H / 2;
+      const std::vector<float> window = render(&rec, u0, w, v0, h, nullptr);
+      bool same = true;
+      for (int y = 0; y < h; ++y)
+        same &= std::equal(window.begin() + size_t(y) * w * 2, window.begin() + size_t(y + 1) * w * 2,
+                           blocks.begin() + (size_t(v0 + y) * W + u0) * 2);
+      EXPECT_TRUE(same) << "a window of columns and rows, view " << vs.first << ", ERT " << ert;
+    }
+  }
+  EXPECT_GT(samples, 1000u) << "the phantom must be composited";
+}
+
 // An opaque shaded ball with a sharp edge on 1:1:2 voxels, slice_samples 2: classifying the
 // resampled value cuts the surface where the reference's iso-surface is, instead of spreading each
 // opaque voxel over its footprint; the error against the reference falls.

@@ -115,15 +115,15 @@ class RendererImpl {
       c.rle = encode_rle<Voxel>(in);
       c.magnitudes.clear();
       c.records = {};
-      if constexpr (std::is_same_v<Voxel, VoxelShaded>) {
-        if (post) {
+      if (post) {
+        const RleVolume<Voxel>& rle = std::get<RleVolume<Voxel>>(c.rle);
+        if constexpr (std::is_same_v<Voxel, VoxelShaded>) {
           if (magnitudes.empty())
             magnitudes = normals_source ? interpolated_gradient_magnitudes(*normals_source, normals_samples)
                                         : gradient_magnitudes(*volume);
-          const RleVolume<Voxel>& rle = std::get<RleVolume<Voxel>>(c.rle);
           c.magnitudes = encoding_magnitudes(rle, magnitudes);
-          c.records = post_records(rle, table, c.magnitudes.data());
         }
+        c.records = post_records(rle, table, c.magnitudes.empty() ? nullptr : c.magnitudes.data());
       }
       c.version = table_version;
       c.min_opacity = min_opacity;
@@ -178,9 +178,10 @@ class RendererImpl {
       const RleVolume<VoxelShaded>& rle = count(ensure_encoded<VoxelShaded>(f.axis_k, keep_above, opt.blend, true, st));
       const CachedRle& c = rle_cache[f.axis_k];
       composite_slices_post(rle, f, post_tables, ert, 0, f.nk, inter, &cs, c.magnitudes.data(), &c.records);
-    } else if (post)
-      composite_slices_post(count(ensure_encoded<VoxelUnshaded>(f.axis_k, keep_above, opt.blend, true, st)), f,
-                            post_tables, ert, 0, f.nk, inter, &cs);
+    } else if (post) {
+      const RleVolume<VoxelUnshaded>& rle = count(ensure_encoded<VoxelUnshaded>(f.axis_k, keep_above, opt.blend, true, st));
+      composite_slices_post(rle, f, post_tables, ert, 0, f.nk, inter, &cs, nullptr, &rle_cache[f.axis_k].records);
+    }
     else if (shaded_records)
       composite_slices(count(ensure_encoded<VoxelShaded>(f.axis_k, keep_above, opt.blend, false, st)), f, frame, ert,
                        0, f.nk, inter, &cs);
