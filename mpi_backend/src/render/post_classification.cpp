@@ -686,35 +686,46 @@ void composite_records(const RleVolume<Voxel>& rle, const PostRecords& rec, cons
         if (next_set_bit(open, 0) >= width) skipped += uint64_t(width);
         continue;
       }
-      while (b != b_end && (!uses_a || a != a_end)) {
+      // From open pixel to open pixel: the runs of each line whose pixels end past x; x in both runs' pixels
+      // starts a stretch to the nearer end (its open pixels 8 from each first one, a block in one word), else x
+      // moves to the next open pixel where both runs hold it. Runs and stretches with no open pixel cost no
+      // more than the cursors passing them.
+      for (int x = next_set_bit(open, x_lo); x < x_hi;) {
+        while (b != b_end && b->end + soi - 1 <= x) ++b;
+        if (uses_a)
+          while (a != a_end && a->end + soi - 1 <= x) ++a;
+        if (b == b_end || (uses_a && a == a_end)) break;
         int s0 = b->begin + soi - lead, s1 = b->end + soi - 1;
         if (uses_a) s0 = std::max(s0, a->begin + soi - lead), s1 = std::min(s1, a->end + soi - 1);
-        s0 = std::max(s0, 0), s1 = std::min(s1, width);
+        s1 = std::min(s1, width);
+        if (x < s0) {
+          if (s0 >= x_hi) break;  // (and the scan stays inside the row: x_hi <= width, its sentinel)
+          x = next_set_bit(open, s0);
+          continue;
+        }
         // Records of pixel x's left taps: run.data + (x - soi - run.begin); line A's are B's when A has no weight.
         const ptrdiff_t ob = ptrdiff_t(b->data) - soi - b->begin;
         const ptrdiff_t oa = uses_a ? ptrdiff_t(a->data) - soi - a->begin : ob;
-        // The stretch's open pixels a word at a time, 8 from each first one (a block stays in its word).
-        for (int wd = s0 >> 6; s0 < s1 && wd <= (s1 - 1) >> 6; ++wd) {
+        for (int wd = x >> 6; wd <= (s1 - 1) >> 6; ++wd) {
           uint64_t todo = open[wd];
-          if (wd == s0 >> 6) todo &= ~uint64_t(0) << (s0 & 63);
+          if (wd == x >> 6) todo &= ~uint64_t(0) << (x & 63);
           if (wd == (s1 - 1) >> 6) todo &= ~uint64_t(0) >> (63 - ((s1 - 1) & 63));
           while (todo) {
             const int bit = __builtin_ctzll(todo);
             const uint32_t lanes = uint32_t(todo >> bit) & 0xffu;
             todo &= bit > 56 ? 0 : ~(uint64_t(0xff) << bit);
-            const int x = 64 * wd + bit;
-            blocks.push_back({y, x, lanes, oa, ob});
-            _mm_prefetch(reinterpret_cast<const char*>(position + ob + x), _MM_HINT_T0);
-            _mm_prefetch(reinterpret_cast<const char*>(position + oa + x), _MM_HINT_T0);
+            const int px = 64 * wd + bit;
+            blocks.push_back({y, px, lanes, oa, ob});
+            _mm_prefetch(reinterpret_cast<const char*>(position + ob + px), _MM_HINT_T0);
+            _mm_prefetch(reinterpret_cast<const char*>(position + oa + px), _MM_HINT_T0);
             if constexpr (Lit)
               for (const _Float16* g : gradient) {
-                _mm_prefetch(reinterpret_cast<const char*>(g + ob + x), _MM_HINT_T0);
-                _mm_prefetch(reinterpret_cast<const char*>(g + oa + x), _MM_HINT_T0);
+                _mm_prefetch(reinterpret_cast<const char*>(g + ob + px), _MM_HINT_T0);
+                _mm_prefetch(reinterpret_cast<const char*>(g + oa + px), _MM_HINT_T0);
               }
           }
         }
-        if (uses_a && a->end < b->end) ++a;
-        else ++b;
+        x = next_set_bit(open, s1);
       }
     }
     // Pass 2: the blocks, in the order listed.
