@@ -46,7 +46,7 @@ namespace sw {
 
 // RenderOptions::classification (swrender --classification; not a request setting: the serial renderer only,
 // the engine's modules do not hold the records; docs/quality.md: cthead 5.01 -> 3.995 at slice_samples 2 and
-// ERT 0.99, with the gradients' magnitudes, at 1.44x the exact default's time with rows from the records).
+// ERT 0.99, with the gradients' magnitudes, at 1.43x the exact default's time with rows from the records).
 enum class Classification { pre, post };
 
 // Whether `table` can be post-classified for blend mode `m`: composite, one class per value (no gradient bins).
