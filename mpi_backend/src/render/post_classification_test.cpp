@@ -287,11 +287,12 @@ TEST(PostClassification, BlocksOfEightEqualTheOnePixelLoopAndSlabsTheWhole) {
 }
 
 // The 8-pixel rows straight from the records (PostRecords) give the pixels of the 8-pixel rows from fetched
-// line slots bit for bit, with the same samples counted, and say they ran (CompositeStats::direct_composited):
+// line slots bit for bit, with the same samples counted, and say they ran (CompositeStats::direct_composited;
+// a build without AVX2 has no 8-pixel rows: there the records are not read, and say so, with the same pixels):
 // the whole image, a window of columns and rows, two slabs, ERT 1 and 0.95. The records hold each record's
 // value-axis position (gap records: below every sum of positions) and its gradient m n.
 TEST(PostClassification, RowsFromTheRecordsEqualRowsFromFetchedSlots) {
-  if (!composite_has_direct_rows()) GTEST_SKIP() << "a build without AVX2 has no 8-pixel rows";
+  const bool rows = composite_has_direct_rows();  // the records' 8-pixel rows are built
   const Volume v = test::make_blobs(41, 37, 19, {1, 1.2, 2});
   TransferFunction tf = test::ramp_tf(true, true);
   tf.shading.specular = 0.4;
@@ -347,7 +348,7 @@ TEST(PostClassification, RowsFromTheRecordsEqualRowsFromFetchedSlots) {
       const std::vector<float> slots = render(nullptr, 0, W, 0, H, -1, &from_slots);
       EXPECT_EQ(render(&rec, 0, W, 0, H, -1, &from_records), slots) << "view " << vs.first << ", ERT " << ert;
       EXPECT_EQ(from_records.voxels_composited, from_slots.voxels_composited);
-      EXPECT_EQ(from_records.direct_composited, from_records.voxels_composited);
+      EXPECT_EQ(from_records.direct_composited, rows ? from_records.voxels_composited : 0u);
       EXPECT_EQ(from_slots.direct_composited, 0u);
       samples += from_records.voxels_composited;
       EXPECT_EQ(render(&rec, 0, W, 0, H, f.nk / 2, nullptr), slots) << "two slabs, view " << vs.first;
@@ -366,9 +367,9 @@ TEST(PostClassification, RowsFromTheRecordsEqualRowsFromFetchedSlots) {
 
 // Grey unshaded records (positions only: MR's grey ramps): the rows from the records give the pixels of the
 // one-pixel loop over fetched slots, within 1e-6 (the same steps in 8 lanes), the same samples counted, and say
-// they ran; a window of columns and rows equals the whole bit for bit.
+// they ran (without AVX2: that they did not); a window of columns and rows equals the whole bit for bit.
 TEST(PostClassification, GreyRowsFromTheRecordsEqualTheOnePixelLoop) {
-  if (!composite_has_direct_rows()) GTEST_SKIP() << "a build without AVX2 has no 8-pixel rows";
+  const bool rows = composite_has_direct_rows();  // the records' 8-pixel rows are built
   const Volume v = test::make_blobs(41, 37, 19, {1, 1.2, 2});
   const TransferFunction tf = test::ramp_tf(false, false);
   const ClassQuantizer q = make_quantizer(v, tf, 0);
@@ -411,7 +412,7 @@ TEST(PostClassification, GreyRowsFromTheRecordsEqualTheOnePixelLoop) {
       for (size_t n = 0; n < one.size(); ++n) d = std::max(d, double(std::fabs(blocks[n] - one[n])));
       EXPECT_LT(d, 1e-6) << "view " << vs.first << ", ERT " << ert;
       EXPECT_EQ(from_records.voxels_composited, from_slots.voxels_composited);
-      EXPECT_EQ(from_records.direct_composited, from_records.voxels_composited);
+      EXPECT_EQ(from_records.direct_composited, rows ? from_records.voxels_composited : 0u);
       EXPECT_EQ(from_slots.direct_composited, 0u);
       samples += from_records.voxels_composited;
       const int u0 = W / 3, w = W / 2, v0 = H / 4, h = H / 2;
