@@ -389,6 +389,14 @@ inline void load_transposed(const float* base, const int32_t at[8], __m256 out[4
   out[3] = _mm256_shuffle_ps(t1, t3, _MM_SHUFFLE(3, 2, 3, 2));
 }
 
+// Pixels x + l (bit l of `closed`, l < 8) of a row closed in its open bits: they reached early termination.
+inline void close_pixels(uint64_t* open, int x, uint32_t closed) {
+  if (!closed) return;
+  const int word = x >> 6, bit = x & 63;
+  open[word] &= ~(uint64_t(closed) << bit);
+  if (bit > 56) open[word + 1] &= ~(uint64_t(closed) >> (64 - bit));
+}
+
 // put_under<4> of 8 samples (channel c of pixel x + l in lane l of c_) under pixels x .. x + 7 of a row
 // (`width` pixels), for the lanes set in `visible`; the others keep their values. The pixels' 32 floats are
 // taken as 4 pairs, each blended by the same fma as put_under and written back whole (a pair past the row's
@@ -429,11 +437,7 @@ SW_INLINE inline void put_under8(float* row, int x, int width, int visible, __m2
     }
     closed |= (((ge >> 3) & 1u) | ((ge >> 6) & 2u)) << (2 * p);
   }
-  closed &= uint32_t(visible);
-  if (!closed) return;
-  const int word = x >> 6, bit = x & 63;
-  open[word] &= ~(uint64_t(closed) << bit);
-  if (bit > 56) open[word + 1] &= ~(uint64_t(closed) >> (64 - bit));
+  close_pixels(open, x, closed & uint32_t(visible));
 }
 
 // Lane c of the sample sums of 8 neighbouring pixels, as composite_pixel's s: taps A[l], A[l + 1], B[l], B[l + 1]
@@ -608,12 +612,7 @@ inline uint32_t composite_grey8(float* row, int x, int width, uint32_t lanes, __
       if (px[1] >= ert) closed |= 1u << l;
     }
   }
-  closed &= visible;
-  if (closed) {
-    const int word = x >> 6, b = x & 63;
-    open[word] &= ~(uint64_t(closed) << b);
-    if (b > 56) open[word + 1] &= ~(uint64_t(closed) >> (64 - b));
-  }
+  close_pixels(open, x, closed & visible);
   return visible;
 }
 
@@ -653,7 +652,8 @@ void composite_records(const RleVolume<Voxel>& rle, const PostRecords& rec, cons
   const Run* const runs = rle.runs.data();
   thread_local std::vector<RecordBlock> blocks;  // a slice's (capacity kept across calls)
   uint64_t composited = 0, skipped = 0;
-  for_each_slice(rle, f, k_begin, k_end, [&](int k, const ViewFactorization::Shift& sh, const float w[4]) SW_INLINE {
+  for_each_slice(rle, f, k_begin, k_end,
+                 [&](int k, const ViewFactorization::Shift& sh, const float w[4]) SW_INLINE {
     const float fu = sh.fu, fv = sh.fv;
     const bool uses_a = fv > 0 && (w[0] != 0.0f || w[1] != 0.0f);  // line A has a tap of weight
     const int soi = sh.io - u_lo + 1, lead = fu > 0 ? 0 : 1;
@@ -779,7 +779,8 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
   uint64_t composited = 0, skipped = 0;
   RowSpans* const written = stats ? stats->written : nullptr;  // grown to every pixel composited (CompositeStats)
   SpanList spans;  // a row's
-  for_each_slice(rle, f, k_begin, k_end, [&](int k, const ViewFactorization::Shift& sh, const float w[4]) SW_INLINE {
+  for_each_slice(rle, f, k_begin, k_end,
+                 [&](int k, const ViewFactorization::Shift& sh, const float w[4]) SW_INLINE {
     const int io = sh.io, jo = sh.jo;
     const float fv = sh.fv;
     // A pixel composites only when each tap of non-zero weight is stored: with weight on line A (B), one of its

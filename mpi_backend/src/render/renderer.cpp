@@ -51,7 +51,8 @@ class RendererImpl {
     bool post = false;                     // post-classified (post_visibility)
     std::variant<std::monostate, RleVolume<VoxelUnshaded>, RleVolume<VoxelShaded>> rle;
     std::vector<float> magnitudes;         // post, shaded records: encoding_magnitudes (composite_slices_post)
-    PostRecords records;                   // post, shaded records: post_records, for the 8-pixel rows
+    PostRecords records;                   // post: post_records (the gradients too for shaded records), for
+                                           // the 8-pixel rows
   };
   CachedRle rle_cache[3];
   FrameTables frame;                       // per-view tables (buffers reused)
@@ -179,7 +180,8 @@ class RendererImpl {
       const CachedRle& c = rle_cache[f.axis_k];
       composite_slices_post(rle, f, post_tables, ert, 0, f.nk, inter, &cs, c.magnitudes.data(), &c.records);
     } else if (post) {
-      const RleVolume<VoxelUnshaded>& rle = count(ensure_encoded<VoxelUnshaded>(f.axis_k, keep_above, opt.blend, true, st));
+      const RleVolume<VoxelUnshaded>& rle =
+          count(ensure_encoded<VoxelUnshaded>(f.axis_k, keep_above, opt.blend, true, st));
       composite_slices_post(rle, f, post_tables, ert, 0, f.nk, inter, &cs, nullptr, &rle_cache[f.axis_k].records);
     }
     else if (shaded_records)

@@ -407,7 +407,7 @@ struct BlockCompositor {
     if constexpr (Op == SampleOp::over) blended = acc + (1.0f - PB::splat_alpha(acc)) * sample;  // I += (1 - I_alpha) S
     else if constexpr (Op == SampleOp::max) blended = acc < sample ? sample : acc;               // I = max(I, S)
     else blended = acc + sample;                                                                  // I += S
-    const v16i lane_bit = v16i{} + 1 << PB::pixel_of_lane();  // the bit of `lanes` of each float lane
+    const v16i lane_bit = (v16i{} + 1) << PB::pixel_of_lane();  // the bit of `lanes` of each float lane
     const v16f result = ((v16i{} + int(lanes)) & lane_bit) != 0 ? blended : acc;
     store_vec(px, result);
     const pi in = (((pi{} + int(lanes)) >> PB::iota()) & 1) != 0;
@@ -909,7 +909,8 @@ void composite_impl(const RleVolume<Voxel>& rle, const ViewFactorization& f, con
   zero_record.cls = tables.transparent_class;
   if constexpr (std::is_same_v<Voxel, VoxelShaded>) zero_record.normal = kNoNormal;
 #endif
-  for_each_slice(rle, f, k_begin, k_end, [&](int k, const ViewFactorization::Shift& sh, const float w[4]) SW_INLINE {
+  for_each_slice(rle, f, k_begin, k_end,
+                 [&](int k, const ViewFactorization::Shift& sh, const float w[4]) SW_INLINE {
     const int io = sh.io, jo = sh.jo;
     const float fu = sh.fu, fv = sh.fv;
     const bool reach = fu > 0;  // pixel x also reads slot x (left tap) with a non-zero weight

@@ -42,7 +42,8 @@ struct CompositeStats {
 // walks the slices through it, its slice inlined (SW_INLINE): the loops' locals stay in registers.
 #define SW_INLINE __attribute__((always_inline))
 template <class Voxel, class Slice>
-SW_INLINE inline void for_each_slice(const RleVolume<Voxel>& rle, const ViewFactorization& f, int k_begin, int k_end, Slice&& slice) {
+SW_INLINE inline void for_each_slice(const RleVolume<Voxel>& rle, const ViewFactorization& f, int k_begin, int k_end,
+                                     Slice&& slice) {
   k_begin = std::max(k_begin, rle.k_begin);
   k_end = std::min(k_end, rle.k_end);
   for (int n = 0; n < f.nk; ++n) {
