@@ -37,6 +37,16 @@ double max_diff(const Image& a, const Image& b) {
   return d;
 }
 
+// Columns [u0, u0 + w) of rows [v0, v0 + h) of an image `width` pixels wide, C floats a pixel.
+std::vector<float> window_of(const std::vector<float>& image, int width, int u0, int w, int v0, int h, int C) {
+  std::vector<float> out;
+  for (int y = v0; y < v0 + h; ++y) {
+    const auto row = image.begin() + (size_t(y) * width + u0) * C;
+    out.insert(out.end(), row, row + size_t(w) * C);
+  }
+  return out;
+}
+
 // What a post-classified shaded encoding is made of (the renderer's steps, written out), and the
 // encoding along one axis.
 struct PostEncoding {
@@ -354,11 +364,8 @@ TEST(PostClassification, RowsFromTheRecordsEqualRowsFromFetchedSlots) {
       EXPECT_EQ(render(&rec, 0, W, 0, H, f.nk / 2, nullptr), slots) << "two slabs, view " << vs.first;
       const int u0 = W / 3, w = W / 2, v0 = H / 4, h = H / 2;
       const std::vector<float> window = render(&rec, u0, w, v0, h, -1, nullptr);
-      bool same = true;
-      for (int y = 0; y < h; ++y)
-        same &= std::equal(window.begin() + size_t(y) * w * 4, window.begin() + size_t(y + 1) * w * 4,
-                           slots.begin() + (size_t(v0 + y) * W + u0) * 4);
-      EXPECT_TRUE(same) << "a window of columns and rows, view " << vs.first << ", ERT " << ert;
+      EXPECT_TRUE(window_of(slots, W, u0, w, v0, h, 4) == window)
+          << "a window of columns and rows, view " << vs.first << ", ERT " << ert;
     }
   }
   EXPECT_GT(samples, 1000u) << "the phantom must be composited";
@@ -417,11 +424,8 @@ TEST(PostClassification, GreyRowsFromTheRecordsEqualTheOnePixelLoop) {
       samples += from_records.voxels_composited;
       const int u0 = W / 3, w = W / 2, v0 = H / 4, h = H / 2;
       const std::vector<float> window = render(&rec, u0, w, v0, h, nullptr);
-      bool same = true;
-      for (int y = 0; y < h; ++y)
-        same &= std::equal(window.begin() + size_t(y) * w * 2, window.begin() + size_t(y + 1) * w * 2,
-                           blocks.begin() + (size_t(v0 + y) * W + u0) * 2);
-      EXPECT_TRUE(same) << "a window of columns and rows, view " << vs.first << ", ERT " << ert;
+      EXPECT_TRUE(window_of(blocks, W, u0, w, v0, h, 2) == window)
+          << "a window of columns and rows, view " << vs.first << ", ERT " << ert;
     }
   }
   EXPECT_GT(samples, 1000u) << "the phantom must be composited";
